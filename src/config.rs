@@ -1,0 +1,523 @@
+//! Typed configuration: defaults (the paper's Table I / Sec. V-A, or DESIGN.md), TOML loading,
+//! dotted `--set key=value` overrides and validation. Every number of the environment is a key.
+//!
+//! Overrides are applied on the TOML value tree *before* deserialising, and checked against the
+//! tree of the defaults, so an unknown key or a value of the wrong type is reported with the key's
+//! name instead of a serde path.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Errors of configuration loading and validation; each names the key or file at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config file `{path}`: {reason}")]
+    File { path: String, reason: String },
+    #[error("config key `{key}`: {reason}")]
+    Key { key: String, reason: String },
+    #[error("--set `{arg}`: expected key=value")]
+    SetSyntax { arg: String },
+}
+
+fn key_err(key: &str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Key {
+        key: key.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// PoI placement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Layout {
+    /// Centres of a `sqrt(K) x sqrt(K)` grid over the area (the paper's regular topology).
+    Grid,
+    /// K PoIs uniform over the area, drawn from the episode seed.
+    Uniform,
+    /// K PoIs in Gaussian clusters around `clusters` centres, drawn from the episode seed.
+    Clustered,
+}
+
+/// The environment: geometry, episode, channel, energy and reward (DESIGN.md section 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnvConfig {
+    /// Cells per side of the square area (Sec. V-A: 10 x 10).
+    pub cells: u32,
+    /// Side of one cell in metres (Sec. V-A: 100 m). Area side `L = cells * cell_m`.
+    pub cell_m: f32,
+    /// Number of PoIs K (Sec. V-A: one per cell, 100). The grid layout needs a perfect square.
+    pub num_pois: u32,
+    /// PoI placement: grid | uniform | clustered.
+    pub layout: Layout,
+    /// Number of Gaussian clusters of the clustered layout (DESIGN.md leaves it open: 4).
+    pub clusters: u32,
+    /// Standard deviation of a cluster, metres.
+    pub cluster_sigma_m: f32,
+    /// Number of UAVs N (Sec. V-A: 6).
+    pub num_uavs: u32,
+    /// Flight height h, metres (Table I: 200 m).
+    pub height_m: f32,
+    /// UAVs start uniformly in `[0, start_spread_m]^2` at the access-point corner (DESIGN.md).
+    pub start_spread_m: f32,
+    /// Slots per episode T (Sec. V-A: 256).
+    pub slots: u32,
+    /// Flying time of a slot (Table I: delta_F = 5 s).
+    pub dt_fly_s: f32,
+    /// Hover/transmit time of a slot (Table I: delta_T = 25 s).
+    pub dt_tx_s: f32,
+    /// Maximum speed (Sec. V-A: 25 m/s).
+    pub v_max: f32,
+    /// Coverage range r_cov, horizontal metres (Sec. V-A: 250 m).
+    pub coverage_range_m: f32,
+    /// UAV-UAV communication range r_comm (Sec. V-A: 500 m).
+    pub comm_range_m: f32,
+    /// Carrier frequency fc in GHz (Table I: 2 GHz).
+    pub fc_ghz: f32,
+    /// Transmit power P_T (Table I: 200 mW).
+    pub tx_power_w: f32,
+    /// Noise power N_s (Table I: "10e-8 W"; DESIGN.md reads it as 1e-8 W).
+    pub noise_w: f32,
+    /// Packet size l in bits (DESIGN.md: 50 000).
+    pub packet_bits: f32,
+    /// Bandwidth B in Hz (Table I: 20 MHz).
+    pub bandwidth_hz: f32,
+    /// Delay threshold D0 (Table I: 100 ms).
+    pub delay_threshold_s: f32,
+    /// Blade profile power P0 (Table I: 79.86 W).
+    pub p0_w: f32,
+    /// Induced power P_i (Table I: 88.63 W).
+    pub pi_w: f32,
+    /// Rotor tip speed U_tip (Table I: 120 m/s).
+    pub u_tip: f32,
+    /// Mean rotor induced velocity in hover v0 (Table I: 4.03 m/s).
+    pub v0: f32,
+    /// Fuselage drag ratio d0 (Table I: 0.6).
+    pub d0: f32,
+    /// Air density rho (Table I: 1.225 kg/m^3).
+    pub rho: f32,
+    /// Rotor solidity s (Table I: 0.05).
+    pub solidity: f32,
+    /// Rotor disc area A (Table I: 0.503 m^2).
+    pub disc_area: f32,
+    /// Control system power P_c (Table I: 30 W).
+    pub p_c_w: f32,
+    /// Battery capacity E_max (Table I: 1 kWh = 3.6e6 J).
+    pub e_max_j: f32,
+    /// Penalty p of eq. 8 (DESIGN.md: 1.0).
+    pub penalty: f32,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            cells: 10,
+            cell_m: 100.0,
+            num_pois: 100,
+            layout: Layout::Grid,
+            clusters: 4,
+            cluster_sigma_m: 100.0,
+            num_uavs: 6,
+            height_m: 200.0,
+            start_spread_m: 100.0,
+            slots: 256,
+            dt_fly_s: 5.0,
+            dt_tx_s: 25.0,
+            v_max: 25.0,
+            coverage_range_m: 250.0,
+            comm_range_m: 500.0,
+            fc_ghz: 2.0,
+            tx_power_w: 0.2,
+            noise_w: 1e-8,
+            packet_bits: 50_000.0,
+            bandwidth_hz: 20e6,
+            delay_threshold_s: 0.1,
+            p0_w: 79.86,
+            pi_w: 88.63,
+            u_tip: 120.0,
+            v0: 4.03,
+            d0: 0.6,
+            rho: 1.225,
+            solidity: 0.05,
+            disc_area: 0.503,
+            p_c_w: 30.0,
+            e_max_j: 3.6e6,
+            penalty: 1.0,
+        }
+    }
+}
+
+/// Parameters of the hand-written baselines (DESIGN.md section 2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BaselineConfig {
+    /// Cruise speed of acs-first / f-first (Sec. V-A: most energy-efficient speed, 10 m/s).
+    pub cruise_speed: f32,
+    /// Radial step between two arcs of the f-first sweep, metres (2 x r_cov covers without gaps
+    /// at the paper's 250 m; we use 1.5 x r_cov-ish for overlap: 350 m).
+    pub sweep_arc_step_m: f32,
+    /// Number of headings of the A-Star action set.
+    pub astar_headings: u32,
+    /// Speeds of the A-Star action set (m/s); 0 (hover) is always included.
+    pub astar_speeds: Vec<f32>,
+    /// Search depth of A-Star in slots.
+    pub astar_depth: u32,
+    /// Node expansions per UAV and slot (best-first budget).
+    pub astar_budget: u32,
+}
+
+impl Default for BaselineConfig {
+    fn default() -> Self {
+        Self {
+            cruise_speed: 10.0,
+            sweep_arc_step_m: 350.0,
+            astar_headings: 8,
+            astar_speeds: vec![10.0, 25.0],
+            astar_depth: 2,
+            astar_budget: 64,
+        }
+    }
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub env: EnvConfig,
+    pub baseline: BaselineConfig,
+}
+
+impl Config {
+    /// Loads `path` (or the defaults when `None`), applies `--set` overrides, validates.
+    pub fn load(path: Option<&Path>, sets: &[String]) -> Result<Self, ConfigError> {
+        let mut tree = match path {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| ConfigError::File {
+                    path: p.display().to_string(),
+                    reason: e.to_string(),
+                })?;
+                let v: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::File {
+                    path: p.display().to_string(),
+                    reason: one_line(&e.to_string()),
+                })?;
+                check_tree(&toml::Value::Table(v.clone()), &defaults_tree(), "")?;
+                toml::Value::Table(v)
+            }
+            None => toml::Value::Table(toml::Table::new()),
+        };
+        for s in sets {
+            apply_set(&mut tree, s)?;
+        }
+        let cfg: Config = tree
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::File {
+                path: path.map(|p| p.display().to_string()).unwrap_or_default(),
+                reason: one_line(&e.to_string()),
+            })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Range checks; derived sizes are computed in [`crate::env::Params`].
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let e = &self.env;
+        let pos = |key: &str, v: f32| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(key_err(
+                    key,
+                    format!("must be a finite number > 0, got {v}"),
+                ))
+            }
+        };
+        let nonneg = |key: &str, v: f32| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(key_err(
+                    key,
+                    format!("must be a finite number >= 0, got {v}"),
+                ))
+            }
+        };
+        if e.cells == 0 {
+            return Err(key_err("env.cells", "must be >= 1"));
+        }
+        if e.num_uavs == 0 || e.num_uavs > 64 {
+            return Err(key_err(
+                "env.num_uavs",
+                format!("must be in 1..=64, got {}", e.num_uavs),
+            ));
+        }
+        if e.num_pois == 0 || e.num_pois > 1_000_000 {
+            return Err(key_err(
+                "env.num_pois",
+                format!("must be in 1..=1000000, got {}", e.num_pois),
+            ));
+        }
+        if e.slots == 0 {
+            return Err(key_err("env.slots", "must be >= 1"));
+        }
+        if e.layout == Layout::Grid {
+            let s = (e.num_pois as f64).sqrt().round() as u32;
+            if s * s != e.num_pois {
+                let lo = ((e.num_pois as f64).sqrt().floor() as u32).max(1);
+                return Err(key_err(
+                    "env.num_pois",
+                    format!(
+                        "{} is not a perfect square, which layout = \"grid\" needs (nearest: {} or {}); \
+                         use a square or layout = \"uniform\"",
+                        e.num_pois,
+                        lo * lo,
+                        (lo + 1) * (lo + 1)
+                    ),
+                ));
+            }
+        }
+        if e.layout == Layout::Clustered && e.clusters == 0 {
+            return Err(key_err(
+                "env.clusters",
+                "must be >= 1 for layout = \"clustered\"",
+            ));
+        }
+        for (k, v) in [
+            ("env.cell_m", e.cell_m),
+            ("env.height_m", e.height_m),
+            ("env.dt_fly_s", e.dt_fly_s),
+            ("env.v_max", e.v_max),
+            ("env.coverage_range_m", e.coverage_range_m),
+            ("env.comm_range_m", e.comm_range_m),
+            ("env.fc_ghz", e.fc_ghz),
+            ("env.tx_power_w", e.tx_power_w),
+            ("env.noise_w", e.noise_w),
+            ("env.packet_bits", e.packet_bits),
+            ("env.bandwidth_hz", e.bandwidth_hz),
+            ("env.delay_threshold_s", e.delay_threshold_s),
+            ("env.u_tip", e.u_tip),
+            ("env.v0", e.v0),
+            ("env.e_max_j", e.e_max_j),
+        ] {
+            pos(k, v)?;
+        }
+        for (k, v) in [
+            ("env.cluster_sigma_m", e.cluster_sigma_m),
+            ("env.start_spread_m", e.start_spread_m),
+            ("env.dt_tx_s", e.dt_tx_s),
+            ("env.p0_w", e.p0_w),
+            ("env.pi_w", e.pi_w),
+            ("env.d0", e.d0),
+            ("env.rho", e.rho),
+            ("env.solidity", e.solidity),
+            ("env.disc_area", e.disc_area),
+            ("env.p_c_w", e.p_c_w),
+            ("env.penalty", e.penalty),
+        ] {
+            nonneg(k, v)?;
+        }
+        // The 3GPP UMi-AV model of DESIGN.md is stated for 22.5 m < h <= 300 m.
+        if !(e.height_m > 22.5 && e.height_m <= 300.0) {
+            return Err(key_err(
+                "env.height_m",
+                format!(
+                    "the UMi-AV channel holds for 22.5 < h <= 300 m, got {}",
+                    e.height_m
+                ),
+            ));
+        }
+        let b = &self.baseline;
+        pos("baseline.cruise_speed", b.cruise_speed)?;
+        pos("baseline.sweep_arc_step_m", b.sweep_arc_step_m)?;
+        if b.cruise_speed > e.v_max {
+            return Err(key_err(
+                "baseline.cruise_speed",
+                format!("{} exceeds env.v_max = {}", b.cruise_speed, e.v_max),
+            ));
+        }
+        if b.astar_headings == 0 || b.astar_headings > 64 {
+            return Err(key_err("baseline.astar_headings", "must be in 1..=64"));
+        }
+        if b.astar_depth == 0 || b.astar_depth > 4 {
+            return Err(key_err("baseline.astar_depth", "must be in 1..=4"));
+        }
+        if b.astar_budget == 0 {
+            return Err(key_err("baseline.astar_budget", "must be >= 1"));
+        }
+        for &s in &b.astar_speeds {
+            if !(s.is_finite() && s > 0.0 && s <= e.v_max) {
+                return Err(key_err(
+                    "baseline.astar_speeds",
+                    format!("{s} is not in (0, env.v_max]"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The resolved config as a TOML document (written next to results).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+fn defaults_tree() -> toml::Value {
+    toml::Value::try_from(Config::default()).unwrap_or(toml::Value::Table(Default::default()))
+}
+
+/// Checks a loaded file's keys and value types against the defaults, so the error names the key.
+fn check_tree(v: &toml::Value, def: &toml::Value, prefix: &str) -> Result<(), ConfigError> {
+    if let (toml::Value::Table(t), toml::Value::Table(d)) = (v, def) {
+        for (k, val) in t {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match d.get(k) {
+                None => return Err(key_err(&key, "unknown key")),
+                Some(dv) => {
+                    if !same_type(val, dv) {
+                        return Err(key_err(
+                            &key,
+                            format!("expected {}, got {}", type_name(dv), type_name(val)),
+                        ));
+                    }
+                    check_tree(val, dv, &key)?;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn same_type(v: &toml::Value, d: &toml::Value) -> bool {
+    use toml::Value::*;
+    matches!(
+        (v, d),
+        (Integer(_), Integer(_))
+            | (Integer(_), Float(_))
+            | (Float(_), Float(_))
+            | (String(_), String(_))
+            | (Boolean(_), Boolean(_))
+            | (Array(_), Array(_))
+            | (Table(_), Table(_))
+    )
+}
+
+fn type_name(v: &toml::Value) -> &'static str {
+    match v {
+        toml::Value::Integer(_) => "an integer",
+        toml::Value::Float(_) => "a number",
+        toml::Value::String(_) => "a string",
+        toml::Value::Boolean(_) => "a boolean",
+        toml::Value::Array(_) => "an array",
+        toml::Value::Table(_) => "a table",
+        toml::Value::Datetime(_) => "a datetime",
+    }
+}
+
+/// Applies one `key=value` override. The value is read as a TOML literal; a bare word that is not
+/// one (`grid`) is taken as a string. Integers given for a number key become floats.
+fn apply_set(tree: &mut toml::Value, arg: &str) -> Result<(), ConfigError> {
+    let (key, raw) = arg.split_once('=').ok_or_else(|| ConfigError::SetSyntax {
+        arg: arg.to_string(),
+    })?;
+    let key = key.trim();
+    let raw = raw.trim();
+    let def_root = defaults_tree();
+    let mut def = &def_root;
+    for part in key.split('.') {
+        def = def
+            .get(part)
+            .ok_or_else(|| key_err(key, "unknown key (see configs/paper.toml for the keys)"))?;
+    }
+    if def.is_table() {
+        return Err(key_err(key, "is a section, not a value"));
+    }
+    let parsed: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(t) => t
+            .get("v")
+            .cloned()
+            .unwrap_or(toml::Value::String(raw.to_string())),
+        Err(_) => toml::Value::String(raw.to_string()),
+    };
+    let value = match (&parsed, def) {
+        (toml::Value::Integer(i), toml::Value::Float(_)) => toml::Value::Float(*i as f64),
+        (toml::Value::Array(a), toml::Value::Array(_)) => toml::Value::Array(
+            a.iter()
+                .map(|x| match x {
+                    toml::Value::Integer(i) => toml::Value::Float(*i as f64),
+                    o => o.clone(),
+                })
+                .collect(),
+        ),
+        _ => parsed.clone(),
+    };
+    if !same_type(&value, def) {
+        return Err(key_err(
+            key,
+            format!("expected {}, got `{raw}`", type_name(def)),
+        ));
+    }
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut cur = tree;
+    for part in &parts[..parts.len() - 1] {
+        let t = cur
+            .as_table_mut()
+            .ok_or_else(|| key_err(key, "parent is not a table"))?;
+        cur = t
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(Default::default()));
+    }
+    let t = cur
+        .as_table_mut()
+        .ok_or_else(|| key_err(key, "parent is not a table"))?;
+    t.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_overrides_and_errors_name_the_key() {
+        let c = Config::load(
+            None,
+            &["env.num_uavs=8".into(), "env.layout=uniform".into()],
+        )
+        .unwrap();
+        assert_eq!(c.env.num_uavs, 8);
+        assert_eq!(c.env.layout, Layout::Uniform);
+        let c = Config::load(None, &["env.coverage_range_m=150".into()]).unwrap();
+        assert_eq!(c.env.coverage_range_m, 150.0);
+        let e = Config::load(None, &["env.nope=1".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("env.nope") && e.contains("unknown"), "{e}");
+        let e = Config::load(None, &["env.num_uavs=abc".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("env.num_uavs") && e.contains("integer"), "{e}");
+        let e = Config::load(None, &["env.num_uavs=0".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("env.num_uavs"), "{e}");
+        let e = Config::load(None, &["env.coverage_range_m=-5".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("env.coverage_range_m"), "{e}");
+        let e = Config::load(None, &["env.num_pois=50".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("49") && e.contains("64"), "{e}");
+        let e = Config::load(None, &["env.layout=hex".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("hex"), "{e}");
+    }
+}
