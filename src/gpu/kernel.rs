@@ -1,0 +1,338 @@
+//! A small compute-kernel wrapper: a [`Shader`] declares its WGSL source and the list of its
+//! bindings (group 0, binding = position in the list); [`GpuContext::kernel`] builds a [`Kernel`]
+//! (pipeline, bind-group layout, workgroup size read from the shader) once per shader and entry
+//! point and caches it. No other wgpu pipeline boilerplate is repeated across files.
+//!
+//! Use:
+//! ```ignore
+//! static MY: Shader = Shader { stem: "my", source: include_str!("../../shaders/my.wgsl"),
+//!     bindings: &[Binding::uniform("params"), Binding::read("x"), Binding::read_write("y")] };
+//! let k = ctx.kernel(&MY, "main")?;
+//! let bg = k.bind_group(ctx, &[&params, &x, &y]);
+//! let mut enc = ctx.device.create_command_encoder(&Default::default());
+//! { let mut pass = enc.begin_compute_pass(&Default::default());
+//!   k.dispatch(ctx, &mut pass, &bg, n_threads)?; }
+//! ctx.queue.submit([enc.finish()]);
+//! ```
+//! Dispatches of more than `max_compute_workgroups_per_dimension` workgroups are folded into a
+//! 2D grid; a shader recovers its linear thread index as
+//! `gid.x + gid.y * nwg.x * WG` (`gid` = `global_invocation_id`, `nwg` = `num_workgroups`) and
+//! returns when it is past the end.
+
+use super::{GpuContext, GpuError};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+/// How a shader uses one buffer binding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Access {
+    /// `var<uniform>`.
+    Uniform,
+    /// `var<storage, read>`.
+    Read,
+    /// `var<storage, read_write>`.
+    ReadWrite,
+}
+
+/// One declared binding: the WGSL variable name and its access.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Binding {
+    pub name: &'static str,
+    pub access: Access,
+}
+
+impl Binding {
+    pub const fn uniform(name: &'static str) -> Self {
+        Self {
+            name,
+            access: Access::Uniform,
+        }
+    }
+    pub const fn read(name: &'static str) -> Self {
+        Self {
+            name,
+            access: Access::Read,
+        }
+    }
+    pub const fn read_write(name: &'static str) -> Self {
+        Self {
+            name,
+            access: Access::ReadWrite,
+        }
+    }
+}
+
+/// A WGSL module and its declared bindings (all in group 0, binding index = list position).
+#[derive(Debug, Clone, Copy)]
+pub struct Shader {
+    /// File stem in `shaders/` (also the cache key and the label).
+    pub stem: &'static str,
+    pub source: &'static str,
+    pub bindings: &'static [Binding],
+}
+
+/// What naga reads from a shader: its bindings and compute entry points.
+#[derive(Debug, Clone)]
+pub struct Reflection {
+    /// `(group, binding, name, access)` of every resource variable.
+    pub bindings: Vec<(u32, u32, String, Access)>,
+    /// `(name, workgroup_size)` of every compute entry point.
+    pub entry_points: Vec<(String, [u32; 3])>,
+}
+
+/// Parses and validates `shader` with naga and checks its bindings against the declaration.
+pub fn reflect(shader: &Shader) -> Result<Reflection, GpuError> {
+    let err = |reason: String| GpuError::Shader {
+        shader: shader.stem.to_string(),
+        reason,
+    };
+    let module = naga::front::wgsl::parse_str(shader.source)
+        .map_err(|e| err(e.emit_to_string(shader.source)))?;
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::empty(),
+    )
+    .validate(&module)
+    .map_err(|e| err(e.emit_to_string(shader.source)))?;
+    let mut bindings = Vec::new();
+    for (_, g) in module.global_variables.iter() {
+        let Some(rb) = &g.binding else { continue };
+        let access = match g.space {
+            naga::AddressSpace::Uniform => Access::Uniform,
+            naga::AddressSpace::Storage { access } => {
+                if access.contains(naga::StorageAccess::STORE) {
+                    Access::ReadWrite
+                } else {
+                    Access::Read
+                }
+            }
+            other => return Err(err(format!("unsupported binding space {other:?}"))),
+        };
+        bindings.push((
+            rb.group,
+            rb.binding,
+            g.name.clone().unwrap_or_default(),
+            access,
+        ));
+    }
+    bindings.sort_by_key(|b| (b.0, b.1));
+    let entry_points = module
+        .entry_points
+        .iter()
+        .filter(|e| e.stage == naga::ShaderStage::Compute)
+        .map(|e| (e.name.clone(), e.workgroup_size))
+        .collect();
+    let r = Reflection {
+        bindings,
+        entry_points,
+    };
+    check_bindings(shader, &r).map_err(err)?;
+    Ok(r)
+}
+
+/// The shader's bindings must be exactly the declared list, in order, with the same access.
+fn check_bindings(shader: &Shader, r: &Reflection) -> Result<(), String> {
+    if r.bindings.len() != shader.bindings.len() {
+        return Err(format!(
+            "declares {} bindings in Rust but the WGSL has {}",
+            shader.bindings.len(),
+            r.bindings.len()
+        ));
+    }
+    for (i, (decl, (group, binding, name, access))) in
+        shader.bindings.iter().zip(&r.bindings).enumerate()
+    {
+        if *group != 0 || *binding != i as u32 {
+            return Err(format!(
+                "`{name}` is @group({group}) @binding({binding}); expected @group(0) @binding({i})"
+            ));
+        }
+        if decl.name != name || decl.access != *access {
+            return Err(format!(
+                "binding {i}: Rust declares `{}` {:?}, WGSL has `{name}` {access:?}",
+                decl.name, decl.access
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A compute pipeline ready to dispatch.
+#[derive(Debug)]
+pub struct Kernel {
+    pub pipeline: wgpu::ComputePipeline,
+    pub layout: wgpu::BindGroupLayout,
+    /// Invocations per workgroup (`x * y * z` of `@workgroup_size`).
+    pub workgroup_size: u32,
+    pub label: String,
+}
+
+/// Pipelines by `(shader stem, entry point)`, layouts by stem.
+#[derive(Default)]
+pub(crate) struct KernelCache {
+    kernels: Mutex<HashMap<(&'static str, String), Arc<Kernel>>>,
+    layouts: Mutex<HashMap<&'static str, wgpu::BindGroupLayout>>,
+}
+
+fn layout_entries(shader: &Shader) -> Vec<wgpu::BindGroupLayoutEntry> {
+    shader
+        .bindings
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupLayoutEntry {
+            binding: i as u32,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: match b.access {
+                    Access::Uniform => wgpu::BufferBindingType::Uniform,
+                    Access::Read => wgpu::BufferBindingType::Storage { read_only: true },
+                    Access::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
+                },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        })
+        .collect()
+}
+
+impl GpuContext {
+    /// The cached kernel of `entry` in `shader`, built on first use. Errors (WGSL, bindings, a
+    /// pipeline the device rejects) are returned, never a wgpu panic.
+    pub fn kernel(&self, shader: &Shader, entry: &str) -> Result<Arc<Kernel>, GpuError> {
+        let key = (shader.stem, entry.to_string());
+        if let Some(k) = self.lock_kernels().get(&key) {
+            return Ok(k.clone());
+        }
+        let refl = reflect(shader)?;
+        let Some((_, wg)) = refl.entry_points.iter().find(|(n, _)| n == entry) else {
+            return Err(GpuError::Shader {
+                shader: shader.stem.to_string(),
+                reason: format!("no compute entry point `{entry}`"),
+            });
+        };
+        let workgroup_size = wg[0] * wg[1] * wg[2];
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let layout = {
+            let mut layouts = self
+                .kernels
+                .layouts
+                .lock()
+                .unwrap_or_else(|p| p.into_inner());
+            layouts
+                .entry(shader.stem)
+                .or_insert_with(|| {
+                    self.device
+                        .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                            label: Some(shader.stem),
+                            entries: &layout_entries(shader),
+                        })
+                })
+                .clone()
+        };
+        let module = self
+            .device
+            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(shader.stem),
+                source: wgpu::ShaderSource::Wgsl(shader.source.into()),
+            });
+        let pl = self
+            .device
+            .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(shader.stem),
+                bind_group_layouts: &[Some(&layout)],
+                immediate_size: 0,
+            });
+        let label = format!("{}::{entry}", shader.stem);
+        let pipeline = self
+            .device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(&label),
+                layout: Some(&pl),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(GpuError::Shader {
+                shader: shader.stem.to_string(),
+                reason: format!("pipeline `{entry}`: {e}"),
+            });
+        }
+        let k = Arc::new(Kernel {
+            pipeline,
+            layout,
+            workgroup_size,
+            label,
+        });
+        self.lock_kernels().insert(key, k.clone());
+        Ok(k)
+    }
+
+    fn lock_kernels(
+        &self,
+    ) -> std::sync::MutexGuard<'_, HashMap<(&'static str, String), Arc<Kernel>>> {
+        // A panic while holding the lock leaves the map consistent (inserts are atomic).
+        self.kernels
+            .kernels
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+impl Kernel {
+    /// A bind group of `buffers`, in declaration order (whole buffers).
+    pub fn bind_group(&self, ctx: &GpuContext, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(&self.label),
+            layout: &self.layout,
+            entries: &entries,
+        })
+    }
+
+    /// The `(x, y)` workgroup grid covering `threads` invocations, folded into 2D past the
+    /// per-dimension limit.
+    pub fn grid(&self, ctx: &GpuContext, threads: u64) -> Result<(u32, u32), GpuError> {
+        let max = ctx.limits.max_compute_workgroups_per_dimension.max(1) as u64;
+        let groups = threads.div_ceil(self.workgroup_size as u64).max(1);
+        let x = groups.min(max);
+        let y = groups.div_ceil(x);
+        if y > max {
+            return Err(GpuError::Limit {
+                what: format!("{} with {threads} invocations", self.label),
+                limit: "max_compute_workgroups_per_dimension",
+                max,
+                fits: format!(
+                    "at most {} invocations per dispatch",
+                    max * max * self.workgroup_size as u64
+                ),
+            });
+        }
+        Ok((x as u32, y as u32))
+    }
+
+    /// Records a dispatch of `threads` invocations (rounded up to whole workgroups; the shader
+    /// masks the tail).
+    pub fn dispatch(
+        &self,
+        ctx: &GpuContext,
+        pass: &mut wgpu::ComputePass<'_>,
+        bind_group: &wgpu::BindGroup,
+        threads: u64,
+    ) -> Result<(), GpuError> {
+        let (x, y) = self.grid(ctx, threads)?;
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, bind_group, &[]);
+        pass.dispatch_workgroups(x, y, 1);
+        Ok(())
+    }
+}

@@ -1,0 +1,34 @@
+//! The GPU path: a [`GpuContext`] made once, a cached kernel wrapper ([`kernel`]), one wrapper
+//! file per shader in `shaders/` (same stem), and [`GpuEnv`], the batched environment kept on the
+//! device. The CPU path in [`crate::env`] is the oracle every shader is tested against.
+
+pub mod buffers;
+pub mod context;
+pub mod kernel;
+
+pub use context::{list_adapters, AdapterPref, AdapterReport, GpuContext};
+pub use kernel::{Access, Binding, Kernel, Shader};
+
+/// Errors of the GPU path; each names what failed and, for limits, the limit and what fits.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error("no GPU adapter: {reason}")]
+    NoAdapter { reason: String },
+    #[error("no hardware GPU adapter (only software ones, which `auto` does not take): {reason}")]
+    NoHardwareAdapter { reason: String },
+    #[error("cannot open a device on `{adapter}`: {reason}")]
+    Device { adapter: String, reason: String },
+    #[error("{what} exceeds the adapter limit `{limit}` = {max}; {fits}")]
+    Limit {
+        what: String,
+        limit: &'static str,
+        max: u64,
+        fits: String,
+    },
+    #[error("shader `{shader}`: {reason}")]
+    Shader { shader: String, reason: String },
+    #[error("{what}: {reason}")]
+    Invalid { what: String, reason: String },
+    #[error("wgpu: {0}")]
+    Wgpu(String),
+}
