@@ -4,10 +4,31 @@
 
 pub mod buffers;
 pub mod context;
+pub mod coverage_reward;
+pub mod env;
 pub mod kernel;
+pub mod move_uavs;
+pub mod observe_env;
+pub mod poi_links;
+pub mod random_actions;
+pub mod uav_energy;
 
 pub use context::{list_adapters, AdapterPref, AdapterReport, GpuContext};
+pub use buffers::Transfers;
+pub use env::{Dims, GpuEnv, Part, Stage};
 pub use kernel::{Access, Binding, Kernel, Shader};
+
+/// Every shader of the crate (the naga test validates each one).
+pub fn all_shaders() -> [&'static Shader; 6] {
+    [
+        &move_uavs::SHADER,
+        &poi_links::SHADER,
+        &uav_energy::SHADER,
+        &coverage_reward::SHADER,
+        &random_actions::SHADER,
+        &observe_env::SHADER,
+    ]
+}
 
 /// Errors of the GPU path; each names what failed and, for limits, the limit and what fits.
 #[derive(Debug, thiserror::Error)]
