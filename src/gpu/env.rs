@@ -1,0 +1,737 @@
+//! [`GpuEnv`]: the batched environment kept on the device. State lives in storage buffers as
+//! planes of the CPU struct of arrays (layout in docs/GPU.md); a slot is four dispatches
+//! (`move_uavs`, `poi_links`, `uav_energy`, `coverage_reward`) in one submission; host <-> device
+//! copies happen only when the caller asks and are counted in [`Transfers`].
+//!
+//! A host mirror ([`GpuEnv::host`], an [`EnvBatch`]) holds what was last uploaded or read back:
+//! `reset` runs on the CPU (PoI/UAV placement from the seeds, identical on both paths) and is
+//! uploaded; [`GpuEnv::download`] refreshes the parts the caller names, and the CPU code
+//! ([`EnvBatch::metrics`]) turns them into [`EpisodeMetrics`], so both backends report alike.
+
+use super::buffers::{self, Transfers};
+use super::{
+    coverage_reward, move_uavs, observe_env, poi_links, random_actions, uav_energy, Binding,
+    GpuContext, GpuError, Kernel,
+};
+use crate::config::Config;
+use crate::env::{nbr_slots, EnvBatch, EpisodeMetrics, ObsBatch, POI_FEAT, UAV_FEAT};
+use std::sync::Arc;
+
+/// The bindings of every step shader (`shaders/env_bindings.wgsl`), in binding order.
+pub const ENV_BINDINGS: &[Binding] = &[
+    Binding::uniform("P"),
+    Binding::read_write("ctrl"),
+    Binding::read_write("actions"),
+    Binding::read_write("uav_f"),
+    Binding::read_write("uav_u"),
+    Binding::read("poi_f"),
+    Binding::read_write("poi_u"),
+    Binding::read_write("act_bits"),
+    Binding::read_write("env_f"),
+    Binding::read_write("env_u"),
+    Binding::read_write("dbg"),
+];
+
+/// Plane indices of the state buffers (twins of the `UF_*`, `UU_*`, ... constants of
+/// `shaders/env_common.wgsl`).
+pub mod plane {
+    pub const UF_X: usize = 0;
+    pub const UF_Y: usize = 1;
+    pub const UF_ENERGY: usize = 2;
+    pub const UF_V: usize = 3;
+    pub const UF_OMEGA: usize = 4;
+    pub const UF_SHARE: usize = 5;
+    pub const UF_REWARD: usize = 6;
+    pub const UF_USED: usize = 7;
+    pub const UF_PLANES: usize = 8;
+    pub const UU_CHI: usize = 0;
+    pub const UU_LOST: usize = 1;
+    pub const UU_DEPLETED: usize = 2;
+    pub const UU_LOAD: usize = 3;
+    pub const UU_NBRS: usize = 4;
+    pub const UU_ALIVE: usize = 5;
+    pub const UU_PLANES: usize = 6;
+    pub const PF_PLANES: usize = 2;
+    pub const PU_NTK: usize = 0;
+    pub const PU_COV: usize = 1;
+    pub const PU_PLANES: usize = 2;
+    pub const EF_PLANES: usize = 2;
+    pub const EU_PLANES: usize = 3;
+}
+use plane::*;
+
+/// Batch sizes every wrapper needs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dims {
+    pub envs: usize,
+    pub n: usize,
+    pub k: usize,
+    /// u32 words per (env, PoI) active mask: `ceil(N / 32)`.
+    pub words: usize,
+}
+
+/// The uniform of every env shader (`struct Params` in `shaders/env_common.wgsl`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct GpuParams {
+    pub envs: u32,
+    pub n: u32,
+    pub k: u32,
+    pub words: u32,
+    pub slots: u32,
+    pub debug_links: u32,
+    pub seed_lo: u32,
+    pub seed_hi: u32,
+    pub side: f32,
+    pub dt_fly: f32,
+    pub v_max: f32,
+    pub r_comm2: f32,
+    pub e_max: f32,
+    pub penalty: f32,
+    pub h2: f32,
+    pub d1: f32,
+    pub p1: f32,
+    pub los_a: f32,
+    pub los_b: f32,
+    pub nlos_a: f32,
+    pub nlos_b: f32,
+    pub p_t: f32,
+    pub noise: f32,
+    pub r_cov2: f32,
+    pub bits: f32,
+    pub bandwidth: f32,
+    pub d0: f32,
+    pub p0: f32,
+    pub pi_w: f32,
+    pub u_tip2: f32,
+    pub two_v02: f32,
+    pub drag: f32,
+    pub p_hover: f32,
+    pub p_c: f32,
+    pub dt_tx: f32,
+    pub pad0: f32,
+}
+
+impl GpuParams {
+    fn new(b: &EnvBatch, d: &Dims, debug_links: bool, seed: u64) -> Self {
+        let p = &b.p;
+        let c = &p.chan;
+        let e = &p.energy;
+        Self {
+            envs: d.envs as u32,
+            n: d.n as u32,
+            k: d.k as u32,
+            words: d.words as u32,
+            slots: p.slots,
+            debug_links: u32::from(debug_links),
+            seed_lo: seed as u32,
+            seed_hi: (seed >> 32) as u32,
+            side: p.side,
+            dt_fly: p.dt_fly,
+            v_max: p.v_max,
+            r_comm2: p.r_comm2,
+            e_max: p.e_max,
+            penalty: p.penalty,
+            h2: c.h2,
+            d1: c.d1,
+            p1: c.p1,
+            los_a: c.los_a,
+            los_b: c.los_b,
+            nlos_a: c.nlos_a,
+            nlos_b: c.nlos_b,
+            p_t: c.p_t,
+            noise: c.noise,
+            r_cov2: c.r_cov2,
+            bits: c.bits,
+            bandwidth: c.bandwidth,
+            d0: c.d0,
+            p0: e.p0,
+            pi_w: e.pi,
+            u_tip2: e.u_tip2,
+            two_v02: e.two_v02,
+            drag: e.drag,
+            p_hover: e.p_hover,
+            p_c: e.p_c,
+            dt_tx: e.dt_tx,
+            pad0: 0.0,
+        }
+    }
+}
+
+/// One kernel of a slot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    RandomActions,
+    MoveUavs,
+    PoiLinks,
+    UavEnergy,
+    CoverageReward,
+}
+
+impl Stage {
+    /// The four stages of a slot, in order.
+    pub const SLOT: [Stage; 4] = [
+        Stage::MoveUavs,
+        Stage::PoiLinks,
+        Stage::UavEnergy,
+        Stage::CoverageReward,
+    ];
+    fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Which parts of the state [`GpuEnv::download`] reads back into the host mirror.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Part {
+    /// All `[E, N]` arrays (positions, energies, actions taken, flags, rewards, ...).
+    Uavs,
+    /// `n_tk` and `cov_count` (`[E, K]`).
+    Pois,
+    /// The active-link bits, unpacked into `active` (`[E, K, N]`).
+    Active,
+    /// The `[E]` episode accumulators (fairness, return, counters).
+    Episode,
+}
+
+struct Obs {
+    bufs: [wgpu::Buffer; 5],
+    bind: wgpu::BindGroup,
+    k_uav: Arc<Kernel>,
+    k_poi: Arc<Kernel>,
+}
+
+/// The environment batch on the device. See the module doc.
+pub struct GpuEnv {
+    ctx: GpuContext,
+    /// Host mirror: what was last uploaded or downloaded (see [`GpuEnv::download`]).
+    pub host: EnvBatch,
+    pub dims: Dims,
+    params: GpuParams,
+    params_buf: wgpu::Buffer,
+    ctrl: wgpu::Buffer,
+    actions: wgpu::Buffer,
+    uav_f: wgpu::Buffer,
+    uav_u: wgpu::Buffer,
+    poi_f: wgpu::Buffer,
+    poi_u: wgpu::Buffer,
+    act_bits: wgpu::Buffer,
+    env_f: wgpu::Buffer,
+    env_u: wgpu::Buffer,
+    dbg: wgpu::Buffer,
+    kernels: Vec<(Arc<Kernel>, wgpu::BindGroup)>,
+    obs: Option<Obs>,
+    transfers: Transfers,
+}
+
+impl GpuEnv {
+    /// `envs` environments of `cfg` on `ctx`. Checks every buffer and dispatch against the
+    /// device limits first and names the limit and the largest batch that fits.
+    pub fn new(ctx: &GpuContext, cfg: &Config, envs: usize) -> Result<Self, GpuError> {
+        Self::with_options(ctx, cfg, envs, false)
+    }
+
+    /// As [`GpuEnv::new`]; with `debug_links`, `poi_links` also writes every link's delay (an
+    /// `[E, K, N]` buffer, for the equivalence tests).
+    pub fn with_options(
+        ctx: &GpuContext,
+        cfg: &Config,
+        envs: usize,
+        debug_links: bool,
+    ) -> Result<Self, GpuError> {
+        if envs == 0 {
+            return Err(GpuError::Invalid {
+                what: "envs".into(),
+                reason: "must be >= 1".into(),
+            });
+        }
+        let host = EnvBatch::new(cfg, envs);
+        let (n, k) = (host.n(), host.k());
+        let d = Dims {
+            envs,
+            n,
+            k,
+            words: n.div_ceil(32),
+        };
+        let (e64, n64, k64) = (envs as u64, n as u64, k as u64);
+        let w64 = d.words as u64;
+        let checks: [(&str, u64); 8] = [
+            ("uav f32 planes [8, E, N]", UF_PLANES as u64 * n64 * 4),
+            ("uav u32 planes [6, E, N]", UU_PLANES as u64 * n64 * 4),
+            ("actions [E, N, 2]", n64 * 8),
+            ("PoI positions [2, E, K]", PF_PLANES as u64 * k64 * 4),
+            ("PoI counters [2, E, K]", PU_PLANES as u64 * k64 * 4),
+            ("active bits [E, K, ceil(N/32)]", k64 * w64 * 4),
+            ("env accumulators [3, E]", 12),
+            (
+                "link-delay debug buffer [E, K, N]",
+                if debug_links { k64 * n64 * 4 } else { 0 },
+            ),
+        ];
+        for (what, per_env) in checks {
+            ctx.check_binding(what, per_env * e64, per_env, "envs")?;
+        }
+        // Shader indices are u32: the largest plane index must fit.
+        let largest = (UF_PLANES as u64 * n64).max(PU_PLANES as u64 * k64) * e64;
+        if largest >= u32::MAX as u64 {
+            return Err(GpuError::Limit {
+                what: format!("{largest} state elements"),
+                limit: "u32 shader indices",
+                max: u32::MAX as u64,
+                fits: format!(
+                    "at most {} envs",
+                    u32::MAX as u64 / (UF_PLANES as u64 * n64).max(PU_PLANES as u64 * k64)
+                ),
+            });
+        }
+        let params = GpuParams::new(&host, &d, debug_links, 0);
+        let st = |label: &str, bytes: u64| buffers::storage(ctx, label, bytes);
+        let params_buf = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("params"),
+            size: std::mem::size_of::<GpuParams>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut env = Self {
+            ctx: ctx.clone(),
+            dims: d,
+            params,
+            params_buf,
+            ctrl: st("ctrl", 16),
+            actions: st("actions", e64 * n64 * 8),
+            uav_f: st("uav_f", UF_PLANES as u64 * e64 * n64 * 4),
+            uav_u: st("uav_u", UU_PLANES as u64 * e64 * n64 * 4),
+            poi_f: st("poi_f", PF_PLANES as u64 * e64 * k64 * 4),
+            poi_u: st("poi_u", PU_PLANES as u64 * e64 * k64 * 4),
+            act_bits: st("act_bits", e64 * k64 * w64 * 4),
+            env_f: st("env_f", EF_PLANES as u64 * e64 * 4),
+            env_u: st("env_u", EU_PLANES as u64 * e64 * 4),
+            dbg: st(
+                "dbg",
+                if debug_links { e64 * k64 * n64 * 4 } else { 4 },
+            ),
+            host,
+            kernels: Vec::new(),
+            obs: None,
+            transfers: Transfers::default(),
+        };
+        env.write_params();
+        let shaders = [
+            (&random_actions::SHADER, random_actions::ENTRY, random_actions::threads(&d)),
+            (&move_uavs::SHADER, move_uavs::ENTRY, move_uavs::threads(&d)),
+            (&poi_links::SHADER, poi_links::ENTRY, poi_links::threads(&d)),
+            (&uav_energy::SHADER, uav_energy::ENTRY, uav_energy::threads(&d)),
+            (
+                &coverage_reward::SHADER,
+                coverage_reward::ENTRY,
+                coverage_reward::threads(&d),
+            ),
+        ];
+        for (shader, entry, threads) in shaders {
+            let k = ctx.kernel(shader, entry)?;
+            k.grid(ctx, threads)?;
+            let bind = k.bind_group(
+                ctx,
+                &[
+                    &env.params_buf,
+                    &env.ctrl,
+                    &env.actions,
+                    &env.uav_f,
+                    &env.uav_u,
+                    &env.poi_f,
+                    &env.poi_u,
+                    &env.act_bits,
+                    &env.env_f,
+                    &env.env_u,
+                    &env.dbg,
+                ],
+            );
+            env.kernels.push((k, bind));
+        }
+        Ok(env)
+    }
+
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// Host <-> device traffic so far.
+    pub fn transfers(&self) -> Transfers {
+        self.transfers
+    }
+
+    /// Slots played in the current episode.
+    pub fn t(&self) -> u32 {
+        self.host.t
+    }
+
+    fn write_params(&mut self) {
+        buffers::upload(
+            &self.ctx,
+            &self.params_buf,
+            0,
+            std::slice::from_ref(&self.params),
+            &mut self.transfers,
+        );
+    }
+
+    /// Seed of the on-device random policy (`Stage::RandomActions`).
+    pub fn set_action_seed(&mut self, seed: u64) {
+        self.params.seed_lo = seed as u32;
+        self.params.seed_hi = (seed >> 32) as u32;
+        self.write_params();
+    }
+
+    /// New episode in every env (placement on the CPU, then one upload of the whole state).
+    pub fn reset(&mut self, seeds: &[u64]) -> Result<(), GpuError> {
+        if seeds.len() != self.dims.envs {
+            return Err(GpuError::Invalid {
+                what: "reset".into(),
+                reason: format!("{} seeds for {} envs", seeds.len(), self.dims.envs),
+            });
+        }
+        self.host.reset(seeds);
+        self.upload_state();
+        Ok(())
+    }
+
+    /// Uploads the whole host mirror (tests set arbitrary states this way). `alive` is derived
+    /// from the energies, as `move_uavs` would.
+    pub fn upload_state(&mut self) {
+        let h = &self.host;
+        let (en, ek, e) = (
+            (self.dims.envs * self.dims.n) as u64 * 4,
+            (self.dims.envs * self.dims.k) as u64 * 4,
+            self.dims.envs as u64 * 4,
+        );
+        let alive: Vec<u32> = h.energy.iter().map(|&x| u32::from(x > 0.0)).collect();
+        let t = &mut self.transfers;
+        let c = &self.ctx;
+        for (pl, v) in [
+            (UF_X, &h.x),
+            (UF_Y, &h.y),
+            (UF_ENERGY, &h.energy),
+            (UF_V, &h.v),
+            (UF_OMEGA, &h.omega),
+            (UF_SHARE, &h.share),
+            (UF_REWARD, &h.reward),
+            (UF_USED, &h.energy_used),
+        ] {
+            buffers::upload(c, &self.uav_f, pl as u64 * en, v, t);
+        }
+        for (pl, v) in [
+            (UU_CHI, &h.chi),
+            (UU_LOST, &h.lost),
+            (UU_DEPLETED, &h.depleted),
+            (UU_LOAD, &h.load),
+            (UU_NBRS, &h.nbrs),
+            (UU_ALIVE, &alive),
+        ] {
+            buffers::upload(c, &self.uav_u, pl as u64 * en, v, t);
+        }
+        buffers::upload(c, &self.poi_f, 0, &h.poi_x, t);
+        buffers::upload(c, &self.poi_f, ek, &h.poi_y, t);
+        buffers::upload(c, &self.poi_u, PU_NTK as u64 * ek, &h.n_tk, t);
+        buffers::upload(c, &self.poi_u, PU_COV as u64 * ek, &h.cov_count, t);
+        let bits = pack_active(&h.active, &self.dims);
+        buffers::upload(c, &self.act_bits, 0, &bits, t);
+        buffers::upload(c, &self.env_f, 0, &h.fairness_t, t);
+        buffers::upload(c, &self.env_f, e, &h.ep_return, t);
+        buffers::upload(c, &self.env_u, 0, &h.ep_out_of_area, t);
+        buffers::upload(c, &self.env_u, e, &h.ep_lost, t);
+        buffers::upload(c, &self.env_u, 2 * e, &h.ep_depleted, t);
+        buffers::upload(c, &self.ctrl, 0, &[h.t, 0, 0, 0], t);
+    }
+
+    /// Uploads `[E, N, 2]` actions for the next slot.
+    pub fn upload_actions(&mut self, actions: &[f32]) -> Result<(), GpuError> {
+        let want = self.dims.envs * self.dims.n * 2;
+        if actions.len() != want {
+            return Err(GpuError::Invalid {
+                what: "actions".into(),
+                reason: format!("{} values, expected [E, N, 2] = {want}", actions.len()),
+            });
+        }
+        buffers::upload(&self.ctx, &self.actions, 0, actions, &mut self.transfers);
+        Ok(())
+    }
+
+    fn threads(&self, s: Stage) -> u64 {
+        let d = &self.dims;
+        match s {
+            Stage::RandomActions => random_actions::threads(d),
+            Stage::MoveUavs => move_uavs::threads(d),
+            Stage::PoiLinks => poi_links::threads(d),
+            Stage::UavEnergy => uav_energy::threads(d),
+            Stage::CoverageReward => coverage_reward::threads(d),
+        }
+    }
+
+    /// Records and submits `stages` in one compute pass (wgpu orders the dispatches and puts
+    /// the storage barriers between them). `slots` = how many `CoverageReward` are in it.
+    fn submit(&mut self, stages: &[Stage]) -> Result<(), GpuError> {
+        let mut enc = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("env step"),
+            });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("env step"),
+                timestamp_writes: None,
+            });
+            for &s in stages {
+                let (k, bg) = &self.kernels[s.index()];
+                k.dispatch(&self.ctx, &mut pass, bg, self.threads(s))?;
+            }
+        }
+        self.ctx.queue.submit([enc.finish()]);
+        self.transfers.submissions += 1;
+        let slots = stages
+            .iter()
+            .filter(|&&s| s == Stage::CoverageReward)
+            .count() as u32;
+        self.host.t += slots;
+        Ok(())
+    }
+
+    /// Runs one stage alone (tests compare each kernel with its CPU twin this way).
+    pub fn run_stage(&mut self, s: Stage) -> Result<(), GpuError> {
+        self.submit(&[s])
+    }
+
+    /// One slot with `actions` (`[E, N, 2]`): one upload, one submission, no readback.
+    pub fn step(&mut self, actions: &[f32]) -> Result<(), GpuError> {
+        self.upload_actions(actions)?;
+        self.submit(&Stage::SLOT)
+    }
+
+    /// `slots` slots of the on-device random policy in one submission, no transfer at all.
+    pub fn step_random(&mut self, slots: usize) -> Result<(), GpuError> {
+        let mut stages = Vec::with_capacity(slots * 5);
+        for _ in 0..slots {
+            stages.push(Stage::RandomActions);
+            stages.extend_from_slice(&Stage::SLOT);
+        }
+        self.submit(&stages)
+    }
+
+    /// Blocks until the submitted work is done.
+    pub fn wait(&self) -> Result<(), GpuError> {
+        self.ctx.wait()
+    }
+
+    /// Reads `parts` of the device state back into [`GpuEnv::host`] (one submission, counted).
+    pub fn download(&mut self, parts: &[Part]) -> Result<(), GpuError> {
+        let d = self.dims;
+        let (en, ek, e) = (d.envs * d.n, d.envs * d.k, d.envs);
+        let mut uf = vec![0f32; if parts.contains(&Part::Uavs) { UF_PLANES * en } else { 0 }];
+        let mut uu = vec![0u32; if parts.contains(&Part::Uavs) { UU_PLANES * en } else { 0 }];
+        let mut pu = vec![0u32; if parts.contains(&Part::Pois) { PU_PLANES * ek } else { 0 }];
+        let mut ab = vec![0u32; if parts.contains(&Part::Active) { ek * d.words } else { 0 }];
+        let ep = parts.contains(&Part::Episode);
+        let mut efv = vec![0f32; if ep { EF_PLANES * e } else { 0 }];
+        let mut euv = vec![0u32; if ep { EU_PLANES * e } else { 0 }];
+        let mut ctrl = [0u32; 4];
+        {
+            let mut list: Vec<(&wgpu::Buffer, u64, &mut [u8])> = vec![
+                (&self.uav_f, 0, bytemuck::cast_slice_mut(&mut uf)),
+                (&self.uav_u, 0, bytemuck::cast_slice_mut(&mut uu)),
+                (&self.poi_u, 0, bytemuck::cast_slice_mut(&mut pu)),
+                (&self.act_bits, 0, bytemuck::cast_slice_mut(&mut ab)),
+                (&self.env_f, 0, bytemuck::cast_slice_mut(&mut efv)),
+                (&self.env_u, 0, bytemuck::cast_slice_mut(&mut euv)),
+                (&self.ctrl, 0, bytemuck::cast_slice_mut(&mut ctrl)),
+            ];
+            let bytes: u64 = list.iter().map(|p| p.2.len() as u64).sum();
+            buffers::read_many(&self.ctx, &mut list)?;
+            self.transfers.readbacks += 1;
+            self.transfers.readback_bytes += bytes;
+            self.transfers.submissions += 1;
+        }
+        let h = &mut self.host;
+        h.t = ctrl[0];
+        if !uf.is_empty() {
+            let p = |i: usize| &uf[i * en..(i + 1) * en];
+            h.x.copy_from_slice(p(UF_X));
+            h.y.copy_from_slice(p(UF_Y));
+            h.energy.copy_from_slice(p(UF_ENERGY));
+            h.v.copy_from_slice(p(UF_V));
+            h.omega.copy_from_slice(p(UF_OMEGA));
+            h.share.copy_from_slice(p(UF_SHARE));
+            h.reward.copy_from_slice(p(UF_REWARD));
+            h.energy_used.copy_from_slice(p(UF_USED));
+            let q = |i: usize| &uu[i * en..(i + 1) * en];
+            h.chi.copy_from_slice(q(UU_CHI));
+            h.lost.copy_from_slice(q(UU_LOST));
+            h.depleted.copy_from_slice(q(UU_DEPLETED));
+            h.load.copy_from_slice(q(UU_LOAD));
+            h.nbrs.copy_from_slice(q(UU_NBRS));
+        }
+        if !pu.is_empty() {
+            h.n_tk.copy_from_slice(&pu[PU_NTK * ek..(PU_NTK + 1) * ek]);
+            h.cov_count.copy_from_slice(&pu[PU_COV * ek..(PU_COV + 1) * ek]);
+        }
+        if !ab.is_empty() {
+            unpack_active(&ab, &d, &mut h.active);
+        }
+        if ep {
+            h.fairness_t.copy_from_slice(&efv[..e]);
+            h.ep_return.copy_from_slice(&efv[e..2 * e]);
+            h.ep_out_of_area.copy_from_slice(&euv[..e]);
+            h.ep_lost.copy_from_slice(&euv[e..2 * e]);
+            h.ep_depleted.copy_from_slice(&euv[2 * e..3 * e]);
+        }
+        Ok(())
+    }
+
+    /// Episode metrics of every env (reads back the `[E, N]`, `[E, K]` counters and the `[E]`
+    /// accumulators once).
+    pub fn metrics(&mut self) -> Result<Vec<EpisodeMetrics>, GpuError> {
+        self.download(&[Part::Uavs, Part::Pois, Part::Episode])?;
+        Ok((0..self.dims.envs).map(|e| self.host.metrics(e)).collect())
+    }
+
+    /// The `[E, K, N]` link delays of the last `poi_links` (`-1` = not in range); needs
+    /// `debug_links` at construction.
+    pub fn download_link_delays(&mut self) -> Result<Vec<f32>, GpuError> {
+        if self.params.debug_links == 0 {
+            return Err(GpuError::Invalid {
+                what: "download_link_delays".into(),
+                reason: "the env was built without debug_links".into(),
+            });
+        }
+        let d = self.dims;
+        let mut out = vec![0f32; d.envs * d.k * d.n];
+        buffers::read_into(&self.ctx, &self.dbg, 0, &mut out)?;
+        self.transfers.readbacks += 1;
+        self.transfers.readback_bytes += out.len() as u64 * 4;
+        Ok(out)
+    }
+
+    /// Builds the observations of the current state on the device (buffers allocated on first
+    /// use; their sizes are checked against the limits).
+    pub fn observe(&mut self) -> Result<(), GpuError> {
+        if self.obs.is_none() {
+            self.obs = Some(self.make_obs()?);
+        }
+        let Some(o) = &self.obs else { unreachable!() };
+        let d = self.dims;
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            o.k_uav
+                .dispatch(&self.ctx, &mut pass, &o.bind, observe_env::threads_uav(&d))?;
+            o.k_poi
+                .dispatch(&self.ctx, &mut pass, &o.bind, observe_env::threads_poi(&d))?;
+        }
+        self.ctx.queue.submit([enc.finish()]);
+        self.transfers.submissions += 1;
+        Ok(())
+    }
+
+    /// The device observation buffers `[self_feat, nbr_feat, nbr_mask, poi_feat, poi_mask]`
+    /// (docs/MODEL.md layout), for kernels that consume them on the device; `None` before the
+    /// first [`GpuEnv::observe`].
+    pub fn obs_buffers(&self) -> Option<&[wgpu::Buffer; 5]> {
+        self.obs.as_ref().map(|o| &o.bufs)
+    }
+
+    /// Reads the observations of the last [`GpuEnv::observe`] into `obs`.
+    pub fn download_obs(&mut self, obs: &mut ObsBatch) -> Result<(), GpuError> {
+        let d = self.dims;
+        if obs.envs != d.envs || obs.n != d.n || obs.k != d.k {
+            return Err(GpuError::Invalid {
+                what: "download_obs".into(),
+                reason: "ObsBatch shape differs from the env batch".into(),
+            });
+        }
+        let Some(o) = &self.obs else {
+            return Err(GpuError::Invalid {
+                what: "download_obs".into(),
+                reason: "call observe() first".into(),
+            });
+        };
+        let mut list: Vec<(&wgpu::Buffer, u64, &mut [u8])> = vec![
+            (&o.bufs[0], 0, bytemuck::cast_slice_mut(&mut obs.self_feat)),
+            (&o.bufs[1], 0, bytemuck::cast_slice_mut(&mut obs.nbr_feat)),
+            (&o.bufs[2], 0, bytemuck::cast_slice_mut(&mut obs.nbr_mask)),
+            (&o.bufs[3], 0, bytemuck::cast_slice_mut(&mut obs.poi_feat)),
+            (&o.bufs[4], 0, bytemuck::cast_slice_mut(&mut obs.poi_mask)),
+        ];
+        let bytes: u64 = list.iter().map(|p| p.2.len() as u64).sum();
+        buffers::read_many(&self.ctx, &mut list)?;
+        self.transfers.readbacks += 1;
+        self.transfers.readback_bytes += bytes;
+        self.transfers.submissions += 1;
+        Ok(())
+    }
+
+    fn make_obs(&self) -> Result<Obs, GpuError> {
+        let d = self.dims;
+        let (b, nb) = ((d.envs * d.n) as u64, nbr_slots(d.n) as u64);
+        let (e64, n64, k64) = (d.envs as u64, d.n as u64, d.k as u64);
+        let sizes = [
+            ("obs self_feat [E*N, 5]", n64 * UAV_FEAT as u64 * 4),
+            ("obs nbr_feat [E*N, M, 5]", n64 * nb * UAV_FEAT as u64 * 4),
+            ("obs nbr_mask [E*N, M]", n64 * nb * 4),
+            ("obs poi_feat [E, K, 4]", k64 * POI_FEAT as u64 * 4),
+            ("obs poi_mask [E*N, K]", n64 * k64 * 4),
+        ];
+        for (what, per_env) in sizes {
+            self.ctx
+                .check_binding(what, per_env * e64, per_env, "envs")?;
+        }
+        let _ = b;
+        let bufs = sizes.map(|(what, per_env)| buffers::storage(&self.ctx, what, per_env * e64));
+        let k_uav = self.ctx.kernel(&observe_env::SHADER, observe_env::ENTRY_UAV)?;
+        let k_poi = self.ctx.kernel(&observe_env::SHADER, observe_env::ENTRY_POI)?;
+        k_uav.grid(&self.ctx, observe_env::threads_uav(&d))?;
+        k_poi.grid(&self.ctx, observe_env::threads_poi(&d))?;
+        let bind = k_uav.bind_group(
+            &self.ctx,
+            &[
+                &self.params_buf,
+                &self.ctrl,
+                &self.uav_f,
+                &self.uav_u,
+                &self.poi_f,
+                &self.poi_u,
+                &bufs[0],
+                &bufs[1],
+                &bufs[2],
+                &bufs[3],
+                &bufs[4],
+            ],
+        );
+        Ok(Obs {
+            bufs,
+            bind,
+            k_uav,
+            k_poi,
+        })
+    }
+}
+
+/// `[E, K, N]` 0/1 to `[E, K, ceil(N/32)]` bit words.
+pub fn pack_active(active: &[u32], d: &Dims) -> Vec<u32> {
+    let mut out = vec![0u32; d.envs * d.k * d.words];
+    for (pk, row) in active.chunks(d.n).enumerate() {
+        for (i, &a) in row.iter().enumerate() {
+            if a != 0 {
+                out[pk * d.words + i / 32] |= 1 << (i % 32);
+            }
+        }
+    }
+    out
+}
+
+/// Inverse of [`pack_active`].
+pub fn unpack_active(bits: &[u32], d: &Dims, active: &mut [u32]) {
+    for (pk, row) in active.chunks_mut(d.n).enumerate() {
+        for (i, a) in row.iter_mut().enumerate() {
+            *a = (bits[pk * d.words + i / 32] >> (i % 32)) & 1;
+        }
+    }
+}
