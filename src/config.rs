@@ -153,8 +153,9 @@ impl Default for EnvConfig {
 pub struct BaselineConfig {
     /// Cruise speed of acs-first / f-first (Sec. V-A: most energy-efficient speed, 10 m/s).
     pub cruise_speed: f32,
-    /// Radial step between two arcs of the f-first sweep, metres (2 x r_cov covers without gaps
-    /// at the paper's 250 m; we use 1.5 x r_cov-ish for overlap: 350 m).
+    /// Radial step between two arcs of the f-first sweep, metres. Below `2 r_cov` (500 m at the
+    /// paper's defaults) neighbouring arcs overlap; 350 m leaves margin for the delay limit,
+    /// which makes links inactive beyond ~275 m.
     pub sweep_arc_step_m: f32,
     /// Number of headings of the A-Star action set.
     pub astar_headings: u32,
@@ -174,7 +175,7 @@ impl Default for BaselineConfig {
             astar_headings: 8,
             astar_speeds: vec![10.0, 25.0],
             astar_depth: 2,
-            astar_budget: 64,
+            astar_budget: 16,
         }
     }
 }
@@ -275,10 +276,22 @@ impl Config {
                 ));
             }
         }
-        if e.layout == Layout::Clustered && e.clusters == 0 {
+        if e.layout == Layout::Clustered && !(1..=64).contains(&e.clusters) {
             return Err(key_err(
                 "env.clusters",
-                "must be >= 1 for layout = \"clustered\"",
+                "must be in 1..=64 for layout = \"clustered\"",
+            ));
+        }
+        // Fairness sums coverage counts in u32 on both backends: K * T^2 must fit.
+        if (e.num_pois as u64) * (e.slots as u64) * (e.slots as u64) > u32::MAX as u64 {
+            return Err(key_err(
+                "env.num_pois",
+                format!(
+                    "num_pois * slots^2 must stay below 2^32 (exact u32 fairness sums); with slots = {} \
+                     the largest num_pois is {}",
+                    e.slots,
+                    u32::MAX as u64 / (e.slots as u64 * e.slots as u64)
+                ),
             ));
         }
         for (k, v) in [

@@ -1,1 +1,209 @@
-fn main() {}
+//! The `acp-gpu` command line. CLI only: parsing, dispatch and printing; the work lives in the
+//! library. Every error is one line on stderr and exit code 2.
+
+use acp_gpu::config::Config;
+use acp_gpu::{bench, eval, policy, report};
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "acp-gpu",
+    version,
+    about = "Multi-UAV area coverage: batched environments, baselines and T-MARL training"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Backend {
+    Cpu,
+    Gpu,
+    Auto,
+}
+
+#[derive(clap::Args)]
+struct ConfigArgs {
+    /// TOML config file (defaults: the paper's, as in configs/paper.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override a config key, e.g. `--set env.num_uavs=8` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// cpu | gpu | auto (env ACP_BACKEND; auto = a hardware GPU if present, else cpu).
+    #[arg(long, value_enum, env = "ACP_BACKEND", default_value = "auto")]
+    backend: Backend,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Platform, adapters and the backend `auto` would choose.
+    Info,
+    /// Evaluate a policy for some episodes; writes OUT/metrics.json and OUT/trajectory.jsonl.
+    Eval {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        /// random | acs-first | f-first | astar
+        #[arg(long)]
+        policy: String,
+        #[arg(long, default_value_t = 4)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// Skip trajectory.jsonl (large for many episodes).
+        #[arg(long)]
+        no_trajectory: bool,
+    },
+    /// Throughput benchmarks (one JSON line per measurement with --json).
+    Bench {
+        /// env
+        what: String,
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        #[arg(long, default_value_t = 512)]
+        envs: usize,
+        /// Slots to time.
+        #[arg(long, default_value_t = 256)]
+        steps: usize,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            // Help and version are not errors.
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            std::process::exit(code);
+        }
+    };
+    if let Err(e) = run(cli) {
+        eprintln!("error: {}", format!("{e:#}").replace('\n', " "));
+        std::process::exit(2);
+    }
+}
+
+fn load(c: &ConfigArgs) -> Result<Config> {
+    Ok(Config::load(c.config.as_deref(), &c.sets)?)
+}
+
+/// The backend that will run, or why the requested one cannot.
+fn resolve_backend(b: Backend) -> Result<&'static str> {
+    match b {
+        Backend::Cpu | Backend::Auto => Ok("cpu"),
+        Backend::Gpu => bail!(
+            "--backend gpu: the wgpu backend is not built into this version yet; use --backend cpu"
+        ),
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Info => {
+            println!("acp-gpu {}", env!("CARGO_PKG_VERSION"));
+            println!(
+                "platform: {} {} ({} CPU threads for rayon)",
+                std::env::consts::OS,
+                std::env::consts::ARCH,
+                rayon::current_num_threads()
+            );
+            println!("backends: cpu (exact reference path)");
+            println!("auto would choose: cpu (only the cpu backend exists in this version)");
+            Ok(())
+        }
+        Cmd::Eval {
+            cfg,
+            policy,
+            episodes,
+            seed,
+            out,
+            no_trajectory,
+        } => {
+            let config = load(&cfg)?;
+            let backend = resolve_backend(cfg.backend)?;
+            if episodes == 0 {
+                bail!("--episodes must be >= 1");
+            }
+            let mut pol = policy::baseline(&policy)?;
+            report::ensure_dir(&out)?;
+            let mut traj = if no_trajectory {
+                None
+            } else {
+                Some(report::AtomicFile::create(&out.join("trajectory.jsonl"))?)
+            };
+            let mut werr: Option<std::io::Error> = None;
+            let mut sink = |b: &[u8]| {
+                if let Some(t) = traj.as_mut() {
+                    if let Err(e) = std::io::Write::write_all(t.writer(), b) {
+                        werr.get_or_insert(e);
+                    }
+                }
+            };
+            let eps = eval::run_episodes(&config, pol.as_mut(), episodes, seed, Some(&mut sink));
+            if let Some(e) = werr {
+                return Err(e).context("writing trajectory.jsonl");
+            }
+            let pois = {
+                let mut env = acp_gpu::env::EnvBatch::new(&config, 1);
+                env.reset(&[seed]);
+                env.poi_x
+                    .iter()
+                    .zip(&env.poi_y)
+                    .map(|(&x, &y)| [x, y])
+                    .collect()
+            };
+            let doc = report::MetricsFile {
+                policy: &policy,
+                backend,
+                config: &config,
+                pois,
+                episodes: &eps,
+                mean: report::mean_metrics(&eps),
+            };
+            let json = serde_json::to_vec_pretty(&doc)?;
+            if let Some(t) = traj {
+                t.commit()?;
+            }
+            report::write_atomic(&out.join("metrics.json"), &json)?;
+            print!("{}", report::table(&policy, &eps));
+            println!("wrote {}", out.join("metrics.json").display());
+            Ok(())
+        }
+        Cmd::Bench {
+            what,
+            cfg,
+            envs,
+            steps,
+            json,
+        } => {
+            let config = load(&cfg)?;
+            let _backend = resolve_backend(cfg.backend)?;
+            if envs == 0 || steps == 0 {
+                bail!("--envs and --steps must be >= 1");
+            }
+            match what.as_str() {
+                "env" => {
+                    let r = bench::bench_env_cpu(&config, envs, steps);
+                    if json {
+                        println!("{}", serde_json::to_string(&r)?);
+                    } else {
+                        println!(
+                            "env cpu: {} envs x {} UAVs x {} PoIs: {:.0} env-steps/s, {:.3e} links/s ({} steps in {:.3} s)",
+                            r.envs, r.uavs, r.pois, r.env_steps_per_s, r.links_per_s, r.steps, r.seconds
+                        );
+                    }
+                    Ok(())
+                }
+                other => bail!("unknown benchmark `{other}` (expected env)"),
+            }
+        }
+    }
+}

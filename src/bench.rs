@@ -1,0 +1,70 @@
+//! Throughput measurements behind `acp-gpu bench`: whole env steps (move, links, energy, reward,
+//! observations) on the CPU path. One JSON line per measurement (DESIGN.md section 6).
+
+use crate::config::Config;
+use crate::env::{EnvBatch, ObsBatch};
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+use std::time::Instant;
+
+/// One `bench env` result line.
+#[derive(Debug, Clone, Serialize)]
+pub struct EnvBench {
+    pub bench: &'static str,
+    pub backend: String,
+    pub adapter: String,
+    pub envs: usize,
+    pub uavs: usize,
+    pub pois: usize,
+    pub steps: usize,
+    pub threads: usize,
+    pub seconds: f64,
+    pub env_steps_per_s: f64,
+    pub links_per_s: f64,
+}
+
+/// Distinct random action slots cycled through by the benchmark (generated before timing).
+const ACTION_SLOTS: usize = 16;
+
+/// Times `steps` slots of `envs` environments (step + observe), after a short warm-up.
+pub fn bench_env_cpu(cfg: &Config, envs: usize, steps: usize) -> EnvBench {
+    let mut env = EnvBatch::new(cfg, envs);
+    let seeds: Vec<u64> = (0..envs as u64).collect();
+    env.reset(&seeds);
+    let (n, k) = (env.n(), env.k());
+    let mut obs = ObsBatch::new(envs, n, k);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let acts: Vec<f32> = (0..ACTION_SLOTS * envs * n * 2)
+        .map(|_| rng.random_range(-1.0..=1.0))
+        .collect();
+    let slot = envs * n * 2;
+    let slots = cfg.env.slots as usize;
+    let mut run = |count: usize, env: &mut EnvBatch| {
+        for s in 0..count {
+            if env.t as usize == slots {
+                env.reset(&seeds);
+            }
+            let a = &acts[(s % ACTION_SLOTS) * slot..(s % ACTION_SLOTS + 1) * slot];
+            env.step(a);
+            env.observe(&mut obs);
+        }
+    };
+    run(8.min(steps), &mut env);
+    let t0 = Instant::now();
+    run(steps, &mut env);
+    let secs = t0.elapsed().as_secs_f64().max(1e-9);
+    let es = (envs * steps) as f64 / secs;
+    EnvBench {
+        bench: "env",
+        backend: "cpu".into(),
+        adapter: format!("{} CPU threads (rayon)", rayon::current_num_threads()),
+        envs,
+        uavs: n,
+        pois: k,
+        steps,
+        threads: rayon::current_num_threads(),
+        seconds: secs,
+        env_steps_per_s: es,
+        links_per_s: es * (n * k) as f64,
+    }
+}

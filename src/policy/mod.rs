@@ -1,0 +1,57 @@
+//! Baseline policies (DESIGN.md section 2): `random`, `acs-first`, `f-first`, `astar`.
+//!
+//! A policy reads the batch state (it is centralised code standing in for what each UAV would
+//! compute from its own view) and writes actions `[E, N, 2]` in network space `[-1, 1]`, so the
+//! same `EnvBatch::step` serves baselines and learned actors.
+
+pub mod acs_first;
+pub mod astar;
+pub mod f_first;
+pub mod random;
+
+use crate::env::EnvBatch;
+
+/// Errors of policy construction.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    #[error(
+        "unknown policy `{0}` (expected random, acs-first, f-first, astar or a .safetensors file)"
+    )]
+    Unknown(String),
+}
+
+/// A batched policy.
+pub trait Policy: Send {
+    /// Display name (as on the command line).
+    fn name(&self) -> &str;
+    /// Called after every `EnvBatch::reset`, before the first `act`.
+    fn reset(&mut self, env: &EnvBatch);
+    /// Writes the actions of the current slot for every env and UAV into `actions` (`[E, N, 2]`).
+    fn act(&mut self, env: &EnvBatch, actions: &mut [f32]);
+}
+
+/// The baseline of that name.
+pub fn baseline(name: &str) -> Result<Box<dyn Policy>, PolicyError> {
+    Ok(match name {
+        "random" => Box::new(random::RandomPolicy::default()),
+        "acs-first" => Box::new(acs_first::AcsFirst),
+        "f-first" => Box::new(f_first::FFirst::default()),
+        "astar" => Box::new(astar::AStar::default()),
+        other => return Err(PolicyError::Unknown(other.to_string())),
+    })
+}
+
+/// Names of the baselines, in the paper's order.
+pub const BASELINES: [&str; 4] = ["acs-first", "f-first", "astar", "random"];
+
+/// Speed and heading that fly from `(x, y)` towards `(tx, ty)` at `cruise`, slowing down so the
+/// slot's flight does not overshoot the target.
+pub fn fly_towards(x: f32, y: f32, tx: f32, ty: f32, cruise: f32, dt_fly: f32) -> (f32, f32) {
+    let dx = tx - x;
+    let dy = ty - y;
+    let dist = (dx * dx + dy * dy).sqrt();
+    if dist <= 1e-3 {
+        return (0.0, 0.0);
+    }
+    (cruise.min(dist / dt_fly), dy.atan2(dx))
+}

@@ -1,0 +1,219 @@
+//! Result files: `metrics.json` and `trajectory.jsonl` in the format of DESIGN.md section 6,
+//! written atomically (temporary file in the same directory, then rename), and the printed table.
+
+use crate::config::Config;
+use crate::env::{EnvBatch, EpisodeMetrics};
+use serde::Serialize;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Errors of writing results.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("cannot write `{path}`: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+fn io_err(path: &Path, source: std::io::Error) -> ReportError {
+    ReportError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// Creates `dir` (and parents) or says why it cannot.
+pub fn ensure_dir(dir: &Path) -> Result<(), ReportError> {
+    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+    // Creating a directory can succeed where writing into it fails (read-only mounts).
+    let probe = dir.join(format!(".acp-write-probe-{}", std::process::id()));
+    std::fs::write(&probe, b"").map_err(|e| io_err(dir, e))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// A file being written next to its final path; `commit` renames it into place.
+pub struct AtomicFile {
+    tmp: PathBuf,
+    dst: PathBuf,
+    file: std::io::BufWriter<std::fs::File>,
+}
+
+impl AtomicFile {
+    pub fn create(dst: &Path) -> Result<Self, ReportError> {
+        let name = dst
+            .file_name()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        let tmp = dst.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+        let f = std::fs::File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
+        Ok(Self {
+            tmp,
+            dst: dst.to_path_buf(),
+            file: std::io::BufWriter::new(f),
+        })
+    }
+
+    pub fn writer(&mut self) -> &mut impl Write {
+        &mut self.file
+    }
+
+    pub fn write_all(&mut self, b: &[u8]) -> Result<(), ReportError> {
+        self.file.write_all(b).map_err(|e| io_err(&self.tmp, e))
+    }
+
+    /// Flushes, syncs and renames over the destination.
+    pub fn commit(mut self) -> Result<(), ReportError> {
+        self.file.flush().map_err(|e| io_err(&self.tmp, e))?;
+        self.file
+            .get_ref()
+            .sync_all()
+            .map_err(|e| io_err(&self.tmp, e))?;
+        std::fs::rename(&self.tmp, &self.dst).map_err(|e| io_err(&self.dst, e))
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        // After a commit the temp is gone; after an error it is removed, the old result stays.
+        let _ = std::fs::remove_file(&self.tmp);
+    }
+}
+
+/// Writes `bytes` to `path` atomically.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
+    let mut f = AtomicFile::create(path)?;
+    f.write_all(bytes)?;
+    f.commit()
+}
+
+#[derive(Serialize)]
+struct UavRow {
+    x: f32,
+    y: f32,
+    energy_j: f32,
+    v: f32,
+    omega: f32,
+    chi: u32,
+}
+
+#[derive(Serialize)]
+struct TrajRow<'a> {
+    episode: usize,
+    t: u32,
+    uavs: Vec<UavRow>,
+    n: &'a [u32],
+    rewards: &'a [f32],
+}
+
+/// One `trajectory.jsonl` line: env `e` of `env` (global episode index `episode`), state after
+/// slot `env.t`.
+pub fn trajectory_line(env: &EnvBatch, e: usize, episode: usize, out: &mut Vec<u8>) {
+    let (n, k) = (env.n(), env.k());
+    let r = e * n..(e + 1) * n;
+    let row = TrajRow {
+        episode,
+        t: env.t,
+        uavs: r
+            .clone()
+            .map(|b| UavRow {
+                x: env.x[b],
+                y: env.y[b],
+                energy_j: env.energy[b],
+                v: env.v[b],
+                omega: env.omega[b],
+                chi: env.chi[b],
+            })
+            .collect(),
+        n: &env.n_tk[e * k..(e + 1) * k],
+        rewards: &env.reward[r],
+    };
+    // Serialising plain numbers into a Vec cannot fail.
+    let _ = serde_json::to_writer(&mut *out, &row);
+    out.push(b'\n');
+}
+
+/// Means over episodes (`failed` as the failed fraction, `energy_used_j` per UAV).
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
+pub struct MeanMetrics {
+    pub acs: f32,
+    pub fairness: f32,
+    pub energy_used_j: f32,
+    pub failed: f32,
+    pub out_of_area: f32,
+    pub lost: f32,
+    #[serde(rename = "return")]
+    pub ret: f32,
+}
+
+pub fn mean_metrics(eps: &[EpisodeMetrics]) -> MeanMetrics {
+    let m = eps.len().max(1) as f32;
+    let f = |g: &dyn Fn(&EpisodeMetrics) -> f32| eps.iter().map(g).sum::<f32>() / m;
+    MeanMetrics {
+        acs: f(&|e| e.acs),
+        fairness: f(&|e| e.fairness),
+        energy_used_j: f(&|e| {
+            e.energy_used_j.iter().sum::<f32>() / e.energy_used_j.len().max(1) as f32
+        }),
+        failed: f(&|e| e.failed as u32 as f32),
+        out_of_area: f(&|e| e.out_of_area as f32),
+        lost: f(&|e| e.lost as f32),
+        ret: f(&|e| e.ret),
+    }
+}
+
+/// The `metrics.json` document.
+#[derive(Serialize)]
+pub struct MetricsFile<'a> {
+    pub policy: &'a str,
+    pub backend: &'a str,
+    pub config: &'a Config,
+    pub pois: Vec<[f32; 2]>,
+    pub episodes: &'a [EpisodeMetrics],
+    pub mean: MeanMetrics,
+}
+
+/// The summary table printed by `eval`.
+pub fn table(policy: &str, eps: &[EpisodeMetrics]) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<10} {:>8} {:>7} {:>9} {:>13} {:>7} {:>6} {:>5} {:>9}",
+        policy, "seed", "ACS", "fairness", "energy kJ/UAV", "failed", "border", "lost", "return"
+    );
+    for (i, e) in eps.iter().enumerate() {
+        let en = e.energy_used_j.iter().sum::<f32>() / e.energy_used_j.len().max(1) as f32 / 1e3;
+        let _ = writeln!(
+            s,
+            "{:<10} {:>8} {:>7.4} {:>9.4} {:>13.1} {:>7} {:>6} {:>5} {:>9.3}",
+            format!("ep {i}"),
+            e.seed,
+            e.acs,
+            e.fairness,
+            en,
+            if e.failed { "yes" } else { "no" },
+            e.out_of_area,
+            e.lost,
+            e.ret
+        );
+    }
+    let m = mean_metrics(eps);
+    let _ = writeln!(
+        s,
+        "{:<10} {:>8} {:>7.4} {:>9.4} {:>13.1} {:>6.0}% {:>6.1} {:>5.1} {:>9.3}",
+        "mean",
+        "",
+        m.acs,
+        m.fairness,
+        m.energy_used_j / 1e3,
+        m.failed * 100.0,
+        m.out_of_area,
+        m.lost,
+        m.ret
+    );
+    s
+}
