@@ -29,7 +29,9 @@ fn a_binding_mismatch_is_caught() {
         source: s.source,
         bindings: Box::leak(decl.into_boxed_slice()),
     };
-    let e = reflect(&bad).expect_err("a wrong access must fail").to_string();
+    let e = reflect(&bad)
+        .expect_err("a wrong access must fail")
+        .to_string();
     assert!(e.contains(s.bindings[3].name), "{e}");
     let short = Shader {
         stem: "short",
@@ -71,7 +73,10 @@ fn wgsl_constants_match_their_rust_twins() {
     let common = include_str!("../shaders/env_common.wgsl");
     let find = |name: &str| -> u32 {
         let pat = format!("const {name}: u32 = ");
-        let at = common.find(&pat).unwrap_or_else(|| panic!("{name} not in WGSL")) + pat.len();
+        let at = common
+            .find(&pat)
+            .unwrap_or_else(|| panic!("{name} not in WGSL"))
+            + pat.len();
         common[at..].split('u').next().unwrap().parse().unwrap()
     };
     for (name, v) in [
@@ -105,5 +110,8 @@ fn wgsl_constants_match_their_rust_twins() {
         .unwrap()
         .matches(':')
         .count();
-    assert_eq!(fields * 4, std::mem::size_of::<acp_gpu::gpu::env::GpuParams>());
+    assert_eq!(
+        fields * 4,
+        std::mem::size_of::<acp_gpu::gpu::env::GpuParams>()
+    );
 }

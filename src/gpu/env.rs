@@ -306,10 +306,7 @@ impl GpuEnv {
             act_bits: st("act_bits", e64 * k64 * w64 * 4),
             env_f: st("env_f", EF_PLANES as u64 * e64 * 4),
             env_u: st("env_u", EU_PLANES as u64 * e64 * 4),
-            dbg: st(
-                "dbg",
-                if debug_links { e64 * k64 * n64 * 4 } else { 4 },
-            ),
+            dbg: st("dbg", if debug_links { e64 * k64 * n64 * 4 } else { 4 }),
             host,
             kernels: Vec::new(),
             obs: None,
@@ -317,10 +314,18 @@ impl GpuEnv {
         };
         env.write_params();
         let shaders = [
-            (&random_actions::SHADER, random_actions::ENTRY, random_actions::threads(&d)),
+            (
+                &random_actions::SHADER,
+                random_actions::ENTRY,
+                random_actions::threads(&d),
+            ),
             (&move_uavs::SHADER, move_uavs::ENTRY, move_uavs::threads(&d)),
             (&poi_links::SHADER, poi_links::ENTRY, poi_links::threads(&d)),
-            (&uav_energy::SHADER, uav_energy::ENTRY, uav_energy::threads(&d)),
+            (
+                &uav_energy::SHADER,
+                uav_energy::ENTRY,
+                uav_energy::threads(&d),
+            ),
             (
                 &coverage_reward::SHADER,
                 coverage_reward::ENTRY,
@@ -526,10 +531,38 @@ impl GpuEnv {
     pub fn download(&mut self, parts: &[Part]) -> Result<(), GpuError> {
         let d = self.dims;
         let (en, ek, e) = (d.envs * d.n, d.envs * d.k, d.envs);
-        let mut uf = vec![0f32; if parts.contains(&Part::Uavs) { UF_PLANES * en } else { 0 }];
-        let mut uu = vec![0u32; if parts.contains(&Part::Uavs) { UU_PLANES * en } else { 0 }];
-        let mut pu = vec![0u32; if parts.contains(&Part::Pois) { PU_PLANES * ek } else { 0 }];
-        let mut ab = vec![0u32; if parts.contains(&Part::Active) { ek * d.words } else { 0 }];
+        let mut uf = vec![
+            0f32;
+            if parts.contains(&Part::Uavs) {
+                UF_PLANES * en
+            } else {
+                0
+            }
+        ];
+        let mut uu = vec![
+            0u32;
+            if parts.contains(&Part::Uavs) {
+                UU_PLANES * en
+            } else {
+                0
+            }
+        ];
+        let mut pu = vec![
+            0u32;
+            if parts.contains(&Part::Pois) {
+                PU_PLANES * ek
+            } else {
+                0
+            }
+        ];
+        let mut ab = vec![
+            0u32;
+            if parts.contains(&Part::Active) {
+                ek * d.words
+            } else {
+                0
+            }
+        ];
         let ep = parts.contains(&Part::Episode);
         let mut efv = vec![0f32; if ep { EF_PLANES * e } else { 0 }];
         let mut euv = vec![0u32; if ep { EU_PLANES * e } else { 0 }];
@@ -571,7 +604,8 @@ impl GpuEnv {
         }
         if !pu.is_empty() {
             h.n_tk.copy_from_slice(&pu[PU_NTK * ek..(PU_NTK + 1) * ek]);
-            h.cov_count.copy_from_slice(&pu[PU_COV * ek..(PU_COV + 1) * ek]);
+            h.cov_count
+                .copy_from_slice(&pu[PU_COV * ek..(PU_COV + 1) * ek]);
         }
         if !ab.is_empty() {
             unpack_active(&ab, &d, &mut h.active);
@@ -583,6 +617,21 @@ impl GpuEnv {
             h.ep_lost.copy_from_slice(&euv[e..2 * e]);
             h.ep_depleted.copy_from_slice(&euv[2 * e..3 * e]);
         }
+        Ok(())
+    }
+
+    /// Reads back the `[E, N, 2]` actions buffer (what the on-device policy drew).
+    pub fn download_actions(&mut self, out: &mut [f32]) -> Result<(), GpuError> {
+        let want = self.dims.envs * self.dims.n * 2;
+        if out.len() != want {
+            return Err(GpuError::Invalid {
+                what: "download_actions".into(),
+                reason: format!("{} values, expected [E, N, 2] = {want}", out.len()),
+            });
+        }
+        buffers::read_into(&self.ctx, &self.actions, 0, out)?;
+        self.transfers.readbacks += 1;
+        self.transfers.readback_bytes += want as u64 * 4;
         Ok(())
     }
 
@@ -685,8 +734,12 @@ impl GpuEnv {
         }
         let _ = b;
         let bufs = sizes.map(|(what, per_env)| buffers::storage(&self.ctx, what, per_env * e64));
-        let k_uav = self.ctx.kernel(&observe_env::SHADER, observe_env::ENTRY_UAV)?;
-        let k_poi = self.ctx.kernel(&observe_env::SHADER, observe_env::ENTRY_POI)?;
+        let k_uav = self
+            .ctx
+            .kernel(&observe_env::SHADER, observe_env::ENTRY_UAV)?;
+        let k_poi = self
+            .ctx
+            .kernel(&observe_env::SHADER, observe_env::ENTRY_POI)?;
         k_uav.grid(&self.ctx, observe_env::threads_uav(&d))?;
         k_poi.grid(&self.ctx, observe_env::threads_poi(&d))?;
         let bind = k_uav.bind_group(

@@ -13,8 +13,8 @@ pub mod poi_links;
 pub mod random_actions;
 pub mod uav_energy;
 
-pub use context::{list_adapters, AdapterPref, AdapterReport, GpuContext};
 pub use buffers::Transfers;
+pub use context::{list_adapters, AdapterPref, AdapterReport, GpuContext};
 pub use env::{Dims, GpuEnv, Part, Stage};
 pub use kernel::{Access, Binding, Kernel, Shader};
 
