@@ -166,6 +166,8 @@ pub enum Stage {
     PoiLinks,
     UavEnergy,
     CoverageReward,
+    /// `observe_env` (both entry points); its buffers are allocated by [`GpuEnv::observe`].
+    Observe,
 }
 
 impl Stage {
@@ -469,11 +471,12 @@ impl GpuEnv {
             Stage::PoiLinks => poi_links::threads(d),
             Stage::UavEnergy => uav_energy::threads(d),
             Stage::CoverageReward => coverage_reward::threads(d),
+            Stage::Observe => 0,
         }
     }
 
     /// Records and submits `stages` in one compute pass (wgpu orders the dispatches and puts
-    /// the storage barriers between them). `slots` = how many `CoverageReward` are in it.
+    /// the storage barriers between them); each `CoverageReward` in it is one slot played.
     fn submit(&mut self, stages: &[Stage]) -> Result<(), GpuError> {
         let mut enc = self
             .ctx
@@ -487,6 +490,20 @@ impl GpuEnv {
                 timestamp_writes: None,
             });
             for &s in stages {
+                if s == Stage::Observe {
+                    let Some(o) = &self.obs else {
+                        return Err(GpuError::Invalid {
+                            what: "Stage::Observe".into(),
+                            reason: "call observe() once first (it allocates the buffers)".into(),
+                        });
+                    };
+                    let d = &self.dims;
+                    o.k_uav
+                        .dispatch(&self.ctx, &mut pass, &o.bind, observe_env::threads_uav(d))?;
+                    o.k_poi
+                        .dispatch(&self.ctx, &mut pass, &o.bind, observe_env::threads_poi(d))?;
+                    continue;
+                }
                 let (k, bg) = &self.kernels[s.index()];
                 k.dispatch(&self.ctx, &mut pass, bg, self.threads(s))?;
             }
@@ -504,6 +521,12 @@ impl GpuEnv {
     /// Runs one stage alone (tests compare each kernel with its CPU twin this way).
     pub fn run_stage(&mut self, s: Stage) -> Result<(), GpuError> {
         self.submit(&[s])
+    }
+
+    /// Any sequence of stages in one submission (e.g. several slots of the on-device random
+    /// policy with observations: what the benchmark times).
+    pub fn run_stages(&mut self, stages: &[Stage]) -> Result<(), GpuError> {
+        self.submit(stages)
     }
 
     /// One slot with `actions` (`[E, N, 2]`): one upload, one submission, no readback.
@@ -665,19 +688,7 @@ impl GpuEnv {
         if self.obs.is_none() {
             self.obs = Some(self.make_obs()?);
         }
-        let Some(o) = &self.obs else { unreachable!() };
-        let d = self.dims;
-        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            o.k_uav
-                .dispatch(&self.ctx, &mut pass, &o.bind, observe_env::threads_uav(&d))?;
-            o.k_poi
-                .dispatch(&self.ctx, &mut pass, &o.bind, observe_env::threads_poi(&d))?;
-        }
-        self.ctx.queue.submit([enc.finish()]);
-        self.transfers.submissions += 1;
-        Ok(())
+        self.submit(&[Stage::Observe])
     }
 
     /// The device observation buffers `[self_feat, nbr_feat, nbr_mask, poi_feat, poi_mask]`

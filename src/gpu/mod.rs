@@ -2,10 +2,12 @@
 //! file per shader in `shaders/` (same stem), and [`GpuEnv`], the batched environment kept on the
 //! device. The CPU path in [`crate::env`] is the oracle every shader is tested against.
 
+pub mod bench;
 pub mod buffers;
 pub mod context;
 pub mod coverage_reward;
 pub mod env;
+pub mod eval;
 pub mod kernel;
 pub mod move_uavs;
 pub mod observe_env;
@@ -13,9 +15,11 @@ pub mod poi_links;
 pub mod random_actions;
 pub mod uav_energy;
 
+pub use bench::{bench_env_gpu, GpuEnvBench};
 pub use buffers::Transfers;
 pub use context::{list_adapters, AdapterPref, AdapterReport, GpuContext};
 pub use env::{Dims, GpuEnv, Part, Stage};
+pub use eval::run_episodes_gpu;
 pub use kernel::{Access, Binding, Kernel, Shader};
 
 /// Every shader of the crate (the naga test validates each one).
