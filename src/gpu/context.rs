@@ -55,6 +55,12 @@ pub struct GpuContext {
     /// The limits the device was created with (the adapter's own).
     pub limits: wgpu::Limits,
     pub(crate) kernels: Arc<KernelCache>,
+    /// Serialises error scopes: wgpu is built without its `std` feature here, so its scope
+    /// stack is per device, not per thread, and concurrent scopes would interleave.
+    scope_lock: Arc<std::sync::Mutex<()>>,
+    /// Errors no scope caught (recorded by the handler instead of wgpu's default panic);
+    /// [`GpuContext::wait`] returns the first.
+    uncaptured: Arc<std::sync::Mutex<Option<String>>>,
 }
 
 impl std::fmt::Debug for GpuContext {
@@ -185,12 +191,20 @@ impl GpuContext {
             adapter: info.name.clone(),
             reason: e.to_string(),
         })?;
+        let uncaptured: Arc<std::sync::Mutex<Option<String>>> = Arc::default();
+        let sink = uncaptured.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let mut g = sink.lock().unwrap_or_else(|p| p.into_inner());
+            g.get_or_insert_with(|| e.to_string());
+        }));
         Ok(Self {
             device,
             queue,
             info,
             limits,
             kernels: Arc::new(KernelCache::default()),
+            scope_lock: Arc::default(),
+            uncaptured,
         })
     }
 
@@ -236,11 +250,30 @@ impl GpuContext {
         Ok(())
     }
 
-    /// Blocks until all submitted work is done.
+    /// Blocks until all submitted work is done; reports the first wgpu error no scope caught.
     pub fn wait(&self) -> Result<(), GpuError> {
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
-            .map(|_| ())
-            .map_err(|e| GpuError::Wgpu(e.to_string()))
+            .map_err(|e| GpuError::Wgpu(e.to_string()))?;
+        let taken = self
+            .uncaptured
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take();
+        match taken {
+            Some(e) => Err(GpuError::Wgpu(e)),
+            None => Ok(()),
+        }
+    }
+
+    /// Runs `f` inside a validation error scope and returns the error it raised, if any.
+    /// Scopes are serialised across threads (see the field doc); use this instead of
+    /// `push_error_scope` directly.
+    pub fn with_error_scope<T>(&self, f: impl FnOnce() -> T) -> (T, Option<wgpu::Error>) {
+        let _g = self.scope_lock.lock().unwrap_or_else(|p| p.into_inner());
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out = f();
+        let err = pollster::block_on(scope.pop());
+        (out, err)
     }
 }

@@ -212,49 +212,51 @@ impl GpuContext {
             });
         };
         let workgroup_size = wg[0] * wg[1] * wg[2];
-        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let layout = {
-            let mut layouts = self
-                .kernels
-                .layouts
-                .lock()
-                .unwrap_or_else(|p| p.into_inner());
-            layouts
-                .entry(shader.stem)
-                .or_insert_with(|| {
-                    self.device
-                        .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                            label: Some(shader.stem),
-                            entries: &layout_entries(shader),
-                        })
-                })
-                .clone()
-        };
-        let module = self
-            .device
-            .create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(shader.stem),
-                source: wgpu::ShaderSource::Wgsl(shader.source.into()),
-            });
-        let pl = self
-            .device
-            .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some(shader.stem),
-                bind_group_layouts: &[Some(&layout)],
-                immediate_size: 0,
-            });
         let label = format!("{}::{entry}", shader.stem);
-        let pipeline = self
-            .device
-            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(&label),
-                layout: Some(&pl),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            });
-        if let Some(e) = pollster::block_on(scope.pop()) {
+        let ((pipeline, layout), err) = self.with_error_scope(|| {
+            let layout = {
+                let mut layouts = self
+                    .kernels
+                    .layouts
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner());
+                layouts
+                    .entry(shader.stem)
+                    .or_insert_with(|| {
+                        self.device
+                            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                                label: Some(shader.stem),
+                                entries: &layout_entries(shader),
+                            })
+                    })
+                    .clone()
+            };
+            let module = self
+                .device
+                .create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(shader.stem),
+                    source: wgpu::ShaderSource::Wgsl(shader.source.into()),
+                });
+            let pl = self
+                .device
+                .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some(shader.stem),
+                    bind_group_layouts: &[Some(&layout)],
+                    immediate_size: 0,
+                });
+            let pipeline = self
+                .device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(&label),
+                    layout: Some(&pl),
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: Default::default(),
+                    cache: None,
+                });
+            (pipeline, layout)
+        });
+        if let Some(e) = err {
             return Err(GpuError::Shader {
                 shader: shader.stem.to_string(),
                 reason: format!("pipeline `{entry}`: {e}"),
