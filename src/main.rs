@@ -2,6 +2,7 @@
 //! library. Every error is one line on stderr and exit code 2.
 
 use acp_gpu::config::Config;
+use acp_gpu::gpu::{AdapterPref, GpuContext};
 use acp_gpu::{bench, eval, policy, report};
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -95,13 +96,19 @@ fn load(c: &ConfigArgs) -> Result<Config> {
     Ok(Config::load(c.config.as_deref(), &c.sets)?)
 }
 
-/// The backend that will run, or why the requested one cannot.
-fn resolve_backend(b: Backend) -> Result<&'static str> {
+/// The backend that will run (with its device for `gpu`), or why the requested one cannot:
+/// `auto` takes a hardware adapter only, else the CPU; `gpu` also takes a software one.
+fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
     match b {
-        Backend::Cpu | Backend::Auto => Ok("cpu"),
-        Backend::Gpu => bail!(
-            "--backend gpu: the wgpu backend is not built into this version yet; use --backend cpu"
-        ),
+        Backend::Cpu => Ok(("cpu", None)),
+        Backend::Auto => Ok(match GpuContext::new(AdapterPref::HardwareOnly) {
+            Ok(c) => ("gpu", Some(c)),
+            Err(_) => ("cpu", None),
+        }),
+        Backend::Gpu => Ok((
+            "gpu",
+            Some(GpuContext::new(AdapterPref::AllowSoftware).context("--backend gpu")?),
+        )),
     }
 }
 
@@ -115,8 +122,33 @@ fn run(cli: Cli) -> Result<()> {
                 std::env::consts::ARCH,
                 rayon::current_num_threads()
             );
-            println!("backends: cpu (exact reference path)");
-            println!("auto would choose: cpu (only the cpu backend exists in this version)");
+            println!("backends: cpu (exact reference path), gpu (wgpu)");
+            let adapters = acp_gpu::gpu::list_adapters();
+            if adapters.is_empty() {
+                println!("adapters: none found by wgpu");
+            }
+            for a in &adapters {
+                println!(
+                    "adapter: {} | {} | {} | {}{} | max_storage_buffer_binding_size {} | \
+                     max_buffer_size {} | max_storage_buffers_per_shader_stage {} | \
+                     max_compute_workgroups_per_dimension {} | \
+                     max_compute_invocations_per_workgroup {}",
+                    a.name,
+                    a.device_type,
+                    a.backend,
+                    a.driver,
+                    if a.matches_name_filter { "" } else { " | excluded by WGPU_ADAPTER_NAME" },
+                    a.max_storage_buffer_binding_size,
+                    a.max_buffer_size,
+                    a.max_storage_buffers_per_shader_stage,
+                    a.max_compute_workgroups_per_dimension,
+                    a.max_compute_invocations_per_workgroup
+                );
+            }
+            match GpuContext::new(AdapterPref::HardwareOnly) {
+                Ok(c) => println!("auto would choose: gpu on {}", c.adapter_label()),
+                Err(e) => println!("auto would choose: cpu ({e})"),
+            }
             Ok(())
         }
         Cmd::Eval {
@@ -128,7 +160,7 @@ fn run(cli: Cli) -> Result<()> {
             no_trajectory,
         } => {
             let config = load(&cfg)?;
-            let backend = resolve_backend(cfg.backend)?;
+            let (backend, ctx) = resolve_backend(cfg.backend)?;
             if episodes == 0 {
                 bail!("--episodes must be >= 1");
             }
@@ -147,7 +179,17 @@ fn run(cli: Cli) -> Result<()> {
                     }
                 }
             };
-            let eps = eval::run_episodes(&config, pol.as_mut(), episodes, seed, Some(&mut sink));
+            let eps = match &ctx {
+                Some(c) => acp_gpu::gpu::run_episodes_gpu(
+                    c,
+                    &config,
+                    pol.as_mut(),
+                    episodes,
+                    seed,
+                    Some(&mut sink),
+                )?,
+                None => eval::run_episodes(&config, pol.as_mut(), episodes, seed, Some(&mut sink)),
+            };
             if let Some(e) = werr {
                 return Err(e).context("writing trajectory.jsonl");
             }
@@ -185,11 +227,26 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => {
             let config = load(&cfg)?;
-            let _backend = resolve_backend(cfg.backend)?;
+            let (_, ctx) = resolve_backend(cfg.backend)?;
             if envs == 0 || steps == 0 {
                 bail!("--envs and --steps must be >= 1");
             }
             match what.as_str() {
+                "env" if ctx.is_some() => {
+                    let Some(c) = &ctx else { unreachable!() };
+                    let r = acp_gpu::gpu::bench_env_gpu(c, &config, envs, steps, 16)?;
+                    if json {
+                        println!("{}", serde_json::to_string(&r)?);
+                    } else {
+                        println!(
+                            "env gpu ({}): {} envs x {} UAVs x {} PoIs: {:.0} env-steps/s, {:.3e} links/s \
+                             ({} steps in {:.3} s; submit {:.1}%, readback {:.1}%)",
+                            r.adapter, r.envs, r.uavs, r.pois, r.env_steps_per_s, r.links_per_s,
+                            r.steps, r.seconds, 100.0 * r.submit_share, 100.0 * r.readback_share
+                        );
+                    }
+                    Ok(())
+                }
                 "env" => {
                     let r = bench::bench_env_cpu(&config, envs, steps);
                     if json {

@@ -221,6 +221,20 @@ impl GpuContext {
         is_software(&self.info)
     }
 
+    /// The binding-size limit that applies (the smaller of `max_storage_buffer_binding_size`
+    /// and `max_buffer_size`), by name and value.
+    pub fn binding_limit(&self) -> (&'static str, u64) {
+        let l = &self.limits;
+        if l.max_storage_buffer_binding_size <= l.max_buffer_size {
+            (
+                "max_storage_buffer_binding_size",
+                l.max_storage_buffer_binding_size,
+            )
+        } else {
+            ("max_buffer_size", l.max_buffer_size)
+        }
+    }
+
     /// Checks that a storage binding of `bytes` fits; `per_unit` bytes per unit of `unit` (e.g.
     /// per env) gives the largest size that fits in the error.
     pub fn check_binding(
@@ -230,15 +244,7 @@ impl GpuContext {
         per_unit: u64,
         unit: &str,
     ) -> Result<(), GpuError> {
-        let (limit, max) =
-            if self.limits.max_storage_buffer_binding_size <= self.limits.max_buffer_size {
-                (
-                    "max_storage_buffer_binding_size",
-                    self.limits.max_storage_buffer_binding_size,
-                )
-            } else {
-                ("max_buffer_size", self.limits.max_buffer_size)
-            };
+        let (limit, max) = self.binding_limit();
         if bytes > max {
             return Err(GpuError::Limit {
                 what: format!("{what} ({bytes} bytes)"),

@@ -270,8 +270,21 @@ impl GpuEnv {
                 if debug_links { k64 * n64 * 4 } else { 0 },
             ),
         ];
-        for (what, per_env) in checks {
-            ctx.check_binding(what, per_env * e64, per_env, "envs")?;
+        // The largest batch every buffer allows, so the error names one number that works.
+        let (limit, max) = ctx.binding_limit();
+        let fits = checks
+            .iter()
+            .filter(|c| c.1 > 0)
+            .map(|c| max / c.1)
+            .min()
+            .unwrap_or(u64::MAX);
+        if let Some((what, per_env)) = checks.iter().find(|c| c.1 * e64 > max) {
+            return Err(GpuError::Limit {
+                what: format!("{what} ({} bytes for {envs} envs)", per_env * e64),
+                limit,
+                max,
+                fits: format!("at most {fits} envs fit with N = {n}, K = {k}"),
+            });
         }
         // Shader indices are u32: the largest plane index must fit.
         let largest = (UF_PLANES as u64 * n64).max(PU_PLANES as u64 * k64) * e64;
