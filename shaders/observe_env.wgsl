@@ -1,6 +1,7 @@
 // observe_env.wgsl — observations of the current state (docs/MODEL.md layout). Twin:
-// env::observe_env, whose loop over UAVs is `observe_uav` (one thread per (e, i)) and whose loop
-// over PoIs is `observe_poi` (one thread per (e, k)). Prepended by env_common.wgsl only.
+// env::observe_env, whose loop over UAVs is `observe_uav` (one thread per (e, i): self and
+// neighbour features) and whose loop over PoIs is `observe_poi` (one thread per (e, k): PoI
+// features and that PoI's mask column, so writes are coalesced). Prepended by env_common.wgsl.
 
 @group(0) @binding(0) var<uniform> P: Params;
 @group(0) @binding(1) var<storage, read> ctrl: array<u32>;
@@ -76,12 +77,6 @@ fn observe_uav(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
         let ok = alive_i && uav_f[uf(UF_ENERGY, u)] > 0.0 && dx * dx + dy * dy <= P.r_comm2;
         nbr_mask[idx * nb + sl] = select(0.0, 1.0, ok);
     }
-    for (var kk = 0u; kk < k; kk++) {
-        let pk = e * k + kk;
-        let dx = poi_f[pf(PF_X, pk)] - xi;
-        let dy = poi_f[pf(PF_Y, pk)] - yi;
-        poi_mask[idx * k + kk] = select(0.0, 1.0, alive_i && dx * dx + dy * dy <= P.r_comm2);
-    }
 }
 
 @compute @workgroup_size(64)
@@ -99,4 +94,16 @@ fn observe_poi(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     poi_feat[o + 1u] = poi_f[pf(PF_Y, idx)] * inv_l;
     poi_feat[o + 2u] = f32(poi_u[pf(PU_COV, idx)]) * inv_t;
     poi_feat[o + 3u] = f32(poi_u[pf(PU_NTK, idx)]) * inv_n;
+    // The PoI-mask column of this PoI: neighbouring threads write neighbouring words.
+    let e = idx / P.k;
+    let kk = idx - e * P.k;
+    let qx = poi_f[pf(PF_X, idx)];
+    let qy = poi_f[pf(PF_Y, idx)];
+    for (var i = 0u; i < P.n; i++) {
+        let u = e * P.n + i;
+        let dx = qx - uav_f[uf(UF_X, u)];
+        let dy = qy - uav_f[uf(UF_Y, u)];
+        let alive_i = uav_f[uf(UF_ENERGY, u)] > 0.0;
+        poi_mask[u * P.k + kk] = select(0.0, 1.0, alive_i && dx * dx + dy * dy <= P.r_comm2);
+    }
 }

@@ -137,7 +137,11 @@ fn run(cli: Cli) -> Result<()> {
                     a.device_type,
                     a.backend,
                     a.driver,
-                    if a.matches_name_filter { "" } else { " | excluded by WGPU_ADAPTER_NAME" },
+                    if a.matches_name_filter {
+                        ""
+                    } else {
+                        " | excluded by WGPU_ADAPTER_NAME"
+                    },
                     a.max_storage_buffer_binding_size,
                     a.max_buffer_size,
                     a.max_storage_buffers_per_shader_stage,

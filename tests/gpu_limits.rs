@@ -32,7 +32,12 @@ fn sixty_five_thousand_envs_step_like_the_cpu() {
     // The tail of the batch (last workgroups of the folded grid) did its work too.
     for e in [0, 1, envs / 2, envs - 2, envs - 1] {
         let c = cpu.metrics(e);
-        assert!((m[e].acs - c.acs).abs() <= 1e-6, "env {e}: ACS {} vs {}", m[e].acs, c.acs);
+        assert!(
+            (m[e].acs - c.acs).abs() <= 1e-6,
+            "env {e}: ACS {} vs {}",
+            m[e].acs,
+            c.acs
+        );
         assert_eq!(m[e].out_of_area, c.out_of_area, "env {e}");
     }
     let cov_g: u64 = g.host.cov_count.iter().map(|&c| c as u64).sum();
@@ -69,7 +74,10 @@ fn ten_thousand_pois_at_65536_envs_fail_up_front_with_the_largest_size_that_fits
     };
     let msg = err.to_string();
     eprintln!("{msg}");
-    let GpuError::Limit { limit, max, fits, .. } = err else {
+    let GpuError::Limit {
+        limit, max, fits, ..
+    } = err
+    else {
         panic!("expected a limit error, got {msg}");
     };
     assert!(limit.starts_with("max_"), "{limit}");
@@ -79,7 +87,10 @@ fn ten_thousand_pois_at_65536_envs_fail_up_front_with_the_largest_size_that_fits
         .find_map(|w| w.parse().ok())
         .unwrap_or_else(|| panic!("no number in `{fits}`"));
     let per_env = 2 * 10_000 * 4;
-    assert!(n * per_env <= max && (n + 1) * per_env > max, "{n} envs for a {max}-byte limit");
+    assert!(
+        n * per_env <= max && (n + 1) * per_env > max,
+        "{n} envs for a {max}-byte limit"
+    );
     // A small batch of the same config passes the checks and builds.
     let ok = GpuEnv::new(&ctx, &cfg, 8);
     assert!(ok.is_ok(), "{:?}", ok.err());

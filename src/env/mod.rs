@@ -750,16 +750,6 @@ pub fn observe_env(
             let ok = alive_i && energy[j] > 0.0 && dx * dx + dy * dy <= p.r_comm2;
             nbr_mask[i * nb + sl] = if ok { 1.0 } else { 0.0 };
         }
-        let pm = &mut poi_mask[i * k..(i + 1) * k];
-        for kk in 0..k {
-            let dx = poi_x[kk] - x[i];
-            let dy = poi_y[kk] - y[i];
-            pm[kk] = if alive_i && dx * dx + dy * dy <= p.r_comm2 {
-                1.0
-            } else {
-                0.0
-            };
-        }
     }
     for kk in 0..k {
         let o = kk * POI_FEAT;
@@ -767,5 +757,16 @@ pub fn observe_env(
         poi_feat[o + 1] = poi_y[kk] * inv_l;
         poi_feat[o + 2] = cov_count[kk] as f32 * inv_t;
         poi_feat[o + 3] = n_tk[kk] as f32 * inv_n;
+        // The mask column of PoI k (the shader's thread per PoI writes it, coalesced).
+        for i in 0..n {
+            let dx = poi_x[kk] - x[i];
+            let dy = poi_y[kk] - y[i];
+            let alive_i = energy[i] > 0.0;
+            poi_mask[i * k + kk] = if alive_i && dx * dx + dy * dy <= p.r_comm2 {
+                1.0
+            } else {
+                0.0
+            };
+        }
     }
 }

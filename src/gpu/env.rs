@@ -348,7 +348,12 @@ impl GpuEnv {
             ),
         ];
         for (shader, entry, threads) in shaders {
-            let k = ctx.kernel(shader, entry)?;
+            let consts: &[(&str, u32)] = if entry == poi_links::ENTRY {
+                &poi_links::constants(&d)
+            } else {
+                &[]
+            };
+            let k = ctx.kernel_specialised(shader, entry, consts)?;
             k.grid(ctx, threads)?;
             let bind = k.bind_group(
                 ctx,

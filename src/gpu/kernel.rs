@@ -64,11 +64,34 @@ impl Binding {
 
 /// A WGSL module and its declared bindings (all in group 0, binding index = list position).
 #[derive(Debug, Clone, Copy)]
-pub struct Shader {
+pub struct Shader<'a> {
     /// File stem in `shaders/` (also the cache key and the label).
     pub stem: &'static str,
-    pub source: &'static str,
+    pub source: &'a str,
     pub bindings: &'static [Binding],
+}
+
+/// `shader.source` with each `const NAME: u32 = <v>u;` set to the given value.
+fn specialise(shader: &Shader, consts: &[(&str, u32)]) -> Result<String, GpuError> {
+    let mut src = shader.source.to_string();
+    for (name, v) in consts {
+        let pat = format!("const {name}: u32 = ");
+        let Some(at) = src.find(&pat) else {
+            return Err(GpuError::Shader {
+                shader: shader.stem.to_string(),
+                reason: format!("no `{pat}...u;` to specialise"),
+            });
+        };
+        let start = at + pat.len();
+        let Some(len) = src[start..].find("u;") else {
+            return Err(GpuError::Shader {
+                shader: shader.stem.to_string(),
+                reason: format!("`{pat}` is not followed by `<value>u;`"),
+            });
+        };
+        src.replace_range(start..start + len, &v.to_string());
+    }
+    Ok(src)
 }
 
 /// What naga reads from a shader: its bindings and compute entry points.
@@ -200,10 +223,32 @@ impl GpuContext {
     /// The cached kernel of `entry` in `shader`, built on first use. Errors (WGSL, bindings, a
     /// pipeline the device rejects) are returned, never a wgpu panic.
     pub fn kernel(&self, shader: &Shader, entry: &str) -> Result<Arc<Kernel>, GpuError> {
-        let key = (shader.stem, entry.to_string());
+        self.kernel_specialised(shader, entry, &[])
+    }
+
+    /// As [`GpuContext::kernel`], with module constants `const NAME: u32 = ...u;` replaced by
+    /// the given values (e.g. sizing per-thread arrays to the batch's N, which WGSL `override`
+    /// constants cannot do outside workgroup memory). Cached per distinct value set.
+    pub fn kernel_specialised(
+        &self,
+        shader: &Shader,
+        entry: &str,
+        consts: &[(&str, u32)],
+    ) -> Result<Arc<Kernel>, GpuError> {
+        let mut key_entry = entry.to_string();
+        for (name, v) in consts {
+            key_entry.push_str(&format!(" {name}={v}"));
+        }
+        let key = (shader.stem, key_entry);
         if let Some(k) = self.lock_kernels().get(&key) {
             return Ok(k.clone());
         }
+        let source = specialise(shader, consts)?;
+        let shader = &Shader {
+            stem: shader.stem,
+            source: &source,
+            bindings: shader.bindings,
+        };
         let refl = reflect(shader)?;
         let Some((_, wg)) = refl.entry_points.iter().find(|(n, _)| n == entry) else {
             return Err(GpuError::Shader {

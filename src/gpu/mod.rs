@@ -23,7 +23,7 @@ pub use eval::run_episodes_gpu;
 pub use kernel::{Access, Binding, Kernel, Shader};
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader; 6] {
+pub fn all_shaders() -> [&'static Shader<'static>; 6] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,

@@ -19,3 +19,9 @@ pub const ENTRY: &str = "poi_links";
 pub fn threads(d: &Dims) -> u64 {
     d.envs as u64 * d.k as u64
 }
+
+/// Specialisation: the per-thread link arrays sized to the batch's N (zero-initialising and
+/// indexing 64-entry arrays per PoI cost 4x the maths on lavapipe).
+pub fn constants(d: &Dims) -> [(&'static str, u32); 1] {
+    [("MAXN", d.n.max(1) as u32)]
+}
