@@ -11,7 +11,7 @@ fn coverage_reward_matches_cpu() {
         return;
     };
     let (mut positive, mut penalised) = (0usize, 0usize);
-    for (case, &(envs, n, k)) in SIZES.iter().enumerate() {
+    for (case, &(envs, n, k)) in sizes().iter().enumerate() {
         let mut cpu = random_state(n, k, envs, 40 + case as u64);
         for e in 0..envs {
             with_view(&mut cpu, e, |p, v| acp_gpu::env::uav_energy(p, v));

@@ -10,7 +10,7 @@ fn move_uavs_matches_cpu() {
         return;
     };
     let mut border_ties = 0;
-    for (case, &(envs, n, k)) in SIZES.iter().enumerate() {
+    for (case, &(envs, n, k)) in sizes().iter().enumerate() {
         let mut cpu = random_state(n, k, envs, 10 + case as u64);
         let actions = random_actions(envs * n * 2, case as u64);
         let (x0, y0) = (cpu.x.clone(), cpu.y.clone());

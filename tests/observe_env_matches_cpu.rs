@@ -12,7 +12,7 @@ fn observe_env_matches_cpu() {
         return;
     };
     let (mut in_view, mut nbrs) = (0usize, 0usize);
-    for (case, &(envs, n, k)) in SIZES.iter().enumerate() {
+    for (case, &(envs, n, k)) in sizes().iter().enumerate() {
         let cpu = random_state(n, k, envs, 50 + case as u64);
         let mut g = GpuEnv::new(&ctx, &cpu.p.cfg, envs).unwrap();
         g.host = cpu.clone();

@@ -12,7 +12,8 @@ use common::*;
 /// with gains from exp2 and PLoS from exp. WGSL allows exp/exp2/log2 a few ULP (~1e-6 relative
 /// after the sums); 1e-4 leaves margin for an SINR near 0 where log2(1 + x) amplifies error.
 const DELAY_REL: f32 = 1e-4;
-/// A link whose CPU delay is within this relative distance of D0 may flip (a tie).
+/// A link whose CPU delay is within this relative distance of D0 may flip (a tie): equal to
+/// DELAY_REL, since a delay allowed to be off by that much may land on either side of D0.
 const TIE_REL: f32 = 1e-4;
 
 /// CPU per-link delays `[E, K, N]` (-1 = not in range), the same loops as `env::poi_links`.
@@ -59,7 +60,7 @@ fn poi_links_matches_cpu() {
     };
     let (mut ties, mut links_in_range, mut active_links) = (0usize, 0usize, 0usize);
     let (mut max_rel, mut flips) = (0f32, 0usize);
-    for (case, &(envs, n, k)) in SIZES.iter().enumerate() {
+    for (case, &(envs, n, k)) in sizes().iter().enumerate() {
         let mut cpu = random_state(n, k, envs, 20 + case as u64);
         if case % 2 == 1 {
             // With the paper's 50 kbit packets almost every covered link meets D0; scale the

@@ -12,7 +12,7 @@ fn uav_energy_matches_cpu() {
         return;
     };
     let (mut depleted, mut lost, mut loaded) = (0u32, 0u32, 0u32);
-    for (case, &(envs, n, k)) in SIZES.iter().enumerate() {
+    for (case, &(envs, n, k)) in sizes().iter().enumerate() {
         let mut cpu = random_state(n, k, envs, 30 + case as u64);
         let mut g = GpuEnv::new(&ctx, &cpu.p.cfg, envs).unwrap();
         g.host = cpu.clone();

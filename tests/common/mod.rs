@@ -42,19 +42,21 @@ use acp_gpu::config::{Config, Layout};
 use acp_gpu::env::{EnvBatch, EnvView, Params};
 use rand::{Rng, SeedableRng};
 
-/// The sizes of issue 3 that the equivalence tests run: `(E, N, K)`. A subset of the full
-/// product {1,3,64,517} x {1,2,6,13} x {1,25,100,257} chosen so every E, N and K value appears,
-/// with awkward (non-multiple-of-64) sizes, and the suite stays fast on lavapipe.
-pub const SIZES: [(usize, usize, usize); 8] = [
-    (1, 1, 1),
-    (1, 6, 100),
-    (3, 2, 25),
-    (3, 13, 257),
-    (64, 6, 100),
-    (64, 13, 25),
-    (517, 2, 257),
-    (517, 6, 100),
-];
+/// The sizes of issue 3 that the equivalence tests run: `(E, N, K)`, the full product of
+/// E in {1, 3, 64, 517}, N in {1, 2, 6, 13}, K in {1, 25, 100, 257} (awkward sizes: none of the
+/// thread counts is a multiple of the workgroup size for E = 3 or 517). About 5 M links in all,
+/// under a second per kernel on lavapipe.
+pub fn sizes() -> Vec<(usize, usize, usize)> {
+    let mut v = Vec::new();
+    for e in [1, 3, 64, 517] {
+        for n in [1, 2, 6, 13] {
+            for k in [1, 25, 100, 257] {
+                v.push((e, n, k));
+            }
+        }
+    }
+    v
+}
 
 /// Config with N UAVs and K PoIs placed uniformly (K need not be a square).
 pub fn config(n: usize, k: usize) -> Config {
