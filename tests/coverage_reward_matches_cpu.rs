@@ -14,7 +14,7 @@ fn coverage_reward_matches_cpu() {
     for (case, &(envs, n, k)) in sizes().iter().enumerate() {
         let mut cpu = random_state(n, k, envs, 40 + case as u64);
         for e in 0..envs {
-            with_view(&mut cpu, e, |p, v| acp_gpu::env::uav_energy(p, v));
+            with_view(&mut cpu, e, acp_gpu::env::uav_energy);
         }
         let mut g = GpuEnv::new(&ctx, &cpu.p.cfg, envs).unwrap();
         g.host = cpu.clone();

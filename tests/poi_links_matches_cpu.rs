@@ -84,7 +84,7 @@ fn poi_links_matches_cpu() {
         g.download(&[Part::Pois, Part::Active]).unwrap();
         let gd = g.download_link_delays().unwrap();
         for e in 0..envs {
-            with_view(&mut cpu, e, |p, v| acp_gpu::env::poi_links(p, v));
+            with_view(&mut cpu, e, acp_gpu::env::poi_links);
         }
         let cd = cpu_delays(&cpu);
         let d0 = cpu.p.chan.d0;

@@ -26,7 +26,7 @@ fn uav_energy_matches_cpu() {
         g.run_stage(Stage::UavEnergy).unwrap();
         g.download(&[Part::Uavs]).unwrap();
         for e in 0..envs {
-            with_view(&mut cpu, e, |p, v| acp_gpu::env::uav_energy(p, v));
+            with_view(&mut cpu, e, acp_gpu::env::uav_energy);
         }
         let h = &g.host;
         let what = |s: &str| format!("{s} (E={envs} N={n} K={k})");

@@ -13,6 +13,9 @@ use crate::eval::EVAL_BATCH;
 use crate::policy::Policy;
 use crate::report;
 
+/// Receives `trajectory.jsonl` bytes, one episode's lines at a time.
+pub type TrajSink<'a> = &'a mut dyn FnMut(&[u8]);
+
 /// As [`crate::eval::run_episodes`] (same seeds `seed, seed + 1, ...`, same batching, same
 /// output), with the environment on the device.
 pub fn run_episodes_gpu(
@@ -21,7 +24,7 @@ pub fn run_episodes_gpu(
     policy: &mut dyn Policy,
     episodes: usize,
     seed: u64,
-    mut traj: Option<&mut dyn FnMut(&[u8])>,
+    mut traj: Option<TrajSink<'_>>,
 ) -> Result<Vec<EpisodeMetrics>, GpuError> {
     let mut out = Vec::with_capacity(episodes);
     let mut start = 0;

@@ -126,7 +126,7 @@ pub fn random_state_cfg(cfg: &Config, envs: usize, seed: u64) -> EnvBatch {
         b.ep_out_of_area[e] = rng.random_range(0..5);
     }
     for e in 0..envs {
-        with_view(&mut b, e, |p, v| acp_gpu::env::poi_links(p, v));
+        with_view(&mut b, e, acp_gpu::env::poi_links);
     }
     b
 }
