@@ -9,6 +9,9 @@ use crate::report;
 /// Episodes run side by side in one batch; bounded so the buffered trajectory of a batch stays small.
 pub const EVAL_BATCH: usize = 64;
 
+/// Receives finished `trajectory.jsonl` bytes.
+pub type TrajectorySink<'a> = &'a mut dyn FnMut(&[u8]);
+
 /// Runs `episodes` episodes with seeds `seed, seed + 1, ...`. With `traj`, every slot's state of
 /// every episode is appended as a `trajectory.jsonl` line, grouped by episode.
 pub fn run_episodes(
@@ -16,7 +19,7 @@ pub fn run_episodes(
     policy: &mut dyn Policy,
     episodes: usize,
     seed: u64,
-    mut traj: Option<&mut dyn FnMut(&[u8])>,
+    mut traj: Option<TrajectorySink<'_>>,
 ) -> Vec<EpisodeMetrics> {
     let mut out = Vec::with_capacity(episodes);
     let mut start = 0;

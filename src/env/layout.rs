@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 
 /// Stream ids mixed into an episode seed, so layout, start and policy draws never share a stream.
 pub const STREAM_LAYOUT: u64 = 0x4c41_594f_5554;
-pub const STREAM_START: u64 = 0x5354_4152_54;
+pub const STREAM_START: u64 = 0x0053_5441_5254;
 pub const STREAM_POLICY: u64 = 0x504f_4c49_4359;
 
 /// The RNG of one stream of one episode (SplitMix64 of seed and stream feeds `StdRng`).

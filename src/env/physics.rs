@@ -4,10 +4,10 @@
 //!
 //! WGSL has no `log10`, so both paths use `log2(x) * LOG10_2`.
 
-/// `log10(2)`: `log10(x) = log2(x) * LOG10_2` on both backends.
-pub const LOG10_2: f32 = 0.301_029_995_663_981_2;
+/// `log10(2)`: `log10(x) = log2(x) * LOG10_2` on both backends (WGSL: `0.30102999566398120`).
+pub const LOG10_2: f32 = std::f32::consts::LOG10_2;
 /// `log2(10)`: `10^y = exp2(y * LOG2_10)`.
-pub const LOG2_10: f32 = 3.321_928_094_887_362;
+pub const LOG2_10: f32 = std::f32::consts::LOG2_10;
 
 /// `log10` as the shaders compute it.
 #[inline(always)]

@@ -10,6 +10,9 @@ use crate::env::EnvBatch;
 /// follows the arc rather than its chords.
 const WAYPOINT_SPACING_M: f32 = 40.0;
 
+/// Distance kept from the area's border by every waypoint.
+const BORDER_INSET_M: f32 = 1.0;
+
 /// The fixed-sweep expert.
 #[derive(Default)]
 pub struct FFirst {
@@ -40,7 +43,9 @@ pub fn sector_path(i: usize, n: usize, side: f32, arc_step: f32) -> Vec<(f32, f3
             let (x, y) = (r * th.cos(), r * th.sin());
             // Parts of the far arcs lie outside the square: skip them, do not clamp onto the edge.
             if (0.0..=side).contains(&x) && (0.0..=side).contains(&y) {
-                path.push((x, y));
+                // Keep 1 m off the border: a sector edge on an axis (y = 0) would otherwise end on
+                // it, and f32 rounding of the flight would count as leaving the area.
+                path.push((x.clamp(BORDER_INSET_M, side - BORDER_INSET_M), y.clamp(BORDER_INSET_M, side - BORDER_INSET_M)));
             }
         }
         outward = !outward;
