@@ -3,3 +3,4 @@
 
 pub mod config;
 pub mod env;
+pub mod nn;

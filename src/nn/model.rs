@@ -1,0 +1,707 @@
+//! Actor, critic and value networks over a batch of agents: encoder (attention or `mlp`) and a
+//! two-layer head, forward and backward, threads over fixed chunks of agents.
+//!
+//! Determinism: agents are cut into chunks of [`CHUNK`] agents whatever the thread count; each
+//! chunk accumulates its own parameter gradient, and chunks are summed in chunk order. So the
+//! same inputs give bit-identical gradients on 1 or 64 threads.
+
+use super::attention::{AttnCache, Attention, MAX_HEADS};
+use super::linear::{relu, relu_backward, Linear};
+use super::params::{init_params, Init, ParamTable};
+use super::{Arch, NetConfig, NnError, ObsRef, Real};
+use crate::env::{POI_FEAT, UAV_FEAT};
+use rayon::prelude::*;
+
+/// Agents per work unit (and per gradient accumulator). Fixed, so results do not depend on the
+/// number of threads.
+pub const CHUNK: usize = 48;
+
+/// Action dimension (`a in [-1, 1]^2`, DESIGN.md section 1).
+pub const ACT_DIM: usize = 2;
+
+/// What a network computes from the encoding `z`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NetKind {
+    /// `tanh(fc2(relu(fc1(z))))`: mean action `[B, 2]`.
+    Actor,
+    /// `fc2(relu(fc1(concat(z, a))))`: `Q(s, a)`, `[B]`.
+    Critic,
+    /// `fc2(relu(fc1(z)))`: `V(s)`, `[B]`.
+    Value,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Encoder {
+    Transformer {
+        q: Linear,
+        s: Linear,
+        uav: Attention,
+        poi: Attention,
+    },
+    Mlp {
+        fc: Linear,
+    },
+}
+
+/// Offsets of one agent's cached activations.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct CacheLayout {
+    q: usize,
+    zpre: usize,
+    u_ebar: usize,
+    u_o: usize,
+    u_alpha: usize,
+    p_ebar: usize,
+    p_o: usize,
+    p_alpha: usize,
+    h1pre: usize,
+    out: usize,
+    stride: usize,
+}
+
+/// One agent's cached activations, split into named slices.
+struct AgentCache<'a, T> {
+    q: &'a mut [T],
+    zpre: &'a mut [T],
+    u_ebar: &'a mut [T],
+    u_o: &'a mut [T],
+    u_alpha: &'a mut [T],
+    p_ebar: &'a mut [T],
+    p_o: &'a mut [T],
+    p_alpha: &'a mut [T],
+    h1pre: &'a mut [T],
+    out: &'a mut [T],
+}
+
+/// The shape of one network: config, parameter table and layer offsets. Parameters are a flat
+/// `Vec<T>` of length `net.table.len` kept by the caller.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Net {
+    pub cfg: NetConfig,
+    pub kind: NetKind,
+    /// Name prefix of every tensor (`actor`, `critic`, ...).
+    pub prefix: String,
+    pub table: ParamTable,
+    inits: Vec<Init>,
+    enc: Encoder,
+    fc1: Linear,
+    fc2: Linear,
+    log_std: Option<usize>,
+    z_dim: usize,
+    act_in: usize,
+    out_dim: usize,
+    cl: CacheLayout,
+    scratch_len: usize,
+}
+
+struct Builder {
+    prefix: String,
+    table: ParamTable,
+    inits: Vec<Init>,
+}
+
+impl Builder {
+    fn linear(&mut self, name: &str, inp: usize, out: usize) -> Linear {
+        let p = &self.prefix;
+        let w = self.table.push(format!("{p}.{name}.weight"), vec![out, inp]);
+        let b = self.table.push(format!("{p}.{name}.bias"), vec![out]);
+        self.inits.push(Init::Uniform { fan_in: inp });
+        self.inits.push(Init::Uniform { fan_in: inp });
+        Linear { w, b, inp, out }
+    }
+
+    fn attention(&mut self, name: &str, d_e: usize, cfg: &NetConfig) -> Attention {
+        let d = cfg.d_model;
+        Attention {
+            k: self.linear(&format!("enc.{name}.k"), d_e, d),
+            v: self.linear(&format!("enc.{name}.v"), d_e, d),
+            o: self.linear(&format!("enc.{name}.o"), d, d),
+            d_e,
+            heads: cfg.heads,
+            dh: d / cfg.heads,
+        }
+    }
+}
+
+impl Net {
+    /// The actor (`prefix` `actor`), with `actor.log_std` when `cfg.log_std`.
+    pub fn actor(cfg: &NetConfig) -> Result<Self, NnError> {
+        Self::new(cfg, NetKind::Actor, "actor")
+    }
+
+    /// The Q critic (`prefix` `critic`).
+    pub fn critic(cfg: &NetConfig) -> Result<Self, NnError> {
+        Self::new(cfg, NetKind::Critic, "critic")
+    }
+
+    /// A network of `kind` whose tensors are named `{prefix}.*` (e.g. `critic2` for TD3).
+    pub fn new(cfg: &NetConfig, kind: NetKind, prefix: &str) -> Result<Self, NnError> {
+        cfg.validate()?;
+        if cfg.heads > MAX_HEADS {
+            return Err(NnError::Config(format!("at most {MAX_HEADS} heads")));
+        }
+        let mut bld = Builder {
+            prefix: prefix.to_string(),
+            table: ParamTable::default(),
+            inits: Vec::new(),
+        };
+        let (m, k, d, hid) = (cfg.nbr_slots(), cfg.pois, cfg.d_model, cfg.hidden);
+        let (enc, z_dim) = match cfg.arch {
+            Arch::Transformer => {
+                let q = bld.linear("enc.q", UAV_FEAT, d);
+                let s = bld.linear("enc.self", UAV_FEAT, d);
+                let uav = bld.attention("uav", UAV_FEAT, cfg);
+                let poi = bld.attention("poi", POI_FEAT, cfg);
+                (Encoder::Transformer { q, s, uav, poi }, 3 * d)
+            }
+            Arch::Mlp => {
+                let fc = bld.linear("enc.fc", cfg.flat_obs_len(), hid);
+                (Encoder::Mlp { fc }, hid)
+            }
+        };
+        let (act_in, out_dim) = match kind {
+            NetKind::Actor => (0, ACT_DIM),
+            NetKind::Critic => (ACT_DIM, 1),
+            NetKind::Value => (0, 1),
+        };
+        let fc1 = bld.linear("fc1", z_dim + act_in, hid);
+        let fc2 = bld.linear("fc2", hid, out_dim);
+        let log_std = if kind == NetKind::Actor && cfg.log_std {
+            let o = bld.table.push(format!("{prefix}.log_std"), vec![ACT_DIM]);
+            bld.inits.push(Init::Const(0.0));
+            Some(o)
+        } else {
+            None
+        };
+        let heads = cfg.heads;
+        let mut cl = CacheLayout::default();
+        let mut at = 0;
+        let mut take = |n: usize| {
+            let o = at;
+            at += n;
+            o
+        };
+        let tr = cfg.arch == Arch::Transformer;
+        let t = |n: usize| if tr { n } else { 0 };
+        cl.q = take(t(d));
+        cl.zpre = take(z_dim);
+        cl.u_ebar = take(t(heads * UAV_FEAT));
+        cl.u_o = take(t(d));
+        cl.u_alpha = take(t(heads * m));
+        cl.p_ebar = take(t(heads * POI_FEAT));
+        cl.p_o = take(t(d));
+        cl.p_alpha = take(t(heads * k));
+        cl.h1pre = take(hid);
+        cl.out = take(out_dim);
+        cl.stride = take(0);
+        let attn_scratch = d + 2 * heads * UAV_FEAT.max(POI_FEAT);
+        let flat = if tr { 0 } else { cfg.flat_obs_len() };
+        // x, dx (z + action), h1, dh1, dpre, dq, attention scratch, flat obs
+        let scratch_len = 2 * (z_dim + act_in) + 3 * hid + out_dim + d + attn_scratch + flat;
+        Ok(Self {
+            cfg: cfg.clone(),
+            kind,
+            prefix: prefix.to_string(),
+            table: bld.table,
+            inits: bld.inits,
+            enc,
+            fc1,
+            fc2,
+            log_std,
+            z_dim,
+            act_in,
+            out_dim,
+            cl,
+            scratch_len,
+        })
+    }
+
+    /// Number of parameters.
+    pub fn num_params(&self) -> usize {
+        self.table.len
+    }
+
+    /// Outputs per agent (2 for the actor, 1 for critics).
+    pub fn out_dim(&self) -> usize {
+        self.out_dim
+    }
+
+    /// Action inputs per agent (2 for a Q critic, else 0).
+    pub fn act_in(&self) -> usize {
+        self.act_in
+    }
+
+    /// Width of the encoding `z` (96 for the paper's transformer).
+    pub fn z_dim(&self) -> usize {
+        self.z_dim
+    }
+
+    /// Range of `actor.log_std` in the parameter (and gradient) vector, when present. The
+    /// backward pass leaves its gradient 0: the algorithm that uses it adds its own term.
+    pub fn log_std_range(&self) -> Option<std::ops::Range<usize>> {
+        self.log_std.map(|o| o..o + ACT_DIM)
+    }
+
+    /// Fresh parameters, PyTorch `nn.Linear` default init, tensors drawn in table order.
+    pub fn init_params<T: Real>(&self, rng: &mut impl rand::Rng) -> Vec<T> {
+        let mut p = vec![T::ZERO; self.table.len];
+        init_params(&self.table, &self.inits, rng, &mut p);
+        p
+    }
+
+    fn split_cache<'a, T>(&self, c: &'a mut [T]) -> AgentCache<'a, T> {
+        let cl = &self.cl;
+        let (q, r) = c.split_at_mut(cl.zpre - cl.q);
+        let (zpre, r) = r.split_at_mut(cl.u_ebar - cl.zpre);
+        let (u_ebar, r) = r.split_at_mut(cl.u_o - cl.u_ebar);
+        let (u_o, r) = r.split_at_mut(cl.u_alpha - cl.u_o);
+        let (u_alpha, r) = r.split_at_mut(cl.p_ebar - cl.u_alpha);
+        let (p_ebar, r) = r.split_at_mut(cl.p_o - cl.p_ebar);
+        let (p_o, r) = r.split_at_mut(cl.p_alpha - cl.p_o);
+        let (p_alpha, r) = r.split_at_mut(cl.h1pre - cl.p_alpha);
+        let (h1pre, r) = r.split_at_mut(cl.out - cl.h1pre);
+        let out = &mut r[..self.out_dim];
+        AgentCache {
+            q,
+            zpre,
+            u_ebar,
+            u_o,
+            u_alpha,
+            p_ebar,
+            p_o,
+            p_alpha,
+            h1pre,
+            out,
+        }
+    }
+
+    fn check_inputs<T: Real>(
+        &self,
+        obs: &ObsRef<'_, T>,
+        actions: Option<&[T]>,
+    ) -> Result<(), NnError> {
+        obs.check()?;
+        let shape = |name, expected, got| {
+            if expected == got {
+                Ok(())
+            } else {
+                Err(NnError::Shape {
+                    name,
+                    expected,
+                    got,
+                })
+            }
+        };
+        shape("obs.n_uavs", self.cfg.n_uavs, obs.n)?;
+        shape("obs.pois", self.cfg.pois, obs.k)?;
+        shape("obs.nbr_slots", self.cfg.nbr_slots(), obs.m)?;
+        let b = obs.agents();
+        match actions {
+            Some(a) => shape("actions", b * self.act_in, a.len()),
+            None => shape("actions", self.act_in, 0),
+        }
+    }
+
+    /// Builds the flattened, masked observation of the `mlp` encoder (masked entities read 0,
+    /// so padding cannot leak into the output).
+    fn flat_obs<T: Real>(&self, obs: &ObsRef<'_, T>, b: usize, x: &mut [T]) {
+        let (m, k) = (obs.m, obs.k);
+        x[..UAV_FEAT].copy_from_slice(&obs.self_feat[b * UAV_FEAT..(b + 1) * UAV_FEAT]);
+        let mut at = UAV_FEAT;
+        for j in 0..m {
+            let mk = obs.nbr_mask[b * m + j];
+            let src = &obs.nbr_feat[(b * m + j) * UAV_FEAT..(b * m + j + 1) * UAV_FEAT];
+            for (d, &s) in x[at..at + UAV_FEAT].iter_mut().zip(src) {
+                *d = if mk > T::from_f64(0.5) { s } else { T::ZERO };
+            }
+            at += UAV_FEAT;
+        }
+        let e = b / obs.n;
+        for j in 0..k {
+            let mk = obs.poi_mask[b * k + j];
+            let src = &obs.poi_feat[(e * k + j) * POI_FEAT..(e * k + j + 1) * POI_FEAT];
+            for (d, &s) in x[at..at + POI_FEAT].iter_mut().zip(src) {
+                *d = if mk > T::from_f64(0.5) { s } else { T::ZERO };
+            }
+            at += POI_FEAT;
+        }
+    }
+
+    #[inline(always)]
+    fn agent_forward<T: Real>(
+        &self,
+        p: &[T],
+        pt: &[T],
+        obs: &ObsRef<'_, T>,
+        b: usize,
+        action: &[T],
+        cache: &mut [T],
+        scratch: &mut [T],
+    ) {
+        let c = self.split_cache(cache);
+        let s = &obs.self_feat[b * UAV_FEAT..(b + 1) * UAV_FEAT];
+        let (x, rest) = scratch.split_at_mut(self.z_dim + self.act_in);
+        let (h1, rest) = rest.split_at_mut(self.cfg.hidden);
+        match &self.enc {
+            Encoder::Transformer { q, s: sl, uav, poi } => {
+                let d = self.cfg.d_model;
+                let (m, k) = (obs.m, obs.k);
+                q.forward(pt, s, c.q);
+                let (zs, za) = c.zpre.split_at_mut(d);
+                let (zu, zp) = za.split_at_mut(d);
+                sl.forward(pt, s, zs);
+                uav.forward(
+                    p,
+                    pt,
+                    c.q,
+                    &obs.nbr_feat[b * m * UAV_FEAT..(b + 1) * m * UAV_FEAT],
+                    &obs.nbr_mask[b * m..(b + 1) * m],
+                    zu,
+                    AttnCache {
+                        ebar: c.u_ebar,
+                        o: c.u_o,
+                        alpha: c.u_alpha,
+                    },
+                    rest,
+                );
+                let e = b / obs.n;
+                poi.forward(
+                    p,
+                    pt,
+                    c.q,
+                    &obs.poi_feat[e * k * POI_FEAT..(e + 1) * k * POI_FEAT],
+                    &obs.poi_mask[b * k..(b + 1) * k],
+                    zp,
+                    AttnCache {
+                        ebar: c.p_ebar,
+                        o: c.p_o,
+                        alpha: c.p_alpha,
+                    },
+                    rest,
+                );
+            }
+            Encoder::Mlp { fc } => {
+                let flat = &mut rest[..fc.inp];
+                self.flat_obs(obs, b, flat);
+                fc.forward_sparse(pt, flat, c.zpre);
+            }
+        }
+        x[..self.z_dim].copy_from_slice(c.zpre);
+        relu(&mut x[..self.z_dim]);
+        x[self.z_dim..].copy_from_slice(action);
+        self.fc1.forward(pt, x, c.h1pre);
+        h1.copy_from_slice(c.h1pre);
+        relu(h1);
+        self.fc2.forward(pt, h1, c.out);
+        if self.kind == NetKind::Actor {
+            for v in c.out.iter_mut() {
+                *v = v.tanh();
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn agent_backward<T: Real>(
+        &self,
+        p: &[T],
+        pt: &[T],
+        obs: &ObsRef<'_, T>,
+        b: usize,
+        action: &[T],
+        d_out: &[T],
+        cache: &mut [T],
+        gt: &mut [T],
+        d_act: &mut [T],
+        scratch: &mut [T],
+    ) {
+        let c = self.split_cache(cache);
+        let hid = self.cfg.hidden;
+        let zx = self.z_dim + self.act_in;
+        let (x, rest) = scratch.split_at_mut(zx);
+        let (dx, rest) = rest.split_at_mut(zx);
+        let (h1, rest) = rest.split_at_mut(hid);
+        let (dh1, rest) = rest.split_at_mut(hid);
+        let (dpre, rest) = rest.split_at_mut(self.out_dim);
+        // Head: out = [tanh] fc2(relu(fc1(x))).
+        dpre.copy_from_slice(d_out);
+        if self.kind == NetKind::Actor {
+            for (d, &y) in dpre.iter_mut().zip(c.out.iter()) {
+                *d *= T::ONE - y * y;
+            }
+        }
+        h1.copy_from_slice(c.h1pre);
+        relu(h1);
+        self.fc2.acc_grad(gt, h1, dpre);
+        self.fc2.input_grad(p, dpre, dh1);
+        relu_backward(c.h1pre, dh1);
+        x[..self.z_dim].copy_from_slice(c.zpre);
+        relu(&mut x[..self.z_dim]);
+        x[self.z_dim..].copy_from_slice(action);
+        self.fc1.acc_grad(gt, x, dh1);
+        self.fc1.input_grad(p, dh1, dx);
+        d_act.copy_from_slice(&dx[self.z_dim..]);
+        let dz = &mut dx[..self.z_dim];
+        relu_backward(c.zpre, dz);
+        let s = &obs.self_feat[b * UAV_FEAT..(b + 1) * UAV_FEAT];
+        match &self.enc {
+            Encoder::Transformer { q, s: sl, uav, poi } => {
+                let d = self.cfg.d_model;
+                let (m, k) = (obs.m, obs.k);
+                let (dq, rest) = rest.split_at_mut(d);
+                dq.fill(T::ZERO);
+                sl.acc_grad(gt, s, &dz[..d]);
+                uav.backward(
+                    p,
+                    pt,
+                    c.q,
+                    &obs.nbr_feat[b * m * UAV_FEAT..(b + 1) * m * UAV_FEAT],
+                    &obs.nbr_mask[b * m..(b + 1) * m],
+                    &dz[d..2 * d],
+                    c.u_ebar,
+                    c.u_o,
+                    c.u_alpha,
+                    gt,
+                    dq,
+                    rest,
+                );
+                let e = b / obs.n;
+                poi.backward(
+                    p,
+                    pt,
+                    c.q,
+                    &obs.poi_feat[e * k * POI_FEAT..(e + 1) * k * POI_FEAT],
+                    &obs.poi_mask[b * k..(b + 1) * k],
+                    &dz[2 * d..3 * d],
+                    c.p_ebar,
+                    c.p_o,
+                    c.p_alpha,
+                    gt,
+                    dq,
+                    rest,
+                );
+                q.acc_grad(gt, s, dq);
+            }
+            Encoder::Mlp { fc } => {
+                let flat = &mut rest[..fc.inp];
+                self.flat_obs(obs, b, flat);
+                fc.acc_grad(gt, flat, dz);
+            }
+        }
+    }
+
+    /// Forward pass over all agents of `obs` (`actions` `[B, 2]` for a Q critic, else `None`).
+    /// Returns the outputs `[B, out_dim]` and keeps the activations in `ws` for
+    /// [`Net::backward`].
+    pub fn forward<'w, T: Real>(
+        &self,
+        params: &[T],
+        obs: ObsRef<'_, T>,
+        actions: Option<&[T]>,
+        ws: &'w mut Workspace<T>,
+    ) -> Result<&'w [T], NnError> {
+        self.check_inputs(&obs, actions)?;
+        if params.len() != self.table.len {
+            return Err(NnError::Shape {
+                name: "params",
+                expected: self.table.len,
+                got: params.len(),
+            });
+        }
+        let b = obs.agents();
+        ws.ensure(self, b);
+        self.table.transpose_into(params, &mut ws.pt);
+        let (stride, od, ai) = (self.cl.stride, self.out_dim, self.act_in);
+        let pt = &ws.pt;
+        let actions = actions.unwrap_or(&[]);
+        ws.cache
+            .par_chunks_mut(CHUNK * stride)
+            .zip(ws.scratch.par_chunks_mut(self.scratch_len))
+            .enumerate()
+            .for_each(|(ci, (cache, scratch))| {
+                for (r, ac) in cache.chunks_mut(stride).enumerate() {
+                    let bi = ci * CHUNK + r;
+                    let a = &actions[bi * ai..(bi + 1) * ai];
+                    self.agent_forward(params, pt, &obs, bi, a, ac, scratch);
+                }
+            });
+        for (bi, o) in ws.out.chunks_mut(od).enumerate() {
+            let at = bi * stride + self.cl.out;
+            o.copy_from_slice(&ws.cache[at..at + od]);
+        }
+        ws.forward_agents = Some(b);
+        Ok(&ws.out)
+    }
+
+    /// Backward pass after [`Net::forward`] on the same `params`, `obs` and `actions`: from
+    /// `d_out = dL/d out` (`[B, out_dim]`) writes (overwrites) `grads = dL/d params`, summed over
+    /// the batch, and, when asked, `d_actions = dL/d actions` (`[B, 2]`, Q critics: DDPG's
+    /// `dQ/da`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward<T: Real>(
+        &self,
+        params: &[T],
+        obs: ObsRef<'_, T>,
+        actions: Option<&[T]>,
+        ws: &mut Workspace<T>,
+        d_out: &[T],
+        grads: &mut [T],
+        d_actions: Option<&mut [T]>,
+    ) -> Result<(), NnError> {
+        self.check_inputs(&obs, actions)?;
+        let b = obs.agents();
+        if ws.forward_agents != Some(b) || ws.pt.len() != self.table.len {
+            return Err(NnError::Config(
+                "backward needs a forward pass of this net on the same batch first".into(),
+            ));
+        }
+        for (name, expected, got) in [
+            ("params", self.table.len, params.len()),
+            ("grads", self.table.len, grads.len()),
+            ("d_out", b * self.out_dim, d_out.len()),
+        ] {
+            if expected != got {
+                return Err(NnError::Shape {
+                    name,
+                    expected,
+                    got,
+                });
+            }
+        }
+        let (stride, od, ai) = (self.cl.stride, self.out_dim, self.act_in);
+        let plen = self.table.len;
+        let pt = &ws.pt;
+        let actions = actions.unwrap_or(&[]);
+        ws.cache
+            .par_chunks_mut(CHUNK * stride)
+            .zip(ws.scratch.par_chunks_mut(self.scratch_len))
+            .zip(ws.chunk_grads.par_chunks_mut(plen))
+            .zip(ws.d_act.par_chunks_mut(if ai == 0 { 1 } else { CHUNK * ai }))
+            .enumerate()
+            .for_each(|(ci, (((cache, scratch), gt), dact))| {
+                gt.fill(T::ZERO);
+                for (r, ac) in cache.chunks_mut(stride).enumerate() {
+                    let bi = ci * CHUNK + r;
+                    let a = &actions[bi * ai..(bi + 1) * ai];
+                    let da = &mut dact[r * ai..(r + 1) * ai];
+                    let dy = &d_out[bi * od..(bi + 1) * od];
+                    self.agent_backward(params, pt, &obs, bi, a, dy, ac, gt, da, scratch);
+                }
+            });
+        // Fixed-order reduction over chunks (parallel over parameters only).
+        let nchunks = b.div_ceil(CHUNK);
+        let cg = &ws.chunk_grads;
+        ws.gt
+            .par_chunks_mut(1024)
+            .enumerate()
+            .for_each(|(bi, out)| {
+                let base = bi * 1024;
+                out.fill(T::ZERO);
+                for c in 0..nchunks {
+                    let src = &cg[c * plen + base..c * plen + base + out.len()];
+                    for (o, &s) in out.iter_mut().zip(src) {
+                        *o += s;
+                    }
+                }
+            });
+        self.table.untranspose_into(&ws.gt, grads);
+        if let Some(da) = d_actions {
+            if da.len() != b * ai {
+                return Err(NnError::Shape {
+                    name: "d_actions",
+                    expected: b * ai,
+                    got: da.len(),
+                });
+            }
+            da.copy_from_slice(&ws.d_act[..b * ai]);
+        }
+        Ok(())
+    }
+
+    /// The attention weights of agent `b` from the last forward pass (Fig. 10 attention map);
+    /// `None` for the `mlp` encoder or an agent outside the batch.
+    pub fn attention_map<T: Real>(&self, ws: &Workspace<T>, b: usize) -> Option<AttentionMap<T>> {
+        if self.cfg.arch != Arch::Transformer || ws.forward_agents.is_none_or(|n| b >= n) {
+            return None;
+        }
+        let c = &ws.cache[b * self.cl.stride..(b + 1) * self.cl.stride];
+        Some(AttentionMap {
+            heads: self.cfg.heads,
+            uav: c[self.cl.u_alpha..self.cl.p_ebar].to_vec(),
+            poi: c[self.cl.p_alpha..self.cl.h1pre].to_vec(),
+        })
+    }
+}
+
+/// Attention weights of one agent: `uav` is `[heads, M]`, `poi` `[heads, K]`, in slot order;
+/// masked slots are exactly 0, each head's valid weights sum to 1 (all 0 with none valid).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AttentionMap<T> {
+    pub heads: usize,
+    pub uav: Vec<T>,
+    pub poi: Vec<T>,
+}
+
+/// Every buffer of a forward/backward pass, sized on first use for a batch size and reused
+/// (no allocation per call while the batch size stays the same).
+#[derive(Debug, Clone, Default)]
+pub struct Workspace<T> {
+    agents: usize,
+    plen: usize,
+    forward_agents: Option<usize>,
+    /// Parameters with every weight transposed to `[in, out]`.
+    pt: Vec<T>,
+    cache: Vec<T>,
+    out: Vec<T>,
+    scratch: Vec<T>,
+    chunk_grads: Vec<T>,
+    gt: Vec<T>,
+    d_act: Vec<T>,
+}
+
+impl<T: Real> Workspace<T> {
+    pub fn new() -> Self {
+        Self {
+            agents: 0,
+            plen: 0,
+            forward_agents: None,
+            pt: Vec::new(),
+            cache: Vec::new(),
+            out: Vec::new(),
+            scratch: Vec::new(),
+            chunk_grads: Vec::new(),
+            gt: Vec::new(),
+            d_act: Vec::new(),
+        }
+    }
+
+    /// Outputs of the last forward pass.
+    pub fn outputs(&self) -> &[T] {
+        &self.out
+    }
+
+    fn ensure(&mut self, net: &Net, agents: usize) {
+        let plen = net.table.len;
+        let nchunks = agents.div_ceil(CHUNK);
+        let want = [
+            (&mut self.pt, plen),
+            (&mut self.cache, agents * net.cl.stride),
+            (&mut self.out, agents * net.out_dim),
+            (&mut self.scratch, nchunks * net.scratch_len),
+            (&mut self.chunk_grads, nchunks * plen),
+            (&mut self.gt, plen),
+            // With no action input, one dummy value per chunk keeps the chunk zip aligned.
+            (&mut self.d_act, if net.act_in == 0 { nchunks } else { agents * net.act_in }),
+        ];
+        for (v, n) in want {
+            if v.len() != n {
+                v.clear();
+                v.resize(n, T::ZERO);
+            }
+        }
+        self.agents = agents;
+        self.plen = plen;
+        self.forward_agents = None;
+    }
+}
