@@ -9,5 +9,6 @@ pub mod bench;
 pub mod config;
 pub mod env;
 pub mod eval;
+pub mod nn;
 pub mod policy;
 pub mod report;
