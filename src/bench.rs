@@ -19,6 +19,8 @@ pub struct EnvBench {
     pub steps: usize,
     pub threads: usize,
     pub seconds: f64,
+    /// Share of the time spent in `observe` (the rest is `step`).
+    pub observe_share: f64,
     pub env_steps_per_s: f64,
     pub links_per_s: f64,
 }
@@ -39,19 +41,23 @@ pub fn bench_env_cpu(cfg: &Config, envs: usize, steps: usize) -> EnvBench {
         .collect();
     let slot = envs * n * 2;
     let slots = cfg.env.slots as usize;
-    let mut run = |count: usize, env: &mut EnvBatch| {
+    let mut obs_secs = 0f64;
+    let mut run = |count: usize, env: &mut EnvBatch, obs_secs: &mut f64| {
         for s in 0..count {
             if env.t as usize == slots {
                 env.reset(&seeds);
             }
             let a = &acts[(s % ACTION_SLOTS) * slot..(s % ACTION_SLOTS + 1) * slot];
             env.step(a);
+            let t = Instant::now();
             env.observe(&mut obs);
+            *obs_secs += t.elapsed().as_secs_f64();
         }
     };
-    run(8.min(steps), &mut env);
+    run(8.min(steps), &mut env, &mut obs_secs);
+    obs_secs = 0.0;
     let t0 = Instant::now();
-    run(steps, &mut env);
+    run(steps, &mut env, &mut obs_secs);
     let secs = t0.elapsed().as_secs_f64().max(1e-9);
     let es = (envs * steps) as f64 / secs;
     EnvBench {
@@ -64,6 +70,7 @@ pub fn bench_env_cpu(cfg: &Config, envs: usize, steps: usize) -> EnvBench {
         steps,
         threads: rayon::current_num_threads(),
         seconds: secs,
+        observe_share: obs_secs / secs,
         env_steps_per_s: es,
         links_per_s: es * (n * k) as f64,
     }
