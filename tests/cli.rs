@@ -29,7 +29,10 @@ fn assert_user_error(o: &Output, needle: &str) {
     let e = stderr(o);
     assert_eq!(o.status.code(), Some(2), "stderr: {e}");
     assert!(!e.contains("panicked"), "panic: {e}");
-    let lines: Vec<&str> = e.lines().filter(|l| l.starts_with("error")).collect();
+    let lines: Vec<&str> = e
+        .lines()
+        .filter(|l| l.starts_with("error") && !l.contains("XDG_RUNTIME_DIR"))
+        .collect();
     assert_eq!(lines.len(), 1, "one error line: {e}");
     assert!(lines[0].contains(needle), "`{needle}` not in: {e}");
 }
