@@ -10,7 +10,13 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
         return;
     }
     let c = P;
-    let n = P.n;
+    // The wrapper specialises MAXN to the batch's N, so these loops have constant trip counts
+    // (unrolled, scratch arrays in registers). An unspecialised module must not run.
+    if (MAXN != P.n) {
+        return;
+    }
+    let n = MAXN;
+    let words = (MAXN + 31u) / 32u;
     let e = idx / P.k;
     let qx = poi_f[pf(PF_X, idx)];
     let qy = poi_f[pf(PF_Y, idx)];
@@ -29,7 +35,7 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
         }
     }
     var count = 0u;
-    for (var w = 0u; w < P.words; w++) {
+    for (var w = 0u; w < words; w++) {
         var bits = 0u;
         for (var b = 0u; b < 32u; b++) {
             let i = w * 32u + b;
@@ -55,7 +61,7 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
             bits |= a << b;
             count += a;
         }
-        act_bits[idx * P.words + w] = bits;
+        act_bits[idx * words + w] = bits;
     }
     poi_u[pf(PU_NTK, idx)] = count;
 }

@@ -115,3 +115,19 @@ fn wgsl_constants_match_their_rust_twins() {
         std::mem::size_of::<acp_gpu::gpu::env::GpuParams>()
     );
 }
+
+#[test]
+fn specialised_poi_links_validate_for_every_supported_n() {
+    use acp_gpu::gpu::{kernel::specialise, poi_links};
+    for n in [1u32, 2, 13, 32, 33, 64] {
+        let src = specialise(&poi_links::SHADER, &[("MAXN", n)]).unwrap();
+        assert!(src.contains(&format!("const MAXN: u32 = {n}u;")));
+        let s = Shader {
+            stem: "poi_links",
+            source: &src,
+            bindings: poi_links::SHADER.bindings,
+        };
+        reflect(&s).unwrap_or_else(|e| panic!("N = {n}: {e}"));
+    }
+    assert!(specialise(&poi_links::SHADER, &[("NOPE", 1)]).is_err());
+}

@@ -72,7 +72,7 @@ pub struct Shader<'a> {
 }
 
 /// `shader.source` with each `const NAME: u32 = <v>u;` set to the given value.
-fn specialise(shader: &Shader, consts: &[(&str, u32)]) -> Result<String, GpuError> {
+pub fn specialise(shader: &Shader, consts: &[(&str, u32)]) -> Result<String, GpuError> {
     let mut src = shader.source.to_string();
     for (name, v) in consts {
         let pat = format!("const {name}: u32 = ");

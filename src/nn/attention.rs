@@ -139,7 +139,11 @@ impl Attention {
         for h in 0..heads {
             let oh = &mut c.o[h * dh..(h + 1) * dh];
             for f in 0..de {
-                axpy(oh, c.ebar[h * de + f], &wvt[f * d + h * dh..f * d + (h + 1) * dh]);
+                axpy(
+                    oh,
+                    c.ebar[h * de + f],
+                    &wvt[f * d + h * dh..f * d + (h + 1) * dh],
+                );
             }
         }
         self.o.forward(pt, c.o, att);
@@ -182,7 +186,11 @@ impl Attention {
             let doh = &dout[h * dh..(h + 1) * dh];
             let ebh = &ebar[h * de..(h + 1) * de];
             // W_v, b_v: o_h = W_vh ebar_h + b_vh.
-            axpy(&mut gt[self.v.b + h * dh..self.v.b + (h + 1) * dh], T::ONE, doh);
+            axpy(
+                &mut gt[self.v.b + h * dh..self.v.b + (h + 1) * dh],
+                T::ONE,
+                doh,
+            );
             for f in 0..de {
                 let at = self.v.w + f * d + h * dh;
                 axpy(&mut gt[at..at + dh], ebh[f], doh);

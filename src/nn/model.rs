@@ -5,7 +5,7 @@
 //! chunk accumulates its own parameter gradient, and chunks are summed in chunk order. So the
 //! same inputs give bit-identical gradients on 1 or 64 threads.
 
-use super::attention::{AttnCache, Attention, MAX_HEADS};
+use super::attention::{Attention, AttnCache, MAX_HEADS};
 use super::linear::{relu, relu_backward, Linear};
 use super::params::{init_params, Init, ParamTable};
 use super::{Arch, NetConfig, NnError, ObsRef, Real};
@@ -104,7 +104,9 @@ struct Builder {
 impl Builder {
     fn linear(&mut self, name: &str, inp: usize, out: usize) -> Linear {
         let p = &self.prefix;
-        let w = self.table.push(format!("{p}.{name}.weight"), vec![out, inp]);
+        let w = self
+            .table
+            .push(format!("{p}.{name}.weight"), vec![out, inp]);
         let b = self.table.push(format!("{p}.{name}.bias"), vec![out]);
         self.inits.push(Init::Uniform { fan_in: inp });
         self.inits.push(Init::Uniform { fan_in: inp });
@@ -577,7 +579,10 @@ impl Net {
             .par_chunks_mut(CHUNK * stride)
             .zip(ws.scratch.par_chunks_mut(self.scratch_len))
             .zip(ws.chunk_grads.par_chunks_mut(plen))
-            .zip(ws.d_act.par_chunks_mut(if ai == 0 { 1 } else { CHUNK * ai }))
+            .zip(
+                ws.d_act
+                    .par_chunks_mut(if ai == 0 { 1 } else { CHUNK * ai }),
+            )
             .enumerate()
             .for_each(|(ci, (((cache, scratch), gt), dact))| {
                 gt.fill(T::ZERO);
@@ -692,7 +697,14 @@ impl<T: Real> Workspace<T> {
             (&mut self.chunk_grads, nchunks * plen),
             (&mut self.gt, plen),
             // With no action input, one dummy value per chunk keeps the chunk zip aligned.
-            (&mut self.d_act, if net.act_in == 0 { nchunks } else { agents * net.act_in }),
+            (
+                &mut self.d_act,
+                if net.act_in == 0 {
+                    nchunks
+                } else {
+                    agents * net.act_in
+                },
+            ),
         ];
         for (v, n) in want {
             if v.len() != n {
