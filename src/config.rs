@@ -180,12 +180,120 @@ impl Default for BaselineConfig {
     }
 }
 
+/// Training hyper-parameters (DESIGN.md section 4). The paper gives gamma (Table I: 0.99) and a
+/// learning rate of 0.01 (Table I); the rest are tested defaults, recorded in docs/TRAINING.md.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Discount factor (Table I: 0.99).
+    pub gamma: f32,
+    /// Soft target update rate (DESIGN 4: soft target update).
+    pub tau: f32,
+    /// Adam learning rate of the actor. Table I says 0.01 (unspecified optimiser); 1e-4 here.
+    pub actor_lr: f64,
+    /// Adam learning rate of the critic(s) / value function.
+    pub critic_lr: f64,
+    /// Global gradient-norm clip of every update.
+    pub grad_clip: f64,
+    /// Slots every env plays per iteration (must divide env.slots).
+    pub rollout_slots: u32,
+    /// Gradient updates per iteration (off-policy algorithms).
+    pub updates_per_iter: u32,
+    /// Replay slots per update (each slot carries all N UAVs: B = batch_slots * N agents).
+    pub batch_slots: u32,
+    /// Replay buffer capacity in bytes (compact per-env state, see docs/TRAINING.md).
+    pub replay_bytes: u64,
+    /// Env-slots collected before the first update.
+    pub warmup_slots: u32,
+    /// RL iterations at the start in which only the critic(s) learn (the actor keeps its
+    /// pre-trained behaviour until the critic has seen its own rollouts; off-policy algorithms).
+    pub actor_delay_iters: u32,
+    /// Std of the Gaussian exploration noise in action space [-1, 1] (DDPG, TD3).
+    pub noise_std: f32,
+    /// Iterations between evaluations (and `best.safetensors` updates).
+    pub eval_every: u32,
+    /// Episodes per evaluation (fixed seeds `eval_seed + e`).
+    pub eval_episodes: u32,
+    /// First evaluation seed (kept apart from training seeds).
+    pub eval_seed: u64,
+    /// Iterations between checkpoints (rounded up to an episode boundary).
+    pub checkpoint_every: u32,
+    /// TD3: actor and target updates every this many critic updates.
+    pub td3_policy_delay: u32,
+    /// TD3: target policy smoothing noise std and clip.
+    pub td3_target_noise: f32,
+    pub td3_noise_clip: f32,
+    /// SAC: entropy temperature alpha (fixed).
+    pub sac_alpha: f32,
+    /// SAC / TRPO: initial log-std of the Gaussian policy.
+    pub init_log_std: f32,
+    /// TRPO: KL bound of a step.
+    pub trpo_max_kl: f64,
+    /// TRPO: conjugate-gradient iterations and damping.
+    pub trpo_cg_iters: u32,
+    pub trpo_damping: f64,
+    /// TRPO: GAE lambda.
+    pub trpo_lambda: f32,
+    /// TRPO: value-function epochs per iteration (minibatches of batch_slots slots).
+    pub trpo_vf_epochs: u32,
+    /// Pre-training: expert episodes (Sec. V-A: 8 acs-first + 2 f-first).
+    pub expert_acs_episodes: u32,
+    pub expert_ff_episodes: u32,
+    /// Pre-training: maximum epochs and early-stopping patience (on a held-out expert episode).
+    pub bc_max_epochs: u32,
+    pub bc_patience: u32,
+    /// Pre-training learning rate (actor BC and critic TD(1)).
+    pub bc_lr: f64,
+    /// Pre-training minibatch in slots (small: the expert set is only ~2 560 slots).
+    pub bc_batch_slots: u32,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.99,
+            tau: 0.005,
+            actor_lr: 1e-4,
+            critic_lr: 1e-3,
+            grad_clip: 1.0,
+            rollout_slots: 16,
+            updates_per_iter: 8,
+            batch_slots: 128,
+            replay_bytes: 128 << 20,
+            warmup_slots: 4096,
+            actor_delay_iters: 32,
+            noise_std: 0.2,
+            eval_every: 16,
+            eval_episodes: 4,
+            eval_seed: 1_000_000,
+            checkpoint_every: 64,
+            td3_policy_delay: 2,
+            td3_target_noise: 0.2,
+            td3_noise_clip: 0.5,
+            sac_alpha: 0.01,
+            init_log_std: -1.0,
+            trpo_max_kl: 0.01,
+            trpo_cg_iters: 10,
+            trpo_damping: 0.1,
+            trpo_lambda: 0.95,
+            trpo_vf_epochs: 4,
+            expert_acs_episodes: 8,
+            expert_ff_episodes: 2,
+            bc_max_epochs: 100,
+            bc_patience: 8,
+            bc_lr: 1e-3,
+            bc_batch_slots: 16,
+        }
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub env: EnvConfig,
     pub baseline: BaselineConfig,
+    pub train: TrainConfig,
 }
 
 impl Config {
@@ -355,6 +463,64 @@ impl Config {
         }
         if b.astar_budget == 0 {
             return Err(key_err("baseline.astar_budget", "must be >= 1"));
+        }
+        let t = &self.train;
+        if !(t.gamma > 0.0 && t.gamma <= 1.0) {
+            return Err(key_err("train.gamma", "must be in (0, 1]"));
+        }
+        if !(t.tau > 0.0 && t.tau <= 1.0) {
+            return Err(key_err("train.tau", "must be in (0, 1]"));
+        }
+        for (k, v) in [
+            ("train.actor_lr", t.actor_lr),
+            ("train.critic_lr", t.critic_lr),
+            ("train.grad_clip", t.grad_clip),
+            ("train.bc_lr", t.bc_lr),
+            ("train.trpo_max_kl", t.trpo_max_kl),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(key_err(k, format!("must be a finite number > 0, got {v}")));
+            }
+        }
+        if t.rollout_slots == 0 || e.slots % t.rollout_slots != 0 {
+            return Err(key_err(
+                "train.rollout_slots",
+                format!("must be >= 1 and divide env.slots = {}", e.slots),
+            ));
+        }
+        for (k, v) in [
+            ("train.updates_per_iter", t.updates_per_iter),
+            ("train.batch_slots", t.batch_slots),
+            ("train.eval_every", t.eval_every),
+            ("train.eval_episodes", t.eval_episodes),
+            ("train.checkpoint_every", t.checkpoint_every),
+            ("train.td3_policy_delay", t.td3_policy_delay),
+            ("train.trpo_cg_iters", t.trpo_cg_iters),
+            ("train.bc_max_epochs", t.bc_max_epochs),
+            ("train.bc_patience", t.bc_patience),
+            ("train.bc_batch_slots", t.bc_batch_slots),
+        ] {
+            if v == 0 {
+                return Err(key_err(k, "must be >= 1"));
+            }
+        }
+        if t.expert_acs_episodes + t.expert_ff_episodes == 0 {
+            return Err(key_err(
+                "train.expert_acs_episodes",
+                "pre-training needs at least one expert episode",
+            ));
+        }
+        for (k, v) in [
+            ("train.noise_std", t.noise_std),
+            ("train.sac_alpha", t.sac_alpha),
+            ("train.td3_target_noise", t.td3_target_noise),
+            ("train.td3_noise_clip", t.td3_noise_clip),
+            ("train.trpo_damping", t.trpo_damping as f32),
+        ] {
+            nonneg(k, v)?;
+        }
+        if !(0.0..=1.0).contains(&t.trpo_lambda) {
+            return Err(key_err("train.trpo_lambda", "must be in [0, 1]"));
         }
         for &s in &b.astar_speeds {
             if !(s.is_finite() && s > 0.0 && s <= e.v_max) {

@@ -12,3 +12,4 @@ pub mod eval;
 pub mod nn;
 pub mod policy;
 pub mod report;
+pub mod train;

@@ -46,7 +46,7 @@ enum Cmd {
     Eval {
         #[command(flatten)]
         cfg: ConfigArgs,
-        /// random | acs-first | f-first | astar
+        /// random | acs-first | f-first | astar | PATH.safetensors (a trained actor)
         #[arg(long)]
         policy: String,
         #[arg(long, default_value_t = 4)]
@@ -58,6 +58,34 @@ enum Cmd {
         /// Skip trajectory.jsonl (large for many episodes).
         #[arg(long)]
         no_trajectory: bool,
+    },
+    /// Train T-MARL (pre-training + DDPG by default); writes OUT/config.toml, OUT/log.jsonl,
+    /// OUT/checkpoints/ and OUT/best.safetensors, then compares with the baselines.
+    Train {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        /// Parallel environments.
+        #[arg(long, default_value_t = 512)]
+        envs: usize,
+        /// ddpg | td3 | sac | trpo
+        #[arg(long, default_value = "ddpg")]
+        algo: String,
+        /// transformer | mlp
+        #[arg(long, default_value = "transformer")]
+        arch: String,
+        /// on | off: baseline-assisted pre-training (behaviour cloning + TD(1) critic).
+        #[arg(long, default_value = "on")]
+        pretrain: String,
+        /// RL iterations (each: every env plays train.rollout_slots slots, then updates).
+        #[arg(long, default_value_t = 256)]
+        iterations: u32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value = "runs/train")]
+        out: PathBuf,
+        /// Continue the run in this directory from its last checkpoint (same arguments).
+        #[arg(long)]
+        resume: Option<PathBuf>,
     },
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
@@ -132,7 +160,12 @@ fn run(cli: Cli) -> Result<()> {
             if episodes == 0 {
                 bail!("--episodes must be >= 1");
             }
-            let mut pol = policy::baseline(&policy)?;
+            let mut pol = policy::by_name(
+                &policy,
+                config.env.num_uavs as usize,
+                config.env.num_pois as usize,
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
             report::ensure_dir(&out)?;
             let mut traj = if no_trajectory {
                 None
@@ -175,6 +208,61 @@ fn run(cli: Cli) -> Result<()> {
             report::write_atomic(&out.join("metrics.json"), &json)?;
             print!("{}", report::table(&policy, &eps));
             println!("wrote {}", out.join("metrics.json").display());
+            Ok(())
+        }
+        Cmd::Train {
+            cfg,
+            envs,
+            algo,
+            arch,
+            pretrain,
+            iterations,
+            seed,
+            out,
+            resume,
+        } => {
+            let config = load(&cfg)?;
+            let _backend = resolve_backend(cfg.backend)?;
+            let algo = acp_gpu::train::Algo::parse(&algo)
+                .with_context(|| format!("--algo `{algo}`: expected ddpg, td3, sac or trpo"))?;
+            let arch: acp_gpu::nn::Arch =
+                arch.parse().map_err(|e| anyhow::anyhow!("--arch: {e}"))?;
+            let pretrain = match pretrain.as_str() {
+                "on" => true,
+                "off" => false,
+                other => bail!("--pretrain `{other}`: expected on or off"),
+            };
+            if iterations == 0 {
+                bail!("--iterations must be >= 1");
+            }
+            let (out, resume) = match resume {
+                Some(dir) => (dir, true),
+                None => (out, false),
+            };
+            let opts = acp_gpu::train::TrainOptions {
+                cfg: config,
+                envs,
+                algo,
+                arch,
+                pretrain,
+                iterations,
+                seed,
+                out: out.clone(),
+                resume,
+                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+            };
+            let s = acp_gpu::train::train(&opts)?;
+            println!(
+                "trained {} iterations in {:.1} s ({:.0} env-steps/s over the whole run)",
+                iterations,
+                s.seconds,
+                s.env_steps as f64 / s.seconds.max(1e-9)
+            );
+            print!("{}", report::table("trained", &s.trained));
+            for (name, eps) in &s.baselines {
+                print!("{}", report::table(name, eps));
+            }
+            println!("wrote {}", out.join("best.safetensors").display());
             Ok(())
         }
         Cmd::Bench {

@@ -66,7 +66,7 @@ pub struct CheckpointMeta {
 }
 
 impl CheckpointMeta {
-    fn to_map(&self) -> HashMap<String, String> {
+    pub fn to_map(&self) -> HashMap<String, String> {
         let m = self.net.nbr_slots();
         let k = self.net.pois;
         let layout = format!(
@@ -86,7 +86,7 @@ impl CheckpointMeta {
         ])
     }
 
-    fn from_map(path: &str, m: &HashMap<String, String>) -> Result<Self, CheckpointError> {
+    pub fn from_map(path: &str, m: &HashMap<String, String>) -> Result<Self, CheckpointError> {
         let meta = |reason: String| CheckpointError::Meta {
             path: path.to_string(),
             reason,

@@ -7,6 +7,7 @@
 pub mod acs_first;
 pub mod astar;
 pub mod f_first;
+pub mod learned;
 pub mod random;
 
 use crate::env::EnvBatch;
@@ -39,6 +40,21 @@ pub fn baseline(name: &str) -> Result<Box<dyn Policy>, PolicyError> {
         "astar" => Box::new(astar::AStar::default()),
         other => return Err(PolicyError::Unknown(other.to_string())),
     })
+}
+
+/// A baseline by name, or a trained actor from a `.safetensors` checkpoint, bound to the
+/// scenario's N and K.
+pub fn by_name(
+    name: &str,
+    n: usize,
+    k: usize,
+) -> Result<Box<dyn Policy>, Box<dyn std::error::Error + Send + Sync>> {
+    if name.ends_with(".safetensors") {
+        let mut p = learned::ActorPolicy::load(std::path::Path::new(name))?;
+        p.bind(n, k)?;
+        return Ok(Box::new(p));
+    }
+    Ok(baseline(name)?)
 }
 
 /// Names of the baselines, in the paper's order.

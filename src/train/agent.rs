@@ -1,0 +1,276 @@
+//! The learner's networks and optimiser state, shared by every algorithm: one actor (shared by all
+//! UAVs), one or two Q critics or a value function, their target copies, Adam moments, and the
+//! workspaces of the passes. Algorithms (`ddpg.rs`, `td3.rs`, `sac.rs`, `trpo.rs`) are functions
+//! over this struct.
+
+use crate::env::ObsBatch;
+use crate::nn::{Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NnError, Workspace};
+use crate::train::rng::SplitMix64;
+use crate::train::Algo;
+
+/// A network with its parameters, target copy, Adam state and workspace.
+#[derive(Debug, Clone)]
+pub struct Slot {
+    pub net: Net,
+    pub target_net: Net,
+    pub p: Vec<f32>,
+    pub target: Vec<f32>,
+    pub adam: Adam<f32>,
+    pub ws: Workspace<f32>,
+    pub grads: Vec<f32>,
+}
+
+impl Slot {
+    fn new(
+        cfg: &NetConfig,
+        kind: NetKind,
+        prefix: &str,
+        lr: f64,
+        clip: f64,
+        rng: &mut SplitMix64,
+    ) -> Result<Self, NnError> {
+        let net = Net::new(cfg, kind, prefix)?;
+        let target_net = Net::new(cfg, kind, &format!("{prefix}_target"))?;
+        let p: Vec<f32> = net.init_params(rng);
+        let len = p.len();
+        Ok(Self {
+            target: p.clone(),
+            net,
+            target_net,
+            p,
+            adam: Adam::new(
+                AdamConfig {
+                    lr,
+                    clip_norm: Some(clip),
+                    ..AdamConfig::default()
+                },
+                len,
+            ),
+            ws: Workspace::new(),
+            grads: vec![0.0; len],
+        })
+    }
+
+    /// `target <- tau p + (1 - tau) target`.
+    pub fn soft_update(&mut self, tau: f32) {
+        for (t, &p) in self.target.iter_mut().zip(&self.p) {
+            *t += tau * (p - *t);
+        }
+    }
+
+    /// Forward pass into an owned vector.
+    pub fn forward(
+        &mut self,
+        obs: &ObsBatch,
+        act: Option<&[f32]>,
+        out: &mut Vec<f32>,
+    ) -> Result<(), NnError> {
+        let o = self.net.forward(&self.p, obs.into(), act, &mut self.ws)?;
+        out.clear();
+        out.extend_from_slice(o);
+        Ok(())
+    }
+
+    /// Forward pass of the target network.
+    pub fn forward_target(
+        &mut self,
+        obs: &ObsBatch,
+        act: Option<&[f32]>,
+        out: &mut Vec<f32>,
+    ) -> Result<(), NnError> {
+        let o = self
+            .target_net
+            .forward(&self.target, obs.into(), act, &mut self.ws)?;
+        out.clear();
+        out.extend_from_slice(o);
+        Ok(())
+    }
+
+    /// Backward after `forward` on the same inputs: fills `self.grads`, optionally `dL/da`.
+    pub fn backward(
+        &mut self,
+        obs: &ObsBatch,
+        act: Option<&[f32]>,
+        d_out: &[f32],
+        d_act: Option<&mut [f32]>,
+    ) -> Result<(), NnError> {
+        self.net.backward(
+            &self.p,
+            obs.into(),
+            act,
+            &mut self.ws,
+            d_out,
+            &mut self.grads,
+            d_act,
+        )
+    }
+
+    /// One Adam step from `self.grads`; returns the gradient norm before clipping.
+    pub fn step(&mut self) -> f64 {
+        self.adam.step(&mut self.p, &mut self.grads)
+    }
+}
+
+/// Everything that learns.
+#[derive(Debug, Clone)]
+pub struct Learner {
+    pub algo: Algo,
+    pub cfg: NetConfig,
+    pub actor: Slot,
+    /// Q critic (DDPG, TD3, SAC) or value function (TRPO).
+    pub critic: Slot,
+    /// Second Q critic (TD3, SAC).
+    pub critic2: Option<Slot>,
+    /// Critic updates done (TD3's policy delay counts these).
+    pub updates: u64,
+}
+
+impl Learner {
+    pub fn new(
+        algo: Algo,
+        arch: Arch,
+        n: usize,
+        k: usize,
+        t: &crate::config::TrainConfig,
+        rng: &mut SplitMix64,
+    ) -> Result<Self, NnError> {
+        let mut cfg = NetConfig::paper(arch, n, k);
+        cfg.log_std = matches!(algo, Algo::Sac | Algo::Trpo);
+        let mut actor = Slot::new(&cfg, NetKind::Actor, "actor", t.actor_lr, t.grad_clip, rng)?;
+        if let Some(r) = actor.net.log_std_range() {
+            actor.p[r.clone()].fill(t.init_log_std);
+            actor.target[r].fill(t.init_log_std);
+        }
+        let ccfg = NetConfig {
+            log_std: false,
+            ..cfg.clone()
+        };
+        let (critic, critic2) = match algo {
+            Algo::Trpo => (
+                Slot::new(
+                    &ccfg,
+                    NetKind::Value,
+                    "value",
+                    t.critic_lr,
+                    t.grad_clip,
+                    rng,
+                )?,
+                None,
+            ),
+            Algo::Ddpg => (
+                Slot::new(
+                    &ccfg,
+                    NetKind::Critic,
+                    "critic",
+                    t.critic_lr,
+                    t.grad_clip,
+                    rng,
+                )?,
+                None,
+            ),
+            Algo::Td3 | Algo::Sac => (
+                Slot::new(
+                    &ccfg,
+                    NetKind::Critic,
+                    "critic",
+                    t.critic_lr,
+                    t.grad_clip,
+                    rng,
+                )?,
+                Some(Slot::new(
+                    &ccfg,
+                    NetKind::Critic,
+                    "critic2",
+                    t.critic_lr,
+                    t.grad_clip,
+                    rng,
+                )?),
+            ),
+        };
+        Ok(Self {
+            algo,
+            cfg,
+            actor,
+            critic,
+            critic2,
+            updates: 0,
+        })
+    }
+
+    /// Every slot, in checkpoint order.
+    pub fn slots(&self) -> Vec<&Slot> {
+        let mut v = vec![&self.actor, &self.critic];
+        if let Some(c) = &self.critic2 {
+            v.push(c);
+        }
+        v
+    }
+
+    pub fn slots_mut(&mut self) -> Vec<&mut Slot> {
+        let mut v = vec![&mut self.actor, &mut self.critic];
+        if let Some(c) = &mut self.critic2 {
+            v.push(c);
+        }
+        v
+    }
+
+    /// The policy's log-std `[2]` (SAC, TRPO).
+    pub fn log_std(&self) -> Option<[f32; 2]> {
+        self.actor
+            .net
+            .log_std_range()
+            .map(|r| [self.actor.p[r.start], self.actor.p[r.start + 1]])
+    }
+
+    /// Rollout actions for `obs`: the actor's mean plus exploration (Gaussian noise of
+    /// `noise_std` for DDPG/TD3, the policy's own std for SAC/TRPO), clipped to [-1, 1] for DDPG
+    /// and TD3. SAC/TRPO keep the unclipped sample (the env clamps), so its log-probability is
+    /// exact.
+    pub fn explore(
+        &mut self,
+        obs: &ObsBatch,
+        noise_std: f32,
+        rng: &mut SplitMix64,
+        mean: &mut Vec<f32>,
+        actions: &mut [f32],
+    ) -> Result<(), NnError> {
+        self.actor.forward(obs, None, mean)?;
+        match self.log_std() {
+            Some(ls) => {
+                for (j, (a, &m)) in actions.iter_mut().zip(mean.iter()).enumerate() {
+                    *a = m + ls[j % 2].exp() * rng.normal();
+                }
+            }
+            None => {
+                for (a, &m) in actions.iter_mut().zip(mean.iter()) {
+                    *a = (m + noise_std * rng.normal()).clamp(-1.0, 1.0);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Finite check of every parameter; the name of the first bad tensor.
+    pub fn first_non_finite(&self) -> Option<String> {
+        for s in self.slots() {
+            for (name, v) in [(&s.net, &s.p), (&s.target_net, &s.target)] {
+                for e in &name.table.entries {
+                    if v[e.range()].iter().any(|x| !x.is_finite()) {
+                        return Some(e.name.clone());
+                    }
+                }
+            }
+        }
+        None
+    }
+}
+
+/// Names of the gradient tensors that hold a non-finite value, for the NaN guard's log.
+pub fn bad_grad_tensor(s: &Slot) -> Option<String> {
+    for e in &s.net.table.entries {
+        if s.grads[e.range()].iter().any(|x| !x.is_finite()) {
+            return Some(format!("grad.{}", e.name));
+        }
+    }
+    None
+}

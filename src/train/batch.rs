@@ -1,0 +1,54 @@
+//! A sampled training batch: whole replay slots, expanded to all their agents
+//! (`B = slots * N`), observations rebuilt by the environment's own `observe_env`.
+
+use crate::env::{ObsBatch, Params};
+use crate::train::replay::{ObsScratch, Replay};
+use crate::train::rng::SplitMix64;
+
+/// Buffers of one batch, reused across updates.
+#[derive(Debug, Default)]
+pub struct Batch {
+    pub idx: Vec<usize>,
+    pub obs: ObsBatch,
+    pub next: ObsBatch,
+    /// `[B, 2]`
+    pub act: Vec<f32>,
+    /// `[B]`
+    pub rew: Vec<f32>,
+    /// `[S]` per slot; [`Batch::done_agent`] per agent.
+    pub done: Vec<f32>,
+    scratch: ObsScratch,
+}
+
+impl Batch {
+    /// Samples `slots` slots uniformly and rebuilds their observations.
+    pub fn sample(&mut self, replay: &Replay, p: &Params, slots: usize, rng: &mut SplitMix64) {
+        let mut idx = std::mem::take(&mut self.idx);
+        replay.sample(rng, slots, &mut idx);
+        self.load(replay, p, &idx);
+        self.idx = idx;
+    }
+
+    /// Loads the given slots.
+    pub fn load(&mut self, replay: &Replay, p: &Params, idx: &[usize]) {
+        let (n, k) = (replay.n, replay.k);
+        if self.obs.envs != idx.len() || self.obs.n != n || self.obs.k != k {
+            self.obs = ObsBatch::new(idx.len(), n, k);
+            self.next = ObsBatch::new(idx.len(), n, k);
+        }
+        replay.build_obs(p, idx, false, &mut self.obs, &mut self.scratch);
+        replay.build_obs(p, idx, true, &mut self.next, &mut self.scratch);
+        replay.gather(idx, &mut self.act, &mut self.rew, &mut self.done);
+    }
+
+    /// Agents in the batch.
+    pub fn agents(&self) -> usize {
+        self.rew.len()
+    }
+
+    /// Done flag of agent `b`.
+    #[inline]
+    pub fn done_agent(&self, b: usize) -> f32 {
+        self.done[b / self.obs.n]
+    }
+}

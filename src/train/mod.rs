@@ -1,0 +1,710 @@
+//! `acp-gpu train`: centralised training, decentralised execution (DESIGN.md section 4). One
+//! actor and one critic shared by all UAVs; E parallel environments; baseline-assisted
+//! pre-training, then DDPG / TD3 / SAC (off-policy, replay of whole slots) or TRPO (on-policy).
+//!
+//! An iteration: every env plays `rollout_slots` slots with the exploring actor, the slots go to
+//! the replay buffer, then `updates_per_iter` gradient updates (TRPO: one trust-region step on
+//! the fresh rollout). Every `eval_every` iterations the deterministic actor is evaluated on
+//! fixed seeds, and `best.safetensors` keeps the best ACS x fairness. Checkpoints fall on
+//! episode boundaries, so a resumed run rebuilds the env batch from seeds alone and continues
+//! bit-identically (`tests/train_resume.rs`).
+
+pub mod agent;
+pub mod batch;
+pub mod ddpg;
+pub mod pretrain;
+pub mod replay;
+pub mod rng;
+pub mod sac;
+pub mod td3;
+pub mod trpo;
+
+use crate::config::Config;
+use crate::env::{EnvBatch, EpisodeMetrics, ObsBatch, Params};
+use crate::eval::run_episodes;
+use crate::nn::{self, Arch, CheckpointMeta, NnError};
+use crate::policy::{self, learned::ActorPolicy};
+use crate::report::{self, mean_metrics};
+use agent::Learner;
+use batch::Batch;
+use replay::Replay;
+use rng::SplitMix64;
+use serde_json::{json, Map, Value};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Training algorithm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    Ddpg,
+    Td3,
+    Sac,
+    Trpo,
+}
+
+impl Algo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Ddpg => "ddpg",
+            Algo::Td3 => "td3",
+            Algo::Sac => "sac",
+            Algo::Trpo => "trpo",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Some(match s {
+            "ddpg" => Algo::Ddpg,
+            "td3" => Algo::Td3,
+            "sac" => Algo::Sac,
+            "trpo" => Algo::Trpo,
+            _ => return None,
+        })
+    }
+}
+
+/// Losses of one update, by log key.
+pub type Losses = Vec<(&'static str, f32)>;
+
+/// Errors of an update (the NaN guard rolls back on `NonFinite`).
+#[derive(Debug, thiserror::Error)]
+pub enum UpdateError {
+    #[error("non-finite value in `{0}`")]
+    NonFinite(String),
+    #[error(transparent)]
+    Nn(#[from] NnError),
+    #[error("missing network `{0}`")]
+    Missing(&'static str),
+    #[error("{0}")]
+    Other(String),
+}
+
+/// Errors of a training run.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("{0}")]
+    Setup(String),
+    #[error("--resume `{path}`: {reason}")]
+    Resume { path: String, reason: String },
+    #[error(transparent)]
+    Update(#[from] UpdateError),
+    #[error(transparent)]
+    Report(#[from] report::ReportError),
+    #[error(transparent)]
+    Checkpoint(#[from] nn::CheckpointError),
+    #[error(transparent)]
+    Replay(#[from] replay::ReplayError),
+    #[error(transparent)]
+    Nn(#[from] NnError),
+}
+
+/// What `train` was asked to do.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    pub cfg: Config,
+    pub envs: usize,
+    pub algo: Algo,
+    pub arch: Arch,
+    pub pretrain: bool,
+    pub iterations: u32,
+    pub seed: u64,
+    pub out: PathBuf,
+    pub resume: bool,
+    /// Show a progress bar (stderr).
+    pub progress: bool,
+}
+
+/// Result of a run: the final comparison table rows.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    pub trained: Vec<EpisodeMetrics>,
+    pub baselines: Vec<(String, Vec<EpisodeMetrics>)>,
+    pub best_score: f32,
+    pub seconds: f64,
+    pub env_steps: u64,
+}
+
+/// Seed of training episode `j` of env `e` (far from eval and expert seeds).
+fn train_seed(seed: u64, episode: u64, envs: usize, e: usize) -> u64 {
+    seed.wrapping_mul(1_000_003)
+        .wrapping_add(10_000_000 + episode * envs as u64 + e as u64)
+}
+
+/// The trainer's full state between iterations (what a checkpoint holds).
+struct State {
+    l: Learner,
+    rng: SplitMix64,
+    replay: Replay,
+    /// Next iteration to run.
+    iter: u32,
+    best_score: f32,
+    env_steps: u64,
+}
+
+fn setup_err(e: impl std::fmt::Display) -> TrainError {
+    TrainError::Setup(e.to_string())
+}
+
+/// Runs (or resumes) a training run; writes OUT/config.toml, OUT/log.jsonl,
+/// OUT/checkpoints/*.safetensors and OUT/best.safetensors.
+pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
+    let cfg = &o.cfg;
+    let t = &cfg.train;
+    if o.envs == 0 {
+        return Err(setup_err("--envs must be >= 1"));
+    }
+    let p = Params::new(cfg);
+    let (n, k) = (p.n, p.k);
+    let iters_per_ep = cfg.env.slots / t.rollout_slots;
+    let ckpt_every = t.checkpoint_every.div_ceil(iters_per_ep) * iters_per_ep;
+    report::ensure_dir(&o.out)?;
+    let ckpt_dir = o.out.join("checkpoints");
+    report::ensure_dir(&ckpt_dir)?;
+    let cfg_text = run_config_text(o);
+    // The hash ignores --iterations, so a run can be resumed to go further.
+    let hash = nn::config_hash(&run_config_text(&TrainOptions {
+        iterations: 0,
+        ..o.clone()
+    }));
+    let log_path = o.out.join("log.jsonl");
+    let t0 = Instant::now();
+
+    // ---- state: fresh or resumed ----
+    let mut log_lines: Vec<String> = Vec::new();
+    let mut st = if o.resume {
+        let (st, lines) = resume(o, &ckpt_dir, &log_path, &hash, n, k)?;
+        log_lines = lines;
+        st
+    } else {
+        if o.out.join("log.jsonl").exists()
+            || ckpt_dir
+                .join(".")
+                .read_dir()
+                .map(|mut d| d.next().is_some())
+                .unwrap_or(false)
+        {
+            return Err(setup_err(format!(
+                "`{}` already holds a training run; continue it with --resume {} or choose another --out",
+                o.out.display(),
+                o.out.display()
+            )));
+        }
+        report::write_atomic(&o.out.join("config.toml"), cfg_text.as_bytes())?;
+        let mut rng = SplitMix64::new(o.seed);
+        let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut rng)?;
+        let replay_envs = if o.algo == Algo::Trpo {
+            o.envs * t.rollout_slots as usize
+        } else {
+            o.envs
+        };
+        let replay_bytes = if o.algo == Algo::Trpo {
+            (Replay::bytes_per_slot(n, k) * replay_envs) as u64
+        } else {
+            t.replay_bytes
+        };
+        let replay = Replay::with_bytes(n, k, replay_bytes, replay_envs)?;
+        if o.pretrain {
+            let mut plog = Vec::new();
+            pretrain::pretrain(&mut l, cfg, &mut rng, |e| {
+                let mut f = vec![
+                    ("iteration", json!(e.epoch)),
+                    ("phase", json!("pretrain")),
+                    ("losses/bc_val", json!(e.bc_val)),
+                    ("losses/td1_val", json!(e.td1_val)),
+                ];
+                if let Some(v) = e.bc {
+                    f.push(("losses/bc", json!(v)));
+                }
+                if let Some(v) = e.td1 {
+                    f.push(("losses/td1", json!(v)));
+                }
+                plog.push(line(&f))
+            })?;
+            let ev = evaluate(&l, cfg)?;
+            let m = mean_metrics(&ev);
+            plog.push(line(&[
+                ("iteration", json!(plog.len())),
+                ("phase", json!("pretrain")),
+                ("charts/eval_acs", json!(m.acs)),
+                ("charts/eval_fairness", json!(m.fairness)),
+                ("charts/eval_return", json!(m.ret)),
+            ]));
+            log_lines.extend(plog);
+        }
+        let st = State {
+            l,
+            rng,
+            replay,
+            iter: 0,
+            best_score: f32::NEG_INFINITY,
+            env_steps: 0,
+        };
+        save_checkpoint(&st, o, &ckpt_dir, &hash)?;
+        write_log(&log_path, &log_lines)?;
+        st
+    };
+
+    if st.replay.len == 0 && o.algo != Algo::Trpo {
+        eprintln!(
+            "replay buffer: {} slots, {:.1} MiB ({} B per slot of {} UAVs x {} PoIs)",
+            st.replay.cap,
+            st.replay.bytes() as f64 / (1 << 20) as f64,
+            Replay::bytes_per_slot(n, k),
+            n,
+            k
+        );
+    }
+
+    // ---- the loop ----
+    let mut env = EnvBatch::new(cfg, o.envs);
+    let mut obs = ObsBatch::new(o.envs, n, k);
+    let mut actions = vec![0f32; o.envs * n * 2];
+    let mut mean = Vec::new();
+    let mut batch = Batch::default();
+    let bar = progress_bar(o, st.iter);
+    let run_start = Instant::now();
+    let steps_at_start = st.env_steps;
+    while st.iter < o.iterations {
+        let it = st.iter;
+        if it % iters_per_ep == 0 {
+            let ep = (it / iters_per_ep) as u64;
+            let seeds: Vec<u64> = (0..o.envs)
+                .map(|e| train_seed(o.seed, ep, o.envs, e))
+                .collect();
+            env.reset(&seeds);
+        }
+        // ---- rollout ----
+        if o.algo == Algo::Trpo {
+            st.replay.len = 0;
+            st.replay.head = 0;
+        }
+        let mut rsum = 0f64;
+        let warm = !o.pretrain
+            && (st.env_steps as usize) < t.warmup_slots as usize
+            && o.algo != Algo::Trpo;
+        for _ in 0..t.rollout_slots {
+            if warm {
+                for a in actions.iter_mut() {
+                    *a = st.rng.uniform() * 2.0 - 1.0;
+                }
+            } else {
+                env.observe(&mut obs);
+                st.l.explore(&obs, t.noise_std, &mut st.rng, &mut mean, &mut actions)?;
+            }
+            let base = st.replay.begin_slot(&env);
+            env.step(&actions);
+            st.replay.end_slot(&env, base, &actions);
+            rsum += env.reward.iter().map(|&r| r as f64).sum::<f64>();
+            st.env_steps += o.envs as u64;
+        }
+        // ---- updates, with the NaN guard ----
+        let mut fields: Vec<(&str, Value)> = vec![
+            ("iteration", json!(it)),
+            ("phase", json!("rl")),
+            (
+                "charts/rollout_reward",
+                json!((rsum / (o.envs * n * t.rollout_slots as usize) as f64) as f32),
+            ),
+            ("charts/env_steps", json!(st.env_steps)),
+        ];
+        let mut acc: HashMap<&'static str, (f32, u32)> = HashMap::new();
+        let mut rollbacks = 0u32;
+        let mut bad: Option<String> = None;
+        let good = st.l.clone();
+        let train_actor = it >= t.actor_delay_iters;
+        let result = if o.algo == Algo::Trpo {
+            trpo::update(&mut st.l, &st.replay, &p, o.envs, t).map(|l| vec![l])
+        } else if st.env_steps >= t.warmup_slots as u64 {
+            let mut all = Vec::new();
+            let mut r = Ok(());
+            for _ in 0..t.updates_per_iter {
+                batch.sample(&st.replay, &p, t.batch_slots as usize, &mut st.rng);
+                let u = match o.algo {
+                    Algo::Ddpg => ddpg::update(&mut st.l, &batch, t, train_actor),
+                    Algo::Td3 => td3::update(&mut st.l, &batch, t, &mut st.rng, train_actor),
+                    Algo::Sac => sac::update(&mut st.l, &batch, t, &mut st.rng, train_actor),
+                    Algo::Trpo => unreachable!(),
+                };
+                match u {
+                    Ok(l) => all.push(l),
+                    Err(e) => {
+                        r = Err(e);
+                        break;
+                    }
+                }
+            }
+            r.map(|_| all)
+        } else {
+            Ok(Vec::new())
+        };
+        match result {
+            Ok(all) => {
+                for (key, v) in all.into_iter().flatten() {
+                    let e = acc.entry(key).or_insert((0.0, 0));
+                    e.0 += v;
+                    e.1 += 1;
+                }
+                if let Some(name) = st.l.first_non_finite() {
+                    bad = Some(name);
+                }
+            }
+            Err(UpdateError::NonFinite(name)) => bad = Some(name),
+            Err(e) => return Err(e.into()),
+        }
+        let nonfinite_loss = acc.values().any(|(v, _)| !v.is_finite());
+        if bad.is_some() || nonfinite_loss {
+            let what = bad.unwrap_or_else(|| "a loss".to_string());
+            eprintln!("iteration {it}: non-finite value in `{what}`: update rolled back to the last good parameters");
+            st.l = good;
+            acc.clear();
+            rollbacks += 1;
+            fields.push(("charts/nan_tensor", json!(what)));
+        }
+        let mut keys: Vec<_> = acc.into_iter().collect();
+        keys.sort_by_key(|(k, _)| *k);
+        for (key, (s, c)) in keys {
+            fields.push((key, json!(s / c as f32)));
+        }
+        fields.push(("charts/nan_rollbacks", json!(rollbacks)));
+        if let Some(ls) = st.l.log_std() {
+            fields.push(("charts/log_std", json!(0.5 * (ls[0] + ls[1]))));
+        }
+        // ---- evaluation ----
+        let mut eval_note = String::new();
+        if (it + 1) % t.eval_every == 0 || it + 1 == o.iterations {
+            let ev = evaluate(&st.l, cfg)?;
+            let m = mean_metrics(&ev);
+            let score = m.acs * m.fairness;
+            fields.push(("charts/eval_acs", json!(m.acs)));
+            fields.push(("charts/eval_fairness", json!(m.fairness)));
+            fields.push(("charts/eval_return", json!(m.ret)));
+            if score > st.best_score {
+                st.best_score = score;
+                save_actor(&st.l, &o.out.join("best.safetensors"), &hash, st.l.updates)?;
+            }
+            eval_note = format!(" ACS {:.3} F {:.3}", m.acs, m.fairness);
+        }
+        let el = run_start.elapsed().as_secs_f64().max(1e-9);
+        let sps = (st.env_steps - steps_at_start) as f64 / el;
+        fields.push(("time/env_steps_per_s", json!(sps)));
+        fields.push(("time/elapsed_s", json!(t0.elapsed().as_secs_f64())));
+        log_lines.push(line(&fields));
+        st.iter += 1;
+        if let Some(b) = &bar {
+            b.set_position(st.iter as u64);
+            b.set_message(format!(
+                "{:.0} env-steps/s reward {:.4}{eval_note}",
+                sps,
+                rsum / (o.envs * n) as f64
+            ));
+        }
+        // ---- checkpoint (episode boundaries only) ----
+        if st.iter % ckpt_every == 0 || st.iter == o.iterations {
+            if st.iter % iters_per_ep == 0 {
+                save_checkpoint(&st, o, &ckpt_dir, &hash)?;
+            }
+            write_log(&log_path, &log_lines)?;
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    write_log(&log_path, &log_lines)?;
+    if !o.out.join("best.safetensors").exists() {
+        save_actor(&st.l, &o.out.join("best.safetensors"), &hash, st.l.updates)?;
+    }
+    // ---- final comparison on the evaluation seeds ----
+    let mut best = ActorPolicy::load(&o.out.join("best.safetensors")).map_err(setup_err)?;
+    best.bind(n, k).map_err(setup_err)?;
+    let ne = t.eval_episodes as usize;
+    let trained = run_episodes(cfg, &mut best, ne, t.eval_seed, None);
+    let mut baselines = Vec::new();
+    for name in ["acs-first", "f-first", "random"] {
+        let mut b = policy::baseline(name).map_err(setup_err)?;
+        baselines.push((
+            name.to_string(),
+            run_episodes(cfg, b.as_mut(), ne, t.eval_seed, None),
+        ));
+    }
+    Ok(TrainSummary {
+        trained,
+        baselines,
+        best_score: st.best_score,
+        seconds: t0.elapsed().as_secs_f64(),
+        env_steps: st.env_steps,
+    })
+}
+
+/// The deterministic actor on the fixed evaluation seeds.
+fn evaluate(l: &Learner, cfg: &Config) -> Result<Vec<EpisodeMetrics>, TrainError> {
+    let mut pol = ActorPolicy::from_params("actor".into(), l.actor.net.clone(), l.actor.p.clone());
+    pol.bind(cfg.env.num_uavs as usize, cfg.env.num_pois as usize)
+        .map_err(setup_err)?;
+    Ok(run_episodes(
+        cfg,
+        &mut pol,
+        cfg.train.eval_episodes as usize,
+        cfg.train.eval_seed,
+        None,
+    ))
+}
+
+fn line(fields: &[(&str, Value)]) -> String {
+    let mut m = Map::new();
+    for (k, v) in fields {
+        m.insert(k.to_string(), v.clone());
+    }
+    Value::Object(m).to_string()
+}
+
+fn write_log(path: &Path, lines: &[String]) -> Result<(), TrainError> {
+    let mut s = lines.join("\n");
+    if !s.is_empty() {
+        s.push('\n');
+    }
+    Ok(report::write_atomic(path, s.as_bytes())?)
+}
+
+fn progress_bar(o: &TrainOptions, at: u32) -> Option<indicatif::ProgressBar> {
+    if !o.progress {
+        return None;
+    }
+    let b = indicatif::ProgressBar::new(o.iterations as u64);
+    if let Ok(s) =
+        indicatif::ProgressStyle::with_template("{bar:30} iter {pos}/{len} {elapsed_precise} {msg}")
+    {
+        b.set_style(s);
+    }
+    b.set_position(at as u64);
+    Some(b)
+}
+
+/// The resolved config plus the run's own choices, as written to OUT/config.toml.
+fn run_config_text(o: &TrainOptions) -> String {
+    format!(
+        "# acp-gpu train: resolved configuration of this run\n# algo = {}, arch = {}, pretrain = {}, envs = {}, seed = {}, iterations = {}\n{}",
+        o.algo.name(),
+        o.arch.name(),
+        if o.pretrain { "on" } else { "off" },
+        o.envs,
+        o.seed,
+        o.iterations,
+        o.cfg.to_toml()
+    )
+}
+
+fn save_actor(l: &Learner, path: &Path, hash: &str, step: u64) -> Result<(), TrainError> {
+    let meta = CheckpointMeta {
+        net: l.actor.net.cfg.clone(),
+        config_hash: hash.to_string(),
+        step,
+    };
+    Ok(nn::save_checkpoint(
+        path,
+        &[(&l.actor.net, &l.actor.p)],
+        &meta,
+    )?)
+}
+
+/// Writes `checkpoints/iter-NNNNNN.safetensors` (every network, target and Adam moment, plus the
+/// trainer state in the header) and `checkpoints/replay-NNNNNN.bin`; older ones are removed.
+fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Result<(), TrainError> {
+    let name = format!("iter-{:06}", st.iter);
+    st.replay
+        .save(&dir.join(format!("replay-{:06}.bin", st.iter)))?;
+    let mut tensors: Vec<(String, Vec<usize>, &[f32])> = Vec::new();
+    for s in st.l.slots() {
+        for (net, v) in [(&s.net, &s.p), (&s.target_net, &s.target)] {
+            for e in &net.table.entries {
+                tensors.push((e.name.clone(), e.shape.clone(), &v[e.range()]));
+            }
+        }
+        tensors.push((
+            format!("adam.{}.m", s.net.prefix),
+            vec![s.adam.m.len()],
+            &s.adam.m,
+        ));
+        tensors.push((
+            format!("adam.{}.v", s.net.prefix),
+            vec![s.adam.v.len()],
+            &s.adam.v,
+        ));
+    }
+    let meta = CheckpointMeta {
+        net: st.l.actor.net.cfg.clone(),
+        config_hash: hash.to_string(),
+        step: st.l.updates,
+    };
+    let mut m = meta.to_map();
+    m.insert("trainer".into(), json!({
+        "iteration": st.iter,
+        "rng": st.rng.state.to_string(),
+        "best_score": if st.best_score.is_finite() { json!(st.best_score) } else { Value::Null },
+        "env_steps": st.env_steps,
+        "updates": st.l.updates,
+        "adam_t": st.l.slots().iter().map(|s| s.adam.t).collect::<Vec<_>>(),
+        "algo": o.algo.name(),
+        "arch": o.arch.name(),
+        "envs": o.envs,
+        "seed": o.seed,
+        "replay": format!("replay-{:06}.bin", st.iter),
+    }).to_string());
+    nn::checkpoint::write_tensors(&dir.join(format!("{name}.safetensors")), &tensors, Some(m))?;
+    // Keep only the newest checkpoint and its replay file.
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let f = e.file_name().to_string_lossy().to_string();
+            let keep =
+                f == format!("{name}.safetensors") || f == format!("replay-{:06}.bin", st.iter);
+            if !keep && (f.starts_with("iter-") || f.starts_with("replay-")) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Loads the newest checkpoint of `o.out` and the log lines before its iteration.
+fn resume(
+    o: &TrainOptions,
+    dir: &Path,
+    log_path: &Path,
+    hash: &str,
+    n: usize,
+    k: usize,
+) -> Result<(State, Vec<String>), TrainError> {
+    let rerr = |reason: String| TrainError::Resume {
+        path: o.out.display().to_string(),
+        reason,
+    };
+    let mut newest: Option<(u32, PathBuf)> = None;
+    for e in std::fs::read_dir(dir)
+        .map_err(|e| rerr(e.to_string()))?
+        .flatten()
+    {
+        let f = e.file_name().to_string_lossy().to_string();
+        if let Some(num) = f
+            .strip_prefix("iter-")
+            .and_then(|s| s.strip_suffix(".safetensors"))
+        {
+            if let Ok(i) = num.parse::<u32>() {
+                if newest.as_ref().is_none_or(|(j, _)| i > *j) {
+                    newest = Some((i, e.path()));
+                }
+            }
+        }
+    }
+    let (_, path) = newest.ok_or_else(|| rerr("no checkpoint in checkpoints/".into()))?;
+    let (tensors, meta) = nn::checkpoint::read_tensors(&path)?;
+    let cm = CheckpointMeta::from_map(&path.display().to_string(), &meta)?;
+    if cm.config_hash != hash {
+        return Err(rerr("the run's config (file, --set, --algo, --arch, --pretrain, --envs, --seed, --iterations) differs from the checkpoint's; resume with the same arguments".into()));
+    }
+    let tr: Value = meta
+        .get("trainer")
+        .and_then(|s| serde_json::from_str(s).ok())
+        .ok_or_else(|| rerr("checkpoint has no trainer state".into()))?;
+    let get_u = |key: &str| {
+        tr.get(key)
+            .and_then(|v| v.as_u64())
+            .ok_or_else(|| rerr(format!("trainer state lacks `{key}`")))
+    };
+    let iter = get_u("iteration")? as u32;
+    let rng_state: u64 = tr
+        .get("rng")
+        .and_then(|v| v.as_str())
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| rerr("bad rng state".into()))?;
+    let mut rng = SplitMix64::new(0);
+    rng.state = rng_state;
+    let t = &o.cfg.train;
+    let mut dummy = SplitMix64::new(0);
+    let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut dummy)?;
+    l.updates = get_u("updates")?;
+    let adam_t: Vec<u64> = tr
+        .get("adam_t")
+        .and_then(|v| v.as_array())
+        .map(|a| a.iter().filter_map(|x| x.as_u64()).collect())
+        .unwrap_or_default();
+    for (si, s) in l.slots_mut().into_iter().enumerate() {
+        for (net, v) in [
+            (s.net.clone(), &mut s.p),
+            (s.target_net.clone(), &mut s.target),
+        ] {
+            for e in &net.table.entries {
+                let (shape, vals) = tensors
+                    .get(&e.name)
+                    .ok_or_else(|| rerr(format!("checkpoint lacks `{}`", e.name)))?;
+                if *shape != e.shape {
+                    return Err(rerr(format!(
+                        "`{}` has shape {shape:?}, expected {:?}",
+                        e.name, e.shape
+                    )));
+                }
+                v[e.range()].copy_from_slice(vals);
+            }
+        }
+        for (key, dst) in [("m", &mut s.adam.m), ("v", &mut s.adam.v)] {
+            let name = format!("adam.{}.{key}", s.net.prefix);
+            let (_, vals) = tensors
+                .get(&name)
+                .ok_or_else(|| rerr(format!("checkpoint lacks `{name}`")))?;
+            if vals.len() != dst.len() {
+                return Err(rerr(format!(
+                    "`{name}` has {} values, expected {}",
+                    vals.len(),
+                    dst.len()
+                )));
+            }
+            dst.copy_from_slice(vals);
+        }
+        s.adam.t = *adam_t
+            .get(si)
+            .ok_or_else(|| rerr("trainer state lacks adam_t".into()))?;
+    }
+    let rfile = tr
+        .get("replay")
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| rerr("no replay file named".into()))?;
+    let (replay_envs, replay_bytes) = if o.algo == Algo::Trpo {
+        let e = o.envs * t.rollout_slots as usize;
+        (e, (Replay::bytes_per_slot(n, k) * e) as u64)
+    } else {
+        (o.envs, t.replay_bytes)
+    };
+    let replay = Replay::load(&dir.join(rfile), n, k, replay_bytes, replay_envs)?;
+    let best_score = tr
+        .get("best_score")
+        .and_then(|v| v.as_f64())
+        .map(|v| v as f32)
+        .unwrap_or(f32::NEG_INFINITY);
+    let env_steps = get_u("env_steps")?;
+    // Log lines of the RL iterations after the checkpoint are dropped (they are replayed);
+    // pre-training lines stay.
+    let text = std::fs::read_to_string(log_path).unwrap_or_default();
+    let lines: Vec<String> = text
+        .lines()
+        .filter(|ln| {
+            let v: Value = serde_json::from_str(ln).unwrap_or(Value::Null);
+            v.get("phase").and_then(|p| p.as_str()) != Some("rl")
+                || v.get("iteration")
+                    .and_then(|i| i.as_u64())
+                    .is_some_and(|i| i < iter as u64)
+        })
+        .map(|s| s.to_string())
+        .collect();
+    eprintln!("resuming {} at iteration {iter}", o.out.display());
+    Ok((
+        State {
+            l,
+            rng,
+            replay,
+            iter,
+            best_score,
+            env_steps,
+        },
+        lines,
+    ))
+}

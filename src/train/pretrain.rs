@@ -1,0 +1,281 @@
+//! Baseline-assisted pre-training (Sec. IV-C): expert episodes (8 `acs-first` + 2 `f-first`,
+//! Sec. V-A) are recorded into a replay buffer; the actor is behaviour-cloned on the experts'
+//! actions and the critic is trained by TD(1) on the Monte-Carlo returns of eq. 28
+//! (`G_t = sum_{s >= t} gamma^(s-t) r_s`, per UAV), each with early stopping on a held-out expert
+//! episode (one more `acs-first` episode of an unseen seed). The best parameters on the held-out
+//! loss are kept. The heading part of the BC loss is circular (see `bc_td1_pass`).
+
+use super::agent::{Learner, Slot};
+use super::batch::Batch;
+use super::replay::Replay;
+use super::rng::SplitMix64;
+use super::{Algo, UpdateError};
+use crate::config::Config;
+use crate::env::{EnvBatch, Params};
+use crate::nn::{Adam, AdamConfig};
+use crate::policy;
+
+/// Recorded expert slots with per-agent Monte-Carlo returns.
+pub struct ExpertData {
+    pub replay: Replay,
+    /// `[slots, N]`, indexed like the replay.
+    pub returns: Vec<f32>,
+}
+
+/// Seeds of the expert episodes (kept away from training and evaluation seeds).
+pub const EXPERT_SEED: u64 = 2_000_000;
+
+/// Plays `episodes` of each `(policy, episodes)` and records every slot.
+pub fn record(cfg: &Config, runs: &[(&str, u32)], seed0: u64) -> Result<ExpertData, UpdateError> {
+    let (n, k, t) = (
+        cfg.env.num_uavs as usize,
+        cfg.env.num_pois as usize,
+        cfg.env.slots as usize,
+    );
+    let total: usize = runs.iter().map(|(_, e)| *e as usize).sum::<usize>() * t;
+    let bytes = (Replay::bytes_per_slot(n, k) * total) as u64;
+    let mut replay =
+        Replay::with_bytes(n, k, bytes, 1).map_err(|e| UpdateError::Other(e.to_string()))?;
+    let mut returns = vec![0f32; total * n];
+    let gamma = cfg.train.gamma;
+    let mut seed = seed0;
+    for &(name, eps) in runs {
+        if eps == 0 {
+            continue;
+        }
+        let e = eps as usize;
+        let seeds: Vec<u64> = (0..e as u64).map(|i| seed + i).collect();
+        seed += e as u64;
+        let mut env = EnvBatch::new(cfg, e);
+        env.reset(&seeds);
+        let mut pol = policy::baseline(name).map_err(|er| UpdateError::Other(er.to_string()))?;
+        pol.reset(&env);
+        let mut a = vec![0f32; e * n * 2];
+        let start = replay.head;
+        for _ in 0..t {
+            pol.act(&env, &mut a);
+            let base = replay.begin_slot(&env);
+            env.step(&a);
+            replay.end_slot(&env, base, &a);
+        }
+        // Returns, backwards in time, per env and UAV. Record of (slot s, env j) = start + s*e + j.
+        let rew = replay_rewards(&replay);
+        for j in 0..e {
+            for i in 0..n {
+                let mut g = 0f32;
+                for s in (0..t).rev() {
+                    let r = start + s * e + j;
+                    g = rew[r * n + i] + gamma * g;
+                    returns[r * n + i] = g;
+                }
+            }
+        }
+    }
+    Ok(ExpertData { replay, returns })
+}
+
+fn replay_rewards(r: &Replay) -> Vec<f32> {
+    let idx: Vec<usize> = (0..r.len).collect();
+    let (mut a, mut rew, mut d) = (Vec::new(), Vec::new(), Vec::new());
+    r.gather(&idx, &mut a, &mut rew, &mut d);
+    rew
+}
+
+/// One line of the pre-training log.
+pub struct EpochLog {
+    pub epoch: u32,
+    /// Training losses; `None` once that network has early-stopped.
+    pub bc: Option<f32>,
+    pub bc_val: f32,
+    pub td1: Option<f32>,
+    pub td1_val: f32,
+}
+
+/// Loss (and, when `train`, one Adam step) of the actor's BC or the critic's TD(1) on a batch.
+fn bc_td1_pass(
+    slot: &mut Slot,
+    critic: bool,
+    uses_action: bool,
+    b: &Batch,
+    g: &[f32],
+    train: bool,
+) -> Result<f32, UpdateError> {
+    let mut out = Vec::new();
+    let act = if critic && uses_action {
+        Some(&b.act[..])
+    } else {
+        None
+    };
+    slot.forward(&b.obs, act, &mut out)?;
+    let bn = b.agents() as f32;
+    let mut loss = 0f32;
+    let d: Vec<f32> = if critic {
+        out.iter()
+            .zip(g)
+            .map(|(&q, &g)| {
+                loss += (q - g) * (q - g);
+                2.0 * (q - g) / bn
+            })
+            .collect()
+    } else {
+        // Speed (even index): squared error. Heading (odd index, `omega = a1 pi`, absolute):
+        // the circular loss `2 (1 - cos(pi (m - a))) / pi^2`, which equals the squared error near
+        // `m = a` but does not average headings of -pi and +pi into 0 (the opposite direction).
+        out.iter()
+            .zip(&b.act)
+            .enumerate()
+            .map(|(i, (&m, &a))| {
+                if i % 2 == 0 {
+                    loss += (m - a) * (m - a);
+                    2.0 * (m - a) / bn
+                } else {
+                    let pi = std::f32::consts::PI;
+                    let dlt = pi * (m - a);
+                    loss += 2.0 * (1.0 - dlt.cos()) / (pi * pi);
+                    2.0 * dlt.sin() / pi / bn
+                }
+            })
+            .collect()
+    };
+    if train {
+        slot.backward(&b.obs, act, &d, None)?;
+        if let Some(t) = super::agent::bad_grad_tensor(slot) {
+            return Err(UpdateError::NonFinite(t));
+        }
+        slot.step();
+    }
+    Ok(loss / bn)
+}
+
+fn returns_of(data: &ExpertData, idx: &[usize], n: usize) -> Vec<f32> {
+    idx.iter()
+        .flat_map(|&s| data.returns[s * n..(s + 1) * n].iter().copied())
+        .collect()
+}
+
+/// Pre-trains `l` in place; `log` receives one line per epoch.
+pub fn pretrain(
+    l: &mut Learner,
+    cfg: &Config,
+    rng: &mut SplitMix64,
+    mut log: impl FnMut(&EpochLog),
+) -> Result<(), UpdateError> {
+    let t = &cfg.train;
+    let p = Params::new(cfg);
+    let n = p.n;
+    let train = record(
+        cfg,
+        &[
+            ("acs-first", t.expert_acs_episodes),
+            ("f-first", t.expert_ff_episodes),
+        ],
+        EXPERT_SEED,
+    )?;
+    let held = record(cfg, &[("acs-first", 1)], EXPERT_SEED + 1000)?;
+    let uses_action = l.algo != Algo::Trpo;
+    let bs = t.bc_batch_slots as usize;
+    for s in [&mut l.actor, &mut l.critic] {
+        s.adam = Adam::new(
+            AdamConfig {
+                lr: t.bc_lr,
+                clip_norm: Some(t.grad_clip),
+                ..AdamConfig::default()
+            },
+            s.p.len(),
+        );
+    }
+    let mut order: Vec<usize> = (0..train.replay.len).collect();
+    let held_idx: Vec<usize> = (0..held.replay.len).collect();
+    let mut batch = Batch::default();
+    let mut best = [f32::INFINITY; 2];
+    let mut best_p = [l.actor.p.clone(), l.critic.p.clone()];
+    let mut stale = [0u32; 2];
+    for epoch in 0..t.bc_max_epochs {
+        // Fisher-Yates with the trainer's stream.
+        for i in (1..order.len()).rev() {
+            order.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        let active = [stale[0] < t.bc_patience, stale[1] < t.bc_patience];
+        let (mut bc, mut td1, mut nb) = (0f32, 0f32, 0f32);
+        for chunk in order.chunks(bs) {
+            batch.load(&train.replay, &p, chunk);
+            let g = returns_of(&train, chunk, n);
+            if active[0] {
+                bc += bc_td1_pass(&mut l.actor, false, uses_action, &batch, &g, true)?;
+            }
+            if active[1] {
+                td1 += bc_td1_pass(&mut l.critic, true, uses_action, &batch, &g, true)?;
+            }
+            nb += 1.0;
+        }
+        let (mut bv, mut tv, mut nv) = (0f32, 0f32, 0f32);
+        for chunk in held_idx.chunks(bs) {
+            batch.load(&held.replay, &p, chunk);
+            let g = returns_of(&held, chunk, n);
+            bv += bc_td1_pass(&mut l.actor, false, uses_action, &batch, &g, false)?;
+            tv += bc_td1_pass(&mut l.critic, true, uses_action, &batch, &g, false)?;
+            nv += 1.0;
+        }
+        let val = [bv / nv, tv / nv];
+        for j in 0..2 {
+            if stale[j] >= t.bc_patience {
+                continue;
+            }
+            if val[j] < best[j] {
+                best[j] = val[j];
+                best_p[j] = if j == 0 {
+                    l.actor.p.clone()
+                } else {
+                    l.critic.p.clone()
+                };
+                stale[j] = 0;
+            } else {
+                stale[j] += 1;
+            }
+        }
+        log(&EpochLog {
+            epoch,
+            bc: active[0].then_some(bc / nb),
+            bc_val: val[0],
+            td1: active[1].then_some(td1 / nb),
+            td1_val: val[1],
+        });
+        if stale.iter().all(|&s| s >= t.bc_patience) {
+            break;
+        }
+    }
+    let [ba, bc] = best_p;
+    l.actor.p = ba;
+    l.critic.p = bc;
+    // A second critic starts as a copy of the pre-trained one; every target starts at its net;
+    // RL gets fresh Adam moments (the pre-training moments belong to other losses).
+    if let Some(c2) = l.critic2.as_mut() {
+        c2.p = l.critic.p.clone();
+    }
+    for s in l.slots_mut() {
+        s.target = s.p.clone();
+    }
+    let (alr, clr) = (t.actor_lr, t.critic_lr);
+    l.actor.adam = Adam::new(
+        AdamConfig {
+            lr: alr,
+            clip_norm: Some(t.grad_clip),
+            ..AdamConfig::default()
+        },
+        l.actor.p.len(),
+    );
+    for s in [Some(&mut l.critic), l.critic2.as_mut()]
+        .into_iter()
+        .flatten()
+    {
+        s.adam = Adam::new(
+            AdamConfig {
+                lr: clr,
+                clip_norm: Some(t.grad_clip),
+                ..AdamConfig::default()
+            },
+            s.p.len(),
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,388 @@
+//! Replay buffer of whole slots (all UAVs of one env in one slot), stored compactly: the per-env
+//! state a slot's observations are rebuilt from (UAV x, y, energy, chi; per-PoI coverage counts
+//! and n_tk; slot index; episode seed, from which the PoI layout is re-drawn), never padded
+//! per-agent observations. Observations of a sampled batch are rebuilt with the environment's own
+//! `observe_env`, so they cannot drift from what the policy saw.
+//!
+//! Bytes per slot: `2 * (16 N + 3 K) + 12 N + 13` (877 B at N = 6, K = 100), against
+//! `2 * 4 * (5 + 30 + 5 + 400 + 100) * N ≈ 26 kB` for padded observations.
+
+use crate::env::{layout, observe_env, EnvBatch, ObsBatch, Params};
+use crate::train::rng::SplitMix64;
+use std::io::{Read, Write};
+use std::path::Path;
+
+/// Errors of the replay buffer.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("train.replay_bytes = {bytes} holds {slots} slots, fewer than one slot of all {envs} envs; raise it to at least {need}")]
+    TooSmall {
+        bytes: u64,
+        slots: usize,
+        envs: usize,
+        need: u64,
+    },
+    #[error("replay file `{path}`: {reason}")]
+    File { path: String, reason: String },
+}
+
+/// UAV fields stored per UAV: x, y, energy, chi.
+const UAV_F: usize = 4;
+
+/// The buffer; a ring over slots.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Replay {
+    pub n: usize,
+    pub k: usize,
+    pub cap: usize,
+    /// Valid slots.
+    pub len: usize,
+    /// Next slot to write.
+    pub head: usize,
+    uav: Vec<f32>,
+    uav_next: Vec<f32>,
+    cov: Vec<u16>,
+    cov_next: Vec<u16>,
+    ntk: Vec<u8>,
+    ntk_next: Vec<u8>,
+    t: Vec<u32>,
+    act: Vec<f32>,
+    rew: Vec<f32>,
+    seed: Vec<u64>,
+    done: Vec<u8>,
+}
+
+impl Replay {
+    pub fn bytes_per_slot(n: usize, k: usize) -> usize {
+        2 * (UAV_F * 4 * n + 3 * k) + 12 * n + 13
+    }
+
+    /// A buffer of at most `bytes` bytes, for batches of `envs` envs.
+    pub fn with_bytes(n: usize, k: usize, bytes: u64, envs: usize) -> Result<Self, ReplayError> {
+        let per = Self::bytes_per_slot(n, k) as u64;
+        let cap = (bytes / per) as usize;
+        if cap < envs {
+            return Err(ReplayError::TooSmall {
+                bytes,
+                slots: cap,
+                envs,
+                need: per * envs as u64,
+            });
+        }
+        Ok(Self {
+            n,
+            k,
+            cap,
+            len: 0,
+            head: 0,
+            uav: vec![0.0; cap * n * UAV_F],
+            uav_next: vec![0.0; cap * n * UAV_F],
+            cov: vec![0; cap * k],
+            cov_next: vec![0; cap * k],
+            ntk: vec![0; cap * k],
+            ntk_next: vec![0; cap * k],
+            t: vec![0; cap],
+            act: vec![0.0; cap * n * 2],
+            rew: vec![0.0; cap * n],
+            seed: vec![0; cap],
+            done: vec![0; cap],
+        })
+    }
+
+    /// Memory held, in bytes.
+    pub fn bytes(&self) -> usize {
+        self.cap * Self::bytes_per_slot(self.n, self.k)
+    }
+
+    fn write_state(env: &EnvBatch, e: usize, uav: &mut [f32], cov: &mut [u16], ntk: &mut [u8]) {
+        let (n, k) = (env.n(), env.k());
+        for i in 0..n {
+            let b = e * n + i;
+            uav[i * UAV_F..(i + 1) * UAV_F].copy_from_slice(&[
+                env.x[b],
+                env.y[b],
+                env.energy[b],
+                env.chi[b] as f32,
+            ]);
+        }
+        for kk in 0..k {
+            cov[kk] = env.cov_count[e * k + kk] as u16;
+            ntk[kk] = env.n_tk[e * k + kk] as u8;
+        }
+    }
+
+    /// Records the state of every env before a step; returns the first ring slot used. Call
+    /// [`Replay::end_slot`] after the step with the same base.
+    pub fn begin_slot(&mut self, env: &EnvBatch) -> usize {
+        let (n, k) = (self.n, self.k);
+        let base = self.head;
+        for e in 0..env.envs {
+            let s = (base + e) % self.cap;
+            Self::write_state(
+                env,
+                e,
+                &mut self.uav[s * n * UAV_F..(s + 1) * n * UAV_F],
+                &mut self.cov[s * k..(s + 1) * k],
+                &mut self.ntk[s * k..(s + 1) * k],
+            );
+            self.t[s] = env.t;
+            self.seed[s] = env.seeds[e];
+        }
+        base
+    }
+
+    /// Records actions, rewards and the next state of the slot begun at `base`.
+    pub fn end_slot(&mut self, env: &EnvBatch, base: usize, actions: &[f32]) {
+        let (n, k) = (self.n, self.k);
+        let done = u8::from(env.t == env.p.slots);
+        for e in 0..env.envs {
+            let s = (base + e) % self.cap;
+            Self::write_state(
+                env,
+                e,
+                &mut self.uav_next[s * n * UAV_F..(s + 1) * n * UAV_F],
+                &mut self.cov_next[s * k..(s + 1) * k],
+                &mut self.ntk_next[s * k..(s + 1) * k],
+            );
+            self.act[s * n * 2..(s + 1) * n * 2]
+                .copy_from_slice(&actions[e * n * 2..(e + 1) * n * 2]);
+            self.rew[s * n..(s + 1) * n].copy_from_slice(&env.reward[e * n..(e + 1) * n]);
+            self.done[s] = done;
+        }
+        self.head = (base + env.envs) % self.cap;
+        self.len = (self.len + env.envs).min(self.cap);
+    }
+
+    /// `count` slot indices drawn uniformly (with replacement) from the valid slots.
+    pub fn sample(&self, rng: &mut SplitMix64, count: usize, idx: &mut Vec<usize>) {
+        idx.clear();
+        // Valid slots are the `len` slots before `head` (the ring is full once len == cap).
+        let start = (self.head + self.cap - self.len) % self.cap;
+        for _ in 0..count {
+            idx.push((start + rng.below(self.len as u64) as usize) % self.cap);
+        }
+    }
+
+    /// Rebuilds the observations of the sampled slots (`next` = of the state after the slot)
+    /// into `obs` (`envs = idx.len()`), with the environment's own `observe_env`.
+    pub fn build_obs(
+        &self,
+        p: &Params,
+        idx: &[usize],
+        next: bool,
+        obs: &mut ObsBatch,
+        scratch: &mut ObsScratch,
+    ) {
+        let (n, k) = (self.n, self.k);
+        assert!(
+            obs.envs == idx.len() && obs.n == n && obs.k == k,
+            "ObsBatch shape"
+        );
+        scratch.ensure(n, k);
+        let nb = crate::env::nbr_slots(n);
+        let ec = &p.cfg.env;
+        for (r, &s) in idx.iter().enumerate() {
+            let (uav, cov, ntk) = if next {
+                (&self.uav_next, &self.cov_next, &self.ntk_next)
+            } else {
+                (&self.uav, &self.cov, &self.ntk)
+            };
+            let u = &uav[s * n * UAV_F..(s + 1) * n * UAV_F];
+            for i in 0..n {
+                scratch.x[i] = u[i * UAV_F];
+                scratch.y[i] = u[i * UAV_F + 1];
+                scratch.e[i] = u[i * UAV_F + 2];
+                scratch.chi[i] = u[i * UAV_F + 3] as u32;
+            }
+            for kk in 0..k {
+                scratch.cov[kk] = cov[s * k + kk] as u32;
+                scratch.ntk[kk] = ntk[s * k + kk] as u32;
+            }
+            if scratch.layout_seed != Some(self.seed[s]) || !scratch.layout_fixed {
+                layout::place_pois(
+                    ec.layout,
+                    p.side,
+                    ec.clusters,
+                    ec.cluster_sigma_m,
+                    self.seed[s],
+                    &mut scratch.px,
+                    &mut scratch.py,
+                );
+                scratch.layout_seed = Some(self.seed[s]);
+                scratch.layout_fixed = ec.layout == crate::config::Layout::Grid;
+                if scratch.layout_fixed {
+                    // The grid does not depend on the seed: any seed's layout serves.
+                    scratch.layout_seed = None;
+                }
+            }
+            let t = self.t[s] + u32::from(next);
+            observe_env(
+                p,
+                t,
+                &scratch.x,
+                &scratch.y,
+                &scratch.e,
+                &scratch.chi,
+                &scratch.px,
+                &scratch.py,
+                &scratch.cov,
+                &scratch.ntk,
+                &mut obs.self_feat[r * n * 5..(r + 1) * n * 5],
+                &mut obs.nbr_feat[r * n * nb * 5..(r + 1) * n * nb * 5],
+                &mut obs.nbr_mask[r * n * nb..(r + 1) * n * nb],
+                &mut obs.poi_feat[r * k * 4..(r + 1) * k * 4],
+                &mut obs.poi_mask[r * n * k..(r + 1) * n * k],
+            );
+        }
+    }
+
+    /// Actions `[S, N, 2]`, rewards `[S, N]` and done flags `[S]` of the sampled slots.
+    pub fn gather(
+        &self,
+        idx: &[usize],
+        act: &mut Vec<f32>,
+        rew: &mut Vec<f32>,
+        done: &mut Vec<f32>,
+    ) {
+        let n = self.n;
+        act.clear();
+        rew.clear();
+        done.clear();
+        for &s in idx {
+            act.extend_from_slice(&self.act[s * n * 2..(s + 1) * n * 2]);
+            rew.extend_from_slice(&self.rew[s * n..(s + 1) * n]);
+            done.push(self.done[s] as f32);
+        }
+    }
+
+    /// Writes the buffer to `path` (little-endian raw arrays behind a header; atomic).
+    pub fn save(&self, path: &Path) -> Result<(), ReplayError> {
+        let ferr = |e: &dyn std::fmt::Display| ReplayError::File {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        };
+        let mut f = crate::report::AtomicFile::create(path).map_err(|e| ferr(&e))?;
+        let w = f.writer();
+        let hdr = [
+            MAGIC,
+            self.n as u64,
+            self.k as u64,
+            self.cap as u64,
+            self.len as u64,
+            self.head as u64,
+        ];
+        let mut res = w.write_all(bytemuck::cast_slice(&hdr));
+        for bytes in self.arrays() {
+            if res.is_ok() {
+                res = w.write_all(bytes);
+            }
+        }
+        res.map_err(|e| ferr(&e))?;
+        f.commit().map_err(|e| ferr(&e))
+    }
+
+    fn arrays(&self) -> [&[u8]; 11] {
+        [
+            bytemuck::cast_slice(&self.uav),
+            bytemuck::cast_slice(&self.uav_next),
+            bytemuck::cast_slice(&self.cov),
+            bytemuck::cast_slice(&self.cov_next),
+            &self.ntk,
+            &self.ntk_next,
+            bytemuck::cast_slice(&self.t),
+            bytemuck::cast_slice(&self.act),
+            bytemuck::cast_slice(&self.rew),
+            bytemuck::cast_slice(&self.seed),
+            &self.done,
+        ]
+    }
+
+    /// Reads a buffer written by [`Replay::save`]; it must match `n`, `k` and the capacity.
+    pub fn load(
+        path: &Path,
+        n: usize,
+        k: usize,
+        bytes: u64,
+        envs: usize,
+    ) -> Result<Self, ReplayError> {
+        let ferr = |r: String| ReplayError::File {
+            path: path.display().to_string(),
+            reason: r,
+        };
+        let mut r = Self::with_bytes(n, k, bytes, envs)?;
+        let mut file = std::fs::File::open(path).map_err(|e| ferr(e.to_string()))?;
+        let mut hdr = [0u64; 6];
+        file.read_exact(bytemuck::cast_slice_mut(&mut hdr))
+            .map_err(|e| ferr(format!("header: {e}")))?;
+        if hdr[0] != MAGIC {
+            return Err(ferr("not an acp-gpu replay file".into()));
+        }
+        if (hdr[1], hdr[2], hdr[3]) != (n as u64, k as u64, r.cap as u64) {
+            return Err(ferr(format!(
+                "made for N = {}, K = {}, {} slots; this run has N = {n}, K = {k}, {} slots",
+                hdr[1], hdr[2], hdr[3], r.cap
+            )));
+        }
+        if hdr[4] > hdr[3] || hdr[5] >= hdr[3].max(1) {
+            return Err(ferr("corrupt header".into()));
+        }
+        r.len = hdr[4] as usize;
+        r.head = hdr[5] as usize;
+        let mut rd = |buf: &mut [u8]| {
+            file.read_exact(buf)
+                .map_err(|e| ferr(format!("truncated: {e}")))
+        };
+        rd(bytemuck::cast_slice_mut(&mut r.uav))?;
+        rd(bytemuck::cast_slice_mut(&mut r.uav_next))?;
+        rd(bytemuck::cast_slice_mut(&mut r.cov))?;
+        rd(bytemuck::cast_slice_mut(&mut r.cov_next))?;
+        rd(&mut r.ntk)?;
+        rd(&mut r.ntk_next)?;
+        rd(bytemuck::cast_slice_mut(&mut r.t))?;
+        rd(bytemuck::cast_slice_mut(&mut r.act))?;
+        rd(bytemuck::cast_slice_mut(&mut r.rew))?;
+        rd(bytemuck::cast_slice_mut(&mut r.seed))?;
+        rd(&mut r.done)?;
+        let mut extra = [0u8; 1];
+        if file.read(&mut extra).map_err(|e| ferr(e.to_string()))? != 0 {
+            return Err(ferr("trailing bytes".into()));
+        }
+        Ok(r)
+    }
+}
+
+const MAGIC: u64 = 0x3130_5950_4c52_4341; // "ACRLPY01"
+
+/// Per-call scratch of [`Replay::build_obs`] (one sampled env's state, unpacked).
+#[derive(Debug, Default)]
+pub struct ObsScratch {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    e: Vec<f32>,
+    chi: Vec<u32>,
+    cov: Vec<u32>,
+    ntk: Vec<u32>,
+    px: Vec<f32>,
+    py: Vec<f32>,
+    layout_seed: Option<u64>,
+    layout_fixed: bool,
+}
+
+impl ObsScratch {
+    fn ensure(&mut self, n: usize, k: usize) {
+        if self.x.len() != n || self.cov.len() != k {
+            *self = Self {
+                x: vec![0.0; n],
+                y: vec![0.0; n],
+                e: vec![0.0; n],
+                chi: vec![0; n],
+                cov: vec![0; k],
+                ntk: vec![0; k],
+                px: vec![0.0; k],
+                py: vec![0.0; k],
+                layout_seed: None,
+                layout_fixed: false,
+            };
+        }
+    }
+}

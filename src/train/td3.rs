@@ -1,0 +1,56 @@
+//! TD3 (Fujimoto et al. 2018): DDPG with twin critics (the smaller target Q), target policy
+//! smoothing (clipped Gaussian noise on the target action) and delayed actor/target updates.
+
+use super::agent::Learner;
+use super::batch::Batch;
+use super::ddpg::{actor_step, critic_step};
+use super::rng::SplitMix64;
+use super::{Losses, UpdateError};
+use crate::config::TrainConfig;
+
+// ---- ALGO LOGIC ----
+
+/// One TD3 update (the actor and targets move every `td3_policy_delay` calls).
+pub fn update(
+    l: &mut Learner,
+    b: &Batch,
+    t: &TrainConfig,
+    rng: &mut SplitMix64,
+    train_actor: bool,
+) -> Result<Losses, UpdateError> {
+    let mut a2 = Vec::new();
+    l.actor.forward_target(&b.next, None, &mut a2)?;
+    for a in a2.iter_mut() {
+        let eps = (t.td3_target_noise * rng.normal()).clamp(-t.td3_noise_clip, t.td3_noise_clip);
+        *a = (*a + eps).clamp(-1.0, 1.0);
+    }
+    let mut q1 = Vec::new();
+    let mut q2 = Vec::new();
+    l.critic.forward_target(&b.next, Some(&a2), &mut q1)?;
+    l.critic2
+        .as_mut()
+        .ok_or(UpdateError::Missing("critic2"))?
+        .forward_target(&b.next, Some(&a2), &mut q2)?;
+    let y: Vec<f32> = (0..b.agents())
+        .map(|i| b.rew[i] + t.gamma * (1.0 - b.done_agent(i)) * q1[i].min(q2[i]))
+        .collect();
+    let (c1, mean_q) = critic_step(l, 0, b, &y)?;
+    let (c2, _) = critic_step(l, 1, b, &y)?;
+    l.updates += 1;
+    let mut out = vec![
+        ("losses/critic", c1),
+        ("losses/critic2", c2),
+        ("losses/q_mean", mean_q),
+    ];
+    if l.updates % t.td3_policy_delay as u64 == 0 {
+        if train_actor {
+            out.push(("losses/actor", actor_step(l, b)?));
+            l.actor.soft_update(t.tau);
+        }
+        l.critic.soft_update(t.tau);
+        if let Some(c) = l.critic2.as_mut() {
+            c.soft_update(t.tau);
+        }
+    }
+    Ok(out)
+}

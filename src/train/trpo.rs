@@ -1,0 +1,322 @@
+//! TRPO (Schulman et al. 2015), on-policy, with a Gaussian policy (mean = the actor's `tanh`
+//! output, state-independent `actor.log_std`) and a value function `V(s)` (the critic slot).
+//!
+//! One update per iteration on the fresh rollout (`rollout_slots` slots of every env):
+//! GAE(lambda) advantages from `V`, normalised; the surrogate gradient `g`; the natural direction
+//! `x = F^-1 g` by conjugate gradient, with Fisher-vector products as central finite differences
+//! of the KL gradient (`F v ~ (grad KL(theta + h v) - grad KL(theta - h v)) / 2h`, plus damping) on
+//! a subsample of agents; the step `sqrt(2 delta / x'Fx) x` shrunk by a backtracking line search
+//! until the KL bound holds and the surrogate improves; then `trpo_vf_epochs` epochs of Adam on
+//! the value regression.
+
+use super::agent::{bad_grad_tensor, Learner};
+use super::replay::{ObsScratch, Replay};
+use super::UpdateError;
+use crate::config::TrainConfig;
+use crate::env::{ObsBatch, Params};
+
+/// Agents used for the Fisher-vector products and the line search.
+const FVP_AGENTS: usize = 4096;
+
+struct PolicyEval {
+    mu: Vec<f32>,
+    ls: [f32; 2],
+}
+
+fn policy_eval(l: &mut Learner, obs: &ObsBatch, params: &[f32]) -> Result<PolicyEval, UpdateError> {
+    let r = l
+        .actor
+        .net
+        .log_std_range()
+        .ok_or(UpdateError::Missing("actor.log_std"))?;
+    let out = l
+        .actor
+        .net
+        .forward(params, obs.into(), None, &mut l.actor.ws)?;
+    Ok(PolicyEval {
+        mu: out.to_vec(),
+        ls: [params[r.start], params[r.start + 1]],
+    })
+}
+
+/// `grad KL(old || new)` (mean over agents) at `params`, where `new` is the policy at `params`.
+fn kl_grad(
+    l: &mut Learner,
+    obs: &ObsBatch,
+    params: &[f32],
+    old: &PolicyEval,
+    out: &mut [f32],
+) -> Result<f32, UpdateError> {
+    let new = policy_eval(l, obs, params)?;
+    let b = (new.mu.len() / 2) as f32;
+    let mut d = vec![0f32; new.mu.len()];
+    let mut dls = [0f32; 2];
+    let mut kl = 0f32;
+    let (s_new, s_old) = (
+        [new.ls[0].exp(), new.ls[1].exp()],
+        [old.ls[0].exp(), old.ls[1].exp()],
+    );
+    for (i, (dm, (&mn, &mo))) in d.iter_mut().zip(new.mu.iter().zip(&old.mu)).enumerate() {
+        let j = i % 2;
+        let v2 = s_new[j] * s_new[j];
+        let diff = mn - mo;
+        *dm = diff / v2 / b;
+        let q = (s_old[j] * s_old[j] + diff * diff) / v2;
+        dls[j] += (1.0 - q) / b;
+        kl += (new.ls[j] - old.ls[j]) + 0.5 * q - 0.5;
+    }
+    l.actor
+        .net
+        .backward(params, obs.into(), None, &mut l.actor.ws, &d, out, None)?;
+    let r = l
+        .actor
+        .net
+        .log_std_range()
+        .ok_or(UpdateError::Missing("actor.log_std"))?;
+    out[r.start] += dls[0];
+    out[r.start + 1] += dls[1];
+    Ok(kl / b)
+}
+
+/// Mean KL(old || new) and surrogate `mean A exp(logp_new - logp_old)` at `params`.
+fn kl_and_surrogate(
+    l: &mut Learner,
+    obs: &ObsBatch,
+    params: &[f32],
+    old: &PolicyEval,
+    act: &[f32],
+    adv: &[f32],
+) -> Result<(f32, f32), UpdateError> {
+    let new = policy_eval(l, obs, params)?;
+    let b = adv.len();
+    let (mut kl, mut sur) = (0f32, 0f32);
+    for a in 0..b {
+        let mut dlogp = 0f32;
+        for j in 0..2 {
+            let i = 2 * a + j;
+            let (sn, so) = (new.ls[j].exp(), old.ls[j].exp());
+            let diff = new.mu[i] - old.mu[i];
+            kl += (new.ls[j] - old.ls[j]) + 0.5 * (so * so + diff * diff) / (sn * sn) - 0.5;
+            let zn = (act[i] - new.mu[i]) / sn;
+            let zo = (act[i] - old.mu[i]) / so;
+            dlogp += -0.5 * zn * zn - new.ls[j] + 0.5 * zo * zo + old.ls[j];
+        }
+        sur += adv[a] * dlogp.exp();
+    }
+    Ok((kl / b as f32, sur / b as f32))
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(&x, &y)| x as f64 * y as f64).sum()
+}
+
+// ---- ALGO LOGIC ----
+
+/// One TRPO iteration on the rollout in `replay` (slot-major: record `r * envs + e`).
+pub fn update(
+    l: &mut Learner,
+    replay: &Replay,
+    p: &Params,
+    envs: usize,
+    t: &TrainConfig,
+) -> Result<super::Losses, UpdateError> {
+    let (n, k) = (replay.n, replay.k);
+    let recs = replay.len;
+    let slots = recs / envs;
+    let idx: Vec<usize> = (0..recs).collect();
+    let mut scratch = ObsScratch::default();
+    let mut obs = ObsBatch::new(recs, n, k);
+    replay.build_obs(p, &idx, false, &mut obs, &mut scratch);
+    let last: Vec<usize> = ((slots - 1) * envs..recs).collect();
+    let mut obs_last = ObsBatch::new(envs, n, k);
+    replay.build_obs(p, &last, true, &mut obs_last, &mut scratch);
+    let (mut act, mut rew, mut done) = (Vec::new(), Vec::new(), Vec::new());
+    replay.gather(&idx, &mut act, &mut rew, &mut done);
+    // ---- advantages (GAE) ----
+    let mut v = Vec::new();
+    l.critic.forward(&obs, None, &mut v)?;
+    let mut v_last = Vec::new();
+    l.critic.forward(&obs_last, None, &mut v_last)?;
+    let mut adv = vec![0f32; recs * n];
+    for e in 0..envs {
+        for i in 0..n {
+            let mut gae = 0f32;
+            for s in (0..slots).rev() {
+                let r = s * envs + e;
+                let a = r * n + i;
+                let nd = 1.0 - done[r];
+                let v_next = if s + 1 < slots {
+                    v[((s + 1) * envs + e) * n + i]
+                } else {
+                    v_last[e * n + i]
+                };
+                let delta = rew[a] + t.gamma * nd * v_next - v[a];
+                gae = delta + t.gamma * t.trpo_lambda * nd * gae;
+                adv[a] = gae;
+            }
+        }
+    }
+    let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
+    let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / adv.len() as f64;
+    let std = (adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / adv.len() as f64)
+        .sqrt()
+        .max(1e-8);
+    let adv_n: Vec<f32> = adv
+        .iter()
+        .map(|&a| ((a as f64 - mean) / std) as f32)
+        .collect();
+
+    // ---- surrogate gradient on all agents ----
+    let theta = l.actor.p.clone();
+    let old_all = policy_eval(l, &obs, &theta)?;
+    let b = adv_n.len() as f32;
+    let (s0, s1) = (old_all.ls[0].exp(), old_all.ls[1].exp());
+    let sig = [s0, s1];
+    let mut d = vec![0f32; old_all.mu.len()];
+    let mut dls = [0f32; 2];
+    for (i, dm) in d.iter_mut().enumerate() {
+        let j = i % 2;
+        let z = (act[i] - old_all.mu[i]) / sig[j];
+        let a = adv_n[i / 2];
+        *dm = a * z / sig[j] / b;
+        dls[j] += a * (z * z - 1.0) / b;
+    }
+    let mut g = vec![0f32; theta.len()];
+    l.actor.net.backward(
+        &theta,
+        (&obs).into(),
+        None,
+        &mut l.actor.ws,
+        &d,
+        &mut g,
+        None,
+    )?;
+    let r = l
+        .actor
+        .net
+        .log_std_range()
+        .ok_or(UpdateError::Missing("actor.log_std"))?;
+    g[r.start] += dls[0];
+    g[r.start + 1] += dls[1];
+    if g.iter().any(|x| !x.is_finite()) {
+        return Err(UpdateError::NonFinite("grad.actor (surrogate)".into()));
+    }
+
+    // ---- subsample for F v and the line search ----
+    let sub_recs = (FVP_AGENTS / n).clamp(1, recs);
+    let stride = recs / sub_recs;
+    let sidx: Vec<usize> = (0..sub_recs).map(|i| i * stride).collect();
+    let mut sobs = ObsBatch::new(sub_recs, n, k);
+    replay.build_obs(p, &sidx, false, &mut sobs, &mut scratch);
+    let sact: Vec<f32> = sidx
+        .iter()
+        .flat_map(|&rr| act[rr * n * 2..(rr + 1) * n * 2].iter().copied())
+        .collect();
+    let sadv: Vec<f32> = sidx
+        .iter()
+        .flat_map(|&rr| adv_n[rr * n..(rr + 1) * n].iter().copied())
+        .collect();
+    let old_sub = policy_eval(l, &sobs, &theta)?;
+    let damping = t.trpo_damping as f32;
+    let fvp = |l: &mut Learner, vv: &[f32]| -> Result<Vec<f32>, UpdateError> {
+        let vn = dot(vv, vv).sqrt().max(1e-12) as f32;
+        let h = 1e-2 / vn;
+        let mut plus = theta.clone();
+        let mut minus = theta.clone();
+        for ((pp, mm), &x) in plus.iter_mut().zip(minus.iter_mut()).zip(vv) {
+            *pp += h * x;
+            *mm -= h * x;
+        }
+        let mut gp = vec![0f32; theta.len()];
+        let mut gm = vec![0f32; theta.len()];
+        kl_grad(l, &sobs, &plus, &old_sub, &mut gp)?;
+        kl_grad(l, &sobs, &minus, &old_sub, &mut gm)?;
+        Ok(gp
+            .iter()
+            .zip(&gm)
+            .zip(vv)
+            .map(|((a, b), &x)| (a - b) / (2.0 * h) + damping * x)
+            .collect())
+    };
+    // ---- conjugate gradient: F x = g ----
+    let mut x = vec![0f32; g.len()];
+    let mut res = g.clone();
+    let mut dir = g.clone();
+    let mut rr = dot(&res, &res);
+    for _ in 0..t.trpo_cg_iters {
+        if rr < 1e-12 {
+            break;
+        }
+        let fd = fvp(l, &dir)?;
+        let alpha = (rr / dot(&dir, &fd).max(1e-12)) as f32;
+        for i in 0..x.len() {
+            x[i] += alpha * dir[i];
+            res[i] -= alpha * fd[i];
+        }
+        let rr2 = dot(&res, &res);
+        let beta = (rr2 / rr) as f32;
+        for i in 0..dir.len() {
+            dir[i] = res[i] + beta * dir[i];
+        }
+        rr = rr2;
+    }
+    let fx = fvp(l, &x)?;
+    let shs = dot(&x, &fx).max(1e-12);
+    let scale = (2.0 * t.trpo_max_kl / shs).sqrt() as f32;
+    // ---- backtracking line search ----
+    let (_, sur0) = kl_and_surrogate(l, &sobs, &theta, &old_sub, &sact, &sadv)?;
+    let mut accepted = 0f32;
+    for j in 0..10 {
+        let f = scale * 0.5f32.powi(j);
+        let cand: Vec<f32> = theta.iter().zip(&x).map(|(&p, &d)| p + f * d).collect();
+        let (kl, sur) = kl_and_surrogate(l, &sobs, &cand, &old_sub, &sact, &sadv)?;
+        if kl.is_finite() && sur.is_finite() && kl <= 1.5 * t.trpo_max_kl as f32 && sur > sur0 {
+            l.actor.p = cand;
+            for v in &mut l.actor.p[r.clone()] {
+                *v = v.clamp(super::sac::LOG_STD_MIN, super::sac::LOG_STD_MAX);
+            }
+            accepted = f;
+            break;
+        }
+    }
+    // ---- value function regression ----
+    let mb = (t.batch_slots as usize).max(1);
+    let mut vloss = 0f32;
+    let mut nb = 0f32;
+    let mut mobs = ObsBatch::default();
+    for _ in 0..t.trpo_vf_epochs {
+        for chunk in idx.chunks(mb) {
+            if mobs.envs != chunk.len() {
+                mobs = ObsBatch::new(chunk.len(), n, k);
+            }
+            replay.build_obs(p, chunk, false, &mut mobs, &mut scratch);
+            let target: Vec<f32> = chunk
+                .iter()
+                .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
+                .collect();
+            let mut out = Vec::new();
+            l.critic.forward(&mobs, None, &mut out)?;
+            let bn = out.len() as f32;
+            let dv: Vec<f32> = out
+                .iter()
+                .zip(&target)
+                .map(|(&o, &y)| {
+                    vloss += (o - y) * (o - y) / bn;
+                    2.0 * (o - y) / bn
+                })
+                .collect();
+            l.critic.backward(&mobs, None, &dv, None)?;
+            if let Some(tn) = bad_grad_tensor(&l.critic) {
+                return Err(UpdateError::NonFinite(tn));
+            }
+            l.critic.step();
+            nb += 1.0;
+        }
+    }
+    l.updates += 1;
+    Ok(vec![
+        ("losses/value", vloss / nb.max(1.0)),
+        ("charts/trpo_step", accepted),
+        ("charts/trpo_surrogate", sur0),
+    ])
+}
