@@ -482,11 +482,9 @@ impl Config {
                 return Err(key_err(k, format!("must be a finite number > 0, got {v}")));
             }
         }
-        if t.rollout_slots == 0 || e.slots % t.rollout_slots != 0 {
-            return Err(key_err(
-                "train.rollout_slots",
-                format!("must be >= 1 and divide env.slots = {}", e.slots),
-            ));
+        // Divisibility by env.slots is checked by `train` (eval does not care).
+        if t.rollout_slots == 0 {
+            return Err(key_err("train.rollout_slots", "must be >= 1"));
         }
         for (k, v) in [
             ("train.updates_per_iter", t.updates_per_iter),

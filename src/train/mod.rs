@@ -155,6 +155,12 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     if o.envs == 0 {
         return Err(setup_err("--envs must be >= 1"));
     }
+    if !cfg.env.slots.is_multiple_of(t.rollout_slots) {
+        return Err(setup_err(format!(
+            "config key `train.rollout_slots`: {} must divide env.slots = {} (checkpoints fall on episode boundaries)",
+            t.rollout_slots, cfg.env.slots
+        )));
+    }
     let p = Params::new(cfg);
     let (n, k) = (p.n, p.k);
     let iters_per_ep = cfg.env.slots / t.rollout_slots;
@@ -373,7 +379,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
         // ---- evaluation ----
         let mut eval_note = String::new();
-        if (it + 1) % t.eval_every == 0 || it + 1 == o.iterations {
+        if (it + 1) % t.eval_every == 0 {
             let ev = evaluate(&st.l, cfg)?;
             let m = mean_metrics(&ev);
             let score = m.acs * m.fairness;

@@ -198,7 +198,14 @@ impl Replay {
                 scratch.cov[kk] = cov[s * k + kk] as u32;
                 scratch.ntk[kk] = ntk[s * k + kk] as u32;
             }
-            if scratch.layout_seed != Some(self.seed[s]) || !scratch.layout_fixed {
+            // The grid does not depend on the seed: drawn once. Random layouts: per episode seed.
+            let grid = ec.layout == crate::config::Layout::Grid;
+            let stale = if grid {
+                !scratch.layout_fixed
+            } else {
+                scratch.layout_seed != Some(self.seed[s])
+            };
+            if stale {
                 layout::place_pois(
                     ec.layout,
                     p.side,
@@ -209,11 +216,7 @@ impl Replay {
                     &mut scratch.py,
                 );
                 scratch.layout_seed = Some(self.seed[s]);
-                scratch.layout_fixed = ec.layout == crate::config::Layout::Grid;
-                if scratch.layout_fixed {
-                    // The grid does not depend on the seed: any seed's layout serves.
-                    scratch.layout_seed = None;
-                }
+                scratch.layout_fixed = grid;
             }
             let t = self.t[s] + u32::from(next);
             observe_env(
@@ -384,5 +387,124 @@ impl ObsScratch {
                 layout_fixed: false,
             };
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    fn cfg() -> Config {
+        let s: Vec<String> = [
+            "env.num_uavs=3",
+            "env.num_pois=25",
+            "env.slots=8",
+            "env.layout=uniform",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        Config::load(None, &s).unwrap()
+    }
+
+    #[test]
+    fn capacity_comes_from_bytes_and_too_small_is_an_error() {
+        let per = Replay::bytes_per_slot(3, 25);
+        // 2 (16*3 + 3*25) + 12*3 + 13 = 2 * 123 + 49 = 295 bytes.
+        assert_eq!(per, 295);
+        let r = Replay::with_bytes(3, 25, (per * 10 + 7) as u64, 4).unwrap();
+        assert_eq!(r.cap, 10);
+        assert!(r.bytes() <= per * 10 + 7);
+        let e = Replay::with_bytes(3, 25, (per * 3) as u64, 4)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("885"), "{e}");
+    }
+
+    #[test]
+    fn ring_wraps_samples_only_valid_slots_and_rebuilds_the_env_observations() {
+        let c = cfg();
+        let p = Params::new(&c);
+        let mut env = EnvBatch::new(&c, 4);
+        env.reset(&[10, 11, 12, 13]);
+        // Room for 2.5 slots of 4 envs: the ring wraps within the episode.
+        let mut r =
+            Replay::with_bytes(3, 25, (Replay::bytes_per_slot(3, 25) * 10) as u64, 4).unwrap();
+        let mut rng = SplitMix64::new(3);
+        let mut obs_env = ObsBatch::new(4, 3, 25);
+        let mut pol = crate::policy::baseline("random").unwrap();
+        pol.reset(&env);
+        let mut a = vec![0f32; 4 * 3 * 2];
+        let mut scratch = ObsScratch::default();
+        let mut idx = Vec::new();
+        for slot in 0..5 {
+            pol.act(&env, &mut a);
+            env.observe(&mut obs_env);
+            let base = r.begin_slot(&env);
+            env.step(&a);
+            r.end_slot(&env, base, &a);
+            assert_eq!(r.len, ((slot + 1) * 4).min(10));
+            // The slot just written rebuilds exactly the observation the env gave before the step.
+            let mine: Vec<usize> = (0..4).map(|e| (base + e) % r.cap).collect();
+            let mut rebuilt = ObsBatch::new(4, 3, 25);
+            r.build_obs(&p, &mine, false, &mut rebuilt, &mut scratch);
+            assert_eq!(rebuilt.self_feat, obs_env.self_feat, "slot {slot}");
+            assert_eq!(rebuilt.poi_feat, obs_env.poi_feat);
+            assert_eq!(rebuilt.poi_mask, obs_env.poi_mask);
+            assert_eq!(rebuilt.nbr_feat, obs_env.nbr_feat);
+            // ... and the next state matches the env after the step.
+            env.observe(&mut obs_env);
+            r.build_obs(&p, &mine, true, &mut rebuilt, &mut scratch);
+            assert_eq!(rebuilt.self_feat, obs_env.self_feat);
+            assert_eq!(rebuilt.poi_feat, obs_env.poi_feat);
+            let (mut ga, mut gr, mut gd) = (Vec::new(), Vec::new(), Vec::new());
+            r.gather(&mine, &mut ga, &mut gr, &mut gd);
+            assert_eq!(ga, a);
+            assert_eq!(gr, env.reward);
+        }
+        // Sampling covers the 10 valid slots, and nothing else.
+        let mut seen = [0u32; 10];
+        for _ in 0..200 {
+            r.sample(&mut rng, 16, &mut idx);
+            for &i in &idx {
+                seen[i] += 1;
+            }
+        }
+        assert!(seen.iter().all(|&c| c > 0), "{seen:?}");
+    }
+
+    #[test]
+    fn save_load_round_trip_and_corruption() {
+        let c = cfg();
+        let mut env = EnvBatch::new(&c, 2);
+        env.reset(&[1, 2]);
+        let mut r = Replay::with_bytes(3, 25, 100_000, 2).unwrap();
+        let a = vec![0.3f32; 12];
+        for _ in 0..3 {
+            let b = r.begin_slot(&env);
+            env.step(&a);
+            r.end_slot(&env, b, &a);
+        }
+        let dir = std::env::temp_dir().join(format!("acp-replay-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("r.bin");
+        r.save(&f).unwrap();
+        let back = Replay::load(&f, 3, 25, 100_000, 2).unwrap();
+        assert_eq!(back, r);
+        // Wrong scenario, truncation and garbage are errors, not panics.
+        assert!(Replay::load(&f, 4, 25, 100_000, 2)
+            .unwrap_err()
+            .to_string()
+            .contains("N = 3"));
+        let bytes = std::fs::read(&f).unwrap();
+        std::fs::write(&f, &bytes[..bytes.len() - 10]).unwrap();
+        assert!(Replay::load(&f, 3, 25, 100_000, 2)
+            .unwrap_err()
+            .to_string()
+            .contains("truncated"));
+        std::fs::write(&f, b"hello").unwrap();
+        assert!(Replay::load(&f, 3, 25, 100_000, 2).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

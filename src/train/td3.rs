@@ -42,7 +42,7 @@ pub fn update(
         ("losses/critic2", c2),
         ("losses/q_mean", mean_q),
     ];
-    if l.updates % t.td3_policy_delay as u64 == 0 {
+    if l.updates.is_multiple_of(t.td3_policy_delay as u64) {
         if train_actor {
             out.push(("losses/actor", actor_step(l, b)?));
             l.actor.soft_update(t.tau);

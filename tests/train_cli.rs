@@ -1,0 +1,378 @@
+//! `acp-gpu train` end to end on tiny sizes: every algorithm x architecture x pre-training
+//! combination, a learning test, resume after a stop and after `kill -9` equal to an
+//! uninterrupted run, the NaN guard, and a trained checkpoint evaluated like a baseline (at other
+//! N for the attention encoder).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_acp-gpu"));
+    c.env_remove("ACP_BACKEND");
+    c
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("acp-train-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("run acp-gpu")
+}
+
+fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).to_string()
+}
+
+/// Small and fast: ci-small (3 UAVs, 25 PoIs, 32 slots), few pre-training epochs.
+const FAST: &[&str] = &[
+    "--config",
+    "configs/ci-small.toml",
+    "--envs",
+    "4",
+    "--set",
+    "train.bc_max_epochs=2",
+    "--set",
+    "train.warmup_slots=64",
+    "--set",
+    "train.eval_every=2",
+    "--set",
+    "train.eval_episodes=2",
+    "--set",
+    "train.batch_slots=16",
+    "--set",
+    "train.updates_per_iter=2",
+    "--set",
+    "train.actor_delay_iters=1",
+    "--set",
+    "train.replay_bytes=4000000",
+];
+
+fn log_lines(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// Log lines without wall-clock fields (`time/*`), which differ between runs by nature.
+fn without_time(lines: &[serde_json::Value]) -> Vec<serde_json::Value> {
+    lines
+        .iter()
+        .map(|v| {
+            let mut m = v.as_object().unwrap().clone();
+            m.retain(|k, _| !k.starts_with("time/"));
+            serde_json::Value::Object(m)
+        })
+        .collect()
+}
+
+#[test]
+fn every_algorithm_architecture_and_pretraining_runs() {
+    for algo in ["ddpg", "td3", "sac", "trpo"] {
+        for arch in ["transformer", "mlp"] {
+            for pre in ["on", "off"] {
+                let out = tmp(&format!("smoke-{algo}-{arch}-{pre}"));
+                let mut a = vec![
+                    "train",
+                    "--algo",
+                    algo,
+                    "--arch",
+                    arch,
+                    "--pretrain",
+                    pre,
+                    "--iterations",
+                    "4",
+                ];
+                a.extend_from_slice(FAST);
+                a.extend_from_slice(&["--out", out.to_str().unwrap()]);
+                let s = ok(&run(&a));
+                assert!(s.contains("acs-first") && s.contains("trained"), "{s}");
+                for f in ["config.toml", "log.jsonl", "best.safetensors"] {
+                    assert!(out.join(f).exists(), "{algo} {arch} {pre}: {f}");
+                }
+                let lines = log_lines(&out);
+                let rl: Vec<_> = lines.iter().filter(|l| l["phase"] == "rl").collect();
+                assert_eq!(rl.len(), 4);
+                assert_eq!(pre == "on", lines.iter().any(|l| l["phase"] == "pretrain"));
+                // Evaluations happened and carry the chart keys.
+                assert!(rl.iter().any(|l| l["charts/eval_acs"].is_number()));
+                let ck: Vec<_> = std::fs::read_dir(out.join("checkpoints"))
+                    .unwrap()
+                    .collect();
+                assert_eq!(ck.len(), 2, "one checkpoint and its replay file");
+                let _ = std::fs::remove_dir_all(&out);
+            }
+        }
+    }
+}
+
+#[test]
+fn resume_after_a_stop_and_after_kill_9_equals_an_uninterrupted_run() {
+    fn base(out: &Path, iters: &'static str) -> Vec<String> {
+        let mut a: Vec<String> = ["train", "--algo", "ddpg", "--iterations", iters]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        a.extend(FAST.iter().map(|s| s.to_string()));
+        a.extend(
+            ["--set", "train.checkpoint_every=2", "--out"]
+                .iter()
+                .map(|s| s.to_string()),
+        );
+        a.push(out.to_str().unwrap().to_string());
+        a
+    }
+    let run_s = |a: Vec<String>| bin().args(a).output().expect("run");
+    let full = tmp("resume-full");
+    ok(&run_s(base(&full, "8")));
+    // Stopped after 4 iterations (a checkpoint), resumed to 8.
+    let part = tmp("resume-part");
+    ok(&run_s(base(&part, "4")));
+    let mut r = vec!["train", "--algo", "ddpg", "--iterations", "8"];
+    r.extend_from_slice(FAST);
+    r.extend_from_slice(&[
+        "--set",
+        "train.checkpoint_every=2",
+        "--resume",
+        part.to_str().unwrap(),
+    ]);
+    ok(&run(&r));
+    let (a, b) = (log_lines(&full), log_lines(&part));
+    assert_eq!(without_time(&a), without_time(&b), "resumed log differs");
+    assert_eq!(a.iter().filter(|l| l["phase"] == "rl").count(), 8);
+    // Resuming with other arguments is refused.
+    let mut bad = r.clone();
+    bad[2] = "td3";
+    let o = run(&bad);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("differs"));
+    // A fresh run into an existing run directory is refused (it would destroy it).
+    let o = run_s(base(&full, "8"));
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"));
+
+    // kill -9 in the middle of a longer run, then resume: same log as uninterrupted.
+    let long_full = tmp("kill-full");
+    ok(&run_s(base(&long_full, "200")));
+    let killed = tmp("kill-part");
+    let mut child = bin().args(base(&killed, "200")).spawn().unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        let n = std::fs::read_to_string(killed.join("log.jsonl"))
+            .map(|s| s.lines().count())
+            .unwrap_or(0);
+        if n >= 12 || t0.elapsed().as_secs() > 60 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let _ = child.kill(); // SIGKILL
+    let _ = child.wait();
+    let cut = log_lines(&killed)
+        .iter()
+        .filter(|l| l["phase"] == "rl")
+        .count();
+    assert!(
+        cut < 200,
+        "the kill came after the run had finished: the test proves nothing"
+    );
+    let mut r = vec!["train", "--algo", "ddpg", "--iterations", "200"];
+    r.extend_from_slice(FAST);
+    r.extend_from_slice(&[
+        "--set",
+        "train.checkpoint_every=2",
+        "--resume",
+        killed.to_str().unwrap(),
+    ]);
+    ok(&run(&r));
+    assert_eq!(
+        without_time(&log_lines(&long_full)),
+        without_time(&log_lines(&killed))
+    );
+    for d in [full, part, long_full, killed] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn the_nan_guard_rolls_back_instead_of_writing_a_broken_checkpoint() {
+    let out = tmp("nan");
+    let mut a = vec![
+        "train",
+        "--algo",
+        "ddpg",
+        "--pretrain",
+        "off",
+        "--iterations",
+        "4",
+    ];
+    a.extend_from_slice(FAST);
+    // An absurd learning rate drives the parameters to infinity on the first updates.
+    a.extend_from_slice(&[
+        "--set",
+        "train.critic_lr=1e38",
+        "--set",
+        "train.grad_clip=1e38",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let o = run(&a);
+    ok(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("rolled back"), "{err}");
+    let lines = log_lines(&out);
+    let rb: u64 = lines
+        .iter()
+        .filter_map(|l| l["charts/nan_rollbacks"].as_u64())
+        .sum();
+    assert!(rb >= 1);
+    assert!(lines.iter().any(|l| l["charts/nan_tensor"].is_string()));
+    // Every saved tensor is finite (loading checks it) and the policy evaluates.
+    let e = tmp("nan-eval");
+    ok(&run(&[
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--policy",
+        out.join("best.safetensors").to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--out",
+        e.to_str().unwrap(),
+    ]));
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&e);
+}
+
+#[test]
+fn a_trained_checkpoint_is_evaluated_like_a_baseline_at_any_n() {
+    let out = tmp("eval-ckpt");
+    let mut a = vec!["train", "--iterations", "2"];
+    a.extend_from_slice(FAST);
+    a.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    ok(&run(&a));
+    let best = out.join("best.safetensors");
+    for n in ["3", "5", "8"] {
+        let e = tmp(&format!("eval-n{n}"));
+        let s = ok(&run(&[
+            "eval",
+            "--config",
+            "configs/ci-small.toml",
+            "--policy",
+            best.to_str().unwrap(),
+            "--episodes",
+            "1",
+            "--set",
+            &format!("env.num_uavs={n}"),
+            "--set",
+            "env.num_pois=36",
+            "--out",
+            e.to_str().unwrap(),
+        ]));
+        assert!(s.contains("mean"));
+        let m: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(e.join("metrics.json")).unwrap()).unwrap();
+        assert_eq!(
+            m["episodes"][0]["energy_used_j"].as_array().unwrap().len(),
+            n.parse::<usize>().unwrap()
+        );
+        let _ = std::fs::remove_dir_all(&e);
+    }
+    // The mlp encoder has fixed input sizes: another N is a clear error, not a panic.
+    let mo = tmp("eval-mlp");
+    let mut a = vec![
+        "train",
+        "--iterations",
+        "2",
+        "--arch",
+        "mlp",
+        "--pretrain",
+        "off",
+    ];
+    a.extend_from_slice(FAST);
+    a.extend_from_slice(&["--out", mo.to_str().unwrap()]);
+    ok(&run(&a));
+    let e = tmp("eval-mlp-n5");
+    let o = run(&[
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--policy",
+        mo.join("best.safetensors").to_str().unwrap(),
+        "--set",
+        "env.num_uavs=5",
+        "--out",
+        e.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("transformer") && !err.contains("panicked"),
+        "{err}"
+    );
+    // A truncated checkpoint is refused with a message.
+    let bytes = std::fs::read(&best).unwrap();
+    let cut = out.join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let o = run(&[
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--policy",
+        cut.to_str().unwrap(),
+        "--out",
+        e.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cut.safetensors"));
+    for d in [out, mo, e] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn bad_train_arguments_are_one_line_errors() {
+    let out = tmp("bad-args");
+    for (args, needle) in [
+        (vec!["--algo", "ppo"], "ppo"),
+        (vec!["--arch", "cnn"], "cnn"),
+        (vec!["--pretrain", "maybe"], "maybe"),
+        (
+            vec!["--set", "train.rollout_slots=7"],
+            "train.rollout_slots",
+        ),
+        (vec!["--set", "train.gamma=1.5"], "train.gamma"),
+    ] {
+        let mut a = vec![
+            "train",
+            "--config",
+            "configs/ci-small.toml",
+            "--iterations",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        a.extend_from_slice(&args);
+        let o = run(&a);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(needle) && !e.contains("panicked"), "{e}");
+    }
+    let o = run(&[
+        "train",
+        "--config",
+        "configs/ci-small.toml",
+        "--resume",
+        "/nonexistent/run",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+}
