@@ -9,6 +9,7 @@ pub mod bench;
 pub mod config;
 pub mod env;
 pub mod eval;
+pub mod gpu;
 pub mod nn;
 pub mod policy;
 pub mod report;

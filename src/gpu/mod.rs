@@ -1,0 +1,59 @@
+//! The GPU path: a [`GpuContext`] made once, a cached kernel wrapper ([`kernel`]), one wrapper
+//! file per shader in `shaders/` (same stem), and [`GpuEnv`], the batched environment kept on the
+//! device. The CPU path in [`crate::env`] is the oracle every shader is tested against.
+
+pub mod bench;
+pub mod buffers;
+pub mod context;
+pub mod coverage_reward;
+pub mod env;
+pub mod eval;
+pub mod kernel;
+pub mod move_uavs;
+pub mod observe_env;
+pub mod poi_links;
+pub mod random_actions;
+pub mod uav_energy;
+
+pub use bench::{bench_env_gpu, GpuEnvBench};
+pub use buffers::Transfers;
+pub use context::{list_adapters, AdapterPref, AdapterReport, GpuContext};
+pub use env::{Dims, GpuEnv, Part, Stage};
+pub use eval::run_episodes_gpu;
+pub use kernel::{Access, Binding, Kernel, Shader};
+
+/// Every shader of the crate (the naga test validates each one).
+pub fn all_shaders() -> [&'static Shader<'static>; 6] {
+    [
+        &move_uavs::SHADER,
+        &poi_links::SHADER,
+        &uav_energy::SHADER,
+        &coverage_reward::SHADER,
+        &random_actions::SHADER,
+        &observe_env::SHADER,
+    ]
+}
+
+/// Errors of the GPU path; each names what failed and, for limits, the limit and what fits.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error("no GPU adapter: {reason}")]
+    NoAdapter { reason: String },
+    #[error("no hardware GPU adapter (only software ones, which `auto` does not take): {reason}")]
+    NoHardwareAdapter { reason: String },
+    #[error("cannot open a device on `{adapter}`: {reason}")]
+    Device { adapter: String, reason: String },
+    #[error("{what} exceeds the adapter limit `{limit}` = {max}; {fits}")]
+    Limit {
+        what: String,
+        limit: &'static str,
+        max: u64,
+        fits: String,
+    },
+    #[error("shader `{shader}`: {reason}")]
+    Shader { shader: String, reason: String },
+    #[error("{what}: {reason}")]
+    Invalid { what: String, reason: String },
+    #[error("wgpu: {0}")]
+    Wgpu(String),
+}

@@ -1,0 +1,27 @@
+//! Wrapper of `shaders/poi_links.wgsl` (stage 2, one thread per PoI). CPU twin:
+//! [`crate::env::poi_links`].
+
+use super::env::{Dims, ENV_BINDINGS};
+use super::Shader;
+
+pub static SHADER: Shader = Shader {
+    stem: "poi_links",
+    source: concat!(
+        include_str!("../../shaders/env_common.wgsl"),
+        include_str!("../../shaders/env_bindings.wgsl"),
+        include_str!("../../shaders/poi_links.wgsl")
+    ),
+    bindings: ENV_BINDINGS,
+};
+pub const ENTRY: &str = "poi_links";
+
+/// Invocations of one dispatch.
+pub fn threads(d: &Dims) -> u64 {
+    d.envs as u64 * d.k as u64
+}
+
+/// Specialisation: the per-thread link arrays sized to the batch's N (zero-initialising and
+/// indexing 64-entry arrays per PoI cost 4x the maths on lavapipe).
+pub fn constants(d: &Dims) -> [(&'static str, u32); 1] {
+    [("MAXN", d.n.max(1) as u32)]
+}
