@@ -59,6 +59,28 @@ enum Cmd {
         #[arg(long)]
         no_trajectory: bool,
     },
+    /// The trajectory map of Fig. 9 from an eval run directory (needs its trajectory.jsonl).
+    Render {
+        /// Directory written by `eval` (metrics.json + trajectory.jsonl).
+        run_dir: PathBuf,
+        /// Output figure; the format comes from the extension: .svg or .png.
+        #[arg(long)]
+        out: PathBuf,
+        /// Episode to draw (0-based).
+        #[arg(long, default_value_t = 0)]
+        episode: usize,
+        /// Slots at which coverage circles are drawn, e.g. 1,64,256 (default: the last slot).
+        #[arg(long, value_delimiter = ',')]
+        slots: Vec<u32>,
+    },
+    /// Learning curves (Fig. 14) from a trainer's log.jsonl: one row of panels per group.
+    Plot {
+        /// The trainer's OUT/log.jsonl.
+        log: PathBuf,
+        /// Output figure: .svg or .png.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
         /// env
@@ -175,6 +197,37 @@ fn run(cli: Cli) -> Result<()> {
             report::write_atomic(&out.join("metrics.json"), &json)?;
             print!("{}", report::table(&policy, &eps));
             println!("wrote {}", out.join("metrics.json").display());
+            Ok(())
+        }
+        Cmd::Render {
+            run_dir,
+            out,
+            episode,
+            slots,
+        } => {
+            let opts = report::render::RenderOptions { episode, slots };
+            let d = report::render::render(&run_dir, &out, &opts)?;
+            println!(
+                "wrote {} ({}, episode {}, {} UAVs, {} PoIs, ACS {:.3}, fairness {:.3})",
+                out.display(),
+                d.policy,
+                d.episode,
+                d.paths.len(),
+                d.pois.len(),
+                d.acs,
+                d.fairness
+            );
+            Ok(())
+        }
+        Cmd::Plot { log, out } => {
+            let groups = report::plot::plot(&log, &out)?;
+            let keys: usize = groups.iter().map(|g| g.series.len()).sum();
+            println!(
+                "wrote {} ({} curves in {} groups)",
+                out.display(),
+                keys,
+                groups.len()
+            );
             Ok(())
         }
         Cmd::Bench {
