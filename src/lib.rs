@@ -11,3 +11,4 @@ pub mod env;
 pub mod eval;
 pub mod policy;
 pub mod report;
+pub mod sweep;

@@ -2,7 +2,7 @@
 //! library. Every error is one line on stderr and exit code 2.
 
 use acp_gpu::config::Config;
-use acp_gpu::{bench, eval, policy, report};
+use acp_gpu::{bench, eval, policy, report, sweep};
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -23,6 +23,11 @@ enum Backend {
     Cpu,
     Gpu,
     Auto,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Emit {
+    Slurm,
 }
 
 #[derive(clap::Args)]
@@ -81,6 +86,38 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Run a grid of experiments (method x parameter x seed) from a sweep file, resumably.
+    Sweep {
+        /// Sweep file, e.g. configs/sweeps/uavs.toml.
+        file: PathBuf,
+        /// Sweep directory: runs/NAME/ per run, results.csv, results.md.
+        #[arg(long)]
+        out: PathBuf,
+        /// Runs in parallel (each run is a subprocess; the cores are shared out among them).
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Only these methods of the file (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        methods: Vec<String>,
+        /// Write a job script instead of running: slurm (OUT/sweep.slurm, one array task per run).
+        #[arg(long, value_enum)]
+        emit: Option<Emit>,
+        /// Build results.csv / results.md from the finished runs, run nothing.
+        #[arg(long)]
+        collect: bool,
+        /// Print the grid (index and name of every run), run nothing.
+        #[arg(long)]
+        list: bool,
+        /// Run only run I of the grid (what each Slurm task does).
+        #[arg(long, value_name = "I")]
+        run_index: Option<usize>,
+        /// With --run-index: the name the run must have (guards against an edited sweep file).
+        #[arg(long, requires = "run_index")]
+        run_name: Option<String>,
+        /// cpu | gpu | auto, passed to every run (env ACP_BACKEND).
+        #[arg(long, value_enum, env = "ACP_BACKEND", default_value = "auto")]
+        backend: Backend,
+    },
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
         /// env
@@ -124,6 +161,14 @@ fn resolve_backend(b: Backend) -> Result<&'static str> {
         Backend::Gpu => bail!(
             "--backend gpu: the wgpu backend is not built into this version yet; use --backend cpu"
         ),
+    }
+}
+
+fn backend_name(b: Backend) -> &'static str {
+    match b {
+        Backend::Cpu => "cpu",
+        Backend::Gpu => "gpu",
+        Backend::Auto => "auto",
     }
 }
 
@@ -228,6 +273,83 @@ fn run(cli: Cli) -> Result<()> {
                 keys,
                 groups.len()
             );
+            Ok(())
+        }
+        Cmd::Sweep {
+            file,
+            out,
+            jobs,
+            methods,
+            emit,
+            collect,
+            list,
+            run_index,
+            run_name,
+            backend,
+        } => {
+            if jobs == 0 {
+                bail!("--jobs must be >= 1");
+            }
+            let modes = [emit.is_some(), collect, list, run_index.is_some()];
+            if modes.iter().filter(|&&m| m).count() > 1 {
+                bail!("--emit, --collect, --list and --run-index exclude each other");
+            }
+            let sw = sweep::Sweep::load(&file, &methods)?;
+            let exec = sweep::Exec {
+                exe: std::env::current_exe().context("locating the acp-gpu binary")?,
+                out: out.clone(),
+                backend: backend_name(backend).to_string(),
+                jobs,
+            };
+            if list {
+                for r in &sw.runs {
+                    let state = if sweep::is_complete(&out, r) {
+                        "complete"
+                    } else {
+                        ""
+                    };
+                    println!("{:>4} {} {state}", r.index, r.name);
+                }
+                println!("{} runs", sw.runs.len());
+            } else if let Some(Emit::Slurm) = emit {
+                let p = sweep::emit_slurm(&sw, &exec, &methods)?;
+                println!(
+                    "wrote {} ({} array tasks); submit with: sbatch {}",
+                    p.display(),
+                    sw.runs.len(),
+                    p.display()
+                );
+            } else if collect {
+                let cells = sweep::write_tables(&sw, &out)?;
+                let done: usize = cells.iter().map(|c| c.runs.len()).sum();
+                println!(
+                    "collected {done} of {} runs; wrote {} and {}",
+                    sw.runs.len(),
+                    out.join("results.csv").display(),
+                    out.join("results.md").display()
+                );
+            } else if let Some(i) = run_index {
+                let (run, o) = sweep::run_index(&sw, &exec, i, run_name.as_deref())?;
+                match o {
+                    sweep::Outcome::Done { wall_s } => {
+                        println!("run {i} ({}) done in {wall_s:.2} s", run.name)
+                    }
+                    sweep::Outcome::Skipped => {
+                        println!("run {i} ({}) already complete", run.name)
+                    }
+                }
+            } else {
+                let t = std::time::Instant::now();
+                let rep = sweep::run_all(&sw, &exec)?;
+                println!(
+                    "{} runs done, {} already complete, {} learned runs waiting for the trainer; {:.1} s; wrote {}",
+                    rep.done,
+                    rep.skipped,
+                    rep.unavailable,
+                    t.elapsed().as_secs_f64(),
+                    out.join("results.md").display()
+                );
+            }
             Ok(())
         }
         Cmd::Bench {
