@@ -1,0 +1,503 @@
+//! `sweep`: expansion of the shipped grids (sizes, names, per-run configs), a real sweep of
+//! baselines on configs/ci-small.toml that is partly undone and resumed, the Slurm script (parsed
+//! by `bash -n`, names every run, and one task actually run through it), `--collect` over a fake
+//! finished grid with hand-computed means and standard deviations, and bad input.
+
+use acp_gpu::sweep::{self, MethodKind, Sweep};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_acp-gpu"));
+    c.env_remove("ACP_BACKEND");
+    c
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("run acp-gpu")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("acp-sweep-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn out_text(o: &Output) -> String {
+    format!(
+        "stdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn assert_user_error(o: &Output, needle: &str) {
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{}", out_text(o));
+    assert!(!e.contains("panicked"), "panic: {e}");
+    let lines: Vec<&str> = e.lines().filter(|l| l.starts_with("error")).collect();
+    assert_eq!(lines.len(), 1, "one error line: {e}");
+    assert!(lines[0].contains(needle), "`{needle}` not in: {e}");
+}
+
+#[test]
+fn shipped_sweeps_expand_to_the_paper_grids() {
+    let all = 4 + 8; // baselines + learned variants
+    for (file, key, points, values) in [
+        (
+            "uavs",
+            "env.num_uavs",
+            6,
+            vec!["3", "4", "5", "6", "7", "8"],
+        ),
+        (
+            "coverage",
+            "env.coverage_range_m",
+            6,
+            vec!["150", "175", "200", "225", "250", "275"],
+        ),
+        (
+            "pois",
+            "env.num_pois",
+            6,
+            vec!["25", "36", "49", "64", "81", "100"],
+        ),
+    ] {
+        let sw = Sweep::load(Path::new(&format!("configs/sweeps/{file}.toml")), &[]).unwrap();
+        assert_eq!(sw.runs.len(), all * points * 5, "{file}");
+        assert_eq!(
+            sw.runs[0].name,
+            format!("acs-first__{key}={}__seed0", values[0])
+        );
+        assert_eq!(
+            sw.runs[4].name,
+            format!("acs-first__{key}={}__seed4", values[0])
+        );
+        assert_eq!(
+            sw.runs[5].name,
+            format!("acs-first__{key}={}__seed0", values[1])
+        );
+        let got: Vec<&str> = sw.runs[..30]
+            .iter()
+            .step_by(5)
+            .map(|r| r.point[0].1.as_str())
+            .collect();
+        assert_eq!(got, values, "{file}");
+        for (i, r) in sw.runs.iter().enumerate() {
+            assert_eq!(r.index, i);
+            assert_eq!(r.eval_seed, r.seed * 1000, "disjoint episodes per seed");
+            let want_eps = if r.method == "astar" { 2 } else { 8 };
+            assert_eq!(r.episodes, want_eps, "{}", r.name);
+            let v: f64 = r.point[0].1.parse().unwrap();
+            let c = &r.config.env;
+            let actual = match key {
+                "env.num_uavs" => c.num_uavs as f64,
+                "env.coverage_range_m" => c.coverage_range_m as f64,
+                _ => c.num_pois as f64,
+            };
+            assert_eq!(
+                actual, v,
+                "{}: the run's config carries its axis value",
+                r.name
+            );
+            // Everything else is the paper scenario.
+            assert_eq!(c.slots, 256);
+        }
+        let names: std::collections::HashSet<_> = sw.runs.iter().map(|r| &r.name).collect();
+        assert_eq!(names.len(), sw.runs.len(), "unique names");
+    }
+    let sw = Sweep::load(Path::new("configs/sweeps/layouts.toml"), &[]).unwrap();
+    assert_eq!(sw.runs.len(), all * 2 * 4 * 5);
+    assert_eq!(
+        sw.runs[0].name,
+        "acs-first__env.layout=uniform__env.num_pois=25__seed0"
+    );
+    assert_eq!(
+        sw.runs[20].name,
+        "acs-first__env.layout=clustered__env.num_pois=25__seed0"
+    );
+    let learned: Vec<&str> = sw
+        .runs
+        .iter()
+        .filter(|r| matches!(r.kind, MethodKind::Learned { .. }))
+        .map(|r| r.method.as_str())
+        .collect();
+    assert_eq!(learned.len(), 8 * 40);
+    let r = sw
+        .runs
+        .iter()
+        .find(|r| r.method == "ddpg-trans-nopre")
+        .unwrap();
+    assert_eq!(
+        r.kind,
+        MethodKind::Learned {
+            algo: "ddpg",
+            arch: "transformer",
+            pretrain: "off"
+        }
+    );
+    // --methods restricts the grid.
+    let only = Sweep::load(
+        Path::new("configs/sweeps/uavs.toml"),
+        &["f-first".into(), "random".into()],
+    )
+    .unwrap();
+    assert_eq!(only.runs.len(), 2 * 6 * 5);
+    assert!(only
+        .runs
+        .iter()
+        .all(|r| r.method == "f-first" || r.method == "random"));
+}
+
+/// A sweep of ci-small: 2 baselines + 1 learned method x 2 UAV counts x 2 seeds, 2 episodes.
+fn small_sweep(d: &Path) -> PathBuf {
+    let cfg = std::fs::canonicalize("configs/ci-small.toml").unwrap();
+    let text = format!(
+        "config = {:?}\nmethods = [\"acs-first\", \"random\", \"ddpg-trans\"]\nseeds = [0, 1]\nepisodes = 2\n\
+         [[axis]]\nkey = \"env.num_uavs\"\nvalues = [2, 3]\n",
+        cfg.display().to_string()
+    );
+    let p = d.join("small.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn mtime(p: &Path) -> std::time::SystemTime {
+    std::fs::metadata(p).unwrap().modified().unwrap()
+}
+
+#[test]
+fn a_partly_finished_sweep_resumes_where_it_stopped() {
+    let d = tmp("resume");
+    let file = small_sweep(&d);
+    let out = d.join("out");
+    let o = run(&[
+        "sweep",
+        s(&file),
+        "--out",
+        s(&out),
+        "--jobs",
+        "2",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("trainer is not available"), "{stdout}");
+    assert!(stdout.contains("ddpg-trans (4)"), "{stdout}");
+    assert!(stdout.contains("8 runs done"), "{stdout}");
+    let sw = Sweep::load(&file, &[]).unwrap();
+    let runs: Vec<_> = sw
+        .runs
+        .iter()
+        .filter(|r| r.kind == MethodKind::Baseline)
+        .collect();
+    assert_eq!(runs.len(), 8);
+    for r in &runs {
+        let dir = sweep::run_dir(&out, r);
+        assert!(dir.join(sweep::MARKER).is_file(), "{}", r.name);
+        // Self-describing: the config it ran, seeds, backend, timing, commit field.
+        let j: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("run.json")).unwrap()).unwrap();
+        assert_eq!(j["seed"], r.seed);
+        assert_eq!(j["eval_seed"], r.seed * 1000);
+        assert_eq!(j["backend"], "cpu");
+        assert!(j["wall_s"].as_f64().unwrap() > 0.0);
+        assert!(j.get("git_commit").is_some());
+        let cfg = acp_gpu::config::Config::load(Some(&dir.join("config.toml")), &[]).unwrap();
+        assert_eq!(cfg.env.num_uavs.to_string(), r.point[0].1);
+        let m: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("metrics.json")).unwrap()).unwrap();
+        assert_eq!(m["episodes"][1]["seed"], r.seed * 1000 + 1);
+        assert_eq!(m["config"]["env"]["num_uavs"].to_string(), r.point[0].1);
+    }
+    for r in sw.runs.iter().filter(|r| r.kind != MethodKind::Baseline) {
+        assert!(
+            !sweep::run_dir(&out, r).exists(),
+            "learned runs are not started"
+        );
+    }
+
+    // "Kill" the sweep: one run lost its marker (killed before the end), one never started.
+    let kept = sweep::run_dir(&out, runs[0]).join("metrics.json");
+    let kept_time = mtime(&kept);
+    std::fs::remove_file(sweep::run_dir(&out, runs[3]).join(sweep::MARKER)).unwrap();
+    std::fs::remove_dir_all(sweep::run_dir(&out, runs[6])).unwrap();
+    let o = run(&["sweep", s(&file), "--out", s(&out), "--backend", "cpu"]);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("6 already complete, 2 to run"), "{stdout}");
+    assert!(
+        stdout.contains(&runs[3].name) && stdout.contains(&runs[6].name),
+        "{stdout}"
+    );
+    assert!(
+        !stdout.contains(&format!("{} done", runs[0].name)),
+        "{stdout}"
+    );
+    assert_eq!(mtime(&kept), kept_time, "a complete run is not redone");
+    for r in &runs {
+        assert!(sweep::is_complete(&out, r));
+    }
+
+    // The tables: means over the 2 seeds, recomputed here from the runs' metrics.
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert!(lines[0].starts_with("method,env.num_uavs,runs_done,runs_total,acs_mean,acs_std"));
+    assert_eq!(lines.len(), 1 + 3 * 2, "{csv}");
+    let acs: Vec<f64> = runs[..2]
+        .iter()
+        .map(|r| sweep::read_metrics(&sweep::run_dir(&out, r)).unwrap().acs)
+        .collect();
+    let row: Vec<&str> = lines[1].split(',').collect();
+    assert_eq!(&row[..4], &["acs-first", "2", "2", "2"]);
+    let mean: f64 = row[4].parse().unwrap();
+    let sd: f64 = row[5].parse().unwrap();
+    assert!((mean - (acs[0] + acs[1]) / 2.0).abs() < 1e-6);
+    assert!((sd - (acs[0] - acs[1]).abs() / 2f64.sqrt()).abs() < 1e-6);
+    let ddpg: Vec<&str> = lines[5].split(',').collect();
+    assert_eq!(&ddpg[..4], &["ddpg-trans", "2", "0", "2"]);
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(
+        md.contains("8 of 12 runs complete") && md.contains("| ddpg-trans | — | — |"),
+        "{md}"
+    );
+
+    // A learned run on its own (a Slurm task) fails clearly.
+    let o = run(&["sweep", s(&file), "--out", s(&out), "--run-index", "8"]);
+    assert_user_error(&o, "the trainer is not available");
+}
+
+#[test]
+fn slurm_script_parses_names_every_run_and_runs_a_task() {
+    let d = tmp("slurm");
+    let file = small_sweep(&d);
+    let out = d.join("out");
+    let o = run(&[
+        "sweep",
+        s(&file),
+        "--out",
+        s(&out),
+        "--emit",
+        "slurm",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let script = out.join("sweep.slurm");
+    let text = std::fs::read_to_string(&script).unwrap();
+    let st = Command::new("bash")
+        .arg("-n")
+        .arg(&script)
+        .status()
+        .unwrap();
+    assert!(st.success(), "bash -n: {text}");
+    assert!(text.contains("#SBATCH --array=0-11\n"), "{text}");
+    let sw = Sweep::load(&file, &[]).unwrap();
+    for r in &sw.runs {
+        assert!(
+            text.contains(&format!("'{}'  # {}\n", r.name, r.index)),
+            "{} missing",
+            r.name
+        );
+    }
+    // #SBATCH lines are only read before the first command.
+    let first_cmd = text.lines().position(|l| !l.starts_with('#')).unwrap();
+    let last_sbatch = text
+        .lines()
+        .collect::<Vec<_>>()
+        .iter()
+        .rposition(|l| l.starts_with("#SBATCH"))
+        .unwrap();
+    assert!(last_sbatch < first_cmd);
+    // Task 5 run by hand as Slurm would: it completes that run only.
+    let o = Command::new("bash")
+        .arg(&script)
+        .env("SLURM_ARRAY_TASK_ID", "5")
+        .env("ACP_GPU_BIN", env!("CARGO_BIN_EXE_acp-gpu"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", out_text(&o));
+    assert!(sweep::is_complete(&out, &sw.runs[5]));
+    assert!(!sweep::is_complete(&out, &sw.runs[4]));
+    // The guard: a task whose name no longer matches the grid refuses to run.
+    let o = run(&[
+        "sweep",
+        s(&file),
+        "--out",
+        s(&out),
+        "--run-index",
+        "4",
+        "--run-name",
+        "other",
+    ]);
+    assert_user_error(&o, "changed after `--emit slurm`");
+    let o = run(&["sweep", s(&file), "--out", s(&out), "--run-index", "12"]);
+    assert_user_error(&o, "--run-index 12");
+}
+
+/// Writes a finished run by hand: metrics.json with the given means and the marker.
+fn fake_run(out: &Path, name: &str, acs: f64, fairness: f64, energy: f64, failed: f64) {
+    let dir = out.join("runs").join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    let m = serde_json::json!({"backend": "cpu", "mean": {
+        "acs": acs, "fairness": fairness, "energy_used_j": energy, "failed": failed}});
+    std::fs::write(dir.join("metrics.json"), m.to_string()).unwrap();
+    std::fs::write(dir.join(sweep::MARKER), "1\n").unwrap();
+}
+
+#[test]
+fn collect_over_a_fake_finished_grid() {
+    let d = tmp("collect");
+    let file = d.join("g.toml");
+    std::fs::write(
+        &file,
+        "methods = [\"f-first\", \"astar\"]\nseeds = [0, 1, 2]\nepisodes = 1\n\
+         [[axis]]\nkey = \"env.coverage_range_m\"\nvalues = [150, 275.5]\n",
+    )
+    .unwrap();
+    let out = d.join("out");
+    fake_run(
+        &out,
+        "f-first__env.coverage_range_m=150__seed0",
+        0.2,
+        0.9,
+        1.0e6,
+        0.0,
+    );
+    fake_run(
+        &out,
+        "f-first__env.coverage_range_m=150__seed1",
+        0.4,
+        0.7,
+        2.0e6,
+        1.0,
+    );
+    fake_run(
+        &out,
+        "f-first__env.coverage_range_m=150__seed2",
+        0.6,
+        0.8,
+        3.0e6,
+        0.5,
+    );
+    fake_run(
+        &out,
+        "f-first__env.coverage_range_m=275.5__seed1",
+        0.5,
+        0.5,
+        1.5e6,
+        0.0,
+    );
+    // Not complete (no marker): must not count.
+    fake_run(
+        &out,
+        "astar__env.coverage_range_m=150__seed0",
+        0.9,
+        0.9,
+        1e6,
+        0.0,
+    );
+    std::fs::remove_file(
+        out.join("runs/astar__env.coverage_range_m=150__seed0")
+            .join(sweep::MARKER),
+    )
+    .unwrap();
+    let o = run(&["sweep", s(&file), "--out", s(&out), "--collect"]);
+    assert!(o.status.success(), "{}", out_text(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("collected 4 of 12 runs"));
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let rows: Vec<Vec<String>> = csv
+        .lines()
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    assert_eq!(rows.len(), 5);
+    let num = |r: usize, c: usize| rows[r][c].parse::<f64>().unwrap();
+    assert_eq!(&rows[1][..4], &["f-first", "150", "3", "3"]);
+    // acs 0.2, 0.4, 0.6: mean 0.4, sample std 0.2; fairness 0.9, 0.7, 0.8: 0.8, 0.1;
+    // energy 1, 2, 3 MJ: 2000 kJ, 1000 kJ; failed 0, 1, 0.5: 0.5, 0.5.
+    for (c, want) in [
+        (4, 0.4),
+        (5, 0.2),
+        (6, 0.8),
+        (7, 0.1),
+        (8, 2000.0),
+        (9, 1000.0),
+        (10, 0.5),
+        (11, 0.5),
+    ] {
+        assert!(
+            (num(1, c) - want).abs() < 1e-9,
+            "column {c}: {} vs {want}",
+            num(1, c)
+        );
+    }
+    assert_eq!(&rows[2][..4], &["f-first", "275.5", "1", "3"]);
+    assert_eq!((num(2, 4), num(2, 5)), (0.5, 0.0), "one seed: std 0");
+    assert_eq!(&rows[3][..4], &["astar", "150", "0", "3"]);
+    assert_eq!(rows[3][4], "", "no complete run: empty cells");
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(
+        md.contains("| method | coverage_range_m=150 | coverage_range_m=275.5 |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| f-first | 0.400 ± 0.200 | 0.500 ± 0.000 (1/3) |"),
+        "{md}"
+    );
+    assert!(md.contains("| astar | — | — |"), "{md}");
+}
+
+#[test]
+fn bad_sweep_input_is_a_one_line_error() {
+    let d = tmp("bad");
+    let out = d.join("out");
+    let write = |name: &str, text: &str| {
+        let p = d.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let base = "seeds = [0]\nepisodes = 1\n";
+    let o = run(&["sweep", "/nonexistent/sweep.toml", "--out", s(&out)]);
+    assert_user_error(&o, "/nonexistent/sweep.toml");
+    let p = write("m.toml", &format!("methods = [\"greedy\"]\n{base}"));
+    assert_user_error(
+        &run(&["sweep", s(&p), "--out", s(&out)]),
+        "unknown method `greedy`",
+    );
+    let p = write(
+        "k.toml",
+        &format!("methods = [\"random\"]\n{base}[[axis]]\nkey = \"env.nope\"\nvalues = [1]\n"),
+    );
+    assert_user_error(&run(&["sweep", s(&p), "--out", s(&out)]), "env.nope");
+    let p = write(
+        "v.toml",
+        &format!("methods = [\"random\"]\n{base}[[axis]]\nkey = \"env.num_pois\"\nvalues = [50]\n"),
+    );
+    assert_user_error(&run(&["sweep", s(&p), "--out", s(&out)]), "env.num_pois");
+    let p = write(
+        "f.toml",
+        &format!("methods = [\"random\"]\n{base}seed = 3\n"),
+    );
+    assert_user_error(&run(&["sweep", s(&p), "--out", s(&out)]), "seed");
+    let p = write(
+        "s.toml",
+        "methods = [\"random\"]\nseeds = [0]\nepisodes = 1\nconfig = \"missing.toml\"\n",
+    );
+    assert_user_error(&run(&["sweep", s(&p), "--out", s(&out)]), "missing.toml");
+    let p = write("ok.toml", &format!("methods = [\"random\"]\n{base}"));
+    assert_user_error(
+        &run(&["sweep", s(&p), "--out", s(&out), "--methods", "astar"]),
+        "--methods",
+    );
+    assert_user_error(
+        &run(&["sweep", s(&p), "--out", s(&out), "--jobs", "0"]),
+        "--jobs",
+    );
+    assert!(!out.exists(), "nothing written on bad input");
+}
