@@ -317,31 +317,37 @@ impl Figure for MapData {
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(3))
                 });
+        }
+        // Circles and marks after all paths, so no later path hides an earlier UAV's marks
+        // (uncoordinated baselines often fly the very same path).
+        for (i, path) in self.paths.iter().enumerate() {
+            let col = series_color(i);
             for &t in &self.circle_slots {
                 let c = path[t as usize];
                 for seg in circle_segments(c[0], c[1], self.coverage_range_m, side) {
                     chart
-                        .draw_series(LineSeries::new(seg, col.mix(0.55).stroke_width(1)))
+                        .draw_series(LineSeries::new(seg, col.stroke_width(1)))
                         .map_err(de)?;
                 }
                 chart
                     .draw_series(std::iter::once(Circle::new((c[0], c[1]), 4, col.filled())))
                     .map_err(de)?;
             }
+        }
+        for (i, path) in self.paths.iter().enumerate() {
+            let col = series_color(i);
             let (s, e) = (path[0], path[path.len() - 1]);
             chart
-                .draw_series(std::iter::once(TriangleMarker::new(
-                    (s[0], s[1]),
-                    8,
-                    col.filled(),
-                )))
+                .draw_series([
+                    TriangleMarker::new((s[0], s[1]), 9, BLACK.filled()),
+                    TriangleMarker::new((s[0], s[1]), 7, col.filled()),
+                ])
                 .map_err(de)?;
             chart
-                .draw_series(std::iter::once(Cross::new(
-                    (e[0], e[1]),
-                    7,
-                    col.stroke_width(3),
-                )))
+                .draw_series([
+                    Cross::new((e[0], e[1]), 8, BLACK.stroke_width(5)),
+                    Cross::new((e[0], e[1]), 7, col.stroke_width(3)),
+                ])
                 .map_err(de)?;
         }
         // Legend entries for the marks (empty series: a label without data).
