@@ -14,3 +14,4 @@ pub mod nn;
 pub mod policy;
 pub mod report;
 pub mod train;
+pub mod sweep;
