@@ -13,3 +13,5 @@ pub mod gpu;
 pub mod nn;
 pub mod policy;
 pub mod report;
+pub mod train;
+pub mod sweep;
