@@ -163,7 +163,36 @@ enum Cmd {
     },
 }
 
+/// Mesa's Vulkan drivers print "error: XDG_RUNTIME_DIR is invalid or not set" on every
+/// adapter probe when the variable is missing (headless machines, CI). Give them a private
+/// directory so a user's terminal only shows this program's own errors.
+fn quiet_vulkan_loader() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_some() {
+        return;
+    }
+    #[cfg(unix)]
+    let uid = {
+        use std::os::unix::fs::MetadataExt;
+        std::fs::metadata("/proc/self")
+            .map(|m| m.uid())
+            .unwrap_or(0)
+    };
+    #[cfg(not(unix))]
+    let uid = 0;
+    let dir = std::env::temp_dir().join(format!("acp-gpu-xdg-{uid}"));
+    if std::fs::create_dir_all(&dir).is_ok() {
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700));
+        }
+        // Single-threaded here: nothing else reads the environment concurrently.
+        std::env::set_var("XDG_RUNTIME_DIR", &dir);
+    }
+}
+
 fn main() {
+    quiet_vulkan_loader();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
