@@ -75,3 +75,67 @@ pub fn bench_env_cpu(cfg: &Config, envs: usize, steps: usize) -> EnvBench {
         links_per_s: es * (n * k) as f64,
     }
 }
+
+/// One `bench train` result line: the RL loop (rollout + updates) of the trainer.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainBench {
+    pub bench: &'static str,
+    pub backend: String,
+    pub algo: String,
+    pub envs: usize,
+    pub uavs: usize,
+    pub pois: usize,
+    pub iterations: u32,
+    pub seconds: f64,
+    pub env_steps_per_s: f64,
+    pub updates_per_s: f64,
+    /// Agents per gradient update (`batch_slots * N`).
+    pub agents_per_update: usize,
+}
+
+/// Times `iterations` trainer iterations (no pre-training, updates from the first iteration) in a
+/// scratch directory that is removed afterwards.
+pub fn bench_train_cpu(
+    cfg: &Config,
+    envs: usize,
+    iterations: u32,
+    algo: crate::train::Algo,
+) -> Result<TrainBench, crate::train::TrainError> {
+    let mut cfg = cfg.clone();
+    cfg.train.warmup_slots = 0;
+    cfg.train.actor_delay_iters = 0;
+    cfg.train.eval_every = u32::MAX;
+    cfg.train.checkpoint_every = u32::MAX / 2;
+    cfg.train.eval_episodes = 1;
+    let dir = std::env::temp_dir().join(format!("acp-bench-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let opts = crate::train::TrainOptions {
+        cfg: cfg.clone(),
+        envs,
+        algo,
+        arch: crate::nn::Arch::Transformer,
+        pretrain: false,
+        iterations,
+        seed: 0,
+        out: dir.clone(),
+        resume: false,
+        progress: false,
+    };
+    let r = crate::train::train(&opts);
+    let _ = std::fs::remove_dir_all(&dir);
+    let s = r?;
+    let secs = s.loop_seconds.max(1e-9);
+    Ok(TrainBench {
+        bench: "train",
+        backend: "cpu".into(),
+        algo: algo.name().into(),
+        envs,
+        uavs: cfg.env.num_uavs as usize,
+        pois: cfg.env.num_pois as usize,
+        iterations,
+        seconds: secs,
+        env_steps_per_s: s.loop_env_steps as f64 / secs,
+        updates_per_s: s.loop_updates as f64 / secs,
+        agents_per_update: cfg.train.batch_slots as usize * cfg.env.num_uavs as usize,
+    })
+}

@@ -364,7 +364,20 @@ fn run(cli: Cli) -> Result<()> {
             resume,
         } => {
             let config = load(&cfg)?;
-            let _backend = resolve_backend(cfg.backend)?;
+            // The trainer runs its rollouts and networks on the CPU path in this version (the env
+            // and network kernels exist in src/gpu but are not wired into `train` yet): an
+            // explicit `--backend gpu` is refused rather than silently ignored.
+            match cfg.backend {
+                Backend::Gpu => bail!(
+                    "--backend gpu: `train` runs on the cpu backend in this version; use --backend cpu or auto"
+                ),
+                Backend::Auto => {
+                    if let Ok(c) = GpuContext::new(AdapterPref::HardwareOnly) {
+                        eprintln!("note: found {}, but `train` runs on the cpu backend in this version", c.info.name);
+                    }
+                }
+                Backend::Cpu => {}
+            }
             let algo = acp_gpu::train::Algo::parse(&algo)
                 .with_context(|| format!("--algo `{algo}`: expected ddpg, td3, sac or trpo"))?;
             let arch: acp_gpu::nn::Arch =
@@ -555,7 +568,24 @@ fn run(cli: Cli) -> Result<()> {
                     }
                     Ok(())
                 }
-                other => bail!("unknown benchmark `{other}` (expected env)"),
+                "train" => {
+                    if ctx.is_some() {
+                        bail!("bench train: the trainer runs on the cpu backend in this version; use --backend cpu");
+                    }
+                    let iters = (steps as u32 / config.train.rollout_slots).max(1);
+                    let r =
+                        bench::bench_train_cpu(&config, envs, iters, acp_gpu::train::Algo::Ddpg)?;
+                    if json {
+                        println!("{}", serde_json::to_string(&r)?);
+                    } else {
+                        println!(
+                            "train cpu (ddpg): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s)",
+                            r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds
+                        );
+                    }
+                    Ok(())
+                }
+                other => bail!("unknown benchmark `{other}` (expected env, nn or train)"),
             }
         }
     }

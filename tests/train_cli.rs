@@ -376,3 +376,27 @@ fn bad_train_arguments_are_one_line_errors() {
     ]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+#[test]
+fn bench_train_prints_json() {
+    let o = run(&[
+        "bench",
+        "train",
+        "--backend",
+        "cpu",
+        "--config",
+        "configs/ci-small.toml",
+        "--envs",
+        "4",
+        "--steps",
+        "32",
+        "--json",
+    ]);
+    let s = ok(&o);
+    let v: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
+    assert_eq!(v["bench"], "train");
+    assert_eq!(v["iterations"], 2);
+    assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
+    // 2 iterations x 8 updates.
+    assert!(v["updates_per_s"].as_f64().unwrap() > 0.0);
+}

@@ -122,7 +122,12 @@ pub struct TrainSummary {
     pub trained: Vec<EpisodeMetrics>,
     pub baselines: Vec<(String, Vec<EpisodeMetrics>)>,
     pub best_score: f32,
+    /// Wall time of the whole call (pre-training, loop, final comparison).
     pub seconds: f64,
+    /// Wall time of the RL loop of this call, and the env-steps and updates it made.
+    pub loop_seconds: f64,
+    pub loop_env_steps: u64,
+    pub loop_updates: u64,
     pub env_steps: u64,
 }
 
@@ -270,8 +275,12 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let mut mean = Vec::new();
     let mut batch = Batch::default();
     let bar = progress_bar(o, st.iter);
+    let mut last_eval = String::new();
+    // Undiscounted return of the current training episodes, summed over envs and UAVs.
+    let mut ep_return = 0f64;
     let run_start = Instant::now();
     let steps_at_start = st.env_steps;
+    let updates_at_start = st.l.updates;
     while st.iter < o.iterations {
         let it = st.iter;
         if it % iters_per_ep == 0 {
@@ -280,6 +289,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 .map(|e| train_seed(o.seed, ep, o.envs, e))
                 .collect();
             env.reset(&seeds);
+            ep_return = 0.0;
         }
         // ---- rollout ----
         if o.algo == Algo::Trpo {
@@ -302,7 +312,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             let base = st.replay.begin_slot(&env);
             env.step(&actions);
             st.replay.end_slot(&env, base, &actions);
-            rsum += env.reward.iter().map(|&r| r as f64).sum::<f64>();
+            let r: f64 = env.reward.iter().map(|&r| r as f64).sum();
+            rsum += r;
+            ep_return += r;
             st.env_steps += o.envs as u64;
         }
         // ---- updates, with the NaN guard ----
@@ -378,7 +390,6 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             fields.push(("charts/log_std", json!(0.5 * (ls[0] + ls[1]))));
         }
         // ---- evaluation ----
-        let mut eval_note = String::new();
         if (it + 1) % t.eval_every == 0 {
             let ev = evaluate(&st.l, cfg)?;
             let m = mean_metrics(&ev);
@@ -390,7 +401,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 st.best_score = score;
                 save_actor(&st.l, &o.out.join("best.safetensors"), &hash, st.l.updates)?;
             }
-            eval_note = format!(" ACS {:.3} F {:.3}", m.acs, m.fairness);
+            last_eval = format!(
+                " | eval ACS {:.3} fairness {:.3} return {:.1}",
+                m.acs, m.fairness, m.ret
+            );
         }
         let el = run_start.elapsed().as_secs_f64().max(1e-9);
         let sps = (st.env_steps - steps_at_start) as f64 / el;
@@ -401,9 +415,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         if let Some(b) = &bar {
             b.set_position(st.iter as u64);
             b.set_message(format!(
-                "{:.0} env-steps/s reward {:.4}{eval_note}",
+                "{:.0} env-steps/s | mean return/UAV {:.3}{last_eval}",
                 sps,
-                rsum / (o.envs * n) as f64
+                ep_return / (o.envs * n) as f64
             ));
         }
         // ---- checkpoint (episode boundaries only) ----
@@ -417,6 +431,8 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
+    let loop_seconds = run_start.elapsed().as_secs_f64();
+    let loop_updates = st.l.updates - updates_at_start;
     write_log(&log_path, &log_lines)?;
     if !o.out.join("best.safetensors").exists() {
         save_actor(&st.l, &o.out.join("best.safetensors"), &hash, st.l.updates)?;
@@ -439,6 +455,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         baselines,
         best_score: st.best_score,
         seconds: t0.elapsed().as_secs_f64(),
+        loop_seconds,
+        loop_env_steps: st.env_steps - steps_at_start,
+        loop_updates,
         env_steps: st.env_steps,
     })
 }
