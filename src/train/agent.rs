@@ -145,46 +145,13 @@ impl Learner {
             log_std: false,
             ..cfg.clone()
         };
+        let mut critic = |kind, name| Slot::new(&ccfg, kind, name, t.critic_lr, t.grad_clip, rng);
         let (critic, critic2) = match algo {
-            Algo::Trpo => (
-                Slot::new(
-                    &ccfg,
-                    NetKind::Value,
-                    "value",
-                    t.critic_lr,
-                    t.grad_clip,
-                    rng,
-                )?,
-                None,
-            ),
-            Algo::Ddpg => (
-                Slot::new(
-                    &ccfg,
-                    NetKind::Critic,
-                    "critic",
-                    t.critic_lr,
-                    t.grad_clip,
-                    rng,
-                )?,
-                None,
-            ),
+            Algo::Trpo => (critic(NetKind::Value, "value")?, None),
+            Algo::Ddpg => (critic(NetKind::Critic, "critic")?, None),
             Algo::Td3 | Algo::Sac => (
-                Slot::new(
-                    &ccfg,
-                    NetKind::Critic,
-                    "critic",
-                    t.critic_lr,
-                    t.grad_clip,
-                    rng,
-                )?,
-                Some(Slot::new(
-                    &ccfg,
-                    NetKind::Critic,
-                    "critic2",
-                    t.critic_lr,
-                    t.grad_clip,
-                    rng,
-                )?),
+                critic(NetKind::Critic, "critic")?,
+                Some(critic(NetKind::Critic, "critic2")?),
             ),
         };
         Ok(Self {
@@ -250,27 +217,24 @@ impl Learner {
         Ok(())
     }
 
-    /// Finite check of every parameter; the name of the first bad tensor.
+    /// Finite check of every parameter and target; the name of the first bad tensor.
     pub fn first_non_finite(&self) -> Option<String> {
-        for s in self.slots() {
-            for (name, v) in [(&s.net, &s.p), (&s.target_net, &s.target)] {
-                for e in &name.table.entries {
-                    if v[e.range()].iter().any(|x| !x.is_finite()) {
-                        return Some(e.name.clone());
-                    }
-                }
-            }
-        }
-        None
+        self.slots().into_iter().find_map(|s| {
+            first_bad(&s.net, &s.p, "").or_else(|| first_bad(&s.target_net, &s.target, ""))
+        })
     }
 }
 
-/// Names of the gradient tensors that hold a non-finite value, for the NaN guard's log.
+/// The first tensor of `net` whose values in `v` are not all finite, named with `prefix`.
+fn first_bad(net: &Net, v: &[f32], prefix: &str) -> Option<String> {
+    net.table
+        .entries
+        .iter()
+        .find(|e| v[e.range()].iter().any(|x| !x.is_finite()))
+        .map(|e| format!("{prefix}{}", e.name))
+}
+
+/// The gradient tensor of `s` that holds a non-finite value, for the NaN guard's log.
 pub fn bad_grad_tensor(s: &Slot) -> Option<String> {
-    for e in &s.net.table.entries {
-        if s.grads[e.range()].iter().any(|x| !x.is_finite()) {
-            return Some(format!("grad.{}", e.name));
-        }
-    }
-    None
+    first_bad(&s.net, &s.grads, "grad.")
 }
