@@ -78,9 +78,10 @@ enum Cmd {
         #[arg(long, value_delimiter = ',')]
         slots: Vec<u32>,
     },
-    /// Learning curves (Fig. 14) from a trainer's log.jsonl: one row of panels per group.
+    /// Learning curves (Fig. 14) from a trainer's log.jsonl (one row of panels per group), or
+    /// a sweep's results.csv as Figs. 11-12 (ACS and fairness against the swept parameter).
     Plot {
-        /// The trainer's OUT/log.jsonl.
+        /// The trainer's OUT/log.jsonl, or a sweep's OUT/results.csv.
         log: PathBuf,
         /// Output figure: .svg or .png.
         #[arg(long)]
@@ -261,6 +262,17 @@ fn run(cli: Cli) -> Result<()> {
                 d.pois.len(),
                 d.acs,
                 d.fairness
+            );
+            Ok(())
+        }
+        Cmd::Plot { log, out } if log.extension().is_some_and(|e| e == "csv") => {
+            let fig = report::plot::plot_results(&log, &out)?;
+            println!(
+                "wrote {} ({} lines over {} = {})",
+                out.display(),
+                fig.lines.len(),
+                fig.x_key,
+                fig.x_values.join(", ")
             );
             Ok(())
         }

@@ -451,6 +451,32 @@ fn collect_over_a_fake_finished_grid() {
         "{md}"
     );
     assert!(md.contains("| astar | — | — |"), "{md}");
+
+    // The same table as Figs. 11-12: a line per method with data, the axis values on x.
+    let fig = acp_gpu::report::plot::read_results(&out.join("results.csv")).unwrap();
+    assert_eq!(fig.x_values, vec!["150", "275.5"]);
+    assert_eq!(fig.metrics, vec!["acs", "fairness"]);
+    assert_eq!(fig.lines.len(), 1, "astar has no complete run");
+    assert_eq!(fig.lines[0].points[0], vec![(0, 0.4, 0.2), (1, 0.5, 0.0)]);
+    let svg = out.join("fig.svg");
+    let o = run(&["plot", s(&out.join("results.csv")), "--out", s(&svg)]);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let text = std::fs::read_to_string(&svg).unwrap();
+    let mut r = quick_xml::Reader::from_str(&text);
+    loop {
+        match r.read_event().expect("well-formed SVG") {
+            quick_xml::events::Event::Eof => break,
+            _ => continue,
+        }
+    }
+    assert!(text.contains("f-first") && text.contains("ACS (Fig. 11)"));
+    let o = run(&["plot", s(&file), "--out", s(&svg)]);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "a TOML file is not a log: {}",
+        out_text(&o)
+    );
 }
 
 #[test]

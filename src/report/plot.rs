@@ -273,3 +273,221 @@ pub fn plot(log: &Path, out: &Path) -> Result<Vec<Group>, PlotError> {
     figure::save(&fig, out)?;
     Ok(fig.groups)
 }
+
+/// One line of a sweep figure: a method (and the values of all axes but the last).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepLine {
+    pub label: String,
+    /// (x category index, mean, std) per metric panel, for the points that have runs.
+    pub points: Vec<Vec<(usize, f64, f64)>>,
+}
+
+/// A sweep's `results.csv` as the paper's Figs. 11-12: one panel per metric, the last axis on
+/// x (as categories, so numbers and layout names work alike), a line with ±1 std error bars per
+/// method (and per value of any other axis).
+#[derive(Debug, Clone)]
+pub struct SweepFigure {
+    pub title: String,
+    pub x_key: String,
+    pub x_values: Vec<String>,
+    /// Panel titles (metric names), e.g. `acs`, `fairness`.
+    pub metrics: Vec<String>,
+    pub lines: Vec<SweepLine>,
+}
+
+/// Reads a `results.csv` written by `acp-gpu sweep`.
+pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
+    let err = |reason: String| PlotError::Input {
+        path: csv.display().to_string(),
+        reason,
+    };
+    let text = std::fs::read_to_string(csv).map_err(|e| err(e.to_string()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| err("empty file".into()))?
+        .split(',')
+        .collect();
+    let done_col = header
+        .iter()
+        .position(|h| *h == "runs_done")
+        .filter(|&i| i >= 1 && header.first() == Some(&"method"))
+        .ok_or_else(|| {
+            err("not a results.csv of `acp-gpu sweep` (no method/runs_done columns)".into())
+        })?;
+    let axes = &header[1..done_col];
+    let metric_cols: Vec<(usize, String)> = header
+        .iter()
+        .enumerate()
+        .filter_map(|(i, h)| h.strip_suffix("_mean").map(|m| (i, m.to_string())))
+        .filter(|(_, m)| m == "acs" || m == "fairness")
+        .collect();
+    if metric_cols.is_empty() {
+        return Err(err("no acs_mean / fairness_mean columns".into()));
+    }
+    let x_key = axes.last().map(|s| s.to_string()).unwrap_or_default();
+    let mut x_values: Vec<String> = Vec::new();
+    let mut out: Vec<SweepLine> = Vec::new();
+    for (n, line) in lines.enumerate() {
+        // results.csv quotes nothing that these columns hold (names and numbers), so a plain
+        // split is exact here; a quoted field would show up as a column-count mismatch.
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != header.len() {
+            return Err(err(format!(
+                "line {}: {} fields, the header has {}",
+                n + 2,
+                f.len(),
+                header.len()
+            )));
+        }
+        let x = if axes.is_empty() {
+            "all"
+        } else {
+            f[done_col - 1]
+        };
+        let xi = match x_values.iter().position(|v| v == x) {
+            Some(i) => i,
+            None => {
+                x_values.push(x.to_string());
+                x_values.len() - 1
+            }
+        };
+        let mut label = f[0].to_string();
+        for (k, v) in axes
+            .iter()
+            .zip(&f[1..done_col])
+            .take(axes.len().saturating_sub(1))
+        {
+            let _ = std::fmt::Write::write_fmt(
+                &mut label,
+                format_args!(", {}={v}", k.rsplit('.').next().unwrap_or(k)),
+            );
+        }
+        let li = match out.iter().position(|l| l.label == label) {
+            Some(i) => i,
+            None => {
+                out.push(SweepLine {
+                    label,
+                    points: vec![Vec::new(); metric_cols.len()],
+                });
+                out.len() - 1
+            }
+        };
+        for (p, (c, _)) in metric_cols.iter().enumerate() {
+            let (Ok(m), Ok(s)) = (f[*c].parse::<f64>(), f[c + 1].parse::<f64>()) else {
+                continue; // no complete run in this cell
+            };
+            out[li].points[p].push((xi, m, s));
+        }
+    }
+    out.retain(|l| l.points.iter().any(|p| !p.is_empty()));
+    if out.is_empty() {
+        return Err(err("no complete runs to plot".into()));
+    }
+    Ok(SweepFigure {
+        title: format!("sweep results: {}", csv.display()),
+        x_key,
+        x_values,
+        metrics: metric_cols.into_iter().map(|(_, m)| m).collect(),
+        lines: out,
+    })
+}
+
+impl Figure for SweepFigure {
+    fn size(&self) -> (u32, u32) {
+        (560 * self.metrics.len() as u32, 460)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
+        let root = root.titled(&self.title, (FONT, 20)).map_err(de)?;
+        let cells = root.split_evenly((1, self.metrics.len()));
+        let n = self.x_values.len();
+        for (p, area) in cells.iter().enumerate() {
+            let (y0, y1) = range(
+                self.lines
+                    .iter()
+                    .flat_map(|l| l.points[p].iter().flat_map(|&(_, m, s)| [m - s, m + s])),
+            );
+            let mut chart = ChartBuilder::on(area)
+                .caption(
+                    match self.metrics[p].as_str() {
+                        "acs" => "ACS (Fig. 11)",
+                        "fairness" => "fairness (Fig. 12)",
+                        m => m,
+                    },
+                    (FONT, 16),
+                )
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(56)
+                .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), y0..y1)
+                .map_err(de)?;
+            let xv = self.x_values.clone();
+            chart
+                .configure_mesh()
+                .x_desc(self.x_key.as_str())
+                .x_labels(n.max(2) * 2 + 1)
+                .x_label_formatter(&move |v| {
+                    let i = v.round();
+                    if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < xv.len() {
+                        xv[i as usize].clone()
+                    } else {
+                        String::new()
+                    }
+                })
+                .y_label_formatter(&|v| tick(*v))
+                .label_style((FONT, 12))
+                .light_line_style(TRANSPARENT)
+                .bold_line_style(RGBColor(232, 232, 232))
+                .draw()
+                .map_err(de)?;
+            for (li, line) in self.lines.iter().enumerate() {
+                let col = series_color(li);
+                let pts: Vec<(f64, f64)> = line.points[p]
+                    .iter()
+                    .map(|&(x, m, _)| (x as f64, m))
+                    .collect();
+                chart
+                    .draw_series(LineSeries::new(pts.clone(), col.stroke_width(2)))
+                    .map_err(de)?
+                    .label(line.label.clone())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(3))
+                    });
+                chart
+                    .draw_series(pts.iter().map(|&p| Circle::new(p, 4, col.filled())))
+                    .map_err(de)?;
+                chart
+                    .draw_series(
+                        line.points[p]
+                            .iter()
+                            .filter(|t| t.2 > 0.0)
+                            .map(|&(x, m, s)| {
+                                let x = x as f64;
+                                PathElement::new(vec![(x, m - s), (x, m + s)], col.stroke_width(1))
+                            }),
+                    )
+                    .map_err(de)?;
+            }
+            if p == 0 {
+                chart
+                    .configure_series_labels()
+                    .position(SeriesLabelPosition::LowerRight)
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK.mix(0.5))
+                    .label_font((FONT, 12))
+                    .draw()
+                    .map_err(de)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Plots a sweep's `results.csv` (Figs. 11-12) to `out`.
+pub fn plot_results(csv: &Path, out: &Path) -> Result<SweepFigure, PlotError> {
+    figure::Format::of(out)?;
+    let fig = read_results(csv)?;
+    figure::save(&fig, out)?;
+    Ok(fig)
+}
