@@ -234,7 +234,7 @@ fn render_bad_input_is_a_one_line_error() {
     let d = eval_run("bad", &[]);
     let out = d.join("x.svg");
     assert_user_error(
-        &run(&["render", "/nonexistent/run", "--out", s(&out)]),
+        &run(&["render", s(&d.join("no-such-run")), "--out", s(&out)]),
         "does not exist",
     );
     assert_user_error(

@@ -489,8 +489,9 @@ fn bad_sweep_input_is_a_one_line_error() {
         p
     };
     let base = "seeds = [0]\nepisodes = 1\n";
-    let o = run(&["sweep", "/nonexistent/sweep.toml", "--out", s(&out)]);
-    assert_user_error(&o, "/nonexistent/sweep.toml");
+    let missing = d.join("no-such-sweep.toml");
+    let o = run(&["sweep", s(&missing), "--out", s(&out)]);
+    assert_user_error(&o, "no-such-sweep.toml");
     let p = write("m.toml", &format!("methods = [\"greedy\"]\n{base}"));
     assert_user_error(
         &run(&["sweep", s(&p), "--out", s(&out)]),
