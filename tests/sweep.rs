@@ -325,6 +325,17 @@ fn slurm_script_parses_names_every_run_and_runs_a_task() {
     assert!(o.status.success(), "{}", out_text(&o));
     assert!(sweep::is_complete(&out, &sw.runs[5]));
     assert!(!sweep::is_complete(&out, &sw.runs[4]));
+    let o = run(&["sweep", s(&file), "--out", s(&out), "--list"]);
+    let listed = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(
+        listed.contains(&format!("{} complete", sw.runs[5].name)),
+        "{listed}"
+    );
+    assert!(
+        !listed.contains(&format!("{} complete", sw.runs[4].name)),
+        "{listed}"
+    );
+    assert!(listed.contains("12 runs"), "{listed}");
     // The guard: a task whose name no longer matches the grid refuses to run.
     let o = run(&[
         "sweep",
