@@ -325,6 +325,17 @@ fn slurm_script_parses_names_every_run_and_runs_a_task() {
     assert!(o.status.success(), "{}", out_text(&o));
     assert!(sweep::is_complete(&out, &sw.runs[5]));
     assert!(!sweep::is_complete(&out, &sw.runs[4]));
+    let o = run(&["sweep", s(&file), "--out", s(&out), "--list"]);
+    let listed = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(
+        listed.contains(&format!("{} complete", sw.runs[5].name)),
+        "{listed}"
+    );
+    assert!(
+        !listed.contains(&format!("{} complete", sw.runs[4].name)),
+        "{listed}"
+    );
+    assert!(listed.contains("12 runs"), "{listed}");
     // The guard: a task whose name no longer matches the grid refuses to run.
     let o = run(&[
         "sweep",
@@ -451,6 +462,32 @@ fn collect_over_a_fake_finished_grid() {
         "{md}"
     );
     assert!(md.contains("| astar | — | — |"), "{md}");
+
+    // The same table as Figs. 11-12: a line per method with data, the axis values on x.
+    let fig = acp_gpu::report::plot::read_results(&out.join("results.csv")).unwrap();
+    assert_eq!(fig.x_values, vec!["150", "275.5"]);
+    assert_eq!(fig.metrics, vec!["acs", "fairness"]);
+    assert_eq!(fig.lines.len(), 1, "astar has no complete run");
+    assert_eq!(fig.lines[0].points[0], vec![(0, 0.4, 0.2), (1, 0.5, 0.0)]);
+    let svg = out.join("fig.svg");
+    let o = run(&["plot", s(&out.join("results.csv")), "--out", s(&svg)]);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let text = std::fs::read_to_string(&svg).unwrap();
+    let mut r = quick_xml::Reader::from_str(&text);
+    loop {
+        match r.read_event().expect("well-formed SVG") {
+            quick_xml::events::Event::Eof => break,
+            _ => continue,
+        }
+    }
+    assert!(text.contains("f-first") && text.contains("ACS (Fig. 11)"));
+    let o = run(&["plot", s(&file), "--out", s(&svg)]);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "a TOML file is not a log: {}",
+        out_text(&o)
+    );
 }
 
 #[test]
@@ -463,8 +500,9 @@ fn bad_sweep_input_is_a_one_line_error() {
         p
     };
     let base = "seeds = [0]\nepisodes = 1\n";
-    let o = run(&["sweep", "/nonexistent/sweep.toml", "--out", s(&out)]);
-    assert_user_error(&o, "/nonexistent/sweep.toml");
+    let missing = d.join("no-such-sweep.toml");
+    let o = run(&["sweep", s(&missing), "--out", s(&out)]);
+    assert_user_error(&o, "no-such-sweep.toml");
     let p = write("m.toml", &format!("methods = [\"greedy\"]\n{base}"));
     assert_user_error(
         &run(&["sweep", s(&p), "--out", s(&out)]),
