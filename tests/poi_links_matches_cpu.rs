@@ -116,8 +116,8 @@ fn poi_links_matches_cpu() {
                 assert_eq!(ga, ca, "{what}: active at link {l} (delay {c}, D0 {d0})");
             }
         }
-        for pk in 0..envs * k {
-            if !tie_pois[pk] {
+        for (pk, &tie) in tie_pois.iter().enumerate() {
+            if !tie {
                 assert_eq!(g.host.n_tk[pk], cpu.n_tk[pk], "{what}: n_tk of PoI {pk}");
             }
         }
