@@ -748,7 +748,7 @@ impl GpuEnv {
 
     fn make_obs(&self) -> Result<Obs, GpuError> {
         let d = self.dims;
-        let (b, nb) = ((d.envs * d.n) as u64, nbr_slots(d.n) as u64);
+        let nb = nbr_slots(d.n) as u64;
         let (e64, n64, k64) = (d.envs as u64, d.n as u64, d.k as u64);
         let sizes = [
             ("obs self_feat [E*N, 5]", n64 * UAV_FEAT as u64 * 4),
@@ -761,7 +761,6 @@ impl GpuEnv {
             self.ctx
                 .check_binding(what, per_env * e64, per_env, "envs")?;
         }
-        let _ = b;
         let bufs = sizes.map(|(what, per_env)| buffers::storage(&self.ctx, what, per_env * e64));
         let k_uav = self
             .ctx
