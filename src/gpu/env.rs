@@ -247,8 +247,8 @@ impl GpuEnv {
                 reason: "must be >= 1".into(),
             });
         }
-        let host = EnvBatch::new(cfg, envs);
-        let (n, k) = (host.n(), host.k());
+        // Sizes first: the host mirror of a batch that cannot fit must not be allocated.
+        let (n, k) = (cfg.env.num_uavs as usize, cfg.env.num_pois as usize);
         let d = Dims {
             envs,
             n,
@@ -299,6 +299,7 @@ impl GpuEnv {
                 ),
             });
         }
+        let host = EnvBatch::new(cfg, envs);
         let params = GpuParams::new(&host, &d, debug_links, 0);
         let st = |label: &str, bytes: u64| buffers::storage(ctx, label, bytes);
         let params_buf = ctx.device.create_buffer(&wgpu::BufferDescriptor {
