@@ -246,6 +246,9 @@ pub struct TrainConfig {
     pub bc_lr: f64,
     /// Pre-training minibatch in slots (small: the expert set is only ~2 560 slots).
     pub bc_batch_slots: u32,
+    /// DAgger rounds after behaviour cloning (not in the paper; 0 = the paper's plain cloning):
+    /// the clone is played on the expert scenarios and its states relabelled by the experts.
+    pub bc_dagger_rounds: u32,
 }
 
 impl Default for TrainConfig {
@@ -283,6 +286,7 @@ impl Default for TrainConfig {
             bc_patience: 8,
             bc_lr: 1e-3,
             bc_batch_slots: 16,
+            bc_dagger_rounds: 0,
         }
     }
 }
@@ -516,6 +520,9 @@ impl Config {
             ("train.trpo_damping", t.trpo_damping as f32),
         ] {
             nonneg(k, v)?;
+        }
+        if t.bc_dagger_rounds > 10 {
+            return Err(key_err("train.bc_dagger_rounds", "must be in 0..=10"));
         }
         if !(0.0..=1.0).contains(&t.trpo_lambda) {
             return Err(key_err("train.trpo_lambda", "must be in [0, 1]"));

@@ -13,7 +13,7 @@ use super::{Algo, UpdateError};
 use crate::config::Config;
 use crate::env::{EnvBatch, Params};
 use crate::nn::{Adam, AdamConfig};
-use crate::policy;
+use crate::policy::{self, Policy};
 
 /// Recorded expert slots with per-agent Monte-Carlo returns.
 pub struct ExpertData {
@@ -79,6 +79,59 @@ fn replay_rewards(r: &Replay) -> Vec<f32> {
     let (mut a, mut rew, mut d) = (Vec::new(), Vec::new(), Vec::new());
     r.gather(&idx, &mut a, &mut rew, &mut d);
     rew
+}
+
+/// Plays the current actor on the expert scenarios (same seeds and episode counts as
+/// [`record`]) and records every visited state labelled with the expert's action there.
+fn relabel(
+    cfg: &Config,
+    l: &Learner,
+    runs: &[(&str, u32)],
+    seed0: u64,
+) -> Result<ExpertData, UpdateError> {
+    let (n, k, t) = (
+        cfg.env.num_uavs as usize,
+        cfg.env.num_pois as usize,
+        cfg.env.slots as usize,
+    );
+    let total: usize = runs.iter().map(|(_, e)| *e as usize).sum::<usize>() * t;
+    let bytes = (Replay::bytes_per_slot(n, k) * total) as u64;
+    let mut replay =
+        Replay::with_bytes(n, k, bytes, 1).map_err(|e| UpdateError::Other(e.to_string()))?;
+    let mut seed = seed0;
+    for &(name, eps) in runs {
+        if eps == 0 {
+            continue;
+        }
+        let e = eps as usize;
+        let seeds: Vec<u64> = (0..e as u64).map(|i| seed + i).collect();
+        seed += e as u64;
+        let mut env = EnvBatch::new(cfg, e);
+        env.reset(&seeds);
+        let mut expert = policy::baseline(name).map_err(|er| UpdateError::Other(er.to_string()))?;
+        expert.reset(&env);
+        let mut actor = policy::learned::ActorPolicy::from_params(
+            "clone".into(),
+            l.actor.net.clone(),
+            l.actor.p.clone(),
+        );
+        actor
+            .bind(n, k)
+            .map_err(|er| UpdateError::Other(er.to_string()))?;
+        actor.reset(&env);
+        let (mut label, mut a) = (vec![0f32; e * n * 2], vec![0f32; e * n * 2]);
+        for _ in 0..t {
+            expert.act(&env, &mut label);
+            actor.act(&env, &mut a);
+            let base = replay.begin_slot(&env);
+            env.step(&a);
+            replay.end_slot(&env, base, &label);
+        }
+    }
+    Ok(ExpertData {
+        returns: vec![0.0; replay.len * n],
+        replay,
+    })
 }
 
 /// One line of the pre-training log.
@@ -247,6 +300,67 @@ pub fn pretrain(
     let [ba, bc] = best_p;
     l.actor.p = ba;
     l.critic.p = bc;
+    // ---- optional DAgger rounds (not in the paper; `train.bc_dagger_rounds`, default 0) ----
+    // Plain cloning only sees the experts' states; a clone that drifts (e.g. to the border, where
+    // the experts never go) has no data there. Each round plays the clone on the expert
+    // scenarios, labels every visited state with the expert's action, and clones again on all
+    // data (actor only; the critic keeps its TD(1) fit to the experts' returns).
+    let runs = [
+        ("acs-first", t.expert_acs_episodes),
+        ("f-first", t.expert_ff_episodes),
+    ];
+    let mut extra: Vec<ExpertData> = Vec::new();
+    for round in 0..t.bc_dagger_rounds {
+        extra.push(relabel(cfg, l, &runs, EXPERT_SEED)?);
+        let mut best_v = f32::INFINITY;
+        let mut best_a = l.actor.p.clone();
+        let mut stale = 0;
+        for epoch in 0..t.bc_max_epochs {
+            let mut chunks: Vec<(usize, Vec<usize>)> = Vec::new();
+            for (di, d) in std::iter::once(&train).chain(extra.iter()).enumerate() {
+                let mut o: Vec<usize> = (0..d.replay.len).collect();
+                for i in (1..o.len()).rev() {
+                    o.swap(i, rng.below(i as u64 + 1) as usize);
+                }
+                chunks.extend(o.chunks(bs).map(|c| (di, c.to_vec())));
+            }
+            for i in (1..chunks.len()).rev() {
+                chunks.swap(i, rng.below(i as u64 + 1) as usize);
+            }
+            let (mut bc, mut nb) = (0f32, 0f32);
+            for (di, c) in &chunks {
+                let d = if *di == 0 { &train } else { &extra[di - 1] };
+                batch.load(&d.replay, &p, c);
+                bc += bc_td1_pass(&mut l.actor, false, uses_action, &batch, &[], true)?;
+                nb += 1.0;
+            }
+            let (mut bv, mut nv) = (0f32, 0f32);
+            for c in held_idx.chunks(bs) {
+                batch.load(&held.replay, &p, c);
+                bv += bc_td1_pass(&mut l.actor, false, uses_action, &batch, &[], false)?;
+                nv += 1.0;
+            }
+            let v = bv / nv;
+            log(&EpochLog {
+                epoch: t.bc_max_epochs * (round + 1) + epoch,
+                bc: Some(bc / nb),
+                bc_val: v,
+                td1: None,
+                td1_val: best[1],
+            });
+            if v < best_v {
+                best_v = v;
+                best_a = l.actor.p.clone();
+                stale = 0;
+            } else {
+                stale += 1;
+                if stale >= t.bc_patience {
+                    break;
+                }
+            }
+        }
+        l.actor.p = best_a;
+    }
     // A second critic starts as a copy of the pre-trained one; every target starts at its net;
     // RL gets fresh Adam moments (the pre-training moments belong to other losses).
     if let Some(c2) = l.critic2.as_mut() {
