@@ -59,3 +59,50 @@ fn trpo_learns_the_trivial_scenario_from_scratch() {
     );
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn dagger_rounds_fix_the_clone_where_plain_cloning_drifts() {
+    // One RL iteration with the actor still frozen (actor_delay_iters = 32): the evaluated policy
+    // is the pre-trained clone. Measured: plain cloning ACS 0.50 (it drifts to the border, where
+    // the expert never goes), two DAgger rounds 0.88 (the expert, acs-first: 0.91).
+    let run = |rounds: u32| {
+        let mut cfg = tiny();
+        cfg.train.eval_every = 1;
+        cfg.train.bc_dagger_rounds = rounds;
+        let out = std::env::temp_dir().join(format!("acp-dagger-{}-{rounds}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let s = train(&TrainOptions {
+            cfg,
+            envs: 8,
+            algo: Algo::Ddpg,
+            arch: Arch::Transformer,
+            pretrain: true,
+            iterations: 1,
+            seed: 0,
+            out: out.clone(),
+            resume: false,
+            progress: false,
+        })
+        .unwrap();
+        let _ = std::fs::remove_dir_all(&out);
+        let expert = mean_metrics(
+            &s.baselines
+                .iter()
+                .find(|(n, _)| n == "acs-first")
+                .unwrap()
+                .1,
+        );
+        (mean_metrics(&s.trained), expert)
+    };
+    let (plain, expert) = run(0);
+    let (dagger, _) = run(2);
+    println!("plain {plain:?}\ndagger {dagger:?}\nexpert {expert:?}");
+    assert!(
+        dagger.acs > plain.acs + 0.2,
+        "{} vs {}",
+        dagger.acs,
+        plain.acs
+    );
+    assert!(dagger.ret > plain.ret);
+    assert!(dagger.acs > 0.8 * expert.acs);
+}
