@@ -49,13 +49,9 @@ fn valid<T: Real>(m: T) -> bool {
 }
 
 impl Attention {
-    /// Scratch values [`Attention::forward`] and [`Attention::backward`] need.
-    pub fn scratch_len(&self) -> usize {
-        self.heads * self.dh + 2 * self.heads * self.d_e
-    }
-
     /// Forward of one agent: `att = W_o concat_h(o_h) + b_o`, or 0 with no valid entity.
-    /// `ent` is `[n, d_e]`, `mask` `[n]`. Returns whether any entity was valid.
+    /// `ent` is `[n, d_e]`, `mask` `[n]`, `idx` scratch of at least `n`. Returns whether any
+    /// entity was valid.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     pub fn forward<T: Real>(
@@ -67,83 +63,16 @@ impl Attention {
         mask: &[T],
         att: &mut [T],
         c: AttnCache<'_, T>,
-        scratch: &mut [T],
+        idx: &mut [u32],
     ) -> bool {
-        let (de, heads, dh) = (self.d_e, self.heads, self.dh);
-        let d = heads * dh;
-        let n = mask.len();
-        if !mask.iter().any(|&m| valid(m)) {
-            att[..d].fill(T::ZERO);
-            c.ebar.fill(T::ZERO);
-            c.o.fill(T::ZERO);
-            c.alpha.fill(T::ZERO);
-            return false;
+        // Entity widths are the observation's (5 for UAVs, 4 for PoIs): fixed-size inner
+        // loops unroll completely.
+        if self.d_e == 4 {
+            self.forward_impl::<T, 4>(p, pt, q, ent, mask, att, c, idx)
+        } else {
+            debug_assert_eq!(self.d_e, 5);
+            self.forward_impl::<T, 5>(p, pt, q, ent, mask, att, c, idx)
         }
-        let scale = T::ONE / T::from_f64(dh as f64).sqrt();
-        // qk[h] = W_kh^T q_h / sqrt(dh): the query pulled back into entity-feature space.
-        let qk = &mut scratch[..heads * de];
-        qk.fill(T::ZERO);
-        let wk = &p[self.k.w..self.k.w + d * de];
-        for h in 0..heads {
-            let qkh = &mut qk[h * de..(h + 1) * de];
-            for r in 0..dh {
-                let row = h * dh + r;
-                axpy(qkh, q[row] * scale, &wk[row * de..(row + 1) * de]);
-            }
-        }
-        // Scores (kept in alpha), then a max-shifted softmax over the valid entities only.
-        let mut smax = [T::from_f64(f64::NEG_INFINITY); MAX_HEADS];
-        for j in 0..n {
-            if !valid(mask[j]) {
-                for h in 0..heads {
-                    c.alpha[h * n + j] = T::ZERO;
-                }
-                continue;
-            }
-            let e = &ent[j * de..(j + 1) * de];
-            for h in 0..heads {
-                let qkh = &qk[h * de..(h + 1) * de];
-                let mut s = T::ZERO;
-                for (a, b) in qkh.iter().zip(e) {
-                    s += *a * *b;
-                }
-                c.alpha[h * n + j] = s;
-                if s > smax[h] {
-                    smax[h] = s;
-                }
-            }
-        }
-        c.ebar.fill(T::ZERO);
-        for h in 0..heads {
-            let al = &mut c.alpha[h * n..(h + 1) * n];
-            let mut sum = T::ZERO;
-            for j in 0..n {
-                if valid(mask[j]) {
-                    let w = (al[j] - smax[h]).exp();
-                    al[j] = w;
-                    sum += w;
-                }
-            }
-            let inv = T::ONE / sum;
-            let eb = &mut c.ebar[h * de..(h + 1) * de];
-            for j in 0..n {
-                if valid(mask[j]) {
-                    al[j] *= inv;
-                    axpy(eb, al[j], &ent[j * de..(j + 1) * de]);
-                }
-            }
-        }
-        // o_h = W_vh ebar_h + b_vh, from the transposed W_v (`[d_e, D]`).
-        c.o[..d].copy_from_slice(&pt[self.v.b..self.v.b + d]);
-        let wvt = &pt[self.v.w..self.v.w + de * d];
-        for h in 0..heads {
-            let oh = &mut c.o[h * dh..(h + 1) * dh];
-            for f in 0..de {
-                axpy(oh, c.ebar[h * de + f], &wvt[f * d + h * dh..f * d + (h + 1) * dh]);
-            }
-        }
-        self.o.forward(pt, c.o, att);
-        true
     }
 
     /// Backward of one agent: from `datt` (gradient of the attention output) accumulates the
@@ -158,63 +87,183 @@ impl Attention {
         ent: &[T],
         mask: &[T],
         datt: &[T],
-        ebar: &[T],
-        o: &[T],
-        alpha: &[T],
+        cache: (&[T], &[T], &[T]),
         gt: &mut [T],
         dq: &mut [T],
         scratch: &mut [T],
+        idx: &mut [u32],
     ) {
-        let (de, heads, dh) = (self.d_e, self.heads, self.dh);
+        if self.d_e == 4 {
+            self.backward_impl::<T, 4>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx)
+        } else {
+            self.backward_impl::<T, 5>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx)
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn forward_impl<T: Real, const DE: usize>(
+        &self,
+        p: &[T],
+        pt: &[T],
+        q: &[T],
+        ent: &[T],
+        mask: &[T],
+        att: &mut [T],
+        c: AttnCache<'_, T>,
+        idx: &mut [u32],
+    ) -> bool {
+        let (heads, dh) = (self.heads, self.dh);
         let d = heads * dh;
         let n = mask.len();
-        if !mask.iter().any(|&m| valid(m)) {
+        let nv = compact(mask, idx);
+        c.alpha.fill(T::ZERO);
+        if nv == 0 {
+            att[..d].fill(T::ZERO);
+            c.ebar.fill(T::ZERO);
+            c.o.fill(T::ZERO);
+            return false;
+        }
+        let idx = &idx[..nv];
+        let scale = T::ONE / T::from_f64(dh as f64).sqrt();
+        // qk[h] = W_kh^T q_h / sqrt(dh): the query pulled back into entity-feature space.
+        let mut qk = [[T::ZERO; DE]; MAX_HEADS];
+        let wk = &p[self.k.w..self.k.w + d * DE];
+        for (h, qkh) in qk.iter_mut().enumerate().take(heads) {
+            for r in 0..dh {
+                let row = h * dh + r;
+                let a = q[row] * scale;
+                for f in 0..DE {
+                    qkh[f] += a * wk[row * DE + f];
+                }
+            }
+        }
+        // Scores (kept in alpha), then a max-shifted softmax over the valid entities only.
+        let mut smax = [T::from_f64(f64::NEG_INFINITY); MAX_HEADS];
+        for &j in idx {
+            let j = j as usize;
+            let e = &ent[j * DE..j * DE + DE];
+            for h in 0..heads {
+                let mut s = T::ZERO;
+                for f in 0..DE {
+                    s += qk[h][f] * e[f];
+                }
+                c.alpha[h * n + j] = s;
+                if s > smax[h] {
+                    smax[h] = s;
+                }
+            }
+        }
+        for h in 0..heads {
+            let al = &mut c.alpha[h * n..(h + 1) * n];
+            let mut sum = T::ZERO;
+            for &j in idx {
+                let w = (al[j as usize] - smax[h]).exp();
+                al[j as usize] = w;
+                sum += w;
+            }
+            let inv = T::ONE / sum;
+            let mut eb = [T::ZERO; DE];
+            for &j in idx {
+                let j = j as usize;
+                let a = al[j] * inv;
+                al[j] = a;
+                let e = &ent[j * DE..j * DE + DE];
+                for f in 0..DE {
+                    eb[f] += a * e[f];
+                }
+            }
+            c.ebar[h * DE..(h + 1) * DE].copy_from_slice(&eb);
+        }
+        // o_h = W_vh ebar_h + b_vh, from the transposed W_v (`[d_e, D]`).
+        c.o[..d].copy_from_slice(&pt[self.v.b..self.v.b + d]);
+        let wvt = &pt[self.v.w..self.v.w + DE * d];
+        for h in 0..heads {
+            let oh = &mut c.o[h * dh..(h + 1) * dh];
+            for f in 0..DE {
+                axpy(
+                    oh,
+                    c.ebar[h * DE + f],
+                    &wvt[f * d + h * dh..f * d + (h + 1) * dh],
+                );
+            }
+        }
+        self.o.forward(pt, c.o, att);
+        true
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn backward_impl<T: Real, const DE: usize>(
+        &self,
+        p: &[T],
+        pt: &[T],
+        q: &[T],
+        ent: &[T],
+        mask: &[T],
+        datt: &[T],
+        (ebar, o, alpha): (&[T], &[T], &[T]),
+        gt: &mut [T],
+        dq: &mut [T],
+        scratch: &mut [T],
+        idx: &mut [u32],
+    ) {
+        let (heads, dh) = (self.heads, self.dh);
+        let d = heads * dh;
+        let n = mask.len();
+        let nv = compact(mask, idx);
+        if nv == 0 {
             return;
         }
+        let idx = &idx[..nv];
         let scale = T::ONE / T::from_f64(dh as f64).sqrt();
-        let (dout, rest) = scratch.split_at_mut(d);
-        let (debar, rest) = rest.split_at_mut(heads * de);
-        let dqk = &mut rest[..heads * de];
+        let dout = &mut scratch[..d];
         self.o.acc_grad(gt, o, datt);
         self.o.input_grad(p, datt, dout);
-        let wv = &p[self.v.w..self.v.w + d * de];
+        let wv = &p[self.v.w..self.v.w + d * DE];
         for h in 0..heads {
             let doh = &dout[h * dh..(h + 1) * dh];
-            let ebh = &ebar[h * de..(h + 1) * de];
+            let ebh = &ebar[h * DE..(h + 1) * DE];
             // W_v, b_v: o_h = W_vh ebar_h + b_vh.
-            axpy(&mut gt[self.v.b + h * dh..self.v.b + (h + 1) * dh], T::ONE, doh);
-            for f in 0..de {
+            axpy(
+                &mut gt[self.v.b + h * dh..self.v.b + (h + 1) * dh],
+                T::ONE,
+                doh,
+            );
+            for f in 0..DE {
                 let at = self.v.w + f * d + h * dh;
                 axpy(&mut gt[at..at + dh], ebh[f], doh);
             }
-            let debh = &mut debar[h * de..(h + 1) * de];
-            debh.fill(T::ZERO);
+            let mut debh = [T::ZERO; DE];
             for r in 0..dh {
                 let row = h * dh + r;
-                axpy(debh, doh[r], &wv[row * de..(row + 1) * de]);
+                for f in 0..DE {
+                    debh[f] += doh[r] * wv[row * DE + f];
+                }
             }
             // Softmax backward folded into one pass: with g_j = debar . e_j,
             // ds_j = a_j (g_j - sum_k a_k g_k) and sum_k a_k g_k = debar . ebar.
             let mut mu = T::ZERO;
-            for (a, b) in debh.iter().zip(ebh) {
-                mu += *a * *b;
+            for f in 0..DE {
+                mu += debh[f] * ebh[f];
             }
-            let dqkh = &mut dqk[h * de..(h + 1) * de];
-            dqkh.fill(T::ZERO);
+            let mut dqkh = [T::ZERO; DE];
             let al = &alpha[h * n..(h + 1) * n];
-            for j in 0..n {
-                if valid(mask[j]) {
-                    let e = &ent[j * de..(j + 1) * de];
-                    let mut g = T::ZERO;
-                    for (a, b) in debh.iter().zip(e) {
-                        g += *a * *b;
-                    }
-                    axpy(dqkh, al[j] * (g - mu), e);
+            for &j in idx {
+                let j = j as usize;
+                let e = &ent[j * DE..j * DE + DE];
+                let mut g = T::ZERO;
+                for f in 0..DE {
+                    g += debh[f] * e[f];
+                }
+                let t = al[j] * (g - mu);
+                for f in 0..DE {
+                    dqkh[f] += t * e[f];
                 }
             }
             // qk_h = scale W_kh^T q_h.
             let qh = &q[h * dh..(h + 1) * dh];
-            for f in 0..de {
+            for f in 0..DE {
                 let at = self.k.w + f * d + h * dh;
                 let g = scale * dqkh[f];
                 axpy(&mut gt[at..at + dh], g, qh);
@@ -222,6 +271,19 @@ impl Attention {
             }
         }
     }
+}
+
+/// Writes the indices of the valid entities into `idx`, returns how many.
+#[inline(always)]
+fn compact<T: Real>(mask: &[T], idx: &mut [u32]) -> usize {
+    let mut nv = 0;
+    for (j, &m) in mask.iter().enumerate() {
+        if valid(m) {
+            idx[nv] = j as u32;
+            nv += 1;
+        }
+    }
+    nv
 }
 
 /// Largest number of heads (fixed-size per-head arrays on the stack).

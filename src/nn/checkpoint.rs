@@ -165,9 +165,7 @@ pub fn write_tensors(
 pub type TensorMap = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
 /// Reads every tensor of a safetensors file (f32 only, finite values only).
-pub fn read_tensors(
-    path: &Path,
-) -> Result<(TensorMap, HashMap<String, String>), CheckpointError> {
+pub fn read_tensors(path: &Path) -> Result<(TensorMap, HashMap<String, String>), CheckpointError> {
     let ps = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| CheckpointError::Read {
         path: ps.clone(),
@@ -262,10 +260,12 @@ pub fn load_checkpoint(
     for net in nets {
         let mut p = vec![0.0f32; net.table.len];
         for e in &net.table.entries {
-            let (shape, vals) = tensors.get(&e.name).ok_or_else(|| CheckpointError::Missing {
-                path: ps.clone(),
-                name: e.name.clone(),
-            })?;
+            let (shape, vals) = tensors
+                .get(&e.name)
+                .ok_or_else(|| CheckpointError::Missing {
+                    path: ps.clone(),
+                    name: e.name.clone(),
+                })?;
             if *shape != e.shape {
                 return Err(CheckpointError::Shape {
                     path: ps,

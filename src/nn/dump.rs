@@ -88,7 +88,15 @@ pub fn dump(
         .to_vec();
     let mut gc = vec![0.0; critic.num_params()];
     let ones = vec![1.0f32; b];
-    critic.backward(&pc, obs.view(), Some(&actions), &mut wc, &ones, &mut gc, None)?;
+    critic.backward(
+        &pc,
+        obs.view(),
+        Some(&actions),
+        &mut wc,
+        &ones,
+        &mut gc,
+        None,
+    )?;
 
     let mut tensors: Vec<(String, Vec<usize>, &[f32])> = vec![
         ("actor_out".into(), vec![b, 2], &actor_out),

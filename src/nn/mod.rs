@@ -186,7 +186,9 @@ impl NetConfig {
 
     fn validate(&self) -> Result<(), NnError> {
         if self.n_uavs == 0 || self.pois == 0 || self.hidden == 0 || self.heads == 0 {
-            return Err(NnError::Config("n_uavs, pois, hidden and heads must be > 0".into()));
+            return Err(NnError::Config(
+                "n_uavs, pois, hidden and heads must be > 0".into(),
+            ));
         }
         if self.d_model == 0 || self.d_model % self.heads != 0 {
             return Err(NnError::Config(format!(
@@ -265,7 +267,11 @@ impl<T> ObsRef<'_, T> {
             ("self_feat", self.self_feat.len(), b * UAV_FEAT),
             ("nbr_feat", self.nbr_feat.len(), b * self.m * UAV_FEAT),
             ("nbr_mask", self.nbr_mask.len(), b * self.m),
-            ("poi_feat", self.poi_feat.len(), self.envs * self.k * POI_FEAT),
+            (
+                "poi_feat",
+                self.poi_feat.len(),
+                self.envs * self.k * POI_FEAT,
+            ),
             ("poi_mask", self.poi_mask.len(), b * self.k),
         ];
         for (name, got, expected) in want {

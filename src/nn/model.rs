@@ -5,7 +5,7 @@
 //! chunk accumulates its own parameter gradient, and chunks are summed in chunk order. So the
 //! same inputs give bit-identical gradients on 1 or 64 threads.
 
-use super::attention::{AttnCache, Attention, MAX_HEADS};
+use super::attention::{Attention, AttnCache, MAX_HEADS};
 use super::linear::{relu, relu_backward, Linear};
 use super::params::{init_params, Init, ParamTable};
 use super::{Arch, NetConfig, NnError, ObsRef, Real};
@@ -104,7 +104,9 @@ struct Builder {
 impl Builder {
     fn linear(&mut self, name: &str, inp: usize, out: usize) -> Linear {
         let p = &self.prefix;
-        let w = self.table.push(format!("{p}.{name}.weight"), vec![out, inp]);
+        let w = self
+            .table
+            .push(format!("{p}.{name}.weight"), vec![out, inp]);
         let b = self.table.push(format!("{p}.{name}.bias"), vec![out]);
         self.inits.push(Init::Uniform { fan_in: inp });
         self.inits.push(Init::Uniform { fan_in: inp });
@@ -215,6 +217,11 @@ impl Net {
             cl,
             scratch_len,
         })
+    }
+
+    /// Index scratch per chunk (valid-entity lists).
+    fn idx_len(&self) -> usize {
+        self.cfg.nbr_slots().max(self.cfg.pois)
     }
 
     /// Number of parameters.
@@ -328,6 +335,7 @@ impl Net {
         }
     }
 
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn agent_forward<T: Real>(
         &self,
@@ -338,6 +346,7 @@ impl Net {
         action: &[T],
         cache: &mut [T],
         scratch: &mut [T],
+        idx: &mut [u32],
     ) {
         let c = self.split_cache(cache);
         let s = &obs.self_feat[b * UAV_FEAT..(b + 1) * UAV_FEAT];
@@ -363,7 +372,7 @@ impl Net {
                         o: c.u_o,
                         alpha: c.u_alpha,
                     },
-                    rest,
+                    idx,
                 );
                 let e = b / obs.n;
                 poi.forward(
@@ -378,7 +387,7 @@ impl Net {
                         o: c.p_o,
                         alpha: c.p_alpha,
                     },
-                    rest,
+                    idx,
                 );
             }
             Encoder::Mlp { fc } => {
@@ -415,6 +424,7 @@ impl Net {
         gt: &mut [T],
         d_act: &mut [T],
         scratch: &mut [T],
+        idx: &mut [u32],
     ) {
         let c = self.split_cache(cache);
         let hid = self.cfg.hidden;
@@ -459,12 +469,11 @@ impl Net {
                     &obs.nbr_feat[b * m * UAV_FEAT..(b + 1) * m * UAV_FEAT],
                     &obs.nbr_mask[b * m..(b + 1) * m],
                     &dz[d..2 * d],
-                    c.u_ebar,
-                    c.u_o,
-                    c.u_alpha,
+                    (c.u_ebar, c.u_o, c.u_alpha),
                     gt,
                     dq,
                     rest,
+                    idx,
                 );
                 let e = b / obs.n;
                 poi.backward(
@@ -474,12 +483,11 @@ impl Net {
                     &obs.poi_feat[e * k * POI_FEAT..(e + 1) * k * POI_FEAT],
                     &obs.poi_mask[b * k..(b + 1) * k],
                     &dz[2 * d..3 * d],
-                    c.p_ebar,
-                    c.p_o,
-                    c.p_alpha,
+                    (c.p_ebar, c.p_o, c.p_alpha),
                     gt,
                     dq,
                     rest,
+                    idx,
                 );
                 q.acc_grad(gt, s, dq);
             }
@@ -512,19 +520,25 @@ impl Net {
         let b = obs.agents();
         ws.ensure(self, b);
         self.table.transpose_into(params, &mut ws.pt);
-        let (stride, od, ai) = (self.cl.stride, self.out_dim, self.act_in);
+        let (stride, od) = (self.cl.stride, self.out_dim);
         let pt = &ws.pt;
         let actions = actions.unwrap_or(&[]);
+        let il = self.idx_len();
         ws.cache
             .par_chunks_mut(CHUNK * stride)
             .zip(ws.scratch.par_chunks_mut(self.scratch_len))
+            .zip(ws.idx.par_chunks_mut(il))
             .enumerate()
-            .for_each(|(ci, (cache, scratch))| {
-                for (r, ac) in cache.chunks_mut(stride).enumerate() {
-                    let bi = ci * CHUNK + r;
-                    let a = &actions[bi * ai..(bi + 1) * ai];
-                    self.agent_forward(params, pt, &obs, bi, a, ac, scratch);
-                }
+            .for_each(|(ci, ((cache, scratch), idx))| {
+                let job = FwdChunk {
+                    net: self,
+                    p: params,
+                    pt,
+                    obs: &obs,
+                    actions,
+                    first: ci * CHUNK,
+                };
+                dispatch_fwd(&job, cache, scratch, idx);
             });
         for (bi, o) in ws.out.chunks_mut(od).enumerate() {
             let at = bi * stride + self.cl.out;
@@ -569,25 +583,32 @@ impl Net {
                 });
             }
         }
-        let (stride, od, ai) = (self.cl.stride, self.out_dim, self.act_in);
+        let (stride, ai) = (self.cl.stride, self.act_in);
         let plen = self.table.len;
         let pt = &ws.pt;
         let actions = actions.unwrap_or(&[]);
+        let il = self.idx_len();
         ws.cache
             .par_chunks_mut(CHUNK * stride)
             .zip(ws.scratch.par_chunks_mut(self.scratch_len))
             .zip(ws.chunk_grads.par_chunks_mut(plen))
-            .zip(ws.d_act.par_chunks_mut(if ai == 0 { 1 } else { CHUNK * ai }))
+            .zip(
+                ws.d_act
+                    .par_chunks_mut(if ai == 0 { 1 } else { CHUNK * ai }),
+            )
+            .zip(ws.idx.par_chunks_mut(il))
             .enumerate()
-            .for_each(|(ci, (((cache, scratch), gt), dact))| {
-                gt.fill(T::ZERO);
-                for (r, ac) in cache.chunks_mut(stride).enumerate() {
-                    let bi = ci * CHUNK + r;
-                    let a = &actions[bi * ai..(bi + 1) * ai];
-                    let da = &mut dact[r * ai..(r + 1) * ai];
-                    let dy = &d_out[bi * od..(bi + 1) * od];
-                    self.agent_backward(params, pt, &obs, bi, a, dy, ac, gt, da, scratch);
-                }
+            .for_each(|(ci, ((((cache, scratch), gt), dact), idx))| {
+                let job = BwdChunk {
+                    net: self,
+                    p: params,
+                    pt,
+                    obs: &obs,
+                    actions,
+                    d_out,
+                    first: ci * CHUNK,
+                };
+                dispatch_bwd(&job, cache, scratch, gt, dact, idx);
             });
         // Fixed-order reduction over chunks (parallel over parameters only).
         let nchunks = b.div_ceil(CHUNK);
@@ -658,6 +679,7 @@ pub struct Workspace<T> {
     chunk_grads: Vec<T>,
     gt: Vec<T>,
     d_act: Vec<T>,
+    idx: Vec<u32>,
 }
 
 impl<T: Real> Workspace<T> {
@@ -673,6 +695,7 @@ impl<T: Real> Workspace<T> {
             chunk_grads: Vec::new(),
             gt: Vec::new(),
             d_act: Vec::new(),
+            idx: Vec::new(),
         }
     }
 
@@ -692,7 +715,14 @@ impl<T: Real> Workspace<T> {
             (&mut self.chunk_grads, nchunks * plen),
             (&mut self.gt, plen),
             // With no action input, one dummy value per chunk keeps the chunk zip aligned.
-            (&mut self.d_act, if net.act_in == 0 { nchunks } else { agents * net.act_in }),
+            (
+                &mut self.d_act,
+                if net.act_in == 0 {
+                    nchunks
+                } else {
+                    agents * net.act_in
+                },
+            ),
         ];
         for (v, n) in want {
             if v.len() != n {
@@ -700,8 +730,116 @@ impl<T: Real> Workspace<T> {
                 v.resize(n, T::ZERO);
             }
         }
+        let il = nchunks * net.idx_len();
+        if self.idx.len() != il {
+            self.idx.clear();
+            self.idx.resize(il, 0);
+        }
         self.agents = agents;
         self.plen = plen;
         self.forward_agents = None;
     }
+}
+
+/// One chunk of a forward pass: the agents `first..first + CHUNK` (or fewer at the end).
+struct FwdChunk<'a, 'o, T> {
+    net: &'a Net,
+    p: &'a [T],
+    pt: &'a [T],
+    obs: &'a ObsRef<'o, T>,
+    actions: &'a [T],
+    first: usize,
+}
+
+struct BwdChunk<'a, 'o, T> {
+    net: &'a Net,
+    p: &'a [T],
+    pt: &'a [T],
+    obs: &'a ObsRef<'o, T>,
+    actions: &'a [T],
+    d_out: &'a [T],
+    first: usize,
+}
+
+#[inline(always)]
+fn fwd_chunk<T: Real>(
+    j: &FwdChunk<'_, '_, T>,
+    cache: &mut [T],
+    scratch: &mut [T],
+    idx: &mut [u32],
+) {
+    let (stride, ai) = (j.net.cl.stride, j.net.act_in);
+    for (r, ac) in cache.chunks_mut(stride).enumerate() {
+        let bi = j.first + r;
+        let a = &j.actions[bi * ai..(bi + 1) * ai];
+        j.net
+            .agent_forward(j.p, j.pt, j.obs, bi, a, ac, scratch, idx);
+    }
+}
+
+#[inline(always)]
+fn bwd_chunk<T: Real>(
+    j: &BwdChunk<'_, '_, T>,
+    cache: &mut [T],
+    scratch: &mut [T],
+    gt: &mut [T],
+    dact: &mut [T],
+    idx: &mut [u32],
+) {
+    let (stride, ai, od) = (j.net.cl.stride, j.net.act_in, j.net.out_dim);
+    gt.fill(T::ZERO);
+    for (r, ac) in cache.chunks_mut(stride).enumerate() {
+        let bi = j.first + r;
+        let a = &j.actions[bi * ai..(bi + 1) * ai];
+        let da = &mut dact[r * ai..(r + 1) * ai];
+        let dy = &j.d_out[bi * od..(bi + 1) * od];
+        j.net
+            .agent_backward(j.p, j.pt, j.obs, bi, a, dy, ac, gt, da, scratch, idx);
+    }
+}
+
+// The same loops compiled for AVX2 and picked at run time. No FMA is enabled and Rust never
+// contracts `a * b + c`, so both versions round identically: results do not depend on the CPU.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fwd_chunk_avx2<T: Real>(j: &FwdChunk<'_, '_, T>, c: &mut [T], s: &mut [T], i: &mut [u32]) {
+    fwd_chunk(j, c, s, i)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn bwd_chunk_avx2<T: Real>(
+    j: &BwdChunk<'_, '_, T>,
+    c: &mut [T],
+    s: &mut [T],
+    g: &mut [T],
+    d: &mut [T],
+    i: &mut [u32],
+) {
+    bwd_chunk(j, c, s, g, d, i)
+}
+
+fn dispatch_fwd<T: Real>(j: &FwdChunk<'_, '_, T>, c: &mut [T], s: &mut [T], i: &mut [u32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { fwd_chunk_avx2(j, c, s, i) };
+    }
+    fwd_chunk(j, c, s, i)
+}
+
+fn dispatch_bwd<T: Real>(
+    j: &BwdChunk<'_, '_, T>,
+    c: &mut [T],
+    s: &mut [T],
+    g: &mut [T],
+    d: &mut [T],
+    i: &mut [u32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { bwd_chunk_avx2(j, c, s, g, d, i) };
+    }
+    bwd_chunk(j, c, s, g, d, i)
 }
