@@ -16,7 +16,9 @@ fn cpu_env_step(c: &mut Criterion) {
     let (n, k) = (env.n(), env.k());
     let mut obs = ObsBatch::new(envs, n, k);
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
-    let acts: Vec<f32> = (0..envs * n * 2).map(|_| rng.random_range(-1.0..=1.0)).collect();
+    let acts: Vec<f32> = (0..envs * n * 2)
+        .map(|_| rng.random_range(-1.0..=1.0))
+        .collect();
     let mut g = c.benchmark_group("env_step");
     g.throughput(Throughput::Elements(envs as u64));
     g.bench_function("cpu_step_observe_512x6x100", |b| {

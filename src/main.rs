@@ -59,9 +59,14 @@ enum Cmd {
         #[arg(long)]
         no_trajectory: bool,
     },
+    /// Network utilities (`nn dump`).
+    Nn {
+        #[command(subcommand)]
+        cmd: NnCmd,
+    },
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
-        /// env
+        /// env | nn
         what: String,
         #[command(flatten)]
         cfg: ConfigArgs,
@@ -72,6 +77,27 @@ enum Cmd {
         steps: usize,
         #[arg(long)]
         json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum NnCmd {
+    /// Write OUT/model.safetensors (random init), OUT/batch.safetensors (observations, masks,
+    /// actions) and OUT/outputs.safetensors (actor_out, critic_q, grad.* of
+    /// L = 0.5 sum(actor_out^2) + sum(critic_q)) to check a port to another framework.
+    Dump {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        #[arg(long)]
+        out: PathBuf,
+        /// transformer | mlp
+        #[arg(long, default_value = "transformer")]
+        arch: String,
+        /// Agents (a multiple of env.num_uavs).
+        #[arg(long, default_value_t = 12)]
+        batch: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
 }
 
@@ -177,6 +203,27 @@ fn run(cli: Cli) -> Result<()> {
             println!("wrote {}", out.join("metrics.json").display());
             Ok(())
         }
+        Cmd::Nn {
+            cmd:
+                NnCmd::Dump {
+                    cfg,
+                    out,
+                    arch,
+                    batch,
+                    seed,
+                },
+        } => {
+            let config = load(&cfg)?;
+            resolve_backend(cfg.backend)?;
+            let arch: acp_gpu::nn::Arch = arch.parse()?;
+            let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
+            acp_gpu::nn::dump::dump(&out, arch, batch, seed, n, k)?;
+            println!(
+                "wrote {}/{{model,batch,outputs}}.safetensors",
+                out.display()
+            );
+            Ok(())
+        }
         Cmd::Bench {
             what,
             cfg,
@@ -202,7 +249,21 @@ fn run(cli: Cli) -> Result<()> {
                     }
                     Ok(())
                 }
-                other => bail!("unknown benchmark `{other}` (expected env)"),
+                "nn" => {
+                    let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
+                    let lines = acp_gpu::nn::bench::bench_nn_cpu(
+                        acp_gpu::nn::Arch::Transformer,
+                        envs,
+                        n,
+                        k,
+                        1.0,
+                    )?;
+                    for l in lines {
+                        println!("{l}");
+                    }
+                    Ok(())
+                }
+                other => bail!("unknown benchmark `{other}` (expected env or nn)"),
             }
         }
     }

@@ -30,7 +30,12 @@ fn run(c: &Config, pol: &str, episodes: usize) -> Run {
     Run {
         eps: (0..episodes).map(|e| env.metrics(e)).collect(),
         distinct: (0..episodes)
-            .map(|e| env.cov_count[e * k..(e + 1) * k].iter().filter(|&&c| c > 0).count())
+            .map(|e| {
+                env.cov_count[e * k..(e + 1) * k]
+                    .iter()
+                    .filter(|&&c| c > 0)
+                    .count()
+            })
             .collect(),
         max_speed,
     }
@@ -46,7 +51,11 @@ fn baselines_compare_as_measured_on_the_paper_grid() {
     let acs = run(&c, "acs-first", 8);
     let ff = run(&c, "f-first", 8);
     let rnd = run(&c, "random", 8);
-    let (ma, mf, mr) = (mean_metrics(&acs.eps), mean_metrics(&ff.eps), mean_metrics(&rnd.eps));
+    let (ma, mf, mr) = (
+        mean_metrics(&acs.eps),
+        mean_metrics(&ff.eps),
+        mean_metrics(&rnd.eps),
+    );
     println!("acs-first {ma:?} distinct {:?}", acs.distinct);
     println!("f-first   {mf:?} distinct {:?}", ff.distinct);
     println!("random    {mr:?} distinct {:?}", rnd.distinct);
@@ -63,7 +72,12 @@ fn baselines_compare_as_measured_on_the_paper_grid() {
     assert!(mf.fairness > ma.fairness);
     // On the eq. 8 return (coverage share minus penalties) acs-first beats random: random pays
     // for border hits and lost links.
-    assert!(ma.ret > mr.ret, "acs-first return {} vs random {}", ma.ret, mr.ret);
+    assert!(
+        ma.ret > mr.ret,
+        "acs-first return {} vs random {}",
+        ma.ret,
+        mr.ret
+    );
 }
 
 #[test]

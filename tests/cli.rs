@@ -47,18 +47,39 @@ fn eval_every_baseline_writes_the_documented_files() {
     for pol in ["random", "acs-first", "f-first", "astar"] {
         let out = tmp(&format!("eval-{pol}"));
         let o = run(&[
-            "eval", "--config", "configs/ci-small.toml", "--policy", pol, "--episodes", "2", "--seed", "3",
-            "--out", out.to_str().unwrap(), "--backend", "cpu",
+            "eval",
+            "--config",
+            "configs/ci-small.toml",
+            "--policy",
+            pol,
+            "--episodes",
+            "2",
+            "--seed",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+            "--backend",
+            "cpu",
         ]);
         assert!(o.status.success(), "{pol}: {}", stderr(&o));
         let table = String::from_utf8_lossy(&o.stdout);
         assert!(table.contains("mean") && table.contains("ACS"), "{table}");
-        let m: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+        let m: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
         assert_eq!(m["config"]["env"]["num_uavs"], 3);
         assert_eq!(m["pois"].as_array().unwrap().len(), 25);
         let eps = m["episodes"].as_array().unwrap();
         assert_eq!(eps.len(), 2);
-        for key in ["seed", "acs", "fairness", "energy_used_j", "failed", "out_of_area", "lost", "return"] {
+        for key in [
+            "seed",
+            "acs",
+            "fairness",
+            "energy_used_j",
+            "failed",
+            "out_of_area",
+            "lost",
+            "return",
+        ] {
             assert!(eps[0].get(key).is_some(), "episode field {key}");
         }
         assert_eq!(eps[1]["seed"], 4);
@@ -67,10 +88,19 @@ fn eval_every_baseline_writes_the_documented_files() {
             assert!(m["mean"][key].is_number());
         }
         let traj = std::fs::read_to_string(out.join("trajectory.jsonl")).unwrap();
-        let lines: Vec<serde_json::Value> = traj.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let lines: Vec<serde_json::Value> = traj
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
         assert_eq!(lines.len(), 2 * 32);
-        assert_eq!((lines[0]["episode"].as_u64(), lines[0]["t"].as_u64()), (Some(0), Some(1)));
-        assert_eq!((lines[63]["episode"].as_u64(), lines[63]["t"].as_u64()), (Some(1), Some(32)));
+        assert_eq!(
+            (lines[0]["episode"].as_u64(), lines[0]["t"].as_u64()),
+            (Some(0), Some(1))
+        );
+        assert_eq!(
+            (lines[63]["episode"].as_u64(), lines[63]["t"].as_u64()),
+            (Some(1), Some(32))
+        );
         let u = &lines[5]["uavs"][0];
         for key in ["x", "y", "energy_j", "v", "omega", "chi"] {
             assert!(u.get(key).is_some(), "uav field {key}");
@@ -94,7 +124,16 @@ fn eval_accepts_overrides_and_layouts() {
         vec!["env.layout=uniform"],
         vec!["env.layout=clustered", "env.coverage_range_m=150"],
     ] {
-        let mut args = vec!["eval", "--config", "configs/ci-small.toml", "--policy", "acs-first", "--episodes", "1", "--out"];
+        let mut args = vec![
+            "eval",
+            "--config",
+            "configs/ci-small.toml",
+            "--policy",
+            "acs-first",
+            "--episodes",
+            "1",
+            "--out",
+        ];
         args.push(out.to_str().unwrap());
         for s in &sets {
             args.push("--set");
@@ -103,7 +142,8 @@ fn eval_accepts_overrides_and_layouts() {
         let o = run(&args);
         assert!(o.status.success(), "{sets:?}: {}", stderr(&o));
     }
-    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
     assert_eq!(m["config"]["env"]["coverage_range_m"], 150.0);
     assert_eq!(m["config"]["env"]["layout"], "clustered");
     let _ = std::fs::remove_dir_all(&out);
@@ -111,7 +151,17 @@ fn eval_accepts_overrides_and_layouts() {
 
 #[test]
 fn bench_env_prints_json() {
-    let o = run(&["bench", "env", "--config", "configs/ci-small.toml", "--envs", "8", "--steps", "16", "--json"]);
+    let o = run(&[
+        "bench",
+        "env",
+        "--config",
+        "configs/ci-small.toml",
+        "--envs",
+        "8",
+        "--steps",
+        "16",
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(o.stdout.trim_ascii()).unwrap();
     assert_eq!(v["bench"], "env");
@@ -122,7 +172,15 @@ fn bench_env_prints_json() {
 }
 
 fn eval_args<'a>(out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
-    let mut a = vec!["eval", "--config", "configs/ci-small.toml", "--episodes", "1", "--out", out];
+    let mut a = vec![
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--episodes",
+        "1",
+        "--out",
+        out,
+    ];
     a.extend_from_slice(extra);
     if !extra.contains(&"--policy") {
         a.extend_from_slice(&["--policy", "random"]);
@@ -135,19 +193,47 @@ fn bad_input_is_a_one_line_error_with_exit_code_2() {
     let out = tmp("bad");
     let o = out.to_str().unwrap();
     assert_user_error(&run(&eval_args(o, &["--set", "env.nope=3"])), "env.nope");
-    assert_user_error(&run(&eval_args(o, &["--set", "env.num_uavs=six"])), "env.num_uavs");
-    assert_user_error(&run(&eval_args(o, &["--set", "env.num_uavs=0"])), "env.num_uavs");
-    assert_user_error(&run(&eval_args(o, &["--set", "env.coverage_range_m=-150"])), "env.coverage_range_m");
-    assert_user_error(&run(&eval_args(o, &["--set", "env.num_pois=50"])), "perfect square");
+    assert_user_error(
+        &run(&eval_args(o, &["--set", "env.num_uavs=six"])),
+        "env.num_uavs",
+    );
+    assert_user_error(
+        &run(&eval_args(o, &["--set", "env.num_uavs=0"])),
+        "env.num_uavs",
+    );
+    assert_user_error(
+        &run(&eval_args(o, &["--set", "env.coverage_range_m=-150"])),
+        "env.coverage_range_m",
+    );
+    assert_user_error(
+        &run(&eval_args(o, &["--set", "env.num_pois=50"])),
+        "perfect square",
+    );
     assert_user_error(&run(&eval_args(o, &["--set", "noequals"])), "key=value");
     assert_user_error(&run(&eval_args(o, &["--policy", "greedy"])), "greedy");
-    let missing = ["eval", "--config", "configs/none.toml", "--policy", "random", "--out", o];
+    let missing = [
+        "eval",
+        "--config",
+        "configs/none.toml",
+        "--policy",
+        "random",
+        "--out",
+        o,
+    ];
     assert_user_error(&run(&missing), "configs/none.toml");
     let bad = tmp("bad-config");
     std::fs::create_dir_all(&bad).unwrap();
     let f = bad.join("broken.toml");
     std::fs::write(&f, "[env\nnum_uavs = 3").unwrap();
-    let args = ["eval", "--config", f.to_str().unwrap(), "--policy", "random", "--out", o];
+    let args = [
+        "eval",
+        "--config",
+        f.to_str().unwrap(),
+        "--policy",
+        "random",
+        "--out",
+        o,
+    ];
     assert_user_error(&run(&args), "broken.toml");
     std::fs::write(&f, "[env]\nnum_uavs = \"three\"").unwrap();
     assert_user_error(&run(&args), "env.num_uavs");
@@ -157,7 +243,10 @@ fn bad_input_is_a_one_line_error_with_exit_code_2() {
     let blocker = bad.join("file");
     std::fs::write(&blocker, "x").unwrap();
     let under = blocker.join("run");
-    assert_user_error(&run(&eval_args(under.to_str().unwrap(), &[])), "cannot write");
+    assert_user_error(
+        &run(&eval_args(under.to_str().unwrap(), &[])),
+        "cannot write",
+    );
     // Usage errors from clap are exit 2 too.
     assert_eq!(run(&["eval", "--episodes", "x"]).status.code(), Some(2));
     assert_user_error(&run(&["bench", "nonsense", "--envs", "4"]), "nonsense");
@@ -181,7 +270,10 @@ fn a_failed_run_leaves_the_previous_result_intact() {
     assert!(first.status.success(), "{}", stderr(&first));
     let before = std::fs::read(out.join("metrics.json")).unwrap();
     // A config error stops before anything is written.
-    assert_user_error(&run(&eval_args(o, &["--set", "env.num_uavs=0"])), "env.num_uavs");
+    assert_user_error(
+        &run(&eval_args(o, &["--set", "env.num_uavs=0"])),
+        "env.num_uavs",
+    );
     assert_eq!(std::fs::read(out.join("metrics.json")).unwrap(), before);
     // A failure while committing (trajectory.jsonl replaced by a directory): the new run is
     // abandoned, metrics.json is still the first run's, and no temporary file is left behind.
@@ -192,6 +284,9 @@ fn a_failed_run_leaves_the_previous_result_intact() {
     assert_eq!(second.status.code(), Some(2), "{}", stderr(&second));
     assert!(!stderr(&second).contains("panicked"));
     assert_eq!(std::fs::read(out.join("metrics.json")).unwrap(), before);
-    assert_eq!(files_in(&out), vec!["metrics.json".to_string(), "trajectory.jsonl".to_string()]);
+    assert_eq!(
+        files_in(&out),
+        vec!["metrics.json".to_string(), "trajectory.jsonl".to_string()]
+    );
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -96,7 +96,10 @@ fn observations_follow_the_documented_layout() {
     env.reset(&[0, 1]);
     // Env 1: UAV 0 at (100, 100), UAV 1 at (400, 100) (300 m: neighbour), UAV 2 at (900, 900)
     // (far: not a neighbour of either). PoIs of the 2x2 grid: (250,250), (750,250), (250,750), (750,750).
-    for (i, (x, y)) in [(100.0, 100.0), (400.0, 100.0), (900.0, 900.0)].into_iter().enumerate() {
+    for (i, (x, y)) in [(100.0, 100.0), (400.0, 100.0), (900.0, 900.0)]
+        .into_iter()
+        .enumerate()
+    {
         env.x[3 + i] = x;
         env.y[3 + i] = y;
     }
@@ -104,7 +107,10 @@ fn observations_follow_the_documented_layout() {
     let mut obs = ObsBatch::new(2, 3, 4);
     env.observe(&mut obs);
     let b = 3; // env 1, UAV 0
-    assert_eq!(&obs.self_feat[b * UAV_FEAT..(b + 1) * UAV_FEAT], &[1.0, 0.1, 0.1, 0.0, 0.0]);
+    assert_eq!(
+        &obs.self_feat[b * UAV_FEAT..(b + 1) * UAV_FEAT],
+        &[1.0, 0.1, 0.1, 0.0, 0.0]
+    );
     let m = nbr_slots(3);
     assert_eq!(m, 2);
     // Slots of UAV 0: j = 1, j = 2.
@@ -119,7 +125,10 @@ fn observations_follow_the_documented_layout() {
     // PoIs within 500 m of UAV 0 at (100,100): (250,250) 212 m yes, (750,250) 667 m no,
     // (250,750) no, (750,750) no.
     assert_eq!(&obs.poi_mask[b * 4..(b + 1) * 4], &[1.0, 0.0, 0.0, 0.0]);
-    assert_eq!(&obs.poi_feat[4 * POI_FEAT..4 * POI_FEAT + 4], &[0.25, 0.25, 0.0, 0.0]);
+    assert_eq!(
+        &obs.poi_feat[4 * POI_FEAT..4 * POI_FEAT + 4],
+        &[0.25, 0.25, 0.0, 0.0]
+    );
     // After a slot: t/T and c_k(t), n_tk/N appear.
     env.step(&[-1.0, 0.0].repeat(6));
     env.observe(&mut obs);

@@ -45,7 +45,10 @@ pub fn sector_path(i: usize, n: usize, side: f32, arc_step: f32) -> Vec<(f32, f3
             if (0.0..=side).contains(&x) && (0.0..=side).contains(&y) {
                 // Keep 1 m off the border: a sector edge on an axis (y = 0) would otherwise end on
                 // it, and f32 rounding of the flight would count as leaving the area.
-                path.push((x.clamp(BORDER_INSET_M, side - BORDER_INSET_M), y.clamp(BORDER_INSET_M, side - BORDER_INSET_M)));
+                path.push((
+                    x.clamp(BORDER_INSET_M, side - BORDER_INSET_M),
+                    y.clamp(BORDER_INSET_M, side - BORDER_INSET_M),
+                ));
             }
         }
         outward = !outward;
