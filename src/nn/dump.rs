@@ -29,7 +29,7 @@ pub fn dump(
     n_uavs: usize,
     pois: usize,
 ) -> Result<(), NnError> {
-    if n_uavs == 0 || batch == 0 || batch % n_uavs != 0 {
+    if n_uavs == 0 || batch == 0 || !batch.is_multiple_of(n_uavs) {
         return Err(NnError::Config(format!(
             "--batch {batch} must be a positive multiple of the UAV count {n_uavs}"
         )));

@@ -190,7 +190,7 @@ impl NetConfig {
                 "n_uavs, pois, hidden and heads must be > 0".into(),
             ));
         }
-        if self.d_model == 0 || self.d_model % self.heads != 0 {
+        if self.d_model == 0 || !self.d_model.is_multiple_of(self.heads) {
             return Err(NnError::Config(format!(
                 "d_model {} must be a positive multiple of heads {}",
                 self.d_model, self.heads

@@ -31,6 +31,8 @@ pub enum NetKind {
     Value,
 }
 
+// Both variants live once per network, never in bulk: the size difference does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 enum Encoder {
     Transformer {

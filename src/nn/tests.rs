@@ -187,7 +187,8 @@ fn naive_forward(net: &Net, p: &[f64], obs: &Obs<f64>, act: Option<&[f64]>, b: u
     let q = lin("enc.q", s);
     let mut z = lin("enc.self", s);
     let e = b / obs.n;
-    let types: [(&str, Vec<&[f64]>, &[f64]); 2] = [
+    type Ents<'a> = (&'a str, Vec<&'a [f64]>, &'a [f64]);
+    let types: [Ents; 2] = [
         (
             "uav",
             (0..m)
