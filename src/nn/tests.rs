@@ -820,3 +820,20 @@ fn flop_count_by_hand() {
     let want = 640.0 + 3200.0 + 640.0 + 2048.0 + 51200.0 / 6.0 + 12800.0 + 2048.0 + 6272.0;
     assert!((f.nominal - want).abs() < 1e-6, "{} vs {want}", f.nominal);
 }
+
+#[test]
+fn parameter_counts_by_hand() {
+    // docs/MODEL.md: enc 2*(32*5+32) + 2*(32*5+32) + (32*32+32) + 2*(32*4+32) + (32*32+32) = 3200;
+    // actor head 32*96+32 + 2*32+2 = 3170; critic head 32*98+32 + 32+1 = 3201;
+    // mlp enc 32*430+32 = 13792, actor head 32*32+32 + 66, critic head 32*34+32 + 33.
+    let t = NetConfig::paper(Arch::Transformer, 6, 100);
+    let m = NetConfig::paper(Arch::Mlp, 6, 100);
+    let count = |c: &NetConfig, k| Net::new(c, k, "p").expect("net").num_params();
+    assert_eq!(count(&t, NetKind::Actor), 6370);
+    assert_eq!(count(&t, NetKind::Critic), 6401);
+    assert_eq!(count(&m, NetKind::Actor), 14914);
+    assert_eq!(count(&m, NetKind::Critic), 14945);
+    let mut ls = t.clone();
+    ls.log_std = true;
+    assert_eq!(count(&ls, NetKind::Actor), 6372);
+}
