@@ -10,6 +10,7 @@ pub mod env;
 pub mod eval;
 pub mod kernel;
 pub mod move_uavs;
+pub mod nn_linear;
 pub mod observe_env;
 pub mod poi_links;
 pub mod random_actions;
@@ -23,7 +24,7 @@ pub use eval::run_episodes_gpu;
 pub use kernel::{Access, Binding, Kernel, Shader};
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 6] {
+pub fn all_shaders() -> [&'static Shader<'static>; 7] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -31,6 +32,7 @@ pub fn all_shaders() -> [&'static Shader<'static>; 6] {
         &coverage_reward::SHADER,
         &random_actions::SHADER,
         &observe_env::SHADER,
+        &nn_linear::SHADER,
     ]
 }
 

@@ -98,3 +98,91 @@ pub fn relu_backward<T: Real>(pre: &[T], d: &mut [T]) {
         }
     }
 }
+
+// ------------------------------------------------------------------------------------------
+// CPU twins of `shaders/nn_linear.wgsl`: the whole batch at once, one output element per
+// iteration of the outer loops, the same summation order as a shader thread. The training path
+// above is faster; these exist to be read beside the shader and to test it.
+
+/// Activation codes shared with the shader (`ACT_*`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Act {
+    None = 0,
+    Relu = 1,
+    Tanh = 2,
+}
+
+/// `y[b, o] = act(bias[o] + sum_i w[o, i] x[b, i])`.
+#[allow(clippy::too_many_arguments)]
+pub fn linear_fwd(
+    b: usize,
+    inp: usize,
+    out: usize,
+    act: Act,
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    y: &mut [f32],
+) {
+    for idx in 0..b * out {
+        let (bi, o) = (idx / out, idx % out);
+        let mut s = bias[o];
+        for i in 0..inp {
+            s += w[o * inp + i] * x[bi * inp + i];
+        }
+        y[idx] = match act {
+            Act::None => s,
+            Act::Relu => s.max(0.0),
+            Act::Tanh => s.tanh(),
+        };
+    }
+}
+
+/// `dy *= act'(pre)` from the activation output `y`.
+pub fn act_bwd(act: Act, y: &[f32], dy: &mut [f32]) {
+    for (d, &v) in dy.iter_mut().zip(y) {
+        match act {
+            Act::None => {}
+            Act::Relu => {
+                if v <= 0.0 {
+                    *d = 0.0;
+                }
+            }
+            Act::Tanh => *d *= 1.0 - v * v,
+        }
+    }
+}
+
+/// `dx[b, i] = sum_o dy[b, o] w[o, i]`.
+pub fn linear_bwd_input(b: usize, inp: usize, out: usize, dy: &[f32], w: &[f32], dx: &mut [f32]) {
+    for idx in 0..b * inp {
+        let (bi, i) = (idx / inp, idx % inp);
+        let mut s = 0.0;
+        for o in 0..out {
+            s += dy[bi * out + o] * w[o * inp + i];
+        }
+        dx[idx] = s;
+    }
+}
+
+/// `dw[o, i] = sum_b dy[b, o] x[b, i]`, then `db[o] = sum_b dy[b, o]` (`dw` is
+/// `[out * in + out]`), agents summed in order.
+pub fn linear_bwd_weight(b: usize, inp: usize, out: usize, dy: &[f32], x: &[f32], dw: &mut [f32]) {
+    let nw = out * inp;
+    for (idx, d) in dw[..nw + out].iter_mut().enumerate() {
+        let mut s = 0.0;
+        if idx < nw {
+            let (o, i) = (idx / inp, idx % inp);
+            for bi in 0..b {
+                s += dy[bi * out + o] * x[bi * inp + i];
+            }
+        } else {
+            let o = idx - nw;
+            for bi in 0..b {
+                s += dy[bi * out + o];
+            }
+        }
+        *d = s;
+    }
+}
