@@ -10,6 +10,7 @@ pub mod env;
 pub mod eval;
 pub mod kernel;
 pub mod move_uavs;
+pub mod nn_attention;
 pub mod nn_linear;
 pub mod observe_env;
 pub mod poi_links;
@@ -24,7 +25,7 @@ pub use eval::run_episodes_gpu;
 pub use kernel::{Access, Binding, Kernel, Shader};
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 7] {
+pub fn all_shaders() -> [&'static Shader<'static>; 8] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -33,6 +34,7 @@ pub fn all_shaders() -> [&'static Shader<'static>; 7] {
         &random_actions::SHADER,
         &observe_env::SHADER,
         &nn_linear::SHADER,
+        &nn_attention::SHADER,
     ]
 }
 

@@ -288,3 +288,275 @@ fn compact<T: Real>(mask: &[T], idx: &mut [u32]) -> usize {
 
 /// Largest number of heads (fixed-size per-head arrays on the stack).
 pub const MAX_HEADS: usize = 8;
+
+// ------------------------------------------------------------------------------------------
+// CPU twins of `shaders/nn_attention.wgsl`: the whole batch for one entity type, the loops of
+// one shader thread per agent (or per parameter for `attn_bwd_weight`). The parameter block
+// `wp` is the contiguous run of checkpoint tensors `k.weight, k.bias, v.weight, v.bias,
+// o.weight, o.bias` of one attention (`Attention::block`).
+
+/// Sizes of one batched attention call (the shader's uniform).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AttnDims {
+    /// Agents.
+    pub b: usize,
+    /// Agents per env (for `shared` entities).
+    pub n_uav: usize,
+    /// Entity slots.
+    pub n: usize,
+    pub de: usize,
+    pub d: usize,
+    pub heads: usize,
+    pub dh: usize,
+    /// Entities stored once per env (`[E, n, de]`, PoIs) instead of per agent (`[B, n, de]`).
+    pub shared: bool,
+}
+
+impl AttnDims {
+    /// Per-agent cache: ebar `[H, de]`, o `[D]`, alpha `[H, n]`, valid flag.
+    pub fn cache_stride(&self) -> usize {
+        self.heads * self.de + self.d + self.heads * self.n + 1
+    }
+    /// Per-agent backward temporaries: do `[D]`, scale * dqk `[H, de]`.
+    pub fn tmp_stride(&self) -> usize {
+        self.d + self.heads * self.de
+    }
+    /// Length of the parameter block.
+    pub fn param_len(&self) -> usize {
+        2 * (self.d * self.de + self.d) + self.d * self.d + self.d
+    }
+    fn ent_base(&self, b: usize) -> usize {
+        if self.shared {
+            (b / self.n_uav) * self.n * self.de
+        } else {
+            b * self.n * self.de
+        }
+    }
+    fn scale(&self) -> f32 {
+        1.0 / (self.dh as f32).sqrt()
+    }
+    fn o_wv(&self) -> usize {
+        self.d * self.de + self.d
+    }
+    fn o_bv(&self) -> usize {
+        2 * self.d * self.de + self.d
+    }
+    fn o_wo(&self) -> usize {
+        2 * self.d * self.de + 2 * self.d
+    }
+    fn o_bo(&self) -> usize {
+        self.o_wo() + self.d * self.d
+    }
+}
+
+impl Attention {
+    /// Range of this attention's parameter block in the network's parameter vector.
+    pub fn block(&self) -> std::ops::Range<usize> {
+        self.k.w..self.o.b + self.o.out
+    }
+}
+
+/// Twin of `attn_fwd`: `att [B, D]` and the per-agent cache.
+pub fn attn_fwd(
+    a: &AttnDims,
+    ent: &[f32],
+    mask: &[f32],
+    q: &[f32],
+    wp: &[f32],
+    att: &mut [f32],
+    cache: &mut [f32],
+) {
+    let (n, de, d) = (a.n, a.de, a.d);
+    let cs = a.cache_stride();
+    for b in 0..a.b {
+        let c0 = b * cs;
+        let c_o = c0 + a.heads * de;
+        let c_al = c_o + d;
+        let eb = a.ent_base(b);
+        let seen = (0..n).any(|j| mask[b * n + j] > 0.5);
+        cache[c0..c0 + cs].fill(0.0);
+        if !seen {
+            att[b * d..(b + 1) * d].fill(0.0);
+            continue;
+        }
+        cache[c0 + cs - 1] = 1.0;
+        let mut qk = [0.0f32; MAX_HEADS * 5];
+        for h in 0..a.heads {
+            for r in 0..a.dh {
+                let row = h * a.dh + r;
+                let s = q[b * d + row] * a.scale();
+                for f in 0..de {
+                    qk[h * de + f] += s * wp[row * de + f];
+                }
+            }
+        }
+        let mut smax = [-3.0e38f32; MAX_HEADS];
+        for j in 0..n {
+            if mask[b * n + j] > 0.5 {
+                for h in 0..a.heads {
+                    let mut s = 0.0;
+                    for f in 0..de {
+                        s += qk[h * de + f] * ent[eb + j * de + f];
+                    }
+                    cache[c_al + h * n + j] = s;
+                    smax[h] = smax[h].max(s);
+                }
+            }
+        }
+        for h in 0..a.heads {
+            let mut sum = 0.0;
+            for j in 0..n {
+                if mask[b * n + j] > 0.5 {
+                    let w = (cache[c_al + h * n + j] - smax[h]).exp();
+                    cache[c_al + h * n + j] = w;
+                    sum += w;
+                }
+            }
+            let inv = 1.0 / sum;
+            for j in 0..n {
+                if mask[b * n + j] > 0.5 {
+                    let al = cache[c_al + h * n + j] * inv;
+                    cache[c_al + h * n + j] = al;
+                    for f in 0..de {
+                        cache[c0 + h * de + f] += al * ent[eb + j * de + f];
+                    }
+                }
+            }
+        }
+        for h in 0..a.heads {
+            for r in 0..a.dh {
+                let row = h * a.dh + r;
+                let mut s = wp[a.o_bv() + row];
+                for f in 0..de {
+                    s += cache[c0 + h * de + f] * wp[a.o_wv() + row * de + f];
+                }
+                cache[c_o + row] = s;
+            }
+        }
+        for o in 0..d {
+            let mut s = wp[a.o_bo() + o];
+            for i in 0..d {
+                s += cache[c_o + i] * wp[a.o_wo() + o * d + i];
+            }
+            att[b * d + o] = s;
+        }
+    }
+}
+
+/// Twin of `attn_bwd_agent`: `dq [B, D]` (this type's contribution) and `tmp`.
+#[allow(clippy::too_many_arguments)]
+pub fn attn_bwd_agent(
+    a: &AttnDims,
+    ent: &[f32],
+    mask: &[f32],
+    wp: &[f32],
+    datt: &[f32],
+    cache: &[f32],
+    dq: &mut [f32],
+    tmp: &mut [f32],
+) {
+    let (n, de, d) = (a.n, a.de, a.d);
+    let cs = a.cache_stride();
+    let ts = a.tmp_stride();
+    for b in 0..a.b {
+        let c0 = b * cs;
+        let c_al = c0 + a.heads * de + d;
+        let t0 = b * ts;
+        let eb = a.ent_base(b);
+        tmp[t0..t0 + ts].fill(0.0);
+        dq[b * d..(b + 1) * d].fill(0.0);
+        if cache[c0 + cs - 1] < 0.5 {
+            continue;
+        }
+        for o in 0..d {
+            let g = datt[b * d + o];
+            for i in 0..d {
+                tmp[t0 + i] += g * wp[a.o_wo() + o * d + i];
+            }
+        }
+        for h in 0..a.heads {
+            let mut deb = [0.0f32; 5];
+            let mut dqk = [0.0f32; 5];
+            for r in 0..a.dh {
+                let row = h * a.dh + r;
+                for f in 0..de {
+                    deb[f] += tmp[t0 + row] * wp[a.o_wv() + row * de + f];
+                }
+            }
+            let mut mu = 0.0;
+            for f in 0..de {
+                mu += deb[f] * cache[c0 + h * de + f];
+            }
+            for j in 0..n {
+                if mask[b * n + j] > 0.5 {
+                    let mut g = 0.0;
+                    for f in 0..de {
+                        g += deb[f] * ent[eb + j * de + f];
+                    }
+                    let t = cache[c_al + h * n + j] * (g - mu);
+                    for f in 0..de {
+                        dqk[f] += t * ent[eb + j * de + f];
+                    }
+                }
+            }
+            for f in 0..de {
+                let g = a.scale() * dqk[f];
+                tmp[t0 + d + h * de + f] = g;
+                for r in 0..a.dh {
+                    let row = h * a.dh + r;
+                    dq[b * d + row] += g * wp[row * de + f];
+                }
+            }
+        }
+    }
+}
+
+/// Twin of `attn_bwd_weight`: the gradient of the parameter block, summed over agents in order.
+pub fn attn_bwd_weight(
+    a: &AttnDims,
+    q: &[f32],
+    datt: &[f32],
+    cache: &[f32],
+    tmp: &[f32],
+    dw: &mut [f32],
+) {
+    let (de, d) = (a.de, a.d);
+    let cs = a.cache_stride();
+    let ts = a.tmp_stride();
+    for (idx, out) in dw[..a.param_len()].iter_mut().enumerate() {
+        let mut s = 0.0;
+        if idx < d * de {
+            let (row, f) = (idx / de, idx % de);
+            let h = row / a.dh;
+            for b in 0..a.b {
+                s += tmp[b * ts + d + h * de + f] * q[b * d + row];
+            }
+        } else if idx < a.o_wv() {
+            s = 0.0;
+        } else if idx < a.o_bv() {
+            let k = idx - a.o_wv();
+            let (row, f) = (k / de, k % de);
+            let h = row / a.dh;
+            for b in 0..a.b {
+                s += tmp[b * ts + row] * cache[b * cs + h * de + f];
+            }
+        } else if idx < a.o_wo() {
+            let row = idx - a.o_bv();
+            for b in 0..a.b {
+                s += tmp[b * ts + row];
+            }
+        } else if idx < a.o_bo() {
+            let k = idx - a.o_wo();
+            let (o, i) = (k / d, k % d);
+            for b in 0..a.b {
+                s += datt[b * d + o] * cache[b * cs + a.heads * de + i];
+            }
+        } else {
+            let o = idx - a.o_bo();
+            for b in 0..a.b {
+                s += datt[b * d + o] * cache[b * cs + cs - 1];
+            }
+        }
+        *out = s;
+    }
+}
