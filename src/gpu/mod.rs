@@ -11,7 +11,9 @@ pub mod eval;
 pub mod kernel;
 pub mod move_uavs;
 pub mod nn_attention;
+pub mod nn_concat;
 pub mod nn_linear;
+pub mod nn_net;
 pub mod observe_env;
 pub mod poi_links;
 pub mod random_actions;
@@ -25,7 +27,7 @@ pub use eval::run_episodes_gpu;
 pub use kernel::{Access, Binding, Kernel, Shader};
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 8] {
+pub fn all_shaders() -> [&'static Shader<'static>; 9] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -35,6 +37,7 @@ pub fn all_shaders() -> [&'static Shader<'static>; 8] {
         &observe_env::SHADER,
         &nn_linear::SHADER,
         &nn_attention::SHADER,
+        &nn_concat::SHADER,
     ]
 }
 

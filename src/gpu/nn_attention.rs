@@ -24,6 +24,9 @@ pub static SHADER: Shader = Shader {
     ],
 };
 
+/// Entry points of the shader.
+pub const ENTRIES: [&str; 3] = ["attn_fwd", "attn_bwd_agent", "attn_bwd_weight"];
+
 /// Device buffers of one attention call at one batch size.
 pub struct AttentionGpu {
     pub dims: AttnDims,
@@ -116,29 +119,54 @@ impl AttentionGpu {
         upload(ctx, &self.datt, 0, datt, t);
     }
 
+    /// The bind group of this call's buffers (create once, record many times).
+    pub fn bind_group(&self, ctx: &GpuContext) -> Result<wgpu::BindGroup, GpuError> {
+        let k = ctx.kernel(&SHADER, ENTRIES[0])?;
+        Ok(k.bind_group(
+            ctx,
+            &[
+                &self.params,
+                &self.ent,
+                &self.mask,
+                &self.q,
+                &self.wp,
+                &self.datt,
+                &self.att,
+                &self.cache,
+                &self.dq,
+                &self.tmp,
+                &self.dw,
+            ],
+        ))
+    }
+
+    /// Invocations of `entry`.
+    pub fn threads(&self, entry: &str) -> usize {
+        match entry {
+            "attn_bwd_weight" => self.dims.param_len(),
+            _ => self.dims.b,
+        }
+    }
+
+    /// Records `entry` into `pass` (for composing layers into one submission).
+    pub fn record(
+        &self,
+        ctx: &GpuContext,
+        pass: &mut wgpu::ComputePass<'_>,
+        bg: &wgpu::BindGroup,
+        entry: &str,
+    ) -> Result<(), GpuError> {
+        let k = ctx.kernel(&SHADER, entry)?;
+        k.dispatch(ctx, pass, bg, self.threads(entry) as u64)
+    }
+
     fn run(&mut self, ctx: &GpuContext, entries: &[(&str, usize)]) -> Result<(), GpuError> {
+        let bg = self.bind_group(ctx)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            for (entry, threads) in entries {
-                let k = ctx.kernel(&SHADER, entry)?;
-                let bg = k.bind_group(
-                    ctx,
-                    &[
-                        &self.params,
-                        &self.ent,
-                        &self.mask,
-                        &self.q,
-                        &self.wp,
-                        &self.datt,
-                        &self.att,
-                        &self.cache,
-                        &self.dq,
-                        &self.tmp,
-                        &self.dw,
-                    ],
-                );
-                k.dispatch(ctx, &mut pass, &bg, *threads as u64)?;
+            for (entry, _) in entries {
+                self.record(ctx, &mut pass, &bg, entry)?;
             }
         }
         ctx.queue.submit([enc.finish()]);

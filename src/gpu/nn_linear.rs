@@ -21,6 +21,14 @@ pub static SHADER: Shader = Shader {
     ],
 };
 
+/// Entry points of the shader.
+pub const ENTRIES: [&str; 4] = [
+    "linear_fwd",
+    "act_bwd",
+    "linear_bwd_input",
+    "linear_bwd_weight",
+];
+
 /// Device buffers of one layer at one batch size.
 pub struct LinearGpu {
     pub b: usize,
@@ -89,26 +97,53 @@ impl LinearGpu {
         upload(ctx, &self.dy, 0, dy, t);
     }
 
+    /// The bind group of this call's buffers (create once, record many times).
+    pub fn bind_group(&self, ctx: &GpuContext) -> Result<wgpu::BindGroup, GpuError> {
+        let k = ctx.kernel(&SHADER, ENTRIES[0])?;
+        Ok(k.bind_group(
+            ctx,
+            &[
+                &self.params,
+                &self.x,
+                &self.w,
+                &self.bias,
+                &self.y,
+                &self.dy,
+                &self.dx,
+                &self.dw,
+            ],
+        ))
+    }
+
+    /// Invocations of `entry`.
+    pub fn threads(&self, entry: &str) -> usize {
+        let (b, i, o) = (self.b, self.inp, self.out);
+        match entry {
+            "linear_bwd_input" => b * i,
+            "linear_bwd_weight" => o * i + o,
+            _ => b * o,
+        }
+    }
+
+    /// Records `entry` into `pass` (for composing layers into one submission).
+    pub fn record(
+        &self,
+        ctx: &GpuContext,
+        pass: &mut wgpu::ComputePass<'_>,
+        bg: &wgpu::BindGroup,
+        entry: &str,
+    ) -> Result<(), GpuError> {
+        let k = ctx.kernel(&SHADER, entry)?;
+        k.dispatch(ctx, pass, bg, self.threads(entry) as u64)
+    }
+
     fn run(&mut self, ctx: &GpuContext, entries: &[(&str, usize)]) -> Result<(), GpuError> {
+        let bg = self.bind_group(ctx)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            for (entry, threads) in entries {
-                let k = ctx.kernel(&SHADER, entry)?;
-                let bg = k.bind_group(
-                    ctx,
-                    &[
-                        &self.params,
-                        &self.x,
-                        &self.w,
-                        &self.bias,
-                        &self.y,
-                        &self.dy,
-                        &self.dx,
-                        &self.dw,
-                    ],
-                );
-                k.dispatch(ctx, &mut pass, &bg, *threads as u64)?;
+            for (entry, _) in entries {
+                self.record(ctx, &mut pass, &bg, entry)?;
             }
         }
         ctx.queue.submit([enc.finish()]);

@@ -186,3 +186,59 @@ pub fn linear_bwd_weight(b: usize, inp: usize, out: usize, dy: &[f32], x: &[f32]
         *d = s;
     }
 }
+
+// CPU twins of `shaders/nn_concat.wgsl`.
+
+/// `z[b] = concat(relu(p0[b]), relu(p1[b]), relu(p2[b]), p3[b])`, parts `[B, d]`, `p3` `[B, act_in]`.
+pub fn concat_relu(b: usize, d: usize, act_in: usize, parts: [&[f32]; 4], z: &mut [f32]) {
+    let w = 3 * d + act_in;
+    for idx in 0..b * w {
+        let (bi, c) = (idx / w, idx % w);
+        z[idx] = if c < 3 * d {
+            parts[c / d][bi * d + c % d].max(0.0)
+        } else {
+            parts[3][bi * act_in + c - 3 * d]
+        };
+    }
+}
+
+/// The backward of [`concat_relu`]: `dz` split into the parts, masked by `z > 0` (the last part,
+/// the action, unmasked).
+#[allow(clippy::too_many_arguments)]
+pub fn split_relu_bwd(
+    b: usize,
+    d: usize,
+    act_in: usize,
+    z: &[f32],
+    dz: &[f32],
+    p0: &mut [f32],
+    p1: &mut [f32],
+    p2: &mut [f32],
+    p3: &mut [f32],
+) {
+    let w = 3 * d + act_in;
+    for idx in 0..b * w {
+        let (bi, c) = (idx / w, idx % w);
+        let mut g = dz[idx];
+        if c < 3 * d {
+            if z[idx] <= 0.0 {
+                g = 0.0;
+            }
+            let i = bi * d + c % d;
+            match c / d {
+                0 => p0[i] = g,
+                1 => p1[i] = g,
+                _ => p2[i] = g,
+            }
+        } else {
+            p3[bi * act_in + c - 3 * d] = g;
+        }
+    }
+}
+
+/// `p0 = p1 + p2`.
+pub fn add2(p0: &mut [f32], p1: &[f32], p2: &[f32]) {
+    for ((o, &a), &c) in p0.iter_mut().zip(p1).zip(p2) {
+        *o = a + c;
+    }
+}

@@ -46,6 +46,17 @@ enum Encoder {
     },
 }
 
+/// Offsets of every layer of a transformer network in its parameter vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TransformerLayers {
+    pub q: Linear,
+    pub s: Linear,
+    pub uav: Attention,
+    pub poi: Attention,
+    pub fc1: Linear,
+    pub fc2: Linear,
+}
+
 /// Offsets of one agent's cached activations.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct CacheLayout {
@@ -224,6 +235,21 @@ impl Net {
     /// Index scratch per chunk (valid-entity lists).
     fn idx_len(&self) -> usize {
         self.cfg.nbr_slots().max(self.cfg.pois)
+    }
+
+    /// The layers of a transformer network (`None` for `mlp`), for the GPU path.
+    pub fn transformer_layers(&self) -> Option<TransformerLayers> {
+        match &self.enc {
+            Encoder::Transformer { q, s, uav, poi } => Some(TransformerLayers {
+                q: *q,
+                s: *s,
+                uav: *uav,
+                poi: *poi,
+                fc1: self.fc1,
+                fc2: self.fc2,
+            }),
+            Encoder::Mlp { .. } => None,
+        }
     }
 
     /// Number of parameters.

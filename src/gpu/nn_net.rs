@@ -1,0 +1,374 @@
+//! A whole transformer actor or critic on the device, composed of the `nn_linear`,
+//! `nn_attention` and `nn_concat` kernels: forward and backward for a batch of agents in one
+//! submission each, the same maths as [`crate::nn::Net`] (checked against it by
+//! `tests/nn_net_matches_cpu.rs`). Layer outputs are chained with buffer copies on the device.
+
+use super::buffers::{read_many, storage, upload, Transfers};
+use super::nn_attention::AttentionGpu;
+use super::nn_concat::Concat;
+use super::nn_linear::LinearGpu;
+use super::{GpuContext, GpuError};
+use crate::nn::attention::AttnDims;
+use crate::nn::linear::{Act, Linear};
+use crate::nn::model::TransformerLayers;
+use crate::nn::{Net, NetKind, ObsRef};
+
+/// Device state of one network at one batch size.
+pub struct GpuNet {
+    pub net: Net,
+    pub envs: usize,
+    pub b: usize,
+    layers: TransformerLayers,
+    lin_q: LinearGpu,
+    lin_s: LinearGpu,
+    att_u: AttentionGpu,
+    att_p: AttentionGpu,
+    fc1: LinearGpu,
+    fc2: LinearGpu,
+    cat: Concat,
+    act: wgpu::Buffer,
+    dact: wgpu::Buffer,
+    dummy: [wgpu::Buffer; 3],
+    bg: Vec<wgpu::BindGroup>,
+    pub transfers: Transfers,
+}
+
+// Indices into `bg`.
+const BG_Q: usize = 0;
+const BG_S: usize = 1;
+const BG_U: usize = 2;
+const BG_P: usize = 3;
+const BG_1: usize = 4;
+const BG_2: usize = 5;
+const BG_CAT_F: usize = 6;
+const BG_CAT_B: usize = 7;
+const BG_ADD: usize = 8;
+
+fn bytes(n: usize) -> u64 {
+    (n * 4) as u64
+}
+
+impl GpuNet {
+    /// Buffers for `envs` envs of `net` (transformer only).
+    pub fn new(ctx: &GpuContext, net: &Net, envs: usize) -> Result<Self, GpuError> {
+        let inv = |reason: String| GpuError::Invalid {
+            what: "GpuNet".into(),
+            reason,
+        };
+        let layers = net
+            .transformer_layers()
+            .ok_or_else(|| inv("only the transformer encoder runs on the GPU so far".into()))?;
+        let c = &net.cfg;
+        if envs == 0 {
+            return Err(inv("no envs".into()));
+        }
+        let b = envs * c.n_uavs;
+        let d = c.d_model;
+        let ai = net.act_in();
+        let dims = |n: usize, de: usize, shared: bool| AttnDims {
+            b,
+            n_uav: c.n_uavs,
+            n,
+            de,
+            d,
+            heads: c.heads,
+            dh: d / c.heads,
+            shared,
+        };
+        let out_act = if net.kind == NetKind::Actor {
+            Act::Tanh
+        } else {
+            Act::None
+        };
+        let mut t = Transfers::default();
+        let s = Self {
+            net: net.clone(),
+            envs,
+            b,
+            layers,
+            lin_q: LinearGpu::new(ctx, b, 5, d, Act::None)?,
+            lin_s: LinearGpu::new(ctx, b, 5, d, Act::None)?,
+            att_u: AttentionGpu::new(ctx, dims(c.nbr_slots(), 5, false))?,
+            att_p: AttentionGpu::new(ctx, dims(c.pois, 4, true))?,
+            fc1: LinearGpu::new(ctx, b, net.z_dim() + ai, c.hidden, Act::Relu)?,
+            fc2: LinearGpu::new(ctx, b, c.hidden, net.out_dim(), out_act)?,
+            cat: Concat::new(ctx, b, d, ai, &mut t),
+            act: storage(ctx, "nn actions", bytes(b * ai)),
+            dact: storage(ctx, "nn d_actions", bytes(b * ai)),
+            dummy: [
+                storage(ctx, "nn dummy0", 4),
+                storage(ctx, "nn dummy1", 4),
+                storage(ctx, "nn dummy2", 4),
+            ],
+            bg: Vec::new(),
+            transfers: t,
+        };
+        let mut s = s;
+        s.bg = vec![
+            s.lin_q.bind_group(ctx)?,
+            s.lin_s.bind_group(ctx)?,
+            s.att_u.bind_group(ctx)?,
+            s.att_p.bind_group(ctx)?,
+            s.fc1.bind_group(ctx)?,
+            s.fc2.bind_group(ctx)?,
+            s.cat.bind_group(
+                ctx,
+                [
+                    &s.lin_s.y,
+                    &s.att_u.att,
+                    &s.att_p.att,
+                    &s.act,
+                    &s.fc1.x,
+                    &s.dummy[0],
+                ],
+            )?,
+            s.cat.bind_group(
+                ctx,
+                [
+                    &s.lin_s.dy,
+                    &s.att_u.datt,
+                    &s.att_p.datt,
+                    &s.dact,
+                    &s.fc1.x,
+                    &s.fc1.dx,
+                ],
+            )?,
+            s.cat.bind_group(
+                ctx,
+                [
+                    &s.lin_q.dy,
+                    &s.att_u.dq,
+                    &s.att_p.dq,
+                    &s.dummy[0],
+                    &s.dummy[1],
+                    &s.dummy[2],
+                ],
+            )?,
+        ];
+        Ok(s)
+    }
+
+    fn upload_linear(&mut self, ctx: &GpuContext, which: usize, l: Linear, p: &[f32]) {
+        let g = match which {
+            0 => &self.lin_q,
+            1 => &self.lin_s,
+            2 => &self.fc1,
+            _ => &self.fc2,
+        };
+        let t = &mut self.transfers;
+        upload(ctx, &g.w, 0, &p[l.w..l.w + l.out * l.inp], t);
+        upload(ctx, &g.bias, 0, &p[l.b..l.b + l.out], t);
+    }
+
+    /// Uploads a parameter vector of `self.net`.
+    pub fn upload_params(&mut self, ctx: &GpuContext, params: &[f32]) -> Result<(), GpuError> {
+        if params.len() != self.net.num_params() {
+            return Err(GpuError::Invalid {
+                what: "GpuNet params".into(),
+                reason: format!(
+                    "{} values, expected {}",
+                    params.len(),
+                    self.net.num_params()
+                ),
+            });
+        }
+        let l = self.layers;
+        self.upload_linear(ctx, 0, l.q, params);
+        self.upload_linear(ctx, 1, l.s, params);
+        self.upload_linear(ctx, 2, l.fc1, params);
+        self.upload_linear(ctx, 3, l.fc2, params);
+        upload(
+            ctx,
+            &self.att_u.wp,
+            0,
+            &params[l.uav.block()],
+            &mut self.transfers,
+        );
+        upload(
+            ctx,
+            &self.att_p.wp,
+            0,
+            &params[l.poi.block()],
+            &mut self.transfers,
+        );
+        Ok(())
+    }
+
+    /// Uploads an observation batch (and the actions of a Q critic).
+    pub fn upload_obs(
+        &mut self,
+        ctx: &GpuContext,
+        obs: ObsRef<'_, f32>,
+        actions: Option<&[f32]>,
+    ) -> Result<(), GpuError> {
+        let bad = |reason: String| GpuError::Invalid {
+            what: "GpuNet obs".into(),
+            reason,
+        };
+        obs.check().map_err(|e| bad(e.to_string()))?;
+        let c = &self.net.cfg;
+        if obs.envs != self.envs || obs.n != c.n_uavs || obs.k != c.pois {
+            return Err(bad(format!(
+                "batch {}x{} with {} PoIs, expected {}x{} with {}",
+                obs.envs, obs.n, obs.k, self.envs, c.n_uavs, c.pois
+            )));
+        }
+        let ai = self.net.act_in();
+        let a = actions.unwrap_or(&[]);
+        if a.len() != self.b * ai {
+            return Err(bad(format!(
+                "{} action values, expected {}",
+                a.len(),
+                self.b * ai
+            )));
+        }
+        let t = &mut self.transfers;
+        upload(ctx, &self.lin_q.x, 0, obs.self_feat, t);
+        upload(ctx, &self.lin_s.x, 0, obs.self_feat, t);
+        upload(ctx, &self.att_u.ent, 0, obs.nbr_feat, t);
+        upload(ctx, &self.att_u.mask, 0, obs.nbr_mask, t);
+        upload(ctx, &self.att_p.ent, 0, obs.poi_feat, t);
+        upload(ctx, &self.att_p.mask, 0, obs.poi_mask, t);
+        upload(ctx, &self.act, 0, a, t);
+        Ok(())
+    }
+
+    /// Forward pass; outputs stay on the device until [`GpuNet::read_out`].
+    pub fn forward(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
+        let d = self.net.cfg.d_model;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.lin_q
+                .record(ctx, &mut pass, &self.bg[BG_Q], "linear_fwd")?;
+            self.lin_s
+                .record(ctx, &mut pass, &self.bg[BG_S], "linear_fwd")?;
+        }
+        let qb = bytes(self.b * d);
+        enc.copy_buffer_to_buffer(&self.lin_q.y, 0, &self.att_u.q, 0, qb);
+        enc.copy_buffer_to_buffer(&self.lin_q.y, 0, &self.att_p.q, 0, qb);
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.att_u
+                .record(ctx, &mut pass, &self.bg[BG_U], "attn_fwd")?;
+            self.att_p
+                .record(ctx, &mut pass, &self.bg[BG_P], "attn_fwd")?;
+            self.cat
+                .record(ctx, &mut pass, &self.bg[BG_CAT_F], "concat_relu")?;
+            self.fc1
+                .record(ctx, &mut pass, &self.bg[BG_1], "linear_fwd")?;
+        }
+        let hb = bytes(self.b * self.net.cfg.hidden);
+        enc.copy_buffer_to_buffer(&self.fc1.y, 0, &self.fc2.x, 0, hb);
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.fc2
+                .record(ctx, &mut pass, &self.bg[BG_2], "linear_fwd")?;
+        }
+        ctx.queue.submit([enc.finish()]);
+        self.transfers.submissions += 1;
+        Ok(())
+    }
+
+    /// Backward pass after [`GpuNet::forward`], from `d_out = dL/d out` (`[B, out_dim]`).
+    pub fn backward(&mut self, ctx: &GpuContext, d_out: &[f32]) -> Result<(), GpuError> {
+        if d_out.len() != self.b * self.net.out_dim() {
+            return Err(GpuError::Invalid {
+                what: "GpuNet d_out".into(),
+                reason: format!(
+                    "{} values, expected {}",
+                    d_out.len(),
+                    self.b * self.net.out_dim()
+                ),
+            });
+        }
+        upload(ctx, &self.fc2.dy, 0, d_out, &mut self.transfers);
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            for e in ["act_bwd", "linear_bwd_input", "linear_bwd_weight"] {
+                self.fc2.record(ctx, &mut pass, &self.bg[BG_2], e)?;
+            }
+        }
+        let hb = bytes(self.b * self.net.cfg.hidden);
+        enc.copy_buffer_to_buffer(&self.fc2.dx, 0, &self.fc1.dy, 0, hb);
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            for e in ["act_bwd", "linear_bwd_input", "linear_bwd_weight"] {
+                self.fc1.record(ctx, &mut pass, &self.bg[BG_1], e)?;
+            }
+            self.cat
+                .record(ctx, &mut pass, &self.bg[BG_CAT_B], "split_relu_bwd")?;
+            self.lin_s
+                .record(ctx, &mut pass, &self.bg[BG_S], "linear_bwd_weight")?;
+            for e in ["attn_bwd_agent", "attn_bwd_weight"] {
+                self.att_u.record(ctx, &mut pass, &self.bg[BG_U], e)?;
+                self.att_p.record(ctx, &mut pass, &self.bg[BG_P], e)?;
+            }
+            self.cat.record(ctx, &mut pass, &self.bg[BG_ADD], "add2")?;
+            self.lin_q
+                .record(ctx, &mut pass, &self.bg[BG_Q], "linear_bwd_weight")?;
+        }
+        ctx.queue.submit([enc.finish()]);
+        self.transfers.submissions += 1;
+        Ok(())
+    }
+
+    /// Reads the outputs of the last forward pass (`[B, out_dim]`).
+    pub fn read_out(&self, ctx: &GpuContext, out: &mut [f32]) -> Result<(), GpuError> {
+        read_many(ctx, &mut [(&self.fc2.y, 0, bytemuck::cast_slice_mut(out))])
+    }
+
+    /// Reads the parameter gradient (layout of `self.net`'s parameters; `log_std` left 0) and,
+    /// for a Q critic, `dL/d actions`.
+    pub fn read_grads(
+        &self,
+        ctx: &GpuContext,
+        grads: &mut [f32],
+        d_actions: Option<&mut [f32]>,
+    ) -> Result<(), GpuError> {
+        if grads.len() != self.net.num_params() {
+            return Err(GpuError::Invalid {
+                what: "GpuNet grads".into(),
+                reason: format!("{} values, expected {}", grads.len(), self.net.num_params()),
+            });
+        }
+        grads.fill(0.0);
+        let l = self.layers;
+        let lin = |x: Linear| x.w..x.b + x.out;
+        let ranges = [
+            (&self.lin_q.dw, lin(l.q)),
+            (&self.lin_s.dw, lin(l.s)),
+            (&self.att_u.dw, l.uav.block()),
+            (&self.att_p.dw, l.poi.block()),
+            (&self.fc1.dw, lin(l.fc1)),
+            (&self.fc2.dw, lin(l.fc2)),
+        ];
+        let mut parts: Vec<(&wgpu::Buffer, u64, Vec<f32>)> = ranges
+            .iter()
+            .map(|(buf, r)| (*buf, 0u64, vec![0.0f32; r.len()]))
+            .collect();
+        let mut da = vec![0.0f32; self.b * self.net.act_in()];
+        {
+            let mut views: Vec<(&wgpu::Buffer, u64, &mut [u8])> = parts
+                .iter_mut()
+                .map(|(b, o, v)| (*b, *o, bytemuck::cast_slice_mut(&mut v[..])))
+                .collect();
+            views.push((&self.dact, 0, bytemuck::cast_slice_mut(&mut da[..])));
+            read_many(ctx, &mut views)?;
+        }
+        for ((_, r), (_, _, v)) in ranges.iter().zip(&parts) {
+            grads[r.clone()].copy_from_slice(v);
+        }
+        if let Some(out) = d_actions {
+            if out.len() != da.len() {
+                return Err(GpuError::Invalid {
+                    what: "GpuNet d_actions".into(),
+                    reason: format!("{} values, expected {}", out.len(), da.len()),
+                });
+            }
+            out.copy_from_slice(&da);
+        }
+        Ok(())
+    }
+}
