@@ -310,6 +310,16 @@ fn run(cli: Cli) -> Result<()> {
                     }
                     Ok(())
                 }
+                "nn" if ctx.is_some() => {
+                    let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
+                    let Some(ctx) = ctx.as_ref() else {
+                        bail!("no GPU context")
+                    };
+                    for l in acp_gpu::gpu::nn_net::bench_nn_gpu(ctx, envs, n, k, 1.0)? {
+                        println!("{l}");
+                    }
+                    Ok(())
+                }
                 "nn" => {
                     let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
                     let lines = acp_gpu::nn::bench::bench_nn_cpu(

@@ -372,3 +372,81 @@ impl GpuNet {
         Ok(())
     }
 }
+
+/// Device timings of the three passes of `acp-gpu bench nn` (DESIGN.md section 6), as JSON
+/// lines with `"backend":"gpu"`: the batch and parameters are uploaded once, then each pass is
+/// recorded, submitted and waited for (the backward includes uploading `d_out`; no readback is
+/// timed). FLOPs are counted as on the CPU path (`nn::bench::forward_flops`).
+pub fn bench_nn_gpu(
+    ctx: &GpuContext,
+    envs: usize,
+    n_uavs: usize,
+    pois: usize,
+    min_secs: f64,
+) -> Result<Vec<String>, GpuError> {
+    use crate::nn::bench::{bench_obs, forward_flops};
+    use crate::nn::{Arch, NetConfig};
+    use rand::{Rng, SeedableRng};
+    let err = |e: crate::nn::NnError| GpuError::Invalid {
+        what: "bench nn".into(),
+        reason: e.to_string(),
+    };
+    let cfg = NetConfig::paper(Arch::Transformer, n_uavs, pois);
+    let actor = Net::actor(&cfg).map_err(err)?;
+    let critic = Net::critic(&cfg).map_err(err)?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let pa: Vec<f32> = actor.init_params(&mut rng);
+    let pc: Vec<f32> = critic.init_params(&mut rng);
+    let obs = bench_obs(envs, n_uavs, pois, 11);
+    let b = envs * n_uavs;
+    let act: Vec<f32> = (0..b * 2).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let mut ga = GpuNet::new(ctx, &actor, envs)?;
+    ga.upload_params(ctx, &pa)?;
+    ga.upload_obs(ctx, obs.view(), None)?;
+    let mut gc = GpuNet::new(ctx, &critic, envs)?;
+    gc.upload_params(ctx, &pc)?;
+    gc.upload_obs(ctx, obs.view(), Some(&act))?;
+    let ones_a = vec![1.0f32; b * 2];
+    let ones_c = vec![1.0f32; b];
+    let time = |f: &mut dyn FnMut() -> Result<(), GpuError>| -> Result<f64, GpuError> {
+        f()?;
+        let start = std::time::Instant::now();
+        let mut iters = 0u32;
+        while iters < 3 || start.elapsed().as_secs_f64() < min_secs {
+            f()?;
+            iters += 1;
+        }
+        Ok(start.elapsed().as_secs_f64() / iters as f64)
+    };
+    let t_f = time(&mut || {
+        ga.forward(ctx)?;
+        ctx.wait()
+    })?;
+    let t_fb = time(&mut || {
+        ga.forward(ctx)?;
+        ga.backward(ctx, &ones_a)?;
+        ctx.wait()
+    })?;
+    let t_cfb = time(&mut || {
+        gc.forward(ctx)?;
+        gc.backward(ctx, &ones_c)?;
+        ctx.wait()
+    })?;
+    let (fa, fc) = (forward_flops(&actor), forward_flops(&critic));
+    let adapter = ctx.adapter_label().replace('"', "'");
+    let line = |pass: &str, secs: f64, nominal: f64, mult: f64| {
+        let aps = b as f64 / secs;
+        format!(
+            "{{\"bench\":\"nn\",\"backend\":\"gpu\",\"adapter\":\"{adapter}\",\"arch\":\"transformer\",\
+             \"pass\":\"{pass}\",\"agents\":{b},\"uav_nbrs\":{},\"pois\":{pois},\
+             \"agents_per_s\":{aps:.0},\"gflops\":{:.3}}}",
+            cfg.nbr_slots(),
+            aps * nominal * mult * 1e-9
+        )
+    };
+    Ok(vec![
+        line("actor_fwd", t_f, fa.nominal, 1.0),
+        line("actor_fwd_bwd", t_fb, fa.nominal, 3.0),
+        line("critic_fwd_bwd", t_cfb, fc.nominal, 3.0),
+    ])
+}
