@@ -3,7 +3,7 @@
 
 use acp_gpu::config::Config;
 use acp_gpu::gpu::{AdapterPref, GpuContext};
-use acp_gpu::{bench, eval, policy, report};
+use acp_gpu::{bench, eval, policy, report, sweep};
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -24,6 +24,11 @@ enum Backend {
     Cpu,
     Gpu,
     Auto,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Emit {
+    Slurm,
 }
 
 #[derive(clap::Args)]
@@ -47,7 +52,7 @@ enum Cmd {
     Eval {
         #[command(flatten)]
         cfg: ConfigArgs,
-        /// random | acs-first | f-first | astar
+        /// random | acs-first | f-first | astar | PATH.safetensors (a trained actor)
         #[arg(long)]
         policy: String,
         #[arg(long, default_value_t = 4)]
@@ -64,6 +69,88 @@ enum Cmd {
     Nn {
         #[command(subcommand)]
         cmd: NnCmd,
+    },
+    /// Train T-MARL (pre-training + DDPG by default); writes OUT/config.toml, OUT/log.jsonl,
+    /// OUT/checkpoints/ and OUT/best.safetensors, then compares with the baselines.
+    Train {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        /// Parallel environments.
+        #[arg(long, default_value_t = 512)]
+        envs: usize,
+        /// ddpg | td3 | sac | trpo
+        #[arg(long, default_value = "ddpg")]
+        algo: String,
+        /// transformer | mlp
+        #[arg(long, default_value = "transformer")]
+        arch: String,
+        /// on | off: baseline-assisted pre-training (behaviour cloning + TD(1) critic).
+        #[arg(long, default_value = "on")]
+        pretrain: String,
+        /// RL iterations (each: every env plays train.rollout_slots slots, then updates).
+        #[arg(long, default_value_t = 256)]
+        iterations: u32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value = "runs/train")]
+        out: PathBuf,
+        /// Continue the run in this directory from its last checkpoint (same arguments).
+        #[arg(long)]
+        resume: Option<PathBuf>,
+    },
+    /// The trajectory map of Fig. 9 from an eval run directory (needs its trajectory.jsonl).
+    Render {
+        /// Directory written by `eval` (metrics.json + trajectory.jsonl).
+        run_dir: PathBuf,
+        /// Output figure; the format comes from the extension: .svg or .png.
+        #[arg(long)]
+        out: PathBuf,
+        /// Episode to draw (0-based).
+        #[arg(long, default_value_t = 0)]
+        episode: usize,
+        /// Slots at which coverage circles are drawn, e.g. 1,64,256 (default: the last slot).
+        #[arg(long, value_delimiter = ',')]
+        slots: Vec<u32>,
+    },
+    /// Learning curves (Fig. 14) from a trainer's log.jsonl: one row of panels per group.
+    Plot {
+        /// The trainer's OUT/log.jsonl.
+        log: PathBuf,
+        /// Output figure: .svg or .png.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Run a grid of experiments (method x parameter x seed) from a sweep file, resumably.
+    Sweep {
+        /// Sweep file, e.g. configs/sweeps/uavs.toml.
+        file: PathBuf,
+        /// Sweep directory: runs/NAME/ per run, results.csv, results.md.
+        #[arg(long)]
+        out: PathBuf,
+        /// Runs in parallel (each run is a subprocess; the cores are shared out among them).
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Only these methods of the file (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        methods: Vec<String>,
+        /// Write a job script instead of running: slurm (OUT/sweep.slurm, one array task per run).
+        #[arg(long, value_enum)]
+        emit: Option<Emit>,
+        /// Build results.csv / results.md from the finished runs, run nothing.
+        #[arg(long)]
+        collect: bool,
+        /// Print the grid (index and name of every run), run nothing.
+        #[arg(long)]
+        list: bool,
+        /// Run only run I of the grid (what each Slurm task does).
+        #[arg(long, value_name = "I")]
+        run_index: Option<usize>,
+        /// With --run-index: the name the run must have (guards against an edited sweep file).
+        #[arg(long, requires = "run_index")]
+        run_name: Option<String>,
+        /// cpu | gpu | auto, passed to every run (env ACP_BACKEND).
+        #[arg(long, value_enum, env = "ACP_BACKEND", default_value = "auto")]
+        backend: Backend,
     },
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
@@ -138,6 +225,14 @@ fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
     }
 }
 
+fn backend_name(b: Backend) -> &'static str {
+    match b {
+        Backend::Cpu => "cpu",
+        Backend::Gpu => "gpu",
+        Backend::Auto => "auto",
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Info => {
@@ -194,7 +289,12 @@ fn run(cli: Cli) -> Result<()> {
             if episodes == 0 {
                 bail!("--episodes must be >= 1");
             }
-            let mut pol = policy::baseline(&policy)?;
+            let mut pol = policy::by_name(
+                &policy,
+                config.env.num_uavs as usize,
+                config.env.num_pois as usize,
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
             report::ensure_dir(&out)?;
             let mut traj = if no_trajectory {
                 None
@@ -268,6 +368,169 @@ fn run(cli: Cli) -> Result<()> {
                 "wrote {}/{{model,batch,outputs}}.safetensors",
                 out.display()
             );
+            Ok(())
+        }
+        Cmd::Train {
+            cfg,
+            envs,
+            algo,
+            arch,
+            pretrain,
+            iterations,
+            seed,
+            out,
+            resume,
+        } => {
+            let config = load(&cfg)?;
+            let _backend = resolve_backend(cfg.backend)?;
+            let algo = acp_gpu::train::Algo::parse(&algo)
+                .with_context(|| format!("--algo `{algo}`: expected ddpg, td3, sac or trpo"))?;
+            let arch: acp_gpu::nn::Arch =
+                arch.parse().map_err(|e| anyhow::anyhow!("--arch: {e}"))?;
+            let pretrain = match pretrain.as_str() {
+                "on" => true,
+                "off" => false,
+                other => bail!("--pretrain `{other}`: expected on or off"),
+            };
+            if iterations == 0 {
+                bail!("--iterations must be >= 1");
+            }
+            let (out, resume) = match resume {
+                Some(dir) => (dir, true),
+                None => (out, false),
+            };
+            let opts = acp_gpu::train::TrainOptions {
+                cfg: config,
+                envs,
+                algo,
+                arch,
+                pretrain,
+                iterations,
+                seed,
+                out: out.clone(),
+                resume,
+                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+            };
+            let s = acp_gpu::train::train(&opts)?;
+            println!(
+                "trained {} iterations in {:.1} s ({:.0} env-steps/s over the whole run)",
+                iterations,
+                s.seconds,
+                s.env_steps as f64 / s.seconds.max(1e-9)
+            );
+            print!("{}", report::table("trained", &s.trained));
+            for (name, eps) in &s.baselines {
+                print!("{}", report::table(name, eps));
+            }
+            println!("wrote {}", out.join("best.safetensors").display());
+            Ok(())
+        }
+        Cmd::Render {
+            run_dir,
+            out,
+            episode,
+            slots,
+        } => {
+            let opts = report::render::RenderOptions { episode, slots };
+            let d = report::render::render(&run_dir, &out, &opts)?;
+            println!(
+                "wrote {} ({}, episode {}, {} UAVs, {} PoIs, ACS {:.3}, fairness {:.3})",
+                out.display(),
+                d.policy,
+                d.episode,
+                d.paths.len(),
+                d.pois.len(),
+                d.acs,
+                d.fairness
+            );
+            Ok(())
+        }
+        Cmd::Plot { log, out } => {
+            let groups = report::plot::plot(&log, &out)?;
+            let keys: usize = groups.iter().map(|g| g.series.len()).sum();
+            println!(
+                "wrote {} ({} curves in {} groups)",
+                out.display(),
+                keys,
+                groups.len()
+            );
+            Ok(())
+        }
+        Cmd::Sweep {
+            file,
+            out,
+            jobs,
+            methods,
+            emit,
+            collect,
+            list,
+            run_index,
+            run_name,
+            backend,
+        } => {
+            if jobs == 0 {
+                bail!("--jobs must be >= 1");
+            }
+            let modes = [emit.is_some(), collect, list, run_index.is_some()];
+            if modes.iter().filter(|&&m| m).count() > 1 {
+                bail!("--emit, --collect, --list and --run-index exclude each other");
+            }
+            let sw = sweep::Sweep::load(&file, &methods)?;
+            let exec = sweep::Exec {
+                exe: std::env::current_exe().context("locating the acp-gpu binary")?,
+                out: out.clone(),
+                backend: backend_name(backend).to_string(),
+                jobs,
+            };
+            if list {
+                for r in &sw.runs {
+                    let state = if sweep::is_complete(&out, r) {
+                        "complete"
+                    } else {
+                        ""
+                    };
+                    println!("{:>4} {} {state}", r.index, r.name);
+                }
+                println!("{} runs", sw.runs.len());
+            } else if let Some(Emit::Slurm) = emit {
+                let p = sweep::emit_slurm(&sw, &exec, &methods)?;
+                println!(
+                    "wrote {} ({} array tasks); submit with: sbatch {}",
+                    p.display(),
+                    sw.runs.len(),
+                    p.display()
+                );
+            } else if collect {
+                let cells = sweep::write_tables(&sw, &out)?;
+                let done: usize = cells.iter().map(|c| c.runs.len()).sum();
+                println!(
+                    "collected {done} of {} runs; wrote {} and {}",
+                    sw.runs.len(),
+                    out.join("results.csv").display(),
+                    out.join("results.md").display()
+                );
+            } else if let Some(i) = run_index {
+                let (run, o) = sweep::run_index(&sw, &exec, i, run_name.as_deref())?;
+                match o {
+                    sweep::Outcome::Done { wall_s } => {
+                        println!("run {i} ({}) done in {wall_s:.2} s", run.name)
+                    }
+                    sweep::Outcome::Skipped => {
+                        println!("run {i} ({}) already complete", run.name)
+                    }
+                }
+            } else {
+                let t = std::time::Instant::now();
+                let rep = sweep::run_all(&sw, &exec)?;
+                println!(
+                    "{} runs done, {} already complete, {} learned runs waiting for the trainer; {:.1} s; wrote {}",
+                    rep.done,
+                    rep.skipped,
+                    rep.unavailable,
+                    t.elapsed().as_secs_f64(),
+                    out.join("results.md").display()
+                );
+            }
             Ok(())
         }
         Cmd::Bench {
