@@ -65,6 +65,11 @@ enum Cmd {
         #[arg(long)]
         no_trajectory: bool,
     },
+    /// Network utilities (`nn dump`).
+    Nn {
+        #[command(subcommand)]
+        cmd: NnCmd,
+    },
     /// Train T-MARL (pre-training + DDPG by default); writes OUT/config.toml, OUT/log.jsonl,
     /// OUT/checkpoints/ and OUT/best.safetensors, then compares with the baselines.
     Train {
@@ -150,7 +155,7 @@ enum Cmd {
     },
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
-        /// env
+        /// env | nn
         what: String,
         #[command(flatten)]
         cfg: ConfigArgs,
@@ -161,6 +166,27 @@ enum Cmd {
         steps: usize,
         #[arg(long)]
         json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum NnCmd {
+    /// Write OUT/model.safetensors (random init), OUT/batch.safetensors (observations, masks,
+    /// actions) and OUT/outputs.safetensors (actor_out, critic_q, grad.* of
+    /// L = 0.5 sum(actor_out^2) + sum(critic_q)) to check a port to another framework.
+    Dump {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        #[arg(long)]
+        out: PathBuf,
+        /// transformer | mlp
+        #[arg(long, default_value = "transformer")]
+        arch: String,
+        /// Agents (a multiple of env.num_uavs).
+        #[arg(long, default_value_t = 12)]
+        batch: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
 }
 
@@ -351,6 +377,27 @@ fn run(cli: Cli) -> Result<()> {
             report::write_atomic(&out.join("metrics.json"), &json)?;
             print!("{}", report::table(&policy, &eps));
             println!("wrote {}", out.join("metrics.json").display());
+            Ok(())
+        }
+        Cmd::Nn {
+            cmd:
+                NnCmd::Dump {
+                    cfg,
+                    out,
+                    arch,
+                    batch,
+                    seed,
+                },
+        } => {
+            let config = load(&cfg)?;
+            resolve_backend(cfg.backend)?;
+            let arch: acp_gpu::nn::Arch = arch.parse()?;
+            let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
+            acp_gpu::nn::dump::dump(&out, arch, batch, seed, n, k)?;
+            println!(
+                "wrote {}/{{model,batch,outputs}}.safetensors",
+                out.display()
+            );
             Ok(())
         }
         Cmd::Train {
@@ -577,6 +624,30 @@ fn run(cli: Cli) -> Result<()> {
                             "env cpu: {} envs x {} UAVs x {} PoIs: {:.0} env-steps/s, {:.3e} links/s ({} steps in {:.3} s)",
                             r.envs, r.uavs, r.pois, r.env_steps_per_s, r.links_per_s, r.steps, r.seconds
                         );
+                    }
+                    Ok(())
+                }
+                "nn" if ctx.is_some() => {
+                    let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
+                    let Some(ctx) = ctx.as_ref() else {
+                        bail!("no GPU context")
+                    };
+                    for l in acp_gpu::gpu::nn_net::bench_nn_gpu(ctx, envs, n, k, 1.0)? {
+                        println!("{l}");
+                    }
+                    Ok(())
+                }
+                "nn" => {
+                    let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
+                    let lines = acp_gpu::nn::bench::bench_nn_cpu(
+                        acp_gpu::nn::Arch::Transformer,
+                        envs,
+                        n,
+                        k,
+                        1.0,
+                    )?;
+                    for l in lines {
+                        println!("{l}");
                     }
                     Ok(())
                 }

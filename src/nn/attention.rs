@@ -49,13 +49,9 @@ fn valid<T: Real>(m: T) -> bool {
 }
 
 impl Attention {
-    /// Scratch values [`Attention::forward`] and [`Attention::backward`] need.
-    pub fn scratch_len(&self) -> usize {
-        self.heads * self.dh + 2 * self.heads * self.d_e
-    }
-
     /// Forward of one agent: `att = W_o concat_h(o_h) + b_o`, or 0 with no valid entity.
-    /// `ent` is `[n, d_e]`, `mask` `[n]`. Returns whether any entity was valid.
+    /// `ent` is `[n, d_e]`, `mask` `[n]`, `idx` scratch of at least `n`. Returns whether any
+    /// entity was valid.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     pub fn forward<T: Real>(
@@ -67,87 +63,16 @@ impl Attention {
         mask: &[T],
         att: &mut [T],
         c: AttnCache<'_, T>,
-        scratch: &mut [T],
+        idx: &mut [u32],
     ) -> bool {
-        let (de, heads, dh) = (self.d_e, self.heads, self.dh);
-        let d = heads * dh;
-        let n = mask.len();
-        if !mask.iter().any(|&m| valid(m)) {
-            att[..d].fill(T::ZERO);
-            c.ebar.fill(T::ZERO);
-            c.o.fill(T::ZERO);
-            c.alpha.fill(T::ZERO);
-            return false;
+        // Entity widths are the observation's (5 for UAVs, 4 for PoIs): fixed-size inner
+        // loops unroll completely.
+        if self.d_e == 4 {
+            self.forward_impl::<T, 4>(p, pt, q, ent, mask, att, c, idx)
+        } else {
+            debug_assert_eq!(self.d_e, 5);
+            self.forward_impl::<T, 5>(p, pt, q, ent, mask, att, c, idx)
         }
-        let scale = T::ONE / T::from_f64(dh as f64).sqrt();
-        // qk[h] = W_kh^T q_h / sqrt(dh): the query pulled back into entity-feature space.
-        let qk = &mut scratch[..heads * de];
-        qk.fill(T::ZERO);
-        let wk = &p[self.k.w..self.k.w + d * de];
-        for h in 0..heads {
-            let qkh = &mut qk[h * de..(h + 1) * de];
-            for r in 0..dh {
-                let row = h * dh + r;
-                axpy(qkh, q[row] * scale, &wk[row * de..(row + 1) * de]);
-            }
-        }
-        // Scores (kept in alpha), then a max-shifted softmax over the valid entities only.
-        let mut smax = [T::from_f64(f64::NEG_INFINITY); MAX_HEADS];
-        for j in 0..n {
-            if !valid(mask[j]) {
-                for h in 0..heads {
-                    c.alpha[h * n + j] = T::ZERO;
-                }
-                continue;
-            }
-            let e = &ent[j * de..(j + 1) * de];
-            for h in 0..heads {
-                let qkh = &qk[h * de..(h + 1) * de];
-                let mut s = T::ZERO;
-                for (a, b) in qkh.iter().zip(e) {
-                    s += *a * *b;
-                }
-                c.alpha[h * n + j] = s;
-                if s > smax[h] {
-                    smax[h] = s;
-                }
-            }
-        }
-        c.ebar.fill(T::ZERO);
-        for h in 0..heads {
-            let al = &mut c.alpha[h * n..(h + 1) * n];
-            let mut sum = T::ZERO;
-            for j in 0..n {
-                if valid(mask[j]) {
-                    let w = (al[j] - smax[h]).exp();
-                    al[j] = w;
-                    sum += w;
-                }
-            }
-            let inv = T::ONE / sum;
-            let eb = &mut c.ebar[h * de..(h + 1) * de];
-            for j in 0..n {
-                if valid(mask[j]) {
-                    al[j] *= inv;
-                    axpy(eb, al[j], &ent[j * de..(j + 1) * de]);
-                }
-            }
-        }
-        // o_h = W_vh ebar_h + b_vh, from the transposed W_v (`[d_e, D]`).
-        c.o[..d].copy_from_slice(&pt[self.v.b..self.v.b + d]);
-        let wvt = &pt[self.v.w..self.v.w + de * d];
-        for h in 0..heads {
-            let oh = &mut c.o[h * dh..(h + 1) * dh];
-            for f in 0..de {
-                axpy(
-                    oh,
-                    c.ebar[h * de + f],
-                    &wvt[f * d + h * dh..f * d + (h + 1) * dh],
-                );
-            }
-        }
-        self.o.forward(pt, c.o, att);
-        true
     }
 
     /// Backward of one agent: from `datt` (gradient of the attention output) accumulates the
@@ -162,67 +87,183 @@ impl Attention {
         ent: &[T],
         mask: &[T],
         datt: &[T],
-        ebar: &[T],
-        o: &[T],
-        alpha: &[T],
+        cache: (&[T], &[T], &[T]),
         gt: &mut [T],
         dq: &mut [T],
         scratch: &mut [T],
+        idx: &mut [u32],
     ) {
-        let (de, heads, dh) = (self.d_e, self.heads, self.dh);
+        if self.d_e == 4 {
+            self.backward_impl::<T, 4>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx)
+        } else {
+            self.backward_impl::<T, 5>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx)
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn forward_impl<T: Real, const DE: usize>(
+        &self,
+        p: &[T],
+        pt: &[T],
+        q: &[T],
+        ent: &[T],
+        mask: &[T],
+        att: &mut [T],
+        c: AttnCache<'_, T>,
+        idx: &mut [u32],
+    ) -> bool {
+        let (heads, dh) = (self.heads, self.dh);
         let d = heads * dh;
         let n = mask.len();
-        if !mask.iter().any(|&m| valid(m)) {
+        let nv = compact(mask, idx);
+        c.alpha.fill(T::ZERO);
+        if nv == 0 {
+            att[..d].fill(T::ZERO);
+            c.ebar.fill(T::ZERO);
+            c.o.fill(T::ZERO);
+            return false;
+        }
+        let idx = &idx[..nv];
+        let scale = T::ONE / T::from_f64(dh as f64).sqrt();
+        // qk[h] = W_kh^T q_h / sqrt(dh): the query pulled back into entity-feature space.
+        let mut qk = [[T::ZERO; DE]; MAX_HEADS];
+        let wk = &p[self.k.w..self.k.w + d * DE];
+        for (h, qkh) in qk.iter_mut().enumerate().take(heads) {
+            for r in 0..dh {
+                let row = h * dh + r;
+                let a = q[row] * scale;
+                for f in 0..DE {
+                    qkh[f] += a * wk[row * DE + f];
+                }
+            }
+        }
+        // Scores (kept in alpha), then a max-shifted softmax over the valid entities only.
+        let mut smax = [T::from_f64(f64::NEG_INFINITY); MAX_HEADS];
+        for &j in idx {
+            let j = j as usize;
+            let e = &ent[j * DE..j * DE + DE];
+            for h in 0..heads {
+                let mut s = T::ZERO;
+                for f in 0..DE {
+                    s += qk[h][f] * e[f];
+                }
+                c.alpha[h * n + j] = s;
+                if s > smax[h] {
+                    smax[h] = s;
+                }
+            }
+        }
+        for h in 0..heads {
+            let al = &mut c.alpha[h * n..(h + 1) * n];
+            let mut sum = T::ZERO;
+            for &j in idx {
+                let w = (al[j as usize] - smax[h]).exp();
+                al[j as usize] = w;
+                sum += w;
+            }
+            let inv = T::ONE / sum;
+            let mut eb = [T::ZERO; DE];
+            for &j in idx {
+                let j = j as usize;
+                let a = al[j] * inv;
+                al[j] = a;
+                let e = &ent[j * DE..j * DE + DE];
+                for f in 0..DE {
+                    eb[f] += a * e[f];
+                }
+            }
+            c.ebar[h * DE..(h + 1) * DE].copy_from_slice(&eb);
+        }
+        // o_h = W_vh ebar_h + b_vh, from the transposed W_v (`[d_e, D]`).
+        c.o[..d].copy_from_slice(&pt[self.v.b..self.v.b + d]);
+        let wvt = &pt[self.v.w..self.v.w + DE * d];
+        for h in 0..heads {
+            let oh = &mut c.o[h * dh..(h + 1) * dh];
+            for f in 0..DE {
+                axpy(
+                    oh,
+                    c.ebar[h * DE + f],
+                    &wvt[f * d + h * dh..f * d + (h + 1) * dh],
+                );
+            }
+        }
+        self.o.forward(pt, c.o, att);
+        true
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn backward_impl<T: Real, const DE: usize>(
+        &self,
+        p: &[T],
+        pt: &[T],
+        q: &[T],
+        ent: &[T],
+        mask: &[T],
+        datt: &[T],
+        (ebar, o, alpha): (&[T], &[T], &[T]),
+        gt: &mut [T],
+        dq: &mut [T],
+        scratch: &mut [T],
+        idx: &mut [u32],
+    ) {
+        let (heads, dh) = (self.heads, self.dh);
+        let d = heads * dh;
+        let n = mask.len();
+        let nv = compact(mask, idx);
+        if nv == 0 {
             return;
         }
+        let idx = &idx[..nv];
         let scale = T::ONE / T::from_f64(dh as f64).sqrt();
-        let (dout, rest) = scratch.split_at_mut(d);
-        let (debar, rest) = rest.split_at_mut(heads * de);
-        let dqk = &mut rest[..heads * de];
+        let dout = &mut scratch[..d];
         self.o.acc_grad(gt, o, datt);
         self.o.input_grad(p, datt, dout);
-        let wv = &p[self.v.w..self.v.w + d * de];
+        let wv = &p[self.v.w..self.v.w + d * DE];
         for h in 0..heads {
             let doh = &dout[h * dh..(h + 1) * dh];
-            let ebh = &ebar[h * de..(h + 1) * de];
+            let ebh = &ebar[h * DE..(h + 1) * DE];
             // W_v, b_v: o_h = W_vh ebar_h + b_vh.
             axpy(
                 &mut gt[self.v.b + h * dh..self.v.b + (h + 1) * dh],
                 T::ONE,
                 doh,
             );
-            for f in 0..de {
+            for f in 0..DE {
                 let at = self.v.w + f * d + h * dh;
                 axpy(&mut gt[at..at + dh], ebh[f], doh);
             }
-            let debh = &mut debar[h * de..(h + 1) * de];
-            debh.fill(T::ZERO);
+            let mut debh = [T::ZERO; DE];
             for r in 0..dh {
                 let row = h * dh + r;
-                axpy(debh, doh[r], &wv[row * de..(row + 1) * de]);
+                for f in 0..DE {
+                    debh[f] += doh[r] * wv[row * DE + f];
+                }
             }
             // Softmax backward folded into one pass: with g_j = debar . e_j,
             // ds_j = a_j (g_j - sum_k a_k g_k) and sum_k a_k g_k = debar . ebar.
             let mut mu = T::ZERO;
-            for (a, b) in debh.iter().zip(ebh) {
-                mu += *a * *b;
+            for f in 0..DE {
+                mu += debh[f] * ebh[f];
             }
-            let dqkh = &mut dqk[h * de..(h + 1) * de];
-            dqkh.fill(T::ZERO);
+            let mut dqkh = [T::ZERO; DE];
             let al = &alpha[h * n..(h + 1) * n];
-            for j in 0..n {
-                if valid(mask[j]) {
-                    let e = &ent[j * de..(j + 1) * de];
-                    let mut g = T::ZERO;
-                    for (a, b) in debh.iter().zip(e) {
-                        g += *a * *b;
-                    }
-                    axpy(dqkh, al[j] * (g - mu), e);
+            for &j in idx {
+                let j = j as usize;
+                let e = &ent[j * DE..j * DE + DE];
+                let mut g = T::ZERO;
+                for f in 0..DE {
+                    g += debh[f] * e[f];
+                }
+                let t = al[j] * (g - mu);
+                for f in 0..DE {
+                    dqkh[f] += t * e[f];
                 }
             }
             // qk_h = scale W_kh^T q_h.
             let qh = &q[h * dh..(h + 1) * dh];
-            for f in 0..de {
+            for f in 0..DE {
                 let at = self.k.w + f * d + h * dh;
                 let g = scale * dqkh[f];
                 axpy(&mut gt[at..at + dh], g, qh);
@@ -232,5 +273,290 @@ impl Attention {
     }
 }
 
+/// Writes the indices of the valid entities into `idx`, returns how many.
+#[inline(always)]
+fn compact<T: Real>(mask: &[T], idx: &mut [u32]) -> usize {
+    let mut nv = 0;
+    for (j, &m) in mask.iter().enumerate() {
+        if valid(m) {
+            idx[nv] = j as u32;
+            nv += 1;
+        }
+    }
+    nv
+}
+
 /// Largest number of heads (fixed-size per-head arrays on the stack).
 pub const MAX_HEADS: usize = 8;
+
+// ------------------------------------------------------------------------------------------
+// CPU twins of `shaders/nn_attention.wgsl`: the whole batch for one entity type, the loops of
+// one shader thread per agent (or per parameter for `attn_bwd_weight`). The parameter block
+// `wp` is the contiguous run of checkpoint tensors `k.weight, k.bias, v.weight, v.bias,
+// o.weight, o.bias` of one attention (`Attention::block`).
+
+/// Sizes of one batched attention call (the shader's uniform).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AttnDims {
+    /// Agents.
+    pub b: usize,
+    /// Agents per env (for `shared` entities).
+    pub n_uav: usize,
+    /// Entity slots.
+    pub n: usize,
+    pub de: usize,
+    pub d: usize,
+    pub heads: usize,
+    pub dh: usize,
+    /// Entities stored once per env (`[E, n, de]`, PoIs) instead of per agent (`[B, n, de]`).
+    pub shared: bool,
+}
+
+impl AttnDims {
+    /// Per-agent cache: ebar `[H, de]`, o `[D]`, alpha `[H, n]`, valid flag.
+    pub fn cache_stride(&self) -> usize {
+        self.heads * self.de + self.d + self.heads * self.n + 1
+    }
+    /// Per-agent backward temporaries: do `[D]`, scale * dqk `[H, de]`.
+    pub fn tmp_stride(&self) -> usize {
+        self.d + self.heads * self.de
+    }
+    /// Length of the parameter block.
+    pub fn param_len(&self) -> usize {
+        2 * (self.d * self.de + self.d) + self.d * self.d + self.d
+    }
+    fn ent_base(&self, b: usize) -> usize {
+        if self.shared {
+            (b / self.n_uav) * self.n * self.de
+        } else {
+            b * self.n * self.de
+        }
+    }
+    fn scale(&self) -> f32 {
+        1.0 / (self.dh as f32).sqrt()
+    }
+    fn o_wv(&self) -> usize {
+        self.d * self.de + self.d
+    }
+    fn o_bv(&self) -> usize {
+        2 * self.d * self.de + self.d
+    }
+    fn o_wo(&self) -> usize {
+        2 * self.d * self.de + 2 * self.d
+    }
+    fn o_bo(&self) -> usize {
+        self.o_wo() + self.d * self.d
+    }
+}
+
+impl Attention {
+    /// Range of this attention's parameter block in the network's parameter vector.
+    pub fn block(&self) -> std::ops::Range<usize> {
+        self.k.w..self.o.b + self.o.out
+    }
+}
+
+/// Twin of `attn_fwd`: `att [B, D]` and the per-agent cache.
+pub fn attn_fwd(
+    a: &AttnDims,
+    ent: &[f32],
+    mask: &[f32],
+    q: &[f32],
+    wp: &[f32],
+    att: &mut [f32],
+    cache: &mut [f32],
+) {
+    let (n, de, d) = (a.n, a.de, a.d);
+    let cs = a.cache_stride();
+    for b in 0..a.b {
+        let c0 = b * cs;
+        let c_o = c0 + a.heads * de;
+        let c_al = c_o + d;
+        let eb = a.ent_base(b);
+        let seen = (0..n).any(|j| mask[b * n + j] > 0.5);
+        cache[c0..c0 + cs].fill(0.0);
+        if !seen {
+            att[b * d..(b + 1) * d].fill(0.0);
+            continue;
+        }
+        cache[c0 + cs - 1] = 1.0;
+        let mut qk = [0.0f32; MAX_HEADS * 5];
+        for h in 0..a.heads {
+            for r in 0..a.dh {
+                let row = h * a.dh + r;
+                let s = q[b * d + row] * a.scale();
+                for f in 0..de {
+                    qk[h * de + f] += s * wp[row * de + f];
+                }
+            }
+        }
+        let mut smax = [-3.0e38f32; MAX_HEADS];
+        for j in 0..n {
+            if mask[b * n + j] > 0.5 {
+                for h in 0..a.heads {
+                    let mut s = 0.0;
+                    for f in 0..de {
+                        s += qk[h * de + f] * ent[eb + j * de + f];
+                    }
+                    cache[c_al + h * n + j] = s;
+                    smax[h] = smax[h].max(s);
+                }
+            }
+        }
+        for h in 0..a.heads {
+            let mut sum = 0.0;
+            for j in 0..n {
+                if mask[b * n + j] > 0.5 {
+                    let w = (cache[c_al + h * n + j] - smax[h]).exp();
+                    cache[c_al + h * n + j] = w;
+                    sum += w;
+                }
+            }
+            let inv = 1.0 / sum;
+            for j in 0..n {
+                if mask[b * n + j] > 0.5 {
+                    let al = cache[c_al + h * n + j] * inv;
+                    cache[c_al + h * n + j] = al;
+                    for f in 0..de {
+                        cache[c0 + h * de + f] += al * ent[eb + j * de + f];
+                    }
+                }
+            }
+        }
+        for h in 0..a.heads {
+            for r in 0..a.dh {
+                let row = h * a.dh + r;
+                let mut s = wp[a.o_bv() + row];
+                for f in 0..de {
+                    s += cache[c0 + h * de + f] * wp[a.o_wv() + row * de + f];
+                }
+                cache[c_o + row] = s;
+            }
+        }
+        for o in 0..d {
+            let mut s = wp[a.o_bo() + o];
+            for i in 0..d {
+                s += cache[c_o + i] * wp[a.o_wo() + o * d + i];
+            }
+            att[b * d + o] = s;
+        }
+    }
+}
+
+/// Twin of `attn_bwd_agent`: `dq [B, D]` (this type's contribution) and `tmp`.
+#[allow(clippy::too_many_arguments)]
+pub fn attn_bwd_agent(
+    a: &AttnDims,
+    ent: &[f32],
+    mask: &[f32],
+    wp: &[f32],
+    datt: &[f32],
+    cache: &[f32],
+    dq: &mut [f32],
+    tmp: &mut [f32],
+) {
+    let (n, de, d) = (a.n, a.de, a.d);
+    let cs = a.cache_stride();
+    let ts = a.tmp_stride();
+    for b in 0..a.b {
+        let c0 = b * cs;
+        let c_al = c0 + a.heads * de + d;
+        let t0 = b * ts;
+        let eb = a.ent_base(b);
+        tmp[t0..t0 + ts].fill(0.0);
+        dq[b * d..(b + 1) * d].fill(0.0);
+        if cache[c0 + cs - 1] < 0.5 {
+            continue;
+        }
+        for o in 0..d {
+            let g = datt[b * d + o];
+            for i in 0..d {
+                tmp[t0 + i] += g * wp[a.o_wo() + o * d + i];
+            }
+        }
+        for h in 0..a.heads {
+            let mut deb = [0.0f32; 5];
+            let mut dqk = [0.0f32; 5];
+            for r in 0..a.dh {
+                let row = h * a.dh + r;
+                for f in 0..de {
+                    deb[f] += tmp[t0 + row] * wp[a.o_wv() + row * de + f];
+                }
+            }
+            let mut mu = 0.0;
+            for f in 0..de {
+                mu += deb[f] * cache[c0 + h * de + f];
+            }
+            for j in 0..n {
+                if mask[b * n + j] > 0.5 {
+                    let mut g = 0.0;
+                    for f in 0..de {
+                        g += deb[f] * ent[eb + j * de + f];
+                    }
+                    let t = cache[c_al + h * n + j] * (g - mu);
+                    for f in 0..de {
+                        dqk[f] += t * ent[eb + j * de + f];
+                    }
+                }
+            }
+            for f in 0..de {
+                let g = a.scale() * dqk[f];
+                tmp[t0 + d + h * de + f] = g;
+                for r in 0..a.dh {
+                    let row = h * a.dh + r;
+                    dq[b * d + row] += g * wp[row * de + f];
+                }
+            }
+        }
+    }
+}
+
+/// Twin of `attn_bwd_weight`: the gradient of the parameter block, summed over agents in order.
+pub fn attn_bwd_weight(
+    a: &AttnDims,
+    q: &[f32],
+    datt: &[f32],
+    cache: &[f32],
+    tmp: &[f32],
+    dw: &mut [f32],
+) {
+    let (de, d) = (a.de, a.d);
+    let cs = a.cache_stride();
+    let ts = a.tmp_stride();
+    for (idx, out) in dw[..a.param_len()].iter_mut().enumerate() {
+        let mut s = 0.0;
+        if idx < d * de {
+            let (row, f) = (idx / de, idx % de);
+            let h = row / a.dh;
+            for b in 0..a.b {
+                s += tmp[b * ts + d + h * de + f] * q[b * d + row];
+            }
+        } else if idx < a.o_wv() {
+            s = 0.0;
+        } else if idx < a.o_bv() {
+            let k = idx - a.o_wv();
+            let (row, f) = (k / de, k % de);
+            let h = row / a.dh;
+            for b in 0..a.b {
+                s += tmp[b * ts + row] * cache[b * cs + h * de + f];
+            }
+        } else if idx < a.o_wo() {
+            let row = idx - a.o_bv();
+            for b in 0..a.b {
+                s += tmp[b * ts + row];
+            }
+        } else if idx < a.o_bo() {
+            let k = idx - a.o_wo();
+            let (o, i) = (k / d, k % d);
+            for b in 0..a.b {
+                s += datt[b * d + o] * cache[b * cs + a.heads * de + i];
+            }
+        } else {
+            let o = idx - a.o_bo();
+            for b in 0..a.b {
+                s += datt[b * d + o] * cache[b * cs + cs - 1];
+            }
+        }
+        *out = s;
+    }
+}

@@ -31,6 +31,8 @@ pub enum NetKind {
     Value,
 }
 
+// Both variants live once per network, never in bulk: the size difference does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 enum Encoder {
     Transformer {
@@ -42,6 +44,17 @@ enum Encoder {
     Mlp {
         fc: Linear,
     },
+}
+
+/// Offsets of every layer of a transformer network in its parameter vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TransformerLayers {
+    pub q: Linear,
+    pub s: Linear,
+    pub uav: Attention,
+    pub poi: Attention,
+    pub fc1: Linear,
+    pub fc2: Linear,
 }
 
 /// Offsets of one agent's cached activations.
@@ -219,6 +232,26 @@ impl Net {
         })
     }
 
+    /// Index scratch per chunk (valid-entity lists).
+    fn idx_len(&self) -> usize {
+        self.cfg.nbr_slots().max(self.cfg.pois)
+    }
+
+    /// The layers of a transformer network (`None` for `mlp`), for the GPU path.
+    pub fn transformer_layers(&self) -> Option<TransformerLayers> {
+        match &self.enc {
+            Encoder::Transformer { q, s, uav, poi } => Some(TransformerLayers {
+                q: *q,
+                s: *s,
+                uav: *uav,
+                poi: *poi,
+                fc1: self.fc1,
+                fc2: self.fc2,
+            }),
+            Encoder::Mlp { .. } => None,
+        }
+    }
+
     /// Number of parameters.
     pub fn num_params(&self) -> usize {
         self.table.len
@@ -330,6 +363,7 @@ impl Net {
         }
     }
 
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn agent_forward<T: Real>(
         &self,
@@ -340,6 +374,7 @@ impl Net {
         action: &[T],
         cache: &mut [T],
         scratch: &mut [T],
+        idx: &mut [u32],
     ) {
         let c = self.split_cache(cache);
         let s = &obs.self_feat[b * UAV_FEAT..(b + 1) * UAV_FEAT];
@@ -365,7 +400,7 @@ impl Net {
                         o: c.u_o,
                         alpha: c.u_alpha,
                     },
-                    rest,
+                    idx,
                 );
                 let e = b / obs.n;
                 poi.forward(
@@ -380,7 +415,7 @@ impl Net {
                         o: c.p_o,
                         alpha: c.p_alpha,
                     },
-                    rest,
+                    idx,
                 );
             }
             Encoder::Mlp { fc } => {
@@ -417,6 +452,7 @@ impl Net {
         gt: &mut [T],
         d_act: &mut [T],
         scratch: &mut [T],
+        idx: &mut [u32],
     ) {
         let c = self.split_cache(cache);
         let hid = self.cfg.hidden;
@@ -461,12 +497,11 @@ impl Net {
                     &obs.nbr_feat[b * m * UAV_FEAT..(b + 1) * m * UAV_FEAT],
                     &obs.nbr_mask[b * m..(b + 1) * m],
                     &dz[d..2 * d],
-                    c.u_ebar,
-                    c.u_o,
-                    c.u_alpha,
+                    (c.u_ebar, c.u_o, c.u_alpha),
                     gt,
                     dq,
                     rest,
+                    idx,
                 );
                 let e = b / obs.n;
                 poi.backward(
@@ -476,12 +511,11 @@ impl Net {
                     &obs.poi_feat[e * k * POI_FEAT..(e + 1) * k * POI_FEAT],
                     &obs.poi_mask[b * k..(b + 1) * k],
                     &dz[2 * d..3 * d],
-                    c.p_ebar,
-                    c.p_o,
-                    c.p_alpha,
+                    (c.p_ebar, c.p_o, c.p_alpha),
                     gt,
                     dq,
                     rest,
+                    idx,
                 );
                 q.acc_grad(gt, s, dq);
             }
@@ -514,19 +548,25 @@ impl Net {
         let b = obs.agents();
         ws.ensure(self, b);
         self.table.transpose_into(params, &mut ws.pt);
-        let (stride, od, ai) = (self.cl.stride, self.out_dim, self.act_in);
+        let (stride, od) = (self.cl.stride, self.out_dim);
         let pt = &ws.pt;
         let actions = actions.unwrap_or(&[]);
+        let il = self.idx_len();
         ws.cache
             .par_chunks_mut(CHUNK * stride)
             .zip(ws.scratch.par_chunks_mut(self.scratch_len))
+            .zip(ws.idx.par_chunks_mut(il))
             .enumerate()
-            .for_each(|(ci, (cache, scratch))| {
-                for (r, ac) in cache.chunks_mut(stride).enumerate() {
-                    let bi = ci * CHUNK + r;
-                    let a = &actions[bi * ai..(bi + 1) * ai];
-                    self.agent_forward(params, pt, &obs, bi, a, ac, scratch);
-                }
+            .for_each(|(ci, ((cache, scratch), idx))| {
+                let job = FwdChunk {
+                    net: self,
+                    p: params,
+                    pt,
+                    obs: &obs,
+                    actions,
+                    first: ci * CHUNK,
+                };
+                dispatch_fwd(&job, cache, scratch, idx);
             });
         for (bi, o) in ws.out.chunks_mut(od).enumerate() {
             let at = bi * stride + self.cl.out;
@@ -571,10 +611,11 @@ impl Net {
                 });
             }
         }
-        let (stride, od, ai) = (self.cl.stride, self.out_dim, self.act_in);
+        let (stride, ai) = (self.cl.stride, self.act_in);
         let plen = self.table.len;
         let pt = &ws.pt;
         let actions = actions.unwrap_or(&[]);
+        let il = self.idx_len();
         ws.cache
             .par_chunks_mut(CHUNK * stride)
             .zip(ws.scratch.par_chunks_mut(self.scratch_len))
@@ -583,16 +624,19 @@ impl Net {
                 ws.d_act
                     .par_chunks_mut(if ai == 0 { 1 } else { CHUNK * ai }),
             )
+            .zip(ws.idx.par_chunks_mut(il))
             .enumerate()
-            .for_each(|(ci, (((cache, scratch), gt), dact))| {
-                gt.fill(T::ZERO);
-                for (r, ac) in cache.chunks_mut(stride).enumerate() {
-                    let bi = ci * CHUNK + r;
-                    let a = &actions[bi * ai..(bi + 1) * ai];
-                    let da = &mut dact[r * ai..(r + 1) * ai];
-                    let dy = &d_out[bi * od..(bi + 1) * od];
-                    self.agent_backward(params, pt, &obs, bi, a, dy, ac, gt, da, scratch);
-                }
+            .for_each(|(ci, ((((cache, scratch), gt), dact), idx))| {
+                let job = BwdChunk {
+                    net: self,
+                    p: params,
+                    pt,
+                    obs: &obs,
+                    actions,
+                    d_out,
+                    first: ci * CHUNK,
+                };
+                dispatch_bwd(&job, cache, scratch, gt, dact, idx);
             });
         // Fixed-order reduction over chunks (parallel over parameters only).
         let nchunks = b.div_ceil(CHUNK);
@@ -663,6 +707,7 @@ pub struct Workspace<T> {
     chunk_grads: Vec<T>,
     gt: Vec<T>,
     d_act: Vec<T>,
+    idx: Vec<u32>,
 }
 
 impl<T: Real> Workspace<T> {
@@ -678,6 +723,7 @@ impl<T: Real> Workspace<T> {
             chunk_grads: Vec::new(),
             gt: Vec::new(),
             d_act: Vec::new(),
+            idx: Vec::new(),
         }
     }
 
@@ -712,8 +758,116 @@ impl<T: Real> Workspace<T> {
                 v.resize(n, T::ZERO);
             }
         }
+        let il = nchunks * net.idx_len();
+        if self.idx.len() != il {
+            self.idx.clear();
+            self.idx.resize(il, 0);
+        }
         self.agents = agents;
         self.plen = plen;
         self.forward_agents = None;
     }
+}
+
+/// One chunk of a forward pass: the agents `first..first + CHUNK` (or fewer at the end).
+struct FwdChunk<'a, 'o, T> {
+    net: &'a Net,
+    p: &'a [T],
+    pt: &'a [T],
+    obs: &'a ObsRef<'o, T>,
+    actions: &'a [T],
+    first: usize,
+}
+
+struct BwdChunk<'a, 'o, T> {
+    net: &'a Net,
+    p: &'a [T],
+    pt: &'a [T],
+    obs: &'a ObsRef<'o, T>,
+    actions: &'a [T],
+    d_out: &'a [T],
+    first: usize,
+}
+
+#[inline(always)]
+fn fwd_chunk<T: Real>(
+    j: &FwdChunk<'_, '_, T>,
+    cache: &mut [T],
+    scratch: &mut [T],
+    idx: &mut [u32],
+) {
+    let (stride, ai) = (j.net.cl.stride, j.net.act_in);
+    for (r, ac) in cache.chunks_mut(stride).enumerate() {
+        let bi = j.first + r;
+        let a = &j.actions[bi * ai..(bi + 1) * ai];
+        j.net
+            .agent_forward(j.p, j.pt, j.obs, bi, a, ac, scratch, idx);
+    }
+}
+
+#[inline(always)]
+fn bwd_chunk<T: Real>(
+    j: &BwdChunk<'_, '_, T>,
+    cache: &mut [T],
+    scratch: &mut [T],
+    gt: &mut [T],
+    dact: &mut [T],
+    idx: &mut [u32],
+) {
+    let (stride, ai, od) = (j.net.cl.stride, j.net.act_in, j.net.out_dim);
+    gt.fill(T::ZERO);
+    for (r, ac) in cache.chunks_mut(stride).enumerate() {
+        let bi = j.first + r;
+        let a = &j.actions[bi * ai..(bi + 1) * ai];
+        let da = &mut dact[r * ai..(r + 1) * ai];
+        let dy = &j.d_out[bi * od..(bi + 1) * od];
+        j.net
+            .agent_backward(j.p, j.pt, j.obs, bi, a, dy, ac, gt, da, scratch, idx);
+    }
+}
+
+// The same loops compiled for AVX2 and picked at run time. No FMA is enabled and Rust never
+// contracts `a * b + c`, so both versions round identically: results do not depend on the CPU.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fwd_chunk_avx2<T: Real>(j: &FwdChunk<'_, '_, T>, c: &mut [T], s: &mut [T], i: &mut [u32]) {
+    fwd_chunk(j, c, s, i)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn bwd_chunk_avx2<T: Real>(
+    j: &BwdChunk<'_, '_, T>,
+    c: &mut [T],
+    s: &mut [T],
+    g: &mut [T],
+    d: &mut [T],
+    i: &mut [u32],
+) {
+    bwd_chunk(j, c, s, g, d, i)
+}
+
+fn dispatch_fwd<T: Real>(j: &FwdChunk<'_, '_, T>, c: &mut [T], s: &mut [T], i: &mut [u32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { fwd_chunk_avx2(j, c, s, i) };
+    }
+    fwd_chunk(j, c, s, i)
+}
+
+fn dispatch_bwd<T: Real>(
+    j: &BwdChunk<'_, '_, T>,
+    c: &mut [T],
+    s: &mut [T],
+    g: &mut [T],
+    d: &mut [T],
+    i: &mut [u32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { bwd_chunk_avx2(j, c, s, g, d, i) };
+    }
+    bwd_chunk(j, c, s, g, d, i)
 }
