@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# Reproduces docs/RESULTS.md: training runs on the paper config, then held-out evaluation of every
+# run's best.safetensors and of the baselines on seeds 5000000.., and the results table.
+# Usage: bash docs/reproduce-results.sh [SEEDS...]   (default: 0; the paper uses 5 seeds)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release
+B=./target/release/acp-gpu
+SEEDS=${*:-0}
+mkdir -p runs/results
+variants=(
+  "ddpg-trans:--algo ddpg --arch transformer --pretrain on"
+  "ddpg-trans-nopre:--algo ddpg --arch transformer --pretrain off"
+  "ddpg-mlp:--algo ddpg --arch mlp --pretrain on"
+  "trpo-trans:--algo trpo --arch transformer --pretrain on"
+  "ddpg-trans-dagger4:--algo ddpg --arch transformer --pretrain on --set train.bc_dagger_rounds=4"
+  "trpo-trans-dagger4:--algo trpo --arch transformer --pretrain on --set train.bc_dagger_rounds=4"
+)
+for seed in $SEEDS; do
+  for v in "${variants[@]}"; do
+    name=${v%%:*}; flags=${v#*:}
+    out=runs/results/$name-s$seed
+    [ -f "$out/summary.txt" ] && continue
+    if [ -d "$out/checkpoints" ]; then resume=(--resume "$out"); else resume=(--out "$out"); fi
+    # shellcheck disable=SC2086
+    $B train --envs 512 $flags --seed "$seed" "${resume[@]}" > "$out.summary.tmp" 2>&1
+    mv "$out.summary.tmp" "$out/summary.txt"
+  done
+done
+for p in acs-first f-first random astar; do
+  o=runs/results/baseline-$p-heldout
+  [ -f $o/metrics.json ] || $B eval --config configs/paper.toml --policy $p --episodes 16 --seed 5000000 --no-trajectory --out $o > /dev/null
+done
+for d in runs/results/*-s[0-9]*; do
+  [ -f "$d/summary.txt" ] && [ -f "$d/best.safetensors" ] || continue
+  [ -f "$d/heldout/metrics.json" ] || $B eval --config configs/paper.toml --policy "$d/best.safetensors" --episodes 16 --seed 5000000 --no-trajectory --out "$d/heldout" > /dev/null
+done
+python3 - <<'PY'
+import glob, json, os
+rows = []
+for f in sorted(glob.glob('runs/results/*/heldout/metrics.json')) + sorted(glob.glob('runs/results/baseline-*-heldout/metrics.json')):
+    m = json.load(open(f))['mean']
+    name = f.split('/')[2]
+    extra = ''
+    lg = os.path.join('runs/results', name, 'log.jsonl')
+    if os.path.exists(lg):
+        lines = [json.loads(l) for l in open(lg)]
+        last = lines[-1]
+        pre = [l for l in lines if l.get('phase') == 'pretrain' and 'charts/eval_acs' in l]
+        extra = '%.0f s, %.0f env-steps/s' % (last.get('time/elapsed_s', 0), last.get('time/env_steps_per_s', 0))
+    rows.append((name, m['acs'], m['fairness'], m['failed'], m['out_of_area'], m['lost'], m['return'], extra))
+print('| run | ACS | fairness | failed | border hits | lost UAV-slots | return | train wall time, RL env-steps/s |')
+print('|---|---|---|---|---|---|---|---|')
+for r in rows:
+    print('| %s | %.3f | %.3f | %.0f %% | %.1f | %.1f | %.1f | %s |' % (r[0], r[1], r[2], r[3] * 100, r[4], r[5], r[6], r[7]))
+PY
