@@ -93,7 +93,8 @@ enum Cmd {
         #[arg(long)]
         resume: Option<PathBuf>,
     },
-    /// The trajectory map of Fig. 9 from an eval run directory (needs its trajectory.jsonl).
+    /// The trajectory map of Fig. 9 from an eval run directory (needs its trajectory.jsonl);
+    /// with --attention --policy ACTOR, the attention map of Fig. 10.
     Render {
         /// Directory written by `eval` (metrics.json + trajectory.jsonl).
         run_dir: PathBuf,
@@ -103,9 +104,19 @@ enum Cmd {
         /// Episode to draw (0-based).
         #[arg(long, default_value_t = 0)]
         episode: usize,
-        /// Slots at which coverage circles are drawn, e.g. 1,64,256 (default: the last slot).
+        /// Slots at which coverage circles are drawn, e.g. 1,64,256 (default: the last slot);
+        /// with --attention, one panel per slot.
         #[arg(long, value_delimiter = ',')]
         slots: Vec<u32>,
+        /// Fig. 10: one UAV's attention weights over PoIs and UAVs, re-played with --policy.
+        #[arg(long, requires = "policy")]
+        attention: bool,
+        /// With --attention: the trained actor the run was evaluated with (PATH.safetensors).
+        #[arg(long, requires = "attention")]
+        policy: Option<PathBuf>,
+        /// With --attention: the UAV whose attention is drawn (1-based, as in the legends).
+        #[arg(long, default_value_t = 1, requires = "attention")]
+        uav: usize,
     },
     /// Learning curves (Fig. 14) from a trainer's log.jsonl (one row of panels per group), or
     /// a sweep's results.csv as Figs. 11-12 (ACS and fairness against the swept parameter).
@@ -426,6 +437,33 @@ fn run(cli: Cli) -> Result<()> {
             out,
             episode,
             slots,
+            attention: true,
+            policy: Some(policy),
+            uav,
+        } => {
+            let opts = report::attention::AttentionOptions {
+                policy,
+                episode,
+                uav,
+                slots,
+            };
+            let d = report::attention::render_attention(&run_dir, &out, &opts)?;
+            let ts: Vec<String> = d.slots.iter().map(|s| s.t.to_string()).collect();
+            println!(
+                "wrote {} (attention of UAV {} at t = {}, episode {}, re-played and checked against the run)",
+                out.display(),
+                d.uav + 1,
+                ts.join(", "),
+                d.map.episode
+            );
+            Ok(())
+        }
+        Cmd::Render {
+            run_dir,
+            out,
+            episode,
+            slots,
+            ..
         } => {
             let opts = report::render::RenderOptions { episode, slots };
             let d = report::render::render(&run_dir, &out, &opts)?;
@@ -530,10 +568,9 @@ fn run(cli: Cli) -> Result<()> {
                 let t = std::time::Instant::now();
                 let rep = sweep::run_all(&sw, &exec)?;
                 println!(
-                    "{} runs done, {} already complete, {} learned runs waiting for the trainer; {:.1} s; wrote {}",
+                    "{} runs done, {} already complete; {:.1} s; wrote {}",
                     rep.done,
                     rep.skipped,
-                    rep.unavailable,
                     t.elapsed().as_secs_f64(),
                     out.join("results.md").display()
                 );

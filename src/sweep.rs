@@ -37,12 +37,6 @@ pub enum SweepError {
         #[source]
         source: ConfigError,
     },
-    #[error("run {index} (`{name}`): the trainer is not available in this build (`acp-gpu train` does not exist yet), so learned method `{method}` cannot run")]
-    TrainerUnavailable {
-        index: usize,
-        name: String,
-        method: String,
-    },
     #[error("run `{name}`: {reason}")]
     Run { name: String, reason: String },
     #[error("--run-index {index}: the sweep has {runs} runs (0..{runs})")]
@@ -81,12 +75,20 @@ pub struct Axis {
     pub values: Vec<toml::Value>,
 }
 
-/// Options passed to `acp-gpu train` for learned methods; only those given are passed.
+/// Options of `acp-gpu train` for learned methods; only those given are passed.
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainOptions {
+    /// `--iterations` (default: train's own, 256).
     pub iterations: Option<u64>,
+    /// `--envs` (default: train's own, 512).
     pub envs: Option<u64>,
+    /// `train.*` overrides for learned runs only (e.g. `"train.bc_max_epochs=20"`). They go into
+    /// the learned runs' resolved config (`config.toml`), so the run directory records them; keys
+    /// outside `train.` are refused here, as they would make learned and baseline runs of one
+    /// grid point evaluate different scenarios.
+    #[serde(default)]
+    pub set: Vec<String>,
 }
 
 /// A sweep file.
@@ -289,6 +291,13 @@ impl Sweep {
                 ));
             }
         }
+        for kv in &file.train.set {
+            if !kv.starts_with("train.") {
+                return Err(ferr(format!(
+                    "[train] set: `{kv}`: only `train.*` keys belong here (put scenario keys in the top-level `set`)"
+                )));
+            }
+        }
         for m in only {
             if !file.methods.contains(m) {
                 return Err(ferr(format!(
@@ -337,6 +346,9 @@ impl Sweep {
             let episodes = ov.episodes.unwrap_or(file.episodes);
             for p in &points {
                 let mut sets = file.set.clone();
+                if matches!(kind, MethodKind::Learned { .. }) {
+                    sets.extend(file.train.set.iter().cloned());
+                }
                 sets.extend(p.iter().map(|(k, v)| format!("{k}={v}")));
                 let mut name = sanitize(m);
                 for (k, v) in p {
@@ -408,15 +420,18 @@ pub fn is_complete(out: &Path, run: &Run) -> bool {
     run_dir(out, run).join(MARKER).is_file()
 }
 
-/// Whether `exe` has a `train` subcommand (the trainer, issue 5, lands separately).
-pub fn trainer_available(exe: &Path) -> bool {
-    Command::new(exe)
-        .args(["train", "--help"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .map(|s| s.success())
+/// Whether the training directory `tdir` holds a checkpoint that `train --resume` can continue
+/// from. `train` writes its first checkpoint right after pre-training; a run killed before that
+/// has nothing to resume (and a fresh `train` refuses the half-written directory), so it restarts.
+pub fn has_checkpoint(tdir: &Path) -> bool {
+    std::fs::read_dir(tdir.join("checkpoints"))
+        .map(|d| {
+            d.flatten().any(|e| {
+                let f = e.file_name();
+                let f = f.to_string_lossy();
+                f.starts_with("iter-") && f.ends_with(".safetensors")
+            })
+        })
         .unwrap_or(false)
 }
 
@@ -502,23 +517,16 @@ fn step(
     ))
 }
 
-/// Runs `run` unless it is complete. `trainer` says whether `train` exists.
+/// Runs `run` unless it is complete. A learned run killed during training continues from its
+/// last checkpoint (`train --resume`), one killed before its first checkpoint starts over.
 pub fn execute(
     sweep: &Sweep,
     exec: &Exec,
     run: &Run,
-    trainer: bool,
     commit: Option<&str>,
 ) -> Result<Outcome, SweepError> {
     if is_complete(&exec.out, run) {
         return Ok(Outcome::Skipped);
-    }
-    if matches!(run.kind, MethodKind::Learned { .. }) && !trainer {
-        return Err(SweepError::TrainerUnavailable {
-            index: run.index,
-            name: run.name.clone(),
-            method: run.method.clone(),
-        });
     }
     let dir = run_dir(&exec.out, run);
     report::ensure_dir(&dir)?;
@@ -531,6 +539,7 @@ pub fn execute(
     report::write_atomic(&cfg_path, run.config.to_toml().as_bytes())?;
     let p = |x: &Path| x.display().to_string();
     let mut commands: Vec<Vec<String>> = Vec::new();
+    let mut resumed = false;
     let policy = match &run.kind {
         MethodKind::Baseline => run.method.clone(),
         MethodKind::Learned {
@@ -539,6 +548,11 @@ pub fn execute(
             pretrain,
         } => {
             let tdir = dir.join("train");
+            resumed = has_checkpoint(&tdir);
+            if !resumed && tdir.exists() {
+                std::fs::remove_dir_all(&tdir)
+                    .map_err(|e| run_err(run, format!("{}: {e}", tdir.display())))?;
+            }
             let mut a: Vec<String> = vec![
                 "train".into(),
                 "--config".into(),
@@ -551,7 +565,7 @@ pub fn execute(
                 pretrain.to_string(),
                 "--seed".into(),
                 run.seed.to_string(),
-                "--out".into(),
+                if resumed { "--resume" } else { "--out" }.into(),
                 p(&tdir),
                 "--backend".into(),
                 exec.backend.clone(),
@@ -611,6 +625,7 @@ pub fn execute(
         "started_unix": started_unix,
         "wall_s": wall_s,
         "commands": commands,
+        "train_resumed": resumed,
         "mean": {"acs": m.acs, "fairness": m.fairness, "energy_used_j": m.energy_j, "failed": m.failed},
     });
     let bytes = serde_json::to_vec_pretty(&doc).map_err(|e| run_err(run, e.to_string()))?;
@@ -657,14 +672,11 @@ pub fn read_metrics(dir: &Path) -> Result<RunMetrics, String> {
 pub struct RunReport {
     pub done: usize,
     pub skipped: usize,
-    /// Learned runs left out because the trainer is not available.
-    pub unavailable: usize,
     pub failed: Vec<String>,
 }
 
 /// Runs every incomplete run of `sweep`, `exec.jobs` at a time, then writes the tables.
-/// Learned runs are skipped with a notice while the trainer does not exist; a failed run does not
-/// stop the others, and the sweep then reports the failures.
+/// A failed run does not stop the others, and the sweep then reports the failures.
 pub fn run_all(sweep: &Sweep, exec: &Exec) -> Result<RunReport, SweepError> {
     report::ensure_dir(&exec.out)?;
     // A copy of the sweep file makes the sweep directory self-describing as well.
@@ -672,32 +684,14 @@ pub fn run_all(sweep: &Sweep, exec: &Exec) -> Result<RunReport, SweepError> {
         report::write_atomic(&exec.out.join("sweep.toml"), &text)?;
     }
     let commit = git_commit(sweep.path.parent().unwrap_or_else(|| Path::new(".")));
-    let has_learned = sweep
-        .runs
-        .iter()
-        .any(|r| matches!(r.kind, MethodKind::Learned { .. }));
-    let trainer = has_learned && trainer_available(&exec.exe);
     let mut rep = RunReport::default();
     let mut todo: Vec<&Run> = Vec::new();
-    let mut missing: BTreeMap<&str, usize> = BTreeMap::new();
     for r in &sweep.runs {
         if is_complete(&exec.out, r) {
             rep.skipped += 1;
-        } else if matches!(r.kind, MethodKind::Learned { .. }) && !trainer {
-            *missing.entry(r.method.as_str()).or_default() += 1;
-            rep.unavailable += 1;
         } else {
             todo.push(r);
         }
-    }
-    if !missing.is_empty() {
-        let list: Vec<String> = missing.iter().map(|(m, n)| format!("{m} ({n})")).collect();
-        println!(
-            "notice: skipping {} learned runs: the trainer is not available in this build \
-             (`acp-gpu train` does not exist yet): {}",
-            rep.unavailable,
-            list.join(", ")
-        );
     }
     println!(
         "sweep {}: {} runs, {} already complete, {} to run with {} job(s)",
@@ -715,7 +709,7 @@ pub fn run_all(sweep: &Sweep, exec: &Exec) -> Result<RunReport, SweepError> {
             s.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(run) = todo.get(i) else { break };
-                let r = execute(sweep, exec, run, trainer, commit.as_deref());
+                let r = execute(sweep, exec, run, commit.as_deref());
                 let k = finished.fetch_add(1, Ordering::Relaxed) + 1;
                 match &r {
                     Ok(Outcome::Done { wall_s }) => {
@@ -774,9 +768,8 @@ pub fn run_index(
         }
     }
     report::ensure_dir(&exec.out)?;
-    let trainer = matches!(run.kind, MethodKind::Learned { .. }) && trainer_available(&exec.exe);
     let commit = git_commit(sweep.path.parent().unwrap_or_else(|| Path::new(".")));
-    let o = execute(sweep, exec, run, trainer, commit.as_deref())?;
+    let o = execute(sweep, exec, run, commit.as_deref())?;
     Ok((run.clone(), o))
 }
 

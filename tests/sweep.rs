@@ -154,13 +154,24 @@ fn shipped_sweeps_expand_to_the_paper_grids() {
         .all(|r| r.method == "f-first" || r.method == "random"));
 }
 
+/// `[train]` of a sweep that trains in seconds (the settings of tests/train_cli.rs).
+fn fast_train(iterations: u32) -> String {
+    format!(
+        "[train]\niterations = {iterations}\nenvs = 4\nset = [\"train.bc_max_epochs=2\", \
+         \"train.warmup_slots=64\", \"train.eval_every=2\", \"train.eval_episodes=2\", \
+         \"train.batch_slots=16\", \"train.updates_per_iter=2\", \"train.actor_delay_iters=1\", \
+         \"train.replay_bytes=4000000\"]\n"
+    )
+}
+
 /// A sweep of ci-small: 2 baselines + 1 learned method x 2 UAV counts x 2 seeds, 2 episodes.
 fn small_sweep(d: &Path) -> PathBuf {
     let cfg = std::fs::canonicalize("configs/ci-small.toml").unwrap();
     let text = format!(
         "config = {:?}\nmethods = [\"acs-first\", \"random\", \"ddpg-trans\"]\nseeds = [0, 1]\nepisodes = 2\n\
-         [[axis]]\nkey = \"env.num_uavs\"\nvalues = [2, 3]\n",
-        cfg.display().to_string()
+         {}[[axis]]\nkey = \"env.num_uavs\"\nvalues = [2, 3]\n",
+        cfg.display().to_string(),
+        fast_train(2)
     );
     let p = d.join("small.toml");
     std::fs::write(&p, text).unwrap();
@@ -188,9 +199,7 @@ fn a_partly_finished_sweep_resumes_where_it_stopped() {
     ]);
     assert!(o.status.success(), "{}", out_text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(stdout.contains("trainer is not available"), "{stdout}");
-    assert!(stdout.contains("ddpg-trans (4)"), "{stdout}");
-    assert!(stdout.contains("8 runs done"), "{stdout}");
+    assert!(stdout.contains("12 runs done"), "{stdout}");
     let sw = Sweep::load(&file, &[]).unwrap();
     let runs: Vec<_> = sw
         .runs
@@ -217,10 +226,14 @@ fn a_partly_finished_sweep_resumes_where_it_stopped() {
         assert_eq!(m["config"]["env"]["num_uavs"].to_string(), r.point[0].1);
     }
     for r in sw.runs.iter().filter(|r| r.kind != MethodKind::Baseline) {
-        assert!(
-            !sweep::run_dir(&out, r).exists(),
-            "learned runs are not started"
-        );
+        let dir = sweep::run_dir(&out, r);
+        assert!(sweep::is_complete(&out, r), "{}", r.name);
+        assert!(dir.join("train/best.safetensors").is_file(), "{}", r.name);
+        // The [train] options reached the trainer (2 RL iterations) and the recorded config.
+        let rl = rl_iterations(&dir.join("train"));
+        assert_eq!(rl, vec![0, 1], "{}", r.name);
+        let cfg = acp_gpu::config::Config::load(Some(&dir.join("config.toml")), &[]).unwrap();
+        assert_eq!(cfg.train.bc_max_epochs, 2);
     }
 
     // "Kill" the sweep: one run lost its marker (killed before the end), one never started.
@@ -231,7 +244,7 @@ fn a_partly_finished_sweep_resumes_where_it_stopped() {
     let o = run(&["sweep", s(&file), "--out", s(&out), "--backend", "cpu"]);
     assert!(o.status.success(), "{}", out_text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(stdout.contains("6 already complete, 2 to run"), "{stdout}");
+    assert!(stdout.contains("10 already complete, 2 to run"), "{stdout}");
     assert!(
         stdout.contains(&runs[3].name) && stdout.contains(&runs[6].name),
         "{stdout}"
@@ -261,16 +274,115 @@ fn a_partly_finished_sweep_resumes_where_it_stopped() {
     assert!((mean - (acs[0] + acs[1]) / 2.0).abs() < 1e-6);
     assert!((sd - (acs[0] - acs[1]).abs() / 2f64.sqrt()).abs() < 1e-6);
     let ddpg: Vec<&str> = lines[5].split(',').collect();
-    assert_eq!(&ddpg[..4], &["ddpg-trans", "2", "0", "2"]);
+    assert_eq!(&ddpg[..4], &["ddpg-trans", "2", "2", "2"]);
     let md = std::fs::read_to_string(out.join("results.md")).unwrap();
-    assert!(
-        md.contains("8 of 12 runs complete") && md.contains("| ddpg-trans | — | — |"),
-        "{md}"
-    );
+    assert!(md.contains("12 of 12 runs complete"), "{md}");
+}
 
-    // A learned run on its own (a Slurm task) fails clearly.
-    let o = run(&["sweep", s(&file), "--out", s(&out), "--run-index", "8"]);
-    assert_user_error(&o, "the trainer is not available");
+/// The RL iterations of a training directory's log.jsonl.
+fn rl_iterations(tdir: &Path) -> Vec<u64> {
+    std::fs::read_to_string(tdir.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["phase"] == "rl")
+        .map(|v| v["iteration"].as_u64().unwrap())
+        .collect()
+}
+
+/// Log lines without wall-clock fields (`time/*`), which differ between runs by nature.
+fn log_without_time(tdir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(tdir.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut()
+                .unwrap()
+                .retain(|k, _| !k.starts_with("time/"));
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn a_learned_run_killed_mid_training_resumes_from_its_checkpoint() {
+    let d = tmp("learned");
+    let cfg = std::fs::canonicalize("configs/ci-small.toml").unwrap();
+    let write = |iterations: u32| {
+        let text = format!(
+            "config = {:?}\nmethods = [\"ddpg-trans\"]\nseeds = [0]\nepisodes = 1\n{}",
+            cfg.display().to_string(),
+            fast_train(iterations)
+        );
+        let p = d.join("learned.toml");
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let file = write(2);
+    let out = d.join("out");
+    let sweep_ok = || {
+        let o = run(&["sweep", s(&file), "--out", s(&out), "--backend", "cpu"]);
+        assert!(o.status.success(), "{}", out_text(&o));
+        String::from_utf8_lossy(&o.stdout).to_string()
+    };
+    let stdout = sweep_ok();
+    assert!(stdout.contains("1 runs done"), "{stdout}");
+    let sw = Sweep::load(&file, &[]).unwrap();
+    let dir = sweep::run_dir(&out, &sw.runs[0]);
+    let tdir = dir.join("train");
+    let run_json = || -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(dir.join("run.json")).unwrap()).unwrap()
+    };
+    assert_eq!(run_json()["train_resumed"], false);
+    assert_eq!(rl_iterations(&tdir), vec![0, 1]);
+    let first = log_without_time(&tdir);
+
+    // Killed mid-training: the state of a 4-iteration run stopped after its checkpoint at
+    // iteration 2 (a checkpoint, no COMPLETE). The sweep must continue it with `train --resume`
+    // (a fresh `train` into this directory is refused) and keep what was trained: the sentinel
+    // survives only if the directory is not started over.
+    std::fs::remove_file(dir.join(sweep::MARKER)).unwrap();
+    std::fs::write(tdir.join("sentinel"), b"").unwrap();
+    write(4); // same path: the sweep file now asks for 4 iterations
+    let stdout = sweep_ok();
+    assert!(stdout.contains("1 runs done"), "{stdout}");
+    let j = run_json();
+    assert_eq!(j["train_resumed"], true, "{j}");
+    assert!(
+        j["commands"][0]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|a| a == "--resume"),
+        "{j}"
+    );
+    assert!(
+        tdir.join("sentinel").is_file(),
+        "the training directory was started over"
+    );
+    assert_eq!(rl_iterations(&tdir), vec![0, 1, 2, 3]);
+    let resumed = log_without_time(&tdir);
+    assert_eq!(
+        &resumed[..first.len()],
+        &first[..],
+        "resume keeps the trained part"
+    );
+    assert!(sweep::is_complete(&out, &sw.runs[0]));
+    assert!(std::fs::read_to_string(dir.join("train.log"))
+        .unwrap()
+        .contains("resuming"));
+
+    // Killed before its first checkpoint (during pre-training): nothing to resume, and a fresh
+    // `train` refuses the half-written directory, so the sweep starts it over.
+    std::fs::remove_file(dir.join(sweep::MARKER)).unwrap();
+    std::fs::remove_dir_all(tdir.join("checkpoints")).unwrap();
+    std::fs::create_dir_all(tdir.join("checkpoints")).unwrap();
+    let _ = sweep_ok();
+    assert_eq!(run_json()["train_resumed"], false);
+    assert!(!tdir.join("sentinel").exists());
+    assert_eq!(rl_iterations(&tdir), vec![0, 1, 2, 3]);
+    assert!(sweep::is_complete(&out, &sw.runs[0]));
 }
 
 #[test]

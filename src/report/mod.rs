@@ -1,6 +1,7 @@
 //! Result files: `metrics.json` and `trajectory.jsonl` in the format of DESIGN.md section 6,
 //! written atomically (temporary file in the same directory, then rename), and the printed table.
 
+pub mod attention;
 pub mod figure;
 pub mod plot;
 pub mod render;

@@ -235,7 +235,7 @@ fn blues(c: f32) -> RGBColor {
 
 /// The parts of a circle inside the area `[0, side]^2`, as polylines (plotters does not clip
 /// series to the plotting area, so a circle near the border would spill over the axes).
-fn circle_segments(cx: f32, cy: f32, r: f32, side: f32) -> Vec<Vec<(f32, f32)>> {
+pub(crate) fn circle_segments(cx: f32, cy: f32, r: f32, side: f32) -> Vec<Vec<(f32, f32)>> {
     const STEPS: usize = 96;
     let mut segs: Vec<Vec<(f32, f32)>> = vec![Vec::new()];
     for s in 0..=STEPS {
