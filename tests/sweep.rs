@@ -630,6 +630,20 @@ fn bad_sweep_input_is_a_one_line_error() {
         &format!("methods = [\"random\"]\n{base}[[axis]]\nkey = \"env.num_pois\"\nvalues = [50]\n"),
     );
     assert_user_error(&run(&["sweep", s(&p), "--out", s(&out)]), "env.num_pois");
+    // [train] set: only train.* keys, each checked like any --set.
+    let p = write(
+        "ts.toml",
+        &format!("methods = [\"ddpg-trans\"]\n{base}[train]\nset = [\"env.num_uavs=4\"]\n"),
+    );
+    assert_user_error(
+        &run(&["sweep", s(&p), "--out", s(&out)]),
+        "only `train.*` keys",
+    );
+    let p = write(
+        "tk.toml",
+        &format!("methods = [\"ddpg-trans\"]\n{base}[train]\nset = [\"train.nope=1\"]\n"),
+    );
+    assert_user_error(&run(&["sweep", s(&p), "--out", s(&out)]), "train.nope");
     let p = write(
         "f.toml",
         &format!("methods = [\"random\"]\n{base}seed = 3\n"),

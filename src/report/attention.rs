@@ -207,11 +207,15 @@ pub fn load_attention(
     // CPU path re-plays bit for bit; the tolerance leaves room for a run evaluated on a GPU,
     // whose f32 maths may differ in the last bits, while a different policy is off by metres.
     const TOL_M: f32 = 0.5;
-    for (row, line) in std::str::from_utf8(&lines)
-        .unwrap_or("")
-        .lines()
-        .enumerate()
-    {
+    let text = std::str::from_utf8(&lines).map_err(|e| bad(format!("re-play: {e}")))?;
+    let rows = text.lines().count();
+    if rows != map.slots as usize {
+        return Err(bad(format!(
+            "re-play wrote {rows} slots, the config has {}",
+            map.slots
+        )));
+    }
+    for (row, line) in text.lines().enumerate() {
         let v: serde_json::Value =
             serde_json::from_str(line).map_err(|e| bad(format!("re-play: {e}")))?;
         let t = row as u32 + 1;
@@ -252,6 +256,9 @@ pub fn render_attention(
     figure::save(&data, out)?;
     Ok(data)
 }
+
+/// Draws a legend mark at a pixel position of the legend strip.
+type DrawMark<'a> = dyn Fn(i32, i32) -> Result<(), String> + 'a;
 
 /// Light yellow to dark red: attention weight relative to the panel's largest.
 fn heat(c: f32) -> RGBColor {
@@ -309,7 +316,7 @@ impl Figure for AttentionData {
         let (maps, strip) = root.split_vertically(h.saturating_sub((12 + 24 * rows) as u32));
         let col = series_color(self.uav);
         let grey = BLACK.mix(0.35);
-        let entries: [(&dyn Fn(i32, i32) -> Result<(), String>, String); 4] = [
+        let entries: [(&DrawMark, String); 4] = [
             (
                 &|x, y| {
                     strip
