@@ -11,7 +11,8 @@
 //! the run used), `run.json` (method, seeds, episodes, axis values, git commit, backend, wall
 //! time, the command lines) and the outputs of `eval` (`metrics.json`). The marker `COMPLETE` is
 //! written atomically as the very last step, so a run is either complete or redone: a killed sweep
-//! resumes where it stopped. The tables `results.csv` and `results.md` are built from the complete
+//! resumes where it stopped. A learned run is not trained again from scratch when it has a
+//! checkpoint: `train --resume` continues it (training is the expensive part of a sweep). The tables `results.csv` and `results.md` are built from the complete
 //! runs only, with the mean and the sample standard deviation over seeds.
 
 use crate::config::{Config, ConfigError};
