@@ -25,8 +25,16 @@ pub struct ExpertData {
 /// Seeds of the expert episodes (kept away from training and evaluation seeds).
 pub const EXPERT_SEED: u64 = 2_000_000;
 
-/// Plays `episodes` of each `(policy, episodes)` and records every slot.
-pub fn record(cfg: &Config, runs: &[(&str, u32)], seed0: u64) -> Result<ExpertData, UpdateError> {
+/// Plays `episodes` of each `(policy, episodes)` and records every slot, with the per-UAV
+/// Monte-Carlo returns of what was played. With a `driver` (DAgger), the driver's actor flies
+/// and each slot is labelled with the expert's action in the state the driver reached (the
+/// returns then belong to the driver and are not used).
+pub fn record(
+    cfg: &Config,
+    runs: &[(&str, u32)],
+    seed0: u64,
+    driver: Option<&Learner>,
+) -> Result<ExpertData, UpdateError> {
     let (n, k, t) = (
         cfg.env.num_uavs as usize,
         cfg.env.num_pois as usize,
@@ -50,13 +58,35 @@ pub fn record(cfg: &Config, runs: &[(&str, u32)], seed0: u64) -> Result<ExpertDa
         env.reset(&seeds);
         let mut pol = policy::baseline(name).map_err(|er| UpdateError::Other(er.to_string()))?;
         pol.reset(&env);
-        let mut a = vec![0f32; e * n * 2];
+        let mut actor = match driver {
+            Some(l) => {
+                let mut a = policy::learned::ActorPolicy::from_params(
+                    "clone".into(),
+                    l.actor.net.clone(),
+                    l.actor.p.clone(),
+                );
+                a.bind(n, k)
+                    .map_err(|er| UpdateError::Other(er.to_string()))?;
+                a.reset(&env);
+                Some(a)
+            }
+            None => None,
+        };
+        let mut label = vec![0f32; e * n * 2];
+        let mut flown = vec![0f32; e * n * 2];
         let start = replay.head;
         for _ in 0..t {
-            pol.act(&env, &mut a);
+            pol.act(&env, &mut label);
+            let a = match actor.as_mut() {
+                Some(act) => {
+                    act.act(&env, &mut flown);
+                    &flown
+                }
+                None => &label,
+            };
             let base = replay.begin_slot(&env);
-            env.step(&a);
-            replay.end_slot(&env, base, &a);
+            env.step(a);
+            replay.end_slot(&env, base, &label);
         }
         // Returns, backwards in time, per env and UAV. Record of (slot s, env j) = start + s*e + j.
         let rew = replay_rewards(&replay);
@@ -79,59 +109,6 @@ fn replay_rewards(r: &Replay) -> Vec<f32> {
     let (mut a, mut rew, mut d) = (Vec::new(), Vec::new(), Vec::new());
     r.gather(&idx, &mut a, &mut rew, &mut d);
     rew
-}
-
-/// Plays the current actor on the expert scenarios (same seeds and episode counts as
-/// [`record`]) and records every visited state labelled with the expert's action there.
-fn relabel(
-    cfg: &Config,
-    l: &Learner,
-    runs: &[(&str, u32)],
-    seed0: u64,
-) -> Result<ExpertData, UpdateError> {
-    let (n, k, t) = (
-        cfg.env.num_uavs as usize,
-        cfg.env.num_pois as usize,
-        cfg.env.slots as usize,
-    );
-    let total: usize = runs.iter().map(|(_, e)| *e as usize).sum::<usize>() * t;
-    let bytes = (Replay::bytes_per_slot(n, k) * total) as u64;
-    let mut replay =
-        Replay::with_bytes(n, k, bytes, 1).map_err(|e| UpdateError::Other(e.to_string()))?;
-    let mut seed = seed0;
-    for &(name, eps) in runs {
-        if eps == 0 {
-            continue;
-        }
-        let e = eps as usize;
-        let seeds: Vec<u64> = (0..e as u64).map(|i| seed + i).collect();
-        seed += e as u64;
-        let mut env = EnvBatch::new(cfg, e);
-        env.reset(&seeds);
-        let mut expert = policy::baseline(name).map_err(|er| UpdateError::Other(er.to_string()))?;
-        expert.reset(&env);
-        let mut actor = policy::learned::ActorPolicy::from_params(
-            "clone".into(),
-            l.actor.net.clone(),
-            l.actor.p.clone(),
-        );
-        actor
-            .bind(n, k)
-            .map_err(|er| UpdateError::Other(er.to_string()))?;
-        actor.reset(&env);
-        let (mut label, mut a) = (vec![0f32; e * n * 2], vec![0f32; e * n * 2]);
-        for _ in 0..t {
-            expert.act(&env, &mut label);
-            actor.act(&env, &mut a);
-            let base = replay.begin_slot(&env);
-            env.step(&a);
-            replay.end_slot(&env, base, &label);
-        }
-    }
-    Ok(ExpertData {
-        returns: vec![0.0; replay.len * n],
-        replay,
-    })
 }
 
 /// One line of the pre-training log.
@@ -216,15 +193,12 @@ pub fn pretrain(
     let t = &cfg.train;
     let p = Params::new(cfg);
     let n = p.n;
-    let train = record(
-        cfg,
-        &[
-            ("acs-first", t.expert_acs_episodes),
-            ("f-first", t.expert_ff_episodes),
-        ],
-        EXPERT_SEED,
-    )?;
-    let held = record(cfg, &[("acs-first", 1)], EXPERT_SEED + 1000)?;
+    let runs = [
+        ("acs-first", t.expert_acs_episodes),
+        ("f-first", t.expert_ff_episodes),
+    ];
+    let train = record(cfg, &runs, EXPERT_SEED, None)?;
+    let held = record(cfg, &[("acs-first", 1)], EXPERT_SEED + 1000, None)?;
     let uses_action = l.algo != Algo::Trpo;
     let bs = t.bc_batch_slots as usize;
     for s in [&mut l.actor, &mut l.critic] {
@@ -305,13 +279,9 @@ pub fn pretrain(
     // the experts never go) has no data there. Each round plays the clone on the expert
     // scenarios, labels every visited state with the expert's action, and clones again on all
     // data (actor only; the critic keeps its TD(1) fit to the experts' returns).
-    let runs = [
-        ("acs-first", t.expert_acs_episodes),
-        ("f-first", t.expert_ff_episodes),
-    ];
     let mut extra: Vec<ExpertData> = Vec::new();
     for round in 0..t.bc_dagger_rounds {
-        extra.push(relabel(cfg, l, &runs, EXPERT_SEED)?);
+        extra.push(record(cfg, &runs, EXPERT_SEED, Some(l))?);
         let mut best_v = f32::INFINITY;
         let mut best_a = l.actor.p.clone();
         let mut stale = 0;
