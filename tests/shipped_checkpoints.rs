@@ -1,0 +1,39 @@
+//! The trained actors shipped in docs/checkpoints (quoted in docs/RESULTS.md) still load and
+//! evaluate with the current code, at the N they were trained for and at another N.
+
+use acp_gpu::config::Config;
+use acp_gpu::eval::run_episodes;
+use acp_gpu::policy::learned::ActorPolicy;
+
+#[test]
+fn shipped_checkpoints_load_and_drive_the_paper_scenario() {
+    let dir = std::path::Path::new("docs/checkpoints");
+    let mut n_files = 0;
+    for e in std::fs::read_dir(dir).unwrap() {
+        let path = e.unwrap().path();
+        if path.extension().and_then(|s| s.to_str()) != Some("safetensors") {
+            continue;
+        }
+        n_files += 1;
+        for n in [6u32, 4] {
+            let mut cfg =
+                Config::load(Some(std::path::Path::new("configs/paper.toml")), &[]).unwrap();
+            cfg.env.num_uavs = n;
+            cfg.env.slots = 32;
+            let mut pol = ActorPolicy::load(&path).unwrap();
+            pol.bind(n as usize, 100).unwrap();
+            let m = run_episodes(&cfg, &mut pol, 1, 5_000_000, None);
+            assert_eq!(m[0].energy_used_j.len(), n as usize);
+            assert!(
+                m[0].acs.is_finite() && m[0].acs > 0.0,
+                "{}: ACS {}",
+                path.display(),
+                m[0].acs
+            );
+        }
+    }
+    assert_eq!(
+        n_files, 3,
+        "docs/checkpoints holds the three actors of docs/RESULTS.md"
+    );
+}
