@@ -160,12 +160,13 @@ impl AttentionGpu {
         k.dispatch(ctx, pass, bg, self.threads(entry) as u64)
     }
 
-    fn run(&mut self, ctx: &GpuContext, entries: &[(&str, usize)]) -> Result<(), GpuError> {
+    /// Records `entries` in order into one pass and one submission (thread counts: `threads`).
+    fn run(&mut self, ctx: &GpuContext, entries: &[&str]) -> Result<(), GpuError> {
         let bg = self.bind_group(ctx)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            for (entry, _) in entries {
+            for entry in entries {
                 self.record(ctx, &mut pass, &bg, entry)?;
             }
         }
@@ -176,14 +177,12 @@ impl AttentionGpu {
 
     /// `att` and the cache.
     pub fn forward(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
-        let b = self.dims.b;
-        self.run(ctx, &[("attn_fwd", b)])
+        self.run(ctx, &["attn_fwd"])
     }
 
     /// After [`AttentionGpu::forward`]: `dq`, `tmp` and the parameter gradient `dw`.
     pub fn backward(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
-        let (b, pl) = (self.dims.b, self.dims.param_len());
-        self.run(ctx, &[("attn_bwd_agent", b), ("attn_bwd_weight", pl)])
+        self.run(ctx, &["attn_bwd_agent", "attn_bwd_weight"])
     }
 
     pub fn read(ctx: &GpuContext, buf: &wgpu::Buffer, out: &mut [f32]) -> Result<(), GpuError> {

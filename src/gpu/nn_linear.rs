@@ -137,12 +137,13 @@ impl LinearGpu {
         k.dispatch(ctx, pass, bg, self.threads(entry) as u64)
     }
 
-    fn run(&mut self, ctx: &GpuContext, entries: &[(&str, usize)]) -> Result<(), GpuError> {
+    /// Records `entries` in order into one pass and one submission (thread counts: `threads`).
+    fn run(&mut self, ctx: &GpuContext, entries: &[&str]) -> Result<(), GpuError> {
         let bg = self.bind_group(ctx)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            for (entry, _) in entries {
+            for entry in entries {
                 self.record(ctx, &mut pass, &bg, entry)?;
             }
         }
@@ -153,21 +154,12 @@ impl LinearGpu {
 
     /// `y = act(W x + b)`.
     pub fn forward(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
-        let n = self.b * self.out;
-        self.run(ctx, &[("linear_fwd", n)])
+        self.run(ctx, &["linear_fwd"])
     }
 
     /// After [`LinearGpu::forward`]: `dy *= act'`, then `dx` and `dw` (weights then bias).
     pub fn backward(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
-        let (b, i, o) = (self.b, self.inp, self.out);
-        self.run(
-            ctx,
-            &[
-                ("act_bwd", b * o),
-                ("linear_bwd_input", b * i),
-                ("linear_bwd_weight", o * i + o),
-            ],
-        )
+        self.run(ctx, &["act_bwd", "linear_bwd_input", "linear_bwd_weight"])
     }
 
     /// Reads a device buffer of this layer into `out`.
