@@ -249,6 +249,10 @@ pub struct TrainConfig {
     /// DAgger rounds after behaviour cloning (not in the paper; 0 = the paper's plain cloning):
     /// the clone is played on the expert scenarios and its states relabelled by the experts.
     pub bc_dagger_rounds: u32,
+    /// Weight of the anchor term in the DDPG / TD3 / SAC actor loss (not in the paper; 0 = the
+    /// paper's plain `-Q`): `anchor_weight * mean l(mu(s), mu_0(s))`, `mu_0` the actor as it left
+    /// pre-training and `l` the BC loss (squared speed error + circular heading error).
+    pub anchor_weight: f32,
 }
 
 impl Default for TrainConfig {
@@ -287,6 +291,7 @@ impl Default for TrainConfig {
             bc_lr: 1e-3,
             bc_batch_slots: 16,
             bc_dagger_rounds: 0,
+            anchor_weight: 0.0,
         }
     }
 }
@@ -518,6 +523,7 @@ impl Config {
             ("train.td3_target_noise", t.td3_target_noise),
             ("train.td3_noise_clip", t.td3_noise_clip),
             ("train.trpo_damping", t.trpo_damping as f32),
+            ("train.anchor_weight", t.anchor_weight),
         ] {
             nonneg(k, v)?;
         }

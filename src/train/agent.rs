@@ -123,6 +123,10 @@ pub struct Learner {
     pub critic2: Option<Slot>,
     /// Critic updates done (TD3's policy delay counts these).
     pub updates: u64,
+    /// The actor's parameters as it left pre-training, when `train.anchor_weight > 0`: the
+    /// anchor of the fine-tuning actor loss (see [`Learner::anchor_grad`]).
+    pub anchor: Option<Vec<f32>>,
+    anchor_ws: Workspace<f32>,
 }
 
 impl Learner {
@@ -161,6 +165,8 @@ impl Learner {
             critic,
             critic2,
             updates: 0,
+            anchor: None,
+            anchor_ws: Workspace::new(),
         })
     }
 
@@ -217,6 +223,34 @@ impl Learner {
         Ok(())
     }
 
+    /// Adds the anchor term's gradient `weight / B * dl(a, mu_0(s))/da` to `d_a`, for the actor's
+    /// actions `a = mu(s)` of the `B` agents of `obs` (`l` = the BC loss of
+    /// [`crate::train::pretrain::bc_loss_grad`], `mu_0` = [`Learner::anchor`]). Returns the mean
+    /// anchor loss, or `None` (and leaves `d_a` alone) without an anchor or at weight 0.
+    pub fn anchor_grad(
+        &mut self,
+        obs: &ObsBatch,
+        a: &[f32],
+        weight: f32,
+        d_a: &mut [f32],
+    ) -> Result<Option<f32>, NnError> {
+        let Some(p0) = self.anchor.as_ref().filter(|_| weight > 0.0) else {
+            return Ok(None);
+        };
+        // Own workspace: the actor's holds the activations its backward pass needs.
+        let a0 = self
+            .actor
+            .net
+            .forward(p0, obs.into(), None, &mut self.anchor_ws)?;
+        let bn = (a.len() / 2).max(1) as f32;
+        let mut g = vec![0f32; a.len()];
+        let loss = crate::train::pretrain::bc_loss_grad(a, a0, bn / weight, &mut g);
+        for (d, g) in d_a.iter_mut().zip(&g) {
+            *d += g;
+        }
+        Ok(Some(loss / bn))
+    }
+
     /// Finite check of every parameter and target; the name of the first bad tensor.
     pub fn first_non_finite(&self) -> Option<String> {
         self.slots().into_iter().find_map(|s| {
@@ -237,4 +271,93 @@ fn first_bad(net: &Net, v: &[f32], prefix: &str) -> Option<String> {
 /// The gradient tensor of `s` that holds a non-finite value, for the NaN guard's log.
 pub fn bad_grad_tensor(s: &Slot) -> Option<String> {
     first_bad(&s.net, &s.grads, "grad.")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::env::EnvBatch;
+    use crate::nn::Arch;
+    use crate::train::batch::Batch;
+    use crate::train::pretrain::bc_loss_grad;
+
+    fn small() -> (Config, ObsBatch) {
+        let sets: Vec<String> = ["env.cells=5", "env.num_pois=25", "env.num_uavs=3"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let cfg = Config::load(None, &sets).unwrap();
+        let mut env = EnvBatch::new(&cfg, 4);
+        env.reset(&[1, 2, 3, 4]);
+        let mut obs = ObsBatch::new(4, 3, 25);
+        env.observe(&mut obs);
+        (cfg, obs)
+    }
+
+    #[test]
+    fn bc_loss_values_and_gradient() {
+        // Speed error 0.5: 0.25. Heading error 1 (= pi rad): 2 (1 - cos pi) / pi^2 = 4 / pi^2.
+        // Heading error 2 (a full turn): 0, the same direction.
+        let mut d = [0f32; 4];
+        let l = bc_loss_grad(&[0.5, 0.5, 0.0, 1.0], &[0.0, -0.5, 0.0, -1.0], 1.0, &mut d);
+        let pi = std::f32::consts::PI;
+        assert!((l - (0.25 + 4.0 / (pi * pi))).abs() < 1e-5, "{l}");
+        assert!((d[0] - 1.0).abs() < 1e-6 && d[1].abs() < 1e-5 && d[3].abs() < 1e-5);
+        // Central differences at a generic point.
+        let (m, a) = ([0.3f32, -0.7], [-0.1f32, 0.6]);
+        let mut g = [0f32; 2];
+        bc_loss_grad(&m, &a, 1.0, &mut g);
+        for j in 0..2 {
+            let h = 1e-3;
+            let (mut p, mut q) = (m, m);
+            p[j] += h;
+            q[j] -= h;
+            let mut s = [0f32; 2];
+            let fd =
+                (bc_loss_grad(&p, &a, 1.0, &mut s) - bc_loss_grad(&q, &a, 1.0, &mut s)) / (2.0 * h);
+            assert!((fd - g[j]).abs() < 1e-2, "{j}: {fd} vs {}", g[j]);
+        }
+    }
+
+    #[test]
+    fn anchor_term_is_zero_at_the_anchor_and_pulls_the_actor_back() {
+        let (cfg, obs) = small();
+        let t = &crate::config::TrainConfig {
+            actor_lr: 1e-3,
+            ..cfg.train.clone()
+        };
+        let mut rng = SplitMix64::new(7);
+        let mut l = Learner::new(Algo::Ddpg, Arch::Transformer, 3, 25, t, &mut rng).unwrap();
+        let mut a = Vec::new();
+        // No anchor, or weight 0: nothing.
+        let mut d = vec![0.5f32; 4 * 3 * 2];
+        l.actor.forward(&obs, None, &mut a).unwrap();
+        assert_eq!(l.anchor_grad(&obs, &a, 1.0, &mut d).unwrap(), None);
+        l.anchor = Some(l.actor.p.clone());
+        assert_eq!(l.anchor_grad(&obs, &a, 0.0, &mut d).unwrap(), None);
+        // At the anchor: loss 0, gradient 0.
+        let loss = l.anchor_grad(&obs, &a, 1.0, &mut d).unwrap().unwrap();
+        assert!(loss.abs() < 1e-9 && d.iter().all(|&v| v == 0.5), "{loss}");
+        // Away from it (another initialisation, scaled up so that its actions differ clearly),
+        // plain gradient steps on the anchor term alone move the actor's actions towards the
+        // anchor's.
+        let other = Learner::new(Algo::Ddpg, Arch::Transformer, 3, 25, t, &mut rng).unwrap();
+        l.anchor = Some(other.actor.p.iter().map(|v| 3.0 * v).collect());
+        let mut b = Batch::default();
+        b.obs = obs;
+        let mut first = None;
+        let mut last = 0.0;
+        for _ in 0..60 {
+            l.actor.forward(&b.obs, None, &mut a).unwrap();
+            let mut d = vec![0f32; a.len()];
+            last = l.anchor_grad(&b.obs, &a, 1.0, &mut d).unwrap().unwrap();
+            first.get_or_insert(last);
+            l.actor.backward(&b.obs, None, &d, None).unwrap();
+            l.actor.step();
+        }
+        let first = first.unwrap();
+        println!("anchor loss {first} -> {last}");
+        assert!(first > 1e-2 && last < 0.5 * first, "{first} -> {last}");
+    }
 }

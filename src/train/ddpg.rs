@@ -46,8 +46,14 @@ pub fn critic_step(
     Ok((loss / bn, mean_q))
 }
 
-/// Deterministic policy gradient through critic 0: returns the actor loss `-mean Q`.
-pub fn actor_step(l: &mut Learner, b: &Batch) -> Result<f32, UpdateError> {
+/// Deterministic policy gradient through critic 0, plus the anchor term when
+/// `train.anchor_weight > 0` ([`Learner::anchor_grad`]): returns the actor loss `-mean Q` and the
+/// anchor loss.
+pub fn actor_step(
+    l: &mut Learner,
+    b: &Batch,
+    t: &TrainConfig,
+) -> Result<(f32, Option<f32>), UpdateError> {
     let mut a = Vec::new();
     l.actor.forward(&b.obs, None, &mut a)?;
     let mut q = Vec::new();
@@ -56,13 +62,14 @@ pub fn actor_step(l: &mut Learner, b: &Batch) -> Result<f32, UpdateError> {
     let d_q = vec![-1.0 / bn; q.len()];
     let mut d_a = vec![0f32; a.len()];
     l.critic.backward(&b.obs, Some(&a), &d_q, Some(&mut d_a))?;
+    let anchor = l.anchor_grad(&b.obs, &a, t.anchor_weight, &mut d_a)?;
     // The critic's passes use the critic's workspace: the actor's activations are still there.
     l.actor.backward(&b.obs, None, &d_a, None)?;
     if let Some(t) = bad_grad_tensor(&l.actor) {
         return Err(UpdateError::NonFinite(t));
     }
     l.actor.step();
-    Ok(-q.iter().sum::<f32>() / bn)
+    Ok((-q.iter().sum::<f32>() / bn, anchor))
 }
 
 /// One DDPG update.
@@ -84,7 +91,11 @@ pub fn update(
     let (closs, mean_q) = critic_step(l, 0, b, &y)?;
     let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
     if train_actor {
-        out.push(("losses/actor", actor_step(l, b)?));
+        let (aloss, anchor) = actor_step(l, b, t)?;
+        out.push(("losses/actor", aloss));
+        if let Some(v) = anchor {
+            out.push(("losses/anchor", v));
+        }
         l.actor.soft_update(t.tau);
     }
     l.critic.soft_update(t.tau);

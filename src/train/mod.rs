@@ -233,6 +233,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 }
                 plog.push(line(&f))
             })?;
+            if t.anchor_weight > 0.0 {
+                l.anchor = Some(l.actor.p.clone());
+            }
             let ev = evaluate(&l, cfg)?;
             let m = mean_metrics(&ev);
             plog.push(line(&[
@@ -257,6 +260,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         st
     };
 
+    if !o.pretrain && t.anchor_weight > 0.0 && st.iter == 0 {
+        eprintln!("note: train.anchor_weight needs a pre-trained actor to anchor to; with --pretrain off it is not used");
+    }
     if st.replay.len == 0 && o.algo != Algo::Trpo {
         eprintln!(
             "replay buffer: {} slots, {:.1} MiB ({} B per slot of {} UAVs x {} PoIs)",
@@ -557,6 +563,9 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
             &s.adam.v,
         ));
     }
+    if let Some(a) = &st.l.anchor {
+        tensors.push((ANCHOR_TENSOR.into(), vec![a.len()], a));
+    }
     let meta = CheckpointMeta {
         net: st.l.actor.net.cfg.clone(),
         config_hash: hash.to_string(),
@@ -590,6 +599,9 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
     }
     Ok(())
 }
+
+/// The checkpoint tensor holding [`Learner::anchor`] (the flat pre-trained actor parameters).
+const ANCHOR_TENSOR: &str = "anchor.actor";
 
 /// Loads the newest checkpoint of `o.out` and the log lines before its iteration.
 fn resume(
@@ -688,6 +700,19 @@ fn resume(
         s.adam.t = *adam_t
             .get(si)
             .ok_or_else(|| rerr("trainer state lacks adam_t".into()))?;
+    }
+    if o.pretrain && t.anchor_weight > 0.0 {
+        let (_, vals) = tensors
+            .get(ANCHOR_TENSOR)
+            .ok_or_else(|| rerr(format!("checkpoint lacks `{ANCHOR_TENSOR}`")))?;
+        if vals.len() != l.actor.p.len() {
+            return Err(rerr(format!(
+                "`{ANCHOR_TENSOR}` has {} values, expected {}",
+                vals.len(),
+                l.actor.p.len()
+            )));
+        }
+        l.anchor = Some(vals.clone());
     }
     let rfile = tr
         .get("replay")

@@ -3,7 +3,7 @@
 //! actions and the critic is trained by TD(1) on the Monte-Carlo returns of eq. 28
 //! (`G_t = sum_{s >= t} gamma^(s-t) r_s`, per UAV), each with early stopping on a held-out expert
 //! episode (one more `acs-first` episode of an unseen seed). The best parameters on the held-out
-//! loss are kept. The heading part of the BC loss is circular (see `bc_td1_pass`).
+//! loss are kept. The heading part of the BC loss is circular (see `bc_loss_grad`).
 
 use super::agent::{Learner, Slot};
 use super::batch::Batch;
@@ -148,24 +148,9 @@ fn bc_td1_pass(
             })
             .collect()
     } else {
-        // Speed (even index): squared error. Heading (odd index, `omega = a1 pi`, absolute):
-        // the circular loss `2 (1 - cos(pi (m - a))) / pi^2`, which equals the squared error near
-        // `m = a` but does not average headings of -pi and +pi into 0 (the opposite direction).
-        out.iter()
-            .zip(&b.act)
-            .enumerate()
-            .map(|(i, (&m, &a))| {
-                if i % 2 == 0 {
-                    loss += (m - a) * (m - a);
-                    2.0 * (m - a) / bn
-                } else {
-                    let pi = std::f32::consts::PI;
-                    let dlt = pi * (m - a);
-                    loss += 2.0 * (1.0 - dlt.cos()) / (pi * pi);
-                    2.0 * dlt.sin() / pi / bn
-                }
-            })
-            .collect()
+        let mut d = vec![0f32; out.len()];
+        loss = bc_loss_grad(&out, &b.act, bn, &mut d);
+        d
     };
     if train {
         slot.backward(&b.obs, act, &d, None)?;
@@ -175,6 +160,27 @@ fn bc_td1_pass(
         slot.step();
     }
     Ok(loss / bn)
+}
+
+/// The behaviour-cloning loss of actions `out` against `target` (`[B, 2]`), summed over agents,
+/// with `dloss/dout / div` written to `d`. Speed (even index): squared error. Heading (odd
+/// index, `omega = a1 pi`, absolute): the circular loss `2 (1 - cos(pi (m - a))) / pi^2`, which
+/// equals the squared error near `m = a` but does not average headings of -pi and +pi into 0 (the
+/// opposite direction). Also the anchor term of the fine-tuning actor loss (`train.anchor_weight`).
+pub fn bc_loss_grad(out: &[f32], target: &[f32], div: f32, d: &mut [f32]) -> f32 {
+    let pi = std::f32::consts::PI;
+    let mut loss = 0f32;
+    for (i, ((&m, &a), g)) in out.iter().zip(target).zip(d.iter_mut()).enumerate() {
+        if i % 2 == 0 {
+            loss += (m - a) * (m - a);
+            *g = 2.0 * (m - a) / div;
+        } else {
+            let dlt = pi * (m - a);
+            loss += 2.0 * (1.0 - dlt.cos()) / (pi * pi);
+            *g = 2.0 * dlt.sin() / pi / div;
+        }
+    }
+    loss
 }
 
 fn returns_of(data: &ExpertData, idx: &[usize], n: usize) -> Vec<f32> {

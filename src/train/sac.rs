@@ -94,8 +94,10 @@ pub fn update(
     let d_q = vec![-1.0 / bn; q.len()];
     let mut d_a = vec![0f32; a.len()];
     l.critic.backward(&b.obs, Some(&a), &d_q, Some(&mut d_a))?;
-    // da/dmu = 1: the mean's gradient is d_a.
-    l.actor.backward(&b.obs, None, &d_a, None)?;
+    // da/dmu = 1: the mean's gradient is d_a, plus the anchor term on the mean.
+    let mut d_mu = d_a.clone();
+    let anchor = l.anchor_grad(&b.obs, &mu, t.anchor_weight, &mut d_mu)?;
+    l.actor.backward(&b.obs, None, &d_mu, None)?;
     let r = l
         .actor
         .net
@@ -121,11 +123,15 @@ pub fn update(
     }
     l.updates += 1;
     let aloss = (0..q.len()).map(|i| alpha * logp[i] - q[i]).sum::<f32>() / bn;
-    Ok(vec![
+    let mut out = vec![
         ("losses/critic", c1),
         ("losses/critic2", c2),
         ("losses/actor", aloss),
         ("losses/q_mean", mean_q),
         ("charts/log_std", 0.5 * (ls[0] + ls[1])),
-    ])
+    ];
+    if let Some(v) = anchor {
+        out.push(("losses/anchor", v));
+    }
+    Ok(out)
 }

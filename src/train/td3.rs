@@ -44,7 +44,11 @@ pub fn update(
     ];
     if l.updates.is_multiple_of(t.td3_policy_delay as u64) {
         if train_actor {
-            out.push(("losses/actor", actor_step(l, b)?));
+            let (aloss, anchor) = actor_step(l, b, t)?;
+            out.push(("losses/actor", aloss));
+            if let Some(v) = anchor {
+                out.push(("losses/anchor", v));
+            }
             l.actor.soft_update(t.tau);
         }
         l.critic.soft_update(t.tau);
