@@ -400,3 +400,43 @@ fn bench_train_prints_json() {
     // 2 iterations x 8 updates.
     assert!(v["updates_per_s"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn an_anchored_run_logs_the_anchor_loss_and_resumes_exactly() {
+    let args = |out: &Path, iters: &'static str, resume: bool| {
+        let mut a: Vec<String> = ["train", "--algo", "td3", "--iterations", iters]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        a.extend(FAST.iter().map(|s| s.to_string()));
+        for s in [
+            "--set",
+            "train.checkpoint_every=2",
+            "--set",
+            "train.anchor_weight=1.0",
+            if resume { "--resume" } else { "--out" },
+        ] {
+            a.push(s.to_string());
+        }
+        a.push(out.to_str().unwrap().to_string());
+        a
+    };
+    let full = tmp("anchor-full");
+    ok(&bin().args(args(&full, "6", false)).output().unwrap());
+    let part = tmp("anchor-part");
+    ok(&bin().args(args(&part, "2", false)).output().unwrap());
+    ok(&bin().args(args(&part, "6", true)).output().unwrap());
+    let (a, b) = (log_lines(&full), log_lines(&part));
+    assert_eq!(without_time(&a), without_time(&b), "resumed log differs");
+    // The anchor term is logged once the actor learns (actor_delay_iters = 1), and it is not
+    // identically zero: the actor has moved away from the pre-trained one.
+    let anchor: Vec<f64> = a
+        .iter()
+        .filter_map(|l| l["losses/anchor"].as_f64())
+        .collect();
+    assert!(!anchor.is_empty(), "no losses/anchor in the log");
+    assert!(anchor.iter().all(|v| v.is_finite()) && anchor.iter().any(|&v| v > 0.0));
+    for d in [full, part] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
