@@ -402,7 +402,7 @@ fn bench_train_prints_json() {
 }
 
 #[test]
-fn an_anchored_run_logs_the_anchor_loss_and_resumes_exactly() {
+fn an_anchored_td3_run_logs_the_anchor_loss_has_distinct_twin_critics_and_resumes_exactly() {
     let args = |out: &Path, iters: &'static str, resume: bool| {
         let mut a: Vec<String> = ["train", "--algo", "td3", "--iterations", iters]
             .iter()
@@ -436,6 +436,12 @@ fn an_anchored_run_logs_the_anchor_loss_and_resumes_exactly() {
         .collect();
     assert!(!anchor.is_empty(), "no losses/anchor in the log");
     assert!(anchor.iter().all(|v| v.is_finite()) && anchor.iter().any(|&v| v > 0.0));
+    // TD3's twin critics are pre-trained each from its own initialisation: they differ (a copy
+    // would stay equal through RL and make min(Q1, Q2) = Q1).
+    let rl: Vec<&serde_json::Value> = a.iter().filter(|l| l["phase"] == "rl").collect();
+    assert!(rl
+        .iter()
+        .all(|l| l["losses/critic"].as_f64() != l["losses/critic2"].as_f64()));
     for d in [full, part] {
         let _ = std::fs::remove_dir_all(d);
     }

@@ -207,7 +207,10 @@ pub fn pretrain(
     let held = record(cfg, &[("acs-first", 1)], EXPERT_SEED + 1000, None)?;
     let uses_action = l.algo != Algo::Trpo;
     let bs = t.bc_batch_slots as usize;
-    for s in [&mut l.actor, &mut l.critic] {
+    for s in [Some(&mut l.actor), Some(&mut l.critic), l.critic2.as_mut()]
+        .into_iter()
+        .flatten()
+    {
         s.adam = Adam::new(
             AdamConfig {
                 lr: t.bc_lr,
@@ -220,15 +223,23 @@ pub fn pretrain(
     let mut order: Vec<usize> = (0..train.replay.len).collect();
     let held_idx: Vec<usize> = (0..held.replay.len).collect();
     let mut batch = Batch::default();
-    let mut best = [f32::INFINITY; 2];
-    let mut best_p = [l.actor.p.clone(), l.critic.p.clone()];
-    let mut stale = [0u32; 2];
+    // Networks: 0 actor (BC), 1 critic (TD(1)), 2 the second critic of TD3 / SAC (TD(1) from its
+    // own initialisation, so that the twin critics differ: a copy of critic 1 would stay equal to
+    // it through RL, identical targets and batches, and min(Q1, Q2) would be Q1).
+    let twin = l.critic2.is_some();
+    let mut best = [f32::INFINITY; 3];
+    let mut best_p = [
+        l.actor.p.clone(),
+        l.critic.p.clone(),
+        l.critic2.as_ref().map(|c| c.p.clone()).unwrap_or_default(),
+    ];
+    let mut stale = [0, 0, if twin { 0 } else { t.bc_patience }];
     for epoch in 0..t.bc_max_epochs {
         // Fisher-Yates with the trainer's stream.
         for i in (1..order.len()).rev() {
             order.swap(i, rng.below(i as u64 + 1) as usize);
         }
-        let active = [stale[0] < t.bc_patience, stale[1] < t.bc_patience];
+        let active = stale.map(|s| s < t.bc_patience);
         let (mut bc, mut td1, mut nb) = (0f32, 0f32, 0f32);
         for chunk in order.chunks(bs) {
             batch.load(&train.replay, &p, chunk);
@@ -239,27 +250,33 @@ pub fn pretrain(
             if active[1] {
                 td1 += bc_td1_pass(&mut l.critic, true, uses_action, &batch, &g, true)?;
             }
+            if let Some(c2) = l.critic2.as_mut().filter(|_| active[2]) {
+                bc_td1_pass(c2, true, uses_action, &batch, &g, true)?;
+            }
             nb += 1.0;
         }
-        let (mut bv, mut tv, mut nv) = (0f32, 0f32, 0f32);
+        let (mut bv, mut tv, mut tv2, mut nv) = (0f32, 0f32, 0f32, 0f32);
         for chunk in held_idx.chunks(bs) {
             batch.load(&held.replay, &p, chunk);
             let g = returns_of(&held, chunk, n);
             bv += bc_td1_pass(&mut l.actor, false, uses_action, &batch, &g, false)?;
             tv += bc_td1_pass(&mut l.critic, true, uses_action, &batch, &g, false)?;
+            if let Some(c2) = l.critic2.as_mut().filter(|_| active[2]) {
+                tv2 += bc_td1_pass(c2, true, uses_action, &batch, &g, false)?;
+            }
             nv += 1.0;
         }
-        let val = [bv / nv, tv / nv];
-        for j in 0..2 {
+        let val = [bv / nv, tv / nv, tv2 / nv];
+        for j in 0..3 {
             if stale[j] >= t.bc_patience {
                 continue;
             }
             if val[j] < best[j] {
                 best[j] = val[j];
-                best_p[j] = if j == 0 {
-                    l.actor.p.clone()
-                } else {
-                    l.critic.p.clone()
+                best_p[j] = match j {
+                    0 => l.actor.p.clone(),
+                    1 => l.critic.p.clone(),
+                    _ => l.critic2.as_ref().map(|c| c.p.clone()).unwrap_or_default(),
                 };
                 stale[j] = 0;
             } else {
@@ -277,9 +294,12 @@ pub fn pretrain(
             break;
         }
     }
-    let [ba, bc] = best_p;
+    let [ba, bc, bc2] = best_p;
     l.actor.p = ba;
     l.critic.p = bc;
+    if let Some(c2) = l.critic2.as_mut() {
+        c2.p = bc2;
+    }
     // ---- optional DAgger rounds (not in the paper; `train.bc_dagger_rounds`, default 0) ----
     // Plain cloning only sees the experts' states; a clone that drifts (e.g. to the border, where
     // the experts never go) has no data there. Each round plays the clone on the expert
@@ -337,11 +357,8 @@ pub fn pretrain(
         }
         l.actor.p = best_a;
     }
-    // A second critic starts as a copy of the pre-trained one; every target starts at its net;
-    // RL gets fresh Adam moments (the pre-training moments belong to other losses).
-    if let Some(c2) = l.critic2.as_mut() {
-        c2.p = l.critic.p.clone();
-    }
+    // Every target starts at its net; RL gets fresh Adam moments (the pre-training moments
+    // belong to other losses).
     for s in l.slots_mut() {
         s.target = s.p.clone();
     }
