@@ -3,7 +3,12 @@
 //! A sweep file (`configs/sweeps/*.toml`) names a base config, methods, one or more parameter
 //! axes (a config key and its values; several axes make a cartesian product), seeds and episodes.
 //! Every run is a subprocess of this same binary: baselines through `eval`, learned methods
-//! through `train` then `eval --policy RUN/train/best.safetensors`. Processes rather than threads
+//! through `train` then `eval --policy RUN/train/best.safetensors`, and checkpoint methods (a
+//! label of the file's `[checkpoint]` table mapped to an already trained `.safetensors` actor)
+//! through `eval --policy PATH` exactly like a baseline, with the same seeds and episodes. A
+//! checkpoint is read, hashed (SHA-256) and bound to every grid point's N and K when the file is
+//! loaded, so a missing file or an MLP actor at another N or K is an error before anything runs;
+//! `run.json` records its path, size and digest. Processes rather than threads
 //! keep runs isolated (a panic or an out-of-memory kills one run, not the sweep) and make a run on
 //! a laptop identical to a Slurm task, which runs the very same `sweep --run-index I`.
 //!
@@ -12,10 +17,12 @@
 //! time, the command lines) and the outputs of `eval` (`metrics.json`). The marker `COMPLETE` is
 //! written atomically as the very last step, so a run is either complete or redone: a killed sweep
 //! resumes where it stopped. A learned run is not trained again from scratch when it has a
-//! checkpoint: `train --resume` continues it (training is the expensive part of a sweep). The tables `results.csv` and `results.md` are built from the complete
-//! runs only, with the mean and the sample standard deviation over seeds.
+//! checkpoint: `train --resume` continues it (training is the expensive part of a sweep). The
+//! tables `results.csv` and `results.md` are built from the complete runs only, with the mean and
+//! the sample standard deviation over seeds.
 
 use crate::config::{Config, ConfigError};
+use crate::policy::learned::ActorPolicy;
 use crate::report::{self, ReportError};
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -98,7 +105,8 @@ pub struct TrainOptions {
 pub struct SweepFile {
     /// Base config, relative to the sweep file's directory (default: the built-in paper defaults).
     pub config: Option<String>,
-    /// Methods: baselines (`acs-first`, ...) and learned variants (see [`LEARNED`]).
+    /// Methods: baselines (`acs-first`, ...), learned variants (see [`LEARNED`]) and the labels of
+    /// `checkpoint`.
     pub methods: Vec<String>,
     /// Training seeds; a baseline run with seed `s` evaluates episodes `s * seed_stride + e`.
     pub seeds: Vec<u64>,
@@ -122,6 +130,13 @@ pub struct SweepFile {
     /// Options for `train`.
     #[serde(default)]
     pub train: TrainOptions,
+    /// Trained actors run as eval-only methods: method label -> `.safetensors` path (relative to
+    /// the sweep file's directory), e.g. `"trpo-trans@paper-default" =
+    /// "../../docs/checkpoints/trpo-trans-s0.safetensors"`. A label is a method like any other
+    /// (list it in `methods`; `[method.LABEL]` overrides apply); its runs are `eval --policy PATH`
+    /// with the baselines' seeds and episodes, nothing is trained.
+    #[serde(default)]
+    pub checkpoint: BTreeMap<String, String>,
 }
 
 fn default_stride() -> u64 {
@@ -148,6 +163,8 @@ pub const LEARNED: [(&str, &str, &str, &str); 8] = [
 pub enum MethodKind {
     /// `eval --policy NAME`.
     Baseline,
+    /// `eval --policy PATH` of a trained actor named in the sweep file's `[checkpoint]` table.
+    Checkpoint(CheckpointRef),
     /// `train --algo --arch --pretrain`, then `eval` of the best checkpoint.
     Learned {
         algo: &'static str,
@@ -169,6 +186,50 @@ pub fn method_kind(name: &str) -> Option<MethodKind> {
             arch,
             pretrain,
         })
+}
+
+/// A checkpoint method's file, as the sweep file names it and as it was read at load time.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CheckpointRef {
+    /// The path as written in the sweep file.
+    pub spec: String,
+    /// The path the runs use: `spec` joined to the sweep file's directory.
+    pub path: PathBuf,
+    /// SHA-256 of the file's bytes (hex).
+    pub sha256: String,
+    /// Size of the file in bytes.
+    pub bytes: u64,
+}
+
+/// Reads the checkpoint of method `label`, hashes it and checks that it loads as an actor.
+fn read_checkpoint(
+    label: &str,
+    spec: &str,
+    dir: &Path,
+) -> Result<(CheckpointRef, ActorPolicy), String> {
+    let path = dir.join(spec);
+    if !spec.ends_with(".safetensors") {
+        return Err(format!(
+            "checkpoint `{label}` = `{spec}`: a trained actor is a `.safetensors` file"
+        ));
+    }
+    let bytes = std::fs::read(&path).map_err(|e| {
+        format!(
+            "checkpoint `{label}`: cannot read `{}`: {e}",
+            path.display()
+        )
+    })?;
+    let actor = ActorPolicy::load(&path)
+        .map_err(|e| format!("checkpoint `{label}`: not a loadable actor: {e}"))?;
+    Ok((
+        CheckpointRef {
+            spec: spec.to_string(),
+            sha256: report::sha256::sha256_hex(&bytes),
+            bytes: bytes.len() as u64,
+            path,
+        },
+        actor,
+    ))
 }
 
 /// One run of the grid.
@@ -234,7 +295,7 @@ fn value_text(v: &toml::Value) -> Result<String, String> {
 fn sanitize(s: &str) -> String {
     s.chars()
         .map(|c| {
-            if c.is_ascii_alphanumeric() || "._=-+".contains(c) {
+            if c.is_ascii_alphanumeric() || "._=-+@".contains(c) {
                 c
             } else {
                 '_'
@@ -272,15 +333,32 @@ impl Sweep {
                 file.seed_stride, file.episodes
             )));
         }
+        for label in file.checkpoint.keys() {
+            if method_kind(label).is_some() {
+                return Err(ferr(format!(
+                    "[checkpoint] `{label}` is the name of a built-in method; give the checkpoint its own label (e.g. `{label}@paper-default`)"
+                )));
+            }
+            if label.is_empty() || sanitize(label) != *label {
+                return Err(ferr(format!(
+                    "[checkpoint] label `{label}`: use letters, digits and `._=-+@` only (it names run directories)"
+                )));
+            }
+            if !file.methods.contains(label) {
+                return Err(ferr(format!(
+                    "[checkpoint] `{label}` is not listed in `methods`"
+                )));
+            }
+        }
         for m in file.methods.iter().chain(file.method.keys()) {
-            if method_kind(m).is_none() {
+            if method_kind(m).is_none() && !file.checkpoint.contains_key(m) {
                 let known: Vec<&str> = crate::policy::BASELINES
                     .iter()
                     .copied()
                     .chain(LEARNED.iter().map(|l| l.0))
                     .collect();
                 return Err(ferr(format!(
-                    "unknown method `{m}` (known: {})",
+                    "unknown method `{m}` (known: {}, or a label of the [checkpoint] table)",
                     known.join(", ")
                 )));
             }
@@ -316,10 +394,8 @@ impl Sweep {
                 return Err(ferr(format!("axis `{}` appears twice", a.key)));
             }
         }
-        let base = file
-            .config
-            .as_ref()
-            .map(|c| path.parent().unwrap_or_else(|| Path::new(".")).join(c));
+        let dir = path.parent().unwrap_or_else(|| Path::new("."));
+        let base = file.config.as_ref().map(|c| dir.join(c));
 
         // Cartesian product of the axes, first axis slowest.
         let mut points: Vec<Vec<(String, String)>> = vec![Vec::new()];
@@ -341,7 +417,19 @@ impl Sweep {
             if !only.is_empty() && !only.contains(m) {
                 continue;
             }
-            let kind = method_kind(m).ok_or_else(|| ferr(format!("unknown method `{m}`")))?;
+            // A checkpoint is read, hashed and loaded once here, and bound to every grid point's
+            // N and K below, so a missing file or an MLP actor at another N or K fails before
+            // any run starts.
+            let (kind, mut actor) = match file.checkpoint.get(m) {
+                Some(spec) => {
+                    let (c, a) = read_checkpoint(m, spec, dir).map_err(ferr)?;
+                    (MethodKind::Checkpoint(c), Some(a))
+                }
+                None => (
+                    method_kind(m).ok_or_else(|| ferr(format!("unknown method `{m}`")))?,
+                    None,
+                ),
+            };
             let ov = file.method.get(m).cloned().unwrap_or_default();
             let seeds = ov.seeds.clone().unwrap_or_else(|| file.seeds.clone());
             let episodes = ov.episodes.unwrap_or(file.episodes);
@@ -362,6 +450,10 @@ impl Sweep {
                         run: name.clone(),
                         source,
                     })?;
+                if let Some(a) = actor.as_mut() {
+                    a.bind(config.env.num_uavs as usize, config.env.num_pois as usize)
+                        .map_err(|e| ferr(format!("checkpoint `{m}` cannot run `{name}`: {e}")))?;
+                }
                 for &seed in &seeds {
                     runs.push(Run {
                         index: runs.len(),
@@ -543,6 +635,22 @@ pub fn execute(
     let mut resumed = false;
     let policy = match &run.kind {
         MethodKind::Baseline => run.method.clone(),
+        MethodKind::Checkpoint(c) => {
+            // The file must still be the one the sweep checked (a long sweep, or a Slurm task
+            // started later, could otherwise evaluate a replaced checkpoint under the old label).
+            let now = std::fs::read(&c.path)
+                .map_err(|e| run_err(run, format!("checkpoint `{}`: {e}", c.path.display())))?;
+            if report::sha256::sha256_hex(&now) != c.sha256 {
+                return Err(run_err(
+                    run,
+                    format!(
+                        "checkpoint `{}` changed after the sweep file was loaded",
+                        c.path.display()
+                    ),
+                ));
+            }
+            p(&c.path)
+        }
         MethodKind::Learned {
             algo,
             arch,
@@ -611,6 +719,8 @@ pub fn execute(
         "method": run.method,
         "kind": match &run.kind {
             MethodKind::Baseline => serde_json::json!({"baseline": run.method}),
+            MethodKind::Checkpoint(c) => serde_json::json!({"checkpoint": {
+                "spec": c.spec, "path": p(&c.path), "sha256": c.sha256, "bytes": c.bytes}}),
             MethodKind::Learned { algo, arch, pretrain } =>
                 serde_json::json!({"algo": algo, "arch": arch, "pretrain": pretrain}),
         },

@@ -47,7 +47,7 @@ fn assert_user_error(o: &Output, needle: &str) {
 
 #[test]
 fn shipped_sweeps_expand_to_the_paper_grids() {
-    let all = 4 + 8; // baselines + learned variants
+    let all = 4 + 8 + 3; // baselines + learned variants + shipped checkpoints
     for (file, key, points, values) in [
         (
             "uavs",

@@ -5,6 +5,7 @@ pub mod attention;
 pub mod figure;
 pub mod plot;
 pub mod render;
+pub mod sha256;
 
 use crate::config::Config;
 use crate::env::{EnvBatch, EpisodeMetrics};
