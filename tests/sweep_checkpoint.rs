@@ -433,3 +433,42 @@ fn bad_checkpoints_are_one_line_errors_before_any_run() {
     assert!(!out.exists(), "nothing written on bad input");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn a_two_axis_figure_gives_each_method_one_colour_and_each_layout_one_style() {
+    let d = tmp("plot");
+    let csv = d.join("results.csv");
+    std::fs::write(
+        &csv,
+        "method,env.layout,env.num_pois,runs_done,runs_total,acs_mean,acs_std,fairness_mean,fairness_std\n\
+         a@x,uniform,25,1,1,0.5,0,0.6,0\n\
+         a@x,clustered,25,1,1,0.4,0,0.5,0\n\
+         b,uniform,25,1,1,0.3,0,0.2,0\n\
+         b,clustered,25,1,1,0.2,0,0.1,0\n",
+    )
+    .unwrap();
+    let fig = acp_gpu::report::plot::read_results(&csv).unwrap();
+    let got: Vec<(&str, usize, usize)> = fig
+        .lines
+        .iter()
+        .map(|l| (l.label.as_str(), l.method, l.group))
+        .collect();
+    assert_eq!(
+        got,
+        vec![
+            ("a@x, layout=uniform", 0, 0),
+            ("a@x, layout=clustered", 0, 1),
+            ("b, layout=uniform", 1, 0),
+            ("b, layout=clustered", 1, 1),
+        ]
+    );
+    // The legend names every line (SVG text), outside the panels.
+    let svg = d.join("fig.svg");
+    let o = run(&["plot", s(&csv), "--out", s(&svg)]);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let text = std::fs::read_to_string(&svg).unwrap();
+    for (label, ..) in &got {
+        assert!(text.contains(label), "{label} not in the SVG");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -278,6 +278,11 @@ pub fn plot(log: &Path, out: &Path) -> Result<Vec<Group>, PlotError> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct SweepLine {
     pub label: String,
+    /// Index of the line's method (order of first appearance): its colour.
+    pub method: usize,
+    /// Index of the line's values of the other axes (order of first appearance): its line style
+    /// and marker, so e.g. the two layouts of one method share a colour and differ in dash.
+    pub group: usize,
     /// (x category index, mean, std) per metric panel, for the points that have runs.
     pub points: Vec<Vec<(usize, f64, f64)>>,
 }
@@ -327,6 +332,8 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
     }
     let x_key = axes.last().map(|s| s.to_string()).unwrap_or_default();
     let mut x_values: Vec<String> = Vec::new();
+    let mut methods: Vec<String> = Vec::new();
+    let mut groups: Vec<String> = Vec::new();
     let mut out: Vec<SweepLine> = Vec::new();
     for (n, line) in lines.enumerate() {
         // results.csv quotes nothing that these columns hold (names and numbers), so a plain
@@ -352,22 +359,32 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
                 x_values.len() - 1
             }
         };
-        let mut label = f[0].to_string();
+        let mut rest = String::new();
         for (k, v) in axes
             .iter()
             .zip(&f[1..done_col])
             .take(axes.len().saturating_sub(1))
         {
             let _ = std::fmt::Write::write_fmt(
-                &mut label,
+                &mut rest,
                 format_args!(", {}={v}", k.rsplit('.').next().unwrap_or(k)),
             );
         }
+        let label = format!("{}{rest}", f[0]);
+        let index = |v: &mut Vec<String>, x: &str| match v.iter().position(|y| y == x) {
+            Some(i) => i,
+            None => {
+                v.push(x.to_string());
+                v.len() - 1
+            }
+        };
         let li = match out.iter().position(|l| l.label == label) {
             Some(i) => i,
             None => {
                 out.push(SweepLine {
                     label,
+                    method: index(&mut methods, f[0]),
+                    group: index(&mut groups, &rest),
                     points: vec![Vec::new(); metric_cols.len()],
                 });
                 out.len() - 1
@@ -393,14 +410,49 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
     })
 }
 
+/// Width of the legend column of a sweep figure (pixels).
+const LEGEND_W: u32 = 350;
+
+/// Draws a sweep line's points: solid for the first group of the other axes, dashed for the
+/// others; circles, triangles and squares by group.
+fn sweep_marks<DB: DrawingBackend, C: plotters::coord::CoordTranslate<From = (f64, f64)>>(
+    area: &DrawingArea<DB, C>,
+    pts: &[(f64, f64)],
+    col: RGBColor,
+    group: usize,
+) -> Result<(), String> {
+    if group == 0 {
+        area.draw(&PathElement::new(pts.to_vec(), col.stroke_width(2)))
+            .map_err(de)?;
+    } else {
+        for e in DashedLineSeries::new(pts.to_vec(), 7, 5, col.stroke_width(2)) {
+            area.draw(&e).map_err(de)?;
+        }
+    }
+    for &p in pts {
+        match group % 3 {
+            0 => area.draw(&Circle::new(p, 4, col.filled())),
+            1 => area.draw(&TriangleMarker::new(p, 5, col.filled())),
+            _ => area.draw(&Rectangle::new([p, p], col.stroke_width(8))),
+        }
+        .map_err(de)?;
+    }
+    Ok(())
+}
+
 impl Figure for SweepFigure {
     fn size(&self) -> (u32, u32) {
-        (560 * self.metrics.len() as u32, 460)
+        // Taller than 460 only when the legend needs it (20 px a line).
+        let h = 460.max(80 + 20 * self.lines.len() as u32);
+        (560 * self.metrics.len() as u32 + LEGEND_W, h)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
         let root = root.titled(&self.title, (FONT, 20)).map_err(de)?;
-        let cells = root.split_evenly((1, self.metrics.len()));
+        // The legend gets its own column: inside a panel it hid the lines of a crowded sweep.
+        let (w, _) = root.dim_in_pixel();
+        let (plots, legend) = root.split_horizontally(w.saturating_sub(LEGEND_W));
+        let cells = plots.split_evenly((1, self.metrics.len()));
         let n = self.x_values.len();
         for (p, area) in cells.iter().enumerate() {
             let (y0, y1) = range(
@@ -441,22 +493,13 @@ impl Figure for SweepFigure {
                 .bold_line_style(RGBColor(232, 232, 232))
                 .draw()
                 .map_err(de)?;
-            for (li, line) in self.lines.iter().enumerate() {
-                let col = series_color(li);
+            for line in &self.lines {
+                let col = series_color(line.method);
                 let pts: Vec<(f64, f64)> = line.points[p]
                     .iter()
                     .map(|&(x, m, _)| (x as f64, m))
                     .collect();
-                chart
-                    .draw_series(LineSeries::new(pts.clone(), col.stroke_width(2)))
-                    .map_err(de)?
-                    .label(line.label.clone())
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(3))
-                    });
-                chart
-                    .draw_series(pts.iter().map(|&p| Circle::new(p, 4, col.filled())))
-                    .map_err(de)?;
+                sweep_marks(chart.plotting_area(), &pts, col, line.group)?;
                 chart
                     .draw_series(
                         line.points[p]
@@ -469,16 +512,26 @@ impl Figure for SweepFigure {
                     )
                     .map_err(de)?;
             }
-            if p == 0 {
-                chart
-                    .configure_series_labels()
-                    .position(SeriesLabelPosition::LowerRight)
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK.mix(0.5))
-                    .label_font((FONT, 12))
-                    .draw()
-                    .map_err(de)?;
-            }
+        }
+        // Legend: one row per line, its sample drawn as on the panels, in pixel coordinates.
+        // (y grows downwards here: the pixel range is not flipped as a chart's would be)
+        let (xr, yr) = legend.get_pixel_range();
+        let (lw, lh) = ((xr.end - xr.start) as f64, (yr.end - yr.start) as f64);
+        let legend = legend.apply_coord_spec(plotters::coord::cartesian::Cartesian2d::<
+            plotters::coord::types::RangedCoordf64,
+            plotters::coord::types::RangedCoordf64,
+        >::new(0f64..lw, 0f64..lh, (xr, yr)));
+        for (i, line) in self.lines.iter().enumerate() {
+            let y = 52.0 + 20.0 * i as f64;
+            let col = series_color(line.method);
+            sweep_marks(&legend, &[(8.0, y), (24.0, y), (40.0, y)], col, line.group)?;
+            legend
+                .draw(&Text::new(
+                    line.label.clone(),
+                    (50.0, y - 7.0),
+                    (FONT, 12).into_font().color(&BLACK),
+                ))
+                .map_err(de)?;
         }
         Ok(())
     }
