@@ -81,6 +81,8 @@ pub fn bench_env_cpu(cfg: &Config, envs: usize, steps: usize) -> EnvBench {
 pub struct TrainBench {
     pub bench: &'static str,
     pub backend: String,
+    /// The device of the rollouts (`gpu`) or the CPU threads.
+    pub adapter: String,
     pub algo: String,
     pub envs: usize,
     pub uavs: usize,
@@ -91,15 +93,18 @@ pub struct TrainBench {
     pub updates_per_s: f64,
     /// Agents per gradient update (`batch_slots * N`).
     pub agents_per_update: usize,
+    /// Share of the loop's wall time spent in rollouts (the rest: updates on the CPU).
+    pub rollout_share: f64,
 }
 
 /// Times `iterations` trainer iterations (no pre-training, updates from the first iteration) in a
-/// scratch directory that is removed afterwards.
-pub fn bench_train_cpu(
+/// scratch directory that is removed afterwards, with rollouts on `backend`.
+pub fn bench_train(
     cfg: &Config,
     envs: usize,
     iterations: u32,
     algo: crate::train::Algo,
+    backend: &crate::train::TrainBackend,
 ) -> Result<TrainBench, crate::train::TrainError> {
     let mut cfg = cfg.clone();
     cfg.train.warmup_slots = 0;
@@ -120,14 +125,22 @@ pub fn bench_train_cpu(
         out: dir.clone(),
         resume: false,
         progress: false,
+        backend: backend.clone(),
     };
     let r = crate::train::train(&opts);
     let _ = std::fs::remove_dir_all(&dir);
     let s = r?;
     let secs = s.loop_seconds.max(1e-9);
+    let adapter = match backend {
+        crate::train::TrainBackend::Cpu => {
+            format!("{} CPU threads (rayon)", rayon::current_num_threads())
+        }
+        crate::train::TrainBackend::Gpu(c) => c.adapter_label(),
+    };
     Ok(TrainBench {
         bench: "train",
-        backend: "cpu".into(),
+        backend: backend.name().into(),
+        adapter,
         algo: algo.name().into(),
         envs,
         uavs: cfg.env.num_uavs as usize,
@@ -137,5 +150,6 @@ pub fn bench_train_cpu(
         env_steps_per_s: s.loop_env_steps as f64 / secs,
         updates_per_s: s.loop_updates as f64 / secs,
         agents_per_update: cfg.train.batch_slots as usize * cfg.env.num_uavs as usize,
+        rollout_share: s.rollout_seconds / secs,
     })
 }

@@ -266,6 +266,36 @@ fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
     }
 }
 
+/// The trainer's backend: as [`resolve_backend`] (`auto` = a hardware GPU if present, else the
+/// CPU), except that `--arch mlp` runs on the CPU (the device network is transformer-only): an
+/// explicit `--backend gpu` is refused, `auto` falls back with a note.
+fn train_backend(b: Backend, arch: acp_gpu::nn::Arch) -> Result<acp_gpu::train::TrainBackend> {
+    use acp_gpu::train::TrainBackend;
+    let mlp = arch == acp_gpu::nn::Arch::Mlp;
+    if b == Backend::Gpu && mlp {
+        bail!("--backend gpu: `train --arch mlp` runs on the cpu backend only (the device network is transformer-only); use --backend cpu or --arch transformer");
+    }
+    Ok(match resolve_backend(b)? {
+        (_, Some(c)) if mlp => {
+            eprintln!(
+                "note: found {}, but `train --arch mlp` runs on the cpu backend",
+                c.info.name
+            );
+            TrainBackend::Cpu
+        }
+        (_, Some(c)) => {
+            if c.is_software() {
+                eprintln!(
+                    "note: training on the software adapter {} (slower than --backend cpu here)",
+                    c.info.name
+                );
+            }
+            TrainBackend::Gpu(c)
+        }
+        (_, None) => TrainBackend::Cpu,
+    })
+}
+
 fn backend_name(b: Backend) -> &'static str {
     match b {
         Backend::Cpu => "cpu",
@@ -423,20 +453,6 @@ fn run(cli: Cli) -> Result<()> {
             resume,
         } => {
             let config = load(&cfg)?;
-            // The trainer runs its rollouts and networks on the CPU path in this version (the env
-            // and network kernels exist in src/gpu but are not wired into `train` yet): an
-            // explicit `--backend gpu` is refused rather than silently ignored.
-            match cfg.backend {
-                Backend::Gpu => bail!(
-                    "--backend gpu: `train` runs on the cpu backend in this version; use --backend cpu or auto"
-                ),
-                Backend::Auto => {
-                    if let Ok(c) = GpuContext::new(AdapterPref::HardwareOnly) {
-                        eprintln!("note: found {}, but `train` runs on the cpu backend in this version", c.info.name);
-                    }
-                }
-                Backend::Cpu => {}
-            }
             let algo = acp_gpu::train::Algo::parse(&algo)
                 .with_context(|| format!("--algo `{algo}`: expected ddpg, td3, sac or trpo"))?;
             let arch: acp_gpu::nn::Arch =
@@ -449,6 +465,7 @@ fn run(cli: Cli) -> Result<()> {
             if iterations == 0 {
                 bail!("--iterations must be >= 1");
             }
+            let backend = train_backend(cfg.backend, arch)?;
             let (out, resume) = match resume {
                 Some(dir) => (dir, true),
                 None => (out, false),
@@ -464,6 +481,7 @@ fn run(cli: Cli) -> Result<()> {
                 out: out.clone(),
                 resume,
                 progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+                backend,
             };
             let s = acp_gpu::train::train(&opts)?;
             println!(
@@ -689,18 +707,24 @@ fn run(cli: Cli) -> Result<()> {
                     Ok(())
                 }
                 "train" => {
-                    if ctx.is_some() {
-                        bail!("bench train: the trainer runs on the cpu backend in this version; use --backend cpu");
-                    }
+                    let backend = match ctx {
+                        Some(c) => acp_gpu::train::TrainBackend::Gpu(c),
+                        None => acp_gpu::train::TrainBackend::Cpu,
+                    };
                     let iters = (steps as u32 / config.train.rollout_slots).max(1);
-                    let r =
-                        bench::bench_train_cpu(&config, envs, iters, acp_gpu::train::Algo::Ddpg)?;
+                    let r = bench::bench_train(
+                        &config,
+                        envs,
+                        iters,
+                        acp_gpu::train::Algo::Ddpg,
+                        &backend,
+                    )?;
                     if json {
                         println!("{}", serde_json::to_string(&r)?);
                     } else {
                         println!(
-                            "train cpu (ddpg): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s)",
-                            r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds
+                            "train {} ({}, ddpg): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s; rollouts {:.1}% of the time)",
+                            r.backend, r.adapter, r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds, 100.0 * r.rollout_share
                         );
                     }
                     Ok(())

@@ -6,7 +6,7 @@
 use acp_gpu::config::Config;
 use acp_gpu::nn::Arch;
 use acp_gpu::report::mean_metrics;
-use acp_gpu::train::{train, Algo, TrainOptions};
+use acp_gpu::train::{train, Algo, TrainBackend, TrainOptions};
 
 fn tiny() -> Config {
     let sets: Vec<String> = [
@@ -38,6 +38,7 @@ fn trpo_learns_the_trivial_scenario_from_scratch() {
         out: out.clone(),
         resume: false,
         progress: false,
+        backend: TrainBackend::Cpu,
     })
     .unwrap();
     let trained = mean_metrics(&s.trained);
@@ -82,6 +83,7 @@ fn dagger_rounds_fix_the_clone_where_plain_cloning_drifts() {
             out: out.clone(),
             resume: false,
             progress: false,
+            backend: TrainBackend::Cpu,
         })
         .unwrap();
         let _ = std::fs::remove_dir_all(&out);

@@ -503,6 +503,20 @@ impl GpuEnv {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("env step"),
             });
+        self.record_stages(&mut enc, stages)?;
+        self.ctx.queue.submit([enc.finish()]);
+        self.transfers.submissions += 1;
+        Ok(())
+    }
+
+    /// Records `stages` as one compute pass into `enc`, for callers that compose the env with
+    /// other device work in one submission (the GPU rollout); the caller submits `enc`. The
+    /// host clock ([`GpuEnv::t`]) advances by the slots recorded.
+    pub fn record_stages(
+        &mut self,
+        enc: &mut wgpu::CommandEncoder,
+        stages: &[Stage],
+    ) -> Result<(), GpuError> {
         {
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some("env step"),
@@ -513,7 +527,7 @@ impl GpuEnv {
                     let Some(o) = &self.obs else {
                         return Err(GpuError::Invalid {
                             what: "Stage::Observe".into(),
-                            reason: "call observe() once first (it allocates the buffers)".into(),
+                            reason: "call observe() or prepare_observe() once first (it allocates the buffers)".into(),
                         });
                     };
                     let d = &self.dims;
@@ -527,14 +541,66 @@ impl GpuEnv {
                 k.dispatch(&self.ctx, &mut pass, bg, self.threads(s))?;
             }
         }
-        self.ctx.queue.submit([enc.finish()]);
-        self.transfers.submissions += 1;
         let slots = stages
             .iter()
             .filter(|&&s| s == Stage::CoverageReward)
             .count() as u32;
         self.host.t += slots;
         Ok(())
+    }
+
+    /// The `[E, N, 2]` action buffer the next slot's `move_uavs` reads.
+    pub fn actions_buffer(&self) -> &wgpu::Buffer {
+        &self.actions
+    }
+
+    /// Bytes of one [`GpuEnv::record_snapshot`]: `4 E N + 2 E K` words.
+    pub fn snapshot_bytes(&self) -> u64 {
+        let d = &self.dims;
+        (4 * d.envs * d.n + 2 * d.envs * d.k) as u64 * 4
+    }
+
+    /// Records copies of the state a replay slot stores into `dst` at byte `offset`: f32
+    /// `x, y, energy` (`[E, N]` each), then u32 `chi` (`[E, N]`), `n_tk`, `cov_count`
+    /// (`[E, K]` each); [`GpuEnv::snapshot_bytes`] bytes in all.
+    pub fn record_snapshot(&self, enc: &mut wgpu::CommandEncoder, dst: &wgpu::Buffer, offset: u64) {
+        let d = &self.dims;
+        let (en, ek) = ((d.envs * d.n) as u64 * 4, (d.envs * d.k) as u64 * 4);
+        let mut at = offset;
+        for (buf, plane, len) in [
+            (&self.uav_f, UF_X, en),
+            (&self.uav_f, UF_Y, en),
+            (&self.uav_f, UF_ENERGY, en),
+            (&self.uav_u, UU_CHI, en),
+            (&self.poi_u, PU_NTK, ek),
+            (&self.poi_u, PU_COV, ek),
+        ] {
+            enc.copy_buffer_to_buffer(buf, plane as u64 * len, dst, at, len);
+            at += len;
+        }
+    }
+
+    /// Bytes of one [`GpuEnv::record_slot_outputs`]: `3 E N` f32.
+    pub fn slot_output_bytes(&self) -> u64 {
+        (3 * self.dims.envs * self.dims.n) as u64 * 4
+    }
+
+    /// Records copies of the last slot's actions (`[E, N, 2]`) and rewards (`[E, N]`) into
+    /// `dst` at byte `offset`.
+    pub fn record_slot_outputs(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        dst: &wgpu::Buffer,
+        offset: u64,
+    ) {
+        let en = (self.dims.envs * self.dims.n) as u64 * 4;
+        enc.copy_buffer_to_buffer(&self.actions, 0, dst, offset, 2 * en);
+        enc.copy_buffer_to_buffer(&self.uav_f, UF_REWARD as u64 * en, dst, offset + 2 * en, en);
+    }
+
+    /// Counts a submission made by a caller of [`GpuEnv::record_stages`].
+    pub fn count_submission(&mut self) {
+        self.transfers.submissions += 1;
     }
 
     /// Runs one stage alone (tests compare each kernel with its CPU twin this way).
@@ -704,10 +770,17 @@ impl GpuEnv {
     /// Builds the observations of the current state on the device (buffers allocated on first
     /// use; their sizes are checked against the limits).
     pub fn observe(&mut self) -> Result<(), GpuError> {
+        self.prepare_observe()?;
+        self.submit(&[Stage::Observe])
+    }
+
+    /// Allocates the observation buffers (checked against the limits) without running
+    /// anything, so `Stage::Observe` can be recorded and [`GpuEnv::obs_buffers`] bound.
+    pub fn prepare_observe(&mut self) -> Result<(), GpuError> {
         if self.obs.is_none() {
             self.obs = Some(self.make_obs()?);
         }
-        self.submit(&[Stage::Observe])
+        Ok(())
     }
 
     /// The device observation buffers `[self_feat, nbr_feat, nbr_mask, poi_feat, poi_mask]`

@@ -17,6 +17,8 @@ pub mod nn_net;
 pub mod observe_env;
 pub mod poi_links;
 pub mod random_actions;
+pub mod rollout;
+pub mod rollout_actions;
 pub mod uav_energy;
 
 pub use bench::{bench_env_gpu, GpuEnvBench};
@@ -24,10 +26,11 @@ pub use buffers::Transfers;
 pub use context::{list_adapters, AdapterPref, AdapterReport, GpuContext};
 pub use env::{Dims, GpuEnv, Part, Stage};
 pub use eval::run_episodes_gpu;
+pub use rollout::{GpuRollout, RolloutRecord};
 pub use kernel::{Access, Binding, Kernel, Shader};
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 9] {
+pub fn all_shaders() -> [&'static Shader<'static>; 10] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -38,6 +41,7 @@ pub fn all_shaders() -> [&'static Shader<'static>; 9] {
         &nn_linear::SHADER,
         &nn_attention::SHADER,
         &nn_concat::SHADER,
+        &rollout_actions::SHADER,
     ]
 }
 

@@ -235,8 +235,21 @@ impl GpuNet {
 
     /// Forward pass; outputs stay on the device until [`GpuNet::read_out`].
     pub fn forward(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
-        let d = self.net.cfg.d_model;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.record_forward(ctx, &mut enc)?;
+        ctx.queue.submit([enc.finish()]);
+        self.transfers.submissions += 1;
+        Ok(())
+    }
+
+    /// Records the forward pass into `enc` (the caller submits), for composing the network
+    /// with other device work (the GPU rollout: observe, forward, actions, env step).
+    pub fn record_forward(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+    ) -> Result<(), GpuError> {
+        let d = self.net.cfg.d_model;
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
             self.lin_q
@@ -265,9 +278,51 @@ impl GpuNet {
             self.fc2
                 .record(ctx, &mut pass, &self.bg[BG_2], "linear_fwd")?;
         }
-        ctx.queue.submit([enc.finish()]);
-        self.transfers.submissions += 1;
         Ok(())
+    }
+
+    /// The device buffer of the outputs (`[B, out_dim]`; the actor's mean actions).
+    pub fn out_buffer(&self) -> &wgpu::Buffer {
+        &self.fc2.y
+    }
+
+    /// Checks that observation buffers in the layout of [`crate::env::ObsBatch`]
+    /// (`[self_feat, nbr_feat, nbr_mask, poi_feat, poi_mask]`, e.g.
+    /// [`crate::gpu::GpuEnv::obs_buffers`]) have exactly this network's input sizes.
+    pub fn check_obs_buffers(&self, obs: &[wgpu::Buffer; 5]) -> Result<(), GpuError> {
+        let want = [
+            self.lin_q.x.size(),
+            self.att_u.ent.size(),
+            self.att_u.mask.size(),
+            self.att_p.ent.size(),
+            self.att_p.mask.size(),
+        ];
+        for (i, (b, w)) in obs.iter().zip(want).enumerate() {
+            if b.size() != w {
+                return Err(GpuError::Invalid {
+                    what: "GpuNet obs buffers".into(),
+                    reason: format!("buffer {i} has {} bytes, the network input {w}", b.size()),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Records device copies of observation buffers (checked by
+    /// [`GpuNet::check_obs_buffers`]) into the network's inputs: the same arrays
+    /// [`GpuNet::upload_obs`] uploads from the host.
+    pub fn record_obs_copy(&self, enc: &mut wgpu::CommandEncoder, obs: &[wgpu::Buffer; 5]) {
+        let [self_feat, nbr_feat, nbr_mask, poi_feat, poi_mask] = obs;
+        for (src, dst) in [
+            (self_feat, &self.lin_q.x),
+            (self_feat, &self.lin_s.x),
+            (nbr_feat, &self.att_u.ent),
+            (nbr_mask, &self.att_u.mask),
+            (poi_feat, &self.att_p.ent),
+            (poi_mask, &self.att_p.mask),
+        ] {
+            enc.copy_buffer_to_buffer(src, 0, dst, 0, dst.size().min(src.size()));
+        }
     }
 
     /// Backward pass after [`GpuNet::forward`], from `d_out = dL/d out` (`[B, out_dim]`).

@@ -192,7 +192,8 @@ impl Learner {
     /// Rollout actions for `obs`: the actor's mean plus exploration (Gaussian noise of
     /// `noise_std` for DDPG/TD3, the policy's own std for SAC/TRPO), clipped to [-1, 1] for DDPG
     /// and TD3. SAC/TRPO keep the unclipped sample (the env clamps), so its log-probability is
-    /// exact.
+    /// exact. The noise is drawn by [`Learner::exploration_noise`] and added by
+    /// [`rollout_actions`], the two halves the GPU rollout runs on the host and the device.
     pub fn explore(
         &mut self,
         obs: &ObsBatch,
@@ -202,19 +203,32 @@ impl Learner {
         actions: &mut [f32],
     ) -> Result<(), NnError> {
         self.actor.forward(obs, None, mean)?;
+        self.exploration_noise(noise_std, rng, actions);
+        rollout_actions(mean, actions, self.clamps_actions());
+        Ok(())
+    }
+
+    /// Whether exploring actions are clipped to [-1, 1] (DDPG, TD3: no log-std head).
+    pub fn clamps_actions(&self) -> bool {
+        self.log_std().is_none()
+    }
+
+    /// One slot's exploration noise, pre-scaled, in action order: `exp(log_std[j % 2]) eps`
+    /// (SAC, TRPO) or `noise_std eps` (DDPG, TD3), `eps` standard normals from `rng`.
+    pub fn exploration_noise(&self, noise_std: f32, rng: &mut SplitMix64, out: &mut [f32]) {
         match self.log_std() {
             Some(ls) => {
-                for (j, (a, &m)) in actions.iter_mut().zip(mean.iter()).enumerate() {
-                    *a = m + ls[j % 2].exp() * rng.normal();
+                let s = [ls[0].exp(), ls[1].exp()];
+                for (j, a) in out.iter_mut().enumerate() {
+                    *a = s[j % 2] * rng.normal();
                 }
             }
             None => {
-                for (a, &m) in actions.iter_mut().zip(mean.iter()) {
-                    *a = (m + noise_std * rng.normal()).clamp(-1.0, 1.0);
+                for a in out.iter_mut() {
+                    *a = noise_std * rng.normal();
                 }
             }
         }
-        Ok(())
     }
 
     /// Finite check of every parameter and target; the name of the first bad tensor.
@@ -222,6 +236,15 @@ impl Learner {
         self.slots().into_iter().find_map(|s| {
             first_bad(&s.net, &s.p, "").or_else(|| first_bad(&s.target_net, &s.target, ""))
         })
+    }
+}
+
+/// CPU twin of `shaders/rollout_actions.wgsl`: `actions` holds the pre-scaled noise and becomes
+/// `mean + noise`, clipped to [-1, 1] when `clamp`.
+pub fn rollout_actions(mean: &[f32], actions: &mut [f32], clamp: bool) {
+    for (a, &m) in actions.iter_mut().zip(mean) {
+        let v = m + *a;
+        *a = if clamp { v.clamp(-1.0, 1.0) } else { v };
     }
 }
 

@@ -15,12 +15,13 @@ pub mod ddpg;
 pub mod pretrain;
 pub mod replay;
 pub mod rng;
+pub mod rollout;
 pub mod sac;
 pub mod td3;
 pub mod trpo;
 
 use crate::config::Config;
-use crate::env::{EnvBatch, EpisodeMetrics, ObsBatch, Params};
+use crate::env::{EpisodeMetrics, Params};
 use crate::eval::run_episodes;
 use crate::nn::{self, Arch, CheckpointMeta, NnError};
 use crate::policy::{self, learned::ActorPolicy};
@@ -29,6 +30,7 @@ use agent::Learner;
 use batch::Batch;
 use replay::Replay;
 use rng::SplitMix64;
+pub use rollout::{Rollouts, TrainBackend};
 use serde_json::{json, Map, Value};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -98,6 +100,8 @@ pub enum TrainError {
     Replay(#[from] replay::ReplayError),
     #[error(transparent)]
     Nn(#[from] NnError),
+    #[error("--backend gpu: {0}")]
+    Gpu(#[from] crate::gpu::GpuError),
 }
 
 /// What `train` was asked to do.
@@ -114,6 +118,8 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Show a progress bar (stderr).
     pub progress: bool,
+    /// Where rollouts run (the updates and evaluations run on the CPU either way).
+    pub backend: TrainBackend,
 }
 
 /// Result of a run: the final comparison table rows.
@@ -128,6 +134,8 @@ pub struct TrainSummary {
     pub loop_seconds: f64,
     pub loop_env_steps: u64,
     pub loop_updates: u64,
+    /// Wall time of the rollouts within the loop.
+    pub rollout_seconds: f64,
     pub env_steps: u64,
 }
 
@@ -202,7 +210,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 o.out.display()
             )));
         }
-        report::write_atomic(&o.out.join("config.toml"), cfg_text.as_bytes())?;
+        // The backend is recorded but not hashed: a run may be resumed on another machine
+        // (it then continues with that backend's float rounding; docs/TRAINING.md).
+        let text = format!("{cfg_text}# backend = {:?}\n", o.backend);
+        report::write_atomic(&o.out.join("config.toml"), text.as_bytes())?;
         let mut rng = SplitMix64::new(o.seed);
         let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut rng)?;
         let replay_envs = if o.algo == Algo::Trpo {
@@ -269,10 +280,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     }
 
     // ---- the loop ----
-    let mut env = EnvBatch::new(cfg, o.envs);
-    let mut obs = ObsBatch::new(o.envs, n, k);
-    let mut actions = vec![0f32; o.envs * n * 2];
-    let mut mean = Vec::new();
+    let mut roll = Rollouts::new(&o.backend, cfg, o.envs, &st.l)?;
     let mut batch = Batch::default();
     let bar = progress_bar(o, st.iter);
     let mut last_eval = String::new();
@@ -281,6 +289,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let run_start = Instant::now();
     let steps_at_start = st.env_steps;
     let updates_at_start = st.l.updates;
+    let mut rollout_seconds = 0f64;
     while st.iter < o.iterations {
         let it = st.iter;
         if it % iters_per_ep == 0 {
@@ -288,7 +297,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             let seeds: Vec<u64> = (0..o.envs)
                 .map(|e| train_seed(o.seed, ep, o.envs, e))
                 .collect();
-            env.reset(&seeds);
+            roll.reset(&seeds)?;
             ep_return = 0.0;
         }
         // ---- rollout ----
@@ -300,19 +309,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let warm = !o.pretrain
             && (st.env_steps as usize) < t.warmup_slots as usize
             && o.algo != Algo::Trpo;
-        for _ in 0..t.rollout_slots {
-            if warm {
-                for a in actions.iter_mut() {
-                    *a = st.rng.uniform() * 2.0 - 1.0;
-                }
-            } else {
-                env.observe(&mut obs);
-                st.l.explore(&obs, t.noise_std, &mut st.rng, &mut mean, &mut actions)?;
-            }
-            let base = st.replay.begin_slot(&env);
-            env.step(&actions);
-            st.replay.end_slot(&env, base, &actions);
-            let r: f64 = env.reward.iter().map(|&r| r as f64).sum();
+        let t_roll = Instant::now();
+        let sums = roll.play(&mut st.l, &mut st.rng, &mut st.replay, warm, t.noise_std)?;
+        rollout_seconds += t_roll.elapsed().as_secs_f64();
+        for r in sums {
             rsum += r;
             ep_return += r;
             st.env_steps += o.envs as u64;
@@ -458,6 +458,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         loop_seconds,
         loop_env_steps: st.env_steps - steps_at_start,
         loop_updates,
+        rollout_seconds,
         env_steps: st.env_steps,
     })
 }
@@ -575,6 +576,7 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         "envs": o.envs,
         "seed": o.seed,
         "replay": format!("replay-{:06}.bin", st.iter),
+        "backend": o.backend.name(),
     }).to_string());
     nn::checkpoint::write_tensors(&dir.join(format!("{name}.safetensors")), &tensors, Some(m))?;
     // Keep only the newest checkpoint and its replay file.

@@ -24,6 +24,63 @@ pub enum ReplayError {
     },
     #[error("replay file `{path}`: {reason}")]
     File { path: String, reason: String },
+    #[error("replay: {0}")]
+    Shape(String),
+}
+
+/// The per-env state a replay slot is built from, as plain arrays (`[E, N]` and `[E, K]`, the
+/// layout of [`EnvBatch`]), at slot clock `t`.
+#[derive(Debug, Clone, Copy)]
+pub struct SlotState<'a> {
+    pub t: u32,
+    pub x: &'a [f32],
+    pub y: &'a [f32],
+    pub energy: &'a [f32],
+    pub chi: &'a [u32],
+    pub n_tk: &'a [u32],
+    pub cov_count: &'a [u32],
+}
+
+impl<'a> SlotState<'a> {
+    /// The current state of `env`.
+    pub fn of(env: &'a EnvBatch) -> Self {
+        Self {
+            t: env.t,
+            x: &env.x,
+            y: &env.y,
+            energy: &env.energy,
+            chi: &env.chi,
+            n_tk: &env.n_tk,
+            cov_count: &env.cov_count,
+        }
+    }
+
+    fn fits(&self, envs: usize, n: usize, k: usize) -> bool {
+        let (en, ek) = (envs * n, envs * k);
+        self.x.len() >= en
+            && self.y.len() >= en
+            && self.energy.len() >= en
+            && self.chi.len() >= en
+            && self.n_tk.len() >= ek
+            && self.cov_count.len() >= ek
+    }
+}
+
+/// One decoded replay slot (see [`Replay::slot`]): UAV `[x, y, energy, chi]` per UAV before and
+/// after, coverage counts and `n_tk` per PoI before and after, and the rest.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplaySlot {
+    pub uav: Vec<f32>,
+    pub uav_next: Vec<f32>,
+    pub cov: Vec<u16>,
+    pub cov_next: Vec<u16>,
+    pub ntk: Vec<u8>,
+    pub ntk_next: Vec<u8>,
+    pub t: u32,
+    pub act: Vec<f32>,
+    pub rew: Vec<f32>,
+    pub seed: u64,
+    pub done: bool,
 }
 
 /// UAV fields stored per UAV: x, y, energy, chi.
@@ -94,51 +151,68 @@ impl Replay {
         self.cap * Self::bytes_per_slot(self.n, self.k)
     }
 
-    fn write_state(env: &EnvBatch, e: usize, uav: &mut [f32], cov: &mut [u16], ntk: &mut [u8]) {
-        let (n, k) = (env.n(), env.k());
+    fn write_state(st: &SlotState, e: usize, uav: &mut [f32], cov: &mut [u16], ntk: &mut [u8]) {
+        let (n, k) = (uav.len() / UAV_F, cov.len());
         for i in 0..n {
             let b = e * n + i;
             uav[i * UAV_F..(i + 1) * UAV_F].copy_from_slice(&[
-                env.x[b],
-                env.y[b],
-                env.energy[b],
-                env.chi[b] as f32,
+                st.x[b],
+                st.y[b],
+                st.energy[b],
+                st.chi[b] as f32,
             ]);
         }
         for kk in 0..k {
-            cov[kk] = env.cov_count[e * k + kk] as u16;
-            ntk[kk] = env.n_tk[e * k + kk] as u8;
+            cov[kk] = st.cov_count[e * k + kk] as u16;
+            ntk[kk] = st.n_tk[e * k + kk] as u8;
         }
     }
 
     /// Records the state of every env before a step; returns the first ring slot used. Call
     /// [`Replay::end_slot`] after the step with the same base.
     pub fn begin_slot(&mut self, env: &EnvBatch) -> usize {
-        let (n, k) = (self.n, self.k);
         let base = self.head;
-        for e in 0..env.envs {
-            let s = (base + e) % self.cap;
+        self.write_before(&SlotState::of(env), &env.seeds);
+        base
+    }
+
+    fn write_before(&mut self, st: &SlotState, seeds: &[u64]) {
+        let (n, k) = (self.n, self.k);
+        for (e, &seed) in seeds.iter().enumerate() {
+            let s = (self.head + e) % self.cap;
             Self::write_state(
-                env,
+                st,
                 e,
                 &mut self.uav[s * n * UAV_F..(s + 1) * n * UAV_F],
                 &mut self.cov[s * k..(s + 1) * k],
                 &mut self.ntk[s * k..(s + 1) * k],
             );
-            self.t[s] = env.t;
-            self.seed[s] = env.seeds[e];
+            self.t[s] = st.t;
+            self.seed[s] = seed;
         }
-        base
     }
 
     /// Records actions, rewards and the next state of the slot begun at `base`.
     pub fn end_slot(&mut self, env: &EnvBatch, base: usize, actions: &[f32]) {
+        let done = env.t == env.p.slots;
+        self.head = base;
+        self.write_after(&SlotState::of(env), env.envs, actions, &env.reward, done);
+    }
+
+    fn write_after(
+        &mut self,
+        st: &SlotState,
+        envs: usize,
+        actions: &[f32],
+        rewards: &[f32],
+        done: bool,
+    ) {
         let (n, k) = (self.n, self.k);
-        let done = u8::from(env.t == env.p.slots);
-        for e in 0..env.envs {
+        let base = self.head;
+        for e in 0..envs {
             let s = (base + e) % self.cap;
             Self::write_state(
-                env,
+                st,
                 e,
                 &mut self.uav_next[s * n * UAV_F..(s + 1) * n * UAV_F],
                 &mut self.cov_next[s * k..(s + 1) * k],
@@ -146,11 +220,66 @@ impl Replay {
             );
             self.act[s * n * 2..(s + 1) * n * 2]
                 .copy_from_slice(&actions[e * n * 2..(e + 1) * n * 2]);
-            self.rew[s * n..(s + 1) * n].copy_from_slice(&env.reward[e * n..(e + 1) * n]);
-            self.done[s] = done;
+            self.rew[s * n..(s + 1) * n].copy_from_slice(&rewards[e * n..(e + 1) * n]);
+            self.done[s] = u8::from(done);
         }
-        self.head = (base + env.envs) % self.cap;
-        self.len = (self.len + env.envs).min(self.cap);
+        self.head = (base + envs) % self.cap;
+        self.len = (self.len + envs).min(self.cap);
+    }
+
+    /// Records one slot of every env from plain arrays (what the GPU rollout downloads once
+    /// per rollout): the state before and after the step, the envs' episode seeds, actions
+    /// `[E, N, 2]`, rewards `[E, N]` and whether the step ended the episode. For the same
+    /// states this writes the same bytes as [`Replay::begin_slot`] + [`Replay::end_slot`]
+    /// (`tests/train_gpu.rs`). Returns the first ring slot used.
+    pub fn push_slot(
+        &mut self,
+        before: &SlotState,
+        after: &SlotState,
+        seeds: &[u64],
+        actions: &[f32],
+        rewards: &[f32],
+        done: bool,
+    ) -> Result<usize, ReplayError> {
+        let (n, k, envs) = (self.n, self.k, seeds.len());
+        let ok = envs <= self.cap
+            && before.fits(envs, n, k)
+            && after.fits(envs, n, k)
+            && actions.len() == envs * n * 2
+            && rewards.len() == envs * n;
+        if !ok {
+            return Err(ReplayError::Shape(format!(
+                "push_slot: {envs} envs of N = {n}, K = {k} (capacity {}), {} actions, {} rewards",
+                self.cap,
+                actions.len(),
+                rewards.len()
+            )));
+        }
+        let base = self.head;
+        self.write_before(before, seeds);
+        self.write_after(after, envs, actions, rewards, done);
+        Ok(base)
+    }
+
+    /// One stored slot, decoded (tests and tools compare buffers with this).
+    pub fn slot(&self, s: usize) -> Option<ReplaySlot> {
+        if s >= self.cap {
+            return None;
+        }
+        let (n, k) = (self.n, self.k);
+        Some(ReplaySlot {
+            uav: self.uav[s * n * UAV_F..(s + 1) * n * UAV_F].to_vec(),
+            uav_next: self.uav_next[s * n * UAV_F..(s + 1) * n * UAV_F].to_vec(),
+            cov: self.cov[s * k..(s + 1) * k].to_vec(),
+            cov_next: self.cov_next[s * k..(s + 1) * k].to_vec(),
+            ntk: self.ntk[s * k..(s + 1) * k].to_vec(),
+            ntk_next: self.ntk_next[s * k..(s + 1) * k].to_vec(),
+            t: self.t[s],
+            act: self.act[s * n * 2..(s + 1) * n * 2].to_vec(),
+            rew: self.rew[s * n..(s + 1) * n].to_vec(),
+            seed: self.seed[s],
+            done: self.done[s] != 0,
+        })
     }
 
     /// `count` slot indices drawn uniformly (with replacement) from the valid slots.

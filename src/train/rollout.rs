@@ -1,0 +1,214 @@
+//! The rollout of one training iteration on either backend: every env plays `rollout_slots`
+//! slots with the exploring actor and the slots go to the replay buffer.
+//!
+//! - CPU: per slot, `observe`, `Learner::explore`, `EnvBatch::step`, `Replay::begin_slot` /
+//!   `end_slot` (the reference path).
+//! - GPU ([`GpuRollout`]): the env and the actor's forward pass stay on the device for the whole
+//!   rollout. The exploration noise (or the warm-up actions) is drawn here on the host from the
+//!   trainer's SplitMix64 stream, slot by slot in the order the CPU path draws it, and uploaded
+//!   once; the device adds it to the actor's mean (`rollout_actions`, twin of the CPU's
+//!   [`super::agent::rollout_actions`]); the states, actions and rewards the replay stores are
+//!   read back once per rollout and pushed with [`Replay::push_slot`]. The random stream, and so
+//!   every later draw (minibatches, TD3/SAC noise) and checkpoints, are the same on both
+//!   backends; only the actor's forward pass differs by float rounding (docs/GPU.md).
+
+use super::agent::Learner;
+use super::replay::{Replay, SlotState};
+use super::rng::SplitMix64;
+use super::TrainError;
+use crate::config::Config;
+use crate::env::{EnvBatch, ObsBatch};
+use crate::gpu::rollout::Snapshot;
+use crate::gpu::{GpuContext, GpuRollout};
+
+/// Where rollouts run.
+#[derive(Clone, Default)]
+pub enum TrainBackend {
+    /// The CPU reference path.
+    #[default]
+    Cpu,
+    /// Env and actor forward on this device (transformer actors).
+    Gpu(GpuContext),
+}
+
+impl TrainBackend {
+    pub fn name(&self) -> &'static str {
+        match self {
+            TrainBackend::Cpu => "cpu",
+            TrainBackend::Gpu(_) => "gpu",
+        }
+    }
+}
+
+impl std::fmt::Debug for TrainBackend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TrainBackend::Cpu => write!(f, "cpu"),
+            TrainBackend::Gpu(c) => write!(f, "gpu ({})", c.adapter_label()),
+        }
+    }
+}
+
+enum Inner {
+    Cpu {
+        env: Box<EnvBatch>,
+        obs: Box<ObsBatch>,
+        actions: Vec<f32>,
+        mean: Vec<f32>,
+    },
+    Gpu {
+        r: Box<GpuRollout>,
+        noise: Vec<f32>,
+    },
+}
+
+/// The env batch of a training run and how its rollouts are played.
+pub struct Rollouts {
+    inner: Inner,
+    envs: usize,
+    n: usize,
+    slots: usize,
+    episode_slots: u32,
+}
+
+/// The replay's view of a GPU rollout's snapshot (the same arrays).
+fn view(q: Snapshot<'_>) -> SlotState<'_> {
+    SlotState {
+        t: q.t,
+        x: q.x,
+        y: q.y,
+        energy: q.energy,
+        chi: q.chi,
+        n_tk: q.n_tk,
+        cov_count: q.cov_count,
+    }
+}
+
+impl Rollouts {
+    /// `envs` environments of `cfg` on `backend`, rollouts of `train.rollout_slots` slots with
+    /// the actor of `l`.
+    pub fn new(
+        backend: &TrainBackend,
+        cfg: &Config,
+        envs: usize,
+        l: &Learner,
+    ) -> Result<Self, TrainError> {
+        let n = cfg.env.num_uavs as usize;
+        let k = cfg.env.num_pois as usize;
+        let slots = cfg.train.rollout_slots as usize;
+        let inner = match backend {
+            TrainBackend::Cpu => Inner::Cpu {
+                env: Box::new(EnvBatch::new(cfg, envs)),
+                obs: Box::new(ObsBatch::new(envs, n, k)),
+                actions: vec![0f32; envs * n * 2],
+                mean: Vec::new(),
+            },
+            TrainBackend::Gpu(ctx) => {
+                if l.actor.net.transformer_layers().is_none() {
+                    return Err(TrainError::Setup(
+                        "the gpu trainer runs transformer actors only (`--arch mlp` runs on the cpu backend: use --backend cpu)".into(),
+                    ));
+                }
+                Inner::Gpu {
+                    r: Box::new(GpuRollout::new(
+                        ctx,
+                        cfg,
+                        envs,
+                        &l.actor.net,
+                        slots,
+                        l.clamps_actions(),
+                    )?),
+                    noise: vec![0f32; slots * envs * n * 2],
+                }
+            }
+        };
+        Ok(Self {
+            inner,
+            envs,
+            n,
+            slots,
+            episode_slots: cfg.env.slots,
+        })
+    }
+
+    /// New episode in every env.
+    pub fn reset(&mut self, seeds: &[u64]) -> Result<(), TrainError> {
+        match &mut self.inner {
+            Inner::Cpu { env, .. } => env.reset(seeds),
+            Inner::Gpu { r, .. } => r.reset(seeds)?,
+        }
+        Ok(())
+    }
+
+    /// The GPU rollout, if that is the backend (tests read its transfer counters).
+    pub fn gpu(&self) -> Option<&GpuRollout> {
+        match &self.inner {
+            Inner::Gpu { r, .. } => Some(r),
+            Inner::Cpu { .. } => None,
+        }
+    }
+
+    /// Plays one rollout into `replay`; returns the reward summed over envs and UAVs, per slot.
+    /// `warm`: uniform random actions (the warm-up of runs without pre-training).
+    pub fn play(
+        &mut self,
+        l: &mut Learner,
+        rng: &mut SplitMix64,
+        replay: &mut Replay,
+        warm: bool,
+        noise_std: f32,
+    ) -> Result<Vec<f64>, TrainError> {
+        let mut sums = Vec::with_capacity(self.slots);
+        match &mut self.inner {
+            Inner::Cpu {
+                env,
+                obs,
+                actions,
+                mean,
+            } => {
+                for _ in 0..self.slots {
+                    if warm {
+                        for a in actions.iter_mut() {
+                            *a = rng.uniform() * 2.0 - 1.0;
+                        }
+                    } else {
+                        env.observe(obs);
+                        l.explore(obs, noise_std, rng, mean, actions)?;
+                    }
+                    let base = replay.begin_slot(env);
+                    env.step(actions);
+                    replay.end_slot(env, base, actions);
+                    sums.push(env.reward.iter().map(|&r| r as f64).sum());
+                }
+            }
+            Inner::Gpu { r, noise } => {
+                let a = self.envs * self.n * 2;
+                if warm {
+                    for x in noise.iter_mut() {
+                        *x = rng.uniform() * 2.0 - 1.0;
+                    }
+                } else {
+                    for chunk in noise.chunks_mut(a) {
+                        l.exploration_noise(noise_std, rng, chunk);
+                    }
+                    r.set_actor(&l.actor.p)?;
+                }
+                let rec = r.run(noise, warm)?;
+                let seeds = r.env.host.seeds.clone();
+                for s in 0..rec.slots {
+                    let (before, after) = (rec.state(s), rec.state(s + 1));
+                    replay.push_slot(
+                        &view(before),
+                        &view(after),
+                        &seeds,
+                        rec.actions(s),
+                        rec.rewards(s),
+                        after.t == self.episode_slots,
+                    )?;
+                    sums.push(rec.rewards(s).iter().map(|&r| r as f64).sum());
+                }
+            }
+        }
+        Ok(sums)
+    }
+}
