@@ -290,7 +290,7 @@ fn train_backend(b: Backend, arch: acp_gpu::nn::Arch) -> Result<acp_gpu::train::
                     c.info.name
                 );
             }
-            TrainBackend::Gpu(c)
+            TrainBackend::Gpu(Box::new(c))
         }
         (_, None) => TrainBackend::Cpu,
     })
@@ -708,7 +708,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 "train" => {
                     let backend = match ctx {
-                        Some(c) => acp_gpu::train::TrainBackend::Gpu(c),
+                        Some(c) => acp_gpu::train::TrainBackend::Gpu(Box::new(c)),
                         None => acp_gpu::train::TrainBackend::Cpu,
                     };
                     let iters = (steps as u32 / config.train.rollout_slots).max(1);

@@ -26,8 +26,8 @@ pub use buffers::Transfers;
 pub use context::{list_adapters, AdapterPref, AdapterReport, GpuContext};
 pub use env::{Dims, GpuEnv, Part, Stage};
 pub use eval::run_episodes_gpu;
-pub use rollout::{GpuRollout, RolloutRecord};
 pub use kernel::{Access, Binding, Kernel, Shader};
+pub use rollout::{GpuRollout, RolloutRecord};
 
 /// Every shader of the crate (the naga test validates each one).
 pub fn all_shaders() -> [&'static Shader<'static>; 10] {

@@ -135,7 +135,11 @@ impl GpuRollout {
         ];
         let max = ctx.limits.max_buffer_size;
         let readback = sizes[1].1 + sizes[2].1;
-        for (what, bytes) in sizes.iter().copied().chain([("rollout readback", readback)]) {
+        for (what, bytes) in sizes
+            .iter()
+            .copied()
+            .chain([("rollout readback", readback)])
+        {
             if bytes > max {
                 let per_env = bytes / envs as u64;
                 return Err(GpuError::Limit {
@@ -226,13 +230,7 @@ impl GpuRollout {
                 self.net.record_forward(&self.ctx, &mut enc)?;
             }
             let ab = (a * 4) as u64;
-            enc.copy_buffer_to_buffer(
-                &self.noise,
-                s as u64 * ab,
-                self.env.actions_buffer(),
-                0,
-                ab,
-            );
+            enc.copy_buffer_to_buffer(&self.noise, s as u64 * ab, self.env.actions_buffer(), 0, ab);
             if !warmup {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                     label: Some("rollout actions"),

@@ -67,7 +67,11 @@ impl RolloutActions {
     }
 
     /// Records the dispatch into `pass`.
-    pub fn record(&self, ctx: &GpuContext, pass: &mut wgpu::ComputePass<'_>) -> Result<(), GpuError> {
+    pub fn record(
+        &self,
+        ctx: &GpuContext,
+        pass: &mut wgpu::ComputePass<'_>,
+    ) -> Result<(), GpuError> {
         self.kernel
             .dispatch(ctx, pass, &self.bind, self.count as u64)
     }

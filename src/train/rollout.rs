@@ -28,7 +28,7 @@ pub enum TrainBackend {
     #[default]
     Cpu,
     /// Env and actor forward on this device (transformer actors).
-    Gpu(GpuContext),
+    Gpu(Box<GpuContext>),
 }
 
 impl TrainBackend {

@@ -1,0 +1,392 @@
+//! `train --backend gpu`: the rollout's env and actor forward on the device, transitions read
+//! back once per rollout. Checks: `Replay::push_slot` writes the bytes `begin_slot`/`end_slot`
+//! write; the first rollout's replay slots on the GPU match the CPU backend's (warm-up actions:
+//! env tolerances only; actor actions: within the float tolerance stated below), with the same
+//! random stream and one readback per rollout; end-to-end runs of DDPG and TRPO, determinism,
+//! resume, `bench train --backend gpu`, and clear errors for what the gpu trainer refuses.
+
+mod common;
+use acp_gpu::config::Config;
+use acp_gpu::env::EnvBatch;
+use acp_gpu::nn::Arch;
+use acp_gpu::train::agent::Learner;
+use acp_gpu::train::replay::{Replay, ReplaySlot, SlotState};
+use acp_gpu::train::rng::SplitMix64;
+use acp_gpu::train::{Algo, Rollouts, TrainBackend};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn small() -> Config {
+    Config::load(Some(Path::new("configs/ci-small.toml")), &[]).unwrap()
+}
+
+/// One rollout of `envs` envs from fresh seeds on `backend`; the replay and the rng after it.
+fn one_rollout(
+    backend: &TrainBackend,
+    algo: Algo,
+    envs: usize,
+    warm: bool,
+) -> (Replay, SplitMix64, Vec<f64>) {
+    let cfg = small();
+    let (n, k) = (cfg.env.num_uavs as usize, cfg.env.num_pois as usize);
+    let mut rng = SplitMix64::new(42);
+    let mut l = Learner::new(algo, Arch::Transformer, n, k, &cfg.train, &mut rng).unwrap();
+    let mut roll = Rollouts::new(backend, &cfg, envs, &l).unwrap();
+    let seeds: Vec<u64> = (0..envs as u64).map(|e| 7000 + e).collect();
+    roll.reset(&seeds).unwrap();
+    let mut replay = Replay::with_bytes(n, k, 10_000_000, envs).unwrap();
+    let sums = roll
+        .play(&mut l, &mut rng, &mut replay, warm, cfg.train.noise_std)
+        .unwrap();
+    if let Some(g) = roll.gpu() {
+        // One readback for the whole rollout, one submission per slot plus the readback's.
+        let t = g.transfers();
+        assert_eq!(t.readbacks, 1, "{t:?}");
+        assert_eq!(t.submissions, cfg.train.rollout_slots as u64 + 1, "{t:?}");
+    }
+    (replay, rng, sums)
+}
+
+#[test]
+fn push_slot_writes_the_bytes_of_begin_and_end_slot() {
+    let cfg = small();
+    let (n, k) = (cfg.env.num_uavs as usize, cfg.env.num_pois as usize);
+    let envs = 5;
+    let mut env = EnvBatch::new(&cfg, envs);
+    env.reset(&[1, 2, 3, 4, 5]);
+    // Capacity not a multiple of the batch: the ring wraps mid-batch.
+    let bytes = (Replay::bytes_per_slot(n, k) * 13) as u64;
+    let mut a = Replay::with_bytes(n, k, bytes, envs).unwrap();
+    let mut b = a.clone();
+    let mut pol = acp_gpu::policy::baseline("random").unwrap();
+    pol.reset(&env);
+    let mut act = vec![0f32; envs * n * 2];
+    for _ in 0..cfg.env.slots {
+        pol.act(&env, &mut act);
+        let before = env.clone();
+        let base = a.begin_slot(&env);
+        env.step(&act);
+        a.end_slot(&env, base, &act);
+        let done = env.t == cfg.env.slots;
+        b.push_slot(
+            &SlotState::of(&before),
+            &SlotState::of(&env),
+            &env.seeds,
+            &act,
+            &env.reward,
+            done,
+        )
+        .unwrap();
+        assert_eq!(a, b);
+    }
+    assert!(a.slot(0).unwrap().done || a.slot(12).unwrap().done);
+    // Wrong shapes are errors, not panics.
+    assert!(b
+        .push_slot(
+            &SlotState::of(&env),
+            &SlotState::of(&env),
+            &env.seeds,
+            &act[1..],
+            &env.reward,
+            false
+        )
+        .is_err());
+}
+
+/// Largest differences between the CPU and GPU replays, per field.
+#[derive(Debug, Default)]
+struct Diff {
+    /// Positions, metres.
+    pos_m: f32,
+    /// Energies, relative.
+    energy_rel: f32,
+    /// Actions, absolute (they lie in about [-1.7, 1.7]).
+    act_abs: f32,
+    /// Actions that are not bit-identical.
+    act_inexact: usize,
+    /// Rewards, absolute.
+    rew_abs: f32,
+    /// Differing `chi`, coverage counts and `n_tk` entries, and how many were compared.
+    discrete: usize,
+    discrete_total: usize,
+}
+
+fn compare(cpu: &Replay, gpu: &Replay) -> Diff {
+    let mut d = Diff::default();
+    let mut disc = |a: &[u32], b: &[u32]| {
+        d.discrete += a.iter().zip(b).filter(|(x, y)| x != y).count();
+        d.discrete_total += a.len();
+    };
+    let (mut pos, mut en, mut act, mut rew, mut inexact) = (0f32, 0f32, 0f32, 0f32, 0usize);
+    for s in 0..cpu.len {
+        let (c, g): (ReplaySlot, ReplaySlot) = (cpu.slot(s).unwrap(), gpu.slot(s).unwrap());
+        assert_eq!((c.t, c.seed, c.done), (g.t, g.seed, g.done), "slot {s}");
+        for (u, v) in [(&c.uav, &g.uav), (&c.uav_next, &g.uav_next)] {
+            for (p, q) in u.chunks(4).zip(v.chunks(4)) {
+                pos = pos.max((p[0] - q[0]).abs()).max((p[1] - q[1]).abs());
+                en = en.max((p[2] - q[2]).abs() / p[2].abs().max(1.0));
+                disc(&[p[3] as u32], &[q[3] as u32]);
+            }
+        }
+        let w = |v: &[u16]| v.iter().map(|&x| x as u32).collect::<Vec<_>>();
+        let b = |v: &[u8]| v.iter().map(|&x| x as u32).collect::<Vec<_>>();
+        disc(&w(&c.cov), &w(&g.cov));
+        disc(&w(&c.cov_next), &w(&g.cov_next));
+        disc(&b(&c.ntk), &b(&g.ntk));
+        disc(&b(&c.ntk_next), &b(&g.ntk_next));
+        for (x, y) in c.act.iter().zip(&g.act) {
+            act = act.max((x - y).abs());
+            inexact += usize::from(x != y);
+        }
+        for (x, y) in c.rew.iter().zip(&g.rew) {
+            rew = rew.max((x - y).abs());
+        }
+    }
+    d.pos_m = pos;
+    d.energy_rel = en;
+    d.act_abs = act;
+    d.act_inexact = inexact;
+    d.rew_abs = rew;
+    d
+}
+
+#[test]
+fn first_rollout_replay_slots_match_the_cpu_backend() {
+    let Some(ctx) = common::gpu("first_rollout_replay_slots_match_the_cpu_backend") else {
+        return;
+    };
+    let gpu = TrainBackend::Gpu(Box::new(ctx));
+    let envs = 8;
+    let slots = small().train.rollout_slots as usize;
+    for (algo, warm) in [
+        (Algo::Ddpg, true),
+        (Algo::Ddpg, false),
+        (Algo::Sac, false),
+        (Algo::Trpo, false),
+    ] {
+        let (rc, gc, sc) = one_rollout(&TrainBackend::Cpu, algo, envs, warm);
+        let (rg, gg, sg) = one_rollout(&gpu, algo, envs, warm);
+        // The same random stream was consumed on both backends, in the same amount.
+        assert_eq!(gc, gg, "{algo:?} warm {warm}: rng state");
+        assert_eq!((rc.len, rc.head), (rg.len, rg.head));
+        assert_eq!(rc.len, envs * slots);
+        let d = compare(&rc, &rg);
+        println!("{algo:?} warm={warm}: {d:?}");
+        // Seen (lavapipe, 8 envs x 16 slots): positions 6e-5 m (warm-up) to 9e-5 m apart,
+        // energies and rewards identical, actions 1 ULP apart (<= 1.2e-7) in 545-646 of 768
+        // entries (0 in the warm-up), no discrete difference in 13 568. The bounds: positions 1e-3 m per slot (the env's per-step tolerance for
+        // WGSL cos/sin, docs/GPU.md) over the rollout; energies 1e-6 relative (f32 around
+        // 3.6e6 J); actions 1e-5 (the actor's forward on the device: different summation
+        // order and tanh, a few ULP; the noise is the same bits); rewards 1e-5; discrete
+        // entries may flip only at a tie of the link-delay threshold, allowed in 0.1 % as in the
+        // env tests.
+        assert!(d.pos_m <= 1e-3 * slots as f32, "{algo:?} {d:?}");
+        assert!(d.energy_rel <= 1e-6, "{algo:?} {d:?}");
+        assert!(d.act_abs <= 1e-5, "{algo:?} {d:?}");
+        assert!(d.rew_abs <= 1e-5, "{algo:?} {d:?}");
+        assert!(d.discrete * 1000 <= d.discrete_total, "{algo:?} {d:?}");
+        if warm {
+            // Warm-up actions come from the host stream alone: bit-identical.
+            assert_eq!(d.act_inexact, 0, "{d:?}");
+        }
+        for (a, b) in sc.iter().zip(&sg) {
+            assert!(
+                (a - b).abs() <= 1e-4 * (1.0 + a.abs()),
+                "reward sums {sc:?} vs {sg:?}"
+            );
+        }
+    }
+}
+
+// ---- the command line ----
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_acp-gpu"));
+    c.env_remove("ACP_BACKEND");
+    c
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("acp-train-gpu-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).to_string()
+}
+
+/// ci-small, 4 envs, updates from the first iteration (as tests/train_cli.rs).
+const FAST: &[&str] = &[
+    "--config",
+    "configs/ci-small.toml",
+    "--envs",
+    "4",
+    "--set",
+    "train.bc_max_epochs=2",
+    "--set",
+    "train.warmup_slots=64",
+    "--set",
+    "train.eval_every=2",
+    "--set",
+    "train.eval_episodes=2",
+    "--set",
+    "train.batch_slots=16",
+    "--set",
+    "train.updates_per_iter=2",
+    "--set",
+    "train.actor_delay_iters=1",
+    "--set",
+    "train.replay_bytes=4000000",
+    "--set",
+    "train.checkpoint_every=2",
+];
+
+fn train(algo: &str, iters: &str, out: &Path, extra: &[&str]) -> Output {
+    bin()
+        .args([
+            "train",
+            "--backend",
+            "gpu",
+            "--algo",
+            algo,
+            "--iterations",
+            iters,
+        ])
+        .args(FAST)
+        .args(extra)
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .expect("run acp-gpu")
+}
+
+fn rl_lines(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .map(|v| {
+            let mut m = v.as_object().unwrap().clone();
+            m.retain(|k, _| !k.starts_with("time/"));
+            serde_json::Value::Object(m)
+        })
+        .collect()
+}
+
+#[test]
+fn train_backend_gpu_runs_ddpg_and_trpo_deterministically_and_resumes() {
+    if common::gpu("train_backend_gpu_runs_ddpg_and_trpo_deterministically_and_resumes").is_none() {
+        return;
+    }
+    for algo in ["ddpg", "trpo"] {
+        let a = tmp(&format!("{algo}-a"));
+        let s = ok(&train(algo, "4", &a, &[]));
+        assert!(s.contains("trained") && s.contains("acs-first"), "{s}");
+        let la = rl_lines(&a);
+        let rl: Vec<_> = la.iter().filter(|l| l["phase"] == "rl").collect();
+        assert_eq!(rl.len(), 4, "{algo}");
+        // Updates ran (losses logged), evaluations happened, nothing rolled back.
+        assert!(
+            rl.iter().all(|l| l
+                .as_object()
+                .unwrap()
+                .keys()
+                .any(|k| k.starts_with("losses/"))),
+            "{algo}: {rl:?}"
+        );
+        assert!(rl.iter().any(|l| l["charts/eval_acs"].is_number()));
+        assert!(rl.iter().all(|l| l["charts/nan_rollbacks"] == 0));
+        assert!(std::fs::read_to_string(a.join("config.toml"))
+            .unwrap()
+            .contains("# backend = gpu"));
+        // Same seed again: the same log, apart from wall-clock keys.
+        let b = tmp(&format!("{algo}-b"));
+        ok(&train(algo, "4", &b, &[]));
+        assert_eq!(la, rl_lines(&b), "{algo}: two gpu runs differ");
+        // Stopped at iteration 2 (a checkpoint at the episode boundary), resumed to 4.
+        let c = tmp(&format!("{algo}-c"));
+        ok(&train(algo, "2", &c, &[]));
+        let o = bin()
+            .args([
+                "train",
+                "--backend",
+                "gpu",
+                "--algo",
+                algo,
+                "--iterations",
+                "4",
+            ])
+            .args(FAST)
+            .args(["--resume", c.to_str().unwrap()])
+            .output()
+            .unwrap();
+        ok(&o);
+        assert_eq!(la, rl_lines(&c), "{algo}: resumed gpu run differs");
+        for d in [a, b, c] {
+            let _ = std::fs::remove_dir_all(d);
+        }
+    }
+}
+
+#[test]
+fn bench_train_backend_gpu_reports_env_steps() {
+    if common::gpu("bench_train_backend_gpu_reports_env_steps").is_none() {
+        return;
+    }
+    let o = bin()
+        .args([
+            "bench",
+            "train",
+            "--backend",
+            "gpu",
+            "--config",
+            "configs/ci-small.toml",
+            "--envs",
+            "4",
+            "--steps",
+            "32",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    let s = ok(&o);
+    let v: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
+    assert_eq!(v["bench"], "train");
+    assert_eq!(v["backend"], "gpu");
+    assert_eq!(v["iterations"], 2);
+    assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(v["rollout_share"].as_f64().unwrap() > 0.0, "{v}");
+}
+
+#[test]
+fn what_the_gpu_trainer_refuses_is_a_clear_error() {
+    // Needs no adapter: both are refused before or instead of opening one.
+    let out = tmp("refused");
+    let o = train("ddpg", "2", &out, &["--arch", "mlp"]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("--arch mlp") && e.contains("--backend cpu"),
+        "{e}"
+    );
+    assert!(!e.contains("panicked"), "{e}");
+    // No adapter matches: an error naming the backend, exit code 2, no panic.
+    let o = bin()
+        .env("WGPU_ADAPTER_NAME", "no-such-adapter-7f3a")
+        .args(["train", "--backend", "gpu", "--iterations", "2"])
+        .args(FAST)
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--backend gpu") && e.contains("adapter"), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+    assert!(!out.join("log.jsonl").exists(), "nothing written");
+    let _ = std::fs::remove_dir_all(&out);
+}
