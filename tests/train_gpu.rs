@@ -390,3 +390,35 @@ fn what_the_gpu_trainer_refuses_is_a_clear_error() {
     assert!(!out.join("log.jsonl").exists(), "nothing written");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn a_batch_over_the_device_limits_fails_before_anything_is_written() {
+    let Some(ctx) = common::gpu("a_batch_over_the_device_limits_fails_before_anything_is_written")
+    else {
+        return;
+    };
+    // The paper config's largest observation buffer is poi_mask, [E*N, K] f32 = 2400 B per env.
+    let (_, max) = ctx.binding_limit();
+    let envs = max / 2400 + 1;
+    if envs > 100_000 {
+        eprintln!(
+            "SKIPPED the limit check: this adapter binds {max} B, {envs} envs would be needed"
+        );
+        return;
+    }
+    let out = tmp("too-big");
+    let o = bin()
+        .args(["train", "--backend", "gpu", "--iterations", "1", "--envs"])
+        .arg(envs.to_string())
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("exceeds the adapter limit") && e.contains("envs"),
+        "{e}"
+    );
+    assert_eq!(e.matches("exceeds").count(), 1, "said once: {e}");
+    assert!(!out.exists(), "nothing written before the check");
+}

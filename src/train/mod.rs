@@ -100,8 +100,16 @@ pub enum TrainError {
     Replay(#[from] replay::ReplayError),
     #[error(transparent)]
     Nn(#[from] NnError),
+    /// Not `#[from]`: the message already holds the device error, and `{:#}` would print it
+    /// twice as its source.
     #[error("--backend gpu: {0}")]
-    Gpu(#[from] crate::gpu::GpuError),
+    Gpu(crate::gpu::GpuError),
+}
+
+impl From<crate::gpu::GpuError> for TrainError {
+    fn from(e: crate::gpu::GpuError) -> Self {
+        TrainError::Gpu(e)
+    }
 }
 
 /// What `train` was asked to do.
@@ -178,6 +186,13 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let (n, k) = (p.n, p.k);
     let iters_per_ep = cfg.env.slots / t.rollout_slots;
     let ckpt_every = t.checkpoint_every.div_ceil(iters_per_ep) * iters_per_ep;
+    // The env batch (and on the GPU its device buffers, checked against the adapter's limits)
+    // before anything is written or pre-trained, so a batch that does not fit fails at once. It
+    // only needs the actor's shape, not its parameters.
+    let mut roll = {
+        let probe = Learner::new(o.algo, o.arch, n, k, t, &mut SplitMix64::new(0))?;
+        Rollouts::new(&o.backend, cfg, o.envs, &probe)?
+    };
     report::ensure_dir(&o.out)?;
     let ckpt_dir = o.out.join("checkpoints");
     report::ensure_dir(&ckpt_dir)?;
@@ -280,7 +295,6 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     }
 
     // ---- the loop ----
-    let mut roll = Rollouts::new(&o.backend, cfg, o.envs, &st.l)?;
     let mut batch = Batch::default();
     let bar = progress_bar(o, st.iter);
     let mut last_eval = String::new();
