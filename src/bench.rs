@@ -135,7 +135,9 @@ pub fn bench_train(
         crate::train::TrainBackend::Cpu => {
             format!("{} CPU threads (rayon)", rayon::current_num_threads())
         }
-        crate::train::TrainBackend::Gpu(c) => c.adapter_label(),
+        crate::train::TrainBackend::Gpu(c) | crate::train::TrainBackend::Auto(c) => {
+            c.adapter_label()
+        }
     };
     Ok(TrainBench {
         bench: "train",

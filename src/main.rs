@@ -267,22 +267,16 @@ fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
 }
 
 /// The trainer's backend: as [`resolve_backend`] (`auto` = a hardware GPU if present, else the
-/// CPU), except that `--arch mlp` runs on the CPU (the device network is transformer-only): an
-/// explicit `--backend gpu` is refused, `auto` falls back with a note.
+/// CPU; with a GPU, the library falls back to the CPU where the run cannot use it), except that
+/// `--backend gpu --arch mlp` is refused before an adapter is opened (the device network is
+/// transformer-only).
 fn train_backend(b: Backend, arch: acp_gpu::nn::Arch) -> Result<acp_gpu::train::TrainBackend> {
     use acp_gpu::train::TrainBackend;
-    let mlp = arch == acp_gpu::nn::Arch::Mlp;
-    if b == Backend::Gpu && mlp {
+    if b == Backend::Gpu && arch == acp_gpu::nn::Arch::Mlp {
         bail!("--backend gpu: `train --arch mlp` runs on the cpu backend only (the device network is transformer-only); use --backend cpu or --arch transformer");
     }
     Ok(match resolve_backend(b)? {
-        (_, Some(c)) if mlp => {
-            eprintln!(
-                "note: found {}, but `train --arch mlp` runs on the cpu backend",
-                c.info.name
-            );
-            TrainBackend::Cpu
-        }
+        (_, Some(c)) if b == Backend::Auto => TrainBackend::Auto(Box::new(c)),
         (_, Some(c)) => {
             if c.is_software() {
                 eprintln!(

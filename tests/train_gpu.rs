@@ -422,3 +422,44 @@ fn a_batch_over_the_device_limits_fails_before_anything_is_written() {
     assert_eq!(e.matches("exceeds").count(), 1, "said once: {e}");
     assert!(!out.exists(), "nothing written before the check");
 }
+
+#[test]
+fn auto_uses_the_device_where_it_can_and_falls_back_to_the_cpu_otherwise() {
+    let Some(ctx) = common::gpu("auto_uses_the_device_where_it_can_and_falls_back_to_the_cpu")
+    else {
+        return;
+    };
+    // `auto` only hands a context over for a hardware adapter (main.rs); here lavapipe stands in.
+    let auto = TrainBackend::Auto(Box::new(ctx.clone()));
+    let learner = |cfg: &Config, arch: Arch| {
+        let (n, k) = (cfg.env.num_uavs as usize, cfg.env.num_pois as usize);
+        Learner::new(Algo::Ddpg, arch, n, k, &cfg.train, &mut SplitMix64::new(0)).unwrap()
+    };
+    let cfg = small();
+    let r = Rollouts::new(&auto, &cfg, 4, &learner(&cfg, Arch::Transformer)).unwrap();
+    assert_eq!(r.backend().name(), "gpu");
+    assert!(r.gpu().is_some());
+    let r = Rollouts::new(&auto, &cfg, 4, &learner(&cfg, Arch::Mlp)).unwrap();
+    assert_eq!(r.backend().name(), "cpu", "mlp falls back");
+    let gpu = TrainBackend::Gpu(Box::new(ctx.clone()));
+    let e = Rollouts::new(&gpu, &cfg, 4, &learner(&cfg, Arch::Mlp))
+        .err()
+        .expect("--backend gpu refuses mlp")
+        .to_string();
+    assert!(e.contains("--backend cpu"), "{e}");
+    // A batch over the device's limits (paper config, poi_mask 2400 B per env).
+    let paper = Config::default();
+    let (_, max) = ctx.binding_limit();
+    let envs = (max / 2400 + 1) as usize;
+    if envs <= 100_000 {
+        let l = learner(&paper, Arch::Transformer);
+        let r = Rollouts::new(&auto, &paper, envs, &l).unwrap();
+        assert_eq!(r.backend().name(), "cpu", "over the limits falls back");
+        let e = Rollouts::new(&gpu, &paper, envs, &l)
+            .err()
+            .expect("gpu: an error");
+        assert!(e.to_string().contains("exceeds the adapter limit"), "{e}");
+    } else {
+        eprintln!("SKIPPED the over-the-limits part: this adapter binds {max} B");
+    }
+}

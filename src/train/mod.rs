@@ -193,6 +193,11 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let probe = Learner::new(o.algo, o.arch, n, k, t, &mut SplitMix64::new(0))?;
         Rollouts::new(&o.backend, cfg, o.envs, &probe)?
     };
+    // From here on the backend is the one that runs (`auto` resolved).
+    let o = &TrainOptions {
+        backend: roll.backend().clone(),
+        ..o.clone()
+    };
     report::ensure_dir(&o.out)?;
     let ckpt_dir = o.out.join("checkpoints");
     report::ensure_dir(&ckpt_dir)?;

@@ -27,8 +27,11 @@ pub enum TrainBackend {
     /// The CPU reference path.
     #[default]
     Cpu,
-    /// Env and actor forward on this device (transformer actors).
+    /// Env and actor forward on this device (transformer actors); anything else is an error.
     Gpu(Box<GpuContext>),
+    /// `--backend auto` with a hardware adapter: the device where the run can use it, else
+    /// (an `mlp` actor, a batch over the device's limits) the CPU, with a note on stderr.
+    Auto(Box<GpuContext>),
 }
 
 impl TrainBackend {
@@ -36,6 +39,7 @@ impl TrainBackend {
         match self {
             TrainBackend::Cpu => "cpu",
             TrainBackend::Gpu(_) => "gpu",
+            TrainBackend::Auto(_) => "auto",
         }
     }
 }
@@ -45,6 +49,7 @@ impl std::fmt::Debug for TrainBackend {
         match self {
             TrainBackend::Cpu => write!(f, "cpu"),
             TrainBackend::Gpu(c) => write!(f, "gpu ({})", c.adapter_label()),
+            TrainBackend::Auto(c) => write!(f, "auto ({})", c.adapter_label()),
         }
     }
 }
@@ -65,6 +70,7 @@ enum Inner {
 /// The env batch of a training run and how its rollouts are played.
 pub struct Rollouts {
     inner: Inner,
+    effective: TrainBackend,
     envs: usize,
     n: usize,
     slots: usize,
@@ -96,39 +102,57 @@ impl Rollouts {
         let n = cfg.env.num_uavs as usize;
         let k = cfg.env.num_pois as usize;
         let slots = cfg.train.rollout_slots as usize;
-        let inner = match backend {
-            TrainBackend::Cpu => Inner::Cpu {
-                env: Box::new(EnvBatch::new(cfg, envs)),
-                obs: Box::new(ObsBatch::new(envs, n, k)),
-                actions: vec![0f32; envs * n * 2],
-                mean: Vec::new(),
-            },
-            TrainBackend::Gpu(ctx) => {
-                if l.actor.net.transformer_layers().is_none() {
-                    return Err(TrainError::Setup(
-                        "the gpu trainer runs transformer actors only (`--arch mlp` runs on the cpu backend: use --backend cpu)".into(),
-                    ));
-                }
-                Inner::Gpu {
-                    r: Box::new(GpuRollout::new(
-                        ctx,
-                        cfg,
-                        envs,
-                        &l.actor.net,
-                        slots,
-                        l.clamps_actions(),
-                    )?),
-                    noise: vec![0f32; slots * envs * n * 2],
-                }
+        let cpu = || Inner::Cpu {
+            env: Box::new(EnvBatch::new(cfg, envs)),
+            obs: Box::new(ObsBatch::new(envs, n, k)),
+            actions: vec![0f32; envs * n * 2],
+            mean: Vec::new(),
+        };
+        let transformer = l.actor.net.transformer_layers().is_some();
+        let on_gpu = |ctx: &GpuContext| -> Result<(Inner, TrainBackend), TrainError> {
+            let r = GpuRollout::new(ctx, cfg, envs, &l.actor.net, slots, l.clamps_actions())?;
+            let inner = Inner::Gpu {
+                r: Box::new(r),
+                noise: vec![0f32; slots * envs * n * 2],
+            };
+            Ok((inner, TrainBackend::Gpu(Box::new(ctx.clone()))))
+        };
+        let (inner, effective) = match backend {
+            TrainBackend::Cpu => (cpu(), TrainBackend::Cpu),
+            TrainBackend::Gpu(_) if !transformer => {
+                return Err(TrainError::Setup(
+                    "--backend gpu: the gpu trainer runs transformer actors only (`--arch mlp` runs on the cpu backend: use --backend cpu)".into(),
+                ))
             }
+            TrainBackend::Gpu(ctx) => on_gpu(ctx)?,
+            TrainBackend::Auto(ctx) if !transformer => {
+                eprintln!(
+                    "note: found {}, but `--arch mlp` trains on the cpu backend (the device network is transformer-only)",
+                    ctx.info.name
+                );
+                (cpu(), TrainBackend::Cpu)
+            }
+            TrainBackend::Auto(ctx) => match on_gpu(ctx) {
+                Ok(g) => g,
+                Err(e) => {
+                    eprintln!("note: found {}, but training on the cpu backend: {e}", ctx.info.name);
+                    (cpu(), TrainBackend::Cpu)
+                }
+            },
         };
         Ok(Self {
             inner,
+            effective,
             envs,
             n,
             slots,
             episode_slots: cfg.env.slots,
         })
+    }
+
+    /// The backend the rollouts actually run on (`auto` resolved: `cpu` or `gpu`).
+    pub fn backend(&self) -> &TrainBackend {
+        &self.effective
     }
 
     /// New episode in every env.
