@@ -166,7 +166,7 @@ enum Cmd {
     },
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
-        /// env | nn
+        /// env | nn | train (train: --steps / train.rollout_slots DDPG iterations; with --backend gpu the rollouts run on the device)
         what: String,
         #[command(flatten)]
         cfg: ConfigArgs,
