@@ -463,3 +463,57 @@ fn auto_uses_the_device_where_it_can_and_falls_back_to_the_cpu_otherwise() {
         eprintln!("SKIPPED the over-the-limits part: this adapter binds {max} B");
     }
 }
+
+#[test]
+fn trpo_learns_the_trivial_scenario_with_gpu_rollouts() {
+    // tests/train_learning.rs's scenario and margins, rollouts on the device: a wrong action,
+    // reward or state in the recorded slots would stop it learning. Seen on lavapipe: trained
+    // ACS 0.990 (cpu backend 0.988), random 0.585; about 10 s.
+    let Some(ctx) = common::gpu("trpo_learns_the_trivial_scenario_with_gpu_rollouts") else {
+        return;
+    };
+    let sets: Vec<String> = [
+        "env.cells=4",
+        "env.num_pois=4",
+        "env.num_uavs=1",
+        "env.slots=32",
+        "train.eval_every=8",
+        "train.eval_episodes=8",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let out = tmp("learn");
+    let s = acp_gpu::train::train(&acp_gpu::train::TrainOptions {
+        cfg: Config::load(None, &sets).unwrap(),
+        envs: 32,
+        algo: Algo::Trpo,
+        arch: Arch::Transformer,
+        pretrain: false,
+        iterations: 96,
+        seed: 0,
+        out: out.clone(),
+        resume: false,
+        progress: false,
+        backend: TrainBackend::Gpu(Box::new(ctx)),
+    })
+    .unwrap();
+    let _ = std::fs::remove_dir_all(&out);
+    let trained = acp_gpu::report::mean_metrics(&s.trained);
+    let random =
+        acp_gpu::report::mean_metrics(&s.baselines.iter().find(|(n, _)| n == "random").unwrap().1);
+    println!("trained {trained:?}\nrandom  {random:?}");
+    assert!(
+        trained.acs > random.acs + 0.2,
+        "ACS {} vs {}",
+        trained.acs,
+        random.acs
+    );
+    assert!(trained.fairness > random.fairness);
+    assert!(
+        trained.ret > random.ret + 10.0,
+        "return {} vs {}",
+        trained.ret,
+        random.ret
+    );
+}
