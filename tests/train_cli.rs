@@ -400,3 +400,49 @@ fn bench_train_prints_json() {
     // 2 iterations x 8 updates.
     assert!(v["updates_per_s"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn an_anchored_td3_run_logs_the_anchor_loss_has_distinct_twin_critics_and_resumes_exactly() {
+    let args = |out: &Path, iters: &'static str, resume: bool| {
+        let mut a: Vec<String> = ["train", "--algo", "td3", "--iterations", iters]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        a.extend(FAST.iter().map(|s| s.to_string()));
+        for s in [
+            "--set",
+            "train.checkpoint_every=2",
+            "--set",
+            "train.anchor_weight=1.0",
+            if resume { "--resume" } else { "--out" },
+        ] {
+            a.push(s.to_string());
+        }
+        a.push(out.to_str().unwrap().to_string());
+        a
+    };
+    let full = tmp("anchor-full");
+    ok(&bin().args(args(&full, "6", false)).output().unwrap());
+    let part = tmp("anchor-part");
+    ok(&bin().args(args(&part, "2", false)).output().unwrap());
+    ok(&bin().args(args(&part, "6", true)).output().unwrap());
+    let (a, b) = (log_lines(&full), log_lines(&part));
+    assert_eq!(without_time(&a), without_time(&b), "resumed log differs");
+    // The anchor term is logged once the actor learns (actor_delay_iters = 1), and it is not
+    // identically zero: the actor has moved away from the pre-trained one.
+    let anchor: Vec<f64> = a
+        .iter()
+        .filter_map(|l| l["losses/anchor"].as_f64())
+        .collect();
+    assert!(!anchor.is_empty(), "no losses/anchor in the log");
+    assert!(anchor.iter().all(|v| v.is_finite()) && anchor.iter().any(|&v| v > 0.0));
+    // TD3's twin critics are pre-trained each from its own initialisation: they differ (a copy
+    // would stay equal through RL and make min(Q1, Q2) = Q1).
+    let rl: Vec<&serde_json::Value> = a.iter().filter(|l| l["phase"] == "rl").collect();
+    assert!(rl
+        .iter()
+        .all(|l| l["losses/critic"].as_f64() != l["losses/critic2"].as_f64()));
+    for d in [full, part] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
