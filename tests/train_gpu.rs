@@ -1,9 +1,11 @@
 //! `train --backend gpu`: the rollout's env and actor forward on the device, transitions read
 //! back once per rollout. Checks: `Replay::push_slot` writes the bytes `begin_slot`/`end_slot`
 //! write; the first rollout's replay slots on the GPU match the CPU backend's (warm-up actions:
-//! env tolerances only; actor actions: within the float tolerance stated below), with the same
-//! random stream and one readback per rollout; end-to-end runs of DDPG and TRPO, determinism,
-//! resume, `bench train --backend gpu`, and clear errors for what the gpu trainer refuses.
+//! env tolerances only; actor actions: within the float tolerances stated below), with the same
+//! random stream, one readback and R + 1 submissions per rollout; end-to-end runs of DDPG and
+//! TRPO (deterministic, resumable), TD3 and SAC (warm-up included); TRPO learns the trivial
+//! scenario; `bench train --backend gpu`; `auto` falls back to the CPU where the device cannot
+//! run the job; clear errors (exit 2, nothing written) for what the gpu trainer refuses.
 
 mod common;
 use acp_gpu::config::Config;
@@ -516,4 +518,34 @@ fn trpo_learns_the_trivial_scenario_with_gpu_rollouts() {
         trained.ret,
         random.ret
     );
+}
+
+#[test]
+fn td3_and_sac_train_on_gpu_rollouts() {
+    if common::gpu("td3_and_sac_train_on_gpu_rollouts").is_none() {
+        return;
+    }
+    for algo in ["td3", "sac"] {
+        let out = tmp(&format!("{algo}-smoke"));
+        ok(&train(algo, "2", &out, &["--pretrain", "off"]));
+        let rl: Vec<_> = rl_lines(&out)
+            .into_iter()
+            .filter(|l| l["phase"] == "rl")
+            .collect();
+        assert_eq!(rl.len(), 2, "{algo}");
+        // With --pretrain off the first 64 env-slots are uniform warm-up actions (iteration 0),
+        // then the actor explores and the updates run (iteration 1).
+        assert!(
+            rl[1]
+                .as_object()
+                .unwrap()
+                .keys()
+                .any(|k| k.starts_with("losses/")),
+            "{algo}: {rl:?}"
+        );
+        if algo == "sac" {
+            assert!(rl[1]["charts/log_std"].is_number());
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }
