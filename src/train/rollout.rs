@@ -19,7 +19,7 @@ use super::TrainError;
 use crate::config::Config;
 use crate::env::{EnvBatch, ObsBatch};
 use crate::gpu::rollout::Snapshot;
-use crate::gpu::{GpuContext, GpuRollout};
+use crate::gpu::{GpuContext, GpuError, GpuRollout};
 
 /// Where rollouts run.
 #[derive(Clone, Default)]
@@ -109,7 +109,7 @@ impl Rollouts {
             mean: Vec::new(),
         };
         let transformer = l.actor.net.transformer_layers().is_some();
-        let on_gpu = |ctx: &GpuContext| -> Result<(Inner, TrainBackend), TrainError> {
+        let on_gpu = |ctx: &GpuContext| -> Result<(Inner, TrainBackend), GpuError> {
             let r = GpuRollout::new(ctx, cfg, envs, &l.actor.net, slots, l.clamps_actions())?;
             let inner = Inner::Gpu {
                 r: Box::new(r),
