@@ -15,7 +15,15 @@ variants=(
   "trpo-trans:--algo trpo --arch transformer --pretrain on"
   "ddpg-trans-dagger4:--algo ddpg --arch transformer --pretrain on --set train.bc_dagger_rounds=4"
   "trpo-trans-dagger4:--algo trpo --arch transformer --pretrain on --set train.bc_dagger_rounds=4"
+  "ddpg-trans-dagger4-anchor4:--algo ddpg --arch transformer --pretrain on --set train.bc_dagger_rounds=4 --set train.anchor_weight=4"
+  "ddpg-mlp-dagger4-anchor4:--algo ddpg --arch mlp --pretrain on --set train.bc_dagger_rounds=4 --set train.anchor_weight=4"
 )
+# VARIANTS=name1,name2 restricts the training runs to those variants (default: all).
+if [ -n "${VARIANTS:-}" ]; then
+  keep=()
+  for v in "${variants[@]}"; do [[ ",$VARIANTS," == *",${v%%:*},"* ]] && keep+=("$v"); done
+  variants=("${keep[@]}")
+fi
 for seed in $SEEDS; do
   for v in "${variants[@]}"; do
     name=${v%%:*}; flags=${v#*:}
