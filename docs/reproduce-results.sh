@@ -42,23 +42,8 @@ done
 for d in runs/results/*-s[0-9]*; do
   [ -f "$d/summary.txt" ] && [ -f "$d/best.safetensors" ] || continue
   [ -f "$d/heldout/metrics.json" ] || $B eval --config configs/paper.toml --policy "$d/best.safetensors" --episodes 16 --seed 5000000 --no-trajectory --out "$d/heldout" > /dev/null
+  # The actor as training left it (the newest checkpoint), next to the best-evaluated one.
+  last=$(ls "$d"/checkpoints/iter-*.safetensors 2>/dev/null | tail -1)
+  [ -n "$last" ] && { [ -f "$d/heldout-final/metrics.json" ] || $B eval --config configs/paper.toml --policy "$last" --episodes 16 --seed 5000000 --no-trajectory --out "$d/heldout-final" > /dev/null; }
 done
-python3 - <<'PY'
-import glob, json, os
-rows = []
-for f in sorted(glob.glob('runs/results/*/heldout/metrics.json')) + sorted(glob.glob('runs/results/baseline-*-heldout/metrics.json')):
-    m = json.load(open(f))['mean']
-    name = f.split('/')[2]
-    extra = ''
-    lg = os.path.join('runs/results', name, 'log.jsonl')
-    if os.path.exists(lg):
-        lines = [json.loads(l) for l in open(lg)]
-        last = lines[-1]
-        pre = [l for l in lines if l.get('phase') == 'pretrain' and 'charts/eval_acs' in l]
-        extra = '%.0f s, %.0f env-steps/s' % (last.get('time/elapsed_s', 0), last.get('time/env_steps_per_s', 0))
-    rows.append((name, m['acs'], m['fairness'], m['failed'], m['out_of_area'], m['lost'], m['return'], extra))
-print('| run | ACS | fairness | failed | border hits | lost UAV-slots | return | train wall time, RL env-steps/s |')
-print('|---|---|---|---|---|---|---|---|')
-for r in rows:
-    print('| %s | %.3f | %.3f | %.0f %% | %.1f | %.1f | %.1f | %s |' % (r[0], r[1], r[2], r[3] * 100, r[4], r[5], r[6], r[7]))
-PY
+python3 docs/results-table.py
