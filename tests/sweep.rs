@@ -665,3 +665,24 @@ fn bad_sweep_input_is_a_one_line_error() {
     );
     assert!(!out.exists(), "nothing written on bad input");
 }
+
+#[test]
+fn the_per_point_learned_uavs_sweep_trains_our_recipe_at_every_n() {
+    let sw = Sweep::load(Path::new("configs/sweeps/uavs-learned.toml"), &[]).unwrap();
+    // 4 methods x 6 values of N x 1 seed.
+    assert_eq!(sw.runs.len(), 24);
+    let learned: Vec<_> = sw
+        .runs
+        .iter()
+        .filter(|r| r.method == "ddpg-trans")
+        .collect();
+    assert_eq!(learned.len(), 6);
+    assert_eq!(learned[5].name, "ddpg-trans__env.num_uavs=8__seed0");
+    // The learned runs carry the DAgger and anchor overrides into `train`.
+    let set = &sw.file.train.set;
+    assert!(
+        set.iter().any(|s| s == "train.bc_dagger_rounds=4"),
+        "{set:?}"
+    );
+    assert!(set.iter().any(|s| s == "train.anchor_weight=4"), "{set:?}");
+}
