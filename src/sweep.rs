@@ -1107,8 +1107,9 @@ pub fn results_md(sweep: &Sweep, cells: &[Cell]) -> String {
     let _ = writeln!(
         s,
         "{done} of {total} runs complete. Each cell: mean ± sample standard deviation over the \
-         seeds of complete runs (each run is itself the mean of its episodes); `(d/n)` marks a \
-         cell with only d of its n runs complete, `—` one with none.\n"
+         seeds of complete runs (each run is itself the mean of its episodes; a cell of one run \
+         shows no ±); `(d/n)` marks a cell with only d of its n runs complete, `—` one with \
+         none.\n"
     );
     for (_, title, f, dec) in METRICS {
         let _ = writeln!(s, "## {title}\n");
@@ -1128,7 +1129,12 @@ pub fn results_md(sweep: &Sweep, cells: &[Cell]) -> String {
                 match cell {
                     Some(c) if !c.runs.is_empty() => {
                         let (mean, sd) = c.stat(f);
-                        let _ = write!(s, " {mean:.dec$} ± {sd:.dec$}");
+                        if c.runs.len() > 1 {
+                            let _ = write!(s, " {mean:.dec$} ± {sd:.dec$}");
+                        } else {
+                            // One seed has no spread to show (the CSV keeps its std of 0).
+                            let _ = write!(s, " {mean:.dec$}");
+                        }
                         if c.runs.len() < c.total {
                             let _ = write!(s, " ({}/{})", c.runs.len(), c.total);
                         }

@@ -570,7 +570,7 @@ fn collect_over_a_fake_finished_grid() {
         "{md}"
     );
     assert!(
-        md.contains("| f-first | 0.400 ± 0.200 | 0.500 ± 0.000 (1/3) |"),
+        md.contains("| f-first | 0.400 ± 0.200 | 0.500 (1/3) |"),
         "{md}"
     );
     assert!(md.contains("| astar | — | — |"), "{md}");
