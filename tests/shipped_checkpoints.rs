@@ -33,7 +33,7 @@ fn shipped_checkpoints_load_and_drive_the_paper_scenario() {
         }
     }
     assert_eq!(
-        n_files, 3,
-        "docs/checkpoints holds the three actors of docs/RESULTS.md"
+        n_files, 4,
+        "docs/checkpoints holds the four actors of docs/RESULTS.md"
     );
 }
