@@ -38,12 +38,13 @@ use std::time::Instant;
 pub enum SweepError {
     #[error("sweep file `{path}`: {reason}")]
     File { path: String, reason: String },
-    #[error("sweep file `{path}`: run `{run}`: {source}")]
+    // The config error is part of the message, not a `#[source]` (anyhow's `{:#}` would print
+    // it twice).
+    #[error("sweep file `{path}`: run `{run}`: {err}")]
     Config {
         path: String,
         run: String,
-        #[source]
-        source: ConfigError,
+        err: ConfigError,
     },
     #[error("run `{name}`: {reason}")]
     Run { name: String, reason: String },
@@ -370,6 +371,14 @@ impl Sweep {
                 ));
             }
         }
+        for (key, v) in [
+            ("envs", file.train.envs),
+            ("iterations", file.train.iterations),
+        ] {
+            if v == Some(0) {
+                return Err(ferr(format!("[train] {key} must be >= 1")));
+            }
+        }
         for kv in &file.train.set {
             if !kv.starts_with("train.") {
                 return Err(ferr(format!(
@@ -445,10 +454,10 @@ impl Sweep {
                     name.push_str(&sanitize(&format!("{k}={v}")));
                 }
                 let config =
-                    Config::load(base.as_deref(), &sets).map_err(|source| SweepError::Config {
+                    Config::load(base.as_deref(), &sets).map_err(|err| SweepError::Config {
                         path: path.display().to_string(),
                         run: name.clone(),
-                        source,
+                        err,
                     })?;
                 if let Some(a) = actor.as_mut() {
                     a.bind(config.env.num_uavs as usize, config.env.num_pois as usize)

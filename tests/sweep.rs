@@ -663,5 +663,29 @@ fn bad_sweep_input_is_a_one_line_error() {
         &run(&["sweep", s(&p), "--out", s(&out), "--jobs", "0"]),
         "--jobs",
     );
+    // A bad value is reported once (it used to be repeated as the error's source).
+    let p = write(
+        "z.toml",
+        &format!("methods = [\"random\"]\n{base}[[axis]]\nkey = \"env.num_uavs\"\nvalues = [0]\n"),
+    );
+    let o = run(&["sweep", s(&p), "--out", s(&out)]);
+    assert_user_error(&o, "env.num_uavs");
+    assert_eq!(
+        out_text(&o).matches("must be in").count(),
+        1,
+        "{}",
+        out_text(&o)
+    );
+    // [train] envs / iterations of 0 fail at load, not in every learned run's `train`.
+    for key in ["envs", "iterations"] {
+        let p = write(
+            "t0.toml",
+            &format!("methods = [\"ddpg-trans\"]\n{base}[train]\n{key} = 0\n"),
+        );
+        assert_user_error(
+            &run(&["sweep", s(&p), "--out", s(&out)]),
+            &format!("[train] {key} must be >= 1"),
+        );
+    }
     assert!(!out.exists(), "nothing written on bad input");
 }
