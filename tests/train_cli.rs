@@ -375,6 +375,32 @@ fn bad_train_arguments_are_one_line_errors() {
         "/nonexistent/run",
     ]);
     assert_eq!(o.status.code(), Some(2));
+    // --resume on a directory that is not a run (or does not exist) creates nothing there.
+    let not_run = tmp("not-a-run");
+    std::fs::create_dir_all(&not_run).unwrap();
+    std::fs::write(not_run.join("notes.txt"), "x").unwrap();
+    let missing = not_run.join("missing");
+    for dir in [&not_run, &missing] {
+        let o = run(&[
+            "train",
+            "--config",
+            "configs/ci-small.toml",
+            "--resume",
+            dir.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            e.contains("not a training run") && !e.contains("panicked"),
+            "{e}"
+        );
+    }
+    let left: Vec<_> = std::fs::read_dir(&not_run)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(left, vec![std::ffi::OsString::from("notes.txt")]);
+    let _ = std::fs::remove_dir_all(&not_run);
 }
 
 #[test]

@@ -176,6 +176,13 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     if o.envs == 0 {
         return Err(setup_err("--envs must be >= 1"));
     }
+    // Checked before anything is created, so a mistyped --resume leaves no empty run behind.
+    if o.resume && !o.out.join("checkpoints").is_dir() {
+        return Err(TrainError::Resume {
+            path: o.out.display().to_string(),
+            reason: "not a training run (no checkpoints/ directory)".into(),
+        });
+    }
     if !cfg.env.slots.is_multiple_of(t.rollout_slots) {
         return Err(setup_err(format!(
             "config key `train.rollout_slots`: {} must divide env.slots = {} (checkpoints fall on episode boundaries)",
@@ -658,7 +665,7 @@ fn resume(
     let (tensors, meta) = nn::checkpoint::read_tensors(&path)?;
     let cm = CheckpointMeta::from_map(&path.display().to_string(), &meta)?;
     if cm.config_hash != hash {
-        return Err(rerr("the run's config (file, --set, --algo, --arch, --pretrain, --envs, --seed, --iterations) differs from the checkpoint's; resume with the same arguments".into()));
+        return Err(rerr("the run's config (file, --set, --algo, --arch, --pretrain, --envs, --seed; --iterations may differ) differs from the checkpoint's; resume with the same arguments".into()));
     }
     let tr: Value = meta
         .get("trainer")
