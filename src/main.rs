@@ -290,6 +290,17 @@ fn train_backend(b: Backend, arch: acp_gpu::nn::Arch) -> Result<acp_gpu::train::
     })
 }
 
+/// The largest `--envs` taken (256 x the GPU path's 65 536-env design point). Far larger values
+/// overflowed the batch's array sizes and panicked instead of being a user error.
+const MAX_ENVS: usize = 1 << 24;
+
+fn check_envs(envs: usize) -> Result<()> {
+    if envs == 0 || envs > MAX_ENVS {
+        bail!("--envs {envs}: must be in 1..={MAX_ENVS}");
+    }
+    Ok(())
+}
+
 fn backend_name(b: Backend) -> &'static str {
     match b {
         Backend::Cpu => "cpu",
@@ -459,6 +470,7 @@ fn run(cli: Cli) -> Result<()> {
             if iterations == 0 {
                 bail!("--iterations must be >= 1");
             }
+            check_envs(envs)?;
             let backend = train_backend(cfg.backend, arch)?;
             let (out, resume) = match resume {
                 Some(dir) => (dir, true),
@@ -648,6 +660,7 @@ fn run(cli: Cli) -> Result<()> {
             if envs == 0 || steps == 0 {
                 bail!("--envs and --steps must be >= 1");
             }
+            check_envs(envs)?;
             match what.as_str() {
                 "env" if ctx.is_some() => {
                     let Some(c) = &ctx else { unreachable!() };

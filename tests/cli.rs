@@ -253,6 +253,17 @@ fn bad_input_is_a_one_line_error_with_exit_code_2() {
     // Usage errors from clap are exit 2 too.
     assert_eq!(run(&["eval", "--episodes", "x"]).status.code(), Some(2));
     assert_user_error(&run(&["bench", "nonsense", "--envs", "4"]), "nonsense");
+    assert_user_error(
+        &run(&[
+            "bench",
+            "env",
+            "--backend",
+            "cpu",
+            "--envs",
+            "18446744073709551615",
+        ]),
+        "--envs",
+    );
     let _ = std::fs::remove_dir_all(&bad);
 }
 

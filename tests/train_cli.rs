@@ -351,6 +351,8 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.rollout_slots",
         ),
         (vec!["--set", "train.gamma=1.5"], "train.gamma"),
+        // Used to panic with "capacity overflow" while sizing the env batch.
+        (vec!["--envs", "18446744073709551615"], "--envs"),
     ] {
         let mut a = vec![
             "train",
