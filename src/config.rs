@@ -17,6 +17,8 @@ pub enum ConfigError {
     Key { key: String, reason: String },
     #[error("--set `{arg}`: expected key=value")]
     SetSyntax { arg: String },
+    #[error("--set `{args}`: {reason}")]
+    Set { args: String, reason: String },
 }
 
 fn key_err(key: &str, reason: impl Into<String>) -> ConfigError {
@@ -326,12 +328,24 @@ impl Config {
         for s in sets {
             apply_set(&mut tree, s)?;
         }
-        let cfg: Config = tree
-            .try_into()
-            .map_err(|e: toml::de::Error| ConfigError::File {
-                path: path.map(|p| p.display().to_string()).unwrap_or_default(),
-                reason: one_line(&e.to_string()),
-            })?;
+        let cfg: Config = tree.try_into().map_err(|e: toml::de::Error| {
+            let reason = one_line(&e.to_string());
+            match path {
+                // The value at fault may come from the file or from a --set.
+                Some(p) if sets.is_empty() => ConfigError::File {
+                    path: p.display().to_string(),
+                    reason,
+                },
+                Some(p) => ConfigError::File {
+                    path: format!("{}` with --set `{}", p.display(), sets.join(" ")),
+                    reason,
+                },
+                None => ConfigError::Set {
+                    args: sets.join(" "),
+                    reason,
+                },
+            }
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }

@@ -304,3 +304,63 @@ fn a_failed_run_leaves_the_previous_result_intact() {
     );
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn error_messages_name_their_cause_once_and_the_users_path() {
+    let out = tmp("msg");
+    let o = out.to_str().unwrap();
+    // A value --set gives that fails deserialising: blamed on the --set, not on an empty
+    // config file name.
+    let r = run(&[
+        "eval",
+        "--policy",
+        "random",
+        "--episodes",
+        "1",
+        "--set",
+        "env.num_uavs=-1",
+        "--out",
+        o,
+    ]);
+    assert_user_error(&r, "--set `env.num_uavs=-1`");
+    assert!(!stderr(&r).contains("config file ``"), "{}", stderr(&r));
+    // Unwritable outputs: the OS reason once, and the path asked for (not a temporary file).
+    let base = tmp("msg-base");
+    std::fs::create_dir_all(&base).unwrap();
+    let blocker = base.join("file");
+    std::fs::write(&blocker, "x").unwrap();
+    let r = run(&eval_args(blocker.join("run").to_str().unwrap(), &[]));
+    assert_user_error(&r, "cannot write");
+    assert_eq!(stderr(&r).matches("os error").count(), 1, "{}", stderr(&r));
+    assert!(run(&eval_args(o, &[])).status.success());
+    let fig = base.join("no-such-dir").join("map.svg");
+    let r = run(&["render", o, "--out", fig.to_str().unwrap()]);
+    assert_user_error(&r, &format!("cannot write `{}`", fig.display()));
+    assert_eq!(stderr(&r).matches("os error").count(), 1, "{}", stderr(&r));
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+/// `WGPU_BACKEND` restricts the adapters (wgpu's own reader is compiled out without its `std`
+/// feature, so the variable used to be ignored): on Linux, `dx12` leaves none.
+#[cfg(target_os = "linux")]
+#[test]
+fn wgpu_backend_restricts_the_adapters() {
+    let out = tmp("wgpu-backend");
+    let o = out.to_str().unwrap();
+    let r = bin()
+        .env("WGPU_BACKEND", "dx12")
+        .args(eval_args(o, &["--backend", "gpu"]))
+        .output()
+        .unwrap();
+    assert_user_error(&r, "WGPU_BACKEND=dx12");
+    assert!(!out.exists(), "nothing written");
+    let r = bin()
+        .env("WGPU_BACKEND", "dx12")
+        .arg("info")
+        .output()
+        .unwrap();
+    assert!(r.status.success());
+    let s = String::from_utf8_lossy(&r.stdout);
+    assert!(s.contains("adapters: none found by wgpu"), "{s}");
+}

@@ -96,9 +96,19 @@ fn new_instance() -> wgpu::Instance {
     wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env())
 }
 
+/// `WGPU_BACKEND`, read here: wgpu's own `Backends::from_env` always returns `None` without its
+/// `std` feature, which this build leaves off, so the variable used to be ignored.
+fn backend_filter() -> Option<String> {
+    std::env::var("WGPU_BACKEND")
+        .ok()
+        .filter(|s| !s.trim().is_empty())
+}
+
 fn enumerate() -> Vec<wgpu::Adapter> {
     let inst = new_instance();
-    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
+    let backends = backend_filter()
+        .map(|s| wgpu::Backends::from_comma_list(&s))
+        .unwrap_or(wgpu::Backends::all());
     pollster::block_on(inst.enumerate_adapters(backends))
 }
 
@@ -159,6 +169,9 @@ impl GpuContext {
                 s.push_str(&format!(
                     "; WGPU_ADAPTER_NAME={f} keeps only names containing it"
                 ));
+            }
+            if let Some(b) = backend_filter() {
+                s.push_str(&format!("; WGPU_BACKEND={b} restricts the backends"));
             }
             s
         };

@@ -16,18 +16,19 @@ use std::path::{Path, PathBuf};
 /// Errors of writing results.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
-    #[error("cannot write `{path}`: {source}")]
+    // The reason is part of the message and deliberately not a `#[source]`: anyhow's `{:#}`
+    // would print it a second time.
+    #[error("cannot write `{path}`: {reason}")]
     Io {
         path: String,
-        #[source]
-        source: std::io::Error,
+        reason: std::io::Error,
     },
 }
 
-fn io_err(path: &Path, source: std::io::Error) -> ReportError {
+fn io_err(path: &Path, reason: std::io::Error) -> ReportError {
     ReportError::Io {
         path: path.display().to_string(),
-        source,
+        reason,
     }
 }
 
@@ -55,7 +56,8 @@ impl AtomicFile {
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_default();
         let tmp = dst.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-        let f = std::fs::File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
+        // Errors name the destination the user asked for, not the temporary file.
+        let f = std::fs::File::create(&tmp).map_err(|e| io_err(dst, e))?;
         Ok(Self {
             tmp,
             dst: dst.to_path_buf(),
@@ -68,16 +70,16 @@ impl AtomicFile {
     }
 
     pub fn write_all(&mut self, b: &[u8]) -> Result<(), ReportError> {
-        self.file.write_all(b).map_err(|e| io_err(&self.tmp, e))
+        self.file.write_all(b).map_err(|e| io_err(&self.dst, e))
     }
 
     /// Flushes, syncs and renames over the destination.
     pub fn commit(mut self) -> Result<(), ReportError> {
-        self.file.flush().map_err(|e| io_err(&self.tmp, e))?;
+        self.file.flush().map_err(|e| io_err(&self.dst, e))?;
         self.file
             .get_ref()
             .sync_all()
-            .map_err(|e| io_err(&self.tmp, e))?;
+            .map_err(|e| io_err(&self.dst, e))?;
         std::fs::rename(&self.tmp, &self.dst).map_err(|e| io_err(&self.dst, e))
     }
 }
