@@ -62,6 +62,25 @@ fn nn_dump_writes_three_files() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("cnn"), "{}", stderr(&o));
+    // An unwritable output file: one line, the reason once.
+    let blocked = out.join("blocked");
+    std::fs::create_dir_all(blocked.join("model.safetensors").join("x")).unwrap();
+    let o = run(&[
+        "nn",
+        "dump",
+        "--out",
+        blocked.to_str().expect("utf8"),
+        "--backend",
+        "cpu",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = stderr(&o);
+    assert!(
+        e.contains("model.safetensors") && !e.contains("panicked"),
+        "{e}"
+    );
+    assert_eq!(e.matches("os error").count(), 1, "{e}");
+    let _ = std::fs::remove_dir_all(&blocked);
 }
 
 #[test]

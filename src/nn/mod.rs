@@ -213,7 +213,9 @@ pub enum NnError {
         expected: usize,
         got: usize,
     },
-    #[error("checkpoint: {0}")]
+    // Transparent: a "checkpoint: {0}" message with `#[from]` printed the error twice under
+    // anyhow's `{:#}` (once as the message, once as its source).
+    #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
     #[error("{path}: {reason}")]
     Io { path: String, reason: String },
