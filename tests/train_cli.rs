@@ -353,6 +353,11 @@ fn bad_train_arguments_are_one_line_errors() {
         (vec!["--set", "train.gamma=1.5"], "train.gamma"),
         // Used to panic with "capacity overflow" while sizing the env batch.
         (vec!["--envs", "18446744073709551615"], "--envs"),
+        // Used to fail only after OUT/config.toml was written.
+        (
+            vec!["--set", "train.replay_bytes=100"],
+            "train.replay_bytes",
+        ),
     ] {
         let mut a = vec![
             "train",
@@ -368,6 +373,7 @@ fn bad_train_arguments_are_one_line_errors() {
         assert_eq!(o.status.code(), Some(2), "{args:?}");
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(e.contains(needle) && !e.contains("panicked"), "{e}");
+        assert!(!out.exists(), "{args:?} wrote into --out");
     }
     let o = run(&[
         "train",

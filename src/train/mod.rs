@@ -193,6 +193,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let (n, k) = (p.n, p.k);
     let iters_per_ep = cfg.env.slots / t.rollout_slots;
     let ckpt_every = t.checkpoint_every.div_ceil(iters_per_ep) * iters_per_ep;
+    // A replay buffer too small for one slot of every env fails before OUT is created.
+    if o.algo != Algo::Trpo {
+        Replay::check_bytes(n, k, t.replay_bytes, o.envs)?;
+    }
     // The env batch (and on the GPU its device buffers, checked against the adapter's limits)
     // before anything is written or pre-trained, so a batch that does not fit fails at once. It
     // only needs the actor's shape, not its parameters.

@@ -115,7 +115,9 @@ impl Replay {
     }
 
     /// A buffer of at most `bytes` bytes, for batches of `envs` envs.
-    pub fn with_bytes(n: usize, k: usize, bytes: u64, envs: usize) -> Result<Self, ReplayError> {
+    /// The error [`Replay::with_bytes`] would give, without allocating (checked before a run
+    /// writes anything).
+    pub fn check_bytes(n: usize, k: usize, bytes: u64, envs: usize) -> Result<usize, ReplayError> {
         let per = Self::bytes_per_slot(n, k) as u64;
         let cap = (bytes / per) as usize;
         if cap < envs {
@@ -126,6 +128,11 @@ impl Replay {
                 need: per * envs as u64,
             });
         }
+        Ok(cap)
+    }
+
+    pub fn with_bytes(n: usize, k: usize, bytes: u64, envs: usize) -> Result<Self, ReplayError> {
+        let cap = Self::check_bytes(n, k, bytes, envs)?;
         Ok(Self {
             n,
             k,
