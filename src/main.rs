@@ -592,6 +592,20 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("--emit, --collect, --list and --run-index exclude each other");
             }
             let sw = sweep::Sweep::load(&file, &methods)?;
+            // `train --backend gpu --arch mlp` is refused, so such runs would all fail after
+            // everything else had run: say so before anything runs.
+            if backend == Backend::Gpu && !list && !collect {
+                let mlp = sw.runs.iter().find(|r| {
+                    run_index.is_none_or(|i| i == r.index)
+                        && matches!(r.kind, sweep::MethodKind::Learned { arch: "mlp", .. })
+                });
+                if let Some(r) = mlp {
+                    bail!(
+                        "--backend gpu: method `{}` trains an mlp actor, which runs on the cpu backend only; use --backend auto or cpu, or leave it out with --methods",
+                        r.method
+                    );
+                }
+            }
             let exec = sweep::Exec {
                 exe: std::env::current_exe().context("locating the acp-gpu binary")?,
                 out: out.clone(),

@@ -687,5 +687,15 @@ fn bad_sweep_input_is_a_one_line_error() {
             &format!("[train] {key} must be >= 1"),
         );
     }
+    // `train --backend gpu --arch mlp` is refused: a sweep says so before running anything.
+    let p = write(
+        "mlp.toml",
+        &format!("methods = [\"random\", \"ddpg-mlp\"]\n{base}"),
+    );
+    for mode in [&[][..], &["--emit", "slurm"][..]] {
+        let mut a = vec!["sweep", s(&p), "--out", s(&out), "--backend", "gpu"];
+        a.extend_from_slice(mode);
+        assert_user_error(&run(&a), "method `ddpg-mlp` trains an mlp actor");
+    }
     assert!(!out.exists(), "nothing written on bad input");
 }
