@@ -600,6 +600,16 @@ fn collect_over_a_fake_finished_grid() {
         "a TOML file is not a log: {}",
         out_text(&o)
     );
+    // A cell that is neither empty nor a number is an error, not silently a missing point.
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let (head, body) = csv.split_once('\n').unwrap();
+    let (first, rest) = body.split_once('\n').unwrap();
+    let mut f: Vec<&str> = first.split(',').collect();
+    let acs = head.split(',').position(|h| h == "acs_mean").unwrap();
+    f[acs] = "n/a";
+    let bad = out.join("bad-results.csv");
+    std::fs::write(&bad, format!("{head}\n{}\n{rest}", f.join(","))).unwrap();
+    assert_user_error(&run(&["plot", s(&bad), "--out", s(&svg)]), "line 2: `n/a`");
 }
 
 #[test]

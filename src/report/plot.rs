@@ -391,8 +391,19 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
             }
         };
         for (p, (c, _)) in metric_cols.iter().enumerate() {
-            let (Ok(m), Ok(s)) = (f[*c].parse::<f64>(), f[c + 1].parse::<f64>()) else {
+            if f[*c].is_empty() && f[c + 1].is_empty() {
                 continue; // no complete run in this cell
+            }
+            let (Ok(m), Ok(s)) = (f[*c].parse::<f64>(), f[c + 1].parse::<f64>()) else {
+                // Anything else than a number or an empty cell used to be skipped silently.
+                return Err(err(format!(
+                    "line {}: `{}` / `{}` under {} / {} is not a number",
+                    n + 2,
+                    f[*c],
+                    f[c + 1],
+                    header[*c],
+                    header[c + 1]
+                )));
             };
             out[li].points[p].push((xi, m, s));
         }
