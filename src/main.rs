@@ -301,6 +301,25 @@ fn check_envs(envs: usize) -> Result<()> {
     Ok(())
 }
 
+/// One `bench nn` measurement: the JSON line with `--json`, else a sentence (it used to be
+/// JSON either way).
+fn print_nn_line(line: &str, json: bool) {
+    let v: serde_json::Value = match serde_json::from_str(line) {
+        Ok(v) if !json => v,
+        _ => return println!("{line}"),
+    };
+    let s = |k: &str| v[k].as_str().unwrap_or("?").to_string();
+    println!(
+        "nn {} {} {}: {} agents: {:.0} agents/s, {:.3} GFLOP/s",
+        s("backend"),
+        s("arch"),
+        s("pass"),
+        v["agents"],
+        v["agents_per_s"].as_f64().unwrap_or(f64::NAN),
+        v["gflops"].as_f64().unwrap_or(f64::NAN)
+    );
+}
+
 fn backend_name(b: Backend) -> &'static str {
     match b {
         Backend::Cpu => "cpu",
@@ -709,7 +728,7 @@ fn run(cli: Cli) -> Result<()> {
                         bail!("no GPU context")
                     };
                     for l in acp_gpu::gpu::nn_net::bench_nn_gpu(ctx, envs, n, k, 1.0)? {
-                        println!("{l}");
+                        print_nn_line(&l, json);
                     }
                     Ok(())
                 }
@@ -723,7 +742,7 @@ fn run(cli: Cli) -> Result<()> {
                         1.0,
                     )?;
                     for l in lines {
-                        println!("{l}");
+                        print_nn_line(&l, json);
                     }
                     Ok(())
                 }

@@ -97,4 +97,16 @@ fn bench_nn_prints_three_json_lines() {
         })
         .collect();
     assert_eq!(passes, ["actor_fwd", "actor_fwd_bwd", "critic_fwd_bwd"]);
+    // Without --json: one sentence per pass, not JSON.
+    let o = run(&["bench", "nn", "--envs", "2", "--backend", "cpu"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<&str> = s.lines().collect();
+    assert_eq!(lines.len(), 3, "{s}");
+    assert!(
+        lines
+            .iter()
+            .all(|l| l.starts_with("nn cpu transformer ") && l.contains("agents/s")),
+        "{s}"
+    );
 }
