@@ -114,9 +114,8 @@ impl Replay {
         2 * (UAV_F * 4 * n + 3 * k) + 12 * n + 13
     }
 
-    /// A buffer of at most `bytes` bytes, for batches of `envs` envs.
     /// The error [`Replay::with_bytes`] would give, without allocating (checked before a run
-    /// writes anything).
+    /// writes anything); else the capacity in slots.
     pub fn check_bytes(n: usize, k: usize, bytes: u64, envs: usize) -> Result<usize, ReplayError> {
         let per = Self::bytes_per_slot(n, k) as u64;
         let cap = (bytes / per) as usize;
@@ -131,6 +130,7 @@ impl Replay {
         Ok(cap)
     }
 
+    /// A buffer of at most `bytes` bytes, for batches of `envs` envs.
     pub fn with_bytes(n: usize, k: usize, bytes: u64, envs: usize) -> Result<Self, ReplayError> {
         let cap = Self::check_bytes(n, k, bytes, envs)?;
         Ok(Self {
