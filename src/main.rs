@@ -290,6 +290,36 @@ fn train_backend(b: Backend, arch: acp_gpu::nn::Arch) -> Result<acp_gpu::train::
     })
 }
 
+/// The largest `--envs` taken (256 x the GPU path's 65 536-env design point). Far larger values
+/// overflowed the batch's array sizes and panicked instead of being a user error.
+const MAX_ENVS: usize = 1 << 24;
+
+fn check_envs(envs: usize) -> Result<()> {
+    if envs == 0 || envs > MAX_ENVS {
+        bail!("--envs {envs}: must be in 1..={MAX_ENVS}");
+    }
+    Ok(())
+}
+
+/// One `bench nn` measurement: the JSON line with `--json`, else a sentence (it used to be
+/// JSON either way).
+fn print_nn_line(line: &str, json: bool) {
+    let v: serde_json::Value = match serde_json::from_str(line) {
+        Ok(v) if !json => v,
+        _ => return println!("{line}"),
+    };
+    let s = |k: &str| v[k].as_str().unwrap_or("?").to_string();
+    println!(
+        "nn {} {} {}: {} agents: {:.0} agents/s, {:.3} GFLOP/s",
+        s("backend"),
+        s("arch"),
+        s("pass"),
+        v["agents"],
+        v["agents_per_s"].as_f64().unwrap_or(f64::NAN),
+        v["gflops"].as_f64().unwrap_or(f64::NAN)
+    );
+}
+
 fn backend_name(b: Backend) -> &'static str {
     match b {
         Backend::Cpu => "cpu",
@@ -459,6 +489,7 @@ fn run(cli: Cli) -> Result<()> {
             if iterations == 0 {
                 bail!("--iterations must be >= 1");
             }
+            check_envs(envs)?;
             let backend = train_backend(cfg.backend, arch)?;
             let (out, resume) = match resume {
                 Some(dir) => (dir, true),
@@ -580,6 +611,20 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("--emit, --collect, --list and --run-index exclude each other");
             }
             let sw = sweep::Sweep::load(&file, &methods)?;
+            // `train --backend gpu --arch mlp` is refused, so such runs would all fail after
+            // everything else had run: say so before anything runs.
+            if backend == Backend::Gpu && !list && !collect {
+                let mlp = sw.runs.iter().find(|r| {
+                    run_index.is_none_or(|i| i == r.index)
+                        && matches!(r.kind, sweep::MethodKind::Learned { arch: "mlp", .. })
+                });
+                if let Some(r) = mlp {
+                    bail!(
+                        "--backend gpu: method `{}` trains an mlp actor, which runs on the cpu backend only; use --backend auto or cpu, or leave it out with --methods",
+                        r.method
+                    );
+                }
+            }
             let exec = sweep::Exec {
                 exe: std::env::current_exe().context("locating the acp-gpu binary")?,
                 out: out.clone(),
@@ -648,6 +693,7 @@ fn run(cli: Cli) -> Result<()> {
             if envs == 0 || steps == 0 {
                 bail!("--envs and --steps must be >= 1");
             }
+            check_envs(envs)?;
             match what.as_str() {
                 "env" if ctx.is_some() => {
                     let Some(c) = &ctx else { unreachable!() };
@@ -682,7 +728,7 @@ fn run(cli: Cli) -> Result<()> {
                         bail!("no GPU context")
                     };
                     for l in acp_gpu::gpu::nn_net::bench_nn_gpu(ctx, envs, n, k, 1.0)? {
-                        println!("{l}");
+                        print_nn_line(&l, json);
                     }
                     Ok(())
                 }
@@ -696,7 +742,7 @@ fn run(cli: Cli) -> Result<()> {
                         1.0,
                     )?;
                     for l in lines {
-                        println!("{l}");
+                        print_nn_line(&l, json);
                     }
                     Ok(())
                 }

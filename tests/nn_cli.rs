@@ -62,6 +62,25 @@ fn nn_dump_writes_three_files() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("cnn"), "{}", stderr(&o));
+    // An unwritable output file: one line, the reason once.
+    let blocked = out.join("blocked");
+    std::fs::create_dir_all(blocked.join("model.safetensors").join("x")).unwrap();
+    let o = run(&[
+        "nn",
+        "dump",
+        "--out",
+        blocked.to_str().expect("utf8"),
+        "--backend",
+        "cpu",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = stderr(&o);
+    assert!(
+        e.contains("model.safetensors") && !e.contains("panicked"),
+        "{e}"
+    );
+    assert_eq!(e.matches("os error").count(), 1, "{e}");
+    let _ = std::fs::remove_dir_all(&blocked);
 }
 
 #[test]
@@ -78,4 +97,16 @@ fn bench_nn_prints_three_json_lines() {
         })
         .collect();
     assert_eq!(passes, ["actor_fwd", "actor_fwd_bwd", "critic_fwd_bwd"]);
+    // Without --json: one sentence per pass, not JSON.
+    let o = run(&["bench", "nn", "--envs", "2", "--backend", "cpu"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<&str> = s.lines().collect();
+    assert_eq!(lines.len(), 3, "{s}");
+    assert!(
+        lines
+            .iter()
+            .all(|l| l.starts_with("nn cpu transformer ") && l.contains("agents/s")),
+        "{s}"
+    );
 }

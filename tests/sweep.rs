@@ -600,6 +600,16 @@ fn collect_over_a_fake_finished_grid() {
         "a TOML file is not a log: {}",
         out_text(&o)
     );
+    // A cell that is neither empty nor a number is an error, not silently a missing point.
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let (head, body) = csv.split_once('\n').unwrap();
+    let (first, rest) = body.split_once('\n').unwrap();
+    let mut f: Vec<&str> = first.split(',').collect();
+    let acs = head.split(',').position(|h| h == "acs_mean").unwrap();
+    f[acs] = "n/a";
+    let bad = out.join("bad-results.csv");
+    std::fs::write(&bad, format!("{head}\n{}\n{rest}", f.join(","))).unwrap();
+    assert_user_error(&run(&["plot", s(&bad), "--out", s(&svg)]), "line 2: `n/a`");
 }
 
 #[test]
@@ -663,6 +673,40 @@ fn bad_sweep_input_is_a_one_line_error() {
         &run(&["sweep", s(&p), "--out", s(&out), "--jobs", "0"]),
         "--jobs",
     );
+    // A bad value is reported once (it used to be repeated as the error's source).
+    let p = write(
+        "z.toml",
+        &format!("methods = [\"random\"]\n{base}[[axis]]\nkey = \"env.num_uavs\"\nvalues = [0]\n"),
+    );
+    let o = run(&["sweep", s(&p), "--out", s(&out)]);
+    assert_user_error(&o, "env.num_uavs");
+    assert_eq!(
+        out_text(&o).matches("must be in").count(),
+        1,
+        "{}",
+        out_text(&o)
+    );
+    // [train] envs / iterations of 0 fail at load, not in every learned run's `train`.
+    for key in ["envs", "iterations"] {
+        let p = write(
+            "t0.toml",
+            &format!("methods = [\"ddpg-trans\"]\n{base}[train]\n{key} = 0\n"),
+        );
+        assert_user_error(
+            &run(&["sweep", s(&p), "--out", s(&out)]),
+            &format!("[train] {key} must be >= 1"),
+        );
+    }
+    // `train --backend gpu --arch mlp` is refused: a sweep says so before running anything.
+    let p = write(
+        "mlp.toml",
+        &format!("methods = [\"random\", \"ddpg-mlp\"]\n{base}"),
+    );
+    for mode in [&[][..], &["--emit", "slurm"][..]] {
+        let mut a = vec!["sweep", s(&p), "--out", s(&out), "--backend", "gpu"];
+        a.extend_from_slice(mode);
+        assert_user_error(&run(&a), "method `ddpg-mlp` trains an mlp actor");
+    }
     assert!(!out.exists(), "nothing written on bad input");
 }
 
