@@ -12,6 +12,7 @@ use super::{GpuContext, GpuEnv, GpuError, Stage};
 use crate::config::Config;
 use crate::nn::Net;
 use crate::nn::NetKind;
+use crate::train::replay::SlotState;
 
 /// The environment batch and the actor on the device, with the rollout's record buffers.
 pub struct GpuRollout {
@@ -41,29 +42,17 @@ pub struct RolloutRecord {
     out: Vec<f32>,
 }
 
-/// One state snapshot of a [`RolloutRecord`] (`[E, N]` and `[E, K]` arrays).
-#[derive(Debug, Clone, Copy)]
-pub struct Snapshot<'a> {
-    pub t: u32,
-    pub x: &'a [f32],
-    pub y: &'a [f32],
-    pub energy: &'a [f32],
-    pub chi: &'a [u32],
-    pub n_tk: &'a [u32],
-    pub cov_count: &'a [u32],
-}
-
 impl RolloutRecord {
     fn snap_words(&self) -> usize {
         4 * self.envs * self.n + 2 * self.envs * self.k
     }
 
-    /// The state before slot `s` (`s == slots`: after the last slot).
-    pub fn state(&self, s: usize) -> Snapshot<'_> {
+    /// The state before slot `s` (`s == slots`: after the last slot), as the replay takes it.
+    pub fn state(&self, s: usize) -> SlotState<'_> {
         let (en, ek) = (self.envs * self.n, self.envs * self.k);
         let w = &self.snap[s * self.snap_words()..(s + 1) * self.snap_words()];
         let f: &[f32] = bytemuck::cast_slice(&w[..3 * en]);
-        Snapshot {
+        SlotState {
             t: self.t0 + s as u32,
             x: &f[..en],
             y: &f[en..2 * en],

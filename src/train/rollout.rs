@@ -13,12 +13,11 @@
 //!   backends; only the actor's forward pass differs by float rounding (docs/GPU.md).
 
 use super::agent::Learner;
-use super::replay::{Replay, SlotState};
+use super::replay::Replay;
 use super::rng::SplitMix64;
 use super::TrainError;
 use crate::config::Config;
 use crate::env::{EnvBatch, ObsBatch};
-use crate::gpu::rollout::Snapshot;
 use crate::gpu::{GpuContext, GpuError, GpuRollout};
 
 /// Where rollouts run.
@@ -75,19 +74,6 @@ pub struct Rollouts {
     n: usize,
     slots: usize,
     episode_slots: u32,
-}
-
-/// The replay's view of a GPU rollout's snapshot (the same arrays).
-fn view(q: Snapshot<'_>) -> SlotState<'_> {
-    SlotState {
-        t: q.t,
-        x: q.x,
-        y: q.y,
-        energy: q.energy,
-        chi: q.chi,
-        n_tk: q.n_tk,
-        cov_count: q.cov_count,
-    }
 }
 
 impl Rollouts {
@@ -222,8 +208,8 @@ impl Rollouts {
                 for s in 0..rec.slots {
                     let (before, after) = (rec.state(s), rec.state(s + 1));
                     replay.push_slot(
-                        &view(before),
-                        &view(after),
+                        &before,
+                        &after,
                         &seeds,
                         rec.actions(s),
                         rec.rewards(s),
