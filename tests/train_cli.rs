@@ -3,76 +3,13 @@
 //! uninterrupted run, the NaN guard, and a trained checkpoint evaluated like a baseline (at other
 //! N for the attention encoder).
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_acp-gpu"));
-    c.env_remove("ACP_BACKEND");
-    c
-}
+use common::cli::{bin, log_lines, ok, run, without_time, FAST};
+use std::path::{Path, PathBuf};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("acp-train-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-fn run(args: &[&str]) -> Output {
-    bin().args(args).output().expect("run acp-gpu")
-}
-
-fn ok(o: &Output) -> String {
-    assert!(
-        o.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).to_string()
-}
-
-/// Small and fast: ci-small (3 UAVs, 25 PoIs, 32 slots), few pre-training epochs.
-const FAST: &[&str] = &[
-    "--config",
-    "configs/ci-small.toml",
-    "--envs",
-    "4",
-    "--set",
-    "train.bc_max_epochs=2",
-    "--set",
-    "train.warmup_slots=64",
-    "--set",
-    "train.eval_every=2",
-    "--set",
-    "train.eval_episodes=2",
-    "--set",
-    "train.batch_slots=16",
-    "--set",
-    "train.updates_per_iter=2",
-    "--set",
-    "train.actor_delay_iters=1",
-    "--set",
-    "train.replay_bytes=4000000",
-];
-
-fn log_lines(dir: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(dir.join("log.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
-}
-
-/// Log lines without wall-clock fields (`time/*`), which differ between runs by nature.
-fn without_time(lines: &[serde_json::Value]) -> Vec<serde_json::Value> {
-    lines
-        .iter()
-        .map(|v| {
-            let mut m = v.as_object().unwrap().clone();
-            m.retain(|k, _| !k.starts_with("time/"));
-            serde_json::Value::Object(m)
-        })
-        .collect()
+    common::cli::tmp("train", name)
 }
 
 #[test]

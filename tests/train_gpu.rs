@@ -15,8 +15,9 @@ use acp_gpu::train::agent::Learner;
 use acp_gpu::train::replay::{Replay, ReplaySlot, SlotState};
 use acp_gpu::train::rng::SplitMix64;
 use acp_gpu::train::{Algo, Rollouts, TrainBackend};
+use common::cli::{bin, ok, FAST};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 fn small() -> Config {
     Config::load(Some(Path::new("configs/ci-small.toml")), &[]).unwrap()
@@ -202,52 +203,16 @@ fn first_rollout_replay_slots_match_the_cpu_backend() {
 
 // ---- the command line ----
 
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_acp-gpu"));
-    c.env_remove("ACP_BACKEND");
-    c
-}
-
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("acp-train-gpu-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    common::cli::tmp("train-gpu", name)
 }
 
-fn ok(o: &Output) -> String {
-    assert!(
-        o.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).to_string()
+/// ci-small, 4 envs, updates from the first iteration, a checkpoint every 2 iterations.
+fn fast() -> Vec<&'static str> {
+    let mut v = FAST.to_vec();
+    v.extend(["--set", "train.checkpoint_every=2"]);
+    v
 }
-
-/// ci-small, 4 envs, updates from the first iteration (as tests/train_cli.rs).
-const FAST: &[&str] = &[
-    "--config",
-    "configs/ci-small.toml",
-    "--envs",
-    "4",
-    "--set",
-    "train.bc_max_epochs=2",
-    "--set",
-    "train.warmup_slots=64",
-    "--set",
-    "train.eval_every=2",
-    "--set",
-    "train.eval_episodes=2",
-    "--set",
-    "train.batch_slots=16",
-    "--set",
-    "train.updates_per_iter=2",
-    "--set",
-    "train.actor_delay_iters=1",
-    "--set",
-    "train.replay_bytes=4000000",
-    "--set",
-    "train.checkpoint_every=2",
-];
 
 fn train(algo: &str, iters: &str, out: &Path, extra: &[&str]) -> Output {
     bin()
@@ -260,7 +225,7 @@ fn train(algo: &str, iters: &str, out: &Path, extra: &[&str]) -> Output {
             "--iterations",
             iters,
         ])
-        .args(FAST)
+        .args(fast())
         .args(extra)
         .args(["--out", out.to_str().unwrap()])
         .output()
@@ -323,7 +288,7 @@ fn train_backend_gpu_runs_ddpg_and_trpo_deterministically_and_resumes() {
                 "--iterations",
                 "4",
             ])
-            .args(FAST)
+            .args(fast())
             .args(["--resume", c.to_str().unwrap()])
             .output()
             .unwrap();
@@ -381,7 +346,7 @@ fn what_the_gpu_trainer_refuses_is_a_clear_error() {
     let o = bin()
         .env("WGPU_ADAPTER_NAME", "no-such-adapter-7f3a")
         .args(["train", "--backend", "gpu", "--iterations", "2"])
-        .args(FAST)
+        .args(fast())
         .args(["--out", out.to_str().unwrap()])
         .output()
         .unwrap();

@@ -5,6 +5,8 @@
 //! cannot pass without running the shaders.
 #![allow(dead_code)]
 
+pub mod cli;
+
 use acp_gpu::gpu::{AdapterPref, GpuContext};
 use std::sync::OnceLock;
 
