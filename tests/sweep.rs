@@ -713,15 +713,15 @@ fn bad_sweep_input_is_a_one_line_error() {
 #[test]
 fn the_per_point_learned_uavs_sweep_trains_our_recipe_at_every_n() {
     let sw = Sweep::load(Path::new("configs/sweeps/uavs-learned.toml"), &[]).unwrap();
-    // 4 methods x 6 values of N x 1 seed.
-    assert_eq!(sw.runs.len(), 24);
+    // 4 methods x 6 values of N x 3 seeds.
+    assert_eq!(sw.runs.len(), 72);
     let learned: Vec<_> = sw
         .runs
         .iter()
         .filter(|r| r.method == "ddpg-trans")
         .collect();
-    assert_eq!(learned.len(), 6);
-    assert_eq!(learned[5].name, "ddpg-trans__env.num_uavs=8__seed0");
+    assert_eq!(learned.len(), 18);
+    assert_eq!(learned[17].name, "ddpg-trans__env.num_uavs=8__seed2");
     // The learned runs carry the DAgger and anchor overrides into `train`.
     let set = &sw.file.train.set;
     assert!(
