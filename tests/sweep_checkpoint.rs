@@ -8,36 +8,16 @@
 use acp_gpu::report::sha256::sha256_hex;
 use acp_gpu::sweep::{self, MethodKind, Sweep};
 use std::path::{Path, PathBuf};
+mod common;
+
+use common::cli::{out_text, run, s};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_acp-gpu"));
-    c.env_remove("ACP_BACKEND");
-    c
-}
-
-fn run(args: &[&str]) -> Output {
-    bin().args(args).output().expect("run acp-gpu")
-}
-
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("acp-sweepck-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
+    let d = common::cli::tmp("sweepck", name);
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn out_text(o: &Output) -> String {
-    format!(
-        "stdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 fn json(p: &Path) -> serde_json::Value {

@@ -269,6 +269,21 @@ impl GpuContext {
         Ok(())
     }
 
+    /// Records one compute pass with `record` and submits it alone (one submission; does not
+    /// wait).
+    pub fn submit_pass(
+        &self,
+        record: impl FnOnce(&mut wgpu::ComputePass<'_>) -> Result<(), GpuError>,
+    ) -> Result<(), GpuError> {
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            record(&mut pass)?;
+        }
+        self.queue.submit([enc.finish()]);
+        Ok(())
+    }
+
     /// Blocks until all submitted work is done; reports the first wgpu error no scope caught.
     pub fn wait(&self) -> Result<(), GpuError> {
         self.device

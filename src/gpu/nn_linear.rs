@@ -140,14 +140,11 @@ impl LinearGpu {
     /// Records `entries` in order into one pass and one submission (thread counts: `threads`).
     fn run(&mut self, ctx: &GpuContext, entries: &[&str]) -> Result<(), GpuError> {
         let bg = self.bind_group(ctx)?;
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            for entry in entries {
-                self.record(ctx, &mut pass, &bg, entry)?;
-            }
-        }
-        ctx.queue.submit([enc.finish()]);
+        ctx.submit_pass(|pass| {
+            entries
+                .iter()
+                .try_for_each(|e| self.record(ctx, pass, &bg, e))
+        })?;
         self.transfers.submissions += 1;
         ctx.wait()
     }

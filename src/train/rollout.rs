@@ -76,6 +76,13 @@ pub struct Rollouts {
     episode_slots: u32,
 }
 
+/// Uniform warm-up actions in [-1, 1] from `rng` (both backends draw them in the same order).
+fn warmup_actions(rng: &mut SplitMix64, out: &mut [f32]) {
+    for a in out.iter_mut() {
+        *a = rng.uniform() * 2.0 - 1.0;
+    }
+}
+
 impl Rollouts {
     /// `envs` environments of `cfg` on `backend`, rollouts of `train.rollout_slots` slots with
     /// the actor of `l`.
@@ -178,9 +185,7 @@ impl Rollouts {
             } => {
                 for _ in 0..self.slots {
                     if warm {
-                        for a in actions.iter_mut() {
-                            *a = rng.uniform() * 2.0 - 1.0;
-                        }
+                        warmup_actions(rng, actions);
                     } else {
                         env.observe(obs);
                         l.explore(obs, noise_std, rng, mean, actions)?;
@@ -194,9 +199,7 @@ impl Rollouts {
             Inner::Gpu { r, noise } => {
                 let a = self.envs * self.n * 2;
                 if warm {
-                    for x in noise.iter_mut() {
-                        *x = rng.uniform() * 2.0 - 1.0;
-                    }
+                    warmup_actions(rng, noise);
                 } else {
                     for chunk in noise.chunks_mut(a) {
                         l.exploration_noise(noise_std, rng, chunk);
@@ -204,13 +207,13 @@ impl Rollouts {
                     r.set_actor(&l.actor.p)?;
                 }
                 let rec = r.run(noise, warm)?;
-                let seeds = r.env.host.seeds.clone();
+                let seeds = &r.env.host.seeds;
                 for s in 0..rec.slots {
                     let (before, after) = (rec.state(s), rec.state(s + 1));
                     replay.push_slot(
                         &before,
                         &after,
-                        &seeds,
+                        seeds,
                         rec.actions(s),
                         rec.rewards(s),
                         after.t == self.episode_slots,

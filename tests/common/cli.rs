@@ -22,6 +22,20 @@ pub fn tmp(prefix: &str, name: &str) -> PathBuf {
     d
 }
 
+/// A path as `&str` (test paths are UTF-8).
+pub fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Both streams of a run, for assertion messages.
+pub fn out_text(o: &Output) -> String {
+    format!(
+        "stdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
 /// Asserts success and returns stdout.
 pub fn ok(o: &Output) -> String {
     assert!(
