@@ -126,6 +126,7 @@ pub fn bench_train(
         resume: false,
         progress: false,
         backend: backend.clone(),
+        init: None,
     };
     let r = crate::train::train(&opts);
     let _ = std::fs::remove_dir_all(&dir);

@@ -255,6 +255,31 @@ pub struct TrainConfig {
     /// paper's plain `-Q`): `anchor_weight * mean l(mu(s), mu_0(s))`, `mu_0` the actor as it left
     /// pre-training and `l` the BC loss (squared speed error + circular heading error).
     pub anchor_weight: f32,
+    /// GAE lambda of PPO (MAPPO and CleanRL: 0.95).
+    pub gae_lambda: f32,
+    /// PPO: epochs over each rollout.
+    pub ppo_epochs: u32,
+    /// PPO: minibatches per epoch (each `rollout slots x envs / ppo_minibatches` env-slots).
+    pub ppo_minibatches: u32,
+    /// PPO: clip range of the probability ratio.
+    pub ppo_clip: f32,
+    /// PPO: clip range of the value prediction around the rollout's (normalised units); 0 = off.
+    pub ppo_value_clip: f32,
+    /// PPO: entropy bonus coefficient.
+    pub ppo_ent_coef: f32,
+    /// PPO: anneal both learning rates linearly to 0 over `--iterations`.
+    pub ppo_anneal_lr: bool,
+    /// PPO: stop an update's epochs once the mean approximate KL of an epoch exceeds this; 0 = off.
+    pub ppo_target_kl: f32,
+    /// PPO: value normalisation (running mean / std of the returns; the value net predicts
+    /// normalised returns).
+    pub ppo_value_norm: bool,
+    /// PPO: a centralised value function (centralised training, decentralised execution): it
+    /// sees every UAV and every PoI (the global state), the actor only its own observation.
+    pub central_value: bool,
+    /// DDPG / TD3 / SAC: TD3+BC's actor objective when > 0 (Fujimoto & Gu 2021: alpha 2.5):
+    /// `-alpha Q / mean|Q| + mean (mu(s) - a)^2`, `a` the replay's action; 0 = the paper's `-Q`.
+    pub td3bc_alpha: f32,
 }
 
 impl Default for TrainConfig {
@@ -294,6 +319,17 @@ impl Default for TrainConfig {
             bc_batch_slots: 16,
             bc_dagger_rounds: 0,
             anchor_weight: 0.0,
+            gae_lambda: 0.95,
+            ppo_epochs: 4,
+            ppo_minibatches: 4,
+            ppo_clip: 0.2,
+            ppo_value_clip: 0.0,
+            ppo_ent_coef: 0.0,
+            ppo_anneal_lr: true,
+            ppo_target_kl: 0.0,
+            ppo_value_norm: true,
+            central_value: false,
+            td3bc_alpha: 0.0,
         }
     }
 }
@@ -538,14 +574,41 @@ impl Config {
             ("train.td3_noise_clip", t.td3_noise_clip),
             ("train.trpo_damping", t.trpo_damping as f32),
             ("train.anchor_weight", t.anchor_weight),
+            ("train.td3bc_alpha", t.td3bc_alpha),
         ] {
             nonneg(k, v)?;
         }
         if t.bc_dagger_rounds > 10 {
             return Err(key_err("train.bc_dagger_rounds", "must be in 0..=10"));
         }
-        if !(0.0..=1.0).contains(&t.trpo_lambda) {
-            return Err(key_err("train.trpo_lambda", "must be in [0, 1]"));
+        for (k, v) in [
+            ("train.trpo_lambda", t.trpo_lambda),
+            ("train.gae_lambda", t.gae_lambda),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(key_err(k, format!("must be in [0, 1], got {v}")));
+            }
+        }
+        if !(t.ppo_clip > 0.0 && t.ppo_clip < 1.0) {
+            return Err(key_err(
+                "train.ppo_clip",
+                format!("must be in (0, 1), got {}", t.ppo_clip),
+            ));
+        }
+        for (k, v) in [
+            ("train.ppo_value_clip", t.ppo_value_clip),
+            ("train.ppo_ent_coef", t.ppo_ent_coef),
+            ("train.ppo_target_kl", t.ppo_target_kl),
+        ] {
+            nonneg(k, v)?;
+        }
+        for (k, v, max) in [
+            ("train.ppo_epochs", t.ppo_epochs, 100),
+            ("train.ppo_minibatches", t.ppo_minibatches, 1 << 16),
+        ] {
+            if v == 0 || v > max {
+                return Err(key_err(k, format!("must be in 1..={max}, got {v}")));
+            }
         }
         for &s in &b.astar_speeds {
             if !(s.is_finite() && s > 0.0 && s <= e.v_max) {

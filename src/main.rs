@@ -78,7 +78,7 @@ enum Cmd {
         /// Parallel environments.
         #[arg(long, default_value_t = 512)]
         envs: usize,
-        /// ddpg | td3 | sac | trpo
+        /// ddpg | td3 | sac | trpo | ppo
         #[arg(long, default_value = "ddpg")]
         algo: String,
         /// transformer | mlp
@@ -97,6 +97,10 @@ enum Cmd {
         /// Continue the run in this directory from its last checkpoint (same arguments).
         #[arg(long)]
         resume: Option<PathBuf>,
+        /// Start from a trained checkpoint (its actor, and its critic / value function when the
+        /// file has one) instead of pre-training, e.g. to fine-tune on another layout.
+        #[arg(long)]
+        init: Option<PathBuf>,
     },
     /// The trajectory map of Fig. 9 from an eval run directory (needs its trajectory.jsonl);
     /// with --attention --policy ACTOR, the attention map of Fig. 10.
@@ -475,10 +479,12 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             out,
             resume,
+            init,
         } => {
             let config = load(&cfg)?;
-            let algo = acp_gpu::train::Algo::parse(&algo)
-                .with_context(|| format!("--algo `{algo}`: expected ddpg, td3, sac or trpo"))?;
+            let algo = acp_gpu::train::Algo::parse(&algo).with_context(|| {
+                format!("--algo `{algo}`: expected ddpg, td3, sac, trpo or ppo")
+            })?;
             let arch: acp_gpu::nn::Arch =
                 arch.parse().map_err(|e| anyhow::anyhow!("--arch: {e}"))?;
             let pretrain = match pretrain.as_str() {
@@ -507,6 +513,7 @@ fn run(cli: Cli) -> Result<()> {
                 resume,
                 progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
                 backend,
+                init,
             };
             let s = acp_gpu::train::train(&opts)?;
             println!(

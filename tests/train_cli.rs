@@ -12,9 +12,26 @@ fn tmp(name: &str) -> PathBuf {
     common::cli::tmp("train", name)
 }
 
+/// `train --algo ALGO --iterations ITERS` on the FAST sizes with a checkpoint every 2
+/// iterations, the extra `--set`s, and `--out OUT` (or `--resume OUT`).
+fn train_args(algo: &str, iters: &str, sets: &[&str], out: &Path, resume: bool) -> Vec<String> {
+    let mut a: Vec<String> = ["train", "--algo", algo, "--iterations", iters]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    a.extend(FAST.iter().map(|s| s.to_string()));
+    a.extend(["--set", "train.checkpoint_every=2"].map(String::from));
+    for s in sets {
+        a.extend(["--set".to_string(), s.to_string()]);
+    }
+    a.push(if resume { "--resume" } else { "--out" }.into());
+    a.push(out.to_str().unwrap().to_string());
+    a
+}
+
 #[test]
 fn every_algorithm_architecture_and_pretraining_runs() {
-    for algo in ["ddpg", "td3", "sac", "trpo"] {
+    for algo in ["ddpg", "td3", "sac", "trpo", "ppo"] {
         for arch in ["transformer", "mlp"] {
             for pre in ["on", "off"] {
                 let out = tmp(&format!("smoke-{algo}-{arch}-{pre}"));
@@ -280,7 +297,18 @@ fn a_trained_checkpoint_is_evaluated_like_a_baseline_at_any_n() {
 fn bad_train_arguments_are_one_line_errors() {
     let out = tmp("bad-args");
     for (args, needle) in [
-        (vec!["--algo", "ppo"], "ppo"),
+        (vec!["--algo", "a2c"], "a2c"),
+        (vec!["--set", "train.ppo_clip=nan"], "train.ppo_clip"),
+        (vec!["--set", "train.ppo_epochs=0"], "train.ppo_epochs"),
+        (vec!["--set", "train.gae_lambda=1.5"], "train.gae_lambda"),
+        (
+            vec!["--set", "train.ppo_value_norm=3"],
+            "train.ppo_value_norm",
+        ),
+        (
+            vec!["--init", "/nonexistent/a.safetensors"],
+            "/nonexistent/a.safetensors",
+        ),
         (vec!["--arch", "cnn"], "cnn"),
         (vec!["--pretrain", "maybe"], "maybe"),
         (
@@ -374,23 +402,8 @@ fn bench_train_prints_json() {
 
 #[test]
 fn an_anchored_td3_run_logs_the_anchor_loss_has_distinct_twin_critics_and_resumes_exactly() {
-    let args = |out: &Path, iters: &'static str, resume: bool| {
-        let mut a: Vec<String> = ["train", "--algo", "td3", "--iterations", iters]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        a.extend(FAST.iter().map(|s| s.to_string()));
-        for s in [
-            "--set",
-            "train.checkpoint_every=2",
-            "--set",
-            "train.anchor_weight=1.0",
-            if resume { "--resume" } else { "--out" },
-        ] {
-            a.push(s.to_string());
-        }
-        a.push(out.to_str().unwrap().to_string());
-        a
+    let args = |out: &Path, iters: &str, resume: bool| {
+        train_args("td3", iters, &["train.anchor_weight=1.0"], out, resume)
     };
     let full = tmp("anchor-full");
     ok(&bin().args(args(&full, "6", false)).output().unwrap());
@@ -414,6 +427,115 @@ fn an_anchored_td3_run_logs_the_anchor_loss_has_distinct_twin_critics_and_resume
         .iter()
         .all(|l| l["losses/critic"].as_f64() != l["losses/critic2"].as_f64()));
     for d in [full, part] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn a_ppo_run_is_deterministic_resumes_exactly_with_its_value_statistics_and_inits_from_a_checkpoint(
+) {
+    // Learning-rate annealing runs over --iterations, so a run stopped at 2 of 6 and one
+    // started for 2 differ; the stop-and-resume part turns it off (a Ctrl-C'd run resumed with
+    // its own --iterations keeps its schedule).
+    let args = |out: &Path, iters: &str, resume: bool| {
+        train_args("ppo", iters, &["train.ppo_anneal_lr=false"], out, resume)
+    };
+    // Same seed, same backend: the same log, value statistics and annealed rates included.
+    let annealed = |out: &Path| train_args("ppo", "6", &[], out, false);
+    let one = tmp("ppo-one");
+    ok(&bin().args(annealed(&one)).output().unwrap());
+    let again = tmp("ppo-again");
+    ok(&bin().args(annealed(&again)).output().unwrap());
+    let (a1, b1) = (log_lines(&one), log_lines(&again));
+    assert_eq!(
+        without_time(&a1),
+        without_time(&b1),
+        "same seed, different log"
+    );
+    let lrs: Vec<f64> = a1
+        .iter()
+        .filter_map(|l| l["charts/learning_rate"].as_f64())
+        .collect();
+    assert!(lrs.windows(2).all(|w| w[1] < w[0]), "not annealed: {lrs:?}");
+    let full = tmp("ppo-full");
+    ok(&bin().args(args(&full, "6", false)).output().unwrap());
+    let a = log_lines(&full);
+    // Stopped after 2 iterations, resumed to 6: the same log as the uninterrupted run. The
+    // value normalisation moves every iteration, so a resume that lost it would differ.
+    let part = tmp("ppo-part");
+    ok(&bin().args(args(&part, "2", false)).output().unwrap());
+    ok(&bin().args(args(&part, "6", true)).output().unwrap());
+    let c = log_lines(&part);
+    assert_eq!(without_time(&a), without_time(&c), "resumed log differs");
+    let stds: Vec<f64> = a
+        .iter()
+        .filter_map(|l| l["charts/value_norm_std"].as_f64())
+        .collect();
+    assert_eq!(stds.len(), 6);
+    assert!(
+        stds.windows(2).any(|w| w[0] != w[1]),
+        "value statistics never moved: {stds:?}"
+    );
+    for key in [
+        "losses/policy",
+        "losses/value",
+        "losses/approx_kl",
+        "losses/clipfrac",
+    ] {
+        assert!(a.iter().any(|l| l[key].is_number()), "no {key} in the log");
+    }
+    // --init from the run's last checkpoint (actor + value function): no pre-training, the
+    // first log line is the loaded actor's evaluation, equal to the final one of the run it
+    // came from (same actor, same evaluation seeds).
+    let ck = std::fs::read_dir(full.join("checkpoints"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .unwrap();
+    let init = tmp("ppo-init");
+    let mut ia = args(&init, "2", false);
+    ia.push("--init".into());
+    ia.push(ck.to_str().unwrap().into());
+    let o = bin().args(&ia).output().unwrap();
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("loaded actor, value"));
+    let il = log_lines(&init);
+    assert_eq!(il[0]["phase"], "init");
+    assert!(!il.iter().any(|l| l["phase"] == "pretrain"));
+    // The same actor on the trainer's evaluation seeds (FAST: 2 episodes from 1 000 000).
+    let ev = tmp("ppo-init-eval");
+    let e = [
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--policy",
+        ck.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--seed",
+        "1000000",
+        "--no-trajectory",
+        "--out",
+        ev.to_str().unwrap(),
+    ];
+    ok(&run(&e));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ev.join("metrics.json")).unwrap()).unwrap();
+    // metrics.json prints the f32 shortest, the log its f64 widening: equal as f32.
+    let (x, y) = (
+        m["mean"]["acs"].as_f64().unwrap(),
+        il[0]["charts/eval_acs"].as_f64().unwrap(),
+    );
+    assert_eq!(x as f32, y as f32, "{x} vs {y}");
+    // An actor of another architecture is refused in one line, before anything is written.
+    let bad = tmp("ppo-init-bad");
+    let mut ba = args(&bad, "2", false);
+    ba.extend(["--arch", "mlp", "--init", ck.to_str().unwrap()].map(String::from));
+    let o = bin().args(&ba).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--init"));
+    for d in [one, full, again, part, init, ev, bad] {
         let _ = std::fs::remove_dir_all(d);
     }
 }

@@ -463,6 +463,7 @@ fn trpo_learns_the_trivial_scenario_with_gpu_rollouts() {
         resume: false,
         progress: false,
         backend: TrainBackend::Gpu(Box::new(ctx)),
+        init: None,
     })
     .unwrap();
     let _ = std::fs::remove_dir_all(&out);

@@ -1,7 +1,8 @@
 //! The trainer learns: on a trivial scenario (one UAV, four PoIs on a 400 m square, 32 slots)
 //! the best trained actor clearly beats uniform random actions on ACS, fairness and return,
 //! evaluated on the fixed evaluation seeds. (Hovering at the area's centre covers all four PoIs;
-//! random actions waste slots at the border.)
+//! random actions waste slots at the border.) And every algorithm's RL phase improves on a weak
+//! pre-trained start there (a clone stopped after two epochs).
 
 use acp_gpu::config::Config;
 use acp_gpu::nn::Arch;
@@ -23,14 +24,15 @@ fn tiny() -> Config {
     Config::load(None, &sets).unwrap()
 }
 
-#[test]
-fn trpo_learns_the_trivial_scenario_from_scratch() {
-    let out = std::env::temp_dir().join(format!("acp-learn-{}", std::process::id()));
+/// Trains `algo` from scratch on the trivial scenario and checks it clearly beats random actions.
+fn learns_the_trivial_scenario_from_scratch(algo: Algo) {
+    let out =
+        std::env::temp_dir().join(format!("acp-learn-{}-{}", algo.name(), std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let s = train(&TrainOptions {
         cfg: tiny(),
         envs: 32,
-        algo: Algo::Trpo,
+        algo,
         arch: Arch::Transformer,
         pretrain: false,
         iterations: 96,
@@ -39,12 +41,13 @@ fn trpo_learns_the_trivial_scenario_from_scratch() {
         resume: false,
         progress: false,
         backend: TrainBackend::Cpu,
+        init: None,
     })
     .unwrap();
     let trained = mean_metrics(&s.trained);
     let random = mean_metrics(&s.baselines.iter().find(|(n, _)| n == "random").unwrap().1);
-    println!("trained {trained:?}\nrandom  {random:?}");
-    // Measured: trained ACS ~0.98 vs random ~0.60; margins are wide on purpose.
+    println!("{}: trained {trained:?}\nrandom  {random:?}", algo.name());
+    // Margins are wide on purpose.
     assert!(
         trained.acs > random.acs + 0.2,
         "ACS {} vs {}",
@@ -59,6 +62,18 @@ fn trpo_learns_the_trivial_scenario_from_scratch() {
         random.ret
     );
     let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn trpo_learns_the_trivial_scenario_from_scratch() {
+    // Measured: trained ACS ~0.98 vs random ~0.60.
+    learns_the_trivial_scenario_from_scratch(Algo::Trpo);
+}
+
+#[test]
+fn ppo_learns_the_trivial_scenario_from_scratch() {
+    // Measured: trained ACS 0.93, return 27.7 vs random 0.59, 5.3.
+    learns_the_trivial_scenario_from_scratch(Algo::Ppo);
 }
 
 #[test]
@@ -84,6 +99,7 @@ fn dagger_rounds_fix_the_clone_where_plain_cloning_drifts() {
             resume: false,
             progress: false,
             backend: TrainBackend::Cpu,
+            init: None,
         })
         .unwrap();
         let _ = std::fs::remove_dir_all(&out);
@@ -107,4 +123,95 @@ fn dagger_rounds_fix_the_clone_where_plain_cloning_drifts() {
     );
     assert!(dagger.ret > plain.ret);
     assert!(dagger.acs > 0.8 * expert.acs);
+}
+
+/// The evaluation score (ACS x fairness) of the pre-trained actor and the best RL evaluation, from
+/// a run's log.
+fn start_and_best(out: &std::path::Path) -> (f64, f64) {
+    let text = std::fs::read_to_string(out.join("log.jsonl")).unwrap();
+    let rows: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let score = |r: &serde_json::Value| {
+        r["charts/eval_acs"].as_f64().unwrap() * r["charts/eval_fairness"].as_f64().unwrap()
+    };
+    let start = rows
+        .iter()
+        .find(|r| r["phase"] == "pretrain" && r["charts/eval_acs"].is_number())
+        .map(score)
+        .expect("no pre-training evaluation");
+    let best = rows
+        .iter()
+        .filter(|r| r["phase"] == "rl" && r["charts/eval_acs"].is_number())
+        .map(score)
+        .fold(f64::NEG_INFINITY, f64::max);
+    (start, best)
+}
+
+#[test]
+fn every_algorithm_improves_on_a_weak_pretrained_start() {
+    // Measured (seed 0, start 0.25): ppo 0.91, trpo 0.99, ddpg (TD3+BC, 32 updates per
+    // iteration) 0.96, td3 (the same) 0.91, sac (32 updates) 0.46. The paper's plain DDPG loss
+    // collapses from a good clone instead (docs/RESULTS.md); TD3+BC is what makes it improve.
+    let recipe: &[(Algo, &[&str])] = &[
+        (Algo::Ppo, &[]),
+        (Algo::Trpo, &[]),
+        (
+            Algo::Ddpg,
+            &["train.td3bc_alpha=2.5", "train.updates_per_iter=32"],
+        ),
+        (
+            Algo::Td3,
+            &["train.td3bc_alpha=2.5", "train.updates_per_iter=32"],
+        ),
+        (Algo::Sac, &["train.updates_per_iter=32"]),
+    ];
+    for (algo, sets) in recipe {
+        let mut all: Vec<String> = [
+            "env.cells=4",
+            "env.num_pois=4",
+            "env.num_uavs=1",
+            "env.slots=32",
+            "train.eval_every=4",
+            "train.eval_episodes=8",
+            "train.actor_delay_iters=4",
+            "train.warmup_slots=0",
+            "train.bc_max_epochs=2",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        all.extend(sets.iter().map(|s| s.to_string()));
+        let cfg = Config::load(None, &all).unwrap();
+        let out = std::env::temp_dir().join(format!(
+            "acp-improve-{}-{}",
+            algo.name(),
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&out);
+        train(&TrainOptions {
+            cfg,
+            envs: 32,
+            algo: *algo,
+            arch: Arch::Transformer,
+            pretrain: true,
+            iterations: 96,
+            seed: 0,
+            out: out.clone(),
+            resume: false,
+            progress: false,
+            backend: TrainBackend::Cpu,
+            init: None,
+        })
+        .unwrap();
+        let (start, best) = start_and_best(&out);
+        println!("{}: start {start:.3} best {best:.3}", algo.name());
+        assert!(
+            best > start + 0.15,
+            "{}: the RL phase did not improve on its start ({start:.3} -> best {best:.3})",
+            algo.name()
+        );
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }

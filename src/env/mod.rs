@@ -213,6 +213,21 @@ impl ObsBatch {
     }
 }
 
+impl ObsBatch {
+    /// The global state of a centralised value function (MAPPO's agent-specific global state):
+    /// the same features with every other UAV and every PoI visible, whatever the distance or
+    /// battery (`observe_env` writes their features for all and encodes locality in the masks
+    /// alone). The padding slot of N = 1 stays masked.
+    pub fn globalized(&self) -> ObsBatch {
+        let mut g = self.clone();
+        if self.n > 1 {
+            g.nbr_mask.fill(1.0);
+        }
+        g.poi_mask.fill(1.0);
+        g
+    }
+}
+
 /// Mutable view of one env's slices (what one GPU workgroup row sees).
 pub struct EnvView<'a> {
     pub poi_x: &'a [f32],

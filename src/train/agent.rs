@@ -18,6 +18,9 @@ pub struct Slot {
     pub adam: Adam<f32>,
     pub ws: Workspace<f32>,
     pub grads: Vec<f32>,
+    /// A centralised value function: reads [`ObsBatch::globalized`] observations (PPO with
+    /// `train.central_value`; the actor never does).
+    pub global_obs: bool,
 }
 
 impl Slot {
@@ -48,6 +51,7 @@ impl Slot {
             ),
             ws: Workspace::new(),
             grads: vec![0.0; len],
+            global_obs: false,
         })
     }
 
@@ -121,12 +125,14 @@ pub struct Learner {
     pub critic: Slot,
     /// Second Q critic (TD3, SAC).
     pub critic2: Option<Slot>,
-    /// Critic updates done (TD3's policy delay counts these).
+    /// Critic updates done (TD3's policy delay counts these; PPO: minibatch steps).
     pub updates: u64,
     /// The actor's parameters as it left pre-training, when `train.anchor_weight > 0`: the
     /// anchor of the fine-tuning actor loss (see [`Learner::anchor_grad`]).
     pub anchor: Option<Vec<f32>>,
     anchor_ws: Workspace<f32>,
+    /// PPO's value normalisation: running statistics of the returns (saved in checkpoints).
+    pub value_norm: crate::train::ppo::RunningStat,
 }
 
 impl Learner {
@@ -139,7 +145,7 @@ impl Learner {
         rng: &mut SplitMix64,
     ) -> Result<Self, NnError> {
         let mut cfg = NetConfig::paper(arch, n, k);
-        cfg.log_std = matches!(algo, Algo::Sac | Algo::Trpo);
+        cfg.log_std = algo.stochastic();
         let mut actor = Slot::new(&cfg, NetKind::Actor, "actor", t.actor_lr, t.grad_clip, rng)?;
         if let Some(r) = actor.net.log_std_range() {
             actor.p[r.clone()].fill(t.init_log_std);
@@ -152,6 +158,11 @@ impl Learner {
         let mut critic = |kind, name| Slot::new(&ccfg, kind, name, t.critic_lr, t.grad_clip, rng);
         let (critic, critic2) = match algo {
             Algo::Trpo => (critic(NetKind::Value, "value")?, None),
+            Algo::Ppo => {
+                let mut v = critic(NetKind::Value, "value")?;
+                v.global_obs = t.central_value;
+                (v, None)
+            }
             Algo::Ddpg => (critic(NetKind::Critic, "critic")?, None),
             Algo::Td3 | Algo::Sac => (
                 critic(NetKind::Critic, "critic")?,
@@ -167,6 +178,7 @@ impl Learner {
             updates: 0,
             anchor: None,
             anchor_ws: Workspace::new(),
+            value_norm: Default::default(),
         })
     }
 

@@ -3,7 +3,8 @@
 //!
 //! Per update, over the B agents of a sampled batch:
 //! `y = r + gamma (1 - done) Q'(s', mu'(s'))`, critic loss `mean (Q(s, a) - y)^2`,
-//! actor loss `-mean Q(s, mu(s))` (gradient `dQ/da` through the critic into the actor).
+//! actor loss `-mean Q(s, mu(s))` (gradient `dQ/da` through the critic into the actor); with
+//! `train.td3bc_alpha > 0` the TD3+BC objective `-alpha Q / mean|Q| + (mu(s) - a)^2` instead.
 
 use super::agent::{bad_grad_tensor, Learner};
 use super::batch::Batch;
@@ -59,10 +60,26 @@ pub fn actor_step(
     let mut q = Vec::new();
     l.critic.forward(&b.obs, Some(&a), &mut q)?;
     let bn = q.len() as f32;
-    let d_q = vec![-1.0 / bn; q.len()];
+    // TD3+BC (Fujimoto & Gu 2021) when `train.td3bc_alpha > 0`: the Q term is scaled by
+    // `alpha / mean |Q|` (detached), so its pull no longer depends on the reward's scale, and a
+    // BC term `mean (mu(s) - a)^2` towards the replay's actions keeps the actor near the data.
+    let lambda = if t.td3bc_alpha > 0.0 {
+        t.td3bc_alpha / (q.iter().map(|v| v.abs()).sum::<f32>() / bn).max(1e-6)
+    } else {
+        1.0
+    };
+    let d_q = vec![-lambda / bn; q.len()];
     let mut d_a = vec![0f32; a.len()];
     l.critic.backward(&b.obs, Some(&a), &d_q, Some(&mut d_a))?;
-    let anchor = l.anchor_grad(&b.obs, &a, t.anchor_weight, &mut d_a)?;
+    let mut anchor = l.anchor_grad(&b.obs, &a, t.anchor_weight, &mut d_a)?;
+    if t.td3bc_alpha > 0.0 {
+        let mut bc = 0f32;
+        for ((d, &m), &x) in d_a.iter_mut().zip(&a).zip(&b.act) {
+            bc += (m - x) * (m - x);
+            *d += 2.0 * (m - x) / bn;
+        }
+        anchor = Some(anchor.unwrap_or(0.0) + bc / bn);
+    }
     // The critic's passes use the critic's workspace: the actor's activations are still there.
     l.actor.backward(&b.obs, None, &d_a, None)?;
     if let Some(t) = bad_grad_tensor(&l.actor) {

@@ -10,8 +10,11 @@
 //! bit-identically (`tests/train_resume.rs`).
 
 pub mod agent;
+pub mod algo;
 pub mod batch;
 pub mod ddpg;
+pub mod onpolicy;
+pub mod ppo;
 pub mod pretrain;
 pub mod replay;
 pub mod rng;
@@ -27,6 +30,7 @@ use crate::nn::{self, Arch, CheckpointMeta, NnError};
 use crate::policy::{self, learned::ActorPolicy};
 use crate::report::{self, mean_metrics};
 use agent::Learner;
+pub use algo::Algo;
 use batch::Batch;
 use replay::Replay;
 use rng::SplitMix64;
@@ -35,37 +39,6 @@ use serde_json::{json, Map, Value};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// Training algorithm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Algo {
-    Ddpg,
-    Td3,
-    Sac,
-    Trpo,
-}
-
-impl Algo {
-    pub fn name(self) -> &'static str {
-        match self {
-            Algo::Ddpg => "ddpg",
-            Algo::Td3 => "td3",
-            Algo::Sac => "sac",
-            Algo::Trpo => "trpo",
-        }
-    }
-
-    pub fn parse(s: &str) -> Option<Self> {
-        Some(match s {
-            "ddpg" => Algo::Ddpg,
-            "td3" => Algo::Td3,
-            "sac" => Algo::Sac,
-            "trpo" => Algo::Trpo,
-            _ => return None,
-        })
-    }
-}
 
 /// Losses of one update, by log key.
 pub type Losses = Vec<(&'static str, f32)>;
@@ -128,6 +101,9 @@ pub struct TrainOptions {
     pub progress: bool,
     /// Where rollouts run (the updates and evaluations run on the CPU either way).
     pub backend: TrainBackend,
+    /// Start from this checkpoint's actor (and critics / value function where it has them, by
+    /// tensor name) instead of pre-training (`--init`; the paper's Fig. 13(c-d) fine-tuning).
+    pub init: Option<PathBuf>,
 }
 
 /// Result of a run: the final comparison table rows.
@@ -194,14 +170,18 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let iters_per_ep = cfg.env.slots / t.rollout_slots;
     let ckpt_every = t.checkpoint_every.div_ceil(iters_per_ep) * iters_per_ep;
     // A replay buffer too small for one slot of every env fails before OUT is created.
-    if o.algo != Algo::Trpo {
+    if !o.algo.on_policy() {
         Replay::check_bytes(n, k, t.replay_bytes, o.envs)?;
     }
     // The env batch (and on the GPU its device buffers, checked against the adapter's limits)
     // before anything is written or pre-trained, so a batch that does not fit fails at once. It
     // only needs the actor's shape, not its parameters.
     let mut roll = {
-        let probe = Learner::new(o.algo, o.arch, n, k, t, &mut SplitMix64::new(0))?;
+        let mut probe = Learner::new(o.algo, o.arch, n, k, t, &mut SplitMix64::new(0))?;
+        // A checkpoint that cannot start this run fails here, before OUT is created.
+        if let Some(path) = o.init.as_ref().filter(|_| !o.resume) {
+            init_from(&mut probe, path, false)?;
+        }
         Rollouts::new(&o.backend, cfg, o.envs, &probe)?
     };
     // From here on the backend is the one that runs (`auto` resolved).
@@ -247,18 +227,23 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         report::write_atomic(&o.out.join("config.toml"), text.as_bytes())?;
         let mut rng = SplitMix64::new(o.seed);
         let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut rng)?;
-        let replay_envs = if o.algo == Algo::Trpo {
-            o.envs * t.rollout_slots as usize
-        } else {
-            o.envs
-        };
-        let replay_bytes = if o.algo == Algo::Trpo {
-            (Replay::bytes_per_slot(n, k) * replay_envs) as u64
-        } else {
-            t.replay_bytes
-        };
+        let (replay_envs, replay_bytes) = o.algo.replay_layout(o.envs, t, n, k);
         let replay = Replay::with_bytes(n, k, replay_bytes, replay_envs)?;
-        if o.pretrain {
+        if let Some(path) = &o.init {
+            init_from(&mut l, path, true)?;
+            if t.anchor_weight > 0.0 {
+                l.anchor = Some(l.actor.p.clone());
+            }
+            let ev = evaluate(&l, cfg)?;
+            let m = mean_metrics(&ev);
+            log_lines.push(line(&[
+                ("iteration", json!(0)),
+                ("phase", json!("init")),
+                ("charts/eval_acs", json!(m.acs)),
+                ("charts/eval_fairness", json!(m.fairness)),
+                ("charts/eval_return", json!(m.ret)),
+            ]));
+        } else if o.pretrain {
             let mut plog = Vec::new();
             pretrain::pretrain(&mut l, cfg, &mut rng, |e| {
                 let mut f = vec![
@@ -302,10 +287,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         st
     };
 
-    if !o.pretrain && t.anchor_weight > 0.0 && st.iter == 0 {
+    if !o.pretrain && o.init.is_none() && t.anchor_weight > 0.0 && st.iter == 0 {
         eprintln!("note: train.anchor_weight needs a pre-trained actor to anchor to; with --pretrain off it is not used");
     }
-    if st.replay.len == 0 && o.algo != Algo::Trpo {
+    if st.replay.len == 0 && !o.algo.on_policy() {
         eprintln!(
             "replay buffer: {} slots, {:.1} MiB ({} B per slot of {} UAVs x {} PoIs)",
             st.replay.cap,
@@ -316,7 +301,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         );
     }
 
-    // ---- the loop ----
+    // ---- the loop: rollout, update, evaluate, log, checkpoint ----
     let mut batch = Batch::default();
     let bar = progress_bar(o, st.iter);
     let mut last_eval = String::new();
@@ -337,23 +322,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             ep_return = 0.0;
         }
         // ---- rollout ----
-        if o.algo == Algo::Trpo {
-            st.replay.len = 0;
-            st.replay.head = 0;
-        }
-        let mut rsum = 0f64;
-        let warm = !o.pretrain
-            && (st.env_steps as usize) < t.warmup_slots as usize
-            && o.algo != Algo::Trpo;
         let t_roll = Instant::now();
-        let sums = roll.play(&mut st.l, &mut st.rng, &mut st.replay, warm, t.noise_std)?;
+        let rsum = rollout_step(&mut st, &mut roll, o)?;
         rollout_seconds += t_roll.elapsed().as_secs_f64();
-        for r in sums {
-            rsum += r;
-            ep_return += r;
-            st.env_steps += o.envs as u64;
-        }
-        // ---- updates, with the NaN guard ----
+        ep_return += rsum;
         let mut fields: Vec<(&str, Value)> = vec![
             ("iteration", json!(it)),
             ("phase", json!("rl")),
@@ -363,85 +335,17 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             ),
             ("charts/env_steps", json!(st.env_steps)),
         ];
-        let mut acc: HashMap<&'static str, (f32, u32)> = HashMap::new();
-        let mut rollbacks = 0u32;
-        let mut bad: Option<String> = None;
-        let good = st.l.clone();
-        let train_actor = it >= t.actor_delay_iters;
-        let result = if o.algo == Algo::Trpo {
-            trpo::update(&mut st.l, &st.replay, &p, o.envs, t).map(|l| vec![l])
-        } else if st.env_steps >= t.warmup_slots as u64 {
-            let mut all = Vec::new();
-            let mut r = Ok(());
-            for _ in 0..t.updates_per_iter {
-                batch.sample(&st.replay, &p, t.batch_slots as usize, &mut st.rng);
-                let u = match o.algo {
-                    Algo::Ddpg => ddpg::update(&mut st.l, &batch, t, train_actor),
-                    Algo::Td3 => td3::update(&mut st.l, &batch, t, &mut st.rng, train_actor),
-                    Algo::Sac => sac::update(&mut st.l, &batch, t, &mut st.rng, train_actor),
-                    Algo::Trpo => unreachable!(),
-                };
-                match u {
-                    Ok(l) => all.push(l),
-                    Err(e) => {
-                        r = Err(e);
-                        break;
-                    }
-                }
-            }
-            r.map(|_| all)
-        } else {
-            Ok(Vec::new())
-        };
-        match result {
-            Ok(all) => {
-                for (key, v) in all.into_iter().flatten() {
-                    let e = acc.entry(key).or_insert((0.0, 0));
-                    e.0 += v;
-                    e.1 += 1;
-                }
-                if let Some(name) = st.l.first_non_finite() {
-                    bad = Some(name);
-                }
-            }
-            Err(UpdateError::NonFinite(name)) => bad = Some(name),
-            Err(e) => return Err(e.into()),
-        }
-        let nonfinite_loss = acc.values().any(|(v, _)| !v.is_finite());
-        if bad.is_some() || nonfinite_loss {
-            let what = bad.unwrap_or_else(|| "a loss".to_string());
-            eprintln!("iteration {it}: non-finite value in `{what}`: update rolled back to the last good parameters");
-            st.l = good;
-            acc.clear();
-            rollbacks += 1;
-            fields.push(("charts/nan_tensor", json!(what)));
-        }
-        let mut keys: Vec<_> = acc.into_iter().collect();
-        keys.sort_by_key(|(k, _)| *k);
-        for (key, (s, c)) in keys {
-            fields.push((key, json!(s / c as f32)));
-        }
-        fields.push(("charts/nan_rollbacks", json!(rollbacks)));
-        if let Some(ls) = st.l.log_std() {
-            fields.push(("charts/log_std", json!(0.5 * (ls[0] + ls[1]))));
-        }
+        // ---- update ----
+        update_step(&mut st, &mut batch, o, &p, &mut fields)?;
         // ---- evaluation ----
         if (it + 1) % t.eval_every == 0 {
-            let ev = evaluate(&st.l, cfg)?;
-            let m = mean_metrics(&ev);
-            let score = m.acs * m.fairness;
-            fields.push(("charts/eval_acs", json!(m.acs)));
-            fields.push(("charts/eval_fairness", json!(m.fairness)));
-            fields.push(("charts/eval_return", json!(m.ret)));
-            if score > st.best_score {
-                st.best_score = score;
-                save_actor(&st.l, &o.out.join("best.safetensors"), &hash, st.l.updates)?;
-            }
+            let m = evaluate_step(&mut st, o, &hash, &mut fields)?;
             last_eval = format!(
                 " | eval ACS {:.3} fairness {:.3} return {:.1}",
                 m.acs, m.fairness, m.ret
             );
         }
+        // ---- log ----
         let el = run_start.elapsed().as_secs_f64().max(1e-9);
         let sps = (st.env_steps - steps_at_start) as f64 / el;
         fields.push(("time/env_steps_per_s", json!(sps)));
@@ -499,6 +403,154 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     })
 }
 
+/// `--init`: the actor's tensors (required) and those of the critics / value function the file
+/// has (optional, e.g. an `iter-*.safetensors` of the same algorithm), each checked for shape;
+/// targets start equal to the loaded parameters. A log-std the file lacks (an actor trained by
+/// DDPG / TD3) keeps `train.init_log_std`.
+fn init_from(l: &mut Learner, path: &Path, say: bool) -> Result<(), TrainError> {
+    let ierr = |reason: String| TrainError::Setup(format!("--init `{}`: {reason}", path.display()));
+    let (tensors, _) = nn::checkpoint::read_tensors(path).map_err(|e| ierr(e.to_string()))?;
+    let mut loaded = Vec::new();
+    for (si, s) in l.slots_mut().into_iter().enumerate() {
+        let log_std = s.net.log_std_range();
+        let mut found = 0usize;
+        let mut missing = Vec::new();
+        for e in &s.net.table.entries {
+            match tensors.get(&e.name) {
+                Some((shape, vals)) if *shape == e.shape => {
+                    s.p[e.range()].copy_from_slice(vals);
+                    found += 1;
+                }
+                Some((shape, _)) => {
+                    return Err(ierr(format!(
+                        "`{}` has shape {shape:?}, this run needs {:?} (another --arch or network size)",
+                        e.name, e.shape
+                    )))
+                }
+                None if log_std.as_ref() == Some(&e.range()) => {}
+                None => missing.push(e.name.clone()),
+            }
+        }
+        if si == 0 && !missing.is_empty() {
+            return Err(ierr(format!(
+                "no actor of this --arch in the file (lacks `{}`)",
+                missing[0]
+            )));
+        }
+        if found > 0 && !missing.is_empty() {
+            return Err(ierr(format!(
+                "`{}` is incomplete (lacks `{}`)",
+                s.net.prefix, missing[0]
+            )));
+        }
+        if found > 0 {
+            s.target.copy_from_slice(&s.p);
+            loaded.push(s.net.prefix.clone());
+        }
+    }
+    if say {
+        eprintln!(
+            "--init: loaded {} from {}",
+            loaded.join(", "),
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// Plays one rollout into the replay (an on-policy replay is emptied first); returns the reward
+/// summed over its slots, envs and UAVs.
+fn rollout_step(st: &mut State, roll: &mut Rollouts, o: &TrainOptions) -> Result<f64, TrainError> {
+    let t = &o.cfg.train;
+    if o.algo.on_policy() {
+        st.replay.len = 0;
+        st.replay.head = 0;
+    }
+    // Uniform random actions until `warmup_slots` (off-policy runs without pre-training).
+    let warm = !o.pretrain
+        && o.init.is_none()
+        && (st.env_steps as usize) < t.warmup_slots as usize
+        && !o.algo.on_policy();
+    let sums = roll.play(&mut st.l, &mut st.rng, &mut st.replay, warm, t.noise_std)?;
+    st.env_steps += (o.envs * sums.len()) as u64;
+    Ok(sums.iter().sum())
+}
+
+/// The iteration's update with the NaN guard: a non-finite loss, gradient or parameter rolls the
+/// learner back to its state before the update (logged as `charts/nan_tensor`). Pushes the mean
+/// of every loss, the rollback count and the policy's log-std to `fields`.
+fn update_step(
+    st: &mut State,
+    batch: &mut Batch,
+    o: &TrainOptions,
+    p: &Params,
+    fields: &mut Vec<(&str, Value)>,
+) -> Result<(), TrainError> {
+    let it = st.iter;
+    let good = st.l.clone();
+    let ctx = algo::UpdateCtx {
+        p,
+        t: &o.cfg.train,
+        envs: o.envs,
+        iter: it,
+        iterations: o.iterations,
+        env_steps: st.env_steps,
+    };
+    let mut acc: HashMap<&'static str, (f32, u32)> = HashMap::new();
+    let bad = match algo::update(o.algo, &mut st.l, &st.replay, batch, &mut st.rng, &ctx) {
+        Ok(all) => {
+            for (key, v) in all.into_iter().flatten() {
+                let e = acc.entry(key).or_insert((0.0, 0));
+                e.0 += v;
+                e.1 += 1;
+            }
+            st.l.first_non_finite()
+        }
+        Err(UpdateError::NonFinite(name)) => Some(name),
+        Err(e) => return Err(e.into()),
+    };
+    let mut rollbacks = 0u32;
+    if bad.is_some() || acc.values().any(|(v, _)| !v.is_finite()) {
+        let what = bad.unwrap_or_else(|| "a loss".to_string());
+        eprintln!("iteration {it}: non-finite value in `{what}`: update rolled back to the last good parameters");
+        st.l = good;
+        acc.clear();
+        rollbacks += 1;
+        fields.push(("charts/nan_tensor", json!(what)));
+    }
+    let mut keys: Vec<_> = acc.into_iter().collect();
+    keys.sort_by_key(|(k, _)| *k);
+    for (key, (s, c)) in keys {
+        fields.push((key, json!(s / c as f32)));
+    }
+    fields.push(("charts/nan_rollbacks", json!(rollbacks)));
+    if let Some(ls) = st.l.log_std() {
+        fields.push(("charts/log_std", json!(0.5 * (ls[0] + ls[1]))));
+    }
+    Ok(())
+}
+
+/// Evaluates the deterministic actor, logs it, and keeps it as `best.safetensors` when its
+/// ACS x fairness is the best so far.
+fn evaluate_step(
+    st: &mut State,
+    o: &TrainOptions,
+    hash: &str,
+    fields: &mut Vec<(&str, Value)>,
+) -> Result<report::MeanMetrics, TrainError> {
+    let ev = evaluate(&st.l, &o.cfg)?;
+    let m = mean_metrics(&ev);
+    let score = m.acs * m.fairness;
+    fields.push(("charts/eval_acs", json!(m.acs)));
+    fields.push(("charts/eval_fairness", json!(m.fairness)));
+    fields.push(("charts/eval_return", json!(m.ret)));
+    if score > st.best_score {
+        st.best_score = score;
+        save_actor(&st.l, &o.out.join("best.safetensors"), hash, st.l.updates)?;
+    }
+    Ok(m)
+}
+
 /// The deterministic actor on the fixed evaluation seeds.
 fn evaluate(l: &Learner, cfg: &Config) -> Result<Vec<EpisodeMetrics>, TrainError> {
     let mut pol = ActorPolicy::from_params("actor".into(), l.actor.net.clone(), l.actor.p.clone());
@@ -549,7 +601,11 @@ fn run_config_text(o: &TrainOptions) -> String {
         "# acp-gpu train: resolved configuration of this run\n# algo = {}, arch = {}, pretrain = {}, envs = {}, seed = {}, iterations = {}\n{}",
         o.algo.name(),
         o.arch.name(),
-        if o.pretrain { "on" } else { "off" },
+        match &o.init {
+            Some(p) => format!("init from {}", p.display()),
+            None if o.pretrain => "on".into(),
+            None => "off".into(),
+        },
         o.envs,
         o.seed,
         o.iterations,
@@ -597,6 +653,7 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
     if let Some(a) = &st.l.anchor {
         tensors.push((ANCHOR_TENSOR.into(), vec![a.len()], a));
     }
+
     let meta = CheckpointMeta {
         net: st.l.actor.net.cfg.clone(),
         config_hash: hash.to_string(),
@@ -616,6 +673,7 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         "seed": o.seed,
         "replay": format!("replay-{:06}.bin", st.iter),
         "backend": o.backend.name(),
+        "value_norm": st.l.value_norm.to_f64s(),
     }).to_string());
     nn::checkpoint::write_tensors(&dir.join(format!("{name}.safetensors")), &tensors, Some(m))?;
     // Keep only the newest checkpoint and its replay file.
@@ -733,7 +791,7 @@ fn resume(
             .get(si)
             .ok_or_else(|| rerr("trainer state lacks adam_t".into()))?;
     }
-    if o.pretrain && t.anchor_weight > 0.0 {
+    if (o.pretrain || o.init.is_some()) && t.anchor_weight > 0.0 {
         let (_, vals) = tensors
             .get(ANCHOR_TENSOR)
             .ok_or_else(|| rerr(format!("checkpoint lacks `{ANCHOR_TENSOR}`")))?;
@@ -746,16 +804,24 @@ fn resume(
         }
         l.anchor = Some(vals.clone());
     }
+    // `value_norm` (PPO's return statistics, exact f64 in JSON): checkpoints older than it load
+    // with the identity normalisation.
+    if let Some(v) = tr.get("value_norm") {
+        let xs: Option<Vec<f64>> = v
+            .as_array()
+            .map(|a| a.iter().filter_map(|x| x.as_f64()).collect());
+        l.value_norm = xs
+            .as_deref()
+            .and_then(ppo::RunningStat::from_f64s)
+            .ok_or_else(|| {
+                rerr("trainer state `value_norm` is not [mean, var >= 0, count >= 0]".into())
+            })?;
+    }
     let rfile = tr
         .get("replay")
         .and_then(|v| v.as_str())
         .ok_or_else(|| rerr("no replay file named".into()))?;
-    let (replay_envs, replay_bytes) = if o.algo == Algo::Trpo {
-        let e = o.envs * t.rollout_slots as usize;
-        (e, (Replay::bytes_per_slot(n, k) * e) as u64)
-    } else {
-        (o.envs, t.replay_bytes)
-    };
+    let (replay_envs, replay_bytes) = o.algo.replay_layout(o.envs, t, n, k);
     let replay = Replay::load(&dir.join(rfile), n, k, replay_bytes, replay_envs)?;
     let best_score = tr
         .get("best_score")

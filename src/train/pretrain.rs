@@ -9,7 +9,7 @@ use super::agent::{Learner, Slot};
 use super::batch::Batch;
 use super::replay::Replay;
 use super::rng::SplitMix64;
-use super::{Algo, UpdateError};
+use super::UpdateError;
 use crate::config::Config;
 use crate::env::{EnvBatch, Params};
 use crate::nn::{Adam, AdamConfig};
@@ -130,13 +130,21 @@ fn bc_td1_pass(
     g: &[f32],
     train: bool,
 ) -> Result<f32, UpdateError> {
+    // A centralised value function (PPO, `train.central_value`) reads the global state.
+    let global;
+    let obs = if critic && slot.net.kind == crate::nn::NetKind::Value && slot.global_obs {
+        global = b.obs.globalized();
+        &global
+    } else {
+        &b.obs
+    };
     let mut out = Vec::new();
     let act = if critic && uses_action {
         Some(&b.act[..])
     } else {
         None
     };
-    slot.forward(&b.obs, act, &mut out)?;
+    slot.forward(obs, act, &mut out)?;
     let bn = b.agents() as f32;
     let mut loss = 0f32;
     let d: Vec<f32> = if critic {
@@ -153,7 +161,7 @@ fn bc_td1_pass(
         d
     };
     if train {
-        slot.backward(&b.obs, act, &d, None)?;
+        slot.backward(obs, act, &d, None)?;
         if let Some(t) = super::agent::bad_grad_tensor(slot) {
             return Err(UpdateError::NonFinite(t));
         }
@@ -205,7 +213,7 @@ pub fn pretrain(
     ];
     let train = record(cfg, &runs, EXPERT_SEED, None)?;
     let held = record(cfg, &[("acs-first", 1)], EXPERT_SEED + 1000, None)?;
-    let uses_action = l.algo != Algo::Trpo;
+    let uses_action = !l.algo.on_policy();
     let bs = t.bc_batch_slots as usize;
     for s in [Some(&mut l.actor), Some(&mut l.critic), l.critic2.as_mut()]
         .into_iter()

@@ -10,7 +10,8 @@
 //! the value regression.
 
 use super::agent::{bad_grad_tensor, Learner};
-use super::replay::{ObsScratch, Replay};
+use super::onpolicy::{gae, normalized, OnPolicyRollout};
+use super::replay::Replay;
 use super::UpdateError;
 use crate::config::TrainConfig;
 use crate::env::{ObsBatch, Params};
@@ -120,51 +121,24 @@ pub fn update(
     envs: usize,
     t: &TrainConfig,
 ) -> Result<super::Losses, UpdateError> {
-    let (n, k) = (replay.n, replay.k);
-    let recs = replay.len;
-    let slots = recs / envs;
+    let OnPolicyRollout {
+        obs,
+        obs_last,
+        act,
+        rew,
+        done,
+        mut scratch,
+    } = OnPolicyRollout::load(replay, p, envs);
+    let (n, k, recs) = (replay.n, replay.k, replay.len);
     let idx: Vec<usize> = (0..recs).collect();
-    let mut scratch = ObsScratch::default();
-    let mut obs = ObsBatch::new(recs, n, k);
-    replay.build_obs(p, &idx, false, &mut obs, &mut scratch);
-    let last: Vec<usize> = ((slots - 1) * envs..recs).collect();
-    let mut obs_last = ObsBatch::new(envs, n, k);
-    replay.build_obs(p, &last, true, &mut obs_last, &mut scratch);
-    let (mut act, mut rew, mut done) = (Vec::new(), Vec::new(), Vec::new());
-    replay.gather(&idx, &mut act, &mut rew, &mut done);
     // ---- advantages (GAE) ----
     let mut v = Vec::new();
     l.critic.forward(&obs, None, &mut v)?;
     let mut v_last = Vec::new();
     l.critic.forward(&obs_last, None, &mut v_last)?;
-    let mut adv = vec![0f32; recs * n];
-    for e in 0..envs {
-        for i in 0..n {
-            let mut gae = 0f32;
-            for s in (0..slots).rev() {
-                let r = s * envs + e;
-                let a = r * n + i;
-                let nd = 1.0 - done[r];
-                let v_next = if s + 1 < slots {
-                    v[((s + 1) * envs + e) * n + i]
-                } else {
-                    v_last[e * n + i]
-                };
-                let delta = rew[a] + t.gamma * nd * v_next - v[a];
-                gae = delta + t.gamma * t.trpo_lambda * nd * gae;
-                adv[a] = gae;
-            }
-        }
-    }
+    let adv = gae(&v, &v_last, &rew, &done, envs, n, t.gamma, t.trpo_lambda);
     let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
-    let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / adv.len() as f64;
-    let std = (adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / adv.len() as f64)
-        .sqrt()
-        .max(1e-8);
-    let adv_n: Vec<f32> = adv
-        .iter()
-        .map(|&a| ((a as f64 - mean) / std) as f32)
-        .collect();
+    let adv_n = normalized(&adv);
 
     // ---- surrogate gradient on all agents ----
     let theta = l.actor.p.clone();

@@ -1,0 +1,564 @@
+//! PPO (Schulman et al. 2017) with parameter sharing in the MAPPO style (Yu et al. 2022): one
+//! Gaussian actor (mean = the actor's `tanh` output, state-independent `actor.log_std`) and one
+//! value function `V(s)` (the critic slot), both shared by every UAV; each UAV's slot is one
+//! sample. CleanRL's `ppo_continuous_action.py` is the model for the details.
+//!
+//! One update per iteration on the fresh rollout (`rollout_slots` slots of every env, slot-major
+//! in the replay: record `r * envs + e`):
+//! 1. the rollout policy's log-probabilities and the value function's predictions;
+//! 2. GAE(lambda) advantages and returns, with value normalisation (a running mean / std of the
+//!    returns, [`RunningStat`]; the value network predicts normalised returns; its last layer is
+//!    rescaled when the statistics move, PopArt's output preservation, [`preserve_outputs`]);
+//!    With `train.central_value` the value function reads the global state
+//!    ([`ObsBatch::globalized`]: every UAV and PoI visible), the actor its local observation;
+//! 3. `ppo_epochs` epochs over `ppo_minibatches` shuffled minibatches: the clipped surrogate with
+//!    advantages normalised over the whole batch, an entropy bonus, the value loss (optionally
+//!    clipped around the rollout's prediction), each network one Adam step per minibatch with the
+//!    global-norm clip of `train.grad_clip`; the learning rates anneal linearly to 0 over the run
+//!    when `ppo_anneal_lr`; an epoch loop stops early once the approximate KL passes
+//!    `ppo_target_kl` (0 = never).
+
+use super::agent::{bad_grad_tensor, Learner};
+use super::onpolicy::{gae, normalized, OnPolicyRollout};
+use super::replay::Replay;
+use super::rng::SplitMix64;
+use super::UpdateError;
+use crate::config::TrainConfig;
+use crate::env::{ObsBatch, Params};
+
+/// Running mean and variance of a scalar stream, merged batch by batch (Chan et al.; CleanRL's
+/// `RunningMeanStd`). `count == 0` means "no data yet": the identity transform.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunningStat {
+    pub mean: f64,
+    pub var: f64,
+    pub count: f64,
+}
+
+impl Default for RunningStat {
+    fn default() -> Self {
+        Self {
+            mean: 0.0,
+            var: 1.0,
+            count: 0.0,
+        }
+    }
+}
+
+impl RunningStat {
+    /// Merges the batch `xs` into the statistics.
+    pub fn update(&mut self, xs: &[f32]) {
+        if xs.is_empty() {
+            return;
+        }
+        let n = xs.len() as f64;
+        let m = xs.iter().map(|&x| x as f64).sum::<f64>() / n;
+        let v = xs.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / n;
+        if self.count == 0.0 {
+            (self.mean, self.var, self.count) = (m, v, n);
+            return;
+        }
+        let tot = self.count + n;
+        let d = m - self.mean;
+        let m2 = self.var * self.count + v * n + d * d * self.count * n / tot;
+        self.mean += d * n / tot;
+        self.var = m2 / tot;
+        self.count = tot;
+    }
+
+    /// Standard deviation (floored, so a constant stream does not divide by zero).
+    pub fn std(&self) -> f64 {
+        if self.count == 0.0 {
+            1.0
+        } else {
+            self.var.sqrt().max(1e-4)
+        }
+    }
+
+    /// The mean (0 before any data).
+    pub fn center(&self) -> f64 {
+        if self.count == 0.0 {
+            0.0
+        } else {
+            self.mean
+        }
+    }
+
+    /// `(x - mean) / std`.
+    pub fn normalize(&self, x: f32) -> f32 {
+        if self.count == 0.0 {
+            x
+        } else {
+            ((x as f64 - self.mean) / self.std()) as f32
+        }
+    }
+
+    /// `x std + mean`.
+    pub fn denormalize(&self, x: f32) -> f32 {
+        if self.count == 0.0 {
+            x
+        } else {
+            (x as f64 * self.std() + self.mean) as f32
+        }
+    }
+
+    /// The three numbers as stored in checkpoints' trainer state (`[mean, var, count]`).
+    pub fn to_f64s(self) -> [f64; 3] {
+        [self.mean, self.var, self.count]
+    }
+
+    /// Reads [`RunningStat::to_f64s`]'s layout; `None` unless three finite numbers with
+    /// `var >= 0` and `count >= 0`.
+    pub fn from_f64s(v: &[f64]) -> Option<Self> {
+        match *v {
+            [mean, var, count]
+                if mean.is_finite()
+                    && var.is_finite()
+                    && count.is_finite()
+                    && var >= 0.0
+                    && count >= 0.0 =>
+            {
+                Some(Self { mean, var, count })
+            }
+            _ => None,
+        }
+    }
+}
+
+const LN_2PI: f32 = 1.837_877_1;
+
+/// PopArt's output preservation (van Hasselt et al. 2016): after the statistics move from `old`
+/// to `new`, rescales the value network's last layer so that its denormalised outputs are
+/// unchanged (`w' = w s_old / s_new`, `b' = (s_old b + m_old - m_new) / s_new`). Without it a
+/// pre-trained value function (fitted to raw returns) read through fresh statistics feeds its
+/// error back into the returns and the statistics run away.
+pub fn preserve_outputs(
+    l: &mut Learner,
+    old: RunningStat,
+    new: RunningStat,
+) -> Result<(), UpdateError> {
+    let pre = &l.critic.net.prefix;
+    let (w, b) = (
+        l.critic
+            .net
+            .table
+            .get(&format!("{pre}.fc2.weight"))
+            .map(|e| e.range()),
+        l.critic
+            .net
+            .table
+            .get(&format!("{pre}.fc2.bias"))
+            .map(|e| e.range()),
+    );
+    let (Some(w), Some(b)) = (w, b) else {
+        return Err(UpdateError::Missing("value.fc2"));
+    };
+    let (so, sn) = (old.std(), new.std());
+    let (mo, mn) = (old.center(), new.center());
+    for v in &mut l.critic.p[w] {
+        *v = (*v as f64 * so / sn) as f32;
+    }
+    for v in &mut l.critic.p[b] {
+        *v = ((so * *v as f64 + mo - mn) / sn) as f32;
+    }
+    Ok(())
+}
+
+/// Log-density of the diagonal Gaussian policy for one agent's two actions.
+#[inline]
+fn log_prob(act: &[f32], mu: &[f32], ls: [f32; 2]) -> f32 {
+    let mut lp = 0f32;
+    for j in 0..2 {
+        let z = (act[j] - mu[j]) / ls[j].exp();
+        lp += -0.5 * z * z - ls[j] - 0.5 * LN_2PI;
+    }
+    lp
+}
+
+/// One agent's clipped surrogate loss `-min(r A, clip(r, 1 - c, 1 + c) A)`, `r` the probability
+/// ratio of its action under the current policy `(mu, exp(ls))` to the rollout's `logp_old`, and
+/// the loss's gradient with respect to `mu` and `ls`.
+#[derive(Debug, Clone, Copy)]
+pub struct Surrogate {
+    pub loss: f32,
+    pub d_mu: [f32; 2],
+    pub d_ls: [f32; 2],
+    /// `(r - 1) - ln r`, the low-variance KL estimate (Schulman's k3).
+    pub approx_kl: f32,
+    /// The ratio is outside `[1 - c, 1 + c]`.
+    pub clipped: bool,
+}
+
+pub fn clipped_surrogate(
+    act: &[f32],
+    mu: &[f32],
+    ls: [f32; 2],
+    logp_old: f32,
+    adv: f32,
+    clip: f32,
+) -> Surrogate {
+    let lr = log_prob(act, mu, ls) - logp_old;
+    let ratio = lr.exp();
+    let s1 = ratio * adv;
+    let s2 = ratio.clamp(1.0 - clip, 1.0 + clip) * adv;
+    let inside = (ratio - 1.0).abs() <= clip;
+    let (mut d_mu, mut d_ls) = ([0f32; 2], [0f32; 2]);
+    // The min picks the unclipped term (or both are equal inside the range): its gradient is
+    // d(-r A) = -r A d(log p), with d log p / d mu_j = z_j / sigma_j and
+    // d log p / d ls_j = z_j^2 - 1. A clipped minimum has no gradient.
+    if s1 <= s2 || inside {
+        for j in 0..2 {
+            let sig = ls[j].exp();
+            let z = (act[j] - mu[j]) / sig;
+            d_mu[j] = -s1 * z / sig;
+            d_ls[j] = -s1 * (z * z - 1.0);
+        }
+    }
+    Surrogate {
+        loss: -s1.min(s2),
+        d_mu,
+        d_ls,
+        approx_kl: (ratio - 1.0) - lr,
+        clipped: !inside,
+    }
+}
+
+fn log_std_of(l: &Learner) -> Result<(std::ops::Range<usize>, [f32; 2]), UpdateError> {
+    let r = l
+        .actor
+        .net
+        .log_std_range()
+        .ok_or(UpdateError::Missing("actor.log_std"))?;
+    let ls = [l.actor.p[r.start], l.actor.p[r.start + 1]];
+    Ok((r, ls))
+}
+
+// ---- ALGO LOGIC ----
+
+/// One PPO iteration on the rollout in `replay`. `progress` in [0, 1) is the share of the run
+/// done before this iteration (learning-rate annealing).
+pub fn update(
+    l: &mut Learner,
+    replay: &Replay,
+    p: &Params,
+    envs: usize,
+    t: &TrainConfig,
+    rng: &mut SplitMix64,
+    progress: f64,
+) -> Result<super::Losses, UpdateError> {
+    let OnPolicyRollout {
+        mut obs,
+        mut obs_last,
+        act,
+        rew,
+        done,
+        mut scratch,
+    } = OnPolicyRollout::load(replay, p, envs);
+    let (n, k, recs) = (replay.n, replay.k, replay.len);
+
+    // ---- the rollout policy and value ----
+    let (ls_range, ls_old) = log_std_of(l)?;
+    let mut mu_old = Vec::new();
+    l.actor.forward(&obs, None, &mut mu_old)?;
+    let logp_old: Vec<f32> = (0..recs * n)
+        .map(|a| log_prob(&act[2 * a..2 * a + 2], &mu_old[2 * a..2 * a + 2], ls_old))
+        .collect();
+    let central = l.critic.global_obs;
+    if central {
+        obs = obs.globalized();
+        obs_last = obs_last.globalized();
+    }
+    let (mut vn_old, mut vn_last) = (Vec::new(), Vec::new());
+    l.critic.forward(&obs, None, &mut vn_old)?;
+    l.critic.forward(&obs_last, None, &mut vn_last)?;
+    drop(obs);
+    let norm_on = t.ppo_value_norm;
+    let stat0 = l.value_norm;
+    let denorm = |x: f32| if norm_on { stat0.denormalize(x) } else { x };
+    let v: Vec<f32> = vn_old.iter().map(|&x| denorm(x)).collect();
+    let v_last: Vec<f32> = vn_last.iter().map(|&x| denorm(x)).collect();
+
+    // ---- advantages (GAE) and value targets ----
+    let adv = gae(&v, &v_last, &rew, &done, envs, n, t.gamma, t.gae_lambda);
+    let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
+    if norm_on {
+        l.value_norm.update(&returns);
+        preserve_outputs(l, stat0, l.value_norm)?;
+    }
+    let stat = l.value_norm;
+    let norm = |x: f32| if norm_on { stat.normalize(x) } else { x };
+    let target: Vec<f32> = returns.iter().map(|&r| norm(r)).collect();
+    // The rollout's predictions in the new normalised space (the value clip's centre).
+    let v_clip_centre: Vec<f32> = v.iter().map(|&x| norm(x)).collect();
+    let adv_n = normalized(&adv);
+
+    // ---- learning-rate annealing ----
+    let frac = if t.ppo_anneal_lr {
+        (1.0 - progress).clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
+    l.actor.adam.cfg.lr = t.actor_lr * frac;
+    l.critic.adam.cfg.lr = t.critic_lr * frac;
+
+    // ---- epochs over minibatches ----
+    let mb = recs.div_ceil(t.ppo_minibatches as usize).max(1);
+    let mut order: Vec<usize> = (0..recs).collect();
+    let mut mobs = ObsBatch::default();
+    let (mut mu, mut vout) = (Vec::new(), Vec::new());
+    let clip = t.ppo_clip;
+    let (mut s_pg, mut s_v, mut s_kl, mut s_cf, mut s_ent, mut nb) =
+        (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
+    let mut epochs_run = 0u32;
+    for _ in 0..t.ppo_epochs {
+        epochs_run += 1;
+        for i in (1..order.len()).rev() {
+            order.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        let (mut ep_kl, mut ep_nb) = (0f64, 0f64);
+        for chunk in order.chunks(mb) {
+            if mobs.envs != chunk.len() {
+                mobs = ObsBatch::new(chunk.len(), n, k);
+            }
+            replay.build_obs(p, chunk, false, &mut mobs, &mut scratch);
+            let b = (chunk.len() * n) as f32;
+            // -- policy: clipped surrogate + entropy bonus --
+            let ls = [l.actor.p[ls_range.start], l.actor.p[ls_range.start + 1]];
+            l.actor.forward(&mobs, None, &mut mu)?;
+            let mut d = vec![0f32; mu.len()];
+            let mut dls = [0f32; 2];
+            let (mut pg, mut kl, mut cf) = (0f64, 0f64, 0f64);
+            for (ci, &rr) in chunk.iter().enumerate() {
+                for i in 0..n {
+                    let (a, m) = (rr * n + i, ci * n + i);
+                    let s = clipped_surrogate(
+                        &act[2 * a..2 * a + 2],
+                        &mu[2 * m..2 * m + 2],
+                        ls,
+                        logp_old[a],
+                        adv_n[a],
+                        clip,
+                    );
+                    pg += s.loss as f64;
+                    kl += s.approx_kl as f64;
+                    cf += f64::from(u8::from(s.clipped));
+                    for j in 0..2 {
+                        d[2 * m + j] = s.d_mu[j] / b;
+                        dls[j] += s.d_ls[j] / b;
+                    }
+                }
+            }
+            // Entropy of the diagonal Gaussian: sum_j log_std_j + const per agent.
+            for v in &mut dls {
+                *v -= t.ppo_ent_coef;
+            }
+            l.actor.backward(&mobs, None, &d, None)?;
+            l.actor.grads[ls_range.start] += dls[0];
+            l.actor.grads[ls_range.start + 1] += dls[1];
+            if let Some(tn) = bad_grad_tensor(&l.actor) {
+                return Err(UpdateError::NonFinite(tn));
+            }
+            l.actor.step();
+            for v in &mut l.actor.p[ls_range.clone()] {
+                *v = v.clamp(super::sac::LOG_STD_MIN, super::sac::LOG_STD_MAX);
+            }
+            // -- value: (clipped) squared error on normalised returns --
+            let gobs;
+            let vobs = if central {
+                gobs = mobs.globalized();
+                &gobs
+            } else {
+                &mobs
+            };
+            l.critic.forward(vobs, None, &mut vout)?;
+            let mut dv = vec![0f32; vout.len()];
+            let mut vl = 0f64;
+            for (ci, &rr) in chunk.iter().enumerate() {
+                for i in 0..n {
+                    let (a, m) = (rr * n + i, ci * n + i);
+                    let (o, y) = (vout[m], target[a]);
+                    let e1 = o - y;
+                    if t.ppo_value_clip > 0.0 {
+                        let c = v_clip_centre[a];
+                        let oc = c + (o - c).clamp(-t.ppo_value_clip, t.ppo_value_clip);
+                        let e2 = oc - y;
+                        if e2 * e2 > e1 * e1 {
+                            vl += 0.5 * (e2 * e2) as f64;
+                            let inside = (o - c).abs() <= t.ppo_value_clip;
+                            dv[m] = if inside { e2 / b } else { 0.0 };
+                            continue;
+                        }
+                    }
+                    vl += 0.5 * (e1 * e1) as f64;
+                    dv[m] = e1 / b;
+                }
+            }
+            l.critic.backward(vobs, None, &dv, None)?;
+            if let Some(tn) = bad_grad_tensor(&l.critic) {
+                return Err(UpdateError::NonFinite(tn));
+            }
+            l.critic.step();
+            l.updates += 1;
+            let bf = b as f64;
+            s_pg += pg / bf;
+            s_v += vl / bf;
+            s_kl += kl / bf;
+            s_cf += cf / bf;
+            s_ent += (ls[0] + ls[1]) as f64 + LN_2PI as f64 + 1.0;
+            nb += 1.0;
+            ep_kl += kl / bf;
+            ep_nb += 1.0;
+        }
+        if t.ppo_target_kl > 0.0 && ep_kl / ep_nb.max(1.0) > t.ppo_target_kl as f64 {
+            break;
+        }
+    }
+    let nb = nb.max(1.0);
+    // Explained variance of the rollout's value predictions (CleanRL's diagnostic).
+    let (ym, yv) = mean_var(&returns);
+    let resid: Vec<f32> = returns.iter().zip(&v).map(|(r, v)| r - v).collect();
+    let (_, rv) = mean_var(&resid);
+    let ev = if yv > 0.0 { 1.0 - rv / yv } else { 0.0 };
+    let _ = ym;
+    Ok(vec![
+        ("losses/policy", (s_pg / nb) as f32),
+        ("losses/value", (s_v / nb) as f32),
+        ("losses/approx_kl", (s_kl / nb) as f32),
+        ("losses/clipfrac", (s_cf / nb) as f32),
+        ("losses/entropy", (s_ent / nb) as f32),
+        ("losses/explained_variance", ev as f32),
+        ("charts/ppo_epochs", epochs_run as f32),
+        ("charts/learning_rate", l.actor.adam.cfg.lr as f32),
+        ("charts/value_norm_std", stat.std() as f32),
+    ])
+}
+
+fn mean_var(x: &[f32]) -> (f64, f64) {
+    let n = x.len().max(1) as f64;
+    let m = x.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let v = x.iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / n;
+    (m, v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn running_stat_merges_like_one_pass() {
+        let xs: Vec<f32> = (0..100).map(|i| ((i * 37) % 11) as f32 - 3.5).collect();
+        let mut s = RunningStat::default();
+        s.update(&xs[..30]);
+        s.update(&xs[30..31]);
+        s.update(&xs[31..]);
+        let (m, v) = mean_var(&xs);
+        assert!(
+            (s.mean - m).abs() < 1e-9 && (s.var - v).abs() < 1e-9,
+            "{s:?} vs {m} {v}"
+        );
+        assert_eq!(s.count, 100.0);
+        let x = 2.25f32;
+        assert!((s.denormalize(s.normalize(x)) - x).abs() < 1e-5);
+        assert_eq!(RunningStat::from_f64s(&s.to_f64s()), Some(s));
+        assert_eq!(RunningStat::from_f64s(&[0.0, -1.0, 1.0]), None);
+        assert_eq!(RunningStat::from_f64s(&[f64::NAN, 1.0, 1.0]), None);
+        assert_eq!(RunningStat::from_f64s(&[0.0, 1.0]), None);
+    }
+
+    #[test]
+    fn the_surrogate_gradient_matches_central_differences() {
+        // Inside the clip range, below it and above it, with either sign of the advantage.
+        let act = [0.4f32, -0.3];
+        for (mu, ls, lp_shift, adv) in [
+            ([0.1f32, -0.2], [-1.0f32, -0.7], 0.05f32, 1.3f32),
+            ([0.1, -0.2], [-1.0, -0.7], 0.6, -0.8),
+            ([0.35, -0.1], [-0.5, -1.2], -0.7, 0.9),
+            ([0.35, -0.1], [-0.5, -1.2], -0.1, -1.1),
+        ] {
+            let lp_old = log_prob(&act, &mu, ls) + lp_shift;
+            let s = clipped_surrogate(&act, &mu, ls, lp_old, adv, 0.2);
+            let f = |mu: [f32; 2], ls: [f32; 2]| {
+                clipped_surrogate(&act, &mu, ls, lp_old, adv, 0.2).loss as f64
+            };
+            let h = 1e-3f32;
+            for j in 0..2 {
+                let (mut p, mut q) = (mu, mu);
+                p[j] += h;
+                q[j] -= h;
+                let fd = (f(p, ls) - f(q, ls)) / (2.0 * h as f64);
+                assert!(
+                    (fd - s.d_mu[j] as f64).abs() < 2e-3,
+                    "mu {j}: {fd} vs {:?}",
+                    s
+                );
+                let (mut p, mut q) = (ls, ls);
+                p[j] += h;
+                q[j] -= h;
+                let fd = (f(mu, p) - f(mu, q)) / (2.0 * h as f64);
+                assert!(
+                    (fd - s.d_ls[j] as f64).abs() < 2e-3,
+                    "ls {j}: {fd} vs {:?}",
+                    s
+                );
+            }
+        }
+        // A clipped minimum (ratio far above 1 + c, positive advantage) has no gradient.
+        let lp_old = log_prob(&act, &[0.1, -0.2], [-1.0, -0.7]) - 1.0;
+        let s = clipped_surrogate(&act, &[0.1, -0.2], [-1.0, -0.7], lp_old, 1.0, 0.2);
+        assert!(
+            s.clipped && s.d_mu == [0.0; 2] && s.d_ls == [0.0; 2],
+            "{s:?}"
+        );
+        assert!((s.loss + 1.2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn popart_rescaling_keeps_the_denormalised_values() {
+        use crate::config::Config;
+        use crate::env::EnvBatch;
+        let sets: Vec<String> = ["env.cells=5", "env.num_pois=25", "env.num_uavs=3"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let cfg = Config::load(None, &sets).unwrap();
+        let mut env = EnvBatch::new(&cfg, 4);
+        env.reset(&[1, 2, 3, 4]);
+        let mut obs = ObsBatch::new(4, 3, 25);
+        env.observe(&mut obs);
+        let mut rng = SplitMix64::new(3);
+        let mut l = Learner::new(
+            crate::train::Algo::Ppo,
+            crate::nn::Arch::Transformer,
+            3,
+            25,
+            &cfg.train,
+            &mut rng,
+        )
+        .unwrap();
+        let mut before = Vec::new();
+        l.critic.forward(&obs, None, &mut before).unwrap();
+        // From the identity (no data yet) to real statistics, then between two real ones.
+        let mut stat = RunningStat::default();
+        for batch in [[3.0f32, -5.0, 40.0], [100.0, 90.0, -20.0]] {
+            let old = stat;
+            stat.update(&batch);
+            preserve_outputs(&mut l, old, stat).unwrap();
+            let mut after = Vec::new();
+            l.critic.forward(&obs, None, &mut after).unwrap();
+            for (b, a) in before.iter().zip(&after) {
+                let d = stat.denormalize(*a);
+                assert!((d - b).abs() < 1e-3 * (1.0 + b.abs()), "{b} vs {d}");
+            }
+        }
+        assert!(stat.std() > 10.0);
+    }
+
+    #[test]
+    fn log_prob_is_the_gaussian_density() {
+        let lp = log_prob(&[0.5, -0.25], &[0.0, 0.0], [0.0, (0.5f32).ln()]);
+        // N(0.5; 0, 1) * N(-0.25; 0, 0.25)
+        let d0 = (-0.125f64).exp() / (2.0 * std::f64::consts::PI).sqrt();
+        let d1 = (-0.125f64).exp() / (0.5 * (2.0 * std::f64::consts::PI).sqrt());
+        assert!((lp as f64 - (d0 * d1).ln()).abs() < 1e-5, "{lp}");
+    }
+}
