@@ -2,17 +2,22 @@
 # Reproduces docs/RESULTS.md: training runs on the paper config, then held-out evaluation of every
 # run's best.safetensors and of the baselines on seeds 5000000.., and the results table.
 # Usage: bash docs/reproduce-results.sh [SEEDS...]   (default: 0; the paper uses 5 seeds)
+# Every run trains for train's default --iterations (384) unless ITERATIONS is set.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release
 B=./target/release/acp-gpu
 SEEDS=${*:-0}
 mkdir -p runs/results
+# Plain cloning (the paper's pre-training) is bc_dagger_rounds=0; the default is 4 DAgger rounds.
+P0="--set train.bc_dagger_rounds=0"
 variants=(
-  "ddpg-trans:--algo ddpg --arch transformer --pretrain on"
-  "ddpg-trans-nopre:--algo ddpg --arch transformer --pretrain off"
-  "ddpg-mlp:--algo ddpg --arch mlp --pretrain on"
-  "trpo-trans:--algo trpo --arch transformer --pretrain on"
+  "ppo-trans-default:"
+  "ddpg-trans:--algo ddpg --arch transformer --pretrain on $P0"
+  "ddpg-trans-nopre:--algo ddpg --arch transformer --pretrain off $P0"
+  "ddpg-mlp:--algo ddpg --arch mlp --pretrain on $P0"
+  "trpo-trans:--algo trpo --arch transformer --pretrain on $P0"
+  "ddpg-trans-td3bc-u32:--algo ddpg --set train.td3bc_alpha=2.5 --set train.updates_per_iter=32"
   "ddpg-trans-dagger4:--algo ddpg --arch transformer --pretrain on --set train.bc_dagger_rounds=4"
   "trpo-trans-dagger4:--algo trpo --arch transformer --pretrain on --set train.bc_dagger_rounds=4"
   "ddpg-trans-dagger4-anchor4:--algo ddpg --arch transformer --pretrain on --set train.bc_dagger_rounds=4 --set train.anchor_weight=4"
@@ -31,7 +36,7 @@ for seed in $SEEDS; do
     [ -f "$out/summary.txt" ] && continue
     if [ -d "$out/checkpoints" ]; then resume=(--resume "$out"); else resume=(--out "$out"); fi
     # shellcheck disable=SC2086
-    $B train --envs 512 $flags --seed "$seed" "${resume[@]}" > "$out.summary.tmp" 2>&1
+    $B train --envs 512 --iterations "${ITERATIONS:-384}" $flags --seed "$seed" "${resume[@]}" > "$out.summary.tmp" 2>&1
     mv "$out.summary.tmp" "$out/summary.txt"
   done
 done

@@ -248,8 +248,9 @@ pub struct TrainConfig {
     pub bc_lr: f64,
     /// Pre-training minibatch in slots (small: the expert set is only ~2 560 slots).
     pub bc_batch_slots: u32,
-    /// DAgger rounds after behaviour cloning (not in the paper; 0 = the paper's plain cloning):
-    /// the clone is played on the expert scenarios and its states relabelled by the experts.
+    /// DAgger rounds after behaviour cloning (not in the paper; 0 = the paper's plain cloning;
+    /// default 4, our recipe): the clone is played on the expert scenarios and its states
+    /// relabelled by the experts.
     pub bc_dagger_rounds: u32,
     /// Weight of the anchor term in the DDPG / TD3 / SAC actor loss (not in the paper; 0 = the
     /// paper's plain `-Q`): `anchor_weight * mean l(mu(s), mu_0(s))`, `mu_0` the actor as it left
@@ -257,6 +258,9 @@ pub struct TrainConfig {
     pub anchor_weight: f32,
     /// GAE lambda of PPO (MAPPO and CleanRL: 0.95).
     pub gae_lambda: f32,
+    /// PPO: Adam learning rate of the actor and of the value function (the MAPPO / CleanRL
+    /// single rate; `actor_lr` / `critic_lr` are the off-policy algorithms' and TRPO's).
+    pub ppo_lr: f64,
     /// PPO: epochs over each rollout.
     pub ppo_epochs: u32,
     /// PPO: minibatches per epoch (each `rollout slots x envs / ppo_minibatches` env-slots).
@@ -317,9 +321,10 @@ impl Default for TrainConfig {
             bc_patience: 8,
             bc_lr: 1e-3,
             bc_batch_slots: 16,
-            bc_dagger_rounds: 0,
+            bc_dagger_rounds: 4,
             anchor_weight: 0.0,
             gae_lambda: 0.95,
+            ppo_lr: 1e-3,
             ppo_epochs: 4,
             ppo_minibatches: 4,
             ppo_clip: 0.2,
@@ -536,6 +541,7 @@ impl Config {
             ("train.grad_clip", t.grad_clip),
             ("train.bc_lr", t.bc_lr),
             ("train.trpo_max_kl", t.trpo_max_kl),
+            ("train.ppo_lr", t.ppo_lr),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(key_err(k, format!("must be a finite number > 0, got {v}")));

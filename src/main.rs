@@ -70,7 +70,7 @@ enum Cmd {
         #[command(subcommand)]
         cmd: NnCmd,
     },
-    /// Train T-MARL (pre-training + DDPG by default); writes OUT/config.toml, OUT/log.jsonl,
+    /// Train T-MARL (pre-training + PPO by default; the paper's DDPG with --algo ddpg); writes OUT/config.toml, OUT/log.jsonl,
     /// OUT/checkpoints/ and OUT/best.safetensors, then compares with the baselines.
     Train {
         #[command(flatten)]
@@ -78,8 +78,8 @@ enum Cmd {
         /// Parallel environments.
         #[arg(long, default_value_t = 512)]
         envs: usize,
-        /// ddpg | td3 | sac | trpo | ppo
-        #[arg(long, default_value = "ddpg")]
+        /// ppo | ddpg | td3 | sac | trpo
+        #[arg(long, default_value = "ppo")]
         algo: String,
         /// transformer | mlp
         #[arg(long, default_value = "transformer")]
@@ -87,8 +87,10 @@ enum Cmd {
         /// on | off: baseline-assisted pre-training (behaviour cloning + TD(1) critic).
         #[arg(long, default_value = "on")]
         pretrain: String,
-        /// RL iterations (each: every env plays train.rollout_slots slots, then updates).
-        #[arg(long, default_value_t = 256)]
+        /// RL iterations (each: every env plays train.rollout_slots slots, then updates). The
+        /// default, 384 = 24 episodes of 512 envs (3.1 M env-slots), is the measured recipe of
+        /// docs/RESULTS.md (about 15 min for PPO on 2 cores).
+        #[arg(long, default_value_t = 384)]
         iterations: u32,
         #[arg(long, default_value_t = 0)]
         seed: u64,

@@ -88,7 +88,7 @@ pub struct Axis {
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainOptions {
-    /// `--iterations` (default: train's own, 256).
+    /// `--iterations` (default: train's own, 384).
     pub iterations: Option<u64>,
     /// `--envs` (default: train's own, 512).
     pub envs: Option<u64>,
@@ -147,8 +147,10 @@ fn default_stride() -> u64 {
 /// The learned variants: (sweep name, `--algo`, `--arch`, `--pretrain`). The paper's legend:
 /// DDPG-Trans (T-MARL), DDPG-Trans* (no pre-training), DDPG-MLP, TD3-, SAC-, TRPO-Trans; the
 /// two `-mlp-nopre` entries are the paper's stated equivalents of earlier work (DDPG-MLP without
-/// pre-training = DRL-EC3 [6], TRPO-MLP without pre-training = [9], [12]).
-pub const LEARNED: [(&str, &str, &str, &str); 8] = [
+/// pre-training = DRL-EC3 [6], TRPO-MLP without pre-training = [9], [12]). `ppo-trans` is the
+/// default `train` (ours: PPO-Trans with DAgger pre-training, docs/TRAINING.md).
+pub const LEARNED: [(&str, &str, &str, &str); 9] = [
+    ("ppo-trans", "ppo", "transformer", "on"),
     ("ddpg-trans", "ddpg", "transformer", "on"),
     ("ddpg-trans-nopre", "ddpg", "transformer", "off"),
     ("ddpg-mlp", "ddpg", "mlp", "on"),

@@ -320,7 +320,7 @@ fn bad_train_arguments_are_one_line_errors() {
         (vec!["--envs", "18446744073709551615"], "--envs"),
         // Used to fail only after OUT/config.toml was written.
         (
-            vec!["--set", "train.replay_bytes=100"],
+            vec!["--algo", "ddpg", "--set", "train.replay_bytes=100"],
             "train.replay_bytes",
         ),
     ] {

@@ -152,8 +152,8 @@ fn start_and_best(out: &std::path::Path) -> (f64, f64) {
 #[test]
 fn every_algorithm_improves_on_a_weak_pretrained_start() {
     // Measured (seed 0, start 0.25): ppo 0.91, trpo 0.99, ddpg (TD3+BC, 32 updates per
-    // iteration) 0.96, td3 (the same) 0.91, sac (32 updates) 0.46. The paper's plain DDPG loss
-    // collapses from a good clone instead (docs/RESULTS.md); TD3+BC is what makes it improve.
+    // iteration) 0.96, td3 (the same) 0.91, sac (32 updates) 0.46. On the paper's scenario the
+    // plain DDPG loss collapses from a good clone instead (docs/RESULTS.md).
     let recipe: &[(Algo, &[&str])] = &[
         (Algo::Ppo, &[]),
         (Algo::Trpo, &[]),
@@ -178,6 +178,7 @@ fn every_algorithm_improves_on_a_weak_pretrained_start() {
             "train.actor_delay_iters=4",
             "train.warmup_slots=0",
             "train.bc_max_epochs=2",
+            "train.bc_dagger_rounds=0",
         ]
         .iter()
         .map(|s| s.to_string())

@@ -298,8 +298,8 @@ pub fn update(
     } else {
         1.0
     };
-    l.actor.adam.cfg.lr = t.actor_lr * frac;
-    l.critic.adam.cfg.lr = t.critic_lr * frac;
+    l.actor.adam.cfg.lr = t.ppo_lr * frac;
+    l.critic.adam.cfg.lr = t.ppo_lr * frac;
 
     // ---- epochs over minibatches ----
     let mb = recs.div_ceil(t.ppo_minibatches as usize).max(1);
