@@ -13,5 +13,6 @@ pub mod gpu;
 pub mod nn;
 pub mod policy;
 pub mod report;
+pub mod signal;
 pub mod sweep;
 pub mod train;

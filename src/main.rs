@@ -390,11 +390,15 @@ fn run(cli: Cli) -> Result<()> {
                 config.env.num_pois as usize,
             )
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-            report::ensure_dir(&out)?;
+            // One writer per directory; the result (trajectory + metrics) is staged and made
+            // visible in one step, so a failure or a kill leaves the previous result whole.
+            let _lock = report::rundir::lock(&out)?;
+            report::rundir::remove_temporaries(&out);
+            let stage = report::rundir::Staged::begin(&out, &["trajectory.jsonl", "metrics.json"])?;
             let mut traj = if no_trajectory {
                 None
             } else {
-                Some(report::AtomicFile::create(&out.join("trajectory.jsonl"))?)
+                Some(stage.create("trajectory.jsonl")?)
             };
             let mut werr: Option<std::io::Error> = None;
             let mut sink = |b: &[u8]| {
@@ -437,9 +441,10 @@ fn run(cli: Cli) -> Result<()> {
             };
             let json = serde_json::to_vec_pretty(&doc)?;
             if let Some(t) = traj {
-                t.commit()?;
+                stage.finish(t)?;
             }
-            report::write_atomic(&out.join("metrics.json"), &json)?;
+            stage.write("metrics.json", &json)?;
+            stage.commit()?;
             print!("{}", report::table(&policy, &eps));
             println!("wrote {}", out.join("metrics.json").display());
             Ok(())
@@ -508,7 +513,16 @@ fn run(cli: Cli) -> Result<()> {
                 progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
                 backend,
             };
-            let s = acp_gpu::train::train(&opts)?;
+            // Ctrl-C / SIGTERM: stop at the next episode boundary with a checkpoint (exit 130);
+            // a second one exits at once (acp_gpu::signal).
+            acp_gpu::signal::install().context("installing the SIGINT/SIGTERM handlers")?;
+            let s = match acp_gpu::train::train(&opts) {
+                Err(e @ acp_gpu::train::TrainError::Interrupted { .. }) => {
+                    eprintln!("{e}");
+                    std::process::exit(acp_gpu::signal::EXIT_INTERRUPTED);
+                }
+                r => r?,
+            };
             println!(
                 "trained {} iterations in {:.1} s ({:.0} env-steps/s over the whole run)",
                 iterations,

@@ -798,7 +798,9 @@ pub struct RunReport {
 /// Runs every incomplete run of `sweep`, `exec.jobs` at a time, then writes the tables.
 /// A failed run does not stop the others, and the sweep then reports the failures.
 pub fn run_all(sweep: &Sweep, exec: &Exec) -> Result<RunReport, SweepError> {
-    report::ensure_dir(&exec.out)?;
+    // One sweep per directory at a time (each run's own directory is locked by its process).
+    let _lock = report::rundir::lock(&exec.out)?;
+    report::rundir::remove_temporaries(&exec.out);
     // A copy of the sweep file makes the sweep directory self-describing as well.
     if let Ok(text) = std::fs::read(&sweep.path) {
         report::write_atomic(&exec.out.join("sweep.toml"), &text)?;

@@ -300,7 +300,11 @@ fn a_failed_run_leaves_the_previous_result_intact() {
     assert_eq!(std::fs::read(out.join("metrics.json")).unwrap(), before);
     assert_eq!(
         files_in(&out),
-        vec!["metrics.json".to_string(), "trajectory.jsonl".to_string()]
+        vec![
+            ".lock".to_string(),
+            "metrics.json".to_string(),
+            "trajectory.jsonl".to_string()
+        ]
     );
     let _ = std::fs::remove_dir_all(&out);
 }

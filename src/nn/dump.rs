@@ -12,12 +12,18 @@
 use super::checkpoint::{save_checkpoint, write_tensors, CheckpointMeta};
 use super::{Arch, Net, NetConfig, NnError, Obs, Workspace};
 use crate::env::{POI_FEAT, UAV_FEAT};
+use crate::report::rundir;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use std::path::Path;
 
 /// Probability that an entity slot is valid in a dumped batch.
 const P_VALID: f64 = 0.6;
+
+/// The largest `--batch` taken: a dump is for checking a port tensor by tensor, and far larger
+/// batches overflowed the observation buffers' sizes (a capacity-overflow panic) or aborted on
+/// allocation instead of being a user error.
+pub const MAX_BATCH: usize = 1 << 16;
 
 /// Writes the three dump files into `out` (created if needed) for `batch` agents of envs with
 /// `n_uavs` UAVs and `pois` PoIs. `batch` must be a positive multiple of `n_uavs`.
@@ -34,10 +40,19 @@ pub fn dump(
             "--batch {batch} must be a positive multiple of the UAV count {n_uavs}"
         )));
     }
-    std::fs::create_dir_all(out).map_err(|e| NnError::Io {
+    if batch > MAX_BATCH {
+        return Err(NnError::Config(format!(
+            "--batch {batch}: at most {MAX_BATCH} agents"
+        )));
+    }
+    // One writer per directory; the three files become visible together (report::rundir).
+    let io = |e: crate::report::ReportError| NnError::Io {
         path: out.display().to_string(),
         reason: e.to_string(),
-    })?;
+    };
+    let _lock = rundir::lock(out).map_err(io)?;
+    rundir::remove_temporaries(out);
+    let stage = rundir::Staged::begin(out, &FILES).map_err(io)?;
     let cfg = NetConfig::paper(arch, n_uavs, pois);
     let actor = Net::actor(&cfg)?;
     let critic = Net::critic(&cfg)?;
@@ -59,13 +74,13 @@ pub fn dump(
         step: 0,
     };
     save_checkpoint(
-        &out.join("model.safetensors"),
+        &stage.path(FILES[0]),
         &[(&actor, &pa), (&critic, &pc)],
         &meta,
     )?;
     let (m, b) = (obs.m, batch);
     write_tensors(
-        &out.join("batch.safetensors"),
+        &stage.path(FILES[1]),
         &[
             ("self_feat".into(), vec![b, UAV_FEAT], &obs.self_feat),
             ("nbr_feat".into(), vec![b, m, UAV_FEAT], &obs.nbr_feat),
@@ -107,6 +122,13 @@ pub fn dump(
             tensors.push((format!("grad.{}", e.name), e.shape.clone(), &g[e.range()]));
         }
     }
-    write_tensors(&out.join("outputs.safetensors"), &tensors, None)?;
-    Ok(())
+    write_tensors(&stage.path(FILES[2]), &tensors, None)?;
+    stage.commit().map_err(io)
 }
+
+/// The files of a dump, in commit order.
+const FILES: [&str; 3] = [
+    "model.safetensors",
+    "batch.safetensors",
+    "outputs.safetensors",
+];

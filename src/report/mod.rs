@@ -5,6 +5,7 @@ pub mod attention;
 pub mod figure;
 pub mod plot;
 pub mod render;
+pub mod rundir;
 pub mod sha256;
 
 use crate::config::Config;
@@ -23,6 +24,8 @@ pub enum ReportError {
         path: String,
         reason: std::io::Error,
     },
+    #[error("`{dir}` is in use by another acp-gpu process (it holds the directory's lock); wait for it to finish or choose another directory")]
+    Locked { dir: String },
 }
 
 fn io_err(path: &Path, reason: std::io::Error) -> ReportError {

@@ -104,6 +104,9 @@ pub enum TrainError {
     /// twice as its source.
     #[error("--backend gpu: {0}")]
     Gpu(crate::gpu::GpuError),
+    /// Stopped by SIGINT / SIGTERM at an episode boundary, after writing its checkpoint.
+    #[error("interrupted: `{out}` holds a checkpoint at iteration {iteration}; continue with --resume {out}")]
+    Interrupted { out: String, iteration: u32 },
 }
 
 impl From<crate::gpu::GpuError> for TrainError {
@@ -192,7 +195,12 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let p = Params::new(cfg);
     let (n, k) = (p.n, p.k);
     let iters_per_ep = cfg.env.slots / t.rollout_slots;
-    let ckpt_every = t.checkpoint_every.div_ceil(iters_per_ep) * iters_per_ep;
+    // Saturated: `train.checkpoint_every` near u32::MAX overflowed to 0 (a division by zero).
+    let ckpt_every = t
+        .checkpoint_every
+        .div_ceil(iters_per_ep)
+        .checked_mul(iters_per_ep)
+        .unwrap_or(u32::MAX / iters_per_ep * iters_per_ep);
     // A replay buffer too small for one slot of every env fails before OUT is created.
     if o.algo != Algo::Trpo {
         Replay::check_bytes(n, k, t.replay_bytes, o.envs)?;
@@ -209,41 +217,51 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         backend: roll.backend().clone(),
         ..o.clone()
     };
-    report::ensure_dir(&o.out)?;
+    // One writer per run directory; what a killed writer left half-written goes.
+    let _lock = report::rundir::lock(&o.out)?;
     let ckpt_dir = o.out.join("checkpoints");
-    report::ensure_dir(&ckpt_dir)?;
+    report::rundir::remove_temporaries(&o.out);
+    report::rundir::remove_temporaries(&ckpt_dir);
     let cfg_text = run_config_text(o);
     // The hash ignores --iterations, so a run can be resumed to go further.
     let hash = nn::config_hash(&run_config_text(&TrainOptions {
         iterations: 0,
         ..o.clone()
     }));
+    let newest = newest_checkpoint(&ckpt_dir);
+    // A run stopped before its first checkpoint holds nothing to continue: `--resume` starts it
+    // again from the beginning (the same arguments, checked against its config.toml).
+    let resume = o.resume && (newest.is_some() || !started_here(&o.out, &hash)?);
+    if !o.resume && (newest.is_some() || o.out.join("best.safetensors").exists()) {
+        return Err(setup_err(format!(
+            "`{}` already holds a training run; continue it with --resume {} or choose another --out",
+            o.out.display(),
+            o.out.display()
+        )));
+    }
+    if o.resume && !resume {
+        eprintln!(
+            "note: {} was stopped before its first checkpoint: starting it from the beginning",
+            o.out.display()
+        );
+    }
+    report::ensure_dir(&ckpt_dir)?;
     let log_path = o.out.join("log.jsonl");
     let t0 = Instant::now();
 
     // ---- state: fresh or resumed ----
     let mut log_lines: Vec<String> = Vec::new();
-    let mut st = if o.resume {
-        let (st, lines) = resume(o, &ckpt_dir, &log_path, &hash, n, k)?;
+    let mut st = if resume {
+        let (st, lines) = resume_run(o, newest, &log_path, &hash, n, k)?;
         log_lines = lines;
         st
     } else {
-        if o.out.join("log.jsonl").exists()
-            || ckpt_dir
-                .join(".")
-                .read_dir()
-                .map(|mut d| d.next().is_some())
-                .unwrap_or(false)
-        {
-            return Err(setup_err(format!(
-                "`{}` already holds a training run; continue it with --resume {} or choose another --out",
-                o.out.display(),
-                o.out.display()
-            )));
-        }
         // The backend is recorded but not hashed: a run may be resumed on another machine
         // (it then continues with that backend's float rounding; docs/TRAINING.md).
-        let text = format!("{cfg_text}# backend = {:?}\n", o.backend);
+        let text = format!(
+            "{cfg_text}# backend = {:?}\n{CONFIG_HASH_LINE}{hash}\n",
+            o.backend
+        );
         report::write_atomic(&o.out.join("config.toml"), text.as_bytes())?;
         let mut rng = SplitMix64::new(o.seed);
         let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut rng)?;
@@ -297,8 +315,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             best_score: f32::NEG_INFINITY,
             env_steps: 0,
         };
-        save_checkpoint(&st, o, &ckpt_dir, &hash)?;
+        // The log first: the checkpoint is the commit point, and the log is never behind it.
         write_log(&log_path, &log_lines)?;
+        save_checkpoint(&st, o, &ckpt_dir, &hash)?;
         st
     };
 
@@ -326,7 +345,15 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let steps_at_start = st.env_steps;
     let updates_at_start = st.l.updates;
     let mut rollout_seconds = 0f64;
+    let mut interrupted = false;
     while st.iter < o.iterations {
+        // SIGINT / SIGTERM: stop on an episode boundary, the only place a checkpoint can be.
+        if crate::signal::requested() && st.iter % iters_per_ep == 0 {
+            write_log(&log_path, &log_lines)?;
+            save_checkpoint(&st, o, &ckpt_dir, &hash)?;
+            interrupted = true;
+            break;
+        }
         let it = st.iter;
         if it % iters_per_ep == 0 {
             let ep = (it / iters_per_ep) as u64;
@@ -458,10 +485,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
         // ---- checkpoint (episode boundaries only) ----
         if st.iter % ckpt_every == 0 || st.iter == o.iterations {
+            write_log(&log_path, &log_lines)?;
             if st.iter % iters_per_ep == 0 {
                 save_checkpoint(&st, o, &ckpt_dir, &hash)?;
             }
-            write_log(&log_path, &log_lines)?;
         }
     }
     if let Some(b) = bar {
@@ -472,6 +499,12 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     write_log(&log_path, &log_lines)?;
     if !o.out.join("best.safetensors").exists() {
         save_actor(&st.l, &o.out.join("best.safetensors"), &hash, st.l.updates)?;
+    }
+    if interrupted {
+        return Err(TrainError::Interrupted {
+            out: o.out.display().to_string(),
+            iteration: st.iter,
+        });
     }
     // ---- final comparison on the evaluation seeds ----
     let mut best = ActorPolicy::load(&o.out.join("best.safetensors")).map_err(setup_err)?;
@@ -635,24 +668,63 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
 /// The checkpoint tensor holding [`Learner::anchor`] (the flat pre-trained actor parameters).
 const ANCHOR_TENSOR: &str = "anchor.actor";
 
-/// Loads the newest checkpoint of `o.out` and the log lines before its iteration.
-fn resume(
-    o: &TrainOptions,
-    dir: &Path,
-    log_path: &Path,
-    hash: &str,
-    n: usize,
-    k: usize,
-) -> Result<(State, Vec<String>), TrainError> {
-    let rerr = |reason: String| TrainError::Resume {
-        path: o.out.display().to_string(),
-        reason,
+/// The line of OUT/config.toml that records the run's config hash (the one its checkpoints
+/// carry), so a run stopped before its first checkpoint can be recognised on `--resume`.
+const CONFIG_HASH_LINE: &str = "# config_hash = ";
+
+/// Whether a run directory without a checkpoint was started by a run of these arguments
+/// (`hash`, recorded in OUT/config.toml), or stopped before even its config.toml: then it can
+/// start again. One whose config is another run's (or has no hash line) is refused.
+fn started_here(out: &Path, hash: &str) -> Result<bool, TrainError> {
+    let Ok(text) = std::fs::read_to_string(out.join("config.toml")) else {
+        return Ok(true);
     };
+    let recorded = text
+        .lines()
+        .find_map(|l| l.strip_prefix(CONFIG_HASH_LINE))
+        .map(str::trim);
+    match recorded {
+        Some(h) if h == hash => Ok(true),
+        Some(_) => Err(TrainError::Resume {
+            path: out.display().to_string(),
+            reason: "no checkpoint yet, and its config.toml is of other arguments; resume with the same arguments".into(),
+        }),
+        None => Err(TrainError::Resume {
+            path: out.display().to_string(),
+            reason: "no checkpoint in checkpoints/".into(),
+        }),
+    }
+}
+
+/// The log a resume continues must hold every line before the checkpoint: the pre-training
+/// lines (with pre-training) and RL iterations `0..iter`, in order.
+fn check_log(lines: &[String], iter: u32, pretrain: bool) -> Result<(), String> {
+    let parsed: Vec<Value> = lines
+        .iter()
+        .map(|l| serde_json::from_str(l).unwrap_or(Value::Null))
+        .collect();
+    let phase = |v: &Value, p: &str| v.get("phase").and_then(|x| x.as_str()) == Some(p);
+    if pretrain && !parsed.iter().any(|v| phase(v, "pretrain")) {
+        return Err("log.jsonl lacks the pre-training lines".into());
+    }
+    let rl: Vec<Option<u64>> = parsed
+        .iter()
+        .filter(|v| phase(v, "rl"))
+        .map(|v| v.get("iteration").and_then(|i| i.as_u64()))
+        .collect();
+    if rl.len() != iter as usize || rl.iter().enumerate().any(|(i, &j)| j != Some(i as u64)) {
+        return Err(format!(
+            "log.jsonl holds {} RL lines, not iterations 0..{iter} of the checkpoint",
+            rl.len()
+        ));
+    }
+    Ok(())
+}
+
+/// The newest `iter-NNNNNN.safetensors` of `dir` (temporaries never count).
+fn newest_checkpoint(dir: &Path) -> Option<(u32, PathBuf)> {
     let mut newest: Option<(u32, PathBuf)> = None;
-    for e in std::fs::read_dir(dir)
-        .map_err(|e| rerr(e.to_string()))?
-        .flatten()
-    {
+    for e in std::fs::read_dir(dir).ok()?.flatten() {
         let f = e.file_name().to_string_lossy().to_string();
         if let Some(num) = f
             .strip_prefix("iter-")
@@ -665,6 +737,24 @@ fn resume(
             }
         }
     }
+    newest
+}
+
+/// Loads the newest checkpoint of `o.out` and the log lines before its iteration.
+fn resume_run(
+    o: &TrainOptions,
+    newest: Option<(u32, PathBuf)>,
+    log_path: &Path,
+    hash: &str,
+    n: usize,
+    k: usize,
+) -> Result<(State, Vec<String>), TrainError> {
+    let rerr = |reason: String| TrainError::Resume {
+        path: o.out.display().to_string(),
+        reason,
+    };
+    let dir = o.out.join("checkpoints");
+    let dir = dir.as_path();
     let (_, path) = newest.ok_or_else(|| rerr("no checkpoint in checkpoints/".into()))?;
     let (tensors, meta) = nn::checkpoint::read_tensors(&path)?;
     let cm = CheckpointMeta::from_map(&path.display().to_string(), &meta)?;
@@ -680,7 +770,20 @@ fn resume(
             .and_then(|v| v.as_u64())
             .ok_or_else(|| rerr(format!("trainer state lacks `{key}`")))
     };
-    let iter = get_u("iteration")? as u32;
+    let iter = u32::try_from(get_u("iteration")?)
+        .map_err(|_| rerr("trainer state: `iteration` is above u32".into()))?;
+    let iters_per_ep = (o.cfg.env.slots / o.cfg.train.rollout_slots).max(1);
+    if !iter.is_multiple_of(iters_per_ep) {
+        return Err(rerr(format!(
+            "trainer state: iteration {iter} is not an episode boundary (a multiple of {iters_per_ep})"
+        )));
+    }
+    if path.file_name() != Some(std::ffi::OsStr::new(&format!("iter-{iter:06}.safetensors"))) {
+        return Err(rerr(format!(
+            "trainer state: iteration {iter} does not match the file name `{}`",
+            path.display()
+        )));
+    }
     let rng_state: u64 = tr
         .get("rng")
         .and_then(|v| v.as_str())
@@ -757,11 +860,20 @@ fn resume(
         (o.envs, t.replay_bytes)
     };
     let replay = Replay::load(&dir.join(rfile), n, k, replay_bytes, replay_envs)?;
-    let best_score = tr
-        .get("best_score")
-        .and_then(|v| v.as_f64())
-        .map(|v| v as f32)
-        .unwrap_or(f32::NEG_INFINITY);
+    let best_score = match tr.get("best_score") {
+        None | Some(Value::Null) => f32::NEG_INFINITY,
+        Some(v) => v
+            .as_f64()
+            .map(|v| v as f32)
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| rerr("trainer state: `best_score` is not a finite number".into()))?,
+    };
+    if best_score == f32::NEG_INFINITY {
+        // No evaluation before the checkpoint: a best.safetensors is a stand-in written at a
+        // stop (the actor of that moment); the continued run writes the real one, as an
+        // uninterrupted run would.
+        let _ = std::fs::remove_file(o.out.join("best.safetensors"));
+    }
     let env_steps = get_u("env_steps")?;
     // Log lines of the RL iterations after the checkpoint are dropped (they are replayed);
     // pre-training lines stay.
@@ -777,6 +889,7 @@ fn resume(
         })
         .map(|s| s.to_string())
         .collect();
+    check_log(&lines, iter, o.pretrain).map_err(rerr)?;
     eprintln!("resuming {} at iteration {iter}", o.out.display());
     Ok((
         State {

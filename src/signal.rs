@@ -1,0 +1,37 @@
+//! SIGINT / SIGTERM for long commands (`train`): the first signal asks the command to stop at
+//! its next safe point (the trainer: the next episode boundary, where it writes a checkpoint and
+//! exits 130); a second one exits at once with 130. The run directories' commit protocol
+//! (`report::rundir`, the trainer's checkpoint order) leaves a resumable run either way.
+//!
+//! Nothing here is installed unless the CLI asks ([`install`]), so library users and tests keep
+//! the default handlers.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
+
+/// The exit status of a command stopped by a signal (128 + SIGINT, as shells report Ctrl-C).
+pub const EXIT_INTERRUPTED: i32 = 130;
+
+static STOP: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+
+/// Installs the handlers for SIGINT and SIGTERM (once; later calls do nothing).
+pub fn install() -> std::io::Result<()> {
+    if STOP.get().is_some() {
+        return Ok(());
+    }
+    let flag = Arc::new(AtomicBool::new(false));
+    #[cfg(unix)]
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // Registered first, so it sees the flag as it was before this signal: the second
+        // signal exits, the first only sets the flag.
+        signal_hook::flag::register_conditional_shutdown(sig, EXIT_INTERRUPTED, flag.clone())?;
+        signal_hook::flag::register(sig, flag.clone())?;
+    }
+    let _ = STOP.set(flag);
+    Ok(())
+}
+
+/// Whether a stop was asked for (always false without [`install`]).
+pub fn requested() -> bool {
+    STOP.get().is_some_and(|f| f.load(Ordering::SeqCst))
+}

@@ -1,0 +1,376 @@
+//! Run directories under concurrency, signals and injected faults (issue 11): one writer per
+//! directory (`OUT/.lock`), Ctrl-C that leaves a resumable run, and `eval` / `train` killed or
+//! failed at each rename leaving the old result or the new one, never a mix.
+
+mod common;
+
+use common::cli::{bin, log_lines, out_text, s, without_time, FAST};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn tmp(name: &str) -> PathBuf {
+    common::cli::tmp("rundir", name)
+}
+
+/// `train` on ci-small with the FAST settings, `iters` iterations, into (or resuming) `out`.
+fn train_args(out: &Path, iters: u32, resume: bool) -> Vec<String> {
+    let mut a: Vec<String> = vec!["train".into(), "--iterations".into(), iters.to_string()];
+    a.extend(FAST.iter().map(|s| s.to_string()));
+    for kv in ["--backend", "cpu", "--set", "train.checkpoint_every=4"] {
+        a.push(kv.into());
+    }
+    a.push(if resume { "--resume" } else { "--out" }.into());
+    a.push(s(out).into());
+    a
+}
+
+fn eval_args(policy: &str, out: &Path) -> Vec<String> {
+    [
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--backend",
+        "cpu",
+        "--episodes",
+        "2",
+        "--policy",
+        policy,
+        "--out",
+        s(out),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
+fn output(args: &[String]) -> Output {
+    bin().args(args).output().expect("run acp-gpu")
+}
+
+fn assert_exit(o: &Output, code: i32, needle: &str) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(code), "{}", out_text(o));
+    assert!(err.contains(needle), "stderr lacks `{needle}`: {err}");
+}
+
+/// Holds `dir/.lock` as another acp-gpu process would.
+fn hold_lock(dir: &Path) -> std::fs::File {
+    std::fs::create_dir_all(dir).unwrap();
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(dir.join(".lock"))
+        .unwrap();
+    f.try_lock().unwrap();
+    f
+}
+
+#[test]
+fn a_locked_directory_is_refused_by_every_writer_with_exit_2() {
+    let out = tmp("locked");
+    let lock = hold_lock(&out);
+    let cases: Vec<Vec<String>> = vec![
+        eval_args("acs-first", &out),
+        train_args(&out, 2, false),
+        ["nn", "dump", "--backend", "cpu", "--out", s(&out)]
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        [
+            "sweep",
+            "configs/sweeps/uavs.toml",
+            "--methods",
+            "acs-first",
+            "--backend",
+            "cpu",
+            "--out",
+            s(&out),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect(),
+    ];
+    for a in &cases {
+        let o = output(a);
+        assert_exit(&o, 2, "is in use by another acp-gpu process");
+        let lines = String::from_utf8_lossy(&o.stderr).lines().count();
+        assert_eq!(lines, 1, "{}", out_text(&o));
+        assert!(String::from_utf8_lossy(&o.stderr).contains(s(&out)));
+    }
+    // Nothing was written into the locked directory.
+    let mut names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .collect();
+    names.sort();
+    assert_eq!(names, [".lock"]);
+    drop(lock);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn two_trains_started_at_once_into_one_directory_one_runs_the_other_exits_2() {
+    let out = tmp("race");
+    let a = train_args(&out, 64, false);
+    let mut c1 = bin()
+        .args(&a)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut c2 = bin()
+        .args(&a)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let (r1, r2) = (c1.wait().unwrap(), c2.wait().unwrap());
+    let codes = [r1.code(), r2.code()];
+    assert!(
+        codes.contains(&Some(0)) && codes.contains(&Some(2)),
+        "exactly one run succeeds, the other exits 2: {codes:?}"
+    );
+    // The survivor's run is whole: it resumes (to more iterations) with exit 0.
+    let o = output(&train_args(&out, 68, true));
+    assert!(o.status.success(), "{}", out_text(&o));
+    // And a second writer while the first one runs is refused naming the directory.
+    let long = tmp("race-long");
+    let mut c = bin()
+        .args(train_args(&long, 4000, false))
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for(&long.join("config.toml"));
+    let o = output(&train_args(&long, 4000, false));
+    let _ = c.kill();
+    let _ = c.wait();
+    assert_exit(&o, 2, "is in use by another acp-gpu process");
+    for d in [out, long] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+fn wait_for(p: &Path) {
+    let t0 = Instant::now();
+    while !p.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "{} never appeared",
+            p.display()
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+fn sigint(pid: u32) {
+    // SAFETY: kill(2) on a child's pid; no memory is involved.
+    assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGINT) }, 0);
+}
+
+/// The actor tensors of a best.safetensors (its header's key order is not deterministic).
+fn best_tensors(dir: &Path) -> acp_gpu::nn::checkpoint::TensorMap {
+    acp_gpu::nn::checkpoint::read_tensors(&dir.join("best.safetensors"))
+        .unwrap()
+        .0
+}
+
+#[test]
+fn ctrl_c_stops_at_an_episode_boundary_with_exit_130_and_resumes_to_the_uninterrupted_result() {
+    const ITERS: u32 = 1500;
+    let full = tmp("int-full");
+    let o = output(&train_args(&full, ITERS, false));
+    assert!(o.status.success(), "{}", out_text(&o));
+    // One Ctrl-C: a checkpoint at an episode boundary (ci-small: 2 iterations), exit 130.
+    // Twice in a row: exit 130 at once. Both resume to the uninterrupted run's log and actor.
+    for twice in [false, true] {
+        let part = tmp(if twice { "int-twice" } else { "int-once" });
+        let c = bin()
+            .args(train_args(&part, ITERS, false))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        wait_for(&part.join("checkpoints/iter-000000.safetensors"));
+        std::thread::sleep(Duration::from_millis(150));
+        sigint(c.id());
+        if twice {
+            sigint(c.id());
+        }
+        let o = c.wait_with_output().unwrap();
+        assert_eq!(o.status.code(), Some(130), "{}", out_text(&o));
+        let rl = log_lines(&part)
+            .iter()
+            .filter(|l| l["phase"] == "rl")
+            .count();
+        assert!(
+            rl < ITERS as usize,
+            "the signal came after the run had finished: the test proves nothing"
+        );
+        if !twice {
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(err.contains("interrupted"), "{err}");
+            assert!(rl % 2 == 0, "stopped off an episode boundary: {rl}");
+            let ck = part.join(format!("checkpoints/iter-{rl:06}.safetensors"));
+            assert!(ck.exists(), "no checkpoint at the stop ({rl})");
+            assert!(part.join("best.safetensors").exists());
+        }
+        let o = output(&train_args(&part, ITERS, true));
+        assert!(o.status.success(), "{}", out_text(&o));
+        assert_eq!(
+            without_time(&log_lines(&full)),
+            without_time(&log_lines(&part)),
+            "twice: {twice}"
+        );
+        assert_eq!(best_tensors(&full), best_tensors(&part), "twice: {twice}");
+        let _ = std::fs::remove_dir_all(part);
+    }
+    let _ = std::fs::remove_dir_all(full);
+}
+
+/// strace, or `None` with the reason printed where it may be missing (never under CI, where
+/// `.ci/test.sh` installs it and sets ACP_REQUIRE_GPU).
+fn strace(test: &str) -> Option<()> {
+    let found = Command::new("strace")
+        .arg("-V")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if found {
+        return Some(());
+    }
+    assert!(
+        std::env::var_os("ACP_REQUIRE_GPU").is_none(),
+        "{test}: strace is missing (bash .ci/test.sh installs it)"
+    );
+    eprintln!("{test}: skipped: strace is not installed (apt-get install strace)");
+    None
+}
+
+/// Runs acp-gpu `args` under strace, failing (EIO) or SIGKILLing the `when`-th call of
+/// `syscall`.
+fn injected(args: &[String], syscall: &str, fault: &str, when: u32) -> Output {
+    let spec = format!("inject={syscall}:{fault}:when={when}");
+    Command::new("strace")
+        .args([
+            "-f",
+            "-qq",
+            "-o",
+            "/dev/null",
+            "-e",
+            &format!("trace={syscall}"),
+            "-e",
+        ])
+        .arg(spec)
+        .arg(env!("CARGO_BIN_EXE_acp-gpu"))
+        .args(args)
+        .env_remove("ACP_BACKEND")
+        .output()
+        .expect("run strace")
+}
+
+fn read(p: &Path) -> Option<Vec<u8>> {
+    std::fs::read(p).ok()
+}
+
+/// No temporary or stage directory of `dir` is left (checked after a later clean run).
+fn assert_no_leftovers(dir: &Path) {
+    let parent = dir.parent().unwrap();
+    let name = dir.file_name().unwrap().to_string_lossy().to_string();
+    for e in std::fs::read_dir(parent).unwrap().flatten() {
+        let f = e.file_name().to_string_lossy().to_string();
+        assert!(!f.starts_with(&format!(".{name}.stage-")), "left: {f}");
+    }
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let f = e.file_name().to_string_lossy().to_string();
+        assert!(!f.contains(".tmp"), "left: {f}");
+    }
+}
+
+#[test]
+fn eval_failed_or_killed_at_any_rename_leaves_the_old_result_or_the_new_one() {
+    let Some(()) = strace("eval_failed_or_killed_at_any_rename") else {
+        return;
+    };
+    // The two results, made cleanly.
+    let (old, new) = (tmp("eval-old"), tmp("eval-new"));
+    for (p, d) in [("acs-first", &old), ("random", &new)] {
+        let o = output(&eval_args(p, d));
+        assert!(o.status.success(), "{}", out_text(&o));
+    }
+    let pair = |d: &Path| {
+        (
+            read(&d.join("metrics.json")),
+            read(&d.join("trajectory.jsonl")),
+        )
+    };
+    let (want_old, want_new) = (pair(&old), pair(&new));
+    let mut saw_old = 0;
+    for syscall in ["renameat2", "rename"] {
+        for fault in ["error=EIO", "signal=SIGKILL"] {
+            for when in 1..=3 {
+                let d = tmp("eval-fault");
+                let o = output(&eval_args("acs-first", &d));
+                assert!(o.status.success(), "{}", out_text(&o));
+                let o = injected(&eval_args("random", &d), syscall, fault, when);
+                let got = pair(&d);
+                let case = format!("{syscall} {fault} when={when}: {}", out_text(&o));
+                if got == want_old {
+                    saw_old += 1;
+                    assert!(!o.status.success(), "old result after exit 0: {case}");
+                } else {
+                    assert!(got == want_new, "a mixed result: {case}");
+                }
+                // The next run cleans up and commits.
+                let o = output(&eval_args("random", &d));
+                assert!(o.status.success(), "{}", out_text(&o));
+                assert_eq!(pair(&d), want_new, "{case}");
+                assert_no_leftovers(&d);
+                let _ = std::fs::remove_dir_all(&d);
+            }
+        }
+    }
+    assert!(
+        saw_old > 0,
+        "no fault hit the commit: the test proves nothing"
+    );
+    for d in [old, new] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn train_failed_or_killed_at_any_rename_resumes_to_the_uninterrupted_result() {
+    let Some(()) = strace("train_failed_or_killed_at_any_rename") else {
+        return;
+    };
+    const ITERS: u32 = 8;
+    let full = tmp("train-ref");
+    let o = output(&train_args(&full, ITERS, false));
+    assert!(o.status.success(), "{}", out_text(&o));
+    let want = without_time(&log_lines(&full));
+    let mut failed = 0;
+    for fault in ["error=EIO", "signal=SIGKILL"] {
+        for when in 1..=14 {
+            let d = tmp("train-fault");
+            let o = injected(&train_args(&d, ITERS, false), "rename", fault, when);
+            let case = format!("{fault} when={when}: {}", out_text(&o));
+            if !o.status.success() {
+                failed += 1;
+                // Resumable (or, stopped before its first checkpoint, restarted) to the same
+                // result; a fresh start over it is refused only once it holds a checkpoint.
+                let o = output(&train_args(&d, ITERS, true));
+                assert!(o.status.success(), "resume after {case}\n{}", out_text(&o));
+            }
+            assert_eq!(without_time(&log_lines(&d)), want, "{case}");
+            assert_eq!(best_tensors(&full), best_tensors(&d), "{case}");
+            assert_no_leftovers(&d);
+            assert_no_leftovers(&d.join("checkpoints"));
+            let _ = std::fs::remove_dir_all(&d);
+        }
+    }
+    assert!(
+        failed >= 20,
+        "too few faults hit a rename ({failed}): the test proves little"
+    );
+    let _ = std::fs::remove_dir_all(full);
+}
