@@ -374,3 +374,47 @@ fn train_failed_or_killed_at_any_rename_resumes_to_the_uninterrupted_result() {
     );
     let _ = std::fs::remove_dir_all(full);
 }
+
+/// `bytes` with the first `from` replaced by `to` (same length, so the file stays well-formed).
+fn patched(bytes: &[u8], from: &str, to: &str) -> Vec<u8> {
+    assert_eq!(from.len(), to.len());
+    let at = bytes
+        .windows(from.len())
+        .position(|w| w == from.as_bytes())
+        .unwrap_or_else(|| panic!("`{from}` not found"));
+    let mut b = bytes.to_vec();
+    b[at..at + to.len()].copy_from_slice(to.as_bytes());
+    b
+}
+
+#[test]
+fn a_tampered_trainer_state_or_corrupt_replay_payload_is_refused_on_resume() {
+    let out = tmp("tamper");
+    let o = output(&train_args(&out, 4, false));
+    assert!(o.status.success(), "{}", out_text(&o));
+    let ck = out.join("checkpoints/iter-000004.safetensors");
+    let rp = out.join("checkpoints/replay-000004.bin");
+    let (ck0, rp0) = (std::fs::read(&ck).unwrap(), std::fs::read(&rp).unwrap());
+    // The replay file holds the filled slots only: 4 iterations x 16 slots x 4 envs.
+    let per_slot = (2 * (4 * 4 * 3 + 3 * 25) + 12 * 3 + 13) as usize;
+    assert_eq!(rp0.len(), 7 * 8 + 4 * 16 * 4 * per_slot);
+    // An iteration off the episode boundary (same length, the header stays valid JSON).
+    std::fs::write(
+        &ck,
+        patched(&ck0, "\\\"iteration\\\":4", "\\\"iteration\\\":3"),
+    )
+    .unwrap();
+    assert_exit(&output(&train_args(&out, 8, true)), 2, "checksum");
+    std::fs::write(&ck, &ck0).unwrap();
+    // Random bytes after an intact replay header.
+    let mut bad = rp0.clone();
+    for (i, b) in bad[7 * 8..].iter_mut().enumerate() {
+        *b = (i as u8).wrapping_mul(37) ^ 0x5a;
+    }
+    std::fs::write(&rp, &bad).unwrap();
+    assert_exit(&output(&train_args(&out, 8, true)), 2, "checksum");
+    std::fs::write(&rp, &rp0).unwrap();
+    let o = output(&train_args(&out, 8, true));
+    assert!(o.status.success(), "{}", out_text(&o));
+    let _ = std::fs::remove_dir_all(out);
+}

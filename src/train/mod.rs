@@ -636,7 +636,7 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         step: st.l.updates,
     };
     let mut m = meta.to_map();
-    m.insert("trainer".into(), json!({
+    let trainer = json!({
         "iteration": st.iter,
         "rng": st.rng.state.to_string(),
         "best_score": if st.best_score.is_finite() { json!(st.best_score) } else { Value::Null },
@@ -649,7 +649,16 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         "seed": o.seed,
         "replay": format!("replay-{:06}.bin", st.iter),
         "backend": o.backend.name(),
-    }).to_string());
+    })
+    .to_string();
+    let mut sorted: Vec<(&str, &[f32])> =
+        tensors.iter().map(|(n, _, v)| (n.as_str(), *v)).collect();
+    sorted.sort_by_key(|(n, _)| *n);
+    m.insert(
+        STATE_CRC_KEY.into(),
+        state_crc(&trainer, sorted).to_string(),
+    );
+    m.insert("trainer".into(), trainer);
     nn::checkpoint::write_tensors(&dir.join(format!("{name}.safetensors")), &tensors, Some(m))?;
     // Keep only the newest checkpoint and its replay file.
     if let Ok(rd) = std::fs::read_dir(dir) {
@@ -663,6 +672,21 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         }
     }
     Ok(())
+}
+
+/// The checkpoint metadata key of [`state_crc`].
+const STATE_CRC_KEY: &str = "trainer_crc32";
+
+/// CRC-32 of a checkpoint's trainer state (its JSON) and of every tensor (name and values, by
+/// name), verified on `--resume`: a flipped bit anywhere is refused, not trained on.
+fn state_crc<'a>(trainer: &str, tensors: impl IntoIterator<Item = (&'a str, &'a [f32])>) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(trainer.as_bytes());
+    for (name, vals) in tensors {
+        h.update(name.as_bytes());
+        h.update(bytemuck::cast_slice(vals));
+    }
+    h.finalize()
 }
 
 /// The checkpoint tensor holding [`Learner::anchor`] (the flat pre-trained actor parameters).
@@ -761,10 +785,21 @@ fn resume_run(
     if cm.config_hash != hash {
         return Err(rerr("the run's config (file, --set, --algo, --arch, --pretrain, --envs, --seed; --iterations may differ) differs from the checkpoint's; resume with the same arguments".into()));
     }
-    let tr: Value = meta
+    let tr_text = meta
         .get("trainer")
-        .and_then(|s| serde_json::from_str(s).ok())
         .ok_or_else(|| rerr("checkpoint has no trainer state".into()))?;
+    let crc = state_crc(
+        tr_text,
+        tensors.iter().map(|(n, (_, v))| (n.as_str(), v.as_slice())),
+    );
+    if meta.get(STATE_CRC_KEY).map(String::as_str) != Some(crc.to_string().as_str()) {
+        return Err(rerr(format!(
+            "checkpoint `{}`: its trainer state or tensors do not match their checksum (corrupt, edited, or written by an older acp-gpu)",
+            path.display()
+        )));
+    }
+    let tr: Value = serde_json::from_str(tr_text)
+        .map_err(|_| rerr("checkpoint has no trainer state".into()))?;
     let get_u = |key: &str| {
         tr.get(key)
             .and_then(|v| v.as_u64())

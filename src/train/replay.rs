@@ -394,12 +394,23 @@ impl Replay {
         }
     }
 
-    /// Writes the buffer to `path` (little-endian raw arrays behind a header; atomic).
+    /// Writes the buffer to `path` (atomic): a header (magic, N, K, capacity, len, head, CRC32
+    /// of the payload), then the filled slots `0..len` of each array, little-endian. A ring that
+    /// has not wrapped holds its slots at `0..len`, so a tiny run writes its few slots, not the
+    /// whole `train.replay_bytes`.
     pub fn save(&self, path: &Path) -> Result<(), ReplayError> {
         let ferr = |e: &dyn std::fmt::Display| ReplayError::File {
             path: path.display().to_string(),
             reason: e.to_string(),
         };
+        let mut crc = crc32fast::Hasher::new();
+        let payload: Vec<&[u8]> = self
+            .arrays()
+            .map(|a| &a[..self.filled_bytes(a.len())])
+            .to_vec();
+        for p in &payload {
+            crc.update(p);
+        }
         let mut f = crate::report::AtomicFile::create(path).map_err(|e| ferr(&e))?;
         let w = f.writer();
         let hdr = [
@@ -409,15 +420,21 @@ impl Replay {
             self.cap as u64,
             self.len as u64,
             self.head as u64,
+            crc.finalize() as u64,
         ];
         let mut res = w.write_all(bytemuck::cast_slice(&hdr));
-        for bytes in self.arrays() {
+        for bytes in payload {
             if res.is_ok() {
                 res = w.write_all(bytes);
             }
         }
         res.map_err(|e| ferr(&e))?;
         f.commit().map_err(|e| ferr(&e))
+    }
+
+    /// The bytes of slots `0..len` of an array of `total` bytes (`cap` slots).
+    fn filled_bytes(&self, total: usize) -> usize {
+        total / self.cap.max(1) * self.len
     }
 
     fn arrays(&self) -> [&[u8]; 11] {
@@ -436,7 +453,24 @@ impl Replay {
         ]
     }
 
-    /// Reads a buffer written by [`Replay::save`]; it must match `n`, `k` and the capacity.
+    fn arrays_mut(&mut self) -> [&mut [u8]; 11] {
+        [
+            bytemuck::cast_slice_mut(&mut self.uav),
+            bytemuck::cast_slice_mut(&mut self.uav_next),
+            bytemuck::cast_slice_mut(&mut self.cov),
+            bytemuck::cast_slice_mut(&mut self.cov_next),
+            &mut self.ntk,
+            &mut self.ntk_next,
+            bytemuck::cast_slice_mut(&mut self.t),
+            bytemuck::cast_slice_mut(&mut self.act),
+            bytemuck::cast_slice_mut(&mut self.rew),
+            bytemuck::cast_slice_mut(&mut self.seed),
+            &mut self.done,
+        ]
+    }
+
+    /// Reads a buffer written by [`Replay::save`]; it must match `n`, `k` and the capacity, and
+    /// its payload its checksum.
     pub fn load(
         path: &Path,
         n: usize,
@@ -448,49 +482,54 @@ impl Replay {
             path: path.display().to_string(),
             reason: r,
         };
-        let mut r = Self::with_bytes(n, k, bytes, envs)?;
         let mut file = std::fs::File::open(path).map_err(|e| ferr(e.to_string()))?;
-        let mut hdr = [0u64; 6];
+        let mut hdr = [0u64; 7];
         file.read_exact(bytemuck::cast_slice_mut(&mut hdr))
             .map_err(|e| ferr(format!("header: {e}")))?;
+        if hdr[0] == MAGIC_V1 {
+            return Err(ferr(
+                "an older replay format (no checksum); start the run afresh".into(),
+            ));
+        }
         if hdr[0] != MAGIC {
             return Err(ferr("not an acp-gpu replay file".into()));
         }
-        if (hdr[1], hdr[2], hdr[3]) != (n as u64, k as u64, r.cap as u64) {
+        let cap = Self::check_bytes(n, k, bytes, envs)?;
+        if (hdr[1], hdr[2], hdr[3]) != (n as u64, k as u64, cap as u64) {
             return Err(ferr(format!(
-                "made for N = {}, K = {}, {} slots; this run has N = {n}, K = {k}, {} slots",
-                hdr[1], hdr[2], hdr[3], r.cap
+                "made for N = {}, K = {}, {} slots; this run has N = {n}, K = {k}, {cap} slots",
+                hdr[1], hdr[2], hdr[3]
             )));
         }
-        if hdr[4] > hdr[3] || hdr[5] >= hdr[3].max(1) {
+        // Only a full ring may have wrapped; one that has not keeps `head == len`.
+        let (len, head) = (hdr[4], hdr[5]);
+        if len > hdr[3] || head >= hdr[3].max(1) || (len < hdr[3] && head != len) {
             return Err(ferr("corrupt header".into()));
         }
-        r.len = hdr[4] as usize;
-        r.head = hdr[5] as usize;
-        let mut rd = |buf: &mut [u8]| {
+        let mut r = Self::with_bytes(n, k, bytes, envs)?;
+        r.len = len as usize;
+        r.head = head as usize;
+        let per_slot: Vec<usize> = r.arrays().map(|a| a.len() / cap).to_vec();
+        let mut crc = crc32fast::Hasher::new();
+        for (a, per) in r.arrays_mut().into_iter().zip(per_slot) {
+            let buf = &mut a[..per * len as usize];
             file.read_exact(buf)
-                .map_err(|e| ferr(format!("truncated: {e}")))
-        };
-        rd(bytemuck::cast_slice_mut(&mut r.uav))?;
-        rd(bytemuck::cast_slice_mut(&mut r.uav_next))?;
-        rd(bytemuck::cast_slice_mut(&mut r.cov))?;
-        rd(bytemuck::cast_slice_mut(&mut r.cov_next))?;
-        rd(&mut r.ntk)?;
-        rd(&mut r.ntk_next)?;
-        rd(bytemuck::cast_slice_mut(&mut r.t))?;
-        rd(bytemuck::cast_slice_mut(&mut r.act))?;
-        rd(bytemuck::cast_slice_mut(&mut r.rew))?;
-        rd(bytemuck::cast_slice_mut(&mut r.seed))?;
-        rd(&mut r.done)?;
+                .map_err(|e| ferr(format!("truncated: {e}")))?;
+            crc.update(buf);
+        }
         let mut extra = [0u8; 1];
         if file.read(&mut extra).map_err(|e| ferr(e.to_string()))? != 0 {
             return Err(ferr("trailing bytes".into()));
+        }
+        if crc.finalize() as u64 != hdr[6] {
+            return Err(ferr("checksum mismatch: the payload is corrupt".into()));
         }
         Ok(r)
     }
 }
 
-const MAGIC: u64 = 0x3130_5950_4c52_4341; // "ACRLPY01"
+const MAGIC: u64 = 0x3230_5950_4c52_4341; // "ACRLPY02"
+const MAGIC_V1: u64 = 0x3130_5950_4c52_4341; // "ACRLPY01": no checksum, the whole ring
 
 /// Per-call scratch of [`Replay::build_obs`] (one sampled env's state, unpacked).
 #[derive(Debug, Default)]
@@ -641,6 +680,26 @@ mod tests {
             .contains("truncated"));
         std::fs::write(&f, b"hello").unwrap();
         assert!(Replay::load(&f, 3, 25, 100_000, 2).is_err());
+        // Only the 6 filled slots are written: header + 6 x 295 B, not the 338-slot ring.
+        r.save(&f).unwrap();
+        let bytes = std::fs::read(&f).unwrap();
+        assert_eq!(bytes.len(), 7 * 8 + 6 * Replay::bytes_per_slot(3, 25));
+        // One flipped payload byte (header intact) is refused by the checksum.
+        let mut bad = bytes.clone();
+        bad[7 * 8 + 100] ^= 0x40;
+        std::fs::write(&f, &bad).unwrap();
+        assert!(Replay::load(&f, 3, 25, 100_000, 2)
+            .unwrap_err()
+            .to_string()
+            .contains("checksum"));
+        // A header whose head is not where an unwrapped ring ends is refused.
+        let mut bad = bytes.clone();
+        bad[5 * 8] = 1;
+        std::fs::write(&f, &bad).unwrap();
+        assert!(Replay::load(&f, 3, 25, 100_000, 2)
+            .unwrap_err()
+            .to_string()
+            .contains("corrupt header"));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
