@@ -525,7 +525,7 @@ impl Config {
                 return Err(key_err(k, "must be >= 1"));
             }
         }
-        if t.expert_acs_episodes + t.expert_ff_episodes == 0 {
+        if t.expert_acs_episodes as u64 + t.expert_ff_episodes as u64 == 0 {
             return Err(key_err(
                 "train.expert_acs_episodes",
                 "pre-training needs at least one expert episode",
@@ -555,6 +555,99 @@ impl Config {
                 ));
             }
         }
+        if !t.init_log_std.is_finite() {
+            return Err(key_err(
+                "train.init_log_std",
+                format!("must be a finite number, got {}", t.init_log_std),
+            ));
+        }
+        self.validate_sizes()?;
+        self.validate_derived()
+    }
+
+    /// Counts and sizes against [`MAX_EPISODES`] and the machine's memory
+    /// ([`memory_budget`]), before anything is allocated: huge values aborted with "memory
+    /// allocation failed" (or overflowed a sum) instead of being a user error.
+    fn validate_sizes(&self) -> Result<(), ConfigError> {
+        let t = &self.train;
+        for (k, v) in [
+            ("train.eval_episodes", t.eval_episodes),
+            ("train.expert_acs_episodes", t.expert_acs_episodes),
+            ("train.expert_ff_episodes", t.expert_ff_episodes),
+        ] {
+            if v as usize > MAX_EPISODES {
+                return Err(key_err(k, format!("{v}: at most {MAX_EPISODES}")));
+            }
+        }
+        let budget = memory_budget();
+        if t.replay_bytes > budget {
+            return Err(key_err(
+                "train.replay_bytes",
+                format!(
+                    "{} B is more than this machine's memory ({budget} B)",
+                    t.replay_bytes
+                ),
+            ));
+        }
+        // Pre-training records every expert slot (the replay layout) in memory.
+        let (n, k) = (self.env.num_uavs as usize, self.env.num_pois as usize);
+        let slot_bytes = crate::train::replay::Replay::bytes_per_slot(n, k) as u64;
+        let experts = (t.expert_acs_episodes as u64 + t.expert_ff_episodes as u64)
+            .saturating_mul(self.env.slots as u64)
+            .saturating_mul(slot_bytes);
+        if experts > budget {
+            return Err(key_err(
+                "train.expert_acs_episodes",
+                format!(
+                    "the expert episodes need {experts} B of demonstrations, more than this machine's memory ({budget} B)"
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Values derived from several keys, each in range alone: the area side, the squared
+    /// ranges, the energy of a slot at rest and at full speed (`u_tip`, `v0` near 0 made them
+    /// infinite or NaN, and the metrics null).
+    fn validate_derived(&self) -> Result<(), ConfigError> {
+        let e = &self.env;
+        let side = e.cells as f32 * e.cell_m;
+        if !(side.is_finite() && side <= MAX_SIDE_M) {
+            return Err(key_err(
+                "env.cell_m",
+                format!("the area side env.cells x env.cell_m = {side} m: at most {MAX_SIDE_M} m"),
+            ));
+        }
+        let p = crate::env::Params::new(self);
+        for (k, v) in [
+            ("env.comm_range_m", p.r_comm2),
+            ("env.coverage_range_m", p.chan.r_cov2),
+            ("env.height_m", p.chan.h2),
+        ] {
+            if !v.is_finite() {
+                return Err(key_err(k, format!("its square overflows ({v})")));
+            }
+        }
+        let en = &p.energy;
+        if !(en.u_tip2.is_normal() && en.two_v02.is_normal()) {
+            return Err(key_err(
+                if en.u_tip2.is_normal() {
+                    "env.v0"
+                } else {
+                    "env.u_tip"
+                },
+                "its square is 0 or not finite in f32 (the propulsion power divides by it)",
+            ));
+        }
+        for v in [0.0, e.v_max] {
+            let j = crate::env::physics::slot_energy(v, e.num_pois, e.num_uavs - 1, en);
+            if !j.is_finite() {
+                return Err(key_err(
+                    "env.v_max",
+                    format!("the energy of a slot at {v} m/s is not finite ({j} J)"),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -562,6 +655,26 @@ impl Config {
     pub fn to_toml(&self) -> String {
         toml::to_string(self).unwrap_or_default()
     }
+}
+
+/// The most episodes one evaluation or expert set may have.
+pub const MAX_EPISODES: usize = 1_000_000;
+
+/// The largest area side taken, in metres (env.cells x env.cell_m).
+pub const MAX_SIDE_M: f32 = 1.0e7;
+
+/// Bytes of memory a single buffer may take: the machine's total memory (Linux
+/// `/proc/meminfo`), else 1 TiB.
+pub fn memory_budget() -> u64 {
+    std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|m| {
+            m.lines()
+                .find_map(|l| l.strip_prefix("MemTotal:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        })
+        .map(|kib| kib.saturating_mul(1024))
+        .unwrap_or(1 << 40)
 }
 
 fn one_line(s: &str) -> String {

@@ -381,8 +381,11 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let config = load(&cfg)?;
             let (backend, ctx) = resolve_backend(cfg.backend)?;
-            if episodes == 0 {
-                bail!("--episodes must be >= 1");
+            if episodes == 0 || episodes > acp_gpu::config::MAX_EPISODES {
+                bail!(
+                    "--episodes {episodes}: must be in 1..={}",
+                    acp_gpu::config::MAX_EPISODES
+                );
             }
             let mut pol = policy::by_name(
                 &policy,

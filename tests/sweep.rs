@@ -7,22 +7,13 @@ use acp_gpu::sweep::{self, MethodKind, Sweep};
 use std::path::{Path, PathBuf};
 mod common;
 
-use common::cli::{out_text, run, s};
-use std::process::{Command, Output};
+use common::cli::{assert_user_error, out_text, run, s};
+use std::process::Command;
 
 fn tmp(name: &str) -> PathBuf {
     let d = common::cli::tmp("sweep", name);
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn assert_user_error(o: &Output, needle: &str) {
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{}", out_text(o));
-    assert!(!e.contains("panicked"), "panic: {e}");
-    let lines: Vec<&str> = e.lines().filter(|l| l.starts_with("error")).collect();
-    assert_eq!(lines.len(), 1, "one error line: {e}");
-    assert!(lines[0].contains(needle), "`{needle}` not in: {e}");
 }
 
 #[test]

@@ -141,6 +141,11 @@ impl std::str::FromStr for Arch {
     }
 }
 
+/// The widest `d_model` / `hidden` taken (DESIGN.md uses 32).
+pub const MAX_WIDTH: usize = 1024;
+/// The most weights one layer may have (1 GiB of f32).
+pub const MAX_LAYER_PARAMS: usize = 1 << 28;
+
 /// Sizes of a network. The entity counts are the padded maxima of the observation layout.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NetConfig {
@@ -194,6 +199,25 @@ impl NetConfig {
             return Err(NnError::Config(format!(
                 "d_model {} must be a positive multiple of heads {}",
                 self.d_model, self.heads
+            )));
+        }
+        // Bounds before anything is allocated: a checkpoint header claiming d_model = 2^40
+        // aborted on allocation instead of being refused.
+        for (key, v, max) in [
+            ("n_uavs", self.n_uavs, crate::env::MAX_UAVS),
+            ("pois", self.pois, 1_000_000),
+            ("d_model", self.d_model, MAX_WIDTH),
+            ("hidden", self.hidden, MAX_WIDTH),
+        ] {
+            if v > max {
+                return Err(NnError::Config(format!("{key} = {v}: at most {max}")));
+            }
+        }
+        if self.arch == Arch::Mlp && self.flat_obs_len() * self.hidden > MAX_LAYER_PARAMS {
+            return Err(NnError::Config(format!(
+                "mlp encoder of {} inputs x hidden {}: more than {MAX_LAYER_PARAMS} weights",
+                self.flat_obs_len(),
+                self.hidden
             )));
         }
         Ok(())

@@ -95,6 +95,12 @@ pub fn read_log(log: &Path) -> Result<Vec<Group>, PlotError> {
             .get("iteration")
             .and_then(|x| x.as_f64())
             .unwrap_or(i as f64);
+        if !plottable(x) {
+            return Err(err(format!(
+                "line {}: `iteration` = {x} is out of the plottable range (|v| <= {MAX_ABS:e})",
+                i + 1
+            )));
+        }
         let phase = obj
             .get("phase")
             .and_then(|p| p.as_str())
@@ -107,6 +113,12 @@ pub fn read_log(log: &Path) -> Result<Vec<Group>, PlotError> {
             let Some(y) = val.as_f64().filter(|y| y.is_finite()) else {
                 continue;
             };
+            if !plottable(y) {
+                return Err(err(format!(
+                    "line {}: `{k}` = {y} is out of the plottable range (|v| <= {MAX_ABS:e})",
+                    i + 1
+                )));
+            }
             let prefix = k.split_once('/').map(|(p, _)| p).unwrap_or("other");
             groups
                 .entry((
@@ -183,6 +195,14 @@ fn tick(v: f64) -> String {
     } else {
         s
     }
+}
+
+/// The largest magnitude plotted: beyond it the axis span overflows to infinity and the tick
+/// search never ends (a log with ±1.7e308 or a results.csv with `inf` hung `plot`).
+const MAX_ABS: f64 = 1e30;
+
+fn plottable(v: f64) -> bool {
+    v.is_finite() && v.abs() <= MAX_ABS
 }
 
 fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
@@ -405,6 +425,16 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
                     header[c + 1]
                 )));
             };
+            if !(plottable(m) && plottable(s)) {
+                return Err(err(format!(
+                    "line {}: `{}` / `{}` under {} / {} is not a finite number with |v| <= {MAX_ABS:e}",
+                    n + 2,
+                    f[*c],
+                    f[c + 1],
+                    header[*c],
+                    header[c + 1]
+                )));
+            }
             out[li].points[p].push((xi, m, s));
         }
     }

@@ -91,3 +91,13 @@ pub fn without_time(lines: &[serde_json::Value]) -> Vec<serde_json::Value> {
         })
         .collect()
 }
+
+/// Exit 2 with one `error:` line that names `needle`, and no panic.
+pub fn assert_user_error(o: &Output, needle: &str) {
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{}", out_text(o));
+    assert!(!e.contains("panicked"), "panic: {e}");
+    let lines: Vec<&str> = e.lines().filter(|l| l.starts_with("error")).collect();
+    assert_eq!(lines.len(), 1, "one error line: {e}");
+    assert!(lines[0].contains(needle), "`{needle}` not in: {e}");
+}

@@ -1,0 +1,267 @@
+//! Inputs that used to hang, panic, abort or write garbage (issue 11, cases 6, 9-11): each is
+//! now one error line and exit 2, in bounded time. Ends with a property test over config
+//! values: whatever a `--set` says, `eval` and `train` exit 0 or 2, never panic or hang.
+
+mod common;
+
+use common::cli::{assert_user_error, bin, out_text, s, FAST};
+use proptest::prelude::*;
+use std::path::{Path, PathBuf};
+use std::process::Output;
+use std::time::{Duration, Instant};
+
+fn tmp(name: &str) -> PathBuf {
+    common::cli::tmp("bad", name)
+}
+
+/// Runs acp-gpu, killing it (and failing the test) after `limit`: a hang is a bug here.
+fn run_bounded<A: AsRef<std::ffi::OsStr> + std::fmt::Debug>(args: &[A], limit: Duration) -> Output {
+    let mut c = bin()
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run acp-gpu");
+    let t0 = Instant::now();
+    while c.try_wait().unwrap().is_none() {
+        if t0.elapsed() > limit {
+            let _ = c.kill();
+            let _ = c.wait();
+            panic!("hung (killed after {limit:?}): {args:?}");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    c.wait_with_output().unwrap()
+}
+
+const LIMIT: Duration = Duration::from_secs(30);
+
+/// `eval` of `policy` on ci-small for `episodes` episodes into `out`.
+fn eval(policy: &str, episodes: &str, out: &Path) -> Vec<String> {
+    let a = [
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--backend",
+        "cpu",
+        "--policy",
+        policy,
+        "--episodes",
+        episodes,
+        "--out",
+        s(out),
+    ];
+    a.iter().map(|s| s.to_string()).collect()
+}
+
+#[test]
+fn huge_counts_sizes_and_derived_values_are_refused_naming_the_key() {
+    let out = tmp("sets");
+    for (set, key) in [
+        ("train.eval_episodes=4294967295", "train.eval_episodes"),
+        (
+            "train.expert_acs_episodes=4294967295",
+            "train.expert_acs_episodes",
+        ),
+        (
+            "train.expert_ff_episodes=4294967295",
+            "train.expert_ff_episodes",
+        ),
+        ("train.replay_bytes=1000000000000000", "train.replay_bytes"),
+        ("env.cell_m=3e38", "env.cell_m"),
+        ("env.u_tip=1e-40", "env.u_tip"),
+        ("env.v0=1e-40", "env.v0"),
+        ("train.init_log_std=nan", "train.init_log_std"),
+        ("train.init_log_std=inf", "train.init_log_std"),
+        ("train.init_log_std=-inf", "train.init_log_std"),
+    ] {
+        let mut a = vec!["train", "--iterations", "2", "--backend", "cpu"];
+        a.extend_from_slice(FAST);
+        a.extend_from_slice(&["--set", set, "--out", s(&out)]);
+        assert_user_error(&run_bounded(&a, LIMIT), key);
+        assert!(
+            !out.exists(),
+            "{set}: a refused run created {}",
+            out.display()
+        );
+    }
+    let mut a = vec!["train", "--iterations", "2", "--backend", "cpu"];
+    a.extend_from_slice(&["--config", "configs/ci-small.toml", "--envs", "2"]);
+    a.extend_from_slice(&["--set", "train.checkpoint_every=4294967295"]);
+    a.extend_from_slice(&["--set", "train.bc_max_epochs=1", "--out", s(&out)]);
+    let o = run_bounded(&a, LIMIT);
+    assert!(
+        o.status.success(),
+        "checkpoint_every = u32::MAX: {}",
+        out_text(&o)
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn huge_eval_episodes_and_nn_dump_batches_are_refused() {
+    let out = tmp("counts");
+    for n in ["18446744073709551615", "4294967295"] {
+        assert_user_error(&run_bounded(&eval("random", n, &out), LIMIT), "--episodes");
+    }
+    let a = [
+        "nn",
+        "dump",
+        "--backend",
+        "cpu",
+        "--batch",
+        "4611686018427387903",
+        "--out",
+        s(&out),
+    ];
+    assert_user_error(&run_bounded(&a, LIMIT), "--batch");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_checkpoint_claiming_a_huge_network_is_refused_not_allocated() {
+    use acp_gpu::nn::checkpoint::{read_tensors, write_tensors};
+    let d = tmp("bignet");
+    std::fs::create_dir_all(&d).unwrap();
+    let good = std::path::Path::new("docs/checkpoints/trpo-trans-s0.safetensors");
+    let (tensors, mut meta) = read_tensors(good).unwrap();
+    let net = meta["net_config"].replace("\"d_model\":32", "\"d_model\":1099511627776");
+    assert_ne!(net, meta["net_config"]);
+    meta.insert("net_config".into(), net);
+    let t: Vec<(String, Vec<usize>, &[f32])> = tensors
+        .iter()
+        .map(|(n, (sh, v))| (n.clone(), sh.clone(), v.as_slice()))
+        .collect();
+    let bad = d.join("big.safetensors");
+    let eval_out = d.join("out");
+    write_tensors(&bad, &t, Some(meta)).unwrap();
+    let a = eval(s(&bad), "1", &eval_out);
+    assert_user_error(&run_bounded(&a, LIMIT), "d_model");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn plot_and_render_refuse_absurd_values_instead_of_looping() {
+    let d = tmp("plot");
+    std::fs::create_dir_all(&d).unwrap();
+    let log = d.join("log.jsonl");
+    std::fs::write(
+        &log,
+        "{\"iteration\":0,\"phase\":\"rl\",\"charts/x\":1.7e308}\n{\"iteration\":1,\"phase\":\"rl\",\"charts/x\":-1.7e308}\n",
+    )
+    .unwrap();
+    let svg = d.join("f.svg");
+    assert_user_error(
+        &run_bounded(&["plot", s(&log), "--out", s(&svg)], LIMIT),
+        "charts/x",
+    );
+    let csv = d.join("results.csv");
+    std::fs::write(
+        &csv,
+        "method,env.num_uavs,runs_done,acs_mean,acs_std,fairness_mean,fairness_std\nrandom,3,1,inf,0,0.5,0\n",
+    )
+    .unwrap();
+    assert_user_error(
+        &run_bounded(&["plot", s(&csv), "--out", s(&svg)], LIMIT),
+        "acs_mean",
+    );
+    // An eval directory whose recorded config has an absurd area (hand-edited or from an older
+    // acp-gpu): render refuses it.
+    let run = d.join("run");
+    let o = run_bounded(&eval("random", "1", &run), LIMIT);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let m = std::fs::read_to_string(run.join("metrics.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&m).unwrap();
+    v["config"]["env"]["cell_m"] = serde_json::json!(3e38);
+    std::fs::write(run.join("metrics.json"), v.to_string()).unwrap();
+    assert_user_error(
+        &run_bounded(&["render", s(&run), "--out", s(&svg)], LIMIT),
+        "env.cell_m",
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Numeric config keys and values a user might type, typical and absurd.
+fn key() -> impl Strategy<Value = &'static str> {
+    prop::sample::select(vec![
+        "env.cells",
+        "env.cell_m",
+        "env.num_pois",
+        "env.num_uavs",
+        "env.slots",
+        "env.height_m",
+        "env.v_max",
+        "env.u_tip",
+        "env.v0",
+        "env.coverage_range_m",
+        "env.comm_range_m",
+        "env.tx_power_w",
+        "env.noise_w",
+        "env.dt_fly_s",
+        "env.e_max_j",
+        "env.clusters",
+        "train.eval_episodes",
+        "train.expert_acs_episodes",
+        "train.replay_bytes",
+        "train.checkpoint_every",
+        "train.rollout_slots",
+        "train.init_log_std",
+        "train.batch_slots",
+        "train.gamma",
+    ])
+}
+
+fn value() -> impl Strategy<Value = String> {
+    prop_oneof![
+        prop::sample::select(vec![
+            "0",
+            "-1",
+            "1",
+            "2",
+            "1e-40",
+            "3e38",
+            "1e300",
+            "nan",
+            "inf",
+            "-inf",
+            "4294967295",
+            "18446744073709551615",
+            "9223372036854775807",
+            "0.5",
+        ])
+        .prop_map(str::to_string),
+        (1u32..64).prop_map(|v| v.to_string()),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 96, failure_persistence: None, ..ProptestConfig::default() })]
+
+    /// Any `--set KEY=VALUE` gives exit 0 or a one-line exit 2: never a panic, an abort or a
+    /// hang, and never a NaN in the metrics written.
+    #[test]
+    fn any_config_value_exits_0_or_2_without_panic(k in key(), v in value(), train in any::<bool>()) {
+        let out = tmp("prop");
+        let set = format!("{k}={v}");
+        let mut a: Vec<&str> = if train {
+            vec!["train", "--iterations", "1", "--backend", "cpu", "--config", "configs/ci-small.toml",
+                 "--envs", "2", "--set", "train.bc_max_epochs=1", "--set", "train.eval_episodes=1",
+                 "--set", "train.expert_acs_episodes=1", "--set", "train.expert_ff_episodes=0"]
+        } else {
+            vec!["eval", "--backend", "cpu", "--config", "configs/ci-small.toml", "--policy",
+                 "acs-first", "--episodes", "1", "--no-trajectory"]
+        };
+        a.extend_from_slice(&["--set", &set, "--out", s(&out)]);
+        let o = run_bounded(&a, Duration::from_secs(120));
+        let e = String::from_utf8_lossy(&o.stderr).to_string();
+        prop_assert!(!e.contains("panicked"), "{set}: {e}");
+        prop_assert!(matches!(o.status.code(), Some(0) | Some(2)), "{set}: {}", out_text(&o));
+        if o.status.code() == Some(2) {
+            prop_assert_eq!(e.lines().filter(|l| l.starts_with("error")).count(), 1, "{}", e);
+        } else if !train {
+            let m = std::fs::read_to_string(out.join("metrics.json")).unwrap();
+            prop_assert!(!m.contains("null") && !m.contains("NaN"), "{set}: {m}");
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
