@@ -92,8 +92,9 @@ enum Cmd {
         iterations: u32,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, default_value = "runs/train")]
-        out: PathBuf,
+        /// Run directory [default: runs/train].
+        #[arg(long)]
+        out: Option<PathBuf>,
         /// Continue the run in this directory from its last checkpoint (same arguments).
         #[arg(long)]
         resume: Option<PathBuf>,
@@ -499,9 +500,15 @@ fn run(cli: Cli) -> Result<()> {
             }
             check_envs(envs)?;
             let backend = train_backend(cfg.backend, arch)?;
-            let (out, resume) = match resume {
-                Some(dir) => (dir, true),
-                None => (out, false),
+            let (out, resume) = match (resume, out) {
+                // `--out` used to be ignored silently next to `--resume`.
+                (Some(dir), Some(o)) if o != dir => bail!(
+                    "--out {} and --resume {} name different directories; --resume continues the run in place",
+                    o.display(),
+                    dir.display()
+                ),
+                (Some(dir), _) => (dir, true),
+                (None, o) => (o.unwrap_or_else(|| PathBuf::from("runs/train")), false),
             };
             let opts = acp_gpu::train::TrainOptions {
                 cfg: config,
@@ -526,12 +533,20 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 r => r?,
             };
-            println!(
-                "trained {} iterations in {:.1} s ({:.0} env-steps/s over the whole run)",
-                iterations,
-                s.seconds,
-                s.env_steps as f64 / s.seconds.max(1e-9)
-            );
+            // What this call did: a resume runs only the iterations after its checkpoint (none
+            // when it is already at --iterations).
+            let per_iter = (envs as u64 * opts.cfg.train.rollout_slots as u64).max(1);
+            match s.loop_env_steps / per_iter {
+                0 => println!(
+                    "nothing to train: the run already holds {iterations} or more iterations ({:.1} s)",
+                    s.seconds
+                ),
+                done => println!(
+                    "trained {done} iterations in {:.1} s ({:.0} env-steps/s in the RL loop)",
+                    s.seconds,
+                    s.loop_env_steps as f64 / s.loop_seconds.max(1e-9)
+                ),
+            }
             print!("{}", report::table("trained", &s.trained));
             for (name, eps) in &s.baselines {
                 print!("{}", report::table(name, eps));

@@ -595,6 +595,7 @@ fn step(
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         cmd.env("RAYON_NUM_THREADS", (cores / exec.jobs).max(1).to_string());
     }
+    stop_with_parent(&mut cmd);
     let status = cmd
         .status()
         .map_err(|e| run_err(run, format!("cannot start {}: {e}", exec.exe.display())))?;
@@ -893,6 +894,31 @@ pub fn run_index(
     let commit = git_commit(sweep.path.parent().unwrap_or_else(|| Path::new(".")));
     let o = execute(sweep, exec, run, commit.as_deref())?;
     Ok((run.clone(), o))
+}
+
+/// Linux: the child gets SIGTERM when the sweep dies (even by SIGKILL), so a killed sweep
+/// leaves no run going on alone; a `train` child then stops at its next episode boundary with
+/// a checkpoint that the next sweep resumes. Elsewhere nothing changes.
+fn stop_with_parent(cmd: &mut Command) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: prctl and getppid are async-signal-safe; the closure allocates nothing.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The parent may have died before the prctl: then there is nobody to wait for.
+                if libc::getppid() == 1 {
+                    return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+                }
+                Ok(())
+            });
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = cmd;
 }
 
 /// Single-quotes `s` for bash.

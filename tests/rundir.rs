@@ -418,3 +418,132 @@ fn a_tampered_trainer_state_or_corrupt_replay_payload_is_refused_on_resume() {
     assert!(o.status.success(), "{}", out_text(&o));
     let _ = std::fs::remove_dir_all(out);
 }
+
+#[test]
+fn stale_temporaries_old_results_and_mismatched_arguments_are_handled_in_one_line() {
+    // checkpoints/ holding only a killed writer's temporaries: a fresh run and a resume both
+    // start (the resume from the beginning) and the temporaries go.
+    for resume in [false, true] {
+        let d = tmp(if resume {
+            "stale-resume"
+        } else {
+            "stale-fresh"
+        });
+        std::fs::create_dir_all(d.join("checkpoints")).unwrap();
+        let junk = [
+            "checkpoints/.replay-000000.bin.tmp-999999",
+            "checkpoints/.iter-000000.safetensors.tmp999999",
+            ".log.jsonl.tmp-999999",
+        ];
+        for j in junk {
+            std::fs::write(d.join(j), vec![0u8; 4096]).unwrap();
+        }
+        let o = output(&train_args(&d, 2, resume));
+        assert!(o.status.success(), "resume {resume}: {}", out_text(&o));
+        for j in junk {
+            assert!(!d.join(j).exists(), "{j} left");
+        }
+        if resume {
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(err.contains("from the beginning"), "{err}");
+        }
+        // Resuming to fewer iterations than the checkpoint holds does nothing, and says so.
+        let o = output(&train_args(&d, 1, true));
+        assert!(o.status.success(), "{}", out_text(&o));
+        assert!(
+            String::from_utf8_lossy(&o.stdout).contains("nothing to train"),
+            "{}",
+            out_text(&o)
+        );
+        let _ = std::fs::remove_dir_all(&d);
+    }
+    // An older run's best.safetensors + config.toml (no checkpoints/): a fresh run is refused
+    // and adds nothing but the lock file.
+    let d = tmp("old-best");
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::copy(
+        "docs/checkpoints/trpo-trans-s0.safetensors",
+        d.join("best.safetensors"),
+    )
+    .unwrap();
+    std::fs::write(d.join("config.toml"), "# another run\n").unwrap();
+    assert_exit(
+        &output(&train_args(&d, 2, false)),
+        2,
+        "already holds a training run",
+    );
+    assert!(!d.join("checkpoints").exists());
+    assert_eq!(
+        std::fs::read_to_string(d.join("config.toml")).unwrap(),
+        "# another run\n"
+    );
+    // --out next to --resume naming another directory is refused, not ignored.
+    let mut a = train_args(&d, 2, true);
+    a.extend(["--out".to_string(), "/tmp/elsewhere".to_string()]);
+    assert_exit(&output(&a), 2, "name different directories");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The first `*/train` directory under `dir` that holds a first checkpoint.
+fn find_train_dir(dir: &Path) -> Option<PathBuf> {
+    for e in std::fs::read_dir(dir).ok()?.flatten() {
+        let p = e.path();
+        if p.ends_with("train") && p.join("checkpoints/iter-000000.safetensors").exists() {
+            return Some(p);
+        }
+        if p.is_dir() {
+            if let Some(t) = find_train_dir(&p) {
+                return Some(t);
+            }
+        }
+    }
+    None
+}
+
+#[test]
+fn a_killed_sweep_takes_its_running_train_down_with_a_checkpoint() {
+    let d = tmp("sweep-kill");
+    std::fs::create_dir_all(&d).unwrap();
+    let cfg = std::fs::canonicalize("configs/ci-small.toml").unwrap();
+    let file = d.join("long.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "config = {:?}\nmethods = [\"ddpg-trans\"]\nseeds = [0]\nepisodes = 1\n[train]\niterations = 1000000\nenvs = 4\nset = [\"train.bc_max_epochs=2\", \"train.replay_bytes=4000000\"]\n",
+            cfg.display().to_string()
+        ),
+    )
+    .unwrap();
+    let out = d.join("out");
+    let mut c = bin()
+        .args(["sweep", s(&file), "--backend", "cpu", "--out", s(&out)])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let tdir = loop {
+        if let Some(t) = find_train_dir(&out) {
+            break t;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the sweep's train never started"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let _ = c.kill(); // SIGKILL: the sweep cannot pass anything on itself
+    let _ = c.wait();
+    // The child stops (its lock comes free) within a few episodes, with a checkpoint.
+    let t0 = Instant::now();
+    let f = std::fs::File::open(tdir.join(".lock")).unwrap();
+    while f.try_lock().is_err() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the sweep's train outlived the sweep"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let log = std::fs::read_to_string(tdir.parent().unwrap().join("train.log")).unwrap();
+    assert!(log.contains("interrupted"), "{log}");
+    let _ = std::fs::remove_dir_all(&d);
+}
