@@ -426,20 +426,18 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(e) = werr {
                 return Err(e).context("writing trajectory.jsonl");
             }
-            let pois = {
-                let mut env = acp_gpu::env::EnvBatch::new(&config, 1);
-                env.reset(&[seed]);
-                env.poi_x
-                    .iter()
-                    .zip(&env.poi_y)
-                    .map(|(&x, &y)| [x, y])
-                    .collect()
-            };
+            // Only the grid layout shares its PoIs between episodes; the random layouts draw
+            // them from each episode's seed, so each episode's are recorded.
+            let shared = config.env.layout == acp_gpu::config::Layout::Grid;
+            let seeds: Vec<u64> = eps.iter().map(|e| e.seed).collect();
+            let mut all = report::episode_pois(&config, if shared { &seeds[..1] } else { &seeds });
             let doc = report::MetricsFile {
                 policy: &policy,
                 backend,
                 config: &config,
-                pois,
+                pois: all[0].clone(),
+                pois_shared: shared,
+                episode_pois: (!shared).then(|| std::mem::take(&mut all)),
                 episodes: &eps,
                 mean: report::mean_metrics(&eps),
             };

@@ -368,3 +368,41 @@ fn wgpu_backend_restricts_the_adapters() {
     let s = String::from_utf8_lossy(&r.stdout);
     assert!(s.contains("adapters: none found by wgpu"), "{s}");
 }
+
+#[test]
+fn metrics_json_records_each_episodes_pois_when_the_layout_draws_them() {
+    for layout in ["uniform", "clustered", "grid"] {
+        let out = tmp(&format!("pois-{layout}"));
+        let set = format!("env.layout={layout}");
+        let mut a = eval_args(out.to_str().unwrap(), &["--set", &set, "--seed", "7"]);
+        a[4] = "3"; // --episodes
+        let o = run(&a);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let m: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+        let cfg =
+            acp_gpu::config::Config::load(Some(Path::new("configs/ci-small.toml")), &[set.clone()])
+                .unwrap();
+        let want = acp_gpu::report::episode_pois(&cfg, &[7, 8, 9]);
+        let pois =
+            |v: &serde_json::Value| -> Vec<[f32; 2]> { serde_json::from_value(v.clone()).unwrap() };
+        assert_eq!(pois(&m["pois"]), want[0], "{layout}");
+        if layout == "grid" {
+            assert_eq!(m["pois_shared"], true);
+            assert!(m.get("episode_pois").is_none());
+            assert!(
+                want.iter().all(|p| *p == want[0]),
+                "grid PoIs differ by seed"
+            );
+        } else {
+            assert_eq!(m["pois_shared"], false, "{layout}");
+            let got = m["episode_pois"].as_array().unwrap();
+            assert_eq!(got.len(), 3);
+            for (g, w) in got.iter().zip(&want) {
+                assert_eq!(pois(g), *w, "{layout}");
+            }
+            assert_ne!(want[0], want[1], "{layout}: episodes share their PoIs");
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}

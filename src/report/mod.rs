@@ -182,9 +182,37 @@ pub struct MetricsFile<'a> {
     pub policy: &'a str,
     pub backend: &'a str,
     pub config: &'a Config,
+    /// The PoIs of episode 0.
     pub pois: Vec<[f32; 2]>,
+    /// Whether every episode has the PoIs of `pois` (`layout = "grid"`); else each episode's
+    /// own are in `episode_pois`.
+    pub pois_shared: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub episode_pois: Option<Vec<Vec<[f32; 2]>>>,
     pub episodes: &'a [EpisodeMetrics],
     pub mean: MeanMetrics,
+}
+
+/// The PoI positions of the episodes of `seeds` (drawn from the seed for the random layouts),
+/// built in batches so a long evaluation does not hold every env at once.
+pub fn episode_pois(cfg: &Config, seeds: &[u64]) -> Vec<Vec<[f32; 2]>> {
+    let k = cfg.env.num_pois as usize;
+    let mut out = Vec::with_capacity(seeds.len());
+    for chunk in seeds.chunks(256) {
+        let mut env = EnvBatch::new(cfg, chunk.len());
+        env.reset(chunk);
+        for e in 0..chunk.len() {
+            let r = e * k..(e + 1) * k;
+            out.push(
+                env.poi_x[r.clone()]
+                    .iter()
+                    .zip(&env.poi_y[r])
+                    .map(|(&x, &y)| [x, y])
+                    .collect(),
+            );
+        }
+    }
+    out
 }
 
 /// The summary table printed by `eval`.
