@@ -380,9 +380,11 @@ fn metrics_json_records_each_episodes_pois_when_the_layout_draws_them() {
         assert!(o.status.success(), "{}", stderr(&o));
         let m: serde_json::Value =
             serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
-        let cfg =
-            acp_gpu::config::Config::load(Some(Path::new("configs/ci-small.toml")), &[set.clone()])
-                .unwrap();
+        let cfg = acp_gpu::config::Config::load(
+            Some(Path::new("configs/ci-small.toml")),
+            std::slice::from_ref(&set),
+        )
+        .unwrap();
         let want = acp_gpu::report::episode_pois(&cfg, &[7, 8, 9]);
         let pois =
             |v: &serde_json::Value| -> Vec<[f32; 2]> { serde_json::from_value(v.clone()).unwrap() };
