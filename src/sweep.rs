@@ -442,6 +442,17 @@ impl Sweep {
             let ov = file.method.get(m).cloned().unwrap_or_default();
             let seeds = ov.seeds.clone().unwrap_or_else(|| file.seeds.clone());
             let episodes = ov.episodes.unwrap_or(file.episodes);
+            // Seeds x seed_stride used to saturate, so two seeds evaluated the same episodes.
+            let eval_seed = |seed: u64| {
+                seed.checked_mul(file.seed_stride)
+                    .filter(|s| s.checked_add(episodes as u64).is_some())
+                    .ok_or_else(|| {
+                        ferr(format!(
+                            "seed {seed} x seed_stride {} overflows the episode seeds (u64)",
+                            file.seed_stride
+                        ))
+                    })
+            };
             for p in &points {
                 let mut sets = file.set.clone();
                 if matches!(kind, MethodKind::Learned { .. }) {
@@ -471,7 +482,7 @@ impl Sweep {
                         kind: kind.clone(),
                         point: p.clone(),
                         seed,
-                        eval_seed: seed.saturating_mul(file.seed_stride),
+                        eval_seed: eval_seed(seed)?,
                         episodes,
                         sets: sets.clone(),
                         config: config.clone(),
@@ -519,7 +530,41 @@ pub const MARKER: &str = "COMPLETE";
 
 /// Whether `run` is complete in `out`.
 pub fn is_complete(out: &Path, run: &Run) -> bool {
-    run_dir(out, run).join(MARKER).is_file()
+    let dir = run_dir(out, run);
+    // A run whose metrics cannot be read is redone, not dropped from the tables.
+    dir.join(MARKER).is_file() && read_metrics(&dir).is_ok()
+}
+
+/// Refuses a sweep directory that holds a run of the same name made by another sweep (another
+/// config, evaluation seeds or episode count): it would count as this sweep's.
+fn check_same_sweep(sweep: &Sweep, out: &Path) -> Result<(), SweepError> {
+    for run in &sweep.runs {
+        let dir = run_dir(out, run);
+        let other = |what: &str| SweepError::File {
+            path: sweep.path.display().to_string(),
+            reason: format!(
+                "`{}` holds run `{}` of another sweep (its {what} differs); choose another --out",
+                out.display(),
+                run.name
+            ),
+        };
+        if let Ok(text) = std::fs::read_to_string(dir.join("config.toml")) {
+            if text != run.config.to_toml() {
+                return Err(other("config"));
+            }
+        }
+        let recorded: Option<serde_json::Value> = std::fs::read(dir.join("run.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok());
+        if let Some(j) = recorded {
+            if j["eval_seed"].as_u64() != Some(run.eval_seed)
+                || j["episodes"].as_u64() != Some(run.episodes as u64)
+            {
+                return Err(other("evaluation seeds or episode count"));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Whether the training directory `tdir` holds a checkpoint that `train --resume` can continue
@@ -802,6 +847,7 @@ pub fn run_all(sweep: &Sweep, exec: &Exec) -> Result<RunReport, SweepError> {
     // One sweep per directory at a time (each run's own directory is locked by its process).
     let _lock = report::rundir::lock(&exec.out)?;
     report::rundir::remove_temporaries(&exec.out);
+    check_same_sweep(sweep, &exec.out)?;
     // A copy of the sweep file makes the sweep directory self-describing as well.
     if let Ok(text) = std::fs::read(&sweep.path) {
         report::write_atomic(&exec.out.join("sweep.toml"), &text)?;
@@ -891,6 +937,7 @@ pub fn run_index(
         }
     }
     report::ensure_dir(&exec.out)?;
+    check_same_sweep(sweep, &exec.out)?;
     let commit = git_commit(sweep.path.parent().unwrap_or_else(|| Path::new(".")));
     let o = execute(sweep, exec, run, commit.as_deref())?;
     Ok((run.clone(), o))

@@ -701,3 +701,58 @@ fn the_per_point_learned_uavs_sweep_trains_our_recipe_at_every_n() {
     );
     assert!(set.iter().any(|s| s == "train.anchor_weight=4"), "{set:?}");
 }
+
+#[test]
+fn another_sweep_into_the_same_out_is_refused_and_a_corrupt_run_is_redone() {
+    let d = tmp("identity");
+    let cfg = std::fs::canonicalize("configs/ci-small.toml").unwrap();
+    let file = |name: &str, extra: &str| {
+        let p = d.join(name);
+        std::fs::write(
+            &p,
+            format!(
+                "config = {:?}\nmethods = [\"random\"]\nseeds = [1]\nepisodes = 1\n{extra}",
+                cfg.display().to_string()
+            ),
+        )
+        .unwrap();
+        p
+    };
+    let (a, b, c) = (
+        file("a.toml", ""),
+        file("b.toml", "set = [\"env.coverage_range_m=120\"]\n"),
+        file("c.toml", "seed_stride = 2000\n"),
+    );
+    let out = d.join("out");
+    let sweep = |f: &Path| run(&["sweep", s(f), "--backend", "cpu", "--out", s(&out)]);
+    let o = sweep(&a);
+    assert!(o.status.success(), "{}", out_text(&o));
+    // Same run names, another config or other evaluation seeds: refused, not "already complete".
+    assert_user_error(&sweep(&b), "another sweep");
+    assert_user_error(&sweep(&c), "another sweep");
+    // A complete run whose metrics.json is corrupt is redone, not dropped from the tables.
+    let sw = Sweep::load(&a, &[]).unwrap();
+    let dir = sweep::run_dir(&out, &sw.runs[0]);
+    std::fs::write(dir.join("metrics.json"), b"{ not json").unwrap();
+    assert!(!sweep::is_complete(&out, &sw.runs[0]));
+    let o = sweep(&a);
+    assert!(o.status.success(), "{}", out_text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("1 runs done"),
+        "{}",
+        out_text(&o)
+    );
+    assert!(sweep::is_complete(&out, &sw.runs[0]));
+    // Seeds x seed_stride that overflow u64 are refused (they saturated onto one seed).
+    let big = file("big.toml", "");
+    let text = std::fs::read_to_string(&big).unwrap().replace(
+        "seeds = [1]",
+        "seeds = [18446744073709551614, 18446744073709551615]",
+    );
+    std::fs::write(&big, text).unwrap();
+    assert_user_error(
+        &run(&["sweep", s(&big), "--list", "--out", s(&out)]),
+        "overflows",
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
