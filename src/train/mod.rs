@@ -16,6 +16,7 @@ pub mod pretrain;
 pub mod replay;
 pub mod rng;
 pub mod rollout;
+pub mod runstate;
 pub mod sac;
 pub mod td3;
 pub mod trpo;
@@ -31,6 +32,10 @@ use batch::Batch;
 use replay::Replay;
 use rng::SplitMix64;
 pub use rollout::{Rollouts, TrainBackend};
+use runstate::{
+    check_log, newest_checkpoint, started_here, state_crc, TrainerState, CONFIG_HASH_LINE,
+    STATE_CRC_KEY,
+};
 use serde_json::{json, Map, Value};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -636,21 +641,22 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         step: st.l.updates,
     };
     let mut m = meta.to_map();
-    let trainer = json!({
-        "iteration": st.iter,
-        "rng": st.rng.state.to_string(),
-        "best_score": if st.best_score.is_finite() { json!(st.best_score) } else { Value::Null },
-        "env_steps": st.env_steps,
-        "updates": st.l.updates,
-        "adam_t": st.l.slots().iter().map(|s| s.adam.t).collect::<Vec<_>>(),
-        "algo": o.algo.name(),
-        "arch": o.arch.name(),
-        "envs": o.envs,
-        "seed": o.seed,
-        "replay": format!("replay-{:06}.bin", st.iter),
-        "backend": o.backend.name(),
-    })
-    .to_string();
+    let trainer = TrainerState {
+        iteration: st.iter,
+        rng: st.rng.state.to_string(),
+        best_score: Some(st.best_score).filter(|v| v.is_finite()),
+        env_steps: st.env_steps,
+        updates: st.l.updates,
+        adam_t: st.l.slots().iter().map(|s| s.adam.t).collect(),
+        algo: o.algo.name().into(),
+        arch: o.arch.name().into(),
+        envs: o.envs,
+        seed: o.seed,
+        replay: format!("replay-{:06}.bin", st.iter),
+        backend: o.backend.name().into(),
+    };
+    // Serialising plain fields cannot fail.
+    let trainer = serde_json::to_string(&trainer).unwrap_or_default();
     let mut sorted: Vec<(&str, &[f32])> =
         tensors.iter().map(|(n, _, v)| (n.as_str(), *v)).collect();
     sorted.sort_by_key(|(n, _)| *n);
@@ -674,95 +680,8 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
     Ok(())
 }
 
-/// The checkpoint metadata key of [`state_crc`].
-const STATE_CRC_KEY: &str = "trainer_crc32";
-
-/// CRC-32 of a checkpoint's trainer state (its JSON) and of every tensor (name and values, by
-/// name), verified on `--resume`: a flipped bit anywhere is refused, not trained on.
-fn state_crc<'a>(trainer: &str, tensors: impl IntoIterator<Item = (&'a str, &'a [f32])>) -> u32 {
-    let mut h = crc32fast::Hasher::new();
-    h.update(trainer.as_bytes());
-    for (name, vals) in tensors {
-        h.update(name.as_bytes());
-        h.update(bytemuck::cast_slice(vals));
-    }
-    h.finalize()
-}
-
 /// The checkpoint tensor holding [`Learner::anchor`] (the flat pre-trained actor parameters).
 const ANCHOR_TENSOR: &str = "anchor.actor";
-
-/// The line of OUT/config.toml that records the run's config hash (the one its checkpoints
-/// carry), so a run stopped before its first checkpoint can be recognised on `--resume`.
-const CONFIG_HASH_LINE: &str = "# config_hash = ";
-
-/// Whether a run directory without a checkpoint was started by a run of these arguments
-/// (`hash`, recorded in OUT/config.toml), or stopped before even its config.toml: then it can
-/// start again. One whose config is another run's (or has no hash line) is refused.
-fn started_here(out: &Path, hash: &str) -> Result<bool, TrainError> {
-    let Ok(text) = std::fs::read_to_string(out.join("config.toml")) else {
-        return Ok(true);
-    };
-    let recorded = text
-        .lines()
-        .find_map(|l| l.strip_prefix(CONFIG_HASH_LINE))
-        .map(str::trim);
-    match recorded {
-        Some(h) if h == hash => Ok(true),
-        Some(_) => Err(TrainError::Resume {
-            path: out.display().to_string(),
-            reason: "no checkpoint yet, and its config.toml is of other arguments; resume with the same arguments".into(),
-        }),
-        None => Err(TrainError::Resume {
-            path: out.display().to_string(),
-            reason: "no checkpoint in checkpoints/".into(),
-        }),
-    }
-}
-
-/// The log a resume continues must hold every line before the checkpoint: the pre-training
-/// lines (with pre-training) and RL iterations `0..iter`, in order.
-fn check_log(lines: &[String], iter: u32, pretrain: bool) -> Result<(), String> {
-    let parsed: Vec<Value> = lines
-        .iter()
-        .map(|l| serde_json::from_str(l).unwrap_or(Value::Null))
-        .collect();
-    let phase = |v: &Value, p: &str| v.get("phase").and_then(|x| x.as_str()) == Some(p);
-    if pretrain && !parsed.iter().any(|v| phase(v, "pretrain")) {
-        return Err("log.jsonl lacks the pre-training lines".into());
-    }
-    let rl: Vec<Option<u64>> = parsed
-        .iter()
-        .filter(|v| phase(v, "rl"))
-        .map(|v| v.get("iteration").and_then(|i| i.as_u64()))
-        .collect();
-    if rl.len() != iter as usize || rl.iter().enumerate().any(|(i, &j)| j != Some(i as u64)) {
-        return Err(format!(
-            "log.jsonl holds {} RL lines, not iterations 0..{iter} of the checkpoint",
-            rl.len()
-        ));
-    }
-    Ok(())
-}
-
-/// The newest `iter-NNNNNN.safetensors` of `dir` (temporaries never count).
-fn newest_checkpoint(dir: &Path) -> Option<(u32, PathBuf)> {
-    let mut newest: Option<(u32, PathBuf)> = None;
-    for e in std::fs::read_dir(dir).ok()?.flatten() {
-        let f = e.file_name().to_string_lossy().to_string();
-        if let Some(num) = f
-            .strip_prefix("iter-")
-            .and_then(|s| s.strip_suffix(".safetensors"))
-        {
-            if let Ok(i) = num.parse::<u32>() {
-                if newest.as_ref().is_none_or(|(j, _)| i > *j) {
-                    newest = Some((i, e.path()));
-                }
-            }
-        }
-    }
-    newest
-}
 
 /// Loads the newest checkpoint of `o.out` and the log lines before its iteration.
 fn resume_run(
@@ -798,15 +717,27 @@ fn resume_run(
             path.display()
         )));
     }
-    let tr: Value = serde_json::from_str(tr_text)
-        .map_err(|_| rerr("checkpoint has no trainer state".into()))?;
-    let get_u = |key: &str| {
-        tr.get(key)
-            .and_then(|v| v.as_u64())
-            .ok_or_else(|| rerr(format!("trainer state lacks `{key}`")))
-    };
-    let iter = u32::try_from(get_u("iteration")?)
-        .map_err(|_| rerr("trainer state: `iteration` is above u32".into()))?;
+    let tr: TrainerState =
+        serde_json::from_str(tr_text).map_err(|e| rerr(format!("trainer state: {e}")))?;
+    let iter = tr.iteration;
+    let t = &o.cfg.train;
+    let steps_per_iter = o.envs as u64 * t.rollout_slots as u64;
+    let fields = [
+        (tr.algo == o.algo.name(), "algo"),
+        (tr.arch == o.arch.name(), "arch"),
+        ((tr.envs, tr.seed) == (o.envs, o.seed), "envs and seed"),
+        (tr.replay == format!("replay-{iter:06}.bin"), "replay"),
+        (
+            tr.env_steps == iter as u64 * steps_per_iter,
+            "env_steps (iteration x envs x rollout_slots)",
+        ),
+        (tr.best_score.is_none_or(f32::is_finite), "best_score"),
+    ];
+    if let Some((_, what)) = fields.iter().find(|(ok, _)| !ok) {
+        return Err(rerr(format!(
+            "trainer state: `{what}` does not fit this run"
+        )));
+    }
     let iters_per_ep = (o.cfg.env.slots / o.cfg.train.rollout_slots).max(1);
     if !iter.is_multiple_of(iters_per_ep) {
         return Err(rerr(format!(
@@ -819,22 +750,22 @@ fn resume_run(
             path.display()
         )));
     }
-    let rng_state: u64 = tr
-        .get("rng")
-        .and_then(|v| v.as_str())
-        .and_then(|s| s.parse().ok())
-        .ok_or_else(|| rerr("bad rng state".into()))?;
     let mut rng = SplitMix64::new(0);
-    rng.state = rng_state;
-    let t = &o.cfg.train;
+    rng.state = tr
+        .rng
+        .parse()
+        .map_err(|_| rerr("trainer state: bad rng state".into()))?;
     let mut dummy = SplitMix64::new(0);
     let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut dummy)?;
-    l.updates = get_u("updates")?;
-    let adam_t: Vec<u64> = tr
-        .get("adam_t")
-        .and_then(|v| v.as_array())
-        .map(|a| a.iter().filter_map(|x| x.as_u64()).collect())
-        .unwrap_or_default();
+    l.updates = tr.updates;
+    let adam_t = &tr.adam_t;
+    if adam_t.len() != l.slots().len() {
+        return Err(rerr(format!(
+            "trainer state: {} Adam step counts for {} networks",
+            adam_t.len(),
+            l.slots().len()
+        )));
+    }
     for (si, s) in l.slots_mut().into_iter().enumerate() {
         for (net, v) in [
             (s.net.clone(), &mut s.p),
@@ -884,32 +815,21 @@ fn resume_run(
         }
         l.anchor = Some(vals.clone());
     }
-    let rfile = tr
-        .get("replay")
-        .and_then(|v| v.as_str())
-        .ok_or_else(|| rerr("no replay file named".into()))?;
     let (replay_envs, replay_bytes) = if o.algo == Algo::Trpo {
         let e = o.envs * t.rollout_slots as usize;
         (e, (Replay::bytes_per_slot(n, k) * e) as u64)
     } else {
         (o.envs, t.replay_bytes)
     };
-    let replay = Replay::load(&dir.join(rfile), n, k, replay_bytes, replay_envs)?;
-    let best_score = match tr.get("best_score") {
-        None | Some(Value::Null) => f32::NEG_INFINITY,
-        Some(v) => v
-            .as_f64()
-            .map(|v| v as f32)
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| rerr("trainer state: `best_score` is not a finite number".into()))?,
-    };
+    let replay = Replay::load(&dir.join(&tr.replay), n, k, replay_bytes, replay_envs)?;
+    let best_score = tr.best_score.unwrap_or(f32::NEG_INFINITY);
     if best_score == f32::NEG_INFINITY {
         // No evaluation before the checkpoint: a best.safetensors is a stand-in written at a
         // stop (the actor of that moment); the continued run writes the real one, as an
         // uninterrupted run would.
         let _ = std::fs::remove_file(o.out.join("best.safetensors"));
     }
-    let env_steps = get_u("env_steps")?;
+    let env_steps = tr.env_steps;
     // Log lines of the RL iterations after the checkpoint are dropped (they are replayed);
     // pre-training lines stay.
     let text = std::fs::read_to_string(log_path).unwrap_or_default();

@@ -1,0 +1,124 @@
+//! The run-directory side of training: the trainer state a checkpoint carries (a serde struct,
+//! with a CRC-32 over it and every tensor), what `--resume` checks before it trusts a run
+//! directory (the log is complete up to the checkpoint, a run without a checkpoint was started
+//! with these arguments), and which checkpoint is the newest. The commit order itself is in
+//! `train()` (log, then replay, then the checkpoint's rename).
+
+use super::TrainError;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+/// The trainer's state between iterations as the checkpoint header records it (`trainer`).
+/// Read with `deny_unknown_fields` and exact integer types, so a value above u32 or a field of
+/// the wrong type is refused instead of truncated.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainerState {
+    /// Next iteration to run (an episode boundary).
+    pub iteration: u32,
+    /// SplitMix64 state, as a decimal string (JSON readers lose u64 precision).
+    pub rng: String,
+    /// Best evaluation ACS x fairness so far (`null` before the first evaluation).
+    pub best_score: Option<f32>,
+    pub env_steps: u64,
+    pub updates: u64,
+    /// Adam step count of each learner slot, in `Learner::slots` order.
+    pub adam_t: Vec<u64>,
+    pub algo: String,
+    pub arch: String,
+    pub envs: usize,
+    pub seed: u64,
+    /// The replay file of this checkpoint, in the same directory.
+    pub replay: String,
+    pub backend: String,
+}
+
+/// The checkpoint metadata key of [`state_crc`].
+pub const STATE_CRC_KEY: &str = "trainer_crc32";
+
+/// CRC-32 of a checkpoint's trainer state (its JSON) and of every tensor (name and values, by
+/// name), verified on `--resume`: a flipped bit anywhere is refused, not trained on.
+pub fn state_crc<'a>(
+    trainer: &str,
+    tensors: impl IntoIterator<Item = (&'a str, &'a [f32])>,
+) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(trainer.as_bytes());
+    for (name, vals) in tensors {
+        h.update(name.as_bytes());
+        h.update(bytemuck::cast_slice(vals));
+    }
+    h.finalize()
+}
+
+/// The line of OUT/config.toml that records the run's config hash (the one its checkpoints
+/// carry), so a run stopped before its first checkpoint can be recognised on `--resume`.
+pub const CONFIG_HASH_LINE: &str = "# config_hash = ";
+
+/// Whether a run directory without a checkpoint was started by a run of these arguments
+/// (`hash`, recorded in OUT/config.toml), or stopped before even its config.toml: then it can
+/// start again. One whose config is another run's (or has no hash line) is refused.
+pub fn started_here(out: &Path, hash: &str) -> Result<bool, TrainError> {
+    let Ok(text) = std::fs::read_to_string(out.join("config.toml")) else {
+        return Ok(true);
+    };
+    let recorded = text
+        .lines()
+        .find_map(|l| l.strip_prefix(CONFIG_HASH_LINE))
+        .map(str::trim);
+    match recorded {
+        Some(h) if h == hash => Ok(true),
+        Some(_) => Err(TrainError::Resume {
+            path: out.display().to_string(),
+            reason: "no checkpoint yet, and its config.toml is of other arguments; resume with the same arguments".into(),
+        }),
+        None => Err(TrainError::Resume {
+            path: out.display().to_string(),
+            reason: "no checkpoint in checkpoints/".into(),
+        }),
+    }
+}
+
+/// The log a resume continues must hold every line before the checkpoint: the pre-training
+/// lines (with pre-training) and RL iterations `0..iter`, in order.
+pub fn check_log(lines: &[String], iter: u32, pretrain: bool) -> Result<(), String> {
+    let parsed: Vec<Value> = lines
+        .iter()
+        .map(|l| serde_json::from_str(l).unwrap_or(Value::Null))
+        .collect();
+    let phase = |v: &Value, p: &str| v.get("phase").and_then(|x| x.as_str()) == Some(p);
+    if pretrain && !parsed.iter().any(|v| phase(v, "pretrain")) {
+        return Err("log.jsonl lacks the pre-training lines".into());
+    }
+    let rl: Vec<Option<u64>> = parsed
+        .iter()
+        .filter(|v| phase(v, "rl"))
+        .map(|v| v.get("iteration").and_then(|i| i.as_u64()))
+        .collect();
+    if rl.len() != iter as usize || rl.iter().enumerate().any(|(i, &j)| j != Some(i as u64)) {
+        return Err(format!(
+            "log.jsonl holds {} RL lines, not iterations 0..{iter} of the checkpoint",
+            rl.len()
+        ));
+    }
+    Ok(())
+}
+
+/// The newest `iter-NNNNNN.safetensors` of `dir` (temporaries never count).
+pub fn newest_checkpoint(dir: &Path) -> Option<(u32, PathBuf)> {
+    let mut newest: Option<(u32, PathBuf)> = None;
+    for e in std::fs::read_dir(dir).ok()?.flatten() {
+        let f = e.file_name().to_string_lossy().to_string();
+        if let Some(num) = f
+            .strip_prefix("iter-")
+            .and_then(|s| s.strip_suffix(".safetensors"))
+        {
+            if let Ok(i) = num.parse::<u32>() {
+                if newest.as_ref().is_none_or(|(j, _)| i > *j) {
+                    newest = Some((i, e.path()));
+                }
+            }
+        }
+    }
+    newest
+}
