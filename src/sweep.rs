@@ -1122,44 +1122,38 @@ const METRICS: [Metric; 4] = [
     ("failed", "failed share of episodes", |m| m.failed, 2),
 ];
 
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
-}
-
-/// `results.csv`: one row per (method, axis point).
+/// `results.csv`: one row per (method, axis point), written with the `csv` crate (quoting what
+/// needs it) and read back the same way by `plot`.
 pub fn results_csv(sweep: &Sweep, cells: &[Cell]) -> String {
-    let mut s = String::from("method");
-    for a in &sweep.file.axis {
-        s.push(',');
-        s.push_str(&csv_field(&a.key));
-    }
-    s.push_str(",runs_done,runs_total");
+    let mut header = vec!["method".to_string()];
+    header.extend(sweep.file.axis.iter().map(|a| a.key.clone()));
+    header.extend(["runs_done".to_string(), "runs_total".to_string()]);
     for (name, ..) in METRICS {
-        let _ = write!(s, ",{name}_mean,{name}_std");
+        header.extend([format!("{name}_mean"), format!("{name}_std")]);
     }
-    s.push('\n');
+    let mut rows = vec![header];
     for c in cells {
-        s.push_str(&csv_field(&c.method));
-        for (_, v) in &c.point {
-            s.push(',');
-            s.push_str(&csv_field(v));
-        }
-        let _ = write!(s, ",{},{}", c.runs.len(), c.total);
+        let mut r = vec![c.method.clone()];
+        r.extend(c.point.iter().map(|(_, v)| v.clone()));
+        r.extend([c.runs.len().to_string(), c.total.to_string()]);
         for (_, _, f, _) in METRICS {
             if c.runs.is_empty() {
-                s.push_str(",,");
+                r.extend([String::new(), String::new()]);
             } else {
                 let (m, sd) = c.stat(f);
-                let _ = write!(s, ",{m:.6},{sd:.6}");
+                r.extend([format!("{m:.6}"), format!("{sd:.6}")]);
             }
         }
-        s.push('\n');
+        rows.push(r);
     }
-    s
+    let mut w = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    for r in &rows {
+        // Writing to a Vec cannot fail.
+        let _ = w.write_record(r);
+    }
+    String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
 }
 
 /// `results.md`: per metric, a table with a row per method and a column per axis point.

@@ -756,3 +756,19 @@ fn another_sweep_into_the_same_out_is_refused_and_a_corrupt_run_is_redone() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn results_csv_fields_with_commas_are_quoted_and_read_back_whole() {
+    let d = tmp("csv");
+    let csv = d.join("results.csv");
+    // What the sweep writes for an array-valued axis (`baseline.astar_speeds`).
+    std::fs::write(
+        &csv,
+        "method,baseline.astar_speeds,runs_done,runs_total,acs_mean,acs_std\n\
+         astar,\"[10.0, 25.0]\",1,1,0.5,0.0\nastar,\"[5.0, 25.0]\",1,1,0.6,0.0\n",
+    )
+    .unwrap();
+    let fig = acp_gpu::report::plot::read_results(&csv).unwrap();
+    assert_eq!(fig.x_values, ["[10.0, 25.0]", "[5.0, 25.0]"]);
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -327,12 +327,18 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
         reason,
     };
     let text = std::fs::read_to_string(csv).map_err(|e| err(e.to_string()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
+    // The `csv` crate, as the sweep writes it: quoted fields (a method or axis value with a
+    // comma) read back whole; a row of another width is an error naming its line.
+    let mut rd = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .from_reader(text.as_bytes());
+    let mut records = rd.records();
+    let header_rec = records
         .next()
         .ok_or_else(|| err("empty file".into()))?
-        .split(',')
-        .collect();
+        .map_err(|e| err(e.to_string()))?;
+    let header: Vec<&str> = header_rec.iter().collect();
     let done_col = header
         .iter()
         .position(|h| *h == "runs_done")
@@ -355,10 +361,9 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
     let mut methods: Vec<String> = Vec::new();
     let mut groups: Vec<String> = Vec::new();
     let mut out: Vec<SweepLine> = Vec::new();
-    for (n, line) in lines.enumerate() {
-        // results.csv quotes nothing that these columns hold (names and numbers), so a plain
-        // split is exact here; a quoted field would show up as a column-count mismatch.
-        let f: Vec<&str> = line.split(',').collect();
+    for (n, rec) in records.enumerate() {
+        let rec = rec.map_err(|e| err(format!("line {}: {e}", n + 2)))?;
+        let f: Vec<&str> = rec.iter().collect();
         if f.len() != header.len() {
             return Err(err(format!(
                 "line {}: {} fields, the header has {}",
