@@ -265,3 +265,68 @@ proptest! {
         let _ = std::fs::remove_dir_all(&out);
     }
 }
+
+/// A finished tiny run (4 iterations, checkpoint at 4) to corrupt copies of.
+fn base_run() -> &'static PathBuf {
+    static RUN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    RUN.get_or_init(|| {
+        let d = tmp("ckpt-base");
+        let o = run_bounded(&train(&d, "4", false), LIMIT);
+        assert!(o.status.success(), "{}", out_text(&o));
+        d
+    })
+}
+
+fn train(out: &Path, iters: &str, resume: bool) -> Vec<String> {
+    let mut a: Vec<String> = ["train", "--iterations", iters, "--backend", "cpu"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    a.extend(FAST.iter().map(|s| s.to_string()));
+    a.extend(["--set".into(), "train.checkpoint_every=4".into()]);
+    a.extend([
+        if resume { "--resume" } else { "--out" }.into(),
+        s(out).into(),
+    ]);
+    a
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 32, failure_persistence: None, ..ProptestConfig::default() })]
+
+    /// A checkpoint or replay file with bytes overwritten anywhere (header included) or cut
+    /// short: `--resume` continues (exit 0: the change was harmless) or refuses in one line
+    /// (exit 2), never panics.
+    #[test]
+    fn any_damaged_checkpoint_or_replay_resumes_or_is_refused_without_panic(
+        replay in any::<bool>(), at in 0.0f64..1.0, len in 1usize..64, byte in any::<u8>(), cut in any::<bool>()
+    ) {
+        let base = base_run();
+        let d = tmp("ckpt-damaged");
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(d.join("checkpoints")).unwrap();
+        for f in ["config.toml", "log.jsonl", "best.safetensors", "checkpoints/iter-000004.safetensors", "checkpoints/replay-000004.bin"] {
+            std::fs::copy(base.join(f), d.join(f)).unwrap();
+        }
+        let victim = d.join(if replay { "checkpoints/replay-000004.bin" } else { "checkpoints/iter-000004.safetensors" });
+        let mut b = std::fs::read(&victim).unwrap();
+        let i = ((b.len() as f64 * at) as usize).min(b.len() - 1);
+        if cut {
+            b.truncate(i);
+        } else {
+            let end = (i + len).min(b.len());
+            for x in &mut b[i..end] {
+                *x = byte;
+            }
+        }
+        std::fs::write(&victim, &b).unwrap();
+        let o = run_bounded(&train(&d, "6", true), LIMIT);
+        let e = String::from_utf8_lossy(&o.stderr).to_string();
+        prop_assert!(!e.contains("panicked"), "{e}");
+        prop_assert!(matches!(o.status.code(), Some(0) | Some(2)), "{}", out_text(&o));
+        if o.status.code() == Some(2) {
+            prop_assert_eq!(e.lines().filter(|l| l.starts_with("error")).count(), 1, "{}", e);
+        }
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}
