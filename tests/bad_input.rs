@@ -178,6 +178,27 @@ fn plot_and_render_refuse_absurd_values_instead_of_looping() {
         &run_bounded(&["render", s(&run), "--out", s(&svg)], LIMIT),
         "env.cell_m",
     );
+    // A trajectory with a non-finite or far-away coordinate (the config intact): refused.
+    let o = run_bounded(&eval("random", "1", &run), LIMIT);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let traj = std::fs::read_to_string(run.join("trajectory.jsonl")).unwrap();
+    let x = traj
+        .split("\"x\":")
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .to_string();
+    for bad in ["1e38", "-3e30"] {
+        let t = traj.replacen(&format!("\"x\":{x},"), &format!("\"x\":{bad},"), 1);
+        assert_ne!(t, traj);
+        std::fs::write(run.join("trajectory.jsonl"), t).unwrap();
+        assert_user_error(
+            &run_bounded(&["render", s(&run), "--out", s(&svg)], LIMIT),
+            "outside the",
+        );
+    }
     let _ = std::fs::remove_dir_all(&d);
 }
 

@@ -180,7 +180,23 @@ pub fn load_map(run_dir: &Path, opts: &RenderOptions) -> Result<MapData, RenderE
                 ),
             ));
         }
+        // Positions stay within the area (the env clamps them at the border); anything else is
+        // a damaged file, and non-finite or huge coordinates would stall the drawing.
+        let side = config.env.cells as f32 * config.env.cell_m;
+        let inside = |v: f32| v.is_finite() && (-1.0..=side + 1.0).contains(&v);
         for (i, u) in row.uavs.iter().enumerate() {
+            if !(inside(u.x) && inside(u.y)) {
+                return Err(input_err(
+                    &tpath,
+                    format!(
+                        "line {}: UAV {} at ({}, {}) is outside the {side} m area",
+                        lineno + 1,
+                        i + 1,
+                        u.x,
+                        u.y
+                    ),
+                ));
+            }
             paths[i].push([u.x, u.y]);
         }
         for (c, &nk) in covered.iter_mut().zip(&row.n) {
