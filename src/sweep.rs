@@ -553,13 +553,11 @@ fn check_same_sweep(sweep: &Sweep, out: &Path) -> Result<(), SweepError> {
                 return Err(other("config"));
             }
         }
-        let recorded: Option<serde_json::Value> = std::fs::read(dir.join("run.json"))
+        let recorded: Option<RunRecord> = std::fs::read(dir.join("run.json"))
             .ok()
             .and_then(|b| serde_json::from_slice(&b).ok());
         if let Some(j) = recorded {
-            if j["eval_seed"].as_u64() != Some(run.eval_seed)
-                || j["episodes"].as_u64() != Some(run.episodes as u64)
-            {
+            if (j.eval_seed, j.episodes) != (run.eval_seed, run.episodes) {
                 return Err(other("evaluation seeds or episode count"));
             }
         }
@@ -768,36 +766,120 @@ pub fn execute(
     let wall_s = started.elapsed().as_secs_f64();
 
     let m = read_metrics(&dir).map_err(|r| run_err(run, r))?;
-    let doc = serde_json::json!({
-        "name": run.name,
-        "index": run.index,
-        "method": run.method,
-        "kind": match &run.kind {
-            MethodKind::Baseline => serde_json::json!({"baseline": run.method}),
-            MethodKind::Checkpoint(c) => serde_json::json!({"checkpoint": {
-                "spec": c.spec, "path": p(&c.path), "sha256": c.sha256, "bytes": c.bytes}}),
-            MethodKind::Learned { algo, arch, pretrain } =>
-                serde_json::json!({"algo": algo, "arch": arch, "pretrain": pretrain}),
+    let doc = RunRecord {
+        name: run.name.clone(),
+        index: run.index,
+        method: run.method.clone(),
+        kind: match &run.kind {
+            MethodKind::Baseline => RunKind::Baseline {
+                baseline: run.method.clone(),
+            },
+            MethodKind::Checkpoint(c) => RunKind::Checkpoint {
+                checkpoint: CheckpointRecord {
+                    spec: c.spec.clone(),
+                    path: p(&c.path),
+                    sha256: c.sha256.clone(),
+                    bytes: c.bytes,
+                },
+            },
+            MethodKind::Learned {
+                algo,
+                arch,
+                pretrain,
+            } => RunKind::Learned {
+                algo: algo.to_string(),
+                arch: arch.to_string(),
+                pretrain: pretrain.to_string(),
+            },
         },
-        "point": run.point.iter().cloned().collect::<BTreeMap<_, _>>(),
-        "sets": run.sets,
-        "seed": run.seed,
-        "eval_seed": run.eval_seed,
-        "episodes": run.episodes,
-        "backend": m.backend,
-        "git_commit": commit,
-        "acp_gpu_version": env!("CARGO_PKG_VERSION"),
-        "sweep_file": p(&sweep.path),
-        "started_unix": started_unix,
-        "wall_s": wall_s,
-        "commands": commands,
-        "train_resumed": resumed,
-        "mean": {"acs": m.acs, "fairness": m.fairness, "energy_used_j": m.energy_j, "failed": m.failed},
-    });
+        point: run.point.iter().cloned().collect(),
+        sets: run.sets.clone(),
+        seed: run.seed,
+        eval_seed: run.eval_seed,
+        episodes: run.episodes,
+        backend: m.backend.clone(),
+        git_commit: commit.map(str::to_string),
+        acp_gpu_version: env!("CARGO_PKG_VERSION").to_string(),
+        sweep_file: p(&sweep.path),
+        started_unix,
+        wall_s,
+        commands,
+        train_resumed: resumed,
+        mean: RunMean {
+            acs: m.acs,
+            fairness: m.fairness,
+            energy_used_j: m.energy_j,
+            failed: m.failed,
+        },
+    };
     let bytes = serde_json::to_vec_pretty(&doc).map_err(|e| run_err(run, e.to_string()))?;
     report::write_atomic(&dir.join("run.json"), &bytes)?;
     report::write_atomic(&dir.join(MARKER), format!("{wall_s:.3}\n").as_bytes())?;
     Ok(Outcome::Done { wall_s })
+}
+
+/// `OUT/runs/NAME/run.json`: what ran, with which inputs, and its means (written and read
+/// through this struct).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+pub struct RunRecord {
+    pub name: String,
+    pub index: usize,
+    pub method: String,
+    pub kind: RunKind,
+    /// The axis values of the run's grid point.
+    pub point: BTreeMap<String, String>,
+    /// Every `--set` the run's config was built with.
+    pub sets: Vec<String>,
+    pub seed: u64,
+    /// First evaluation seed (`seed x seed_stride`).
+    pub eval_seed: u64,
+    pub episodes: usize,
+    pub backend: String,
+    pub git_commit: Option<String>,
+    pub acp_gpu_version: String,
+    pub sweep_file: String,
+    pub started_unix: u64,
+    pub wall_s: f64,
+    /// The command lines run, in order.
+    pub commands: Vec<Vec<String>>,
+    pub train_resumed: bool,
+    pub mean: RunMean,
+}
+
+/// The method of a [`RunRecord`] (`{"baseline": NAME}`, `{"checkpoint": {..}}` or the training
+/// arguments).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum RunKind {
+    Baseline {
+        baseline: String,
+    },
+    Checkpoint {
+        checkpoint: CheckpointRecord,
+    },
+    Learned {
+        algo: String,
+        arch: String,
+        pretrain: String,
+    },
+}
+
+/// The evaluated checkpoint of a checkpoint method.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+pub struct CheckpointRecord {
+    pub spec: String,
+    pub path: String,
+    pub sha256: String,
+    pub bytes: u64,
+}
+
+/// Means over a run's episodes, as in its `metrics.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+pub struct RunMean {
+    pub acs: f64,
+    pub fairness: f64,
+    pub energy_used_j: f64,
+    pub failed: f64,
 }
 
 /// The numbers of a finished run that the tables use (means over its episodes).

@@ -733,6 +733,14 @@ fn another_sweep_into_the_same_out_is_refused_and_a_corrupt_run_is_redone() {
     // A complete run whose metrics.json is corrupt is redone, not dropped from the tables.
     let sw = Sweep::load(&a, &[]).unwrap();
     let dir = sweep::run_dir(&out, &sw.runs[0]);
+    // run.json reads back into its struct.
+    let rec: sweep::RunRecord =
+        serde_json::from_slice(&std::fs::read(dir.join("run.json")).unwrap()).unwrap();
+    assert_eq!(
+        (rec.name.as_str(), rec.eval_seed),
+        (sw.runs[0].name.as_str(), 1000)
+    );
+    assert!(matches!(rec.kind, sweep::RunKind::Baseline { ref baseline } if baseline == "random"));
     std::fs::write(dir.join("metrics.json"), b"{ not json").unwrap();
     assert!(!sweep::is_complete(&out, &sw.runs[0]));
     let o = sweep(&a);
