@@ -488,16 +488,23 @@ pub fn bench_nn_gpu(
         ctx.wait()
     })?;
     let (fa, fc) = (forward_flops(&actor), forward_flops(&critic));
-    let adapter = ctx.adapter_label().replace('"', "'");
+    let adapter = ctx.adapter_label();
     let line = |pass: &str, secs: f64, nominal: f64, mult: f64| {
         let aps = b as f64 / secs;
-        format!(
-            "{{\"bench\":\"nn\",\"backend\":\"gpu\",\"adapter\":\"{adapter}\",\"arch\":\"transformer\",\
-             \"pass\":\"{pass}\",\"agents\":{b},\"uav_nbrs\":{},\"pois\":{pois},\
-             \"agents_per_s\":{aps:.0},\"gflops\":{:.3}}}",
-            cfg.nbr_slots(),
-            aps * nominal * mult * 1e-9
-        )
+        crate::nn::bench::NnBenchLine {
+            backend: "gpu",
+            adapter: Some(adapter.clone()),
+            arch: "transformer",
+            pass,
+            agents: b,
+            uav_nbrs: cfg.nbr_slots(),
+            pois,
+            threads: None,
+            agents_per_s: aps.round(),
+            gflops: crate::nn::bench::milli(aps * nominal * mult * 1e-9),
+            gflops_executed: None,
+        }
+        .to_json()
     };
     Ok(vec![
         line("actor_fwd", t_f, fa.nominal, 1.0),

@@ -71,6 +71,48 @@ fn time_it(min_secs: f64, mut f: impl FnMut() -> Result<(), NnError>) -> Result<
     Ok(start.elapsed().as_secs_f64() / iters as f64)
 }
 
+/// One `bench nn` measurement, printed as a JSON line (`"bench": "nn"` first).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct NnBenchLine<'a> {
+    pub backend: &'a str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub adapter: Option<String>,
+    pub arch: &'a str,
+    pub pass: &'a str,
+    pub agents: usize,
+    pub uav_nbrs: usize,
+    pub pois: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub threads: Option<usize>,
+    pub agents_per_s: f64,
+    pub gflops: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gflops_executed: Option<f64>,
+}
+
+impl NnBenchLine<'_> {
+    /// The JSON line, `{"bench":"nn",...}`.
+    pub fn to_json(&self) -> String {
+        #[derive(serde::Serialize)]
+        struct Tagged<'a, 'b> {
+            bench: &'static str,
+            #[serde(flatten)]
+            line: &'b NnBenchLine<'a>,
+        }
+        // Serialising plain fields cannot fail.
+        serde_json::to_string(&Tagged {
+            bench: "nn",
+            line: self,
+        })
+        .unwrap_or_default()
+    }
+}
+
+/// `v` rounded to 3 decimals (the printed precision of GFLOP/s).
+pub fn milli(v: f64) -> f64 {
+    (v * 1e3).round() / 1e3
+}
+
 /// Runs the three CPU passes on `envs` envs of `n_uavs` UAVs and `pois` PoIs, each for at least
 /// `min_secs`, and returns one JSON line per pass.
 pub fn bench_nn_cpu(
@@ -120,16 +162,20 @@ pub fn bench_nn_cpu(
     let fc = forward_flops(&critic);
     let line = |pass: &str, secs: f64, fl: Flops, mult: f64| {
         let aps = b as f64 / secs;
-        format!(
-            "{{\"bench\":\"nn\",\"backend\":\"cpu\",\"arch\":\"{}\",\"pass\":\"{pass}\",\"agents\":{b},\
-             \"uav_nbrs\":{},\"pois\":{pois},\"threads\":{},\"agents_per_s\":{aps:.0},\
-             \"gflops\":{:.3},\"gflops_executed\":{:.3}}}",
-            arch.name(),
-            cfg.nbr_slots(),
-            rayon::current_num_threads(),
-            aps * fl.nominal * mult * 1e-9,
-            aps * fl.executed * mult * 1e-9,
-        )
+        NnBenchLine {
+            backend: "cpu",
+            adapter: None,
+            arch: arch.name(),
+            pass,
+            agents: b,
+            uav_nbrs: cfg.nbr_slots(),
+            pois,
+            threads: Some(rayon::current_num_threads()),
+            agents_per_s: aps.round(),
+            gflops: milli(aps * fl.nominal * mult * 1e-9),
+            gflops_executed: Some(milli(aps * fl.executed * mult * 1e-9)),
+        }
+        .to_json()
     };
     Ok(vec![
         line("actor_fwd", t_fwd, fa, 1.0),
