@@ -639,14 +639,21 @@ impl Config {
                 "its square is 0 or not finite in f32 (the propulsion power divides by it)",
             ));
         }
-        for v in [0.0, e.v_max] {
-            let j = crate::env::physics::slot_energy(v, e.num_pois, e.num_uavs - 1, en);
-            if !j.is_finite() {
-                return Err(key_err(
-                    "env.v_max",
-                    format!("the energy of a slot at {v} m/s is not finite ({j} J)"),
-                ));
-            }
+        if let Some((v, j)) = slot_energy_overflow(e) {
+            // Name the key whose default value makes the energy finite again.
+            let def = EnvConfig::default();
+            let culprit = ENERGY_KEYS
+                .iter()
+                .find(|(_, reset)| {
+                    let mut c = e.clone();
+                    reset(&mut c, &def);
+                    slot_energy_overflow(&c).is_none()
+                })
+                .map_or("env.v_max", |(k, _)| *k);
+            return Err(key_err(
+                culprit,
+                format!("with this value the energy of a slot at {v} m/s is not finite ({j} J)"),
+            ));
         }
         Ok(())
     }
@@ -656,6 +663,37 @@ impl Config {
         toml::to_string(self).unwrap_or_default()
     }
 }
+
+/// The speed and energy of a slot (at rest or at full speed, fully loaded) that overflows f32.
+fn slot_energy_overflow(e: &EnvConfig) -> Option<(f32, f32)> {
+    let c = Config {
+        env: e.clone(),
+        ..Config::default()
+    };
+    let p = crate::env::Params::new(&c);
+    [0.0, e.v_max].into_iter().find_map(|v| {
+        let j = crate::env::physics::slot_energy(v, e.num_pois, e.num_uavs - 1, &p.energy);
+        (!j.is_finite()).then_some((v, j))
+    })
+}
+
+/// The keys the slot energy depends on, each with a way to put back its default.
+type ResetKey = fn(&mut EnvConfig, &EnvConfig);
+const ENERGY_KEYS: [(&str, ResetKey); 13] = [
+    ("env.v_max", |e, d| e.v_max = d.v_max),
+    ("env.p0_w", |e, d| e.p0_w = d.p0_w),
+    ("env.pi_w", |e, d| e.pi_w = d.pi_w),
+    ("env.u_tip", |e, d| e.u_tip = d.u_tip),
+    ("env.v0", |e, d| e.v0 = d.v0),
+    ("env.d0", |e, d| e.d0 = d.d0),
+    ("env.rho", |e, d| e.rho = d.rho),
+    ("env.solidity", |e, d| e.solidity = d.solidity),
+    ("env.disc_area", |e, d| e.disc_area = d.disc_area),
+    ("env.tx_power_w", |e, d| e.tx_power_w = d.tx_power_w),
+    ("env.p_c_w", |e, d| e.p_c_w = d.p_c_w),
+    ("env.dt_fly_s", |e, d| e.dt_fly_s = d.dt_fly_s),
+    ("env.dt_tx_s", |e, d| e.dt_tx_s = d.dt_tx_s),
+];
 
 /// The most episodes one evaluation or expert set may have.
 pub const MAX_EPISODES: usize = 1_000_000;
