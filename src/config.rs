@@ -679,21 +679,15 @@ fn slot_energy_overflow(e: &EnvConfig) -> Option<(f32, f32)> {
 
 /// The keys the slot energy depends on, each with a way to put back its default.
 type ResetKey = fn(&mut EnvConfig, &EnvConfig);
-const ENERGY_KEYS: [(&str, ResetKey); 13] = [
-    ("env.v_max", |e, d| e.v_max = d.v_max),
-    ("env.p0_w", |e, d| e.p0_w = d.p0_w),
-    ("env.pi_w", |e, d| e.pi_w = d.pi_w),
-    ("env.u_tip", |e, d| e.u_tip = d.u_tip),
-    ("env.v0", |e, d| e.v0 = d.v0),
-    ("env.d0", |e, d| e.d0 = d.d0),
-    ("env.rho", |e, d| e.rho = d.rho),
-    ("env.solidity", |e, d| e.solidity = d.solidity),
-    ("env.disc_area", |e, d| e.disc_area = d.disc_area),
-    ("env.tx_power_w", |e, d| e.tx_power_w = d.tx_power_w),
-    ("env.p_c_w", |e, d| e.p_c_w = d.p_c_w),
-    ("env.dt_fly_s", |e, d| e.dt_fly_s = d.dt_fly_s),
-    ("env.dt_tx_s", |e, d| e.dt_tx_s = d.dt_tx_s),
-];
+macro_rules! env_resets {
+    ($($f:ident),*) => {
+        [$((concat!("env.", stringify!($f)), (|e, d| e.$f = d.$f) as ResetKey)),*]
+    };
+}
+const ENERGY_KEYS: [(&str, ResetKey); 13] = env_resets!(
+    v_max, p0_w, pi_w, u_tip, v0, d0, rho, solidity, disc_area, tx_power_w, p_c_w, dt_fly_s,
+    dt_tx_s
+);
 
 /// The most episodes one evaluation or expert set may have.
 pub const MAX_EPISODES: usize = 1_000_000;
