@@ -92,8 +92,9 @@ enum Cmd {
         iterations: u32,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, default_value = "runs/train")]
-        out: PathBuf,
+        /// Run directory [default: runs/train].
+        #[arg(long)]
+        out: Option<PathBuf>,
         /// Continue the run in this directory from its last checkpoint (same arguments).
         #[arg(long)]
         resume: Option<PathBuf>,
@@ -385,8 +386,11 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let config = load(&cfg)?;
             let (backend, ctx) = resolve_backend(cfg.backend)?;
-            if episodes == 0 {
-                bail!("--episodes must be >= 1");
+            if episodes == 0 || episodes > acp_gpu::config::MAX_EPISODES {
+                bail!(
+                    "--episodes {episodes}: must be in 1..={}",
+                    acp_gpu::config::MAX_EPISODES
+                );
             }
             let mut pol = policy::by_name(
                 &policy,
@@ -394,11 +398,15 @@ fn run(cli: Cli) -> Result<()> {
                 config.env.num_pois as usize,
             )
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-            report::ensure_dir(&out)?;
+            // One writer per directory; the result (trajectory + metrics) is staged and made
+            // visible in one step, so a failure or a kill leaves the previous result whole.
+            let _lock = report::rundir::lock(&out)?;
+            report::rundir::remove_temporaries(&out);
+            let stage = report::rundir::Staged::begin(&out, &["trajectory.jsonl", "metrics.json"])?;
             let mut traj = if no_trajectory {
                 None
             } else {
-                Some(report::AtomicFile::create(&out.join("trajectory.jsonl"))?)
+                Some(stage.create("trajectory.jsonl")?)
             };
             let mut werr: Option<std::io::Error> = None;
             let mut sink = |b: &[u8]| {
@@ -422,28 +430,27 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(e) = werr {
                 return Err(e).context("writing trajectory.jsonl");
             }
-            let pois = {
-                let mut env = acp_gpu::env::EnvBatch::new(&config, 1);
-                env.reset(&[seed]);
-                env.poi_x
-                    .iter()
-                    .zip(&env.poi_y)
-                    .map(|(&x, &y)| [x, y])
-                    .collect()
-            };
+            // Only the grid layout shares its PoIs between episodes; the random layouts draw
+            // them from each episode's seed, so each episode's are recorded.
+            let shared = config.env.layout == acp_gpu::config::Layout::Grid;
+            let seeds: Vec<u64> = eps.iter().map(|e| e.seed).collect();
+            let mut all = report::episode_pois(&config, if shared { &seeds[..1] } else { &seeds });
             let doc = report::MetricsFile {
                 policy: &policy,
                 backend,
                 config: &config,
-                pois,
+                pois: all[0].clone(),
+                pois_shared: shared,
+                episode_pois: (!shared).then(|| std::mem::take(&mut all)),
                 episodes: &eps,
                 mean: report::mean_metrics(&eps),
             };
             let json = serde_json::to_vec_pretty(&doc)?;
             if let Some(t) = traj {
-                t.commit()?;
+                stage.finish(t)?;
             }
-            report::write_atomic(&out.join("metrics.json"), &json)?;
+            stage.write("metrics.json", &json)?;
+            stage.commit()?;
             print!("{}", report::table(&policy, &eps));
             println!("wrote {}", out.join("metrics.json").display());
             Ok(())
@@ -497,9 +504,15 @@ fn run(cli: Cli) -> Result<()> {
             }
             check_envs(envs)?;
             let backend = train_backend(cfg.backend, arch)?;
-            let (out, resume) = match resume {
-                Some(dir) => (dir, true),
-                None => (out, false),
+            let (out, resume) = match (resume, out) {
+                // `--out` used to be ignored silently next to `--resume`.
+                (Some(dir), Some(o)) if o != dir => bail!(
+                    "--out {} and --resume {} name different directories; --resume continues the run in place",
+                    o.display(),
+                    dir.display()
+                ),
+                (Some(dir), _) => (dir, true),
+                (None, o) => (o.unwrap_or_else(|| PathBuf::from("runs/train")), false),
             };
             let opts = acp_gpu::train::TrainOptions {
                 cfg: config,
@@ -515,13 +528,30 @@ fn run(cli: Cli) -> Result<()> {
                 backend,
                 init,
             };
-            let s = acp_gpu::train::train(&opts)?;
-            println!(
-                "trained {} iterations in {:.1} s ({:.0} env-steps/s over the whole run)",
-                iterations,
-                s.seconds,
-                s.env_steps as f64 / s.seconds.max(1e-9)
-            );
+            // Ctrl-C / SIGTERM: stop at the next episode boundary with a checkpoint (exit 130);
+            // a second one exits at once (acp_gpu::signal).
+            acp_gpu::signal::install().context("installing the SIGINT/SIGTERM handlers")?;
+            let s = match acp_gpu::train::train(&opts) {
+                Err(e @ acp_gpu::train::TrainError::Interrupted { .. }) => {
+                    eprintln!("{e}");
+                    std::process::exit(acp_gpu::signal::EXIT_INTERRUPTED);
+                }
+                r => r?,
+            };
+            // What this call did: a resume runs only the iterations after its checkpoint (none
+            // when it is already at --iterations).
+            let per_iter = (envs as u64 * opts.cfg.train.rollout_slots as u64).max(1);
+            match s.loop_env_steps / per_iter {
+                0 => println!(
+                    "nothing to train: the run already holds {iterations} or more iterations ({:.1} s)",
+                    s.seconds
+                ),
+                done => println!(
+                    "trained {done} iterations in {:.1} s ({:.0} env-steps/s in the RL loop)",
+                    s.seconds,
+                    s.loop_env_steps as f64 / s.loop_seconds.max(1e-9)
+                ),
+            }
             print!("{}", report::table("trained", &s.trained));
             for (name, eps) in &s.baselines {
                 print!("{}", report::table(name, eps));

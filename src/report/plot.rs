@@ -95,6 +95,12 @@ pub fn read_log(log: &Path) -> Result<Vec<Group>, PlotError> {
             .get("iteration")
             .and_then(|x| x.as_f64())
             .unwrap_or(i as f64);
+        if !plottable(x) {
+            return Err(err(format!(
+                "line {}: `iteration` = {x} is out of the plottable range (|v| <= {MAX_ABS:e})",
+                i + 1
+            )));
+        }
         let phase = obj
             .get("phase")
             .and_then(|p| p.as_str())
@@ -107,6 +113,12 @@ pub fn read_log(log: &Path) -> Result<Vec<Group>, PlotError> {
             let Some(y) = val.as_f64().filter(|y| y.is_finite()) else {
                 continue;
             };
+            if !plottable(y) {
+                return Err(err(format!(
+                    "line {}: `{k}` = {y} is out of the plottable range (|v| <= {MAX_ABS:e})",
+                    i + 1
+                )));
+            }
             let prefix = k.split_once('/').map(|(p, _)| p).unwrap_or("other");
             groups
                 .entry((
@@ -183,6 +195,14 @@ fn tick(v: f64) -> String {
     } else {
         s
     }
+}
+
+/// The largest magnitude plotted: beyond it the axis span overflows to infinity and the tick
+/// search never ends (a log with ±1.7e308 or a results.csv with `inf` hung `plot`).
+const MAX_ABS: f64 = 1e30;
+
+fn plottable(v: f64) -> bool {
+    v.is_finite() && v.abs() <= MAX_ABS
 }
 
 fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
@@ -307,12 +327,18 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
         reason,
     };
     let text = std::fs::read_to_string(csv).map_err(|e| err(e.to_string()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
+    // The `csv` crate, as the sweep writes it: quoted fields (a method or axis value with a
+    // comma) read back whole; a row of another width is an error naming its line.
+    let mut rd = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .from_reader(text.as_bytes());
+    let mut records = rd.records();
+    let header_rec = records
         .next()
         .ok_or_else(|| err("empty file".into()))?
-        .split(',')
-        .collect();
+        .map_err(|e| err(e.to_string()))?;
+    let header: Vec<&str> = header_rec.iter().collect();
     let done_col = header
         .iter()
         .position(|h| *h == "runs_done")
@@ -335,10 +361,9 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
     let mut methods: Vec<String> = Vec::new();
     let mut groups: Vec<String> = Vec::new();
     let mut out: Vec<SweepLine> = Vec::new();
-    for (n, line) in lines.enumerate() {
-        // results.csv quotes nothing that these columns hold (names and numbers), so a plain
-        // split is exact here; a quoted field would show up as a column-count mismatch.
-        let f: Vec<&str> = line.split(',').collect();
+    for (n, rec) in records.enumerate() {
+        let rec = rec.map_err(|e| err(format!("line {}: {e}", n + 2)))?;
+        let f: Vec<&str> = rec.iter().collect();
         if f.len() != header.len() {
             return Err(err(format!(
                 "line {}: {} fields, the header has {}",
@@ -405,6 +430,16 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
                     header[c + 1]
                 )));
             };
+            if !(plottable(m) && plottable(s)) {
+                return Err(err(format!(
+                    "line {}: `{}` / `{}` under {} / {} is not a finite number with |v| <= {MAX_ABS:e}",
+                    n + 2,
+                    f[*c],
+                    f[c + 1],
+                    header[*c],
+                    header[c + 1]
+                )));
+            }
             out[li].points[p].push((xi, m, s));
         }
     }
