@@ -444,6 +444,17 @@ impl Sweep {
             let ov = file.method.get(m).cloned().unwrap_or_default();
             let seeds = ov.seeds.clone().unwrap_or_else(|| file.seeds.clone());
             let episodes = ov.episodes.unwrap_or(file.episodes);
+            // Seeds x seed_stride used to saturate, so two seeds evaluated the same episodes.
+            let eval_seed = |seed: u64| {
+                seed.checked_mul(file.seed_stride)
+                    .filter(|s| s.checked_add(episodes as u64).is_some())
+                    .ok_or_else(|| {
+                        ferr(format!(
+                            "seed {seed} x seed_stride {} overflows the episode seeds (u64)",
+                            file.seed_stride
+                        ))
+                    })
+            };
             for p in &points {
                 let mut sets = file.set.clone();
                 if matches!(kind, MethodKind::Learned { .. }) {
@@ -473,7 +484,7 @@ impl Sweep {
                         kind: kind.clone(),
                         point: p.clone(),
                         seed,
-                        eval_seed: seed.saturating_mul(file.seed_stride),
+                        eval_seed: eval_seed(seed)?,
                         episodes,
                         sets: sets.clone(),
                         config: config.clone(),
@@ -521,7 +532,39 @@ pub const MARKER: &str = "COMPLETE";
 
 /// Whether `run` is complete in `out`.
 pub fn is_complete(out: &Path, run: &Run) -> bool {
-    run_dir(out, run).join(MARKER).is_file()
+    let dir = run_dir(out, run);
+    // A run whose metrics cannot be read is redone, not dropped from the tables.
+    dir.join(MARKER).is_file() && read_metrics(&dir).is_ok()
+}
+
+/// Refuses a sweep directory that holds a run of the same name made by another sweep (another
+/// config, evaluation seeds or episode count): it would count as this sweep's.
+fn check_same_sweep(sweep: &Sweep, out: &Path) -> Result<(), SweepError> {
+    for run in &sweep.runs {
+        let dir = run_dir(out, run);
+        let other = |what: &str| SweepError::File {
+            path: sweep.path.display().to_string(),
+            reason: format!(
+                "`{}` holds run `{}` of another sweep (its {what} differs); choose another --out",
+                out.display(),
+                run.name
+            ),
+        };
+        if let Ok(text) = std::fs::read_to_string(dir.join("config.toml")) {
+            if text != run.config.to_toml() {
+                return Err(other("config"));
+            }
+        }
+        let recorded: Option<RunRecord> = std::fs::read(dir.join("run.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok());
+        if let Some(j) = recorded {
+            if (j.eval_seed, j.episodes) != (run.eval_seed, run.episodes) {
+                return Err(other("evaluation seeds or episode count"));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Whether the training directory `tdir` holds a checkpoint that `train --resume` can continue
@@ -597,6 +640,7 @@ fn step(
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         cmd.env("RAYON_NUM_THREADS", (cores / exec.jobs).max(1).to_string());
     }
+    stop_with_parent(&mut cmd);
     let status = cmd
         .status()
         .map_err(|e| run_err(run, format!("cannot start {}: {e}", exec.exe.display())))?;
@@ -724,36 +768,120 @@ pub fn execute(
     let wall_s = started.elapsed().as_secs_f64();
 
     let m = read_metrics(&dir).map_err(|r| run_err(run, r))?;
-    let doc = serde_json::json!({
-        "name": run.name,
-        "index": run.index,
-        "method": run.method,
-        "kind": match &run.kind {
-            MethodKind::Baseline => serde_json::json!({"baseline": run.method}),
-            MethodKind::Checkpoint(c) => serde_json::json!({"checkpoint": {
-                "spec": c.spec, "path": p(&c.path), "sha256": c.sha256, "bytes": c.bytes}}),
-            MethodKind::Learned { algo, arch, pretrain } =>
-                serde_json::json!({"algo": algo, "arch": arch, "pretrain": pretrain}),
+    let doc = RunRecord {
+        name: run.name.clone(),
+        index: run.index,
+        method: run.method.clone(),
+        kind: match &run.kind {
+            MethodKind::Baseline => RunKind::Baseline {
+                baseline: run.method.clone(),
+            },
+            MethodKind::Checkpoint(c) => RunKind::Checkpoint {
+                checkpoint: CheckpointRecord {
+                    spec: c.spec.clone(),
+                    path: p(&c.path),
+                    sha256: c.sha256.clone(),
+                    bytes: c.bytes,
+                },
+            },
+            MethodKind::Learned {
+                algo,
+                arch,
+                pretrain,
+            } => RunKind::Learned {
+                algo: algo.to_string(),
+                arch: arch.to_string(),
+                pretrain: pretrain.to_string(),
+            },
         },
-        "point": run.point.iter().cloned().collect::<BTreeMap<_, _>>(),
-        "sets": run.sets,
-        "seed": run.seed,
-        "eval_seed": run.eval_seed,
-        "episodes": run.episodes,
-        "backend": m.backend,
-        "git_commit": commit,
-        "acp_gpu_version": env!("CARGO_PKG_VERSION"),
-        "sweep_file": p(&sweep.path),
-        "started_unix": started_unix,
-        "wall_s": wall_s,
-        "commands": commands,
-        "train_resumed": resumed,
-        "mean": {"acs": m.acs, "fairness": m.fairness, "energy_used_j": m.energy_j, "failed": m.failed},
-    });
+        point: run.point.iter().cloned().collect(),
+        sets: run.sets.clone(),
+        seed: run.seed,
+        eval_seed: run.eval_seed,
+        episodes: run.episodes,
+        backend: m.backend.clone(),
+        git_commit: commit.map(str::to_string),
+        acp_gpu_version: env!("CARGO_PKG_VERSION").to_string(),
+        sweep_file: p(&sweep.path),
+        started_unix,
+        wall_s,
+        commands,
+        train_resumed: resumed,
+        mean: RunMean {
+            acs: m.acs,
+            fairness: m.fairness,
+            energy_used_j: m.energy_j,
+            failed: m.failed,
+        },
+    };
     let bytes = serde_json::to_vec_pretty(&doc).map_err(|e| run_err(run, e.to_string()))?;
     report::write_atomic(&dir.join("run.json"), &bytes)?;
     report::write_atomic(&dir.join(MARKER), format!("{wall_s:.3}\n").as_bytes())?;
     Ok(Outcome::Done { wall_s })
+}
+
+/// `OUT/runs/NAME/run.json`: what ran, with which inputs, and its means (written and read
+/// through this struct).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+pub struct RunRecord {
+    pub name: String,
+    pub index: usize,
+    pub method: String,
+    pub kind: RunKind,
+    /// The axis values of the run's grid point.
+    pub point: BTreeMap<String, String>,
+    /// Every `--set` the run's config was built with.
+    pub sets: Vec<String>,
+    pub seed: u64,
+    /// First evaluation seed (`seed x seed_stride`).
+    pub eval_seed: u64,
+    pub episodes: usize,
+    pub backend: String,
+    pub git_commit: Option<String>,
+    pub acp_gpu_version: String,
+    pub sweep_file: String,
+    pub started_unix: u64,
+    pub wall_s: f64,
+    /// The command lines run, in order.
+    pub commands: Vec<Vec<String>>,
+    pub train_resumed: bool,
+    pub mean: RunMean,
+}
+
+/// The method of a [`RunRecord`] (`{"baseline": NAME}`, `{"checkpoint": {..}}` or the training
+/// arguments).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum RunKind {
+    Baseline {
+        baseline: String,
+    },
+    Checkpoint {
+        checkpoint: CheckpointRecord,
+    },
+    Learned {
+        algo: String,
+        arch: String,
+        pretrain: String,
+    },
+}
+
+/// The evaluated checkpoint of a checkpoint method.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+pub struct CheckpointRecord {
+    pub spec: String,
+    pub path: String,
+    pub sha256: String,
+    pub bytes: u64,
+}
+
+/// Means over a run's episodes, as in its `metrics.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, Deserialize)]
+pub struct RunMean {
+    pub acs: f64,
+    pub fairness: f64,
+    pub energy_used_j: f64,
+    pub failed: f64,
 }
 
 /// The numbers of a finished run that the tables use (means over its episodes).
@@ -800,7 +928,10 @@ pub struct RunReport {
 /// Runs every incomplete run of `sweep`, `exec.jobs` at a time, then writes the tables.
 /// A failed run does not stop the others, and the sweep then reports the failures.
 pub fn run_all(sweep: &Sweep, exec: &Exec) -> Result<RunReport, SweepError> {
-    report::ensure_dir(&exec.out)?;
+    // One sweep per directory at a time (each run's own directory is locked by its process).
+    let _lock = report::rundir::lock(&exec.out)?;
+    report::rundir::remove_temporaries(&exec.out);
+    check_same_sweep(sweep, &exec.out)?;
     // A copy of the sweep file makes the sweep directory self-describing as well.
     if let Ok(text) = std::fs::read(&sweep.path) {
         report::write_atomic(&exec.out.join("sweep.toml"), &text)?;
@@ -890,9 +1021,35 @@ pub fn run_index(
         }
     }
     report::ensure_dir(&exec.out)?;
+    check_same_sweep(sweep, &exec.out)?;
     let commit = git_commit(sweep.path.parent().unwrap_or_else(|| Path::new(".")));
     let o = execute(sweep, exec, run, commit.as_deref())?;
     Ok((run.clone(), o))
+}
+
+/// Linux: the child gets SIGTERM when the sweep dies (even by SIGKILL), so a killed sweep
+/// leaves no run going on alone; a `train` child then stops at its next episode boundary with
+/// a checkpoint that the next sweep resumes. Elsewhere nothing changes.
+fn stop_with_parent(cmd: &mut Command) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: prctl and getppid are async-signal-safe; the closure allocates nothing.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The parent may have died before the prctl: then there is nobody to wait for.
+                if libc::getppid() == 1 {
+                    return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+                }
+                Ok(())
+            });
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = cmd;
 }
 
 /// Single-quotes `s` for bash.
@@ -1049,44 +1206,38 @@ const METRICS: [Metric; 4] = [
     ("failed", "failed share of episodes", |m| m.failed, 2),
 ];
 
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
-}
-
-/// `results.csv`: one row per (method, axis point).
+/// `results.csv`: one row per (method, axis point), written with the `csv` crate (quoting what
+/// needs it) and read back the same way by `plot`.
 pub fn results_csv(sweep: &Sweep, cells: &[Cell]) -> String {
-    let mut s = String::from("method");
-    for a in &sweep.file.axis {
-        s.push(',');
-        s.push_str(&csv_field(&a.key));
-    }
-    s.push_str(",runs_done,runs_total");
+    let mut header = vec!["method".to_string()];
+    header.extend(sweep.file.axis.iter().map(|a| a.key.clone()));
+    header.extend(["runs_done".to_string(), "runs_total".to_string()]);
     for (name, ..) in METRICS {
-        let _ = write!(s, ",{name}_mean,{name}_std");
+        header.extend([format!("{name}_mean"), format!("{name}_std")]);
     }
-    s.push('\n');
+    let mut rows = vec![header];
     for c in cells {
-        s.push_str(&csv_field(&c.method));
-        for (_, v) in &c.point {
-            s.push(',');
-            s.push_str(&csv_field(v));
-        }
-        let _ = write!(s, ",{},{}", c.runs.len(), c.total);
+        let mut r = vec![c.method.clone()];
+        r.extend(c.point.iter().map(|(_, v)| v.clone()));
+        r.extend([c.runs.len().to_string(), c.total.to_string()]);
         for (_, _, f, _) in METRICS {
             if c.runs.is_empty() {
-                s.push_str(",,");
+                r.extend([String::new(), String::new()]);
             } else {
                 let (m, sd) = c.stat(f);
-                let _ = write!(s, ",{m:.6},{sd:.6}");
+                r.extend([format!("{m:.6}"), format!("{sd:.6}")]);
             }
         }
-        s.push('\n');
+        rows.push(r);
     }
-    s
+    let mut w = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    for r in &rows {
+        // Writing to a Vec cannot fail.
+        let _ = w.write_record(r);
+    }
+    String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
 }
 
 /// `results.md`: per metric, a table with a row per method and a column per axis point.

@@ -7,22 +7,13 @@ use acp_gpu::sweep::{self, MethodKind, Sweep};
 use std::path::{Path, PathBuf};
 mod common;
 
-use common::cli::{out_text, run, s};
-use std::process::{Command, Output};
+use common::cli::{assert_user_error, out_text, run, s};
+use std::process::Command;
 
 fn tmp(name: &str) -> PathBuf {
     let d = common::cli::tmp("sweep", name);
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn assert_user_error(o: &Output, needle: &str) {
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{}", out_text(o));
-    assert!(!e.contains("panicked"), "panic: {e}");
-    let lines: Vec<&str> = e.lines().filter(|l| l.starts_with("error")).collect();
-    assert_eq!(lines.len(), 1, "one error line: {e}");
-    assert!(lines[0].contains(needle), "`{needle}` not in: {e}");
 }
 
 #[test]
@@ -709,4 +700,83 @@ fn the_per_point_learned_uavs_sweep_trains_our_recipe_at_every_n() {
         "{set:?}"
     );
     assert!(set.iter().any(|s| s == "train.anchor_weight=4"), "{set:?}");
+}
+
+#[test]
+fn another_sweep_into_the_same_out_is_refused_and_a_corrupt_run_is_redone() {
+    let d = tmp("identity");
+    let cfg = std::fs::canonicalize("configs/ci-small.toml").unwrap();
+    let file = |name: &str, extra: &str| {
+        let p = d.join(name);
+        std::fs::write(
+            &p,
+            format!(
+                "config = {:?}\nmethods = [\"random\"]\nseeds = [1]\nepisodes = 1\n{extra}",
+                cfg.display().to_string()
+            ),
+        )
+        .unwrap();
+        p
+    };
+    let (a, b, c) = (
+        file("a.toml", ""),
+        file("b.toml", "set = [\"env.coverage_range_m=120\"]\n"),
+        file("c.toml", "seed_stride = 2000\n"),
+    );
+    let out = d.join("out");
+    let sweep = |f: &Path| run(&["sweep", s(f), "--backend", "cpu", "--out", s(&out)]);
+    let o = sweep(&a);
+    assert!(o.status.success(), "{}", out_text(&o));
+    // Same run names, another config or other evaluation seeds: refused, not "already complete".
+    assert_user_error(&sweep(&b), "another sweep");
+    assert_user_error(&sweep(&c), "another sweep");
+    // A complete run whose metrics.json is corrupt is redone, not dropped from the tables.
+    let sw = Sweep::load(&a, &[]).unwrap();
+    let dir = sweep::run_dir(&out, &sw.runs[0]);
+    // run.json reads back into its struct.
+    let rec: sweep::RunRecord =
+        serde_json::from_slice(&std::fs::read(dir.join("run.json")).unwrap()).unwrap();
+    assert_eq!(
+        (rec.name.as_str(), rec.eval_seed),
+        (sw.runs[0].name.as_str(), 1000)
+    );
+    assert!(matches!(rec.kind, sweep::RunKind::Baseline { ref baseline } if baseline == "random"));
+    std::fs::write(dir.join("metrics.json"), b"{ not json").unwrap();
+    assert!(!sweep::is_complete(&out, &sw.runs[0]));
+    let o = sweep(&a);
+    assert!(o.status.success(), "{}", out_text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("1 runs done"),
+        "{}",
+        out_text(&o)
+    );
+    assert!(sweep::is_complete(&out, &sw.runs[0]));
+    // Seeds x seed_stride that overflow u64 are refused (they saturated onto one seed).
+    let big = file("big.toml", "");
+    let text = std::fs::read_to_string(&big).unwrap().replace(
+        "seeds = [1]",
+        "seeds = [18446744073709551614, 18446744073709551615]",
+    );
+    std::fs::write(&big, text).unwrap();
+    assert_user_error(
+        &run(&["sweep", s(&big), "--list", "--out", s(&out)]),
+        "overflows",
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn results_csv_fields_with_commas_are_quoted_and_read_back_whole() {
+    let d = tmp("csv");
+    let csv = d.join("results.csv");
+    // What the sweep writes for an array-valued axis (`baseline.astar_speeds`).
+    std::fs::write(
+        &csv,
+        "method,baseline.astar_speeds,runs_done,runs_total,acs_mean,acs_std\n\
+         astar,\"[10.0, 25.0]\",1,1,0.5,0.0\nastar,\"[5.0, 25.0]\",1,1,0.6,0.0\n",
+    )
+    .unwrap();
+    let fig = acp_gpu::report::plot::read_results(&csv).unwrap();
+    assert_eq!(fig.x_values, ["[10.0, 25.0]", "[5.0, 25.0]"]);
+    let _ = std::fs::remove_dir_all(&d);
 }

@@ -19,6 +19,7 @@ pub mod pretrain;
 pub mod replay;
 pub mod rng;
 pub mod rollout;
+pub mod runstate;
 pub mod sac;
 pub mod td3;
 pub mod trpo;
@@ -35,6 +36,10 @@ use batch::Batch;
 use replay::Replay;
 use rng::SplitMix64;
 pub use rollout::{Rollouts, TrainBackend};
+use runstate::{
+    check_log, newest_checkpoint, started_here, state_crc, TrainerState, CONFIG_HASH_LINE,
+    STATE_CRC_KEY,
+};
 use serde_json::{json, Map, Value};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -77,6 +82,9 @@ pub enum TrainError {
     /// twice as its source.
     #[error("--backend gpu: {0}")]
     Gpu(crate::gpu::GpuError),
+    /// Stopped by SIGINT / SIGTERM at an episode boundary, after writing its checkpoint.
+    #[error("interrupted: `{out}` holds a checkpoint at iteration {iteration}; continue with --resume {out}")]
+    Interrupted { out: String, iteration: u32 },
 }
 
 impl From<crate::gpu::GpuError> for TrainError {
@@ -168,7 +176,12 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let p = Params::new(cfg);
     let (n, k) = (p.n, p.k);
     let iters_per_ep = cfg.env.slots / t.rollout_slots;
-    let ckpt_every = t.checkpoint_every.div_ceil(iters_per_ep) * iters_per_ep;
+    // Saturated: `train.checkpoint_every` near u32::MAX overflowed to 0 (a division by zero).
+    let ckpt_every = t
+        .checkpoint_every
+        .div_ceil(iters_per_ep)
+        .checked_mul(iters_per_ep)
+        .unwrap_or(u32::MAX / iters_per_ep * iters_per_ep);
     // A replay buffer too small for one slot of every env fails before OUT is created.
     if !o.algo.on_policy() {
         Replay::check_bytes(n, k, t.replay_bytes, o.envs)?;
@@ -189,41 +202,51 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         backend: roll.backend().clone(),
         ..o.clone()
     };
-    report::ensure_dir(&o.out)?;
+    // One writer per run directory; what a killed writer left half-written goes.
+    let _lock = report::rundir::lock(&o.out)?;
     let ckpt_dir = o.out.join("checkpoints");
-    report::ensure_dir(&ckpt_dir)?;
+    report::rundir::remove_temporaries(&o.out);
+    report::rundir::remove_temporaries(&ckpt_dir);
     let cfg_text = run_config_text(o);
     // The hash ignores --iterations, so a run can be resumed to go further.
     let hash = nn::config_hash(&run_config_text(&TrainOptions {
         iterations: 0,
         ..o.clone()
     }));
+    let newest = newest_checkpoint(&ckpt_dir);
+    // A run stopped before its first checkpoint holds nothing to continue: `--resume` starts it
+    // again from the beginning (the same arguments, checked against its config.toml).
+    let resume = o.resume && (newest.is_some() || !started_here(&o.out, &hash)?);
+    if !o.resume && (newest.is_some() || o.out.join("best.safetensors").exists()) {
+        return Err(setup_err(format!(
+            "`{}` already holds a training run; continue it with --resume {} or choose another --out",
+            o.out.display(),
+            o.out.display()
+        )));
+    }
+    if o.resume && !resume {
+        eprintln!(
+            "note: {} was stopped before its first checkpoint: starting it from the beginning",
+            o.out.display()
+        );
+    }
+    report::ensure_dir(&ckpt_dir)?;
     let log_path = o.out.join("log.jsonl");
     let t0 = Instant::now();
 
     // ---- state: fresh or resumed ----
     let mut log_lines: Vec<String> = Vec::new();
-    let mut st = if o.resume {
-        let (st, lines) = resume(o, &ckpt_dir, &log_path, &hash, n, k)?;
+    let mut st = if resume {
+        let (st, lines) = resume_run(o, newest, &log_path, &hash, n, k)?;
         log_lines = lines;
         st
     } else {
-        if o.out.join("log.jsonl").exists()
-            || ckpt_dir
-                .join(".")
-                .read_dir()
-                .map(|mut d| d.next().is_some())
-                .unwrap_or(false)
-        {
-            return Err(setup_err(format!(
-                "`{}` already holds a training run; continue it with --resume {} or choose another --out",
-                o.out.display(),
-                o.out.display()
-            )));
-        }
         // The backend is recorded but not hashed: a run may be resumed on another machine
         // (it then continues with that backend's float rounding; docs/TRAINING.md).
-        let text = format!("{cfg_text}# backend = {:?}\n", o.backend);
+        let text = format!(
+            "{cfg_text}# backend = {:?}\n{CONFIG_HASH_LINE}{hash}\n",
+            o.backend
+        );
         report::write_atomic(&o.out.join("config.toml"), text.as_bytes())?;
         let mut rng = SplitMix64::new(o.seed);
         let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut rng)?;
@@ -282,8 +305,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             best_score: f32::NEG_INFINITY,
             env_steps: 0,
         };
-        save_checkpoint(&st, o, &ckpt_dir, &hash)?;
+        // The log first: the checkpoint is the commit point, and the log is never behind it.
         write_log(&log_path, &log_lines)?;
+        save_checkpoint(&st, o, &ckpt_dir, &hash)?;
         st
     };
 
@@ -311,7 +335,15 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let steps_at_start = st.env_steps;
     let updates_at_start = st.l.updates;
     let mut rollout_seconds = 0f64;
+    let mut interrupted = false;
     while st.iter < o.iterations {
+        // SIGINT / SIGTERM: stop on an episode boundary, the only place a checkpoint can be.
+        if crate::signal::requested() && st.iter % iters_per_ep == 0 {
+            write_log(&log_path, &log_lines)?;
+            save_checkpoint(&st, o, &ckpt_dir, &hash)?;
+            interrupted = true;
+            break;
+        }
         let it = st.iter;
         if it % iters_per_ep == 0 {
             let ep = (it / iters_per_ep) as u64;
@@ -362,10 +394,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
         // ---- checkpoint (episode boundaries only) ----
         if st.iter % ckpt_every == 0 || st.iter == o.iterations {
+            write_log(&log_path, &log_lines)?;
             if st.iter % iters_per_ep == 0 {
                 save_checkpoint(&st, o, &ckpt_dir, &hash)?;
             }
-            write_log(&log_path, &log_lines)?;
         }
     }
     if let Some(b) = bar {
@@ -376,6 +408,12 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     write_log(&log_path, &log_lines)?;
     if !o.out.join("best.safetensors").exists() {
         save_actor(&st.l, &o.out.join("best.safetensors"), &hash, st.l.updates)?;
+    }
+    if interrupted {
+        return Err(TrainError::Interrupted {
+            out: o.out.display().to_string(),
+            iteration: st.iter,
+        });
     }
     // ---- final comparison on the evaluation seeds ----
     let mut best = ActorPolicy::load(&o.out.join("best.safetensors")).map_err(setup_err)?;
@@ -660,21 +698,31 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         step: st.l.updates,
     };
     let mut m = meta.to_map();
-    m.insert("trainer".into(), json!({
-        "iteration": st.iter,
-        "rng": st.rng.state.to_string(),
-        "best_score": if st.best_score.is_finite() { json!(st.best_score) } else { Value::Null },
-        "env_steps": st.env_steps,
-        "updates": st.l.updates,
-        "adam_t": st.l.slots().iter().map(|s| s.adam.t).collect::<Vec<_>>(),
-        "algo": o.algo.name(),
-        "arch": o.arch.name(),
-        "envs": o.envs,
-        "seed": o.seed,
-        "replay": format!("replay-{:06}.bin", st.iter),
-        "backend": o.backend.name(),
-        "value_norm": st.l.value_norm.to_f64s(),
-    }).to_string());
+    let trainer = TrainerState {
+        iteration: st.iter,
+        rng: st.rng.state.to_string(),
+        best_score: Some(st.best_score).filter(|v| v.is_finite()),
+        env_steps: st.env_steps,
+        updates: st.l.updates,
+        adam_t: st.l.slots().iter().map(|s| s.adam.t).collect(),
+        algo: o.algo.name().into(),
+        arch: o.arch.name().into(),
+        envs: o.envs,
+        seed: o.seed,
+        replay: format!("replay-{:06}.bin", st.iter),
+        backend: o.backend.name().into(),
+        value_norm: Some(st.l.value_norm.to_f64s()),
+    };
+    // Serialising plain fields cannot fail.
+    let trainer = serde_json::to_string(&trainer).unwrap_or_default();
+    let mut sorted: Vec<(&str, &[f32])> =
+        tensors.iter().map(|(n, _, v)| (n.as_str(), *v)).collect();
+    sorted.sort_by_key(|(n, _)| *n);
+    m.insert(
+        STATE_CRC_KEY.into(),
+        state_crc(&trainer, sorted).to_string(),
+    );
+    m.insert("trainer".into(), trainer);
     nn::checkpoint::write_tensors(&dir.join(format!("{name}.safetensors")), &tensors, Some(m))?;
     // Keep only the newest checkpoint and its replay file.
     if let Ok(rd) = std::fs::read_dir(dir) {
@@ -694,9 +742,9 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
 const ANCHOR_TENSOR: &str = "anchor.actor";
 
 /// Loads the newest checkpoint of `o.out` and the log lines before its iteration.
-fn resume(
+fn resume_run(
     o: &TrainOptions,
-    dir: &Path,
+    newest: Option<(u32, PathBuf)>,
     log_path: &Path,
     hash: &str,
     n: usize,
@@ -706,55 +754,76 @@ fn resume(
         path: o.out.display().to_string(),
         reason,
     };
-    let mut newest: Option<(u32, PathBuf)> = None;
-    for e in std::fs::read_dir(dir)
-        .map_err(|e| rerr(e.to_string()))?
-        .flatten()
-    {
-        let f = e.file_name().to_string_lossy().to_string();
-        if let Some(num) = f
-            .strip_prefix("iter-")
-            .and_then(|s| s.strip_suffix(".safetensors"))
-        {
-            if let Ok(i) = num.parse::<u32>() {
-                if newest.as_ref().is_none_or(|(j, _)| i > *j) {
-                    newest = Some((i, e.path()));
-                }
-            }
-        }
-    }
+    let dir = o.out.join("checkpoints");
+    let dir = dir.as_path();
     let (_, path) = newest.ok_or_else(|| rerr("no checkpoint in checkpoints/".into()))?;
     let (tensors, meta) = nn::checkpoint::read_tensors(&path)?;
     let cm = CheckpointMeta::from_map(&path.display().to_string(), &meta)?;
     if cm.config_hash != hash {
         return Err(rerr("the run's config (file, --set, --algo, --arch, --pretrain, --envs, --seed; --iterations may differ) differs from the checkpoint's; resume with the same arguments".into()));
     }
-    let tr: Value = meta
+    let tr_text = meta
         .get("trainer")
-        .and_then(|s| serde_json::from_str(s).ok())
         .ok_or_else(|| rerr("checkpoint has no trainer state".into()))?;
-    let get_u = |key: &str| {
-        tr.get(key)
-            .and_then(|v| v.as_u64())
-            .ok_or_else(|| rerr(format!("trainer state lacks `{key}`")))
-    };
-    let iter = get_u("iteration")? as u32;
-    let rng_state: u64 = tr
-        .get("rng")
-        .and_then(|v| v.as_str())
-        .and_then(|s| s.parse().ok())
-        .ok_or_else(|| rerr("bad rng state".into()))?;
-    let mut rng = SplitMix64::new(0);
-    rng.state = rng_state;
+    let crc = state_crc(
+        tr_text,
+        tensors.iter().map(|(n, (_, v))| (n.as_str(), v.as_slice())),
+    );
+    if meta.get(STATE_CRC_KEY).map(String::as_str) != Some(crc.to_string().as_str()) {
+        return Err(rerr(format!(
+            "checkpoint `{}`: its trainer state or tensors do not match their checksum (corrupt, edited, or written by an older acp-gpu)",
+            path.display()
+        )));
+    }
+    let tr: TrainerState =
+        serde_json::from_str(tr_text).map_err(|e| rerr(format!("trainer state: {e}")))?;
+    let iter = tr.iteration;
     let t = &o.cfg.train;
+    let steps_per_iter = o.envs as u64 * t.rollout_slots as u64;
+    let fields = [
+        (tr.algo == o.algo.name(), "algo"),
+        (tr.arch == o.arch.name(), "arch"),
+        ((tr.envs, tr.seed) == (o.envs, o.seed), "envs and seed"),
+        (tr.replay == format!("replay-{iter:06}.bin"), "replay"),
+        (
+            tr.env_steps == iter as u64 * steps_per_iter,
+            "env_steps (iteration x envs x rollout_slots)",
+        ),
+        (tr.best_score.is_none_or(f32::is_finite), "best_score"),
+    ];
+    if let Some((_, what)) = fields.iter().find(|(ok, _)| !ok) {
+        return Err(rerr(format!(
+            "trainer state: `{what}` does not fit this run"
+        )));
+    }
+    let iters_per_ep = (o.cfg.env.slots / o.cfg.train.rollout_slots).max(1);
+    if !iter.is_multiple_of(iters_per_ep) {
+        return Err(rerr(format!(
+            "trainer state: iteration {iter} is not an episode boundary (a multiple of {iters_per_ep})"
+        )));
+    }
+    if path.file_name() != Some(std::ffi::OsStr::new(&format!("iter-{iter:06}.safetensors"))) {
+        return Err(rerr(format!(
+            "trainer state: iteration {iter} does not match the file name `{}`",
+            path.display()
+        )));
+    }
+    let mut rng = SplitMix64::new(0);
+    rng.state = tr
+        .rng
+        .parse()
+        .map_err(|_| rerr("trainer state: bad rng state".into()))?;
     let mut dummy = SplitMix64::new(0);
     let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut dummy)?;
-    l.updates = get_u("updates")?;
-    let adam_t: Vec<u64> = tr
-        .get("adam_t")
-        .and_then(|v| v.as_array())
-        .map(|a| a.iter().filter_map(|x| x.as_u64()).collect())
-        .unwrap_or_default();
+    l.updates = tr.updates;
+    let adam_t = &tr.adam_t;
+    if adam_t.len() != l.slots().len() {
+        return Err(rerr(format!(
+            "trainer state: {} Adam step counts for {} networks",
+            adam_t.len(),
+            l.slots().len()
+        )));
+    }
     for (si, s) in l.slots_mut().into_iter().enumerate() {
         for (net, v) in [
             (s.net.clone(), &mut s.p),
@@ -804,31 +873,23 @@ fn resume(
         }
         l.anchor = Some(vals.clone());
     }
-    // `value_norm` (PPO's return statistics, exact f64 in JSON): checkpoints older than it load
-    // with the identity normalisation.
-    if let Some(v) = tr.get("value_norm") {
-        let xs: Option<Vec<f64>> = v
-            .as_array()
-            .map(|a| a.iter().filter_map(|x| x.as_f64()).collect());
-        l.value_norm = xs
-            .as_deref()
-            .and_then(ppo::RunningStat::from_f64s)
-            .ok_or_else(|| {
-                rerr("trainer state `value_norm` is not [mean, var >= 0, count >= 0]".into())
-            })?;
+    // `value_norm` (PPO's return statistics, exact f64): checkpoints older than it load with
+    // the identity normalisation.
+    if let Some(v) = tr.value_norm {
+        l.value_norm = ppo::RunningStat::from_f64s(&v).ok_or_else(|| {
+            rerr("trainer state `value_norm` is not [mean, var >= 0, count >= 0]".into())
+        })?;
     }
-    let rfile = tr
-        .get("replay")
-        .and_then(|v| v.as_str())
-        .ok_or_else(|| rerr("no replay file named".into()))?;
     let (replay_envs, replay_bytes) = o.algo.replay_layout(o.envs, t, n, k);
-    let replay = Replay::load(&dir.join(rfile), n, k, replay_bytes, replay_envs)?;
-    let best_score = tr
-        .get("best_score")
-        .and_then(|v| v.as_f64())
-        .map(|v| v as f32)
-        .unwrap_or(f32::NEG_INFINITY);
-    let env_steps = get_u("env_steps")?;
+    let replay = Replay::load(&dir.join(&tr.replay), n, k, replay_bytes, replay_envs)?;
+    let best_score = tr.best_score.unwrap_or(f32::NEG_INFINITY);
+    if best_score == f32::NEG_INFINITY {
+        // No evaluation before the checkpoint: a best.safetensors is a stand-in written at a
+        // stop (the actor of that moment); the continued run writes the real one, as an
+        // uninterrupted run would.
+        let _ = std::fs::remove_file(o.out.join("best.safetensors"));
+    }
+    let env_steps = tr.env_steps;
     // Log lines of the RL iterations after the checkpoint are dropped (they are replayed);
     // pre-training lines stay.
     let text = std::fs::read_to_string(log_path).unwrap_or_default();
@@ -843,6 +904,7 @@ fn resume(
         })
         .map(|s| s.to_string())
         .collect();
+    check_log(&lines, iter, o.pretrain).map_err(rerr)?;
     eprintln!("resuming {} at iteration {iter}", o.out.display());
     Ok((
         State {
