@@ -1,6 +1,8 @@
 //! SIGINT / SIGTERM for long commands (`train`): the first signal asks the command to stop at
 //! its next safe point (the trainer: the next episode boundary, where it writes a checkpoint and
-//! exits 130); a second one exits at once with 130. The run directories' commit protocol
+//! exits 130); a second one exits at once with 130. SIGHUP only asks to stop, however often it
+//! comes: it is what a sweep's children get when the sweep dies (`PR_SET_PDEATHSIG`), and the
+//! kernel sends it again as each of the dying sweep's threads exits. The run directories' commit protocol
 //! (`report::rundir`, the trainer's checkpoint order) leaves a resumable run either way.
 //!
 //! Nothing here is installed unless the CLI asks ([`install`]), so library users and tests keep
@@ -14,7 +16,7 @@ pub const EXIT_INTERRUPTED: i32 = 130;
 
 static STOP: OnceLock<Arc<AtomicBool>> = OnceLock::new();
 
-/// Installs the handlers for SIGINT and SIGTERM (once; later calls do nothing).
+/// Installs the handlers for SIGINT, SIGTERM and SIGHUP (once; later calls do nothing).
 pub fn install() -> std::io::Result<()> {
     if STOP.get().is_some() {
         return Ok(());
@@ -27,6 +29,8 @@ pub fn install() -> std::io::Result<()> {
         signal_hook::flag::register_conditional_shutdown(sig, EXIT_INTERRUPTED, flag.clone())?;
         signal_hook::flag::register(sig, flag.clone())?;
     }
+    #[cfg(unix)]
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, flag.clone())?;
     let _ = STOP.set(flag);
     Ok(())
 }

@@ -1025,9 +1025,11 @@ pub fn run_index(
     Ok((run.clone(), o))
 }
 
-/// Linux: the child gets SIGTERM when the sweep dies (even by SIGKILL), so a killed sweep
+/// Linux: the child gets SIGHUP when the sweep dies (even by SIGKILL), so a killed sweep
 /// leaves no run going on alone; a `train` child then stops at its next episode boundary with
-/// a checkpoint that the next sweep resumes. Elsewhere nothing changes.
+/// a checkpoint that the next sweep resumes (SIGHUP, not SIGTERM: the kernel sends it once per
+/// exiting thread of the sweep, and a second SIGTERM would stop the child at once, without
+/// that checkpoint; `crate::signal`). Elsewhere nothing changes.
 fn stop_with_parent(cmd: &mut Command) {
     #[cfg(target_os = "linux")]
     {
@@ -1035,7 +1037,7 @@ fn stop_with_parent(cmd: &mut Command) {
         // SAFETY: prctl and getppid are async-signal-safe; the closure allocates nothing.
         unsafe {
             cmd.pre_exec(|| {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGHUP) != 0 {
                     return Err(std::io::Error::last_os_error());
                 }
                 // The parent may have died before the prctl: then there is nobody to wait for.

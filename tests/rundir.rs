@@ -545,7 +545,16 @@ fn a_killed_sweep_takes_its_running_train_down_with_a_checkpoint() {
         );
         std::thread::sleep(Duration::from_millis(10));
     }
-    let log = std::fs::read_to_string(tdir.parent().unwrap().join("train.log")).unwrap();
-    assert!(log.contains("interrupted"), "{log}");
+    // The message follows the lock's release (it is printed after `train` returns).
+    let log_path = tdir.parent().unwrap().join("train.log");
+    let t0 = Instant::now();
+    loop {
+        let log = std::fs::read_to_string(&log_path).unwrap();
+        if log.contains("interrupted") {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "{log}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let _ = std::fs::remove_dir_all(&d);
 }
