@@ -29,10 +29,23 @@ pub fn install() -> std::io::Result<()> {
         signal_hook::flag::register_conditional_shutdown(sig, EXIT_INTERRUPTED, flag.clone())?;
         signal_hook::flag::register(sig, flag.clone())?;
     }
+    // Not where SIGHUP is ignored (`nohup acp-gpu train &`): that run must outlive its terminal.
     #[cfg(unix)]
-    signal_hook::flag::register(signal_hook::consts::SIGHUP, flag.clone())?;
+    if !ignored(signal_hook::consts::SIGHUP) {
+        signal_hook::flag::register(signal_hook::consts::SIGHUP, flag.clone())?;
+    }
     let _ = STOP.set(flag);
     Ok(())
+}
+
+/// Whether `sig` is ignored in this process (inherited from the parent, as `nohup` does).
+#[cfg(unix)]
+fn ignored(sig: i32) -> bool {
+    // SAFETY: sigaction with a null new action only reads the current one into `old`.
+    unsafe {
+        let mut old: libc::sigaction = std::mem::zeroed();
+        libc::sigaction(sig, std::ptr::null(), &mut old) == 0 && old.sa_sigaction == libc::SIG_IGN
+    }
 }
 
 /// Whether a stop was asked for (always false without [`install`]).
