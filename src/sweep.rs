@@ -1037,6 +1037,8 @@ fn stop_with_parent(cmd: &mut Command) {
         // SAFETY: prctl and getppid are async-signal-safe; the closure allocates nothing.
         unsafe {
             cmd.pre_exec(|| {
+                // A sweep started under nohup passes SIGHUP on as ignored; the child must hear it.
+                libc::signal(libc::SIGHUP, libc::SIG_DFL);
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGHUP) != 0 {
                     return Err(std::io::Error::last_os_error());
                 }
