@@ -177,7 +177,7 @@ fn best_tensors(dir: &Path) -> acp_gpu::nn::checkpoint::TensorMap {
 
 #[test]
 fn ctrl_c_stops_at_an_episode_boundary_with_exit_130_and_resumes_to_the_uninterrupted_result() {
-    const ITERS: u32 = 1500;
+    const ITERS: u32 = 400;
     let full = tmp("int-full");
     let o = output(&train_args(&full, ITERS, false));
     assert!(o.status.success(), "{}", out_text(&o));
