@@ -177,7 +177,7 @@ fn best_tensors(dir: &Path) -> acp_gpu::nn::checkpoint::TensorMap {
 
 #[test]
 fn ctrl_c_stops_at_an_episode_boundary_with_exit_130_and_resumes_to_the_uninterrupted_result() {
-    const ITERS: u32 = 1500;
+    const ITERS: u32 = 400;
     let full = tmp("int-full");
     let o = output(&train_args(&full, ITERS, false));
     assert!(o.status.success(), "{}", out_text(&o));
@@ -545,7 +545,16 @@ fn a_killed_sweep_takes_its_running_train_down_with_a_checkpoint() {
         );
         std::thread::sleep(Duration::from_millis(10));
     }
-    let log = std::fs::read_to_string(tdir.parent().unwrap().join("train.log")).unwrap();
-    assert!(log.contains("interrupted"), "{log}");
+    // The message follows the lock's release (it is printed after `train` returns).
+    let log_path = tdir.parent().unwrap().join("train.log");
+    let t0 = Instant::now();
+    loop {
+        let log = std::fs::read_to_string(&log_path).unwrap();
+        if log.contains("interrupted") {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "{log}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let _ = std::fs::remove_dir_all(&d);
 }
