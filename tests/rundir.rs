@@ -14,8 +14,13 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 /// `train` on ci-small with the FAST settings, `iters` iterations, into (or resuming) `out`.
+/// A tiny DDPG run (an off-policy replay ring: the replay-file sizes and rename counts below are
+/// its; the default PPO's resume is checked in tests/train_cli.rs).
 fn train_args(out: &Path, iters: u32, resume: bool) -> Vec<String> {
-    let mut a: Vec<String> = vec!["train".into(), "--iterations".into(), iters.to_string()];
+    let mut a: Vec<String> = ["train", "--algo", "ddpg", "--iterations"]
+        .map(String::from)
+        .to_vec();
+    a.push(iters.to_string());
     a.extend(FAST.iter().map(|s| s.to_string()));
     for kv in ["--backend", "cpu", "--set", "train.checkpoint_every=4"] {
         a.push(kv.into());
