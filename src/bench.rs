@@ -97,6 +97,18 @@ pub struct TrainBench {
     pub rollout_share: f64,
 }
 
+/// Agents in one gradient update: a replay batch (`batch_slots * N`) off-policy, a PPO minibatch
+/// (`envs * rollout_slots / ppo_minibatches * N`), TRPO's whole rollout.
+fn agents_per_update(cfg: &Config, envs: usize, algo: crate::train::Algo) -> usize {
+    let (t, n) = (&cfg.train, cfg.env.num_uavs as usize);
+    let rollout = envs * t.rollout_slots as usize;
+    match algo {
+        crate::train::Algo::Ppo => rollout.div_ceil(t.ppo_minibatches as usize) * n,
+        crate::train::Algo::Trpo => rollout * n,
+        _ => t.batch_slots as usize * n,
+    }
+}
+
 /// Times `iterations` trainer iterations (no pre-training, updates from the first iteration) in a
 /// scratch directory that is removed afterwards, with rollouts on `backend`.
 pub fn bench_train(
@@ -152,7 +164,7 @@ pub fn bench_train(
         seconds: secs,
         env_steps_per_s: s.loop_env_steps as f64 / secs,
         updates_per_s: s.loop_updates as f64 / secs,
-        agents_per_update: cfg.train.batch_slots as usize * cfg.env.num_uavs as usize,
+        agents_per_update: agents_per_update(&cfg, envs, algo),
         rollout_share: s.rollout_seconds / secs,
     })
 }

@@ -173,7 +173,7 @@ enum Cmd {
     },
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
-        /// env | nn | train (train: --steps / train.rollout_slots DDPG iterations; with --backend gpu the rollouts run on the device)
+        /// env | nn | train (train: --steps / train.rollout_slots iterations of --algo (default ddpg); with --backend gpu the rollouts run on the device)
         what: String,
         #[command(flatten)]
         cfg: ConfigArgs,
@@ -182,6 +182,9 @@ enum Cmd {
         /// Slots to time.
         #[arg(long, default_value_t = 256)]
         steps: usize,
+        /// `bench train`: the algorithm (ddpg | td3 | sac | trpo | ppo).
+        #[arg(long, default_value = "ddpg")]
+        algo: String,
         #[arg(long)]
         json: bool,
     },
@@ -725,9 +728,13 @@ fn run(cli: Cli) -> Result<()> {
             cfg,
             envs,
             steps,
+            algo,
             json,
         } => {
             let config = load(&cfg)?;
+            let algo = acp_gpu::train::Algo::parse(&algo).with_context(|| {
+                format!("--algo `{algo}`: expected ddpg, td3, sac, trpo or ppo")
+            })?;
             let (_, ctx) = resolve_backend(cfg.backend)?;
             if envs == 0 || steps == 0 {
                 bail!("--envs and --steps must be >= 1");
@@ -791,19 +798,13 @@ fn run(cli: Cli) -> Result<()> {
                         None => acp_gpu::train::TrainBackend::Cpu,
                     };
                     let iters = (steps as u32 / config.train.rollout_slots).max(1);
-                    let r = bench::bench_train(
-                        &config,
-                        envs,
-                        iters,
-                        acp_gpu::train::Algo::Ddpg,
-                        &backend,
-                    )?;
+                    let r = bench::bench_train(&config, envs, iters, algo, &backend)?;
                     if json {
                         println!("{}", serde_json::to_string(&r)?);
                     } else {
                         println!(
-                            "train {} ({}, ddpg): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s; rollouts {:.1}% of the time)",
-                            r.backend, r.adapter, r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds, 100.0 * r.rollout_share
+                            "train {} ({}, {}): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s; rollouts {:.1}% of the time)",
+                            r.backend, r.adapter, r.algo, r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds, 100.0 * r.rollout_share
                         );
                     }
                     Ok(())
