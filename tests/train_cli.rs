@@ -378,47 +378,32 @@ fn bad_train_arguments_are_one_line_errors() {
 
 #[test]
 fn bench_train_prints_json() {
-    let o = run(&[
-        "bench",
-        "train",
-        "--backend",
-        "cpu",
-        "--config",
-        "configs/ci-small.toml",
-        "--envs",
-        "4",
-        "--steps",
-        "32",
-        "--json",
-    ]);
-    let s = ok(&o);
-    let v: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
-    assert_eq!(v["bench"], "train");
-    assert_eq!(v["iterations"], 2);
-    assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
-    // 2 iterations x 8 updates.
-    assert!(v["updates_per_s"].as_f64().unwrap() > 0.0);
-    assert_eq!(v["algo"], "ddpg");
-    // PPO: one update per minibatch, 4 envs x 16 slots / 4 minibatches x 3 UAVs agents each.
-    let o = run(&[
-        "bench",
-        "train",
-        "--backend",
-        "cpu",
-        "--config",
-        "configs/ci-small.toml",
-        "--envs",
-        "4",
-        "--steps",
-        "32",
-        "--json",
-        "--algo",
-        "ppo",
-    ]);
-    let v: serde_json::Value = serde_json::from_str(ok(&o).trim()).unwrap();
-    assert_eq!(v["algo"], "ppo");
-    assert_eq!(v["agents_per_update"], 48);
-    assert!(v["updates_per_s"].as_f64().unwrap() > 0.0);
+    // (algo, agents per update): DDPG a replay batch (FAST has none: the default 128 slots x 3
+    // UAVs), PPO a minibatch (4 envs x 16 slots / 4 minibatches x 3 UAVs).
+    for (algo, agents) in [("ddpg", 384), ("ppo", 48)] {
+        let o = run(&[
+            "bench",
+            "train",
+            "--backend",
+            "cpu",
+            "--config",
+            "configs/ci-small.toml",
+            "--envs",
+            "4",
+            "--steps",
+            "32",
+            "--json",
+            "--algo",
+            algo,
+        ]);
+        let v: serde_json::Value = serde_json::from_str(ok(&o).trim()).unwrap();
+        assert_eq!(v["bench"], "train");
+        assert_eq!(v["algo"], algo);
+        assert_eq!(v["iterations"], 2);
+        assert_eq!(v["agents_per_update"], agents);
+        assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
+        assert!(v["updates_per_s"].as_f64().unwrap() > 0.0);
+    }
     let o = run(&["bench", "train", "--algo", "a2c", "--envs", "4"]);
     assert_eq!(o.status.code(), Some(2));
 }

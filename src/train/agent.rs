@@ -309,7 +309,7 @@ pub fn bad_grad_tensor(s: &Slot) -> Option<String> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::config::Config;
     use crate::env::EnvBatch;
@@ -317,7 +317,8 @@ mod tests {
     use crate::train::batch::Batch;
     use crate::train::pretrain::bc_loss_grad;
 
-    fn small() -> (Config, ObsBatch) {
+    /// A 3-UAV, 25-PoI config and the observations of 4 envs after reset (shared by unit tests).
+    pub(crate) fn small() -> (Config, ObsBatch) {
         let sets: Vec<String> = ["env.cells=5", "env.num_pois=25", "env.num_uavs=3"]
             .iter()
             .map(|s| s.to_string())

@@ -514,17 +514,7 @@ mod tests {
 
     #[test]
     fn popart_rescaling_keeps_the_denormalised_values() {
-        use crate::config::Config;
-        use crate::env::EnvBatch;
-        let sets: Vec<String> = ["env.cells=5", "env.num_pois=25", "env.num_uavs=3"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        let cfg = Config::load(None, &sets).unwrap();
-        let mut env = EnvBatch::new(&cfg, 4);
-        env.reset(&[1, 2, 3, 4]);
-        let mut obs = ObsBatch::new(4, 3, 25);
-        env.observe(&mut obs);
+        let (cfg, obs) = crate::train::agent::tests::small();
         let mut rng = SplitMix64::new(3);
         let mut l = Learner::new(
             crate::train::Algo::Ppo,
