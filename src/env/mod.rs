@@ -219,12 +219,22 @@ impl ObsBatch {
     /// battery (`observe_env` writes their features for all and encodes locality in the masks
     /// alone). The padding slot of N = 1 stays masked.
     pub fn globalized(&self) -> ObsBatch {
-        let mut g = self.clone();
-        if self.n > 1 {
-            g.nbr_mask.fill(1.0);
-        }
-        g.poi_mask.fill(1.0);
+        let mut g = ObsBatch::default();
+        g.globalize_from(self);
         g
+    }
+
+    /// [`ObsBatch::globalized`] into `self`, reusing its buffers.
+    pub fn globalize_from(&mut self, src: &ObsBatch) {
+        (self.envs, self.n, self.k) = (src.envs, src.n, src.k);
+        self.self_feat.clone_from(&src.self_feat);
+        self.nbr_feat.clone_from(&src.nbr_feat);
+        self.poi_feat.clone_from(&src.poi_feat);
+        self.nbr_mask.clear();
+        self.nbr_mask
+            .resize(src.nbr_mask.len(), if src.n > 1 { 1.0 } else { 0.0 });
+        self.poi_mask.clear();
+        self.poi_mask.resize(src.poi_mask.len(), 1.0);
     }
 }
 

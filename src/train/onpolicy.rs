@@ -80,12 +80,18 @@ pub fn gae(
     adv
 }
 
+/// Mean and (population) variance, in f64.
+pub fn mean_var(x: &[f32]) -> (f64, f64) {
+    let n = x.len().max(1) as f64;
+    let m = x.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let v = x.iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / n;
+    (m, v)
+}
+
 /// `(x - mean) / std` over the whole batch (std floored at 1e-8), in f64.
 pub fn normalized(x: &[f32]) -> Vec<f32> {
-    let m = x.iter().map(|&a| a as f64).sum::<f64>() / x.len().max(1) as f64;
-    let sd = (x.iter().map(|&a| (a as f64 - m).powi(2)).sum::<f64>() / x.len().max(1) as f64)
-        .sqrt()
-        .max(1e-8);
+    let (m, v) = mean_var(x);
+    let sd = v.sqrt().max(1e-8);
     x.iter().map(|&a| ((a as f64 - m) / sd) as f32).collect()
 }
 

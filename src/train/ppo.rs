@@ -19,7 +19,7 @@
 //!    `ppo_target_kl` (0 = never).
 
 use super::agent::{bad_grad_tensor, Learner};
-use super::onpolicy::{gae, normalized, OnPolicyRollout};
+use super::onpolicy::{gae, mean_var, normalized, OnPolicyRollout};
 use super::replay::Replay;
 use super::rng::SplitMix64;
 use super::UpdateError;
@@ -304,7 +304,7 @@ pub fn update(
     // ---- epochs over minibatches ----
     let mb = recs.div_ceil(t.ppo_minibatches as usize).max(1);
     let mut order: Vec<usize> = (0..recs).collect();
-    let mut mobs = ObsBatch::default();
+    let (mut mobs, mut gobs) = (ObsBatch::default(), ObsBatch::default());
     let (mut mu, mut vout) = (Vec::new(), Vec::new());
     let clip = t.ppo_clip;
     let (mut s_pg, mut s_v, mut s_kl, mut s_cf, mut s_ent, mut nb) =
@@ -363,9 +363,8 @@ pub fn update(
                 *v = v.clamp(super::sac::LOG_STD_MIN, super::sac::LOG_STD_MAX);
             }
             // -- value: (clipped) squared error on normalised returns --
-            let gobs;
             let vobs = if central {
-                gobs = mobs.globalized();
+                gobs.globalize_from(&mobs);
                 &gobs
             } else {
                 &mobs
@@ -415,11 +414,10 @@ pub fn update(
     }
     let nb = nb.max(1.0);
     // Explained variance of the rollout's value predictions (CleanRL's diagnostic).
-    let (ym, yv) = mean_var(&returns);
+    let (_, yv) = mean_var(&returns);
     let resid: Vec<f32> = returns.iter().zip(&v).map(|(r, v)| r - v).collect();
     let (_, rv) = mean_var(&resid);
     let ev = if yv > 0.0 { 1.0 - rv / yv } else { 0.0 };
-    let _ = ym;
     Ok(vec![
         ("losses/policy", (s_pg / nb) as f32),
         ("losses/value", (s_v / nb) as f32),
@@ -431,13 +429,6 @@ pub fn update(
         ("charts/learning_rate", l.actor.adam.cfg.lr as f32),
         ("charts/value_norm_std", stat.std() as f32),
     ])
-}
-
-fn mean_var(x: &[f32]) -> (f64, f64) {
-    let n = x.len().max(1) as f64;
-    let m = x.iter().map(|&v| v as f64).sum::<f64>() / n;
-    let v = x.iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / n;
-    (m, v)
 }
 
 #[cfg(test)]
@@ -541,6 +532,24 @@ mod tests {
             }
         }
         assert!(stat.std() > 10.0);
+    }
+
+    #[test]
+    fn the_global_state_unmasks_every_uav_and_poi_and_reuses_its_buffer() {
+        let (_, obs) = crate::train::agent::tests::small();
+        assert!(obs.poi_mask.contains(&0.0), "the test needs masked PoIs");
+        // A reused buffer of another shape ends exactly like a fresh copy with all masks set.
+        let mut g = ObsBatch::new(1, 2, 3);
+        g.nbr_mask.fill(7.0);
+        g.globalize_from(&obs);
+        assert_eq!((g.envs, g.n, g.k), (obs.envs, obs.n, obs.k));
+        assert_eq!(g.self_feat, obs.self_feat);
+        assert_eq!(g.nbr_feat, obs.nbr_feat);
+        assert_eq!(g.poi_feat, obs.poi_feat);
+        assert_eq!(g.nbr_mask.len(), obs.nbr_mask.len());
+        assert!(g.nbr_mask.iter().all(|&m| m == 1.0));
+        assert_eq!(g.poi_mask.len(), obs.poi_mask.len());
+        assert!(g.poi_mask.iter().all(|&m| m == 1.0));
     }
 
     #[test]
