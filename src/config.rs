@@ -241,6 +241,9 @@ pub struct TrainConfig {
     /// Pre-training: expert episodes (Sec. V-A: 8 acs-first + 2 f-first).
     pub expert_acs_episodes: u32,
     pub expert_ff_episodes: u32,
+    /// Pre-training: expert episodes of the centralised `astar` planner (not in the paper, which
+    /// clones its two heuristics; 0 = the paper's experts only).
+    pub expert_astar_episodes: u32,
     /// Pre-training: maximum epochs and early-stopping patience (on a held-out expert episode).
     pub bc_max_epochs: u32,
     pub bc_patience: u32,
@@ -284,6 +287,26 @@ pub struct TrainConfig {
     /// DDPG / TD3 / SAC: TD3+BC's actor objective when > 0 (Fujimoto & Gu 2021: alpha 2.5):
     /// `-alpha Q / mean|Q| + mean (mu(s) - a)^2`, `a` the replay's action; 0 = the paper's `-Q`.
     pub td3bc_alpha: f32,
+    /// Every algorithm: scale the rewards the learner sees by the running std of the agents'
+    /// discounted returns (CleanRL's `NormalizeReward`; statistics in checkpoints). The logs and
+    /// evaluations keep the raw eq. 8 reward. false = the raw reward (the paper).
+    pub reward_scaling: bool,
+}
+
+impl TrainConfig {
+    /// The pre-training experts and their episode counts, in recording order.
+    pub fn experts(&self) -> [(&'static str, u32); 3] {
+        [
+            ("acs-first", self.expert_acs_episodes),
+            ("f-first", self.expert_ff_episodes),
+            ("astar", self.expert_astar_episodes),
+        ]
+    }
+
+    /// Expert episodes in all.
+    pub fn expert_episodes(&self) -> u64 {
+        self.experts().iter().map(|&(_, e)| e as u64).sum()
+    }
 }
 
 impl Default for TrainConfig {
@@ -317,6 +340,7 @@ impl Default for TrainConfig {
             trpo_vf_epochs: 4,
             expert_acs_episodes: 8,
             expert_ff_episodes: 2,
+            expert_astar_episodes: 0,
             bc_max_epochs: 100,
             bc_patience: 8,
             bc_lr: 1e-3,
@@ -335,6 +359,7 @@ impl Default for TrainConfig {
             ppo_value_norm: true,
             central_value: false,
             td3bc_alpha: 0.0,
+            reward_scaling: false,
         }
     }
 }
@@ -567,7 +592,7 @@ impl Config {
                 return Err(key_err(k, "must be >= 1"));
             }
         }
-        if t.expert_acs_episodes as u64 + t.expert_ff_episodes as u64 == 0 {
+        if t.expert_episodes() == 0 {
             return Err(key_err(
                 "train.expert_acs_episodes",
                 "pre-training needs at least one expert episode",
@@ -643,6 +668,7 @@ impl Config {
             ("train.eval_episodes", t.eval_episodes),
             ("train.expert_acs_episodes", t.expert_acs_episodes),
             ("train.expert_ff_episodes", t.expert_ff_episodes),
+            ("train.expert_astar_episodes", t.expert_astar_episodes),
         ] {
             if v as usize > MAX_EPISODES {
                 return Err(key_err(k, format!("{v}: at most {MAX_EPISODES}")));
@@ -661,7 +687,8 @@ impl Config {
         // Pre-training records every expert slot (the replay layout) in memory.
         let (n, k) = (self.env.num_uavs as usize, self.env.num_pois as usize);
         let slot_bytes = crate::train::replay::Replay::bytes_per_slot(n, k) as u64;
-        let experts = (t.expert_acs_episodes as u64 + t.expert_ff_episodes as u64)
+        let experts = t
+            .expert_episodes()
             .saturating_mul(self.env.slots as u64)
             .saturating_mul(slot_bytes);
         if experts > budget {

@@ -133,8 +133,10 @@ enum Cmd {
     /// Learning curves (Fig. 14) from a trainer's log.jsonl (one row of panels per group), or
     /// a sweep's results.csv as Figs. 11-12 (ACS and fairness against the swept parameter).
     Plot {
-        /// The trainer's OUT/log.jsonl, or a sweep's OUT/results.csv.
-        log: PathBuf,
+        /// The trainer's OUT/log.jsonl, or a sweep's OUT/results.csv; several logs (e.g. one
+        /// per training seed) give the RL curves' mean ± std band against env-steps.
+        #[arg(required = true, num_args = 1..)]
+        log: Vec<PathBuf>,
         /// Output figure: .svg or .png.
         #[arg(long)]
         out: PathBuf,
@@ -611,8 +613,15 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Cmd::Plot { log, out } if log.extension().is_some_and(|e| e == "csv") => {
-            let fig = report::plot::plot_results(&log, &out)?;
+        Cmd::Plot { log, out }
+            if log
+                .iter()
+                .any(|l| l.extension().is_some_and(|e| e == "csv")) =>
+        {
+            let [log] = log.as_slice() else {
+                bail!("plot: give one sweep results.csv at a time");
+            };
+            let fig = report::plot::plot_results(log, &out)?;
             println!(
                 "wrote {} ({} lines over {} = {})",
                 out.display(),
@@ -623,7 +632,10 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Cmd::Plot { log, out } => {
-            let groups = report::plot::plot(&log, &out)?;
+            let groups = match log.as_slice() {
+                [one] => report::plot::plot(one, &out)?,
+                many => report::plot::plot_runs(many, &out)?,
+            };
             let keys: usize = groups.iter().map(|g| g.series.len()).sum();
             println!(
                 "wrote {} ({} curves in {} groups)",

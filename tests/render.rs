@@ -317,6 +317,80 @@ fn plot_groups_every_numeric_key() {
     assert_eq!(acs[10], (10.0, 0.5));
 }
 
+/// An RL log of 10 iterations, 64 env-steps each, evaluated every 2nd: eval ACS `base + i/100`.
+fn seed_log(d: &Path, name: &str, base: f64) -> PathBuf {
+    let mut s = String::from("{\"iteration\": 0, \"phase\": \"pretrain\", \"losses/bc\": 1.0}\n");
+    for i in 0..10u32 {
+        let mut line = format!(
+            "{{\"iteration\": {i}, \"phase\": \"rl\", \"charts/env_steps\": {}, \"losses/value\": {}",
+            64 * (i + 1),
+            base * 10.0
+        );
+        if i % 2 == 1 {
+            line.push_str(&format!(
+                ", \"charts/eval_acs\": {}",
+                base + i as f64 / 100.0
+            ));
+        }
+        line.push_str("}\n");
+        s.push_str(&line);
+    }
+    let p = d.join(name);
+    std::fs::write(&p, s).unwrap();
+    p
+}
+
+#[test]
+fn plot_of_several_runs_draws_mean_and_std_against_env_steps() {
+    let d = tmp("bands");
+    let logs: Vec<PathBuf> = [0.3, 0.5, 0.7]
+        .iter()
+        .enumerate()
+        .map(|(i, &b)| seed_log(&d, &format!("s{i}.jsonl"), b))
+        .collect();
+    let groups = acp_gpu::report::plot::read_runs(&logs).unwrap();
+    let acs = groups
+        .iter()
+        .flat_map(|g| &g.series)
+        .find(|s| s.key == "charts/eval_acs")
+        .unwrap();
+    // Iterations 1, 3, 5, 7, 9 at env-steps 128, 256, ...; mean of 0.3/0.5/0.7 (+ i/100) and
+    // sample std sqrt(((-0.2)^2 + 0 + 0.2^2) / 2) = 0.2.
+    assert_eq!(acs.points.len(), 5);
+    let (x, m) = acs.points[1];
+    assert_eq!(x, 256.0);
+    assert!((m - 0.53).abs() < 1e-12, "{m}");
+    assert!(acs
+        .std
+        .as_ref()
+        .unwrap()
+        .iter()
+        .all(|sd| (sd - 0.2).abs() < 1e-12));
+    // The pre-training lines and env-steps themselves are not curves.
+    assert!(groups.iter().all(|g| g.phase == "rl"));
+    assert!(!groups
+        .iter()
+        .flat_map(|g| &g.series)
+        .any(|s| s.key == "charts/env_steps" || s.key == "losses/bc"));
+    let svg = d.join("band.svg");
+    let mut args = vec!["plot"];
+    args.extend(logs.iter().map(|p| s(p)));
+    args.extend(["--out", s(&svg)]);
+    assert_ok(&run(&args));
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        text.contains("env-steps") && text.contains("<polygon"),
+        "no band drawn"
+    );
+    // A sweep's results.csv is plotted alone.
+    let csv = d.join("results.csv");
+    std::fs::write(&csv, "method,seed,acs\n").unwrap();
+    assert_user_error(
+        &run(&["plot", s(&logs[0]), s(&csv), "--out", s(&svg)]),
+        "one sweep",
+    );
+}
+
 #[test]
 fn plot_writes_valid_svg_and_png() {
     let d = tmp("plot");

@@ -306,6 +306,14 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.ppo_value_norm",
         ),
         (
+            vec!["--set", "train.reward_scaling=1"],
+            "train.reward_scaling",
+        ),
+        (
+            vec!["--set", "train.expert_astar_episodes=-1"],
+            "train.expert_astar_episodes",
+        ),
+        (
             vec!["--init", "/nonexistent/a.safetensors"],
             "/nonexistent/a.safetensors",
         ),
@@ -436,6 +444,69 @@ fn an_anchored_td3_run_logs_the_anchor_loss_has_distinct_twin_critics_and_resume
         .all(|l| l["losses/critic"].as_f64() != l["losses/critic2"].as_f64()));
     for d in [full, part] {
         let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn reward_scaling_moves_changes_the_updates_and_resumes_exactly() {
+    for algo in ["ddpg", "ppo"] {
+        let sets = ["train.reward_scaling=true", "train.ppo_anneal_lr=false"];
+        let full = tmp(&format!("rs-full-{algo}"));
+        ok(&bin()
+            .args(train_args(algo, "6", &sets, &full, false))
+            .output()
+            .unwrap());
+        let a = log_lines(&full);
+        let f: Vec<f64> = a
+            .iter()
+            .filter_map(|l| l["charts/reward_scale"].as_f64())
+            .collect();
+        assert_eq!(f.len(), 6, "{algo}: no charts/reward_scale per iteration");
+        assert!(f.iter().all(|&x| x > 0.0 && x.is_finite()), "{algo}: {f:?}");
+        assert!(
+            f.windows(2).any(|w| w[0] != w[1]),
+            "{algo}: never moved {f:?}"
+        );
+        // The learner sees other rewards: its losses differ from an unscaled run's.
+        let plain = tmp(&format!("rs-plain-{algo}"));
+        let ps = ["train.ppo_anneal_lr=false"];
+        ok(&bin()
+            .args(train_args(algo, "6", &ps, &plain, false))
+            .output()
+            .unwrap());
+        let key = if algo == "ddpg" {
+            "losses/critic"
+        } else {
+            "losses/value"
+        };
+        let losses = |l: &[serde_json::Value]| -> Vec<f64> {
+            l.iter().filter_map(|x| x[key].as_f64()).collect()
+        };
+        let p = log_lines(&plain);
+        assert!(!losses(&a).is_empty(), "{algo}: no {key}");
+        assert_ne!(
+            losses(&a),
+            losses(&p),
+            "{algo}: reward scaling changed nothing"
+        );
+        // Stopped at 2, resumed to 6: the statistics come back from the checkpoint.
+        let part = tmp(&format!("rs-part-{algo}"));
+        ok(&bin()
+            .args(train_args(algo, "2", &sets, &part, false))
+            .output()
+            .unwrap());
+        ok(&bin()
+            .args(train_args(algo, "6", &sets, &part, true))
+            .output()
+            .unwrap());
+        assert_eq!(
+            without_time(&a),
+            without_time(&log_lines(&part)),
+            "{algo}: resumed log differs"
+        );
+        for d in [full, plain, part] {
+            let _ = std::fs::remove_dir_all(d);
+        }
     }
 }
 

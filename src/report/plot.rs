@@ -6,6 +6,9 @@
 //! (phase, prefix before the first `/`); a group is one row of panels, one panel per key, so
 //! quantities of different scales (a loss and an ACS) never share an axis. Rows come in the
 //! order pre-training, RL, then other phases; within a phase `charts` before `losses`.
+//!
+//! Given several logs (e.g. the 5 training seeds of one algorithm), [`plot_runs`] draws the RL
+//! phase as Fig. 14 does: the mean over runs against env-steps with a shaded ±1 std band.
 
 use super::figure::{self, de, series_color, Figure, FigureError, FONT};
 use plotters::coord::Shift;
@@ -28,6 +31,8 @@ pub enum PlotError {
 pub struct Series {
     pub key: String,
     pub points: Vec<(f64, f64)>,
+    /// Across-run standard deviation at each point (the band of [`plot_runs`]), else `None`.
+    pub std: Option<Vec<f64>>,
 }
 
 /// One row of panels: a phase and a key prefix.
@@ -146,7 +151,11 @@ pub fn read_log(log: &Path) -> Result<Vec<Group>, PlotError> {
             prefix,
             series: keys
                 .into_iter()
-                .map(|(key, points)| Series { key, points })
+                .map(|(key, points)| Series {
+                    key,
+                    points,
+                    std: None,
+                })
                 .collect(),
         })
         .collect())
@@ -156,6 +165,7 @@ pub fn read_log(log: &Path) -> Result<Vec<Group>, PlotError> {
 #[derive(Debug, Clone)]
 pub struct Curves {
     pub title: String,
+    pub x_label: String,
     pub groups: Vec<Group>,
 }
 
@@ -243,7 +253,21 @@ impl Figure for Curves {
                 let ser = &grp.series[s];
                 let area = &cells[r * cols + c];
                 let (x0, x1) = range(ser.points.iter().map(|p| p.0));
-                let (y0, y1) = range(ser.points.iter().map(|p| p.1));
+                let band: Vec<(f64, f64)> = match &ser.std {
+                    Some(sd) => ser
+                        .points
+                        .iter()
+                        .zip(sd)
+                        .map(|(p, s)| (p.1 - s, p.1 + s))
+                        .collect(),
+                    None => Vec::new(),
+                };
+                let (y0, y1) = range(
+                    ser.points
+                        .iter()
+                        .map(|p| p.1)
+                        .chain(band.iter().flat_map(|b| [b.0, b.1])),
+                );
                 let mut chart = ChartBuilder::on(area)
                     .caption(format!("{} · {}", grp.title(), ser.key), (FONT, 15))
                     .margin(10)
@@ -253,7 +277,7 @@ impl Figure for Curves {
                     .map_err(de)?;
                 chart
                     .configure_mesh()
-                    .x_desc("iteration")
+                    .x_desc(self.x_label.as_str())
                     .x_labels(6)
                     .y_labels(6)
                     .label_style((FONT, 12))
@@ -264,6 +288,19 @@ impl Figure for Curves {
                     .draw()
                     .map_err(de)?;
                 let col = series_color(g);
+                if !band.is_empty() {
+                    // The ±1 std band: upper edge left to right, lower edge back.
+                    let poly: Vec<(f64, f64)> = ser
+                        .points
+                        .iter()
+                        .zip(&band)
+                        .map(|(p, b)| (p.0, b.1))
+                        .chain(ser.points.iter().zip(&band).rev().map(|(p, b)| (p.0, b.0)))
+                        .collect();
+                    chart
+                        .draw_series(std::iter::once(Polygon::new(poly, col.mix(0.2).filled())))
+                        .map_err(de)?;
+                }
                 chart
                     .draw_series(LineSeries::new(
                         ser.points.iter().copied(),
@@ -288,6 +325,111 @@ pub fn plot(log: &Path, out: &Path) -> Result<Vec<Group>, PlotError> {
     let groups = read_log(log)?;
     let fig = Curves {
         title: format!("learning curves: {}", log.display()),
+        x_label: "iteration".into(),
+        groups,
+    };
+    figure::save(&fig, out)?;
+    Ok(fig.groups)
+}
+
+/// The RL phase of several runs' logs as mean ± std across runs (sample std, n - 1) against
+/// env-steps (`charts/env_steps`; the iteration where a log lacks it). A curve is kept when
+/// every run has it, at the iterations every run logged it.
+pub fn read_runs(logs: &[std::path::PathBuf]) -> Result<Vec<Group>, PlotError> {
+    if logs.len() < 2 {
+        return Err(PlotError::Input {
+            path: logs
+                .first()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
+            reason: "a mean ± std band needs at least two logs".into(),
+        });
+    }
+    // Per run: (prefix, key) -> iteration -> value, and iteration -> env-steps.
+    type Run = (
+        BTreeMap<(String, String), BTreeMap<u64, f64>>,
+        BTreeMap<u64, f64>,
+    );
+    let mut runs: Vec<Run> = Vec::new();
+    for log in logs {
+        let mut curves = BTreeMap::new();
+        let mut steps = BTreeMap::new();
+        for g in read_log(log)?.into_iter().filter(|g| g.phase == "rl") {
+            for s in g.series {
+                let pts: BTreeMap<u64, f64> =
+                    s.points.iter().map(|&(x, y)| (x as u64, y)).collect();
+                if s.key == "charts/env_steps" {
+                    steps = pts.clone();
+                }
+                curves.insert((g.prefix.clone(), s.key), pts);
+            }
+        }
+        if curves.is_empty() {
+            return Err(PlotError::Input {
+                path: log.display().to_string(),
+                reason: "no RL-phase lines (\"phase\": \"rl\") to average".into(),
+            });
+        }
+        runs.push((curves, steps));
+    }
+    let mut groups: Vec<Group> = Vec::new();
+    for ((prefix, key), first) in &runs[0].0 {
+        if key == "charts/env_steps" {
+            continue;
+        }
+        let mut points = Vec::new();
+        let mut std = Vec::new();
+        for &it in first.keys() {
+            let ys: Option<Vec<f64>> = runs
+                .iter()
+                .map(|r| r.0.get(&(prefix.clone(), key.clone()))?.get(&it).copied())
+                .collect();
+            let Some(ys) = ys else { continue };
+            let n = ys.len() as f64;
+            let m = ys.iter().sum::<f64>() / n;
+            let v = ys.iter().map(|y| (y - m).powi(2)).sum::<f64>() / (n - 1.0);
+            let x = runs
+                .iter()
+                .map(|r| r.1.get(&it).copied().unwrap_or(it as f64))
+                .sum::<f64>()
+                / n;
+            points.push((x, m));
+            std.push(v.sqrt());
+        }
+        if points.is_empty() {
+            continue;
+        }
+        let s = Series {
+            key: key.clone(),
+            points,
+            std: Some(std),
+        };
+        match groups.iter_mut().find(|g| &g.prefix == prefix) {
+            Some(g) => g.series.push(s),
+            None => groups.push(Group {
+                phase: "rl".into(),
+                prefix: prefix.clone(),
+                series: vec![s],
+            }),
+        }
+    }
+    groups.sort_by_key(|g| prefix_rank(&g.prefix));
+    if groups.is_empty() {
+        return Err(PlotError::Input {
+            path: logs[0].display().to_string(),
+            reason: "the logs share no RL-phase curve".into(),
+        });
+    }
+    Ok(groups)
+}
+
+/// Plots the mean ± std of several runs' logs (Fig. 14) to `out`. Returns the groups drawn.
+pub fn plot_runs(logs: &[std::path::PathBuf], out: &Path) -> Result<Vec<Group>, PlotError> {
+    figure::Format::of(out)?;
+    let groups = read_runs(logs)?;
+    let fig = Curves {
+        title: format!("mean ± std over {} runs", logs.len()),
+        x_label: "env-steps".into(),
         groups,
     };
     figure::save(&fig, out)?;

@@ -133,6 +133,8 @@ pub struct Learner {
     anchor_ws: Workspace<f32>,
     /// PPO's value normalisation: running statistics of the returns (saved in checkpoints).
     pub value_norm: crate::train::ppo::RunningStat,
+    /// Reward scaling (`train.reward_scaling`; saved in checkpoints), else `None`.
+    pub reward_scale: Option<crate::train::normalize::RewardScale>,
 }
 
 impl Learner {
@@ -179,7 +181,15 @@ impl Learner {
             anchor: None,
             anchor_ws: Workspace::new(),
             value_norm: Default::default(),
+            reward_scale: t
+                .reward_scaling
+                .then(|| crate::train::normalize::RewardScale::new(t.gamma as f64)),
         })
+    }
+
+    /// What the learner multiplies rewards by (1 without reward scaling).
+    pub fn reward_factor(&self) -> f32 {
+        self.reward_scale.as_ref().map_or(1.0, |r| r.factor())
     }
 
     /// Every slot, in checkpoint order.

@@ -102,6 +102,10 @@ pub fn update(
             let mut all = Vec::with_capacity(t.updates_per_iter as usize);
             for _ in 0..t.updates_per_iter {
                 batch.sample(replay, c.p, t.batch_slots as usize, rng);
+                let f = l.reward_factor();
+                if f != 1.0 {
+                    batch.rew.iter_mut().for_each(|r| *r *= f);
+                }
                 all.push(match algo {
                     Algo::Ddpg => ddpg::update(l, batch, t, train_actor)?,
                     Algo::Td3 => td3::update(l, batch, t, rng, train_actor)?,

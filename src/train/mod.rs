@@ -13,6 +13,7 @@ pub mod agent;
 pub mod algo;
 pub mod batch;
 pub mod ddpg;
+pub mod normalize;
 pub mod onpolicy;
 pub mod ppo;
 pub mod pretrain;
@@ -511,6 +512,16 @@ fn rollout_step(st: &mut State, roll: &mut Rollouts, o: &TrainOptions) -> Result
         && !o.algo.on_policy();
     let sums = roll.play(&mut st.l, &mut st.rng, &mut st.replay, warm, t.noise_std)?;
     st.env_steps += (o.envs * sums.len()) as u64;
+    if let Some(rs) = st.l.reward_scale.as_mut() {
+        // The records this rollout wrote, slot by slot (each slot is `envs` records).
+        let idx = st.replay.newest(o.envs * sums.len());
+        let (mut a, mut rew, mut done) = (Vec::new(), Vec::new(), Vec::new());
+        st.replay.gather(&idx, &mut a, &mut rew, &mut done);
+        let per = o.envs * st.replay.n;
+        for (s, r) in rew.chunks(per).enumerate() {
+            rs.observe(r, done[s * o.envs] > 0.5);
+        }
+    }
     Ok(sums.iter().sum())
 }
 
@@ -562,6 +573,9 @@ fn update_step(
         fields.push((key, json!(s / c as f32)));
     }
     fields.push(("charts/nan_rollbacks", json!(rollbacks)));
+    if let Some(rs) = &st.l.reward_scale {
+        fields.push(("charts/reward_scale", json!(rs.factor())));
+    }
     if let Some(ls) = st.l.log_std() {
         fields.push(("charts/log_std", json!(0.5 * (ls[0] + ls[1]))));
     }
@@ -712,6 +726,7 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         replay: format!("replay-{:06}.bin", st.iter),
         backend: o.backend.name().into(),
         value_norm: Some(st.l.value_norm.to_f64s()),
+        reward_scale: st.l.reward_scale.as_ref().map(|r| r.stat.to_f64s()),
     };
     // Serialising plain fields cannot fail.
     let trainer = serde_json::to_string(&trainer).unwrap_or_default();
@@ -879,6 +894,26 @@ fn resume_run(
         l.value_norm = ppo::RunningStat::from_f64s(&v).ok_or_else(|| {
             rerr("trainer state `value_norm` is not [mean, var >= 0, count >= 0]".into())
         })?;
+    }
+    // Reward scaling resumes at an episode boundary, where every running return is 0.
+    match (l.reward_scale.as_mut(), tr.reward_scale) {
+        (Some(rs), Some(v)) => {
+            rs.stat = ppo::RunningStat::from_f64s(&v).ok_or_else(|| {
+                rerr("trainer state `reward_scale` is not [mean, var >= 0, count >= 0]".into())
+            })?;
+            rs.reset_returns();
+        }
+        (None, None) => {}
+        (Some(_), None) => {
+            return Err(rerr(
+                "train.reward_scaling is on but the checkpoint has no reward statistics".into(),
+            ))
+        }
+        (None, Some(_)) => {
+            return Err(rerr(
+                "the checkpoint has reward statistics but train.reward_scaling is off".into(),
+            ))
+        }
     }
     let (replay_envs, replay_bytes) = o.algo.replay_layout(o.envs, t, n, k);
     let replay = Replay::load(&dir.join(&tr.replay), n, k, replay_bytes, replay_envs)?;

@@ -19,7 +19,9 @@ pub struct OnPolicyRollout {
 }
 
 impl OnPolicyRollout {
-    pub fn load(replay: &Replay, p: &Params, envs: usize) -> Self {
+    /// The rollout in `replay`, its rewards multiplied by `reward_factor` (the learner's
+    /// [`super::normalize::RewardScale`], 1 without it).
+    pub fn load(replay: &Replay, p: &Params, envs: usize, reward_factor: f32) -> Self {
         let (n, k) = (replay.n, replay.k);
         let recs = replay.len;
         let slots = recs / envs;
@@ -32,6 +34,9 @@ impl OnPolicyRollout {
         replay.build_obs(p, &last, true, &mut obs_last, &mut scratch);
         let (mut act, mut rew, mut done) = (Vec::new(), Vec::new(), Vec::new());
         replay.gather(&idx, &mut act, &mut rew, &mut done);
+        if reward_factor != 1.0 {
+            rew.iter_mut().for_each(|r| *r *= reward_factor);
+        }
         Self {
             obs,
             obs_last,

@@ -26,104 +26,7 @@ use super::UpdateError;
 use crate::config::TrainConfig;
 use crate::env::{ObsBatch, Params};
 
-/// Running mean and variance of a scalar stream, merged batch by batch (Chan et al.; CleanRL's
-/// `RunningMeanStd`). `count == 0` means "no data yet": the identity transform.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RunningStat {
-    pub mean: f64,
-    pub var: f64,
-    pub count: f64,
-}
-
-impl Default for RunningStat {
-    fn default() -> Self {
-        Self {
-            mean: 0.0,
-            var: 1.0,
-            count: 0.0,
-        }
-    }
-}
-
-impl RunningStat {
-    /// Merges the batch `xs` into the statistics.
-    pub fn update(&mut self, xs: &[f32]) {
-        if xs.is_empty() {
-            return;
-        }
-        let n = xs.len() as f64;
-        let m = xs.iter().map(|&x| x as f64).sum::<f64>() / n;
-        let v = xs.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / n;
-        if self.count == 0.0 {
-            (self.mean, self.var, self.count) = (m, v, n);
-            return;
-        }
-        let tot = self.count + n;
-        let d = m - self.mean;
-        let m2 = self.var * self.count + v * n + d * d * self.count * n / tot;
-        self.mean += d * n / tot;
-        self.var = m2 / tot;
-        self.count = tot;
-    }
-
-    /// Standard deviation (floored, so a constant stream does not divide by zero).
-    pub fn std(&self) -> f64 {
-        if self.count == 0.0 {
-            1.0
-        } else {
-            self.var.sqrt().max(1e-4)
-        }
-    }
-
-    /// The mean (0 before any data).
-    pub fn center(&self) -> f64 {
-        if self.count == 0.0 {
-            0.0
-        } else {
-            self.mean
-        }
-    }
-
-    /// `(x - mean) / std`.
-    pub fn normalize(&self, x: f32) -> f32 {
-        if self.count == 0.0 {
-            x
-        } else {
-            ((x as f64 - self.mean) / self.std()) as f32
-        }
-    }
-
-    /// `x std + mean`.
-    pub fn denormalize(&self, x: f32) -> f32 {
-        if self.count == 0.0 {
-            x
-        } else {
-            (x as f64 * self.std() + self.mean) as f32
-        }
-    }
-
-    /// The three numbers as stored in checkpoints' trainer state (`[mean, var, count]`).
-    pub fn to_f64s(self) -> [f64; 3] {
-        [self.mean, self.var, self.count]
-    }
-
-    /// Reads [`RunningStat::to_f64s`]'s layout; `None` unless three finite numbers with
-    /// `var >= 0` and `count >= 0`.
-    pub fn from_f64s(v: &[f64]) -> Option<Self> {
-        match *v {
-            [mean, var, count]
-                if mean.is_finite()
-                    && var.is_finite()
-                    && count.is_finite()
-                    && var >= 0.0
-                    && count >= 0.0 =>
-            {
-                Some(Self { mean, var, count })
-            }
-            _ => None,
-        }
-    }
-}
+pub use super::normalize::RunningStat;
 
 const LN_2PI: f32 = 1.837_877_1;
 
@@ -253,7 +156,7 @@ pub fn update(
         rew,
         done,
         mut scratch,
-    } = OnPolicyRollout::load(replay, p, envs);
+    } = OnPolicyRollout::load(replay, p, envs, l.reward_factor());
     let (n, k, recs) = (replay.n, replay.k, replay.len);
 
     // ---- the rollout policy and value ----

@@ -207,12 +207,23 @@ pub fn pretrain(
     let t = &cfg.train;
     let p = Params::new(cfg);
     let n = p.n;
-    let runs = [
-        ("acs-first", t.expert_acs_episodes),
-        ("f-first", t.expert_ff_episodes),
-    ];
-    let train = record(cfg, &runs, EXPERT_SEED, None)?;
-    let held = record(cfg, &[("acs-first", 1)], EXPERT_SEED + 1000, None)?;
+    let runs = t.experts();
+    let mut train = record(cfg, &runs, EXPERT_SEED, None)?;
+    // Early stopping watches one held-out episode of the main expert (the one with most episodes).
+    let main = runs
+        .iter()
+        .max_by_key(|&&(_, e)| e)
+        .map_or("acs-first", |r| r.0);
+    let mut held = record(cfg, &[(main, 1)], EXPERT_SEED + 1000, None)?;
+    // Reward scaling starts from the experts' discounted returns; the critic is then fitted to
+    // returns on the scale RL will train it on.
+    if let Some(rs) = l.reward_scale.as_mut() {
+        rs.stat.update(&train.returns);
+        let f = rs.factor();
+        for g in train.returns.iter_mut().chain(held.returns.iter_mut()) {
+            *g *= f;
+        }
+    }
     let uses_action = !l.algo.on_policy();
     let bs = t.bc_batch_slots as usize;
     for s in [Some(&mut l.actor), Some(&mut l.critic), l.critic2.as_mut()]

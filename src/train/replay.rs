@@ -153,6 +153,14 @@ impl Replay {
         })
     }
 
+    /// The newest `count` records (at most `len`), oldest first: what the last rollout wrote.
+    pub fn newest(&self, count: usize) -> Vec<usize> {
+        let c = count.min(self.len);
+        (0..c)
+            .map(|i| (self.head + self.cap - c + i) % self.cap)
+            .collect()
+    }
+
     /// Memory held, in bytes.
     pub fn bytes(&self) -> usize {
         self.cap * Self::bytes_per_slot(self.n, self.k)

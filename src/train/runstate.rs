@@ -35,6 +35,10 @@ pub struct TrainerState {
     /// than it, which resume with the identity normalisation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub value_norm: Option<[f64; 3]>,
+    /// Reward scaling's return statistics `[mean, var, count]` (`train.reward_scaling`); absent
+    /// when it is off and in older checkpoints.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reward_scale: Option<[f64; 3]>,
 }
 
 /// The checkpoint metadata key of [`state_crc`].

@@ -128,7 +128,7 @@ pub fn update(
         rew,
         done,
         mut scratch,
-    } = OnPolicyRollout::load(replay, p, envs);
+    } = OnPolicyRollout::load(replay, p, envs, l.reward_factor());
     let (n, k, recs) = (replay.n, replay.k, replay.len);
     let idx: Vec<usize> = (0..recs).collect();
     // ---- advantages (GAE) ----
