@@ -291,6 +291,9 @@ pub struct TrainConfig {
     /// discounted returns (CleanRL's `NormalizeReward`; statistics in checkpoints). The logs and
     /// evaluations keep the raw eq. 8 reward. false = the raw reward (the paper).
     pub reward_scaling: bool,
+    /// DDPG / TD3: weight `beta` of a penalty `beta mean |u|^2` on the actor's pre-tanh output
+    /// (against actions saturated at +-1, where the critic's gradient vanishes); 0 = none.
+    pub pretanh_penalty: f32,
 }
 
 impl TrainConfig {
@@ -360,6 +363,7 @@ impl Default for TrainConfig {
             central_value: false,
             td3bc_alpha: 0.0,
             reward_scaling: false,
+            pretanh_penalty: 0.0,
         }
     }
 }
@@ -606,6 +610,7 @@ impl Config {
             ("train.trpo_damping", t.trpo_damping as f32),
             ("train.anchor_weight", t.anchor_weight),
             ("train.td3bc_alpha", t.td3bc_alpha),
+            ("train.pretanh_penalty", t.pretanh_penalty),
         ] {
             nonneg(k, v)?;
         }

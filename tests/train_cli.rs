@@ -306,6 +306,10 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.ppo_value_norm",
         ),
         (
+            vec!["--set", "train.pretanh_penalty=-1"],
+            "train.pretanh_penalty",
+        ),
+        (
             vec!["--set", "train.reward_scaling=1"],
             "train.reward_scaling",
         ),

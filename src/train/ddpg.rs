@@ -4,7 +4,9 @@
 //! Per update, over the B agents of a sampled batch:
 //! `y = r + gamma (1 - done) Q'(s', mu'(s'))`, critic loss `mean (Q(s, a) - y)^2`,
 //! actor loss `-mean Q(s, mu(s))` (gradient `dQ/da` through the critic into the actor); with
-//! `train.td3bc_alpha > 0` the TD3+BC objective `-alpha Q / mean|Q| + (mu(s) - a)^2` instead.
+//! `train.td3bc_alpha > 0` the TD3+BC objective `-alpha Q / mean|Q| + (mu(s) - a)^2` instead;
+//! `train.pretanh_penalty = beta > 0` adds `beta mean |u|^2`, `u = atanh(mu(s))` the actor's
+//! pre-tanh output, against saturated actions.
 
 use super::agent::{bad_grad_tensor, Learner};
 use super::batch::Batch;
@@ -80,6 +82,9 @@ pub fn actor_step(
         }
         anchor = Some(anchor.unwrap_or(0.0) + bc / bn);
     }
+    if t.pretanh_penalty > 0.0 {
+        anchor = Some(anchor.unwrap_or(0.0) + pretanh_penalty(&a, t.pretanh_penalty, &mut d_a));
+    }
     // The critic's passes use the critic's workspace: the actor's activations are still there.
     l.actor.backward(&b.obs, None, &d_a, None)?;
     if let Some(t) = bad_grad_tensor(&l.actor) {
@@ -87,6 +92,21 @@ pub fn actor_step(
     }
     l.actor.step();
     Ok((-q.iter().sum::<f32>() / bn, anchor))
+}
+
+/// Adds the gradient of `beta mean_b |u_b|^2` (`u = atanh(mu)`, the pre-tanh output, recovered
+/// from the action: `d/dmu = 2 beta u / (1 - mu^2) / B`) to `d_a`; returns the penalty. Actions
+/// are clamped to `|mu| <= 1 - 1e-6` first, where the f32 tanh saturates.
+pub fn pretanh_penalty(a: &[f32], beta: f32, d_a: &mut [f32]) -> f32 {
+    let bn = (a.len() / 2).max(1) as f32;
+    let mut pen = 0f32;
+    for (d, &m) in d_a.iter_mut().zip(a) {
+        let m = m.clamp(-1.0 + 1e-6, 1.0 - 1e-6);
+        let u = m.atanh();
+        pen += u * u;
+        *d += 2.0 * beta * u / (1.0 - m * m) / bn;
+    }
+    beta * pen / bn
 }
 
 /// One DDPG update.
@@ -118,4 +138,42 @@ pub fn update(
     l.critic.soft_update(t.tau);
     l.updates += 1;
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pretanh_penalty;
+
+    #[test]
+    fn pretanh_penalty_by_hand_and_against_central_differences() {
+        // Two agents' actions; beta 0.5. By hand: u = atanh(mu), penalty = beta sum u^2 / B.
+        let a = [0.0f32, 0.5, -0.9, 0.99];
+        let beta = 0.5;
+        let mut d = vec![0f32; 4];
+        let p = pretanh_penalty(&a, beta, &mut d);
+        let want: f64 = a.iter().map(|&m| (m as f64).atanh().powi(2)).sum::<f64>() * 0.5 / 2.0;
+        assert!((p as f64 - want).abs() < 1e-5, "{p} vs {want}");
+        // Zero at mu = 0, growing towards saturation, pushing mu back towards 0.
+        assert_eq!(d[0], 0.0);
+        assert!(d[1] > 0.0 && d[2] < 0.0 && d[3] > d[1]);
+        let f = |x: &[f64]| x.iter().map(|m| m.atanh().powi(2)).sum::<f64>() * 0.5 / 2.0;
+        for i in 0..4 {
+            let h = 1e-6;
+            let mut hi: Vec<f64> = a.iter().map(|&v| v as f64).collect();
+            let mut lo = hi.clone();
+            hi[i] += h;
+            lo[i] -= h;
+            let fd = (f(&hi) - f(&lo)) / (2.0 * h);
+            // f32 gradient against the f64 derivative: relative 1e-4 (the 1 - mu^2 near 0.99).
+            assert!(
+                (d[i] as f64 - fd).abs() <= 1e-4 * fd.abs().max(1.0),
+                "{i}: {} vs {fd}",
+                d[i]
+            );
+        }
+        // Out-of-range and saturated actions stay finite.
+        let mut d2 = vec![0f32; 2];
+        assert!(pretanh_penalty(&[1.0, -1.5], beta, &mut d2).is_finite());
+        assert!(d2.iter().all(|g| g.is_finite()));
+    }
 }
