@@ -20,3 +20,17 @@ if ! command -v strace >/dev/null 2>&1; then
 fi
 export ACP_REQUIRE_GPU=1
 cargo test --release --all-targets
+# The Python bindings (python/, docs/PYTHON.md): README's install command in a fresh virtual
+# environment, then pytest. The extension shares target/ (no second build of the crate's
+# dependencies); the equivalence tests compare with the CLI binary built above and may not skip.
+if ! python3 -c 'import venv, ensurepip' >/dev/null 2>&1; then
+  echo "installing python3-venv ..."
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq python3 python3-venv python3-pip >/dev/null
+fi
+PYVENV="$PWD/target/py-venv"
+rm -rf "$PYVENV"
+python3 -m venv "$PYVENV"
+CARGO_TARGET_DIR="$PWD/target" "$PYVENV/bin/pip" install -q "./python[test]"
+ACP_GPU_BIN="$PWD/target/release/acp-gpu" ACP_REQUIRE_CLI=1 "$PYVENV/bin/python" -m pytest -q -rs python/tests

@@ -5,6 +5,7 @@
 // by side), so these two lints would push them away from the shaders.
 #![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
 
+pub mod api;
 pub mod bench;
 pub mod config;
 pub mod env;

@@ -1,6 +1,7 @@
 //! The `acp-gpu` command line. CLI only: parsing, dispatch and printing; the work lives in the
 //! library. Every error is one line on stderr and exit code 2.
 
+use acp_gpu::api::Backend;
 use acp_gpu::config::Config;
 use acp_gpu::gpu::{AdapterPref, GpuContext};
 use acp_gpu::{bench, eval, policy, report, sweep};
@@ -17,13 +18,6 @@ use std::path::PathBuf;
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-enum Backend {
-    Cpu,
-    Gpu,
-    Auto,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -260,20 +254,9 @@ fn load(c: &ConfigArgs) -> Result<Config> {
     Ok(Config::load(c.config.as_deref(), &c.sets)?)
 }
 
-/// The backend that will run (with its device for `gpu`), or why the requested one cannot:
-/// `auto` takes a hardware adapter only, else the CPU; `gpu` also takes a software one.
+/// [`acp_gpu::api::resolve_backend`] (shared with the Python bindings).
 fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
-    match b {
-        Backend::Cpu => Ok(("cpu", None)),
-        Backend::Auto => Ok(match GpuContext::new(AdapterPref::HardwareOnly) {
-            Ok(c) => ("gpu", Some(c)),
-            Err(_) => ("cpu", None),
-        }),
-        Backend::Gpu => Ok((
-            "gpu",
-            Some(GpuContext::new(AdapterPref::AllowSoftware).context("--backend gpu")?),
-        )),
-    }
+    Ok(acp_gpu::api::resolve_backend(b)?)
 }
 
 /// The trainer's backend: as [`resolve_backend`] (`auto` = a hardware GPU if present, else the
@@ -300,15 +283,8 @@ fn train_backend(b: Backend, arch: acp_gpu::nn::Arch) -> Result<acp_gpu::train::
     })
 }
 
-/// The largest `--envs` taken (256 x the GPU path's 65 536-env design point). Far larger values
-/// overflowed the batch's array sizes and panicked instead of being a user error.
-const MAX_ENVS: usize = 1 << 24;
-
 fn check_envs(envs: usize) -> Result<()> {
-    if envs == 0 || envs > MAX_ENVS {
-        bail!("--envs {envs}: must be in 1..={MAX_ENVS}");
-    }
-    Ok(())
+    Ok(acp_gpu::api::check_envs("--envs", envs)?)
 }
 
 /// One `bench nn` measurement: the JSON line with `--json`, else a sentence (it used to be
@@ -328,14 +304,6 @@ fn print_nn_line(line: &str, json: bool) {
         v["agents_per_s"].as_f64().unwrap_or(f64::NAN),
         v["gflops"].as_f64().unwrap_or(f64::NAN)
     );
-}
-
-fn backend_name(b: Backend) -> &'static str {
-    match b {
-        Backend::Cpu => "cpu",
-        Backend::Gpu => "gpu",
-        Backend::Auto => "auto",
-    }
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -670,7 +638,7 @@ fn run(cli: Cli) -> Result<()> {
             let exec = sweep::Exec {
                 exe: std::env::current_exe().context("locating the acp-gpu binary")?,
                 out: out.clone(),
-                backend: backend_name(backend).to_string(),
+                backend: backend.name().to_string(),
                 jobs,
             };
             if list {

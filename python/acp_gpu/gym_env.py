@@ -1,0 +1,89 @@
+"""Gymnasium adapters. Each env is one Gymnasium env whose action is the team's ``[N, 2]`` in
+``[-1, 1]`` and whose reward is the team's sum of the eq. 8 rewards (per-UAV rewards in
+``info["agent_rewards"]``); observations are the docs/MODEL.md arrays of that env (``[N, ...]``,
+``poi_feat [K, 4]``). Episodes have a fixed length T, so they end by truncation.
+
+- ``GymEnv``: one env, a ``gymnasium.Env`` (passes ``gymnasium.utils.env_checker.check_env``).
+- ``GymVectorEnv``: E envs, a ``gymnasium.vector.VectorEnv`` with same-step autoreset: the
+  observation returned with the last slot is the next episode's first, the terminal one is in
+  ``infos["final_obs"]`` (all envs end together, lock-step).
+"""
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector.utils import batch_space
+
+from ._native import VecEnv
+from .spaces import box, env_obs_space
+
+try:
+    from gymnasium.vector import AutoresetMode
+
+    _SAME_STEP = {"autoreset_mode": AutoresetMode.SAME_STEP}
+except ImportError:  # gymnasium < 1.1
+    _SAME_STEP = {}
+
+
+class GymEnv(gym.Env):
+    metadata = {"render_modes": []}
+
+    def __init__(self, config=None, backend="cpu", overrides=None):
+        self.env = VecEnv(config=config, num_envs=1, backend=backend, overrides=overrides, autoreset=False)
+        n, m, k = self.env.num_uavs, self.env.num_nbr_slots, self.env.num_pois
+        self.observation_space = env_obs_space(n, m, k)
+        self.action_space = box((n, 2), -1.0, 1.0)
+        self._next_seed = 0
+
+    @staticmethod
+    def _one(obs):
+        return {k: v[0] for k, v in obs.items()}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is None:
+            seed = self._next_seed
+        self._next_seed = seed + 1
+        return self._one(self.env.reset(seed)), {}
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float32).reshape(1, self.env.num_uavs, 2)
+        obs, rewards, dones, infos = self.env.step(a)
+        info = {k: v[0] for k, v in infos.items()}
+        info["agent_rewards"] = rewards[0]
+        return self._one(obs), float(rewards[0].sum()), False, bool(dones[0]), info
+
+
+class GymVectorEnv(gym.vector.VectorEnv):
+    metadata = {"render_modes": [], **_SAME_STEP}
+
+    def __init__(self, config=None, num_envs=512, backend="cpu", overrides=None):
+        self.env = VecEnv(config=config, num_envs=num_envs, backend=backend, overrides=overrides, autoreset=True)
+        n, m, k = self.env.num_uavs, self.env.num_nbr_slots, self.env.num_pois
+        self.num_envs = num_envs
+        self.single_observation_space = env_obs_space(n, m, k)
+        self.single_action_space = box((n, 2), -1.0, 1.0)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.render_mode = None
+        self._next_seed = 0
+
+    def reset(self, *, seed=None, options=None):
+        """Env ``e`` starts from episode seed ``seed + e`` (``seed`` may be an int or a list
+        whose first element is used, as the envs' seeds are consecutive)."""
+        if isinstance(seed, (list, tuple)):
+            seed = seed[0]
+        if seed is None:
+            seed = self._next_seed
+        self._next_seed = seed + self.num_envs
+        return self.env.reset(seed), {}
+
+    def step(self, actions):
+        obs, rewards, dones, infos = self.env.step(np.asarray(actions, dtype=np.float32))
+        infos = dict(infos)
+        infos["agent_rewards"] = rewards
+        if dones.any():
+            infos["_final_obs"] = dones.copy()
+            infos["final_info"] = {k: v for k, v in infos.items() if k not in ("final_obs", "_final_obs")}
+            infos["_final_info"] = dones.copy()
+        term = np.zeros(self.num_envs, dtype=bool)
+        return obs, rewards.sum(axis=1), term, dones, infos

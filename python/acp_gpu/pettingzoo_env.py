@@ -1,0 +1,86 @@
+"""A PettingZoo ``ParallelEnv`` over one ``VecEnv`` environment: agents ``uav_0 .. uav_{N-1}``,
+each observing its rows of the batched layout (views, no copy) and acting in ``Box(-1, 1, (2,))``.
+The episode has a fixed length T: every agent is truncated at once after slot T (the task
+ends; a grounded UAV stays an agent with an all-masked observation and a reward of 0)."""
+
+import functools
+
+import numpy as np
+from pettingzoo import ParallelEnv as _ParallelEnv
+
+from ._native import VecEnv
+from .spaces import agent_obs_space, box
+
+
+class ParallelEnv(_ParallelEnv):
+    metadata = {"name": "acp_gpu_v0", "render_modes": [], "is_parallelizable": True}
+
+    def __init__(self, config=None, backend="cpu", overrides=None):
+        self.env = VecEnv(config=config, num_envs=1, backend=backend, overrides=overrides, autoreset=False)
+        n = self.env.num_uavs
+        self.possible_agents = [f"uav_{i}" for i in range(n)]
+        self.agents = []
+        self.render_mode = None
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._obs_space = agent_obs_space(n, self.env.num_nbr_slots, self.env.num_pois)
+        self._act_space = box((2,), -1.0, 1.0)
+        self._actions = np.zeros((1, n, 2), dtype=np.float32)
+        self._next_seed = 0
+
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent):
+        return self._obs_space
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent):
+        return self._act_space
+
+    def _split(self, obs):
+        return {
+            a: {
+                "self_feat": obs["self_feat"][0, i],
+                "nbr_feat": obs["nbr_feat"][0, i],
+                "nbr_mask": obs["nbr_mask"][0, i],
+                "poi_feat": obs["poi_feat"][0],
+                "poi_mask": obs["poi_mask"][0, i],
+            }
+            for i, a in enumerate(self.possible_agents)
+        }
+
+    def reset(self, seed=None, options=None):
+        """Episode seed ``seed`` (the next one after the last when ``None``)."""
+        if seed is None:
+            seed = self._next_seed
+        self._next_seed = seed + 1
+        obs = self.env.reset(seed)
+        self.agents = list(self.possible_agents)
+        return self._split(obs), {a: {} for a in self.agents}
+
+    def step(self, actions):
+        if not self.agents:
+            raise ValueError("step after the episode ended: call reset()")
+        self._actions.fill(0.0)
+        for a, act in actions.items():
+            if a not in self._index:
+                raise ValueError(f"unknown agent `{a}` (expected one of {self.possible_agents})")
+            self._actions[0, self._index[a]] = np.asarray(act, dtype=np.float32).reshape(2)
+        obs, rewards, dones, infos = self.env.step(self._actions)
+        done = bool(dones[0])
+        agents = self.agents
+        rew = {a: float(rewards[0, self._index[a]]) for a in agents}
+        info = {a: {} for a in agents}
+        if done:
+            ep = {k: v[0] for k, v in infos.items()}
+            for a in agents:
+                info[a] = {"episode": ep}
+            self.agents = []
+        return (
+            {a: o for a, o in self._split(obs).items() if a in agents},
+            rew,
+            {a: False for a in agents},
+            {a: done for a in agents},
+            info,
+        )
+
+    def close(self):
+        pass

@@ -1,0 +1,83 @@
+//! Entry points shared by the command line and the Python bindings (`python/`): the backend
+//! choice, the batch-size bound and the config loading, each with the message the CLI prints,
+//! so both front ends refuse the same input with the same words.
+
+use crate::config::{Config, ConfigError};
+use crate::gpu::{AdapterPref, GpuContext, GpuError};
+use std::path::Path;
+
+/// The largest batch taken (256 x the GPU path's 65 536-env design point). Far larger values
+/// overflowed the batch's array sizes and panicked instead of being a user error.
+pub const MAX_ENVS: usize = 1 << 24;
+
+/// Errors of the shared entry points.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    #[error("{flag} {envs}: must be in 1..={MAX_ENVS}")]
+    Envs { flag: &'static str, envs: usize },
+    #[error("unknown backend `{0}` (expected cpu, gpu or auto)")]
+    Backend(String),
+    #[error("--backend gpu: {0}")]
+    Gpu(#[from] GpuError),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+}
+
+/// Where environments run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backend {
+    /// The exact CPU reference path.
+    Cpu,
+    /// wgpu compute shaders (a hardware adapter, else a software one such as lavapipe).
+    Gpu,
+    /// A hardware GPU if present, else the CPU.
+    Auto,
+}
+
+impl Backend {
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Cpu => "cpu",
+            Backend::Gpu => "gpu",
+            Backend::Auto => "auto",
+        }
+    }
+}
+
+impl std::str::FromStr for Backend {
+    type Err = ApiError;
+    fn from_str(s: &str) -> Result<Self, ApiError> {
+        match s {
+            "cpu" => Ok(Backend::Cpu),
+            "gpu" => Ok(Backend::Gpu),
+            "auto" => Ok(Backend::Auto),
+            other => Err(ApiError::Backend(other.to_string())),
+        }
+    }
+}
+
+/// The backend that will run (with its device for `gpu`), or why the requested one cannot:
+/// `auto` takes a hardware adapter only, else the CPU; `gpu` also takes a software one.
+pub fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>), ApiError> {
+    match b {
+        Backend::Cpu => Ok(("cpu", None)),
+        Backend::Auto => Ok(match GpuContext::new(AdapterPref::HardwareOnly) {
+            Ok(c) => ("gpu", Some(c)),
+            Err(_) => ("cpu", None),
+        }),
+        Backend::Gpu => Ok(("gpu", Some(GpuContext::new(AdapterPref::AllowSoftware)?))),
+    }
+}
+
+/// Refuses an empty or oversized batch; `flag` names the argument (`--envs`, `num_envs`).
+pub fn check_envs(flag: &'static str, envs: usize) -> Result<(), ApiError> {
+    if envs == 0 || envs > MAX_ENVS {
+        return Err(ApiError::Envs { flag, envs });
+    }
+    Ok(())
+}
+
+/// The config of `path` (the defaults when `None`) with `key=value` overrides, validated.
+pub fn load_config(path: Option<&Path>, sets: &[String]) -> Result<Config, ApiError> {
+    Ok(Config::load(path, sets)?)
+}
