@@ -2,7 +2,11 @@
 //! choice, the batch-size bound and the config loading, each with the message the CLI prints,
 //! so both front ends refuse the same input with the same words.
 
-use crate::config::{Config, ConfigError};
+pub mod eval;
+
+pub use eval::{eval, EvalOptions, EvalReport};
+
+use crate::config::{Config, ConfigError, MAX_EPISODES};
 use crate::gpu::{AdapterPref, GpuContext, GpuError};
 use std::path::Path;
 
@@ -21,6 +25,22 @@ pub enum ApiError {
     Gpu(#[from] GpuError),
     #[error(transparent)]
     Config(#[from] ConfigError),
+    #[error("--episodes {0}: must be in 1..={MAX_EPISODES}")]
+    Episodes(usize),
+    #[error("{0}")]
+    Policy(String),
+    /// A device failure while running (the adapter opened).
+    #[error(transparent)]
+    Device(GpuError),
+    #[error("{what}: {source}")]
+    Io {
+        what: &'static str,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Report(#[from] crate::report::ReportError),
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
 }
 
 /// Where environments run.

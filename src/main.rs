@@ -4,7 +4,7 @@
 use acp_gpu::api::Backend;
 use acp_gpu::config::Config;
 use acp_gpu::gpu::{AdapterPref, GpuContext};
-use acp_gpu::{bench, eval, policy, report, sweep};
+use acp_gpu::{bench, report, sweep};
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -357,75 +357,18 @@ fn run(cli: Cli) -> Result<()> {
             out,
             no_trajectory,
         } => {
-            let config = load(&cfg)?;
+            let opts = acp_gpu::api::EvalOptions {
+                cfg: load(&cfg)?,
+                policy,
+                episodes,
+                seed,
+                out,
+                trajectory: !no_trajectory,
+            };
             let (backend, ctx) = resolve_backend(cfg.backend)?;
-            if episodes == 0 || episodes > acp_gpu::config::MAX_EPISODES {
-                bail!(
-                    "--episodes {episodes}: must be in 1..={}",
-                    acp_gpu::config::MAX_EPISODES
-                );
-            }
-            let mut pol = policy::by_name(
-                &policy,
-                config.env.num_uavs as usize,
-                config.env.num_pois as usize,
-            )
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-            // One writer per directory; the result (trajectory + metrics) is staged and made
-            // visible in one step, so a failure or a kill leaves the previous result whole.
-            let _lock = report::rundir::lock(&out)?;
-            report::rundir::remove_temporaries(&out);
-            let stage = report::rundir::Staged::begin(&out, &["trajectory.jsonl", "metrics.json"])?;
-            let mut traj = if no_trajectory {
-                None
-            } else {
-                Some(stage.create("trajectory.jsonl")?)
-            };
-            let mut werr: Option<std::io::Error> = None;
-            let mut sink = |b: &[u8]| {
-                if let Some(t) = traj.as_mut() {
-                    if let Err(e) = std::io::Write::write_all(t.writer(), b) {
-                        werr.get_or_insert(e);
-                    }
-                }
-            };
-            let eps = match &ctx {
-                Some(c) => acp_gpu::gpu::run_episodes_gpu(
-                    c,
-                    &config,
-                    pol.as_mut(),
-                    episodes,
-                    seed,
-                    Some(&mut sink),
-                )?,
-                None => eval::run_episodes(&config, pol.as_mut(), episodes, seed, Some(&mut sink)),
-            };
-            if let Some(e) = werr {
-                return Err(e).context("writing trajectory.jsonl");
-            }
-            // Only the grid layout shares its PoIs between episodes; the random layouts draw
-            // them from each episode's seed, so each episode's are recorded.
-            let shared = config.env.layout == acp_gpu::config::Layout::Grid;
-            let seeds: Vec<u64> = eps.iter().map(|e| e.seed).collect();
-            let mut all = report::episode_pois(&config, if shared { &seeds[..1] } else { &seeds });
-            let doc = report::MetricsFile {
-                policy: &policy,
-                backend,
-                config: &config,
-                pois: all[0].clone(),
-                pois_shared: shared,
-                episode_pois: (!shared).then(|| std::mem::take(&mut all)),
-                episodes: &eps,
-                mean: report::mean_metrics(&eps),
-            };
-            let json = serde_json::to_vec_pretty(&doc)?;
-            if let Some(t) = traj {
-                stage.finish(t)?;
-            }
-            stage.write("metrics.json", &json)?;
-            stage.commit()?;
-            print!("{}", report::table(&policy, &eps));
-            println!("wrote {}", out.join("metrics.json").display());
+            let r = acp_gpu::api::eval(&opts, ctx.as_ref(), backend)?;
+            print!("{}", report::table(&opts.policy, &r.episodes));
+            println!("wrote {}", r.metrics_path.display());
             Ok(())
         }
         Cmd::Nn {
