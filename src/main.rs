@@ -1,9 +1,10 @@
 //! The `acp-gpu` command line. CLI only: parsing, dispatch and printing; the work lives in the
 //! library. Every error is one line on stderr and exit code 2.
 
+use acp_gpu::api::Backend;
 use acp_gpu::config::Config;
 use acp_gpu::gpu::{AdapterPref, GpuContext};
-use acp_gpu::{bench, eval, policy, report, sweep};
+use acp_gpu::{bench, report, sweep};
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -17,13 +18,6 @@ use std::path::PathBuf;
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-enum Backend {
-    Cpu,
-    Gpu,
-    Auto,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -262,20 +256,9 @@ fn load(c: &ConfigArgs) -> Result<Config> {
     Ok(Config::load(c.config.as_deref(), &c.sets)?)
 }
 
-/// The backend that will run (with its device for `gpu`), or why the requested one cannot:
-/// `auto` takes a hardware adapter only, else the CPU; `gpu` also takes a software one.
+/// [`acp_gpu::api::resolve_backend`] (shared with the Python bindings).
 fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
-    match b {
-        Backend::Cpu => Ok(("cpu", None)),
-        Backend::Auto => Ok(match GpuContext::new(AdapterPref::HardwareOnly) {
-            Ok(c) => ("gpu", Some(c)),
-            Err(_) => ("cpu", None),
-        }),
-        Backend::Gpu => Ok((
-            "gpu",
-            Some(GpuContext::new(AdapterPref::AllowSoftware).context("--backend gpu")?),
-        )),
-    }
+    Ok(acp_gpu::api::resolve_backend(b)?)
 }
 
 /// The trainer's backend: as [`resolve_backend`] (`auto` = a hardware GPU if present, else the
@@ -302,15 +285,8 @@ fn train_backend(b: Backend, arch: acp_gpu::nn::Arch) -> Result<acp_gpu::train::
     })
 }
 
-/// The largest `--envs` taken (256 x the GPU path's 65 536-env design point). Far larger values
-/// overflowed the batch's array sizes and panicked instead of being a user error.
-const MAX_ENVS: usize = 1 << 24;
-
 fn check_envs(envs: usize) -> Result<()> {
-    if envs == 0 || envs > MAX_ENVS {
-        bail!("--envs {envs}: must be in 1..={MAX_ENVS}");
-    }
-    Ok(())
+    Ok(acp_gpu::api::check_envs("--envs", envs)?)
 }
 
 /// One `bench nn` measurement: the JSON line with `--json`, else a sentence (it used to be
@@ -330,14 +306,6 @@ fn print_nn_line(line: &str, json: bool) {
         v["agents_per_s"].as_f64().unwrap_or(f64::NAN),
         v["gflops"].as_f64().unwrap_or(f64::NAN)
     );
-}
-
-fn backend_name(b: Backend) -> &'static str {
-    match b {
-        Backend::Cpu => "cpu",
-        Backend::Gpu => "gpu",
-        Backend::Auto => "auto",
-    }
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -391,75 +359,18 @@ fn run(cli: Cli) -> Result<()> {
             out,
             no_trajectory,
         } => {
-            let config = load(&cfg)?;
+            let opts = acp_gpu::api::EvalOptions {
+                cfg: load(&cfg)?,
+                policy,
+                episodes,
+                seed,
+                out,
+                trajectory: !no_trajectory,
+            };
             let (backend, ctx) = resolve_backend(cfg.backend)?;
-            if episodes == 0 || episodes > acp_gpu::config::MAX_EPISODES {
-                bail!(
-                    "--episodes {episodes}: must be in 1..={}",
-                    acp_gpu::config::MAX_EPISODES
-                );
-            }
-            let mut pol = policy::by_name(
-                &policy,
-                config.env.num_uavs as usize,
-                config.env.num_pois as usize,
-            )
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-            // One writer per directory; the result (trajectory + metrics) is staged and made
-            // visible in one step, so a failure or a kill leaves the previous result whole.
-            let _lock = report::rundir::lock(&out)?;
-            report::rundir::remove_temporaries(&out);
-            let stage = report::rundir::Staged::begin(&out, &["trajectory.jsonl", "metrics.json"])?;
-            let mut traj = if no_trajectory {
-                None
-            } else {
-                Some(stage.create("trajectory.jsonl")?)
-            };
-            let mut werr: Option<std::io::Error> = None;
-            let mut sink = |b: &[u8]| {
-                if let Some(t) = traj.as_mut() {
-                    if let Err(e) = std::io::Write::write_all(t.writer(), b) {
-                        werr.get_or_insert(e);
-                    }
-                }
-            };
-            let eps = match &ctx {
-                Some(c) => acp_gpu::gpu::run_episodes_gpu(
-                    c,
-                    &config,
-                    pol.as_mut(),
-                    episodes,
-                    seed,
-                    Some(&mut sink),
-                )?,
-                None => eval::run_episodes(&config, pol.as_mut(), episodes, seed, Some(&mut sink)),
-            };
-            if let Some(e) = werr {
-                return Err(e).context("writing trajectory.jsonl");
-            }
-            // Only the grid layout shares its PoIs between episodes; the random layouts draw
-            // them from each episode's seed, so each episode's are recorded.
-            let shared = config.env.layout == acp_gpu::config::Layout::Grid;
-            let seeds: Vec<u64> = eps.iter().map(|e| e.seed).collect();
-            let mut all = report::episode_pois(&config, if shared { &seeds[..1] } else { &seeds });
-            let doc = report::MetricsFile {
-                policy: &policy,
-                backend,
-                config: &config,
-                pois: all[0].clone(),
-                pois_shared: shared,
-                episode_pois: (!shared).then(|| std::mem::take(&mut all)),
-                episodes: &eps,
-                mean: report::mean_metrics(&eps),
-            };
-            let json = serde_json::to_vec_pretty(&doc)?;
-            if let Some(t) = traj {
-                stage.finish(t)?;
-            }
-            stage.write("metrics.json", &json)?;
-            stage.commit()?;
-            print!("{}", report::table(&policy, &eps));
-            println!("wrote {}", out.join("metrics.json").display());
+            let r = acp_gpu::api::eval(&opts, ctx.as_ref(), backend)?;
+            print!("{}", report::table(&opts.policy, &r.episodes));
+            println!("wrote {}", r.metrics_path.display());
             Ok(())
         }
         Cmd::Nn {
@@ -682,7 +593,7 @@ fn run(cli: Cli) -> Result<()> {
             let exec = sweep::Exec {
                 exe: std::env::current_exe().context("locating the acp-gpu binary")?,
                 out: out.clone(),
-                backend: backend_name(backend).to_string(),
+                backend: backend.name().to_string(),
                 jobs,
             };
             if list {
