@@ -93,8 +93,18 @@ pub struct TrainBench {
     pub updates_per_s: f64,
     /// Agents per gradient update (`batch_slots * N`).
     pub agents_per_update: usize,
-    /// Share of the loop's wall time spent in rollouts (the rest: updates on the CPU).
+    /// Share of the loop's wall time spent in rollouts (the rest: updates, evaluation, logs).
     pub rollout_share: f64,
+    /// Env-slots per second of rollout time alone.
+    pub rollout_env_steps_per_s: f64,
+    /// Where the updates' network passes ran (`cpu`, `gpu`; Adam is on the host on both).
+    pub update_device: &'static str,
+    /// Updates per second of update time alone, and the agents they learn from per second.
+    pub learner_updates_per_s: f64,
+    pub learner_agents_per_s: f64,
+    /// Device traffic of the updates, per update (`null` on the CPU).
+    pub update_readbacks_per_update: Option<f64>,
+    pub update_uploads_per_update: Option<f64>,
 }
 
 /// Agents in one gradient update: a replay batch (`batch_slots * N`) off-policy, a PPO minibatch
@@ -144,6 +154,8 @@ pub fn bench_train(
     let _ = std::fs::remove_dir_all(&dir);
     let s = r?;
     let secs = s.loop_seconds.max(1e-9);
+    let ups = s.loop_updates.max(1) as f64;
+    let lups = s.loop_updates as f64 / s.update_seconds.max(1e-9);
     let adapter = match backend {
         crate::train::TrainBackend::Cpu => {
             format!("{} CPU threads (rayon)", rayon::current_num_threads())
@@ -166,5 +178,11 @@ pub fn bench_train(
         updates_per_s: s.loop_updates as f64 / secs,
         agents_per_update: agents_per_update(&cfg, envs, algo),
         rollout_share: s.rollout_seconds / secs,
+        rollout_env_steps_per_s: s.loop_env_steps as f64 / s.rollout_seconds.max(1e-9),
+        update_device: s.update_device,
+        learner_updates_per_s: lups,
+        learner_agents_per_s: lups * agents_per_update(&cfg, envs, algo) as f64,
+        update_readbacks_per_update: s.update_transfers.map(|t| t.readbacks as f64 / ups),
+        update_uploads_per_update: s.update_transfers.map(|t| t.uploads as f64 / ups),
     })
 }

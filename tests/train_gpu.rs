@@ -467,6 +467,14 @@ fn trpo_learns_the_trivial_scenario_with_gpu_rollouts() {
     })
     .unwrap();
     let _ = std::fs::remove_dir_all(&out);
+    // The updates ran on the device too (every network pass; Adam on the host).
+    assert_eq!(s.update_device, "gpu");
+    let t = s.update_transfers.expect("device traffic");
+    println!(
+        "updates on the device: {:.1} s of {:.1} s, {t:?}",
+        s.update_seconds, s.loop_seconds
+    );
+    assert!(t.readbacks >= s.loop_updates, "{t:?}");
     let trained = acp_gpu::report::mean_metrics(&s.trained);
     let random =
         acp_gpu::report::mean_metrics(&s.baselines.iter().find(|(n, _)| n == "random").unwrap().1);

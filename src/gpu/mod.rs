@@ -14,6 +14,7 @@ pub mod nn_attention;
 pub mod nn_concat;
 pub mod nn_linear;
 pub mod nn_net;
+pub mod nn_passes;
 pub mod observe_env;
 pub mod poi_links;
 pub mod random_actions;
@@ -27,6 +28,7 @@ pub use context::{list_adapters, AdapterPref, AdapterReport, GpuContext};
 pub use env::{Dims, GpuEnv, Part, Stage};
 pub use eval::run_episodes_gpu;
 pub use kernel::{Access, Binding, Kernel, Shader};
+pub use nn_passes::GpuPasses;
 pub use rollout::{GpuRollout, RolloutRecord};
 
 /// Every shader of the crate (the naga test validates each one).

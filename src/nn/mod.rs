@@ -14,6 +14,7 @@
 
 pub mod adam;
 pub mod attention;
+pub mod backend;
 pub mod bench;
 pub mod checkpoint;
 pub mod dump;
@@ -28,6 +29,7 @@ use std::fmt::Debug;
 use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 
 pub use adam::{clip_grad_norm, Adam, AdamConfig};
+pub use backend::NetPasses;
 pub use checkpoint::{
     config_hash, load_checkpoint, save_checkpoint, CheckpointError, CheckpointMeta,
 };
@@ -243,6 +245,9 @@ pub enum NnError {
     Checkpoint(#[from] CheckpointError),
     #[error("{path}: {reason}")]
     Io { path: String, reason: String },
+    /// A network pass on the device failed (`--backend gpu`).
+    #[error("device network: {0}")]
+    Device(String),
 }
 
 /// A borrowed observation batch in the layout of `docs/MODEL.md` (agent `b = e * n + i`).

@@ -4,9 +4,11 @@
 //! over this struct.
 
 use crate::env::ObsBatch;
-use crate::nn::{Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NnError, Workspace};
+use crate::gpu::{GpuContext, GpuError, GpuPasses, Transfers};
+use crate::nn::{Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnError, Workspace};
 use crate::train::rng::SplitMix64;
 use crate::train::Algo;
+use std::sync::{Arc, Mutex};
 
 /// A network with its parameters, target copy, Adam state and workspace.
 #[derive(Debug, Clone)]
@@ -21,6 +23,32 @@ pub struct Slot {
     /// A centralised value function: reads [`ObsBatch::globalized`] observations (PPO with
     /// `train.central_value`; the actor never does).
     pub global_obs: bool,
+    /// The device passes of `net` and `target_net` (`--backend gpu`); `None`: the CPU's, in `ws`.
+    pub dev: Option<DevPasses>,
+}
+
+/// A slot's device passes, shared so that a clone of the learner (the NaN guard's last good
+/// state) keeps the device buffers instead of building them again.
+#[derive(Clone)]
+pub struct DevPasses(pub Arc<Mutex<GpuPasses>>);
+
+impl std::fmt::Debug for DevPasses {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "DevPasses")
+    }
+}
+
+/// Runs `f` on the passes of a slot: the device's when attached, else the CPU workspace.
+fn with_passes<R>(
+    dev: &Option<DevPasses>,
+    ws: &mut Workspace<f32>,
+    f: impl FnOnce(&mut dyn NetPasses) -> R,
+) -> R {
+    match dev {
+        // A panic while holding the lock leaves no half-updated host state behind it.
+        Some(d) => f(&mut *d.0.lock().unwrap_or_else(|e| e.into_inner())),
+        None => f(ws),
+    }
 }
 
 impl Slot {
@@ -52,6 +80,7 @@ impl Slot {
             ws: Workspace::new(),
             grads: vec![0.0; len],
             global_obs: false,
+            dev: None,
         })
     }
 
@@ -69,10 +98,24 @@ impl Slot {
         act: Option<&[f32]>,
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
-        let o = self.net.forward(&self.p, obs.into(), act, &mut self.ws)?;
-        out.clear();
-        out.extend_from_slice(o);
-        Ok(())
+        let (net, p) = (&self.net, &self.p);
+        with_passes(&self.dev, &mut self.ws, |ps| {
+            ps.forward(net, p, obs.into(), act, out)
+        })
+    }
+
+    /// Forward pass at other parameters (TRPO's trial points); a later
+    /// [`Slot::backward_params`] differentiates at them.
+    pub fn forward_params(
+        &mut self,
+        params: &[f32],
+        obs: &ObsBatch,
+        out: &mut Vec<f32>,
+    ) -> Result<(), NnError> {
+        let net = &self.net;
+        with_passes(&self.dev, &mut self.ws, |ps| {
+            ps.forward(net, params, obs.into(), None, out)
+        })
     }
 
     /// Forward pass of the target network.
@@ -82,12 +125,10 @@ impl Slot {
         act: Option<&[f32]>,
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
-        let o = self
-            .target_net
-            .forward(&self.target, obs.into(), act, &mut self.ws)?;
-        out.clear();
-        out.extend_from_slice(o);
-        Ok(())
+        let (net, p) = (&self.target_net, &self.target);
+        with_passes(&self.dev, &mut self.ws, |ps| {
+            ps.forward(net, p, obs.into(), act, out)
+        })
     }
 
     /// Backward after `forward` on the same inputs: fills `self.grads`, optionally `dL/da`.
@@ -98,15 +139,30 @@ impl Slot {
         d_out: &[f32],
         d_act: Option<&mut [f32]>,
     ) -> Result<(), NnError> {
-        self.net.backward(
-            &self.p,
-            obs.into(),
-            act,
-            &mut self.ws,
-            d_out,
-            &mut self.grads,
-            d_act,
-        )
+        let (net, p, g) = (&self.net, &self.p, &mut self.grads);
+        with_passes(&self.dev, &mut self.ws, |ps| {
+            ps.backward(net, p, obs.into(), act, d_out, g, d_act)
+        })
+    }
+
+    /// Backward after [`Slot::forward_params`] at `params` (no actions): writes `grads`.
+    pub fn backward_params(
+        &mut self,
+        params: &[f32],
+        obs: &ObsBatch,
+        d_out: &[f32],
+        grads: &mut [f32],
+    ) -> Result<(), NnError> {
+        let net = &self.net;
+        with_passes(&self.dev, &mut self.ws, |ps| {
+            ps.backward(net, params, obs.into(), None, d_out, grads, None)
+        })
+    }
+
+    /// Host <-> device traffic of this slot's passes (`None` on the CPU).
+    pub fn transfers(&self) -> Option<Transfers> {
+        let d = self.dev.as_ref()?;
+        Some(d.0.lock().unwrap_or_else(|e| e.into_inner()).transfers)
     }
 
     /// One Adam step from `self.grads`; returns the gradient norm before clipping.
@@ -189,6 +245,42 @@ impl Learner {
             v.push(c);
         }
         v
+    }
+
+    /// Runs every network pass of the updates on `ctx` (transformer networks only): the same
+    /// update code, with [`GpuPasses`] instead of the CPU workspaces. Adam stays on the host.
+    pub fn use_device(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
+        for s in self.slots_mut() {
+            s.dev = Some(DevPasses(Arc::new(Mutex::new(GpuPasses::new(
+                ctx, &s.net,
+            )?))));
+        }
+        Ok(())
+    }
+
+    /// Where the updates' network passes run: `cpu` or `gpu`.
+    pub fn update_device(&self) -> &'static str {
+        if self.actor.dev.is_some() {
+            "gpu"
+        } else {
+            "cpu"
+        }
+    }
+
+    /// The device traffic of every slot's passes, summed (`None` on the CPU).
+    pub fn transfers(&self) -> Option<Transfers> {
+        let mut t: Option<Transfers> = None;
+        for s in self.slots() {
+            if let Some(x) = s.transfers() {
+                let a = t.get_or_insert_with(Transfers::default);
+                a.uploads += x.uploads;
+                a.upload_bytes += x.upload_bytes;
+                a.readbacks += x.readbacks;
+                a.readback_bytes += x.readback_bytes;
+                a.submissions += x.submissions;
+            }
+        }
+        t
     }
 
     pub fn slots_mut(&mut self) -> Vec<&mut Slot> {

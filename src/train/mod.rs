@@ -128,6 +128,11 @@ pub struct TrainSummary {
     pub loop_updates: u64,
     /// Wall time of the rollouts within the loop.
     pub rollout_seconds: f64,
+    /// Wall time of the updates within the loop.
+    pub update_seconds: f64,
+    /// Where the updates' network passes ran (`cpu`, `gpu`), and their device traffic.
+    pub update_device: &'static str,
+    pub update_transfers: Option<crate::gpu::Transfers>,
     pub env_steps: u64,
 }
 
@@ -335,6 +340,11 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let steps_at_start = st.env_steps;
     let updates_at_start = st.l.updates;
     let mut rollout_seconds = 0f64;
+    let mut update_seconds = 0f64;
+    // `--backend gpu`: the updates' network passes on the device too (Adam on the host).
+    if let TrainBackend::Gpu(ctx) = &o.backend {
+        st.l.use_device(ctx)?;
+    }
     let mut interrupted = false;
     while st.iter < o.iterations {
         // SIGINT / SIGTERM: stop on an episode boundary, the only place a checkpoint can be.
@@ -368,7 +378,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             ("charts/env_steps", json!(st.env_steps)),
         ];
         // ---- update ----
+        let t_up = Instant::now();
         update_step(&mut st, &mut batch, o, &p, &mut fields)?;
+        update_seconds += t_up.elapsed().as_secs_f64();
         // ---- evaluation ----
         if (it + 1) % t.eval_every == 0 {
             let m = evaluate_step(&mut st, o, &hash, &mut fields)?;
@@ -437,6 +449,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         loop_env_steps: st.env_steps - steps_at_start,
         loop_updates,
         rollout_seconds,
+        update_seconds,
+        update_device: st.l.update_device(),
+        update_transfers: st.l.transfers(),
         env_steps: st.env_steps,
     })
 }

@@ -30,12 +30,10 @@ fn policy_eval(l: &mut Learner, obs: &ObsBatch, params: &[f32]) -> Result<Policy
         .net
         .log_std_range()
         .ok_or(UpdateError::Missing("actor.log_std"))?;
-    let out = l
-        .actor
-        .net
-        .forward(params, obs.into(), None, &mut l.actor.ws)?;
+    let mut mu = Vec::new();
+    l.actor.forward_params(params, obs, &mut mu)?;
     Ok(PolicyEval {
-        mu: out.to_vec(),
+        mu,
         ls: [params[r.start], params[r.start + 1]],
     })
 }
@@ -66,9 +64,7 @@ fn kl_grad(
         dls[j] += (1.0 - q) / b;
         kl += (new.ls[j] - old.ls[j]) + 0.5 * q - 0.5;
     }
-    l.actor
-        .net
-        .backward(params, obs.into(), None, &mut l.actor.ws, &d, out, None)?;
+    l.actor.backward_params(params, obs, &d, out)?;
     let r = l
         .actor
         .net
@@ -156,15 +152,7 @@ pub fn update(
         dls[j] += a * (z * z - 1.0) / b;
     }
     let mut g = vec![0f32; theta.len()];
-    l.actor.net.backward(
-        &theta,
-        (&obs).into(),
-        None,
-        &mut l.actor.ws,
-        &d,
-        &mut g,
-        None,
-    )?;
+    l.actor.backward_params(&theta, &obs, &d, &mut g)?;
     let r = l
         .actor
         .net

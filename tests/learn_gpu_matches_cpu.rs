@@ -1,0 +1,216 @@
+//! One update of every algorithm with the network passes on the device (`Learner::use_device`,
+//! `--backend gpu`) against the same update on the CPU: same learner, same replay, same random
+//! stream, so the only difference is the float rounding of the passes. Every tensor of every
+//! network (parameters and targets) is compared after the update, and the device traffic per
+//! update is checked.
+
+mod common;
+use acp_gpu::config::Config;
+use acp_gpu::env::Params;
+use acp_gpu::nn::Arch;
+use acp_gpu::train::agent::Learner;
+use acp_gpu::train::algo::{self, UpdateCtx};
+use acp_gpu::train::batch::Batch;
+use acp_gpu::train::replay::Replay;
+use acp_gpu::train::rng::SplitMix64;
+use acp_gpu::train::{Algo, Rollouts, TrainBackend};
+use std::path::Path;
+
+fn cfg() -> Config {
+    let mut c = Config::load(Some(Path::new("configs/ci-small.toml")), &[]).unwrap();
+    let t = &mut c.train;
+    t.rollout_slots = 8;
+    t.batch_slots = 16;
+    t.updates_per_iter = 1;
+    t.warmup_slots = 0;
+    t.actor_delay_iters = 0;
+    c
+}
+
+/// A learner after one CPU rollout of `envs` envs, the replay it filled and the rng after it.
+fn setup(algo: Algo, envs: usize) -> (Config, Learner, Replay, SplitMix64) {
+    let cfg = cfg();
+    let (n, k) = (cfg.env.num_uavs as usize, cfg.env.num_pois as usize);
+    let mut rng = SplitMix64::new(11);
+    let mut l = Learner::new(algo, Arch::Transformer, n, k, &cfg.train, &mut rng).unwrap();
+    let mut roll = Rollouts::new(&TrainBackend::Cpu, &cfg, envs, &l).unwrap();
+    roll.reset(&(0..envs as u64).map(|e| 500 + e).collect::<Vec<_>>())
+        .unwrap();
+    let (re, bytes) = algo.replay_layout(envs, &cfg.train, n, k);
+    let mut replay = Replay::with_bytes(n, k, bytes, re).unwrap();
+    roll.play(&mut l, &mut rng, &mut replay, false, cfg.train.noise_std)
+        .unwrap();
+    (cfg, l, replay, rng)
+}
+
+fn update(cfg: &Config, l: &mut Learner, replay: &Replay, rng: &mut SplitMix64, envs: usize) {
+    let p = Params::new(cfg);
+    let c = UpdateCtx {
+        p: &p,
+        t: &cfg.train,
+        envs,
+        iter: 0,
+        iterations: 10,
+        env_steps: 1 << 20,
+    };
+    let losses = algo::update(l.algo, l, replay, &mut Batch::default(), rng, &c).unwrap();
+    assert!(!losses.is_empty());
+}
+
+/// Largest `|a - b| / scale` over a tensor pair.
+fn max_dev(a: &[f32], b: &[f32], scale: f32) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs() / scale)
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn one_update_of_every_algorithm_on_the_device_matches_the_cpu() {
+    let Some(ctx) = common::gpu("one_update_of_every_algorithm_on_the_device_matches_the_cpu")
+    else {
+        return;
+    };
+    let envs = 6;
+    for algo in Algo::ALL {
+        let (cfg, l0, replay, rng0) = setup(algo, envs);
+        let (mut cpu, mut rc) = (l0.clone(), rng0);
+        update(&cfg, &mut cpu, &replay, &mut rc, envs);
+        let (mut gpu, mut rg) = (l0.clone(), rng0);
+        gpu.use_device(&ctx).unwrap();
+        assert_eq!(gpu.update_device(), "gpu");
+        update(&cfg, &mut gpu, &replay, &mut rg, envs);
+        // The same draws: the random stream does not depend on the device.
+        assert_eq!(rc.below(1 << 40), rg.below(1 << 40), "{algo:?}");
+        assert_eq!(cpu.updates, gpu.updates);
+        let mut worst = (0f32, String::new());
+        for ((sc, sg), s0) in cpu.slots().iter().zip(gpu.slots()).zip(l0.slots()) {
+            for e in &sc.net.table.entries {
+                let r = e.range();
+                for (what, a, b, z) in [
+                    ("", &sc.p[r.clone()], &sg.p[r.clone()], &s0.p[r.clone()]),
+                    (
+                        "target of ",
+                        &sc.target[r.clone()],
+                        &sg.target[r.clone()],
+                        &s0.target[r.clone()],
+                    ),
+                ] {
+                    // Relative to the update's own size: the largest change of the tensor on
+                    // the CPU (at least 1e-6, tensors the update leaves alone).
+                    let step = a
+                        .iter()
+                        .zip(z)
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(1e-6, f32::max);
+                    let d = max_dev(a, b, step);
+                    if d > worst.0 {
+                        worst = (d, format!("{what}{}", e.name));
+                    }
+                    assert!(
+                        d <= TOL,
+                        "{algo:?} {what}{}: deviation {d} of the step {step}",
+                        e.name
+                    );
+                }
+            }
+        }
+        let t = gpu.transfers().unwrap();
+        println!(
+            "{algo:?}: worst tensor {} at {:.2e} of its step; device traffic {t:?}",
+            worst.1, worst.0
+        );
+        assert!(t.readbacks > 0 && t.submissions > 0, "{t:?}");
+        // Determinism: the same update on the device again gives bit-identical parameters.
+        let (mut again, mut ra) = (l0.clone(), rng0);
+        again.use_device(&ctx).unwrap();
+        update(&cfg, &mut again, &replay, &mut ra, envs);
+        for (a, b) in again.slots().iter().zip(gpu.slots()) {
+            assert!(
+                a.p == b.p && a.target == b.target,
+                "{algo:?} not deterministic"
+            );
+        }
+    }
+}
+
+/// Tolerance on every parameter after the update, as a fraction of the largest change the CPU's
+/// update made to that tensor. The passes differ by reduction order (the device sums each
+/// weight's gradient over the agents in one loop, the CPU in chunks of 48 then over chunks) and
+/// by the f32 ULPs of `exp` / `tanh`; Adam's early steps are about `lr * g / |g|`, so a relative
+/// gradient error becomes about the same relative error of the step. Measured on lavapipe (ci-small,
+/// 6 envs): at most 6.0e-3 (DDPG, SAC: a critic target), 2.9e-3 (TD3), 1.4e-3 (TRPO), 1.5e-3
+/// (PPO, 4 epochs x 4 minibatches); the bound leaves 3x.
+const TOL: f32 = 2e-2;
+
+/// `GpuPasses` (the learner's device passes) against the CPU workspace through the one
+/// `NetPasses` interface, with the batch cut into chunks of 2 envs (5 envs: chunks 2, 2, 1), as
+/// a batch over the device's binding limit is: outputs, every gradient, dQ/da; one readback per
+/// chunk and pass; a backward without its forward is an error, not a wrong gradient.
+#[test]
+fn chunked_device_passes_match_the_cpu() {
+    use acp_gpu::gpu::GpuPasses;
+    use acp_gpu::nn::{NetConfig, NetKind, NetPasses, Obs, Workspace};
+    use rand::{Rng, SeedableRng};
+    let Some(ctx) = common::gpu("chunked_device_passes_match_the_cpu") else {
+        return;
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let (envs, n, k) = (5, 3, 25);
+    for kind in [NetKind::Actor, NetKind::Critic] {
+        let net =
+            acp_gpu::nn::Net::new(&NetConfig::paper(Arch::Transformer, n, k), kind, "x").unwrap();
+        let p: Vec<f32> = net.init_params(&mut rng);
+        let obs = Obs::<f32>::random(envs, n, k, 0.6, &mut rng);
+        let ai = net.act_in();
+        let act: Vec<f32> = (0..envs * n * ai)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let a = (ai > 0).then_some(&act[..]);
+        let d_out: Vec<f32> = (0..envs * n * net.out_dim())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let run = |ps: &mut dyn NetPasses| {
+            let mut out = Vec::new();
+            ps.forward(&net, &p, obs.view(), a, &mut out).unwrap();
+            let mut g = vec![0f32; net.num_params()];
+            let mut da = vec![0f32; envs * n * ai];
+            let d = (ai > 0).then_some(&mut da[..]);
+            ps.backward(&net, &p, obs.view(), a, &d_out, &mut g, d)
+                .unwrap();
+            (out, g, da)
+        };
+        let want = run(&mut Workspace::new());
+        let mut dev = GpuPasses::new(&ctx, &net).unwrap();
+        dev.chunk_envs = 2;
+        let got = run(&mut dev);
+        assert_eq!(dev.transfers.readbacks, 6, "{:?}", dev.transfers);
+        // As tests/nn_net_matches_cpu.rs: f32, another summation order (here also the chunks
+        // summed on the host); a wrong chunk offset is O(1).
+        let rel = |a: &[f32], b: &[f32]| {
+            let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+            let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+            (num / den.max(1e-30)).sqrt()
+        };
+        assert!(rel(&got.0, &want.0) < 1e-5, "{kind:?} out");
+        for t in &net.table.entries {
+            if net.log_std_range() == Some(t.range()) {
+                continue;
+            }
+            let e = rel(&got.1[t.range()], &want.1[t.range()]);
+            assert!(e < 1e-4, "{kind:?} grad {}: {e}", t.name);
+        }
+        if ai > 0 {
+            assert!(rel(&got.2, &want.2) < 1e-5, "{kind:?} dQ/da");
+        }
+        // A backward on a batch size whose forward was not the last pass.
+        let small = Obs::<f32>::random(1, n, k, 0.6, &mut rng);
+        let mut g = vec![0f32; net.num_params()];
+        let d1 = vec![0f32; n * net.out_dim()];
+        let a1 = vec![0f32; n * ai];
+        let a1 = (ai > 0).then_some(&a1[..]);
+        assert!(dev
+            .backward(&net, &p, small.view(), a1, &d1, &mut g, None)
+            .is_err());
+    }
+}
