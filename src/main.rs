@@ -422,7 +422,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
             };
             let eps = match &ctx {
-                Some(c) => acp_gpu::gpu::run_episodes_gpu(
+                Some(c) => acp_gpu::eval::run_episodes_gpu(
                     c,
                     &config,
                     pol.as_mut(),

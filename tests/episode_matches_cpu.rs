@@ -3,7 +3,7 @@
 
 mod common;
 use acp_gpu::config::Config;
-use acp_gpu::gpu::run_episodes_gpu;
+use acp_gpu::eval::run_episodes_gpu;
 use acp_gpu::policy;
 use common::*;
 

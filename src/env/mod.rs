@@ -12,6 +12,7 @@
 
 pub mod layout;
 pub mod physics;
+pub mod slot_state;
 
 use crate::config::Config;
 use physics::{ChannelConsts, EnergyConsts};

@@ -10,9 +10,9 @@ use super::buffers::{read_many, upload, Transfers};
 use super::rollout_actions::RolloutActions;
 use super::{GpuContext, GpuEnv, GpuError, Stage};
 use crate::config::Config;
+use crate::env::slot_state::SlotState;
 use crate::nn::Net;
 use crate::nn::NetKind;
-use crate::train::replay::SlotState;
 
 /// The environment batch and the actor on the device, with the rollout's record buffers.
 pub struct GpuRollout {

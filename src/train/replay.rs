@@ -28,43 +28,7 @@ pub enum ReplayError {
     Shape(String),
 }
 
-/// The per-env state a replay slot is built from, as plain arrays (`[E, N]` and `[E, K]`, the
-/// layout of [`EnvBatch`]), at slot clock `t`.
-#[derive(Debug, Clone, Copy)]
-pub struct SlotState<'a> {
-    pub t: u32,
-    pub x: &'a [f32],
-    pub y: &'a [f32],
-    pub energy: &'a [f32],
-    pub chi: &'a [u32],
-    pub n_tk: &'a [u32],
-    pub cov_count: &'a [u32],
-}
-
-impl<'a> SlotState<'a> {
-    /// The current state of `env`.
-    pub fn of(env: &'a EnvBatch) -> Self {
-        Self {
-            t: env.t,
-            x: &env.x,
-            y: &env.y,
-            energy: &env.energy,
-            chi: &env.chi,
-            n_tk: &env.n_tk,
-            cov_count: &env.cov_count,
-        }
-    }
-
-    fn fits(&self, envs: usize, n: usize, k: usize) -> bool {
-        let (en, ek) = (envs * n, envs * k);
-        self.x.len() >= en
-            && self.y.len() >= en
-            && self.energy.len() >= en
-            && self.chi.len() >= en
-            && self.n_tk.len() >= ek
-            && self.cov_count.len() >= ek
-    }
-}
+pub use crate::env::slot_state::SlotState;
 
 /// One decoded replay slot (see [`Replay::slot`]): UAV `[x, y, energy, chi]` per UAV before and
 /// after, coverage counts and `n_tk` per PoI before and after, and the rest.
