@@ -403,6 +403,11 @@ fn bench_train_prints_json() {
         assert_eq!(v["agents_per_update"], agents);
         assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
         assert!(v["updates_per_s"].as_f64().unwrap() > 0.0);
+        assert_eq!(v["update_device"], "cpu");
+        assert!(
+            v["learner_updates_per_s"].as_f64().unwrap() >= v["updates_per_s"].as_f64().unwrap()
+        );
+        assert!(v["update_readbacks_per_update"].is_null(), "{v}");
     }
     let o = run(&["bench", "train", "--algo", "a2c", "--envs", "4"]);
     assert_eq!(o.status.code(), Some(2));

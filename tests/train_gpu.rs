@@ -328,6 +328,16 @@ fn bench_train_backend_gpu_reports_env_steps() {
     assert_eq!(v["iterations"], 2);
     assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert!(v["rollout_share"].as_f64().unwrap() > 0.0, "{v}");
+    // The learner on the device, reported apart from the rollouts (PPO, the default algorithm:
+    // one readback per forward or backward pass, at least 2 per minibatch step).
+    assert_eq!(v["update_device"], "gpu", "{v}");
+    assert!(v["learner_updates_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(v["learner_agents_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(v["rollout_env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(
+        v["update_readbacks_per_update"].as_f64().unwrap() >= 2.0,
+        "{v}"
+    );
 }
 
 #[test]
