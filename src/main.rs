@@ -282,8 +282,8 @@ fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
 /// transformer-only).
 fn train_backend(b: Backend, arch: acp_gpu::nn::Arch) -> Result<acp_gpu::train::TrainBackend> {
     use acp_gpu::train::TrainBackend;
-    if b == Backend::Gpu && arch == acp_gpu::nn::Arch::Mlp {
-        bail!("--backend gpu: `train --arch mlp` runs on the cpu backend only (the device network is transformer-only); use --backend cpu or --arch transformer");
+    if let Some(why) = acp_gpu::train::rollout::device_refuses(arch).filter(|_| b == Backend::Gpu) {
+        bail!("--backend gpu: {why}; use --backend cpu or --arch transformer");
     }
     Ok(match resolve_backend(b)? {
         (_, Some(c)) if b == Backend::Auto => TrainBackend::Auto(Box::new(c)),

@@ -53,6 +53,16 @@ impl std::fmt::Debug for TrainBackend {
     }
 }
 
+/// The one statement of what the gpu trainer cannot run: `Some(why)` for an architecture the
+/// device networks (`GpuNet`) do not implement. `--backend gpu` refuses it with this reason
+/// (`main.rs` before opening an adapter, [`Rollouts::new`] for library callers); `auto` trains
+/// it on the CPU with a note.
+pub fn device_refuses(arch: crate::nn::Arch) -> Option<&'static str> {
+    (arch == crate::nn::Arch::Mlp).then_some(
+        "`--arch mlp` runs on the cpu backend only (the device network is transformer-only)",
+    )
+}
+
 enum Inner {
     Cpu {
         env: Box<EnvBatch>,
@@ -101,7 +111,7 @@ impl Rollouts {
             actions: vec![0f32; envs * n * 2],
             mean: Vec::new(),
         };
-        let transformer = l.actor.net.transformer_layers().is_some();
+        let refused = device_refuses(l.cfg.arch);
         let on_gpu = |ctx: &GpuContext| -> Result<(Inner, TrainBackend), GpuError> {
             let r = GpuRollout::new(ctx, cfg, envs, &l.actor.net, slots, l.clamps_actions())?;
             let inner = Inner::Gpu {
@@ -110,25 +120,25 @@ impl Rollouts {
             };
             Ok((inner, TrainBackend::Gpu(Box::new(ctx.clone()))))
         };
-        let (inner, effective) = match backend {
-            TrainBackend::Cpu => (cpu(), TrainBackend::Cpu),
-            TrainBackend::Gpu(_) if !transformer => {
-                return Err(TrainError::Setup(
-                    "--backend gpu: the gpu trainer runs transformer actors only (`--arch mlp` runs on the cpu backend: use --backend cpu)".into(),
-                ))
+        let (inner, effective) = match (backend, refused) {
+            (TrainBackend::Cpu, _) => (cpu(), TrainBackend::Cpu),
+            (TrainBackend::Gpu(_), Some(why)) => {
+                return Err(TrainError::Setup(format!(
+                    "--backend gpu: {why}; use --backend cpu"
+                )))
             }
-            TrainBackend::Gpu(ctx) => on_gpu(ctx)?,
-            TrainBackend::Auto(ctx) if !transformer => {
-                eprintln!(
-                    "note: found {}, but `--arch mlp` trains on the cpu backend (the device network is transformer-only)",
-                    ctx.info.name
-                );
+            (TrainBackend::Gpu(ctx), None) => on_gpu(ctx)?,
+            (TrainBackend::Auto(ctx), Some(why)) => {
+                eprintln!("note: found {}, but {why}", ctx.info.name);
                 (cpu(), TrainBackend::Cpu)
             }
-            TrainBackend::Auto(ctx) => match on_gpu(ctx) {
+            (TrainBackend::Auto(ctx), None) => match on_gpu(ctx) {
                 Ok(g) => g,
                 Err(e) => {
-                    eprintln!("note: found {}, but training on the cpu backend: {e}", ctx.info.name);
+                    eprintln!(
+                        "note: found {}, but training on the cpu backend: {e}",
+                        ctx.info.name
+                    );
                     (cpu(), TrainBackend::Cpu)
                 }
             },
