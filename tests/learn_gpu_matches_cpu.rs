@@ -16,20 +16,23 @@ use acp_gpu::train::rng::SplitMix64;
 use acp_gpu::train::{Algo, Rollouts, TrainBackend};
 use std::path::Path;
 
-fn cfg() -> Config {
+/// ci-small with a short rollout and small batches. TD3 runs 2 minibatch updates (its policy
+/// delay: the second one updates the actor and the targets); `central` = PPO's centralised value.
+fn cfg(algo: Algo, central: bool) -> Config {
     let mut c = Config::load(Some(Path::new("configs/ci-small.toml")), &[]).unwrap();
     let t = &mut c.train;
     t.rollout_slots = 8;
     t.batch_slots = 16;
-    t.updates_per_iter = 1;
+    t.updates_per_iter = if algo == Algo::Td3 { 2 } else { 1 };
+    t.central_value = central;
     t.warmup_slots = 0;
     t.actor_delay_iters = 0;
     c
 }
 
 /// A learner after one CPU rollout of `envs` envs, the replay it filled and the rng after it.
-fn setup(algo: Algo, envs: usize) -> (Config, Learner, Replay, SplitMix64) {
-    let cfg = cfg();
+fn setup(algo: Algo, central: bool, envs: usize) -> (Config, Learner, Replay, SplitMix64) {
+    let cfg = cfg(algo, central);
     let (n, k) = (cfg.env.num_uavs as usize, cfg.env.num_pois as usize);
     let mut rng = SplitMix64::new(11);
     let mut l = Learner::new(algo, Arch::Transformer, n, k, &cfg.train, &mut rng).unwrap();
@@ -72,8 +75,12 @@ fn one_update_of_every_algorithm_on_the_device_matches_the_cpu() {
         return;
     };
     let envs = 6;
-    for algo in Algo::ALL {
-        let (cfg, l0, replay, rng0) = setup(algo, envs);
+    let cases = Algo::ALL
+        .map(|a| (a, false))
+        .into_iter()
+        .chain([(Algo::Ppo, true)]);
+    for (algo, central) in cases {
+        let (cfg, l0, replay, rng0) = setup(algo, central, envs);
         let (mut cpu, mut rc) = (l0.clone(), rng0);
         update(&cfg, &mut cpu, &replay, &mut rc, envs);
         let (mut gpu, mut rg) = (l0.clone(), rng0);
@@ -117,7 +124,7 @@ fn one_update_of_every_algorithm_on_the_device_matches_the_cpu() {
         }
         let t = gpu.transfers().unwrap();
         println!(
-            "{algo:?}: worst tensor {} at {:.2e} of its step; device traffic {t:?}",
+            "{algo:?} (central value {central}): worst tensor {} at {:.2e} of its step; device traffic {t:?}",
             worst.1, worst.0
         );
         assert!(t.readbacks > 0 && t.submissions > 0, "{t:?}");
@@ -139,8 +146,10 @@ fn one_update_of_every_algorithm_on_the_device_matches_the_cpu() {
 /// weight's gradient over the agents in one loop, the CPU in chunks of 48 then over chunks) and
 /// by the f32 ULPs of `exp` / `tanh`; Adam's early steps are about `lr * g / |g|`, so a relative
 /// gradient error becomes about the same relative error of the step. Measured on lavapipe (ci-small,
-/// 6 envs): at most 6.0e-3 (DDPG, SAC: a critic target), 2.9e-3 (TD3), 1.4e-3 (TRPO), 1.5e-3
-/// (PPO, 4 epochs x 4 minibatches); the bound leaves 3x.
+/// 6 envs): at most 6.0e-3 (DDPG, SAC: a critic target), 3.0e-3 (TD3, 2 updates), 1.4e-3 (TRPO),
+/// 1.5e-3 (PPO, 4 epochs x 4 minibatches; 1.3e-3 with the centralised value); the bound leaves
+/// 3x. Adam's step hardly depends on the gradient's scale, so the raw gradients are checked
+/// directly by `chunked_device_passes_match_the_cpu` (and tests/nn_net_matches_cpu.rs).
 const TOL: f32 = 2e-2;
 
 /// `GpuPasses` (the learner's device passes) against the CPU workspace through the one
