@@ -1,7 +1,7 @@
 //! [`SlotState`]: the per-env state of a batch at one slot as borrowed plain arrays, what the
 //! replay stores of a slot. Both env batches give it: [`EnvBatch`] directly, the device batch
-//! from a rollout's read-back record (`crate::gpu::RolloutRecord::state`), so the device code
-//! needs nothing of the trainer.
+//! from a rollout's read-back record (`crate::train::gpu_rollout::RolloutRecord::state`), so the
+//! device code needs nothing of the trainer.
 
 use super::EnvBatch;
 

@@ -1,6 +1,10 @@
 //! The GPU path: a [`GpuContext`] made once, a cached kernel wrapper ([`kernel`]), one wrapper
-//! file per shader in `shaders/` (same stem), and [`GpuEnv`], the batched environment kept on the
-//! device. The CPU path in [`crate::env`] is the oracle every shader is tested against.
+//! file per shader in `shaders/` (same stem), [`GpuEnv`], the batched environment kept on the
+//! device, and the networks composed of the `nn_*` kernels ([`nn_net::GpuNet`], and
+//! [`GpuPasses`], the learner's passes over it). The CPU path in [`crate::env`] and
+//! [`crate::nn`] is the oracle every shader is tested against. This module uses only `config`,
+//! `env` and `nn`: the trainer's rollout (`crate::train::gpu_rollout`) and the episode loop
+//! (`crate::eval`) are built on it, not in it.
 
 pub mod bench;
 pub mod buffers;
@@ -17,7 +21,6 @@ pub mod nn_passes;
 pub mod observe_env;
 pub mod poi_links;
 pub mod random_actions;
-pub mod rollout;
 pub mod rollout_actions;
 pub mod uav_energy;
 
@@ -27,7 +30,6 @@ pub use context::{list_adapters, AdapterPref, AdapterReport, GpuContext};
 pub use env::{Dims, GpuEnv, Part, Stage};
 pub use kernel::{Access, Binding, Kernel, Shader};
 pub use nn_passes::GpuPasses;
-pub use rollout::{GpuRollout, RolloutRecord};
 
 /// Every shader of the crate (the naga test validates each one).
 pub fn all_shaders() -> [&'static Shader<'static>; 10] {

@@ -13,6 +13,7 @@ pub mod agent;
 pub mod algo;
 pub mod batch;
 pub mod ddpg;
+pub mod gpu_rollout;
 pub mod onpolicy;
 pub mod ppo;
 pub mod pretrain;

@@ -13,12 +13,13 @@
 //!   backends; only the actor's forward pass differs by float rounding (docs/GPU.md).
 
 use super::agent::Learner;
+use super::gpu_rollout::GpuRollout;
 use super::replay::Replay;
 use super::rng::SplitMix64;
 use super::TrainError;
 use crate::config::Config;
 use crate::env::{EnvBatch, ObsBatch};
-use crate::gpu::{GpuContext, GpuError, GpuRollout};
+use crate::gpu::{GpuContext, GpuError};
 
 /// Where rollouts run.
 #[derive(Clone, Default)]

@@ -6,11 +6,12 @@
 //! stages, copies of what the replay stores into device record buffers), and one readback of
 //! the record at the end ([`RolloutRecord`]), which the trainer turns into replay slots.
 
-use super::buffers::{read_many, upload, Transfers};
-use super::rollout_actions::RolloutActions;
-use super::{GpuContext, GpuEnv, GpuError, Stage};
 use crate::config::Config;
 use crate::env::slot_state::SlotState;
+use crate::gpu::buffers::{read_many, upload, Transfers};
+use crate::gpu::nn_net::GpuNet;
+use crate::gpu::rollout_actions::RolloutActions;
+use crate::gpu::{GpuContext, GpuEnv, GpuError, Stage};
 use crate::nn::Net;
 use crate::nn::NetKind;
 
@@ -18,7 +19,7 @@ use crate::nn::NetKind;
 pub struct GpuRollout {
     ctx: GpuContext,
     pub env: GpuEnv,
-    net: super::nn_net::GpuNet,
+    net: GpuNet,
     acts: RolloutActions,
     slots: usize,
     noise: wgpu::Buffer,
@@ -95,7 +96,7 @@ impl GpuRollout {
         }
         let mut env = GpuEnv::new(ctx, cfg, envs)?;
         env.prepare_observe()?;
-        let net = super::nn_net::GpuNet::new(ctx, actor, envs)?;
+        let net = GpuNet::new(ctx, actor, envs)?;
         let obs = env.obs_buffers().ok_or_else(|| GpuError::Invalid {
             what: "GpuRollout".into(),
             reason: "observation buffers missing".into(),
