@@ -267,8 +267,8 @@ fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
 /// transformer-only).
 fn train_backend(b: Backend, arch: acp_gpu::nn::Arch) -> Result<acp_gpu::train::TrainBackend> {
     use acp_gpu::train::TrainBackend;
-    if b == Backend::Gpu && arch == acp_gpu::nn::Arch::Mlp {
-        bail!("--backend gpu: `train --arch mlp` runs on the cpu backend only (the device network is transformer-only); use --backend cpu or --arch transformer");
+    if let Some(why) = acp_gpu::train::rollout::device_refuses(arch).filter(|_| b == Backend::Gpu) {
+        bail!("--backend gpu: {why}; use --backend cpu or --arch transformer");
     }
     Ok(match resolve_backend(b)? {
         (_, Some(c)) if b == Backend::Auto => TrainBackend::Auto(Box::new(c)),
@@ -726,8 +726,9 @@ fn run(cli: Cli) -> Result<()> {
                         println!("{}", serde_json::to_string(&r)?);
                     } else {
                         println!(
-                            "train {} ({}, {}): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s; rollouts {:.1}% of the time)",
-                            r.backend, r.adapter, r.algo, r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds, 100.0 * r.rollout_share
+                            "train {} ({}, {}): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s; rollouts {:.1}% of the time); learner on {}: {:.2} updates/s, {:.0} agents/s",
+                            r.backend, r.adapter, r.algo, r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds, 100.0 * r.rollout_share,
+                            r.update_device, r.learner_updates_per_s, r.learner_agents_per_s
                         );
                     }
                     Ok(())

@@ -328,6 +328,16 @@ fn bench_train_backend_gpu_reports_env_steps() {
     assert_eq!(v["iterations"], 2);
     assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert!(v["rollout_share"].as_f64().unwrap() > 0.0, "{v}");
+    // The learner on the device, reported apart from the rollouts (PPO, the default algorithm:
+    // one readback per forward or backward pass, at least 2 per minibatch step).
+    assert_eq!(v["update_device"], "gpu", "{v}");
+    assert!(v["learner_updates_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(v["learner_agents_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(v["rollout_env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(
+        v["update_readbacks_per_update"].as_f64().unwrap() >= 2.0,
+        "{v}"
+    );
 }
 
 #[test]
@@ -467,6 +477,14 @@ fn trpo_learns_the_trivial_scenario_with_gpu_rollouts() {
     })
     .unwrap();
     let _ = std::fs::remove_dir_all(&out);
+    // The updates ran on the device too (every network pass; Adam on the host).
+    assert_eq!(s.update_device, "gpu");
+    let t = s.update_transfers.expect("device traffic");
+    println!(
+        "updates on the device: {:.1} s of {:.1} s, {t:?}",
+        s.update_seconds, s.loop_seconds
+    );
+    assert!(t.readbacks >= s.loop_updates, "{t:?}");
     let trained = acp_gpu::report::mean_metrics(&s.trained);
     let random =
         acp_gpu::report::mean_metrics(&s.baselines.iter().find(|(n, _)| n == "random").unwrap().1);

@@ -59,7 +59,7 @@ pub fn eval(
     let (episodes, seed) = (o.episodes, o.seed);
     let eps = match ctx {
         Some(c) => {
-            crate::gpu::run_episodes_gpu(c, config, pol.as_mut(), episodes, seed, Some(&mut sink))
+            crate::eval::run_episodes_gpu(c, config, pol.as_mut(), episodes, seed, Some(&mut sink))
                 .map_err(ApiError::Device)?
         }
         None => eval::run_episodes(config, pol.as_mut(), episodes, seed, Some(&mut sink)),
