@@ -10,7 +10,7 @@ fn coverage_reward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
         return;
     }
     if (e == 0u) {
-        ctrl[0] += 1u;
+        ctrl[CTRL_T] += 1u;
     }
     var sum = 0u;
     var sum_sq = 0u;

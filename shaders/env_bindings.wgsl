@@ -3,7 +3,7 @@
 // bind-group shape serves the whole slot.
 
 @group(0) @binding(0) var<uniform> P: Params;
-// ctrl[0] = slots played (t).
+// ctrl[CTRL_T] = slots played (t), ctrl[CTRL_ERROR] = error flag (env_common.wgsl).
 @group(0) @binding(1) var<storage, read_write> ctrl: array<u32>;
 // [E, N, 2] network actions in [-1, 1].
 @group(0) @binding(2) var<storage, read_write> actions: array<f32>;
@@ -17,6 +17,11 @@
 @group(0) @binding(9) var<storage, read_write> env_u: array<u32>;
 // [E, K, N] link delays, written only when P.debug_links != 0 (tests); -1 = not in range.
 @group(0) @binding(10) var<storage, read_write> dbg: array<f32>;
+// [E, N] (x, y) of each UAV that is alive, FAR otherwise: one load instead of three (x, y and a
+// liveness plane) in the per-PoI loops. move_uavs writes it with the slot's start-of-slot
+// liveness (what poi_links needs), uav_energy with the liveness after the slot's bill (what the
+// next observations need).
+@group(0) @binding(11) var<storage, read_write> uav_live: array<vec2<f32>>;
 
 fn uf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.n + i; }
 fn pf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.k + i; }

@@ -1,14 +1,14 @@
 // env_common.wgsl — prelude of every environment shader (prepended by the Rust wrappers; not a
-// shader on its own). The uniform `Params` (twin: `gpu::env::GpuParams`), the state plane
-// indices (twin: `gpu::env::plane`) and the physics functions, line by line the same as
-// src/env/physics.rs. log10(x) = log2(x) * LOG10_2 on both paths (WGSL has no log10).
+// shader on its own). The uniform `Params` (twin: `gpu::env::GpuParams`, whose field names,
+// offsets and types naga checks against this struct whenever a kernel is built), the state
+// plane indices (the one source: `gpu::env::plane` reads them from this file at compile time)
+// and the physics functions, line by line the same as src/env/physics.rs.
+// log10(x) = log2(x) * LOG10_2 on both paths (WGSL has no log10).
 
 const WG: u32 = 64u;
 const PI: f32 = 3.14159265358979323846;
 const LOG10_2: f32 = 0.30102999566398120;
 const LOG2_10: f32 = 3.32192809488736234;
-// Largest N (env::MAX_UAVS): size of the per-thread scratch arrays of poi_links.
-const MAXN: u32 = 64u;
 
 struct Params {
     envs: u32, n: u32, k: u32, words: u32,
@@ -23,6 +23,7 @@ struct Params {
 }
 
 // Planes of uav_f / uav_u ([plane][E*N]), poi_f / poi_u ([plane][E*K]), env_f / env_u ([plane][E]).
+// Each *_PLANES is the plane count of its buffer.
 const UF_X: u32 = 0u;
 const UF_Y: u32 = 1u;
 const UF_ENERGY: u32 = 2u;
@@ -31,21 +32,36 @@ const UF_OMEGA: u32 = 4u;
 const UF_SHARE: u32 = 5u;
 const UF_REWARD: u32 = 6u;
 const UF_USED: u32 = 7u;
+const UF_PLANES: u32 = 8u;
 const UU_CHI: u32 = 0u;
 const UU_LOST: u32 = 1u;
 const UU_DEPLETED: u32 = 2u;
 const UU_LOAD: u32 = 3u;
 const UU_NBRS: u32 = 4u;
 const UU_ALIVE: u32 = 5u;
+const UU_PLANES: u32 = 6u;
 const PF_X: u32 = 0u;
 const PF_Y: u32 = 1u;
+const PF_PLANES: u32 = 2u;
 const PU_NTK: u32 = 0u;
 const PU_COV: u32 = 1u;
+const PU_PLANES: u32 = 2u;
 const EF_FAIR: u32 = 0u;
 const EF_RET: u32 = 1u;
+const EF_PLANES: u32 = 2u;
 const EU_OOB: u32 = 0u;
 const EU_LOST: u32 = 1u;
 const EU_DEPLETED: u32 = 2u;
+const EU_PLANES: u32 = 3u;
+// ctrl[CTRL_T] = slots played; ctrl[CTRL_ERROR] != 0: a kernel found itself misconfigured
+// (ERR_MAXN: poi_links specialised for another N); GpuEnv::download reports it as an error.
+const CTRL_T: u32 = 0u;
+const CTRL_ERROR: u32 = 1u;
+const ERR_MAXN: u32 = 1u;
+
+// Position in `uav_live` of a UAV that is not alive: every squared distance from it overflows to
+// +inf, so no range test (r_cov, r_comm: finite, config-checked) passes and no flag is needed.
+const FAR: f32 = 3.0e38;
 
 // Linear thread index of a dispatch folded into 2D (see gpu::kernel).
 fn linear_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {

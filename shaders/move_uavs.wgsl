@@ -19,6 +19,7 @@ fn move_uavs(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
         uav_f[uf(UF_OMEGA, idx)] = 0.0;
         uav_u[uf(UU_CHI, idx)] = 0u;
         uav_u[uf(UU_ALIVE, idx)] = 0u;
+        uav_live[idx] = vec2<f32>(FAR, FAR);
         return;
     }
     uav_u[uf(UU_ALIVE, idx)] = 1u;
@@ -31,4 +32,5 @@ fn move_uavs(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     uav_u[uf(UU_CHI, idx)] = select(0u, 1u, cx != nx || cy != ny);
     uav_f[uf(UF_X, idx)] = cx;
     uav_f[uf(UF_Y, idx)] = cy;
+    uav_live[idx] = vec2<f32>(cx, cy);
 }

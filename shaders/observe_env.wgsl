@@ -15,10 +15,19 @@
 @group(0) @binding(7) var<storage, read_write> nbr_feat: array<f32>;
 // [E*N, M]
 @group(0) @binding(8) var<storage, read_write> nbr_mask: array<f32>;
-// [E, K, 4]
-@group(0) @binding(9) var<storage, read_write> poi_feat: array<f32>;
+// [E, K, 4]: one vec4 per PoI (one store instead of four)
+@group(0) @binding(9) var<storage, read_write> poi_feat: array<vec4<f32>>;
 // [E*N, K]
 @group(0) @binding(10) var<storage, read_write> poi_mask: array<f32>;
+// [E, N] (x, y) of the UAVs alive after the last slot, FAR otherwise (env_bindings.wgsl).
+@group(0) @binding(11) var<storage, read> uav_live: array<vec2<f32>>;
+
+// This dispatch observes envs env0 .. env0 + envs; bindings 6-10 are windows starting at env0
+// (so their indices are tile-local), the state bindings are whole (global indices).
+struct ObsTile {
+    env0: u32, envs: u32, pad0: u32, pad1: u32,
+}
+@group(0) @binding(12) var<uniform> T: ObsTile;
 
 fn uf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.n + i; }
 fn pf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.k + i; }
@@ -45,21 +54,21 @@ fn write_feat(u: u32, tf: f32, inv_l: f32, o: u32, is_self: bool) {
 
 @compute @workgroup_size(64)
 fn observe_uav(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    // idx: tile-local (output windows); g = T.env0 * N + idx: global (state).
     let idx = linear_id(gid, nwg);
-    if (idx >= P.envs * P.n) {
+    if (idx >= T.envs * P.n) {
         return;
     }
     let n = P.n;
-    let k = P.k;
-    let e = idx / n;
-    let i = idx - e * n;
+    let g = T.env0 * n + idx;
+    let e = g / n;
+    let i = g - e * n;
     let nb = max(n, 2u) - 1u;
     let inv_l = 1.0 / P.side;
-    let tf = f32(ctrl[0]) / f32(P.slots);
-    write_feat(idx, tf, inv_l, idx * 5u, true);
-    let alive_i = uav_f[uf(UF_ENERGY, idx)] > 0.0;
-    let xi = uav_f[uf(UF_X, idx)];
-    let yi = uav_f[uf(UF_Y, idx)];
+    let tf = f32(ctrl[CTRL_T]) / f32(P.slots);
+    write_feat(g, tf, inv_l, idx * 5u, true);
+    let alive_i = uav_f[uf(UF_ENERGY, g)] > 0.0;
+    let pi = uav_live[g];
     for (var sl = 0u; sl < nb; sl++) {
         let j = select(sl + 1u, sl, sl < i);
         let o = (idx * nb + sl) * 5u;
@@ -72,38 +81,43 @@ fn observe_uav(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
         }
         let u = e * n + j;
         write_feat(u, tf, inv_l, o, false);
-        let dx = uav_f[uf(UF_X, u)] - xi;
-        let dy = uav_f[uf(UF_Y, u)] - yi;
-        let ok = alive_i && uav_f[uf(UF_ENERGY, u)] > 0.0 && dx * dx + dy * dy <= P.r_comm2;
+        // j not alive: FAR, out of range.
+        let pj = uav_live[u];
+        let dx = pj.x - pi.x;
+        let dy = pj.y - pi.y;
+        let ok = alive_i && dx * dx + dy * dy <= P.r_comm2;
         nbr_mask[idx * nb + sl] = select(0.0, 1.0, ok);
     }
 }
 
 @compute @workgroup_size(64)
 fn observe_poi(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    // idx: tile-local (output windows); g = T.env0 * K + idx: global (state).
     let idx = linear_id(gid, nwg);
-    if (idx >= P.envs * P.k) {
+    if (idx >= T.envs * P.k) {
         return;
     }
-    let t = ctrl[0];
+    let g = T.env0 * P.k + idx;
+    let t = ctrl[CTRL_T];
     let inv_l = 1.0 / P.side;
     let inv_t = select(0.0, 1.0 / f32(t), t > 0u);
     let inv_n = 1.0 / f32(P.n);
-    let o = idx * 4u;
-    poi_feat[o] = poi_f[pf(PF_X, idx)] * inv_l;
-    poi_feat[o + 1u] = poi_f[pf(PF_Y, idx)] * inv_l;
-    poi_feat[o + 2u] = f32(poi_u[pf(PU_COV, idx)]) * inv_t;
-    poi_feat[o + 3u] = f32(poi_u[pf(PU_NTK, idx)]) * inv_n;
-    // The PoI-mask column of this PoI: neighbouring threads write neighbouring words.
-    let e = idx / P.k;
-    let kk = idx - e * P.k;
-    let qx = poi_f[pf(PF_X, idx)];
-    let qy = poi_f[pf(PF_Y, idx)];
+    let qx = poi_f[pf(PF_X, g)];
+    let qy = poi_f[pf(PF_Y, g)];
+    poi_feat[idx] = vec4<f32>(
+        qx * inv_l,
+        qy * inv_l,
+        f32(poi_u[pf(PU_COV, g)]) * inv_t,
+        f32(poi_u[pf(PU_NTK, g)]) * inv_n,
+    );
+    // The PoI-mask column of this PoI: neighbouring threads write neighbouring words. A UAV
+    // not alive sits at FAR (out of range), so one load per UAV.
+    let el = idx / P.k;
+    let kk = idx - el * P.k;
     for (var i = 0u; i < P.n; i++) {
-        let u = e * P.n + i;
-        let dx = qx - uav_f[uf(UF_X, u)];
-        let dy = qy - uav_f[uf(UF_Y, u)];
-        let alive_i = uav_f[uf(UF_ENERGY, u)] > 0.0;
-        poi_mask[u * P.k + kk] = select(0.0, 1.0, alive_i && dx * dx + dy * dy <= P.r_comm2);
+        let q = uav_live[(T.env0 + el) * P.n + i];
+        let dx = qx - q.x;
+        let dy = qy - q.y;
+        poi_mask[(el * P.n + i) * P.k + kk] = select(0.0, 1.0, dx * dx + dy * dy <= P.r_comm2);
     }
 }

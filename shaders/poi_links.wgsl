@@ -3,6 +3,10 @@
 // within r_cov take part. Interference is the sum of the others in index order (not total - own,
 // which cancels when one link dominates), exactly as the CPU twin sums.
 
+// N of the batch: size of the per-thread scratch arrays. 0 here, which no array accepts, and
+// gpu::kernel::specialise refuses to build a module that leaves it unset.
+const MAXN: u32 = 0u; // @specialise
+
 @compute @workgroup_size(64)
 fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let idx = linear_id(gid, nwg);
@@ -11,8 +15,10 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     }
     let c = P;
     // The wrapper specialises MAXN to the batch's N, so these loops have constant trip counts
-    // (unrolled, scratch arrays in registers). An unspecialised module must not run.
+    // (unrolled, scratch arrays in registers). A module specialised for another N flags the
+    // error for GpuEnv to report instead of computing garbage.
     if (MAXN != P.n) {
+        ctrl[CTRL_ERROR] = ERR_MAXN;
         return;
     }
     let n = MAXN;
@@ -24,44 +30,45 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     var rx: array<f32, MAXN>;
     var inr: array<bool, MAXN>;
     for (var i = 0u; i < n; i++) {
-        let u = e * n + i;
-        let dx = uav_f[uf(UF_X, u)] - qx;
-        let dy = uav_f[uf(UF_Y, u)] - qy;
+        // A UAV that is not alive sits at FAR: out of range (the CPU's `alive && dh2 <= r_cov2`).
+        let q = uav_live[e * n + i];
+        let dx = q.x - qx;
+        let dy = q.y - qy;
         let dh2 = dx * dx + dy * dy;
-        inr[i] = uav_u[uf(UU_ALIVE, u)] != 0u && dh2 <= c.r_cov2;
+        inr[i] = dh2 <= c.r_cov2;
         if (inr[i]) {
             lk[i] = link(dh2, c);
             rx[i] = mean_rx_power(lk[i], c.p_t);
         }
     }
+    // Every loop below runs i, j over 0..MAXN with a constant trip count and no early exit, so it
+    // unrolls and lk, rx, inr stay in registers (a loop the compiler cannot unroll indexes them
+    // dynamically, which puts them in per-lane scratch memory: 2x slower on lavapipe).
     var count = 0u;
-    for (var w = 0u; w < words; w++) {
-        var bits = 0u;
-        for (var b = 0u; b < 32u; b++) {
-            let i = w * 32u + b;
-            if (i >= n) {
-                break;
-            }
-            var a = 0u;
-            var d = -1.0;
-            if (inr[i]) {
-                var interf = 0.0;
-                for (var j = 0u; j < n; j++) {
-                    if (j != i && inr[j]) {
-                        interf += rx[j];
-                    }
+    var bits = 0u;
+    for (var i = 0u; i < n; i++) {
+        var a = 0u;
+        var d = -1.0;
+        if (inr[i]) {
+            var interf = 0.0;
+            for (var j = 0u; j < n; j++) {
+                if (j != i && inr[j]) {
+                    interf += rx[j];
                 }
-                let r = rate(lk[i], interf, c);
-                d = delay(r, c);
-                a = select(0u, 1u, d < c.d0);
             }
-            if (P.debug_links != 0u) {
-                dbg[idx * n + i] = d;
-            }
-            bits |= a << b;
-            count += a;
+            let r = rate(lk[i], interf, c);
+            d = delay(r, c);
+            a = select(0u, 1u, d < c.d0);
         }
-        act_bits[idx * words + w] = bits;
+        if (P.debug_links != 0u) {
+            dbg[idx * n + i] = d;
+        }
+        bits |= a << (i % 32u);
+        count += a;
+        if (i % 32u == 31u || i + 1u == n) {
+            act_bits[idx * words + i / 32u] = bits;
+            bits = 0u;
+        }
     }
     poi_u[pf(PU_NTK, idx)] = count;
 }

@@ -14,7 +14,7 @@ fn random_actions(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     if (idx >= P.envs * P.n * 2u) {
         return;
     }
-    let h = pcg(idx ^ pcg(P.seed_lo ^ pcg(ctrl[0] ^ pcg(P.seed_hi))));
+    let h = pcg(idx ^ pcg(P.seed_lo ^ pcg(ctrl[CTRL_T] ^ pcg(P.seed_hi))));
     // 24 random bits: exactly representable, uniform in [-1, 1).
     actions[idx] = f32(h >> 8u) * (2.0 / 16777216.0) - 1.0;
 }

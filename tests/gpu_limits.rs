@@ -1,5 +1,5 @@
 //! Sizes beyond one dispatch or one binding: 65 536 envs run (2D-folded dispatches) and match
-//! the CPU; K = 10 000 PoIs at 65 536 envs fails up front naming the limit and the largest batch
+//! the CPU, observations included (tiled under the binding limit); K = 10 000 PoIs at 65 536 envs fails up front naming the limit and the largest batch
 //! that fits; nothing panics inside wgpu.
 
 mod common;
@@ -45,14 +45,29 @@ fn sixty_five_thousand_envs_step_like_the_cpu() {
     assert!(cov_c > 0);
     // Coverage counts are exact except at delay ties (none expected at this packet size).
     assert_eq!(cov_g, cov_c, "total coverage over 65 536 envs");
-    // Observations of 65 536 envs exceed the 128 MiB binding limit of lavapipe: a clear error.
+    // Observations of 65 536 envs exceed lavapipe's 128 MiB binding limit (poi_mask alone is
+    // 157 MB): they are observed in tiles, each bound as a window that fits, and match the CPU.
+    g.observe().unwrap();
+    let tiles = g.obs_tiles();
     if ctx.limits.max_storage_buffer_binding_size < 65_536 * 6 * 100 * 4 {
-        match g.observe() {
-            Err(GpuError::Limit { limit, fits, .. }) => {
-                assert_eq!(limit, "max_storage_buffer_binding_size");
-                assert!(fits.contains("envs"), "{fits}");
-            }
-            other => panic!("expected a limit error, got {other:?}"),
+        assert!(tiles.len() > 1, "{tiles:?}");
+    }
+    let mut go = acp_gpu::env::ObsBatch::new(envs, 6, 100);
+    go.poi_mask.fill(7.0);
+    go.nbr_mask.fill(7.0);
+    g.download_obs(&mut go).unwrap();
+    let mut co = acp_gpu::env::ObsBatch::new(envs, 6, 100);
+    g.host.observe(&mut co);
+    // Masks compare one squared distance with r_comm^2 (exact); features 2.5 ULP.
+    assert_eq!(go.poi_mask, co.poi_mask, "poi_mask over 65 536 envs");
+    assert_eq!(go.nbr_mask, co.nbr_mask, "nbr_mask over 65 536 envs");
+    for (name, a, b) in [
+        ("self_feat", &go.self_feat, &co.self_feat),
+        ("nbr_feat", &go.nbr_feat, &co.nbr_feat),
+        ("poi_feat", &go.poi_feat, &co.poi_feat),
+    ] {
+        for (i, (x, y)) in a.iter().zip(b.iter()).enumerate() {
+            assert!(close(*x, *y, 1e-6, 0.0), "{name}[{i}]: gpu {x} cpu {y}");
         }
     }
 }

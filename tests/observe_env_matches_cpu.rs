@@ -1,5 +1,7 @@
 //! `shaders/observe_env.wgsl` against its CPU twin `env::observe_env` (via `EnvBatch::observe`)
-//! on seeded random states: features within 2.5 ULP (WGSL division), masks exactly.
+//! on seeded random states: features within 2.5 ULP (WGSL division), masks exactly; once with
+//! one tile per batch, once with the binding limit lowered so batches of more than 64 envs are
+//! observed in tiles of 64 (the path 65 536 envs take on lavapipe's 128 MiB).
 
 mod common;
 use acp_gpu::env::ObsBatch;
@@ -8,16 +10,38 @@ use common::*;
 
 #[test]
 fn observe_env_matches_cpu() {
-    let Some(ctx) = gpu("observe_env_matches_cpu") else {
+    check("observe_env_matches_cpu", false);
+}
+
+#[test]
+fn observe_env_in_tiles_matches_cpu() {
+    check("observe_env_in_tiles_matches_cpu", true);
+}
+
+fn check(test: &str, tiled: bool) {
+    let Some(ctx) = gpu(test) else {
         return;
     };
-    let (mut in_view, mut nbrs) = (0usize, 0usize);
+    let (mut in_view, mut nbrs, mut tiles_seen) = (0usize, 0usize, 0usize);
     for (case, &(envs, n, k)) in sizes().iter().enumerate() {
         let cpu = random_state(n, k, envs, 50 + case as u64);
         let mut g = GpuEnv::new(&ctx, &cpu.p.cfg, envs).unwrap();
+        if tiled {
+            // The largest per-env array is poi_mask (N K f32) or nbr_feat (N (N-1) 5 f32): a
+            // limit of 64 envs' worth of it makes tiles of 64 envs.
+            let per_env = (n * k * 4)
+                .max(n * n.saturating_sub(1).max(1) * 20)
+                .max(k * 16);
+            g.set_obs_binding_limit(64 * per_env as u64 + 3).unwrap();
+        }
         g.host = cpu.clone();
         g.upload_state();
         g.observe().unwrap();
+        let tiles = g.obs_tiles();
+        let want = if tiled { envs.div_ceil(64) } else { 1 };
+        assert_eq!(tiles.len(), want, "E={envs}: tiles {tiles:?}");
+        assert_eq!(tiles.iter().map(|t| t.1).sum::<usize>(), envs);
+        tiles_seen += tiles.len();
         let mut go = ObsBatch::new(envs, n, k);
         go.nbr_mask.fill(7.0);
         go.poi_mask.fill(7.0);
@@ -39,4 +63,8 @@ fn observe_env_matches_cpu() {
         in_view > 100 && nbrs > 100,
         "{in_view} PoIs and {nbrs} UAVs in view over all cases"
     );
+    if tiled {
+        // E = 517 in 9 tiles (the last of 5 envs) for each of the 16 (N, K).
+        assert!(tiles_seen >= 16 * 9, "{tiles_seen} tiles");
+    }
 }

@@ -1,11 +1,31 @@
 //! Every shader parses and validates with naga, its bindings match the Rust declaration, every
 //! `shaders/*.wgsl` file is used, and the Rust twins of the WGSL constants agree. No GPU needed.
 
-use acp_gpu::gpu::{all_shaders, kernel::reflect, Access, Binding, Shader};
+use acp_gpu::gpu::kernel::{reflect, specialise};
+use acp_gpu::gpu::{all_shaders, Access, Binding, Shader};
+
+/// `shader` with its `// @specialise` constants set to `n` (what the wrappers do with the batch's
+/// N); unchanged when it has none.
+fn specialised(s: &Shader, n: u32) -> String {
+    let names: Vec<&str> = s
+        .source
+        .lines()
+        .filter_map(|l| l.strip_suffix("// @specialise"))
+        .filter_map(|d| d.trim().strip_prefix("const ")?.split(':').next())
+        .collect();
+    let consts: Vec<(&str, u32)> = names.iter().map(|&c| (c, n)).collect();
+    specialise(s, &consts).unwrap_or_else(|e| panic!("{e}"))
+}
 
 #[test]
 fn every_shader_validates_and_matches_its_declared_bindings() {
     for s in all_shaders() {
+        let src = specialised(s, 6);
+        let s = &Shader {
+            stem: s.stem,
+            source: &src,
+            bindings: s.bindings,
+        };
         let r = reflect(s).unwrap_or_else(|e| panic!("{e}"));
         assert!(
             !r.entry_points.is_empty(),
@@ -20,8 +40,26 @@ fn every_shader_validates_and_matches_its_declared_bindings() {
 }
 
 #[test]
+fn an_unspecialised_shader_is_refused_with_the_constant_named() {
+    use acp_gpu::gpu::{poi_links, uav_energy};
+    for s in [&poi_links::SHADER, &uav_energy::SHADER] {
+        let e = specialise(s, &[]).expect_err("MAXN left at its placeholder must fail");
+        assert!(e.to_string().contains("`MAXN` must be specialised"), "{e}");
+        // The placeholder itself does not validate either (a zero-length array), so no other
+        // route can run it.
+        let raw = reflect(s).expect_err("MAXN = 0 must not validate");
+        assert!(!raw.to_string().is_empty());
+        assert!(specialise(s, &[("MAXN", 6)]).is_ok());
+    }
+}
+
+#[test]
 fn a_binding_mismatch_is_caught() {
     let s = all_shaders()[0];
+    assert_eq!(
+        s.stem, "move_uavs",
+        "a shader without specialisation constants"
+    );
     let mut decl: Vec<Binding> = s.bindings.to_vec();
     decl[3].access = Access::Read;
     let bad = Shader {
@@ -68,58 +106,98 @@ fn every_wgsl_file_is_part_of_a_shader() {
 }
 
 #[test]
-fn wgsl_constants_match_their_rust_twins() {
+fn plane_indices_come_from_the_wgsl_and_are_distinct_within_each_buffer() {
     use acp_gpu::gpu::env::plane::*;
-    let common = include_str!("../shaders/env_common.wgsl");
-    let find = |name: &str| -> u32 {
-        let pat = format!("const {name}: u32 = ");
-        let at = common
-            .find(&pat)
-            .unwrap_or_else(|| panic!("{name} not in WGSL"))
-            + pat.len();
-        common[at..].split('u').next().unwrap().parse().unwrap()
-    };
-    for (name, v) in [
-        ("UF_X", UF_X),
-        ("UF_Y", UF_Y),
-        ("UF_ENERGY", UF_ENERGY),
-        ("UF_V", UF_V),
-        ("UF_OMEGA", UF_OMEGA),
-        ("UF_SHARE", UF_SHARE),
-        ("UF_REWARD", UF_REWARD),
-        ("UF_USED", UF_USED),
-        ("UU_CHI", UU_CHI),
-        ("UU_LOST", UU_LOST),
-        ("UU_DEPLETED", UU_DEPLETED),
-        ("UU_LOAD", UU_LOAD),
-        ("UU_NBRS", UU_NBRS),
-        ("UU_ALIVE", UU_ALIVE),
-        ("PU_NTK", PU_NTK),
-        ("PU_COV", PU_COV),
-        ("MAXN", acp_gpu::env::MAX_UAVS),
+    // The Rust constants are read from env_common.wgsl at compile time; check they are a
+    // permutation of 0..PLANES per buffer (a duplicated index would alias two planes).
+    for (planes, idx) in [
+        (
+            UF_PLANES,
+            vec![
+                UF_X, UF_Y, UF_ENERGY, UF_V, UF_OMEGA, UF_SHARE, UF_REWARD, UF_USED,
+            ],
+        ),
+        (
+            UU_PLANES,
+            vec![UU_CHI, UU_LOST, UU_DEPLETED, UU_LOAD, UU_NBRS, UU_ALIVE],
+        ),
+        (PF_PLANES, vec![PF_X, PF_Y]),
+        (PU_PLANES, vec![PU_NTK, PU_COV]),
+        (EF_PLANES, vec![EF_FAIR, EF_RET]),
+        (EU_PLANES, vec![EU_OOB, EU_LOST, EU_DEPLETED]),
     ] {
-        assert_eq!(find(name) as usize, v, "{name}");
+        let mut v = idx.clone();
+        v.sort();
+        assert_eq!(v, (0..planes).collect::<Vec<_>>(), "{idx:?}");
     }
-    // The uniform struct: 36 four-byte fields on both sides.
-    let fields = common
-        .split("struct Params {")
-        .nth(1)
-        .unwrap()
-        .split('}')
-        .next()
-        .unwrap()
-        .matches(':')
-        .count();
+    assert_ne!(CTRL_T, CTRL_ERROR);
     assert_eq!(
-        fields * 4,
-        std::mem::size_of::<acp_gpu::gpu::env::GpuParams>()
+        acp_gpu::gpu::kernel::wgsl_u32("const A_B: u32 = 17u;\nconst A: u32 = 3u;", "A"),
+        3
     );
+    let common = include_str!("../shaders/env_common.wgsl");
+    assert!(
+        common.contains("const FAR: f32 = 3.0e38;"),
+        "FAR twin in gpu::env"
+    );
+}
+
+/// The uniform struct's fields as naga sees them in `src`, checked against `GpuParams`.
+fn params_check(src: &str) -> Result<bool, String> {
+    use acp_gpu::gpu::env::GpuParams;
+    let module = naga::front::wgsl::parse_str(src).map_err(|e| e.to_string())?;
+    acp_gpu::gpu::kernel::check_uniform_layout(
+        &module,
+        "Params",
+        GpuParams::LAYOUT,
+        std::mem::size_of::<GpuParams>(),
+    )
+}
+
+#[test]
+fn the_params_layout_check_sees_names_offsets_and_types() {
+    let src = include_str!("../shaders/env_common.wgsl");
+    assert_eq!(params_check(src), Ok(true), "the shipped struct matches");
+    // Two f32 fields swapped: same count and size, which a field count cannot see.
+    let swapped = src.replacen("side: f32, dt_fly: f32,", "dt_fly: f32, side: f32,", 1);
+    assert_ne!(swapped, src, "the test must edit the struct");
+    let e = params_check(&swapped).expect_err("swapped fields must fail");
+    assert!(e.contains("side") && e.contains("dt_fly"), "{e}");
+    // A u32 field retyped as f32 at the same offset.
+    let retyped = src.replacen("slots: u32,", "slots: f32,", 1);
+    assert_ne!(retyped, src);
+    let e = params_check(&retyped).expect_err("a retyped field must fail");
+    assert!(e.contains("slots"), "{e}");
+    // A field dropped.
+    let dropped = src.replacen(" pad0: f32,", "", 1);
+    assert_ne!(dropped, src);
+    assert!(params_check(&dropped).is_err());
+    // The check runs whenever a kernel's shader is reflected (so at pipeline build): a shader
+    // with the swapped struct is refused.
+    let s = all_shaders()[0];
+    let bad_src = s
+        .source
+        .replacen("side: f32, dt_fly: f32,", "dt_fly: f32, side: f32,", 1);
+    let bad = Shader {
+        stem: s.stem,
+        source: &bad_src,
+        bindings: s.bindings,
+    };
+    let e = reflect(&bad).expect_err("reflect must run the layout check");
+    assert!(e.to_string().contains("dt_fly"), "{e}");
 }
 
 #[test]
 fn specialised_poi_links_validate_for_every_supported_n() {
-    use acp_gpu::gpu::{kernel::specialise, poi_links};
+    use acp_gpu::gpu::{poi_links, uav_energy};
     for n in [1u32, 2, 13, 32, 33, 64] {
+        let u = specialise(&uav_energy::SHADER, &[("MAXN", n)]).unwrap();
+        reflect(&Shader {
+            stem: "uav_energy",
+            source: &u,
+            bindings: uav_energy::SHADER.bindings,
+        })
+        .unwrap_or_else(|e| panic!("uav_energy N = {n}: {e}"));
         let src = specialise(&poi_links::SHADER, &[("MAXN", n)]).unwrap();
         assert!(src.contains(&format!("const MAXN: u32 = {n}u;")));
         let s = Shader {

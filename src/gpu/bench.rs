@@ -36,6 +36,59 @@ pub struct GpuEnvBench {
     pub readbacks: u64,
     pub readback_bytes: u64,
     pub submissions: u64,
+    /// Where the env step ran (`gpu`; the CPU line says `cpu`).
+    pub rollout_device: &'static str,
+    /// Each kernel's time per slot, timed alone after the main run (see [`stage_profile`]).
+    pub stages: Vec<StageTime>,
+}
+
+/// One kernel's wall time per slot when run alone.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageTime {
+    pub stage: &'static str,
+    pub seconds_per_slot: f64,
+    /// Share of the sum over the slot's kernels.
+    pub share: f64,
+}
+
+/// Times each stage of `slot` alone: `reps` dispatches of it in one submission, then a wait,
+/// best of three (the machine may be shared). Stages change the state they run on (UAVs keep
+/// moving, the clock advances), which is fine for timing: the work per dispatch is the same
+/// shape as in a slot.
+pub fn stage_profile(
+    env: &mut GpuEnv,
+    slot: &[Stage],
+    reps: usize,
+) -> Result<Vec<StageTime>, GpuError> {
+    let mut out: Vec<StageTime> = Vec::new();
+    for &s in slot {
+        if out.iter().any(|o| o.stage == s.name()) {
+            continue;
+        }
+        let batch = vec![s; reps.max(1)];
+        let mut best = f64::INFINITY;
+        for _ in 0..3 {
+            env.wait()?;
+            let t = Instant::now();
+            env.run_stages(&batch)?;
+            env.wait()?;
+            best = best.min(t.elapsed().as_secs_f64() / reps.max(1) as f64);
+        }
+        out.push(StageTime {
+            stage: s.name(),
+            seconds_per_slot: best,
+            share: 0.0,
+        });
+    }
+    let total: f64 = out
+        .iter()
+        .map(|o| o.seconds_per_slot)
+        .sum::<f64>()
+        .max(1e-12);
+    for o in &mut out {
+        o.share = o.seconds_per_slot / total;
+    }
+    Ok(out)
 }
 
 /// Times `steps` slots of `envs` environments after a short warm-up.
@@ -101,6 +154,8 @@ pub fn bench_env_gpu(
     let after = env.transfers();
     let es = (envs * steps) as f64 / secs;
     let (n, k) = (env.dims.n, env.dims.k);
+    // After the counters above, so the profile's submissions are not counted in them.
+    let stages = stage_profile(&mut env, &slot, spb.min(steps).max(2))?;
     Ok(GpuEnvBench {
         bench: "env",
         backend: "gpu",
@@ -121,5 +176,7 @@ pub fn bench_env_gpu(
         readbacks: after.readbacks - before.readbacks,
         readback_bytes: after.readback_bytes - before.readback_bytes,
         submissions: after.submissions - before.submissions,
+        rollout_device: "gpu",
+        stages,
     })
 }

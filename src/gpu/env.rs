@@ -30,35 +30,52 @@ pub const ENV_BINDINGS: &[Binding] = &[
     Binding::read_write("env_f"),
     Binding::read_write("env_u"),
     Binding::read_write("dbg"),
+    Binding::read_write("uav_live"),
 ];
 
-/// Plane indices of the state buffers (twins of the `UF_*`, `UU_*`, ... constants of
-/// `shaders/env_common.wgsl`).
+/// Plane indices of the state buffers, read at compile time from the `UF_*`, `UU_*`, ...
+/// constants of `shaders/env_common.wgsl` (the one source; a renamed or missing constant fails
+/// the build).
 pub mod plane {
-    pub const UF_X: usize = 0;
-    pub const UF_Y: usize = 1;
-    pub const UF_ENERGY: usize = 2;
-    pub const UF_V: usize = 3;
-    pub const UF_OMEGA: usize = 4;
-    pub const UF_SHARE: usize = 5;
-    pub const UF_REWARD: usize = 6;
-    pub const UF_USED: usize = 7;
-    pub const UF_PLANES: usize = 8;
-    pub const UU_CHI: usize = 0;
-    pub const UU_LOST: usize = 1;
-    pub const UU_DEPLETED: usize = 2;
-    pub const UU_LOAD: usize = 3;
-    pub const UU_NBRS: usize = 4;
-    pub const UU_ALIVE: usize = 5;
-    pub const UU_PLANES: usize = 6;
-    pub const PF_PLANES: usize = 2;
-    pub const PU_NTK: usize = 0;
-    pub const PU_COV: usize = 1;
-    pub const PU_PLANES: usize = 2;
-    pub const EF_PLANES: usize = 2;
-    pub const EU_PLANES: usize = 3;
+    use super::super::kernel::wgsl_u32;
+    const SRC: &str = include_str!("../../shaders/env_common.wgsl");
+    pub const UF_X: usize = wgsl_u32(SRC, "UF_X");
+    pub const UF_Y: usize = wgsl_u32(SRC, "UF_Y");
+    pub const UF_ENERGY: usize = wgsl_u32(SRC, "UF_ENERGY");
+    pub const UF_V: usize = wgsl_u32(SRC, "UF_V");
+    pub const UF_OMEGA: usize = wgsl_u32(SRC, "UF_OMEGA");
+    pub const UF_SHARE: usize = wgsl_u32(SRC, "UF_SHARE");
+    pub const UF_REWARD: usize = wgsl_u32(SRC, "UF_REWARD");
+    pub const UF_USED: usize = wgsl_u32(SRC, "UF_USED");
+    pub const UF_PLANES: usize = wgsl_u32(SRC, "UF_PLANES");
+    pub const UU_CHI: usize = wgsl_u32(SRC, "UU_CHI");
+    pub const UU_LOST: usize = wgsl_u32(SRC, "UU_LOST");
+    pub const UU_DEPLETED: usize = wgsl_u32(SRC, "UU_DEPLETED");
+    pub const UU_LOAD: usize = wgsl_u32(SRC, "UU_LOAD");
+    pub const UU_NBRS: usize = wgsl_u32(SRC, "UU_NBRS");
+    pub const UU_ALIVE: usize = wgsl_u32(SRC, "UU_ALIVE");
+    pub const UU_PLANES: usize = wgsl_u32(SRC, "UU_PLANES");
+    pub const PF_X: usize = wgsl_u32(SRC, "PF_X");
+    pub const PF_Y: usize = wgsl_u32(SRC, "PF_Y");
+    pub const PF_PLANES: usize = wgsl_u32(SRC, "PF_PLANES");
+    pub const PU_NTK: usize = wgsl_u32(SRC, "PU_NTK");
+    pub const PU_COV: usize = wgsl_u32(SRC, "PU_COV");
+    pub const PU_PLANES: usize = wgsl_u32(SRC, "PU_PLANES");
+    pub const EF_FAIR: usize = wgsl_u32(SRC, "EF_FAIR");
+    pub const EF_RET: usize = wgsl_u32(SRC, "EF_RET");
+    pub const EF_PLANES: usize = wgsl_u32(SRC, "EF_PLANES");
+    pub const EU_OOB: usize = wgsl_u32(SRC, "EU_OOB");
+    pub const EU_LOST: usize = wgsl_u32(SRC, "EU_LOST");
+    pub const EU_DEPLETED: usize = wgsl_u32(SRC, "EU_DEPLETED");
+    pub const EU_PLANES: usize = wgsl_u32(SRC, "EU_PLANES");
+    pub const CTRL_T: usize = wgsl_u32(SRC, "CTRL_T");
+    pub const CTRL_ERROR: usize = wgsl_u32(SRC, "CTRL_ERROR");
+    pub const ERR_MAXN: usize = wgsl_u32(SRC, "ERR_MAXN");
 }
 use plane::*;
+
+/// `FAR` of `shaders/env_common.wgsl`: the `uav_live` position of a UAV that is not alive.
+const FAR: f32 = 3.0e38;
 
 /// Batch sizes every wrapper needs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -70,46 +87,47 @@ pub struct Dims {
     pub words: usize,
 }
 
-/// The uniform of every env shader (`struct Params` in `shaders/env_common.wgsl`).
-#[repr(C)]
-#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct GpuParams {
-    pub envs: u32,
-    pub n: u32,
-    pub k: u32,
-    pub words: u32,
-    pub slots: u32,
-    pub debug_links: u32,
-    pub seed_lo: u32,
-    pub seed_hi: u32,
-    pub side: f32,
-    pub dt_fly: f32,
-    pub v_max: f32,
-    pub r_comm2: f32,
-    pub e_max: f32,
-    pub penalty: f32,
-    pub h2: f32,
-    pub d1: f32,
-    pub p1: f32,
-    pub los_a: f32,
-    pub los_b: f32,
-    pub nlos_a: f32,
-    pub nlos_b: f32,
-    pub p_t: f32,
-    pub noise: f32,
-    pub r_cov2: f32,
-    pub bits: f32,
-    pub bandwidth: f32,
-    pub d0: f32,
-    pub p0: f32,
-    pub pi_w: f32,
-    pub u_tip2: f32,
-    pub two_v02: f32,
-    pub drag: f32,
-    pub p_hover: f32,
-    pub p_c: f32,
-    pub dt_tx: f32,
-    pub pad0: f32,
+super::kernel::uniform_struct! {
+    /// The uniform of every env shader (`struct Params` in `shaders/env_common.wgsl`; naga
+    /// checks names, offsets and types against [`GpuParams::LAYOUT`] when a kernel is built).
+    pub struct GpuParams {
+        pub envs: u32,
+        pub n: u32,
+        pub k: u32,
+        pub words: u32,
+        pub slots: u32,
+        pub debug_links: u32,
+        pub seed_lo: u32,
+        pub seed_hi: u32,
+        pub side: f32,
+        pub dt_fly: f32,
+        pub v_max: f32,
+        pub r_comm2: f32,
+        pub e_max: f32,
+        pub penalty: f32,
+        pub h2: f32,
+        pub d1: f32,
+        pub p1: f32,
+        pub los_a: f32,
+        pub los_b: f32,
+        pub nlos_a: f32,
+        pub nlos_b: f32,
+        pub p_t: f32,
+        pub noise: f32,
+        pub r_cov2: f32,
+        pub bits: f32,
+        pub bandwidth: f32,
+        pub d0: f32,
+        pub p0: f32,
+        pub pi_w: f32,
+        pub u_tip2: f32,
+        pub two_v02: f32,
+        pub drag: f32,
+        pub p_hover: f32,
+        pub p_c: f32,
+        pub dt_tx: f32,
+        pub pad0: f32,
+    }
 }
 
 impl GpuParams {
@@ -181,6 +199,18 @@ impl Stage {
     fn index(self) -> usize {
         self as usize
     }
+
+    /// The kernel's name (its shader stem), for per-stage timings.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::RandomActions => "random_actions",
+            Stage::MoveUavs => "move_uavs",
+            Stage::PoiLinks => "poi_links",
+            Stage::UavEnergy => "uav_energy",
+            Stage::CoverageReward => "coverage_reward",
+            Stage::Observe => "observe_env",
+        }
+    }
 }
 
 /// Which parts of the state [`GpuEnv::download`] reads back into the host mirror.
@@ -196,9 +226,18 @@ pub enum Part {
     Episode,
 }
 
+/// One tile of `observe_env`: envs `env0 .. env0 + envs`, its uniform and its bind group of
+/// windows into the observation buffers.
+struct ObsTileBind {
+    envs: usize,
+    /// Kept with the bind group that refers to it.
+    _uniform: wgpu::Buffer,
+    bind: wgpu::BindGroup,
+}
+
 struct Obs {
     bufs: [wgpu::Buffer; 5],
-    bind: wgpu::BindGroup,
+    tiles: Vec<ObsTileBind>,
     k_uav: Arc<Kernel>,
     k_poi: Arc<Kernel>,
 }
@@ -221,8 +260,13 @@ pub struct GpuEnv {
     env_f: wgpu::Buffer,
     env_u: wgpu::Buffer,
     dbg: wgpu::Buffer,
+    /// `[E, N]` vec2: position of each alive UAV, `FAR` otherwise (`shaders/env_bindings.wgsl`).
+    uav_live: wgpu::Buffer,
     kernels: Vec<(Arc<Kernel>, wgpu::BindGroup)>,
     obs: Option<Obs>,
+    /// Binding limit the observation tiles are sized for (the adapter's unless a test lowers it
+    /// with [`GpuEnv::set_obs_binding_limit`]).
+    obs_binding_limit: Option<u64>,
     transfers: Transfers,
 }
 
@@ -257,10 +301,11 @@ impl GpuEnv {
         };
         let (e64, n64, k64) = (envs as u64, n as u64, k as u64);
         let w64 = d.words as u64;
-        let checks: [(&str, u64); 8] = [
+        let checks: [(&str, u64); 9] = [
             ("uav f32 planes [8, E, N]", UF_PLANES as u64 * n64 * 4),
             ("uav u32 planes [6, E, N]", UU_PLANES as u64 * n64 * 4),
             ("actions [E, N, 2]", n64 * 8),
+            ("live UAV positions [E, N, 2]", n64 * 8),
             ("PoI positions [2, E, K]", PF_PLANES as u64 * k64 * 4),
             ("PoI counters [2, E, K]", PU_PLANES as u64 * k64 * 4),
             ("active bits [E, K, ceil(N/32)]", k64 * w64 * 4),
@@ -323,9 +368,11 @@ impl GpuEnv {
             env_f: st("env_f", EF_PLANES as u64 * e64 * 4),
             env_u: st("env_u", EU_PLANES as u64 * e64 * 4),
             dbg: st("dbg", if debug_links { e64 * k64 * n64 * 4 } else { 4 }),
+            uav_live: st("uav_live", e64 * n64 * 8),
             host,
             kernels: Vec::new(),
             obs: None,
+            obs_binding_limit: None,
             transfers: Transfers::default(),
         };
         env.write_params();
@@ -349,7 +396,9 @@ impl GpuEnv {
             ),
         ];
         for (shader, entry, threads) in shaders {
-            let consts: &[(&str, u32)] = if entry == poi_links::ENTRY {
+            // N-sized scratch arrays (see poi_links::constants).
+            let consts: &[(&str, u32)] = if entry == poi_links::ENTRY || entry == uav_energy::ENTRY
+            {
                 &poi_links::constants(&d)
             } else {
                 &[]
@@ -370,6 +419,7 @@ impl GpuEnv {
                     &env.env_f,
                     &env.env_u,
                     &env.dbg,
+                    &env.uav_live,
                 ],
             );
             env.kernels.push((k, bind));
@@ -431,6 +481,15 @@ impl GpuEnv {
             self.dims.envs as u64 * 4,
         );
         let alive: Vec<u32> = h.energy.iter().map(|&x| u32::from(x > 0.0)).collect();
+        let live: Vec<[f32; 2]> = (0..h.x.len())
+            .map(|i| {
+                if h.energy[i] > 0.0 {
+                    [h.x[i], h.y[i]]
+                } else {
+                    [FAR, FAR]
+                }
+            })
+            .collect();
         let t = &mut self.transfers;
         let c = &self.ctx;
         for (pl, v) in [
@@ -455,6 +514,7 @@ impl GpuEnv {
         ] {
             buffers::upload(c, &self.uav_u, pl as u64 * en, v, t);
         }
+        buffers::upload(c, &self.uav_live, 0, &live, t);
         buffers::upload(c, &self.poi_f, 0, &h.poi_x, t);
         buffers::upload(c, &self.poi_f, ek, &h.poi_y, t);
         buffers::upload(c, &self.poi_u, PU_NTK as u64 * ek, &h.n_tk, t);
@@ -531,10 +591,14 @@ impl GpuEnv {
                         });
                     };
                     let d = &self.dims;
-                    o.k_uav
-                        .dispatch(&self.ctx, &mut pass, &o.bind, observe_env::threads_uav(d))?;
-                    o.k_poi
-                        .dispatch(&self.ctx, &mut pass, &o.bind, observe_env::threads_poi(d))?;
+                    for t in &o.tiles {
+                        let tu = observe_env::threads_uav(t.envs, d);
+                        o.k_uav.dispatch(&self.ctx, &mut pass, &t.bind, tu)?;
+                    }
+                    for t in &o.tiles {
+                        let tp = observe_env::threads_poi(t.envs, d);
+                        o.k_poi.dispatch(&self.ctx, &mut pass, &t.bind, tp)?;
+                    }
                     continue;
                 }
                 let (k, bg) = &self.kernels[s.index()];
@@ -691,8 +755,18 @@ impl GpuEnv {
             self.transfers.readback_bytes += bytes;
             self.transfers.submissions += 1;
         }
+        if ctrl[CTRL_ERROR] != 0 {
+            return Err(GpuError::Shader {
+                shader: "poi_links".into(),
+                reason: format!(
+                    "the kernel flagged error {} (ERR_MAXN = {ERR_MAXN}: specialised for another N \
+                     than the batch's {}); its outputs are not valid",
+                    ctrl[CTRL_ERROR], self.dims.n
+                ),
+            });
+        }
         let h = &mut self.host;
-        h.t = ctrl[0];
+        h.t = ctrl[CTRL_T];
         if !uf.is_empty() {
             let p = |i: usize| &uf[i * en..(i + 1) * en];
             h.x.copy_from_slice(p(UF_X));
@@ -820,6 +894,35 @@ impl GpuEnv {
         Ok(())
     }
 
+    /// Sizes the observation tiles for a binding limit of `bytes` instead of the adapter's
+    /// (tests force tiling at small batch sizes this way); call before the first observe.
+    pub fn set_obs_binding_limit(&mut self, bytes: u64) -> Result<(), GpuError> {
+        if self.obs.is_some() {
+            return Err(GpuError::Invalid {
+                what: "set_obs_binding_limit".into(),
+                reason: "the observation buffers are already allocated".into(),
+            });
+        }
+        self.obs_binding_limit = Some(bytes);
+        Ok(())
+    }
+
+    /// Observation tiles: `(env0, envs)` of each `observe_env` dispatch pair (one tile when
+    /// everything fits one binding); empty before the first observe.
+    pub fn obs_tiles(&self) -> Vec<(usize, usize)> {
+        let Some(o) = &self.obs else {
+            return Vec::new();
+        };
+        let mut at = 0;
+        o.tiles
+            .iter()
+            .map(|t| {
+                at += t.envs;
+                (at - t.envs, t.envs)
+            })
+            .collect()
+    }
+
     fn make_obs(&self) -> Result<Obs, GpuError> {
         let d = self.dims;
         let nb = nbr_slots(d.n) as u64;
@@ -831,10 +934,36 @@ impl GpuEnv {
             ("obs poi_feat [E, K, 4]", k64 * POI_FEAT as u64 * 4),
             ("obs poi_mask [E*N, K]", n64 * k64 * 4),
         ];
+        // Each array is one buffer (bounded by max_buffer_size), bound per tile as a window
+        // (bounded by the binding limit).
+        let l = &self.ctx.limits;
         for (what, per_env) in sizes {
-            self.ctx
-                .check_binding(what, per_env * e64, per_env, "envs")?;
+            if per_env * e64 > l.max_buffer_size {
+                return Err(GpuError::Limit {
+                    what: format!("{what} ({} bytes)", per_env * e64),
+                    limit: "max_buffer_size",
+                    max: l.max_buffer_size,
+                    fits: format!("at most {} envs", l.max_buffer_size / per_env.max(1)),
+                });
+            }
         }
+        let limit = self
+            .obs_binding_limit
+            .unwrap_or(l.max_storage_buffer_binding_size);
+        let per_env = sizes.map(|s| s.1);
+        let Some(te) = observe_env::tile_envs(d.envs, &per_env, limit) else {
+            let (what, pe) = sizes
+                .iter()
+                .max_by_key(|s| s.1)
+                .copied()
+                .unwrap_or(sizes[0]);
+            return Err(GpuError::Limit {
+                what: format!("a tile of 64 envs of {what} ({} bytes)", 64 * pe),
+                limit: "max_storage_buffer_binding_size",
+                max: limit,
+                fits: format!("observation tiles need 64 envs; at most {} fit", limit / pe),
+            });
+        };
         let bufs = sizes.map(|(what, per_env)| buffers::storage(&self.ctx, what, per_env * e64));
         let k_uav = self
             .ctx
@@ -842,27 +971,60 @@ impl GpuEnv {
         let k_poi = self
             .ctx
             .kernel(&observe_env::SHADER, observe_env::ENTRY_POI)?;
-        k_uav.grid(&self.ctx, observe_env::threads_uav(&d))?;
-        k_poi.grid(&self.ctx, observe_env::threads_poi(&d))?;
-        let bind = k_uav.bind_group(
-            &self.ctx,
-            &[
-                &self.params_buf,
-                &self.ctrl,
-                &self.uav_f,
-                &self.uav_u,
-                &self.poi_f,
-                &self.poi_u,
-                &bufs[0],
-                &bufs[1],
-                &bufs[2],
-                &bufs[3],
-                &bufs[4],
-            ],
-        );
+        let mut tiles = Vec::new();
+        let mut env0 = 0;
+        while env0 < d.envs {
+            let envs = te.min(d.envs - env0);
+            k_uav.grid(&self.ctx, observe_env::threads_uav(envs, &d))?;
+            k_poi.grid(&self.ctx, observe_env::threads_poi(envs, &d))?;
+            let tile = observe_env::ObsTile {
+                env0: env0 as u32,
+                envs: envs as u32,
+                pad0: 0,
+                pad1: 0,
+            };
+            let uniform = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("obs tile"),
+                size: std::mem::size_of::<observe_env::ObsTile>() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            // Written once at allocation; not a per-step transfer (the counters track those).
+            self.ctx
+                .queue
+                .write_buffer(&uniform, 0, bytemuck::bytes_of(&tile));
+            let win = |i: usize| {
+                let pe = per_env[i];
+                (&bufs[i], env0 as u64 * pe, Some(envs as u64 * pe))
+            };
+            let bind = k_uav.bind_group_windows(
+                &self.ctx,
+                &[
+                    (&self.params_buf, 0, None),
+                    (&self.ctrl, 0, None),
+                    (&self.uav_f, 0, None),
+                    (&self.uav_u, 0, None),
+                    (&self.poi_f, 0, None),
+                    (&self.poi_u, 0, None),
+                    win(0),
+                    win(1),
+                    win(2),
+                    win(3),
+                    win(4),
+                    (&self.uav_live, 0, None),
+                    (&uniform, 0, None),
+                ],
+            );
+            tiles.push(ObsTileBind {
+                envs,
+                _uniform: uniform,
+                bind,
+            });
+            env0 += envs;
+        }
         Ok(Obs {
             bufs,
-            bind,
+            tiles,
             k_uav,
             k_poi,
         })

@@ -71,8 +71,152 @@ pub struct Shader<'a> {
     pub bindings: &'static [Binding],
 }
 
-/// `shader.source` with each `const NAME: u32 = <v>u;` set to the given value.
+/// The value `v` of `const NAME: u32 = <v>u;` in WGSL `src`, evaluated at compile time where
+/// used in a `const` (a missing or malformed constant then fails the build): how the Rust side
+/// takes the plane indices from `shaders/env_common.wgsl` instead of keeping a copy.
+pub const fn wgsl_u32(src: &str, name: &str) -> usize {
+    const fn at(s: &[u8], i: usize, p: &[u8]) -> bool {
+        let mut k = 0;
+        while k < p.len() {
+            if i + k >= s.len() || s[i + k] != p[k] {
+                return false;
+            }
+            k += 1;
+        }
+        true
+    }
+    let (s, n) = (src.as_bytes(), name.as_bytes());
+    let (pre, post): (&[u8], &[u8]) = (b"const ", b": u32 = ");
+    let mut i = 0;
+    while i < s.len() {
+        if at(s, i, pre) && at(s, i + pre.len(), n) && at(s, i + pre.len() + n.len(), post) {
+            let mut j = i + pre.len() + n.len() + post.len();
+            let (mut v, start) = (0usize, j);
+            while j < s.len() && s[j].is_ascii_digit() {
+                v = v * 10 + (s[j] - b'0') as usize;
+                j += 1;
+            }
+            if j == start || j >= s.len() || s[j] != b'u' {
+                panic!("WGSL constant is not of the form `const NAME: u32 = <digits>u;`");
+            }
+            return v;
+        }
+        i += 1;
+    }
+    panic!("WGSL constant not found");
+}
+
+/// Defines a `#[repr(C)]` uniform struct of 4-byte scalars and its `LAYOUT` (name, byte offset,
+/// WGSL type of every field), which [`reflect`] compares with the WGSL struct of the same role
+/// (see [`UNIFORM_TWINS`]): one declaration on the Rust side, checked field by field.
+macro_rules! uniform_struct {
+    ($(#[$m:meta])* pub struct $name:ident { $(pub $f:ident: $t:ident,)* }) => {
+        $(#[$m])*
+        #[repr(C)]
+        #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+        pub struct $name {
+            $(pub $f: $t,)*
+        }
+        impl $name {
+            /// `(field, byte offset, WGSL scalar type)` in declaration order.
+            pub const LAYOUT: &'static [(&'static str, usize, &'static str)] =
+                &[$((stringify!($f), std::mem::offset_of!($name, $f), stringify!($t)),)*];
+        }
+    };
+}
+pub(crate) use uniform_struct;
+
+/// `(field, byte offset, WGSL scalar type)` of every field of a uniform struct.
+pub type Layout = &'static [(&'static str, usize, &'static str)];
+
+/// WGSL uniform structs and their Rust twins: `(WGSL struct name, Rust layout, Rust size)`.
+/// Any shader declaring a struct of that name must match its twin exactly.
+pub const UNIFORM_TWINS: &[(&str, Layout, usize)] = &[
+    (
+        "Params",
+        super::env::GpuParams::LAYOUT,
+        std::mem::size_of::<super::env::GpuParams>(),
+    ),
+    (
+        "ObsTile",
+        super::observe_env::ObsTile::LAYOUT,
+        std::mem::size_of::<super::observe_env::ObsTile>(),
+    ),
+];
+
+/// Checks the WGSL struct `name` of `module` against a Rust layout: the same fields in the same
+/// order, at the same byte offsets, of the same scalar types, and the same size. `Ok(false)` when
+/// the module has no such struct.
+pub fn check_uniform_layout(
+    module: &naga::Module,
+    name: &str,
+    layout: &[(&str, usize, &str)],
+    size: usize,
+) -> Result<bool, String> {
+    let Some((_, ty)) = module
+        .types
+        .iter()
+        .find(|(_, t)| t.name.as_deref() == Some(name))
+    else {
+        return Ok(false);
+    };
+    let naga::TypeInner::Struct { members, span } = &ty.inner else {
+        return Err(format!("`{name}` is not a struct"));
+    };
+    for (i, m) in members.iter().enumerate() {
+        let wname = m.name.as_deref().unwrap_or("?");
+        let wty = match module.types[m.ty].inner {
+            naga::TypeInner::Scalar(naga::Scalar::U32) => "u32",
+            naga::TypeInner::Scalar(naga::Scalar::F32) => "f32",
+            naga::TypeInner::Scalar(naga::Scalar::I32) => "i32",
+            _ => "non-scalar",
+        };
+        let Some(&(rname, roff, rty)) = layout.get(i) else {
+            return Err(format!(
+                "`{name}` field {i} `{wname}` has no Rust twin (Rust has {} fields)",
+                layout.len()
+            ));
+        };
+        if (wname, m.offset as usize, wty) != (rname, roff, rty) {
+            return Err(format!(
+                "`{name}` field {i}: WGSL `{wname}: {wty}` at byte {}, Rust `{rname}: {rty}` at byte {roff}",
+                m.offset
+            ));
+        }
+    }
+    if members.len() != layout.len() || *span as usize != size {
+        return Err(format!(
+            "`{name}`: WGSL has {} fields in {span} bytes, Rust {} fields in {size} bytes",
+            members.len(),
+            layout.len()
+        ));
+    }
+    Ok(true)
+}
+
+/// `shader.source` with each `const NAME: u32 = <v>u;` set to the given value. A constant marked
+/// `// @specialise` in the source must be among `consts`: its placeholder value is not meant to
+/// run (e.g. `MAXN = 0`, which no array accepts), so leaving it is an error, not a silent default.
 pub fn specialise(shader: &Shader, consts: &[(&str, u32)]) -> Result<String, GpuError> {
+    for line in shader.source.lines() {
+        let Some(decl) = line.strip_suffix("// @specialise") else {
+            continue;
+        };
+        let name = decl
+            .trim()
+            .strip_prefix("const ")
+            .and_then(|d| d.split(':').next())
+            .unwrap_or("");
+        if !consts.iter().any(|(n, _)| *n == name) {
+            return Err(GpuError::Shader {
+                shader: shader.stem.to_string(),
+                reason: format!(
+                    "`{name}` must be specialised (GpuContext::kernel_specialised with (\"{name}\", value)); \
+                     its placeholder is not meant to run"
+                ),
+            });
+        }
+    }
     let mut src = shader.source.to_string();
     for (name, v) in consts {
         let pat = format!("const {name}: u32 = ");
@@ -117,6 +261,9 @@ pub fn reflect(shader: &Shader) -> Result<Reflection, GpuError> {
     )
     .validate(&module)
     .map_err(|e| err(e.emit_to_string(shader.source)))?;
+    for (name, layout, size) in UNIFORM_TWINS {
+        check_uniform_layout(&module, name, layout, *size).map_err(err)?;
+    }
     let mut bindings = Vec::new();
     for (_, g) in module.global_variables.iter() {
         let Some(rb) = &g.binding else { continue };
@@ -337,6 +484,33 @@ impl Kernel {
             .map(|(i, b)| wgpu::BindGroupEntry {
                 binding: i as u32,
                 resource: b.as_entire_binding(),
+            })
+            .collect();
+        ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(&self.label),
+            layout: &self.layout,
+            entries: &entries,
+        })
+    }
+
+    /// A bind group of buffer windows `(buffer, byte offset, bytes)`, in declaration order
+    /// (`None` bytes: to the end). Offsets must be multiples of
+    /// `min_storage_buffer_offset_alignment`.
+    pub fn bind_group_windows(
+        &self,
+        ctx: &GpuContext,
+        windows: &[(&wgpu::Buffer, u64, Option<u64>)],
+    ) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = windows
+            .iter()
+            .enumerate()
+            .map(|(i, &(b, offset, size))| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: b,
+                    offset,
+                    size: size.and_then(wgpu::BufferSize::new),
+                }),
             })
             .collect();
         ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {

@@ -1,4 +1,5 @@
-//! Wrapper of `shaders/uav_energy.wgsl` (stage 3, one thread per UAV). CPU twin:
+//! Wrapper of `shaders/uav_energy.wgsl` (stage 3, one thread per env; specialised to the batch's
+//! N like `poi_links`, [`super::poi_links::constants`]). CPU twin:
 //! [`crate::env::uav_energy`].
 
 use super::env::{Dims, ENV_BINDINGS};
@@ -17,5 +18,5 @@ pub const ENTRY: &str = "uav_energy";
 
 /// Invocations of one dispatch.
 pub fn threads(d: &Dims) -> u64 {
-    d.envs as u64 * d.n as u64
+    d.envs as u64
 }
