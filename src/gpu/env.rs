@@ -842,17 +842,22 @@ impl GpuEnv {
     }
 
     /// Builds the observations of the current state on the device (buffers allocated on first
-    /// use; their sizes are checked against the limits).
+    /// use; their sizes are checked against the limits). Batches whose observation arrays
+    /// exceed one storage binding are observed in tiles ([`GpuEnv::obs_tiles`]).
     pub fn observe(&mut self) -> Result<(), GpuError> {
-        self.prepare_observe()?;
+        if self.obs.is_none() {
+            self.obs = Some(self.make_obs(true)?);
+        }
         self.submit(&[Stage::Observe])
     }
 
-    /// Allocates the observation buffers (checked against the limits) without running
-    /// anything, so `Stage::Observe` can be recorded and [`GpuEnv::obs_buffers`] bound.
+    /// Allocates the observation buffers without running anything, so `Stage::Observe` can be
+    /// recorded and [`GpuEnv::obs_buffers`] bound by device consumers. Those bind each buffer
+    /// whole, so here each must fit one storage binding (a limit error names the largest batch
+    /// that fits); [`GpuEnv::observe`] alone tiles.
     pub fn prepare_observe(&mut self) -> Result<(), GpuError> {
         if self.obs.is_none() {
-            self.obs = Some(self.make_obs()?);
+            self.obs = Some(self.make_obs(false)?);
         }
         Ok(())
     }
@@ -923,7 +928,7 @@ impl GpuEnv {
             .collect()
     }
 
-    fn make_obs(&self) -> Result<Obs, GpuError> {
+    fn make_obs(&self, tiled: bool) -> Result<Obs, GpuError> {
         let d = self.dims;
         let nb = nbr_slots(d.n) as u64;
         let (e64, n64, k64) = (d.envs as u64, d.n as u64, d.k as u64);
@@ -945,6 +950,12 @@ impl GpuEnv {
                     max: l.max_buffer_size,
                     fits: format!("at most {} envs", l.max_buffer_size / per_env.max(1)),
                 });
+            }
+        }
+        if !tiled {
+            for (what, per_env) in sizes {
+                self.ctx
+                    .check_binding(what, per_env * e64, per_env, "envs")?;
             }
         }
         let limit = self
