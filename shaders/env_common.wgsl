@@ -62,6 +62,10 @@ const ERR_MAXN: u32 = 1u;
 // Position in `uav_live` of a UAV that is not alive: every squared distance from it overflows to
 // +inf, so no range test (r_cov, r_comm: finite, config-checked) passes and no flag is needed.
 const FAR: f32 = 3.0e38;
+// PoIs per thread of poi_links and observe_poi (consecutive PoIs of one env): the env's UAV
+// positions are loaded once per thread, not once per PoI (memory operations are what costs on
+// lavapipe, one per lane each).
+const PPT: u32 = 4u;
 
 // Linear thread index of a dispatch folded into 2D (see gpu::kernel).
 fn linear_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {

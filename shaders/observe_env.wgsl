@@ -92,32 +92,49 @@ fn observe_uav(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
 
 @compute @workgroup_size(64)
 fn observe_poi(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    // idx: tile-local (output windows); g = T.env0 * K + idx: global (state).
-    let idx = linear_id(gid, nwg);
-    if (idx >= T.envs * P.k) {
+    // One thread per PPT consecutive PoIs of an env of the tile. Indices of the outputs are
+    // tile-local, g = T.env0 * K + idx is global (state).
+    let chunks = (P.k + PPT - 1u) / PPT;
+    let tid = linear_id(gid, nwg);
+    if (tid >= T.envs * chunks) {
         return;
     }
-    let g = T.env0 * P.k + idx;
+    let el = tid / chunks;
+    let k0 = (tid - el * chunks) * PPT;
     let t = ctrl[CTRL_T];
     let inv_l = 1.0 / P.side;
     let inv_t = select(0.0, 1.0 / f32(t), t > 0u);
     let inv_n = 1.0 / f32(P.n);
-    let qx = poi_f[pf(PF_X, g)];
-    let qy = poi_f[pf(PF_Y, g)];
-    poi_feat[idx] = vec4<f32>(
-        qx * inv_l,
-        qy * inv_l,
-        f32(poi_u[pf(PU_COV, g)]) * inv_t,
-        f32(poi_u[pf(PU_NTK, g)]) * inv_n,
-    );
-    // The PoI-mask column of this PoI: neighbouring threads write neighbouring words. A UAV
-    // not alive sits at FAR (out of range), so one load per UAV.
-    let el = idx / P.k;
-    let kk = idx - el * P.k;
+    // Constant trip counts, no early exit (unrolled: qx, qy stay in registers).
+    var qx: array<f32, PPT>;
+    var qy: array<f32, PPT>;
+    for (var r = 0u; r < PPT; r++) {
+        let kk = k0 + r;
+        if (kk < P.k) {
+            let idx = el * P.k + kk;
+            let g = T.env0 * P.k + idx;
+            qx[r] = poi_f[pf(PF_X, g)];
+            qy[r] = poi_f[pf(PF_Y, g)];
+            poi_feat[idx] = vec4<f32>(
+                qx[r] * inv_l,
+                qy[r] * inv_l,
+                f32(poi_u[pf(PU_COV, g)]) * inv_t,
+                f32(poi_u[pf(PU_NTK, g)]) * inv_n,
+            );
+        }
+    }
+    // The PoI-mask columns of these PoIs: neighbouring threads write neighbouring words. A UAV
+    // not alive sits at FAR (out of range); each UAV is loaded once for the thread's PoIs.
     for (var i = 0u; i < P.n; i++) {
         let q = uav_live[(T.env0 + el) * P.n + i];
-        let dx = qx - q.x;
-        let dy = qy - q.y;
-        poi_mask[(el * P.n + i) * P.k + kk] = select(0.0, 1.0, dx * dx + dy * dy <= P.r_comm2);
+        let row = (el * P.n + i) * P.k;
+        for (var r = 0u; r < PPT; r++) {
+            let kk = k0 + r;
+            if (kk < P.k) {
+                let dx = qx[r] - q.x;
+                let dy = qy[r] - q.y;
+                poi_mask[row + kk] = select(0.0, 1.0, dx * dx + dy * dy <= P.r_comm2);
+            }
+        }
     }
 }

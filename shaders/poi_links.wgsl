@@ -1,4 +1,4 @@
-// poi_links.wgsl — stage 2, one thread per PoI (e, k). Twin: env::poi_links.
+// poi_links.wgsl — stage 2, one thread per PPT consecutive PoIs of an env. Twin: env::poi_links.
 // The coverage set U_k, interference, SINR, rate, delay, active bits and n_tk. Only alive UAVs
 // within r_cov take part. Interference is the sum of the others in index order (not total - own,
 // which cancels when one link dominates), exactly as the CPU twin sums.
@@ -9,8 +9,9 @@ const MAXN: u32 = 0u; // @specialise
 
 @compute @workgroup_size(64)
 fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let idx = linear_id(gid, nwg);
-    if (idx >= P.envs * P.k) {
+    let chunks = (P.k + PPT - 1u) / PPT;
+    let tid = linear_id(gid, nwg);
+    if (tid >= P.envs * chunks) {
         return;
     }
     let c = P;
@@ -23,15 +24,26 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     }
     let n = MAXN;
     let words = (MAXN + 31u) / 32u;
-    let e = idx / P.k;
+    let e = tid / chunks;
+    let k0 = (tid - e * chunks) * PPT;
+    // A UAV that is not alive sits at FAR: out of range (the CPU's `alive && dh2 <= r_cov2`).
+    var pos: array<vec2<f32>, MAXN>;
+    for (var i = 0u; i < n; i++) {
+        pos[i] = uav_live[e * n + i];
+    }
+    for (var r = 0u; r < PPT; r++) {
+    let kk = k0 + r;
+    if (kk >= P.k) {
+        continue;
+    }
+    let idx = e * P.k + kk;
     let qx = poi_f[pf(PF_X, idx)];
     let qy = poi_f[pf(PF_Y, idx)];
     var lk: array<Link, MAXN>;
     var rx: array<f32, MAXN>;
     var inr: array<bool, MAXN>;
     for (var i = 0u; i < n; i++) {
-        // A UAV that is not alive sits at FAR: out of range (the CPU's `alive && dh2 <= r_cov2`).
-        let q = uav_live[e * n + i];
+        let q = pos[i];
         let dx = q.x - qx;
         let dy = q.y - qy;
         let dh2 = dx * dx + dy * dy;
@@ -71,4 +83,5 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
         }
     }
     poi_u[pf(PU_NTK, idx)] = count;
+    }
 }

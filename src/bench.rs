@@ -23,6 +23,8 @@ pub struct EnvBench {
     pub observe_share: f64,
     pub env_steps_per_s: f64,
     pub links_per_s: f64,
+    /// Where the env step ran (`cpu`; the GPU line says `gpu`).
+    pub rollout_device: &'static str,
 }
 
 /// Distinct random action slots cycled through by the benchmark (generated before timing).
@@ -73,6 +75,7 @@ pub fn bench_env_cpu(cfg: &Config, envs: usize, steps: usize) -> EnvBench {
         observe_share: obs_secs / secs,
         env_steps_per_s: es,
         links_per_s: es * (n * k) as f64,
+        rollout_device: "cpu",
     }
 }
 
@@ -95,6 +98,12 @@ pub struct TrainBench {
     pub agents_per_update: usize,
     /// Share of the loop's wall time spent in rollouts (the rest: updates on the CPU).
     pub rollout_share: f64,
+    /// Where the rollouts (env step and actor forward) ran: `gpu`, `cpu` (or `auto`).
+    pub rollout_device: &'static str,
+    /// Where the network updates ran (the CPU on both backends today).
+    pub update_device: &'static str,
+    /// Env-steps per second of the rollouts alone (`envs x slots / rollout seconds`).
+    pub rollout_env_steps_per_s: f64,
 }
 
 /// Agents in one gradient update: a replay batch (`batch_slots * N`) off-policy, a PPO minibatch
@@ -166,5 +175,13 @@ pub fn bench_train(
         updates_per_s: s.loop_updates as f64 / secs,
         agents_per_update: agents_per_update(&cfg, envs, algo),
         rollout_share: s.rollout_seconds / secs,
+        rollout_device: match backend {
+            crate::train::TrainBackend::Cpu => "cpu",
+            crate::train::TrainBackend::Gpu(_) => "gpu",
+            // `auto` picks per run (the device where the batch fits); bench train passes `gpu`.
+            crate::train::TrainBackend::Auto(_) => "auto",
+        },
+        update_device: "cpu",
+        rollout_env_steps_per_s: s.loop_env_steps as f64 / s.rollout_seconds.max(1e-9),
     })
 }

@@ -1,4 +1,4 @@
-//! Wrapper of `shaders/poi_links.wgsl` (stage 2, one thread per PoI). CPU twin:
+//! Wrapper of `shaders/poi_links.wgsl` (stage 2, one thread per `PPT` PoIs of an env). CPU twin:
 //! [`crate::env::poi_links`].
 
 use super::env::{Dims, ENV_BINDINGS};
@@ -15,9 +15,13 @@ pub static SHADER: Shader = Shader {
 };
 pub const ENTRY: &str = "poi_links";
 
-/// Invocations of one dispatch.
+/// PoIs per thread (`PPT` of `shaders/env_common.wgsl`, read from it at compile time).
+pub const PPT: usize =
+    super::kernel::wgsl_u32(include_str!("../../shaders/env_common.wgsl"), "PPT");
+
+/// Invocations of one dispatch: one per `PPT` consecutive PoIs of an env.
 pub fn threads(d: &Dims) -> u64 {
-    d.envs as u64 * d.k as u64
+    d.envs as u64 * d.k.div_ceil(PPT) as u64
 }
 
 /// Specialisation: the per-thread link arrays sized to the batch's N (zero-initialising and
