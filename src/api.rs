@@ -3,8 +3,20 @@
 //! so both front ends refuse the same input with the same words.
 
 pub mod eval;
+pub mod info;
+pub mod nn;
+pub mod plot;
+pub mod render;
+pub mod sweep;
+pub mod train;
 
 pub use eval::{eval, EvalOptions, EvalReport};
+pub use info::{info, InfoReport};
+pub use nn::{nn_dump, NnDumpOptions, NnDumpReport};
+pub use plot::{plot, PlotOptions, PlotReport};
+pub use render::{render, RenderOptions, RenderReport};
+pub use sweep::{sweep, SweepOptions, SweepReport};
+pub use train::{train, TrainArgs, TrainReport};
 
 use crate::config::{Config, ConfigError, MAX_EPISODES};
 use crate::gpu::{AdapterPref, GpuContext, GpuError};
@@ -41,6 +53,44 @@ pub enum ApiError {
     Report(#[from] crate::report::ReportError),
     #[error(transparent)]
     Json(#[from] serde_json::Error),
+    #[error(transparent)]
+    Nn(#[from] crate::nn::NnError),
+    #[error(transparent)]
+    Render(#[from] crate::report::render::RenderError),
+    #[error(transparent)]
+    Attention(#[from] crate::report::attention::AttentionError),
+    #[error(transparent)]
+    Plot(#[from] crate::report::plot::PlotError),
+    #[error("plot: give one sweep results.csv at a time")]
+    PlotCsvCount,
+    #[error("--algo `{0}`: expected ddpg, td3, sac, trpo or ppo")]
+    Algo(String),
+    // The message only, not a `#[source]` (the CLI's `{:#}` would print it twice).
+    #[error("--arch: {0}")]
+    Arch(String),
+    #[error("--pretrain `{0}`: expected on or off")]
+    Pretrain(String),
+    #[error("--iterations must be >= 1")]
+    Iterations,
+    #[error("--backend gpu: `train --arch mlp` runs on the cpu backend only (the device network is transformer-only); use --backend cpu or --arch transformer")]
+    MlpOnGpu,
+    #[error("--out {} and --resume {} name different directories; --resume continues the run in place", .out.display(), .dir.display())]
+    OutResume {
+        out: std::path::PathBuf,
+        dir: std::path::PathBuf,
+    },
+    #[error(transparent)]
+    Train(#[from] crate::train::TrainError),
+    #[error("--jobs must be >= 1")]
+    Jobs,
+    #[error("--emit, --collect, --list and --run-index exclude each other")]
+    SweepModes,
+    #[error("--backend gpu: method `{0}` trains an mlp actor, which runs on the cpu backend only; use --backend auto or cpu, or leave it out with --methods")]
+    SweepMlpOnGpu(String),
+    #[error("locating the acp-gpu binary: {0}")]
+    Exe(std::io::Error),
+    #[error(transparent)]
+    Sweep(#[from] crate::sweep::SweepError),
 }
 
 /// Where environments run.

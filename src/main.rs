@@ -1,9 +1,9 @@
 //! The `acp-gpu` command line. CLI only: parsing, dispatch and printing; the work lives in the
 //! library. Every error is one line on stderr and exit code 2.
 
-use acp_gpu::api::Backend;
+use acp_gpu::api::{self, Backend};
 use acp_gpu::config::Config;
-use acp_gpu::gpu::{AdapterPref, GpuContext};
+use acp_gpu::gpu::GpuContext;
 use acp_gpu::{bench, report, sweep};
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -66,39 +66,7 @@ enum Cmd {
     },
     /// Train T-MARL (pre-training + PPO by default; the paper's DDPG with --algo ddpg); writes OUT/config.toml, OUT/log.jsonl,
     /// OUT/checkpoints/ and OUT/best.safetensors, then compares with the baselines.
-    Train {
-        #[command(flatten)]
-        cfg: ConfigArgs,
-        /// Parallel environments.
-        #[arg(long, default_value_t = 512)]
-        envs: usize,
-        /// ppo | ddpg | td3 | sac | trpo
-        #[arg(long, default_value = "ppo")]
-        algo: String,
-        /// transformer | mlp
-        #[arg(long, default_value = "transformer")]
-        arch: String,
-        /// on | off: baseline-assisted pre-training (behaviour cloning + TD(1) critic).
-        #[arg(long, default_value = "on")]
-        pretrain: String,
-        /// RL iterations (each: every env plays train.rollout_slots slots, then updates). The
-        /// default, 384 = 24 episodes of 512 envs (3.1 M env-slots), is the measured recipe of
-        /// docs/RESULTS.md (about 15 min for PPO on 2 cores).
-        #[arg(long, default_value_t = 384)]
-        iterations: u32,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Run directory [default: runs/train].
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Continue the run in this directory from its last checkpoint (same arguments).
-        #[arg(long)]
-        resume: Option<PathBuf>,
-        /// Start from a trained checkpoint (its actor, and its critic / value function when the
-        /// file has one) instead of pre-training, e.g. to fine-tune on another layout.
-        #[arg(long)]
-        init: Option<PathBuf>,
-    },
+    Train(TrainCmd),
     /// The trajectory map of Fig. 9 from an eval run directory (needs its trajectory.jsonl);
     /// with --attention --policy ACTOR, the attention map of Fig. 10.
     Render {
@@ -186,6 +154,42 @@ enum Cmd {
     },
 }
 
+// The variant's doc comment is the subcommand's help.
+#[derive(clap::Args)]
+struct TrainCmd {
+    #[command(flatten)]
+    cfg: ConfigArgs,
+    /// Parallel environments.
+    #[arg(long, default_value_t = 512)]
+    envs: usize,
+    /// ppo | ddpg | td3 | sac | trpo
+    #[arg(long, default_value = "ppo")]
+    algo: String,
+    /// transformer | mlp
+    #[arg(long, default_value = "transformer")]
+    arch: String,
+    /// on | off: baseline-assisted pre-training (behaviour cloning + TD(1) critic).
+    #[arg(long, default_value = "on")]
+    pretrain: String,
+    /// RL iterations (each: every env plays train.rollout_slots slots, then updates). The
+    /// default, 384 = 24 episodes of 512 envs (3.1 M env-slots), is the measured recipe of
+    /// docs/RESULTS.md (about 15 min for PPO on 2 cores).
+    #[arg(long, default_value_t = 384)]
+    iterations: u32,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Run directory [default: runs/train].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in this directory from its last checkpoint (same arguments).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Start from a trained checkpoint (its actor, and its critic / value function when the
+    /// file has one) instead of pre-training, e.g. to fine-tune on another layout.
+    #[arg(long)]
+    init: Option<PathBuf>,
+}
+
 #[derive(Subcommand)]
 enum NnCmd {
     /// Write OUT/model.safetensors (random init), OUT/batch.safetensors (observations, masks,
@@ -253,40 +257,12 @@ fn main() {
 }
 
 fn load(c: &ConfigArgs) -> Result<Config> {
-    Ok(Config::load(c.config.as_deref(), &c.sets)?)
+    Ok(acp_gpu::api::load_config(c.config.as_deref(), &c.sets)?)
 }
 
 /// [`acp_gpu::api::resolve_backend`] (shared with the Python bindings).
 fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
     Ok(acp_gpu::api::resolve_backend(b)?)
-}
-
-/// The trainer's backend: as [`resolve_backend`] (`auto` = a hardware GPU if present, else the
-/// CPU; with a GPU, the library falls back to the CPU where the run cannot use it), except that
-/// `--backend gpu --arch mlp` is refused before an adapter is opened (the device network is
-/// transformer-only).
-fn train_backend(b: Backend, arch: acp_gpu::nn::Arch) -> Result<acp_gpu::train::TrainBackend> {
-    use acp_gpu::train::TrainBackend;
-    if b == Backend::Gpu && arch == acp_gpu::nn::Arch::Mlp {
-        bail!("--backend gpu: `train --arch mlp` runs on the cpu backend only (the device network is transformer-only); use --backend cpu or --arch transformer");
-    }
-    Ok(match resolve_backend(b)? {
-        (_, Some(c)) if b == Backend::Auto => TrainBackend::Auto(Box::new(c)),
-        (_, Some(c)) => {
-            if c.is_software() {
-                eprintln!(
-                    "note: training on the software adapter {} (slower than --backend cpu here)",
-                    c.info.name
-                );
-            }
-            TrainBackend::Gpu(Box::new(c))
-        }
-        (_, None) => TrainBackend::Cpu,
-    })
-}
-
-fn check_envs(envs: usize) -> Result<()> {
-    Ok(acp_gpu::api::check_envs("--envs", envs)?)
 }
 
 /// One `bench nn` measurement: the JSON line with `--json`, else a sentence (it used to be
@@ -308,49 +284,210 @@ fn print_nn_line(line: &str, json: bool) {
     );
 }
 
+fn info() -> Result<()> {
+    let r = api::info();
+    println!("acp-gpu {}", r.version);
+    println!(
+        "platform: {} {} ({} CPU threads for rayon)",
+        r.os, r.arch, r.threads
+    );
+    println!("backends: cpu (exact reference path), gpu (wgpu)");
+    if r.adapters.is_empty() {
+        println!("adapters: none found by wgpu");
+    }
+    for a in &r.adapters {
+        println!(
+            "adapter: {} | {} | {} | {}{} | max_storage_buffer_binding_size {} | \
+             max_buffer_size {} | max_storage_buffers_per_shader_stage {} | \
+             max_compute_workgroups_per_dimension {} | \
+             max_compute_invocations_per_workgroup {}",
+            a.name,
+            a.device_type,
+            a.backend,
+            a.driver,
+            if a.matches_name_filter {
+                ""
+            } else {
+                " | excluded by WGPU_ADAPTER_NAME"
+            },
+            a.max_storage_buffer_binding_size,
+            a.max_buffer_size,
+            a.max_storage_buffers_per_shader_stage,
+            a.max_compute_workgroups_per_dimension,
+            a.max_compute_invocations_per_workgroup
+        );
+    }
+    match r.auto {
+        Ok(label) => println!("auto would choose: gpu on {label}"),
+        Err(e) => println!("auto would choose: cpu ({e})"),
+    }
+    Ok(())
+}
+
+fn eval(cfg: ConfigArgs, opts: impl FnOnce(Config) -> api::EvalOptions) -> Result<()> {
+    let opts = opts(load(&cfg)?);
+    let (backend, ctx) = resolve_backend(cfg.backend)?;
+    let r = api::eval(&opts, ctx.as_ref(), backend)?;
+    print!("{}", report::table(&opts.policy, &r.episodes));
+    println!("wrote {}", r.metrics_path.display());
+    Ok(())
+}
+
+fn nn_dump(cfg: ConfigArgs, opts: impl FnOnce(Config) -> api::NnDumpOptions) -> Result<()> {
+    let config = load(&cfg)?;
+    resolve_backend(cfg.backend)?;
+    let r = api::nn_dump(&opts(config))?;
+    println!(
+        "wrote {}/{{model,batch,outputs}}.safetensors",
+        r.dir.display()
+    );
+    Ok(())
+}
+
+fn train(t: TrainCmd) -> Result<()> {
+    let args = api::TrainArgs {
+        cfg: load(&t.cfg)?,
+        backend: t.cfg.backend,
+        envs: t.envs,
+        algo: t.algo,
+        arch: t.arch,
+        pretrain: t.pretrain,
+        iterations: t.iterations,
+        seed: t.seed,
+        out: t.out,
+        resume: t.resume,
+        init: t.init,
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    };
+    // Ctrl-C / SIGTERM: stop at the next episode boundary with a checkpoint (exit 130); a second
+    // one exits at once (acp_gpu::signal).
+    acp_gpu::signal::install().context("installing the SIGINT/SIGTERM handlers")?;
+    let r = match api::train(args) {
+        Err(e @ api::ApiError::Train(acp_gpu::train::TrainError::Interrupted { .. })) => {
+            eprintln!("{e}");
+            std::process::exit(acp_gpu::signal::EXIT_INTERRUPTED);
+        }
+        r => r?,
+    };
+    let s = &r.summary;
+    // What this call did: a resume runs only the iterations after its checkpoint (none when it
+    // is already at --iterations).
+    match r.iterations_done {
+        0 => println!(
+            "nothing to train: the run already holds {} or more iterations ({:.1} s)",
+            r.iterations, s.seconds
+        ),
+        done => println!(
+            "trained {done} iterations in {:.1} s ({:.0} env-steps/s in the RL loop)",
+            s.seconds,
+            s.loop_env_steps as f64 / s.loop_seconds.max(1e-9)
+        ),
+    }
+    print!("{}", report::table("trained", &s.trained));
+    for (name, eps) in &s.baselines {
+        print!("{}", report::table(name, eps));
+    }
+    println!("wrote {}", r.best_path.display());
+    Ok(())
+}
+
+fn render(o: api::RenderOptions) -> Result<()> {
+    let out = o.out.display();
+    match api::render(&o)? {
+        api::RenderReport::Attention(d) => {
+            let ts: Vec<String> = d.slots.iter().map(|s| s.t.to_string()).collect();
+            println!(
+                "wrote {out} (attention of UAV {} at t = {}, episode {}, re-played and checked against the run)",
+                d.uav + 1,
+                ts.join(", "),
+                d.map.episode
+            );
+        }
+        api::RenderReport::Map(d) => println!(
+            "wrote {out} ({}, episode {}, {} UAVs, {} PoIs, ACS {:.3}, fairness {:.3})",
+            d.policy,
+            d.episode,
+            d.paths.len(),
+            d.pois.len(),
+            d.acs,
+            d.fairness
+        ),
+    }
+    Ok(())
+}
+
+fn plot(o: api::PlotOptions) -> Result<()> {
+    let out = o.out.display();
+    match api::plot(&o)? {
+        api::PlotReport::Results(fig) => println!(
+            "wrote {out} ({} lines over {} = {})",
+            fig.lines.len(),
+            fig.x_key,
+            fig.x_values.join(", ")
+        ),
+        api::PlotReport::Curves(groups) => {
+            let keys: usize = groups.iter().map(|g| g.series.len()).sum();
+            println!("wrote {out} ({keys} curves in {} groups)", groups.len());
+        }
+    }
+    Ok(())
+}
+
+fn sweep(o: api::SweepOptions) -> Result<()> {
+    match api::sweep(&o)? {
+        api::SweepReport::List(runs) => {
+            for (index, name, complete) in &runs {
+                let state = if *complete { "complete" } else { "" };
+                println!("{index:>4} {name} {state}");
+            }
+            println!("{} runs", runs.len());
+        }
+        api::SweepReport::Slurm { path, tasks } => println!(
+            "wrote {} ({tasks} array tasks); submit with: sbatch {}",
+            path.display(),
+            path.display()
+        ),
+        api::SweepReport::Collected {
+            done,
+            total,
+            csv,
+            md,
+        } => println!(
+            "collected {done} of {total} runs; wrote {} and {}",
+            csv.display(),
+            md.display()
+        ),
+        api::SweepReport::Run {
+            index,
+            name,
+            outcome,
+        } => match outcome {
+            sweep::Outcome::Done { wall_s } => {
+                println!("run {index} ({name}) done in {wall_s:.2} s")
+            }
+            sweep::Outcome::Skipped => println!("run {index} ({name}) already complete"),
+        },
+        api::SweepReport::All {
+            report,
+            seconds,
+            md,
+        } => println!(
+            "{} runs done, {} already complete; {seconds:.1} s; wrote {}",
+            report.done,
+            report.skipped,
+            md.display()
+        ),
+    }
+    Ok(())
+}
+
+fn check_envs(envs: usize) -> Result<()> {
+    Ok(acp_gpu::api::check_envs("--envs", envs)?)
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
-        Cmd::Info => {
-            println!("acp-gpu {}", env!("CARGO_PKG_VERSION"));
-            println!(
-                "platform: {} {} ({} CPU threads for rayon)",
-                std::env::consts::OS,
-                std::env::consts::ARCH,
-                rayon::current_num_threads()
-            );
-            println!("backends: cpu (exact reference path), gpu (wgpu)");
-            let adapters = acp_gpu::gpu::list_adapters();
-            if adapters.is_empty() {
-                println!("adapters: none found by wgpu");
-            }
-            for a in &adapters {
-                println!(
-                    "adapter: {} | {} | {} | {}{} | max_storage_buffer_binding_size {} | \
-                     max_buffer_size {} | max_storage_buffers_per_shader_stage {} | \
-                     max_compute_workgroups_per_dimension {} | \
-                     max_compute_invocations_per_workgroup {}",
-                    a.name,
-                    a.device_type,
-                    a.backend,
-                    a.driver,
-                    if a.matches_name_filter {
-                        ""
-                    } else {
-                        " | excluded by WGPU_ADAPTER_NAME"
-                    },
-                    a.max_storage_buffer_binding_size,
-                    a.max_buffer_size,
-                    a.max_storage_buffers_per_shader_stage,
-                    a.max_compute_workgroups_per_dimension,
-                    a.max_compute_invocations_per_workgroup
-                );
-            }
-            match GpuContext::new(AdapterPref::HardwareOnly) {
-                Ok(c) => println!("auto would choose: gpu on {}", c.adapter_label()),
-                Err(e) => println!("auto would choose: cpu ({e})"),
-            }
-            Ok(())
-        }
+        Cmd::Info => info(),
         Cmd::Eval {
             cfg,
             policy,
@@ -358,21 +495,14 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             out,
             no_trajectory,
-        } => {
-            let opts = acp_gpu::api::EvalOptions {
-                cfg: load(&cfg)?,
-                policy,
-                episodes,
-                seed,
-                out,
-                trajectory: !no_trajectory,
-            };
-            let (backend, ctx) = resolve_backend(cfg.backend)?;
-            let r = acp_gpu::api::eval(&opts, ctx.as_ref(), backend)?;
-            print!("{}", report::table(&opts.policy, &r.episodes));
-            println!("wrote {}", r.metrics_path.display());
-            Ok(())
-        }
+        } => eval(cfg, |cfg| api::EvalOptions {
+            cfg,
+            policy,
+            episodes,
+            seed,
+            out,
+            trajectory: !no_trajectory,
+        }),
         Cmd::Nn {
             cmd:
                 NnCmd::Dump {
@@ -382,180 +512,30 @@ fn run(cli: Cli) -> Result<()> {
                     batch,
                     seed,
                 },
-        } => {
-            let config = load(&cfg)?;
-            resolve_backend(cfg.backend)?;
-            let arch: acp_gpu::nn::Arch = arch.parse()?;
-            let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
-            acp_gpu::nn::dump::dump(&out, arch, batch, seed, n, k)?;
-            println!(
-                "wrote {}/{{model,batch,outputs}}.safetensors",
-                out.display()
-            );
-            Ok(())
-        }
-        Cmd::Train {
+        } => nn_dump(cfg, |cfg| api::NnDumpOptions {
             cfg,
-            envs,
-            algo,
+            out,
             arch,
-            pretrain,
-            iterations,
+            batch,
             seed,
-            out,
-            resume,
-            init,
-        } => {
-            let config = load(&cfg)?;
-            let algo = acp_gpu::train::Algo::parse(&algo).with_context(|| {
-                format!("--algo `{algo}`: expected ddpg, td3, sac, trpo or ppo")
-            })?;
-            let arch: acp_gpu::nn::Arch =
-                arch.parse().map_err(|e| anyhow::anyhow!("--arch: {e}"))?;
-            let pretrain = match pretrain.as_str() {
-                "on" => true,
-                "off" => false,
-                other => bail!("--pretrain `{other}`: expected on or off"),
-            };
-            if iterations == 0 {
-                bail!("--iterations must be >= 1");
-            }
-            check_envs(envs)?;
-            let backend = train_backend(cfg.backend, arch)?;
-            let (out, resume) = match (resume, out) {
-                // `--out` used to be ignored silently next to `--resume`.
-                (Some(dir), Some(o)) if o != dir => bail!(
-                    "--out {} and --resume {} name different directories; --resume continues the run in place",
-                    o.display(),
-                    dir.display()
-                ),
-                (Some(dir), _) => (dir, true),
-                (None, o) => (o.unwrap_or_else(|| PathBuf::from("runs/train")), false),
-            };
-            let opts = acp_gpu::train::TrainOptions {
-                cfg: config,
-                envs,
-                algo,
-                arch,
-                pretrain,
-                iterations,
-                seed,
-                out: out.clone(),
-                resume,
-                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
-                backend,
-                init,
-            };
-            // Ctrl-C / SIGTERM: stop at the next episode boundary with a checkpoint (exit 130);
-            // a second one exits at once (acp_gpu::signal).
-            acp_gpu::signal::install().context("installing the SIGINT/SIGTERM handlers")?;
-            let s = match acp_gpu::train::train(&opts) {
-                Err(e @ acp_gpu::train::TrainError::Interrupted { .. }) => {
-                    eprintln!("{e}");
-                    std::process::exit(acp_gpu::signal::EXIT_INTERRUPTED);
-                }
-                r => r?,
-            };
-            // What this call did: a resume runs only the iterations after its checkpoint (none
-            // when it is already at --iterations).
-            let per_iter = (envs as u64 * opts.cfg.train.rollout_slots as u64).max(1);
-            match s.loop_env_steps / per_iter {
-                0 => println!(
-                    "nothing to train: the run already holds {iterations} or more iterations ({:.1} s)",
-                    s.seconds
-                ),
-                done => println!(
-                    "trained {done} iterations in {:.1} s ({:.0} env-steps/s in the RL loop)",
-                    s.seconds,
-                    s.loop_env_steps as f64 / s.loop_seconds.max(1e-9)
-                ),
-            }
-            print!("{}", report::table("trained", &s.trained));
-            for (name, eps) in &s.baselines {
-                print!("{}", report::table(name, eps));
-            }
-            println!("wrote {}", out.join("best.safetensors").display());
-            Ok(())
-        }
+        }),
+        Cmd::Train(t) => train(t),
         Cmd::Render {
             run_dir,
             out,
             episode,
             slots,
-            attention: true,
-            policy: Some(policy),
+            attention,
+            policy,
             uav,
-        } => {
-            let opts = report::attention::AttentionOptions {
-                policy,
-                episode,
-                uav,
-                slots,
-            };
-            let d = report::attention::render_attention(&run_dir, &out, &opts)?;
-            let ts: Vec<String> = d.slots.iter().map(|s| s.t.to_string()).collect();
-            println!(
-                "wrote {} (attention of UAV {} at t = {}, episode {}, re-played and checked against the run)",
-                out.display(),
-                d.uav + 1,
-                ts.join(", "),
-                d.map.episode
-            );
-            Ok(())
-        }
-        Cmd::Render {
+        } => render(api::RenderOptions {
             run_dir,
             out,
             episode,
             slots,
-            ..
-        } => {
-            let opts = report::render::RenderOptions { episode, slots };
-            let d = report::render::render(&run_dir, &out, &opts)?;
-            println!(
-                "wrote {} ({}, episode {}, {} UAVs, {} PoIs, ACS {:.3}, fairness {:.3})",
-                out.display(),
-                d.policy,
-                d.episode,
-                d.paths.len(),
-                d.pois.len(),
-                d.acs,
-                d.fairness
-            );
-            Ok(())
-        }
-        Cmd::Plot { log, out }
-            if log
-                .iter()
-                .any(|l| l.extension().is_some_and(|e| e == "csv")) =>
-        {
-            let [log] = log.as_slice() else {
-                bail!("plot: give one sweep results.csv at a time");
-            };
-            let fig = report::plot::plot_results(log, &out)?;
-            println!(
-                "wrote {} ({} lines over {} = {})",
-                out.display(),
-                fig.lines.len(),
-                fig.x_key,
-                fig.x_values.join(", ")
-            );
-            Ok(())
-        }
-        Cmd::Plot { log, out } => {
-            let groups = match log.as_slice() {
-                [one] => report::plot::plot(one, &out)?,
-                many => report::plot::plot_runs(many, &out)?,
-            };
-            let keys: usize = groups.iter().map(|g| g.series.len()).sum();
-            println!(
-                "wrote {} ({} curves in {} groups)",
-                out.display(),
-                keys,
-                groups.len()
-            );
-            Ok(())
-        }
+            attention: policy.filter(|_| attention).map(|p| (p, uav)),
+        }),
+        Cmd::Plot { log, out } => plot(api::PlotOptions { logs: log, out }),
         Cmd::Sweep {
             file,
             out,
@@ -567,85 +547,19 @@ fn run(cli: Cli) -> Result<()> {
             run_index,
             run_name,
             backend,
-        } => {
-            if jobs == 0 {
-                bail!("--jobs must be >= 1");
-            }
-            let modes = [emit.is_some(), collect, list, run_index.is_some()];
-            if modes.iter().filter(|&&m| m).count() > 1 {
-                bail!("--emit, --collect, --list and --run-index exclude each other");
-            }
-            let sw = sweep::Sweep::load(&file, &methods)?;
-            // `train --backend gpu --arch mlp` is refused, so such runs would all fail after
-            // everything else had run: say so before anything runs.
-            if backend == Backend::Gpu && !list && !collect {
-                let mlp = sw.runs.iter().find(|r| {
-                    run_index.is_none_or(|i| i == r.index)
-                        && matches!(r.kind, sweep::MethodKind::Learned { arch: "mlp", .. })
-                });
-                if let Some(r) = mlp {
-                    bail!(
-                        "--backend gpu: method `{}` trains an mlp actor, which runs on the cpu backend only; use --backend auto or cpu, or leave it out with --methods",
-                        r.method
-                    );
-                }
-            }
-            let exec = sweep::Exec {
-                exe: std::env::current_exe().context("locating the acp-gpu binary")?,
-                out: out.clone(),
-                backend: backend.name().to_string(),
-                jobs,
-            };
-            if list {
-                for r in &sw.runs {
-                    let state = if sweep::is_complete(&out, r) {
-                        "complete"
-                    } else {
-                        ""
-                    };
-                    println!("{:>4} {} {state}", r.index, r.name);
-                }
-                println!("{} runs", sw.runs.len());
-            } else if let Some(Emit::Slurm) = emit {
-                let p = sweep::emit_slurm(&sw, &exec, &methods)?;
-                println!(
-                    "wrote {} ({} array tasks); submit with: sbatch {}",
-                    p.display(),
-                    sw.runs.len(),
-                    p.display()
-                );
-            } else if collect {
-                let cells = sweep::write_tables(&sw, &out)?;
-                let done: usize = cells.iter().map(|c| c.runs.len()).sum();
-                println!(
-                    "collected {done} of {} runs; wrote {} and {}",
-                    sw.runs.len(),
-                    out.join("results.csv").display(),
-                    out.join("results.md").display()
-                );
-            } else if let Some(i) = run_index {
-                let (run, o) = sweep::run_index(&sw, &exec, i, run_name.as_deref())?;
-                match o {
-                    sweep::Outcome::Done { wall_s } => {
-                        println!("run {i} ({}) done in {wall_s:.2} s", run.name)
-                    }
-                    sweep::Outcome::Skipped => {
-                        println!("run {i} ({}) already complete", run.name)
-                    }
-                }
-            } else {
-                let t = std::time::Instant::now();
-                let rep = sweep::run_all(&sw, &exec)?;
-                println!(
-                    "{} runs done, {} already complete; {:.1} s; wrote {}",
-                    rep.done,
-                    rep.skipped,
-                    t.elapsed().as_secs_f64(),
-                    out.join("results.md").display()
-                );
-            }
-            Ok(())
-        }
+        } => sweep(api::SweepOptions {
+            file,
+            out,
+            jobs,
+            methods,
+            emit_slurm: emit == Some(Emit::Slurm),
+            collect,
+            list,
+            run_index,
+            run_name,
+            backend,
+            exe: None,
+        }),
         Cmd::Bench {
             what,
             cfg,
