@@ -2,6 +2,7 @@
 //! choice, the batch-size bound and the config loading, each with the message the CLI prints,
 //! so both front ends refuse the same input with the same words.
 
+pub mod bench;
 pub mod eval;
 pub mod info;
 pub mod nn;
@@ -10,6 +11,7 @@ pub mod render;
 pub mod sweep;
 pub mod train;
 
+pub use bench::{bench, BenchOptions, BenchReport};
 pub use eval::{eval, EvalOptions, EvalReport};
 pub use info::{info, InfoReport};
 pub use nn::{nn_dump, NnDumpOptions, NnDumpReport};
@@ -91,6 +93,10 @@ pub enum ApiError {
     Exe(std::io::Error),
     #[error(transparent)]
     Sweep(#[from] crate::sweep::SweepError),
+    #[error("--envs and --steps must be >= 1")]
+    BenchSizes,
+    #[error("unknown benchmark `{0}` (expected env, nn or train)")]
+    BenchWhat(String),
 }
 
 /// Where environments run.

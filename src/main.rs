@@ -4,8 +4,8 @@
 use acp_gpu::api::{self, Backend};
 use acp_gpu::config::Config;
 use acp_gpu::gpu::GpuContext;
-use acp_gpu::{bench, report, sweep};
-use anyhow::{bail, Context, Result};
+use acp_gpu::{report, sweep};
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
@@ -481,8 +481,33 @@ fn sweep(o: api::SweepOptions) -> Result<()> {
     Ok(())
 }
 
-fn check_envs(envs: usize) -> Result<()> {
-    Ok(acp_gpu::api::check_envs("--envs", envs)?)
+fn bench(o: api::BenchOptions, json: bool) -> Result<()> {
+    use api::BenchReport as B;
+    let line = match &api::bench(&o)? {
+        B::Nn(lines) => {
+            lines.iter().for_each(|l| print_nn_line(l, json));
+            return Ok(());
+        }
+        B::EnvGpu(r) if json => serde_json::to_string(r)?,
+        B::EnvCpu(r) if json => serde_json::to_string(r)?,
+        B::Train(r) if json => serde_json::to_string(r)?,
+        B::EnvGpu(r) => format!(
+            "env gpu ({}): {} envs x {} UAVs x {} PoIs: {:.0} env-steps/s, {:.3e} links/s \
+             ({} steps in {:.3} s; submit {:.1}%, readback {:.1}%)",
+            r.adapter, r.envs, r.uavs, r.pois, r.env_steps_per_s, r.links_per_s,
+            r.steps, r.seconds, 100.0 * r.submit_share, 100.0 * r.readback_share
+        ),
+        B::EnvCpu(r) => format!(
+            "env cpu: {} envs x {} UAVs x {} PoIs: {:.0} env-steps/s, {:.3e} links/s ({} steps in {:.3} s)",
+            r.envs, r.uavs, r.pois, r.env_steps_per_s, r.links_per_s, r.steps, r.seconds
+        ),
+        B::Train(r) => format!(
+            "train {} ({}, {}): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s; rollouts {:.1}% of the time)",
+            r.backend, r.adapter, r.algo, r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds, 100.0 * r.rollout_share
+        ),
+    };
+    println!("{line}");
+    Ok(())
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -567,87 +592,16 @@ fn run(cli: Cli) -> Result<()> {
             steps,
             algo,
             json,
-        } => {
-            let config = load(&cfg)?;
-            let algo = acp_gpu::train::Algo::parse(&algo).with_context(|| {
-                format!("--algo `{algo}`: expected ddpg, td3, sac, trpo or ppo")
-            })?;
-            let (_, ctx) = resolve_backend(cfg.backend)?;
-            if envs == 0 || steps == 0 {
-                bail!("--envs and --steps must be >= 1");
-            }
-            check_envs(envs)?;
-            match what.as_str() {
-                "env" if ctx.is_some() => {
-                    let Some(c) = &ctx else { unreachable!() };
-                    let r = acp_gpu::gpu::bench_env_gpu(c, &config, envs, steps, 16)?;
-                    if json {
-                        println!("{}", serde_json::to_string(&r)?);
-                    } else {
-                        println!(
-                            "env gpu ({}): {} envs x {} UAVs x {} PoIs: {:.0} env-steps/s, {:.3e} links/s \
-                             ({} steps in {:.3} s; submit {:.1}%, readback {:.1}%)",
-                            r.adapter, r.envs, r.uavs, r.pois, r.env_steps_per_s, r.links_per_s,
-                            r.steps, r.seconds, 100.0 * r.submit_share, 100.0 * r.readback_share
-                        );
-                    }
-                    Ok(())
-                }
-                "env" => {
-                    let r = bench::bench_env_cpu(&config, envs, steps);
-                    if json {
-                        println!("{}", serde_json::to_string(&r)?);
-                    } else {
-                        println!(
-                            "env cpu: {} envs x {} UAVs x {} PoIs: {:.0} env-steps/s, {:.3e} links/s ({} steps in {:.3} s)",
-                            r.envs, r.uavs, r.pois, r.env_steps_per_s, r.links_per_s, r.steps, r.seconds
-                        );
-                    }
-                    Ok(())
-                }
-                "nn" if ctx.is_some() => {
-                    let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
-                    let Some(ctx) = ctx.as_ref() else {
-                        bail!("no GPU context")
-                    };
-                    for l in acp_gpu::gpu::nn_net::bench_nn_gpu(ctx, envs, n, k, 1.0)? {
-                        print_nn_line(&l, json);
-                    }
-                    Ok(())
-                }
-                "nn" => {
-                    let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
-                    let lines = acp_gpu::nn::bench::bench_nn_cpu(
-                        acp_gpu::nn::Arch::Transformer,
-                        envs,
-                        n,
-                        k,
-                        1.0,
-                    )?;
-                    for l in lines {
-                        print_nn_line(&l, json);
-                    }
-                    Ok(())
-                }
-                "train" => {
-                    let backend = match ctx {
-                        Some(c) => acp_gpu::train::TrainBackend::Gpu(Box::new(c)),
-                        None => acp_gpu::train::TrainBackend::Cpu,
-                    };
-                    let iters = (steps as u32 / config.train.rollout_slots).max(1);
-                    let r = bench::bench_train(&config, envs, iters, algo, &backend)?;
-                    if json {
-                        println!("{}", serde_json::to_string(&r)?);
-                    } else {
-                        println!(
-                            "train {} ({}, {}): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s; rollouts {:.1}% of the time)",
-                            r.backend, r.adapter, r.algo, r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds, 100.0 * r.rollout_share
-                        );
-                    }
-                    Ok(())
-                }
-                other => bail!("unknown benchmark `{other}` (expected env, nn or train)"),
-            }
-        }
+        } => bench(
+            api::BenchOptions {
+                cfg: load(&cfg)?,
+                backend: cfg.backend,
+                what,
+                envs,
+                steps,
+                algo,
+            },
+            json,
+        ),
     }
 }
