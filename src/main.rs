@@ -43,22 +43,7 @@ enum Cmd {
     /// Platform, adapters and the backend `auto` would choose.
     Info,
     /// Evaluate a policy for some episodes; writes OUT/metrics.json and OUT/trajectory.jsonl.
-    Eval {
-        #[command(flatten)]
-        cfg: ConfigArgs,
-        /// random | acs-first | f-first | astar | PATH.safetensors (a trained actor)
-        #[arg(long)]
-        policy: String,
-        #[arg(long, default_value_t = 4)]
-        episodes: usize,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        #[arg(long)]
-        out: PathBuf,
-        /// Skip trajectory.jsonl (large for many episodes).
-        #[arg(long)]
-        no_trajectory: bool,
-    },
+    Eval(EvalCmd),
     /// Network utilities (`nn dump`).
     Nn {
         #[command(subcommand)]
@@ -69,29 +54,7 @@ enum Cmd {
     Train(TrainCmd),
     /// The trajectory map of Fig. 9 from an eval run directory (needs its trajectory.jsonl);
     /// with --attention --policy ACTOR, the attention map of Fig. 10.
-    Render {
-        /// Directory written by `eval` (metrics.json + trajectory.jsonl).
-        run_dir: PathBuf,
-        /// Output figure; the format comes from the extension: .svg or .png.
-        #[arg(long)]
-        out: PathBuf,
-        /// Episode to draw (0-based).
-        #[arg(long, default_value_t = 0)]
-        episode: usize,
-        /// Slots at which coverage circles are drawn, e.g. 1,64,256 (default: the last slot);
-        /// with --attention, one panel per slot.
-        #[arg(long, value_delimiter = ',')]
-        slots: Vec<u32>,
-        /// Fig. 10: one UAV's attention weights over PoIs and UAVs, re-played with --policy.
-        #[arg(long, requires = "policy")]
-        attention: bool,
-        /// With --attention: the trained actor the run was evaluated with (PATH.safetensors).
-        #[arg(long, requires = "attention")]
-        policy: Option<PathBuf>,
-        /// With --attention: the UAV whose attention is drawn (1-based, as in the legends).
-        #[arg(long, default_value_t = 1, requires = "attention")]
-        uav: usize,
-    },
+    Render(RenderCmd),
     /// Learning curves (Fig. 14) from a trainer's log.jsonl (one row of panels per group), or
     /// a sweep's results.csv as Figs. 11-12 (ACS and fairness against the swept parameter).
     Plot {
@@ -104,37 +67,7 @@ enum Cmd {
         out: PathBuf,
     },
     /// Run a grid of experiments (method x parameter x seed) from a sweep file, resumably.
-    Sweep {
-        /// Sweep file, e.g. configs/sweeps/uavs.toml.
-        file: PathBuf,
-        /// Sweep directory: runs/NAME/ per run, results.csv, results.md.
-        #[arg(long)]
-        out: PathBuf,
-        /// Runs in parallel (each run is a subprocess; the cores are shared out among them).
-        #[arg(long, default_value_t = 1)]
-        jobs: usize,
-        /// Only these methods of the file (comma-separated).
-        #[arg(long, value_delimiter = ',')]
-        methods: Vec<String>,
-        /// Write a job script instead of running: slurm (OUT/sweep.slurm, one array task per run).
-        #[arg(long, value_enum)]
-        emit: Option<Emit>,
-        /// Build results.csv / results.md from the finished runs, run nothing.
-        #[arg(long)]
-        collect: bool,
-        /// Print the grid (index and name of every run), run nothing.
-        #[arg(long)]
-        list: bool,
-        /// Run only run I of the grid (what each Slurm task does).
-        #[arg(long, value_name = "I")]
-        run_index: Option<usize>,
-        /// With --run-index: the name the run must have (guards against an edited sweep file).
-        #[arg(long, requires = "run_index")]
-        run_name: Option<String>,
-        /// cpu | gpu | auto, passed to every run (env ACP_BACKEND).
-        #[arg(long, value_enum, env = "ACP_BACKEND", default_value = "auto")]
-        backend: Backend,
-    },
+    Sweep(SweepCmd),
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
         /// env | nn | train (train: --steps / train.rollout_slots iterations of --algo (default ddpg); with --backend gpu the rollouts run on the device)
@@ -152,6 +85,102 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+}
+
+// The variant's doc comment is the subcommand's help.
+#[derive(clap::Args)]
+struct EvalCmd {
+    #[command(flatten)]
+    cfg: ConfigArgs,
+    /// random | acs-first | f-first | astar | PATH.safetensors (a trained actor)
+    #[arg(long)]
+    policy: String,
+    #[arg(long, default_value_t = 4)]
+    episodes: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long)]
+    out: PathBuf,
+    /// Skip trajectory.jsonl (large for many episodes).
+    #[arg(long)]
+    no_trajectory: bool,
+}
+
+// The variant's doc comment is the subcommand's help.
+#[derive(clap::Args)]
+struct RenderCmd {
+    /// Directory written by `eval` (metrics.json + trajectory.jsonl).
+    run_dir: PathBuf,
+    /// Output figure; the format comes from the extension: .svg or .png.
+    #[arg(long)]
+    out: PathBuf,
+    /// Episode to draw (0-based).
+    #[arg(long, default_value_t = 0)]
+    episode: usize,
+    /// Slots at which coverage circles are drawn, e.g. 1,64,256 (default: the last slot);
+    /// with --attention, one panel per slot.
+    #[arg(long, value_delimiter = ',')]
+    slots: Vec<u32>,
+    /// Fig. 10: one UAV's attention weights over PoIs and UAVs, re-played with --policy.
+    #[arg(long, requires = "policy")]
+    attention: bool,
+    /// With --attention: the trained actor the run was evaluated with (PATH.safetensors).
+    #[arg(long, requires = "attention")]
+    policy: Option<PathBuf>,
+    /// With --attention: the UAV whose attention is drawn (1-based, as in the legends).
+    #[arg(long, default_value_t = 1, requires = "attention")]
+    uav: usize,
+}
+
+// The variant's doc comment is the subcommand's help.
+#[derive(clap::Args)]
+struct SweepCmd {
+    /// Sweep file, e.g. configs/sweeps/uavs.toml.
+    file: PathBuf,
+    /// Sweep directory: runs/NAME/ per run, results.csv, results.md.
+    #[arg(long)]
+    out: PathBuf,
+    /// Runs in parallel (each run is a subprocess; the cores are shared out among them).
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// Only these methods of the file (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    methods: Vec<String>,
+    /// Write a job script instead of running: slurm (OUT/sweep.slurm, one array task per run).
+    #[arg(long, value_enum)]
+    emit: Option<Emit>,
+    /// Build results.csv / results.md from the finished runs, run nothing.
+    #[arg(long)]
+    collect: bool,
+    /// Print the grid (index and name of every run), run nothing.
+    #[arg(long)]
+    list: bool,
+    /// Run only run I of the grid (what each Slurm task does).
+    #[arg(long, value_name = "I")]
+    run_index: Option<usize>,
+    /// With --run-index: the name the run must have (guards against an edited sweep file).
+    #[arg(long, requires = "run_index")]
+    run_name: Option<String>,
+    /// cpu | gpu | auto, passed to every run (env ACP_BACKEND).
+    #[arg(long, value_enum, env = "ACP_BACKEND", default_value = "auto")]
+    backend: Backend,
+}
+
+// The variant's doc comment is the subcommand's help.
+#[derive(clap::Args)]
+struct DumpCmd {
+    #[command(flatten)]
+    cfg: ConfigArgs,
+    #[arg(long)]
+    out: PathBuf,
+    /// transformer | mlp
+    #[arg(long, default_value = "transformer")]
+    arch: String,
+    /// Agents (a multiple of env.num_uavs).
+    #[arg(long, default_value_t = 12)]
+    batch: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 // The variant's doc comment is the subcommand's help.
@@ -195,20 +224,7 @@ enum NnCmd {
     /// Write OUT/model.safetensors (random init), OUT/batch.safetensors (observations, masks,
     /// actions) and OUT/outputs.safetensors (actor_out, critic_q, grad.* of
     /// L = 0.5 sum(actor_out^2) + sum(critic_q)) to check a port to another framework.
-    Dump {
-        #[command(flatten)]
-        cfg: ConfigArgs,
-        #[arg(long)]
-        out: PathBuf,
-        /// transformer | mlp
-        #[arg(long, default_value = "transformer")]
-        arch: String,
-        /// Agents (a multiple of env.num_uavs).
-        #[arg(long, default_value_t = 12)]
-        batch: usize,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-    },
+    Dump(DumpCmd),
 }
 
 /// Mesa's Vulkan drivers print "error: XDG_RUNTIME_DIR is invalid or not set" on every
@@ -324,19 +340,32 @@ fn info() -> Result<()> {
     Ok(())
 }
 
-fn eval(cfg: ConfigArgs, opts: impl FnOnce(Config) -> api::EvalOptions) -> Result<()> {
-    let opts = opts(load(&cfg)?);
-    let (backend, ctx) = resolve_backend(cfg.backend)?;
+fn eval(e: EvalCmd) -> Result<()> {
+    let opts = api::EvalOptions {
+        cfg: load(&e.cfg)?,
+        policy: e.policy,
+        episodes: e.episodes,
+        seed: e.seed,
+        out: e.out,
+        trajectory: !e.no_trajectory,
+    };
+    let (backend, ctx) = resolve_backend(e.cfg.backend)?;
     let r = api::eval(&opts, ctx.as_ref(), backend)?;
     print!("{}", report::table(&opts.policy, &r.episodes));
     println!("wrote {}", r.metrics_path.display());
     Ok(())
 }
 
-fn nn_dump(cfg: ConfigArgs, opts: impl FnOnce(Config) -> api::NnDumpOptions) -> Result<()> {
-    let config = load(&cfg)?;
-    resolve_backend(cfg.backend)?;
-    let r = api::nn_dump(&opts(config))?;
+fn nn_dump(d: DumpCmd) -> Result<()> {
+    let cfg = load(&d.cfg)?;
+    resolve_backend(d.cfg.backend)?;
+    let r = api::nn_dump(&api::NnDumpOptions {
+        cfg,
+        out: d.out,
+        arch: d.arch,
+        batch: d.batch,
+        seed: d.seed,
+    })?;
     println!(
         "wrote {}/{{model,batch,outputs}}.safetensors",
         r.dir.display()
@@ -391,7 +420,14 @@ fn train(t: TrainCmd) -> Result<()> {
     Ok(())
 }
 
-fn render(o: api::RenderOptions) -> Result<()> {
+fn render(r: RenderCmd) -> Result<()> {
+    let o = api::RenderOptions {
+        run_dir: r.run_dir,
+        out: r.out,
+        episode: r.episode,
+        slots: r.slots,
+        attention: r.policy.filter(|_| r.attention).map(|p| (p, r.uav)),
+    };
     let out = o.out.display();
     match api::render(&o)? {
         api::RenderReport::Attention(d) => {
@@ -433,7 +469,20 @@ fn plot(o: api::PlotOptions) -> Result<()> {
     Ok(())
 }
 
-fn sweep(o: api::SweepOptions) -> Result<()> {
+fn sweep(c: SweepCmd) -> Result<()> {
+    let o = api::SweepOptions {
+        file: c.file,
+        out: c.out,
+        jobs: c.jobs,
+        methods: c.methods,
+        emit_slurm: c.emit == Some(Emit::Slurm),
+        collect: c.collect,
+        list: c.list,
+        run_index: c.run_index,
+        run_name: c.run_name,
+        backend: c.backend,
+        exe: None,
+    };
     match api::sweep(&o)? {
         api::SweepReport::List(runs) => {
             for (index, name, complete) in &runs {
@@ -513,78 +562,14 @@ fn bench(o: api::BenchOptions, json: bool) -> Result<()> {
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Info => info(),
-        Cmd::Eval {
-            cfg,
-            policy,
-            episodes,
-            seed,
-            out,
-            no_trajectory,
-        } => eval(cfg, |cfg| api::EvalOptions {
-            cfg,
-            policy,
-            episodes,
-            seed,
-            out,
-            trajectory: !no_trajectory,
-        }),
+        Cmd::Eval(e) => eval(e),
         Cmd::Nn {
-            cmd:
-                NnCmd::Dump {
-                    cfg,
-                    out,
-                    arch,
-                    batch,
-                    seed,
-                },
-        } => nn_dump(cfg, |cfg| api::NnDumpOptions {
-            cfg,
-            out,
-            arch,
-            batch,
-            seed,
-        }),
+            cmd: NnCmd::Dump(d),
+        } => nn_dump(d),
         Cmd::Train(t) => train(t),
-        Cmd::Render {
-            run_dir,
-            out,
-            episode,
-            slots,
-            attention,
-            policy,
-            uav,
-        } => render(api::RenderOptions {
-            run_dir,
-            out,
-            episode,
-            slots,
-            attention: policy.filter(|_| attention).map(|p| (p, uav)),
-        }),
+        Cmd::Render(r) => render(r),
         Cmd::Plot { log, out } => plot(api::PlotOptions { logs: log, out }),
-        Cmd::Sweep {
-            file,
-            out,
-            jobs,
-            methods,
-            emit,
-            collect,
-            list,
-            run_index,
-            run_name,
-            backend,
-        } => sweep(api::SweepOptions {
-            file,
-            out,
-            jobs,
-            methods,
-            emit_slurm: emit == Some(Emit::Slurm),
-            collect,
-            list,
-            run_index,
-            run_name,
-            backend,
-            exe: None,
-        }),
+        Cmd::Sweep(c) => sweep(c),
         Cmd::Bench {
             what,
             cfg,
