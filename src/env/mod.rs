@@ -650,20 +650,26 @@ pub fn poi_links(p: &Params, s: &mut EnvView) {
     }
 }
 
-/// Stage 3 (per UAV): load `|K_i|`, reward share, neighbours `m_i`, slot energy, `lost`,
-/// `depleted`. Neighbours and energy use the alive set at the start of the slot.
+/// Stage 3 (per env, its UAVs in turn, as the shader): load `|K_i|`, reward share, neighbours
+/// `m_i`, slot energy, `lost`, `depleted`. Neighbours and energy use the alive set at the start of the slot.
 pub fn uav_energy(p: &Params, s: &mut EnvView) {
     let n = p.n;
+    // One pass over the env's PoIs serves all its UAVs, as in the shader; each UAV's share still
+    // sums its PoIs in index order.
     for i in 0..n {
-        let alive = s.energy[i] > 0.0;
-        let mut load = 0u32;
-        let mut share = 0f32;
-        for k in 0..p.k {
+        s.load[i] = 0;
+        s.share[i] = 0.0;
+    }
+    for k in 0..p.k {
+        for i in 0..n {
             if s.active[k * n + i] != 0 {
-                load += 1;
-                share += 1.0 / s.n_tk[k] as f32;
+                s.load[i] += 1;
+                s.share[i] += 1.0 / s.n_tk[k] as f32;
             }
         }
+    }
+    for i in 0..n {
+        let alive = s.energy[i] > 0.0;
         let mut m = 0u32;
         if alive {
             for j in 0..n {
@@ -676,8 +682,6 @@ pub fn uav_energy(p: &Params, s: &mut EnvView) {
                 }
             }
         }
-        s.load[i] = load;
-        s.share[i] = share;
         s.nbrs[i] = m;
         s.lost[i] = u32::from(alive && n > 1 && m == 0);
     }
