@@ -281,6 +281,14 @@ pub struct TrainConfig {
     /// PPO: value normalisation (running mean / std of the returns; the value net predicts
     /// normalised returns).
     pub ppo_value_norm: bool,
+    /// PPO: RL iterations at the start in which only the value function learns (critic warm-up:
+    /// the pre-trained actor keeps its behaviour until the advantages come from a value function
+    /// fitted to its own rollouts); 0 = off.
+    pub ppo_value_warmup_iters: u32,
+    /// Every algorithm: running observation normalisation (per-feature mean / std of the
+    /// observation, from the expert episodes, then every rollout), folded into the networks'
+    /// input linears so saved actors read raw observations (docs/TRAINING.md).
+    pub obs_norm: bool,
     /// PPO: a centralised value function (centralised training, decentralised execution): it
     /// sees every UAV and every PoI (the global state), the actor only its own observation.
     pub central_value: bool,
@@ -360,6 +368,8 @@ impl Default for TrainConfig {
             ppo_anneal_lr: true,
             ppo_target_kl: 0.0,
             ppo_value_norm: true,
+            ppo_value_warmup_iters: 0,
+            obs_norm: false,
             central_value: false,
             td3bc_alpha: 0.0,
             reward_scaling: false,

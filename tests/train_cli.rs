@@ -317,6 +317,15 @@ fn bad_train_arguments_are_one_line_errors() {
             vec!["--set", "train.expert_astar_episodes=-1"],
             "train.expert_astar_episodes",
         ),
+        (vec!["--set", "train.obs_norm=1"], "train.obs_norm"),
+        (
+            vec!["--set", "train.ppo_value_warmup_iters=-1"],
+            "train.ppo_value_warmup_iters",
+        ),
+        (
+            vec!["--set", "train.ppo_value_warmup_iters=nan"],
+            "train.ppo_value_warmup_iters",
+        ),
         (
             vec!["--init", "/nonexistent/a.safetensors"],
             "/nonexistent/a.safetensors",
@@ -457,27 +466,33 @@ fn an_anchored_td3_run_logs_the_anchor_loss_has_distinct_twin_critics_and_resume
 }
 
 #[test]
-fn reward_scaling_moves_changes_the_updates_and_resumes_exactly() {
+fn reward_scaling_and_obs_norm_move_change_the_updates_and_resume_exactly() {
+    for (key, chart, tag) in [
+        ("train.reward_scaling=true", "charts/reward_scale", "rs"),
+        ("train.obs_norm=true", "charts/obs_norm_mean_std", "on"),
+    ] {
+        normalisation_moves_changes_the_updates_and_resumes_exactly(key, chart, tag);
+    }
+}
+
+fn normalisation_moves_changes_the_updates_and_resumes_exactly(key: &str, chart: &str, tag: &str) {
     for algo in ["ddpg", "ppo"] {
-        let sets = ["train.reward_scaling=true", "train.ppo_anneal_lr=false"];
-        let full = tmp(&format!("rs-full-{algo}"));
+        let sets = [key, "train.ppo_anneal_lr=false"];
+        let full = tmp(&format!("{tag}-full-{algo}"));
         ok(&bin()
             .args(train_args(algo, "6", &sets, &full, false))
             .output()
             .unwrap());
         let a = log_lines(&full);
-        let f: Vec<f64> = a
-            .iter()
-            .filter_map(|l| l["charts/reward_scale"].as_f64())
-            .collect();
-        assert_eq!(f.len(), 6, "{algo}: no charts/reward_scale per iteration");
+        let f: Vec<f64> = a.iter().filter_map(|l| l[chart].as_f64()).collect();
+        assert_eq!(f.len(), 6, "{algo}: no {chart} per iteration");
         assert!(f.iter().all(|&x| x > 0.0 && x.is_finite()), "{algo}: {f:?}");
         assert!(
             f.windows(2).any(|w| w[0] != w[1]),
             "{algo}: never moved {f:?}"
         );
         // The learner sees other rewards: its losses differ from an unscaled run's.
-        let plain = tmp(&format!("rs-plain-{algo}"));
+        let plain = tmp(&format!("{tag}-plain-{algo}"));
         let ps = ["train.ppo_anneal_lr=false"];
         ok(&bin()
             .args(train_args(algo, "6", &ps, &plain, false))
@@ -493,13 +508,9 @@ fn reward_scaling_moves_changes_the_updates_and_resumes_exactly() {
         };
         let p = log_lines(&plain);
         assert!(!losses(&a).is_empty(), "{algo}: no {key}");
-        assert_ne!(
-            losses(&a),
-            losses(&p),
-            "{algo}: reward scaling changed nothing"
-        );
+        assert_ne!(losses(&a), losses(&p), "{algo}: {key} changed nothing");
         // Stopped at 2, resumed to 6: the statistics come back from the checkpoint.
-        let part = tmp(&format!("rs-part-{algo}"));
+        let part = tmp(&format!("{tag}-part-{algo}"));
         ok(&bin()
             .args(train_args(algo, "2", &sets, &part, false))
             .output()
@@ -511,8 +522,58 @@ fn reward_scaling_moves_changes_the_updates_and_resumes_exactly() {
         assert_eq!(
             without_time(&a),
             without_time(&log_lines(&part)),
-            "{algo}: resumed log differs"
+            "{algo}: {key}: resumed log differs"
         );
+        if tag == "on" {
+            // Frozen at evaluation: the saved actor reads raw observations, and `eval` of the
+            // final checkpoint (FAST: 2 episodes from 1 000 000) repeats the trainer's last
+            // evaluation.
+            let ck = std::fs::read_dir(full.join("checkpoints"))
+                .unwrap()
+                .flatten()
+                .map(|e| e.path())
+                .find(|p| p.extension().is_some_and(|x| x == "safetensors"))
+                .unwrap();
+            let ev = tmp(&format!("{tag}-eval-{algo}"));
+            let e = [
+                "eval",
+                "--config",
+                "configs/ci-small.toml",
+                "--policy",
+                ck.to_str().unwrap(),
+                "--episodes",
+                "2",
+                "--seed",
+                "1000000",
+                "--no-trajectory",
+                "--out",
+                ev.to_str().unwrap(),
+            ];
+            ok(&run(&e));
+            let m: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(ev.join("metrics.json")).unwrap())
+                    .unwrap();
+            let last = a
+                .iter()
+                .rev()
+                .find_map(|l| l["charts/eval_return"].as_f64())
+                .unwrap();
+            let x = m["mean"]["return"].as_f64().unwrap();
+            assert_eq!(x as f32, last as f32, "{algo}: eval {x} vs trainer {last}");
+            let _ = std::fs::remove_dir_all(ev);
+        }
+        // Resuming with the key flipped is refused (exit 2), the run left as it was.
+        let o = bin()
+            .args(train_args(
+                algo,
+                "8",
+                &["train.ppo_anneal_lr=false"],
+                &part,
+                true,
+            ))
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{algo}: {key}: flipped resume");
         for d in [full, plain, part] {
             let _ = std::fs::remove_dir_all(d);
         }

@@ -6,8 +6,9 @@
 use crate::env::ObsBatch;
 use crate::gpu::{GpuContext, GpuError, GpuPasses, Transfers};
 use crate::nn::{Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnError, Workspace};
+use crate::train::normalize::{ObsFold, ObsNorm};
 use crate::train::rng::SplitMix64;
-use crate::train::Algo;
+use crate::train::{Algo, UpdateError};
 use std::sync::{Arc, Mutex};
 
 /// A network with its parameters, target copy, Adam state and workspace.
@@ -25,6 +26,8 @@ pub struct Slot {
     pub global_obs: bool,
     /// The device passes of `net` and `target_net` (`--backend gpu`); `None`: the CPU's, in `ws`.
     pub dev: Option<DevPasses>,
+    /// The observation normalisation folded into `net`'s input linears (`train.obs_norm`).
+    pub fold: Option<ObsFold>,
 }
 
 /// A slot's device passes, shared so that a clone of the learner (the NaN guard's last good
@@ -81,6 +84,7 @@ impl Slot {
             grads: vec![0.0; len],
             global_obs: false,
             dev: None,
+            fold: None,
         })
     }
 
@@ -166,8 +170,20 @@ impl Slot {
     }
 
     /// One Adam step from `self.grads`; returns the gradient norm before clipping.
+    /// One Adam step from `grads`. With observation normalisation the step is taken on the
+    /// parameters that read normalised inputs (`theta`, [`ObsFold`]), so Adam sees the
+    /// normalised geometry; `p` stays the raw-input form every pass reads.
     pub fn step(&mut self) -> f64 {
-        self.adam.step(&mut self.p, &mut self.grads)
+        match &self.fold {
+            None => self.adam.step(&mut self.p, &mut self.grads),
+            Some(f) => {
+                f.to_theta(&mut self.p);
+                f.grads_to_theta(&mut self.grads);
+                let norm = self.adam.step(&mut self.p, &mut self.grads);
+                f.to_effective(&mut self.p);
+                norm
+            }
+        }
     }
 }
 
@@ -191,6 +207,8 @@ pub struct Learner {
     pub value_norm: crate::train::ppo::RunningStat,
     /// Reward scaling (`train.reward_scaling`; saved in checkpoints), else `None`.
     pub reward_scale: Option<crate::train::normalize::RewardScale>,
+    /// Running observation normalisation (`train.obs_norm`; saved in checkpoints), else `None`.
+    pub obs_norm: Option<ObsNorm>,
 }
 
 impl Learner {
@@ -240,7 +258,35 @@ impl Learner {
             reward_scale: t
                 .reward_scaling
                 .then(|| crate::train::normalize::RewardScale::new(t.gamma as f64)),
+            obs_norm: t.obs_norm.then(ObsNorm::default),
         })
+    }
+
+    /// Takes `norm` as the observation statistics of every network, keeping what each network
+    /// computes on raw observations (`p` unchanged; PopArt's output preservation, on the input
+    /// side): only the parametrisation Adam steps in moves. Used as the statistics move in RL
+    /// and on resume.
+    pub fn set_obs_norm(&mut self, norm: ObsNorm) -> Result<(), UpdateError> {
+        for s in self.slots_mut() {
+            s.fold = Some(ObsFold::new(&s.net, &norm).map_err(UpdateError::Other)?);
+        }
+        self.obs_norm = Some(norm);
+        Ok(())
+    }
+
+    /// Takes `norm` as the observation statistics of freshly initialised networks: their
+    /// parameters are read as `theta` (the initialisation is meant for normalised inputs) and
+    /// folded, `p = fold(theta)`, targets alike. Pre-training calls it once with the experts'
+    /// statistics.
+    pub fn init_obs_norm(&mut self, norm: ObsNorm) -> Result<(), UpdateError> {
+        self.set_obs_norm(norm)?;
+        for s in self.slots_mut() {
+            if let Some(f) = &s.fold {
+                f.to_effective(&mut s.p);
+                f.to_effective(&mut s.target);
+            }
+        }
+        Ok(())
     }
 
     /// What the learner multiplies rewards by (1 without reward scaling).

@@ -92,7 +92,17 @@ pub fn update(
         Algo::Trpo => Ok(vec![trpo::update(l, replay, c.p, c.envs, t)?]),
         Algo::Ppo => {
             let progress = c.iter as f64 / c.iterations.max(1) as f64;
-            Ok(vec![ppo::update(l, replay, c.p, c.envs, t, rng, progress)?])
+            let train_actor = c.iter >= t.ppo_value_warmup_iters;
+            Ok(vec![ppo::update(
+                l,
+                replay,
+                c.p,
+                c.envs,
+                t,
+                rng,
+                progress,
+                train_actor,
+            )?])
         }
         Algo::Ddpg | Algo::Td3 | Algo::Sac => {
             if c.env_steps < t.warmup_slots as u64 {

@@ -513,6 +513,9 @@ fn init_from(l: &mut Learner, path: &Path, say: bool) -> Result<(), TrainError> 
     Ok(())
 }
 
+/// Envs of each rollout whose observations feed the observation statistics (`train.obs_norm`).
+const OBS_NORM_ENVS: usize = 64;
+
 /// Plays one rollout into the replay (an on-policy replay is emptied first); returns the reward
 /// summed over its slots, envs and UAVs.
 fn rollout_step(st: &mut State, roll: &mut Rollouts, o: &TrainOptions) -> Result<f64, TrainError> {
@@ -537,6 +540,23 @@ fn rollout_step(st: &mut State, roll: &mut Rollouts, o: &TrainOptions) -> Result
         for (s, r) in rew.chunks(per).enumerate() {
             rs.observe(r, done[s * o.envs] > 0.5);
         }
+    }
+    if let Some(mut norm) = st.l.obs_norm.clone() {
+        // Every slot of the rollout, for the first OBS_NORM_ENVS envs.
+        let idx: Vec<usize> = st
+            .replay
+            .newest(o.envs * sums.len())
+            .into_iter()
+            .enumerate()
+            .filter(|(i, _)| i % o.envs < OBS_NORM_ENVS)
+            .map(|(_, r)| r)
+            .collect();
+        let mut obs = crate::env::ObsBatch::new(idx.len(), st.replay.n, st.replay.k);
+        let mut scratch = Default::default();
+        st.replay
+            .build_obs(&Params::new(&o.cfg), &idx, false, &mut obs, &mut scratch);
+        norm.observe(&obs);
+        st.l.set_obs_norm(norm)?;
     }
     Ok(sums.iter().sum())
 }
@@ -591,6 +611,9 @@ fn update_step(
     fields.push(("charts/nan_rollbacks", json!(rollbacks)));
     if let Some(rs) = &st.l.reward_scale {
         fields.push(("charts/reward_scale", json!(rs.factor())));
+    }
+    if let Some(n) = &st.l.obs_norm {
+        fields.push(("charts/obs_norm_mean_std", json!(n.mean_std_all())));
     }
     if let Some(ls) = st.l.log_std() {
         fields.push(("charts/log_std", json!(0.5 * (ls[0] + ls[1]))));
@@ -743,6 +766,7 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         backend: o.backend.name().into(),
         value_norm: Some(st.l.value_norm.to_f64s()),
         reward_scale: st.l.reward_scale.as_ref().map(|r| r.stat.to_f64s()),
+        obs_norm: st.l.obs_norm.as_ref().map(|n| n.to_f64s()),
     };
     // Serialising plain fields cannot fail.
     let trainer = serde_json::to_string(&trainer).unwrap_or_default();
@@ -928,6 +952,29 @@ fn resume_run(
         (None, Some(_)) => {
             return Err(rerr(
                 "the checkpoint has reward statistics but train.reward_scaling is off".into(),
+            ))
+        }
+    }
+    // Observation statistics: the saved parameters already read raw observations, so the
+    // statistics are attached without touching them.
+    match (l.obs_norm.is_some(), tr.obs_norm.as_deref()) {
+        (true, Some(v)) => {
+            let norm = normalize::ObsNorm::from_f64s(v).ok_or_else(|| {
+                rerr(
+                    "trainer state `obs_norm` is not a list of [mean, var >= 0, count >= 0]".into(),
+                )
+            })?;
+            l.set_obs_norm(norm).map_err(|e| rerr(e.to_string()))?;
+        }
+        (false, None) => {}
+        (true, None) => {
+            return Err(rerr(
+                "train.obs_norm is on but the checkpoint has no observation statistics".into(),
+            ))
+        }
+        (false, Some(_)) => {
+            return Err(rerr(
+                "the checkpoint has observation statistics but train.obs_norm is off".into(),
             ))
         }
     }

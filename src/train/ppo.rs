@@ -139,7 +139,9 @@ fn log_std_of(l: &Learner) -> Result<(std::ops::Range<usize>, [f32; 2]), UpdateE
 // ---- ALGO LOGIC ----
 
 /// One PPO iteration on the rollout in `replay`. `progress` in [0, 1) is the share of the run
-/// done before this iteration (learning-rate annealing).
+/// done before this iteration (learning-rate annealing). With `train_actor` false only the value
+/// function learns (`ppo_value_warmup_iters`).
+#[allow(clippy::too_many_arguments)]
 pub fn update(
     l: &mut Learner,
     replay: &Replay,
@@ -148,6 +150,7 @@ pub fn update(
     t: &TrainConfig,
     rng: &mut SplitMix64,
     progress: f64,
+    train_actor: bool,
 ) -> Result<super::Losses, UpdateError> {
     let OnPolicyRollout {
         mut obs,
@@ -225,45 +228,47 @@ pub fn update(
             }
             replay.build_obs(p, chunk, false, &mut mobs, &mut scratch);
             let b = (chunk.len() * n) as f32;
-            // -- policy: clipped surrogate + entropy bonus --
+            // -- policy: clipped surrogate + entropy bonus (after the value warm-up) --
             let ls = [l.actor.p[ls_range.start], l.actor.p[ls_range.start + 1]];
-            l.actor.forward(&mobs, None, &mut mu)?;
-            let mut d = vec![0f32; mu.len()];
-            let mut dls = [0f32; 2];
             let (mut pg, mut kl, mut cf) = (0f64, 0f64, 0f64);
-            for (ci, &rr) in chunk.iter().enumerate() {
-                for i in 0..n {
-                    let (a, m) = (rr * n + i, ci * n + i);
-                    let s = clipped_surrogate(
-                        &act[2 * a..2 * a + 2],
-                        &mu[2 * m..2 * m + 2],
-                        ls,
-                        logp_old[a],
-                        adv_n[a],
-                        clip,
-                    );
-                    pg += s.loss as f64;
-                    kl += s.approx_kl as f64;
-                    cf += f64::from(u8::from(s.clipped));
-                    for j in 0..2 {
-                        d[2 * m + j] = s.d_mu[j] / b;
-                        dls[j] += s.d_ls[j] / b;
+            if train_actor {
+                l.actor.forward(&mobs, None, &mut mu)?;
+                let mut d = vec![0f32; mu.len()];
+                let mut dls = [0f32; 2];
+                for (ci, &rr) in chunk.iter().enumerate() {
+                    for i in 0..n {
+                        let (a, m) = (rr * n + i, ci * n + i);
+                        let s = clipped_surrogate(
+                            &act[2 * a..2 * a + 2],
+                            &mu[2 * m..2 * m + 2],
+                            ls,
+                            logp_old[a],
+                            adv_n[a],
+                            clip,
+                        );
+                        pg += s.loss as f64;
+                        kl += s.approx_kl as f64;
+                        cf += f64::from(u8::from(s.clipped));
+                        for j in 0..2 {
+                            d[2 * m + j] = s.d_mu[j] / b;
+                            dls[j] += s.d_ls[j] / b;
+                        }
                     }
                 }
-            }
-            // Entropy of the diagonal Gaussian: sum_j log_std_j + const per agent.
-            for v in &mut dls {
-                *v -= t.ppo_ent_coef;
-            }
-            l.actor.backward(&mobs, None, &d, None)?;
-            l.actor.grads[ls_range.start] += dls[0];
-            l.actor.grads[ls_range.start + 1] += dls[1];
-            if let Some(tn) = bad_grad_tensor(&l.actor) {
-                return Err(UpdateError::NonFinite(tn));
-            }
-            l.actor.step();
-            for v in &mut l.actor.p[ls_range.clone()] {
-                *v = v.clamp(super::sac::LOG_STD_MIN, super::sac::LOG_STD_MAX);
+                // Entropy of the diagonal Gaussian: sum_j log_std_j + const per agent.
+                for v in &mut dls {
+                    *v -= t.ppo_ent_coef;
+                }
+                l.actor.backward(&mobs, None, &d, None)?;
+                l.actor.grads[ls_range.start] += dls[0];
+                l.actor.grads[ls_range.start + 1] += dls[1];
+                if let Some(tn) = bad_grad_tensor(&l.actor) {
+                    return Err(UpdateError::NonFinite(tn));
+                }
+                l.actor.step();
+                for v in &mut l.actor.p[ls_range.clone()] {
+                    *v = v.clamp(super::sac::LOG_STD_MIN, super::sac::LOG_STD_MAX);
+                }
             }
             // -- value: (clipped) squared error on normalised returns --
             let vobs = if central {

@@ -224,6 +224,19 @@ pub fn pretrain(
             *g *= f;
         }
     }
+    // Observation normalisation starts from the experts' observations; the fresh networks'
+    // initialisation is read as one for normalised inputs.
+    if l.obs_norm.is_some() {
+        let idx: Vec<usize> = (0..train.replay.len).collect();
+        let mut obs = crate::env::ObsBatch::new(idx.len(), n, train.replay.k);
+        let mut scratch = Default::default();
+        train
+            .replay
+            .build_obs(&p, &idx, false, &mut obs, &mut scratch);
+        let mut norm = super::normalize::ObsNorm::default();
+        norm.observe(&obs);
+        l.init_obs_norm(norm)?;
+    }
     let uses_action = !l.algo.on_policy();
     let bs = t.bc_batch_slots as usize;
     for s in [Some(&mut l.actor), Some(&mut l.critic), l.critic2.as_mut()]

@@ -39,6 +39,10 @@ pub struct TrainerState {
     /// when it is off and in older checkpoints.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reward_scale: Option<[f64; 3]>,
+    /// Observation normalisation's per-feature statistics (`train.obs_norm`), `[mean, var,
+    /// count]` each; absent when it is off and in older checkpoints.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obs_norm: Option<Vec<[f64; 3]>>,
 }
 
 /// The checkpoint metadata key of [`state_crc`].
