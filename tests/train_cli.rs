@@ -29,6 +29,27 @@ fn train_args(algo: &str, iters: &str, sets: &[&str], out: &Path, resume: bool) 
     a
 }
 
+/// `eval` of `policy` on the trainer's evaluation seeds (FAST: 2 episodes from 1 000 000) into
+/// `out`; its metrics.json.
+fn trainer_eval_seeds_metrics(policy: &Path, out: &Path) -> serde_json::Value {
+    let e = [
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--seed",
+        "1000000",
+        "--no-trajectory",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    ok(&run(&e));
+    serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap()
+}
+
 #[test]
 fn every_algorithm_architecture_and_pretraining_runs() {
     for algo in ["ddpg", "td3", "sac", "trpo", "ppo"] {
@@ -535,24 +556,7 @@ fn normalisation_moves_changes_the_updates_and_resumes_exactly(key: &str, chart:
                 .find(|p| p.extension().is_some_and(|x| x == "safetensors"))
                 .unwrap();
             let ev = tmp(&format!("{tag}-eval-{algo}"));
-            let e = [
-                "eval",
-                "--config",
-                "configs/ci-small.toml",
-                "--policy",
-                ck.to_str().unwrap(),
-                "--episodes",
-                "2",
-                "--seed",
-                "1000000",
-                "--no-trajectory",
-                "--out",
-                ev.to_str().unwrap(),
-            ];
-            ok(&run(&e));
-            let m: serde_json::Value =
-                serde_json::from_str(&std::fs::read_to_string(ev.join("metrics.json")).unwrap())
-                    .unwrap();
+            let m = trainer_eval_seeds_metrics(&ck, &ev);
             let last = a
                 .iter()
                 .rev()
@@ -654,23 +658,7 @@ fn a_ppo_run_is_deterministic_resumes_exactly_with_its_value_statistics_and_init
     assert!(!il.iter().any(|l| l["phase"] == "pretrain"));
     // The same actor on the trainer's evaluation seeds (FAST: 2 episodes from 1 000 000).
     let ev = tmp("ppo-init-eval");
-    let e = [
-        "eval",
-        "--config",
-        "configs/ci-small.toml",
-        "--policy",
-        ck.to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--seed",
-        "1000000",
-        "--no-trajectory",
-        "--out",
-        ev.to_str().unwrap(),
-    ];
-    ok(&run(&e));
-    let m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(ev.join("metrics.json")).unwrap()).unwrap();
+    let m = trainer_eval_seeds_metrics(&ck, &ev);
     // metrics.json prints the f32 shortest, the log its f64 widening: equal as f32.
     let (x, y) = (
         m["mean"]["acs"].as_f64().unwrap(),

@@ -326,48 +326,46 @@ impl ObsFold {
         Ok(Self { layers })
     }
 
-    /// `theta -> p` in place: `W = theta_W / std`, then `b = theta_b - W mean`.
-    pub fn to_effective(&self, p: &mut [f32]) {
+    /// Calls `f(row, std, mean, bias)` for each output row of each folded linear in `v`.
+    fn each_row(&self, v: &mut [f32], mut f: impl FnMut(&mut [f32], &[f32], &[f32], &mut f32)) {
         for l in &self.layers {
             for (i, bi) in l.b.clone().enumerate() {
-                let row = &mut p[l.w.start + i * l.inp..l.w.start + (i + 1) * l.inp];
-                let mut shift = 0f32;
-                for ((w, &s), &m) in row.iter_mut().zip(&l.std).zip(&l.mean) {
-                    *w /= s;
-                    shift += *w * m;
-                }
-                p[bi] -= shift;
+                let mut bias = v[bi];
+                let row = &mut v[l.w.start + i * l.inp..l.w.start + (i + 1) * l.inp];
+                f(row, &l.std, &l.mean, &mut bias);
+                v[bi] = bias;
             }
         }
     }
 
+    /// `theta -> p` in place: `W = theta_W / std`, then `b = theta_b - W mean`.
+    pub fn to_effective(&self, p: &mut [f32]) {
+        self.each_row(p, |row, std, mean, b| {
+            for (w, &s) in row.iter_mut().zip(std) {
+                *w /= s;
+            }
+            *b -= row.iter().zip(mean).map(|(w, m)| w * m).sum::<f32>();
+        });
+    }
+
     /// `p -> theta` in place, the inverse: `theta_b = b + W mean`, then `theta_W = W std`.
     pub fn to_theta(&self, p: &mut [f32]) {
-        for l in &self.layers {
-            for (i, bi) in l.b.clone().enumerate() {
-                let row = &mut p[l.w.start + i * l.inp..l.w.start + (i + 1) * l.inp];
-                let mut shift = 0f32;
-                for ((w, &s), &m) in row.iter_mut().zip(&l.std).zip(&l.mean) {
-                    shift += *w * m;
-                    *w *= s;
-                }
-                p[bi] += shift;
+        self.each_row(p, |row, std, mean, b| {
+            *b += row.iter().zip(mean).map(|(w, m)| w * m).sum::<f32>();
+            for (w, &s) in row.iter_mut().zip(std) {
+                *w *= s;
             }
-        }
+        });
     }
 
     /// Gradients with respect to `p` -> with respect to `theta`, in place (chain rule of
     /// [`ObsFold::to_effective`]): `dtheta_W = (dW - db mean) / std`, `dtheta_b = db`.
     pub fn grads_to_theta(&self, g: &mut [f32]) {
-        for l in &self.layers {
-            for (i, bi) in l.b.clone().enumerate() {
-                let db = g[bi];
-                let row = &mut g[l.w.start + i * l.inp..l.w.start + (i + 1) * l.inp];
-                for ((w, &s), &m) in row.iter_mut().zip(&l.std).zip(&l.mean) {
-                    *w = (*w - db * m) / s;
-                }
+        self.each_row(g, |row, std, mean, db| {
+            for ((w, &s), &m) in row.iter_mut().zip(std).zip(mean) {
+                *w = (*w - *db * m) / s;
             }
-        }
+        });
     }
 }
 
