@@ -255,6 +255,14 @@ pub struct TrainConfig {
     /// default 4, our recipe): the clone is played on the expert scenarios and its states
     /// relabelled by the experts.
     pub bc_dagger_rounds: u32,
+    /// Pre-training: evaluate the clone (closed loop, the trainer's evaluation seeds) after the
+    /// cloning and after each DAgger round and keep the best one by ACS x fairness (the score
+    /// `best.safetensors` keeps), instead of the last round's.
+    pub bc_select_by_eval: bool,
+    /// DDPG / TD3 / SAC: n-step returns (1 = the paper's one-step target): the critic's target
+    /// is `sum_{j<m} gamma^j r_j + gamma^m (1 - done) Q'(s_m, .)`, `m <= n_step` slots of the
+    /// same env, cut at the episode's end and at the newest record.
+    pub n_step: u32,
     /// Weight of the anchor term in the DDPG / TD3 / SAC actor loss (not in the paper; 0 = the
     /// paper's plain `-Q`): `anchor_weight * mean l(mu(s), mu_0(s))`, `mu_0` the actor as it left
     /// pre-training and `l` the BC loss (squared speed error + circular heading error).
@@ -357,6 +365,8 @@ impl Default for TrainConfig {
             bc_lr: 1e-3,
             bc_batch_slots: 16,
             bc_dagger_rounds: 4,
+            bc_select_by_eval: false,
+            n_step: 1,
             anchor_weight: 0.0,
             gae_lambda: 0.95,
             ppo_lr: 1e-3,
@@ -649,6 +659,7 @@ impl Config {
             nonneg(k, v)?;
         }
         for (k, v, max) in [
+            ("train.n_step", t.n_step, 64),
             ("train.ppo_epochs", t.ppo_epochs, 100),
             ("train.ppo_minibatches", t.ppo_minibatches, 1 << 16),
         ] {

@@ -339,6 +339,12 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.expert_astar_episodes",
         ),
         (vec!["--set", "train.obs_norm=1"], "train.obs_norm"),
+        (vec!["--set", "train.n_step=0"], "train.n_step"),
+        (vec!["--set", "train.n_step=65"], "train.n_step"),
+        (
+            vec!["--set", "train.bc_select_by_eval=2"],
+            "train.bc_select_by_eval",
+        ),
         (
             vec!["--set", "train.ppo_value_warmup_iters=-1"],
             "train.ppo_value_warmup_iters",

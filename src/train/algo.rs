@@ -111,7 +111,8 @@ pub fn update(
             let train_actor = c.iter >= t.actor_delay_iters;
             let mut all = Vec::with_capacity(t.updates_per_iter as usize);
             for _ in 0..t.updates_per_iter {
-                batch.sample(replay, c.p, t.batch_slots as usize, rng);
+                let n_step = (t.n_step as usize, c.envs, t.gamma);
+                batch.sample_n(replay, c.p, t.batch_slots as usize, n_step, rng);
                 let f = l.reward_factor();
                 if f != 1.0 {
                     batch.rew.iter_mut().for_each(|r| *r *= f);

@@ -17,6 +17,10 @@ pub struct Batch {
     pub rew: Vec<f32>,
     /// `[S]` per slot; [`Batch::done_agent`] per agent.
     pub done: Vec<f32>,
+    /// `[S]` bootstrap discount per slot (`gamma^m` of an m-step return, [`Batch::sample_n`]);
+    /// empty: one-step, `gamma` ([`Batch::discount`]).
+    pub disc: Vec<f32>,
+    last: Vec<usize>,
     scratch: ObsScratch,
 }
 
@@ -39,6 +43,53 @@ impl Batch {
         replay.build_obs(p, idx, false, &mut self.obs, &mut self.scratch);
         replay.build_obs(p, idx, true, &mut self.next, &mut self.scratch);
         replay.gather(idx, &mut self.act, &mut self.rew, &mut self.done);
+    }
+
+    /// Samples `slots` slots uniformly with `steps`-step returns ([`Replay::n_step`]; `envs`
+    /// records per ring slot): the rewards are discounted sums, `next` is the state after the
+    /// last slot followed, and `disc` its discount. `steps == 1` is [`Batch::sample`].
+    pub fn sample_n(
+        &mut self,
+        replay: &Replay,
+        p: &Params,
+        slots: usize,
+        (steps, envs, gamma): (usize, usize, f32),
+        rng: &mut SplitMix64,
+    ) {
+        if steps <= 1 {
+            self.sample(replay, p, slots, rng);
+            self.disc.clear();
+            return;
+        }
+        let (mut idx, mut last) = (
+            std::mem::take(&mut self.idx),
+            std::mem::take(&mut self.last),
+        );
+        replay.sample(rng, slots, &mut idx);
+        self.load(replay, p, &idx);
+        replay.n_step(
+            &idx,
+            envs,
+            steps,
+            gamma,
+            &mut self.rew,
+            &mut self.done,
+            &mut self.disc,
+            &mut last,
+        );
+        replay.build_obs(p, &last, true, &mut self.next, &mut self.scratch);
+        self.idx = idx;
+        self.last = last;
+    }
+
+    /// The bootstrap discount of agent `b`'s target (`gamma` for one-step batches).
+    #[inline]
+    pub fn discount(&self, b: usize, gamma: f32) -> f32 {
+        if self.disc.is_empty() {
+            gamma
+        } else {
+            self.disc[b / self.obs.n]
+        }
     }
 
     /// Agents in the batch.

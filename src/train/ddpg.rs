@@ -123,7 +123,7 @@ pub fn update(
     let mut q2 = Vec::new();
     l.critic.forward_target(&b.next, Some(&a2), &mut q2)?;
     let y: Vec<f32> = (0..b.agents())
-        .map(|i| b.rew[i] + t.gamma * (1.0 - b.done_agent(i)) * q2[i])
+        .map(|i| b.rew[i] + b.discount(i, t.gamma) * (1.0 - b.done_agent(i)) * q2[i])
         .collect();
     let (closs, mean_q) = critic_step(l, 0, b, &y)?;
     let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];

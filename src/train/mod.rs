@@ -259,6 +259,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut rng)?;
         let (replay_envs, replay_bytes) = o.algo.replay_layout(o.envs, t, n, k);
         let replay = Replay::with_bytes(n, k, replay_bytes, replay_envs)?;
+        // The evaluated start (the loaded or pre-trained actor) is the first candidate for
+        // best.safetensors: RL must beat it to replace it.
+        let mut start_score = f32::NEG_INFINITY;
         if let Some(path) = &o.init {
             init_from(&mut l, path, true)?;
             if t.anchor_weight > 0.0 {
@@ -266,6 +269,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             }
             let ev = evaluate(&l, cfg)?;
             let m = mean_metrics(&ev);
+            start_score = m.acs * m.fairness;
             log_lines.push(line(&[
                 ("iteration", json!(0)),
                 ("phase", json!("init")),
@@ -274,27 +278,49 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 ("charts/eval_return", json!(m.ret)),
             ]));
         } else if o.pretrain {
-            let mut plog = Vec::new();
-            pretrain::pretrain(&mut l, cfg, &mut rng, |e| {
-                let mut f = vec![
-                    ("iteration", json!(e.epoch)),
+            let plog = std::cell::RefCell::new(Vec::new());
+            let judge = |l: &Learner, round: u32| {
+                let ev = evaluate(l, cfg).map_err(|e| UpdateError::Other(e.to_string()))?;
+                let m = mean_metrics(&ev);
+                let at = plog.borrow().len();
+                plog.borrow_mut().push(line(&[
+                    ("iteration", json!(at)),
                     ("phase", json!("pretrain")),
-                    ("losses/bc_val", json!(e.bc_val)),
-                    ("losses/td1_val", json!(e.td1_val)),
-                ];
-                if let Some(v) = e.bc {
-                    f.push(("losses/bc", json!(v)));
-                }
-                if let Some(v) = e.td1 {
-                    f.push(("losses/td1", json!(v)));
-                }
-                plog.push(line(&f))
-            })?;
+                    ("charts/clone_round", json!(round)),
+                    ("charts/clone_acs", json!(m.acs)),
+                    ("charts/clone_fairness", json!(m.fairness)),
+                    ("charts/clone_return", json!(m.ret)),
+                ]));
+                Ok(m.acs * m.fairness)
+            };
+            pretrain::pretrain(
+                &mut l,
+                cfg,
+                &mut rng,
+                |e| {
+                    let mut f = vec![
+                        ("iteration", json!(e.epoch)),
+                        ("phase", json!("pretrain")),
+                        ("losses/bc_val", json!(e.bc_val)),
+                        ("losses/td1_val", json!(e.td1_val)),
+                    ];
+                    if let Some(v) = e.bc {
+                        f.push(("losses/bc", json!(v)));
+                    }
+                    if let Some(v) = e.td1 {
+                        f.push(("losses/td1", json!(v)));
+                    }
+                    plog.borrow_mut().push(line(&f))
+                },
+                judge,
+            )?;
+            let mut plog = plog.into_inner();
             if t.anchor_weight > 0.0 {
                 l.anchor = Some(l.actor.p.clone());
             }
             let ev = evaluate(&l, cfg)?;
             let m = mean_metrics(&ev);
+            start_score = m.acs * m.fairness;
             plog.push(line(&[
                 ("iteration", json!(plog.len())),
                 ("phase", json!("pretrain")),
@@ -309,11 +335,15 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             rng,
             replay,
             iter: 0,
-            best_score: f32::NEG_INFINITY,
+            best_score: start_score,
             env_steps: 0,
         };
         // The log first: the checkpoint is the commit point, and the log is never behind it.
         write_log(&log_path, &log_lines)?;
+        if st.best_score.is_finite() {
+            // Before the checkpoint that records its score.
+            save_actor(&st.l, &o.out.join("best.safetensors"), &hash, 0)?;
+        }
         save_checkpoint(&st, o, &ckpt_dir, &hash)?;
         st
     };

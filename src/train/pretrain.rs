@@ -197,12 +197,15 @@ fn returns_of(data: &ExpertData, idx: &[usize], n: usize) -> Vec<f32> {
         .collect()
 }
 
-/// Pre-trains `l` in place; `log` receives one line per epoch.
+/// Pre-trains `l` in place; `log` receives one line per epoch. With `train.bc_select_by_eval`,
+/// `judge(l, round)` scores the clone after the cloning (round 0) and after each DAgger round
+/// (ACS x fairness of a closed-loop evaluation), and the best-scoring actor is kept.
 pub fn pretrain(
     l: &mut Learner,
     cfg: &Config,
     rng: &mut SplitMix64,
     mut log: impl FnMut(&EpochLog),
+    mut judge: impl FnMut(&Learner, u32) -> Result<f32, UpdateError>,
 ) -> Result<(), UpdateError> {
     let t = &cfg.train;
     let p = Params::new(cfg);
@@ -338,6 +341,11 @@ pub fn pretrain(
     // scenarios, labels every visited state with the expert's action, and clones again on all
     // data (actor only; the critic keeps its TD(1) fit to the experts' returns).
     let mut extra: Vec<ExpertData> = Vec::new();
+    let mut pick = if t.bc_select_by_eval {
+        Some((judge(l, 0)?, l.actor.p.clone()))
+    } else {
+        None
+    };
     for round in 0..t.bc_dagger_rounds {
         extra.push(record(cfg, &runs, EXPERT_SEED, Some(l))?);
         let mut best_v = f32::INFINITY;
@@ -388,6 +396,16 @@ pub fn pretrain(
             }
         }
         l.actor.p = best_a;
+        if let Some((best, p)) = pick.as_mut() {
+            let score = judge(l, round + 1)?;
+            if score > *best {
+                (*best, *p) = (score, l.actor.p.clone());
+            }
+        }
+    }
+    // Further rounds are driven by the latest clone; RL starts from the best one.
+    if let Some((_, p)) = pick {
+        l.actor.p = p;
     }
     // Every target starts at its net; RL gets fresh Adam moments (the pre-training moments
     // belong to other losses).

@@ -366,6 +366,51 @@ impl Replay {
         }
     }
 
+    /// n-step returns of the sampled records `idx` (a ring of `envs` records per slot, so the
+    /// next slot of the env of record `s` is `s + envs`): per agent `sum_{j<m} gamma^j r_j`,
+    /// following the env for up to `steps` slots and stopping at the episode's end or at the
+    /// newest record. Writes the rewards `[S * N]`, the done flag and the bootstrap discount
+    /// `gamma^m` of each record, and the last record followed (its `next` state is the
+    /// bootstrap state). `steps == 1` gives `gather`'s rewards and done flags.
+    #[allow(clippy::too_many_arguments)]
+    pub fn n_step(
+        &self,
+        idx: &[usize],
+        envs: usize,
+        steps: usize,
+        gamma: f32,
+        rew: &mut Vec<f32>,
+        done: &mut Vec<f32>,
+        disc: &mut Vec<f32>,
+        last: &mut Vec<usize>,
+    ) {
+        let n = self.n;
+        rew.clear();
+        done.clear();
+        disc.clear();
+        last.clear();
+        for &s in idx {
+            let at = rew.len();
+            rew.extend_from_slice(&self.rew[s * n..(s + 1) * n]);
+            let (mut cur, mut g) = (s, gamma);
+            for _ in 1..steps {
+                // Records written after `cur`; the env's next slot exists once `envs` have been.
+                let newer = (self.head + self.cap - 1 - cur) % self.cap;
+                if self.done[cur] != 0 || newer < envs || newer >= self.len {
+                    break;
+                }
+                cur = (cur + envs) % self.cap;
+                for (acc, &r) in rew[at..].iter_mut().zip(&self.rew[cur * n..(cur + 1) * n]) {
+                    *acc += g * r;
+                }
+                g *= gamma;
+            }
+            done.push(self.done[cur] as f32);
+            disc.push(g);
+            last.push(cur);
+        }
+    }
+
     /// Writes the buffer to `path` (atomic): a header (magic, N, K, capacity, len, head, CRC32
     /// of the payload), then the filled slots `0..len` of each array, little-endian. A ring that
     /// has not wrapped holds its slots at `0..len`, so a tiny run writes its few slots, not the
@@ -619,6 +664,89 @@ mod tests {
             }
         }
         assert!(seen.iter().all(|&c| c > 0), "{seen:?}");
+    }
+
+    #[test]
+    fn n_step_returns_follow_the_env_and_stop_at_the_episode_end_and_the_newest_slot() {
+        // 2 envs, 8-slot episodes, 10 slots played (one whole episode and 2 slots of the next)
+        // into a ring of 16 records = 8 slots: it wraps, slots 0 and 1 are overwritten.
+        let c = cfg();
+        let mut env = EnvBatch::new(&c, 2);
+        env.reset(&[1, 2]);
+        let mut r =
+            Replay::with_bytes(3, 25, (Replay::bytes_per_slot(3, 25) * 16) as u64, 2).unwrap();
+        let mut pol = crate::policy::baseline("random").unwrap();
+        pol.reset(&env);
+        let mut a = vec![0f32; 2 * 3 * 2];
+        // rewards[slot][env * 3 + uav], as the env paid them.
+        let mut paid: Vec<Vec<f32>> = Vec::new();
+        let mut first = Vec::new();
+        for slot in 0..10 {
+            if slot == 8 {
+                env.reset(&[3, 4]);
+                pol.reset(&env);
+            }
+            pol.act(&env, &mut a);
+            let base = r.begin_slot(&env);
+            env.step(&a);
+            r.end_slot(&env, base, &a);
+            paid.push(env.reward.clone());
+            first.push(base);
+        }
+        assert!(paid.iter().flatten().any(|&x| x != 0.0));
+        let g = 0.5f32;
+        let (mut rew, mut done, mut disc, mut last) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        // Env 1 at slot 3, 3 steps: slots 3, 4, 5.
+        let rec = |slot: usize, e: usize| (first[slot] + e) % r.cap;
+        r.n_step(
+            &[rec(3, 1)],
+            2,
+            3,
+            g,
+            &mut rew,
+            &mut done,
+            &mut disc,
+            &mut last,
+        );
+        for i in 0..3 {
+            let want = paid[3][3 + i] + g * paid[4][3 + i] + g * g * paid[5][3 + i];
+            assert!((rew[i] - want).abs() < 1e-6, "{i}: {} vs {want}", rew[i]);
+        }
+        assert_eq!((done[0], disc[0], last[0]), (0.0, g * g * g, rec(5, 1)));
+        // Env 0 at slot 6, 5 steps: the episode ends at slot 7 (done, 2 steps).
+        r.n_step(
+            &[rec(6, 0)],
+            2,
+            5,
+            g,
+            &mut rew,
+            &mut done,
+            &mut disc,
+            &mut last,
+        );
+        assert!((rew[0] - (paid[6][0] + g * paid[7][0])).abs() < 1e-6);
+        assert_eq!((done[0], disc[0], last[0]), (1.0, g * g, rec(7, 0)));
+        // Env 0 at slot 8 (the new episode), 5 steps: the newest slot is 9 (2 steps, not done).
+        r.n_step(
+            &[rec(8, 0)],
+            2,
+            5,
+            g,
+            &mut rew,
+            &mut done,
+            &mut disc,
+            &mut last,
+        );
+        assert!((rew[0] - (paid[8][0] + g * paid[9][0])).abs() < 1e-6);
+        assert_eq!((done[0], disc[0], last[0]), (0.0, g * g, rec(9, 0)));
+        // One step is gather's reward and done.
+        let (mut ga, mut gr, mut gd) = (Vec::new(), Vec::new(), Vec::new());
+        let idx = [rec(4, 0), rec(7, 1), rec(9, 1)];
+        r.gather(&idx, &mut ga, &mut gr, &mut gd);
+        r.n_step(&idx, 2, 1, g, &mut rew, &mut done, &mut disc, &mut last);
+        assert_eq!((rew, done, last.to_vec()), (gr, gd, idx.to_vec()));
+        assert_eq!(disc, vec![g; 3]);
     }
 
     #[test]

@@ -64,7 +64,10 @@ pub fn update(
         .forward_target(&b.next, Some(&a2), &mut q2)?;
     let y: Vec<f32> = (0..b.agents())
         .map(|i| {
-            b.rew[i] + t.gamma * (1.0 - b.done_agent(i)) * (q1[i].min(q2[i]) - alpha * logp2[i])
+            b.rew[i]
+                + b.discount(i, t.gamma)
+                    * (1.0 - b.done_agent(i))
+                    * (q1[i].min(q2[i]) - alpha * logp2[i])
         })
         .collect();
     let (c1, mean_q) = critic_step(l, 0, b, &y)?;

@@ -32,7 +32,7 @@ pub fn update(
         .ok_or(UpdateError::Missing("critic2"))?
         .forward_target(&b.next, Some(&a2), &mut q2)?;
     let y: Vec<f32> = (0..b.agents())
-        .map(|i| b.rew[i] + t.gamma * (1.0 - b.done_agent(i)) * q1[i].min(q2[i]))
+        .map(|i| b.rew[i] + b.discount(i, t.gamma) * (1.0 - b.done_agent(i)) * q1[i].min(q2[i]))
         .collect();
     let (c1, mean_q) = critic_step(l, 0, b, &y)?;
     let (c2, _) = critic_step(l, 1, b, &y)?;
