@@ -682,3 +682,60 @@ fn a_ppo_run_is_deterministic_resumes_exactly_with_its_value_statistics_and_init
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn the_best_dagger_round_is_kept_and_the_evaluated_start_is_the_first_best_actor() {
+    // Three DAgger rounds judged by the trainer's evaluation; no RL evaluation in 2 iterations.
+    let out = tmp("select-by-eval");
+    let sets = [
+        "train.bc_dagger_rounds=3",
+        "train.bc_select_by_eval=true",
+        "train.eval_every=16",
+    ];
+    ok(&bin()
+        .args(train_args("ppo", "2", &sets, &out, false))
+        .output()
+        .unwrap());
+    let lines = log_lines(&out);
+    let rounds: Vec<(u64, f64, f64)> = lines
+        .iter()
+        .filter_map(|l| {
+            Some((
+                l["charts/clone_round"].as_u64()?,
+                l["charts/clone_acs"].as_f64()?,
+                l["charts/clone_fairness"].as_f64()?,
+            ))
+        })
+        .collect();
+    assert_eq!(
+        rounds.iter().map(|r| r.0).collect::<Vec<_>>(),
+        vec![0, 1, 2, 3]
+    );
+    let best = rounds
+        .iter()
+        .fold(None::<(u64, f64, f64)>, |b, &r| match b {
+            Some(b) if (b.1 as f32) * (b.2 as f32) >= (r.1 as f32) * (r.2 as f32) => Some(b),
+            _ => Some(r),
+        })
+        .unwrap();
+    let start = lines
+        .iter()
+        .find(|l| l["phase"] == "pretrain" && l["charts/eval_acs"].is_number())
+        .unwrap();
+    assert_eq!(
+        start["charts/eval_acs"].as_f64().unwrap(),
+        best.1,
+        "{rounds:?}"
+    );
+    assert_eq!(start["charts/eval_fairness"].as_f64().unwrap(), best.2);
+    // best.safetensors is the pre-trained actor (no RL evaluation ran): `eval` repeats it.
+    assert!(!lines
+        .iter()
+        .any(|l| l["phase"] == "rl" && l["charts/eval_acs"].is_number()));
+    let ev = tmp("select-by-eval-eval");
+    let m = trainer_eval_seeds_metrics(&out.join("best.safetensors"), &ev);
+    assert_eq!(m["mean"]["acs"].as_f64().unwrap() as f32, best.1 as f32);
+    for d in [out, ev] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
