@@ -252,12 +252,12 @@ pub struct TrainConfig {
     /// Pre-training minibatch in slots (small: the expert set is only ~2 560 slots).
     pub bc_batch_slots: u32,
     /// DAgger rounds after behaviour cloning (not in the paper; 0 = the paper's plain cloning;
-    /// default 4, our recipe): the clone is played on the expert scenarios and its states
+    /// default 10, our recipe): the clone is played on the expert scenarios and its states
     /// relabelled by the experts.
     pub bc_dagger_rounds: u32,
     /// Pre-training: evaluate the clone (closed loop, the trainer's evaluation seeds) after the
     /// cloning and after each DAgger round and keep the best one by ACS x fairness (the score
-    /// `best.safetensors` keeps), instead of the last round's.
+    /// `best.safetensors` keeps), instead of the last round's (default on, our recipe).
     pub bc_select_by_eval: bool,
     /// DDPG / TD3 / SAC: n-step returns (1 = the paper's one-step target): the critic's target
     /// is `sum_{j<m} gamma^j r_j + gamma^m (1 - done) Q'(s_m, .)`, `m <= n_step` slots of the
@@ -364,8 +364,8 @@ impl Default for TrainConfig {
             bc_patience: 8,
             bc_lr: 1e-3,
             bc_batch_slots: 16,
-            bc_dagger_rounds: 4,
-            bc_select_by_eval: false,
+            bc_dagger_rounds: 10,
+            bc_select_by_eval: true,
             n_step: 1,
             anchor_weight: 0.0,
             gae_lambda: 0.95,
@@ -634,8 +634,8 @@ impl Config {
         ] {
             nonneg(k, v)?;
         }
-        if t.bc_dagger_rounds > 10 {
-            return Err(key_err("train.bc_dagger_rounds", "must be in 0..=10"));
+        if t.bc_dagger_rounds > 32 {
+            return Err(key_err("train.bc_dagger_rounds", "must be in 0..=32"));
         }
         for (k, v) in [
             ("train.trpo_lambda", t.trpo_lambda),
