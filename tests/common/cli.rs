@@ -56,6 +56,8 @@ pub const FAST: &[&str] = &[
     "--set",
     "train.bc_max_epochs=2",
     "--set",
+    "train.bc_dagger_rounds=4",
+    "--set",
     "train.warmup_slots=64",
     "--set",
     "train.eval_every=2",
