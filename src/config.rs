@@ -263,8 +263,8 @@ pub struct TrainConfig {
     /// is `sum_{j<m} gamma^j r_j + gamma^m (1 - done) Q'(s_m, .)`, `m <= n_step` slots of the
     /// same env, cut at the episode's end and at the newest record.
     pub n_step: u32,
-    /// Weight of the anchor term in the DDPG / TD3 / SAC actor loss (not in the paper; 0 = the
-    /// paper's plain `-Q`): `anchor_weight * mean l(mu(s), mu_0(s))`, `mu_0` the actor as it left
+    /// Weight of the anchor term in the DDPG / TD3 / SAC / PPO actor loss (not in the paper; 0 =
+    /// the paper's plain `-Q`, PPO's plain surrogate): `anchor_weight * mean l(mu(s), mu_0(s))`, `mu_0` the actor as it left
     /// pre-training and `l` the BC loss (squared speed error + circular heading error).
     pub anchor_weight: f32,
     /// GAE lambda of PPO (MAPPO and CleanRL: 0.95).

@@ -739,3 +739,44 @@ fn the_best_dagger_round_is_kept_and_the_evaluated_start_is_the_first_best_actor
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn ppo_takes_the_anchor_term_when_asked() {
+    let (on, off) = (tmp("ppo-anchor-on"), tmp("ppo-anchor-off"));
+    ok(&bin()
+        .args(train_args(
+            "ppo",
+            "2",
+            &["train.anchor_weight=1"],
+            &on,
+            false,
+        ))
+        .output()
+        .unwrap());
+    ok(&bin()
+        .args(train_args("ppo", "2", &[], &off, false))
+        .output()
+        .unwrap());
+    let rl = |d: &Path| -> Vec<serde_json::Value> {
+        log_lines(d)
+            .into_iter()
+            .filter(|l| l["phase"] == "rl")
+            .collect()
+    };
+    let (a, b) = (rl(&on), rl(&off));
+    // The actor moves away from its pre-trained start: the anchor loss is positive.
+    let anchor: Vec<f64> = a
+        .iter()
+        .map(|l| l["losses/anchor"].as_f64().unwrap())
+        .collect();
+    assert_eq!(anchor.len(), 2);
+    assert!(anchor[1] > 0.0 && anchor[1].is_finite(), "{anchor:?}");
+    assert!(b.iter().all(|l| l.get("losses/anchor").is_none()));
+    assert_ne!(
+        a[1]["losses/policy"], b[1]["losses/policy"],
+        "the anchor changed nothing"
+    );
+    for d in [on, off] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

@@ -216,6 +216,7 @@ pub fn update(
     let (mut s_pg, mut s_v, mut s_kl, mut s_cf, mut s_ent, mut nb) =
         (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
     let mut epochs_run = 0u32;
+    let mut s_anchor = 0f64;
     for _ in 0..t.ppo_epochs {
         epochs_run += 1;
         for i in (1..order.len()).rev() {
@@ -254,6 +255,10 @@ pub fn update(
                             dls[j] += s.d_ls[j] / b;
                         }
                     }
+                }
+                // The anchor to the pre-trained actor's means (`train.anchor_weight`; 0 = off).
+                if let Some(al) = l.anchor_grad(&mobs, &mu, t.anchor_weight, &mut d)? {
+                    s_anchor += al as f64;
                 }
                 // Entropy of the diagonal Gaussian: sum_j log_std_j + const per agent.
                 for v in &mut dls {
@@ -326,7 +331,7 @@ pub fn update(
     let resid: Vec<f32> = returns.iter().zip(&v).map(|(r, v)| r - v).collect();
     let (_, rv) = mean_var(&resid);
     let ev = if yv > 0.0 { 1.0 - rv / yv } else { 0.0 };
-    Ok(vec![
+    let mut out = vec![
         ("losses/policy", (s_pg / nb) as f32),
         ("losses/value", (s_v / nb) as f32),
         ("losses/approx_kl", (s_kl / nb) as f32),
@@ -336,7 +341,11 @@ pub fn update(
         ("charts/ppo_epochs", epochs_run as f32),
         ("charts/learning_rate", l.actor.adam.cfg.lr as f32),
         ("charts/value_norm_std", stat.std() as f32),
-    ])
+    ];
+    if l.anchor.is_some() && t.anchor_weight > 0.0 {
+        out.push(("losses/anchor", (s_anchor / nb) as f32));
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
