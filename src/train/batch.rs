@@ -35,14 +35,19 @@ impl Batch {
 
     /// Loads the given slots.
     pub fn load(&mut self, replay: &Replay, p: &Params, idx: &[usize]) {
+        replay.gather(idx, &mut self.act, &mut self.rew, &mut self.done);
+        self.load_obs(replay, p, idx, idx);
+    }
+
+    /// Rebuilds the observations of slots `idx` and the `next` states of slots `next_idx`.
+    fn load_obs(&mut self, replay: &Replay, p: &Params, idx: &[usize], next_idx: &[usize]) {
         let (n, k) = (replay.n, replay.k);
         if self.obs.envs != idx.len() || self.obs.n != n || self.obs.k != k {
             self.obs = ObsBatch::new(idx.len(), n, k);
             self.next = ObsBatch::new(idx.len(), n, k);
         }
         replay.build_obs(p, idx, false, &mut self.obs, &mut self.scratch);
-        replay.build_obs(p, idx, true, &mut self.next, &mut self.scratch);
-        replay.gather(idx, &mut self.act, &mut self.rew, &mut self.done);
+        replay.build_obs(p, next_idx, true, &mut self.next, &mut self.scratch);
     }
 
     /// Samples `slots` slots uniformly with `steps`-step returns ([`Replay::n_step`]; `envs`
@@ -66,7 +71,7 @@ impl Batch {
             std::mem::take(&mut self.last),
         );
         replay.sample(rng, slots, &mut idx);
-        self.load(replay, p, &idx);
+        replay.gather(&idx, &mut self.act, &mut self.rew, &mut self.done);
         replay.n_step(
             &idx,
             envs,
@@ -77,7 +82,7 @@ impl Batch {
             &mut self.disc,
             &mut last,
         );
-        replay.build_obs(p, &last, true, &mut self.next, &mut self.scratch);
+        self.load_obs(replay, p, &idx, &last);
         self.idx = idx;
         self.last = last;
     }

@@ -396,7 +396,7 @@ impl Replay {
             for _ in 1..steps {
                 // Records written after `cur`; the env's next slot exists once `envs` have been.
                 let newer = (self.head + self.cap - 1 - cur) % self.cap;
-                if self.done[cur] != 0 || newer < envs || newer >= self.len {
+                if self.done[cur] != 0 || newer < envs {
                     break;
                 }
                 cur = (cur + envs) % self.cap;
