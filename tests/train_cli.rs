@@ -563,13 +563,25 @@ fn normalisation_moves_changes_the_updates_and_resumes_exactly(key: &str, chart:
                 .unwrap();
             let ev = tmp(&format!("{tag}-eval-{algo}"));
             let m = trainer_eval_seeds_metrics(&ck, &ev);
-            let last = a
+            let last_eval = a
                 .iter()
                 .rev()
-                .find_map(|l| l["charts/eval_return"].as_f64())
+                .find(|l| l.get("charts/eval_return").is_some())
                 .unwrap();
-            let x = m["mean"]["return"].as_f64().unwrap();
-            assert_eq!(x as f32, last as f32, "{algo}: eval {x} vs trainer {last}");
+            // The trainer logs the failed fraction and the lost-link count of its evaluation
+            // too: the same as `eval` reports for the same actor and seeds.
+            for (key, field) in [
+                ("charts/eval_return", "return"),
+                ("charts/eval_failed", "failed"),
+                ("charts/eval_lost", "lost"),
+            ] {
+                let last = last_eval[key].as_f64().unwrap();
+                let x = m["mean"][field].as_f64().unwrap();
+                assert_eq!(
+                    x as f32, last as f32,
+                    "{algo}: {key}: eval {x} vs trainer {last}"
+                );
+            }
             let _ = std::fs::remove_dir_all(ev);
         }
         // Resuming with the key flipped is refused (exit 2), the run left as it was.

@@ -270,13 +270,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             let ev = evaluate(&l, cfg)?;
             let m = mean_metrics(&ev);
             start_score = m.acs * m.fairness;
-            log_lines.push(line(&[
-                ("iteration", json!(0)),
-                ("phase", json!("init")),
-                ("charts/eval_acs", json!(m.acs)),
-                ("charts/eval_fairness", json!(m.fairness)),
-                ("charts/eval_return", json!(m.ret)),
-            ]));
+            let mut f = vec![("iteration", json!(0)), ("phase", json!("init"))];
+            f.extend(eval_fields(&m));
+            log_lines.push(line(&f));
         } else if o.pretrain {
             let plog = std::cell::RefCell::new(Vec::new());
             let judge = |l: &Learner, round: u32| {
@@ -321,13 +317,12 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             let ev = evaluate(&l, cfg)?;
             let m = mean_metrics(&ev);
             start_score = m.acs * m.fairness;
-            plog.push(line(&[
+            let mut f = vec![
                 ("iteration", json!(plog.len())),
                 ("phase", json!("pretrain")),
-                ("charts/eval_acs", json!(m.acs)),
-                ("charts/eval_fairness", json!(m.fairness)),
-                ("charts/eval_return", json!(m.ret)),
-            ]));
+            ];
+            f.extend(eval_fields(&m));
+            plog.push(line(&f));
             log_lines.extend(plog);
         }
         let st = State {
@@ -662,14 +657,24 @@ fn evaluate_step(
     let ev = evaluate(&st.l, &o.cfg)?;
     let m = mean_metrics(&ev);
     let score = m.acs * m.fairness;
-    fields.push(("charts/eval_acs", json!(m.acs)));
-    fields.push(("charts/eval_fairness", json!(m.fairness)));
-    fields.push(("charts/eval_return", json!(m.ret)));
+    fields.extend(eval_fields(&m));
     if score > st.best_score {
         st.best_score = score;
         save_actor(&st.l, &o.out.join("best.safetensors"), hash, st.l.updates)?;
     }
     Ok(m)
+}
+
+/// The log fields of one evaluation: ACS, fairness and return (means over the episodes), the
+/// failed fraction of the episodes and the mean lost-link UAV-slots per episode.
+fn eval_fields(m: &report::MeanMetrics) -> [(&'static str, Value); 5] {
+    [
+        ("charts/eval_acs", json!(m.acs)),
+        ("charts/eval_fairness", json!(m.fairness)),
+        ("charts/eval_return", json!(m.ret)),
+        ("charts/eval_failed", json!(m.failed)),
+        ("charts/eval_lost", json!(m.lost)),
+    ]
 }
 
 /// The deterministic actor on the fixed evaluation seeds.
