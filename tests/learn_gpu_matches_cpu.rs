@@ -2,7 +2,7 @@
 //! `--backend gpu`) against the same update on the CPU: same learner, same replay, same random
 //! stream, so the only difference is the float rounding of the passes. Every tensor of every
 //! network (parameters and targets) is compared after the update, and the device traffic per
-//! update is checked.
+//! update is checked. DDPG takes its fused device update (`gpu::nn_fused`) where it applies.
 
 mod common;
 use acp_gpu::config::Config;
@@ -46,7 +46,13 @@ fn setup(algo: Algo, central: bool, envs: usize) -> (Config, Learner, Replay, Sp
     (cfg, l, replay, rng)
 }
 
-fn update(cfg: &Config, l: &mut Learner, replay: &Replay, rng: &mut SplitMix64, envs: usize) {
+fn update(
+    cfg: &Config,
+    l: &mut Learner,
+    replay: &Replay,
+    rng: &mut SplitMix64,
+    envs: usize,
+) -> Vec<Vec<(&'static str, f32)>> {
     let p = Params::new(cfg);
     let c = UpdateCtx {
         p: &p,
@@ -58,6 +64,45 @@ fn update(cfg: &Config, l: &mut Learner, replay: &Replay, rng: &mut SplitMix64, 
     };
     let losses = algo::update(l.algo, l, replay, &mut Batch::default(), rng, &c).unwrap();
     assert!(!losses.is_empty());
+    losses
+}
+
+/// Checks every tensor of every network and target of `gpu` against `cpu` (both updated from
+/// `l0`) within [`TOL`] of the CPU's step; returns the worst deviation and its tensor.
+fn check_tensors(what: &str, cpu: &Learner, gpu: &Learner, l0: &Learner) -> (f32, String) {
+    let mut worst = (0f32, String::new());
+    for ((sc, sg), s0) in cpu.slots().iter().zip(gpu.slots()).zip(l0.slots()) {
+        for e in &sc.net.table.entries {
+            let r = e.range();
+            for (which, a, b, z) in [
+                ("", &sc.p[r.clone()], &sg.p[r.clone()], &s0.p[r.clone()]),
+                (
+                    "target of ",
+                    &sc.target[r.clone()],
+                    &sg.target[r.clone()],
+                    &s0.target[r.clone()],
+                ),
+            ] {
+                // Relative to the update's own size: the largest change of the tensor on the
+                // CPU (at least 1e-6, tensors the update leaves alone).
+                let step = a
+                    .iter()
+                    .zip(z)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(1e-6, f32::max);
+                let d = max_dev(a, b, step);
+                if d > worst.0 {
+                    worst = (d, format!("{which}{}", e.name));
+                }
+                assert!(
+                    d <= TOL,
+                    "{what} {which}{}: deviation {d} of the step {step}",
+                    e.name
+                );
+            }
+        }
+    }
+    worst
 }
 
 /// Largest `|a - b| / scale` over a tensor pair.
@@ -90,38 +135,7 @@ fn one_update_of_every_algorithm_on_the_device_matches_the_cpu() {
         // The same draws: the random stream does not depend on the device.
         assert_eq!(rc.below(1 << 40), rg.below(1 << 40), "{algo:?}");
         assert_eq!(cpu.updates, gpu.updates);
-        let mut worst = (0f32, String::new());
-        for ((sc, sg), s0) in cpu.slots().iter().zip(gpu.slots()).zip(l0.slots()) {
-            for e in &sc.net.table.entries {
-                let r = e.range();
-                for (what, a, b, z) in [
-                    ("", &sc.p[r.clone()], &sg.p[r.clone()], &s0.p[r.clone()]),
-                    (
-                        "target of ",
-                        &sc.target[r.clone()],
-                        &sg.target[r.clone()],
-                        &s0.target[r.clone()],
-                    ),
-                ] {
-                    // Relative to the update's own size: the largest change of the tensor on
-                    // the CPU (at least 1e-6, tensors the update leaves alone).
-                    let step = a
-                        .iter()
-                        .zip(z)
-                        .map(|(x, y)| (x - y).abs())
-                        .fold(1e-6, f32::max);
-                    let d = max_dev(a, b, step);
-                    if d > worst.0 {
-                        worst = (d, format!("{what}{}", e.name));
-                    }
-                    assert!(
-                        d <= TOL,
-                        "{algo:?} {what}{}: deviation {d} of the step {step}",
-                        e.name
-                    );
-                }
-            }
-        }
+        let worst = check_tensors(&format!("{algo:?}"), &cpu, &gpu, &l0);
         let t = gpu.transfers().unwrap();
         println!(
             "{algo:?} (central value {central}): worst tensor {} at {:.2e} of its step; device traffic {t:?}",
@@ -221,5 +235,73 @@ fn chunked_device_passes_match_the_cpu() {
         assert!(dev
             .backward(&net, &p, small.view(), a1, &d1, &mut g, None)
             .is_err());
+    }
+}
+
+/// DDPG's fused device update (`gpu::nn_fused`: the tensors stay on the device between the
+/// passes, the TD target and the MSE gradient are kernels) against the CPU update: every tensor
+/// after the step as above, the logged losses, and its traffic: exactly one readback for the
+/// critic phase and one for the actor phase (Adam on the host between them: the actor's
+/// gradient goes through the stepped critic), none by the per-pass path. A critic-only update
+/// reads back once; TD3+BC (not fused) takes the per-pass path and still matches.
+#[test]
+fn fused_ddpg_update_matches_the_cpu_with_one_readback_per_phase() {
+    let Some(ctx) = common::gpu("fused_ddpg_update_matches_the_cpu_with_one_readback_per_phase")
+    else {
+        return;
+    };
+    let envs = 6;
+    for (case, delay, td3bc) in [
+        ("fused", 0, 0.0),
+        ("critic only", 1, 0.0),
+        ("td3bc", 0, 2.5),
+    ] {
+        let (mut cfg, l0, replay, rng0) = setup(Algo::Ddpg, false, envs);
+        cfg.train.actor_delay_iters = delay;
+        cfg.train.td3bc_alpha = td3bc;
+        let (mut cpu, mut rc) = (l0.clone(), rng0);
+        let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
+        let (mut gpu, mut rg) = (l0.clone(), rng0);
+        gpu.use_device(&ctx).unwrap();
+        let lg = update(&cfg, &mut gpu, &replay, &mut rg, envs);
+        assert_eq!(rc.below(1 << 40), rg.below(1 << 40), "{case}");
+        let worst = check_tensors(case, &cpu, &gpu, &l0);
+        // The losses: the same sums on the host over device outputs (f32, other reduction order
+        // in the passes than the CPU's: 1e-3 relative, as the outputs of
+        // `chunked_device_passes_match_the_cpu` are checked to 1e-5 of their norm).
+        assert_eq!(lc.len(), lg.len());
+        for (a, b) in lc[0].iter().zip(&lg[0]) {
+            assert_eq!(a.0, b.0, "{case}");
+            assert!(
+                common::close(a.1, b.1, 1e-3, 1e-5),
+                "{case} {}: cpu {} gpu {}",
+                a.0,
+                a.1,
+                b.1
+            );
+        }
+        let fused = gpu.fused.as_ref().unwrap().lock().transfers;
+        let passes: u64 = gpu
+            .slots()
+            .iter()
+            .map(|s| s.transfers().unwrap().readbacks)
+            .sum();
+        println!(
+            "{case}: worst tensor {} at {:.2e} of its step; fused traffic {fused:?}, per-pass readbacks {passes}",
+            worst.1, worst.0
+        );
+        let keys: Vec<&str> = lg[0].iter().map(|k| k.0).collect();
+        match case {
+            "fused" => {
+                assert_eq!((fused.readbacks, passes), (2, 0), "{fused:?}");
+                assert!(keys.contains(&"losses/actor"), "{keys:?}");
+            }
+            "critic only" => {
+                assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
+                assert!(!keys.contains(&"losses/actor"), "{keys:?}");
+            }
+            _ => assert_eq!((fused.readbacks, passes > 0), (0, true), "{fused:?}"),
+        }
+        assert_eq!(gpu.transfers().unwrap().readbacks, fused.readbacks + passes);
     }
 }

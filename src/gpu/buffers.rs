@@ -59,8 +59,21 @@ pub fn read_many(
     ctx: &GpuContext,
     parts: &mut [(&wgpu::Buffer, u64, &mut [u8])],
 ) -> Result<(), GpuError> {
+    let enc = ctx.device.create_command_encoder(&Default::default());
+    submit_and_read(ctx, enc, parts)
+}
+
+/// Submits `enc` (work recorded by the caller) with the copies of `parts` into one staging
+/// buffer appended, and reads them back with one map: the work and its readback in one
+/// submission.
+pub fn submit_and_read(
+    ctx: &GpuContext,
+    mut enc: wgpu::CommandEncoder,
+    parts: &mut [(&wgpu::Buffer, u64, &mut [u8])],
+) -> Result<(), GpuError> {
     let total: u64 = parts.iter().map(|p| p.2.len() as u64).sum();
     if total == 0 {
+        ctx.queue.submit([enc.finish()]);
         return Ok(());
     }
     let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
@@ -69,7 +82,6 @@ pub fn read_many(
         usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
-    let mut enc = ctx.device.create_command_encoder(&Default::default());
     let mut at = 0u64;
     for (buf, off, dst) in parts.iter() {
         let n = dst.len() as u64;

@@ -142,6 +142,11 @@ pub const UNIFORM_TWINS: &[(&str, Layout, usize)] = &[
         super::observe_env::ObsTile::LAYOUT,
         std::mem::size_of::<super::observe_env::ObsTile>(),
     ),
+    (
+        "LossParams",
+        super::nn_loss::LossParams::LAYOUT,
+        std::mem::size_of::<super::nn_loss::LossParams>(),
+    ),
 ];
 
 /// Checks the WGSL struct `name` of `module` against a Rust layout: the same fields in the same

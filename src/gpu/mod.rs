@@ -15,7 +15,9 @@ pub mod kernel;
 pub mod move_uavs;
 pub mod nn_attention;
 pub mod nn_concat;
+pub mod nn_fused;
 pub mod nn_linear;
+pub mod nn_loss;
 pub mod nn_net;
 pub mod nn_passes;
 pub mod observe_env;
@@ -32,7 +34,7 @@ pub use kernel::{Access, Binding, Kernel, Shader};
 pub use nn_passes::GpuPasses;
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 10] {
+pub fn all_shaders() -> [&'static Shader<'static>; 11] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -44,6 +46,7 @@ pub fn all_shaders() -> [&'static Shader<'static>; 10] {
         &nn_attention::SHADER,
         &nn_concat::SHADER,
         &rollout_actions::SHADER,
+        &nn_loss::SHADER,
     ]
 }
 

@@ -339,6 +339,19 @@ impl GpuNet {
         }
         upload(ctx, &self.fc2.dy, 0, d_out, &mut self.transfers);
         let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.record_backward(ctx, &mut enc)?;
+        ctx.queue.submit([enc.finish()]);
+        self.transfers.submissions += 1;
+        Ok(())
+    }
+
+    /// Records the backward pass into `enc` from the output gradient already in
+    /// [`GpuNet::d_out_buffer`] (written there by a kernel or a copy of the same submission).
+    pub fn record_backward(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+    ) -> Result<(), GpuError> {
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
             for e in ["act_bwd", "linear_bwd_input", "linear_bwd_weight"] {
@@ -364,9 +377,72 @@ impl GpuNet {
             self.lin_q
                 .record(ctx, &mut pass, &self.bg[BG_Q], "linear_bwd_weight")?;
         }
-        ctx.queue.submit([enc.finish()]);
-        self.transfers.submissions += 1;
         Ok(())
+    }
+
+    /// The device buffer of `dL/d out` (`[B, out_dim]`) that the backward pass starts from.
+    pub fn d_out_buffer(&self) -> &wgpu::Buffer {
+        &self.fc2.dy
+    }
+
+    /// The device buffer of a Q critic's action input (`[B, act_in]`).
+    pub fn act_buffer(&self) -> &wgpu::Buffer {
+        &self.act
+    }
+
+    /// The device buffer of `dL/d actions` after a backward pass (`[B, act_in]`).
+    pub fn d_act_buffer(&self) -> &wgpu::Buffer {
+        &self.dact
+    }
+
+    /// The observation inputs, in the order [`GpuNet::upload_obs`] writes them.
+    fn obs_inputs(&self) -> [&wgpu::Buffer; 6] {
+        [
+            &self.lin_q.x,
+            &self.lin_s.x,
+            &self.att_u.ent,
+            &self.att_u.mask,
+            &self.att_p.ent,
+            &self.att_p.mask,
+        ]
+    }
+
+    /// Records device copies of `src`'s observation inputs into this network's (the same
+    /// batch: `src` has the same envs, UAVs and PoIs), instead of uploading them again.
+    pub fn record_obs_from(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        src: &GpuNet,
+    ) -> Result<(), GpuError> {
+        let (a, b) = (&self.net.cfg, &src.net.cfg);
+        if (self.envs, a.n_uavs, a.pois) != (src.envs, b.n_uavs, b.pois) {
+            return Err(GpuError::Invalid {
+                what: "GpuNet obs copy".into(),
+                reason: format!(
+                    "batch {}x{} with {} PoIs from one of {}x{} with {}",
+                    src.envs, b.n_uavs, b.pois, self.envs, a.n_uavs, a.pois
+                ),
+            });
+        }
+        for (s, d) in src.obs_inputs().into_iter().zip(self.obs_inputs()) {
+            enc.copy_buffer_to_buffer(s, 0, d, 0, d.size());
+        }
+        Ok(())
+    }
+
+    /// The device buffers of the parameter gradient and the parameter range each holds, in
+    /// parameter order (`log_std` is in none: its gradient is not the network's).
+    pub fn grad_parts(&self) -> [(&wgpu::Buffer, std::ops::Range<usize>); 6] {
+        let l = self.layers;
+        let lin = |x: Linear| x.w..x.b + x.out;
+        [
+            (&self.lin_q.dw, lin(l.q)),
+            (&self.lin_s.dw, lin(l.s)),
+            (&self.att_u.dw, l.uav.block()),
+            (&self.att_p.dw, l.poi.block()),
+            (&self.fc1.dw, lin(l.fc1)),
+            (&self.fc2.dw, lin(l.fc2)),
+        ]
     }
 
     /// Reads the outputs of the last forward pass (`[B, out_dim]`).
@@ -389,16 +465,7 @@ impl GpuNet {
             });
         }
         grads.fill(0.0);
-        let l = self.layers;
-        let lin = |x: Linear| x.w..x.b + x.out;
-        let ranges = [
-            (&self.lin_q.dw, lin(l.q)),
-            (&self.lin_s.dw, lin(l.s)),
-            (&self.att_u.dw, l.uav.block()),
-            (&self.att_p.dw, l.poi.block()),
-            (&self.fc1.dw, lin(l.fc1)),
-            (&self.fc2.dw, lin(l.fc2)),
-        ];
+        let ranges = self.grad_parts();
         let mut parts: Vec<(&wgpu::Buffer, u64, Vec<f32>)> = ranges
             .iter()
             .map(|(buf, r)| (*buf, 0u64, vec![0.0f32; r.len()]))

@@ -4,6 +4,7 @@
 //! over this struct.
 
 use crate::env::ObsBatch;
+use crate::gpu::nn_fused::FusedDdpg;
 use crate::gpu::{GpuContext, GpuError, GpuPasses, Transfers};
 use crate::nn::{Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnError, Workspace};
 use crate::train::normalize::{ObsFold, ObsNorm};
@@ -38,6 +39,24 @@ pub struct DevPasses(pub Arc<Mutex<GpuPasses>>);
 impl std::fmt::Debug for DevPasses {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "DevPasses")
+    }
+}
+
+/// The fused device update of DDPG (`gpu::nn_fused`), shared like [`DevPasses`].
+#[derive(Clone)]
+pub struct FusedPasses(pub Arc<Mutex<FusedDdpg>>);
+
+impl FusedPasses {
+    /// The device state, locked.
+    pub fn lock(&self) -> std::sync::MutexGuard<'_, FusedDdpg> {
+        // A panic while holding the lock leaves no half-updated host state behind it.
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+impl std::fmt::Debug for FusedPasses {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "FusedPasses")
     }
 }
 
@@ -209,6 +228,8 @@ pub struct Learner {
     pub reward_scale: Option<crate::train::normalize::RewardScale>,
     /// Running observation normalisation (`train.obs_norm`; saved in checkpoints), else `None`.
     pub obs_norm: Option<ObsNorm>,
+    /// DDPG's fused device update (`--backend gpu`; `train::ddpg::fused_update`), else `None`.
+    pub fused: Option<FusedPasses>,
 }
 
 impl Learner {
@@ -259,6 +280,7 @@ impl Learner {
                 .reward_scaling
                 .then(|| crate::train::normalize::RewardScale::new(t.gamma as f64)),
             obs_norm: t.obs_norm.then(ObsNorm::default),
+            fused: None,
         })
     }
 
@@ -305,11 +327,16 @@ impl Learner {
 
     /// Runs every network pass of the updates on `ctx` (transformer networks only): the same
     /// update code, with [`GpuPasses`] instead of the CPU workspaces. Adam stays on the host.
+    /// DDPG also gets the fused update ([`FusedDdpg`]: its tensors stay on the device between
+    /// passes), which its update takes where the options allow (`train::ddpg::fused_update`).
     pub fn use_device(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
         for s in self.slots_mut() {
             s.dev = Some(DevPasses(Arc::new(Mutex::new(GpuPasses::new(
                 ctx, &s.net,
             )?))));
+        }
+        if self.algo == Algo::Ddpg {
+            self.fused = Some(FusedPasses(Arc::new(Mutex::new(FusedDdpg::new(ctx)))));
         }
         Ok(())
     }
@@ -323,18 +350,23 @@ impl Learner {
         }
     }
 
-    /// The device traffic of every slot's passes, summed (`None` on the CPU).
+    /// The device traffic of every slot's passes and of the fused update, summed (`None` on
+    /// the CPU).
     pub fn transfers(&self) -> Option<Transfers> {
         let mut t: Option<Transfers> = None;
-        for s in self.slots() {
-            if let Some(x) = s.transfers() {
-                let a = t.get_or_insert_with(Transfers::default);
-                a.uploads += x.uploads;
-                a.upload_bytes += x.upload_bytes;
-                a.readbacks += x.readbacks;
-                a.readback_bytes += x.readback_bytes;
-                a.submissions += x.submissions;
-            }
+        let fused = self.fused.as_ref().map(|f| f.lock().transfers);
+        for x in self
+            .slots()
+            .iter()
+            .filter_map(|s| s.transfers())
+            .chain(fused)
+        {
+            let a = t.get_or_insert_with(Transfers::default);
+            a.uploads += x.uploads;
+            a.upload_bytes += x.upload_bytes;
+            a.readbacks += x.readbacks;
+            a.readback_bytes += x.readback_bytes;
+            a.submissions += x.submissions;
         }
         t
     }

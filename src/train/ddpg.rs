@@ -7,13 +7,64 @@
 //! `train.td3bc_alpha > 0` the TD3+BC objective `-alpha Q / mean|Q| + (mu(s) - a)^2` instead;
 //! `train.pretanh_penalty = beta > 0` adds `beta mean |u|^2`, `u = atanh(mu(s))` the actor's
 //! pre-tanh output, against saturated actions.
+//!
+//! With `--backend gpu` the update runs fused on the device where it can ([`fused_applies`]):
+//! the same maths with the intermediate tensors kept there (`gpu::nn_fused`), two readbacks per
+//! update instead of eight; `td_target`, `mse_grad` and `fill` are the CPU twins of its
+//! `nn_loss.wgsl` kernels, and the CPU path below uses them too.
 
 use super::agent::{bad_grad_tensor, Learner};
 use super::batch::Batch;
 use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
+use crate::nn::NnError;
 
 // ---- ALGO LOGIC ----
+
+/// CPU twin of `nn_loss.wgsl` `td_target`: `y[i] = r[i] + disc[s] (1 - done[s]) q2[i]`, `s = i /
+/// per_slot`, with `min(q2[i], q3[i])` for twin critics (TD3).
+pub fn td_target(
+    q2: &[f32],
+    q3: Option<&[f32]>,
+    (r, disc, done): (&[f32], &[f32], &[f32]),
+    per_slot: usize,
+    y: &mut Vec<f32>,
+) {
+    y.clear();
+    y.extend((0..r.len()).map(|i| {
+        let s = i / per_slot.max(1);
+        let q = match q3 {
+            Some(q3) => q2[i].min(q3[i]),
+            None => q2[i],
+        };
+        r[i] + disc[s] * (1.0 - done[s]) * q
+    }));
+}
+
+/// CPU twin of `nn_loss.wgsl` `mse_grad`: `g = 2 (q - y) / B`, the gradient of
+/// `mean (q - y)^2`.
+pub fn mse_grad(q: &[f32], y: &[f32], g: &mut Vec<f32>) {
+    let bn = q.len() as f32;
+    g.clear();
+    g.extend(q.iter().zip(y).map(|(&q, &y)| 2.0 * (q - y) / bn));
+}
+
+/// CPU twin of `nn_loss.wgsl` `fill`: every entry of `g` set to `value`.
+pub fn fill(g: &mut [f32], value: f32) {
+    g.fill(value);
+}
+
+/// `sum (q - y)^2` in index order (the host sums the losses of both paths this way).
+fn sq_err_sum(q: &[f32], y: &[f32]) -> f32 {
+    q.iter().zip(y).map(|(&q, &y)| (q - y) * (q - y)).sum()
+}
+
+/// The bootstrap discount of each slot of `b` (`[S]`).
+pub fn slot_discounts(b: &Batch, gamma: f32) -> Vec<f32> {
+    (0..b.obs.envs)
+        .map(|s| b.discount(s * b.obs.n, gamma))
+        .collect()
+}
 
 /// Critic regression towards `y` for critic slot `which` (0 = critic, 1 = critic2); returns the
 /// loss and the Q values.
@@ -31,15 +82,9 @@ pub fn critic_step(
     let mut q = Vec::new();
     c.forward(&b.obs, Some(&b.act), &mut q)?;
     let bn = q.len() as f32;
-    let mut loss = 0f32;
-    let d: Vec<f32> = q
-        .iter()
-        .zip(y)
-        .map(|(&q, &y)| {
-            loss += (q - y) * (q - y);
-            2.0 * (q - y) / bn
-        })
-        .collect();
+    let loss = sq_err_sum(&q, y);
+    let mut d = Vec::new();
+    mse_grad(&q, y, &mut d);
     c.backward(&b.obs, Some(&b.act), &d, None)?;
     if let Some(t) = bad_grad_tensor(c) {
         return Err(UpdateError::NonFinite(t));
@@ -70,7 +115,8 @@ pub fn actor_step(
     } else {
         1.0
     };
-    let d_q = vec![-lambda / bn; q.len()];
+    let mut d_q = vec![0f32; q.len()];
+    fill(&mut d_q, -lambda / bn);
     let mut d_a = vec![0f32; a.len()];
     l.critic.backward(&b.obs, Some(&a), &d_q, Some(&mut d_a))?;
     let mut anchor = l.anchor_grad(&b.obs, &a, t.anchor_weight, &mut d_a)?;
@@ -117,14 +163,17 @@ pub fn update(
     t: &TrainConfig,
     train_actor: bool,
 ) -> Result<Losses, UpdateError> {
+    if fused_applies(l, b, t) {
+        return fused_update(l, b, t, train_actor);
+    }
     // Targets from the target actor and critic.
     let mut a2 = Vec::new();
     l.actor.forward_target(&b.next, None, &mut a2)?;
     let mut q2 = Vec::new();
     l.critic.forward_target(&b.next, Some(&a2), &mut q2)?;
-    let y: Vec<f32> = (0..b.agents())
-        .map(|i| b.rew[i] + b.discount(i, t.gamma) * (1.0 - b.done_agent(i)) * q2[i])
-        .collect();
+    let mut y = Vec::new();
+    let disc = slot_discounts(b, t.gamma);
+    td_target(&q2, None, (&b.rew, &disc, &b.done), b.obs.n, &mut y);
     let (closs, mean_q) = critic_step(l, 0, b, &y)?;
     let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
     if train_actor {
@@ -133,6 +182,68 @@ pub fn update(
         if let Some(v) = anchor {
             out.push(("losses/anchor", v));
         }
+        l.actor.soft_update(t.tau);
+    }
+    l.critic.soft_update(t.tau);
+    l.updates += 1;
+    Ok(out)
+}
+
+/// Whether [`update`] runs fused on the device: the device is attached (`Learner::use_device`),
+/// the actor loss is the plain `-mean Q` (TD3+BC, the anchor term and the pre-tanh penalty take
+/// the per-pass path) and the batch fits one storage binding per buffer (a larger one takes the
+/// per-pass path, which cuts it into chunks).
+pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
+    let plain_actor = t.td3bc_alpha <= 0.0
+        && t.pretanh_penalty <= 0.0
+        && (l.anchor.is_none() || t.anchor_weight <= 0.0);
+    plain_actor
+        && l.fused
+            .as_ref()
+            .is_some_and(|f| f.lock().fits(&l.actor.net, &l.critic.net, b.obs.envs))
+}
+
+/// [`update`] with the passes fused on the device (`gpu::nn_fused`): one readback for the critic
+/// (its gradient, `q`, `y`), Adam on the host, one for the actor (its gradient, `Q(s, mu(s))`);
+/// the losses summed on the host in the CPU path's order.
+fn fused_update(
+    l: &mut Learner,
+    b: &Batch,
+    t: &TrainConfig,
+    train_actor: bool,
+) -> Result<Losses, UpdateError> {
+    let dev = l.fused.clone().ok_or(UpdateError::Missing("fused"))?;
+    let mut dev = dev.lock();
+    let device = |e: crate::gpu::GpuError| UpdateError::Nn(NnError::Device(e.to_string()));
+    let disc = slot_discounts(b, t.gamma);
+    let c = dev
+        .critic_pass(
+            (&l.actor.target, &l.critic.target, &l.critic.p),
+            (&l.actor.net, &l.critic.net),
+            (&b.obs).into(),
+            (&b.next).into(),
+            &b.act,
+            (&b.rew, &disc, &b.done),
+            &mut l.critic.grads,
+        )
+        .map_err(device)?;
+    if let Some(t) = bad_grad_tensor(&l.critic) {
+        return Err(UpdateError::NonFinite(t));
+    }
+    l.critic.step();
+    let bn = c.q.len() as f32;
+    let closs = sq_err_sum(&c.q, &c.y) / bn;
+    let mean_q = c.q.iter().sum::<f32>() / bn;
+    let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
+    if train_actor {
+        let q = dev
+            .actor_pass((&l.actor.p, &l.critic.p), &mut l.actor.grads)
+            .map_err(device)?;
+        if let Some(t) = bad_grad_tensor(&l.actor) {
+            return Err(UpdateError::NonFinite(t));
+        }
+        l.actor.step();
+        out.push(("losses/actor", -q.iter().sum::<f32>() / bn));
         l.actor.soft_update(t.tau);
     }
     l.critic.soft_update(t.tau);

@@ -3,7 +3,7 @@
 
 use super::agent::Learner;
 use super::batch::Batch;
-use super::ddpg::{actor_step, critic_step};
+use super::ddpg::{actor_step, critic_step, slot_discounts, td_target};
 use super::rng::SplitMix64;
 use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
@@ -31,9 +31,9 @@ pub fn update(
         .as_mut()
         .ok_or(UpdateError::Missing("critic2"))?
         .forward_target(&b.next, Some(&a2), &mut q2)?;
-    let y: Vec<f32> = (0..b.agents())
-        .map(|i| b.rew[i] + b.discount(i, t.gamma) * (1.0 - b.done_agent(i)) * q1[i].min(q2[i]))
-        .collect();
+    let mut y = Vec::new();
+    let disc = slot_discounts(b, t.gamma);
+    td_target(&q1, Some(&q2), (&b.rew, &disc, &b.done), b.obs.n, &mut y);
     let (c1, mean_q) = critic_step(l, 0, b, &y)?;
     let (c2, _) = critic_step(l, 1, b, &y)?;
     l.updates += 1;
