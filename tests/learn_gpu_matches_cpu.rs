@@ -68,8 +68,14 @@ fn update(
 }
 
 /// Checks every tensor of every network and target of `gpu` against `cpu` (both updated from
-/// `l0`) within [`TOL`] of the CPU's step; returns the worst deviation and its tensor.
-fn check_tensors(what: &str, cpu: &Learner, gpu: &Learner, l0: &Learner) -> (f32, String) {
+/// `l0`) within `tol` of the CPU's step; returns the worst deviation and its tensor.
+fn check_tensors(
+    what: &str,
+    cpu: &Learner,
+    gpu: &Learner,
+    l0: &Learner,
+    tol: f32,
+) -> (f32, String) {
     let mut worst = (0f32, String::new());
     for ((sc, sg), s0) in cpu.slots().iter().zip(gpu.slots()).zip(l0.slots()) {
         for e in &sc.net.table.entries {
@@ -95,7 +101,7 @@ fn check_tensors(what: &str, cpu: &Learner, gpu: &Learner, l0: &Learner) -> (f32
                     worst = (d, format!("{which}{}", e.name));
                 }
                 assert!(
-                    d <= TOL,
+                    d <= tol,
                     "{what} {which}{}: deviation {d} of the step {step}",
                     e.name
                 );
@@ -135,7 +141,7 @@ fn one_update_of_every_algorithm_on_the_device_matches_the_cpu() {
         // The same draws: the random stream does not depend on the device.
         assert_eq!(rc.below(1 << 40), rg.below(1 << 40), "{algo:?}");
         assert_eq!(cpu.updates, gpu.updates);
-        let worst = check_tensors(&format!("{algo:?}"), &cpu, &gpu, &l0);
+        let worst = check_tensors(&format!("{algo:?}"), &cpu, &gpu, &l0, TOL);
         let t = gpu.transfers().unwrap();
         println!(
             "{algo:?} (central value {central}): worst tensor {} at {:.2e} of its step; device traffic {t:?}",
@@ -239,24 +245,34 @@ fn chunked_device_passes_match_the_cpu() {
 }
 
 /// DDPG's fused device update (`gpu::nn_fused`: the tensors stay on the device between the
-/// passes, the TD target and the MSE gradient are kernels) against the CPU update: every tensor
-/// after the step as above, the logged losses, and its traffic: exactly one readback for the
-/// critic phase and one for the actor phase (Adam on the host between them: the actor's
-/// gradient goes through the stepped critic), none by the per-pass path. A critic-only update
-/// reads back once; TD3+BC (not fused) takes the per-pass path and still matches.
+/// passes, the TD target and the MSE gradient are kernels, the critic steps by Adam on the
+/// device) against the CPU update: every tensor after the step as above, the logged losses, and
+/// its traffic: exactly one readback per update, with or without the actor, none by the
+/// per-pass path. With observation normalisation (the critic's Adam steps in the folded
+/// parametrisation, on the host) one readback per phase; TD3+BC (not fused) takes the per-pass
+/// path; both still match.
 #[test]
-fn fused_ddpg_update_matches_the_cpu_with_one_readback_per_phase() {
-    let Some(ctx) = common::gpu("fused_ddpg_update_matches_the_cpu_with_one_readback_per_phase")
-    else {
+fn fused_ddpg_update_matches_the_cpu_in_one_readback() {
+    let Some(ctx) = common::gpu("fused_ddpg_update_matches_the_cpu_in_one_readback") else {
         return;
     };
     let envs = 6;
-    for (case, delay, td3bc) in [
-        ("fused", 0, 0.0),
-        ("critic only", 1, 0.0),
-        ("td3bc", 0, 2.5),
-    ] {
-        let (mut cfg, l0, replay, rng0) = setup(Algo::Ddpg, false, envs);
+    let cases = [
+        ("fused", 0, 0.0, false),
+        ("critic only", 1, 0.0, false),
+        ("obs_norm", 0, 0.0, true),
+        ("td3bc", 0, 2.5, false),
+    ];
+    for (case, delay, td3bc, obs_norm) in cases {
+        let (mut cfg, mut l0, replay, rng0) = setup(Algo::Ddpg, false, envs);
+        if obs_norm {
+            // Statistics of replay states (away from the identity: the fold is not a no-op).
+            let mut norm = acp_gpu::train::normalize::ObsNorm::default();
+            let mut b = Batch::default();
+            b.sample(&replay, &Params::new(&cfg), 4, &mut SplitMix64::new(3));
+            norm.observe(&b.obs);
+            l0.set_obs_norm(norm).unwrap();
+        }
         cfg.train.actor_delay_iters = delay;
         cfg.train.td3bc_alpha = td3bc;
         let (mut cpu, mut rc) = (l0.clone(), rng0);
@@ -265,7 +281,22 @@ fn fused_ddpg_update_matches_the_cpu_with_one_readback_per_phase() {
         gpu.use_device(&ctx).unwrap();
         let lg = update(&cfg, &mut gpu, &replay, &mut rg, envs);
         assert_eq!(rc.below(1 << 40), rg.below(1 << 40), "{case}");
-        let worst = check_tensors(case, &cpu, &gpu, &l0);
+        let worst = if obs_norm {
+            // With the fold the passes read raw observations (features up to ~1e3) through
+            // rescaled weights, and the device's rounding differs more: measured 3.3e-2 of the
+            // step, the same with the per-pass device path (not fused). So: 1e-1 against the
+            // CPU, and the fused update against the per-pass device update within 1e-3 (the
+            // same kernels in the same order; only the TD target and the MSE gradient moved
+            // from the host into kernels).
+            let (mut passes, mut rp) = (l0.clone(), rng0);
+            passes.use_device(&ctx).unwrap();
+            passes.fused = None;
+            update(&cfg, &mut passes, &replay, &mut rp, envs);
+            check_tensors("obs_norm fused vs passes", &passes, &gpu, &l0, 1e-3);
+            check_tensors(case, &cpu, &gpu, &l0, 1e-1)
+        } else {
+            check_tensors(case, &cpu, &gpu, &l0, TOL)
+        };
         // The losses: the same sums on the host over device outputs (f32, other reduction order
         // in the passes than the CPU's: 1e-3 relative, as the outputs of
         // `chunked_device_passes_match_the_cpu` are checked to 1e-5 of their norm).
@@ -292,14 +323,11 @@ fn fused_ddpg_update_matches_the_cpu_with_one_readback_per_phase() {
         );
         let keys: Vec<&str> = lg[0].iter().map(|k| k.0).collect();
         match case {
-            "fused" => {
-                assert_eq!((fused.readbacks, passes), (2, 0), "{fused:?}");
-                assert!(keys.contains(&"losses/actor"), "{keys:?}");
-            }
-            "critic only" => {
+            "fused" | "critic only" => {
                 assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
-                assert!(!keys.contains(&"losses/actor"), "{keys:?}");
+                assert_eq!(keys.contains(&"losses/actor"), case == "fused", "{keys:?}");
             }
+            "obs_norm" => assert_eq!((fused.readbacks, passes), (2, 0), "{fused:?}"),
             _ => assert_eq!((fused.readbacks, passes > 0), (0, true), "{fused:?}"),
         }
         assert_eq!(gpu.transfers().unwrap().readbacks, fused.readbacks + passes);

@@ -147,6 +147,11 @@ pub const UNIFORM_TWINS: &[(&str, Layout, usize)] = &[
         super::nn_loss::LossParams::LAYOUT,
         std::mem::size_of::<super::nn_loss::LossParams>(),
     ),
+    (
+        "AdamParams",
+        super::nn_adam::AdamParams::LAYOUT,
+        std::mem::size_of::<super::nn_adam::AdamParams>(),
+    ),
 ];
 
 /// Checks the WGSL struct `name` of `module` against a Rust layout: the same fields in the same

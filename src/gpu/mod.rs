@@ -13,6 +13,7 @@ pub mod coverage_reward;
 pub mod env;
 pub mod kernel;
 pub mod move_uavs;
+pub mod nn_adam;
 pub mod nn_attention;
 pub mod nn_concat;
 pub mod nn_fused;
@@ -34,7 +35,7 @@ pub use kernel::{Access, Binding, Kernel, Shader};
 pub use nn_passes::GpuPasses;
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 11] {
+pub fn all_shaders() -> [&'static Shader<'static>; 12] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -47,6 +48,7 @@ pub fn all_shaders() -> [&'static Shader<'static>; 11] {
         &nn_concat::SHADER,
         &rollout_actions::SHADER,
         &nn_loss::SHADER,
+        &nn_adam::SHADER,
     ]
 }
 

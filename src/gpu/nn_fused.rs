@@ -4,24 +4,32 @@
 //! gradient, and each phase ends in one readback (one staging buffer, one map) of everything the
 //! host needs: the gradients for Adam and the vectors the losses are summed from.
 //!
-//! Two phases, because the actor's gradient goes through the critic *after* its Adam step (as on
-//! the CPU, `train::ddpg`), and Adam runs on the host:
-//! 1. critic: `a2 = mu'(s')`, `q2 = Q'(s', a2)`, `y = r + disc (1 - done) q2`, `q = Q(s, a)`,
-//!    `dL/dq = 2 (q - y) / B`, critic backward; read back the critic gradient, `q` and `y`.
-//! 2. actor (after the host stepped the critic and uploaded it): `a = mu(s)`, `Q(s, a)`,
-//!    `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward; read back the actor gradient
-//!    and `Q(s, a)`.
+//! The actor's gradient goes through the critic *after* its Adam step (as on the CPU,
+//! `train::ddpg`), so the critic's optimiser decides the readbacks:
+//! - [`FusedDdpg::update`], Adam on the device for the critic (`nn_adam.wgsl`): one submission
+//!   and **one readback per update**: phase 1 (`a2 = mu'(s')`, `q2 = Q'(s', a2)`, `y = r + disc
+//!   (1 - done) q2`, `q = Q(s, a)`, `dL/dq = 2 (q - y) / B`, critic backward), the critic's Adam
+//!   step on its flat parameters, the stepped parameters copied into the critic's layers, phase
+//!   2 (`a = mu(s)`, `Q(s, a)`, `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward),
+//!   then the critic's new parameters, moments and clipped gradient, the actor gradient and the
+//!   loss vectors in one staging buffer. The host keeps the authoritative state (it uploads the
+//!   critic's parameters and moments each update and takes the stepped ones back); the actor's
+//!   Adam step, the soft targets and the losses stay on the host.
+//! - [`FusedDdpg::critic_pass`] then [`FusedDdpg::actor_pass`], Adam on the host: one readback
+//!   per phase, for a critic whose Adam step is not the plain one (observation normalisation
+//!   steps in another parametrisation, `agent::Slot::step`).
 //!
 //! The batch must fit one storage binding per buffer ([`FusedDdpg::fits`]); a larger one runs
 //! through the per-pass path (`GpuPasses`, which cuts it into chunks). Every gradient is one
 //! kernel's fixed-order sum over the batch: the same inputs give bit-identical results.
 
 use super::buffers::{storage, submit_and_read, upload, Transfers};
+use super::nn_adam::AdamGpu;
 use super::nn_loss::LossOp;
 use super::nn_net::GpuNet;
 use super::nn_passes::max_chunk_envs;
 use super::{GpuContext, GpuError};
-use crate::nn::{Net, ObsRef};
+use crate::nn::{Adam, Net, ObsRef};
 
 /// The buffers of one batch size.
 struct Batch {
@@ -37,6 +45,12 @@ struct Batch {
     disc: wgpu::Buffer,
     done: wgpu::Buffer,
     y: wgpu::Buffer,
+    /// Phase 1's `q`, kept while phase 2 runs the critic again.
+    q_saved: wgpu::Buffer,
+    /// The actor's parameters, flat, copied into `ga` after the target actor's forward.
+    actor_flat: wgpu::Buffer,
+    /// The critic's Adam step.
+    adam: AdamGpu,
     td: LossOp,
     mse: LossOp,
     fill: LossOp,
@@ -51,6 +65,22 @@ pub struct FusedDdpg {
     cur: Option<Batch>,
     /// Host <-> device traffic of the fused updates.
     pub transfers: Transfers,
+}
+
+/// The host's side of one update: parameters, networks and the batch.
+pub struct UpdateInputs<'a> {
+    /// The target actor's, the target critic's and the critic's parameters.
+    pub params: (&'a [f32], &'a [f32], &'a [f32]),
+    /// The actor and critic networks (shapes; the targets have the same).
+    pub nets: (&'a Net, &'a Net),
+    /// States `s` and next states `s'` of the batch's slots.
+    pub obs: ObsRef<'a, f32>,
+    pub next: ObsRef<'a, f32>,
+    /// Replay actions and rewards per agent, bootstrap discounts and done flags per slot.
+    pub act: &'a [f32],
+    pub rew: &'a [f32],
+    pub disc: &'a [f32],
+    pub done: &'a [f32],
 }
 
 /// What phase 1 reads back besides the critic gradient.
@@ -100,6 +130,9 @@ impl FusedDdpg {
                 storage(ctx, "ddpg done", bytes(slots)),
                 storage(ctx, "ddpg targets", bytes(agents)),
             );
+            let q_saved = storage(ctx, "ddpg q", bytes(agents));
+            let actor_flat = storage(ctx, "ddpg actor params", bytes(actor.num_params()));
+            let adam = AdamGpu::new(ctx, critic.num_params())?;
             let n = actor.cfg.n_uavs;
             let td = LossOp::td_target(
                 ctx,
@@ -123,6 +156,9 @@ impl FusedDdpg {
                 disc,
                 done,
                 y,
+                q_saved,
+                actor_flat,
+                adam,
                 td,
                 mse,
                 fill,
@@ -134,64 +170,22 @@ impl FusedDdpg {
             .ok_or_else(|| GpuError::Wgpu("fused DDPG state missing".into()))
     }
 
-    /// Phase 1 (see the module doc) at the target actor's, target critic's and critic's
-    /// parameters: writes the critic gradient into `grads` (summed over the batch) and returns
-    /// `q` and `y`. `disc` and `done` are per slot, `rew` and `act` per agent.
-    #[allow(clippy::too_many_arguments)]
+    /// Phase 1 (see the module doc): writes the critic gradient into `grads` (summed over the
+    /// batch) and returns `q` and `y`.
     pub fn critic_pass(
         &mut self,
-        (actor_target, critic_target, critic): (&[f32], &[f32], &[f32]),
-        nets: (&Net, &Net),
-        obs: ObsRef<'_, f32>,
-        next: ObsRef<'_, f32>,
-        act: &[f32],
-        (rew, disc, done): (&[f32], &[f32], &[f32]),
+        x: &UpdateInputs<'_>,
         grads: &mut [f32],
     ) -> Result<CriticOut, GpuError> {
         let ctx = self.ctx.clone();
-        let slots = obs.envs;
-        let b = self.batch(nets.0, nets.1, slots)?;
+        let b = self.batch(x.nets.0, x.nets.1, x.obs.envs)?;
         let agents = b.ga.b;
-        if rew.len() != agents || disc.len() != slots || done.len() != slots || next.envs != slots {
-            return Err(GpuError::Invalid {
-                what: "fused DDPG batch".into(),
-                reason: format!(
-                    "{} rewards, {} discounts, {} done flags, {} next states for {slots} slots of {agents} agents",
-                    rew.len(),
-                    disc.len(),
-                    done.len(),
-                    next.envs
-                ),
-            });
-        }
         b.critic_done = false;
         let before = net_transfers(b);
         let mut t = Transfers::default();
-        b.ga.upload_params(&ctx, actor_target)?;
-        b.ga.upload_obs(&ctx, next, None)?;
-        b.gct.upload_params(&ctx, critic_target)?;
-        b.gc.upload_params(&ctx, critic)?;
-        b.gc.upload_obs(&ctx, obs, Some(act))?;
-        upload(&ctx, &b.r, 0, rew, &mut t);
-        upload(&ctx, &b.disc, 0, disc, &mut t);
-        upload(&ctx, &b.done, 0, done, &mut t);
+        b.upload_phase1(&ctx, x, &mut t)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        b.ga.record_forward(&ctx, &mut enc)?;
-        // The target critic reads the target actor's actions and states where they are.
-        b.gct.record_obs_from(&mut enc, &b.ga)?;
-        let ab = b.gct.act_buffer().size();
-        enc.copy_buffer_to_buffer(b.ga.out_buffer(), 0, b.gct.act_buffer(), 0, ab);
-        b.gct.record_forward(&ctx, &mut enc)?;
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            b.td.record(&ctx, &mut pass)?;
-        }
-        b.gc.record_forward(&ctx, &mut enc)?;
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            b.mse.record(&ctx, &mut pass)?;
-        }
-        b.gc.record_backward(&ctx, &mut enc)?;
+        b.record_phase1(&ctx, &mut enc)?;
         let mut out = CriticOut {
             q: vec![0.0; agents],
             y: vec![0.0; agents],
@@ -234,20 +228,7 @@ impl FusedDdpg {
         b.ga.upload_params(&ctx, actor)?;
         b.gc.upload_params(&ctx, critic)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        // The critic's inputs still hold s (phase 1); the actor's hold s'.
-        b.ga.record_obs_from(&mut enc, &b.gc)?;
-        b.ga.record_forward(&ctx, &mut enc)?;
-        let ab = b.gc.act_buffer().size();
-        enc.copy_buffer_to_buffer(b.ga.out_buffer(), 0, b.gc.act_buffer(), 0, ab);
-        b.gc.record_forward(&ctx, &mut enc)?;
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            b.fill.record(&ctx, &mut pass)?;
-        }
-        b.gc.record_backward(&ctx, &mut enc)?;
-        let db = b.ga.d_out_buffer().size();
-        enc.copy_buffer_to_buffer(b.gc.d_act_buffer(), 0, b.ga.d_out_buffer(), 0, db);
-        b.ga.record_backward(&ctx, &mut enc)?;
+        b.record_phase2(&ctx, &mut enc)?;
         let mut q = vec![0.0; b.gc.b];
         read_grads_and(
             &ctx,
@@ -262,6 +243,71 @@ impl FusedDdpg {
         Ok(q)
     }
 
+    /// One whole update in one submission and one readback (see the module doc), the critic
+    /// stepped by Adam on the device from the host state `critic_adam` (its step count is the
+    /// host's to advance); `actor = None`: the critic alone (the actor-delay phase). Writes the
+    /// critic's stepped state into `critic_out` and the actor gradient into `actor_grads`.
+    pub fn update(
+        &mut self,
+        x: &UpdateInputs<'_>,
+        critic_adam: &Adam<f32>,
+        actor: Option<(&[f32], &mut [f32])>,
+        critic_out: &mut CriticState,
+    ) -> Result<FusedOut, GpuError> {
+        let ctx = self.ctx.clone();
+        let b = self.batch(x.nets.0, x.nets.1, x.obs.envs)?;
+        b.critic_done = false;
+        let before = net_transfers(b);
+        let mut t = Transfers::default();
+        b.upload_phase1(&ctx, x, &mut t)?;
+        b.adam.upload_state(&ctx, critic_adam, x.params.2, &mut t)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        b.record_phase1(&ctx, &mut enc)?;
+        let qb = b.q_saved.size();
+        enc.copy_buffer_to_buffer(b.gc.out_buffer(), 0, &b.q_saved, 0, qb);
+        b.gc.record_grads_into(&mut enc, &b.adam.g);
+        b.adam.record(&ctx, &mut enc)?;
+        let n = b.gc.b;
+        let mut out = FusedOut {
+            q: vec![0.0; n],
+            y: vec![0.0; n],
+            q_actor: None,
+        };
+        let nc = b.adam.n;
+        for v in [
+            &mut critic_out.p,
+            &mut critic_out.m,
+            &mut critic_out.v,
+            &mut critic_out.grads,
+        ] {
+            v.resize(nc, 0.0);
+        }
+        let mut extra: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = vec![
+            (&b.q_saved, &mut out.q),
+            (&b.y, &mut out.y),
+            (&b.adam.p, &mut critic_out.p),
+            (&b.adam.m, &mut critic_out.m),
+            (&b.adam.v, &mut critic_out.v),
+            (&b.adam.g, &mut critic_out.grads),
+        ];
+        let mut q_actor = vec![0.0; n];
+        match actor {
+            Some((p, grads)) => {
+                upload(&ctx, &b.actor_flat, 0, p, &mut t);
+                b.ga.record_params_from(&mut enc, &b.actor_flat);
+                b.gc.record_params_from(&mut enc, &b.adam.p);
+                b.record_phase2(&ctx, &mut enc)?;
+                extra.push((b.gc.out_buffer(), &mut q_actor));
+                read_grads_and(&ctx, enc, &b.ga, grads, &mut extra, &mut t)?;
+                out.q_actor = Some(q_actor);
+            }
+            None => read_parts(&ctx, enc, &mut [], &mut extra, &mut t)?,
+        }
+        let after = net_transfers(b);
+        self.add(t, before, after);
+        Ok(out)
+    }
+
     fn add(&mut self, own: Transfers, before: Transfers, after: Transfers) {
         let a = &mut self.transfers;
         a.uploads += own.uploads + after.uploads - before.uploads;
@@ -269,6 +315,114 @@ impl FusedDdpg {
         a.readbacks += own.readbacks;
         a.readback_bytes += own.readback_bytes;
         a.submissions += own.submissions;
+    }
+}
+
+/// What [`FusedDdpg::update`] reads back besides the actor gradient.
+pub struct FusedOut {
+    /// `Q(s, a)` and the TD targets `[B]`.
+    pub q: Vec<f32>,
+    pub y: Vec<f32>,
+    /// `Q(s, mu(s))` at the stepped critic `[B]` (with the actor).
+    pub q_actor: Option<Vec<f32>>,
+}
+
+/// The critic's state after the device's Adam step: parameters, moments and the clipped
+/// gradient (`agent::Slot::grads` after a host step).
+#[derive(Debug, Default)]
+pub struct CriticState {
+    pub p: Vec<f32>,
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+    pub grads: Vec<f32>,
+}
+
+impl Batch {
+    /// Phase 1's uploads: the target actor's, target critic's and critic's parameters, `s'`
+    /// for the target actor, `(s, a)` for the critic, rewards, discounts and done flags.
+    fn upload_phase1(
+        &mut self,
+        ctx: &GpuContext,
+        x: &UpdateInputs<'_>,
+        t: &mut Transfers,
+    ) -> Result<(), GpuError> {
+        let (actor_target, critic_target, critic) = x.params;
+        let (obs, next, act) = (x.obs, x.next, x.act);
+        let (rew, disc, done) = (x.rew, x.disc, x.done);
+        let (slots, agents) = (self.slots, self.ga.b);
+        if obs.envs != slots
+            || next.envs != slots
+            || rew.len() != agents
+            || disc.len() != slots
+            || done.len() != slots
+        {
+            return Err(GpuError::Invalid {
+                what: "fused DDPG batch".into(),
+                reason: format!(
+                    "{} rewards, {} discounts, {} done flags, {} next states for {slots} slots of {agents} agents",
+                    rew.len(),
+                    disc.len(),
+                    done.len(),
+                    next.envs
+                ),
+            });
+        }
+        self.ga.upload_params(ctx, actor_target)?;
+        self.ga.upload_obs(ctx, next, None)?;
+        self.gct.upload_params(ctx, critic_target)?;
+        self.gc.upload_params(ctx, critic)?;
+        self.gc.upload_obs(ctx, obs, Some(act))?;
+        upload(ctx, &self.r, 0, rew, t);
+        upload(ctx, &self.disc, 0, disc, t);
+        upload(ctx, &self.done, 0, done, t);
+        Ok(())
+    }
+
+    /// Records phase 1: the targets and the critic's forward and backward.
+    fn record_phase1(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+    ) -> Result<(), GpuError> {
+        self.ga.record_forward(ctx, enc)?;
+        // The target critic reads the target actor's actions and states where they are.
+        self.gct.record_obs_from(enc, &self.ga)?;
+        let ab = self.gct.act_buffer().size();
+        enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, self.gct.act_buffer(), 0, ab);
+        self.gct.record_forward(ctx, enc)?;
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.td.record(ctx, &mut pass)?;
+        }
+        self.gc.record_forward(ctx, enc)?;
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.mse.record(ctx, &mut pass)?;
+        }
+        self.gc.record_backward(ctx, enc)
+    }
+
+    /// Records phase 2 at the parameters now in `ga` and `gc`: the actor on `s` (copied from
+    /// the critic's inputs, which hold it since phase 1), the critic on `(s, mu(s))`, `dQ/da`
+    /// into the actor's backward.
+    fn record_phase2(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+    ) -> Result<(), GpuError> {
+        self.ga.record_obs_from(enc, &self.gc)?;
+        self.ga.record_forward(ctx, enc)?;
+        let ab = self.gc.act_buffer().size();
+        enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, self.gc.act_buffer(), 0, ab);
+        self.gc.record_forward(ctx, enc)?;
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.fill.record(ctx, &mut pass)?;
+        }
+        self.gc.record_backward(ctx, enc)?;
+        let db = self.ga.d_out_buffer().size();
+        enc.copy_buffer_to_buffer(self.gc.d_act_buffer(), 0, self.ga.d_out_buffer(), 0, db);
+        self.ga.record_backward(ctx, enc)
     }
 }
 
@@ -283,8 +437,8 @@ fn net_transfers(b: &Batch) -> Transfers {
 }
 
 /// Submits `enc` and reads back `net`'s parameter gradient into `grads` (zeros where the net
-/// has no gradient, `log_std`) and each `(buffer, destination)` of `extra`: one staging buffer,
-/// one map, counted as one readback in `t`.
+/// has no gradient, `log_std`) and each `(buffer, destination)` of `extra` (as long as the
+/// destination): one staging buffer, one map, counted as one readback in `t`.
 fn read_grads_and(
     ctx: &GpuContext,
     enc: wgpu::CommandEncoder,
@@ -302,23 +456,40 @@ fn read_grads_and(
     let ranges = net.grad_parts();
     let mut tmp: Vec<Vec<f32>> = ranges.iter().map(|(_, r)| vec![0.0; r.len()]).collect();
     {
-        let mut views: Vec<(&wgpu::Buffer, u64, &mut [u8])> = ranges
+        let mut parts: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = ranges
             .iter()
             .zip(tmp.iter_mut())
-            .map(|((buf, _), v)| (*buf, 0u64, bytemuck::cast_slice_mut(&mut v[..])))
+            .map(|((buf, _), v)| (*buf, v))
             .collect();
-        for (buf, v) in extra.iter_mut() {
-            views.push((*buf, 0, bytemuck::cast_slice_mut(&mut v[..])));
-        }
-        let bytes: usize = views.iter().map(|v| v.2.len()).sum();
-        submit_and_read(ctx, enc, &mut views)?;
-        t.readbacks += 1;
-        t.readback_bytes += bytes as u64;
-        t.submissions += 1;
+        read_parts(ctx, enc, &mut parts, extra, t)?;
     }
     grads.fill(0.0);
     for ((_, r), v) in ranges.iter().zip(&tmp) {
         grads[r.clone()].copy_from_slice(v);
     }
+    Ok(())
+}
+
+/// Submits `enc` with the readback of every `(buffer, destination)` of `a` then `b`: one
+/// staging buffer, one map, one readback in `t`.
+fn read_parts(
+    ctx: &GpuContext,
+    enc: wgpu::CommandEncoder,
+    a: &mut [(&wgpu::Buffer, &mut Vec<f32>)],
+    b: &mut [(&wgpu::Buffer, &mut Vec<f32>)],
+    t: &mut Transfers,
+) -> Result<(), GpuError> {
+    let mut views: Vec<(&wgpu::Buffer, u64, &mut [u8])> = Vec::new();
+    for (buf, v) in a.iter_mut() {
+        views.push((&**buf, 0, bytemuck::cast_slice_mut(&mut v[..])));
+    }
+    for (buf, v) in b.iter_mut() {
+        views.push((&**buf, 0, bytemuck::cast_slice_mut(&mut v[..])));
+    }
+    let bytes: usize = views.iter().map(|v| v.2.len()).sum();
+    submit_and_read(ctx, enc, &mut views)?;
+    t.readbacks += 1;
+    t.readback_bytes += bytes as u64;
+    t.submissions += 1;
     Ok(())
 }

@@ -148,16 +148,23 @@ impl GpuNet {
         Ok(s)
     }
 
-    fn upload_linear(&mut self, ctx: &GpuContext, which: usize, l: Linear, p: &[f32]) {
-        let g = match which {
-            0 => &self.lin_q,
-            1 => &self.lin_s,
-            2 => &self.fc1,
-            _ => &self.fc2,
-        };
-        let t = &mut self.transfers;
-        upload(ctx, &g.w, 0, &p[l.w..l.w + l.out * l.inp], t);
-        upload(ctx, &g.bias, 0, &p[l.b..l.b + l.out], t);
+    /// The device buffers of the parameters and the parameter range each holds.
+    fn param_parts(&self) -> [(&wgpu::Buffer, std::ops::Range<usize>); 10] {
+        let l = self.layers;
+        let w = |x: Linear| x.w..x.w + x.out * x.inp;
+        let b = |x: Linear| x.b..x.b + x.out;
+        [
+            (&self.lin_q.w, w(l.q)),
+            (&self.lin_q.bias, b(l.q)),
+            (&self.lin_s.w, w(l.s)),
+            (&self.lin_s.bias, b(l.s)),
+            (&self.fc1.w, w(l.fc1)),
+            (&self.fc1.bias, b(l.fc1)),
+            (&self.fc2.w, w(l.fc2)),
+            (&self.fc2.bias, b(l.fc2)),
+            (&self.att_u.wp, l.uav.block()),
+            (&self.att_p.wp, l.poi.block()),
+        ]
     }
 
     /// Uploads a parameter vector of `self.net`.
@@ -172,26 +179,29 @@ impl GpuNet {
                 ),
             });
         }
-        let l = self.layers;
-        self.upload_linear(ctx, 0, l.q, params);
-        self.upload_linear(ctx, 1, l.s, params);
-        self.upload_linear(ctx, 2, l.fc1, params);
-        self.upload_linear(ctx, 3, l.fc2, params);
-        upload(
-            ctx,
-            &self.att_u.wp,
-            0,
-            &params[l.uav.block()],
-            &mut self.transfers,
-        );
-        upload(
-            ctx,
-            &self.att_p.wp,
-            0,
-            &params[l.poi.block()],
-            &mut self.transfers,
-        );
+        let mut t = self.transfers;
+        for (buf, r) in self.param_parts() {
+            upload(ctx, buf, 0, &params[r], &mut t);
+        }
+        self.transfers = t;
         Ok(())
+    }
+
+    /// Records copies of a parameter vector of `self.net` held in the device buffer `flat`
+    /// (e.g. the output of a device optimiser step) into the layers: what
+    /// [`GpuNet::upload_params`] does from the host.
+    pub fn record_params_from(&self, enc: &mut wgpu::CommandEncoder, flat: &wgpu::Buffer) {
+        for (buf, r) in self.param_parts() {
+            enc.copy_buffer_to_buffer(flat, bytes(r.start), buf, 0, bytes(r.len()));
+        }
+    }
+
+    /// Records copies of the parameter gradient of the last backward pass into the device
+    /// buffer `flat`, in the parameter layout (`log_std` untouched).
+    pub fn record_grads_into(&self, enc: &mut wgpu::CommandEncoder, flat: &wgpu::Buffer) {
+        for (buf, r) in self.grad_parts() {
+            enc.copy_buffer_to_buffer(buf, 0, flat, bytes(r.start), bytes(r.len()));
+        }
     }
 
     /// Uploads an observation batch (and the actions of a Q critic).

@@ -9,14 +9,15 @@
 //! pre-tanh output, against saturated actions.
 //!
 //! With `--backend gpu` the update runs fused on the device where it can ([`fused_applies`]):
-//! the same maths with the intermediate tensors kept there (`gpu::nn_fused`), two readbacks per
-//! update instead of eight; `td_target`, `mse_grad` and `fill` are the CPU twins of its
+//! the same maths with the intermediate tensors kept there and the critic's Adam step too
+//! (`gpu::nn_fused`), one readback per update instead of eight; `td_target`, `mse_grad` and `fill` are the CPU twins of its
 //! `nn_loss.wgsl` kernels, and the CPU path below uses them too.
 
 use super::agent::{bad_grad_tensor, Learner};
 use super::batch::Batch;
 use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
+use crate::gpu::nn_fused::{CriticState, UpdateInputs};
 use crate::nn::NnError;
 
 // ---- ALGO LOGIC ----
@@ -203,9 +204,12 @@ pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
             .is_some_and(|f| f.lock().fits(&l.actor.net, &l.critic.net, b.obs.envs))
 }
 
-/// [`update`] with the passes fused on the device (`gpu::nn_fused`): one readback for the critic
-/// (its gradient, `q`, `y`), Adam on the host, one for the actor (its gradient, `Q(s, mu(s))`);
-/// the losses summed on the host in the CPU path's order.
+/// [`update`] with the passes fused on the device (`gpu::nn_fused`). With the critic's plain
+/// Adam step (no observation normalisation) the critic steps on the device and the whole update
+/// is one submission and one readback (the critic's stepped state, the actor gradient, the loss
+/// vectors); else one readback per phase with the critic's Adam on the host between them. The
+/// actor's Adam step, the soft targets and the losses (summed in the CPU path's order) stay on
+/// the host.
 fn fused_update(
     l: &mut Learner,
     b: &Batch,
@@ -216,29 +220,51 @@ fn fused_update(
     let mut dev = dev.lock();
     let device = |e: crate::gpu::GpuError| UpdateError::Nn(NnError::Device(e.to_string()));
     let disc = slot_discounts(b, t.gamma);
-    let c = dev
-        .critic_pass(
-            (&l.actor.target, &l.critic.target, &l.critic.p),
-            (&l.actor.net, &l.critic.net),
-            (&b.obs).into(),
-            (&b.next).into(),
-            &b.act,
-            (&b.rew, &disc, &b.done),
-            &mut l.critic.grads,
-        )
-        .map_err(device)?;
-    if let Some(t) = bad_grad_tensor(&l.critic) {
-        return Err(UpdateError::NonFinite(t));
-    }
-    l.critic.step();
-    let bn = c.q.len() as f32;
-    let closs = sq_err_sum(&c.q, &c.y) / bn;
-    let mean_q = c.q.iter().sum::<f32>() / bn;
-    let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
-    if train_actor {
-        let q = dev
-            .actor_pass((&l.actor.p, &l.critic.p), &mut l.actor.grads)
+    let x = UpdateInputs {
+        params: (&l.actor.target, &l.critic.target, &l.critic.p),
+        nets: (&l.actor.net, &l.critic.net),
+        obs: (&b.obs).into(),
+        next: (&b.next).into(),
+        act: &b.act,
+        rew: &b.rew,
+        disc: &disc,
+        done: &b.done,
+    };
+    let (q, y, q_actor) = if l.critic.fold.is_none() {
+        let mut c = CriticState::default();
+        let actor = train_actor.then_some((&l.actor.p[..], &mut l.actor.grads[..]));
+        let o = dev
+            .update(&x, &l.critic.adam, actor, &mut c)
             .map_err(device)?;
+        l.critic.grads = c.grads;
+        if let Some(t) = bad_grad_tensor(&l.critic) {
+            return Err(UpdateError::NonFinite(t));
+        }
+        l.critic.p = c.p;
+        l.critic.adam.m = c.m;
+        l.critic.adam.v = c.v;
+        l.critic.adam.t += 1;
+        (o.q, o.y, o.q_actor)
+    } else {
+        let c = dev.critic_pass(&x, &mut l.critic.grads).map_err(device)?;
+        if let Some(t) = bad_grad_tensor(&l.critic) {
+            return Err(UpdateError::NonFinite(t));
+        }
+        l.critic.step();
+        let q_actor = match train_actor {
+            true => Some(
+                dev.actor_pass((&l.actor.p, &l.critic.p), &mut l.actor.grads)
+                    .map_err(device)?,
+            ),
+            false => None,
+        };
+        (c.q, c.y, q_actor)
+    };
+    let bn = q.len() as f32;
+    let closs = sq_err_sum(&q, &y) / bn;
+    let mean_q = q.iter().sum::<f32>() / bn;
+    let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
+    if let Some(q) = q_actor {
         if let Some(t) = bad_grad_tensor(&l.actor) {
             return Err(UpdateError::NonFinite(t));
         }
