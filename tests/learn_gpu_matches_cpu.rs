@@ -244,27 +244,28 @@ fn chunked_device_passes_match_the_cpu() {
     }
 }
 
-/// DDPG's fused device update (`gpu::nn_fused`: the tensors stay on the device between the
-/// passes, the TD target and the MSE gradient are kernels, the critic steps by Adam on the
-/// device) against the CPU update: every tensor after the step as above, the logged losses, and
-/// its traffic: exactly one readback per update, with or without the actor, none by the
-/// per-pass path. With observation normalisation (the critic's Adam steps in the folded
+/// DDPG's and TD3's fused device update (`gpu::nn_fused`: the tensors stay on the device
+/// between the passes, the TD target and the MSE gradient are kernels, the critics step by Adam
+/// on the device) against the CPU update: every tensor after the step as above, the logged
+/// losses, and its traffic: exactly one readback per update, with or without the actor (TD3:
+/// two updates, the second with the delayed actor), none by the per-pass path. With observation normalisation (the critic's Adam steps in the folded
 /// parametrisation, on the host) one readback per phase; TD3+BC (not fused) takes the per-pass
 /// path; both still match.
 #[test]
-fn fused_ddpg_update_matches_the_cpu_in_one_readback() {
-    let Some(ctx) = common::gpu("fused_ddpg_update_matches_the_cpu_in_one_readback") else {
+fn fused_ddpg_and_td3_updates_match_the_cpu_in_one_readback() {
+    let Some(ctx) = common::gpu("fused_ddpg_and_td3_updates_match_the_cpu_in_one_readback") else {
         return;
     };
     let envs = 6;
     let cases = [
-        ("fused", 0, 0.0, false),
-        ("critic only", 1, 0.0, false),
-        ("obs_norm", 0, 0.0, true),
-        ("td3bc", 0, 2.5, false),
+        ("fused", Algo::Ddpg, 0, 0.0, false),
+        ("critic only", Algo::Ddpg, 1, 0.0, false),
+        ("td3", Algo::Td3, 0, 0.0, false),
+        ("obs_norm", Algo::Ddpg, 0, 0.0, true),
+        ("td3bc", Algo::Ddpg, 0, 2.5, false),
     ];
-    for (case, delay, td3bc, obs_norm) in cases {
-        let (mut cfg, mut l0, replay, rng0) = setup(Algo::Ddpg, false, envs);
+    for (case, algo, delay, td3bc, obs_norm) in cases {
+        let (mut cfg, mut l0, replay, rng0) = setup(algo, false, envs);
         if obs_norm {
             // Statistics of replay states (away from the identity: the fold is not a no-op).
             let mut norm = acp_gpu::train::normalize::ObsNorm::default();
@@ -301,7 +302,7 @@ fn fused_ddpg_update_matches_the_cpu_in_one_readback() {
         // in the passes than the CPU's: 1e-3 relative, as the outputs of
         // `chunked_device_passes_match_the_cpu` are checked to 1e-5 of their norm).
         assert_eq!(lc.len(), lg.len());
-        for (a, b) in lc[0].iter().zip(&lg[0]) {
+        for (a, b) in lc.iter().flatten().zip(lg.iter().flatten()) {
             assert_eq!(a.0, b.0, "{case}");
             assert!(
                 common::close(a.1, b.1, 1e-3, 1e-5),
@@ -321,8 +322,14 @@ fn fused_ddpg_update_matches_the_cpu_in_one_readback() {
             "{case}: worst tensor {} at {:.2e} of its step; fused traffic {fused:?}, per-pass readbacks {passes}",
             worst.1, worst.0
         );
-        let keys: Vec<&str> = lg[0].iter().map(|k| k.0).collect();
+        let keys: Vec<&str> = lg.iter().flatten().map(|k| k.0).collect();
         match case {
+            // Two updates (the policy delay): the second one moves the actor and the targets.
+            "td3" => {
+                assert_eq!((fused.readbacks, passes), (2, 0), "{fused:?}");
+                assert_eq!(lg[0].len() + 1, lg[1].len(), "{lg:?}");
+                assert!(keys.contains(&"losses/critic2"), "{keys:?}");
+            }
             "fused" | "critic only" => {
                 assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
                 assert_eq!(keys.contains(&"losses/actor"), case == "fused", "{keys:?}");

@@ -1,25 +1,28 @@
-//! A DDPG update with its intermediate tensors kept on the device: the target actor's actions
-//! are copied buffer to buffer into the target critic's action input, the TD target and the MSE
-//! gradient are `nn_loss` kernels, the policy's `dQ/da` is copied into the actor's output
-//! gradient, and each phase ends in one readback (one staging buffer, one map) of everything the
-//! host needs: the gradients for Adam and the vectors the losses are summed from.
+//! A DDPG or TD3 update with its intermediate tensors kept on the device: the target actor's
+//! actions are copied buffer to buffer into the target critic's action input (TD3: smoothed
+//! there by `rollout_actions.wgsl` from noise drawn on the host, then copied to the second
+//! target critic), the TD target and the MSE gradients are `nn_loss` kernels, the critics step
+//! by `nn_adam` kernels, the policy's `dQ/da` is copied into the actor's output gradient, and
+//! the update ends in one readback (one staging buffer, one map) of everything the host needs.
 //!
 //! The actor's gradient goes through the critic *after* its Adam step (as on the CPU,
 //! `train::ddpg`), so the critic's optimiser decides the readbacks:
-//! - [`FusedDdpg::update`], Adam on the device for the critic (`nn_adam.wgsl`): one submission
+//! - [`FusedQ::update`], Adam on the device for the critics (`nn_adam.wgsl`): one submission
 //!   and **one readback per update**: phase 1 (`a2 = mu'(s')`, `q2 = Q'(s', a2)`, `y = r + disc
-//!   (1 - done) q2`, `q = Q(s, a)`, `dL/dq = 2 (q - y) / B`, critic backward), the critic's Adam
-//!   step on its flat parameters, the stepped parameters copied into the critic's layers, phase
-//!   2 (`a = mu(s)`, `Q(s, a)`, `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward),
-//!   then the critic's new parameters, moments and clipped gradient, the actor gradient and the
-//!   loss vectors in one staging buffer. The host keeps the authoritative state (it uploads the
-//!   critic's parameters and moments each update and takes the stepped ones back); the actor's
-//!   Adam step, the soft targets and the losses stay on the host.
-//! - [`FusedDdpg::critic_pass`] then [`FusedDdpg::actor_pass`], Adam on the host: one readback
-//!   per phase, for a critic whose Adam step is not the plain one (observation normalisation
-//!   steps in another parametrisation, `agent::Slot::step`).
+//!   (1 - done) q2` (TD3: the smaller of two target critics), `q = Q(s, a)`, `dL/dq = 2 (q - y)
+//!   / B`, critic backward; TD3's second critic alike), the critics' Adam steps on their flat
+//!   parameters, the first critic's stepped parameters copied into its layers, phase 2 (`a =
+//!   mu(s)`, `Q(s, a)`, `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward) when the
+//!   actor steps (DDPG: every update; TD3: every `td3_policy_delay`), then the critics' new
+//!   parameters, moments and clipped gradients, the actor gradient and the loss vectors in one
+//!   staging buffer. The host keeps the authoritative state (it uploads the critics' parameters
+//!   and moments each update and takes the stepped ones back); the actor's Adam step, the soft
+//!   targets and the losses stay on the host.
+//! - [`FusedQ::critic_pass`] then [`FusedQ::actor_pass`] (DDPG), Adam on the host: one
+//!   readback per phase, for a critic whose Adam step is not the plain one (observation
+//!   normalisation steps in another parametrisation, `agent::Slot::step`).
 //!
-//! The batch must fit one storage binding per buffer ([`FusedDdpg::fits`]); a larger one runs
+//! The batch must fit one storage binding per buffer ([`FusedQ::fits`]); a larger one runs
 //! through the per-pass path (`GpuPasses`, which cuts it into chunks). Every gradient is one
 //! kernel's fixed-order sum over the batch: the same inputs give bit-identical results.
 
@@ -28,6 +31,7 @@ use super::nn_adam::AdamGpu;
 use super::nn_loss::LossOp;
 use super::nn_net::GpuNet;
 use super::nn_passes::max_chunk_envs;
+use super::rollout_actions::RolloutActions;
 use super::{GpuContext, GpuError};
 use crate::nn::{Adam, Net, ObsRef};
 
@@ -54,13 +58,28 @@ struct Batch {
     td: LossOp,
     mse: LossOp,
     fill: LossOp,
+    /// TD3's second critic and its target, else `None`.
+    twin: Option<Twin>,
     /// Phase 1 ran on the batch now on the device (phase 2 reads its observations).
     critic_done: bool,
 }
 
-/// The device state of fused DDPG updates, built at the first batch (and again if its size
+/// TD3's additions: the second critic and target critic, its MSE gradient, its Adam step, and
+/// the target policy smoothing (`rollout_actions.wgsl`: `clamp(mu'(s') + eps, -1, 1)` in place
+/// of the noise `eps`, drawn on the host, uploaded into the first target critic's actions).
+struct Twin {
+    gct2: GpuNet,
+    gc2: GpuNet,
+    mse2: LossOp,
+    adam2: AdamGpu,
+    /// Phase 1's `Q2(s, a)`.
+    q2_saved: wgpu::Buffer,
+    smooth: RolloutActions,
+}
+
+/// The device state of fused DDPG / TD3 updates, built at the first batch (and again if its size
 /// changes); counts its traffic as `GpuPasses` does.
-pub struct FusedDdpg {
+pub struct FusedQ {
     ctx: GpuContext,
     cur: Option<Batch>,
     /// Host <-> device traffic of the fused updates.
@@ -81,6 +100,17 @@ pub struct UpdateInputs<'a> {
     pub rew: &'a [f32],
     pub disc: &'a [f32],
     pub done: &'a [f32],
+    /// TD3's second critic, else `None`.
+    pub twin: Option<TwinInputs<'a>>,
+}
+
+/// TD3's inputs besides DDPG's.
+pub struct TwinInputs<'a> {
+    /// The second target critic's and critic's parameters.
+    pub critic_target: &'a [f32],
+    pub critic: &'a [f32],
+    /// The target policy smoothing noise `[B, 2]`, clipped, drawn on the host.
+    pub noise: &'a [f32],
 }
 
 /// What phase 1 reads back besides the critic gradient.
@@ -91,7 +121,7 @@ pub struct CriticOut {
     pub y: Vec<f32>,
 }
 
-impl FusedDdpg {
+impl FusedQ {
     pub fn new(ctx: &GpuContext) -> Self {
         Self {
             ctx: ctx.clone(),
@@ -106,8 +136,13 @@ impl FusedDdpg {
         slots <= max_chunk_envs(actor, lim).min(max_chunk_envs(critic, lim))
     }
 
-    fn batch(&mut self, actor: &Net, critic: &Net, slots: usize) -> Result<&mut Batch, GpuError> {
-        if self.cur.as_ref().map(|b| b.slots) != Some(slots) {
+    fn batch(
+        &mut self,
+        (actor, critic): (&Net, &Net),
+        slots: usize,
+        twin: bool,
+    ) -> Result<&mut Batch, GpuError> {
+        if self.cur.as_ref().map(|b| (b.slots, b.twin.is_some())) != Some((slots, twin)) {
             if !self.fits(actor, critic, slots) {
                 return Err(GpuError::Invalid {
                     what: "fused DDPG update".into(),
@@ -134,10 +169,36 @@ impl FusedDdpg {
             let actor_flat = storage(ctx, "ddpg actor params", bytes(actor.num_params()));
             let adam = AdamGpu::new(ctx, critic.num_params())?;
             let n = actor.cfg.n_uavs;
+            let twin = match twin {
+                true => {
+                    let (gct2, gc2) = (
+                        GpuNet::new(ctx, critic, slots)?,
+                        GpuNet::new(ctx, critic, slots)?,
+                    );
+                    let (o, d) = (gc2.out_buffer(), gc2.d_out_buffer());
+                    let count = agents * actor.out_dim();
+                    Some(Twin {
+                        mse2: LossOp::mse_grad(ctx, o, &y, d, agents, t)?,
+                        adam2: AdamGpu::new(ctx, critic.num_params())?,
+                        q2_saved: storage(ctx, "td3 q2", bytes(agents)),
+                        smooth: RolloutActions::new(
+                            ctx,
+                            ga.out_buffer(),
+                            gct.act_buffer(),
+                            count,
+                            true,
+                            t,
+                        )?,
+                        gct2,
+                        gc2,
+                    })
+                }
+                false => None,
+            };
             let td = LossOp::td_target(
                 ctx,
                 gct.out_buffer(),
-                None,
+                twin.as_ref().map(|w| w.gct2.out_buffer()),
                 &r,
                 &disc,
                 &done,
@@ -162,6 +223,7 @@ impl FusedDdpg {
                 td,
                 mse,
                 fill,
+                twin,
                 critic_done: false,
             });
         }
@@ -178,7 +240,13 @@ impl FusedDdpg {
         grads: &mut [f32],
     ) -> Result<CriticOut, GpuError> {
         let ctx = self.ctx.clone();
-        let b = self.batch(x.nets.0, x.nets.1, x.obs.envs)?;
+        if x.twin.is_some() {
+            return Err(GpuError::Invalid {
+                what: "fused critic pass".into(),
+                reason: "twin critics step on the device only (FusedQ::update)".into(),
+            });
+        }
+        let b = self.batch(x.nets, x.obs.envs, false)?;
         let agents = b.ga.b;
         b.critic_done = false;
         let before = net_transfers(b);
@@ -204,7 +272,7 @@ impl FusedDdpg {
         Ok(out)
     }
 
-    /// Phase 2 (see the module doc) on the batch of the last [`FusedDdpg::critic_pass`], at the
+    /// Phase 2 (see the module doc) on the batch of the last [`FusedQ::critic_pass`], at the
     /// actor's and the (stepped) critic's parameters: writes the actor gradient into `grads`
     /// and returns `Q(s, mu(s))` `[B]`.
     pub fn actor_pass(
@@ -253,9 +321,10 @@ impl FusedDdpg {
         critic_adam: &Adam<f32>,
         actor: Option<(&[f32], &mut [f32])>,
         critic_out: &mut CriticState,
+        twin_state: Option<(&Adam<f32>, &mut CriticState)>,
     ) -> Result<FusedOut, GpuError> {
         let ctx = self.ctx.clone();
-        let b = self.batch(x.nets.0, x.nets.1, x.obs.envs)?;
+        let b = self.batch(x.nets, x.obs.envs, x.twin.is_some())?;
         b.critic_done = false;
         let before = net_transfers(b);
         let mut t = Transfers::default();
@@ -271,8 +340,36 @@ impl FusedDdpg {
         let mut out = FusedOut {
             q: vec![0.0; n],
             y: vec![0.0; n],
+            q2: None,
             q_actor: None,
         };
+        let mut q2 = vec![0.0; n];
+        let mut twin_parts: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = Vec::new();
+        match (&b.twin, x.twin.as_ref(), twin_state) {
+            (Some(w), Some(xt), Some((adam2, c2))) => {
+                w.adam2.upload_state(&ctx, adam2, xt.critic, &mut t)?;
+                enc.copy_buffer_to_buffer(w.gc2.out_buffer(), 0, &w.q2_saved, 0, qb);
+                w.gc2.record_grads_into(&mut enc, &w.adam2.g);
+                w.adam2.record(&ctx, &mut enc)?;
+                let nc = w.adam2.n;
+                for v in [&mut c2.p, &mut c2.m, &mut c2.v, &mut c2.grads] {
+                    v.resize(nc, 0.0);
+                }
+                twin_parts.push((&w.q2_saved, &mut q2));
+                twin_parts.push((&w.adam2.p, &mut c2.p));
+                twin_parts.push((&w.adam2.m, &mut c2.m));
+                twin_parts.push((&w.adam2.v, &mut c2.v));
+                twin_parts.push((&w.adam2.g, &mut c2.grads));
+            }
+            (None, None, None) => {}
+            _ => {
+                return Err(GpuError::Invalid {
+                    what: "fused update".into(),
+                    reason: "the second critic's inputs, state and buffers must come together"
+                        .into(),
+                })
+            }
+        }
         let nc = b.adam.n;
         for v in [
             &mut critic_out.p,
@@ -290,6 +387,8 @@ impl FusedDdpg {
             (&b.adam.v, &mut critic_out.v),
             (&b.adam.g, &mut critic_out.grads),
         ];
+        let twin = !twin_parts.is_empty();
+        extra.append(&mut twin_parts);
         let mut q_actor = vec![0.0; n];
         match actor {
             Some((p, grads)) => {
@@ -302,6 +401,9 @@ impl FusedDdpg {
                 out.q_actor = Some(q_actor);
             }
             None => read_parts(&ctx, enc, &mut [], &mut extra, &mut t)?,
+        }
+        if twin {
+            out.q2 = Some(q2);
         }
         let after = net_transfers(b);
         self.add(t, before, after);
@@ -318,11 +420,13 @@ impl FusedDdpg {
     }
 }
 
-/// What [`FusedDdpg::update`] reads back besides the actor gradient.
+/// What [`FusedQ::update`] reads back besides the actor gradient.
 pub struct FusedOut {
     /// `Q(s, a)` and the TD targets `[B]`.
     pub q: Vec<f32>,
     pub y: Vec<f32>,
+    /// TD3's `Q2(s, a)` `[B]`.
+    pub q2: Option<Vec<f32>>,
     /// `Q(s, mu(s))` at the stepped critic `[B]` (with the actor).
     pub q_actor: Option<Vec<f32>>,
 }
@@ -375,6 +479,18 @@ impl Batch {
         upload(ctx, &self.r, 0, rew, t);
         upload(ctx, &self.disc, 0, disc, t);
         upload(ctx, &self.done, 0, done, t);
+        if let (Some(w), Some(xt)) = (self.twin.as_mut(), x.twin.as_ref()) {
+            if xt.noise.len() != self.gct.b * self.gct.net.act_in() {
+                return Err(GpuError::Invalid {
+                    what: "fused TD3 batch".into(),
+                    reason: format!("{} noise values for {agents} agents", xt.noise.len()),
+                });
+            }
+            w.gct2.upload_params(ctx, xt.critic_target)?;
+            w.gc2.upload_params(ctx, xt.critic)?;
+            // The noise goes where the smoothed target actions will be.
+            upload(ctx, self.gct.act_buffer(), 0, xt.noise, t);
+        }
         Ok(())
     }
 
@@ -388,8 +504,23 @@ impl Batch {
         // The target critic reads the target actor's actions and states where they are.
         self.gct.record_obs_from(enc, &self.ga)?;
         let ab = self.gct.act_buffer().size();
-        enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, self.gct.act_buffer(), 0, ab);
+        match &self.twin {
+            None => {
+                enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, self.gct.act_buffer(), 0, ab)
+            }
+            Some(w) => {
+                {
+                    let mut pass = enc.begin_compute_pass(&Default::default());
+                    w.smooth.record(ctx, &mut pass)?;
+                }
+                w.gct2.record_obs_from(enc, &self.ga)?;
+                enc.copy_buffer_to_buffer(self.gct.act_buffer(), 0, w.gct2.act_buffer(), 0, ab);
+            }
+        }
         self.gct.record_forward(ctx, enc)?;
+        if let Some(w) = &self.twin {
+            w.gct2.record_forward(ctx, enc)?;
+        }
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
             self.td.record(ctx, &mut pass)?;
@@ -399,7 +530,19 @@ impl Batch {
             let mut pass = enc.begin_compute_pass(&Default::default());
             self.mse.record(ctx, &mut pass)?;
         }
-        self.gc.record_backward(ctx, enc)
+        self.gc.record_backward(ctx, enc)?;
+        if let Some(w) = &self.twin {
+            w.gc2.record_obs_from(enc, &self.gc)?;
+            let cb = w.gc2.act_buffer().size();
+            enc.copy_buffer_to_buffer(self.gc.act_buffer(), 0, w.gc2.act_buffer(), 0, cb);
+            w.gc2.record_forward(ctx, enc)?;
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                w.mse2.record(ctx, &mut pass)?;
+            }
+            w.gc2.record_backward(ctx, enc)?;
+        }
+        Ok(())
     }
 
     /// Records phase 2 at the parameters now in `ga` and `gc`: the actor on `s` (copied from
@@ -426,10 +569,17 @@ impl Batch {
     }
 }
 
-/// The three networks' upload counters, summed.
+/// The networks' upload counters, summed.
 fn net_transfers(b: &Batch) -> Transfers {
     let mut s = Transfers::default();
-    for t in [b.ga.transfers, b.gct.transfers, b.gc.transfers] {
+    let twin = b
+        .twin
+        .iter()
+        .flat_map(|w| [w.gct2.transfers, w.gc2.transfers]);
+    for t in [b.ga.transfers, b.gct.transfers, b.gc.transfers]
+        .into_iter()
+        .chain(twin)
+    {
         s.uploads += t.uploads;
         s.upload_bytes += t.upload_bytes;
     }

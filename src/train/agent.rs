@@ -4,7 +4,7 @@
 //! over this struct.
 
 use crate::env::ObsBatch;
-use crate::gpu::nn_fused::FusedDdpg;
+use crate::gpu::nn_fused::FusedQ;
 use crate::gpu::{GpuContext, GpuError, GpuPasses, Transfers};
 use crate::nn::{Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnError, Workspace};
 use crate::train::normalize::{ObsFold, ObsNorm};
@@ -42,13 +42,13 @@ impl std::fmt::Debug for DevPasses {
     }
 }
 
-/// The fused device update of DDPG (`gpu::nn_fused`), shared like [`DevPasses`].
+/// The fused device update of DDPG and TD3 (`gpu::nn_fused`), shared like [`DevPasses`].
 #[derive(Clone)]
-pub struct FusedPasses(pub Arc<Mutex<FusedDdpg>>);
+pub struct FusedPasses(pub Arc<Mutex<FusedQ>>);
 
 impl FusedPasses {
     /// The device state, locked.
-    pub fn lock(&self) -> std::sync::MutexGuard<'_, FusedDdpg> {
+    pub fn lock(&self) -> std::sync::MutexGuard<'_, FusedQ> {
         // A panic while holding the lock leaves no half-updated host state behind it.
         self.0.lock().unwrap_or_else(|e| e.into_inner())
     }
@@ -228,7 +228,8 @@ pub struct Learner {
     pub reward_scale: Option<crate::train::normalize::RewardScale>,
     /// Running observation normalisation (`train.obs_norm`; saved in checkpoints), else `None`.
     pub obs_norm: Option<ObsNorm>,
-    /// DDPG's fused device update (`--backend gpu`; `train::ddpg::fused_update`), else `None`.
+    /// DDPG's and TD3's fused device update (`--backend gpu`; `train::ddpg::fused_step`), else
+    /// `None`.
     pub fused: Option<FusedPasses>,
 }
 
@@ -327,16 +328,17 @@ impl Learner {
 
     /// Runs every network pass of the updates on `ctx` (transformer networks only): the same
     /// update code, with [`GpuPasses`] instead of the CPU workspaces. Adam stays on the host.
-    /// DDPG also gets the fused update ([`FusedDdpg`]: its tensors stay on the device between
-    /// passes), which its update takes where the options allow (`train::ddpg::fused_update`).
+    /// DDPG and TD3 also get the fused update ([`FusedQ`]: the tensors stay on the device
+    /// between passes, one readback per update), which their updates take where the options
+    /// allow (`train::ddpg::fused_applies`).
     pub fn use_device(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
         for s in self.slots_mut() {
             s.dev = Some(DevPasses(Arc::new(Mutex::new(GpuPasses::new(
                 ctx, &s.net,
             )?))));
         }
-        if self.algo == Algo::Ddpg {
-            self.fused = Some(FusedPasses(Arc::new(Mutex::new(FusedDdpg::new(ctx)))));
+        if matches!(self.algo, Algo::Ddpg | Algo::Td3) {
+            self.fused = Some(FusedPasses(Arc::new(Mutex::new(FusedQ::new(ctx)))));
         }
         Ok(())
     }

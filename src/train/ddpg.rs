@@ -17,7 +17,7 @@ use super::agent::{bad_grad_tensor, Learner};
 use super::batch::Batch;
 use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
-use crate::gpu::nn_fused::{CriticState, UpdateInputs};
+use crate::gpu::nn_fused::{CriticState, TwinInputs, UpdateInputs};
 use crate::nn::NnError;
 
 // ---- ALGO LOGIC ----
@@ -56,7 +56,7 @@ pub fn fill(g: &mut [f32], value: f32) {
 }
 
 /// `sum (q - y)^2` in index order (the host sums the losses of both paths this way).
-fn sq_err_sum(q: &[f32], y: &[f32]) -> f32 {
+pub fn sq_err_sum(q: &[f32], y: &[f32]) -> f32 {
     q.iter().zip(y).map(|(&q, &y)| (q - y) * (q - y)).sum()
 }
 
@@ -190,36 +190,62 @@ pub fn update(
     Ok(out)
 }
 
-/// Whether [`update`] runs fused on the device: the device is attached (`Learner::use_device`),
-/// the actor loss is the plain `-mean Q` (TD3+BC, the anchor term and the pre-tanh penalty take
-/// the per-pass path) and the batch fits one storage binding per buffer (a larger one takes the
-/// per-pass path, which cuts it into chunks).
+/// Whether [`update`] (and TD3's) runs fused on the device: the device is attached
+/// (`Learner::use_device`), the actor loss is the plain `-mean Q` (TD3+BC, the anchor term and
+/// the pre-tanh penalty take the per-pass path), the batch fits one storage binding per buffer
+/// (a larger one takes the per-pass path, which cuts it into chunks), and for twin critics
+/// (TD3) both step plainly (observation normalisation steps them on the host: per-pass path).
 pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
     let plain_actor = t.td3bc_alpha <= 0.0
         && t.pretanh_penalty <= 0.0
         && (l.anchor.is_none() || t.anchor_weight <= 0.0);
+    let twin_ok = l
+        .critic2
+        .as_ref()
+        .is_none_or(|c| c.fold.is_none() && l.critic.fold.is_none());
     plain_actor
+        && twin_ok
         && l.fused
             .as_ref()
             .is_some_and(|f| f.lock().fits(&l.actor.net, &l.critic.net, b.obs.envs))
 }
 
-/// [`update`] with the passes fused on the device (`gpu::nn_fused`). With the critic's plain
-/// Adam step (no observation normalisation) the critic steps on the device and the whole update
-/// is one submission and one readback (the critic's stepped state, the actor gradient, the loss
-/// vectors); else one readback per phase with the critic's Adam on the host between them. The
-/// actor's Adam step, the soft targets and the losses (summed in the CPU path's order) stay on
+/// What a fused update returns to the algorithm: `Q(s, a)`, the targets, TD3's `Q2(s, a)` and
+/// `Q(s, mu(s))` (when the actor stepped), each `[B]`.
+pub struct FusedQs {
+    pub q: Vec<f32>,
+    pub y: Vec<f32>,
+    pub q2: Option<Vec<f32>>,
+    pub q_actor: Option<Vec<f32>>,
+}
+
+/// The device half of a fused DDPG / TD3 update (`gpu::nn_fused`), the critics and the actor
+/// (`actor_now`) stepped, their targets not: `noise` = TD3's target smoothing noise (twin
+/// critics), drawn by the caller. With the critics' plain Adam step the critics step on the
+/// device and the whole update is one submission and one readback (their stepped state, the
+/// actor gradient, the loss vectors); else (DDPG with observation normalisation) one readback
+/// per phase with the critic's Adam on the host between them. The actor's Adam step stays on
 /// the host.
-fn fused_update(
+pub fn fused_step(
     l: &mut Learner,
     b: &Batch,
     t: &TrainConfig,
-    train_actor: bool,
-) -> Result<Losses, UpdateError> {
+    noise: Option<&[f32]>,
+    actor_now: bool,
+) -> Result<FusedQs, UpdateError> {
     let dev = l.fused.clone().ok_or(UpdateError::Missing("fused"))?;
     let mut dev = dev.lock();
     let device = |e: crate::gpu::GpuError| UpdateError::Nn(NnError::Device(e.to_string()));
     let disc = slot_discounts(b, t.gamma);
+    let twin = match (noise, l.critic2.as_ref()) {
+        (Some(noise), Some(c2)) => Some(TwinInputs {
+            critic_target: &c2.target,
+            critic: &c2.p,
+            noise,
+        }),
+        (None, None) => None,
+        _ => return Err(UpdateError::Missing("critic2 or its target noise")),
+    };
     let x = UpdateInputs {
         params: (&l.actor.target, &l.critic.target, &l.critic.p),
         nets: (&l.actor.net, &l.critic.net),
@@ -229,46 +255,75 @@ fn fused_update(
         rew: &b.rew,
         disc: &disc,
         done: &b.done,
+        twin,
     };
-    let (q, y, q_actor) = if l.critic.fold.is_none() {
-        let mut c = CriticState::default();
-        let actor = train_actor.then_some((&l.actor.p[..], &mut l.actor.grads[..]));
+    let out = if l.critic.fold.is_none() {
+        let (mut c, mut c2) = (CriticState::default(), CriticState::default());
+        let actor = actor_now.then_some((&l.actor.p[..], &mut l.actor.grads[..]));
+        let twin_state = l.critic2.as_ref().map(|s| (&s.adam, &mut c2));
         let o = dev
-            .update(&x, &l.critic.adam, actor, &mut c)
+            .update(&x, &l.critic.adam, actor, &mut c, twin_state)
             .map_err(device)?;
-        l.critic.grads = c.grads;
-        if let Some(t) = bad_grad_tensor(&l.critic) {
-            return Err(UpdateError::NonFinite(t));
+        let twin = l.critic2.as_mut().map(|s| (s, c2));
+        for (s, c) in [(&mut l.critic, c)].into_iter().chain(twin) {
+            s.grads = c.grads;
+            if let Some(t) = bad_grad_tensor(s) {
+                return Err(UpdateError::NonFinite(t));
+            }
+            s.p = c.p;
+            s.adam.m = c.m;
+            s.adam.v = c.v;
+            s.adam.t += 1;
         }
-        l.critic.p = c.p;
-        l.critic.adam.m = c.m;
-        l.critic.adam.v = c.v;
-        l.critic.adam.t += 1;
-        (o.q, o.y, o.q_actor)
+        FusedQs {
+            q: o.q,
+            y: o.y,
+            q2: o.q2,
+            q_actor: o.q_actor,
+        }
     } else {
         let c = dev.critic_pass(&x, &mut l.critic.grads).map_err(device)?;
         if let Some(t) = bad_grad_tensor(&l.critic) {
             return Err(UpdateError::NonFinite(t));
         }
         l.critic.step();
-        let q_actor = match train_actor {
+        let q_actor = match actor_now {
             true => Some(
                 dev.actor_pass((&l.actor.p, &l.critic.p), &mut l.actor.grads)
                     .map_err(device)?,
             ),
             false => None,
         };
-        (c.q, c.y, q_actor)
+        FusedQs {
+            q: c.q,
+            y: c.y,
+            q2: None,
+            q_actor,
+        }
     };
-    let bn = q.len() as f32;
-    let closs = sq_err_sum(&q, &y) / bn;
-    let mean_q = q.iter().sum::<f32>() / bn;
-    let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
-    if let Some(q) = q_actor {
+    if out.q_actor.is_some() {
         if let Some(t) = bad_grad_tensor(&l.actor) {
             return Err(UpdateError::NonFinite(t));
         }
         l.actor.step();
+    }
+    Ok(out)
+}
+
+/// [`update`] fused on the device ([`fused_step`]); the losses summed on the host in the CPU
+/// path's order, the soft targets on the host.
+fn fused_update(
+    l: &mut Learner,
+    b: &Batch,
+    t: &TrainConfig,
+    train_actor: bool,
+) -> Result<Losses, UpdateError> {
+    let f = fused_step(l, b, t, None, train_actor)?;
+    let bn = f.q.len() as f32;
+    let closs = sq_err_sum(&f.q, &f.y) / bn;
+    let mean_q = f.q.iter().sum::<f32>() / bn;
+    let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
+    if let Some(q) = f.q_actor {
         out.push(("losses/actor", -q.iter().sum::<f32>() / bn));
         l.actor.soft_update(t.tau);
     }

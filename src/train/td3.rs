@@ -1,9 +1,14 @@
 //! TD3 (Fujimoto et al. 2018): DDPG with twin critics (the smaller target Q), target policy
 //! smoothing (clipped Gaussian noise on the target action) and delayed actor/target updates.
+//! With `--backend gpu` the update runs fused on the device where DDPG's does
+//! (`ddpg::fused_applies`): one readback per update, the noise drawn on the host from the same
+//! stream and uploaded.
 
-use super::agent::Learner;
+use super::agent::{rollout_actions, Learner};
 use super::batch::Batch;
-use super::ddpg::{actor_step, critic_step, slot_discounts, td_target};
+use super::ddpg::{
+    actor_step, critic_step, fused_applies, fused_step, slot_discounts, sq_err_sum, td_target,
+};
 use super::rng::SplitMix64;
 use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
@@ -18,12 +23,16 @@ pub fn update(
     rng: &mut SplitMix64,
     train_actor: bool,
 ) -> Result<Losses, UpdateError> {
-    let mut a2 = Vec::new();
-    l.actor.forward_target(&b.next, None, &mut a2)?;
-    for a in a2.iter_mut() {
-        let eps = (t.td3_target_noise * rng.normal()).clamp(-t.td3_noise_clip, t.td3_noise_clip);
-        *a = (*a + eps).clamp(-1.0, 1.0);
+    if fused_applies(l, b, t) {
+        let noise = smoothing_noise(b.agents(), t, rng);
+        return fused_update(l, b, t, &noise, train_actor);
     }
+    let mut mu2 = Vec::new();
+    l.actor.forward_target(&b.next, None, &mut mu2)?;
+    // `clamp(mu'(s') + eps, -1, 1)`: the rollout's exploration step, the twin of the kernel the
+    // fused update runs.
+    let mut a2 = smoothing_noise(b.agents(), t, rng);
+    rollout_actions(&mu2, &mut a2, true);
     let mut q1 = Vec::new();
     let mut q2 = Vec::new();
     l.critic.forward_target(&b.next, Some(&a2), &mut q1)?;
@@ -49,6 +58,47 @@ pub fn update(
             if let Some(v) = anchor {
                 out.push(("losses/anchor", v));
             }
+            l.actor.soft_update(t.tau);
+        }
+        l.critic.soft_update(t.tau);
+        if let Some(c) = l.critic2.as_mut() {
+            c.soft_update(t.tau);
+        }
+    }
+    Ok(out)
+}
+
+/// The target policy smoothing noise of a batch of `agents` (`[B, 2]`): `clip(sigma eps, -c, c)`,
+/// drawn in the order the CPU path adds it to the target actions.
+fn smoothing_noise(agents: usize, t: &TrainConfig, rng: &mut SplitMix64) -> Vec<f32> {
+    (0..agents * 2)
+        .map(|_| (t.td3_target_noise * rng.normal()).clamp(-t.td3_noise_clip, t.td3_noise_clip))
+        .collect()
+}
+
+/// [`update`] fused on the device (`ddpg::fused_step`, one readback) from the smoothing
+/// `noise` (drawn from the same stream as the CPU path's): the smoothed target actions, both
+/// critics and the delayed actor on the device; losses and soft targets on the host as above.
+fn fused_update(
+    l: &mut Learner,
+    b: &Batch,
+    t: &TrainConfig,
+    noise: &[f32],
+    train_actor: bool,
+) -> Result<Losses, UpdateError> {
+    let targets_now = (l.updates + 1).is_multiple_of(t.td3_policy_delay as u64);
+    let f = fused_step(l, b, t, Some(noise), targets_now && train_actor)?;
+    let q2 = f.q2.ok_or(UpdateError::Missing("critic2"))?;
+    let bn = f.q.len() as f32;
+    l.updates += 1;
+    let mut out = vec![
+        ("losses/critic", sq_err_sum(&f.q, &f.y) / bn),
+        ("losses/critic2", sq_err_sum(&q2, &f.y) / bn),
+        ("losses/q_mean", f.q.iter().sum::<f32>() / bn),
+    ];
+    if targets_now {
+        if let Some(q) = f.q_actor {
+            out.push(("losses/actor", -q.iter().sum::<f32>() / bn));
             l.actor.soft_update(t.tau);
         }
         l.critic.soft_update(t.tau);
