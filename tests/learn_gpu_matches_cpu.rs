@@ -54,14 +54,7 @@ fn update(
     envs: usize,
 ) -> Vec<Vec<(&'static str, f32)>> {
     let p = Params::new(cfg);
-    let c = UpdateCtx {
-        p: &p,
-        t: &cfg.train,
-        envs,
-        iter: 0,
-        iterations: 10,
-        env_steps: 1 << 20,
-    };
+    let c = UpdateCtx::single(&p, &cfg.train, envs);
     let losses = algo::update(l.algo, l, replay, &mut Batch::default(), rng, &c).unwrap();
     assert!(!losses.is_empty());
     losses
@@ -248,9 +241,10 @@ fn chunked_device_passes_match_the_cpu() {
 /// between the passes, the TD target and the MSE gradient are kernels, the critics step by Adam
 /// on the device) against the CPU update: every tensor after the step as above, the logged
 /// losses, and its traffic: exactly one readback per update, with or without the actor (TD3:
-/// two updates, the second with the delayed actor), none by the per-pass path. With observation normalisation (the critic's Adam steps in the folded
-/// parametrisation, on the host) one readback per phase; TD3+BC (not fused) takes the per-pass
-/// path; both still match.
+/// two updates, the second with the delayed actor), none by the per-pass path. With the
+/// critic's Adam on the host (`device_adam = false`, or observation normalisation: Adam steps
+/// in the folded parametrisation) one readback per phase; TD3+BC (not fused) takes the
+/// per-pass path; all still match.
 #[test]
 fn fused_ddpg_and_td3_updates_match_the_cpu_in_one_readback() {
     let Some(ctx) = common::gpu("fused_ddpg_and_td3_updates_match_the_cpu_in_one_readback") else {
@@ -260,6 +254,7 @@ fn fused_ddpg_and_td3_updates_match_the_cpu_in_one_readback() {
     let cases = [
         ("fused", Algo::Ddpg, 0, 0.0, false),
         ("critic only", Algo::Ddpg, 1, 0.0, false),
+        ("host adam", Algo::Ddpg, 0, 0.0, false),
         ("td3", Algo::Td3, 0, 0.0, false),
         ("obs_norm", Algo::Ddpg, 0, 0.0, true),
         ("td3bc", Algo::Ddpg, 0, 2.5, false),
@@ -280,6 +275,9 @@ fn fused_ddpg_and_td3_updates_match_the_cpu_in_one_readback() {
         let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
         let (mut gpu, mut rg) = (l0.clone(), rng0);
         gpu.use_device(&ctx).unwrap();
+        if case == "host adam" {
+            gpu.fused.as_ref().unwrap().lock().device_adam = false;
+        }
         let lg = update(&cfg, &mut gpu, &replay, &mut rg, envs);
         assert_eq!(rc.below(1 << 40), rg.below(1 << 40), "{case}");
         let worst = if obs_norm {
@@ -334,7 +332,9 @@ fn fused_ddpg_and_td3_updates_match_the_cpu_in_one_readback() {
                 assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
                 assert_eq!(keys.contains(&"losses/actor"), case == "fused", "{keys:?}");
             }
-            "obs_norm" => assert_eq!((fused.readbacks, passes), (2, 0), "{fused:?}"),
+            "obs_norm" | "host adam" => {
+                assert_eq!((fused.readbacks, passes), (2, 0), "{fused:?}")
+            }
             _ => assert_eq!((fused.readbacks, passes > 0), (0, true), "{fused:?}"),
         }
         assert_eq!(gpu.transfers().unwrap().readbacks, fused.readbacks + passes);

@@ -84,6 +84,10 @@ pub struct FusedQ {
     cur: Option<Batch>,
     /// Host <-> device traffic of the fused updates.
     pub transfers: Transfers,
+    /// The critics' Adam step on the device ([`FusedQ::update`]; the default). `false`: on the
+    /// host between [`FusedQ::critic_pass`] and [`FusedQ::actor_pass`] (DDPG only; TD3 then
+    /// runs pass by pass), for measuring the one against the other (`benches/gpu_update.rs`).
+    pub device_adam: bool,
 }
 
 /// The host's side of one update: parameters, networks and the batch.
@@ -127,6 +131,7 @@ impl FusedQ {
             ctx: ctx.clone(),
             cur: None,
             transfers: Transfers::default(),
+            device_adam: true,
         }
     }
 

@@ -75,6 +75,20 @@ pub struct UpdateCtx<'a> {
     pub env_steps: u64,
 }
 
+impl<'a> UpdateCtx<'a> {
+    /// The first iteration of ten, past any warm-up: one update alone (tests and benchmarks).
+    pub fn single(p: &'a Params, t: &'a TrainConfig, envs: usize) -> Self {
+        Self {
+            p,
+            t,
+            envs,
+            iter: 0,
+            iterations: 10,
+            env_steps: 1 << 20,
+        }
+    }
+}
+
 /// The update of one iteration: TRPO one trust-region step and PPO its epochs on the fresh
 /// rollout; DDPG / TD3 / SAC `updates_per_iter` minibatch updates from the ring once
 /// `warmup_slots` env-slots are in it (the actor only after `actor_delay_iters`). Returns the

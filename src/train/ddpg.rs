@@ -194,20 +194,22 @@ pub fn update(
 /// (`Learner::use_device`), the actor loss is the plain `-mean Q` (TD3+BC, the anchor term and
 /// the pre-tanh penalty take the per-pass path), the batch fits one storage binding per buffer
 /// (a larger one takes the per-pass path, which cuts it into chunks), and for twin critics
-/// (TD3) both step plainly (observation normalisation steps them on the host: per-pass path).
+/// (TD3) both step plainly on the device (observation normalisation steps them on the host:
+/// per-pass path).
 pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
     let plain_actor = t.td3bc_alpha <= 0.0
         && t.pretanh_penalty <= 0.0
         && (l.anchor.is_none() || t.anchor_weight <= 0.0);
-    let twin_ok = l
-        .critic2
-        .as_ref()
-        .is_none_or(|c| c.fold.is_none() && l.critic.fold.is_none());
-    plain_actor
-        && twin_ok
-        && l.fused
+    let twin_ok = |device_adam: bool| {
+        l.critic2
             .as_ref()
-            .is_some_and(|f| f.lock().fits(&l.actor.net, &l.critic.net, b.obs.envs))
+            .is_none_or(|c| device_adam && c.fold.is_none() && l.critic.fold.is_none())
+    };
+    plain_actor
+        && l.fused.as_ref().is_some_and(|f| {
+            let f = f.lock();
+            twin_ok(f.device_adam) && f.fits(&l.actor.net, &l.critic.net, b.obs.envs)
+        })
 }
 
 /// What a fused update returns to the algorithm: `Q(s, a)`, the targets, TD3's `Q2(s, a)` and
@@ -257,7 +259,7 @@ pub fn fused_step(
         done: &b.done,
         twin,
     };
-    let out = if l.critic.fold.is_none() {
+    let out = if l.critic.fold.is_none() && dev.device_adam {
         let (mut c, mut c2) = (CriticState::default(), CriticState::default());
         let actor = actor_now.then_some((&l.actor.p[..], &mut l.actor.grads[..]));
         let twin_state = l.critic2.as_ref().map(|s| (&s.adam, &mut c2));
