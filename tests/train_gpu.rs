@@ -328,16 +328,14 @@ fn bench_train_backend_gpu_reports_env_steps() {
     assert_eq!(v["iterations"], 2);
     assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert!(v["rollout_share"].as_f64().unwrap() > 0.0, "{v}");
-    // The learner on the device, reported apart from the rollouts (PPO, the default algorithm:
-    // one readback per forward or backward pass, at least 2 per minibatch step).
+    // The learner on the device, reported apart from the rollouts (DDPG, the bench's default
+    // algorithm: the fused update, exactly one readback per update).
+    assert_eq!(v["algo"], "ddpg", "{v}");
     assert_eq!(v["update_device"], "gpu", "{v}");
     assert!(v["learner_updates_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert!(v["learner_agents_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert!(v["rollout_env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
-    assert!(
-        v["update_readbacks_per_update"].as_f64().unwrap() >= 2.0,
-        "{v}"
-    );
+    assert_eq!(v["update_readbacks_per_update"].as_f64(), Some(1.0), "{v}");
 }
 
 #[test]

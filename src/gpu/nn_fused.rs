@@ -318,8 +318,10 @@ impl FusedQ {
 
     /// One whole update in one submission and one readback (see the module doc), the critic
     /// stepped by Adam on the device from the host state `critic_adam` (its step count is the
-    /// host's to advance); `actor = None`: the critic alone (the actor-delay phase). Writes the
-    /// critic's stepped state into `critic_out` and the actor gradient into `actor_grads`.
+    /// host's to advance); `actor = Some((parameters, gradient))` also runs phase 2 and writes
+    /// the actor gradient there, `None` the critic alone (the actor-delay phase, TD3's delayed
+    /// updates). Writes the critic's stepped state into `critic_out` (TD3: the second critic's,
+    /// from `twin_state`'s Adam state, into its `CriticState`).
     pub fn update(
         &mut self,
         x: &UpdateInputs<'_>,
