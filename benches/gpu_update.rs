@@ -1,7 +1,8 @@
 //! Criterion benchmarks of one DDPG update on the device (ci-small, 64 envs: batches of 128
 //! slots x 3 UAVs = 384 agents, sampled from a replay of one rollout): pass by pass
 //! (`GpuPasses`, 8 readbacks), fused with the critic's Adam on the host (2 readbacks) and fused
-//! with it on the device (1 readback), and the CPU update for scale. Throughput in updates.
+//! with it on the device (1 readback), the CPU update for scale, and the host's minibatch
+//! sampling and observation building alone (part of every variant). Throughput in updates.
 //! Without an adapter it prints why and measures nothing.
 
 use acp_gpu::config::Config;
@@ -54,6 +55,14 @@ fn gpu_update(c: &mut Criterion) {
     grp.throughput(Throughput::Elements(1));
     grp.sample_size(10);
     grp.measurement_time(Duration::from_secs(8));
+    // The host's share of every variant: sampling the minibatch and building its observations
+    // (s and s') from the compact replay slots.
+    let (mut rng, mut batch) = (SplitMix64::new(3), Batch::default());
+    let n_step = (cfg.train.n_step as usize, envs, cfg.train.gamma);
+    let slots = cfg.train.batch_slots as usize;
+    grp.bench_function("cpu_ddpg_batch_sample", |b| {
+        b.iter(|| batch.sample_n(&replay, &p, slots, n_step, &mut rng))
+    });
     for name in [
         "cpu_ddpg_update",
         "gpu_ddpg_update_per_pass",
