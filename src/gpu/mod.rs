@@ -13,9 +13,12 @@ pub mod coverage_reward;
 pub mod env;
 pub mod kernel;
 pub mod move_uavs;
+pub mod nn_adam;
 pub mod nn_attention;
 pub mod nn_concat;
+pub mod nn_fused;
 pub mod nn_linear;
+pub mod nn_loss;
 pub mod nn_net;
 pub mod nn_passes;
 pub mod observe_env;
@@ -32,7 +35,7 @@ pub use kernel::{Access, Binding, Kernel, Shader};
 pub use nn_passes::GpuPasses;
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 10] {
+pub fn all_shaders() -> [&'static Shader<'static>; 12] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -44,6 +47,8 @@ pub fn all_shaders() -> [&'static Shader<'static>; 10] {
         &nn_attention::SHADER,
         &nn_concat::SHADER,
         &rollout_actions::SHADER,
+        &nn_loss::SHADER,
+        &nn_adam::SHADER,
     ]
 }
 

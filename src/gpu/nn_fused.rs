@@ -1,0 +1,652 @@
+//! A DDPG or TD3 update with its intermediate tensors kept on the device: the target actor's
+//! actions are copied buffer to buffer into the target critic's action input (TD3: smoothed
+//! there by `rollout_actions.wgsl` from noise drawn on the host, then copied to the second
+//! target critic), the TD target and the MSE gradients are `nn_loss` kernels, the critics step
+//! by `nn_adam` kernels, the policy's `dQ/da` is copied into the actor's output gradient, and
+//! the update ends in one readback (one staging buffer, one map) of everything the host needs.
+//!
+//! The actor's gradient goes through the critic *after* its Adam step (as on the CPU,
+//! `train::ddpg`), so the critic's optimiser decides the readbacks:
+//! - [`FusedQ::update`], Adam on the device for the critics (`nn_adam.wgsl`): one submission
+//!   and **one readback per update**: phase 1 (`a2 = mu'(s')`, `q2 = Q'(s', a2)`, `y = r + disc
+//!   (1 - done) q2` (TD3: the smaller of two target critics), `q = Q(s, a)`, `dL/dq = 2 (q - y)
+//!   / B`, critic backward; TD3's second critic alike), the critics' Adam steps on their flat
+//!   parameters, the first critic's stepped parameters copied into its layers, phase 2 (`a =
+//!   mu(s)`, `Q(s, a)`, `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward) when the
+//!   actor steps (DDPG: every update; TD3: every `td3_policy_delay`), then the critics' new
+//!   parameters, moments and clipped gradients, the actor gradient and the loss vectors in one
+//!   staging buffer. The host keeps the authoritative state (it uploads the critics' parameters
+//!   and moments each update and takes the stepped ones back); the actor's Adam step, the soft
+//!   targets and the losses stay on the host.
+//! - [`FusedQ::critic_pass`] then [`FusedQ::actor_pass`] (DDPG), Adam on the host: one
+//!   readback per phase, for a critic whose Adam step is not the plain one (observation
+//!   normalisation steps in another parametrisation, `agent::Slot::step`).
+//!
+//! The batch must fit one storage binding per buffer ([`FusedQ::fits`]); a larger one runs
+//! through the per-pass path (`GpuPasses`, which cuts it into chunks). Every gradient is one
+//! kernel's fixed-order sum over the batch: the same inputs give bit-identical results.
+
+use super::buffers::{storage, submit_and_read, upload, Transfers};
+use super::nn_adam::AdamGpu;
+use super::nn_loss::LossOp;
+use super::nn_net::GpuNet;
+use super::nn_passes::max_chunk_envs;
+use super::rollout_actions::RolloutActions;
+use super::{GpuContext, GpuError};
+use crate::nn::{Adam, Net, ObsRef};
+
+/// The buffers of one batch size.
+struct Batch {
+    slots: usize,
+    /// Actor and target actor (the phases use it with different parameters, in different
+    /// submissions).
+    ga: GpuNet,
+    /// Target critic on `s'`.
+    gct: GpuNet,
+    /// Critic: on `(s, a)` in phase 1, on `(s, mu(s))` in phase 2.
+    gc: GpuNet,
+    r: wgpu::Buffer,
+    disc: wgpu::Buffer,
+    done: wgpu::Buffer,
+    y: wgpu::Buffer,
+    /// Phase 1's `q`, kept while phase 2 runs the critic again.
+    q_saved: wgpu::Buffer,
+    /// The actor's parameters, flat, copied into `ga` after the target actor's forward.
+    actor_flat: wgpu::Buffer,
+    /// The critic's Adam step.
+    adam: AdamGpu,
+    td: LossOp,
+    mse: LossOp,
+    fill: LossOp,
+    /// TD3's second critic and its target, else `None`.
+    twin: Option<Twin>,
+    /// Phase 1 ran on the batch now on the device (phase 2 reads its observations).
+    critic_done: bool,
+}
+
+/// TD3's additions: the second critic and target critic, its MSE gradient, its Adam step, and
+/// the target policy smoothing (`rollout_actions.wgsl`: `clamp(mu'(s') + eps, -1, 1)` in place
+/// of the noise `eps`, drawn on the host, uploaded into the first target critic's actions).
+struct Twin {
+    gct2: GpuNet,
+    gc2: GpuNet,
+    mse2: LossOp,
+    adam2: AdamGpu,
+    /// Phase 1's `Q2(s, a)`.
+    q2_saved: wgpu::Buffer,
+    smooth: RolloutActions,
+}
+
+/// The device state of fused DDPG / TD3 updates, built at the first batch (and again if its size
+/// changes); counts its traffic as `GpuPasses` does.
+pub struct FusedQ {
+    ctx: GpuContext,
+    cur: Option<Batch>,
+    /// Host <-> device traffic of the fused updates.
+    pub transfers: Transfers,
+    /// The critics' Adam step on the device ([`FusedQ::update`]; the default). `false`: on the
+    /// host between [`FusedQ::critic_pass`] and [`FusedQ::actor_pass`] (DDPG only; TD3 then
+    /// runs pass by pass), for measuring the one against the other (`benches/gpu_update.rs`).
+    pub device_adam: bool,
+}
+
+/// The host's side of one update: parameters, networks and the batch.
+pub struct UpdateInputs<'a> {
+    /// The target actor's, the target critic's and the critic's parameters.
+    pub params: (&'a [f32], &'a [f32], &'a [f32]),
+    /// The actor and critic networks (shapes; the targets have the same).
+    pub nets: (&'a Net, &'a Net),
+    /// States `s` and next states `s'` of the batch's slots.
+    pub obs: ObsRef<'a, f32>,
+    pub next: ObsRef<'a, f32>,
+    /// Replay actions and rewards per agent, bootstrap discounts and done flags per slot.
+    pub act: &'a [f32],
+    pub rew: &'a [f32],
+    pub disc: &'a [f32],
+    pub done: &'a [f32],
+    /// TD3's second critic, else `None`.
+    pub twin: Option<TwinInputs<'a>>,
+}
+
+/// TD3's inputs besides DDPG's.
+pub struct TwinInputs<'a> {
+    /// The second target critic's and critic's parameters.
+    pub critic_target: &'a [f32],
+    pub critic: &'a [f32],
+    /// The target policy smoothing noise `[B, 2]`, clipped, drawn on the host.
+    pub noise: &'a [f32],
+}
+
+/// What phase 1 reads back besides the critic gradient.
+pub struct CriticOut {
+    /// `Q(s, a)` `[B]`.
+    pub q: Vec<f32>,
+    /// The TD targets `[B]`.
+    pub y: Vec<f32>,
+}
+
+impl FusedQ {
+    pub fn new(ctx: &GpuContext) -> Self {
+        Self {
+            ctx: ctx.clone(),
+            cur: None,
+            transfers: Transfers::default(),
+            device_adam: true,
+        }
+    }
+
+    /// Whether a batch of `slots` envs of `actor` and `critic` fits the device in one piece.
+    pub fn fits(&self, actor: &Net, critic: &Net, slots: usize) -> bool {
+        let lim = self.ctx.limits.max_storage_buffer_binding_size;
+        slots <= max_chunk_envs(actor, lim).min(max_chunk_envs(critic, lim))
+    }
+
+    fn batch(
+        &mut self,
+        (actor, critic): (&Net, &Net),
+        slots: usize,
+        twin: bool,
+    ) -> Result<&mut Batch, GpuError> {
+        if self.cur.as_ref().map(|b| (b.slots, b.twin.is_some())) != Some((slots, twin)) {
+            if !self.fits(actor, critic, slots) {
+                return Err(GpuError::Invalid {
+                    what: "fused DDPG update".into(),
+                    reason: format!("a batch of {slots} slots exceeds one storage binding"),
+                });
+            }
+            let ctx = &self.ctx;
+            let agents = slots * actor.cfg.n_uavs;
+            // Set-up traffic is not the updates' (as `GpuPasses` counts it).
+            let t = &mut Transfers::default();
+            let (ga, gct, gc) = (
+                GpuNet::new(ctx, actor, slots)?,
+                GpuNet::new(ctx, critic, slots)?,
+                GpuNet::new(ctx, critic, slots)?,
+            );
+            let bytes = |n: usize| (n * 4) as u64;
+            let (r, disc, done, y) = (
+                storage(ctx, "ddpg rewards", bytes(agents)),
+                storage(ctx, "ddpg discounts", bytes(slots)),
+                storage(ctx, "ddpg done", bytes(slots)),
+                storage(ctx, "ddpg targets", bytes(agents)),
+            );
+            let q_saved = storage(ctx, "ddpg q", bytes(agents));
+            let actor_flat = storage(ctx, "ddpg actor params", bytes(actor.num_params()));
+            let adam = AdamGpu::new(ctx, critic.num_params())?;
+            let n = actor.cfg.n_uavs;
+            let twin = match twin {
+                true => {
+                    let (gct2, gc2) = (
+                        GpuNet::new(ctx, critic, slots)?,
+                        GpuNet::new(ctx, critic, slots)?,
+                    );
+                    let (o, d) = (gc2.out_buffer(), gc2.d_out_buffer());
+                    let count = agents * actor.out_dim();
+                    Some(Twin {
+                        mse2: LossOp::mse_grad(ctx, o, &y, d, agents, t)?,
+                        adam2: AdamGpu::new(ctx, critic.num_params())?,
+                        q2_saved: storage(ctx, "td3 q2", bytes(agents)),
+                        smooth: RolloutActions::new(
+                            ctx,
+                            ga.out_buffer(),
+                            gct.act_buffer(),
+                            count,
+                            true,
+                            t,
+                        )?,
+                        gct2,
+                        gc2,
+                    })
+                }
+                false => None,
+            };
+            let td = LossOp::td_target(
+                ctx,
+                gct.out_buffer(),
+                twin.as_ref().map(|w| w.gct2.out_buffer()),
+                &r,
+                &disc,
+                &done,
+                &y,
+                (agents, n),
+                t,
+            )?;
+            let mse = LossOp::mse_grad(ctx, gc.out_buffer(), &y, gc.d_out_buffer(), agents, t)?;
+            let fill = LossOp::fill(ctx, gc.d_out_buffer(), agents, -1.0 / agents as f32, t)?;
+            self.cur = Some(Batch {
+                slots,
+                ga,
+                gct,
+                gc,
+                r,
+                disc,
+                done,
+                y,
+                q_saved,
+                actor_flat,
+                adam,
+                td,
+                mse,
+                fill,
+                twin,
+                critic_done: false,
+            });
+        }
+        self.cur
+            .as_mut()
+            .ok_or_else(|| GpuError::Wgpu("fused DDPG state missing".into()))
+    }
+
+    /// Phase 1 (see the module doc): writes the critic gradient into `grads` (summed over the
+    /// batch) and returns `q` and `y`.
+    pub fn critic_pass(
+        &mut self,
+        x: &UpdateInputs<'_>,
+        grads: &mut [f32],
+    ) -> Result<CriticOut, GpuError> {
+        let ctx = self.ctx.clone();
+        if x.twin.is_some() {
+            return Err(GpuError::Invalid {
+                what: "fused critic pass".into(),
+                reason: "twin critics step on the device only (FusedQ::update)".into(),
+            });
+        }
+        let b = self.batch(x.nets, x.obs.envs, false)?;
+        let agents = b.ga.b;
+        b.critic_done = false;
+        let before = net_transfers(b);
+        let mut t = Transfers::default();
+        b.upload_phase1(&ctx, x, &mut t)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        b.record_phase1(&ctx, &mut enc)?;
+        let mut out = CriticOut {
+            q: vec![0.0; agents],
+            y: vec![0.0; agents],
+        };
+        read_grads_and(
+            &ctx,
+            enc,
+            &b.gc,
+            grads,
+            &mut [(b.gc.out_buffer(), &mut out.q), (&b.y, &mut out.y)],
+            &mut t,
+        )?;
+        b.critic_done = true;
+        let after = net_transfers(b);
+        self.add(t, before, after);
+        Ok(out)
+    }
+
+    /// Phase 2 (see the module doc) on the batch of the last [`FusedQ::critic_pass`], at the
+    /// actor's and the (stepped) critic's parameters: writes the actor gradient into `grads`
+    /// and returns `Q(s, mu(s))` `[B]`.
+    pub fn actor_pass(
+        &mut self,
+        (actor, critic): (&[f32], &[f32]),
+        grads: &mut [f32],
+    ) -> Result<Vec<f32>, GpuError> {
+        let ctx = self.ctx.clone();
+        let b = match self.cur.as_mut() {
+            Some(b) if b.critic_done => b,
+            _ => {
+                return Err(GpuError::Invalid {
+                    what: "fused DDPG actor pass".into(),
+                    reason: "needs the critic pass on the same batch first".into(),
+                })
+            }
+        };
+        b.critic_done = false;
+        let before = net_transfers(b);
+        let mut t = Transfers::default();
+        b.ga.upload_params(&ctx, actor)?;
+        b.gc.upload_params(&ctx, critic)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        b.record_phase2(&ctx, &mut enc)?;
+        let mut q = vec![0.0; b.gc.b];
+        read_grads_and(
+            &ctx,
+            enc,
+            &b.ga,
+            grads,
+            &mut [(b.gc.out_buffer(), &mut q)],
+            &mut t,
+        )?;
+        let after = net_transfers(b);
+        self.add(t, before, after);
+        Ok(q)
+    }
+
+    /// One whole update in one submission and one readback (see the module doc), the critic
+    /// stepped by Adam on the device from the host state `critic_adam` (its step count is the
+    /// host's to advance); `actor = Some((parameters, gradient))` also runs phase 2 and writes
+    /// the actor gradient there, `None` the critic alone (the actor-delay phase, TD3's delayed
+    /// updates). Writes the critic's stepped state into `critic_out` (TD3: the second critic's,
+    /// from `twin_state`'s Adam state, into its `CriticState`).
+    pub fn update(
+        &mut self,
+        x: &UpdateInputs<'_>,
+        critic_adam: &Adam<f32>,
+        actor: Option<(&[f32], &mut [f32])>,
+        critic_out: &mut CriticState,
+        twin_state: Option<(&Adam<f32>, &mut CriticState)>,
+    ) -> Result<FusedOut, GpuError> {
+        let ctx = self.ctx.clone();
+        let b = self.batch(x.nets, x.obs.envs, x.twin.is_some())?;
+        b.critic_done = false;
+        let before = net_transfers(b);
+        let mut t = Transfers::default();
+        b.upload_phase1(&ctx, x, &mut t)?;
+        b.adam.upload_state(&ctx, critic_adam, x.params.2, &mut t)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        b.record_phase1(&ctx, &mut enc)?;
+        let qb = b.q_saved.size();
+        enc.copy_buffer_to_buffer(b.gc.out_buffer(), 0, &b.q_saved, 0, qb);
+        b.gc.record_grads_into(&mut enc, &b.adam.g);
+        b.adam.record(&ctx, &mut enc)?;
+        let n = b.gc.b;
+        let mut out = FusedOut {
+            q: vec![0.0; n],
+            y: vec![0.0; n],
+            q2: None,
+            q_actor: None,
+        };
+        let mut q2 = vec![0.0; n];
+        let mut twin_parts: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = Vec::new();
+        match (&b.twin, x.twin.as_ref(), twin_state) {
+            (Some(w), Some(xt), Some((adam2, c2))) => {
+                w.adam2.upload_state(&ctx, adam2, xt.critic, &mut t)?;
+                enc.copy_buffer_to_buffer(w.gc2.out_buffer(), 0, &w.q2_saved, 0, qb);
+                w.gc2.record_grads_into(&mut enc, &w.adam2.g);
+                w.adam2.record(&ctx, &mut enc)?;
+                let nc = w.adam2.n;
+                for v in [&mut c2.p, &mut c2.m, &mut c2.v, &mut c2.grads] {
+                    v.resize(nc, 0.0);
+                }
+                twin_parts.push((&w.q2_saved, &mut q2));
+                twin_parts.push((&w.adam2.p, &mut c2.p));
+                twin_parts.push((&w.adam2.m, &mut c2.m));
+                twin_parts.push((&w.adam2.v, &mut c2.v));
+                twin_parts.push((&w.adam2.g, &mut c2.grads));
+            }
+            (None, None, None) => {}
+            _ => {
+                return Err(GpuError::Invalid {
+                    what: "fused update".into(),
+                    reason: "the second critic's inputs, state and buffers must come together"
+                        .into(),
+                })
+            }
+        }
+        let nc = b.adam.n;
+        for v in [
+            &mut critic_out.p,
+            &mut critic_out.m,
+            &mut critic_out.v,
+            &mut critic_out.grads,
+        ] {
+            v.resize(nc, 0.0);
+        }
+        let mut extra: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = vec![
+            (&b.q_saved, &mut out.q),
+            (&b.y, &mut out.y),
+            (&b.adam.p, &mut critic_out.p),
+            (&b.adam.m, &mut critic_out.m),
+            (&b.adam.v, &mut critic_out.v),
+            (&b.adam.g, &mut critic_out.grads),
+        ];
+        let twin = !twin_parts.is_empty();
+        extra.append(&mut twin_parts);
+        let mut q_actor = vec![0.0; n];
+        match actor {
+            Some((p, grads)) => {
+                upload(&ctx, &b.actor_flat, 0, p, &mut t);
+                b.ga.record_params_from(&mut enc, &b.actor_flat);
+                b.gc.record_params_from(&mut enc, &b.adam.p);
+                b.record_phase2(&ctx, &mut enc)?;
+                extra.push((b.gc.out_buffer(), &mut q_actor));
+                read_grads_and(&ctx, enc, &b.ga, grads, &mut extra, &mut t)?;
+                out.q_actor = Some(q_actor);
+            }
+            None => read_parts(&ctx, enc, &mut [], &mut extra, &mut t)?,
+        }
+        if twin {
+            out.q2 = Some(q2);
+        }
+        let after = net_transfers(b);
+        self.add(t, before, after);
+        Ok(out)
+    }
+
+    fn add(&mut self, own: Transfers, before: Transfers, after: Transfers) {
+        let a = &mut self.transfers;
+        a.uploads += own.uploads + after.uploads - before.uploads;
+        a.upload_bytes += own.upload_bytes + after.upload_bytes - before.upload_bytes;
+        a.readbacks += own.readbacks;
+        a.readback_bytes += own.readback_bytes;
+        a.submissions += own.submissions;
+    }
+}
+
+/// What [`FusedQ::update`] reads back besides the actor gradient.
+pub struct FusedOut {
+    /// `Q(s, a)` and the TD targets `[B]`.
+    pub q: Vec<f32>,
+    pub y: Vec<f32>,
+    /// TD3's `Q2(s, a)` `[B]`.
+    pub q2: Option<Vec<f32>>,
+    /// `Q(s, mu(s))` at the stepped critic `[B]` (with the actor).
+    pub q_actor: Option<Vec<f32>>,
+}
+
+/// The critic's state after the device's Adam step: parameters, moments and the clipped
+/// gradient (`agent::Slot::grads` after a host step).
+#[derive(Debug, Default)]
+pub struct CriticState {
+    pub p: Vec<f32>,
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+    pub grads: Vec<f32>,
+}
+
+impl Batch {
+    /// Phase 1's uploads: the target actor's, target critic's and critic's parameters, `s'`
+    /// for the target actor, `(s, a)` for the critic, rewards, discounts and done flags.
+    fn upload_phase1(
+        &mut self,
+        ctx: &GpuContext,
+        x: &UpdateInputs<'_>,
+        t: &mut Transfers,
+    ) -> Result<(), GpuError> {
+        let (actor_target, critic_target, critic) = x.params;
+        let (obs, next, act) = (x.obs, x.next, x.act);
+        let (rew, disc, done) = (x.rew, x.disc, x.done);
+        let (slots, agents) = (self.slots, self.ga.b);
+        if obs.envs != slots
+            || next.envs != slots
+            || rew.len() != agents
+            || disc.len() != slots
+            || done.len() != slots
+        {
+            return Err(GpuError::Invalid {
+                what: "fused DDPG batch".into(),
+                reason: format!(
+                    "{} rewards, {} discounts, {} done flags, {} next states for {slots} slots of {agents} agents",
+                    rew.len(),
+                    disc.len(),
+                    done.len(),
+                    next.envs
+                ),
+            });
+        }
+        self.ga.upload_params(ctx, actor_target)?;
+        self.ga.upload_obs(ctx, next, None)?;
+        self.gct.upload_params(ctx, critic_target)?;
+        self.gc.upload_params(ctx, critic)?;
+        self.gc.upload_obs(ctx, obs, Some(act))?;
+        upload(ctx, &self.r, 0, rew, t);
+        upload(ctx, &self.disc, 0, disc, t);
+        upload(ctx, &self.done, 0, done, t);
+        if let (Some(w), Some(xt)) = (self.twin.as_mut(), x.twin.as_ref()) {
+            if xt.noise.len() != self.gct.b * self.gct.net.act_in() {
+                return Err(GpuError::Invalid {
+                    what: "fused TD3 batch".into(),
+                    reason: format!("{} noise values for {agents} agents", xt.noise.len()),
+                });
+            }
+            w.gct2.upload_params(ctx, xt.critic_target)?;
+            w.gc2.upload_params(ctx, xt.critic)?;
+            // The noise goes where the smoothed target actions will be.
+            upload(ctx, self.gct.act_buffer(), 0, xt.noise, t);
+        }
+        Ok(())
+    }
+
+    /// Records phase 1: the targets and the critic's forward and backward.
+    fn record_phase1(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+    ) -> Result<(), GpuError> {
+        self.ga.record_forward(ctx, enc)?;
+        // The target critic reads the target actor's actions and states where they are.
+        self.gct.record_obs_from(enc, &self.ga)?;
+        let ab = self.gct.act_buffer().size();
+        match &self.twin {
+            None => {
+                enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, self.gct.act_buffer(), 0, ab)
+            }
+            Some(w) => {
+                {
+                    let mut pass = enc.begin_compute_pass(&Default::default());
+                    w.smooth.record(ctx, &mut pass)?;
+                }
+                w.gct2.record_obs_from(enc, &self.ga)?;
+                enc.copy_buffer_to_buffer(self.gct.act_buffer(), 0, w.gct2.act_buffer(), 0, ab);
+            }
+        }
+        self.gct.record_forward(ctx, enc)?;
+        if let Some(w) = &self.twin {
+            w.gct2.record_forward(ctx, enc)?;
+        }
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.td.record(ctx, &mut pass)?;
+        }
+        self.gc.record_forward(ctx, enc)?;
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.mse.record(ctx, &mut pass)?;
+        }
+        self.gc.record_backward(ctx, enc)?;
+        if let Some(w) = &self.twin {
+            w.gc2.record_obs_from(enc, &self.gc)?;
+            let cb = w.gc2.act_buffer().size();
+            enc.copy_buffer_to_buffer(self.gc.act_buffer(), 0, w.gc2.act_buffer(), 0, cb);
+            w.gc2.record_forward(ctx, enc)?;
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                w.mse2.record(ctx, &mut pass)?;
+            }
+            w.gc2.record_backward(ctx, enc)?;
+        }
+        Ok(())
+    }
+
+    /// Records phase 2 at the parameters now in `ga` and `gc`: the actor on `s` (copied from
+    /// the critic's inputs, which hold it since phase 1), the critic on `(s, mu(s))`, `dQ/da`
+    /// into the actor's backward.
+    fn record_phase2(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+    ) -> Result<(), GpuError> {
+        self.ga.record_obs_from(enc, &self.gc)?;
+        self.ga.record_forward(ctx, enc)?;
+        let ab = self.gc.act_buffer().size();
+        enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, self.gc.act_buffer(), 0, ab);
+        self.gc.record_forward(ctx, enc)?;
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.fill.record(ctx, &mut pass)?;
+        }
+        self.gc.record_backward(ctx, enc)?;
+        let db = self.ga.d_out_buffer().size();
+        enc.copy_buffer_to_buffer(self.gc.d_act_buffer(), 0, self.ga.d_out_buffer(), 0, db);
+        self.ga.record_backward(ctx, enc)
+    }
+}
+
+/// The networks' upload counters, summed.
+fn net_transfers(b: &Batch) -> Transfers {
+    let mut s = Transfers::default();
+    let twin = b
+        .twin
+        .iter()
+        .flat_map(|w| [w.gct2.transfers, w.gc2.transfers]);
+    for t in [b.ga.transfers, b.gct.transfers, b.gc.transfers]
+        .into_iter()
+        .chain(twin)
+    {
+        s.uploads += t.uploads;
+        s.upload_bytes += t.upload_bytes;
+    }
+    s
+}
+
+/// Submits `enc` and reads back `net`'s parameter gradient into `grads` (zeros where the net
+/// has no gradient, `log_std`) and each `(buffer, destination)` of `extra` (as long as the
+/// destination): one staging buffer, one map, counted as one readback in `t`.
+fn read_grads_and(
+    ctx: &GpuContext,
+    enc: wgpu::CommandEncoder,
+    net: &GpuNet,
+    grads: &mut [f32],
+    extra: &mut [(&wgpu::Buffer, &mut Vec<f32>)],
+    t: &mut Transfers,
+) -> Result<(), GpuError> {
+    if grads.len() != net.net.num_params() {
+        return Err(GpuError::Invalid {
+            what: "fused update grads".into(),
+            reason: format!("{} values, expected {}", grads.len(), net.net.num_params()),
+        });
+    }
+    let ranges = net.grad_parts();
+    let mut tmp: Vec<Vec<f32>> = ranges.iter().map(|(_, r)| vec![0.0; r.len()]).collect();
+    {
+        let mut parts: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = ranges
+            .iter()
+            .zip(tmp.iter_mut())
+            .map(|((buf, _), v)| (*buf, v))
+            .collect();
+        read_parts(ctx, enc, &mut parts, extra, t)?;
+    }
+    grads.fill(0.0);
+    for ((_, r), v) in ranges.iter().zip(&tmp) {
+        grads[r.clone()].copy_from_slice(v);
+    }
+    Ok(())
+}
+
+/// Submits `enc` with the readback of every `(buffer, destination)` of `a` then `b`: one
+/// staging buffer, one map, one readback in `t`.
+fn read_parts(
+    ctx: &GpuContext,
+    enc: wgpu::CommandEncoder,
+    a: &mut [(&wgpu::Buffer, &mut Vec<f32>)],
+    b: &mut [(&wgpu::Buffer, &mut Vec<f32>)],
+    t: &mut Transfers,
+) -> Result<(), GpuError> {
+    let mut views: Vec<(&wgpu::Buffer, u64, &mut [u8])> = Vec::new();
+    for (buf, v) in a.iter_mut() {
+        views.push((&**buf, 0, bytemuck::cast_slice_mut(&mut v[..])));
+    }
+    for (buf, v) in b.iter_mut() {
+        views.push((&**buf, 0, bytemuck::cast_slice_mut(&mut v[..])));
+    }
+    let bytes: usize = views.iter().map(|v| v.2.len()).sum();
+    submit_and_read(ctx, enc, &mut views)?;
+    t.readbacks += 1;
+    t.readback_bytes += bytes as u64;
+    t.submissions += 1;
+    Ok(())
+}
