@@ -4,7 +4,9 @@
 //
 // td_target: y[i] = r[i] + disc[s] * (1 - done[s]) * min(q2[i], q3[i]) with s = i / per_slot
 //            (the agents of one replay slot share its discount and done flag; `twin` = 0 reads
-//            q2 alone, the DDPG target; 1 the smaller of two target critics, TD3's)
+//            q2 alone, the DDPG target; 1 the smaller of two target critics, TD3's; 2 SAC's
+//            entropy-regularised `min(q2[i], q3[i]) - ent[i]`, ent = alpha log pi(a'|s') drawn
+//            and summed on the host)
 // mse_grad:  g[i] = 2 (q[i] - y[i]) / agents (dL/dq of mean (q - y)^2)
 // fill:      g[i] = value (the DDPG actor's dL/dQ = -1 / B)
 
@@ -22,6 +24,7 @@ struct LossParams {
 @group(0) @binding(4) var<storage, read> disc: array<f32>;
 @group(0) @binding(5) var<storage, read> done: array<f32>;
 @group(0) @binding(6) var<storage, read_write> out: array<f32>;
+@group(0) @binding(7) var<storage, read> ent: array<f32>;
 
 const WG: u32 = 64u;
 
@@ -40,6 +43,9 @@ fn td_target(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     var q2 = q[i];
     if (P.twin != 0u) {
         q2 = min(q2, q3[i]);
+    }
+    if (P.twin == 2u) {
+        q2 = q2 - ent[i];
     }
     out[i] = r[i] + disc[s] * (1.0 - done[s]) * q2;
 }

@@ -45,7 +45,8 @@ fn loss_kernels_match_their_cpu_twins() {
         let mut v = |lo: f32, hi: f32, n: usize| -> Vec<f32> {
             (0..n).map(|_| rng.random_range(lo..hi)).collect()
         };
-        let (q2, q3, r, q) = (
+        let (ent, q2, q3, r, q) = (
+            v(-3.0, 3.0, agents),
             v(-20.0, 20.0, agents),
             v(-20.0, 20.0, agents),
             v(-1.0, 1.0, agents),
@@ -53,7 +54,8 @@ fn loss_kernels_match_their_cpu_twins() {
         );
         let disc = v(0.9, 1.0, slots);
         let done: Vec<f32> = (0..slots).map(|s| (s % 3 == 1) as u32 as f32).collect();
-        let (bq2, bq3, br, bd, bdn, bq) = (
+        let (bent, bq2, bq3, br, bd, bdn, bq) = (
+            buf(&ctx, &ent, &mut t),
             buf(&ctx, &q2, &mut t),
             buf(&ctx, &q3, &mut t),
             buf(&ctx, &r, &mut t),
@@ -62,7 +64,9 @@ fn loss_kernels_match_their_cpu_twins() {
             buf(&ctx, &q, &mut t),
         );
         let y_buf = storage(&ctx, "y", (agents * 4) as u64);
-        for twin in [false, true] {
+        // DDPG, TD3, SAC (the twins' minimum less the entropy term; the CPU's expression in
+        // `train::sac::update`, written out).
+        for (twin, sac) in [(false, false), (true, true), (true, false)] {
             let q3b = twin.then_some(&bq3);
             let op = LossOp::td_target(
                 &ctx,
@@ -71,7 +75,7 @@ fn loss_kernels_match_their_cpu_twins() {
                 &br,
                 &bd,
                 &bdn,
-                &y_buf,
+                (&y_buf, sac.then_some(&bent)),
                 (agents, per_slot),
                 &mut t,
             )
@@ -80,10 +84,16 @@ fn loss_kernels_match_their_cpu_twins() {
             let mut want = Vec::new();
             let q3w = twin.then_some(&q3[..]);
             td_target(&q2, q3w, (&r, &disc, &done), per_slot, &mut want);
+            if sac {
+                for (i, w) in want.iter_mut().enumerate() {
+                    let s = i / per_slot;
+                    *w = r[i] + disc[s] * (1.0 - done[s]) * (q2[i].min(q3[i]) - ent[i]);
+                }
+            }
             near(
                 &got,
                 &want,
-                &format!("td_target {slots}x{per_slot} twin {twin}"),
+                &format!("td_target {slots}x{per_slot} twin {twin} sac {sac}"),
             );
             // Done slots bootstrap nothing: y = r exactly.
             for i in 0..agents {

@@ -1,7 +1,10 @@
-//! A DDPG or TD3 update with its intermediate tensors kept on the device: the target actor's
+//! A DDPG, TD3 or SAC update with its intermediate tensors kept on the device: the target actor's
 //! actions are copied buffer to buffer into the target critic's action input (TD3: smoothed
 //! there by `rollout_actions.wgsl` from noise drawn on the host, then copied to the second
-//! target critic), the TD target and the MSE gradients are `nn_loss` kernels, the critics step
+//! target critic; SAC: the current actor's `mu(s') + sigma eps`, unclamped, the noise drawn on
+//! the host from the CPU path's stream, the target `min(Q1', Q2') - alpha log pi` with the
+//! entropy term summed on the host, and phase 2's action `mu(s) + sigma eps` alike, its `dL/da`
+//! read back for the host's log-std gradient), the TD target and the MSE gradients are `nn_loss` kernels, the critics step
 //! by `nn_adam` kernels, the policy's `dQ/da` is copied into the actor's output gradient, and
 //! the update ends in one readback (one staging buffer, one map) of everything the host needs.
 //!
@@ -75,6 +78,17 @@ struct Twin {
     /// Phase 1's `Q2(s, a)`.
     q2_saved: wgpu::Buffer,
     smooth: RolloutActions,
+    /// SAC's additions, else `None`.
+    sac: Option<SacBufs>,
+}
+
+/// SAC's buffers: the entropy term of the targets (`alpha log pi(a'|s')`, on the host from its
+/// noise) and the policy's noise `sigma eps` for phase 2, added to `mu(s)` unclamped into the
+/// critic's actions (`rollout_actions.wgsl`; the target actions alike, in `smooth`).
+struct SacBufs {
+    ent: wgpu::Buffer,
+    noise: wgpu::Buffer,
+    add: RolloutActions,
 }
 
 /// The device state of fused DDPG / TD3 updates, built at the first batch (and again if its size
@@ -113,8 +127,20 @@ pub struct TwinInputs<'a> {
     /// The second target critic's and critic's parameters.
     pub critic_target: &'a [f32],
     pub critic: &'a [f32],
-    /// The target policy smoothing noise `[B, 2]`, clipped, drawn on the host.
+    /// The target policy smoothing noise `[B, 2]`, clipped, drawn on the host (SAC: the
+    /// policy's `sigma eps` at `s'`, unclipped, added to `mu(s')` unclamped).
     pub noise: &'a [f32],
+    /// SAC's inputs, else `None` (TD3).
+    pub sac: Option<SacInputs<'a>>,
+}
+
+/// SAC's inputs besides TD3's: the phase-1 actor is the current one (`params.0` holds its
+/// parameters), not a target.
+pub struct SacInputs<'a> {
+    /// `alpha log pi(a'|s')` per agent `[B]`, subtracted from the smaller target Q.
+    pub entropy: &'a [f32],
+    /// The policy's `sigma eps` at `s` `[B, 2]` for phase 2 (the actor's step).
+    pub actor_noise: &'a [f32],
 }
 
 /// What phase 1 reads back besides the critic gradient.
@@ -145,9 +171,13 @@ impl FusedQ {
         &mut self,
         (actor, critic): (&Net, &Net),
         slots: usize,
-        twin: bool,
+        (twin, sac): (bool, bool),
     ) -> Result<&mut Batch, GpuError> {
-        if self.cur.as_ref().map(|b| (b.slots, b.twin.is_some())) != Some((slots, twin)) {
+        let key = |b: &Batch| {
+            let w = b.twin.as_ref();
+            (b.slots, w.is_some(), w.is_some_and(|w| w.sac.is_some()))
+        };
+        if self.cur.as_ref().map(key) != Some((slots, twin, sac)) {
             if !self.fits(actor, critic, slots) {
                 return Err(GpuError::Invalid {
                     what: "fused DDPG update".into(),
@@ -182,6 +212,24 @@ impl FusedQ {
                     );
                     let (o, d) = (gc2.out_buffer(), gc2.d_out_buffer());
                     let count = agents * actor.out_dim();
+                    let sac = match sac {
+                        true => {
+                            let noise = storage(ctx, "sac policy noise", bytes(count));
+                            Some(SacBufs {
+                                ent: storage(ctx, "sac entropy", bytes(agents)),
+                                add: RolloutActions::new(
+                                    ctx,
+                                    ga.out_buffer(),
+                                    gc.act_buffer(),
+                                    count,
+                                    false,
+                                    t,
+                                )?,
+                                noise,
+                            })
+                        }
+                        false => None,
+                    };
                     Some(Twin {
                         mse2: LossOp::mse_grad(ctx, o, &y, d, agents, t)?,
                         adam2: AdamGpu::new(ctx, critic.num_params())?,
@@ -191,9 +239,10 @@ impl FusedQ {
                             ga.out_buffer(),
                             gct.act_buffer(),
                             count,
-                            true,
+                            sac.is_none(),
                             t,
                         )?,
+                        sac,
                         gct2,
                         gc2,
                     })
@@ -207,7 +256,10 @@ impl FusedQ {
                 &r,
                 &disc,
                 &done,
-                &y,
+                (
+                    &y,
+                    twin.as_ref().and_then(|w| w.sac.as_ref()).map(|s| &s.ent),
+                ),
                 (agents, n),
                 t,
             )?;
@@ -251,7 +303,7 @@ impl FusedQ {
                 reason: "twin critics step on the device only (FusedQ::update)".into(),
             });
         }
-        let b = self.batch(x.nets, x.obs.envs, false)?;
+        let b = self.batch(x.nets, x.obs.envs, (false, false))?;
         let agents = b.ga.b;
         b.critic_done = false;
         let before = net_transfers(b);
@@ -331,7 +383,8 @@ impl FusedQ {
         twin_state: Option<(&Adam<f32>, &mut CriticState)>,
     ) -> Result<FusedOut, GpuError> {
         let ctx = self.ctx.clone();
-        let b = self.batch(x.nets, x.obs.envs, x.twin.is_some())?;
+        let sac = x.twin.as_ref().is_some_and(|w| w.sac.is_some());
+        let b = self.batch(x.nets, x.obs.envs, (x.twin.is_some(), sac))?;
         b.critic_done = false;
         let before = net_transfers(b);
         let mut t = Transfers::default();
@@ -349,6 +402,7 @@ impl FusedQ {
             y: vec![0.0; n],
             q2: None,
             q_actor: None,
+            d_act: None,
         };
         let mut q2 = vec![0.0; n];
         let mut twin_parts: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = Vec::new();
@@ -397,15 +451,42 @@ impl FusedQ {
         let twin = !twin_parts.is_empty();
         extra.append(&mut twin_parts);
         let mut q_actor = vec![0.0; n];
+        let mut d_act = vec![0.0; (b.gc.d_act_buffer().size() / 4) as usize];
         match actor {
             Some((p, grads)) => {
-                upload(&ctx, &b.actor_flat, 0, p, &mut t);
-                b.ga.record_params_from(&mut enc, &b.actor_flat);
+                // SAC's phase-1 actor is the current one: its parameters are in `ga` already.
+                let same_actor = p == x.params.0;
+                if !same_actor {
+                    upload(&ctx, &b.actor_flat, 0, p, &mut t);
+                }
+                let sac_noise = x.twin.as_ref().and_then(|w| w.sac.as_ref());
+                if let (Some(s), Some(xs)) = (b.sac(), sac_noise) {
+                    if xs.actor_noise.len() != s.add.count {
+                        return Err(GpuError::Invalid {
+                            what: "fused SAC batch".into(),
+                            reason: format!(
+                                "{} policy noise values for {} actions",
+                                xs.actor_noise.len(),
+                                s.add.count
+                            ),
+                        });
+                    }
+                    upload(&ctx, &s.noise, 0, xs.actor_noise, &mut t);
+                }
+                if !same_actor {
+                    b.ga.record_params_from(&mut enc, &b.actor_flat);
+                }
                 b.gc.record_params_from(&mut enc, &b.adam.p);
                 b.record_phase2(&ctx, &mut enc)?;
                 extra.push((b.gc.out_buffer(), &mut q_actor));
+                if sac {
+                    extra.push((b.gc.d_act_buffer(), &mut d_act));
+                }
                 read_grads_and(&ctx, enc, &b.ga, grads, &mut extra, &mut t)?;
                 out.q_actor = Some(q_actor);
+                if sac {
+                    out.d_act = Some(d_act);
+                }
             }
             None => read_parts(&ctx, enc, &mut [], &mut extra, &mut t)?,
         }
@@ -434,8 +515,12 @@ pub struct FusedOut {
     pub y: Vec<f32>,
     /// TD3's `Q2(s, a)` `[B]`.
     pub q2: Option<Vec<f32>>,
-    /// `Q(s, mu(s))` at the stepped critic `[B]` (with the actor).
+    /// `Q(s, mu(s))` at the stepped critic `[B]` (with the actor; SAC: `Q(s, mu(s) + sigma
+    /// eps)`).
     pub q_actor: Option<Vec<f32>>,
+    /// SAC with the actor: `dL/da` of the actor loss through the stepped critic `[B, 2]` (the
+    /// host's log-std gradient).
+    pub d_act: Option<Vec<f32>>,
 }
 
 /// The critic's state after the device's Adam step: parameters, moments and the clipped
@@ -449,6 +534,11 @@ pub struct CriticState {
 }
 
 impl Batch {
+    /// SAC's buffers, if this batch is SAC's.
+    fn sac(&self) -> Option<&SacBufs> {
+        self.twin.as_ref().and_then(|w| w.sac.as_ref())
+    }
+
     /// Phase 1's uploads: the target actor's, target critic's and critic's parameters, `s'`
     /// for the target actor, `(s, a)` for the critic, rewards, discounts and done flags.
     fn upload_phase1(
@@ -497,6 +587,20 @@ impl Batch {
             w.gc2.upload_params(ctx, xt.critic)?;
             // The noise goes where the smoothed target actions will be.
             upload(ctx, self.gct.act_buffer(), 0, xt.noise, t);
+            match (&w.sac, &xt.sac) {
+                (Some(s), Some(xs)) if xs.entropy.len() == agents => {
+                    upload(ctx, &s.ent, 0, xs.entropy, t)
+                }
+                (None, None) => {}
+                _ => {
+                    return Err(GpuError::Invalid {
+                        what: "fused SAC batch".into(),
+                        reason: format!(
+                        "the entropy term must come with SAC's buffers, one per agent ({agents})"
+                    ),
+                    })
+                }
+            }
         }
         Ok(())
     }
@@ -563,7 +667,16 @@ impl Batch {
         self.ga.record_obs_from(enc, &self.gc)?;
         self.ga.record_forward(ctx, enc)?;
         let ab = self.gc.act_buffer().size();
-        enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, self.gc.act_buffer(), 0, ab);
+        match self.sac() {
+            None => enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, self.gc.act_buffer(), 0, ab),
+            // SAC: `a = mu(s) + sigma eps`, the noise copied in, then the mean added.
+            Some(s) => {
+                let nb = s.noise.size();
+                enc.copy_buffer_to_buffer(&s.noise, 0, self.gc.act_buffer(), 0, nb);
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                s.add.record(ctx, &mut pass)?;
+            }
+        }
         self.gc.record_forward(ctx, enc)?;
         {
             let mut pass = enc.begin_compute_pass(&Default::default());

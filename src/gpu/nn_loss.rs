@@ -17,6 +17,7 @@ pub static SHADER: Shader = Shader {
         Binding::read("disc"),
         Binding::read("done"),
         Binding::read_write("out"),
+        Binding::read("ent"),
     ],
 };
 
@@ -53,13 +54,13 @@ pub struct LossOp {
 }
 
 impl LossOp {
-    /// `entry` over `agents` threads with the reads `[q, q3, r, disc, done]` (`None`: unused by
+    /// `entry` over `agents` threads with the reads `[q, q3, r, disc, done, ent]` (`None`: unused by
     /// the entry, bound to a dummy) and the output `out`.
     fn new(
         ctx: &GpuContext,
         entry: &str,
         p: LossParams,
-        reads: [Option<&wgpu::Buffer>; 5],
+        reads: [Option<&wgpu::Buffer>; 6],
         out: &wgpu::Buffer,
         t: &mut Transfers,
     ) -> Result<Self, GpuError> {
@@ -81,7 +82,7 @@ impl LossOp {
         let kernel = ctx.kernel(&SHADER, entry)?;
         kernel.grid(ctx, agents as u64)?;
         let r = reads.map(|b| b.unwrap_or(&dummy));
-        let bind = kernel.bind_group(ctx, &[&params, r[0], r[1], r[2], r[3], r[4], out]);
+        let bind = kernel.bind_group(ctx, &[&params, r[0], r[1], r[2], r[3], r[4], out, r[5]]);
         Ok(Self {
             agents,
             kernel,
@@ -91,7 +92,8 @@ impl LossOp {
         })
     }
 
-    /// `y = r + disc[s] (1 - done[s]) q2` (`q3`: `min(q2, q3)`), `per_slot` agents per slot.
+    /// `y = r + disc[s] (1 - done[s]) q2` (`q3`: `min(q2, q3)`; `ent` too: `min(q2, q3) - ent`,
+    /// SAC's), `per_slot` agents per slot.
     #[allow(clippy::too_many_arguments)]
     pub fn td_target(
         ctx: &GpuContext,
@@ -100,17 +102,23 @@ impl LossOp {
         r: &wgpu::Buffer,
         disc: &wgpu::Buffer,
         done: &wgpu::Buffer,
-        y: &wgpu::Buffer,
+        (y, ent): (&wgpu::Buffer, Option<&wgpu::Buffer>),
         (agents, per_slot): (usize, usize),
         t: &mut Transfers,
     ) -> Result<Self, GpuError> {
+        if ent.is_some() && q3.is_none() {
+            return Err(GpuError::Invalid {
+                what: "nn_loss::td_target".into(),
+                reason: "the entropy term comes with twin critics (SAC)".into(),
+            });
+        }
         let p = LossParams {
             agents: agents as u32,
             per_slot: per_slot.max(1) as u32,
-            twin: u32::from(q3.is_some()),
+            twin: u32::from(q3.is_some()) + u32::from(ent.is_some()),
             value: 0.0,
         };
-        let reads = [Some(q2), q3, Some(r), Some(disc), Some(done)];
+        let reads = [Some(q2), q3, Some(r), Some(disc), Some(done), ent];
         Self::new(ctx, "td_target", p, reads, y, t)
     }
 
@@ -123,7 +131,7 @@ impl LossOp {
         agents: usize,
         t: &mut Transfers,
     ) -> Result<Self, GpuError> {
-        let reads = [Some(q), None, Some(y), None, None];
+        let reads = [Some(q), None, Some(y), None, None, None];
         Self::new(ctx, "mse_grad", LossParams::flat(agents, 0.0), reads, g, t)
     }
 
@@ -139,7 +147,7 @@ impl LossOp {
             ctx,
             "fill",
             LossParams::flat(agents, value),
-            [None; 5],
+            [None; 6],
             g,
             t,
         )

@@ -328,7 +328,7 @@ impl Learner {
 
     /// Runs every network pass of the updates on `ctx` (transformer networks only): the same
     /// update code, with [`GpuPasses`] instead of the CPU workspaces. Adam stays on the host.
-    /// DDPG and TD3 also get the fused update ([`FusedQ`]: the tensors stay on the device
+    /// DDPG, TD3 and SAC also get the fused update ([`FusedQ`]: the tensors stay on the device
     /// between passes, one readback per update), which their updates take where the options
     /// allow (`train::ddpg::fused_applies`).
     pub fn use_device(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
@@ -337,7 +337,7 @@ impl Learner {
                 ctx, &s.net,
             )?))));
         }
-        if matches!(self.algo, Algo::Ddpg | Algo::Td3) {
+        if matches!(self.algo, Algo::Ddpg | Algo::Td3 | Algo::Sac) {
             self.fused = Some(FusedPasses(Arc::new(Mutex::new(FusedQ::new(ctx)))));
         }
         Ok(())

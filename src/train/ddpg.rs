@@ -17,7 +17,7 @@ use super::agent::{bad_grad_tensor, Learner};
 use super::batch::Batch;
 use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
-use crate::gpu::nn_fused::{CriticState, TwinInputs, UpdateInputs};
+use crate::gpu::nn_fused::{CriticState, SacInputs, TwinInputs, UpdateInputs};
 use crate::nn::NnError;
 
 // ---- ALGO LOGIC ----
@@ -190,7 +190,7 @@ pub fn update(
     Ok(out)
 }
 
-/// Whether [`update`] (and TD3's) runs fused on the device: the device is attached
+/// Whether [`update`] (and TD3's and SAC's) runs fused on the device: the device is attached
 /// (`Learner::use_device`), the actor loss is the plain `-mean Q` (TD3+BC, the anchor term and
 /// the pre-tanh penalty take the per-pass path), the batch fits one storage binding per buffer
 /// (a larger one takes the per-pass path, which cuts it into chunks), and for twin critics
@@ -213,21 +213,22 @@ pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
 }
 
 /// What a fused update returns to the algorithm: `Q(s, a)`, the targets, TD3's `Q2(s, a)` and
-/// `Q(s, mu(s))` (when the actor stepped), each `[B]`.
+/// `Q(s, mu(s))` (when the actor stepped), each `[B]`; SAC's `dL/da` `[B, 2]` (with the actor).
 pub struct FusedQs {
     pub q: Vec<f32>,
     pub y: Vec<f32>,
     pub q2: Option<Vec<f32>>,
     pub q_actor: Option<Vec<f32>>,
+    pub d_act: Option<Vec<f32>>,
 }
 
-/// The device half of a fused DDPG / TD3 update (`gpu::nn_fused`), the critics and the actor
-/// (`actor_now`) stepped, their targets not: `noise` = TD3's target smoothing noise (twin
-/// critics), drawn by the caller. With the critics' plain Adam step the critics step on the
-/// device and the whole update is one submission and one readback (their stepped state, the
-/// actor gradient, the loss vectors); else (DDPG with observation normalisation) one readback
-/// per phase with the critic's Adam on the host between them. The actor's Adam step stays on
-/// the host.
+/// The device half of a fused DDPG / TD3 update (`gpu::nn_fused`; SAC's: [`fused_passes`]),
+/// the critics and the actor (`actor_now`) stepped, their targets not: `noise` = TD3's target
+/// smoothing noise (twin critics), drawn by the caller. With the critics' plain Adam step the
+/// critics step on the device and the whole update is one submission and one readback (their
+/// stepped state, the actor gradient, the loss vectors); else (DDPG with observation
+/// normalisation) one readback per phase with the critic's Adam on the host between them. The
+/// actor's Adam step stays on the host.
 pub fn fused_step(
     l: &mut Learner,
     b: &Batch,
@@ -235,21 +236,44 @@ pub fn fused_step(
     noise: Option<&[f32]>,
     actor_now: bool,
 ) -> Result<FusedQs, UpdateError> {
+    let out = fused_passes(l, b, t, noise.map(|n| (n, None)), actor_now)?;
+    if out.q_actor.is_some() {
+        if let Some(t) = bad_grad_tensor(&l.actor) {
+            return Err(UpdateError::NonFinite(t));
+        }
+        l.actor.step();
+    }
+    Ok(out)
+}
+
+/// [`fused_step`] without the actor's Adam step (its gradient is in `l.actor.grads` when
+/// `q_actor` is `Some`): `twin = (noise, sac)`, SAC's inputs with the entropy term and the
+/// policy's noise (the phase-1 actor is then the current one, not the target).
+pub fn fused_passes(
+    l: &mut Learner,
+    b: &Batch,
+    t: &TrainConfig,
+    twin: Option<(&[f32], Option<SacInputs<'_>>)>,
+    actor_now: bool,
+) -> Result<FusedQs, UpdateError> {
     let dev = l.fused.clone().ok_or(UpdateError::Missing("fused"))?;
     let mut dev = dev.lock();
     let device = |e: crate::gpu::GpuError| UpdateError::Nn(NnError::Device(e.to_string()));
     let disc = slot_discounts(b, t.gamma);
-    let twin = match (noise, l.critic2.as_ref()) {
-        (Some(noise), Some(c2)) => Some(TwinInputs {
+    let sac = twin.as_ref().is_some_and(|w| w.1.is_some());
+    let twin = match (twin, l.critic2.as_ref()) {
+        (Some((noise, sac)), Some(c2)) => Some(TwinInputs {
             critic_target: &c2.target,
             critic: &c2.p,
             noise,
+            sac,
         }),
         (None, None) => None,
         _ => return Err(UpdateError::Missing("critic2 or its target noise")),
     };
+    let actor_target = if sac { &l.actor.p } else { &l.actor.target };
     let x = UpdateInputs {
-        params: (&l.actor.target, &l.critic.target, &l.critic.p),
+        params: (actor_target, &l.critic.target, &l.critic.p),
         nets: (&l.actor.net, &l.critic.net),
         obs: (&b.obs).into(),
         next: (&b.next).into(),
@@ -282,8 +306,14 @@ pub fn fused_step(
             y: o.y,
             q2: o.q2,
             q_actor: o.q_actor,
+            d_act: o.d_act,
         }
     } else {
+        if sac {
+            return Err(UpdateError::Missing(
+                "the critics' Adam on the device (fused SAC)",
+            ));
+        }
         let c = dev.critic_pass(&x, &mut l.critic.grads).map_err(device)?;
         if let Some(t) = bad_grad_tensor(&l.critic) {
             return Err(UpdateError::NonFinite(t));
@@ -301,14 +331,9 @@ pub fn fused_step(
             y: c.y,
             q2: None,
             q_actor,
+            d_act: None,
         }
     };
-    if out.q_actor.is_some() {
-        if let Some(t) = bad_grad_tensor(&l.actor) {
-            return Err(UpdateError::NonFinite(t));
-        }
-        l.actor.step();
-    }
     Ok(out)
 }
 
