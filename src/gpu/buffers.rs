@@ -14,6 +14,16 @@ pub struct Transfers {
     pub submissions: u64,
 }
 
+impl std::ops::AddAssign for Transfers {
+    fn add_assign(&mut self, o: Self) {
+        self.uploads += o.uploads;
+        self.upload_bytes += o.upload_bytes;
+        self.readbacks += o.readbacks;
+        self.readback_bytes += o.readback_bytes;
+        self.submissions += o.submissions;
+    }
+}
+
 /// A zeroed storage buffer that can be copied to and from.
 pub fn storage(ctx: &GpuContext, label: &str, bytes: u64) -> wgpu::Buffer {
     ctx.device.create_buffer(&wgpu::BufferDescriptor {

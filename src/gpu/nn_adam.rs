@@ -46,26 +46,25 @@ super::kernel::uniform_struct! {
 }
 
 impl AdamParams {
-    /// The constants of the next step of `adam` (its step count `t + 1`) over `n` parameters.
+    /// The constants of the next step of `adam` (its step count `t + 1`) over `n` parameters:
+    /// [`crate::nn::AdamConfig::step_consts`], the ones [`Adam::step`] applies.
     pub fn next_step(adam: &Adam<f32>, n: usize) -> Self {
         let c = &adam.cfg;
-        let t = adam.t + 1;
-        let bc1 = 1.0 - c.beta1.powi(t as i32);
-        let bc2 = 1.0 - c.beta2.powi(t as i32);
+        let k = c.step_consts(adam.t + 1);
         Self {
             n: n as u32,
             clip: u32::from(c.clip_norm.is_some()),
             wd: u32::from(c.weight_decay != 0.0),
             pad: 0,
             max_norm: c.clip_norm.unwrap_or(0.0) as f32,
-            b1: c.beta1 as f32,
-            b2: c.beta2 as f32,
-            ob1: (1.0 - c.beta1) as f32,
-            ob2: (1.0 - c.beta2) as f32,
-            step: (c.lr / bc1) as f32,
-            inv_bc2: (1.0 / bc2) as f32,
-            eps: c.eps as f32,
-            decay: (1.0 - c.lr * c.weight_decay) as f32,
+            b1: k.b1 as f32,
+            b2: k.b2 as f32,
+            ob1: k.ob1 as f32,
+            ob2: k.ob2 as f32,
+            step: k.step as f32,
+            inv_bc2: k.inv_bc2 as f32,
+            eps: k.eps as f32,
+            decay: k.decay as f32,
             pad1: 0.0,
             pad2: 0.0,
             pad3: 0.0,

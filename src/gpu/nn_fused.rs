@@ -33,7 +33,7 @@ use super::buffers::{storage, submit_and_read, upload, Transfers};
 use super::nn_adam::AdamGpu;
 use super::nn_loss::LossOp;
 use super::nn_net::GpuNet;
-use super::nn_passes::max_chunk_envs;
+use super::nn_passes::{add_transfers, max_chunk_envs};
 use super::rollout_actions::RolloutActions;
 use super::{GpuContext, GpuError};
 use crate::nn::{Adam, Net, ObsRef};
@@ -455,7 +455,7 @@ impl FusedQ {
         match actor {
             Some((p, grads)) => {
                 // SAC's phase-1 actor is the current one: its parameters are in `ga` already.
-                let same_actor = p == x.params.0;
+                let same_actor = sac;
                 if !same_actor {
                     upload(&ctx, &b.actor_flat, 0, p, &mut t);
                 }
@@ -498,13 +498,10 @@ impl FusedQ {
         Ok(out)
     }
 
+    /// The update's own traffic `own` and its networks' uploads between `before` and `after`.
     fn add(&mut self, own: Transfers, before: Transfers, after: Transfers) {
-        let a = &mut self.transfers;
-        a.uploads += own.uploads + after.uploads - before.uploads;
-        a.upload_bytes += own.upload_bytes + after.upload_bytes - before.upload_bytes;
-        a.readbacks += own.readbacks;
-        a.readback_bytes += own.readback_bytes;
-        a.submissions += own.submissions;
+        self.transfers += own;
+        add_transfers(&mut self.transfers, before, after);
     }
 }
 
@@ -689,7 +686,7 @@ impl Batch {
     }
 }
 
-/// The networks' upload counters, summed.
+/// The networks' transfer counters, summed.
 fn net_transfers(b: &Batch) -> Transfers {
     let mut s = Transfers::default();
     let twin = b
@@ -700,8 +697,7 @@ fn net_transfers(b: &Batch) -> Transfers {
         .into_iter()
         .chain(twin)
     {
-        s.uploads += t.uploads;
-        s.upload_bytes += t.upload_bytes;
+        s += t;
     }
     s
 }

@@ -257,7 +257,9 @@ impl NetPasses for GpuPasses {
     }
 }
 
-fn add_transfers(acc: &mut Transfers, before: Transfers, after: Transfers) {
+/// Adds the uploads and submissions counted in a [`GpuNet`]'s `transfers` between `before` and
+/// `after` to `acc` (the readbacks are counted by the caller, which does them).
+pub(super) fn add_transfers(acc: &mut Transfers, before: Transfers, after: Transfers) {
     acc.uploads += after.uploads - before.uploads;
     acc.upload_bytes += after.upload_bytes - before.upload_bytes;
     acc.submissions += after.submissions - before.submissions;

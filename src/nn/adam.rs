@@ -63,6 +63,41 @@ pub fn clip_grad_norm<T: Real>(grads: &mut [T], max_norm: f64) -> f64 {
     norm
 }
 
+/// The per-step constants of Adam's update at step `t` (1-based), in f64: what [`Adam::step`]
+/// applies and what the device step (`gpu::nn_adam`) is given, from one place.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepConsts {
+    pub b1: f64,
+    pub b2: f64,
+    pub ob1: f64,
+    pub ob2: f64,
+    /// `lr / (1 - beta1^t)`.
+    pub step: f64,
+    /// `1 / (1 - beta2^t)`.
+    pub inv_bc2: f64,
+    pub eps: f64,
+    /// `1 - lr * weight_decay`.
+    pub decay: f64,
+}
+
+impl AdamConfig {
+    /// The constants of step `t` (1-based).
+    pub fn step_consts(&self, t: u64) -> StepConsts {
+        let bc1 = 1.0 - self.beta1.powi(t as i32);
+        let bc2 = 1.0 - self.beta2.powi(t as i32);
+        StepConsts {
+            b1: self.beta1,
+            b2: self.beta2,
+            ob1: 1.0 - self.beta1,
+            ob2: 1.0 - self.beta2,
+            step: self.lr / bc1,
+            inv_bc2: 1.0 / bc2,
+            eps: self.eps,
+            decay: 1.0 - self.lr * self.weight_decay,
+        }
+    }
+}
+
 impl<T: Real> Adam<T> {
     pub fn new(cfg: AdamConfig, len: usize) -> Self {
         Self {
@@ -84,14 +119,13 @@ impl<T: Real> Adam<T> {
         };
         self.t += 1;
         let c = &self.cfg;
-        let bc1 = 1.0 - c.beta1.powi(self.t as i32);
-        let bc2 = 1.0 - c.beta2.powi(self.t as i32);
-        let (b1, b2) = (T::from_f64(c.beta1), T::from_f64(c.beta2));
-        let (ob1, ob2) = (T::from_f64(1.0 - c.beta1), T::from_f64(1.0 - c.beta2));
-        let step = T::from_f64(c.lr / bc1);
-        let inv_bc2 = T::from_f64(1.0 / bc2);
-        let eps = T::from_f64(c.eps);
-        let decay = T::from_f64(1.0 - c.lr * c.weight_decay);
+        let k = c.step_consts(self.t);
+        let (b1, b2) = (T::from_f64(k.b1), T::from_f64(k.b2));
+        let (ob1, ob2) = (T::from_f64(k.ob1), T::from_f64(k.ob2));
+        let step = T::from_f64(k.step);
+        let inv_bc2 = T::from_f64(k.inv_bc2);
+        let eps = T::from_f64(k.eps);
+        let decay = T::from_f64(k.decay);
         for (((p, &g), m), v) in params
             .iter_mut()
             .zip(grads.iter())

@@ -363,12 +363,7 @@ impl Learner {
             .filter_map(|s| s.transfers())
             .chain(fused)
         {
-            let a = t.get_or_insert_with(Transfers::default);
-            a.uploads += x.uploads;
-            a.upload_bytes += x.upload_bytes;
-            a.readbacks += x.readbacks;
-            a.readback_bytes += x.readback_bytes;
-            a.submissions += x.submissions;
+            *t.get_or_insert_with(Transfers::default) += x;
         }
         t
     }

@@ -17,7 +17,7 @@ use super::agent::{bad_grad_tensor, Learner};
 use super::batch::Batch;
 use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
-use crate::gpu::nn_fused::{CriticState, SacInputs, TwinInputs, UpdateInputs};
+use crate::gpu::nn_fused::{CriticState, FusedOut, SacInputs, TwinInputs, UpdateInputs};
 use crate::nn::NnError;
 
 // ---- ALGO LOGIC ----
@@ -212,16 +212,6 @@ pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
         })
 }
 
-/// What a fused update returns to the algorithm: `Q(s, a)`, the targets, TD3's `Q2(s, a)` and
-/// `Q(s, mu(s))` (when the actor stepped), each `[B]`; SAC's `dL/da` `[B, 2]` (with the actor).
-pub struct FusedQs {
-    pub q: Vec<f32>,
-    pub y: Vec<f32>,
-    pub q2: Option<Vec<f32>>,
-    pub q_actor: Option<Vec<f32>>,
-    pub d_act: Option<Vec<f32>>,
-}
-
 /// The device half of a fused DDPG / TD3 update (`gpu::nn_fused`; SAC's: [`fused_passes`]),
 /// the critics and the actor (`actor_now`) stepped, their targets not: `noise` = TD3's target
 /// smoothing noise (twin critics), drawn by the caller. With the critics' plain Adam step the
@@ -235,7 +225,7 @@ pub fn fused_step(
     t: &TrainConfig,
     noise: Option<&[f32]>,
     actor_now: bool,
-) -> Result<FusedQs, UpdateError> {
+) -> Result<FusedOut, UpdateError> {
     let out = fused_passes(l, b, t, noise.map(|n| (n, None)), actor_now)?;
     if out.q_actor.is_some() {
         if let Some(t) = bad_grad_tensor(&l.actor) {
@@ -255,7 +245,7 @@ pub fn fused_passes(
     t: &TrainConfig,
     twin: Option<(&[f32], Option<SacInputs<'_>>)>,
     actor_now: bool,
-) -> Result<FusedQs, UpdateError> {
+) -> Result<FusedOut, UpdateError> {
     let dev = l.fused.clone().ok_or(UpdateError::Missing("fused"))?;
     let mut dev = dev.lock();
     let device = |e: crate::gpu::GpuError| UpdateError::Nn(NnError::Device(e.to_string()));
@@ -301,13 +291,7 @@ pub fn fused_passes(
             s.adam.v = c.v;
             s.adam.t += 1;
         }
-        FusedQs {
-            q: o.q,
-            y: o.y,
-            q2: o.q2,
-            q_actor: o.q_actor,
-            d_act: o.d_act,
-        }
+        o
     } else {
         if sac {
             return Err(UpdateError::Missing(
@@ -326,7 +310,7 @@ pub fn fused_passes(
             ),
             false => None,
         };
-        FusedQs {
+        FusedOut {
             q: c.q,
             y: c.y,
             q2: None,
