@@ -9,10 +9,13 @@ cargo build --release
 B=./target/release/acp-gpu
 SEEDS=${*:-0}
 mkdir -p runs/results
-# Plain cloning (the paper's pre-training) is bc_dagger_rounds=0; the default is 4 DAgger rounds.
+# Plain cloning (the paper's pre-training) is bc_dagger_rounds=0; the default is 10 DAgger rounds
+# (the best-evaluated round kept). PPO learns on eq. 8 with its penalty at 0.25 of env.penalty by
+# default (train.ppo_penalty_scale); ppo-trans-paper-penalty learns on the paper's reward.
 P0="--set train.bc_dagger_rounds=0"
 variants=(
   "ppo-trans-default:"
+  "ppo-trans-paper-penalty:--set train.ppo_penalty_scale=1"
   "ddpg-trans:--algo ddpg --arch transformer --pretrain on $P0"
   "ddpg-trans-nopre:--algo ddpg --arch transformer --pretrain off $P0"
   "ddpg-mlp:--algo ddpg --arch mlp --pretrain on $P0"

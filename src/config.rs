@@ -293,6 +293,11 @@ pub struct TrainConfig {
     /// the pre-trained actor keeps its behaviour until the advantages come from a value function
     /// fitted to its own rollouts); 0 = off.
     pub ppo_value_warmup_iters: u32,
+    /// PPO: the learner's eq. 8 penalty weight is `env.penalty x ppo_penalty_scale` (its
+    /// rollouts, expert episodes and pre-training); every evaluation (the trainer's, its
+    /// `best.safetensors` pick, its closing table, `eval`) keeps `env.penalty`. 1 = the paper's
+    /// reward; the default 0.25 is the measured recipe (docs/RESULTS.md).
+    pub ppo_penalty_scale: f32,
     /// Every algorithm: running observation normalisation (per-feature mean / std of the
     /// observation, from the expert episodes, then every rollout), folded into the networks'
     /// input linears so saved actors read raw observations (docs/TRAINING.md).
@@ -379,6 +384,7 @@ impl Default for TrainConfig {
             ppo_target_kl: 0.0,
             ppo_value_norm: true,
             ppo_value_warmup_iters: 0,
+            ppo_penalty_scale: 0.25,
             obs_norm: false,
             central_value: false,
             td3bc_alpha: 0.0,
@@ -631,6 +637,7 @@ impl Config {
             ("train.anchor_weight", t.anchor_weight),
             ("train.td3bc_alpha", t.td3bc_alpha),
             ("train.pretanh_penalty", t.pretanh_penalty),
+            ("train.ppo_penalty_scale", t.ppo_penalty_scale),
         ] {
             nonneg(k, v)?;
         }

@@ -354,6 +354,18 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.ppo_value_warmup_iters",
         ),
         (
+            vec!["--set", "train.ppo_penalty_scale=-0.5"],
+            "train.ppo_penalty_scale",
+        ),
+        (
+            vec!["--set", "train.ppo_penalty_scale=nan"],
+            "train.ppo_penalty_scale",
+        ),
+        (
+            vec!["--set", "train.ppo_penalty_scale=\"low\""],
+            "train.ppo_penalty_scale",
+        ),
+        (
             vec!["--init", "/nonexistent/a.safetensors"],
             "/nonexistent/a.safetensors",
         ),
@@ -789,6 +801,83 @@ fn ppo_takes_the_anchor_term_when_asked() {
         "the anchor changed nothing"
     );
     for d in [on, off] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn ppo_learns_on_the_scaled_penalty_and_evaluates_on_the_envs() {
+    // The default (env.penalty 1, train.ppo_penalty_scale 0.25) learns exactly what a run with
+    // env.penalty 0.25 and no scale learns; its evaluations keep the env's penalty.
+    let (dflt, env025, paper) = (tmp("pen-default"), tmp("pen-env025"), tmp("pen-paper"));
+    let go = |sets: &[&str], out: &Path| {
+        ok(&bin()
+            .args(train_args("ppo", "4", sets, out, false))
+            .output()
+            .unwrap())
+    };
+    go(&[], &dflt);
+    go(&["env.penalty=0.25", "train.ppo_penalty_scale=1"], &env025);
+    go(&["train.ppo_penalty_scale=1"], &paper);
+    let drop_returns = |lines: &[serde_json::Value]| -> Vec<serde_json::Value> {
+        without_time(lines)
+            .into_iter()
+            .map(|mut v| {
+                let m = v.as_object_mut().unwrap();
+                m.retain(|k, _| k != "charts/eval_return" && k != "charts/clone_return");
+                v
+            })
+            .collect()
+    };
+    let (a, b, c) = (log_lines(&dflt), log_lines(&env025), log_lines(&paper));
+    // Rollouts, losses, clones and every evaluation's coverage: identical.
+    assert_eq!(
+        drop_returns(&a),
+        drop_returns(&b),
+        "the learner saw another reward"
+    );
+    let ck = |d: &Path| {
+        let (t, _) =
+            acp_gpu::nn::checkpoint::read_tensors(&d.join("checkpoints/iter-000004.safetensors"))
+                .unwrap();
+        t
+    };
+    assert_eq!(
+        ck(&dflt),
+        ck(&env025),
+        "different networks after the same learning"
+    );
+    // The paper's reward (scale 1) is another learning problem: the rollout rewards differ.
+    let rewards = |l: &[serde_json::Value]| -> Vec<f64> {
+        l.iter()
+            .filter_map(|v| v["charts/rollout_reward"].as_f64())
+            .collect()
+    };
+    assert_eq!(rewards(&a).len(), 4);
+    assert_ne!(rewards(&a), rewards(&c), "the scale changed nothing");
+    // The evaluations are on the env's penalty: the last one equals `eval` of the final actor
+    // (ci-small, p = 1) and is below the run's that evaluated the same actor at 0.25.
+    let last = |l: &[serde_json::Value]| {
+        l.iter()
+            .rev()
+            .find(|v| v["phase"] == "rl" && v["charts/eval_return"].is_number())
+            .unwrap()
+            .clone()
+    };
+    let (la, lb) = (last(&a), last(&b));
+    let ev = tmp("pen-eval");
+    let m = trainer_eval_seeds_metrics(&dflt.join("checkpoints/iter-000004.safetensors"), &ev);
+    let (x, y) = (
+        m["mean"]["return"].as_f64().unwrap(),
+        la["charts/eval_return"].as_f64().unwrap(),
+    );
+    assert_eq!(x as f32, y as f32, "{x} vs {y}");
+    // The same actor, penalised (border crossings here) at 1 rather than 0.25: a lower return.
+    assert!(
+        la["charts/eval_return"].as_f64() < lb["charts/eval_return"].as_f64(),
+        "{la} vs {lb}"
+    );
+    for d in [dflt, env025, paper, ev] {
         let _ = std::fs::remove_dir_all(d);
     }
 }

@@ -138,6 +138,17 @@ pub struct TrainSummary {
     pub env_steps: u64,
 }
 
+/// The scenario as the learner sees it: `cfg` with PPO's eq. 8 penalty scaled by
+/// `train.ppo_penalty_scale` (its rollouts, expert episodes and pre-training). Evaluations, the
+/// `best.safetensors` pick and the closing table use `cfg` itself.
+pub fn learner_config(cfg: &Config, algo: Algo) -> Config {
+    let mut c = cfg.clone();
+    if algo == Algo::Ppo {
+        c.env.penalty *= cfg.train.ppo_penalty_scale;
+    }
+    c
+}
+
 /// Seed of training episode `j` of env `e` (far from eval and expert seeds).
 fn train_seed(seed: u64, episode: u64, envs: usize, e: usize) -> u64 {
     seed.wrapping_mul(1_000_003)
@@ -180,7 +191,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             t.rollout_slots, cfg.env.slots
         )));
     }
-    let p = Params::new(cfg);
+    // The learner's view of the scenario (PPO's penalty scale); evaluations keep `cfg`.
+    let learn = learner_config(cfg, o.algo);
+    let p = Params::new(&learn);
     let (n, k) = (p.n, p.k);
     let iters_per_ep = cfg.env.slots / t.rollout_slots;
     // Saturated: `train.checkpoint_every` near u32::MAX overflowed to 0 (a division by zero).
@@ -202,7 +215,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         if let Some(path) = o.init.as_ref().filter(|_| !o.resume) {
             init_from(&mut probe, path, false)?;
         }
-        Rollouts::new(&o.backend, cfg, o.envs, &probe)?
+        Rollouts::new(&o.backend, &learn, o.envs, &probe)?
     };
     // From here on the backend is the one that runs (`auto` resolved).
     let o = &TrainOptions {
@@ -291,7 +304,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             };
             pretrain::pretrain(
                 &mut l,
-                cfg,
+                &learn,
                 &mut rng,
                 |e| {
                     let mut f = vec![
@@ -392,7 +405,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
         // ---- rollout ----
         let t_roll = Instant::now();
-        let rsum = rollout_step(&mut st, &mut roll, o)?;
+        let rsum = rollout_step(&mut st, &mut roll, o, &p)?;
         rollout_seconds += t_roll.elapsed().as_secs_f64();
         ep_return += rsum;
         let mut fields: Vec<(&str, Value)> = vec![
@@ -543,7 +556,12 @@ const OBS_NORM_ENVS: usize = 64;
 
 /// Plays one rollout into the replay (an on-policy replay is emptied first); returns the reward
 /// summed over its slots, envs and UAVs.
-fn rollout_step(st: &mut State, roll: &mut Rollouts, o: &TrainOptions) -> Result<f64, TrainError> {
+fn rollout_step(
+    st: &mut State,
+    roll: &mut Rollouts,
+    o: &TrainOptions,
+    p: &Params,
+) -> Result<f64, TrainError> {
     let t = &o.cfg.train;
     if o.algo.on_policy() {
         st.replay.len = 0;
@@ -578,8 +596,7 @@ fn rollout_step(st: &mut State, roll: &mut Rollouts, o: &TrainOptions) -> Result
             .collect();
         let mut obs = crate::env::ObsBatch::new(idx.len(), st.replay.n, st.replay.k);
         let mut scratch = Default::default();
-        st.replay
-            .build_obs(&Params::new(&o.cfg), &idx, false, &mut obs, &mut scratch);
+        st.replay.build_obs(p, &idx, false, &mut obs, &mut scratch);
         norm.observe(&obs);
         st.l.set_obs_norm(norm)?;
     }
