@@ -2,7 +2,8 @@
 //! `--backend gpu`) against the same update on the CPU: same learner, same replay, same random
 //! stream, so the only difference is the float rounding of the passes. Every tensor of every
 //! network (parameters and targets) is compared after the update, and the device traffic per
-//! update is checked. DDPG takes its fused device update (`gpu::nn_fused`) where it applies.
+//! update is checked. DDPG, TD3 and SAC take their fused device update (`gpu::nn_fused`) where it
+//! applies, PPO its fused minibatch step (`gpu::nn_ppo`).
 
 mod common;
 use acp_gpu::config::Config;
@@ -154,13 +155,48 @@ fn one_update_of_every_algorithm_on_the_device_matches_the_cpu() {
     }
 }
 
+/// The logged losses of a device update against the CPU's: the same keys in the same order,
+/// each value within 1e-3 relative (1e-5 absolute; `abs_for = (key, abs)` sets another absolute
+/// slack for one key).
+fn check_losses(
+    case: &str,
+    lc: &[Vec<(&'static str, f32)>],
+    lg: &[Vec<(&'static str, f32)>],
+    abs_for: Option<(&str, f32)>,
+) {
+    assert_eq!(lc.len(), lg.len());
+    for (a, b) in lc.iter().flatten().zip(lg.iter().flatten()) {
+        assert_eq!(a.0, b.0, "{case}");
+        let abs = match abs_for {
+            Some((k, abs)) if k == a.0 => abs,
+            _ => 1e-5,
+        };
+        assert!(
+            common::close(a.1, b.1, 1e-3, abs),
+            "{case} {}: cpu {} gpu {}",
+            a.0,
+            a.1,
+            b.1
+        );
+    }
+}
+
+/// The readbacks of `l`'s per-pass device path (every slot's `GpuPasses`).
+fn per_pass_readbacks(l: &Learner) -> u64 {
+    l.slots()
+        .iter()
+        .map(|s| s.transfers().unwrap().readbacks)
+        .sum()
+}
+
 /// Tolerance on every parameter after the update, as a fraction of the largest change the CPU's
 /// update made to that tensor. The passes differ by reduction order (the device sums each
 /// weight's gradient over the agents in one loop, the CPU in chunks of 48 then over chunks) and
 /// by the f32 ULPs of `exp` / `tanh`; Adam's early steps are about `lr * g / |g|`, so a relative
 /// gradient error becomes about the same relative error of the step. Measured on lavapipe (ci-small,
 /// 6 envs): at most 6.0e-3 (DDPG, SAC: a critic target), 3.0e-3 (TD3, 2 updates), 1.4e-3 (TRPO),
-/// 1.5e-3 (PPO, 4 epochs x 4 minibatches; 1.3e-3 with the centralised value); the bound leaves
+/// 1.5e-3 (PPO, 4 epochs x 4 minibatches; 1.3e-3 with the centralised value; fused: 1.3e-3, 1.4e-3
+/// central, 1.1e-3 / 1.4e-3 with the value clip); the bound leaves
 /// 3x. Adam's step hardly depends on the gradient's scale, so the raw gradients are checked
 /// directly by `chunked_device_passes_match_the_cpu` (and tests/nn_net_matches_cpu.rs).
 const TOL: f32 = 2e-2;
@@ -315,23 +351,9 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         // The losses: the same sums on the host over device outputs (f32, other reduction order
         // in the passes than the CPU's: 1e-3 relative, as the outputs of
         // `chunked_device_passes_match_the_cpu` are checked to 1e-5 of their norm).
-        assert_eq!(lc.len(), lg.len());
-        for (a, b) in lc.iter().flatten().zip(lg.iter().flatten()) {
-            assert_eq!(a.0, b.0, "{case}");
-            assert!(
-                common::close(a.1, b.1, 1e-3, 1e-5),
-                "{case} {}: cpu {} gpu {}",
-                a.0,
-                a.1,
-                b.1
-            );
-        }
+        check_losses(case, &lc, &lg, None);
         let fused = gpu.fused.as_ref().unwrap().lock().transfers;
-        let passes: u64 = gpu
-            .slots()
-            .iter()
-            .map(|s| s.transfers().unwrap().readbacks)
-            .sum();
+        let passes = per_pass_readbacks(&gpu);
         println!(
             "{case}: worst tensor {} at {:.2e} of its step; fused traffic {fused:?}, per-pass readbacks {passes}",
             worst.1, worst.0
@@ -359,5 +381,115 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
             _ => assert_eq!((fused.readbacks, passes > 0), (0, true), "{fused:?}"),
         }
         assert_eq!(gpu.transfers().unwrap().readbacks, fused.readbacks + passes);
+    }
+}
+
+/// PPO's fused minibatch step (`gpu::nn_ppo`: both networks' passes, the clipped surrogate's
+/// and the value loss's gradients as `ppo_loss.wgsl` kernels, one submission and one readback a
+/// step; the rollout's three passes in one more) against the CPU update: every tensor as above,
+/// the logged losses, and its traffic: exactly one readback per minibatch step plus one for the
+/// rollout's values, none by the per-pass path. Local and central value, with and without the
+/// value clip, the value warm-up (value function alone) and observation normalisation are
+/// fused; the anchor term takes the per-pass path for the minibatch steps (4 readbacks a step:
+/// each network's forward and backward), as the whole update does without the fused state
+/// (plus 3 for the rollout's passes: the count before the fused path).
+#[test]
+fn fused_ppo_update_matches_the_cpu_in_one_readback_per_minibatch_step() {
+    let Some(ctx) =
+        common::gpu("fused_ppo_update_matches_the_cpu_in_one_readback_per_minibatch_step")
+    else {
+        return;
+    };
+    let envs = 6;
+    // (case, central value, value clip)
+    let cases = [
+        ("local", false, 0.0),
+        ("central", true, 0.0),
+        ("local value clip", false, 0.05),
+        ("central value clip", true, 0.05),
+        ("value warm-up", false, 0.05),
+        ("obs_norm", false, 0.0),
+        ("anchor", false, 0.0),
+        ("per-pass", false, 0.0),
+    ];
+    for (case, central, value_clip) in cases {
+        let (mut cfg, mut l0, replay, rng0) = setup(Algo::Ppo, central, envs);
+        cfg.train.ppo_value_clip = value_clip;
+        cfg.train.ppo_ent_coef = 0.01;
+        if case == "value warm-up" {
+            cfg.train.ppo_value_warmup_iters = 1;
+        }
+        if case == "anchor" {
+            cfg.train.anchor_weight = 0.5;
+            l0.anchor = Some(l0.actor.p.iter().map(|v| 0.9 * v).collect());
+        }
+        if case == "obs_norm" {
+            let mut norm = acp_gpu::train::normalize::ObsNorm::default();
+            let mut b = Batch::default();
+            b.sample(&replay, &Params::new(&cfg), 4, &mut SplitMix64::new(3));
+            norm.observe(&b.obs);
+            l0.set_obs_norm(norm).unwrap();
+        }
+        let (mut cpu, mut rc) = (l0.clone(), rng0);
+        let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
+        let next_draw = rc.below(1 << 40);
+        let run = |l: &mut Learner| {
+            let mut r = rng0;
+            l.use_device(&ctx).unwrap();
+            if case == "per-pass" {
+                l.fused_ppo = None;
+            }
+            let losses = update(&cfg, l, &replay, &mut r, envs);
+            assert_eq!(next_draw, r.below(1 << 40), "{case}");
+            losses
+        };
+        let mut gpu = l0.clone();
+        let lg = run(&mut gpu);
+        let steps = gpu.updates - l0.updates;
+        assert_eq!(steps, cpu.updates - l0.updates);
+        assert_eq!(steps, 16, "4 epochs x 4 minibatches");
+        let worst = if case == "obs_norm" {
+            // As DDPG's: the fold's raw-input weights round differently on the device (1e-1
+            // against the CPU). Against the per-pass device path (the same network kernels;
+            // the surrogate's `exp` moved from the host into a kernel, a few ULP apart, which
+            // the fold's raw inputs amplify): 5e-2.
+            let mut passes = l0.clone();
+            passes.use_device(&ctx).unwrap();
+            passes.fused_ppo = None;
+            update(&cfg, &mut passes, &replay, &mut rng0.clone(), envs);
+            let w = check_tensors("obs_norm fused vs passes", &passes, &gpu, &l0, 5e-2);
+            println!("obs_norm fused vs passes: worst {} at {:.2e}", w.1, w.0);
+            check_tensors(case, &cpu, &gpu, &l0, 1e-1)
+        } else {
+            check_tensors(case, &cpu, &gpu, &l0, TOL)
+        };
+        // The losses: the same host sums over the device's per-agent values (rule of the
+        // DDPG test above); the clip fraction counts agents, where one agent whose ratio sits
+        // at the clip boundary may flip (1 / 36 of one minibatch of 16): 2e-3 absolute.
+        check_losses(case, &lc, &lg, Some(("losses/clipfrac", 2e-3)));
+        let fused = gpu
+            .fused_ppo
+            .as_ref()
+            .map_or(Default::default(), |f| f.lock().transfers);
+        let passes = per_pass_readbacks(&gpu);
+        println!(
+            "{case}: worst tensor {} at {:.2e} of its step; fused traffic {fused:?}, per-pass readbacks {passes}; losses {:?}",
+            worst.1, worst.0, lg[0]
+        );
+        match case {
+            "anchor" => assert_eq!((fused.readbacks, passes), (1, 4 * steps), "{case}"),
+            "per-pass" => assert_eq!((fused.readbacks, passes), (0, 4 * steps + 3), "{case}"),
+            _ => assert_eq!((fused.readbacks, passes), (steps + 1, 0), "{case}"),
+        }
+        assert_eq!(gpu.transfers().unwrap().readbacks, fused.readbacks + passes);
+        // Determinism: the same update on the device again, bit-identical parameters.
+        let mut again = l0.clone();
+        run(&mut again);
+        for (a, b) in again.slots().iter().zip(gpu.slots()) {
+            assert!(
+                a.p == b.p && a.adam.m == b.adam.m,
+                "{case} not deterministic"
+            );
+        }
     }
 }

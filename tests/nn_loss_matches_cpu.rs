@@ -1,6 +1,7 @@
 //! `shaders/nn_loss.wgsl` against its CPU twins `train::ddpg::{td_target, mse_grad, fill}`, at
 //! agent counts that are not multiples of the workgroup and several agents per slot, with done
-//! flags of both values and one and two target critics.
+//! flags of both values and one and two target critics; `shaders/ppo_loss.wgsl` against
+//! `train::ppo::{surrogate_grads, value_grads}`.
 
 mod common;
 use acp_gpu::gpu::buffers::{read_into, storage, upload, Transfers};
@@ -130,4 +131,156 @@ fn a_loss_kernel_refuses_an_output_too_small_for_its_agents() {
     assert!(LossOp::fill(&ctx, &small, 3, 1.0, &mut t).is_err());
     assert!(LossOp::fill(&ctx, &small, 0, 1.0, &mut t).is_err());
     assert!(LossOp::fill(&ctx, &small, 2, 1.0, &mut t).is_ok());
+}
+
+/// `|a - b| <= rel max(|a|, |b|) + abs`: the PPO kernels go through `exp` (a few ULP on the
+/// device, correctly rounded nowhere), so 1e-5 relative; a wrong agent, component or branch is
+/// O(1).
+fn close_all(got: &[f32], want: &[f32], abs: f32, what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}");
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        let tol = 1e-5 * w.abs().max(g.abs()) + abs;
+        assert!((g - w).abs() <= tol, "{what} [{i}]: {g} vs {w}");
+    }
+}
+
+#[test]
+fn ppo_loss_kernels_match_their_cpu_twins() {
+    use acp_gpu::gpu::ppo_loss::{PpoLoss, PpoParams, SurrogateBufs, ValueBufs, SURROGATE_STATS};
+    use acp_gpu::train::ppo::{surrogate_grads, value_grads};
+    let Some(ctx) = common::gpu("ppo_loss_kernels_match_their_cpu_twins") else {
+        return;
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+    let ln_2pi = (2.0 * std::f32::consts::PI).ln();
+    for (agents, value_clip) in [(1usize, 0.0f32), (7, 0.2), (64, 0.0), (1551, 0.1)] {
+        let mut t = Transfers::default();
+        let ls = [
+            rng.random_range(-1.5..0.0f32),
+            rng.random_range(-1.5..0.0f32),
+        ];
+        let clip = 0.2;
+        let mut v = |lo: f32, hi: f32, n: usize| -> Vec<f32> {
+            (0..n).map(|_| rng.random_range(lo..hi)).collect()
+        };
+        let (mu, act, adv) = (
+            v(-1.0, 1.0, 2 * agents),
+            v(-1.5, 1.5, 2 * agents),
+            v(-2.0, 2.0, agents),
+        );
+        // logp_old: the current log-density shifted by up to +-0.5, so that ratios fall inside
+        // the clip range, below and above it.
+        let shift = v(-0.5, 0.5, agents);
+        let logp_old: Vec<f32> = (0..agents)
+            .map(|i| {
+                let mut lp = 0f32;
+                for j in 0..2 {
+                    let z = (act[2 * i + j] - mu[2 * i + j]) / ls[j].exp();
+                    lp += -0.5 * z * z - ls[j] - 0.5 * ln_2pi;
+                }
+                lp + shift[i]
+            })
+            .collect();
+        let (val, target) = (v(-3.0, 3.0, agents), v(-3.0, 3.0, agents));
+        let centre: Vec<f32> = val
+            .iter()
+            .map(|&x| x + rng.random_range(-0.4..0.4))
+            .collect();
+        let (bmu, bact, blp, badv) = (
+            buf(&ctx, &mu, &mut t),
+            buf(&ctx, &act, &mut t),
+            buf(&ctx, &logp_old, &mut t),
+            buf(&ctx, &adv, &mut t),
+        );
+        let (bv, btg, bc) = (
+            buf(&ctx, &val, &mut t),
+            buf(&ctx, &target, &mut t),
+            buf(&ctx, &centre, &mut t),
+        );
+        let bytes = |n: usize| (n * 4) as u64;
+        let (bdmu, bst, bdv, bsq) = (
+            storage(&ctx, "d_mu", bytes(2 * agents)),
+            storage(&ctx, "stats", bytes(SURROGATE_STATS * agents)),
+            storage(&ctx, "d_v", bytes(agents)),
+            storage(&ctx, "sq", bytes(agents)),
+        );
+        let op = PpoLoss::new(
+            &ctx,
+            agents,
+            SurrogateBufs {
+                mu: &bmu,
+                act: &bact,
+                logp_old: &blp,
+                adv: &badv,
+                d_mu: &bdmu,
+                stats: &bst,
+            },
+            ValueBufs {
+                v: &bv,
+                target: &btg,
+                centre: &bc,
+                d_v: &bdv,
+                sq: &bsq,
+            },
+        )
+        .unwrap();
+        op.set(&ctx, PpoParams::new(agents, clip, value_clip, ls), &mut t)
+            .unwrap();
+        ctx.submit_pass(|pass| {
+            op.record_surrogate(&ctx, pass)?;
+            op.record_value(&ctx, pass)
+        })
+        .unwrap();
+        let read = |b: &wgpu::Buffer, n: usize| {
+            let mut got = vec![0f32; n];
+            read_into(&ctx, b, 0, &mut got).unwrap();
+            got
+        };
+        let (mut d_mu, mut stats) = (vec![0f32; 2 * agents], vec![0f32; SURROGATE_STATS * agents]);
+        surrogate_grads(&act, &mu, ls, &logp_old, &adv, clip, &mut d_mu, &mut stats);
+        let what = format!("surrogate {agents}");
+        // The gradients are O(1 / B): absolute slack of 1e-6 of that scale.
+        let b = agents as f32;
+        close_all(
+            &read(&bdmu, 2 * agents),
+            &d_mu,
+            1e-6 / b,
+            &format!("{what} d_mu"),
+        );
+        let got = read(&bst, SURROGATE_STATS * agents);
+        let column =
+            |v: &[f32], c: usize| -> Vec<f32> { v.chunks(SURROGATE_STATS).map(|s| s[c]).collect() };
+        for (c, name, abs) in [
+            (0, "loss", 1e-6),
+            // `(r - 1) - ln r` cancels: the ULPs of `r = exp(..)` (~1.65 at most here) count
+            // absolutely (measured 1.6e-6 on lavapipe).
+            (1, "approx_kl", 1e-5),
+            (2, "clipped", 0.0),
+            (3, "d_ls0 / B", 1e-6 / b),
+            (4, "d_ls1 / B", 1e-6 / b),
+        ] {
+            close_all(
+                &column(&got, c),
+                &column(&stats, c),
+                abs,
+                &format!("{what} {name}"),
+            );
+        }
+        // Every case the test means to cover occurs (clipped and not), and the clip flags agree.
+        let flags = |s: &[f32]| s.chunks(SURROGATE_STATS).map(|c| c[2]).collect::<Vec<_>>();
+        assert_eq!(flags(&got), flags(&stats), "{what} clip flags");
+        if agents > 7 {
+            let clipped = flags(&stats).iter().filter(|&&f| f == 1.0).count();
+            assert!(clipped > 0 && clipped < agents, "{what}: {clipped} clipped");
+        }
+        let (mut d_v, mut sq) = (vec![0f32; agents], vec![0f32; agents]);
+        value_grads(&val, &target, &centre, value_clip, &mut d_v, &mut sq);
+        let what = format!("value_grad {agents} clip {value_clip}");
+        close_all(&read(&bdv, agents), &d_v, 1e-7, &what);
+        close_all(&read(&bsq, agents), &sq, 1e-7, &what);
+        if value_clip > 0.0 && agents > 7 {
+            // Some predictions are clipped out of their gradient.
+            assert!(d_v.contains(&0.0), "{what}");
+        }
+    }
 }

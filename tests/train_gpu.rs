@@ -339,6 +339,47 @@ fn bench_train_backend_gpu_reports_env_steps() {
 }
 
 #[test]
+fn bench_train_ppo_on_the_device_reads_back_once_per_minibatch_step() {
+    if common::gpu("bench_train_ppo_on_the_device_reads_back_once_per_minibatch_step").is_none() {
+        return;
+    }
+    let o = bin()
+        .args([
+            "bench",
+            "train",
+            "--backend",
+            "gpu",
+            "--algo",
+            "ppo",
+            "--config",
+            "configs/ci-small.toml",
+            "--envs",
+            "4",
+            "--steps",
+            "32",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    let s = ok(&o);
+    let v: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
+    assert_eq!(
+        (v["algo"].as_str(), v["iterations"].as_u64()),
+        (Some("ppo"), Some(2)),
+        "{v}"
+    );
+    assert_eq!(v["update_device"], "gpu", "{v}");
+    // The fused minibatch step (`gpu::nn_ppo`): one readback per step (an update is one
+    // minibatch step, 4 epochs x 4 minibatches an iteration) and one per iteration for the
+    // rollout's values: 17 / 16 (pass by pass it was 67 / 16).
+    assert_eq!(
+        v["update_readbacks_per_update"].as_f64(),
+        Some(17.0 / 16.0),
+        "{v}"
+    );
+}
+
+#[test]
 fn what_the_gpu_trainer_refuses_is_a_clear_error() {
     // Needs no adapter: both are refused before or instead of opening one.
     let out = tmp("refused");

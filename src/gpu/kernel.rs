@@ -152,6 +152,11 @@ pub const UNIFORM_TWINS: &[(&str, Layout, usize)] = &[
         super::nn_adam::AdamParams::LAYOUT,
         std::mem::size_of::<super::nn_adam::AdamParams>(),
     ),
+    (
+        "PpoParams",
+        super::ppo_loss::PpoParams::LAYOUT,
+        std::mem::size_of::<super::ppo_loss::PpoParams>(),
+    ),
 ];
 
 /// Checks the WGSL struct `name` of `module` against a Rust layout: the same fields in the same

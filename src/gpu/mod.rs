@@ -21,8 +21,10 @@ pub mod nn_linear;
 pub mod nn_loss;
 pub mod nn_net;
 pub mod nn_passes;
+pub mod nn_ppo;
 pub mod observe_env;
 pub mod poi_links;
+pub mod ppo_loss;
 pub mod random_actions;
 pub mod rollout_actions;
 pub mod uav_energy;
@@ -35,7 +37,7 @@ pub use kernel::{Access, Binding, Kernel, Shader};
 pub use nn_passes::GpuPasses;
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 12] {
+pub fn all_shaders() -> [&'static Shader<'static>; 13] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -49,6 +51,7 @@ pub fn all_shaders() -> [&'static Shader<'static>; 12] {
         &rollout_actions::SHADER,
         &nn_loss::SHADER,
         &nn_adam::SHADER,
+        &ppo_loss::SHADER,
     ]
 }
 

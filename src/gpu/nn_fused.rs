@@ -713,32 +713,51 @@ fn read_grads_and(
     extra: &mut [(&wgpu::Buffer, &mut Vec<f32>)],
     t: &mut Transfers,
 ) -> Result<(), GpuError> {
-    if grads.len() != net.net.num_params() {
-        return Err(GpuError::Invalid {
-            what: "fused update grads".into(),
-            reason: format!("{} values, expected {}", grads.len(), net.net.num_params()),
-        });
+    read_nets_and(ctx, enc, &mut [(net, grads)], extra, t)
+}
+
+/// [`read_grads_and`] for several networks: each `(net, grads)` pair's parameter gradient, then
+/// `extra`, in one staging buffer, one map, one readback in `t`.
+pub(super) fn read_nets_and(
+    ctx: &GpuContext,
+    enc: wgpu::CommandEncoder,
+    nets: &mut [(&GpuNet, &mut [f32])],
+    extra: &mut [(&wgpu::Buffer, &mut Vec<f32>)],
+    t: &mut Transfers,
+) -> Result<(), GpuError> {
+    for (net, grads) in nets.iter() {
+        if grads.len() != net.net.num_params() {
+            return Err(GpuError::Invalid {
+                what: "fused update grads".into(),
+                reason: format!("{} values, expected {}", grads.len(), net.net.num_params()),
+            });
+        }
     }
-    let ranges = net.grad_parts();
-    let mut tmp: Vec<Vec<f32>> = ranges.iter().map(|(_, r)| vec![0.0; r.len()]).collect();
+    let ranges: Vec<_> = nets.iter().map(|(net, _)| net.grad_parts()).collect();
+    let mut tmp: Vec<Vec<Vec<f32>>> = ranges
+        .iter()
+        .map(|rs| rs.iter().map(|(_, r)| vec![0.0; r.len()]).collect())
+        .collect();
     {
         let mut parts: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = ranges
             .iter()
             .zip(tmp.iter_mut())
-            .map(|((buf, _), v)| (*buf, v))
+            .flat_map(|(rs, vs)| rs.iter().zip(vs.iter_mut()).map(|((buf, _), v)| (*buf, v)))
             .collect();
         read_parts(ctx, enc, &mut parts, extra, t)?;
     }
-    grads.fill(0.0);
-    for ((_, r), v) in ranges.iter().zip(&tmp) {
-        grads[r.clone()].copy_from_slice(v);
+    for (((_, grads), rs), vs) in nets.iter_mut().zip(&ranges).zip(&tmp) {
+        grads.fill(0.0);
+        for ((_, r), v) in rs.iter().zip(vs) {
+            grads[r.clone()].copy_from_slice(v);
+        }
     }
     Ok(())
 }
 
 /// Submits `enc` with the readback of every `(buffer, destination)` of `a` then `b`: one
 /// staging buffer, one map, one readback in `t`.
-fn read_parts(
+pub(super) fn read_parts(
     ctx: &GpuContext,
     enc: wgpu::CommandEncoder,
     a: &mut [(&wgpu::Buffer, &mut Vec<f32>)],

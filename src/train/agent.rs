@@ -5,6 +5,7 @@
 
 use crate::env::ObsBatch;
 use crate::gpu::nn_fused::FusedQ;
+use crate::gpu::nn_ppo::FusedPpo;
 use crate::gpu::{GpuContext, GpuError, GpuPasses, Transfers};
 use crate::nn::{Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnError, Workspace};
 use crate::train::normalize::{ObsFold, ObsNorm};
@@ -42,19 +43,25 @@ impl std::fmt::Debug for DevPasses {
     }
 }
 
-/// The fused device update of DDPG and TD3 (`gpu::nn_fused`), shared like [`DevPasses`].
-#[derive(Clone)]
-pub struct FusedPasses(pub Arc<Mutex<FusedQ>>);
+/// A fused device update, shared like [`DevPasses`]: DDPG's, TD3's and SAC's
+/// (`gpu::nn_fused`), or PPO's (`gpu::nn_ppo`).
+pub struct FusedPasses<T = FusedQ>(pub Arc<Mutex<T>>);
 
-impl FusedPasses {
+impl<T> Clone for FusedPasses<T> {
+    fn clone(&self) -> Self {
+        Self(self.0.clone())
+    }
+}
+
+impl<T> FusedPasses<T> {
     /// The device state, locked.
-    pub fn lock(&self) -> std::sync::MutexGuard<'_, FusedQ> {
+    pub fn lock(&self) -> std::sync::MutexGuard<'_, T> {
         // A panic while holding the lock leaves no half-updated host state behind it.
         self.0.lock().unwrap_or_else(|e| e.into_inner())
     }
 }
 
-impl std::fmt::Debug for FusedPasses {
+impl<T> std::fmt::Debug for FusedPasses<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "FusedPasses")
     }
@@ -231,6 +238,8 @@ pub struct Learner {
     /// DDPG's and TD3's fused device update (`--backend gpu`; `train::ddpg::fused_step`), else
     /// `None`.
     pub fused: Option<FusedPasses>,
+    /// PPO's fused device update (`--backend gpu`; `train::ppo::fused_applies`), else `None`.
+    pub fused_ppo: Option<FusedPasses<FusedPpo>>,
 }
 
 impl Learner {
@@ -282,6 +291,7 @@ impl Learner {
                 .then(|| crate::train::normalize::RewardScale::new(t.gamma as f64)),
             obs_norm: t.obs_norm.then(ObsNorm::default),
             fused: None,
+            fused_ppo: None,
         })
     }
 
@@ -330,7 +340,8 @@ impl Learner {
     /// update code, with [`GpuPasses`] instead of the CPU workspaces. Adam stays on the host.
     /// DDPG, TD3 and SAC also get the fused update ([`FusedQ`]: the tensors stay on the device
     /// between passes, one readback per update), which their updates take where the options
-    /// allow (`train::ddpg::fused_applies`).
+    /// allow (`train::ddpg::fused_applies`); PPO gets [`FusedPpo`] (one readback per minibatch
+    /// step, `train::ppo::fused_applies`).
     pub fn use_device(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
         for s in self.slots_mut() {
             s.dev = Some(DevPasses(Arc::new(Mutex::new(GpuPasses::new(
@@ -339,6 +350,9 @@ impl Learner {
         }
         if matches!(self.algo, Algo::Ddpg | Algo::Td3 | Algo::Sac) {
             self.fused = Some(FusedPasses(Arc::new(Mutex::new(FusedQ::new(ctx)))));
+        }
+        if self.algo == Algo::Ppo {
+            self.fused_ppo = Some(FusedPasses(Arc::new(Mutex::new(FusedPpo::new(ctx)))));
         }
         Ok(())
     }
@@ -357,11 +371,13 @@ impl Learner {
     pub fn transfers(&self) -> Option<Transfers> {
         let mut t: Option<Transfers> = None;
         let fused = self.fused.as_ref().map(|f| f.lock().transfers);
+        let fused_ppo = self.fused_ppo.as_ref().map(|f| f.lock().transfers);
         for x in self
             .slots()
             .iter()
             .filter_map(|s| s.transfers())
             .chain(fused)
+            .chain(fused_ppo)
         {
             *t.get_or_insert_with(Transfers::default) += x;
         }

@@ -17,6 +17,12 @@
 //!    global-norm clip of `train.grad_clip`; the learning rates anneal linearly to 0 over the run
 //!    when `ppo_anneal_lr`; an epoch loop stops early once the approximate KL passes
 //!    `ppo_target_kl` (0 = never).
+//!
+//! With `--backend gpu` each minibatch step runs fused on the device where it can
+//! ([`fused_applies`]): both networks' passes and the losses' gradients in one submission and
+//! one readback (`gpu::nn_ppo`; pass by pass it is four), the rollout's three passes of step 1
+//! in one more; [`surrogate_grads`] and [`value_grads`] are the CPU twins of its
+//! `ppo_loss.wgsl` kernels, and the CPU path below uses them too.
 
 use super::agent::{bad_grad_tensor, Learner};
 use super::onpolicy::{gae, mean_var, normalized, OnPolicyRollout};
@@ -25,6 +31,9 @@ use super::rng::SplitMix64;
 use super::UpdateError;
 use crate::config::TrainConfig;
 use crate::env::{ObsBatch, Params};
+use crate::gpu::nn_ppo::MinibatchInputs;
+use crate::gpu::ppo_loss::SURROGATE_STATS;
+use crate::nn::NnError;
 
 pub use super::normalize::RunningStat;
 
@@ -126,6 +135,145 @@ pub fn clipped_surrogate(
     }
 }
 
+/// CPU twin of `ppo_loss.wgsl` `surrogate` over a minibatch of `B = logp_old.len()` agents
+/// (actions and means `[B, 2]`): `d_mu = dL/dmu / B` (the actor's output gradient) and the
+/// per-agent stats `[B, 5]`: loss, approx KL, clipped (0 / 1), `d_ls / B` (2).
+#[allow(clippy::too_many_arguments)]
+pub fn surrogate_grads(
+    act: &[f32],
+    mu: &[f32],
+    ls: [f32; 2],
+    logp_old: &[f32],
+    adv: &[f32],
+    clip: f32,
+    d_mu: &mut [f32],
+    stats: &mut [f32],
+) {
+    let b = logp_old.len() as f32;
+    for i in 0..logp_old.len() {
+        let s = clipped_surrogate(
+            &act[2 * i..2 * i + 2],
+            &mu[2 * i..2 * i + 2],
+            ls,
+            logp_old[i],
+            adv[i],
+            clip,
+        );
+        for j in 0..2 {
+            d_mu[2 * i + j] = s.d_mu[j] / b;
+        }
+        stats[SURROGATE_STATS * i..SURROGATE_STATS * (i + 1)].copy_from_slice(&[
+            s.loss,
+            s.approx_kl,
+            f32::from(u8::from(s.clipped)),
+            s.d_ls[0] / b,
+            s.d_ls[1] / b,
+        ]);
+    }
+}
+
+/// CPU twin of `ppo_loss.wgsl` `value_grad` over `B = v.len()` agents: the value loss `0.5
+/// e^2`, `e = v - target` (with `value_clip > 0` the clipped prediction around `centre` where
+/// its loss is the larger; no gradient where the prediction is clipped): `d_v = dL/dv / B`
+/// and `sq = e^2`.
+pub fn value_grads(
+    v: &[f32],
+    target: &[f32],
+    centre: &[f32],
+    value_clip: f32,
+    d_v: &mut [f32],
+    sq: &mut [f32],
+) {
+    let b = v.len() as f32;
+    for i in 0..v.len() {
+        let (o, y) = (v[i], target[i]);
+        let e1 = o - y;
+        if value_clip > 0.0 {
+            let c = centre[i];
+            let oc = c + (o - c).clamp(-value_clip, value_clip);
+            let e2 = oc - y;
+            if e2 * e2 > e1 * e1 {
+                sq[i] = e2 * e2;
+                let inside = (o - c).abs() <= value_clip;
+                d_v[i] = if inside { e2 / b } else { 0.0 };
+                continue;
+            }
+        }
+        sq[i] = e1 * e1;
+        d_v[i] = e1 / b;
+    }
+}
+
+/// The minibatch's surrogate sums over the per-agent stats of [`surrogate_grads`] in agent
+/// order (both paths): loss, approx KL and clipped count in f64, the log-std gradient in f32.
+fn surrogate_sums(stats: &[f32]) -> (f64, f64, f64, [f32; 2]) {
+    let (mut pg, mut kl, mut cf, mut dls) = (0f64, 0f64, 0f64, [0f32; 2]);
+    for s in stats.chunks_exact(SURROGATE_STATS) {
+        pg += s[0] as f64;
+        kl += s[1] as f64;
+        cf += s[2] as f64;
+        dls[0] += s[3];
+        dls[1] += s[4];
+    }
+    (pg, kl, cf, dls)
+}
+
+/// `v[rr * per + ..]` of every record `rr` of `chunk`, `per` values a record, in chunk order.
+fn gather(v: &[f32], chunk: &[usize], per: usize) -> Vec<f32> {
+    chunk
+        .iter()
+        .flat_map(|&rr| v[rr * per..(rr + 1) * per].iter().copied())
+        .collect()
+}
+
+/// Whether [`update`]'s minibatch steps run fused on the device (`gpu::nn_ppo`, one submission
+/// and one readback a step): the device is attached (`Learner::use_device`), the actor's loss
+/// is the plain surrogate and entropy bonus (the anchor term, `train.anchor_weight > 0` with a
+/// pre-trained anchor, needs the means on the host before the backward: per-pass path), and a
+/// minibatch of `slots` slots fits one storage binding per buffer (a larger one takes the
+/// per-pass path, which cuts it into chunks). Observation normalisation is covered: Adam steps
+/// on the host, in the folded parametrisation, as on the per-pass path.
+pub fn fused_applies(l: &Learner, t: &TrainConfig, slots: usize) -> bool {
+    let plain_actor = l.anchor.is_none() || t.anchor_weight <= 0.0;
+    plain_actor && fused_fits(l, slots)
+}
+
+/// The fused state is attached and a batch of `slots` slots fits it (the rollout's values:
+/// [`FusedPpo::rollout_values`], which the anchor does not touch).
+fn fused_fits(l: &Learner, slots: usize) -> bool {
+    l.fused_ppo
+        .as_ref()
+        .is_some_and(|f| f.lock().fits(&l.actor.net, &l.critic.net, slots))
+}
+
+/// The actor's step after its backward: the log-std gradient `dls` (summed on the host) added,
+/// the NaN guard's check, Adam, the log-std clamped.
+fn actor_step(
+    l: &mut Learner,
+    ls_range: &std::ops::Range<usize>,
+    dls: [f32; 2],
+) -> Result<(), UpdateError> {
+    l.actor.grads[ls_range.start] += dls[0];
+    l.actor.grads[ls_range.start + 1] += dls[1];
+    if let Some(tn) = bad_grad_tensor(&l.actor) {
+        return Err(UpdateError::NonFinite(tn));
+    }
+    l.actor.step();
+    for v in &mut l.actor.p[ls_range.clone()] {
+        *v = v.clamp(super::sac::LOG_STD_MIN, super::sac::LOG_STD_MAX);
+    }
+    Ok(())
+}
+
+/// The value function's step after its backward: the NaN guard's check, Adam.
+fn critic_step(l: &mut Learner) -> Result<(), UpdateError> {
+    if let Some(tn) = bad_grad_tensor(&l.critic) {
+        return Err(UpdateError::NonFinite(tn));
+    }
+    l.critic.step();
+    Ok(())
+}
+
 fn log_std_of(l: &Learner) -> Result<(std::ops::Range<usize>, [f32; 2]), UpdateError> {
     let r = l
         .actor
@@ -134,6 +282,10 @@ fn log_std_of(l: &Learner) -> Result<(std::ops::Range<usize>, [f32; 2]), UpdateE
         .ok_or(UpdateError::Missing("actor.log_std"))?;
     let ls = [l.actor.p[r.start], l.actor.p[r.start + 1]];
     Ok((r, ls))
+}
+
+fn device_err(e: crate::gpu::GpuError) -> UpdateError {
+    UpdateError::Nn(NnError::Device(e.to_string()))
 }
 
 // ---- ALGO LOGIC ----
@@ -165,18 +317,39 @@ pub fn update(
     // ---- the rollout policy and value ----
     let (ls_range, ls_old) = log_std_of(l)?;
     let mut mu_old = Vec::new();
-    l.actor.forward(&obs, None, &mut mu_old)?;
+    let central = l.critic.global_obs;
+    let (mut vn_old, mut vn_last) = (Vec::new(), Vec::new());
+    if central {
+        obs_last = obs_last.globalized();
+    }
+    if fused_fits(l, recs.max(envs)) {
+        // One submission and one readback for the three passes (`FusedPpo::rollout_values`).
+        let gobs = central.then(|| obs.globalized());
+        let dev = l
+            .fused_ppo
+            .clone()
+            .ok_or(UpdateError::Missing("fused PPO"))?;
+        dev.lock()
+            .rollout_values(
+                (&l.actor.net, &l.critic.net),
+                (&l.actor.p, &l.critic.p),
+                (&obs).into(),
+                gobs.as_ref().map(|g| g.into()),
+                (&obs_last).into(),
+                (&mut mu_old, &mut vn_old, &mut vn_last),
+            )
+            .map_err(device_err)?;
+    } else {
+        l.actor.forward(&obs, None, &mut mu_old)?;
+        if central {
+            obs = obs.globalized();
+        }
+        l.critic.forward(&obs, None, &mut vn_old)?;
+        l.critic.forward(&obs_last, None, &mut vn_last)?;
+    }
     let logp_old: Vec<f32> = (0..recs * n)
         .map(|a| log_prob(&act[2 * a..2 * a + 2], &mu_old[2 * a..2 * a + 2], ls_old))
         .collect();
-    let central = l.critic.global_obs;
-    if central {
-        obs = obs.globalized();
-        obs_last = obs_last.globalized();
-    }
-    let (mut vn_old, mut vn_last) = (Vec::new(), Vec::new());
-    l.critic.forward(&obs, None, &mut vn_old)?;
-    l.critic.forward(&obs_last, None, &mut vn_last)?;
     drop(obs);
     let norm_on = t.ppo_value_norm;
     let stat0 = l.value_norm;
@@ -213,6 +386,9 @@ pub fn update(
     let (mut mobs, mut gobs) = (ObsBatch::default(), ObsBatch::default());
     let (mut mu, mut vout) = (Vec::new(), Vec::new());
     let clip = t.ppo_clip;
+    // The minibatch steps on the device in one readback each where they can; the fallbacks
+    // (the anchor term, a minibatch over one storage binding) take the per-pass path.
+    let fused = fused_applies(l, t, mb);
     let (mut s_pg, mut s_v, mut s_kl, mut s_cf, mut s_ent, mut nb) =
         (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
     let mut epochs_run = 0u32;
@@ -229,87 +405,93 @@ pub fn update(
             }
             replay.build_obs(p, chunk, false, &mut mobs, &mut scratch);
             let b = (chunk.len() * n) as f32;
-            // -- policy: clipped surrogate + entropy bonus (after the value warm-up) --
             let ls = [l.actor.p[ls_range.start], l.actor.p[ls_range.start + 1]];
-            let (mut pg, mut kl, mut cf) = (0f64, 0f64, 0f64);
-            if train_actor {
-                l.actor.forward(&mobs, None, &mut mu)?;
-                let mut d = vec![0f32; mu.len()];
-                let mut dls = [0f32; 2];
-                for (ci, &rr) in chunk.iter().enumerate() {
-                    for i in 0..n {
-                        let (a, m) = (rr * n + i, ci * n + i);
-                        let s = clipped_surrogate(
-                            &act[2 * a..2 * a + 2],
-                            &mu[2 * m..2 * m + 2],
-                            ls,
-                            logp_old[a],
-                            adv_n[a],
-                            clip,
-                        );
-                        pg += s.loss as f64;
-                        kl += s.approx_kl as f64;
-                        cf += f64::from(u8::from(s.clipped));
-                        for j in 0..2 {
-                            d[2 * m + j] = s.d_mu[j] / b;
-                            dls[j] += s.d_ls[j] / b;
-                        }
-                    }
-                }
-                // The anchor to the pre-trained actor's means (`train.anchor_weight`; 0 = off).
-                if let Some(al) = l.anchor_grad(&mobs, &mu, t.anchor_weight, &mut d)? {
-                    s_anchor += al as f64;
-                }
-                // Entropy of the diagonal Gaussian: sum_j log_std_j + const per agent.
-                for v in &mut dls {
-                    *v -= t.ppo_ent_coef;
-                }
-                l.actor.backward(&mobs, None, &d, None)?;
-                l.actor.grads[ls_range.start] += dls[0];
-                l.actor.grads[ls_range.start + 1] += dls[1];
-                if let Some(tn) = bad_grad_tensor(&l.actor) {
-                    return Err(UpdateError::NonFinite(tn));
-                }
-                l.actor.step();
-                for v in &mut l.actor.p[ls_range.clone()] {
-                    *v = v.clamp(super::sac::LOG_STD_MIN, super::sac::LOG_STD_MAX);
-                }
-            }
-            // -- value: (clipped) squared error on normalised returns --
+            let (act_mb, logp_mb, adv_mb) = (
+                gather(&act, chunk, 2 * n),
+                gather(&logp_old, chunk, n),
+                gather(&adv_n, chunk, n),
+            );
+            let (target_mb, centre_mb) =
+                (gather(&target, chunk, n), gather(&v_clip_centre, chunk, n));
             let vobs = if central {
                 gobs.globalize_from(&mobs);
                 &gobs
             } else {
                 &mobs
             };
-            l.critic.forward(vobs, None, &mut vout)?;
-            let mut dv = vec![0f32; vout.len()];
-            let mut vl = 0f64;
-            for (ci, &rr) in chunk.iter().enumerate() {
-                for i in 0..n {
-                    let (a, m) = (rr * n + i, ci * n + i);
-                    let (o, y) = (vout[m], target[a]);
-                    let e1 = o - y;
-                    if t.ppo_value_clip > 0.0 {
-                        let c = v_clip_centre[a];
-                        let oc = c + (o - c).clamp(-t.ppo_value_clip, t.ppo_value_clip);
-                        let e2 = oc - y;
-                        if e2 * e2 > e1 * e1 {
-                            vl += 0.5 * (e2 * e2) as f64;
-                            let inside = (o - c).abs() <= t.ppo_value_clip;
-                            dv[m] = if inside { e2 / b } else { 0.0 };
-                            continue;
-                        }
+            let (mut pg, mut kl, mut cf) = (0f64, 0f64, 0f64);
+            let mut vsq = vec![0f32; chunk.len() * n];
+            if fused {
+                // -- both networks' passes in one submission and one readback --
+                let dev = l
+                    .fused_ppo
+                    .clone()
+                    .ok_or(UpdateError::Missing("fused PPO"))?;
+                let x = MinibatchInputs {
+                    nets: (&l.actor.net, &l.critic.net),
+                    actor: train_actor.then_some((&l.actor.p[..], ls)),
+                    critic: &l.critic.p,
+                    obs: (&mobs).into(),
+                    value_obs: central.then(|| vobs.into()),
+                    act: &act_mb,
+                    logp_old: &logp_mb,
+                    adv: &adv_mb,
+                    target: &target_mb,
+                    centre: &centre_mb,
+                    clip,
+                    value_clip: t.ppo_value_clip,
+                };
+                let o = dev
+                    .lock()
+                    .minibatch(&x, &mut l.actor.grads, &mut l.critic.grads)
+                    .map_err(device_err)?;
+                if train_actor {
+                    let (spg, skl, scf, mut dls) = surrogate_sums(&o.surrogate);
+                    (pg, kl, cf) = (spg, skl, scf);
+                    for v in &mut dls {
+                        *v -= t.ppo_ent_coef;
                     }
-                    vl += 0.5 * (e1 * e1) as f64;
-                    dv[m] = e1 / b;
+                    actor_step(l, &ls_range, dls)?;
                 }
+                vsq = o.value_sq;
+            } else {
+                // -- policy: clipped surrogate + entropy bonus (after the value warm-up) --
+                if train_actor {
+                    l.actor.forward(&mobs, None, &mut mu)?;
+                    let mut d = vec![0f32; mu.len()];
+                    let mut stats = vec![0f32; SURROGATE_STATS * chunk.len() * n];
+                    surrogate_grads(
+                        &act_mb, &mu, ls, &logp_mb, &adv_mb, clip, &mut d, &mut stats,
+                    );
+                    let (spg, skl, scf, mut dls) = surrogate_sums(&stats);
+                    (pg, kl, cf) = (spg, skl, scf);
+                    // The anchor to the pre-trained actor's means (`train.anchor_weight`; 0 =
+                    // off).
+                    if let Some(al) = l.anchor_grad(&mobs, &mu, t.anchor_weight, &mut d)? {
+                        s_anchor += al as f64;
+                    }
+                    // Entropy of the diagonal Gaussian: sum_j log_std_j + const per agent.
+                    for v in &mut dls {
+                        *v -= t.ppo_ent_coef;
+                    }
+                    l.actor.backward(&mobs, None, &d, None)?;
+                    actor_step(l, &ls_range, dls)?;
+                }
+                // -- value: (clipped) squared error on normalised returns --
+                l.critic.forward(vobs, None, &mut vout)?;
+                let mut dv = vec![0f32; vout.len()];
+                value_grads(
+                    &vout,
+                    &target_mb,
+                    &centre_mb,
+                    t.ppo_value_clip,
+                    &mut dv,
+                    &mut vsq,
+                );
+                l.critic.backward(vobs, None, &dv, None)?;
             }
-            l.critic.backward(vobs, None, &dv, None)?;
-            if let Some(tn) = bad_grad_tensor(&l.critic) {
-                return Err(UpdateError::NonFinite(tn));
-            }
-            l.critic.step();
+            critic_step(l)?;
+            let vl: f64 = vsq.iter().fold(0f64, |acc, &e| acc + 0.5 * e as f64);
             l.updates += 1;
             let bf = b as f64;
             s_pg += pg / bf;
