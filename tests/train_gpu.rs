@@ -300,18 +300,12 @@ fn train_backend_gpu_runs_ddpg_and_trpo_deterministically_and_resumes() {
     }
 }
 
-#[test]
-fn bench_train_backend_gpu_reports_env_steps() {
-    if common::gpu("bench_train_backend_gpu_reports_env_steps").is_none() {
-        return;
-    }
+/// `bench train --backend gpu` on ci-small, 4 envs, 32 steps (2 iterations), with `extra`
+/// arguments: its JSON line.
+fn bench_train_gpu(extra: &[&str]) -> serde_json::Value {
     let o = bin()
+        .args(["bench", "train", "--backend", "gpu", "--config"])
         .args([
-            "bench",
-            "train",
-            "--backend",
-            "gpu",
-            "--config",
             "configs/ci-small.toml",
             "--envs",
             "4",
@@ -319,10 +313,18 @@ fn bench_train_backend_gpu_reports_env_steps() {
             "32",
             "--json",
         ])
+        .args(extra)
         .output()
         .unwrap();
-    let s = ok(&o);
-    let v: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
+    serde_json::from_str(ok(&o).trim()).unwrap()
+}
+
+#[test]
+fn bench_train_backend_gpu_reports_env_steps() {
+    if common::gpu("bench_train_backend_gpu_reports_env_steps").is_none() {
+        return;
+    }
+    let v = bench_train_gpu(&[]);
     assert_eq!(v["bench"], "train");
     assert_eq!(v["backend"], "gpu");
     assert_eq!(v["iterations"], 2);
@@ -343,26 +345,7 @@ fn bench_train_ppo_on_the_device_reads_back_once_per_minibatch_step() {
     if common::gpu("bench_train_ppo_on_the_device_reads_back_once_per_minibatch_step").is_none() {
         return;
     }
-    let o = bin()
-        .args([
-            "bench",
-            "train",
-            "--backend",
-            "gpu",
-            "--algo",
-            "ppo",
-            "--config",
-            "configs/ci-small.toml",
-            "--envs",
-            "4",
-            "--steps",
-            "32",
-            "--json",
-        ])
-        .output()
-        .unwrap();
-    let s = ok(&o);
-    let v: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
+    let v = bench_train_gpu(&["--algo", "ppo"]);
     assert_eq!(
         (v["algo"].as_str(), v["iterations"].as_u64()),
         (Some("ppo"), Some(2)),
