@@ -300,18 +300,12 @@ fn train_backend_gpu_runs_ddpg_and_trpo_deterministically_and_resumes() {
     }
 }
 
-#[test]
-fn bench_train_backend_gpu_reports_env_steps() {
-    if common::gpu("bench_train_backend_gpu_reports_env_steps").is_none() {
-        return;
-    }
+/// `bench train --backend gpu` on ci-small, 4 envs, 32 steps (2 iterations), with `extra`
+/// arguments: its JSON line.
+fn bench_train_gpu(extra: &[&str]) -> serde_json::Value {
     let o = bin()
+        .args(["bench", "train", "--backend", "gpu", "--config"])
         .args([
-            "bench",
-            "train",
-            "--backend",
-            "gpu",
-            "--config",
             "configs/ci-small.toml",
             "--envs",
             "4",
@@ -319,10 +313,18 @@ fn bench_train_backend_gpu_reports_env_steps() {
             "32",
             "--json",
         ])
+        .args(extra)
         .output()
         .unwrap();
-    let s = ok(&o);
-    let v: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
+    serde_json::from_str(ok(&o).trim()).unwrap()
+}
+
+#[test]
+fn bench_train_backend_gpu_reports_env_steps() {
+    if common::gpu("bench_train_backend_gpu_reports_env_steps").is_none() {
+        return;
+    }
+    let v = bench_train_gpu(&[]);
     assert_eq!(v["bench"], "train");
     assert_eq!(v["backend"], "gpu");
     assert_eq!(v["iterations"], 2);
@@ -336,6 +338,28 @@ fn bench_train_backend_gpu_reports_env_steps() {
     assert!(v["learner_agents_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert!(v["rollout_env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert_eq!(v["update_readbacks_per_update"].as_f64(), Some(1.0), "{v}");
+}
+
+#[test]
+fn bench_train_ppo_on_the_device_reads_back_once_per_minibatch_step() {
+    if common::gpu("bench_train_ppo_on_the_device_reads_back_once_per_minibatch_step").is_none() {
+        return;
+    }
+    let v = bench_train_gpu(&["--algo", "ppo"]);
+    assert_eq!(
+        (v["algo"].as_str(), v["iterations"].as_u64()),
+        (Some("ppo"), Some(2)),
+        "{v}"
+    );
+    assert_eq!(v["update_device"], "gpu", "{v}");
+    // The fused minibatch step (`gpu::nn_ppo`): one readback per step (an update is one
+    // minibatch step, 4 epochs x 4 minibatches an iteration) and one per iteration for the
+    // rollout's values: 17 / 16 (pass by pass it was 67 / 16).
+    assert_eq!(
+        v["update_readbacks_per_update"].as_f64(),
+        Some(17.0 / 16.0),
+        "{v}"
+    );
 }
 
 #[test]
