@@ -33,7 +33,27 @@ fn shipped_checkpoints_load_and_drive_the_paper_scenario() {
         }
     }
     assert_eq!(
-        n_files, 4,
-        "docs/checkpoints holds the four actors of docs/RESULTS.md"
+        n_files, 5,
+        "docs/checkpoints holds the five actors of docs/RESULTS.md"
     );
+}
+
+/// The default's shipped actor (seed 1) on the 16 held-out episodes of docs/RESULTS.md: the
+/// figures quoted there (ACS 0.561, fairness 0.703, 8 of 16 episodes failed).
+#[test]
+fn the_shipped_default_actor_scores_what_results_md_quotes() {
+    let cfg = Config::load(Some(std::path::Path::new("configs/paper.toml")), &[]).unwrap();
+    let mut pol = ActorPolicy::load(std::path::Path::new(
+        "docs/checkpoints/ppo-trans-default-s1.safetensors",
+    ))
+    .unwrap();
+    pol.bind(6, 100).unwrap();
+    let m = acp_gpu::report::mean_metrics(&run_episodes(&cfg, &mut pol, 16, 5_000_000, None));
+    assert!((m.acs - 0.5606).abs() < 1e-4, "ACS {}", m.acs);
+    assert!(
+        (m.fairness - 0.7031).abs() < 1e-4,
+        "fairness {}",
+        m.fairness
+    );
+    assert!((m.failed - 0.5).abs() < 1e-6, "failed {}", m.failed);
 }
