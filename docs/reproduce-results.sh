@@ -12,19 +12,24 @@ mkdir -p runs/results
 # Plain cloning (the paper's pre-training) is bc_dagger_rounds=0; the default is 10 DAgger rounds
 # (the best-evaluated round kept). PPO learns on eq. 8 with its penalty at 0.25 of env.penalty by
 # default (train.ppo_penalty_scale); ppo-trans-paper-penalty learns on the paper's reward.
+# DDPG and TD3 default to TD3+BC (alpha 1) and learn on the penalty at 0.25 (train.
+# offpolicy_penalty_scale) since 2026-12-17; PL gives them the paper's objective and reward, as
+# RESULTS.md's older rows ran; ddpg-trans-default is today's default.
 P0="--set train.bc_dagger_rounds=0"
+PL="--set train.td3bc_alpha=0 --set train.offpolicy_penalty_scale=1"
 variants=(
   "ppo-trans-default:"
   "ppo-trans-paper-penalty:--set train.ppo_penalty_scale=1"
-  "ddpg-trans:--algo ddpg --arch transformer --pretrain on $P0"
-  "ddpg-trans-nopre:--algo ddpg --arch transformer --pretrain off $P0"
-  "ddpg-mlp:--algo ddpg --arch mlp --pretrain on $P0"
+  "ddpg-trans-default:--algo ddpg"
+  "ddpg-trans:--algo ddpg --arch transformer --pretrain on $P0 $PL"
+  "ddpg-trans-nopre:--algo ddpg --arch transformer --pretrain off $P0 $PL"
+  "ddpg-mlp:--algo ddpg --arch mlp --pretrain on $P0 $PL"
   "trpo-trans:--algo trpo --arch transformer --pretrain on $P0"
-  "ddpg-trans-td3bc-u32:--algo ddpg --set train.td3bc_alpha=2.5 --set train.updates_per_iter=32"
-  "ddpg-trans-dagger4:--algo ddpg --arch transformer --pretrain on --set train.bc_dagger_rounds=4"
+  "ddpg-trans-td3bc-u32:--algo ddpg --set train.td3bc_alpha=2.5 --set train.updates_per_iter=32 --set train.offpolicy_penalty_scale=1"
+  "ddpg-trans-dagger4:--algo ddpg --arch transformer --pretrain on --set train.bc_dagger_rounds=4 $PL"
   "trpo-trans-dagger4:--algo trpo --arch transformer --pretrain on --set train.bc_dagger_rounds=4"
-  "ddpg-trans-dagger4-anchor4:--algo ddpg --arch transformer --pretrain on --set train.bc_dagger_rounds=4 --set train.anchor_weight=4"
-  "ddpg-mlp-dagger4-anchor4:--algo ddpg --arch mlp --pretrain on --set train.bc_dagger_rounds=4 --set train.anchor_weight=4"
+  "ddpg-trans-dagger4-anchor4:--algo ddpg --arch transformer --pretrain on --set train.bc_dagger_rounds=4 --set train.anchor_weight=4 $PL"
+  "ddpg-mlp-dagger4-anchor4:--algo ddpg --arch mlp --pretrain on --set train.bc_dagger_rounds=4 --set train.anchor_weight=4 $PL"
 )
 # VARIANTS=name1,name2 restricts the training runs to those variants (default: all).
 if [ -n "${VARIANTS:-}" ]; then

@@ -298,6 +298,11 @@ pub struct TrainConfig {
     /// `best.safetensors` pick, its closing table, `eval`) keeps `env.penalty`. 1 = the paper's
     /// reward; the default 0.25 is the measured recipe (docs/RESULTS.md).
     pub ppo_penalty_scale: f32,
+    /// DDPG / TD3 / SAC: the learner's eq. 8 penalty weight is `env.penalty x
+    /// offpolicy_penalty_scale` (its rollouts and replay, expert episodes and the critic's
+    /// pre-training), as `ppo_penalty_scale` is PPO's; evaluations keep `env.penalty`. 1 = the
+    /// paper's reward; the default 0.25 is the measured recipe (docs/RESULTS.md).
+    pub offpolicy_penalty_scale: f32,
     /// Every algorithm: running observation normalisation (per-feature mean / std of the
     /// observation, from the expert episodes, then every rollout), folded into the networks'
     /// input linears so saved actors read raw observations (docs/TRAINING.md).
@@ -305,8 +310,9 @@ pub struct TrainConfig {
     /// PPO: a centralised value function (centralised training, decentralised execution): it
     /// sees every UAV and every PoI (the global state), the actor only its own observation.
     pub central_value: bool,
-    /// DDPG / TD3 / SAC: TD3+BC's actor objective when > 0 (Fujimoto & Gu 2021: alpha 2.5):
+    /// DDPG / TD3: TD3+BC's actor objective when > 0 (Fujimoto & Gu 2021: alpha 2.5):
     /// `-alpha Q / mean|Q| + mean (mu(s) - a)^2`, `a` the replay's action; 0 = the paper's `-Q`.
+    /// The default 1.0 is the measured recipe (docs/RESULTS.md); SAC keeps its own loss.
     pub td3bc_alpha: f32,
     /// Every algorithm: scale the rewards the learner sees by the running std of the agents'
     /// discounted returns (CleanRL's `NormalizeReward`; statistics in checkpoints). The logs and
@@ -385,9 +391,10 @@ impl Default for TrainConfig {
             ppo_value_norm: true,
             ppo_value_warmup_iters: 0,
             ppo_penalty_scale: 0.25,
+            offpolicy_penalty_scale: 0.25,
             obs_norm: false,
             central_value: false,
-            td3bc_alpha: 0.0,
+            td3bc_alpha: 1.0,
             reward_scaling: false,
             pretanh_penalty: 0.0,
         }
@@ -638,6 +645,7 @@ impl Config {
             ("train.td3bc_alpha", t.td3bc_alpha),
             ("train.pretanh_penalty", t.pretanh_penalty),
             ("train.ppo_penalty_scale", t.ppo_penalty_scale),
+            ("train.offpolicy_penalty_scale", t.offpolicy_penalty_scale),
         ] {
             nonneg(k, v)?;
         }

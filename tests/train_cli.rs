@@ -366,6 +366,18 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.ppo_penalty_scale",
         ),
         (
+            vec!["--set", "train.offpolicy_penalty_scale=-1"],
+            "train.offpolicy_penalty_scale",
+        ),
+        (
+            vec!["--set", "train.offpolicy_penalty_scale=inf"],
+            "train.offpolicy_penalty_scale",
+        ),
+        (
+            vec!["--set", "train.offpolicy_penalty_scale=true"],
+            "train.offpolicy_penalty_scale",
+        ),
+        (
             vec!["--init", "/nonexistent/a.safetensors"],
             "/nonexistent/a.safetensors",
         ),
@@ -807,18 +819,29 @@ fn ppo_takes_the_anchor_term_when_asked() {
 
 #[test]
 fn ppo_learns_on_the_scaled_penalty_and_evaluates_on_the_envs() {
-    // The default (env.penalty 1, train.ppo_penalty_scale 0.25) learns exactly what a run with
-    // env.penalty 0.25 and no scale learns; its evaluations keep the env's penalty.
-    let (dflt, env025, paper) = (tmp("pen-default"), tmp("pen-env025"), tmp("pen-paper"));
+    learns_on_the_scaled_penalty("ppo", "train.ppo_penalty_scale");
+}
+
+#[test]
+fn ddpg_learns_on_the_scaled_penalty_and_evaluates_on_the_envs() {
+    learns_on_the_scaled_penalty("ddpg", "train.offpolicy_penalty_scale");
+}
+
+/// The default (env.penalty 1, the algorithm's penalty scale 0.25) learns exactly what a run
+/// with env.penalty 0.25 and no scale learns; its evaluations keep the env's penalty.
+fn learns_on_the_scaled_penalty(algo: &str, key: &str) {
+    let name = |s: &str| tmp(&format!("pen-{algo}-{s}"));
+    let (dflt, env025, paper) = (name("default"), name("env025"), name("paper"));
     let go = |sets: &[&str], out: &Path| {
         ok(&bin()
-            .args(train_args("ppo", "4", sets, out, false))
+            .args(train_args(algo, "4", sets, out, false))
             .output()
             .unwrap())
     };
+    let unscaled = format!("{key}=1");
     go(&[], &dflt);
-    go(&["env.penalty=0.25", "train.ppo_penalty_scale=1"], &env025);
-    go(&["train.ppo_penalty_scale=1"], &paper);
+    go(&["env.penalty=0.25", &unscaled], &env025);
+    go(&[&unscaled], &paper);
     let drop_returns = |lines: &[serde_json::Value]| -> Vec<serde_json::Value> {
         without_time(lines)
             .into_iter()
@@ -865,7 +888,7 @@ fn ppo_learns_on_the_scaled_penalty_and_evaluates_on_the_envs() {
             .clone()
     };
     let (la, lb) = (last(&a), last(&b));
-    let ev = tmp("pen-eval");
+    let ev = name("eval");
     let m = trainer_eval_seeds_metrics(&dflt.join("checkpoints/iter-000004.safetensors"), &ev);
     let (x, y) = (
         m["mean"]["return"].as_f64().unwrap(),

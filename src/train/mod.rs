@@ -138,14 +138,17 @@ pub struct TrainSummary {
     pub env_steps: u64,
 }
 
-/// The scenario as the learner sees it: `cfg` with PPO's eq. 8 penalty scaled by
-/// `train.ppo_penalty_scale` (its rollouts, expert episodes and pre-training). Evaluations, the
+/// The scenario as the learner sees it: `cfg` with the eq. 8 penalty scaled by
+/// `train.ppo_penalty_scale` (PPO) or `train.offpolicy_penalty_scale` (DDPG, TD3, SAC) in its
+/// rollouts, expert episodes and pre-training; TRPO learns on `cfg`'s. Evaluations, the
 /// `best.safetensors` pick and the closing table use `cfg` itself.
 pub fn learner_config(cfg: &Config, algo: Algo) -> Config {
     let mut c = cfg.clone();
-    if algo == Algo::Ppo {
-        c.env.penalty *= cfg.train.ppo_penalty_scale;
-    }
+    c.env.penalty *= match algo {
+        Algo::Ppo => cfg.train.ppo_penalty_scale,
+        Algo::Ddpg | Algo::Td3 | Algo::Sac => cfg.train.offpolicy_penalty_scale,
+        Algo::Trpo => 1.0,
+    };
     c
 }
 
