@@ -1,6 +1,7 @@
 // nn_loss.wgsl — the elementwise losses that join the networks of a Q-learning update on the
-// device (src/gpu/nn_fused.rs), one thread per agent: the TD target, the MSE gradient and a
-// constant output gradient. Twins, same expressions: train::ddpg::{td_target, mse_grad, fill}.
+// device (src/gpu/nn_fused.rs), one thread per agent: the TD target, the MSE gradient, a
+// constant output gradient and TD3+BC's two actor terms. Twins, same expressions and (for the
+// one reduction) the same order: train::ddpg::{td_target, mse_grad, fill, td3bc_scale, bc_grad}.
 //
 // td_target: y[i] = r[i] + disc[s] * (1 - done[s]) * min(q2[i], q3[i]) with s = i / per_slot
 //            (the agents of one replay slot share its discount and done flag; `twin` = 0 reads
@@ -9,6 +10,13 @@
 //            and summed on the host)
 // mse_grad:  g[i] = 2 (q[i] - y[i]) / agents (dL/dq of mean (q - y)^2)
 // fill:      g[i] = value (the DDPG actor's dL/dQ = -1 / B)
+// td3bc_scale: g[i] = -lambda / B, lambda = value / max(mean_i |q[i]|, 1e-6) (TD3+BC's dL/dQ,
+//            value = alpha; the mean summed by one thread in index order, the CPU twin's loop,
+//            so the same q give the same lambda bit for bit; B is a few thousand at most)
+// bc_grad:   g[j] += 2 (mu[j] - a[j]) / agents and aux[j] = (mu[j] - a[j])^2 over the
+//            agents * per_slot action entries (TD3+BC's BC term mean_b |mu(s_b) - a_b|^2, its
+//            gradient added to the actor's dL/dmu; `q` = mu, `r` = the replay's actions a,
+//            per_slot = the action width; the host sums aux in index order for the log)
 
 struct LossParams {
     agents: u32,
@@ -25,6 +33,7 @@ struct LossParams {
 @group(0) @binding(5) var<storage, read> done: array<f32>;
 @group(0) @binding(6) var<storage, read_write> out: array<f32>;
 @group(0) @binding(7) var<storage, read> ent: array<f32>;
+@group(0) @binding(8) var<storage, read_write> aux: array<f32>;
 
 const WG: u32 = 64u;
 
@@ -67,4 +76,37 @@ fn fill(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         return;
     }
     out[i] = P.value;
+}
+
+var<workgroup> lambda_wg: f32;
+
+// One workgroup: thread 0 sums |q| in index order (the CPU twin's loop), every thread then
+// writes a strided share of the output.
+@compute @workgroup_size(64)
+fn td3bc_scale(@builtin(local_invocation_index) li: u32) {
+    let bn = f32(P.agents);
+    if (li == 0u) {
+        var s = 0.0;
+        for (var i = 0u; i < P.agents; i = i + 1u) {
+            s = s + abs(q[i]);
+        }
+        lambda_wg = P.value / max(s / bn, 1e-6);
+    }
+    workgroupBarrier();
+    let g = -lambda_wg / bn;
+    for (var i = li; i < P.agents; i = i + WG) {
+        out[i] = g;
+    }
+}
+
+// `q` = mu, `r` = the replay's actions a, `out` = the actor's output gradient (added to).
+@compute @workgroup_size(64)
+fn bc_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let j = loss_id(gid, nwg);
+    if (j >= P.agents * P.per_slot) {
+        return;
+    }
+    let e = q[j] - r[j];
+    aux[j] = e * e;
+    out[j] = out[j] + 2.0 * e / f32(P.agents);
 }

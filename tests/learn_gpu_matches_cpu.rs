@@ -105,11 +105,18 @@ fn check_tensors(
     worst
 }
 
-/// Largest `|a - b| / scale` over a tensor pair.
+/// Largest `|a - b| / scale` over a tensor pair, less one ULP of the value (`eps |v|`): a soft
+/// target moves by `tau (p - t)`, a few ULP of `t` (ci-small's actor targets: 5e-7 against the
+/// 1e-6 floor of `scale`), so a `p` within the rule can round `t` to the neighbouring float, 3e-8
+/// at |t| ~ 0.3, 3 % of the floor (seen with TD3+BC's update, 3 of 160 entries of
+/// `actor.enc.uav.k.weight`'s target). A step's size of error is still counted in full.
 fn max_dev(a: &[f32], b: &[f32], scale: f32) -> f32 {
     a.iter()
         .zip(b)
-        .map(|(x, y)| (x - y).abs() / scale)
+        .map(|(x, y)| {
+            let ulp = f32::EPSILON * x.abs().max(y.abs());
+            ((x - y).abs() - ulp).max(0.0) / scale
+        })
         .fold(0.0, f32::max)
 }
 
@@ -281,8 +288,11 @@ fn chunked_device_passes_match_the_cpu() {
 /// entropy-regularised target, the log-std gradient from the read-back `dL/da`), none by the
 /// per-pass path. With the
 /// critic's Adam on the host (`device_adam = false`, or observation normalisation: Adam steps
-/// in the folded parametrisation) one readback per phase; TD3+BC (not fused) takes the
-/// per-pass path, as SAC with observation normalisation does; all still match.
+/// in the folded parametrisation) one readback per phase. TD3+BC (`td3bc_alpha = 1`, DDPG and
+/// TD3) is fused too: its scaled `dL/dQ` and BC term as kernels, `losses/anchor` from the
+/// read-back squared errors, one readback per update, and a second device run bit-identical.
+/// The pre-tanh penalty (not fused) takes the per-pass path, as SAC with observation
+/// normalisation does; all still match.
 #[test]
 fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
     let Some(ctx) = common::gpu("fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback")
@@ -296,7 +306,9 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         ("host adam", Algo::Ddpg, 0, 0.0, false),
         ("td3", Algo::Td3, 0, 0.0, false),
         ("obs_norm", Algo::Ddpg, 0, 0.0, true),
-        ("td3bc", Algo::Ddpg, 0, 2.5, false),
+        ("td3bc", Algo::Ddpg, 0, 1.0, false),
+        ("td3 td3bc", Algo::Td3, 0, 1.0, false),
+        ("pretanh", Algo::Ddpg, 0, 1.0, false),
         ("sac", Algo::Sac, 0, 0.0, false),
         ("sac critic only", Algo::Sac, 1, 0.0, false),
         ("sac obs_norm", Algo::Sac, 0, 0.0, true),
@@ -313,6 +325,9 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         }
         cfg.train.actor_delay_iters = delay;
         cfg.train.td3bc_alpha = td3bc;
+        if case == "pretanh" {
+            cfg.train.pretanh_penalty = 0.1;
+        }
         let (mut cpu, mut rc) = (l0.clone(), rng0);
         let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
         let (mut gpu, mut rg) = (l0.clone(), rng0);
@@ -361,14 +376,20 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         let keys: Vec<&str> = lg.iter().flatten().map(|k| k.0).collect();
         match case {
             // Two updates (the policy delay): the second one moves the actor and the targets.
-            "td3" => {
+            "td3" | "td3 td3bc" => {
                 assert_eq!((fused.readbacks, passes), (2, 0), "{fused:?}");
-                assert_eq!(lg[0].len() + 1, lg[1].len(), "{lg:?}");
+                // The actor's keys (and TD3+BC's anchor) in the second update only.
+                let extra = if case == "td3" { 1 } else { 2 };
+                assert_eq!(lg[0].len() + extra, lg[1].len(), "{lg:?}");
                 assert!(keys.contains(&"losses/critic2"), "{keys:?}");
             }
-            "fused" | "critic only" => {
+            "fused" | "critic only" | "td3bc" => {
                 assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
-                assert_eq!(keys.contains(&"losses/actor"), case == "fused", "{keys:?}");
+                assert_eq!(
+                    keys.contains(&"losses/actor"),
+                    case != "critic only",
+                    "{keys:?}"
+                );
             }
             "sac" | "sac critic only" => {
                 assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
@@ -381,6 +402,25 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
             _ => assert_eq!((fused.readbacks, passes > 0), (0, true), "{fused:?}"),
         }
         assert_eq!(gpu.transfers().unwrap().readbacks, fused.readbacks + passes);
+        assert_eq!(
+            keys.contains(&"losses/anchor"),
+            td3bc > 0.0 && case != "critic only",
+            "{case}: {keys:?}"
+        );
+        if td3bc > 0.0 && case != "pretanh" {
+            // Determinism: the same update on the device again, bit-identical parameters,
+            // moments and losses.
+            let (mut again, mut ra) = (l0.clone(), rng0);
+            again.use_device(&ctx).unwrap();
+            let la = update(&cfg, &mut again, &replay, &mut ra, envs);
+            assert_eq!(la, lg, "{case} losses not deterministic");
+            for (a, b) in again.slots().iter().zip(gpu.slots()) {
+                assert!(
+                    a.p == b.p && a.target == b.target && a.adam.m == b.adam.m,
+                    "{case} not deterministic"
+                );
+            }
+        }
     }
 }
 

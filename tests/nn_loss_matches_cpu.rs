@@ -1,13 +1,14 @@
-//! `shaders/nn_loss.wgsl` against its CPU twins `train::ddpg::{td_target, mse_grad, fill}`, at
-//! agent counts that are not multiples of the workgroup and several agents per slot, with done
-//! flags of both values and one and two target critics; `shaders/ppo_loss.wgsl` against
-//! `train::ppo::{surrogate_grads, value_grads}`.
+//! `shaders/nn_loss.wgsl` against its CPU twins `train::ddpg::{td_target, mse_grad, fill,
+//! td3bc_scale, bc_grad}`, at agent counts that are not multiples of the workgroup and several
+//! agents per slot, with done flags of both values and one and two target critics, TD3+BC's
+//! scale at its `1e-6` floor and on inputs where another summation order gives another result;
+//! `shaders/ppo_loss.wgsl` against `train::ppo::{surrogate_grads, value_grads}`.
 
 mod common;
 use acp_gpu::gpu::buffers::{read_into, storage, upload, Transfers};
 use acp_gpu::gpu::nn_loss::LossOp;
 use acp_gpu::gpu::GpuContext;
-use acp_gpu::train::ddpg::{fill, mse_grad, td_target};
+use acp_gpu::train::ddpg::{bc_grad, bc_loss, fill, mse_grad, td3bc_scale, td_target};
 use rand::{Rng, SeedableRng};
 
 fn buf(ctx: &GpuContext, v: &[f32], t: &mut Transfers) -> wgpu::Buffer {
@@ -118,6 +119,129 @@ fn loss_kernels_match_their_cpu_twins() {
         let mut want = vec![0f32; agents];
         fill(&mut want, value);
         assert_eq!(got, want, "fill {agents}");
+    }
+}
+
+/// `|a - b| <= ulps * eps * scale`.
+fn within_ulps(got: f32, want: f32, ulps: f32, scale: f32) -> bool {
+    (got - want).abs() <= ulps * f32::EPSILON * scale + 1e-30
+}
+
+/// TD3+BC's two actor terms: `td3bc_scale` (`dL/dQ = -lambda / B`, `lambda = alpha / max(mean
+/// |q|, 1e-6)`) and `bc_grad` (`g += 2 (mu - a) / B`, `(mu - a)^2`) against their twins.
+#[test]
+fn td3bc_kernels_match_their_cpu_twins() {
+    let Some(ctx) = common::gpu("td3bc_kernels_match_their_cpu_twins") else {
+        return;
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(12);
+    // (agents, q scale): |q| of O(10), at the floor (mean |q| < 1e-6), and "order": one |q| of
+    // 1e8 first and the rest +-1, where the twin's index-order sum loses every 1 (1e8 + 1
+    // rounds to 1e8) and any other order (a tree, chunks) keeps some: lambda would move by up
+    // to (B - 1) / 1e8, 6.7e-5 relative at 6 721 agents, far outside the tolerance below.
+    let cases = [
+        (1usize, "o10"),
+        (6, "o10"),
+        (66, "floor"),
+        (517, "o10"),
+        (6721, "o10"),
+        (6721, "order"),
+        (1000, "order"),
+    ];
+    for (agents, kind) in cases {
+        let mut t = Transfers::default();
+        let q: Vec<f32> = (0..agents)
+            .map(|i| match kind {
+                "floor" => rng.random_range(-1e-7..1e-7f32),
+                "order" if i == 0 => -1e8,
+                "order" => [-1.0, 1.0][rng.random_range(0..2usize)],
+                _ => rng.random_range(-20.0..20.0f32),
+            })
+            .collect();
+        let alpha = 2.5f32;
+        let bq = buf(&ctx, &q, &mut t);
+        // Poisoned: an entry the kernel does not write fails.
+        let g_buf = buf(&ctx, &vec![f32::NAN; agents], &mut t);
+        let op = LossOp::td3bc_scale(&ctx, &bq, &g_buf, agents, alpha, &mut t).unwrap();
+        let got = run(&ctx, &op, &g_buf, agents);
+        let mut want = vec![0f32; agents];
+        td3bc_scale(&q, alpha, &mut want);
+        let what = format!("td3bc_scale {agents} {kind}");
+        // The same adds in the same order (correctly rounded in WGSL); the kernel's three
+        // divisions may each be 2.5 ULP off on a device (WGSL's bound): 8 ULP. Seen on lavapipe:
+        // bit-identical (printed).
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert!(
+                within_ulps(*g, *w, 8.0, w.abs()),
+                "{what} [{i}]: {g} vs {w}"
+            );
+        }
+        if kind == "floor" {
+            // lambda = alpha / 1e-6.
+            assert!(within_ulps(
+                want[0],
+                -alpha / 1e-6 / agents as f32,
+                4.0,
+                want[0].abs()
+            ));
+        }
+        if kind == "order" {
+            // The index-order sum is 1e8 exactly; a tree order would not be (see above).
+            let tree: f32 = q
+                .chunks(64)
+                .map(|c| c.iter().map(|v| v.abs()).sum::<f32>())
+                .sum();
+            let other = -(alpha / (tree / agents as f32)) / agents as f32;
+            assert!(
+                !within_ulps(other, want[0], 8.0, want[0].abs()),
+                "{what}: {other}"
+            );
+        }
+        println!(
+            "{what}: bit-identical {}",
+            got.iter()
+                .zip(&want)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
+
+        // BC term over 2 actions per agent, added to a random gradient.
+        let width = 2;
+        let n = agents * width;
+        let mut v =
+            |lo: f32, hi: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(lo..hi)).collect() };
+        let (mu, a, g0) = (v(-1.0, 1.0), v(-1.2, 1.2), v(-0.1, 0.1));
+        let (bmu, ba, bg) = (
+            buf(&ctx, &mu, &mut t),
+            buf(&ctx, &a, &mut t),
+            buf(&ctx, &g0, &mut t),
+        );
+        let bsq = buf(&ctx, &vec![f32::NAN; n], &mut t);
+        let op = LossOp::bc_grad(&ctx, &bmu, &ba, &bg, &bsq, (agents, width), &mut t).unwrap();
+        let got_g = run(&ctx, &op, &bg, n);
+        let mut got_sq = vec![0f32; n];
+        read_into(&ctx, &bsq, 0, &mut got_sq).unwrap();
+        let (mut want_g, mut want_sq) = (g0.clone(), vec![0f32; n]);
+        bc_grad(&mu, &a, agents, &mut want_g, &mut want_sq);
+        let what = format!("bc_grad {agents}x{width}");
+        // (mu - a)^2: a subtraction and a product, correctly rounded in WGSL: exact.
+        assert_eq!(got_sq, want_sq, "{what} squared errors");
+        assert_eq!(
+            bc_loss(&got_sq, agents),
+            bc_loss(&want_sq, agents),
+            "{what} loss"
+        );
+        // g0 + 2 e / B: the division 2.5 ULP (WGSL), the sum 1 ULP, possibly an FMA: 4 ULP of
+        // the terms' sizes. A wrong agent count or a missing term is O(1) of 2 e / B.
+        for j in 0..n {
+            let term = 2.0 * (mu[j] - a[j]) / agents as f32;
+            let scale = g0[j].abs() + term.abs();
+            assert!(
+                within_ulps(got_g[j], want_g[j], 4.0, scale),
+                "{what} [{j}]: {} vs {}",
+                got_g[j],
+                want_g[j]
+            );
+        }
     }
 }
 

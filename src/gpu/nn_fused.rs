@@ -63,6 +63,8 @@ struct Batch {
     fill: LossOp,
     /// TD3's second critic and its target, else `None`.
     twin: Option<Twin>,
+    /// TD3+BC's actor terms (`train.td3bc_alpha > 0`), else `None` (the plain `-mean Q`).
+    bc: Option<Bc>,
     /// Phase 1 ran on the batch now on the device (phase 2 reads its observations).
     critic_done: bool,
 }
@@ -80,6 +82,18 @@ struct Twin {
     smooth: RolloutActions,
     /// SAC's additions, else `None`.
     sac: Option<SacBufs>,
+}
+
+/// TD3+BC's actor objective on the device: `td3bc_scale` writes the critic's `dL/dQ = -lambda /
+/// B` in place of `fill`'s `-1 / B`, and `bc_grad` adds the BC term's `2 (mu - a) / B` to the
+/// actor's output gradient, the replay's actions `a` saved from the critic's action input
+/// before phase 2 overwrites it with `mu(s)`, and the squared errors read back for the log.
+struct Bc {
+    alpha: f32,
+    act_saved: wgpu::Buffer,
+    sq: wgpu::Buffer,
+    scale: LossOp,
+    grad: LossOp,
 }
 
 /// SAC's buffers: the entropy term of the targets (`alpha log pi(a'|s')`, on the host from its
@@ -120,6 +134,9 @@ pub struct UpdateInputs<'a> {
     pub done: &'a [f32],
     /// TD3's second critic, else `None`.
     pub twin: Option<TwinInputs<'a>>,
+    /// TD3+BC's alpha (`train.td3bc_alpha`; DDPG / TD3 only): > 0 takes its actor objective,
+    /// 0 the plain `-mean Q`.
+    pub td3bc_alpha: f32,
 }
 
 /// TD3's inputs besides DDPG's.
@@ -171,13 +188,27 @@ impl FusedQ {
         &mut self,
         (actor, critic): (&Net, &Net),
         slots: usize,
-        (twin, sac): (bool, bool),
+        (twin, sac, td3bc): (bool, bool, f32),
     ) -> Result<&mut Batch, GpuError> {
+        // TD3+BC's alpha is baked into its kernel's uniform: a new alpha, a new batch.
+        let bc_key = |a: f32| (a > 0.0).then_some(a.to_bits());
         let key = |b: &Batch| {
             let w = b.twin.as_ref();
-            (b.slots, w.is_some(), w.is_some_and(|w| w.sac.is_some()))
+            let sac = w.is_some_and(|w| w.sac.is_some());
+            (
+                b.slots,
+                w.is_some(),
+                sac,
+                b.bc.as_ref().map(|c| c.alpha.to_bits()),
+            )
         };
-        if self.cur.as_ref().map(key) != Some((slots, twin, sac)) {
+        if self.cur.as_ref().map(key) != Some((slots, twin, sac, bc_key(td3bc))) {
+            if sac && td3bc > 0.0 {
+                return Err(GpuError::Invalid {
+                    what: "fused SAC update".into(),
+                    reason: "TD3+BC's actor objective is DDPG's and TD3's".into(),
+                });
+            }
             if !self.fits(actor, critic, slots) {
                 return Err(GpuError::Invalid {
                     what: "fused DDPG update".into(),
@@ -265,6 +296,36 @@ impl FusedQ {
             )?;
             let mse = LossOp::mse_grad(ctx, gc.out_buffer(), &y, gc.d_out_buffer(), agents, t)?;
             let fill = LossOp::fill(ctx, gc.d_out_buffer(), agents, -1.0 / agents as f32, t)?;
+            let bc = match td3bc > 0.0 {
+                true => {
+                    let act_saved = storage(ctx, "td3bc actions", gc.act_buffer().size());
+                    let width = actor.out_dim();
+                    let sq = storage(ctx, "td3bc squared errors", bytes(agents * width));
+                    Some(Bc {
+                        alpha: td3bc,
+                        scale: LossOp::td3bc_scale(
+                            ctx,
+                            gc.out_buffer(),
+                            gc.d_out_buffer(),
+                            agents,
+                            td3bc,
+                            t,
+                        )?,
+                        grad: LossOp::bc_grad(
+                            ctx,
+                            ga.out_buffer(),
+                            &act_saved,
+                            ga.d_out_buffer(),
+                            &sq,
+                            (agents, width),
+                            t,
+                        )?,
+                        act_saved,
+                        sq,
+                    })
+                }
+                false => None,
+            };
             self.cur = Some(Batch {
                 slots,
                 ga,
@@ -281,6 +342,7 @@ impl FusedQ {
                 mse,
                 fill,
                 twin,
+                bc,
                 critic_done: false,
             });
         }
@@ -303,7 +365,7 @@ impl FusedQ {
                 reason: "twin critics step on the device only (FusedQ::update)".into(),
             });
         }
-        let b = self.batch(x.nets, x.obs.envs, (false, false))?;
+        let b = self.batch(x.nets, x.obs.envs, (false, false, x.td3bc_alpha))?;
         let agents = b.ga.b;
         b.critic_done = false;
         let before = net_transfers(b);
@@ -331,12 +393,12 @@ impl FusedQ {
 
     /// Phase 2 (see the module doc) on the batch of the last [`FusedQ::critic_pass`], at the
     /// actor's and the (stepped) critic's parameters: writes the actor gradient into `grads`
-    /// and returns `Q(s, mu(s))` `[B]`.
+    /// and returns `Q(s, mu(s))` `[B]` and, with TD3+BC, the BC term's squared errors `[B, 2]`.
     pub fn actor_pass(
         &mut self,
         (actor, critic): (&[f32], &[f32]),
         grads: &mut [f32],
-    ) -> Result<Vec<f32>, GpuError> {
+    ) -> Result<(Vec<f32>, Option<Vec<f32>>), GpuError> {
         let ctx = self.ctx.clone();
         let b = match self.cur.as_mut() {
             Some(b) if b.critic_done => b,
@@ -355,17 +417,16 @@ impl FusedQ {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         b.record_phase2(&ctx, &mut enc)?;
         let mut q = vec![0.0; b.gc.b];
-        read_grads_and(
-            &ctx,
-            enc,
-            &b.ga,
-            grads,
-            &mut [(b.gc.out_buffer(), &mut q)],
-            &mut t,
-        )?;
+        let mut sq = vec![0.0; b.bc_entries()];
+        let mut extra = vec![(b.gc.out_buffer(), &mut q)];
+        if let Some(c) = &b.bc {
+            extra.push((&c.sq, &mut sq));
+        }
+        read_grads_and(&ctx, enc, &b.ga, grads, &mut extra, &mut t)?;
+        let bc = b.bc.is_some();
         let after = net_transfers(b);
         self.add(t, before, after);
-        Ok(q)
+        Ok((q, bc.then_some(sq)))
     }
 
     /// One whole update in one submission and one readback (see the module doc), the critic
@@ -384,7 +445,7 @@ impl FusedQ {
     ) -> Result<FusedOut, GpuError> {
         let ctx = self.ctx.clone();
         let sac = x.twin.as_ref().is_some_and(|w| w.sac.is_some());
-        let b = self.batch(x.nets, x.obs.envs, (x.twin.is_some(), sac))?;
+        let b = self.batch(x.nets, x.obs.envs, (x.twin.is_some(), sac, x.td3bc_alpha))?;
         b.critic_done = false;
         let before = net_transfers(b);
         let mut t = Transfers::default();
@@ -403,6 +464,7 @@ impl FusedQ {
             q2: None,
             q_actor: None,
             d_act: None,
+            bc_sq: None,
         };
         let mut q2 = vec![0.0; n];
         let mut twin_parts: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = Vec::new();
@@ -452,6 +514,7 @@ impl FusedQ {
         extra.append(&mut twin_parts);
         let mut q_actor = vec![0.0; n];
         let mut d_act = vec![0.0; (b.gc.d_act_buffer().size() / 4) as usize];
+        let mut bc_sq = vec![0.0; b.bc_entries()];
         match actor {
             Some((p, grads)) => {
                 // SAC's phase-1 actor is the current one: its parameters are in `ga` already.
@@ -482,10 +545,16 @@ impl FusedQ {
                 if sac {
                     extra.push((b.gc.d_act_buffer(), &mut d_act));
                 }
+                if let Some(c) = &b.bc {
+                    extra.push((&c.sq, &mut bc_sq));
+                }
                 read_grads_and(&ctx, enc, &b.ga, grads, &mut extra, &mut t)?;
                 out.q_actor = Some(q_actor);
                 if sac {
                     out.d_act = Some(d_act);
+                }
+                if b.bc.is_some() {
+                    out.bc_sq = Some(bc_sq);
                 }
             }
             None => read_parts(&ctx, enc, &mut [], &mut extra, &mut t)?,
@@ -518,6 +587,9 @@ pub struct FusedOut {
     /// SAC with the actor: `dL/da` of the actor loss through the stepped critic `[B, 2]` (the
     /// host's log-std gradient).
     pub d_act: Option<Vec<f32>>,
+    /// TD3+BC with the actor: the BC term's `(mu(s) - a)^2` `[B, 2]` (the host sums them for
+    /// `losses/anchor`, `train::ddpg::bc_loss`).
+    pub bc_sq: Option<Vec<f32>>,
 }
 
 /// The critic's state after the device's Adam step: parameters, moments and the clipped
@@ -534,6 +606,11 @@ impl Batch {
     /// SAC's buffers, if this batch is SAC's.
     fn sac(&self) -> Option<&SacBufs> {
         self.twin.as_ref().and_then(|w| w.sac.as_ref())
+    }
+
+    /// The entries of TD3+BC's squared errors (`[B, 2]`), 0 without it.
+    fn bc_entries(&self) -> usize {
+        self.bc.as_ref().map_or(0, |c| (c.sq.size() / 4) as usize)
     }
 
     /// Phase 1's uploads: the target actor's, target critic's and critic's parameters, `s'`
@@ -664,6 +741,10 @@ impl Batch {
         self.ga.record_obs_from(enc, &self.gc)?;
         self.ga.record_forward(ctx, enc)?;
         let ab = self.gc.act_buffer().size();
+        if let Some(c) = &self.bc {
+            // The replay's actions, still the critic's action input since phase 1.
+            enc.copy_buffer_to_buffer(self.gc.act_buffer(), 0, &c.act_saved, 0, ab);
+        }
         match self.sac() {
             None => enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, self.gc.act_buffer(), 0, ab),
             // SAC: `a = mu(s) + sigma eps`, the noise copied in, then the mean added.
@@ -677,11 +758,19 @@ impl Batch {
         self.gc.record_forward(ctx, enc)?;
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            self.fill.record(ctx, &mut pass)?;
+            match &self.bc {
+                Some(c) => c.scale.record(ctx, &mut pass)?,
+                None => self.fill.record(ctx, &mut pass)?,
+            }
         }
         self.gc.record_backward(ctx, enc)?;
         let db = self.ga.d_out_buffer().size();
         enc.copy_buffer_to_buffer(self.gc.d_act_buffer(), 0, self.ga.d_out_buffer(), 0, db);
+        if let Some(c) = &self.bc {
+            // `mu(s)` is still the actor's output: the critic's backward does not touch it.
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            c.grad.record(ctx, &mut pass)?;
+        }
         self.ga.record_backward(ctx, enc)
     }
 }

@@ -1,6 +1,7 @@
 //! Wrapper of `shaders/nn_loss.wgsl`: the elementwise glue between the networks of a Q-learning
-//! update kept on the device ([`crate::gpu::nn_fused`]): the TD target, the MSE gradient and a
-//! constant output gradient. CPU twins: `train::ddpg::{td_target, mse_grad, fill}`.
+//! update kept on the device ([`crate::gpu::nn_fused`]): the TD target, the MSE gradient, a
+//! constant output gradient and TD3+BC's scaled `dL/dQ` and BC term. CPU twins:
+//! `train::ddpg::{td_target, mse_grad, fill, td3bc_scale, bc_grad}`.
 
 use super::buffers::{storage, upload, Transfers};
 use super::{Binding, GpuContext, GpuError, Kernel, Shader};
@@ -18,6 +19,7 @@ pub static SHADER: Shader = Shader {
         Binding::read("done"),
         Binding::read_write("out"),
         Binding::read("ent"),
+        Binding::read_write("aux"),
     ],
 };
 
@@ -46,10 +48,13 @@ impl LossParams {
 /// One entry point of the shader bound to its buffers, ready to record.
 pub struct LossOp {
     pub agents: usize,
+    /// Invocations of the dispatch.
+    threads: usize,
     kernel: Arc<Kernel>,
     /// Kept with the bind group that refers to them.
     _params: wgpu::Buffer,
     _dummy: wgpu::Buffer,
+    _aux_dummy: wgpu::Buffer,
     bind: wgpu::BindGroup,
 }
 
@@ -65,10 +70,30 @@ impl LossOp {
         t: &mut Transfers,
     ) -> Result<Self, GpuError> {
         let agents = p.agents as usize;
-        if agents == 0 || out.size() < (agents * 4) as u64 {
+        Self::with(ctx, entry, p, reads, (out, None), (agents, agents), t)
+    }
+
+    /// [`LossOp::new`] with the second output `aux` and `threads` invocations writing `width`
+    /// entries of each output.
+    fn with(
+        ctx: &GpuContext,
+        entry: &str,
+        p: LossParams,
+        reads: [Option<&wgpu::Buffer>; 6],
+        (out, aux): (&wgpu::Buffer, Option<&wgpu::Buffer>),
+        (threads, width): (usize, usize),
+        t: &mut Transfers,
+    ) -> Result<Self, GpuError> {
+        let agents = p.agents as usize;
+        let small = |b: Option<&wgpu::Buffer>| b.is_some_and(|b| b.size() < (width * 4) as u64);
+        if agents == 0 || small(Some(out)) || small(aux) {
             return Err(GpuError::Invalid {
                 what: format!("nn_loss::{entry}"),
-                reason: format!("{agents} agents, output of {} bytes", out.size()),
+                reason: format!(
+                    "{agents} agents ({width} entries), output of {} bytes, aux of {:?}",
+                    out.size(),
+                    aux.map(|b| b.size())
+                ),
             });
         }
         let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
@@ -79,15 +104,22 @@ impl LossOp {
         });
         upload(ctx, &params, 0, &[p], t);
         let dummy = storage(ctx, "nn_loss dummy", 4);
+        let aux_dummy = storage(ctx, "nn_loss aux dummy", 4);
         let kernel = ctx.kernel(&SHADER, entry)?;
-        kernel.grid(ctx, agents as u64)?;
+        kernel.grid(ctx, threads as u64)?;
         let r = reads.map(|b| b.unwrap_or(&dummy));
-        let bind = kernel.bind_group(ctx, &[&params, r[0], r[1], r[2], r[3], r[4], out, r[5]]);
+        let aux = aux.unwrap_or(&aux_dummy);
+        let bind = kernel.bind_group(
+            ctx,
+            &[&params, r[0], r[1], r[2], r[3], r[4], out, r[5], aux],
+        );
         Ok(Self {
             agents,
+            threads,
             kernel,
             _params: params,
             _dummy: dummy,
+            _aux_dummy: aux_dummy,
             bind,
         })
     }
@@ -153,6 +185,56 @@ impl LossOp {
         )
     }
 
+    /// TD3+BC's `dL/dQ`: `g = -lambda / agents`, `lambda = alpha / max(mean |q|, 1e-6)` over
+    /// the `agents` entries of `q` (one workgroup; the mean in index order).
+    pub fn td3bc_scale(
+        ctx: &GpuContext,
+        q: &wgpu::Buffer,
+        g: &wgpu::Buffer,
+        agents: usize,
+        alpha: f32,
+        t: &mut Transfers,
+    ) -> Result<Self, GpuError> {
+        let reads = [Some(q), None, None, None, None, None];
+        let p = LossParams::flat(agents, alpha);
+        // One workgroup of the shader's 64 threads.
+        Self::with(ctx, "td3bc_scale", p, reads, (g, None), (1, agents), t)
+    }
+
+    /// TD3+BC's BC term over `agents` agents of `width` actions each: `g += 2 (mu - a) /
+    /// agents`, `sq = (mu - a)^2`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn bc_grad(
+        ctx: &GpuContext,
+        mu: &wgpu::Buffer,
+        a: &wgpu::Buffer,
+        g: &wgpu::Buffer,
+        sq: &wgpu::Buffer,
+        (agents, width): (usize, usize),
+        t: &mut Transfers,
+    ) -> Result<Self, GpuError> {
+        let count = agents * width;
+        let small = |b: &wgpu::Buffer| b.size() < (count * 4) as u64;
+        if small(mu) || small(a) {
+            return Err(GpuError::Invalid {
+                what: "nn_loss::bc_grad".into(),
+                reason: format!(
+                    "inputs of {} and {} bytes for {count} entries",
+                    mu.size(),
+                    a.size()
+                ),
+            });
+        }
+        let p = LossParams {
+            agents: agents as u32,
+            per_slot: width as u32,
+            twin: 0,
+            value: 0.0,
+        };
+        let reads = [Some(mu), None, Some(a), None, None, None];
+        Self::with(ctx, "bc_grad", p, reads, (g, Some(sq)), (count, count), t)
+    }
+
     /// Records the dispatch into `pass`.
     pub fn record(
         &self,
@@ -160,6 +242,6 @@ impl LossOp {
         pass: &mut wgpu::ComputePass<'_>,
     ) -> Result<(), GpuError> {
         self.kernel
-            .dispatch(ctx, pass, &self.bind, self.agents as u64)
+            .dispatch(ctx, pass, &self.bind, self.threads as u64)
     }
 }

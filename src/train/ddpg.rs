@@ -10,7 +10,8 @@
 //!
 //! With `--backend gpu` the update runs fused on the device where it can ([`fused_applies`]):
 //! the same maths with the intermediate tensors kept there and the critic's Adam step too
-//! (`gpu::nn_fused`), one readback per update instead of eight; `td_target`, `mse_grad` and `fill` are the CPU twins of its
+//! (`gpu::nn_fused`), one readback per update instead of eight, TD3+BC's objective included;
+//! `td_target`, `mse_grad`, `fill`, `td3bc_scale` and `bc_grad` are the CPU twins of its
 //! `nn_loss.wgsl` kernels, and the CPU path below uses them too.
 
 use super::agent::{bad_grad_tensor, Learner};
@@ -53,6 +54,40 @@ pub fn mse_grad(q: &[f32], y: &[f32], g: &mut Vec<f32>) {
 /// CPU twin of `nn_loss.wgsl` `fill`: every entry of `g` set to `value`.
 pub fn fill(g: &mut [f32], value: f32) {
     g.fill(value);
+}
+
+/// CPU twin of `nn_loss.wgsl` `td3bc_scale`: TD3+BC's `dL/dQ`, every entry of `g` set to
+/// `-lambda / B` with `lambda = alpha / max(mean |q|, 1e-6)` (detached), the mean summed in index
+/// order as the kernel's one thread does.
+pub fn td3bc_scale(q: &[f32], alpha: f32, g: &mut [f32]) {
+    let bn = q.len() as f32;
+    let mut s = 0f32;
+    for &v in q {
+        s += v.abs();
+    }
+    let lambda = alpha / (s / bn).max(1e-6);
+    fill(g, -lambda / bn);
+}
+
+/// CPU twin of `nn_loss.wgsl` `bc_grad`: TD3+BC's BC term `mean_b |mu_b - a_b|^2` over `agents`
+/// agents, its gradient `2 (mu - a) / agents` added to `g` and each entry's `(mu - a)^2` into
+/// `sq` (the loss is their sum in index order over `agents`, [`bc_loss`]).
+pub fn bc_grad(mu: &[f32], a: &[f32], agents: usize, g: &mut [f32], sq: &mut [f32]) {
+    let bn = agents as f32;
+    for (((g, sq), &m), &x) in g.iter_mut().zip(sq.iter_mut()).zip(mu).zip(a) {
+        let e = m - x;
+        *sq = e * e;
+        *g += 2.0 * e / bn;
+    }
+}
+
+/// The BC loss from [`bc_grad`]'s `sq`: their sum in index order over `agents` (both paths).
+pub fn bc_loss(sq: &[f32], agents: usize) -> f32 {
+    let mut s = 0f32;
+    for &v in sq {
+        s += v;
+    }
+    s / agents as f32
 }
 
 /// `sum (q - y)^2` in index order (the host sums the losses of both paths this way).
@@ -111,23 +146,20 @@ pub fn actor_step(
     // TD3+BC (Fujimoto & Gu 2021) when `train.td3bc_alpha > 0`: the Q term is scaled by
     // `alpha / mean |Q|` (detached), so its pull no longer depends on the reward's scale, and a
     // BC term `mean (mu(s) - a)^2` towards the replay's actions keeps the actor near the data.
-    let lambda = if t.td3bc_alpha > 0.0 {
-        t.td3bc_alpha / (q.iter().map(|v| v.abs()).sum::<f32>() / bn).max(1e-6)
-    } else {
-        1.0
-    };
+    // The twins of the fused update's kernels (`nn_loss.wgsl` `td3bc_scale`, `bc_grad`).
     let mut d_q = vec![0f32; q.len()];
-    fill(&mut d_q, -lambda / bn);
+    if t.td3bc_alpha > 0.0 {
+        td3bc_scale(&q, t.td3bc_alpha, &mut d_q);
+    } else {
+        fill(&mut d_q, -1.0 / bn);
+    }
     let mut d_a = vec![0f32; a.len()];
     l.critic.backward(&b.obs, Some(&a), &d_q, Some(&mut d_a))?;
     let mut anchor = l.anchor_grad(&b.obs, &a, t.anchor_weight, &mut d_a)?;
     if t.td3bc_alpha > 0.0 {
-        let mut bc = 0f32;
-        for ((d, &m), &x) in d_a.iter_mut().zip(&a).zip(&b.act) {
-            bc += (m - x) * (m - x);
-            *d += 2.0 * (m - x) / bn;
-        }
-        anchor = Some(anchor.unwrap_or(0.0) + bc / bn);
+        let mut sq = vec![0f32; a.len()];
+        bc_grad(&a, &b.act, q.len(), &mut d_a, &mut sq);
+        anchor = Some(anchor.unwrap_or(0.0) + bc_loss(&sq, q.len()));
     }
     if t.pretanh_penalty > 0.0 {
         anchor = Some(anchor.unwrap_or(0.0) + pretanh_penalty(&a, t.pretanh_penalty, &mut d_a));
@@ -191,15 +223,13 @@ pub fn update(
 }
 
 /// Whether [`update`] (and TD3's and SAC's) runs fused on the device: the device is attached
-/// (`Learner::use_device`), the actor loss is the plain `-mean Q` (TD3+BC, the anchor term and
-/// the pre-tanh penalty take the per-pass path), the batch fits one storage binding per buffer
-/// (a larger one takes the per-pass path, which cuts it into chunks), and for twin critics
-/// (TD3) both step plainly on the device (observation normalisation steps them on the host:
-/// per-pass path).
+/// (`Learner::use_device`), the actor loss is the plain `-mean Q` or TD3+BC's (`td3bc_alpha >
+/// 0`; the anchor term and the pre-tanh penalty take the per-pass path), the batch fits one
+/// storage binding per buffer (a larger one takes the per-pass path, which cuts it into
+/// chunks), and for twin critics (TD3) both step plainly on the device (observation
+/// normalisation steps them on the host: per-pass path).
 pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
-    let plain_actor = t.td3bc_alpha <= 0.0
-        && t.pretanh_penalty <= 0.0
-        && (l.anchor.is_none() || t.anchor_weight <= 0.0);
+    let plain_actor = t.pretanh_penalty <= 0.0 && (l.anchor.is_none() || t.anchor_weight <= 0.0);
     let twin_ok = |device_adam: bool| {
         l.critic2
             .as_ref()
@@ -272,6 +302,8 @@ pub fn fused_passes(
         disc: &disc,
         done: &b.done,
         twin,
+        // SAC's actor objective has no TD3+BC variant.
+        td3bc_alpha: if sac { 0.0 } else { t.td3bc_alpha },
     };
     let out = if l.critic.fold.is_none() && dev.device_adam {
         let (mut c, mut c2) = (CriticState::default(), CriticState::default());
@@ -303,12 +335,14 @@ pub fn fused_passes(
             return Err(UpdateError::NonFinite(t));
         }
         l.critic.step();
-        let q_actor = match actor_now {
-            true => Some(
-                dev.actor_pass((&l.actor.p, &l.critic.p), &mut l.actor.grads)
-                    .map_err(device)?,
-            ),
-            false => None,
+        let (q_actor, bc_sq) = match actor_now {
+            true => {
+                let (q, sq) = dev
+                    .actor_pass((&l.actor.p, &l.critic.p), &mut l.actor.grads)
+                    .map_err(device)?;
+                (Some(q), sq)
+            }
+            false => (None, None),
         };
         FusedOut {
             q: c.q,
@@ -316,6 +350,7 @@ pub fn fused_passes(
             q2: None,
             q_actor,
             d_act: None,
+            bc_sq,
         }
     };
     Ok(out)
@@ -336,6 +371,9 @@ fn fused_update(
     let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
     if let Some(q) = f.q_actor {
         out.push(("losses/actor", -q.iter().sum::<f32>() / bn));
+        if let Some(sq) = &f.bc_sq {
+            out.push(("losses/anchor", bc_loss(sq, q.len())));
+        }
         l.actor.soft_update(t.tau);
     }
     l.critic.soft_update(t.tau);

@@ -7,7 +7,8 @@
 use super::agent::{rollout_actions, Learner};
 use super::batch::Batch;
 use super::ddpg::{
-    actor_step, critic_step, fused_applies, fused_step, slot_discounts, sq_err_sum, td_target,
+    actor_step, bc_loss, critic_step, fused_applies, fused_step, slot_discounts, sq_err_sum,
+    td_target,
 };
 use super::rng::SplitMix64;
 use super::{Losses, UpdateError};
@@ -99,6 +100,9 @@ fn fused_update(
     if targets_now {
         if let Some(q) = f.q_actor {
             out.push(("losses/actor", -q.iter().sum::<f32>() / bn));
+            if let Some(sq) = &f.bc_sq {
+                out.push(("losses/anchor", bc_loss(sq, q.len())));
+            }
             l.actor.soft_update(t.tau);
         }
         l.critic.soft_update(t.tau);
