@@ -1,7 +1,8 @@
 // nn_loss.wgsl — the elementwise losses that join the networks of a Q-learning update on the
 // device (src/gpu/nn_fused.rs), one thread per agent: the TD target, the MSE gradient, a
 // constant output gradient and TD3+BC's two actor terms. Twins, same expressions and (for the
-// one reduction) the same order: train::ddpg::{td_target, mse_grad, fill, td3bc_scale, bc_grad}.
+// one reduction) the same order: train::ddpg::{td_target, mse_grad, fill, td3bc_scale, bc_grad,
+// pretanh_grad}.
 //
 // td_target: y[i] = r[i] + disc[s] * (1 - done[s]) * min(q2[i], q3[i]) with s = i / per_slot
 //            (the agents of one replay slot share its discount and done flag; `twin` = 0 reads
@@ -17,6 +18,9 @@
 //            agents * per_slot action entries (TD3+BC's BC term mean_b |mu(s_b) - a_b|^2, its
 //            gradient added to the actor's dL/dmu; `q` = mu, `r` = the replay's actions a,
 //            per_slot = the action width; the host sums aux in index order for the log)
+// pretanh_grad: g[j] += 2 beta u / (1 - m^2) / agents and aux[j] = u^2, m = mu[j] clamped to
+//            +-(1 - 1e-6), u = atanh(m) as Rust's f32 atanh computes it (the pre-tanh penalty
+//            beta mean_b |u_b|^2, beta = value; `q` = mu, per_slot = the action width)
 
 struct LossParams {
     agents: u32,
@@ -109,4 +113,23 @@ fn bc_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     let e = q[j] - r[j];
     aux[j] = e * e;
     out[j] = out[j] + 2.0 * e / f32(P.agents);
+}
+
+// The f32 nearest 1 - 1e-6 (the CPU twin's clamp bound `1.0 - 1e-6` in f32), written out exactly.
+const PRETANH_MAX: f32 = 0.999998986721038818359375;
+
+// `q` = mu, `out` = the actor's output gradient (added to), `P.value` = beta.
+@compute @workgroup_size(64)
+fn pretanh_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let j = loss_id(gid, nwg);
+    if (j >= P.agents * P.per_slot) {
+        return;
+    }
+    let m = clamp(q[j], -PRETANH_MAX, PRETANH_MAX);
+    // Rust's f32 `atanh` (the twin's), written out: `0.5 ln_1p(2m / (1 - m))`. Near m = -1 its
+    // `1 + y` cancels (exactly, y in (-1, -0.5)), so it is 0.4 % below the true atanh at the bound
+    // -(1 - 1e-6); WGSL's `atanh` is accurate there and would disagree with the CPU path.
+    let u = 0.5 * log(1.0 + 2.0 * m / (1.0 - m));
+    aux[j] = u * u;
+    out[j] = out[j] + 2.0 * P.value * u / (1.0 - m * m) / f32(P.agents);
 }

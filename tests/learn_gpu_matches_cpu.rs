@@ -290,9 +290,9 @@ fn chunked_device_passes_match_the_cpu() {
 /// critic's Adam on the host (`device_adam = false`, or observation normalisation: Adam steps
 /// in the folded parametrisation) one readback per phase. TD3+BC (`td3bc_alpha = 1`, DDPG and
 /// TD3) is fused too: its scaled `dL/dQ` and BC term as kernels, `losses/anchor` from the
-/// read-back squared errors, one readback per update, and a second device run bit-identical.
-/// The pre-tanh penalty (not fused) takes the per-pass path, as SAC with observation
-/// normalisation does; all still match.
+/// read-back squared errors, one readback per update, and a second device run bit-identical;
+/// with the pre-tanh penalty as well (`pretanh_grad` after the BC term, both in
+/// `losses/anchor`). SAC with observation normalisation takes the per-pass path; all still match.
 #[test]
 fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
     let Some(ctx) = common::gpu("fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback")
@@ -383,7 +383,7 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
                 assert_eq!(lg[0].len() + extra, lg[1].len(), "{lg:?}");
                 assert!(keys.contains(&"losses/critic2"), "{keys:?}");
             }
-            "fused" | "critic only" | "td3bc" => {
+            "fused" | "critic only" | "td3bc" | "pretanh" => {
                 assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
                 assert_eq!(
                     keys.contains(&"losses/actor"),
@@ -407,7 +407,7 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
             td3bc > 0.0 && case != "critic only",
             "{case}: {keys:?}"
         );
-        if td3bc > 0.0 && case != "pretanh" {
+        if td3bc > 0.0 {
             // Determinism: the same update on the device again, bit-identical parameters,
             // moments and losses.
             let (mut again, mut ra) = (l0.clone(), rng0);

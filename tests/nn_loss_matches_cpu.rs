@@ -1,14 +1,17 @@
 //! `shaders/nn_loss.wgsl` against its CPU twins `train::ddpg::{td_target, mse_grad, fill,
 //! td3bc_scale, bc_grad}`, at agent counts that are not multiples of the workgroup and several
 //! agents per slot, with done flags of both values and one and two target critics, TD3+BC's
-//! scale at its `1e-6` floor and on inputs where another summation order gives another result;
+//! scale at its `1e-6` floor and on inputs where another summation order gives another result,
+//! the pre-tanh penalty's gradient (`pretanh_grad`) at and beyond saturation;
 //! `shaders/ppo_loss.wgsl` against `train::ppo::{surrogate_grads, value_grads}`.
 
 mod common;
 use acp_gpu::gpu::buffers::{read_into, storage, upload, Transfers};
 use acp_gpu::gpu::nn_loss::LossOp;
 use acp_gpu::gpu::GpuContext;
-use acp_gpu::train::ddpg::{bc_grad, bc_loss, fill, mse_grad, td3bc_scale, td_target};
+use acp_gpu::train::ddpg::{
+    bc_grad, bc_loss, fill, mse_grad, pretanh_grad, pretanh_loss, td3bc_scale, td_target,
+};
 use rand::{Rng, SeedableRng};
 
 fn buf(ctx: &GpuContext, v: &[f32], t: &mut Transfers) -> wgpu::Buffer {
@@ -242,6 +245,84 @@ fn td3bc_kernels_match_their_cpu_twins() {
                 want_g[j]
             );
         }
+    }
+}
+
+/// The pre-tanh penalty's gradient `g += 2 beta u / (1 - m^2) / B`, `u = atanh(m)`, `m = mu`
+/// clamped to `+-(1 - 1e-6)`, and `u^2`, against its twin, with actions at 0, +-1, beyond, at
+/// and just inside the clamp bound.
+#[test]
+fn pretanh_kernel_matches_its_cpu_twin() {
+    let Some(ctx) = common::gpu("pretanh_kernel_matches_its_cpu_twin") else {
+        return;
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(21);
+    let edge = [
+        0.0f32, 1.0, -1.0, 1.5, -2.0, 0.999999, -0.999999, 0.9999, 1e-4, -0.5,
+    ];
+    for agents in [1usize, 5, 66, 517] {
+        let mut t = Transfers::default();
+        let n = 2 * agents;
+        let mu: Vec<f32> = (0..n)
+            .map(|j| match j < edge.len() {
+                true => edge[j],
+                false => rng.random_range(-1.2..1.2f32),
+            })
+            .collect();
+        let g0: Vec<f32> = (0..n).map(|_| rng.random_range(-0.1..0.1f32)).collect();
+        let beta = 0.3;
+        let (bmu, bg) = (buf(&ctx, &mu, &mut t), buf(&ctx, &g0, &mut t));
+        let bsq = buf(&ctx, &vec![f32::NAN; n], &mut t);
+        let op = LossOp::pretanh_grad(&ctx, &bmu, (&bg, &bsq), (agents, 2), beta, &mut t).unwrap();
+        let got_g = run(&ctx, &op, &bg, n);
+        let mut got_sq = vec![0f32; n];
+        read_into(&ctx, &bsq, 0, &mut got_sq).unwrap();
+        let (mut want_g, mut want_sq) = (g0.clone(), vec![0f32; n]);
+        pretanh_grad(&mu, beta, agents, &mut want_g, &mut want_sq);
+        let what = format!("pretanh_grad {agents}x2");
+        let (mut worst_u, mut exact) = (0f32, 0);
+        for j in 0..n {
+            let m = mu[j].clamp(-1.0 + 1e-6, 1.0 - 1e-6);
+            let u = want_sq[j].sqrt();
+            // u = atanh(m): WGSL's atanh inherits log's accuracy (2^-21 absolute near 1, 3 ULP
+            // elsewhere) where the CPU's is libm's, plus a division: 1e-6 + 1e-5 |u| (seen:
+            // printed). A wrong clamp bound moves u by 0.03 at the bound, a wrong entry O(1).
+            let du = 1e-6 + 1e-5 * u;
+            let dsq = 2.0 * u * du + du * du;
+            assert!(
+                (got_sq[j] - want_sq[j]).abs() <= dsq,
+                "{what} [{j}] mu {}: u^2 {} vs {}",
+                mu[j],
+                got_sq[j],
+                want_sq[j]
+            );
+            worst_u = worst_u.max((got_sq[j].sqrt() - u).abs() / (1e-6 + 1e-5 * u));
+            // 1 - m^2 cancels near the bound: a device may contract it into an FMA (exact)
+            // where the CPU rounds m^2 first, up to ulp(m^2) / (1 - m^2) relative apart.
+            let k = (2.0 * beta / (1.0 - m * m) / agents as f32).abs();
+            let term = k * u;
+            let rel = 2.0 * f32::EPSILON / (1.0 - m * m);
+            let tol = k * du + rel * term + 4.0 * f32::EPSILON * (g0[j].abs() + term);
+            assert!(
+                (got_g[j] - want_g[j]).abs() <= tol,
+                "{what} [{j}] mu {}: g {} vs {} (tol {tol})",
+                mu[j],
+                got_g[j],
+                want_g[j]
+            );
+            exact += usize::from(got_g[j] == want_g[j]);
+        }
+        let (lg, lw) = (
+            pretanh_loss(&got_sq, beta, agents),
+            pretanh_loss(&want_sq, beta, agents),
+        );
+        assert!(
+            (lg - lw).abs() <= 1e-5 * lw.abs() + 1e-7,
+            "{what} loss {lg} vs {lw}"
+        );
+        println!(
+            "{what}: worst u at {worst_u:.2} of its tolerance; g bit-identical in {exact} of {n}"
+        );
     }
 }
 

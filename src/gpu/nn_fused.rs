@@ -15,7 +15,9 @@
 //!   (1 - done) q2` (TD3: the smaller of two target critics), `q = Q(s, a)`, `dL/dq = 2 (q - y)
 //!   / B`, critic backward; TD3's second critic alike), the critics' Adam steps on their flat
 //!   parameters, the first critic's stepped parameters copied into its layers, phase 2 (`a =
-//!   mu(s)`, `Q(s, a)`, `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward) when the
+//!   mu(s)`, `Q(s, a)`, `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward; TD3+BC:
+//!   `dL/dQ = -lambda / B` from `mean |Q|` by `td3bc_scale`, and `bc_grad` adds the BC term's
+//!   `2 (mu - a) / B` to the actor's output gradient, `a` the replay's actions) when the
 //!   actor steps (DDPG: every update; TD3: every `td3_policy_delay`), then the critics' new
 //!   parameters, moments and clipped gradients, the actor gradient and the loss vectors in one
 //!   staging buffer. The host keeps the authoritative state (it uploads the critics' parameters
@@ -65,6 +67,8 @@ struct Batch {
     twin: Option<Twin>,
     /// TD3+BC's actor terms (`train.td3bc_alpha > 0`), else `None` (the plain `-mean Q`).
     bc: Option<Bc>,
+    /// The pre-tanh penalty (`train.pretanh_penalty > 0`), else `None`.
+    pretanh: Option<Pretanh>,
     /// Phase 1 ran on the batch now on the device (phase 2 reads its observations).
     critic_done: bool,
 }
@@ -94,6 +98,15 @@ struct Bc {
     sq: wgpu::Buffer,
     scale: LossOp,
     grad: LossOp,
+}
+
+/// The pre-tanh penalty `beta mean |atanh(mu)|^2` on the device: `pretanh_grad` adds its
+/// gradient to the actor's output gradient (after TD3+BC's term, the CPU path's order) and writes
+/// each `atanh(mu)^2`, read back for the log.
+struct Pretanh {
+    beta: f32,
+    sq: wgpu::Buffer,
+    op: LossOp,
 }
 
 /// SAC's buffers: the entropy term of the targets (`alpha log pi(a'|s')`, on the host from its
@@ -137,6 +150,8 @@ pub struct UpdateInputs<'a> {
     /// TD3+BC's alpha (`train.td3bc_alpha`; DDPG / TD3 only): > 0 takes its actor objective,
     /// 0 the plain `-mean Q`.
     pub td3bc_alpha: f32,
+    /// The pre-tanh penalty's beta (`train.pretanh_penalty`; DDPG / TD3 only), 0 = none.
+    pub pretanh_penalty: f32,
 }
 
 /// TD3's inputs besides DDPG's.
@@ -168,6 +183,13 @@ pub struct CriticOut {
     pub y: Vec<f32>,
 }
 
+impl UpdateInputs<'_> {
+    /// `(td3bc_alpha, pretanh_penalty)`.
+    fn objective(&self) -> (f32, f32) {
+        (self.td3bc_alpha, self.pretanh_penalty)
+    }
+}
+
 impl FusedQ {
     pub fn new(ctx: &GpuContext) -> Self {
         Self {
@@ -188,25 +210,29 @@ impl FusedQ {
         &mut self,
         (actor, critic): (&Net, &Net),
         slots: usize,
-        (twin, sac, td3bc): (bool, bool, f32),
+        (twin, sac): (bool, bool),
+        (td3bc, pretanh): (f32, f32),
     ) -> Result<&mut Batch, GpuError> {
-        // TD3+BC's alpha is baked into its kernel's uniform: a new alpha, a new batch.
-        let bc_key = |a: f32| (a > 0.0).then_some(a.to_bits());
+        // TD3+BC's alpha and the penalty's beta are baked into their kernels' uniforms: a new
+        // value, a new batch.
+        let on = |a: f32| (a > 0.0).then_some(a.to_bits());
         let key = |b: &Batch| {
             let w = b.twin.as_ref();
             let sac = w.is_some_and(|w| w.sac.is_some());
+            let bc = b.bc.as_ref().map(|c| c.alpha.to_bits());
             (
                 b.slots,
                 w.is_some(),
                 sac,
-                b.bc.as_ref().map(|c| c.alpha.to_bits()),
+                bc,
+                b.pretanh.as_ref().map(|c| c.beta.to_bits()),
             )
         };
-        if self.cur.as_ref().map(key) != Some((slots, twin, sac, bc_key(td3bc))) {
-            if sac && td3bc > 0.0 {
+        if self.cur.as_ref().map(key) != Some((slots, twin, sac, on(td3bc), on(pretanh))) {
+            if sac && (td3bc > 0.0 || pretanh > 0.0) {
                 return Err(GpuError::Invalid {
                     what: "fused SAC update".into(),
-                    reason: "TD3+BC's actor objective is DDPG's and TD3's".into(),
+                    reason: "TD3+BC and the pre-tanh penalty are DDPG's and TD3's".into(),
                 });
             }
             if !self.fits(actor, critic, slots) {
@@ -326,6 +352,27 @@ impl FusedQ {
                 }
                 false => None,
             };
+            let pretanh = match pretanh > 0.0 {
+                true => {
+                    let width = actor.out_dim();
+                    let sq = storage(ctx, "pre-tanh squares", bytes(agents * width));
+                    let g = ga.d_out_buffer();
+                    let op = LossOp::pretanh_grad(
+                        ctx,
+                        ga.out_buffer(),
+                        (g, &sq),
+                        (agents, width),
+                        pretanh,
+                        t,
+                    )?;
+                    Some(Pretanh {
+                        beta: pretanh,
+                        sq,
+                        op,
+                    })
+                }
+                false => None,
+            };
             self.cur = Some(Batch {
                 slots,
                 ga,
@@ -343,6 +390,7 @@ impl FusedQ {
                 fill,
                 twin,
                 bc,
+                pretanh,
                 critic_done: false,
             });
         }
@@ -365,7 +413,7 @@ impl FusedQ {
                 reason: "twin critics step on the device only (FusedQ::update)".into(),
             });
         }
-        let b = self.batch(x.nets, x.obs.envs, (false, false, x.td3bc_alpha))?;
+        let b = self.batch(x.nets, x.obs.envs, (false, false), x.objective())?;
         let agents = b.ga.b;
         b.critic_done = false;
         let before = net_transfers(b);
@@ -393,12 +441,12 @@ impl FusedQ {
 
     /// Phase 2 (see the module doc) on the batch of the last [`FusedQ::critic_pass`], at the
     /// actor's and the (stepped) critic's parameters: writes the actor gradient into `grads`
-    /// and returns `Q(s, mu(s))` `[B]` and, with TD3+BC, the BC term's squared errors `[B, 2]`.
+    /// and returns `Q(s, mu(s))` `[B]` and the actor terms' squares ([`ActorSquares`]).
     pub fn actor_pass(
         &mut self,
         (actor, critic): (&[f32], &[f32]),
         grads: &mut [f32],
-    ) -> Result<(Vec<f32>, Option<Vec<f32>>), GpuError> {
+    ) -> Result<(Vec<f32>, ActorSquares), GpuError> {
         let ctx = self.ctx.clone();
         let b = match self.cur.as_mut() {
             Some(b) if b.critic_done => b,
@@ -417,16 +465,13 @@ impl FusedQ {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         b.record_phase2(&ctx, &mut enc)?;
         let mut q = vec![0.0; b.gc.b];
-        let mut sq = vec![0.0; b.bc_entries()];
+        let mut sq = b.squares();
         let mut extra = vec![(b.gc.out_buffer(), &mut q)];
-        if let Some(c) = &b.bc {
-            extra.push((&c.sq, &mut sq));
-        }
+        b.read_squares(&mut sq, &mut extra);
         read_grads_and(&ctx, enc, &b.ga, grads, &mut extra, &mut t)?;
-        let bc = b.bc.is_some();
         let after = net_transfers(b);
         self.add(t, before, after);
-        Ok((q, bc.then_some(sq)))
+        Ok((q, sq))
     }
 
     /// One whole update in one submission and one readback (see the module doc), the critic
@@ -445,7 +490,7 @@ impl FusedQ {
     ) -> Result<FusedOut, GpuError> {
         let ctx = self.ctx.clone();
         let sac = x.twin.as_ref().is_some_and(|w| w.sac.is_some());
-        let b = self.batch(x.nets, x.obs.envs, (x.twin.is_some(), sac, x.td3bc_alpha))?;
+        let b = self.batch(x.nets, x.obs.envs, (x.twin.is_some(), sac), x.objective())?;
         b.critic_done = false;
         let before = net_transfers(b);
         let mut t = Transfers::default();
@@ -464,7 +509,7 @@ impl FusedQ {
             q2: None,
             q_actor: None,
             d_act: None,
-            bc_sq: None,
+            squares: ActorSquares::default(),
         };
         let mut q2 = vec![0.0; n];
         let mut twin_parts: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = Vec::new();
@@ -514,7 +559,7 @@ impl FusedQ {
         extra.append(&mut twin_parts);
         let mut q_actor = vec![0.0; n];
         let mut d_act = vec![0.0; (b.gc.d_act_buffer().size() / 4) as usize];
-        let mut bc_sq = vec![0.0; b.bc_entries()];
+        let mut squares = b.squares();
         match actor {
             Some((p, grads)) => {
                 // SAC's phase-1 actor is the current one: its parameters are in `ga` already.
@@ -545,17 +590,13 @@ impl FusedQ {
                 if sac {
                     extra.push((b.gc.d_act_buffer(), &mut d_act));
                 }
-                if let Some(c) = &b.bc {
-                    extra.push((&c.sq, &mut bc_sq));
-                }
+                b.read_squares(&mut squares, &mut extra);
                 read_grads_and(&ctx, enc, &b.ga, grads, &mut extra, &mut t)?;
                 out.q_actor = Some(q_actor);
                 if sac {
                     out.d_act = Some(d_act);
                 }
-                if b.bc.is_some() {
-                    out.bc_sq = Some(bc_sq);
-                }
+                out.squares = squares;
             }
             None => read_parts(&ctx, enc, &mut [], &mut extra, &mut t)?,
         }
@@ -587,9 +628,18 @@ pub struct FusedOut {
     /// SAC with the actor: `dL/da` of the actor loss through the stepped critic `[B, 2]` (the
     /// host's log-std gradient).
     pub d_act: Option<Vec<f32>>,
-    /// TD3+BC with the actor: the BC term's `(mu(s) - a)^2` `[B, 2]` (the host sums them for
-    /// `losses/anchor`, `train::ddpg::bc_loss`).
-    pub bc_sq: Option<Vec<f32>>,
+    /// With the actor: the squares of TD3+BC's and the pre-tanh penalty's terms.
+    pub squares: ActorSquares,
+}
+
+/// The per-entry squares of the actor's extra terms `[B, 2]`, read back with the actor gradient
+/// (the host sums them for `losses/anchor`: `train::ddpg::{bc_loss, pretanh_loss}`).
+#[derive(Debug, Default)]
+pub struct ActorSquares {
+    /// TD3+BC's `(mu(s) - a)^2`.
+    pub bc: Option<Vec<f32>>,
+    /// The pre-tanh penalty's `atanh(mu(s))^2`.
+    pub pretanh: Option<Vec<f32>>,
 }
 
 /// The critic's state after the device's Adam step: parameters, moments and the clipped
@@ -608,9 +658,27 @@ impl Batch {
         self.twin.as_ref().and_then(|w| w.sac.as_ref())
     }
 
-    /// The entries of TD3+BC's squared errors (`[B, 2]`), 0 without it.
-    fn bc_entries(&self) -> usize {
-        self.bc.as_ref().map_or(0, |c| (c.sq.size() / 4) as usize)
+    /// Destinations for the actor terms' squares this batch computes.
+    fn squares(&self) -> ActorSquares {
+        let len = |b: &wgpu::Buffer| vec![0.0; (b.size() / 4) as usize];
+        ActorSquares {
+            bc: self.bc.as_ref().map(|c| len(&c.sq)),
+            pretanh: self.pretanh.as_ref().map(|c| len(&c.sq)),
+        }
+    }
+
+    /// Adds the actor terms' squares to the readback list `extra`.
+    fn read_squares<'a>(
+        &'a self,
+        sq: &'a mut ActorSquares,
+        extra: &mut Vec<(&'a wgpu::Buffer, &'a mut Vec<f32>)>,
+    ) {
+        if let (Some(c), Some(v)) = (&self.bc, sq.bc.as_mut()) {
+            extra.push((&c.sq, v));
+        }
+        if let (Some(c), Some(v)) = (&self.pretanh, sq.pretanh.as_mut()) {
+            extra.push((&c.sq, v));
+        }
     }
 
     /// Phase 1's uploads: the target actor's, target critic's and critic's parameters, `s'`
@@ -766,10 +834,15 @@ impl Batch {
         self.gc.record_backward(ctx, enc)?;
         let db = self.ga.d_out_buffer().size();
         enc.copy_buffer_to_buffer(self.gc.d_act_buffer(), 0, self.ga.d_out_buffer(), 0, db);
-        if let Some(c) = &self.bc {
-            // `mu(s)` is still the actor's output: the critic's backward does not touch it.
+        // `mu(s)` is still the actor's output: the critic's backward does not touch it. The
+        // terms in the CPU path's order (`ddpg::actor_step`), a pass each.
+        let terms = [
+            self.bc.as_ref().map(|c| &c.grad),
+            self.pretanh.as_ref().map(|c| &c.op),
+        ];
+        for op in terms.into_iter().flatten() {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            c.grad.record(ctx, &mut pass)?;
+            op.record(ctx, &mut pass)?;
         }
         self.ga.record_backward(ctx, enc)
     }

@@ -1,7 +1,8 @@
 //! Wrapper of `shaders/nn_loss.wgsl`: the elementwise glue between the networks of a Q-learning
 //! update kept on the device ([`crate::gpu::nn_fused`]): the TD target, the MSE gradient, a
-//! constant output gradient and TD3+BC's scaled `dL/dQ` and BC term. CPU twins:
-//! `train::ddpg::{td_target, mse_grad, fill, td3bc_scale, bc_grad}`.
+//! constant output gradient, TD3+BC's scaled `dL/dQ` and BC term and the pre-tanh penalty's
+//! gradient. CPU twins: `train::ddpg::{td_target, mse_grad, fill, td3bc_scale, bc_grad,
+//! pretanh_grad}`.
 
 use super::buffers::{storage, upload, Transfers};
 use super::{Binding, GpuContext, GpuError, Kernel, Shader};
@@ -233,6 +234,41 @@ impl LossOp {
         };
         let reads = [Some(mu), None, Some(a), None, None, None];
         Self::with(ctx, "bc_grad", p, reads, (g, Some(sq)), (count, count), t)
+    }
+
+    /// The pre-tanh penalty over `agents` agents of `width` actions each: `g += 2 beta u / (1 -
+    /// m^2) / agents`, `sq = u^2`, `m` = `mu` clamped to `+-(1 - 1e-6)`, `u = atanh(m)`.
+    pub fn pretanh_grad(
+        ctx: &GpuContext,
+        mu: &wgpu::Buffer,
+        (g, sq): (&wgpu::Buffer, &wgpu::Buffer),
+        (agents, width): (usize, usize),
+        beta: f32,
+        t: &mut Transfers,
+    ) -> Result<Self, GpuError> {
+        let count = agents * width;
+        if mu.size() < (count * 4) as u64 {
+            return Err(GpuError::Invalid {
+                what: "nn_loss::pretanh_grad".into(),
+                reason: format!("input of {} bytes for {count} entries", mu.size()),
+            });
+        }
+        let p = LossParams {
+            agents: agents as u32,
+            per_slot: width as u32,
+            twin: 0,
+            value: beta,
+        };
+        let reads = [Some(mu), None, None, None, None, None];
+        Self::with(
+            ctx,
+            "pretanh_grad",
+            p,
+            reads,
+            (g, Some(sq)),
+            (count, count),
+            t,
+        )
     }
 
     /// Records the dispatch into `pass`.

@@ -18,7 +18,9 @@ use super::agent::{bad_grad_tensor, Learner};
 use super::batch::Batch;
 use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
-use crate::gpu::nn_fused::{CriticState, FusedOut, SacInputs, TwinInputs, UpdateInputs};
+use crate::gpu::nn_fused::{
+    ActorSquares, CriticState, FusedOut, SacInputs, TwinInputs, UpdateInputs,
+};
 use crate::nn::NnError;
 
 // ---- ALGO LOGIC ----
@@ -175,17 +177,35 @@ pub fn actor_step(
 
 /// Adds the gradient of `beta mean_b |u_b|^2` (`u = atanh(mu)`, the pre-tanh output, recovered
 /// from the action: `d/dmu = 2 beta u / (1 - mu^2) / B`) to `d_a`; returns the penalty. Actions
-/// are clamped to `|mu| <= 1 - 1e-6` first, where the f32 tanh saturates.
+/// are clamped to `|mu| <= 1 - 1e-6` first, where the f32 tanh saturates. ([`pretanh_grad`],
+/// then [`pretanh_loss`].)
 pub fn pretanh_penalty(a: &[f32], beta: f32, d_a: &mut [f32]) -> f32 {
-    let bn = (a.len() / 2).max(1) as f32;
-    let mut pen = 0f32;
-    for (d, &m) in d_a.iter_mut().zip(a) {
+    let agents = (a.len() / 2).max(1);
+    let mut sq = vec![0f32; a.len()];
+    pretanh_grad(a, beta, agents, d_a, &mut sq);
+    pretanh_loss(&sq, beta, agents)
+}
+
+/// CPU twin of `nn_loss.wgsl` `pretanh_grad`: `g += 2 beta u / (1 - m^2) / agents` and `sq = u^2`
+/// per action entry, `m = mu` clamped to `+-(1 - 1e-6)`, `u = atanh(m)`.
+pub fn pretanh_grad(mu: &[f32], beta: f32, agents: usize, g: &mut [f32], sq: &mut [f32]) {
+    let bn = agents as f32;
+    for ((g, sq), &m) in g.iter_mut().zip(sq.iter_mut()).zip(mu) {
         let m = m.clamp(-1.0 + 1e-6, 1.0 - 1e-6);
         let u = m.atanh();
-        pen += u * u;
-        *d += 2.0 * beta * u / (1.0 - m * m) / bn;
+        *sq = u * u;
+        *g += 2.0 * beta * u / (1.0 - m * m) / bn;
     }
-    beta * pen / bn
+}
+
+/// The pre-tanh penalty from [`pretanh_grad`]'s `sq`: `beta` times their sum in index order over
+/// `agents` (both paths).
+pub fn pretanh_loss(sq: &[f32], beta: f32, agents: usize) -> f32 {
+    let mut s = 0f32;
+    for &v in sq {
+        s += v;
+    }
+    beta * s / agents as f32
 }
 
 /// One DDPG update.
@@ -224,12 +244,13 @@ pub fn update(
 
 /// Whether [`update`] (and TD3's and SAC's) runs fused on the device: the device is attached
 /// (`Learner::use_device`), the actor loss is the plain `-mean Q` or TD3+BC's (`td3bc_alpha >
-/// 0`; the anchor term and the pre-tanh penalty take the per-pass path), the batch fits one
+/// 0`), with or without the pre-tanh penalty (the anchor term, which needs the pre-trained
+/// actor's forward, takes the per-pass path), the batch fits one
 /// storage binding per buffer (a larger one takes the per-pass path, which cuts it into
 /// chunks), and for twin critics (TD3) both step plainly on the device (observation
 /// normalisation steps them on the host: per-pass path).
 pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
-    let plain_actor = t.pretanh_penalty <= 0.0 && (l.anchor.is_none() || t.anchor_weight <= 0.0);
+    let plain_actor = l.anchor.is_none() || t.anchor_weight <= 0.0;
     let twin_ok = |device_adam: bool| {
         l.critic2
             .as_ref()
@@ -302,8 +323,9 @@ pub fn fused_passes(
         disc: &disc,
         done: &b.done,
         twin,
-        // SAC's actor objective has no TD3+BC variant.
+        // SAC's actor objective has neither TD3+BC's terms nor the penalty.
         td3bc_alpha: if sac { 0.0 } else { t.td3bc_alpha },
+        pretanh_penalty: if sac { 0.0 } else { t.pretanh_penalty },
     };
     let out = if l.critic.fold.is_none() && dev.device_adam {
         let (mut c, mut c2) = (CriticState::default(), CriticState::default());
@@ -335,14 +357,14 @@ pub fn fused_passes(
             return Err(UpdateError::NonFinite(t));
         }
         l.critic.step();
-        let (q_actor, bc_sq) = match actor_now {
+        let (q_actor, squares) = match actor_now {
             true => {
                 let (q, sq) = dev
                     .actor_pass((&l.actor.p, &l.critic.p), &mut l.actor.grads)
                     .map_err(device)?;
                 (Some(q), sq)
             }
-            false => (None, None),
+            false => (None, Default::default()),
         };
         FusedOut {
             q: c.q,
@@ -350,10 +372,23 @@ pub fn fused_passes(
             q2: None,
             q_actor,
             d_act: None,
-            bc_sq,
+            squares,
         }
     };
     Ok(out)
+}
+
+/// `losses/anchor` of a fused update from the read-back squares of `agents` agents: TD3+BC's BC
+/// loss, then the pre-tanh penalty added, as [`actor_step`] adds them (no anchor term: not fused).
+pub fn fused_anchor(sq: &ActorSquares, agents: usize, t: &TrainConfig) -> Option<f32> {
+    let mut anchor: Option<f32> = None;
+    if let Some(sq) = &sq.bc {
+        anchor = Some(anchor.unwrap_or(0.0) + bc_loss(sq, agents));
+    }
+    if let Some(sq) = &sq.pretanh {
+        anchor = Some(anchor.unwrap_or(0.0) + pretanh_loss(sq, t.pretanh_penalty, agents));
+    }
+    anchor
 }
 
 /// [`update`] fused on the device ([`fused_step`]); the losses summed on the host in the CPU
@@ -371,8 +406,8 @@ fn fused_update(
     let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
     if let Some(q) = f.q_actor {
         out.push(("losses/actor", -q.iter().sum::<f32>() / bn));
-        if let Some(sq) = &f.bc_sq {
-            out.push(("losses/anchor", bc_loss(sq, q.len())));
+        if let Some(v) = fused_anchor(&f.squares, q.len(), t) {
+            out.push(("losses/anchor", v));
         }
         l.actor.soft_update(t.tau);
     }

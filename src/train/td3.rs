@@ -7,7 +7,7 @@
 use super::agent::{rollout_actions, Learner};
 use super::batch::Batch;
 use super::ddpg::{
-    actor_step, bc_loss, critic_step, fused_applies, fused_step, slot_discounts, sq_err_sum,
+    actor_step, critic_step, fused_anchor, fused_applies, fused_step, slot_discounts, sq_err_sum,
     td_target,
 };
 use super::rng::SplitMix64;
@@ -100,8 +100,8 @@ fn fused_update(
     if targets_now {
         if let Some(q) = f.q_actor {
             out.push(("losses/actor", -q.iter().sum::<f32>() / bn));
-            if let Some(sq) = &f.bc_sq {
-                out.push(("losses/anchor", bc_loss(sq, q.len())));
+            if let Some(v) = fused_anchor(&f.squares, q.len(), t) {
+                out.push(("losses/anchor", v));
             }
             l.actor.soft_update(t.tau);
         }
