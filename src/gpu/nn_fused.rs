@@ -15,7 +15,9 @@
 //!   (1 - done) q2` (TD3: the smaller of two target critics), `q = Q(s, a)`, `dL/dq = 2 (q - y)
 //!   / B`, critic backward; TD3's second critic alike), the critics' Adam steps on their flat
 //!   parameters, the first critic's stepped parameters copied into its layers, phase 2 (`a =
-//!   mu(s)`, `Q(s, a)`, `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward) when the
+//!   mu(s)`, `Q(s, a)`, `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward; TD3+BC:
+//!   `dL/dQ = -lambda / B` from `mean |Q|` by `td3bc_scale`, and `bc_grad` adds the BC term's
+//!   `2 (mu - a) / B` to the actor's output gradient, `a` the replay's actions) when the
 //!   actor steps (DDPG: every update; TD3: every `td3_policy_delay`), then the critics' new
 //!   parameters, moments and clipped gradients, the actor gradient and the loss vectors in one
 //!   staging buffer. The host keeps the authoritative state (it uploads the critics' parameters
@@ -63,6 +65,10 @@ struct Batch {
     fill: LossOp,
     /// TD3's second critic and its target, else `None`.
     twin: Option<Twin>,
+    /// TD3+BC's actor terms (`train.td3bc_alpha > 0`), else `None` (the plain `-mean Q`).
+    bc: Option<Bc>,
+    /// The pre-tanh penalty (`train.pretanh_penalty > 0`), else `None`.
+    pretanh: Option<Pretanh>,
     /// Phase 1 ran on the batch now on the device (phase 2 reads its observations).
     critic_done: bool,
 }
@@ -80,6 +86,27 @@ struct Twin {
     smooth: RolloutActions,
     /// SAC's additions, else `None`.
     sac: Option<SacBufs>,
+}
+
+/// TD3+BC's actor objective on the device: `td3bc_scale` writes the critic's `dL/dQ = -lambda /
+/// B` in place of `fill`'s `-1 / B`, and `bc_grad` adds the BC term's `2 (mu - a) / B` to the
+/// actor's output gradient, the replay's actions `a` saved from the critic's action input
+/// before phase 2 overwrites it with `mu(s)`, and the squared errors read back for the log.
+struct Bc {
+    alpha: f32,
+    act_saved: wgpu::Buffer,
+    sq: wgpu::Buffer,
+    scale: LossOp,
+    grad: LossOp,
+}
+
+/// The pre-tanh penalty `beta mean |atanh(mu)|^2` on the device: `pretanh_grad` adds its
+/// gradient to the actor's output gradient (after TD3+BC's term, the CPU path's order) and writes
+/// each `atanh(mu)^2`, read back for the log.
+struct Pretanh {
+    beta: f32,
+    sq: wgpu::Buffer,
+    op: LossOp,
 }
 
 /// SAC's buffers: the entropy term of the targets (`alpha log pi(a'|s')`, on the host from its
@@ -120,6 +147,11 @@ pub struct UpdateInputs<'a> {
     pub done: &'a [f32],
     /// TD3's second critic, else `None`.
     pub twin: Option<TwinInputs<'a>>,
+    /// TD3+BC's alpha (`train.td3bc_alpha`; DDPG / TD3 only): > 0 takes its actor objective,
+    /// 0 the plain `-mean Q`.
+    pub td3bc_alpha: f32,
+    /// The pre-tanh penalty's beta (`train.pretanh_penalty`; DDPG / TD3 only), 0 = none.
+    pub pretanh_penalty: f32,
 }
 
 /// TD3's inputs besides DDPG's.
@@ -151,6 +183,13 @@ pub struct CriticOut {
     pub y: Vec<f32>,
 }
 
+impl UpdateInputs<'_> {
+    /// `(td3bc_alpha, pretanh_penalty)`.
+    fn objective(&self) -> (f32, f32) {
+        (self.td3bc_alpha, self.pretanh_penalty)
+    }
+}
+
 impl FusedQ {
     pub fn new(ctx: &GpuContext) -> Self {
         Self {
@@ -172,12 +211,30 @@ impl FusedQ {
         (actor, critic): (&Net, &Net),
         slots: usize,
         (twin, sac): (bool, bool),
+        (td3bc, pretanh): (f32, f32),
     ) -> Result<&mut Batch, GpuError> {
+        // TD3+BC's alpha and the penalty's beta are baked into their kernels' uniforms: a new
+        // value, a new batch.
+        let on = |a: f32| (a > 0.0).then_some(a.to_bits());
         let key = |b: &Batch| {
             let w = b.twin.as_ref();
-            (b.slots, w.is_some(), w.is_some_and(|w| w.sac.is_some()))
+            let sac = w.is_some_and(|w| w.sac.is_some());
+            let bc = b.bc.as_ref().map(|c| c.alpha.to_bits());
+            (
+                b.slots,
+                w.is_some(),
+                sac,
+                bc,
+                b.pretanh.as_ref().map(|c| c.beta.to_bits()),
+            )
         };
-        if self.cur.as_ref().map(key) != Some((slots, twin, sac)) {
+        if self.cur.as_ref().map(key) != Some((slots, twin, sac, on(td3bc), on(pretanh))) {
+            if sac && (td3bc > 0.0 || pretanh > 0.0) {
+                return Err(GpuError::Invalid {
+                    what: "fused SAC update".into(),
+                    reason: "TD3+BC and the pre-tanh penalty are DDPG's and TD3's".into(),
+                });
+            }
             if !self.fits(actor, critic, slots) {
                 return Err(GpuError::Invalid {
                     what: "fused DDPG update".into(),
@@ -265,6 +322,57 @@ impl FusedQ {
             )?;
             let mse = LossOp::mse_grad(ctx, gc.out_buffer(), &y, gc.d_out_buffer(), agents, t)?;
             let fill = LossOp::fill(ctx, gc.d_out_buffer(), agents, -1.0 / agents as f32, t)?;
+            let bc = match td3bc > 0.0 {
+                true => {
+                    let act_saved = storage(ctx, "td3bc actions", gc.act_buffer().size());
+                    let width = actor.out_dim();
+                    let sq = storage(ctx, "td3bc squared errors", bytes(agents * width));
+                    Some(Bc {
+                        alpha: td3bc,
+                        scale: LossOp::td3bc_scale(
+                            ctx,
+                            gc.out_buffer(),
+                            gc.d_out_buffer(),
+                            agents,
+                            td3bc,
+                            t,
+                        )?,
+                        grad: LossOp::bc_grad(
+                            ctx,
+                            ga.out_buffer(),
+                            &act_saved,
+                            ga.d_out_buffer(),
+                            &sq,
+                            (agents, width),
+                            t,
+                        )?,
+                        act_saved,
+                        sq,
+                    })
+                }
+                false => None,
+            };
+            let pretanh = match pretanh > 0.0 {
+                true => {
+                    let width = actor.out_dim();
+                    let sq = storage(ctx, "pre-tanh squares", bytes(agents * width));
+                    let g = ga.d_out_buffer();
+                    let op = LossOp::pretanh_grad(
+                        ctx,
+                        ga.out_buffer(),
+                        (g, &sq),
+                        (agents, width),
+                        pretanh,
+                        t,
+                    )?;
+                    Some(Pretanh {
+                        beta: pretanh,
+                        sq,
+                        op,
+                    })
+                }
+                false => None,
+            };
             self.cur = Some(Batch {
                 slots,
                 ga,
@@ -281,6 +389,8 @@ impl FusedQ {
                 mse,
                 fill,
                 twin,
+                bc,
+                pretanh,
                 critic_done: false,
             });
         }
@@ -303,7 +413,7 @@ impl FusedQ {
                 reason: "twin critics step on the device only (FusedQ::update)".into(),
             });
         }
-        let b = self.batch(x.nets, x.obs.envs, (false, false))?;
+        let b = self.batch(x.nets, x.obs.envs, (false, false), x.objective())?;
         let agents = b.ga.b;
         b.critic_done = false;
         let before = net_transfers(b);
@@ -331,12 +441,12 @@ impl FusedQ {
 
     /// Phase 2 (see the module doc) on the batch of the last [`FusedQ::critic_pass`], at the
     /// actor's and the (stepped) critic's parameters: writes the actor gradient into `grads`
-    /// and returns `Q(s, mu(s))` `[B]`.
+    /// and returns `Q(s, mu(s))` `[B]` and the actor terms' squares ([`ActorSquares`]).
     pub fn actor_pass(
         &mut self,
         (actor, critic): (&[f32], &[f32]),
         grads: &mut [f32],
-    ) -> Result<Vec<f32>, GpuError> {
+    ) -> Result<(Vec<f32>, ActorSquares), GpuError> {
         let ctx = self.ctx.clone();
         let b = match self.cur.as_mut() {
             Some(b) if b.critic_done => b,
@@ -355,17 +465,13 @@ impl FusedQ {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         b.record_phase2(&ctx, &mut enc)?;
         let mut q = vec![0.0; b.gc.b];
-        read_grads_and(
-            &ctx,
-            enc,
-            &b.ga,
-            grads,
-            &mut [(b.gc.out_buffer(), &mut q)],
-            &mut t,
-        )?;
+        let mut sq = b.squares();
+        let mut extra = vec![(b.gc.out_buffer(), &mut q)];
+        b.read_squares(&mut sq, &mut extra);
+        read_grads_and(&ctx, enc, &b.ga, grads, &mut extra, &mut t)?;
         let after = net_transfers(b);
         self.add(t, before, after);
-        Ok(q)
+        Ok((q, sq))
     }
 
     /// One whole update in one submission and one readback (see the module doc), the critic
@@ -384,7 +490,7 @@ impl FusedQ {
     ) -> Result<FusedOut, GpuError> {
         let ctx = self.ctx.clone();
         let sac = x.twin.as_ref().is_some_and(|w| w.sac.is_some());
-        let b = self.batch(x.nets, x.obs.envs, (x.twin.is_some(), sac))?;
+        let b = self.batch(x.nets, x.obs.envs, (x.twin.is_some(), sac), x.objective())?;
         b.critic_done = false;
         let before = net_transfers(b);
         let mut t = Transfers::default();
@@ -403,6 +509,7 @@ impl FusedQ {
             q2: None,
             q_actor: None,
             d_act: None,
+            squares: ActorSquares::default(),
         };
         let mut q2 = vec![0.0; n];
         let mut twin_parts: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = Vec::new();
@@ -452,6 +559,7 @@ impl FusedQ {
         extra.append(&mut twin_parts);
         let mut q_actor = vec![0.0; n];
         let mut d_act = vec![0.0; (b.gc.d_act_buffer().size() / 4) as usize];
+        let mut squares = b.squares();
         match actor {
             Some((p, grads)) => {
                 // SAC's phase-1 actor is the current one: its parameters are in `ga` already.
@@ -482,11 +590,13 @@ impl FusedQ {
                 if sac {
                     extra.push((b.gc.d_act_buffer(), &mut d_act));
                 }
+                b.read_squares(&mut squares, &mut extra);
                 read_grads_and(&ctx, enc, &b.ga, grads, &mut extra, &mut t)?;
                 out.q_actor = Some(q_actor);
                 if sac {
                     out.d_act = Some(d_act);
                 }
+                out.squares = squares;
             }
             None => read_parts(&ctx, enc, &mut [], &mut extra, &mut t)?,
         }
@@ -518,6 +628,18 @@ pub struct FusedOut {
     /// SAC with the actor: `dL/da` of the actor loss through the stepped critic `[B, 2]` (the
     /// host's log-std gradient).
     pub d_act: Option<Vec<f32>>,
+    /// With the actor: the squares of TD3+BC's and the pre-tanh penalty's terms.
+    pub squares: ActorSquares,
+}
+
+/// The per-entry squares of the actor's extra terms `[B, 2]`, read back with the actor gradient
+/// (the host sums them for `losses/anchor`: `train::ddpg::{bc_loss, pretanh_loss}`).
+#[derive(Debug, Default)]
+pub struct ActorSquares {
+    /// TD3+BC's `(mu(s) - a)^2`.
+    pub bc: Option<Vec<f32>>,
+    /// The pre-tanh penalty's `atanh(mu(s))^2`.
+    pub pretanh: Option<Vec<f32>>,
 }
 
 /// The critic's state after the device's Adam step: parameters, moments and the clipped
@@ -534,6 +656,29 @@ impl Batch {
     /// SAC's buffers, if this batch is SAC's.
     fn sac(&self) -> Option<&SacBufs> {
         self.twin.as_ref().and_then(|w| w.sac.as_ref())
+    }
+
+    /// Destinations for the actor terms' squares this batch computes.
+    fn squares(&self) -> ActorSquares {
+        let len = |b: &wgpu::Buffer| vec![0.0; (b.size() / 4) as usize];
+        ActorSquares {
+            bc: self.bc.as_ref().map(|c| len(&c.sq)),
+            pretanh: self.pretanh.as_ref().map(|c| len(&c.sq)),
+        }
+    }
+
+    /// Adds the actor terms' squares to the readback list `extra`.
+    fn read_squares<'a>(
+        &'a self,
+        sq: &'a mut ActorSquares,
+        extra: &mut Vec<(&'a wgpu::Buffer, &'a mut Vec<f32>)>,
+    ) {
+        if let (Some(c), Some(v)) = (&self.bc, sq.bc.as_mut()) {
+            extra.push((&c.sq, v));
+        }
+        if let (Some(c), Some(v)) = (&self.pretanh, sq.pretanh.as_mut()) {
+            extra.push((&c.sq, v));
+        }
     }
 
     /// Phase 1's uploads: the target actor's, target critic's and critic's parameters, `s'`
@@ -664,6 +809,10 @@ impl Batch {
         self.ga.record_obs_from(enc, &self.gc)?;
         self.ga.record_forward(ctx, enc)?;
         let ab = self.gc.act_buffer().size();
+        if let Some(c) = &self.bc {
+            // The replay's actions, still the critic's action input since phase 1.
+            enc.copy_buffer_to_buffer(self.gc.act_buffer(), 0, &c.act_saved, 0, ab);
+        }
         match self.sac() {
             None => enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, self.gc.act_buffer(), 0, ab),
             // SAC: `a = mu(s) + sigma eps`, the noise copied in, then the mean added.
@@ -677,11 +826,24 @@ impl Batch {
         self.gc.record_forward(ctx, enc)?;
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            self.fill.record(ctx, &mut pass)?;
+            match &self.bc {
+                Some(c) => c.scale.record(ctx, &mut pass)?,
+                None => self.fill.record(ctx, &mut pass)?,
+            }
         }
         self.gc.record_backward(ctx, enc)?;
         let db = self.ga.d_out_buffer().size();
         enc.copy_buffer_to_buffer(self.gc.d_act_buffer(), 0, self.ga.d_out_buffer(), 0, db);
+        // `mu(s)` is still the actor's output: the critic's backward does not touch it. The
+        // terms in the CPU path's order (`ddpg::actor_step`), a pass each.
+        let terms = [
+            self.bc.as_ref().map(|c| &c.grad),
+            self.pretanh.as_ref().map(|c| &c.op),
+        ];
+        for op in terms.into_iter().flatten() {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            op.record(ctx, &mut pass)?;
+        }
         self.ga.record_backward(ctx, enc)
     }
 }
