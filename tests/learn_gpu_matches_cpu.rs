@@ -322,32 +322,20 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         }
         let lg = update(&cfg, &mut gpu, &replay, &mut rg, envs);
         assert_eq!(rc.below(1 << 40), rg.below(1 << 40), "{case}");
-        let worst = if obs_norm {
-            // With the fold the passes read raw observations (features up to ~1e3) through
-            // rescaled weights, and the device's rounding differs more: measured 3.3e-2 of the
-            // step, the same with the per-pass device path (not fused). So: 1e-1 against the
-            // CPU, and the fused update against the per-pass device update within 1e-3 (the
-            // same kernels in the same order; only the TD target and the MSE gradient moved
-            // from the host into kernels).
+        if obs_norm {
+            // With observation normalisation the passes read normalised observations at the
+            // normalised-input parameters (`ObsFold::explicit`), so the rule is the others'
+            // (measured: 5.4e-3 DDPG, 3.9e-3 SAC; through the fold on raw inputs it was 3.4e-2
+            // and 0.35). The fused update against the per-pass device update: the same
+            // kernels in the same order, only the TD target and the MSE gradient moved from
+            // the host into kernels (SAC with the fold is not fused: the per-pass path on both).
             let (mut passes, mut rp) = (l0.clone(), rng0);
             passes.use_device(&ctx).unwrap();
             passes.fused = None;
             update(&cfg, &mut passes, &replay, &mut rp, envs);
             check_tensors("obs_norm fused vs passes", &passes, &gpu, &l0, 1e-3);
-            // SAC with the fold is not fused (its twin critics step on the host): the per-pass
-            // path, as `passes` above, bit for bit. Against the CPU that path deviates more than
-            // DDPG's (measured 0.35 of the step on critic.enc.uav.k.weight; not the fused
-            // update's doing, a question for the per-pass path with the fold), so only the
-            // path taken is checked here (the readbacks below) against the CPU.
-            let tol = if algo == Algo::Sac {
-                f32::INFINITY
-            } else {
-                1e-1
-            };
-            check_tensors(case, &cpu, &gpu, &l0, tol)
-        } else {
-            check_tensors(case, &cpu, &gpu, &l0, TOL)
-        };
+        }
+        let worst = check_tensors(case, &cpu, &gpu, &l0, TOL);
         // The losses: the same sums on the host over device outputs (f32, other reduction order
         // in the passes than the CPU's: 1e-3 relative, as the outputs of
         // `chunked_device_passes_match_the_cpu` are checked to 1e-5 of their norm).
@@ -448,21 +436,19 @@ fn fused_ppo_update_matches_the_cpu_in_one_readback_per_minibatch_step() {
         let steps = gpu.updates - l0.updates;
         assert_eq!(steps, cpu.updates - l0.updates);
         assert_eq!(steps, 16, "4 epochs x 4 minibatches");
-        let worst = if case == "obs_norm" {
-            // As DDPG's: the fold's raw-input weights round differently on the device (1e-1
-            // against the CPU). Against the per-pass device path (the same network kernels;
-            // the surrogate's `exp` moved from the host into a kernel, a few ULP apart, which
-            // the fold's raw inputs amplify): 5e-2.
+        if case == "obs_norm" {
+            // As DDPG's: the passes normalise explicitly, so the rule is the others' (measured
+            // 1.2e-2; through the fold on raw inputs 4.0e-2). Against the per-pass device path
+            // (the same network kernels; the surrogate's `exp` moved from the host into a
+            // kernel, a few ULP apart): measured 4.2e-3.
             let mut passes = l0.clone();
             passes.use_device(&ctx).unwrap();
             passes.fused_ppo = None;
             update(&cfg, &mut passes, &replay, &mut rng0.clone(), envs);
-            let w = check_tensors("obs_norm fused vs passes", &passes, &gpu, &l0, 5e-2);
+            let w = check_tensors("obs_norm fused vs passes", &passes, &gpu, &l0, TOL);
             println!("obs_norm fused vs passes: worst {} at {:.2e}", w.1, w.0);
-            check_tensors(case, &cpu, &gpu, &l0, 1e-1)
-        } else {
-            check_tensors(case, &cpu, &gpu, &l0, TOL)
-        };
+        }
+        let worst = check_tensors(case, &cpu, &gpu, &l0, TOL);
         // The losses: the same host sums over the device's per-agent values (rule of the
         // DDPG test above); the clip fraction counts agents, where one agent whose ratio sits
         // at the clip boundary may flip (1 / 36 of one minibatch of 16): 2e-3 absolute.
@@ -491,5 +477,126 @@ fn fused_ppo_update_matches_the_cpu_in_one_readback_per_minibatch_step() {
                 "{case} not deterministic"
             );
         }
+    }
+}
+
+/// The cause of the observation-normalisation deviation, kept measured: the learner's passes of
+/// a DDPG actor and critic, with replay statistics folded in, against an f64 reference of the
+/// same function (`d/dtheta` of the normalised-input network). Through the fold on raw
+/// observations (how the passes ran before `ObsFold::explicit`) the gradient of a nearly
+/// constant feature (a neighbour's battery: mean 0.998, std at the 0.01 floor) is a small
+/// difference of O(mean) terms whose rounding `1 / std` magnifies: measured 1.1e-5 (actor) and
+/// 5.9e-5 (critic) of the tensor's largest entry on `enc.uav.k.weight` (CPU). With the
+/// normalisation explicit, as the slots now compute, every tensor is within 1.2e-6 on the CPU
+/// and on the device (measured: actor 1.17e-6 / 1.17e-6, critic 7.9e-7 / 6.9e-7; on
+/// `enc.uav.k.weight` 3.7e-7 / 2.8e-7 and 6.9e-7 / 6.9e-7); asserted: 5e-6 for both, and
+/// the raw-input route at least 10x worse on that tensor, or the test would not show the
+/// cause.
+#[test]
+fn obs_norm_passes_match_an_f64_reference() {
+    use acp_gpu::nn::{Obs, Workspace};
+    let Some(ctx) = common::gpu("obs_norm_passes_match_an_f64_reference") else {
+        return;
+    };
+    let envs = 6;
+    let (cfg, mut l, replay, _) = setup(Algo::Ddpg, false, envs);
+    let p = Params::new(&cfg);
+    let mut norm = acp_gpu::train::normalize::ObsNorm::default();
+    let mut b = Batch::default();
+    b.sample(&replay, &p, 4, &mut SplitMix64::new(3));
+    norm.observe(&b.obs);
+    l.set_obs_norm(norm).unwrap();
+    b.sample(&replay, &p, 16, &mut SplitMix64::new(4));
+    let mut dev = l.clone();
+    dev.use_device(&ctx).unwrap();
+    let rel = |a: &[f32], t: &[f64]| {
+        let mx = t.iter().fold(1e-30f64, |a, &b| a.max(b.abs()));
+        a.iter()
+            .zip(t)
+            .map(|(&x, &y)| (x as f64 - y).abs())
+            .fold(0.0, f64::max)
+            / mx
+    };
+    let to64 = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+    for (slot, dslot) in [
+        (&mut l.actor, &mut dev.actor),
+        (&mut l.critic, &mut dev.critic),
+    ] {
+        let fold = slot.fold.clone().unwrap();
+        assert!(fold.explicit);
+        let net = slot.net.clone();
+        let bsz = b.obs.envs * b.obs.n;
+        let d_out: Vec<f32> = (0..bsz * net.out_dim())
+            .map(|i| ((i * 7919 % 2001) as f32 / 1000.0 - 1.0) / bsz as f32)
+            .collect();
+        let act = (net.act_in() > 0).then_some(&b.act[..]);
+        let mut out = Vec::new();
+        let mut grads = |s: &mut acp_gpu::train::agent::Slot| {
+            s.forward(&b.obs, act, &mut out).unwrap();
+            s.backward(&b.obs, act, &d_out, None).unwrap();
+            s.grads.clone()
+        };
+        let (g_cpu, g_dev) = (grads(slot), grads(dslot));
+        // The reference: f64 passes over the inputs the slot's passes read.
+        let (theta, nobs) = slot.pass_inputs(&slot.p, &b.obs);
+        let o64 = Obs::<f64>::from_view((&*nobs).into());
+        let a64 = act.map(to64);
+        let mut ws = Workspace::<f64>::new();
+        let t64 = to64(&theta);
+        net.forward(&t64, o64.view(), a64.as_deref(), &mut ws)
+            .unwrap();
+        let mut g_ref = vec![0f64; net.num_params()];
+        net.backward(
+            &t64,
+            o64.view(),
+            a64.as_deref(),
+            &mut ws,
+            &to64(&d_out),
+            &mut g_ref,
+            None,
+        )
+        .unwrap();
+        // The raw-input route: `p` on raw observations, then the fold's chain rule.
+        let mut ws32 = Workspace::<f32>::new();
+        net.forward(&slot.p, (&b.obs).into(), act, &mut ws32)
+            .unwrap();
+        let mut g_raw = vec![0f32; net.num_params()];
+        net.backward(
+            &slot.p,
+            (&b.obs).into(),
+            act,
+            &mut ws32,
+            &d_out,
+            &mut g_raw,
+            None,
+        )
+        .unwrap();
+        fold.grads_to_theta(&mut g_raw);
+        let mut most = (0f64, 0f64);
+        for e in &net.table.entries {
+            let r = e.range();
+            let (c, d) = (
+                rel(&g_cpu[r.clone()], &g_ref[r.clone()]),
+                rel(&g_dev[r.clone()], &g_ref[r.clone()]),
+            );
+            most = (most.0.max(c), most.1.max(d));
+            assert!(
+                c < 5e-6 && d < 5e-6,
+                "{}: cpu {c:.2e} device {d:.2e}",
+                e.name
+            );
+            if e.name.ends_with("enc.uav.k.weight") {
+                let raw = rel(&g_raw[r.clone()], &g_ref[r.clone()]);
+                println!(
+                    "{}: explicit cpu {c:.2e} device {d:.2e}; raw-input route {raw:.2e}",
+                    e.name
+                );
+                assert!(raw > 10.0 * c.max(d), "{}: raw route {raw:.2e}", e.name);
+            }
+        }
+        println!(
+            "{}: every tensor within {:.2e} (cpu), {:.2e} (device)",
+            net.prefix, most.0, most.1
+        );
     }
 }

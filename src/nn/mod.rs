@@ -388,17 +388,22 @@ impl<T: Real> Obs<T> {
 
     /// Converts to another scalar type (exactly, for f32 -> f64).
     pub fn cast<U: Real>(&self) -> Obs<U> {
-        let c = |v: &Vec<T>| v.iter().map(|x| U::from_f64(x.to_f64())).collect();
+        Obs::<U>::from_view(self.view())
+    }
+
+    /// An owned copy of `o` in this scalar type (exactly, for f32 -> f64).
+    pub fn from_view<S: Real>(o: ObsRef<'_, S>) -> Self {
+        let c = |v: &[S]| v.iter().map(|x| T::from_f64(x.to_f64())).collect();
         Obs {
-            envs: self.envs,
-            n: self.n,
-            m: self.m,
-            k: self.k,
-            self_feat: c(&self.self_feat),
-            nbr_feat: c(&self.nbr_feat),
-            nbr_mask: c(&self.nbr_mask),
-            poi_feat: c(&self.poi_feat),
-            poi_mask: c(&self.poi_mask),
+            envs: o.envs,
+            n: o.n,
+            m: o.m,
+            k: o.k,
+            self_feat: c(o.self_feat),
+            nbr_feat: c(o.nbr_feat),
+            nbr_mask: c(o.nbr_mask),
+            poi_feat: c(o.poi_feat),
+            poi_mask: c(o.poi_mask),
         }
     }
 }

@@ -11,6 +11,7 @@ use crate::nn::{Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnEr
 use crate::train::normalize::{ObsFold, ObsNorm};
 use crate::train::rng::SplitMix64;
 use crate::train::{Algo, UpdateError};
+use std::borrow::Cow;
 use std::sync::{Arc, Mutex};
 
 /// A network with its parameters, target copy, Adam state and workspace.
@@ -80,6 +81,22 @@ fn with_passes<R>(
     }
 }
 
+/// [`Slot::pass_inputs`] of a slot with the fold `fold`.
+fn pass_inputs<'a>(
+    fold: Option<&ObsFold>,
+    params: &'a [f32],
+    obs: &'a ObsBatch,
+) -> (Cow<'a, [f32]>, Cow<'a, ObsBatch>) {
+    match fold.filter(|f| f.explicit) {
+        Some(f) => {
+            let mut theta = params.to_vec();
+            f.to_theta(&mut theta);
+            (Cow::Owned(theta), Cow::Owned(f.normalize_obs(obs)))
+        }
+        None => (Cow::Borrowed(params), Cow::Borrowed(obs)),
+    }
+}
+
 impl Slot {
     fn new(
         cfg: &NetConfig,
@@ -121,6 +138,43 @@ impl Slot {
         }
     }
 
+    /// The fold when the passes compute the normalisation explicitly ([`ObsFold::explicit`]).
+    fn explicit(&self) -> Option<&ObsFold> {
+        self.fold.as_ref().filter(|f| f.explicit)
+    }
+
+    /// What a pass of this slot's network reads for the raw-input parameters `params` and the
+    /// raw observations `obs`: with an explicit fold `theta = to_theta(params)` and the
+    /// normalised observations (the gradients the pass then gives are `d/dtheta`); else both as
+    /// given. The fused device paths upload these too.
+    pub fn pass_inputs<'a>(
+        &self,
+        params: &'a [f32],
+        obs: &'a ObsBatch,
+    ) -> (Cow<'a, [f32]>, Cow<'a, ObsBatch>) {
+        pass_inputs(self.fold.as_ref(), params, obs)
+    }
+
+    /// `params` as a pass reads them ([`Slot::pass_inputs`] without the observations).
+    pub fn pass_params<'a>(&self, params: &'a [f32]) -> Cow<'a, [f32]> {
+        match self.explicit() {
+            Some(f) => {
+                let mut theta = params.to_vec();
+                f.to_theta(&mut theta);
+                Cow::Owned(theta)
+            }
+            None => Cow::Borrowed(params),
+        }
+    }
+
+    /// `obs` as a pass reads them ([`Slot::pass_inputs`] without the parameters).
+    pub fn pass_obs<'a>(&self, obs: &'a ObsBatch) -> Cow<'a, ObsBatch> {
+        match self.explicit() {
+            Some(f) => Cow::Owned(f.normalize_obs(obs)),
+            None => Cow::Borrowed(obs),
+        }
+    }
+
     /// Forward pass into an owned vector.
     pub fn forward(
         &mut self,
@@ -128,13 +182,14 @@ impl Slot {
         act: Option<&[f32]>,
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
-        let (net, p) = (&self.net, &self.p);
+        let (p, o) = pass_inputs(self.fold.as_ref(), &self.p, obs);
+        let net = &self.net;
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.forward(net, p, obs.into(), act, out)
+            ps.forward(net, &p, (&*o).into(), act, out)
         })
     }
 
-    /// Forward pass at other parameters (TRPO's trial points); a later
+    /// Forward pass at other parameters (TRPO's trial points, raw-input form); a later
     /// [`Slot::backward_params`] differentiates at them.
     pub fn forward_params(
         &mut self,
@@ -142,9 +197,10 @@ impl Slot {
         obs: &ObsBatch,
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
+        let (p, o) = pass_inputs(self.fold.as_ref(), params, obs);
         let net = &self.net;
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.forward(net, params, obs.into(), None, out)
+            ps.forward(net, &p, (&*o).into(), None, out)
         })
     }
 
@@ -155,13 +211,15 @@ impl Slot {
         act: Option<&[f32]>,
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
-        let (net, p) = (&self.target_net, &self.target);
+        let (p, o) = pass_inputs(self.fold.as_ref(), &self.target, obs);
+        let net = &self.target_net;
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.forward(net, p, obs.into(), act, out)
+            ps.forward(net, &p, (&*o).into(), act, out)
         })
     }
 
-    /// Backward after `forward` on the same inputs: fills `self.grads`, optionally `dL/da`.
+    /// Backward after `forward` on the same inputs: fills `self.grads` (with an explicit fold
+    /// `d/dtheta`, which [`Slot::step`] takes as it is), optionally `dL/da`.
     pub fn backward(
         &mut self,
         obs: &ObsBatch,
@@ -169,13 +227,15 @@ impl Slot {
         d_out: &[f32],
         d_act: Option<&mut [f32]>,
     ) -> Result<(), NnError> {
-        let (net, p, g) = (&self.net, &self.p, &mut self.grads);
+        let (p, o) = pass_inputs(self.fold.as_ref(), &self.p, obs);
+        let (net, g) = (&self.net, &mut self.grads);
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.backward(net, p, obs.into(), act, d_out, g, d_act)
+            ps.backward(net, &p, (&*o).into(), act, d_out, g, d_act)
         })
     }
 
-    /// Backward after [`Slot::forward_params`] at `params` (no actions): writes `grads`.
+    /// Backward after [`Slot::forward_params`] at `params` (no actions): writes `grads`, with
+    /// respect to `params` (raw-input form: an explicit fold's `d/dtheta` is taken back).
     pub fn backward_params(
         &mut self,
         params: &[f32],
@@ -183,10 +243,15 @@ impl Slot {
         d_out: &[f32],
         grads: &mut [f32],
     ) -> Result<(), NnError> {
+        let (p, o) = pass_inputs(self.fold.as_ref(), params, obs);
         let net = &self.net;
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.backward(net, params, obs.into(), None, d_out, grads, None)
-        })
+            ps.backward(net, &p, (&*o).into(), None, d_out, grads, None)
+        })?;
+        if let Some(f) = self.explicit() {
+            f.grads_to_p(grads);
+        }
+        Ok(())
     }
 
     /// Host <-> device traffic of this slot's passes (`None` on the CPU).
@@ -195,16 +260,19 @@ impl Slot {
         Some(d.0.lock().unwrap_or_else(|e| e.into_inner()).transfers)
     }
 
-    /// One Adam step from `self.grads`; returns the gradient norm before clipping.
-    /// One Adam step from `grads`. With observation normalisation the step is taken on the
-    /// parameters that read normalised inputs (`theta`, [`ObsFold`]), so Adam sees the
-    /// normalised geometry; `p` stays the raw-input form every pass reads.
+    /// One Adam step from `self.grads`; returns the gradient norm before clipping. With
+    /// observation normalisation the step is taken on the parameters that read normalised
+    /// inputs (`theta`, [`ObsFold`]), so Adam sees the normalised geometry; `p` stays the
+    /// raw-input form rollouts and checkpoints read. `grads` are `d/dtheta` already where the
+    /// passes normalise explicitly, else `d/dp`, converted here.
     pub fn step(&mut self) -> f64 {
         match &self.fold {
             None => self.adam.step(&mut self.p, &mut self.grads),
             Some(f) => {
                 f.to_theta(&mut self.p);
-                f.grads_to_theta(&mut self.grads);
+                if !f.explicit {
+                    f.grads_to_theta(&mut self.grads);
+                }
                 let norm = self.adam.step(&mut self.p, &mut self.grads);
                 f.to_effective(&mut self.p);
                 norm

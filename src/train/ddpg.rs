@@ -251,22 +251,35 @@ pub fn fused_passes(
     let device = |e: crate::gpu::GpuError| UpdateError::Nn(NnError::Device(e.to_string()));
     let disc = slot_discounts(b, t.gamma);
     let sac = twin.as_ref().is_some_and(|w| w.1.is_some());
-    let twin = match (twin, l.critic2.as_ref()) {
-        (Some((noise, sac)), Some(c2)) => Some(TwinInputs {
-            critic_target: &c2.target,
-            critic: &c2.p,
+    // The passes' inputs ([`Slot::pass_inputs`]: with observation normalisation the networks
+    // read normalised observations at `theta`; every slot's fold has the same statistics).
+    let c2_params = l
+        .critic2
+        .as_ref()
+        .map(|c2| (c2.pass_params(&c2.target), c2.pass_params(&c2.p)));
+    let twin = match (twin, c2_params.as_ref()) {
+        (Some((noise, sac)), Some((c2_target, c2_p))) => Some(TwinInputs {
+            critic_target: c2_target,
+            critic: c2_p,
             noise,
             sac,
         }),
         (None, None) => None,
         _ => return Err(UpdateError::Missing("critic2 or its target noise")),
     };
-    let actor_target = if sac { &l.actor.p } else { &l.actor.target };
+    let actor_target = l
+        .actor
+        .pass_params(if sac { &l.actor.p } else { &l.actor.target });
+    let (critic_target, critic_p) = (
+        l.critic.pass_params(&l.critic.target),
+        l.critic.pass_params(&l.critic.p),
+    );
+    let (obs, next) = (l.critic.pass_obs(&b.obs), l.critic.pass_obs(&b.next));
     let x = UpdateInputs {
-        params: (actor_target, &l.critic.target, &l.critic.p),
+        params: (&actor_target, &critic_target, &critic_p),
         nets: (&l.actor.net, &l.critic.net),
-        obs: (&b.obs).into(),
-        next: (&b.next).into(),
+        obs: (&*obs).into(),
+        next: (&*next).into(),
         act: &b.act,
         rew: &b.rew,
         disc: &disc,
@@ -304,10 +317,16 @@ pub fn fused_passes(
         }
         l.critic.step();
         let q_actor = match actor_now {
-            true => Some(
-                dev.actor_pass((&l.actor.p, &l.critic.p), &mut l.actor.grads)
-                    .map_err(device)?,
-            ),
+            true => {
+                let (ap, cp) = (
+                    l.actor.pass_params(&l.actor.p),
+                    l.critic.pass_params(&l.critic.p),
+                );
+                Some(
+                    dev.actor_pass((&ap, &cp), &mut l.actor.grads)
+                        .map_err(device)?,
+                )
+            }
             false => None,
         };
         FusedOut {

@@ -273,9 +273,27 @@ struct FoldLayer {
 /// attention keys and values read the entity features through linears too; a key bias cancels
 /// in the softmax and the weights of a softmax sum to 1, so the fold is exact there as well
 /// (an empty attention outputs 0 either way).
+///
+/// `p` is what every saved actor, rollout and `eval` reads. The learner's passes of a
+/// transformer instead compute the normalisation explicitly ([`ObsFold::explicit`]): they read
+/// [`ObsFold::normalize_obs`]'s `(x - mean) / std` at `theta` and give `d/dtheta` directly.
+/// Some features are nearly constant in the data (a neighbour's battery: mean 0.998, std at
+/// the floor 0.01), and on raw inputs their gradient is a small difference of O(mean) terms
+/// (the bias's share `db mean` in [`ObsFold::grads_to_theta`], the softmax's in an attention
+/// key), whose rounding `1 / std` then magnifies: measured against an f64 reference, the
+/// raw-input route's `d/dtheta` of `enc.uav.k.weight` was 1.1e-5 (actor) / 5.9e-5 (critic) of
+/// its largest entry off, the explicit one 3.7e-7 / 6.9e-7 (`tests/learn_gpu_matches_cpu.rs`,
+/// `obs_norm_passes_match_an_f64_reference`; docs/TRAINING.md, "Running observation
+/// normalisation").
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObsFold {
     layers: Vec<FoldLayer>,
+    /// `(mean, std)` of each of the [`OBS_STATS`] features, as folded.
+    feat: Vec<(f32, f32)>,
+    /// Whether the learner's passes read normalised observations at `theta` (transformer). The
+    /// mlp zeroes masked entities in raw units before its first linear, which normalised inputs
+    /// would not reproduce, so its passes keep reading raw observations at `p`.
+    pub explicit: bool,
 }
 
 impl ObsFold {
@@ -323,7 +341,30 @@ impl ObsFold {
                 std,
             });
         }
-        Ok(Self { layers })
+        Ok(Self {
+            layers,
+            feat: (0..OBS_STATS).map(|f| norm.mean_std(f)).collect(),
+            explicit: net.cfg.arch == Arch::Transformer,
+        })
+    }
+
+    /// `obs` with every entity feature normalised, `(x - mean) / std` (masked entities too:
+    /// the transformer skips them); the masks as they are.
+    pub fn normalize_obs(&self, obs: &ObsBatch) -> ObsBatch {
+        let mut o = obs.clone();
+        let groups = [
+            (&mut o.self_feat, OBS_GROUPS[0], UAV_FEAT),
+            (&mut o.nbr_feat, OBS_GROUPS[1], UAV_FEAT),
+            (&mut o.poi_feat, OBS_GROUPS[2], POI_FEAT),
+        ];
+        for (v, g, w) in groups {
+            for row in v.chunks_exact_mut(w) {
+                for (x, &(m, s)) in row.iter_mut().zip(&self.feat[g..g + w]) {
+                    *x = (*x - m) / s;
+                }
+            }
+        }
+        o
     }
 
     /// Calls `f(row, std, mean, bias)` for each output row of each folded linear in `v`.
@@ -354,6 +395,17 @@ impl ObsFold {
             *b += row.iter().zip(mean).map(|(w, m)| w * m).sum::<f32>();
             for (w, &s) in row.iter_mut().zip(std) {
                 *w *= s;
+            }
+        });
+    }
+
+    /// Gradients with respect to `theta` -> with respect to `p`, in place (chain rule of
+    /// [`ObsFold::to_theta`]): `dW = dtheta_W std + dtheta_b mean`, `db = dtheta_b`. For
+    /// TRPO, whose step is taken on `p` from the explicit passes' `d/dtheta`.
+    pub fn grads_to_p(&self, g: &mut [f32]) {
+        self.each_row(g, |row, std, mean, db| {
+            for ((w, &s), &m) in row.iter_mut().zip(std).zip(mean) {
+                *w = *w * s + *db * m;
             }
         });
     }
@@ -431,12 +483,19 @@ mod tests {
             let mut rng = SplitMix64::new(3);
             let mut l = Learner::new(Algo::Ppo, arch, 3, 25, &cfg.train, &mut rng).unwrap();
             let theta = l.actor.p.clone();
-            let (mut want, mut got, mut raw) = (Vec::new(), Vec::new(), Vec::new());
+            let (mut want, mut raw) = (Vec::new(), Vec::new());
             l.actor.forward(&nobs, None, &mut want).unwrap();
             l.actor.forward(&obs, None, &mut raw).unwrap();
             l.init_obs_norm(norm.clone()).unwrap();
             assert_ne!(l.actor.p, theta, "{arch:?}: the fold changed nothing");
-            l.actor.forward(&obs, None, &mut got).unwrap();
+            // What rollouts, checkpoints and `eval` compute: `p` on raw observations.
+            let mut ws = crate::nn::Workspace::new();
+            let mut got = l
+                .actor
+                .net
+                .forward(&l.actor.p, (&obs).into(), None, &mut ws)
+                .unwrap()
+                .to_vec();
             let err = want
                 .iter()
                 .zip(&got)
@@ -465,15 +524,28 @@ mod tests {
                 e < 1e-5,
                 "{arch:?}: to_theta(to_effective(theta)) off by {e}"
             );
-            // Gradients: d/dtheta of the folded net on raw inputs = the theta net's gradient on
-            // normalised inputs.
+            // Gradients: the slot's passes give d/dtheta = the theta net's gradient on
+            // normalised inputs: the transformer's by computing on normalised inputs at theta
+            // (`ObsFold::explicit`), the mlp's through the fold on raw inputs, converted.
+            assert_eq!(fold.explicit, arch == Arch::Transformer);
             let d: Vec<f32> = (0..got.len())
                 .map(|i| ((i % 3) as f32 - 1.0) * 0.5)
                 .collect();
             l.actor.forward(&obs, None, &mut got).unwrap();
             l.actor.backward(&obs, None, &d, None).unwrap();
             let mut g = l.actor.grads.clone();
-            fold.grads_to_theta(&mut g);
+            if !fold.explicit {
+                fold.grads_to_theta(&mut g);
+            }
+            // And back: TRPO's `backward_params` gives d/dp, which the fold takes to d/dtheta.
+            let mut gp = vec![0f32; g.len()];
+            l.actor
+                .forward_params(&l.actor.p.clone(), &obs, &mut got)
+                .unwrap();
+            l.actor
+                .backward_params(&l.actor.p.clone(), &obs, &d, &mut gp)
+                .unwrap();
+            fold.grads_to_theta(&mut gp);
             let mut plain = Learner::new(Algo::Ppo, arch, 3, 25, &cfg.train, &mut rng).unwrap();
             plain.actor.p = theta.clone();
             plain.actor.forward(&nobs, None, &mut want).unwrap();
@@ -484,15 +556,17 @@ mod tests {
                 .iter()
                 .map(|x| x.abs())
                 .fold(0f32, f32::max);
-            let e = g
-                .iter()
-                .zip(&plain.actor.grads)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0f32, f32::max);
-            assert!(
-                e < 1e-4 * scale.max(1.0),
-                "{arch:?}: gradient off by {e} (scale {scale})"
-            );
+            for (what, got) in [("d/dtheta", &g), ("d/dp (TRPO's, converted)", &gp)] {
+                let e = got
+                    .iter()
+                    .zip(&plain.actor.grads)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0f32, f32::max);
+                assert!(
+                    e < 1e-4 * scale.max(1.0),
+                    "{arch:?}: {what} off by {e} (scale {scale})"
+                );
+            }
         }
     }
 
@@ -508,6 +582,15 @@ mod tests {
         let (mut a, mut b) = (Vec::new(), Vec::new());
         l.actor.forward(&obs, None, &mut a).unwrap();
         let p = l.actor.p.clone();
+        let raw_fwd = |l: &Learner| {
+            let mut ws = crate::nn::Workspace::new();
+            l.actor
+                .net
+                .forward(&l.actor.p, (&obs).into(), None, &mut ws)
+                .unwrap()
+                .to_vec()
+        };
+        let raw_before = raw_fwd(&l);
         let (_, more) = crate::train::agent::tests::small();
         norm.observe(&more);
         l.set_obs_norm(norm.clone()).unwrap();
@@ -515,8 +598,24 @@ mod tests {
             l.actor.p, p,
             "new statistics must not move the raw-input parameters"
         );
+        // What rollouts and checkpoints compute (`p` on raw observations) is unchanged bit for
+        // bit; the learner's passes (normalised observations at the new `theta`) compute the
+        // same function up to rounding.
+        assert_eq!(raw_fwd(&l), raw_before);
         l.actor.forward(&obs, None, &mut b).unwrap();
-        assert_eq!(a, b);
+        let far = |x: &[f32]| {
+            a.iter()
+                .zip(x)
+                .map(|(u, v)| (u - v).abs())
+                .fold(0f32, f32::max)
+        };
+        assert!(far(&raw_before) < 1e-5 && far(&b) < 1e-5, "{}", far(&b));
+        let mut again = Vec::new();
+        let p_before = l.actor.p.clone();
+        l.set_obs_norm(norm.clone()).unwrap();
+        assert_eq!(l.actor.p, p_before);
+        l.actor.forward(&obs, None, &mut again).unwrap();
+        assert_eq!(again, b, "the same statistics again: the same passes");
         assert_ne!(l.actor.fold, None);
         let back = ObsNorm::from_f64s(&norm.to_f64s()).unwrap();
         assert_eq!(back, norm);

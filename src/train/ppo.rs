@@ -329,13 +329,20 @@ pub fn update(
             .fused_ppo
             .clone()
             .ok_or(UpdateError::Missing("fused PPO"))?;
+        // The passes' inputs ([`Slot::pass_inputs`]; the folds share their statistics).
+        let (ap, cp) = (
+            l.actor.pass_params(&l.actor.p),
+            l.critic.pass_params(&l.critic.p),
+        );
+        let (o, o_last) = (l.actor.pass_obs(&obs), l.critic.pass_obs(&obs_last));
+        let go = gobs.as_ref().map(|g| l.critic.pass_obs(g));
         dev.lock()
             .rollout_values(
                 (&l.actor.net, &l.critic.net),
-                (&l.actor.p, &l.critic.p),
-                (&obs).into(),
-                gobs.as_ref().map(|g| g.into()),
-                (&obs_last).into(),
+                (&ap, &cp),
+                (&*o).into(),
+                go.as_ref().map(|g| (&**g).into()),
+                (&*o_last).into(),
                 (&mut mu_old, &mut vn_old, &mut vn_last),
             )
             .map_err(device_err)?;
@@ -427,12 +434,17 @@ pub fn update(
                     .fused_ppo
                     .clone()
                     .ok_or(UpdateError::Missing("fused PPO"))?;
+                let (ap, cp) = (
+                    l.actor.pass_params(&l.actor.p),
+                    l.critic.pass_params(&l.critic.p),
+                );
+                let (o, vo) = (l.actor.pass_obs(&mobs), l.critic.pass_obs(vobs));
                 let x = MinibatchInputs {
                     nets: (&l.actor.net, &l.critic.net),
-                    actor: train_actor.then_some((&l.actor.p[..], ls)),
-                    critic: &l.critic.p,
-                    obs: (&mobs).into(),
-                    value_obs: central.then(|| vobs.into()),
+                    actor: train_actor.then_some((&ap[..], ls)),
+                    critic: &cp,
+                    obs: (&*o).into(),
+                    value_obs: central.then(|| (&*vo).into()),
                     act: &act_mb,
                     logp_old: &logp_mb,
                     adv: &adv_mb,
