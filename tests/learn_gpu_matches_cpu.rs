@@ -47,6 +47,16 @@ fn setup(algo: Algo, central: bool, envs: usize) -> (Config, Learner, Replay, Sp
     (cfg, l, replay, rng)
 }
 
+/// Folds observation statistics of 4 replay slots into `l` (away from the identity: the fold
+/// is not a no-op).
+fn fold_replay_stats(cfg: &Config, l: &mut Learner, replay: &Replay) {
+    let mut norm = acp_gpu::train::normalize::ObsNorm::default();
+    let mut b = Batch::default();
+    b.sample(replay, &Params::new(cfg), 4, &mut SplitMix64::new(3));
+    norm.observe(&b.obs);
+    l.set_obs_norm(norm).unwrap();
+}
+
 fn update(
     cfg: &Config,
     l: &mut Learner,
@@ -304,12 +314,7 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
     for (case, algo, delay, td3bc, obs_norm) in cases {
         let (mut cfg, mut l0, replay, rng0) = setup(algo, false, envs);
         if obs_norm {
-            // Statistics of replay states (away from the identity: the fold is not a no-op).
-            let mut norm = acp_gpu::train::normalize::ObsNorm::default();
-            let mut b = Batch::default();
-            b.sample(&replay, &Params::new(&cfg), 4, &mut SplitMix64::new(3));
-            norm.observe(&b.obs);
-            l0.set_obs_norm(norm).unwrap();
+            fold_replay_stats(&cfg, &mut l0, &replay);
         }
         cfg.train.actor_delay_iters = delay;
         cfg.train.td3bc_alpha = td3bc;
@@ -412,11 +417,7 @@ fn fused_ppo_update_matches_the_cpu_in_one_readback_per_minibatch_step() {
             l0.anchor = Some(l0.actor.p.iter().map(|v| 0.9 * v).collect());
         }
         if case == "obs_norm" {
-            let mut norm = acp_gpu::train::normalize::ObsNorm::default();
-            let mut b = Batch::default();
-            b.sample(&replay, &Params::new(&cfg), 4, &mut SplitMix64::new(3));
-            norm.observe(&b.obs);
-            l0.set_obs_norm(norm).unwrap();
+            fold_replay_stats(&cfg, &mut l0, &replay);
         }
         let (mut cpu, mut rc) = (l0.clone(), rng0);
         let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
@@ -500,13 +501,9 @@ fn obs_norm_passes_match_an_f64_reference() {
     };
     let envs = 6;
     let (cfg, mut l, replay, _) = setup(Algo::Ddpg, false, envs);
-    let p = Params::new(&cfg);
-    let mut norm = acp_gpu::train::normalize::ObsNorm::default();
+    fold_replay_stats(&cfg, &mut l, &replay);
     let mut b = Batch::default();
-    b.sample(&replay, &p, 4, &mut SplitMix64::new(3));
-    norm.observe(&b.obs);
-    l.set_obs_norm(norm).unwrap();
-    b.sample(&replay, &p, 16, &mut SplitMix64::new(4));
+    b.sample(&replay, &Params::new(&cfg), 16, &mut SplitMix64::new(4));
     let mut dev = l.clone();
     dev.use_device(&ctx).unwrap();
     let rel = |a: &[f32], t: &[f64]| {
@@ -598,5 +595,89 @@ fn obs_norm_passes_match_an_f64_reference() {
             "{}: every tensor within {:.2e} (cpu), {:.2e} (device)",
             net.prefix, most.0, most.1
         );
+    }
+}
+
+/// TRPO's grouped device passes (`gpu::nn_trpo`): the rollout's three passes in one readback,
+/// the surrogate gradient with the subsample's means in one, every line-search candidate in
+/// one and the whole value regression (Adam on the device) in one, so an update reads back
+/// 4 times plus the conjugate gradient's per-pass Fisher-vector products (4 per product:
+/// `trpo_cg_iters` + 1 products). Against the CPU: every tensor within the rule above, the
+/// logged losses within 1e-3 relative. Against the per-pass device update: the actor
+/// bit-identical (the same kernels on the same inputs, the line search's choice the same),
+/// the value function within the rule (its Adam on the device). With observation
+/// normalisation the value regression stays per-pass (Adam in the normalised parametrisation
+/// on the host); without the grouped state the whole update is per-pass (the count before).
+#[test]
+fn fused_trpo_update_matches_the_cpu_in_few_readbacks() {
+    let Some(ctx) = common::gpu("fused_trpo_update_matches_the_cpu_in_few_readbacks") else {
+        return;
+    };
+    let envs = 6;
+    for case in ["fused", "obs_norm", "per-pass"] {
+        let (cfg, mut l0, replay, rng0) = setup(Algo::Trpo, false, envs);
+        if case == "obs_norm" {
+            fold_replay_stats(&cfg, &mut l0, &replay);
+        }
+        let (mut cpu, mut rc) = (l0.clone(), rng0);
+        let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
+        let run = |l: &mut Learner, grouped: bool| {
+            let mut r = rng0;
+            l.use_device(&ctx).unwrap();
+            if !grouped {
+                l.fused_trpo = None;
+            }
+            update(&cfg, l, &replay, &mut r, envs)
+        };
+        let mut gpu = l0.clone();
+        let lg = run(&mut gpu, case != "per-pass");
+        let worst = check_tensors(case, &cpu, &gpu, &l0, TOL);
+        check_losses(case, &lc, &lg, None);
+        let (fused, passes) = (
+            gpu.fused_trpo
+                .as_ref()
+                .map(|f| f.lock().transfers)
+                .unwrap_or_default(),
+            per_pass_readbacks(&gpu),
+        );
+        println!("trpo {case}: worst {worst:?}; grouped {fused:?}, per-pass readbacks {passes}");
+        let fvp = 4 * (cfg.train.trpo_cg_iters as u64 + 1);
+        // The value regression's steps: epochs x minibatches of `batch_slots` records.
+        let recs = (cfg.train.rollout_slots as usize * envs) as u64;
+        let vf = cfg.train.trpo_vf_epochs as u64 * recs.div_ceil(cfg.train.batch_slots as u64);
+        let accepted = lg[0].iter().any(|k| k.0 == "charts/trpo_step" && k.1 > 0.0);
+        assert!(
+            accepted,
+            "the line search took no step: the case proves little"
+        );
+        match case {
+            "fused" => assert_eq!((fused.readbacks, passes), (4, fvp), "{case}"),
+            "obs_norm" => assert_eq!((fused.readbacks, passes), (3, fvp + 2 * vf), "{case}"),
+            // 2 rollout values, 1 + 1 surrogate gradient, 1 subsample, the products, the line
+            // search's theta and the candidates up to the accepted one, 2 per value step.
+            _ => {
+                assert_eq!(fused.readbacks, 0);
+                assert!(passes >= 5 + fvp + 2 + 2 * vf, "{passes}");
+            }
+        }
+        assert_eq!(gpu.transfers().unwrap().readbacks, fused.readbacks + passes);
+        if case != "per-pass" {
+            let mut per_pass = l0.clone();
+            run(&mut per_pass, false);
+            assert!(
+                per_pass.actor.p == gpu.actor.p,
+                "{case}: the grouped actor differs from the per-pass one"
+            );
+            check_tensors("trpo grouped vs passes", &per_pass, &gpu, &l0, TOL);
+        }
+        // Determinism: bit-identical again.
+        let mut again = l0.clone();
+        run(&mut again, case != "per-pass");
+        for (a, b) in again.slots().iter().zip(gpu.slots()) {
+            assert!(
+                a.p == b.p && a.adam.m == b.adam.m,
+                "{case} not deterministic"
+            );
+        }
     }
 }

@@ -22,6 +22,7 @@ pub mod nn_loss;
 pub mod nn_net;
 pub mod nn_passes;
 pub mod nn_ppo;
+pub mod nn_trpo;
 pub mod observe_env;
 pub mod poi_links;
 pub mod ppo_loss;

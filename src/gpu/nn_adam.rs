@@ -49,8 +49,13 @@ impl AdamParams {
     /// The constants of the next step of `adam` (its step count `t + 1`) over `n` parameters:
     /// [`crate::nn::AdamConfig::step_consts`], the ones [`Adam::step`] applies.
     pub fn next_step(adam: &Adam<f32>, n: usize) -> Self {
+        Self::at_step(adam, adam.t + 1, n)
+    }
+
+    /// The constants of `adam`'s step number `t` (1-based) over `n` parameters.
+    pub fn at_step(adam: &Adam<f32>, t: u64, n: usize) -> Self {
         let c = &adam.cfg;
-        let k = c.step_consts(adam.t + 1);
+        let k = c.step_consts(t);
         Self {
             n: n as u32,
             clip: u32::from(c.clip_norm.is_some()),
@@ -160,6 +165,13 @@ impl AdamGpu {
         upload(ctx, &self.m, 0, &adam.m, t);
         upload(ctx, &self.v, 0, &adam.v, t);
         Ok(())
+    }
+
+    /// Uploads the constants of `adam`'s step `ahead` steps after its next one (several steps
+    /// on the device in a row, one submission each: TRPO's value regression).
+    pub fn upload_consts(&self, ctx: &GpuContext, adam: &Adam<f32>, ahead: u64, t: &mut Transfers) {
+        let k = AdamParams::at_step(adam, adam.t + 1 + ahead, self.n);
+        upload(ctx, &self.params, 0, &[k], t);
     }
 
     /// Uploads a gradient computed on the host.

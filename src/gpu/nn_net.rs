@@ -191,8 +191,19 @@ impl GpuNet {
     /// (e.g. the output of a device optimiser step) into the layers: what
     /// [`GpuNet::upload_params`] does from the host.
     pub fn record_params_from(&self, enc: &mut wgpu::CommandEncoder, flat: &wgpu::Buffer) {
+        self.record_params_from_at(enc, flat, 0);
+    }
+
+    /// [`GpuNet::record_params_from`] with the vector starting at float `at` of `flat` (one of
+    /// several vectors there: TRPO's line-search candidates).
+    pub fn record_params_from_at(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        flat: &wgpu::Buffer,
+        at: usize,
+    ) {
         for (buf, r) in self.param_parts() {
-            enc.copy_buffer_to_buffer(flat, bytes(r.start), buf, 0, bytes(r.len()));
+            enc.copy_buffer_to_buffer(flat, bytes(at + r.start), buf, 0, bytes(r.len()));
         }
     }
 

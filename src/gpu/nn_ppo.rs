@@ -45,13 +45,92 @@ struct Step {
     loss: PpoLoss,
 }
 
-/// The networks of [`FusedPpo::rollout_values`]: the actor and the value function on the whole
-/// rollout, the value function on the last observations.
-struct Rollout {
+/// The networks of [`FusedPpo::rollout_values`] (and TRPO's, `gpu::nn_trpo`): the actor and
+/// the value function on the whole rollout, the value function on the last observations.
+pub(super) struct Rollout {
     key: (usize, usize),
-    ga: GpuNet,
+    /// The actor over the rollout (TRPO differentiates its forward pass afterwards).
+    pub(super) ga: GpuNet,
     gc: GpuNet,
     gl: GpuNet,
+}
+
+/// A rollout's observations, the value function's where they differ (the global state), the
+/// last observations.
+pub(super) type RolloutObs<'a> = (ObsRef<'a, f32>, Option<ObsRef<'a, f32>>, ObsRef<'a, f32>);
+
+impl Rollout {
+    /// `slot`'s networks, built again when the rollout's or the last observations' envs
+    /// changed.
+    pub(super) fn ensure<'a>(
+        slot: &'a mut Option<Rollout>,
+        ctx: &GpuContext,
+        nets: (&Net, &Net),
+        key: (usize, usize),
+    ) -> Result<&'a mut Rollout, GpuError> {
+        if slot.as_ref().map(|r| r.key) != Some(key) {
+            *slot = Some(Rollout {
+                key,
+                ga: GpuNet::new(ctx, nets.0, key.0)?,
+                gc: GpuNet::new(ctx, nets.1, key.0)?,
+                gl: GpuNet::new(ctx, nets.1, key.1)?,
+            });
+        }
+        slot.as_mut()
+            .ok_or_else(|| GpuError::Wgpu("rollout state missing".into()))
+    }
+
+    /// The three passes of [`FusedPpo::rollout_values`] in one submission and one readback,
+    /// counted in `t`: `(obs, value_obs, last)` as that function takes them.
+    pub(super) fn run(
+        &mut self,
+        ctx: &GpuContext,
+        nets: (&Net, &Net),
+        (actor, critic): (&[f32], &[f32]),
+        (obs, value_obs, last): RolloutObs<'_>,
+        (mu, v, v_last): (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
+        t: &mut Transfers,
+    ) -> Result<(), GpuError> {
+        let r = self;
+        let before = [r.ga.transfers, r.gc.transfers, r.gl.transfers];
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        r.ga.upload_params(ctx, actor)?;
+        r.ga.upload_obs(ctx, obs, None)?;
+        r.gc.upload_params(ctx, critic)?;
+        match value_obs {
+            Some(vo) => r.gc.upload_obs(ctx, vo, None)?,
+            None => r.gc.record_obs_from(&mut enc, &r.ga)?,
+        }
+        r.gl.upload_params(ctx, critic)?;
+        r.gl.upload_obs(ctx, last, None)?;
+        r.ga.record_forward(ctx, &mut enc)?;
+        r.gc.record_forward(ctx, &mut enc)?;
+        r.gl.record_forward(ctx, &mut enc)?;
+        mu.clear();
+        mu.resize(r.ga.b * nets.0.out_dim(), 0.0);
+        v.clear();
+        v.resize(r.gc.b, 0.0);
+        v_last.clear();
+        v_last.resize(r.gl.b, 0.0);
+        read_parts(
+            ctx,
+            enc,
+            &mut [
+                (r.ga.out_buffer(), mu),
+                (r.gc.out_buffer(), v),
+                (r.gl.out_buffer(), v_last),
+            ],
+            &mut [],
+            t,
+        )?;
+        for (b, a) in before
+            .into_iter()
+            .zip([r.ga.transfers, r.gc.transfers, r.gl.transfers])
+        {
+            add_transfers(t, b, a);
+        }
+        Ok(())
+    }
 }
 
 /// The device state of fused PPO updates, built per minibatch size as sizes are seen (an
@@ -291,55 +370,17 @@ impl FusedPpo {
         let key = (obs.envs, last.envs);
         if self.roll.as_ref().map(|r| r.key) != Some(key) {
             self.too_big(nets, obs.envs.max(last.envs))?;
-            self.roll = Some(Rollout {
-                key,
-                ga: GpuNet::new(&ctx, nets.0, obs.envs)?,
-                gc: GpuNet::new(&ctx, nets.1, obs.envs)?,
-                gl: GpuNet::new(&ctx, nets.1, last.envs)?,
-            });
         }
-        let r = self
-            .roll
-            .as_mut()
-            .ok_or_else(|| GpuError::Wgpu("fused PPO rollout state missing".into()))?;
-        let before = [r.ga.transfers, r.gc.transfers, r.gl.transfers];
+        let r = Rollout::ensure(&mut self.roll, &ctx, nets, key)?;
         let mut t = Transfers::default();
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        r.ga.upload_params(&ctx, actor)?;
-        r.ga.upload_obs(&ctx, obs, None)?;
-        r.gc.upload_params(&ctx, critic)?;
-        match value_obs {
-            Some(vo) => r.gc.upload_obs(&ctx, vo, None)?,
-            None => r.gc.record_obs_from(&mut enc, &r.ga)?,
-        }
-        r.gl.upload_params(&ctx, critic)?;
-        r.gl.upload_obs(&ctx, last, None)?;
-        r.ga.record_forward(&ctx, &mut enc)?;
-        r.gc.record_forward(&ctx, &mut enc)?;
-        r.gl.record_forward(&ctx, &mut enc)?;
-        mu.clear();
-        mu.resize(r.ga.b * nets.0.out_dim(), 0.0);
-        v.clear();
-        v.resize(r.gc.b, 0.0);
-        v_last.clear();
-        v_last.resize(r.gl.b, 0.0);
-        read_parts(
+        r.run(
             &ctx,
-            enc,
-            &mut [
-                (r.ga.out_buffer(), mu),
-                (r.gc.out_buffer(), v),
-                (r.gl.out_buffer(), v_last),
-            ],
-            &mut [],
+            nets,
+            (actor, critic),
+            (obs, value_obs, last),
+            (mu, v, v_last),
             &mut t,
         )?;
-        for (b, a) in before
-            .into_iter()
-            .zip([r.ga.transfers, r.gc.transfers, r.gl.transfers])
-        {
-            add_transfers(&mut t, b, a);
-        }
         self.transfers += t;
         Ok(())
     }

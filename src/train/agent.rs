@@ -6,6 +6,7 @@
 use crate::env::ObsBatch;
 use crate::gpu::nn_fused::FusedQ;
 use crate::gpu::nn_ppo::FusedPpo;
+use crate::gpu::nn_trpo::FusedTrpo;
 use crate::gpu::{GpuContext, GpuError, GpuPasses, Transfers};
 use crate::nn::{Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnError, Workspace};
 use crate::train::normalize::{ObsFold, ObsNorm};
@@ -155,6 +156,14 @@ impl Slot {
         pass_inputs(self.fold.as_ref(), params, obs)
     }
 
+    /// A gradient a pass gave (`d/dtheta` with an explicit fold) taken to the raw-input form
+    /// `d/dp`, as [`Slot::backward_params`] does.
+    pub fn pass_grads_to_params(&self, grads: &mut [f32]) {
+        if let Some(f) = self.explicit() {
+            f.grads_to_p(grads);
+        }
+    }
+
     /// `params` as a pass reads them ([`Slot::pass_inputs`] without the observations).
     pub fn pass_params<'a>(&self, params: &'a [f32]) -> Cow<'a, [f32]> {
         match self.explicit() {
@@ -248,9 +257,7 @@ impl Slot {
         with_passes(&self.dev, &mut self.ws, |ps| {
             ps.backward(net, &p, (&*o).into(), None, d_out, grads, None)
         })?;
-        if let Some(f) = self.explicit() {
-            f.grads_to_p(grads);
-        }
+        self.pass_grads_to_params(grads);
         Ok(())
     }
 
@@ -308,6 +315,9 @@ pub struct Learner {
     pub fused: Option<FusedPasses>,
     /// PPO's fused device update (`--backend gpu`; `train::ppo::fused_applies`), else `None`.
     pub fused_ppo: Option<FusedPasses<FusedPpo>>,
+    /// TRPO's grouped device passes (`--backend gpu`; `train::trpo::fused_applies`), else
+    /// `None`.
+    pub fused_trpo: Option<FusedPasses<FusedTrpo>>,
 }
 
 impl Learner {
@@ -360,6 +370,7 @@ impl Learner {
             obs_norm: t.obs_norm.then(ObsNorm::default),
             fused: None,
             fused_ppo: None,
+            fused_trpo: None,
         })
     }
 
@@ -422,6 +433,9 @@ impl Learner {
         if self.algo == Algo::Ppo {
             self.fused_ppo = Some(FusedPasses(Arc::new(Mutex::new(FusedPpo::new(ctx)))));
         }
+        if self.algo == Algo::Trpo {
+            self.fused_trpo = Some(FusedPasses(Arc::new(Mutex::new(FusedTrpo::new(ctx)))));
+        }
         Ok(())
     }
 
@@ -440,12 +454,14 @@ impl Learner {
         let mut t: Option<Transfers> = None;
         let fused = self.fused.as_ref().map(|f| f.lock().transfers);
         let fused_ppo = self.fused_ppo.as_ref().map(|f| f.lock().transfers);
+        let fused_trpo = self.fused_trpo.as_ref().map(|f| f.lock().transfers);
         for x in self
             .slots()
             .iter()
             .filter_map(|s| s.transfers())
             .chain(fused)
             .chain(fused_ppo)
+            .chain(fused_trpo)
         {
             *t.get_or_insert_with(Transfers::default) += x;
         }

@@ -85,6 +85,11 @@ fn kl_and_surrogate(
     adv: &[f32],
 ) -> Result<(f32, f32), UpdateError> {
     let new = policy_eval(l, obs, params)?;
+    Ok(kl_and_surrogate_of(&new, old, act, adv))
+}
+
+/// [`kl_and_surrogate`] of the policy `new` (its means on the subsample and log-std).
+fn kl_and_surrogate_of(new: &PolicyEval, old: &PolicyEval, act: &[f32], adv: &[f32]) -> (f32, f32) {
     let b = adv.len();
     let (mut kl, mut sur) = (0f32, 0f32);
     for a in 0..b {
@@ -100,7 +105,24 @@ fn kl_and_surrogate(
         }
         sur += adv[a] * dlogp.exp();
     }
-    Ok((kl / b as f32, sur / b as f32))
+    (kl / b as f32, sur / b as f32)
+}
+
+/// Step fractions the backtracking line search tries: `scale 0.5^j`, `j < 10`.
+const LINE_SEARCH_STEPS: i32 = 10;
+
+/// Whether [`update`] groups its passes on the device (`gpu::nn_trpo`): the device is attached
+/// (`Learner::use_device`) and batches of `slots` envs (the rollout, the last observations,
+/// the subsample, the value minibatches) fit one storage binding per buffer (a larger one
+/// takes the per-pass path, which cuts it into chunks).
+pub fn fused_applies(l: &Learner, slots: usize) -> bool {
+    l.fused_trpo
+        .as_ref()
+        .is_some_and(|f| f.lock().fits(&l.actor.net, &l.critic.net, slots))
+}
+
+fn device_err(e: crate::gpu::GpuError) -> UpdateError {
+    UpdateError::Nn(crate::nn::NnError::Device(e.to_string()))
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f64 {
@@ -127,42 +149,47 @@ pub fn update(
     } = OnPolicyRollout::load(replay, p, envs, l.reward_factor());
     let (n, k, recs) = (replay.n, replay.k, replay.len);
     let idx: Vec<usize> = (0..recs).collect();
-    // ---- advantages (GAE) ----
-    let mut v = Vec::new();
-    l.critic.forward(&obs, None, &mut v)?;
-    let mut v_last = Vec::new();
-    l.critic.forward(&obs_last, None, &mut v_last)?;
-    let adv = gae(&v, &v_last, &rew, &done, envs, n, t.gamma, t.trpo_lambda);
-    let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
-    let adv_n = normalized(&adv);
-
-    // ---- surrogate gradient on all agents ----
-    let theta = l.actor.p.clone();
-    let old_all = policy_eval(l, &obs, &theta)?;
-    let b = adv_n.len() as f32;
-    let (s0, s1) = (old_all.ls[0].exp(), old_all.ls[1].exp());
-    let sig = [s0, s1];
-    let mut d = vec![0f32; old_all.mu.len()];
-    let mut dls = [0f32; 2];
-    for (i, dm) in d.iter_mut().enumerate() {
-        let j = i % 2;
-        let z = (act[i] - old_all.mu[i]) / sig[j];
-        let a = adv_n[i / 2];
-        *dm = a * z / sig[j] / b;
-        dls[j] += a * (z * z - 1.0) / b;
-    }
-    let mut g = vec![0f32; theta.len()];
-    l.actor.backward_params(&theta, &obs, &d, &mut g)?;
     let r = l
         .actor
         .net
         .log_std_range()
         .ok_or(UpdateError::Missing("actor.log_std"))?;
-    g[r.start] += dls[0];
-    g[r.start + 1] += dls[1];
-    if g.iter().any(|x| !x.is_finite()) {
-        return Err(UpdateError::NonFinite("grad.actor (surrogate)".into()));
+    let theta = l.actor.p.clone();
+    // The device groups the passes where it can (`gpu::nn_trpo`; same maths, fewer readbacks).
+    let dev = fused_applies(l, recs.max(envs))
+        .then(|| l.fused_trpo.clone())
+        .flatten();
+    // ---- advantages (GAE) ----
+    let mut v = Vec::new();
+    let mut v_last = Vec::new();
+    let mut mu_all = None;
+    match &dev {
+        Some(d) => {
+            // The rollout's three passes (the policy's means too) in one readback.
+            let mut mu = Vec::new();
+            let (ap, cp) = (
+                l.actor.pass_params(&theta),
+                l.critic.pass_params(&l.critic.p),
+            );
+            let (o, ol) = (l.actor.pass_obs(&obs), l.critic.pass_obs(&obs_last));
+            d.lock()
+                .rollout(
+                    (&l.actor.net, &l.critic.net),
+                    (&ap, &cp),
+                    ((&*o).into(), (&*ol).into()),
+                    (&mut mu, &mut v, &mut v_last),
+                )
+                .map_err(device_err)?;
+            mu_all = Some(mu);
+        }
+        None => {
+            l.critic.forward(&obs, None, &mut v)?;
+            l.critic.forward(&obs_last, None, &mut v_last)?;
+        }
     }
+    let adv = gae(&v, &v_last, &rew, &done, envs, n, t.gamma, t.trpo_lambda);
+    let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
+    let adv_n = normalized(&adv);
 
     // ---- subsample for F v and the line search ----
     let sub_recs = (FVP_AGENTS / n).clamp(1, recs);
@@ -178,7 +205,47 @@ pub fn update(
         .iter()
         .flat_map(|&rr| adv_n[rr * n..(rr + 1) * n].iter().copied())
         .collect();
-    let old_sub = policy_eval(l, &sobs, &theta)?;
+
+    // ---- surrogate gradient on all agents ----
+    let ls_theta = [theta[r.start], theta[r.start + 1]];
+    let old_all = match mu_all {
+        Some(mu) => PolicyEval { mu, ls: ls_theta },
+        None => policy_eval(l, &obs, &theta)?,
+    };
+    let b = adv_n.len() as f32;
+    let (s0, s1) = (old_all.ls[0].exp(), old_all.ls[1].exp());
+    let sig = [s0, s1];
+    let mut d = vec![0f32; old_all.mu.len()];
+    let mut dls = [0f32; 2];
+    for (i, dm) in d.iter_mut().enumerate() {
+        let j = i % 2;
+        let z = (act[i] - old_all.mu[i]) / sig[j];
+        let a = adv_n[i / 2];
+        *dm = a * z / sig[j] / b;
+        dls[j] += a * (z * z - 1.0) / b;
+    }
+    let mut g = vec![0f32; theta.len()];
+    let old_sub = match &dev {
+        Some(dv) => {
+            // The backward of the rollout's forward and the subsample's means, one readback.
+            let mut mu = Vec::new();
+            let (tp, so) = (l.actor.pass_params(&theta), l.actor.pass_obs(&sobs));
+            dv.lock()
+                .surrogate(&l.actor.net, &tp, &d, (&*so).into(), &mut g, &mut mu)
+                .map_err(device_err)?;
+            l.actor.pass_grads_to_params(&mut g);
+            PolicyEval { mu, ls: ls_theta }
+        }
+        None => {
+            l.actor.backward_params(&theta, &obs, &d, &mut g)?;
+            policy_eval(l, &sobs, &theta)?
+        }
+    };
+    g[r.start] += dls[0];
+    g[r.start + 1] += dls[1];
+    if g.iter().any(|x| !x.is_finite()) {
+        return Err(UpdateError::NonFinite("grad.actor (surrogate)".into()));
+    }
     let damping = t.trpo_damping as f32;
     let fvp = |l: &mut Learner, vv: &[f32]| -> Result<Vec<f32>, UpdateError> {
         let vn = dot(vv, vv).sqrt().max(1e-12) as f32;
@@ -226,12 +293,40 @@ pub fn update(
     let shs = dot(&x, &fx).max(1e-12);
     let scale = (2.0 * t.trpo_max_kl / shs).sqrt() as f32;
     // ---- backtracking line search ----
-    let (_, sur0) = kl_and_surrogate(l, &sobs, &theta, &old_sub, &sact, &sadv)?;
-    let mut accepted = 0f32;
-    for j in 0..10 {
+    let cand_at = |j: i32| -> Vec<f32> {
         let f = scale * 0.5f32.powi(j);
-        let cand: Vec<f32> = theta.iter().zip(&x).map(|(&p, &d)| p + f * d).collect();
-        let (kl, sur) = kl_and_surrogate(l, &sobs, &cand, &old_sub, &sact, &sadv)?;
+        theta.iter().zip(&x).map(|(&p, &d)| p + f * d).collect()
+    };
+    // On the device every candidate's means come back together (the host then tries them in
+    // order, as below); `theta`'s are the subsample's, already here.
+    let mut dev_mus = Vec::new();
+    let sur0 = match &dev {
+        Some(dv) => {
+            let cands: Vec<Vec<f32>> = (0..LINE_SEARCH_STEPS)
+                .map(|j| l.actor.pass_params(&cand_at(j)).into_owned())
+                .collect();
+            let so = l.actor.pass_obs(&sobs);
+            dv.lock()
+                .candidates(&l.actor.net, &cands, (&*so).into(), &mut dev_mus)
+                .map_err(device_err)?;
+            kl_and_surrogate_of(&old_sub, &old_sub, &sact, &sadv).1
+        }
+        None => kl_and_surrogate(l, &sobs, &theta, &old_sub, &sact, &sadv)?.1,
+    };
+    let mut accepted = 0f32;
+    for j in 0..LINE_SEARCH_STEPS {
+        let f = scale * 0.5f32.powi(j);
+        let cand = cand_at(j);
+        let (kl, sur) = match dev_mus.get_mut(j as usize) {
+            Some(mu) => {
+                let new = PolicyEval {
+                    mu: std::mem::take(mu),
+                    ls: [cand[r.start], cand[r.start + 1]],
+                };
+                kl_and_surrogate_of(&new, &old_sub, &sact, &sadv)
+            }
+            None => kl_and_surrogate(l, &sobs, &cand, &old_sub, &sact, &sadv)?,
+        };
         if kl.is_finite() && sur.is_finite() && kl <= 1.5 * t.trpo_max_kl as f32 && sur > sur0 {
             l.actor.p = cand;
             for v in &mut l.actor.p[r.clone()] {
@@ -246,33 +341,74 @@ pub fn update(
     let mut vloss = 0f32;
     let mut nb = 0f32;
     let mut mobs = ObsBatch::default();
-    for _ in 0..t.trpo_vf_epochs {
-        for chunk in idx.chunks(mb) {
-            if mobs.envs != chunk.len() {
-                mobs = ObsBatch::new(chunk.len(), n, k);
-            }
-            replay.build_obs(p, chunk, false, &mut mobs, &mut scratch);
-            let target: Vec<f32> = chunk
-                .iter()
-                .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
-                .collect();
-            let mut out = Vec::new();
-            l.critic.forward(&mobs, None, &mut out)?;
-            let bn = out.len() as f32;
-            let dv: Vec<f32> = out
-                .iter()
-                .zip(&target)
-                .map(|(&o, &y)| {
-                    vloss += (o - y) * (o - y) / bn;
-                    2.0 * (o - y) / bn
-                })
-                .collect();
-            l.critic.backward(&mobs, None, &dv, None)?;
-            if let Some(tn) = bad_grad_tensor(&l.critic) {
-                return Err(UpdateError::NonFinite(tn));
-            }
-            l.critic.step();
+    let target_of = |chunk: &[usize]| -> Vec<f32> {
+        chunk
+            .iter()
+            .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
+            .collect()
+    };
+    // The logged loss, summed in step and agent order on both paths.
+    let sq_err = |out: &[f32], target: &[f32], vloss: &mut f32| {
+        let bn = out.len() as f32;
+        for (&o, &y) in out.iter().zip(target) {
+            *vloss += (o - y) * (o - y) / bn;
+        }
+    };
+    // On the device (not with observation normalisation, whose Adam steps on the host in the
+    // normalised parametrisation): every step in one readback, Adam there.
+    let vf_dev = dev.as_ref().filter(|_| l.critic.fold.is_none());
+    let order: Vec<usize> = (0..t.trpo_vf_epochs)
+        .flat_map(|_| 0..idx.len().div_ceil(mb))
+        .collect();
+    if let (Some(dv), false) = (vf_dev, order.is_empty()) {
+        let chunks: Vec<(ObsBatch, Vec<f32>)> = idx
+            .chunks(mb)
+            .map(|chunk| {
+                let mut o = ObsBatch::new(chunk.len(), n, k);
+                replay.build_obs(p, chunk, false, &mut o, &mut scratch);
+                (o, target_of(chunk))
+            })
+            .collect();
+        let refs: Vec<_> = chunks.iter().map(|(o, y)| (o.into(), &y[..])).collect();
+        let out = dv
+            .lock()
+            .value_regression(&l.critic.net, &l.critic.p, &l.critic.adam, &refs, &order)
+            .map_err(device_err)?;
+        for (o, &c) in out.outs.iter().zip(&order) {
+            sq_err(o, &chunks[c].1, &mut vloss);
             nb += 1.0;
+        }
+        l.critic.grads = out.grads;
+        if let Some(tn) = bad_grad_tensor(&l.critic) {
+            return Err(UpdateError::NonFinite(tn));
+        }
+        if out.p.iter().any(|x| !x.is_finite()) {
+            return Err(UpdateError::NonFinite("value (device regression)".into()));
+        }
+        l.critic.p = out.p;
+        l.critic.adam.m = out.m;
+        l.critic.adam.v = out.v;
+        l.critic.adam.t += order.len() as u64;
+    } else {
+        for _ in 0..t.trpo_vf_epochs {
+            for chunk in idx.chunks(mb) {
+                if mobs.envs != chunk.len() {
+                    mobs = ObsBatch::new(chunk.len(), n, k);
+                }
+                replay.build_obs(p, chunk, false, &mut mobs, &mut scratch);
+                let target = target_of(chunk);
+                let mut out = Vec::new();
+                l.critic.forward(&mobs, None, &mut out)?;
+                sq_err(&out, &target, &mut vloss);
+                let mut dv = Vec::new();
+                super::ddpg::mse_grad(&out, &target, &mut dv);
+                l.critic.backward(&mobs, None, &dv, None)?;
+                if let Some(tn) = bad_grad_tensor(&l.critic) {
+                    return Err(UpdateError::NonFinite(tn));
+                }
+                l.critic.step();
+                nb += 1.0;
+            }
         }
     }
     l.updates += 1;

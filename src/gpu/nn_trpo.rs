@@ -1,0 +1,344 @@
+//! TRPO's update with its passes grouped into few submissions and readbacks (`train::trpo::update`
+//! with `--backend gpu`, where `train::trpo::fused_applies` allows), modelled on
+//! [`crate::gpu::nn_ppo::FusedPpo`]:
+//! - [`FusedTrpo::rollout`]: the policy's means over the whole rollout and the value function on
+//!   it and on the last observations, one submission and one readback (pass by pass: three).
+//! - [`FusedTrpo::surrogate`]: the surrogate gradient (the backward of the rollout's actor
+//!   forward, from the host's `dL/dmu`) and the policy's means on the Fisher-vector subsample
+//!   at the same parameters, one readback (pass by pass: two).
+//! - [`FusedTrpo::candidates`]: the policy's means on the subsample at every line-search
+//!   candidate, `theta + f x` for the 10 step fractions, one submission and one readback (pass
+//!   by pass: one forward per candidate tried and one at `theta`, whose means are the
+//!   subsample's from [`FusedTrpo::surrogate`], the same kernels on the same inputs). The host
+//!   computes each candidate's KL and surrogate with the CPU's code and takes the first that
+//!   passes, as the CPU path does, so the choice is the same.
+//! - [`FusedTrpo::value_regression`]: every minibatch step of the value regression (forward,
+//!   `nn_loss.wgsl` `mse_grad`, backward, `nn_adam.wgsl`'s Adam step), one submission per step
+//!   and **one readback** for them all: the stepped parameters, moments, the last clipped
+//!   gradient and every step's predictions (the host sums the logged loss from them in the CPU
+//!   path's order). Pass by pass: two readbacks a step, Adam on the host.
+//!
+//! The conjugate gradient's Fisher-vector products stay per-pass (`GpuPasses`). Every gradient
+//! is one kernel's fixed-order sum: the same inputs give bit-identical results.
+
+use super::buffers::{storage, upload, Transfers};
+use super::nn_adam::AdamGpu;
+use super::nn_fused::read_parts;
+use super::nn_loss::LossOp;
+use super::nn_net::GpuNet;
+use super::nn_passes::{add_transfers, max_chunk_envs};
+use super::nn_ppo::Rollout;
+use super::{GpuContext, GpuError};
+use crate::nn::{Adam, Net, ObsRef};
+use std::collections::BTreeMap;
+
+/// The actor on the Fisher-vector subsample, with room for the line-search candidates.
+struct Sub {
+    ga: GpuNet,
+    /// `[cands, P]` candidate parameters and `[cands, B, 2]` their means.
+    flat: wgpu::Buffer,
+    mus: wgpu::Buffer,
+    cands: usize,
+}
+
+/// One value-regression minibatch size.
+struct VfStep {
+    gc: GpuNet,
+    target: wgpu::Buffer,
+    mse: LossOp,
+}
+
+/// The device state of fused TRPO updates (built as sizes are seen); counts its traffic as
+/// `GpuPasses` does.
+pub struct FusedTrpo {
+    ctx: GpuContext,
+    roll: Option<Rollout>,
+    sub: Option<Sub>,
+    vf: BTreeMap<usize, VfStep>,
+    adam: Option<AdamGpu>,
+    /// Every value-regression step's predictions, `[steps, B]` (grown as needed).
+    outs: Option<wgpu::Buffer>,
+    /// Host <-> device traffic of the fused passes.
+    pub transfers: Transfers,
+}
+
+/// What [`FusedTrpo::value_regression`] reads back.
+pub struct ValueOut {
+    /// The stepped parameters and Adam moments.
+    pub p: Vec<f32>,
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+    /// The last step's gradient, clipped (as `Adam::step` leaves the host's).
+    pub grads: Vec<f32>,
+    /// Each step's predictions, in step order.
+    pub outs: Vec<Vec<f32>>,
+}
+
+fn bytes(n: usize) -> u64 {
+    (n * 4) as u64
+}
+
+impl FusedTrpo {
+    pub fn new(ctx: &GpuContext) -> Self {
+        Self {
+            ctx: ctx.clone(),
+            roll: None,
+            sub: None,
+            vf: BTreeMap::new(),
+            adam: None,
+            outs: None,
+            transfers: Transfers::default(),
+        }
+    }
+
+    /// Whether batches of `slots` envs of `actor` and `critic` fit the device in one piece.
+    pub fn fits(&self, actor: &Net, critic: &Net, slots: usize) -> bool {
+        let lim = self.ctx.limits.max_storage_buffer_binding_size;
+        slots <= max_chunk_envs(actor, lim).min(max_chunk_envs(critic, lim))
+    }
+
+    /// The policy's means `[R, 2]` at `theta` on `obs` and the value function's predictions
+    /// on `obs` `[R]` and on `last` `[envs]`, in one submission and one readback.
+    pub fn rollout(
+        &mut self,
+        nets: (&Net, &Net),
+        params: (&[f32], &[f32]),
+        (obs, last): (ObsRef<'_, f32>, ObsRef<'_, f32>),
+        outs: (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
+    ) -> Result<(), GpuError> {
+        let ctx = self.ctx.clone();
+        let r = Rollout::ensure(&mut self.roll, &ctx, nets, (obs.envs, last.envs))?;
+        let mut t = Transfers::default();
+        r.run(&ctx, nets, params, (obs, None, last), outs, &mut t)?;
+        self.transfers += t;
+        Ok(())
+    }
+
+    /// After [`FusedTrpo::rollout`]: the actor's parameter gradient from `d_mu = dL/dmu` over
+    /// the rollout into `grads` (`log_std` 0), and the means at the same parameters `theta`
+    /// on the subsample `sobs` into `mu_sub`; one submission, one readback.
+    pub fn surrogate(
+        &mut self,
+        actor: &Net,
+        theta: &[f32],
+        d_mu: &[f32],
+        sobs: ObsRef<'_, f32>,
+        grads: &mut [f32],
+        mu_sub: &mut Vec<f32>,
+    ) -> Result<(), GpuError> {
+        let ctx = self.ctx.clone();
+        self.ensure_sub(actor, sobs.envs)?;
+        let (Some(r), Some(s)) = (self.roll.as_mut(), self.sub.as_mut()) else {
+            return Err(GpuError::Wgpu(
+                "fused TRPO: surrogate before rollout".into(),
+            ));
+        };
+        if d_mu.len() != r.ga.b * actor.out_dim() {
+            return Err(GpuError::Invalid {
+                what: "fused TRPO surrogate".into(),
+                reason: format!("{} values of dL/dmu for {} agents", d_mu.len(), r.ga.b),
+            });
+        }
+        let before = [r.ga.transfers, s.ga.transfers];
+        let mut t = Transfers::default();
+        upload(&ctx, r.ga.d_out_buffer(), 0, d_mu, &mut t);
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        r.ga.record_backward(&ctx, &mut enc)?;
+        s.ga.upload_params(&ctx, theta)?;
+        s.ga.upload_obs(&ctx, sobs, None)?;
+        s.ga.record_forward(&ctx, &mut enc)?;
+        mu_sub.clear();
+        mu_sub.resize(s.ga.b * actor.out_dim(), 0.0);
+        super::nn_fused::read_nets_and(
+            &ctx,
+            enc,
+            &mut [(&r.ga, grads)],
+            &mut [(s.ga.out_buffer(), mu_sub)],
+            &mut t,
+        )?;
+        add_transfers(&mut t, before[0], r.ga.transfers);
+        add_transfers(&mut t, before[1], s.ga.transfers);
+        self.transfers += t;
+        Ok(())
+    }
+
+    fn ensure_sub(&mut self, actor: &Net, envs: usize) -> Result<(), GpuError> {
+        if self.sub.as_ref().map(|s| s.ga.envs) != Some(envs) {
+            let ga = GpuNet::new(&self.ctx, actor, envs)?;
+            self.sub = Some(Sub {
+                ga,
+                flat: storage(&self.ctx, "trpo candidates", 4),
+                mus: storage(&self.ctx, "trpo candidate means", 4),
+                cands: 0,
+            });
+        }
+        Ok(())
+    }
+
+    /// The means on the subsample `sobs` at each parameter vector of `cands` (`[C, P]`, the
+    /// line search's candidates), in one submission and one readback: `mus[c]` `[B, 2]`.
+    pub fn candidates(
+        &mut self,
+        actor: &Net,
+        cands: &[Vec<f32>],
+        sobs: ObsRef<'_, f32>,
+        mus: &mut Vec<Vec<f32>>,
+    ) -> Result<(), GpuError> {
+        let ctx = self.ctx.clone();
+        self.ensure_sub(actor, sobs.envs)?;
+        let s = self
+            .sub
+            .as_mut()
+            .ok_or_else(|| GpuError::Wgpu("fused TRPO subsample state missing".into()))?;
+        let (np, od) = (actor.num_params(), s.ga.b * actor.out_dim());
+        if cands.iter().any(|c| c.len() != np) {
+            return Err(GpuError::Invalid {
+                what: "fused TRPO candidates".into(),
+                reason: format!("a candidate without {np} parameters"),
+            });
+        }
+        if s.cands < cands.len() {
+            s.flat = storage(&ctx, "trpo candidates", bytes(cands.len() * np));
+            s.mus = storage(&ctx, "trpo candidate means", bytes(cands.len() * od));
+            s.cands = cands.len();
+        }
+        let before = s.ga.transfers;
+        let mut t = Transfers::default();
+        for (c, p) in cands.iter().enumerate() {
+            upload(&ctx, &s.flat, bytes(c * np), p, &mut t);
+        }
+        s.ga.upload_obs(&ctx, sobs, None)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        for c in 0..cands.len() {
+            s.ga.record_params_from_at(&mut enc, &s.flat, c * np);
+            s.ga.record_forward(&ctx, &mut enc)?;
+            enc.copy_buffer_to_buffer(s.ga.out_buffer(), 0, &s.mus, bytes(c * od), bytes(od));
+        }
+        let mut all = vec![0f32; cands.len() * od];
+        read_parts(&ctx, enc, &mut [(&s.mus, &mut all)], &mut [], &mut t)?;
+        mus.clear();
+        mus.extend(all.chunks(od.max(1)).map(|m| m.to_vec()));
+        add_transfers(&mut t, before, s.ga.transfers);
+        self.transfers += t;
+        Ok(())
+    }
+
+    /// The value regression's minibatch steps on the device: `order` lists the chunk of
+    /// `chunks` (observations, targets) each step trains on; the first step starts from `p`
+    /// and `adam`'s state, each step is `mse_grad` on the predictions, the backward pass and
+    /// one Adam step (`adam`'s configuration, step count `adam.t + 1 + step`). One
+    /// submission per step, one readback at the end.
+    pub fn value_regression(
+        &mut self,
+        critic: &Net,
+        p: &[f32],
+        adam: &Adam<f32>,
+        chunks: &[(ObsRef<'_, f32>, &[f32])],
+        order: &[usize],
+    ) -> Result<ValueOut, GpuError> {
+        let ctx = self.ctx.clone();
+        let np = critic.num_params();
+        if self.adam.as_ref().map(|a| a.n) != Some(np) {
+            self.adam = Some(AdamGpu::new(&ctx, np)?);
+        }
+        let mut t = Transfers::default();
+        for (obs, target) in chunks {
+            if let std::collections::btree_map::Entry::Vacant(e) = self.vf.entry(obs.envs) {
+                let gc = GpuNet::new(&ctx, critic, obs.envs)?;
+                let tb = storage(&ctx, "trpo value targets", bytes(gc.b));
+                let mse =
+                    LossOp::mse_grad(&ctx, gc.out_buffer(), &tb, gc.d_out_buffer(), gc.b, &mut t)?;
+                e.insert(VfStep {
+                    gc,
+                    target: tb,
+                    mse,
+                });
+            }
+            if target.len() != obs.envs * obs.n {
+                return Err(GpuError::Invalid {
+                    what: "fused TRPO value targets".into(),
+                    reason: format!("{} targets for {} agents", target.len(), obs.envs * obs.n),
+                });
+            }
+        }
+        let sizes: Vec<usize> = order
+            .iter()
+            .map(|&c| chunks[c].0.envs * chunks[c].0.n)
+            .collect();
+        let total: usize = sizes.iter().sum();
+        if self.outs.as_ref().is_none_or(|o| o.size() < bytes(total)) {
+            self.outs = Some(storage(&ctx, "trpo value predictions", bytes(total)));
+        }
+        let (Some(a), Some(outs)) = (self.adam.as_ref(), self.outs.as_ref()) else {
+            return Err(GpuError::Wgpu("fused TRPO value state missing".into()));
+        };
+        a.upload_state(&ctx, adam, p, &mut t)?;
+        let before: Vec<(usize, Transfers)> =
+            self.vf.iter().map(|(k, s)| (*k, s.gc.transfers)).collect();
+        let mut at = 0usize;
+        for (step, &c) in order.iter().enumerate() {
+            let (obs, target) = chunks[c];
+            let s = self
+                .vf
+                .get_mut(&obs.envs)
+                .ok_or_else(|| GpuError::Wgpu("fused TRPO value step missing".into()))?;
+            a.upload_consts(&ctx, adam, step as u64, &mut t);
+            s.gc.upload_obs(&ctx, obs, None)?;
+            upload(&ctx, &s.target, 0, target, &mut t);
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            s.gc.record_params_from(&mut enc, &a.p);
+            s.gc.record_forward(&ctx, &mut enc)?;
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                s.mse.record(&ctx, &mut pass)?;
+            }
+            s.gc.record_backward(&ctx, &mut enc)?;
+            s.gc.record_grads_into(&mut enc, &a.g);
+            a.record(&ctx, &mut enc)?;
+            enc.copy_buffer_to_buffer(s.gc.out_buffer(), 0, outs, bytes(at), bytes(sizes[step]));
+            at += sizes[step];
+            if step + 1 < order.len() {
+                ctx.queue.submit([enc.finish()]);
+                t.submissions += 1;
+            } else {
+                let mut out = ValueOut {
+                    p: vec![0.0; np],
+                    m: vec![0.0; np],
+                    v: vec![0.0; np],
+                    grads: vec![0.0; np],
+                    outs: Vec::new(),
+                };
+                let mut flat = vec![0f32; total];
+                read_parts(
+                    &ctx,
+                    enc,
+                    &mut [
+                        (&a.p, &mut out.p),
+                        (&a.m, &mut out.m),
+                        (&a.v, &mut out.v),
+                        (&a.g, &mut out.grads),
+                        (outs, &mut flat),
+                    ],
+                    &mut [],
+                    &mut t,
+                )?;
+                let mut from = 0;
+                for n in &sizes {
+                    out.outs.push(flat[from..from + n].to_vec());
+                    from += n;
+                }
+                for (k, b) in before {
+                    if let Some(s) = self.vf.get(&k) {
+                        add_transfers(&mut t, b, s.gc.transfers);
+                    }
+                }
+                self.transfers += t;
+                return Ok(out);
+            }
+        }
+        Err(GpuError::Invalid {
+            what: "fused TRPO value regression".into(),
+            reason: "no steps".into(),
+        })
+    }
+}
