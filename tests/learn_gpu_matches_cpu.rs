@@ -201,10 +201,11 @@ fn per_pass_readbacks(l: &Learner) -> u64 {
 /// weight's gradient over the agents in one loop, the CPU in chunks of 48 then over chunks) and
 /// by the f32 ULPs of `exp` / `tanh`; Adam's early steps are about `lr * g / |g|`, so a relative
 /// gradient error becomes about the same relative error of the step. Measured on lavapipe (ci-small,
-/// 6 envs): at most 6.0e-3 (DDPG, SAC: a critic target), 3.0e-3 (TD3, 2 updates), 1.4e-3 (TRPO),
-/// 1.5e-3 (PPO, 4 epochs x 4 minibatches; 1.3e-3 with the centralised value; fused: 1.3e-3, 1.4e-3
-/// central, 1.1e-3 / 1.4e-3 with the value clip); the bound leaves
-/// 3x. Adam's step hardly depends on the gradient's scale, so the raw gradients are checked
+/// 6 envs), less one ULP of each value ([`max_dev`]; 6.0e-3 on a DDPG / SAC critic target
+/// before that allowance): at most 1.9e-3 (DDPG), 5.2e-3 (SAC), 3.0e-3 (TD3, 2 updates), 1.4e-3
+/// (TRPO), 1.3e-3 (PPO, 4 epochs x 4 minibatches, local or centralised value; fused: 1.3e-3, 1.4e-3
+/// central, 1.1e-3 / 1.4e-3 with the value clip), TD3+BC fused 2.1e-3 (DDPG) / 3.5e-3 (TD3); the
+/// bound leaves 3x. Adam's step hardly depends on the gradient's scale, so the raw gradients are checked
 /// directly by `chunked_device_passes_match_the_cpu` (and tests/nn_net_matches_cpu.rs).
 const TOL: f32 = 2e-2;
 

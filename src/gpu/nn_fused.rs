@@ -17,7 +17,8 @@
 //!   parameters, the first critic's stepped parameters copied into its layers, phase 2 (`a =
 //!   mu(s)`, `Q(s, a)`, `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward; TD3+BC:
 //!   `dL/dQ = -lambda / B` from `mean |Q|` by `td3bc_scale`, and `bc_grad` adds the BC term's
-//!   `2 (mu - a) / B` to the actor's output gradient, `a` the replay's actions) when the
+//!   `2 (mu - a) / B` to the actor's output gradient, `a` the replay's actions; the pre-tanh
+//!   penalty: `pretanh_grad` adds its gradient after that) when the
 //!   actor steps (DDPG: every update; TD3: every `td3_policy_delay`), then the critics' new
 //!   parameters, moments and clipped gradients, the actor gradient and the loss vectors in one
 //!   staging buffer. The host keeps the authoritative state (it uploads the critics' parameters
