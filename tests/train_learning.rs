@@ -153,19 +153,25 @@ fn start_and_best(out: &std::path::Path) -> (f64, f64) {
 fn every_algorithm_improves_on_a_weak_pretrained_start() {
     // Measured (seed 0, start 0.25): ppo 0.91, trpo 0.99, ddpg (TD3+BC, 32 updates per
     // iteration) 0.96, td3 (the same) 0.91, sac (32 updates) 0.46. On the paper's scenario the
-    // plain DDPG loss collapses from a good clone instead (docs/RESULTS.md).
+    // plain DDPG loss collapses from a good clone instead (docs/RESULTS.md). The off-policy
+    // learners see the scenario's penalty here (`offpolicy_penalty_scale=1`): with the default
+    // 0.25 this one-UAV scenario's border penalty pulls less and ddpg reached 0.53, td3 0.29 in
+    // the 96 iterations (measured 2026-12-17; docs/RESULTS.md).
+    let off = |extra: &'static [&'static str]| -> Vec<&'static str> {
+        let mut v = vec!["train.offpolicy_penalty_scale=1"];
+        v.extend_from_slice(extra);
+        v
+    };
+    let (bc, sac) = (
+        off(&["train.td3bc_alpha=2.5", "train.updates_per_iter=32"]),
+        off(&["train.updates_per_iter=32"]),
+    );
     let recipe: &[(Algo, &[&str])] = &[
         (Algo::Ppo, &[]),
         (Algo::Trpo, &[]),
-        (
-            Algo::Ddpg,
-            &["train.td3bc_alpha=2.5", "train.updates_per_iter=32"],
-        ),
-        (
-            Algo::Td3,
-            &["train.td3bc_alpha=2.5", "train.updates_per_iter=32"],
-        ),
-        (Algo::Sac, &["train.updates_per_iter=32"]),
+        (Algo::Ddpg, &bc),
+        (Algo::Td3, &bc),
+        (Algo::Sac, &sac),
     ];
     for (algo, sets) in recipe {
         let mut all: Vec<String> = [
