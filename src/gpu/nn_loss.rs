@@ -215,17 +215,7 @@ impl LossOp {
         t: &mut Transfers,
     ) -> Result<Self, GpuError> {
         let count = agents * width;
-        let small = |b: &wgpu::Buffer| b.size() < (count * 4) as u64;
-        if small(mu) || small(a) {
-            return Err(GpuError::Invalid {
-                what: "nn_loss::bc_grad".into(),
-                reason: format!(
-                    "inputs of {} and {} bytes for {count} entries",
-                    mu.size(),
-                    a.size()
-                ),
-            });
-        }
+        inputs_fit("bc_grad", &[mu, a], count)?;
         let p = LossParams {
             agents: agents as u32,
             per_slot: width as u32,
@@ -247,12 +237,7 @@ impl LossOp {
         t: &mut Transfers,
     ) -> Result<Self, GpuError> {
         let count = agents * width;
-        if mu.size() < (count * 4) as u64 {
-            return Err(GpuError::Invalid {
-                what: "nn_loss::pretanh_grad".into(),
-                reason: format!("input of {} bytes for {count} entries", mu.size()),
-            });
-        }
+        inputs_fit("pretanh_grad", &[mu], count)?;
         let p = LossParams {
             agents: agents as u32,
             per_slot: width as u32,
@@ -280,4 +265,18 @@ impl LossOp {
         self.kernel
             .dispatch(ctx, pass, &self.bind, self.threads as u64)
     }
+}
+
+/// Every input of `entry` holds `count` f32 entries.
+fn inputs_fit(entry: &str, inputs: &[&wgpu::Buffer], count: usize) -> Result<(), GpuError> {
+    if inputs.iter().any(|b| b.size() < (count * 4) as u64) {
+        return Err(GpuError::Invalid {
+            what: format!("nn_loss::{entry}"),
+            reason: format!(
+                "inputs of {:?} bytes for {count} entries",
+                inputs.iter().map(|b| b.size()).collect::<Vec<_>>()
+            ),
+        });
+    }
+    Ok(())
 }

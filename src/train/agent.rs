@@ -82,22 +82,6 @@ fn with_passes<R>(
     }
 }
 
-/// [`Slot::pass_inputs`] of a slot with the fold `fold`.
-fn pass_inputs<'a>(
-    fold: Option<&ObsFold>,
-    params: &'a [f32],
-    obs: &'a ObsBatch,
-) -> (Cow<'a, [f32]>, Cow<'a, ObsBatch>) {
-    match fold.filter(|f| f.explicit) {
-        Some(f) => {
-            let mut theta = params.to_vec();
-            f.to_theta(&mut theta);
-            (Cow::Owned(theta), Cow::Owned(f.normalize_obs(obs)))
-        }
-        None => (Cow::Borrowed(params), Cow::Borrowed(obs)),
-    }
-}
-
 impl Slot {
     fn new(
         cfg: &NetConfig,
@@ -153,7 +137,7 @@ impl Slot {
         params: &'a [f32],
         obs: &'a ObsBatch,
     ) -> (Cow<'a, [f32]>, Cow<'a, ObsBatch>) {
-        pass_inputs(self.fold.as_ref(), params, obs)
+        (self.pass_params(params), self.pass_obs(obs))
     }
 
     /// A gradient a pass gave (`d/dtheta` with an explicit fold) taken to the raw-input form
@@ -191,7 +175,7 @@ impl Slot {
         act: Option<&[f32]>,
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
-        let (p, o) = pass_inputs(self.fold.as_ref(), &self.p, obs);
+        let (p, o) = self.pass_inputs(&self.p, obs);
         let net = &self.net;
         with_passes(&self.dev, &mut self.ws, |ps| {
             ps.forward(net, &p, (&*o).into(), act, out)
@@ -206,7 +190,7 @@ impl Slot {
         obs: &ObsBatch,
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
-        let (p, o) = pass_inputs(self.fold.as_ref(), params, obs);
+        let (p, o) = self.pass_inputs(params, obs);
         let net = &self.net;
         with_passes(&self.dev, &mut self.ws, |ps| {
             ps.forward(net, &p, (&*o).into(), None, out)
@@ -220,7 +204,7 @@ impl Slot {
         act: Option<&[f32]>,
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
-        let (p, o) = pass_inputs(self.fold.as_ref(), &self.target, obs);
+        let (p, o) = self.pass_inputs(&self.target, obs);
         let net = &self.target_net;
         with_passes(&self.dev, &mut self.ws, |ps| {
             ps.forward(net, &p, (&*o).into(), act, out)
@@ -236,7 +220,7 @@ impl Slot {
         d_out: &[f32],
         d_act: Option<&mut [f32]>,
     ) -> Result<(), NnError> {
-        let (p, o) = pass_inputs(self.fold.as_ref(), &self.p, obs);
+        let (p, o) = self.pass_inputs(&self.p, obs);
         let (net, g) = (&self.net, &mut self.grads);
         with_passes(&self.dev, &mut self.ws, |ps| {
             ps.backward(net, &p, (&*o).into(), act, d_out, g, d_act)
@@ -252,7 +236,7 @@ impl Slot {
         d_out: &[f32],
         grads: &mut [f32],
     ) -> Result<(), NnError> {
-        let (p, o) = pass_inputs(self.fold.as_ref(), params, obs);
+        let (p, o) = self.pass_inputs(params, obs);
         let net = &self.net;
         with_passes(&self.dev, &mut self.ws, |ps| {
             ps.backward(net, &p, (&*o).into(), None, d_out, grads, None)

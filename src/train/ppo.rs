@@ -322,7 +322,7 @@ pub fn update(
     if central {
         obs_last = obs_last.globalized();
     }
-    if fused_fits(l, recs.max(envs)) {
+    if fused_fits(l, recs) {
         // One submission and one readback for the three passes (`FusedPpo::rollout_values`).
         let gobs = central.then(|| obs.globalized());
         let dev = l
