@@ -647,6 +647,22 @@ fn a_ppo_run_is_deterministic_resumes_exactly_with_its_value_statistics_and_init
         without_time(&b1),
         "same seed, different log"
     );
+    // And the same files, byte for byte (the checkpoint header's keys are sorted).
+    let files = |d: &Path| {
+        let mut v: Vec<_> = std::fs::read_dir(d.join("checkpoints"))
+            .unwrap()
+            .flatten()
+            .map(|e| format!("checkpoints/{}", e.file_name().to_string_lossy()))
+            .collect();
+        v.sort();
+        v.push("best.safetensors".into());
+        v
+    };
+    assert_eq!(files(&one), files(&again));
+    for f in files(&one) {
+        let same = std::fs::read(one.join(&f)).unwrap() == std::fs::read(again.join(&f)).unwrap();
+        assert!(same, "same seed, different {f}");
+    }
     let lrs: Vec<f64> = a1
         .iter()
         .filter_map(|l| l["charts/learning_rate"].as_f64())

@@ -142,6 +142,7 @@ pub fn write_tensors(
         views.push((name.clone(), view));
     }
     let data = safetensors::serialize(views, metadata).map_err(|e| werr(e.to_string()))?;
+    let data = canonical_header(data).map_err(werr)?;
     let file_name = path
         .file_name()
         .ok_or_else(|| werr("not a file path".into()))?
@@ -158,6 +159,37 @@ pub fn write_tensors(
         let _ = std::fs::remove_file(&tmp);
         werr(e.to_string())
     })
+}
+
+/// `data` (a serialised safetensors file) with its JSON header's keys in sorted order, so the
+/// same tensors and metadata give the same bytes in every process (the crate writes
+/// `__metadata__` in its `HashMap`'s order, which is seeded per process). The tensors' offsets are
+/// relative to the data section, so the key order does not change what the file holds; the
+/// header is padded with spaces to a multiple of 8 bytes, as the crate pads it.
+fn canonical_header(data: Vec<u8>) -> Result<Vec<u8>, String> {
+    let bad = || "serialised header is malformed".to_string();
+    let n = u64::from_le_bytes(
+        data.get(..8)
+            .ok_or_else(bad)?
+            .try_into()
+            .map_err(|_| bad())?,
+    );
+    let end = usize::try_from(n)
+        .ok()
+        .and_then(|n| n.checked_add(8))
+        .ok_or_else(bad)?;
+    let header = data.get(8..end).ok_or_else(bad)?;
+    // serde_json's `Map` is a `BTreeMap` here (no `preserve_order` feature): sorted keys.
+    let value: serde_json::Value = serde_json::from_slice(header).map_err(|e| e.to_string())?;
+    let mut sorted = serde_json::to_vec(&value).map_err(|e| e.to_string())?;
+    while sorted.len() % 8 != 0 {
+        sorted.push(b' ');
+    }
+    let mut out = Vec::with_capacity(8 + sorted.len() + data.len() - end);
+    out.extend_from_slice(&(sorted.len() as u64).to_le_bytes());
+    out.extend_from_slice(&sorted);
+    out.extend_from_slice(&data[end..]);
+    Ok(out)
 }
 
 /// The tensors of a file, checked: every one f32 with finite values. Returns

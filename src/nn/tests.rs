@@ -663,6 +663,31 @@ fn checkpoint_round_trip_bit_exact() {
 }
 
 #[test]
+fn the_same_checkpoint_gives_the_same_bytes() {
+    // The metadata travels as a `HashMap`, whose order is seeded per map: without the sorted
+    // header, eight saves of one checkpoint in one process differ in their bytes.
+    let dir = tmp_dir("ckpt-bytes");
+    let (a, c, pa, pc, path, meta) = saved(&dir);
+    let first = std::fs::read(&path).expect("read");
+    for i in 0..8 {
+        let again = dir.join(format!("again{i}.safetensors"));
+        save_checkpoint(&again, &[(&a, &pa), (&c, &pc)], &meta).expect("save");
+        let bytes = std::fs::read(&again).expect("read");
+        assert!(
+            bytes == first,
+            "save {i}: the bytes differ from the first save's"
+        );
+    }
+    let header = String::from_utf8_lossy(&first[8..200]).to_string();
+    assert!(
+        header.starts_with("{\"__metadata__\":{\"arch\""),
+        "{header}"
+    );
+    let (ps, m2) = load_checkpoint(&path, &[&a, &c]).expect("load");
+    assert_eq!((ps[0].len(), ps[1].len(), m2), (pa.len(), pc.len(), meta));
+}
+
+#[test]
 fn corrupted_checkpoints_are_rejected() {
     let dir = tmp_dir("corrupt");
     let (a, c, pa, _pc, path, meta) = saved(&dir);
