@@ -264,9 +264,12 @@ pub struct TrainConfig {
     /// same env, cut at the episode's end and at the newest record.
     pub n_step: u32,
     /// Weight of the anchor term in the DDPG / TD3 / SAC / PPO actor loss (not in the paper; 0 =
-    /// the paper's plain `-Q`, PPO's plain surrogate): `anchor_weight * mean l(mu(s), mu_0(s))`, `mu_0` the actor as it left
-    /// pre-training and `l` the BC loss (squared speed error + circular heading error).
-    pub anchor_weight: f32,
+    /// the paper's plain `-Q`, PPO's plain surrogate): `anchor_weight * mean l(mu(s), mu_0(s))`,
+    /// `mu_0` the actor as it left pre-training and `l` the BC loss (squared speed error +
+    /// circular heading error). Unset: the algorithm's default, [`SAC_ANCHOR_WEIGHT`] for SAC
+    /// and 0 for the others (`train::resolve_defaults`); read it through
+    /// [`TrainConfig::anchor`].
+    pub anchor_weight: Option<f32>,
     /// GAE lambda of PPO (MAPPO and CleanRL: 0.95).
     pub gae_lambda: f32,
     /// PPO: Adam learning rate of the actor and of the value function (the MAPPO / CleanRL
@@ -337,7 +340,18 @@ impl TrainConfig {
     pub fn expert_episodes(&self) -> u64 {
         self.experts().iter().map(|&(_, e)| e as u64).sum()
     }
+
+    /// The anchor term's weight (`train.anchor_weight`; unset reads as 0 here, `train` first
+    /// resolves it per algorithm).
+    pub fn anchor(&self) -> f32 {
+        self.anchor_weight.unwrap_or(0.0)
+    }
 }
+
+/// `train.anchor_weight` of `--algo sac` when the key is unset: SAC's own loss collapses from
+/// the pre-trained start on the paper's scenario (1 of 5 seeds above it) and anchored at 4 it
+/// improves in 5 of 5 (docs/RESULTS.md, "DDPG with TD3+BC").
+pub const SAC_ANCHOR_WEIGHT: f32 = 4.0;
 
 impl Default for TrainConfig {
     fn default() -> Self {
@@ -378,7 +392,7 @@ impl Default for TrainConfig {
             bc_dagger_rounds: 10,
             bc_select_by_eval: true,
             n_step: 1,
-            anchor_weight: 0.0,
+            anchor_weight: None,
             gae_lambda: 0.95,
             ppo_lr: 1e-3,
             ppo_epochs: 4,
@@ -641,7 +655,7 @@ impl Config {
             ("train.td3_target_noise", t.td3_target_noise),
             ("train.td3_noise_clip", t.td3_noise_clip),
             ("train.trpo_damping", t.trpo_damping as f32),
-            ("train.anchor_weight", t.anchor_weight),
+            ("train.anchor_weight", t.anchor()),
             ("train.td3bc_alpha", t.td3bc_alpha),
             ("train.pretanh_penalty", t.pretanh_penalty),
             ("train.ppo_penalty_scale", t.ppo_penalty_scale),
@@ -850,8 +864,16 @@ fn one_line(s: &str) -> String {
     s.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
+/// The defaults as a TOML tree: the schema `--set` and config files are checked against. A key
+/// whose default is unset (an `Option`, absent from the serialised defaults) is added with a
+/// value of its type.
 fn defaults_tree() -> toml::Value {
-    toml::Value::try_from(Config::default()).unwrap_or(toml::Value::Table(Default::default()))
+    let mut v =
+        toml::Value::try_from(Config::default()).unwrap_or(toml::Value::Table(Default::default()));
+    if let Some(t) = v.get_mut("train").and_then(toml::Value::as_table_mut) {
+        t.entry("anchor_weight").or_insert(toml::Value::Float(0.0));
+    }
+    v
 }
 
 /// Checks a loaded file's keys and value types against the defaults, so the error names the key.

@@ -454,7 +454,7 @@ fn fused_ppo_update_matches_the_cpu_in_one_readback_per_minibatch_step() {
             cfg.train.ppo_value_warmup_iters = 1;
         }
         if case == "anchor" {
-            cfg.train.anchor_weight = 0.5;
+            cfg.train.anchor_weight = Some(0.5);
             l0.anchor = Some(l0.actor.p.iter().map(|v| 0.9 * v).collect());
         }
         if case == "obs_norm" {

@@ -517,6 +517,43 @@ fn an_anchored_td3_run_logs_the_anchor_loss_has_distinct_twin_critics_and_resume
 }
 
 #[test]
+fn sac_anchors_to_its_start_by_default_and_the_key_overrides_it() {
+    // `train.anchor_weight` unset: 4 for SAC with a start to anchor to, 0 otherwise; the weight
+    // used is written to OUT/config.toml (what a resume is checked against).
+    let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
+        let out = tmp(name);
+        let mut a = train_args(algo, "4", sets, &out, false);
+        a.extend(extra.iter().map(|s| s.to_string()));
+        let o = bin().args(&a).output().unwrap();
+        ok(&o);
+        let text = std::fs::read_to_string(out.join("config.toml")).unwrap();
+        let cfg: toml::Table = toml::from_str(&text).unwrap();
+        let w = cfg["train"]["anchor_weight"].as_float().unwrap();
+        let anchor = log_lines(&out)
+            .iter()
+            .filter_map(|l| l["losses/anchor"].as_f64())
+            .fold(0.0, f64::max);
+        let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+        let _ = std::fs::remove_dir_all(&out);
+        (w, anchor, stderr)
+    };
+    let (w, anchor, _) = run("sac-anchor-default", "sac", &[], &[]);
+    assert_eq!(w, acp_gpu::config::SAC_ANCHOR_WEIGHT as f64);
+    assert!(anchor > 0.0, "SAC's default logs no anchor loss");
+    let (w, anchor, _) = run("sac-anchor-off", "sac", &["train.anchor_weight=0"], &[]);
+    assert_eq!((w, anchor), (0.0, 0.0));
+    let (w, _, _) = run("sac-anchor-2", "sac", &["train.anchor_weight=2"], &[]);
+    assert_eq!(w, 2.0);
+    // (DDPG's `losses/anchor` is TD3+BC's BC term, its default.)
+    let (w, _, _) = run("ddpg-anchor-default", "ddpg", &[], &[]);
+    assert_eq!(w, 0.0);
+    // Nothing to anchor to without pre-training: 0, and no note about it.
+    let (w, _, stderr) = run("sac-anchor-nopre", "sac", &[], &["--pretrain", "off"]);
+    assert_eq!(w, 0.0);
+    assert!(!stderr.contains("anchor"), "{stderr}");
+}
+
+#[test]
 fn reward_scaling_and_obs_norm_move_change_the_updates_and_resume_exactly() {
     for (key, chart, tag) in [
         ("train.reward_scaling=true", "charts/reward_scale", "rs"),

@@ -164,7 +164,9 @@ fn every_algorithm_improves_on_a_weak_pretrained_start() {
     };
     let (bc, sac) = (
         off(&["train.td3bc_alpha=2.5", "train.updates_per_iter=32"]),
-        off(&["train.updates_per_iter=32"]),
+        // SAC's default anchor (weight 4) holds it near this weak start: 0.247 -> 0.279
+        // (measured 2026-12-17); the test checks SAC's own loss learns.
+        off(&["train.updates_per_iter=32", "train.anchor_weight=0"]),
     );
     let recipe: &[(Algo, &[&str])] = &[
         (Algo::Ppo, &[]),

@@ -157,7 +157,7 @@ pub fn actor_step(
     }
     let mut d_a = vec![0f32; a.len()];
     l.critic.backward(&b.obs, Some(&a), &d_q, Some(&mut d_a))?;
-    let mut anchor = l.anchor_grad(&b.obs, &a, t.anchor_weight, &mut d_a)?;
+    let mut anchor = l.anchor_grad(&b.obs, &a, t.anchor(), &mut d_a)?;
     if t.td3bc_alpha > 0.0 {
         let mut sq = vec![0f32; a.len()];
         bc_grad(&a, &b.act, q.len(), &mut d_a, &mut sq);
@@ -250,7 +250,7 @@ pub fn update(
 /// chunks), and for twin critics (TD3) both step plainly on the device (observation
 /// normalisation steps them on the host: per-pass path).
 pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
-    let plain_actor = l.anchor.is_none() || t.anchor_weight <= 0.0;
+    let plain_actor = l.anchor.is_none() || t.anchor() <= 0.0;
     let twin_ok = |device_adam: bool| {
         l.critic2
             .as_ref()

@@ -152,6 +152,23 @@ pub fn learner_config(cfg: &Config, algo: Algo) -> Config {
     c
 }
 
+/// `cfg` with the keys whose default depends on the algorithm filled in: `train.anchor_weight`,
+/// when unset, is [`crate::config::SAC_ANCHOR_WEIGHT`] for SAC with a start to anchor to
+/// (pre-training or `--init`) and 0 otherwise. `train` runs on the result, so OUT/config.toml
+/// and the checkpoints' config hash hold the weight used.
+pub fn resolve_defaults(cfg: &Config, algo: Algo, anchored: bool) -> Config {
+    let mut c = cfg.clone();
+    if c.train.anchor_weight.is_none() {
+        let sac = algo == Algo::Sac && anchored;
+        c.train.anchor_weight = Some(if sac {
+            crate::config::SAC_ANCHOR_WEIGHT
+        } else {
+            0.0
+        });
+    }
+    c
+}
+
 /// Seed of training episode `j` of env `e` (far from eval and expert seeds).
 fn train_seed(seed: u64, episode: u64, envs: usize, e: usize) -> u64 {
     seed.wrapping_mul(1_000_003)
@@ -176,6 +193,11 @@ fn setup_err(e: impl std::fmt::Display) -> TrainError {
 /// Runs (or resumes) a training run; writes OUT/config.toml, OUT/log.jsonl,
 /// OUT/checkpoints/*.safetensors and OUT/best.safetensors.
 pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
+    let resolved = TrainOptions {
+        cfg: resolve_defaults(&o.cfg, o.algo, o.pretrain || o.init.is_some()),
+        ..o.clone()
+    };
+    let o = &resolved;
     let cfg = &o.cfg;
     let t = &cfg.train;
     if o.envs == 0 {
@@ -280,7 +302,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let mut start_score = f32::NEG_INFINITY;
         if let Some(path) = &o.init {
             init_from(&mut l, path, true)?;
-            if t.anchor_weight > 0.0 {
+            if t.anchor() > 0.0 {
                 l.anchor = Some(l.actor.p.clone());
             }
             let ev = evaluate(&l, cfg)?;
@@ -327,7 +349,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 judge,
             )?;
             let mut plog = plog.into_inner();
-            if t.anchor_weight > 0.0 {
+            if t.anchor() > 0.0 {
                 l.anchor = Some(l.actor.p.clone());
             }
             let ev = evaluate(&l, cfg)?;
@@ -359,7 +381,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         st
     };
 
-    if !o.pretrain && o.init.is_none() && t.anchor_weight > 0.0 && st.iter == 0 {
+    if !o.pretrain && o.init.is_none() && t.anchor() > 0.0 && st.iter == 0 {
         eprintln!("note: train.anchor_weight needs a pre-trained actor to anchor to; with --pretrain off it is not used");
     }
     if st.replay.len == 0 && !o.algo.on_policy() {
@@ -970,7 +992,7 @@ fn resume_run(
             .get(si)
             .ok_or_else(|| rerr("trainer state lacks adam_t".into()))?;
     }
-    if (o.pretrain || o.init.is_some()) && t.anchor_weight > 0.0 {
+    if (o.pretrain || o.init.is_some()) && t.anchor() > 0.0 {
         let (_, vals) = tensors
             .get(ANCHOR_TENSOR)
             .ok_or_else(|| rerr(format!("checkpoint lacks `{ANCHOR_TENSOR}`")))?;

@@ -234,7 +234,7 @@ fn gather(v: &[f32], chunk: &[usize], per: usize) -> Vec<f32> {
 /// per-pass path, which cuts it into chunks). Observation normalisation is covered: Adam steps
 /// on the host, in the folded parametrisation, as on the per-pass path.
 pub fn fused_applies(l: &Learner, t: &TrainConfig, slots: usize) -> bool {
-    let plain_actor = l.anchor.is_none() || t.anchor_weight <= 0.0;
+    let plain_actor = l.anchor.is_none() || t.anchor() <= 0.0;
     plain_actor && fused_fits(l, slots)
 }
 
@@ -479,7 +479,7 @@ pub fn update(
                     (pg, kl, cf) = (spg, skl, scf);
                     // The anchor to the pre-trained actor's means (`train.anchor_weight`; 0 =
                     // off).
-                    if let Some(al) = l.anchor_grad(&mobs, &mu, t.anchor_weight, &mut d)? {
+                    if let Some(al) = l.anchor_grad(&mobs, &mu, t.anchor(), &mut d)? {
                         s_anchor += al as f64;
                     }
                     // Entropy of the diagonal Gaussian: sum_j log_std_j + const per agent.
@@ -536,7 +536,7 @@ pub fn update(
         ("charts/learning_rate", l.actor.adam.cfg.lr as f32),
         ("charts/value_norm_std", stat.std() as f32),
     ];
-    if l.anchor.is_some() && t.anchor_weight > 0.0 {
+    if l.anchor.is_some() && t.anchor() > 0.0 {
         out.push(("losses/anchor", (s_anchor / nb) as f32));
     }
     Ok(out)

@@ -205,7 +205,7 @@ pub fn update(
     l.critic.backward(&b.obs, Some(&a), &d_q, Some(&mut d_a))?;
     // da/dmu = 1: the mean's gradient is d_a, plus the anchor term on the mean.
     let mut d_mu = d_a.clone();
-    let anchor = l.anchor_grad(&b.obs, &mu, t.anchor_weight, &mut d_mu)?;
+    let anchor = l.anchor_grad(&b.obs, &mu, t.anchor(), &mut d_mu)?;
     l.actor.backward(&b.obs, None, &d_mu, None)?;
     let aloss = actor_finish(l, (&q, &d_a, &eps, &logp), ls, alpha)?;
     l.critic.soft_update(t.tau);
