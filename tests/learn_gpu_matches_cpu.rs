@@ -303,7 +303,8 @@ fn chunked_device_passes_match_the_cpu() {
 /// TD3) is fused too: its scaled `dL/dQ` and BC term as kernels, `losses/anchor` from the
 /// read-back squared errors, one readback per update, and a second device run bit-identical;
 /// with the pre-tanh penalty as well (`pretanh_grad` after the BC term, both in
-/// `losses/anchor`). SAC with observation normalisation takes the per-pass path; all still match.
+/// `losses/anchor`). SAC with observation normalisation and the anchor term (DDPG, TD3, SAC;
+/// SAC's default) take the per-pass path; all still match.
 #[test]
 fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
     let Some(ctx) = common::gpu("fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback")
@@ -323,11 +324,20 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         ("sac", Algo::Sac, 0, 0.0, false),
         ("sac critic only", Algo::Sac, 1, 0.0, false),
         ("sac obs_norm", Algo::Sac, 0, 0.0, true),
+        // The anchor term (SAC's default since 2026-12-17): the per-pass path.
+        ("ddpg anchor", Algo::Ddpg, 0, 0.0, false),
+        ("td3 anchor", Algo::Td3, 0, 0.0, false),
+        ("sac anchor", Algo::Sac, 0, 0.0, false),
     ];
     for (case, algo, delay, td3bc, obs_norm) in cases {
         let (mut cfg, mut l0, replay, rng0) = setup(algo, false, envs);
         if obs_norm {
             fold_replay_stats(&cfg, &mut l0, &replay);
+        }
+        let anchored = case.ends_with("anchor");
+        if anchored {
+            cfg.train.anchor_weight = Some(4.0);
+            l0.anchor = Some(l0.actor.p.iter().map(|v| 0.9 * v).collect());
         }
         cfg.train.actor_delay_iters = delay;
         cfg.train.td3bc_alpha = td3bc;
@@ -398,7 +408,7 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         assert_eq!(gpu.transfers().unwrap().readbacks, fused.readbacks + passes);
         assert_eq!(
             keys.contains(&"losses/anchor"),
-            td3bc > 0.0 && case != "critic only",
+            (td3bc > 0.0 || anchored) && case != "critic only",
             "{case}: {keys:?}"
         );
         if td3bc > 0.0 {
