@@ -21,6 +21,11 @@
 // pretanh_grad: g[j] += 2 beta u / (1 - m^2) / agents and aux[j] = u^2, m = mu[j] clamped to
 //            +-(1 - 1e-6), u = atanh(m) as Rust's f32 atanh computes it (the pre-tanh penalty
 //            beta mean_b |u_b|^2, beta = value; `q` = mu, per_slot = the action width)
+// anchor_grad: the anchor term w mean_b l(mu_b, mu0_b) (`train.anchor_weight` = value; `q` = mu,
+//            `r` = mu0, the pre-trained actor's means; the twin is train::pretrain::bc_loss_grad
+//            with div = agents / w): speed entries (even j) aux[j] = e^2, g[j] += 2 e / div,
+//            e = mu[j] - mu0[j]; heading entries (odd j) the circular loss aux[j] = 2 (1 -
+//            cos(pi e)) / pi^2, g[j] += 2 sin(pi e) / pi / div (per_slot = the action width, 2)
 
 struct LossParams {
     agents: u32,
@@ -132,4 +137,27 @@ fn pretanh_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
     let u = 0.5 * log(1.0 + 2.0 * m / (1.0 - m));
     aux[j] = u * u;
     out[j] = out[j] + 2.0 * P.value * u / (1.0 - m * m) / f32(P.agents);
+}
+
+// The f32 nearest pi (Rust's `std::f32::consts::PI`, the twin's).
+const PI_F32: f32 = 3.1415927410125732421875;
+
+// `q` = mu, `r` = the anchor actor's means mu0, `out` = the actor's output gradient (added to),
+// `P.value` = the anchor weight.
+@compute @workgroup_size(64)
+fn anchor_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let j = loss_id(gid, nwg);
+    if (j >= P.agents * P.per_slot) {
+        return;
+    }
+    let div = f32(P.agents) / P.value;
+    let e = q[j] - r[j];
+    if (j % 2u == 0u) {
+        aux[j] = e * e;
+        out[j] = out[j] + 2.0 * e / div;
+    } else {
+        let d = PI_F32 * e;
+        aux[j] = 2.0 * (1.0 - cos(d)) / (PI_F32 * PI_F32);
+        out[j] = out[j] + 2.0 * sin(d) / PI_F32 / div;
+    }
 }

@@ -324,7 +324,8 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         ("sac", Algo::Sac, 0, 0.0, false),
         ("sac critic only", Algo::Sac, 1, 0.0, false),
         ("sac obs_norm", Algo::Sac, 0, 0.0, true),
-        // The anchor term (SAC's default since 2026-12-17): the per-pass path.
+        // The anchor term (SAC's default since 2026-12-17), fused: the pre-trained actor's
+        // forward in the same submission, `anchor_grad` on its means.
         ("ddpg anchor", Algo::Ddpg, 0, 0.0, false),
         ("td3 anchor", Algo::Td3, 0, 0.0, false),
         ("sac anchor", Algo::Sac, 0, 0.0, false),
@@ -380,14 +381,14 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         let keys: Vec<&str> = lg.iter().flatten().map(|k| k.0).collect();
         match case {
             // Two updates (the policy delay): the second one moves the actor and the targets.
-            "td3" | "td3 td3bc" => {
+            "td3" | "td3 td3bc" | "td3 anchor" => {
                 assert_eq!((fused.readbacks, passes), (2, 0), "{fused:?}");
-                // The actor's keys (and TD3+BC's anchor) in the second update only.
+                // The actor's keys (and TD3+BC's or the anchor's loss) in the second update only.
                 let extra = if case == "td3" { 1 } else { 2 };
                 assert_eq!(lg[0].len() + extra, lg[1].len(), "{lg:?}");
                 assert!(keys.contains(&"losses/critic2"), "{keys:?}");
             }
-            "fused" | "critic only" | "td3bc" | "pretanh" => {
+            "fused" | "critic only" | "td3bc" | "pretanh" | "ddpg anchor" => {
                 assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
                 assert_eq!(
                     keys.contains(&"losses/actor"),
@@ -395,9 +396,10 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
                     "{keys:?}"
                 );
             }
-            "sac" | "sac critic only" => {
+            "sac" | "sac critic only" | "sac anchor" => {
                 assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
-                assert_eq!(keys.contains(&"losses/actor"), case == "sac", "{keys:?}");
+                let actor = case != "sac critic only";
+                assert_eq!(keys.contains(&"losses/actor"), actor, "{keys:?}");
                 assert!(keys.contains(&"losses/critic2"), "{keys:?}");
             }
             "obs_norm" | "host adam" => {
@@ -411,7 +413,7 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
             (td3bc > 0.0 || anchored) && case != "critic only",
             "{case}: {keys:?}"
         );
-        if td3bc > 0.0 {
+        if td3bc > 0.0 || anchored {
             // Determinism: the same update on the device again, bit-identical parameters,
             // moments and losses.
             let (mut again, mut ra) = (l0.clone(), rng0);

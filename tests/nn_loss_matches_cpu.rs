@@ -2,7 +2,8 @@
 //! td3bc_scale, bc_grad}`, at agent counts that are not multiples of the workgroup and several
 //! agents per slot, with done flags of both values and one and two target critics, TD3+BC's
 //! scale at its `1e-6` floor and on inputs where another summation order gives another result,
-//! the pre-tanh penalty's gradient (`pretanh_grad`) at and beyond saturation;
+//! the pre-tanh penalty's gradient (`pretanh_grad`) at and beyond saturation, the anchor term's
+//! (`anchor_grad`) against `train::pretrain::bc_loss_grad`;
 //! `shaders/ppo_loss.wgsl` against `train::ppo::{surrogate_grads, value_grads}`.
 
 mod common;
@@ -12,6 +13,7 @@ use acp_gpu::gpu::GpuContext;
 use acp_gpu::train::ddpg::{
     bc_grad, bc_loss, fill, mse_grad, pretanh_grad, pretanh_loss, td3bc_scale, td_target,
 };
+use acp_gpu::train::pretrain::bc_loss_grad;
 use rand::{Rng, SeedableRng};
 
 fn buf(ctx: &GpuContext, v: &[f32], t: &mut Transfers) -> wgpu::Buffer {
@@ -246,6 +248,69 @@ fn td3bc_kernels_match_their_cpu_twins() {
             );
         }
     }
+}
+
+/// The anchor term's kernel (`anchor_grad`: squared speed error, circular heading error against
+/// the pre-trained actor's means, weight `w`) against its twin `train::pretrain::bc_loss_grad`
+/// with `div = B / w` (what `Learner::anchor_grad` calls), headings apart by up to 2 (the
+/// whole circle) and exactly opposite, where the circular loss differs most from a square.
+#[test]
+fn anchor_kernel_matches_its_cpu_twin() {
+    let Some(ctx) = common::gpu("anchor_kernel_matches_its_cpu_twin") else {
+        return;
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let mut worst = 0f32;
+    for agents in [1usize, 3, 66, 517] {
+        let mut t = Transfers::default();
+        let n = 2 * agents;
+        let mu: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0f32)).collect();
+        let mut mu0: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0f32)).collect();
+        if agents > 1 {
+            // Opposite headings, and equal ones.
+            mu0[1] = mu[1] - 1.0;
+            mu0[3] = mu[3];
+        }
+        let g0: Vec<f32> = (0..n).map(|_| rng.random_range(-0.1..0.1f32)).collect();
+        let w = 4.0;
+        let (bmu, bmu0, bg) = (
+            buf(&ctx, &mu, &mut t),
+            buf(&ctx, &mu0, &mut t),
+            buf(&ctx, &g0, &mut t),
+        );
+        let bsq = buf(&ctx, &vec![f32::NAN; n], &mut t);
+        let op =
+            LossOp::anchor_grad(&ctx, (&bmu, &bmu0), (&bg, &bsq), (agents, 2), w, &mut t).unwrap();
+        let got_g = run(&ctx, &op, &bg, n);
+        let mut got_sq = vec![0f32; n];
+        read_into(&ctx, &bsq, 0, &mut got_sq).unwrap();
+        let mut d = vec![0f32; n];
+        let want_loss = bc_loss_grad(&mu, &mu0, agents as f32 / w, &mut d);
+        let what = format!("anchor_grad {agents}x2");
+        for j in 0..n {
+            let want_g = g0[j] + d[j];
+            // Speed entries: the twin's expressions, 4 ULP (a contracted FMA, WGSL's 2.5-ULP
+            // division). Heading entries: WGSL's sin / cos against libm's, 1e-6 absolute on
+            // terms of O(1) (measured 7.5e-9 on lavapipe: printed); a wrong sign or entry is
+            // O(1 / B).
+            let tol = match j % 2 {
+                0 => 4.0 * f32::EPSILON * (g0[j].abs() + d[j].abs()) + 1e-30,
+                _ => 1e-6 * (1.0 + w / agents as f32),
+            };
+            assert!(
+                (got_g[j] - want_g).abs() <= tol,
+                "{what} [{j}]: g {} vs {want_g}",
+                got_g[j]
+            );
+            worst = worst.max((got_g[j] - want_g).abs());
+        }
+        let got_loss: f32 = got_sq.iter().sum();
+        assert!(
+            (got_loss - want_loss).abs() <= 1e-5 * want_loss.abs() + 1e-6,
+            "{what}: loss {got_loss} vs {want_loss}"
+        );
+    }
+    println!("anchor_grad: worst gradient difference {worst:.2e}");
 }
 
 /// The pre-tanh penalty's gradient `g += 2 beta u / (1 - m^2) / B`, `u = atanh(m)`, `m = mu`

@@ -18,7 +18,8 @@
 //!   mu(s)`, `Q(s, a)`, `dL/dQ = -1 / B`, critic backward to `dQ/da`, actor backward; TD3+BC:
 //!   `dL/dQ = -lambda / B` from `mean |Q|` by `td3bc_scale`, and `bc_grad` adds the BC term's
 //!   `2 (mu - a) / B` to the actor's output gradient, `a` the replay's actions; the pre-tanh
-//!   penalty: `pretanh_grad` adds its gradient after that) when the
+//!   penalty: `pretanh_grad` adds its gradient after that; the anchor term: the pre-trained
+//!   actor's forward on `s` first, `anchor_grad` before the other terms) when the
 //!   actor steps (DDPG: every update; TD3: every `td3_policy_delay`), then the critics' new
 //!   parameters, moments and clipped gradients, the actor gradient and the loss vectors in one
 //!   staging buffer. The host keeps the authoritative state (it uploads the critics' parameters
@@ -70,6 +71,8 @@ struct Batch {
     bc: Option<Bc>,
     /// The pre-tanh penalty (`train.pretanh_penalty > 0`), else `None`.
     pretanh: Option<Pretanh>,
+    /// The anchor term (`train.anchor_weight > 0` with an anchor), else `None`.
+    anchor: Option<Anchor>,
     /// Phase 1 ran on the batch now on the device (phase 2 reads its observations).
     critic_done: bool,
 }
@@ -106,6 +109,21 @@ struct Bc {
 /// each `atanh(mu)^2`, read back for the log.
 struct Pretanh {
     beta: f32,
+    sq: wgpu::Buffer,
+    op: LossOp,
+}
+
+/// The anchor term `w mean l(mu(s), mu_0(s))` on the device: the pre-trained actor's
+/// parameters `flat` (uploaded when they change, so once per run), its forward on `s` in `ga`
+/// (then the actor's parameters copied back in from `actor_flat`) into `mu0`, and
+/// `anchor_grad` adding its gradient to the actor's output gradient (before TD3+BC's term and the
+/// penalty, the CPU path's order) and writing the loss terms `sq`, read back for the log.
+struct Anchor {
+    weight: f32,
+    flat: wgpu::Buffer,
+    /// What `flat` holds (empty before the first upload).
+    uploaded: Vec<f32>,
+    mu0: wgpu::Buffer,
     sq: wgpu::Buffer,
     op: LossOp,
 }
@@ -153,6 +171,9 @@ pub struct UpdateInputs<'a> {
     pub td3bc_alpha: f32,
     /// The pre-tanh penalty's beta (`train.pretanh_penalty`; DDPG / TD3 only), 0 = none.
     pub pretanh_penalty: f32,
+    /// The anchor term: the pre-trained actor's parameters and the weight
+    /// (`train.anchor_weight` > 0), else `None`.
+    pub anchor: Option<(&'a [f32], f32)>,
 }
 
 /// TD3's inputs besides DDPG's.
@@ -185,9 +206,10 @@ pub struct CriticOut {
 }
 
 impl UpdateInputs<'_> {
-    /// `(td3bc_alpha, pretanh_penalty)`.
-    fn objective(&self) -> (f32, f32) {
-        (self.td3bc_alpha, self.pretanh_penalty)
+    /// `(td3bc_alpha, pretanh_penalty, anchor weight)`, 0 = off.
+    fn objective(&self) -> (f32, f32, f32) {
+        let w = self.anchor.map_or(0.0, |a| a.1);
+        (self.td3bc_alpha, self.pretanh_penalty, w)
     }
 }
 
@@ -212,7 +234,7 @@ impl FusedQ {
         (actor, critic): (&Net, &Net),
         slots: usize,
         (twin, sac): (bool, bool),
-        (td3bc, pretanh): (f32, f32),
+        (td3bc, pretanh, anchor): (f32, f32, f32),
     ) -> Result<&mut Batch, GpuError> {
         // TD3+BC's alpha and the penalty's beta are baked into their kernels' uniforms: a new
         // value, a new batch.
@@ -227,9 +249,11 @@ impl FusedQ {
                 sac,
                 bc,
                 b.pretanh.as_ref().map(|c| c.beta.to_bits()),
+                b.anchor.as_ref().map(|c| c.weight.to_bits()),
             )
         };
-        if self.cur.as_ref().map(key) != Some((slots, twin, sac, on(td3bc), on(pretanh))) {
+        let want = (slots, twin, sac, on(td3bc), on(pretanh), on(anchor));
+        if self.cur.as_ref().map(key) != Some(want) {
             if sac && (td3bc > 0.0 || pretanh > 0.0) {
                 return Err(GpuError::Invalid {
                     what: "fused SAC update".into(),
@@ -374,6 +398,30 @@ impl FusedQ {
                 }
                 false => None,
             };
+            let anchor = match anchor > 0.0 {
+                true => {
+                    let width = actor.out_dim();
+                    let mu0 = storage(ctx, "anchor means", bytes(agents * width));
+                    let sq = storage(ctx, "anchor loss terms", bytes(agents * width));
+                    let op = LossOp::anchor_grad(
+                        ctx,
+                        (ga.out_buffer(), &mu0),
+                        (ga.d_out_buffer(), &sq),
+                        (agents, width),
+                        anchor,
+                        t,
+                    )?;
+                    Some(Anchor {
+                        weight: anchor,
+                        flat: storage(ctx, "anchor params", bytes(actor.num_params())),
+                        uploaded: Vec::new(),
+                        mu0,
+                        sq,
+                        op,
+                    })
+                }
+                false => None,
+            };
             self.cur = Some(Batch {
                 slots,
                 ga,
@@ -392,6 +440,7 @@ impl FusedQ {
                 twin,
                 bc,
                 pretanh,
+                anchor,
                 critic_done: false,
             });
         }
@@ -458,6 +507,13 @@ impl FusedQ {
                 })
             }
         };
+        if b.anchor.is_some() {
+            return Err(GpuError::Invalid {
+                what: "fused DDPG actor pass".into(),
+                reason: "the anchor term is fused with the device's Adam only (FusedQ::update)"
+                    .into(),
+            });
+        }
         b.critic_done = false;
         let before = net_transfers(b);
         let mut t = Transfers::default();
@@ -563,10 +619,23 @@ impl FusedQ {
         let mut squares = b.squares();
         match actor {
             Some((p, grads)) => {
-                // SAC's phase-1 actor is the current one: its parameters are in `ga` already.
+                // SAC's phase-1 actor is the current one: its parameters are in `ga` already
+                // (and in `actor_flat` too with the anchor, whose forward runs in `ga` first).
                 let same_actor = sac;
-                if !same_actor {
+                if !same_actor || b.anchor.is_some() {
                     upload(&ctx, &b.actor_flat, 0, p, &mut t);
+                }
+                if let Some(a) = b.anchor.as_mut() {
+                    let Some((p0, _)) = x.anchor else {
+                        return Err(GpuError::Invalid {
+                            what: "fused update".into(),
+                            reason: "the anchor's parameters are missing".into(),
+                        });
+                    };
+                    if a.uploaded.as_slice() != p0 {
+                        upload(&ctx, &a.flat, 0, p0, &mut t);
+                        a.uploaded = p0.to_vec();
+                    }
                 }
                 let sac_noise = x.twin.as_ref().and_then(|w| w.sac.as_ref());
                 if let (Some(s), Some(xs)) = (b.sac(), sac_noise) {
@@ -641,6 +710,8 @@ pub struct ActorSquares {
     pub bc: Option<Vec<f32>>,
     /// The pre-tanh penalty's `atanh(mu(s))^2`.
     pub pretanh: Option<Vec<f32>>,
+    /// The anchor term's loss terms `l(mu(s), mu_0(s))` per entry.
+    pub anchor: Option<Vec<f32>>,
 }
 
 /// The critic's state after the device's Adam step: parameters, moments and the clipped
@@ -665,6 +736,7 @@ impl Batch {
         ActorSquares {
             bc: self.bc.as_ref().map(|c| len(&c.sq)),
             pretanh: self.pretanh.as_ref().map(|c| len(&c.sq)),
+            anchor: self.anchor.as_ref().map(|c| len(&c.sq)),
         }
     }
 
@@ -678,6 +750,9 @@ impl Batch {
             extra.push((&c.sq, v));
         }
         if let (Some(c), Some(v)) = (&self.pretanh, sq.pretanh.as_mut()) {
+            extra.push((&c.sq, v));
+        }
+        if let (Some(c), Some(v)) = (&self.anchor, sq.anchor.as_mut()) {
             extra.push((&c.sq, v));
         }
     }
@@ -808,6 +883,14 @@ impl Batch {
         enc: &mut wgpu::CommandEncoder,
     ) -> Result<(), GpuError> {
         self.ga.record_obs_from(enc, &self.gc)?;
+        if let Some(a) = &self.anchor {
+            // The pre-trained actor's means first (the actor's forward after it keeps the
+            // activations its backward needs).
+            self.ga.record_params_from(enc, &a.flat);
+            self.ga.record_forward(ctx, enc)?;
+            enc.copy_buffer_to_buffer(self.ga.out_buffer(), 0, &a.mu0, 0, a.mu0.size());
+            self.ga.record_params_from(enc, &self.actor_flat);
+        }
         self.ga.record_forward(ctx, enc)?;
         let ab = self.gc.act_buffer().size();
         if let Some(c) = &self.bc {
@@ -838,6 +921,7 @@ impl Batch {
         // `mu(s)` is still the actor's output: the critic's backward does not touch it. The
         // terms in the CPU path's order (`ddpg::actor_step`), a pass each.
         let terms = [
+            self.anchor.as_ref().map(|c| &c.op),
             self.bc.as_ref().map(|c| &c.grad),
             self.pretanh.as_ref().map(|c| &c.op),
         ];

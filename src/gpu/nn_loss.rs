@@ -226,6 +226,43 @@ impl LossOp {
         Self::with(ctx, "bc_grad", p, reads, (g, Some(sq)), (count, count), t)
     }
 
+    /// The anchor term over `agents` agents of `width` (2) actions each, weight `w`, against
+    /// the pre-trained actor's means `mu0`: `g += dl/dmu w / agents` and `sq` = the loss terms
+    /// `l` (squared speed error, circular heading error; `train::pretrain::bc_loss_grad`).
+    pub fn anchor_grad(
+        ctx: &GpuContext,
+        (mu, mu0): (&wgpu::Buffer, &wgpu::Buffer),
+        (g, sq): (&wgpu::Buffer, &wgpu::Buffer),
+        (agents, width): (usize, usize),
+        w: f32,
+        t: &mut Transfers,
+    ) -> Result<Self, GpuError> {
+        let count = agents * width;
+        inputs_fit("anchor_grad", &[mu, mu0], count)?;
+        if width != 2 {
+            return Err(GpuError::Invalid {
+                what: "anchor_grad".into(),
+                reason: format!("actions of width {width}; the anchor's loss is (speed, heading)"),
+            });
+        }
+        let p = LossParams {
+            agents: agents as u32,
+            per_slot: width as u32,
+            twin: 0,
+            value: w,
+        };
+        let reads = [Some(mu), None, Some(mu0), None, None, None];
+        Self::with(
+            ctx,
+            "anchor_grad",
+            p,
+            reads,
+            (g, Some(sq)),
+            (count, count),
+            t,
+        )
+    }
+
     /// The pre-tanh penalty over `agents` agents of `width` actions each: `g += 2 beta u / (1 -
     /// m^2) / agents`, `sq = u^2`, `m` = `mu` clamped to `+-(1 - 1e-6)`, `u = atanh(m)`.
     pub fn pretanh_grad(

@@ -244,23 +244,28 @@ pub fn update(
 
 /// Whether [`update`] (and TD3's and SAC's) runs fused on the device: the device is attached
 /// (`Learner::use_device`), the actor loss is the plain `-mean Q` or TD3+BC's (`td3bc_alpha >
-/// 0`), with or without the pre-tanh penalty (the anchor term, which needs the pre-trained
-/// actor's forward, takes the per-pass path), the batch fits one
+/// 0`), with or without the pre-tanh penalty and the anchor term (the anchor with the critics'
+/// Adam on the device and without observation normalisation; else the per-pass path), the
+/// batch fits one
 /// storage binding per buffer (a larger one takes the per-pass path, which cuts it into
 /// chunks), and for twin critics (TD3) both step plainly on the device (observation
 /// normalisation steps them on the host: per-pass path).
 pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
     let plain_actor = l.anchor.is_none() || t.anchor() <= 0.0;
+    let anchor_ok = |device_adam: bool| {
+        plain_actor || (device_adam && l.actor.fold.is_none() && l.critic.fold.is_none())
+    };
     let twin_ok = |device_adam: bool| {
         l.critic2
             .as_ref()
             .is_none_or(|c| device_adam && c.fold.is_none() && l.critic.fold.is_none())
     };
-    plain_actor
-        && l.fused.as_ref().is_some_and(|f| {
-            let f = f.lock();
-            twin_ok(f.device_adam) && f.fits(&l.actor.net, &l.critic.net, b.obs.envs)
-        })
+    l.fused.as_ref().is_some_and(|f| {
+        let f = f.lock();
+        anchor_ok(f.device_adam)
+            && twin_ok(f.device_adam)
+            && f.fits(&l.actor.net, &l.critic.net, b.obs.envs)
+    })
 }
 
 /// The device half of a fused DDPG / TD3 update (`gpu::nn_fused`; SAC's: [`fused_passes`]),
@@ -339,6 +344,11 @@ pub fn fused_passes(
         // SAC's actor objective has neither TD3+BC's terms nor the penalty.
         td3bc_alpha: if sac { 0.0 } else { t.td3bc_alpha },
         pretanh_penalty: if sac { 0.0 } else { t.pretanh_penalty },
+        anchor: l
+            .anchor
+            .as_deref()
+            .filter(|_| t.anchor() > 0.0)
+            .map(|p0| (p0, t.anchor())),
     };
     let out = if l.critic.fold.is_none() && dev.device_adam {
         let (mut c, mut c2) = (CriticState::default(), CriticState::default());
@@ -395,10 +405,17 @@ pub fn fused_passes(
     Ok(out)
 }
 
-/// `losses/anchor` of a fused update from the read-back squares of `agents` agents: TD3+BC's BC
-/// loss, then the pre-tanh penalty added, as [`actor_step`] adds them (no anchor term: not fused).
+/// `losses/anchor` of a fused update from the read-back squares of `agents` agents: the anchor
+/// term's loss (unweighted, as [`Learner::anchor_grad`] returns it), TD3+BC's BC loss, then the
+/// pre-tanh penalty added, as [`actor_step`] adds them.
 pub fn fused_anchor(sq: &ActorSquares, agents: usize, t: &TrainConfig) -> Option<f32> {
-    let mut anchor: Option<f32> = None;
+    let mut anchor: Option<f32> = sq.anchor.as_ref().map(|sq| {
+        let mut s = 0f32;
+        for &v in sq {
+            s += v;
+        }
+        s / agents.max(1) as f32
+    });
     if let Some(sq) = &sq.bc {
         anchor = Some(anchor.unwrap_or(0.0) + bc_loss(sq, agents));
     }

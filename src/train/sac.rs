@@ -3,8 +3,8 @@
 //! parameter (`actor.log_std`). Actions are the reparameterised sample `a = mu + sigma * eps`,
 //! unsquashed (the environment clamps to [-1, 1]), so `log pi` is the exact Gaussian density.
 //! With `--backend gpu` the update runs fused on the device where DDPG's and TD3's do
-//! (`ddpg::fused_applies`; `anchor_weight > 0`, observation normalisation and batches over one
-//! storage binding take the per-pass path): the noise `sigma eps` of both samples is drawn here
+//! (`ddpg::fused_applies`; the anchor term included; observation normalisation and batches
+//! over one storage binding take the per-pass path): the noise `sigma eps` of both samples is drawn here
 //! from the same stream as the CPU path, uploaded and added to the actor's mean on the device,
 //! `alpha log pi` (a function of the noise alone) is computed here and subtracted in the TD
 //! target kernel, the critics step by Adam on the device, and the update reads back once (the
@@ -12,7 +12,7 @@
 
 use super::agent::{bad_grad_tensor, Learner};
 use super::batch::Batch;
-use super::ddpg::{critic_step, fused_applies, fused_passes, sq_err_sum};
+use super::ddpg::{critic_step, fused_anchor, fused_applies, fused_passes, sq_err_sum};
 use super::rng::SplitMix64;
 use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
@@ -131,6 +131,9 @@ fn fused_update(
         out.push(("losses/actor", aloss));
         out.push(("losses/q_mean", mean_q));
         out.push(("charts/log_std", 0.5 * (ls[0] + ls[1])));
+        if let Some(v) = fused_anchor(&f.squares, agents, t) {
+            out.push(("losses/anchor", v));
+        }
     } else {
         out.push(("losses/q_mean", mean_q));
     }
