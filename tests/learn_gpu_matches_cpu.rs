@@ -682,7 +682,10 @@ fn fused_trpo_update_matches_the_cpu_in_few_readbacks() {
             per_pass_readbacks(&gpu),
         );
         println!("trpo {case}: worst {worst:?}; grouped {fused:?}, per-pass readbacks {passes}");
-        let fvp = 4 * (cfg.train.trpo_cg_iters as u64 + 1);
+        // Fisher-vector products: one per CG iteration and `F x`; grouped, one readback each
+        // (both KL gradients), pass by pass four (a forward and a backward at theta +- h v).
+        let products = cfg.train.trpo_cg_iters as u64 + 1;
+        let fvp = 4 * products;
         // The value regression's steps: epochs x minibatches of `batch_slots` records.
         let recs = (cfg.train.rollout_slots as usize * envs) as u64;
         let vf = cfg.train.trpo_vf_epochs as u64 * recs.div_ceil(cfg.train.batch_slots as u64);
@@ -692,8 +695,8 @@ fn fused_trpo_update_matches_the_cpu_in_few_readbacks() {
             "the line search took no step: the case proves little"
         );
         match case {
-            "fused" => assert_eq!((fused.readbacks, passes), (4, fvp), "{case}"),
-            "obs_norm" => assert_eq!((fused.readbacks, passes), (3, fvp + 2 * vf), "{case}"),
+            "fused" => assert_eq!((fused.readbacks, passes), (4 + products, 0), "{case}"),
+            "obs_norm" => assert_eq!((fused.readbacks, passes), (3 + products, 2 * vf), "{case}"),
             // 2 rollout values, 1 + 1 surrogate gradient, 1 subsample, the products, the line
             // search's theta and the candidates up to the accepted one, 2 per value step.
             _ => {

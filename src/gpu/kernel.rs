@@ -157,6 +157,11 @@ pub const UNIFORM_TWINS: &[(&str, Layout, usize)] = &[
         super::ppo_loss::PpoParams::LAYOUT,
         std::mem::size_of::<super::ppo_loss::PpoParams>(),
     ),
+    (
+        "KlParams",
+        super::trpo_kl::KlParams::LAYOUT,
+        std::mem::size_of::<super::trpo_kl::KlParams>(),
+    ),
 ];
 
 /// Checks the WGSL struct `name` of `module` against a Rust layout: the same fields in the same

@@ -28,6 +28,7 @@ pub mod poi_links;
 pub mod ppo_loss;
 pub mod random_actions;
 pub mod rollout_actions;
+pub mod trpo_kl;
 pub mod uav_energy;
 
 pub use bench::{bench_env_gpu, GpuEnvBench};
@@ -38,7 +39,7 @@ pub use kernel::{Access, Binding, Kernel, Shader};
 pub use nn_passes::GpuPasses;
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 13] {
+pub fn all_shaders() -> [&'static Shader<'static>; 14] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -53,6 +54,7 @@ pub fn all_shaders() -> [&'static Shader<'static>; 13] {
         &nn_loss::SHADER,
         &nn_adam::SHADER,
         &ppo_loss::SHADER,
+        &trpo_kl::SHADER,
     ]
 }
 

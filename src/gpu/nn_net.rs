@@ -210,8 +210,19 @@ impl GpuNet {
     /// Records copies of the parameter gradient of the last backward pass into the device
     /// buffer `flat`, in the parameter layout (`log_std` untouched).
     pub fn record_grads_into(&self, enc: &mut wgpu::CommandEncoder, flat: &wgpu::Buffer) {
+        self.record_grads_into_at(enc, flat, 0);
+    }
+
+    /// [`GpuNet::record_grads_into`] with the vector starting at float `at` of `flat` (one of
+    /// several there: a TRPO Fisher-vector product's two KL gradients).
+    pub fn record_grads_into_at(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        flat: &wgpu::Buffer,
+        at: usize,
+    ) {
         for (buf, r) in self.grad_parts() {
-            enc.copy_buffer_to_buffer(buf, 0, flat, bytes(r.start), bytes(r.len()));
+            enc.copy_buffer_to_buffer(buf, 0, flat, bytes(at + r.start), bytes(r.len()));
         }
     }
 

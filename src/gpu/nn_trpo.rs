@@ -18,8 +18,16 @@
 //!   gradient and every step's predictions (the host sums the logged loss from them in the CPU
 //!   path's order). Pass by pass: two readbacks a step, Adam on the host.
 //!
-//! The conjugate gradient's Fisher-vector products stay per-pass (`GpuPasses`). Every gradient
-//! is one kernel's fixed-order sum: the same inputs give bit-identical results.
+//! - [`FusedTrpo::kl_grads`]: the two KL gradients of one Fisher-vector product (at `theta +
+//!   h v` and `theta - h v`) after [`FusedTrpo::surrogate`], one submission and one readback
+//!   (pass by pass: four, a forward and a backward at each point): both parameter vectors
+//!   uploaded into one buffer, then per point a copy into the layers, the forward, a copy of
+//!   the means out, `trpo_kl.wgsl`'s `dL/dmu` against the old means (kept on the device since
+//!   [`FusedTrpo::surrogate`]), the backward and a copy of the gradient out. The host adds the
+//!   log-std part (from the means) and combines `(g+ - g-) / 2h + damping v` as the CPU does.
+//!
+//! The conjugate gradient's loop stays on the host. Every gradient is one kernel's fixed-order
+//! sum: the same inputs give bit-identical results.
 
 use super::buffers::{storage, upload, Transfers};
 use super::nn_adam::AdamGpu;
@@ -28,17 +36,28 @@ use super::nn_loss::LossOp;
 use super::nn_net::GpuNet;
 use super::nn_passes::{add_transfers, max_chunk_envs};
 use super::nn_ppo::Rollout;
+use super::trpo_kl::KlGrad;
 use super::{GpuContext, GpuError};
 use crate::nn::{Adam, Net, ObsRef};
 use std::collections::BTreeMap;
 
-/// The actor on the Fisher-vector subsample, with room for the line-search candidates.
+/// The actor on the Fisher-vector subsample, with room for the line-search candidates and a
+/// Fisher-vector product's two trial points.
 struct Sub {
     ga: GpuNet,
     /// `[cands, P]` candidate parameters and `[cands, B, 2]` their means.
     flat: wgpu::Buffer,
     mus: wgpu::Buffer,
     cands: usize,
+    /// The means at `theta` `[B, 2]` (copied there by [`FusedTrpo::surrogate`], which sets
+    /// `ready`), the trial points' parameters `[2, P]`, gradients `[2, P]` and means `[2, B, 2]`.
+    mu_old: wgpu::Buffer,
+    pm: wgpu::Buffer,
+    g_pm: wgpu::Buffer,
+    mu_pm: wgpu::Buffer,
+    /// `kl_mu_grad` per trial point (each its own uniform), on `ga`'s output and `d_out`.
+    kl: [KlGrad; 2],
+    ready: bool,
 }
 
 /// One value-regression minibatch size.
@@ -147,6 +166,9 @@ impl FusedTrpo {
         s.ga.upload_params(&ctx, theta)?;
         s.ga.upload_obs(&ctx, sobs, None)?;
         s.ga.record_forward(&ctx, &mut enc)?;
+        let od = s.ga.b * actor.out_dim();
+        enc.copy_buffer_to_buffer(s.ga.out_buffer(), 0, &s.mu_old, 0, bytes(od));
+        s.ready = true;
         mu_sub.clear();
         mu_sub.resize(s.ga.b * actor.out_dim(), 0.0);
         super::nn_fused::read_nets_and(
@@ -164,14 +186,85 @@ impl FusedTrpo {
 
     fn ensure_sub(&mut self, actor: &Net, envs: usize) -> Result<(), GpuError> {
         if self.sub.as_ref().map(|s| s.ga.envs) != Some(envs) {
-            let ga = GpuNet::new(&self.ctx, actor, envs)?;
+            let ctx = &self.ctx;
+            let ga = GpuNet::new(ctx, actor, envs)?;
+            let (np, od) = (actor.num_params(), ga.b * actor.out_dim());
+            let mu_old = storage(ctx, "trpo old means", bytes(od));
+            let bufs = (ga.out_buffer(), &mu_old, ga.d_out_buffer());
+            let kl = [KlGrad::new(ctx, ga.b, bufs)?, KlGrad::new(ctx, ga.b, bufs)?];
             self.sub = Some(Sub {
-                ga,
-                flat: storage(&self.ctx, "trpo candidates", 4),
-                mus: storage(&self.ctx, "trpo candidate means", 4),
+                flat: storage(ctx, "trpo candidates", 4),
+                mus: storage(ctx, "trpo candidate means", 4),
                 cands: 0,
+                mu_old,
+                pm: storage(ctx, "trpo fvp points", bytes(2 * np)),
+                g_pm: storage(ctx, "trpo fvp kl gradients", bytes(2 * np)),
+                mu_pm: storage(ctx, "trpo fvp means", bytes(2 * od)),
+                kl,
+                ready: false,
+                ga,
             });
         }
+        Ok(())
+    }
+
+    /// After [`FusedTrpo::surrogate`], on its subsample: the network part of `grad KL(old ||
+    /// new)` at the two trial points `pm` (pass parameters) into `grads` (`log_std` 0) and the
+    /// means there into `mus`, `old` being the policy at the surrogate's `theta`; `v2` the
+    /// trial points' variances `exp(2 ls)`. One submission, one readback.
+    pub fn kl_grads(
+        &mut self,
+        actor: &Net,
+        pm: [&[f32]; 2],
+        v2: [[f32; 2]; 2],
+        grads: [&mut Vec<f32>; 2],
+        mus: [&mut Vec<f32>; 2],
+    ) -> Result<(), GpuError> {
+        let ctx = self.ctx.clone();
+        let s = self.sub.as_mut().filter(|s| s.ready).ok_or_else(|| {
+            GpuError::Wgpu("fused TRPO: Fisher-vector product before surrogate".into())
+        })?;
+        let (np, od) = (actor.num_params(), s.ga.b * actor.out_dim());
+        if pm.iter().any(|p| p.len() != np) || s.ga.net.num_params() != np {
+            return Err(GpuError::Invalid {
+                what: "fused TRPO Fisher-vector product".into(),
+                reason: format!("a trial point without {np} parameters"),
+            });
+        }
+        let before = s.ga.transfers;
+        let mut t = Transfers::default();
+        for k in 0..2 {
+            upload(&ctx, &s.pm, bytes(k * np), pm[k], &mut t);
+            s.kl[k].set(&ctx, v2[k], &mut t);
+        }
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        for k in 0..2 {
+            s.ga.record_params_from_at(&mut enc, &s.pm, k * np);
+            s.ga.record_forward(&ctx, &mut enc)?;
+            enc.copy_buffer_to_buffer(s.ga.out_buffer(), 0, &s.mu_pm, bytes(k * od), bytes(od));
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                s.kl[k].record(&ctx, &mut pass)?;
+            }
+            s.ga.record_backward(&ctx, &mut enc)?;
+            s.ga.record_grads_into_at(&mut enc, &s.g_pm, k * np);
+        }
+        let (mut g, mut m) = (vec![0f32; 2 * np], vec![0f32; 2 * od]);
+        read_parts(
+            &ctx,
+            enc,
+            &mut [(&s.g_pm, &mut g), (&s.mu_pm, &mut m)],
+            &mut [],
+            &mut t,
+        )?;
+        for (k, (gk, mk)) in grads.into_iter().zip(mus).enumerate() {
+            gk.clear();
+            gk.extend_from_slice(&g[k * np..(k + 1) * np]);
+            mk.clear();
+            mk.extend_from_slice(&m[k * od..(k + 1) * od]);
+        }
+        add_transfers(&mut t, before, s.ga.transfers);
+        self.transfers += t;
         Ok(())
     }
 

@@ -47,32 +47,51 @@ fn kl_grad(
     out: &mut [f32],
 ) -> Result<f32, UpdateError> {
     let new = policy_eval(l, obs, params)?;
-    let b = (new.mu.len() / 2) as f32;
     let mut d = vec![0f32; new.mu.len()];
-    let mut dls = [0f32; 2];
-    let mut kl = 0f32;
-    let (s_new, s_old) = (
-        [new.ls[0].exp(), new.ls[1].exp()],
-        [old.ls[0].exp(), old.ls[1].exp()],
-    );
-    for (i, (dm, (&mn, &mo))) in d.iter_mut().zip(new.mu.iter().zip(&old.mu)).enumerate() {
-        let j = i % 2;
-        let v2 = s_new[j] * s_new[j];
-        let diff = mn - mo;
-        *dm = diff / v2 / b;
-        let q = (s_old[j] * s_old[j] + diff * diff) / v2;
-        dls[j] += (1.0 - q) / b;
-        kl += (new.ls[j] - old.ls[j]) + 0.5 * q - 0.5;
-    }
+    kl_mu_grad(&new.mu, &old.mu, variances(new.ls), &mut d);
     l.actor.backward_params(params, obs, &d, out)?;
     let r = l
         .actor
         .net
         .log_std_range()
         .ok_or(UpdateError::Missing("actor.log_std"))?;
+    let (dls, kl) = kl_ls_grad(&new, old);
     out[r.start] += dls[0];
     out[r.start + 1] += dls[1];
-    Ok(kl / b)
+    Ok(kl)
+}
+
+/// `exp(ls)^2` per action dimension: the policy's variances.
+fn variances(ls: [f32; 2]) -> [f32; 2] {
+    let s = [ls[0].exp(), ls[1].exp()];
+    [s[0] * s[0], s[1] * s[1]]
+}
+
+/// The gradient of the mean KL(old || new) over the `B` agents w.r.t. the new means `mu`
+/// `[B, 2]`: `d = (mu - mu_old) / v2 / B`, `v2` the new policy's [`variances`]. Twin of
+/// `trpo_kl.wgsl` `kl_mu_grad` (the device path of the Fisher-vector products).
+pub fn kl_mu_grad(mu: &[f32], mu_old: &[f32], v2: [f32; 2], d: &mut [f32]) {
+    let b = (mu.len() / 2) as f32;
+    for (i, (dm, (&mn, &mo))) in d.iter_mut().zip(mu.iter().zip(mu_old)).enumerate() {
+        *dm = (mn - mo) / v2[i % 2] / b;
+    }
+}
+
+/// The log-std part of `grad KL(old || new)` and the mean KL, summed over the agents in index
+/// order (both paths: the device's Fisher-vector products read the means back for it).
+fn kl_ls_grad(new: &PolicyEval, old: &PolicyEval) -> ([f32; 2], f32) {
+    let b = (new.mu.len() / 2) as f32;
+    let mut dls = [0f32; 2];
+    let mut kl = 0f32;
+    let (v2, s_old) = (variances(new.ls), [old.ls[0].exp(), old.ls[1].exp()]);
+    for (i, (&mn, &mo)) in new.mu.iter().zip(&old.mu).enumerate() {
+        let j = i % 2;
+        let diff = mn - mo;
+        let q = (s_old[j] * s_old[j] + diff * diff) / v2[j];
+        dls[j] += (1.0 - q) / b;
+        kl += (new.ls[j] - old.ls[j]) + 0.5 * q - 0.5;
+    }
+    (dls, kl / b)
 }
 
 /// Mean KL(old || new) and surrogate `mean A exp(logp_new - logp_old)` at `params`.
@@ -247,6 +266,36 @@ pub fn update(
         return Err(UpdateError::NonFinite("grad.actor (surrogate)".into()));
     }
     let damping = t.trpo_damping as f32;
+    let ls_of = |p: &[f32]| [p[r.start], p[r.start + 1]];
+    // Both KL gradients of a product: on the device one submission and one readback (the
+    // log-std part added here from the means it reads back), else two forwards and backwards.
+    let kl_pair = |l: &mut Learner,
+                   (plus, minus): (&[f32], &[f32]),
+                   gp: &mut Vec<f32>,
+                   gm: &mut Vec<f32>|
+     -> Result<(), UpdateError> {
+        match &dev {
+            Some(dv) => {
+                let (pp, pn) = (l.actor.pass_params(plus), l.actor.pass_params(minus));
+                let (mut mp, mut mn) = (Vec::new(), Vec::new());
+                let v2 = [variances(ls_of(plus)), variances(ls_of(minus))];
+                dv.lock()
+                    .kl_grads(&l.actor.net, [&pp, &pn], v2, [gp, gm], [&mut mp, &mut mn])
+                    .map_err(device_err)?;
+                for (g, (mu, at)) in [(gp, (mp, plus)), (gm, (mn, minus))] {
+                    l.actor.pass_grads_to_params(g);
+                    let (dls, _) = kl_ls_grad(&PolicyEval { mu, ls: ls_of(at) }, &old_sub);
+                    g[r.start] += dls[0];
+                    g[r.start + 1] += dls[1];
+                }
+            }
+            None => {
+                kl_grad(l, &sobs, plus, &old_sub, gp)?;
+                kl_grad(l, &sobs, minus, &old_sub, gm)?;
+            }
+        }
+        Ok(())
+    };
     let fvp = |l: &mut Learner, vv: &[f32]| -> Result<Vec<f32>, UpdateError> {
         let vn = dot(vv, vv).sqrt().max(1e-12) as f32;
         let h = 1e-2 / vn;
@@ -258,8 +307,7 @@ pub fn update(
         }
         let mut gp = vec![0f32; theta.len()];
         let mut gm = vec![0f32; theta.len()];
-        kl_grad(l, &sobs, &plus, &old_sub, &mut gp)?;
-        kl_grad(l, &sobs, &minus, &old_sub, &mut gm)?;
+        kl_pair(l, (&plus, &minus), &mut gp, &mut gm)?;
         Ok(gp
             .iter()
             .zip(&gm)
