@@ -268,7 +268,8 @@ pub struct TrainConfig {
     /// `mu_0` the actor as it left pre-training and `l` the BC loss (squared speed error +
     /// circular heading error). Unset: the algorithm's default, [`SAC_ANCHOR_WEIGHT`] for SAC
     /// and 0 for the others (`train::resolve_defaults`); read it through
-    /// [`TrainConfig::anchor`].
+    /// [`TrainConfig::anchor`]. Unset, it is left out of the written config (TOML and JSON).
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub anchor_weight: Option<f32>,
     /// GAE lambda of PPO (MAPPO and CleanRL: 0.95).
     pub gae_lambda: f32,
