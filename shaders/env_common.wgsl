@@ -57,6 +57,9 @@ const EU_PLANES: u32 = 3u;
 // (ERR_MAXN: poi_links specialised for another N); GpuEnv::download reports it as an error.
 const CTRL_T: u32 = 0u;
 const CTRL_ERROR: u32 = 1u;
+// A replay batch (the learner's sampled slots, each at its own slot of its own episode) keeps
+// env e's slot index at ctrl[CTRL_T_ENV + e]; `observe_env` reads it there when its tile says so.
+const CTRL_T_ENV: u32 = 4u;
 const ERR_MAXN: u32 = 1u;
 
 // Position in `uav_live` of a UAV that is not alive: every squared distance from it overflows to

@@ -23,11 +23,20 @@
 @group(0) @binding(11) var<storage, read> uav_live: array<vec2<f32>>;
 
 // This dispatch observes envs env0 .. env0 + envs; bindings 6-10 are windows starting at env0
-// (so their indices are tile-local), the state bindings are whole (global indices).
+// (so their indices are tile-local), the state bindings are whole (global indices). t_env = 1:
+// each env has its own slot index (a replay batch, `GpuEnv::replay_batch`), else the batch's.
 struct ObsTile {
-    env0: u32, envs: u32, pad0: u32, pad1: u32,
+    env0: u32, envs: u32, t_env: u32, pad1: u32,
 }
 @group(0) @binding(12) var<uniform> T: ObsTile;
+
+// The slot index of (global) env e.
+fn slot_t(e: u32) -> u32 {
+    if (T.t_env != 0u) {
+        return ctrl[CTRL_T_ENV + e];
+    }
+    return ctrl[CTRL_T];
+}
 
 fn uf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.n + i; }
 fn pf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.k + i; }
@@ -65,7 +74,7 @@ fn observe_uav(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     let i = g - e * n;
     let nb = max(n, 2u) - 1u;
     let inv_l = 1.0 / P.side;
-    let tf = f32(ctrl[CTRL_T]) / f32(P.slots);
+    let tf = f32(slot_t(e)) / f32(P.slots);
     write_feat(g, tf, inv_l, idx * 5u, true);
     let alive_i = uav_f[uf(UF_ENERGY, g)] > 0.0;
     let pi = uav_live[g];
@@ -101,7 +110,7 @@ fn observe_poi(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     }
     let el = tid / chunks;
     let k0 = (tid - el * chunks) * PPT;
-    let t = ctrl[CTRL_T];
+    let t = slot_t(T.env0 + el);
     let inv_l = 1.0 / P.side;
     let inv_t = select(0.0, 1.0 / f32(t), t > 0u);
     let inv_n = 1.0 / f32(P.n);

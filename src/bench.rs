@@ -110,6 +110,7 @@ pub struct TrainBench {
     /// Device traffic of the updates, per update (`null` on the CPU).
     pub update_readbacks_per_update: Option<f64>,
     pub update_uploads_per_update: Option<f64>,
+    pub update_upload_bytes_per_update: Option<f64>,
 }
 
 /// Agents in one gradient update: a replay batch (`batch_slots * N`) off-policy, a PPO minibatch
@@ -195,5 +196,6 @@ pub fn bench_train(
         learner_agents_per_s: lups * agents_per_update(&cfg, envs, algo) as f64,
         update_readbacks_per_update: s.update_transfers.map(|t| t.readbacks as f64 / ups),
         update_uploads_per_update: s.update_transfers.map(|t| t.uploads as f64 / ups),
+        update_upload_bytes_per_update: s.update_transfers.map(|t| t.upload_bytes as f64 / ups),
     })
 }

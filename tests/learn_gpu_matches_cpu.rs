@@ -418,6 +418,123 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
     }
 }
 
+/// The fused updates with their minibatch observations built on the device (`Batch::device_obs`:
+/// the sampled slots' compact states uploaded, `observe_env` on a `GpuEnv::replay_batch`, the
+/// observations copied into the networks' inputs; `ddpg::device_obs_applies`) against the CPU
+/// update (every tensor, the TOL rule) and against the same fused update from host-built
+/// observations (`FusedQ::device_obs = false`: within 1e-3 of the step, bit-identical where the
+/// device's observations are, as on lavapipe), DDPG, TD3 (two updates), SAC and DDPG with 3-step
+/// returns. It must not fall back silently: every update is counted in
+/// `FusedQ::device_obs_updates` and uploads less than a fifth of the host path's bytes; with
+/// observation normalisation (the boundary: the passes read host-normalised observations) none
+/// is. Still one readback per update, and a second device run bit-identical.
+#[test]
+fn fused_updates_observe_the_sampled_slots_on_the_device() {
+    let Some(ctx) = common::gpu("fused_updates_observe_the_sampled_slots_on_the_device") else {
+        return;
+    };
+    let envs = 6;
+    let cases = [
+        ("ddpg", Algo::Ddpg, 1),
+        ("td3", Algo::Td3, 1),
+        ("sac", Algo::Sac, 1),
+        ("ddpg 3-step", Algo::Ddpg, 3),
+        ("ddpg obs_norm", Algo::Ddpg, 1),
+    ];
+    for (case, algo, n_step) in cases {
+        let (mut cfg, mut l0, replay, rng0) = setup(algo, false, envs);
+        cfg.train.n_step = n_step;
+        let obs_norm = case.ends_with("obs_norm");
+        if obs_norm {
+            fold_replay_stats(&cfg, &mut l0, &replay);
+        }
+        let updates = cfg.train.updates_per_iter as u64;
+        let (mut cpu, mut rc) = (l0.clone(), rng0);
+        let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
+        let run = |device_obs: bool| {
+            let (mut g, mut r) = (l0.clone(), rng0);
+            g.use_device(&ctx).unwrap();
+            g.fused.as_ref().unwrap().lock().device_obs = device_obs;
+            let losses = update(&cfg, &mut g, &replay, &mut r, envs);
+            let mut c = rc;
+            assert_eq!(c.below(1 << 40), r.below(1 << 40), "{case}");
+            let (t, on_dev) = {
+                let f = g.fused.as_ref().unwrap().lock();
+                (f.transfers, f.device_obs_updates)
+            };
+            (g, losses, t, on_dev)
+        };
+        let (dev, ld, td, on_dev) = run(true);
+        let (host, lh, th, on_host) = run(false);
+        let worst = check_tensors(case, &cpu, &dev, &l0, TOL);
+        check_losses(case, &lc, &ld, None);
+        assert_eq!(on_host, 0, "{case}");
+        // One readback per update (with observation normalisation one per phase: Adam on the host).
+        let per = if obs_norm { 2 } else { 1 };
+        assert_eq!(
+            (td.readbacks, th.readbacks),
+            (per * updates, per * updates),
+            "{case}"
+        );
+        let identical = dev
+            .slots()
+            .iter()
+            .zip(host.slots())
+            .all(|(a, b)| a.p == b.p && a.target == b.target);
+        println!(
+            "{case}: worst tensor {} at {:.2e} of its step; upload bytes per update {} (device obs) / {} (host obs), uploads {} / {}; device vs host obs bit-identical: {identical}",
+            worst.1,
+            worst.0,
+            td.upload_bytes / updates,
+            th.upload_bytes / updates,
+            td.uploads / updates,
+            th.uploads / updates,
+        );
+        if obs_norm {
+            // The boundary: normalised observations are the host's.
+            assert_eq!((on_dev, td), (0, th), "{case}");
+            continue;
+        }
+        assert_eq!(on_dev, updates, "{case}: fell back to host observations");
+        // The bytes, exactly: per update the host path uploads `s` and `s'` (`self_feat` twice,
+        // for W_q and W_s), the device path the compact states of 2 S envs (slot index; x, y,
+        // energy, chi; live positions; n_tk, cov_count) and the grid's PoI layout once.
+        let (s, n, k) = (
+            cfg.train.batch_slots as u64,
+            cfg.env.num_uavs as u64,
+            cfg.env.num_pois as u64,
+        );
+        let m = (n - 1).max(1);
+        let host_obs = 2 * s * 4 * (2 * 5 * n + 5 * n * m + n * m + 4 * k + n * k);
+        let e = 2 * s;
+        let states = 4 * e + 16 * e * n + 8 * e * n + 8 * e * k;
+        assert_eq!(
+            th.upload_bytes - td.upload_bytes,
+            updates * (host_obs - states) - 8 * e * k,
+            "{case}: {} bytes uploaded, {} with host observations",
+            td.upload_bytes,
+            th.upload_bytes
+        );
+        check_tensors(
+            &format!("{case} device vs host obs"),
+            &host,
+            &dev,
+            &l0,
+            1e-3,
+        );
+        assert_eq!(ld.len(), lh.len());
+        // Determinism: the same update again, bit-identical.
+        let (again, la, _, _) = run(true);
+        assert_eq!(la, ld, "{case} losses not deterministic");
+        for (a, b) in again.slots().iter().zip(dev.slots()) {
+            assert!(
+                a.p == b.p && a.target == b.target && a.adam.m == b.adam.m,
+                "{case} not deterministic"
+            );
+        }
+    }
+}
+
 /// PPO's fused minibatch step (`gpu::nn_ppo`: both networks' passes, the clipped surrogate's
 /// and the value loss's gradients as `ppo_loss.wgsl` kernels, one submission and one readback a
 /// step; the rollout's three passes in one more) against the CPU update: every tensor as above,

@@ -14,6 +14,7 @@ use super::{
     GpuContext, GpuError, Kernel,
 };
 use crate::config::Config;
+use crate::env::slot_state::SlotBatch;
 use crate::env::{nbr_slots, EnvBatch, EpisodeMetrics, ObsBatch, POI_FEAT, UAV_FEAT};
 use std::sync::Arc;
 
@@ -70,6 +71,7 @@ pub mod plane {
     pub const EU_PLANES: usize = wgsl_u32(SRC, "EU_PLANES");
     pub const CTRL_T: usize = wgsl_u32(SRC, "CTRL_T");
     pub const CTRL_ERROR: usize = wgsl_u32(SRC, "CTRL_ERROR");
+    pub const CTRL_T_ENV: usize = wgsl_u32(SRC, "CTRL_T_ENV");
     pub const ERR_MAXN: usize = wgsl_u32(SRC, "ERR_MAXN");
 }
 use plane::*;
@@ -264,6 +266,12 @@ pub struct GpuEnv {
     uav_live: wgpu::Buffer,
     kernels: Vec<(Arc<Kernel>, wgpu::BindGroup)>,
     obs: Option<Obs>,
+    /// A replay batch ([`GpuEnv::replay_batch`]): each env's slot index at
+    /// `ctrl[CTRL_T_ENV + e]`, read by `observe_env`.
+    t_env: bool,
+    /// The PoI layouts last uploaded by [`GpuEnv::upload_slots`] (`[E, K]` x, then y): a batch
+    /// with the same (every batch of a grid layout) does not upload them again.
+    slot_layout: Option<(Vec<f32>, Vec<f32>)>,
     /// Binding limit the observation tiles are sized for (the adapter's unless a test lowers it
     /// with [`GpuEnv::set_obs_binding_limit`]).
     obs_binding_limit: Option<u64>,
@@ -284,6 +292,24 @@ impl GpuEnv {
         cfg: &Config,
         envs: usize,
         debug_links: bool,
+    ) -> Result<Self, GpuError> {
+        Self::build(ctx, cfg, envs, debug_links, false)
+    }
+
+    /// A batch of `envs` sampled replay slots of `cfg`'s scenario, to be observed, not stepped:
+    /// [`GpuEnv::upload_slots`] writes their states (each env at its own slot index and PoI
+    /// layout) and [`GpuEnv::observe`] / `Stage::Observe` observes them with the env's own
+    /// `observe_env` (the learner's minibatch observations on the device, `gpu::nn_fused`).
+    pub fn replay_batch(ctx: &GpuContext, cfg: &Config, envs: usize) -> Result<Self, GpuError> {
+        Self::build(ctx, cfg, envs, false, true)
+    }
+
+    fn build(
+        ctx: &GpuContext,
+        cfg: &Config,
+        envs: usize,
+        debug_links: bool,
+        t_env: bool,
     ) -> Result<Self, GpuError> {
         if envs == 0 {
             return Err(GpuError::Invalid {
@@ -358,7 +384,10 @@ impl GpuEnv {
             dims: d,
             params,
             params_buf,
-            ctrl: st("ctrl", 16),
+            ctrl: st(
+                "ctrl",
+                4 * (CTRL_T_ENV as u64 + if t_env { e64 } else { 0 }),
+            ),
             actions: st("actions", e64 * n64 * 8),
             uav_f: st("uav_f", UF_PLANES as u64 * e64 * n64 * 4),
             uav_u: st("uav_u", UU_PLANES as u64 * e64 * n64 * 4),
@@ -372,6 +401,8 @@ impl GpuEnv {
             host,
             kernels: Vec::new(),
             obs: None,
+            t_env,
+            slot_layout: None,
             obs_binding_limit: None,
             transfers: Transfers::default(),
         };
@@ -474,6 +505,8 @@ impl GpuEnv {
     /// Uploads the whole host mirror (tests set arbitrary states this way). `alive` is derived
     /// from the energies, as `move_uavs` would.
     pub fn upload_state(&mut self) {
+        // It overwrites the PoI positions.
+        self.slot_layout = None;
         let h = &self.host;
         let (en, ek, e) = (
             (self.dims.envs * self.dims.n) as u64 * 4,
@@ -481,15 +514,7 @@ impl GpuEnv {
             self.dims.envs as u64 * 4,
         );
         let alive: Vec<u32> = h.energy.iter().map(|&x| u32::from(x > 0.0)).collect();
-        let live: Vec<[f32; 2]> = (0..h.x.len())
-            .map(|i| {
-                if h.energy[i] > 0.0 {
-                    [h.x[i], h.y[i]]
-                } else {
-                    [FAR, FAR]
-                }
-            })
-            .collect();
+        let live = live_positions(&h.x, &h.y, &h.energy);
         let t = &mut self.transfers;
         let c = &self.ctx;
         for (pl, v) in [
@@ -527,6 +552,53 @@ impl GpuEnv {
         buffers::upload(c, &self.env_u, e, &h.ep_lost, t);
         buffers::upload(c, &self.env_u, 2 * e, &h.ep_depleted, t);
         buffers::upload(c, &self.ctrl, 0, &[h.t, 0, 0, 0], t);
+    }
+
+    /// Uploads the states of a batch of sampled slots into a [`GpuEnv::replay_batch`] (what
+    /// `observe_env` reads: positions, energies, `chi`, the live positions derived from them as
+    /// `move_uavs` would, PoI layouts, counts and each env's slot index: 10 uploads,
+    /// [`SlotBatch::bytes`] + `8 E N` bytes, or 8 uploads and `8 E K` bytes less when the PoI
+    /// layouts are those already on the device, as they always are with a grid layout). The host
+    /// mirror and [`GpuEnv::reset`]'s state are not touched.
+    pub fn upload_slots(&mut self, s: &SlotBatch) -> Result<(), GpuError> {
+        let d = self.dims;
+        let bad = |reason: String| GpuError::Invalid {
+            what: "upload_slots".into(),
+            reason,
+        };
+        if !self.t_env {
+            return Err(bad("the env was not built by GpuEnv::replay_batch".into()));
+        }
+        if (s.envs, s.n, s.k) != (d.envs, d.n, d.k) || !s.is_consistent() {
+            return Err(bad(format!(
+                "a batch of {} envs of N = {}, K = {} (arrays consistent: {}) for {} envs of N = {}, K = {}",
+                s.envs,
+                s.n,
+                s.k,
+                s.is_consistent(),
+                d.envs,
+                d.n,
+                d.k
+            )));
+        }
+        let live = live_positions(&s.x, &s.y, &s.energy);
+        let (en, ek) = ((d.envs * d.n) as u64 * 4, (d.envs * d.k) as u64 * 4);
+        let (c, t) = (&self.ctx, &mut self.transfers);
+        for (pl, v) in [(UF_X, &s.x), (UF_Y, &s.y), (UF_ENERGY, &s.energy)] {
+            buffers::upload(c, &self.uav_f, pl as u64 * en, v, t);
+        }
+        buffers::upload(c, &self.uav_u, UU_CHI as u64 * en, &s.chi, t);
+        buffers::upload(c, &self.uav_live, 0, &live, t);
+        let same = |l: &(Vec<f32>, Vec<f32>)| l.0 == s.poi_x && l.1 == s.poi_y;
+        if !self.slot_layout.as_ref().is_some_and(same) {
+            buffers::upload(c, &self.poi_f, PF_X as u64 * ek, &s.poi_x, t);
+            buffers::upload(c, &self.poi_f, PF_Y as u64 * ek, &s.poi_y, t);
+            self.slot_layout = Some((s.poi_x.clone(), s.poi_y.clone()));
+        }
+        buffers::upload(c, &self.poi_u, PU_NTK as u64 * ek, &s.n_tk, t);
+        buffers::upload(c, &self.poi_u, PU_COV as u64 * ek, &s.cov_count, t);
+        buffers::upload(c, &self.ctrl, CTRL_T_ENV as u64 * 4, &s.t, t);
+        Ok(())
     }
 
     /// Uploads `[E, N, 2]` actions for the next slot.
@@ -991,7 +1063,7 @@ impl GpuEnv {
             let tile = observe_env::ObsTile {
                 env0: env0 as u32,
                 envs: envs as u32,
-                pad0: 0,
+                t_env: u32::from(self.t_env),
                 pad1: 0,
             };
             let uniform = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
@@ -1040,6 +1112,16 @@ impl GpuEnv {
             k_poi,
         })
     }
+}
+
+/// The `uav_live` plane of UAVs at `x`, `y` with `energy`: the position of each alive one,
+/// `FAR` otherwise (what `move_uavs` and `uav_energy` write).
+fn live_positions(x: &[f32], y: &[f32], energy: &[f32]) -> Vec<[f32; 2]> {
+    x.iter()
+        .zip(y)
+        .zip(energy)
+        .map(|((&x, &y), &e)| if e > 0.0 { [x, y] } else { [FAR, FAR] })
+        .collect()
 }
 
 /// `[E, K, N]` 0/1 to `[E, K, ceil(N/32)]` bit words.

@@ -33,12 +33,15 @@
 //! kernel's fixed-order sum over the batch: the same inputs give bit-identical results.
 
 use super::buffers::{storage, submit_and_read, upload, Transfers};
+use super::env::{GpuEnv, Stage};
 use super::nn_adam::AdamGpu;
 use super::nn_loss::LossOp;
 use super::nn_net::GpuNet;
 use super::nn_passes::{add_transfers, max_chunk_envs};
 use super::rollout_actions::RolloutActions;
 use super::{GpuContext, GpuError};
+use crate::env::slot_state::SlotBatch;
+use crate::env::Params;
 use crate::nn::{Adam, Net, ObsRef};
 
 /// The buffers of one batch size.
@@ -72,6 +75,11 @@ struct Batch {
     pretanh: Option<Pretanh>,
     /// Phase 1 ran on the batch now on the device (phase 2 reads its observations).
     critic_done: bool,
+    /// The observations of `s` (envs `0..S`) and `s'` (`S..2S`) built on the device from the
+    /// sampled slots' states ([`BatchObs::Slots`]), made at the first such update.
+    obs_env: Option<GpuEnv>,
+    /// This update's observations are `obs_env`'s: phase 1 records the observe and the copies.
+    from_slots: bool,
 }
 
 /// TD3's additions: the second critic and target critic, its MSE gradient, its Adam step, and
@@ -130,6 +138,42 @@ pub struct FusedQ {
     /// host between [`FusedQ::critic_pass`] and [`FusedQ::actor_pass`] (DDPG only; TD3 then
     /// runs pass by pass), for measuring the one against the other (`benches/gpu_update.rs`).
     pub device_adam: bool,
+    /// Build the minibatch observations on the device from the sampled slots' compact states
+    /// where the update allows it (the default; `train::ddpg::device_obs_applies`). `false`:
+    /// always from the host's observations (for measuring the one against the other).
+    pub device_obs: bool,
+    /// Updates whose observations were built on the device ([`BatchObs::Slots`]).
+    pub device_obs_updates: u64,
+}
+
+/// Where an update's observations come from.
+// Two borrowed views against two references, built once per update: boxing would only add an
+// allocation.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy)]
+pub enum BatchObs<'a> {
+    /// Built on the host (`train::replay::Replay::build_obs`) and uploaded: `s` and `s'`.
+    Host {
+        obs: ObsRef<'a, f32>,
+        next: ObsRef<'a, f32>,
+    },
+    /// The compact states of `s` (envs `0..S`) and `s'` (envs `S..2S`,
+    /// `train::replay::Replay::slot_batch`), uploaded and observed on the device by the env's
+    /// `observe_env` (a [`GpuEnv::replay_batch`] of `2 S` envs of `params`' scenario).
+    Slots {
+        states: &'a SlotBatch,
+        params: &'a Params,
+    },
+}
+
+impl BatchObs<'_> {
+    /// Slots (envs) in the batch.
+    pub fn slots(&self) -> usize {
+        match self {
+            BatchObs::Host { obs, .. } => obs.envs,
+            BatchObs::Slots { states, .. } => states.envs / 2,
+        }
+    }
 }
 
 /// The host's side of one update: parameters, networks and the batch.
@@ -139,8 +183,7 @@ pub struct UpdateInputs<'a> {
     /// The actor and critic networks (shapes; the targets have the same).
     pub nets: (&'a Net, &'a Net),
     /// States `s` and next states `s'` of the batch's slots.
-    pub obs: ObsRef<'a, f32>,
-    pub next: ObsRef<'a, f32>,
+    pub obs: BatchObs<'a>,
     /// Replay actions and rewards per agent, bootstrap discounts and done flags per slot.
     pub act: &'a [f32],
     pub rew: &'a [f32],
@@ -198,6 +241,8 @@ impl FusedQ {
             cur: None,
             transfers: Transfers::default(),
             device_adam: true,
+            device_obs: true,
+            device_obs_updates: 0,
         }
     }
 
@@ -393,6 +438,8 @@ impl FusedQ {
                 bc,
                 pretanh,
                 critic_done: false,
+                obs_env: None,
+                from_slots: false,
             });
         }
         self.cur
@@ -414,12 +461,14 @@ impl FusedQ {
                 reason: "twin critics step on the device only (FusedQ::update)".into(),
             });
         }
-        let b = self.batch(x.nets, x.obs.envs, (false, false), x.objective())?;
+        let b = self.batch(x.nets, x.obs.slots(), (false, false), x.objective())?;
         let agents = b.ga.b;
         b.critic_done = false;
+        b.ensure_obs_env(&ctx, x)?;
         let before = net_transfers(b);
         let mut t = Transfers::default();
         b.upload_phase1(&ctx, x, &mut t)?;
+        let on_device = u64::from(b.from_slots);
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         b.record_phase1(&ctx, &mut enc)?;
         let mut out = CriticOut {
@@ -437,6 +486,7 @@ impl FusedQ {
         b.critic_done = true;
         let after = net_transfers(b);
         self.add(t, before, after);
+        self.device_obs_updates += on_device;
         Ok(out)
     }
 
@@ -491,11 +541,18 @@ impl FusedQ {
     ) -> Result<FusedOut, GpuError> {
         let ctx = self.ctx.clone();
         let sac = x.twin.as_ref().is_some_and(|w| w.sac.is_some());
-        let b = self.batch(x.nets, x.obs.envs, (x.twin.is_some(), sac), x.objective())?;
+        let b = self.batch(
+            x.nets,
+            x.obs.slots(),
+            (x.twin.is_some(), sac),
+            x.objective(),
+        )?;
         b.critic_done = false;
+        b.ensure_obs_env(&ctx, x)?;
         let before = net_transfers(b);
         let mut t = Transfers::default();
         b.upload_phase1(&ctx, x, &mut t)?;
+        let on_device = u64::from(b.from_slots);
         b.adam.upload_state(&ctx, critic_adam, x.params.2, &mut t)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         b.record_phase1(&ctx, &mut enc)?;
@@ -606,6 +663,7 @@ impl FusedQ {
         }
         let after = net_transfers(b);
         self.add(t, before, after);
+        self.device_obs_updates += on_device;
         Ok(out)
     }
 
@@ -691,11 +749,14 @@ impl Batch {
         t: &mut Transfers,
     ) -> Result<(), GpuError> {
         let (actor_target, critic_target, critic) = x.params;
-        let (obs, next, act) = (x.obs, x.next, x.act);
+        let act = x.act;
         let (rew, disc, done) = (x.rew, x.disc, x.done);
         let (slots, agents) = (self.slots, self.ga.b);
-        if obs.envs != slots
-            || next.envs != slots
+        let next_envs = match x.obs {
+            BatchObs::Host { obs, next } => (obs.envs == slots).then_some(next.envs),
+            BatchObs::Slots { states, .. } => Some(states.envs.saturating_sub(slots)),
+        };
+        if next_envs != Some(slots)
             || rew.len() != agents
             || disc.len() != slots
             || done.len() != slots
@@ -703,19 +764,38 @@ impl Batch {
             return Err(GpuError::Invalid {
                 what: "fused DDPG batch".into(),
                 reason: format!(
-                    "{} rewards, {} discounts, {} done flags, {} next states for {slots} slots of {agents} agents",
+                    "{} rewards, {} discounts, {} done flags, {} states for {slots} slots of {agents} agents",
                     rew.len(),
                     disc.len(),
                     done.len(),
-                    next.envs
+                    match x.obs {
+                        BatchObs::Host { obs, next } => format!("{} + {}", obs.envs, next.envs),
+                        BatchObs::Slots { states, .. } => format!("{} (s and s')", states.envs),
+                    }
                 ),
             });
         }
         self.ga.upload_params(ctx, actor_target)?;
-        self.ga.upload_obs(ctx, next, None)?;
         self.gct.upload_params(ctx, critic_target)?;
         self.gc.upload_params(ctx, critic)?;
-        self.gc.upload_obs(ctx, obs, Some(act))?;
+        match (x.obs, self.obs_env.as_mut()) {
+            (BatchObs::Host { obs, next }, _) => {
+                self.ga.upload_obs(ctx, next, None)?;
+                self.gc.upload_obs(ctx, obs, Some(act))?;
+                self.from_slots = false;
+            }
+            (BatchObs::Slots { states, .. }, Some(env)) => {
+                env.upload_slots(states)?;
+                self.gc.upload_act(ctx, act)?;
+                self.from_slots = true;
+            }
+            (BatchObs::Slots { .. }, None) => {
+                return Err(GpuError::Invalid {
+                    what: "fused update observations".into(),
+                    reason: "the device observation batch is missing".into(),
+                })
+            }
+        }
         upload(ctx, &self.r, 0, rew, t);
         upload(ctx, &self.disc, 0, disc, t);
         upload(ctx, &self.done, 0, done, t);
@@ -748,12 +828,47 @@ impl Batch {
         Ok(())
     }
 
-    /// Records phase 1: the targets and the critic's forward and backward.
+    /// For [`BatchObs::Slots`], the device observation batch of `2 S` envs (made once per
+    /// batch size: set-up, not an update's traffic), its buffers checked against the networks'
+    /// inputs.
+    fn ensure_obs_env(&mut self, ctx: &GpuContext, x: &UpdateInputs<'_>) -> Result<(), GpuError> {
+        let BatchObs::Slots { params, .. } = x.obs else {
+            return Ok(());
+        };
+        if self.obs_env.is_some() {
+            return Ok(());
+        }
+        let mut env = GpuEnv::replay_batch(ctx, &params.cfg, 2 * self.slots)?;
+        env.prepare_observe()?;
+        let bufs = env
+            .obs_buffers()
+            .ok_or_else(|| GpuError::Wgpu("replay batch observations missing".into()))?;
+        self.gc.check_obs_window(bufs, 0)?;
+        self.ga.check_obs_window(bufs, self.slots)?;
+        self.obs_env = Some(env);
+        Ok(())
+    }
+
+    /// Records phase 1: (with [`BatchObs::Slots`]) the observations of `s` and `s'` on the
+    /// device, copied into the critic's and the actor's inputs, then the targets and the
+    /// critic's forward and backward.
     fn record_phase1(
-        &self,
+        &mut self,
         ctx: &GpuContext,
         enc: &mut wgpu::CommandEncoder,
     ) -> Result<(), GpuError> {
+        if self.from_slots {
+            let env = self
+                .obs_env
+                .as_mut()
+                .ok_or_else(|| GpuError::Wgpu("replay batch missing".into()))?;
+            env.record_stages(enc, &[Stage::Observe])?;
+            let bufs = env
+                .obs_buffers()
+                .ok_or_else(|| GpuError::Wgpu("replay batch observations missing".into()))?;
+            self.gc.record_obs_copy_at(enc, bufs, 0);
+            self.ga.record_obs_copy_at(enc, bufs, self.slots);
+        }
         self.ga.record_forward(ctx, enc)?;
         // The target critic reads the target actor's actions and states where they are.
         self.gct.record_obs_from(enc, &self.ga)?;
@@ -856,9 +971,11 @@ fn net_transfers(b: &Batch) -> Transfers {
         .twin
         .iter()
         .flat_map(|w| [w.gct2.transfers, w.gc2.transfers]);
+    let env = b.obs_env.iter().map(|e| e.transfers());
     for t in [b.ga.transfers, b.gct.transfers, b.gc.transfers]
         .into_iter()
         .chain(twin)
+        .chain(env)
     {
         s += t;
     }

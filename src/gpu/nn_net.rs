@@ -346,6 +346,77 @@ impl GpuNet {
         }
     }
 
+    /// The network's observation inputs as the five [`crate::env::ObsBatch`] arrays (the first
+    /// of `self_feat`'s two copies) and each one's bytes per env.
+    fn obs_windows(&self) -> [(&wgpu::Buffer, u64); 5] {
+        let e = self.envs.max(1) as u64;
+        [
+            &self.lin_q.x,
+            &self.att_u.ent,
+            &self.att_u.mask,
+            &self.att_p.ent,
+            &self.att_p.mask,
+        ]
+        .map(|b| (b, b.size() / e))
+    }
+
+    /// Checks that observation buffers of a larger batch in the layout of
+    /// [`crate::env::ObsBatch`] (a [`crate::gpu::GpuEnv::replay_batch`]'s) hold envs `env0 ..
+    /// env0 + envs` of this network's inputs, for [`GpuNet::record_obs_copy_at`].
+    pub fn check_obs_window(&self, obs: &[wgpu::Buffer; 5], env0: usize) -> Result<(), GpuError> {
+        for (i, (b, (_, per_env))) in obs.iter().zip(self.obs_windows()).enumerate() {
+            let want = (env0 + self.envs) as u64 * per_env;
+            if b.size() < want || b.size() % per_env.max(1) != 0 {
+                return Err(GpuError::Invalid {
+                    what: "GpuNet obs window".into(),
+                    reason: format!(
+                        "buffer {i} has {} bytes, not whole envs of {per_env} bytes up to env {}",
+                        b.size(),
+                        env0 + self.envs
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Records device copies of envs `env0 .. env0 + envs` of observation buffers (checked by
+    /// [`GpuNet::check_obs_window`]) into the network's inputs.
+    pub fn record_obs_copy_at(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        obs: &[wgpu::Buffer; 5],
+        env0: usize,
+    ) {
+        let [self_feat, nbr_feat, nbr_mask, poi_feat, poi_mask] = obs;
+        let e0 = env0 as u64;
+        for (src, (dst, per_env)) in [self_feat, nbr_feat, nbr_mask, poi_feat, poi_mask]
+            .into_iter()
+            .zip(self.obs_windows())
+        {
+            enc.copy_buffer_to_buffer(src, e0 * per_env, dst, 0, dst.size());
+        }
+        // `self_feat` feeds both W_q and W_s.
+        let (dst, per_env) = (&self.lin_s.x, self.obs_windows()[0].1);
+        enc.copy_buffer_to_buffer(self_feat, e0 * per_env, dst, 0, dst.size());
+    }
+
+    /// Uploads a Q critic's action input alone (its observations come from the device).
+    pub fn upload_act(&mut self, ctx: &GpuContext, actions: &[f32]) -> Result<(), GpuError> {
+        if actions.len() != self.b * self.net.act_in() {
+            return Err(GpuError::Invalid {
+                what: "GpuNet actions".into(),
+                reason: format!(
+                    "{} action values, expected {}",
+                    actions.len(),
+                    self.b * self.net.act_in()
+                ),
+            });
+        }
+        upload(ctx, &self.act, 0, actions, &mut self.transfers);
+        Ok(())
+    }
+
     /// Backward pass after [`GpuNet::forward`], from `d_out = dL/d out` (`[B, out_dim]`).
     pub fn backward(&mut self, ctx: &GpuContext, d_out: &[f32]) -> Result<(), GpuError> {
         if d_out.len() != self.b * self.net.out_dim() {

@@ -32,11 +32,13 @@ pub static SHADER: Shader = Shader {
 
 super::kernel::uniform_struct! {
     /// The tile uniform of `observe_env` (`struct ObsTile` in the shader): envs
-    /// `env0 .. env0 + envs` of the batch, written at tile-local indices of the bound windows.
+    /// `env0 .. env0 + envs` of the batch, written at tile-local indices of the bound windows;
+    /// `t_env = 1`: each env's own slot index (`ctrl[CTRL_T_ENV + e]`, a replay batch), else
+    /// the batch's `ctrl[CTRL_T]`.
     pub struct ObsTile {
         pub env0: u32,
         pub envs: u32,
-        pub pad0: u32,
+        pub t_env: u32,
         pub pad1: u32,
     }
 }

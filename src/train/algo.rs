@@ -124,6 +124,8 @@ pub fn update(
             }
             let train_actor = c.iter >= t.actor_delay_iters;
             let mut all = Vec::with_capacity(t.updates_per_iter as usize);
+            // The fused device update observes the sampled slots itself where it can.
+            batch.device_obs = ddpg::device_obs_applies(l, t.batch_slots as usize, t);
             for _ in 0..t.updates_per_iter {
                 let n_step = (t.n_step as usize, c.envs, t.gamma);
                 batch.sample_n(replay, c.p, t.batch_slots as usize, n_step, rng);

@@ -19,7 +19,7 @@ use super::batch::Batch;
 use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
 use crate::gpu::nn_fused::{
-    ActorSquares, CriticState, FusedOut, SacInputs, TwinInputs, UpdateInputs,
+    ActorSquares, BatchObs, CriticState, FusedOut, SacInputs, TwinInputs, UpdateInputs,
 };
 use crate::nn::NnError;
 
@@ -99,8 +99,8 @@ pub fn sq_err_sum(q: &[f32], y: &[f32]) -> f32 {
 
 /// The bootstrap discount of each slot of `b` (`[S]`).
 pub fn slot_discounts(b: &Batch, gamma: f32) -> Vec<f32> {
-    (0..b.obs.envs)
-        .map(|s| b.discount(s * b.obs.n, gamma))
+    (0..b.slots())
+        .map(|s| b.discount(s * b.uavs(), gamma))
         .collect()
 }
 
@@ -219,6 +219,7 @@ pub fn update(
     if fused_applies(l, b, t) {
         return fused_update(l, b, t, train_actor);
     }
+    b.require_host_obs()?;
     // Targets from the target actor and critic.
     let mut a2 = Vec::new();
     l.actor.forward_target(&b.next, None, &mut a2)?;
@@ -226,7 +227,7 @@ pub fn update(
     l.critic.forward_target(&b.next, Some(&a2), &mut q2)?;
     let mut y = Vec::new();
     let disc = slot_discounts(b, t.gamma);
-    td_target(&q2, None, (&b.rew, &disc, &b.done), b.obs.n, &mut y);
+    td_target(&q2, None, (&b.rew, &disc, &b.done), b.uavs(), &mut y);
     let (closs, mean_q) = critic_step(l, 0, b, &y)?;
     let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
     if train_actor {
@@ -250,6 +251,11 @@ pub fn update(
 /// chunks), and for twin critics (TD3) both step plainly on the device (observation
 /// normalisation steps them on the host: per-pass path).
 pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
+    fused_applies_to(l, b.slots(), t)
+}
+
+/// [`fused_applies`] for a batch of `slots` slots (decided before sampling it).
+pub fn fused_applies_to(l: &Learner, slots: usize, t: &TrainConfig) -> bool {
     let plain_actor = l.anchor.is_none() || t.anchor_weight <= 0.0;
     let twin_ok = |device_adam: bool| {
         l.critic2
@@ -259,8 +265,22 @@ pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
     plain_actor
         && l.fused.as_ref().is_some_and(|f| {
             let f = f.lock();
-            twin_ok(f.device_adam) && f.fits(&l.actor.net, &l.critic.net, b.obs.envs)
+            twin_ok(f.device_adam) && f.fits(&l.actor.net, &l.critic.net, slots)
         })
+}
+
+/// Whether a batch of `slots` slots for [`update`] (and TD3's and SAC's) should be sampled
+/// without host observations, its `s` and `s'` observed on the device from the slots' compact
+/// states (`Batch::device_obs`, `gpu::nn_fused::BatchObs::Slots`): the update runs fused
+/// ([`fused_applies_to`]), the fused state allows it (`FusedQ::device_obs`, the default) and the
+/// networks read the raw observations (no observation normalisation: with `train.obs_norm`
+/// the passes read observations normalised on the host, `Slot::pass_obs`, so those stay host-built
+/// and uploaded). n-step returns are covered: `s'` is then the state after the last slot followed.
+pub fn device_obs_applies(l: &Learner, slots: usize, t: &TrainConfig) -> bool {
+    let raw_obs = l.slots().iter().all(|s| s.fold.is_none());
+    raw_obs
+        && fused_applies_to(l, slots, t)
+        && l.fused.as_ref().is_some_and(|f| f.lock().device_obs)
 }
 
 /// The device half of a fused DDPG / TD3 update (`gpu::nn_fused`; SAC's: [`fused_passes`]),
@@ -326,11 +346,24 @@ pub fn fused_passes(
         l.critic.pass_params(&l.critic.p),
     );
     let (obs, next) = (l.critic.pass_obs(&b.obs), l.critic.pass_obs(&b.next));
+    let obs = match (b.has_host_obs(), &b.params) {
+        (true, _) => BatchObs::Host {
+            obs: (&*obs).into(),
+            next: (&*next).into(),
+        },
+        // The device observes the raw states: only without a fold (`device_obs_applies`).
+        (false, Some(params)) if l.critic.fold.is_none() && l.actor.fold.is_none() => {
+            BatchObs::Slots {
+                states: &b.states,
+                params,
+            }
+        }
+        _ => return Err(UpdateError::Missing("the batch's observations or states")),
+    };
     let x = UpdateInputs {
         params: (&actor_target, &critic_target, &critic_p),
         nets: (&l.actor.net, &l.critic.net),
-        obs: (&*obs).into(),
-        next: (&*next).into(),
+        obs,
         act: &b.act,
         rew: &b.rew,
         disc: &disc,

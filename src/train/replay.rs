@@ -7,7 +7,7 @@
 //! Bytes per slot: `2 * (16 N + 3 K) + 12 N + 13` (877 B at N = 6, K = 100), against
 //! `2 * 4 * (5 + 30 + 5 + 400 + 100) * N ≈ 26 kB` for padded observations.
 
-use crate::env::{layout, observe_env, EnvBatch, ObsBatch, Params};
+use crate::env::{layout, observe_env, slot_state::SlotBatch, EnvBatch, ObsBatch, Params};
 use crate::train::rng::SplitMix64;
 use std::io::{Read, Write};
 use std::path::Path;
@@ -288,7 +288,6 @@ impl Replay {
         );
         scratch.ensure(n, k);
         let nb = crate::env::nbr_slots(n);
-        let ec = &p.cfg.env;
         for (r, &s) in idx.iter().enumerate() {
             let (uav, cov, ntk) = if next {
                 (&self.uav_next, &self.cov_next, &self.ntk_next)
@@ -306,26 +305,7 @@ impl Replay {
                 scratch.cov[kk] = cov[s * k + kk] as u32;
                 scratch.ntk[kk] = ntk[s * k + kk] as u32;
             }
-            // The grid does not depend on the seed: drawn once. Random layouts: per episode seed.
-            let grid = ec.layout == crate::config::Layout::Grid;
-            let stale = if grid {
-                !scratch.layout_fixed
-            } else {
-                scratch.layout_seed != Some(self.seed[s])
-            };
-            if stale {
-                layout::place_pois(
-                    ec.layout,
-                    p.side,
-                    ec.clusters,
-                    ec.cluster_sigma_m,
-                    self.seed[s],
-                    &mut scratch.px,
-                    &mut scratch.py,
-                );
-                scratch.layout_seed = Some(self.seed[s]);
-                scratch.layout_fixed = grid;
-            }
+            self.layout_into(p, s, scratch);
             let t = self.t[s] + u32::from(next);
             observe_env(
                 p,
@@ -344,6 +324,79 @@ impl Replay {
                 &mut obs.poi_feat[r * k * 4..(r + 1) * k * 4],
                 &mut obs.poi_mask[r * n * k..(r + 1) * n * k],
             );
+        }
+    }
+
+    /// The compact states of the sampled slots for observing them on the device
+    /// ([`SlotBatch`], `gpu::GpuEnv::upload_slots`): envs `0..S` the states before slots `idx`,
+    /// envs `S..2S` the states after slots `next_idx` (`S = idx.len() = next_idx.len()`), each
+    /// with its slot index and its episode's PoI layout, exactly what [`Replay::build_obs`] hands
+    /// `observe_env` for the same slots.
+    pub fn slot_batch(
+        &self,
+        p: &Params,
+        (idx, next_idx): (&[usize], &[usize]),
+        out: &mut SlotBatch,
+        scratch: &mut ObsScratch,
+    ) -> Result<(), ReplayError> {
+        let (n, k, s) = (self.n, self.k, idx.len());
+        if next_idx.len() != s || idx.iter().chain(next_idx).any(|&i| i >= self.cap) {
+            return Err(ReplayError::Shape(format!(
+                "slot_batch: {} next slots for {s} slots, capacity {}",
+                next_idx.len(),
+                self.cap
+            )));
+        }
+        out.ensure(2 * s, n, k);
+        scratch.ensure(n, k);
+        for (r, next) in (0..2 * s).map(|r| (r, r >= s)) {
+            let slot = if next { next_idx[r - s] } else { idx[r] };
+            let (uav, cov, ntk) = if next {
+                (&self.uav_next, &self.cov_next, &self.ntk_next)
+            } else {
+                (&self.uav, &self.cov, &self.ntk)
+            };
+            let u = &uav[slot * n * UAV_F..(slot + 1) * n * UAV_F];
+            for i in 0..n {
+                out.x[r * n + i] = u[i * UAV_F];
+                out.y[r * n + i] = u[i * UAV_F + 1];
+                out.energy[r * n + i] = u[i * UAV_F + 2];
+                out.chi[r * n + i] = u[i * UAV_F + 3] as u32;
+            }
+            for kk in 0..k {
+                out.cov_count[r * k + kk] = cov[slot * k + kk] as u32;
+                out.n_tk[r * k + kk] = ntk[slot * k + kk] as u32;
+            }
+            self.layout_into(p, slot, scratch);
+            out.poi_x[r * k..(r + 1) * k].copy_from_slice(&scratch.px);
+            out.poi_y[r * k..(r + 1) * k].copy_from_slice(&scratch.py);
+            out.t[r] = self.t[slot] + u32::from(next);
+        }
+        Ok(())
+    }
+
+    /// Draws slot `s`'s PoI layout into `scratch` unless it holds it already.
+    fn layout_into(&self, p: &Params, s: usize, scratch: &mut ObsScratch) {
+        let ec = &p.cfg.env;
+        // The grid does not depend on the seed: drawn once. Random layouts: per episode seed.
+        let grid = ec.layout == crate::config::Layout::Grid;
+        let stale = if grid {
+            !scratch.layout_fixed
+        } else {
+            scratch.layout_seed != Some(self.seed[s])
+        };
+        if stale {
+            layout::place_pois(
+                ec.layout,
+                p.side,
+                ec.clusters,
+                ec.cluster_sigma_m,
+                self.seed[s],
+                &mut scratch.px,
+                &mut scratch.py,
+            );
+            scratch.layout_seed = Some(self.seed[s]);
+            scratch.layout_fixed = grid;
         }
     }
 

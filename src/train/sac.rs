@@ -157,6 +157,7 @@ pub fn update(
     if fused_applies(l, b, t) {
         return fused_update(l, b, t, rng, (train_actor, ls));
     }
+    b.require_host_obs()?;
     // Critic targets with the current policy at s'.
     let mut mu2 = Vec::new();
     l.actor.forward(&b.next, None, &mut mu2)?;

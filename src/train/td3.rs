@@ -28,6 +28,7 @@ pub fn update(
         let noise = smoothing_noise(b.agents(), t, rng);
         return fused_update(l, b, t, &noise, train_actor);
     }
+    b.require_host_obs()?;
     let mut mu2 = Vec::new();
     l.actor.forward_target(&b.next, None, &mut mu2)?;
     // `clamp(mu'(s') + eps, -1, 1)`: the rollout's exploration step, the twin of the kernel the
@@ -43,7 +44,7 @@ pub fn update(
         .forward_target(&b.next, Some(&a2), &mut q2)?;
     let mut y = Vec::new();
     let disc = slot_discounts(b, t.gamma);
-    td_target(&q1, Some(&q2), (&b.rew, &disc, &b.done), b.obs.n, &mut y);
+    td_target(&q1, Some(&q2), (&b.rew, &disc, &b.done), b.uavs(), &mut y);
     let (c1, mean_q) = critic_step(l, 0, b, &y)?;
     let (c2, _) = critic_step(l, 1, b, &y)?;
     l.updates += 1;
