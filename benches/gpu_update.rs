@@ -2,7 +2,9 @@
 //! slots x 3 UAVs = 384 agents, sampled from a replay of one rollout): pass by pass
 //! (`GpuPasses`, 8 readbacks), fused with the critic's Adam on the host (2 readbacks) and fused
 //! with it on the device (1 readback), the CPU update for scale, and the host's minibatch
-//! sampling and observation building alone (part of every variant). Throughput in updates.
+//! sampling alone: with its observations built (the CPU and per-pass variants, and
+//! `fused_host_obs`), or with only the sampled slots' compact states gathered, which the fused
+//! variants observe on the device (`Batch::device_obs`). Throughput in updates.
 //! Without an adapter it prints why and measures nothing.
 
 use acp_gpu::config::Config;
@@ -63,11 +65,16 @@ fn gpu_update(c: &mut Criterion) {
     grp.bench_function("cpu_ddpg_batch_sample", |b| {
         b.iter(|| batch.sample_n(&replay, &p, slots, n_step, &mut rng))
     });
+    batch.device_obs = true;
+    grp.bench_function("cpu_ddpg_batch_sample_states", |b| {
+        b.iter(|| batch.sample_n(&replay, &p, slots, n_step, &mut rng))
+    });
     for name in [
         "cpu_ddpg_update",
         "gpu_ddpg_update_per_pass",
         "gpu_ddpg_update_fused_host_adam",
         "gpu_ddpg_update_fused_device_adam",
+        "gpu_ddpg_update_fused_host_obs",
     ] {
         let mut l = l0.clone();
         if name != "cpu_ddpg_update" {
@@ -77,6 +84,11 @@ fn gpu_update(c: &mut Criterion) {
                 "gpu_ddpg_update_fused_host_adam" => {
                     if let Some(f) = &l.fused {
                         f.lock().device_adam = false;
+                    }
+                }
+                "gpu_ddpg_update_fused_host_obs" => {
+                    if let Some(f) = &l.fused {
+                        f.lock().device_obs = false;
                     }
                 }
                 _ => {}
@@ -90,10 +102,12 @@ fn gpu_update(c: &mut Criterion) {
                     .expect("update")
             })
         });
-        if let Some(t) = l.transfers() {
+        // A variant the filter left out ran no update.
+        if let Some(t) = l.transfers().filter(|_| l.updates > 0) {
             eprintln!(
-                "{name}: {:.2} readbacks per update",
-                t.readbacks as f64 / l.updates as f64
+                "{name}: {:.2} readbacks, {:.0} bytes uploaded per update",
+                t.readbacks as f64 / l.updates as f64,
+                t.upload_bytes as f64 / l.updates as f64
             );
         }
     }
