@@ -338,6 +338,11 @@ fn bench_train_backend_gpu_reports_env_steps() {
     assert!(v["learner_agents_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert!(v["rollout_env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert_eq!(v["update_readbacks_per_update"].as_f64(), Some(1.0), "{v}");
+    // Its observations built on the device: 10 uploads of compact states (8 once the grid's
+    // PoI layout is there) in place of 12 of observations, so fewer than the 51 of before.
+    let uploads = v["update_uploads_per_update"].as_f64().unwrap();
+    assert!(uploads < 51.0, "{v}");
+    assert!(v["update_upload_bytes_per_update"].as_f64().unwrap() > 0.0, "{v}");
 }
 
 #[test]
