@@ -107,9 +107,4 @@ impl SlotBatch {
                 self.cov_count.len(),
             ] == [ek; 4]
     }
-
-    /// Host bytes of the state (what a device upload of it moves, less the derived `uav_live`).
-    pub fn bytes(&self) -> usize {
-        4 * (self.envs + 4 * self.envs * self.n + 4 * self.envs * self.k)
-    }
 }

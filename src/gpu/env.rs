@@ -557,7 +557,7 @@ impl GpuEnv {
     /// Uploads the states of a batch of sampled slots into a [`GpuEnv::replay_batch`] (what
     /// `observe_env` reads: positions, energies, `chi`, the live positions derived from them as
     /// `move_uavs` would, PoI layouts, counts and each env's slot index: 10 uploads,
-    /// [`SlotBatch::bytes`] + `8 E N` bytes, or 8 uploads and `8 E K` bytes less when the PoI
+    /// `4 E (1 + 6 N + 4 K)` bytes, or 8 uploads and `8 E K` bytes less when the PoI
     /// layouts are those already on the device, as they always are with a grid layout). The host
     /// mirror and [`GpuEnv::reset`]'s state are not touched.
     pub fn upload_slots(&mut self, s: &SlotBatch) -> Result<(), GpuError> {

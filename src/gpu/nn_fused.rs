@@ -281,8 +281,8 @@ impl FusedQ {
         (twin, sac): (bool, bool),
         (td3bc, pretanh, anchor): (f32, f32, f32),
     ) -> Result<&mut Batch, GpuError> {
-        // TD3+BC's alpha and the penalty's beta are baked into their kernels' uniforms: a new
-        // value, a new batch.
+        // TD3+BC's alpha, the penalty's beta and the anchor's weight are baked into their
+        // kernels' uniforms: a new value, a new batch.
         let on = |a: f32| (a > 0.0).then_some(a.to_bits());
         let key = |b: &Batch| {
             let w = b.twin.as_ref();
@@ -756,12 +756,12 @@ pub struct FusedOut {
     /// SAC with the actor: `dL/da` of the actor loss through the stepped critic `[B, 2]` (the
     /// host's log-std gradient).
     pub d_act: Option<Vec<f32>>,
-    /// With the actor: the squares of TD3+BC's and the pre-tanh penalty's terms.
+    /// With the actor: the per-entry terms of TD3+BC, the pre-tanh penalty and the anchor.
     pub squares: ActorSquares,
 }
 
-/// The per-entry squares of the actor's extra terms `[B, 2]`, read back with the actor gradient
-/// (the host sums them for `losses/anchor`: `train::ddpg::{bc_loss, pretanh_loss}`).
+/// The per-entry squares (loss terms) of the actor's extra terms `[B, 2]`, read back with the
+/// actor gradient (the host sums them for `losses/anchor`: `train::ddpg::fused_anchor`).
 #[derive(Debug, Default)]
 pub struct ActorSquares {
     /// TD3+BC's `(mu(s) - a)^2`.

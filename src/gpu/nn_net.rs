@@ -322,13 +322,7 @@ impl GpuNet {
     /// (`[self_feat, nbr_feat, nbr_mask, poi_feat, poi_mask]`, e.g.
     /// [`crate::gpu::GpuEnv::obs_buffers`]) have exactly this network's input sizes.
     pub fn check_obs_buffers(&self, obs: &[wgpu::Buffer; 5]) -> Result<(), GpuError> {
-        let want = [
-            self.lin_q.x.size(),
-            self.att_u.ent.size(),
-            self.att_u.mask.size(),
-            self.att_p.ent.size(),
-            self.att_p.mask.size(),
-        ];
+        let want = self.obs_windows().map(|(b, _)| b.size());
         for (i, (b, w)) in obs.iter().zip(want).enumerate() {
             if b.size() != w {
                 return Err(GpuError::Invalid {
@@ -344,17 +338,7 @@ impl GpuNet {
     /// [`GpuNet::check_obs_buffers`]) into the network's inputs: the same arrays
     /// [`GpuNet::upload_obs`] uploads from the host.
     pub fn record_obs_copy(&self, enc: &mut wgpu::CommandEncoder, obs: &[wgpu::Buffer; 5]) {
-        let [self_feat, nbr_feat, nbr_mask, poi_feat, poi_mask] = obs;
-        for (src, dst) in [
-            (self_feat, &self.lin_q.x),
-            (self_feat, &self.lin_s.x),
-            (nbr_feat, &self.att_u.ent),
-            (nbr_mask, &self.att_u.mask),
-            (poi_feat, &self.att_p.ent),
-            (poi_mask, &self.att_p.mask),
-        ] {
-            enc.copy_buffer_to_buffer(src, 0, dst, 0, dst.size().min(src.size()));
-        }
+        self.record_obs_copy_at(enc, obs, 0);
     }
 
     /// The network's observation inputs as the five [`crate::env::ObsBatch`] arrays (the first

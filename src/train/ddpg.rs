@@ -442,13 +442,8 @@ pub fn fused_passes(
 /// term's loss (unweighted, as [`Learner::anchor_grad`] returns it), TD3+BC's BC loss, then the
 /// pre-tanh penalty added, as [`actor_step`] adds them.
 pub fn fused_anchor(sq: &ActorSquares, agents: usize, t: &TrainConfig) -> Option<f32> {
-    let mut anchor: Option<f32> = sq.anchor.as_ref().map(|sq| {
-        let mut s = 0f32;
-        for &v in sq {
-            s += v;
-        }
-        s / agents.max(1) as f32
-    });
+    // The anchor's terms summed as TD3+BC's squares are (`bc_loss`: index order, over `B`).
+    let mut anchor: Option<f32> = sq.anchor.as_ref().map(|sq| bc_loss(sq, agents));
     if let Some(sq) = &sq.bc {
         anchor = Some(anchor.unwrap_or(0.0) + bc_loss(sq, agents));
     }

@@ -289,22 +289,9 @@ impl Replay {
         scratch.ensure(n, k);
         let nb = crate::env::nbr_slots(n);
         for (r, &s) in idx.iter().enumerate() {
-            let (uav, cov, ntk) = if next {
-                (&self.uav_next, &self.cov_next, &self.ntk_next)
-            } else {
-                (&self.uav, &self.cov, &self.ntk)
-            };
-            let u = &uav[s * n * UAV_F..(s + 1) * n * UAV_F];
-            for i in 0..n {
-                scratch.x[i] = u[i * UAV_F];
-                scratch.y[i] = u[i * UAV_F + 1];
-                scratch.e[i] = u[i * UAV_F + 2];
-                scratch.chi[i] = u[i * UAV_F + 3] as u32;
-            }
-            for kk in 0..k {
-                scratch.cov[kk] = cov[s * k + kk] as u32;
-                scratch.ntk[kk] = ntk[s * k + kk] as u32;
-            }
+            let sc = &mut *scratch;
+            let uav = (&mut sc.x[..], &mut sc.y[..], &mut sc.e[..], &mut sc.chi[..]);
+            self.unpack(s, next, uav, (&mut sc.cov[..], &mut sc.ntk[..]));
             self.layout_into(p, s, scratch);
             let t = self.t[s] + u32::from(next);
             observe_env(
@@ -351,28 +338,50 @@ impl Replay {
         scratch.ensure(n, k);
         for (r, next) in (0..2 * s).map(|r| (r, r >= s)) {
             let slot = if next { next_idx[r - s] } else { idx[r] };
-            let (uav, cov, ntk) = if next {
-                (&self.uav_next, &self.cov_next, &self.ntk_next)
-            } else {
-                (&self.uav, &self.cov, &self.ntk)
-            };
-            let u = &uav[slot * n * UAV_F..(slot + 1) * n * UAV_F];
-            for i in 0..n {
-                out.x[r * n + i] = u[i * UAV_F];
-                out.y[r * n + i] = u[i * UAV_F + 1];
-                out.energy[r * n + i] = u[i * UAV_F + 2];
-                out.chi[r * n + i] = u[i * UAV_F + 3] as u32;
-            }
-            for kk in 0..k {
-                out.cov_count[r * k + kk] = cov[slot * k + kk] as u32;
-                out.n_tk[r * k + kk] = ntk[slot * k + kk] as u32;
-            }
+            let (un, uk) = (r * n..(r + 1) * n, r * k..(r + 1) * k);
+            let uav = (
+                &mut out.x[un.clone()],
+                &mut out.y[un.clone()],
+                &mut out.energy[un.clone()],
+                &mut out.chi[un],
+            );
+            let poi = (&mut out.cov_count[uk.clone()], &mut out.n_tk[uk]);
+            self.unpack(slot, next, uav, poi);
             self.layout_into(p, slot, scratch);
             out.poi_x[r * k..(r + 1) * k].copy_from_slice(&scratch.px);
             out.poi_y[r * k..(r + 1) * k].copy_from_slice(&scratch.py);
             out.t[r] = self.t[slot] + u32::from(next);
         }
         Ok(())
+    }
+
+    /// Slot `s`'s state before it (`next`: after it) into `[N]` UAV arrays (x, y, energy, chi)
+    /// and `[K]` PoI arrays (coverage counts, `n_tk`): what [`Replay::build_obs`] and
+    /// [`Replay::slot_batch`] hand `observe_env`.
+    fn unpack(
+        &self,
+        s: usize,
+        next: bool,
+        (x, y, e, chi): (&mut [f32], &mut [f32], &mut [f32], &mut [u32]),
+        (cov_out, ntk_out): (&mut [u32], &mut [u32]),
+    ) {
+        let (n, k) = (self.n, self.k);
+        let (uav, cov, ntk) = if next {
+            (&self.uav_next, &self.cov_next, &self.ntk_next)
+        } else {
+            (&self.uav, &self.cov, &self.ntk)
+        };
+        let u = &uav[s * n * UAV_F..(s + 1) * n * UAV_F];
+        for i in 0..n {
+            x[i] = u[i * UAV_F];
+            y[i] = u[i * UAV_F + 1];
+            e[i] = u[i * UAV_F + 2];
+            chi[i] = u[i * UAV_F + 3] as u32;
+        }
+        for kk in 0..k {
+            cov_out[kk] = cov[s * k + kk] as u32;
+            ntk_out[kk] = ntk[s * k + kk] as u32;
+        }
     }
 
     /// Draws slot `s`'s PoI layout into `scratch` unless it holds it already.
