@@ -190,14 +190,151 @@ fn setup_err(e: impl std::fmt::Display) -> TrainError {
     TrainError::Setup(e.to_string())
 }
 
+/// A run directory ready to train in: the options with the backend resolved, the learner's
+/// scenario, the run's config hash and paths, and the directory's lock (held until the run ends).
+struct Run {
+    o: TrainOptions,
+    /// The scenario as the learner sees it ([`learner_config`]); evaluations use `o.cfg`.
+    learn: Config,
+    p: Params,
+    iters_per_ep: u32,
+    /// Iterations between checkpoints, a multiple of `iters_per_ep`.
+    ckpt_every: u32,
+    cfg_text: String,
+    hash: String,
+    ckpt_dir: PathBuf,
+    log_path: PathBuf,
+    /// Continue from `newest` (false: start afresh, also for `--resume` of a run stopped
+    /// before its first checkpoint).
+    resume: bool,
+    newest: Option<(u32, PathBuf)>,
+    _lock: report::rundir::DirLock,
+}
+
 /// Runs (or resumes) a training run; writes OUT/config.toml, OUT/log.jsonl,
-/// OUT/checkpoints/*.safetensors and OUT/best.safetensors.
+/// OUT/checkpoints/*.safetensors and OUT/best.safetensors. One iteration: a rollout, the
+/// update, every `eval_every` iterations an evaluation, the log, on episode boundaries a
+/// checkpoint.
 pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
-    let resolved = TrainOptions {
+    let (run, mut roll) = setup(o)?;
+    let o = &run.o;
+    let t = &o.cfg.train;
+    let t0 = Instant::now();
+    let (mut st, mut log_lines) = start(&run)?;
+
+    let mut batch = Batch::default();
+    let bar = progress_bar(o, st.iter);
+    let mut last_eval = String::new();
+    // Undiscounted return of the current training episodes, summed over envs and UAVs.
+    let mut ep_return = 0f64;
+    let run_start = Instant::now();
+    let steps_at_start = st.env_steps;
+    let updates_at_start = st.l.updates;
+    let (mut rollout_seconds, mut update_seconds) = (0f64, 0f64);
+    // `--backend gpu`: the updates' network passes on the device too.
+    if let TrainBackend::Gpu(ctx) = &o.backend {
+        st.l.use_device(ctx)?;
+    }
+    let mut interrupted = false;
+    while st.iter < o.iterations {
+        // SIGINT / SIGTERM: stop on an episode boundary, the only place a checkpoint can be.
+        if crate::signal::requested() && st.iter % run.iters_per_ep == 0 {
+            write_log(&run.log_path, &log_lines)?;
+            save_checkpoint(&st, o, &run.ckpt_dir, &run.hash)?;
+            interrupted = true;
+            break;
+        }
+        let it = st.iter;
+        if it % run.iters_per_ep == 0 {
+            start_episode(&run, it, &mut roll)?;
+            ep_return = 0.0;
+        }
+        // ---- rollout ----
+        let t_roll = Instant::now();
+        let rsum = rollout_step(&mut st, &mut roll, o, &run.p)?;
+        rollout_seconds += t_roll.elapsed().as_secs_f64();
+        ep_return += rsum;
+        let mut fields = rollout_fields(&run, &st, rsum);
+        // ---- update ----
+        let t_up = Instant::now();
+        update_step(&mut st, &mut batch, o, &run.p, &mut fields)?;
+        update_seconds += t_up.elapsed().as_secs_f64();
+        // ---- evaluation ----
+        if (it + 1) % t.eval_every == 0 {
+            let m = evaluate_step(&mut st, o, &run.hash, &mut fields)?;
+            last_eval = format!(
+                " | eval ACS {:.3} fairness {:.3} return {:.1}",
+                m.acs, m.fairness, m.ret
+            );
+        }
+        // ---- log ----
+        let el = run_start.elapsed().as_secs_f64().max(1e-9);
+        let sps = (st.env_steps - steps_at_start) as f64 / el;
+        fields.push(("time/env_steps_per_s", json!(sps)));
+        fields.push(("time/elapsed_s", json!(t0.elapsed().as_secs_f64())));
+        log_lines.push(line(&fields));
+        st.iter += 1;
+        if let Some(b) = &bar {
+            b.set_position(st.iter as u64);
+            b.set_message(format!(
+                "{:.0} env-steps/s | mean return/UAV {:.3}{last_eval}",
+                sps,
+                ep_return / (o.envs * run.p.n) as f64
+            ));
+        }
+        // ---- checkpoint (episode boundaries only) ----
+        if st.iter % run.ckpt_every == 0 || st.iter == o.iterations {
+            write_log(&run.log_path, &log_lines)?;
+            if st.iter % run.iters_per_ep == 0 {
+                save_checkpoint(&st, o, &run.ckpt_dir, &run.hash)?;
+            }
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let loop_seconds = run_start.elapsed().as_secs_f64();
+    let loop_updates = st.l.updates - updates_at_start;
+    write_log(&run.log_path, &log_lines)?;
+    if !o.out.join("best.safetensors").exists() {
+        save_actor(
+            &st.l,
+            &o.out.join("best.safetensors"),
+            &run.hash,
+            st.l.updates,
+        )?;
+    }
+    if interrupted {
+        return Err(TrainError::Interrupted {
+            out: o.out.display().to_string(),
+            iteration: st.iter,
+        });
+    }
+    let (trained, baselines) = closing_table(&run)?;
+    Ok(TrainSummary {
+        trained,
+        baselines,
+        best_score: st.best_score,
+        seconds: t0.elapsed().as_secs_f64(),
+        loop_seconds,
+        loop_env_steps: st.env_steps - steps_at_start,
+        loop_updates,
+        rollout_seconds,
+        update_seconds,
+        update_device: st.l.update_device(),
+        update_transfers: st.l.transfers(),
+        env_steps: st.env_steps,
+    })
+}
+
+/// Checks the options, builds the env batch (on the GPU its device buffers, checked against the
+/// adapter's limits), locks OUT and decides between a fresh start and a resume. Every check that
+/// can fail comes before OUT is created or changed.
+fn setup(o: &TrainOptions) -> Result<(Run, Rollouts), TrainError> {
+    let o = TrainOptions {
         cfg: resolve_defaults(&o.cfg, o.algo, o.pretrain || o.init.is_some()),
         ..o.clone()
     };
-    let o = &resolved;
     let cfg = &o.cfg;
     let t = &cfg.train;
     if o.envs == 0 {
@@ -216,7 +353,6 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             t.rollout_slots, cfg.env.slots
         )));
     }
-    // The learner's view of the scenario (PPO's penalty scale); evaluations keep `cfg`.
     let learn = learner_config(cfg, o.algo);
     let p = Params::new(&learn);
     let (n, k) = (p.n, p.k);
@@ -231,10 +367,8 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     if !o.algo.on_policy() {
         Replay::check_bytes(n, k, t.replay_bytes, o.envs)?;
     }
-    // The env batch (and on the GPU its device buffers, checked against the adapter's limits)
-    // before anything is written or pre-trained, so a batch that does not fit fails at once. It
-    // only needs the actor's shape, not its parameters.
-    let mut roll = {
+    // The env batch needs only the actor's shape, not its parameters.
+    let roll = {
         let mut probe = Learner::new(o.algo, o.arch, n, k, t, &mut SplitMix64::new(0))?;
         // A checkpoint that cannot start this run fails here, before OUT is created.
         if let Some(path) = o.init.as_ref().filter(|_| !o.resume) {
@@ -243,16 +377,16 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         Rollouts::new(&o.backend, &learn, o.envs, &probe)?
     };
     // From here on the backend is the one that runs (`auto` resolved).
-    let o = &TrainOptions {
+    let o = TrainOptions {
         backend: roll.backend().clone(),
-        ..o.clone()
+        ..o
     };
     // One writer per run directory; what a killed writer left half-written goes.
-    let _lock = report::rundir::lock(&o.out)?;
+    let lock = report::rundir::lock(&o.out)?;
     let ckpt_dir = o.out.join("checkpoints");
     report::rundir::remove_temporaries(&o.out);
     report::rundir::remove_temporaries(&ckpt_dir);
-    let cfg_text = run_config_text(o);
+    let cfg_text = run_config_text(&o);
     // The hash ignores --iterations, so a run can be resumed to go further.
     let hash = nn::config_hash(&run_config_text(&TrainOptions {
         iterations: 0,
@@ -277,111 +411,34 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     }
     report::ensure_dir(&ckpt_dir)?;
     let log_path = o.out.join("log.jsonl");
-    let t0 = Instant::now();
-
-    // ---- state: fresh or resumed ----
-    let mut log_lines: Vec<String> = Vec::new();
-    let mut st = if resume {
-        let (st, lines) = resume_run(o, newest, &log_path, &hash, n, k)?;
-        log_lines = lines;
-        st
-    } else {
-        // The backend is recorded but not hashed: a run may be resumed on another machine
-        // (it then continues with that backend's float rounding; docs/TRAINING.md).
-        let text = format!(
-            "{cfg_text}# backend = {:?}\n{CONFIG_HASH_LINE}{hash}\n",
-            o.backend
-        );
-        report::write_atomic(&o.out.join("config.toml"), text.as_bytes())?;
-        let mut rng = SplitMix64::new(o.seed);
-        let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut rng)?;
-        let (replay_envs, replay_bytes) = o.algo.replay_layout(o.envs, t, n, k);
-        let replay = Replay::with_bytes(n, k, replay_bytes, replay_envs)?;
-        // The evaluated start (the loaded or pre-trained actor) is the first candidate for
-        // best.safetensors: RL must beat it to replace it.
-        let mut start_score = f32::NEG_INFINITY;
-        if let Some(path) = &o.init {
-            init_from(&mut l, path, true)?;
-            if t.anchor() > 0.0 {
-                l.anchor = Some(l.actor.p.clone());
-            }
-            let ev = evaluate(&l, cfg)?;
-            let m = mean_metrics(&ev);
-            start_score = m.acs * m.fairness;
-            let mut f = vec![("iteration", json!(0)), ("phase", json!("init"))];
-            f.extend(eval_fields(&m));
-            log_lines.push(line(&f));
-        } else if o.pretrain {
-            let plog = std::cell::RefCell::new(Vec::new());
-            let judge = |l: &Learner, round: u32| {
-                let ev = evaluate(l, cfg).map_err(|e| UpdateError::Other(e.to_string()))?;
-                let m = mean_metrics(&ev);
-                let at = plog.borrow().len();
-                plog.borrow_mut().push(line(&[
-                    ("iteration", json!(at)),
-                    ("phase", json!("pretrain")),
-                    ("charts/clone_round", json!(round)),
-                    ("charts/clone_acs", json!(m.acs)),
-                    ("charts/clone_fairness", json!(m.fairness)),
-                    ("charts/clone_return", json!(m.ret)),
-                ]));
-                Ok(m.acs * m.fairness)
-            };
-            pretrain::pretrain(
-                &mut l,
-                &learn,
-                &mut rng,
-                |e| {
-                    let mut f = vec![
-                        ("iteration", json!(e.epoch)),
-                        ("phase", json!("pretrain")),
-                        ("losses/bc_val", json!(e.bc_val)),
-                        ("losses/td1_val", json!(e.td1_val)),
-                    ];
-                    if let Some(v) = e.bc {
-                        f.push(("losses/bc", json!(v)));
-                    }
-                    if let Some(v) = e.td1 {
-                        f.push(("losses/td1", json!(v)));
-                    }
-                    plog.borrow_mut().push(line(&f))
-                },
-                judge,
-            )?;
-            let mut plog = plog.into_inner();
-            if t.anchor() > 0.0 {
-                l.anchor = Some(l.actor.p.clone());
-            }
-            let ev = evaluate(&l, cfg)?;
-            let m = mean_metrics(&ev);
-            start_score = m.acs * m.fairness;
-            let mut f = vec![
-                ("iteration", json!(plog.len())),
-                ("phase", json!("pretrain")),
-            ];
-            f.extend(eval_fields(&m));
-            plog.push(line(&f));
-            log_lines.extend(plog);
-        }
-        let st = State {
-            l,
-            rng,
-            replay,
-            iter: 0,
-            best_score: start_score,
-            env_steps: 0,
-        };
-        // The log first: the checkpoint is the commit point, and the log is never behind it.
-        write_log(&log_path, &log_lines)?;
-        if st.best_score.is_finite() {
-            // Before the checkpoint that records its score.
-            save_actor(&st.l, &o.out.join("best.safetensors"), &hash, 0)?;
-        }
-        save_checkpoint(&st, o, &ckpt_dir, &hash)?;
-        st
+    let run = Run {
+        o,
+        learn,
+        p,
+        iters_per_ep,
+        ckpt_every,
+        cfg_text,
+        hash,
+        ckpt_dir,
+        log_path,
+        resume,
+        newest,
+        _lock: lock,
     };
+    Ok((run, roll))
+}
 
-    if !o.pretrain && o.init.is_none() && t.anchor() > 0.0 && st.iter == 0 {
+/// The trainer's state at the loop's first iteration and the log lines before it: resumed from
+/// the newest checkpoint, or fresh ([`fresh_start`]).
+fn start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
+    let o = &run.o;
+    let (n, k) = (run.p.n, run.p.k);
+    let (st, log_lines) = if run.resume {
+        resume_run(o, run.newest.clone(), &run.log_path, &run.hash, n, k)?
+    } else {
+        fresh_start(run)?
+    };
+    if !o.pretrain && o.init.is_none() && o.cfg.train.anchor() > 0.0 && st.iter == 0 {
         eprintln!("note: train.anchor_weight needs a pre-trained actor to anchor to; with --pretrain off it is not used");
     }
     if st.replay.len == 0 && !o.algo.on_policy() {
@@ -394,131 +451,155 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             k
         );
     }
+    Ok((st, log_lines))
+}
 
-    // ---- the loop: rollout, update, evaluate, log, checkpoint ----
-    let mut batch = Batch::default();
-    let bar = progress_bar(o, st.iter);
-    let mut last_eval = String::new();
-    // Undiscounted return of the current training episodes, summed over envs and UAVs.
-    let mut ep_return = 0f64;
-    let run_start = Instant::now();
-    let steps_at_start = st.env_steps;
-    let updates_at_start = st.l.updates;
-    let mut rollout_seconds = 0f64;
-    let mut update_seconds = 0f64;
-    // `--backend gpu`: the updates' network passes on the device too (Adam on the host).
-    if let TrainBackend::Gpu(ctx) = &o.backend {
-        st.l.use_device(ctx)?;
+/// A fresh run: OUT/config.toml, the learner and its replay, the start ([`start_actor`]) and its
+/// evaluation as the first `best.safetensors`, then the log and checkpoint 0.
+fn fresh_start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
+    let o = &run.o;
+    let t = &o.cfg.train;
+    let (n, k) = (run.p.n, run.p.k);
+    // The backend is recorded but not hashed: a run may be resumed on another machine (it then
+    // continues with that backend's float rounding; docs/TRAINING.md).
+    let text = format!(
+        "{}# backend = {:?}\n{CONFIG_HASH_LINE}{}\n",
+        run.cfg_text, o.backend, run.hash
+    );
+    report::write_atomic(&o.out.join("config.toml"), text.as_bytes())?;
+    let mut rng = SplitMix64::new(o.seed);
+    let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut rng)?;
+    let (replay_envs, replay_bytes) = o.algo.replay_layout(o.envs, t, n, k);
+    let replay = Replay::with_bytes(n, k, replay_bytes, replay_envs)?;
+    let (start_score, log_lines) = start_actor(run, &mut l, &mut rng)?;
+    let st = State {
+        l,
+        rng,
+        replay,
+        iter: 0,
+        best_score: start_score,
+        env_steps: 0,
+    };
+    // The log first: the checkpoint is the commit point, and the log is never behind it.
+    write_log(&run.log_path, &log_lines)?;
+    if st.best_score.is_finite() {
+        // Before the checkpoint that records its score.
+        save_actor(&st.l, &o.out.join("best.safetensors"), &run.hash, 0)?;
     }
-    let mut interrupted = false;
-    while st.iter < o.iterations {
-        // SIGINT / SIGTERM: stop on an episode boundary, the only place a checkpoint can be.
-        if crate::signal::requested() && st.iter % iters_per_ep == 0 {
-            write_log(&log_path, &log_lines)?;
-            save_checkpoint(&st, o, &ckpt_dir, &hash)?;
-            interrupted = true;
-            break;
-        }
-        let it = st.iter;
-        if it % iters_per_ep == 0 {
-            let ep = (it / iters_per_ep) as u64;
-            let seeds: Vec<u64> = (0..o.envs)
-                .map(|e| train_seed(o.seed, ep, o.envs, e))
-                .collect();
-            roll.reset(&seeds)?;
-            ep_return = 0.0;
-        }
-        // ---- rollout ----
-        let t_roll = Instant::now();
-        let rsum = rollout_step(&mut st, &mut roll, o, &p)?;
-        rollout_seconds += t_roll.elapsed().as_secs_f64();
-        ep_return += rsum;
-        let mut fields: Vec<(&str, Value)> = vec![
-            ("iteration", json!(it)),
-            ("phase", json!("rl")),
-            (
-                "charts/rollout_reward",
-                json!((rsum / (o.envs * n * t.rollout_slots as usize) as f64) as f32),
-            ),
-            ("charts/env_steps", json!(st.env_steps)),
-        ];
-        // ---- update ----
-        let t_up = Instant::now();
-        update_step(&mut st, &mut batch, o, &p, &mut fields)?;
-        update_seconds += t_up.elapsed().as_secs_f64();
-        // ---- evaluation ----
-        if (it + 1) % t.eval_every == 0 {
-            let m = evaluate_step(&mut st, o, &hash, &mut fields)?;
-            last_eval = format!(
-                " | eval ACS {:.3} fairness {:.3} return {:.1}",
-                m.acs, m.fairness, m.ret
-            );
-        }
-        // ---- log ----
-        let el = run_start.elapsed().as_secs_f64().max(1e-9);
-        let sps = (st.env_steps - steps_at_start) as f64 / el;
-        fields.push(("time/env_steps_per_s", json!(sps)));
-        fields.push(("time/elapsed_s", json!(t0.elapsed().as_secs_f64())));
-        log_lines.push(line(&fields));
-        st.iter += 1;
-        if let Some(b) = &bar {
-            b.set_position(st.iter as u64);
-            b.set_message(format!(
-                "{:.0} env-steps/s | mean return/UAV {:.3}{last_eval}",
-                sps,
-                ep_return / (o.envs * n) as f64
-            ));
-        }
-        // ---- checkpoint (episode boundaries only) ----
-        if st.iter % ckpt_every == 0 || st.iter == o.iterations {
-            write_log(&log_path, &log_lines)?;
-            if st.iter % iters_per_ep == 0 {
-                save_checkpoint(&st, o, &ckpt_dir, &hash)?;
-            }
-        }
+    save_checkpoint(&st, o, &run.ckpt_dir, &run.hash)?;
+    Ok((st, log_lines))
+}
+
+/// The fresh run's start: the actor (and critics) of `--init`, or baseline-assisted
+/// pre-training, or nothing (`--pretrain off`). Returns the start's evaluated ACS x fairness
+/// (the first candidate for `best.safetensors`, which RL must beat to replace; -inf without a
+/// start) and its log lines; sets the anchor when `train.anchor_weight > 0`.
+fn start_actor(
+    run: &Run,
+    l: &mut Learner,
+    rng: &mut SplitMix64,
+) -> Result<(f32, Vec<String>), TrainError> {
+    let o = &run.o;
+    let cfg = &o.cfg;
+    let mut log_lines = Vec::new();
+    let phase = if let Some(path) = &o.init {
+        init_from(l, path, true)?;
+        "init"
+    } else if o.pretrain {
+        let plog = std::cell::RefCell::new(Vec::new());
+        let judge = |l: &Learner, round: u32| {
+            let ev = evaluate(l, cfg).map_err(|e| UpdateError::Other(e.to_string()))?;
+            let m = mean_metrics(&ev);
+            let at = plog.borrow().len();
+            plog.borrow_mut().push(line(&[
+                ("iteration", json!(at)),
+                ("phase", json!("pretrain")),
+                ("charts/clone_round", json!(round)),
+                ("charts/clone_acs", json!(m.acs)),
+                ("charts/clone_fairness", json!(m.fairness)),
+                ("charts/clone_return", json!(m.ret)),
+            ]));
+            Ok(m.acs * m.fairness)
+        };
+        pretrain::pretrain(
+            l,
+            &run.learn,
+            rng,
+            |e| {
+                let mut f = vec![
+                    ("iteration", json!(e.epoch)),
+                    ("phase", json!("pretrain")),
+                    ("losses/bc_val", json!(e.bc_val)),
+                    ("losses/td1_val", json!(e.td1_val)),
+                ];
+                if let Some(v) = e.bc {
+                    f.push(("losses/bc", json!(v)));
+                }
+                if let Some(v) = e.td1 {
+                    f.push(("losses/td1", json!(v)));
+                }
+                plog.borrow_mut().push(line(&f))
+            },
+            judge,
+        )?;
+        log_lines = plog.into_inner();
+        "pretrain"
+    } else {
+        return Ok((f32::NEG_INFINITY, log_lines));
+    };
+    if cfg.train.anchor() > 0.0 {
+        l.anchor = Some(l.actor.p.clone());
     }
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
-    let loop_seconds = run_start.elapsed().as_secs_f64();
-    let loop_updates = st.l.updates - updates_at_start;
-    write_log(&log_path, &log_lines)?;
-    if !o.out.join("best.safetensors").exists() {
-        save_actor(&st.l, &o.out.join("best.safetensors"), &hash, st.l.updates)?;
-    }
-    if interrupted {
-        return Err(TrainError::Interrupted {
-            out: o.out.display().to_string(),
-            iteration: st.iter,
-        });
-    }
-    // ---- final comparison on the evaluation seeds ----
+    let m = mean_metrics(&evaluate(l, cfg)?);
+    // `--init`'s line is iteration 0; pre-training's follows its own lines.
+    let at = if phase == "init" { 0 } else { log_lines.len() };
+    let mut f = vec![("iteration", json!(at)), ("phase", json!(phase))];
+    f.extend(eval_fields(&m));
+    log_lines.push(line(&f));
+    Ok((m.acs * m.fairness, log_lines))
+}
+
+/// Resets the env batch to iteration `it`'s training episode (seeded per env).
+fn start_episode(run: &Run, it: u32, roll: &mut Rollouts) -> Result<(), TrainError> {
+    let o = &run.o;
+    let ep = (it / run.iters_per_ep) as u64;
+    let seeds: Vec<u64> = (0..o.envs)
+        .map(|e| train_seed(o.seed, ep, o.envs, e))
+        .collect();
+    roll.reset(&seeds)?;
+    Ok(())
+}
+
+/// The log fields of a rollout: the mean reward per env, UAV and slot, and the env-steps so far.
+fn rollout_fields(run: &Run, st: &State, rsum: f64) -> Vec<(&'static str, Value)> {
+    let per = run.o.envs * run.p.n * run.o.cfg.train.rollout_slots as usize;
+    vec![
+        ("iteration", json!(st.iter)),
+        ("phase", json!("rl")),
+        ("charts/rollout_reward", json!((rsum / per as f64) as f32)),
+        ("charts/env_steps", json!(st.env_steps)),
+    ]
+}
+
+/// Episodes of the closing table: the trained policy's, and each baseline's by name.
+type ClosingTable = (Vec<EpisodeMetrics>, Vec<(String, Vec<EpisodeMetrics>)>);
+
+/// The closing comparison on the evaluation seeds: `best.safetensors` and the baselines.
+fn closing_table(run: &Run) -> Result<ClosingTable, TrainError> {
+    let (o, cfg) = (&run.o, &run.o.cfg);
     let mut best = ActorPolicy::load(&o.out.join("best.safetensors")).map_err(setup_err)?;
-    best.bind(n, k).map_err(setup_err)?;
-    let ne = t.eval_episodes as usize;
-    let trained = run_episodes(cfg, &mut best, ne, t.eval_seed, None);
+    best.bind(run.p.n, run.p.k).map_err(setup_err)?;
+    let ne = cfg.train.eval_episodes as usize;
+    let trained = run_episodes(cfg, &mut best, ne, cfg.train.eval_seed, None);
     let mut baselines = Vec::new();
     for name in ["acs-first", "f-first", "random"] {
         let mut b = policy::baseline(name).map_err(setup_err)?;
         baselines.push((
             name.to_string(),
-            run_episodes(cfg, b.as_mut(), ne, t.eval_seed, None),
+            run_episodes(cfg, b.as_mut(), ne, cfg.train.eval_seed, None),
         ));
     }
-    Ok(TrainSummary {
-        trained,
-        baselines,
-        best_score: st.best_score,
-        seconds: t0.elapsed().as_secs_f64(),
-        loop_seconds,
-        loop_env_steps: st.env_steps - steps_at_start,
-        loop_updates,
-        rollout_seconds,
-        update_seconds,
-        update_device: st.l.update_device(),
-        update_transfers: st.l.transfers(),
-        env_steps: st.env_steps,
-    })
+    Ok((trained, baselines))
 }
 
 /// `--init`: the actor's tensors (required) and those of the critics / value function the file
