@@ -191,8 +191,13 @@ pub struct TrainConfig {
     pub gamma: f32,
     /// Soft target update rate (DESIGN 4: soft target update).
     pub tau: f32,
-    /// Adam learning rate of the actor. Table I says 0.01 (unspecified optimiser); 1e-4 here.
-    pub actor_lr: f64,
+    /// Adam learning rate of the actor in the RL phase of DDPG, TD3 and SAC (PPO's is
+    /// `ppo_lr`; TRPO's actor takes trust-region steps). Table I says 0.01 (unspecified optimiser). Unset: the algorithm's
+    /// default (`train::resolve_defaults`), [`FINE_TUNE_ACTOR_LR`] for DDPG and TD3 with a start
+    /// to fine-tune (pre-training or `--init`), [`ACTOR_LR`] otherwise; read it through
+    /// [`TrainConfig::actor_lr`]. Unset, it is left out of the written config (TOML and JSON).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub actor_lr: Option<f64>,
     /// Adam learning rate of the critic(s) / value function.
     pub critic_lr: f64,
     /// Global gradient-norm clip of every update.
@@ -347,7 +352,22 @@ impl TrainConfig {
     pub fn anchor(&self) -> f32 {
         self.anchor_weight.unwrap_or(0.0)
     }
+
+    /// The actor's learning rate (`train.actor_lr`; unset reads as [`ACTOR_LR`] here, `train`
+    /// first resolves it per algorithm).
+    pub fn actor_lr(&self) -> f64 {
+        self.actor_lr.unwrap_or(ACTOR_LR)
+    }
 }
+
+/// `train.actor_lr` when the key is unset, for every algorithm but DDPG and TD3 fine-tuning.
+pub const ACTOR_LR: f64 = 1e-4;
+
+/// `train.actor_lr` of `--algo ddpg` and `--algo td3` with a start (pre-training or `--init`)
+/// when the key is unset: at 1e-4 their RL phase lowered the evaluation return below the
+/// start's on seed 0 of the paper's scenario; at 3e-5 the best RL evaluation is above the start
+/// in return and in ACS x fairness in most seeds (docs/RESULTS.md, "Fine-tuning rate").
+pub const FINE_TUNE_ACTOR_LR: f64 = 3e-5;
 
 /// `train.anchor_weight` of `--algo sac` when the key is unset: SAC's own loss collapses from
 /// the pre-trained start on the paper's scenario (1 of 5 seeds above it) and anchored at 4 it
@@ -359,7 +379,7 @@ impl Default for TrainConfig {
         Self {
             gamma: 0.99,
             tau: 0.005,
-            actor_lr: 1e-4,
+            actor_lr: None,
             critic_lr: 1e-3,
             grad_clip: 1.0,
             rollout_slots: 16,
@@ -613,7 +633,7 @@ impl Config {
             return Err(key_err("train.tau", "must be in (0, 1]"));
         }
         for (k, v) in [
-            ("train.actor_lr", t.actor_lr),
+            ("train.actor_lr", t.actor_lr()),
             ("train.critic_lr", t.critic_lr),
             ("train.grad_clip", t.grad_clip),
             ("train.bc_lr", t.bc_lr),
@@ -873,6 +893,7 @@ fn defaults_tree() -> toml::Value {
         toml::Value::try_from(Config::default()).unwrap_or(toml::Value::Table(Default::default()));
     if let Some(t) = v.get_mut("train").and_then(toml::Value::as_table_mut) {
         t.entry("anchor_weight").or_insert(toml::Value::Float(0.0));
+        t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));
     }
     v
 }

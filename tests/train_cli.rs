@@ -554,6 +554,61 @@ fn sac_anchors_to_its_start_by_default_and_the_key_overrides_it() {
 }
 
 #[test]
+fn ddpg_and_td3_fine_tune_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() {
+    // `train.actor_lr` unset: 3e-5 for DDPG and TD3 with a start to fine-tune, 1e-4 otherwise;
+    // the rate used is written to OUT/config.toml, and the actor trains at it: the default run
+    // is the run that sets the resolved rate, and another rate moves the actor elsewhere.
+    let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
+        let out = tmp(name);
+        let mut a = train_args(algo, "4", sets, &out, false);
+        a.extend(extra.iter().map(|s| s.to_string()));
+        ok(&bin().args(&a).output().unwrap());
+        let text = std::fs::read_to_string(out.join("config.toml")).unwrap();
+        let cfg: toml::Table = toml::from_str(&text).unwrap();
+        let lr = cfg["train"]["actor_lr"].as_float().unwrap();
+        let path = out.join("checkpoints/iter-000004.safetensors");
+        let (tensors, _) = acp_gpu::nn::checkpoint::read_tensors(&path).unwrap();
+        let mut actor: Vec<_> = tensors
+            .into_iter()
+            .filter(|(name, _)| name.starts_with("actor."))
+            .collect();
+        actor.sort_by(|a, b| a.0.cmp(&b.0));
+        assert!(!actor.is_empty());
+        let _ = std::fs::remove_dir_all(&out);
+        (lr, actor)
+    };
+    let fine = acp_gpu::config::FINE_TUNE_ACTOR_LR;
+    let plain = acp_gpu::config::ACTOR_LR;
+    for algo in ["ddpg", "td3"] {
+        let (lr, default) = run(&format!("{algo}-alr-default"), algo, &[], &[]);
+        assert_eq!(lr, fine, "{algo}");
+        let set = format!("train.actor_lr={fine:e}");
+        let (lr, same) = run(&format!("{algo}-alr-set"), algo, &[&set], &[]);
+        assert_eq!(lr, fine);
+        assert!(
+            default == same,
+            "{algo}: the default is not the run at {fine:e}"
+        );
+        let set = format!("train.actor_lr={plain:e}");
+        let (lr, other) = run(&format!("{algo}-alr-plain"), algo, &[&set], &[]);
+        assert_eq!(lr, plain);
+        assert!(default != other, "{algo}: the actor's rate changes nothing");
+        // From scratch there is nothing to fine-tune: the plain rate.
+        let (lr, _) = run(
+            &format!("{algo}-alr-nopre"),
+            algo,
+            &[],
+            &["--pretrain", "off"],
+        );
+        assert_eq!(lr, plain, "{algo} --pretrain off");
+    }
+    for algo in ["sac", "trpo", "ppo"] {
+        let (lr, _) = run(&format!("{algo}-alr-default"), algo, &[], &[]);
+        assert_eq!(lr, plain, "{algo}");
+    }
+}
+
+#[test]
 fn reward_scaling_and_obs_norm_move_change_the_updates_and_resume_exactly() {
     for (key, chart, tag) in [
         ("train.reward_scaling=true", "charts/reward_scale", "rs"),

@@ -315,7 +315,14 @@ impl Learner {
     ) -> Result<Self, NnError> {
         let mut cfg = NetConfig::paper(arch, n, k);
         cfg.log_std = algo.stochastic();
-        let mut actor = Slot::new(&cfg, NetKind::Actor, "actor", t.actor_lr, t.grad_clip, rng)?;
+        let mut actor = Slot::new(
+            &cfg,
+            NetKind::Actor,
+            "actor",
+            t.actor_lr(),
+            t.grad_clip,
+            rng,
+        )?;
         if let Some(r) = actor.net.log_std_range() {
             actor.p[r.clone()].fill(t.init_log_std);
             actor.target[r].fill(t.init_log_std);
@@ -621,7 +628,7 @@ pub(crate) mod tests {
     fn anchor_term_is_zero_at_the_anchor_and_pulls_the_actor_back() {
         let (cfg, obs) = small();
         let t = &crate::config::TrainConfig {
-            actor_lr: 1e-3,
+            actor_lr: Some(1e-3),
             ..cfg.train.clone()
         };
         let mut rng = SplitMix64::new(7);

@@ -152,18 +152,26 @@ pub fn learner_config(cfg: &Config, algo: Algo) -> Config {
     c
 }
 
-/// `cfg` with the keys whose default depends on the algorithm filled in: `train.anchor_weight`,
-/// when unset, is [`crate::config::SAC_ANCHOR_WEIGHT`] for SAC with a start to anchor to
-/// (pre-training or `--init`) and 0 otherwise. `train` runs on the result, so OUT/config.toml
-/// and the checkpoints' config hash hold the weight used.
-pub fn resolve_defaults(cfg: &Config, algo: Algo, anchored: bool) -> Config {
+/// `cfg` with the keys whose default depends on the algorithm filled in, when unset:
+/// `train.anchor_weight` is [`crate::config::SAC_ANCHOR_WEIGHT`] for SAC with a start to anchor
+/// to (pre-training or `--init`) and 0 otherwise; `train.actor_lr` is
+/// [`crate::config::FINE_TUNE_ACTOR_LR`] for DDPG and TD3 with a start to fine-tune and
+/// [`crate::config::ACTOR_LR`] otherwise. `train` runs on the result, so OUT/config.toml and
+/// the checkpoints' config hash hold the values used.
+pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
+    use crate::config::{ACTOR_LR, FINE_TUNE_ACTOR_LR, SAC_ANCHOR_WEIGHT};
     let mut c = cfg.clone();
-    if c.train.anchor_weight.is_none() {
-        let sac = algo == Algo::Sac && anchored;
-        c.train.anchor_weight = Some(if sac {
-            crate::config::SAC_ANCHOR_WEIGHT
+    let t = &mut c.train;
+    if t.anchor_weight.is_none() {
+        let sac = algo == Algo::Sac && started;
+        t.anchor_weight = Some(if sac { SAC_ANCHOR_WEIGHT } else { 0.0 });
+    }
+    if t.actor_lr.is_none() {
+        let fine_tune = matches!(algo, Algo::Ddpg | Algo::Td3) && started;
+        t.actor_lr = Some(if fine_tune {
+            FINE_TUNE_ACTOR_LR
         } else {
-            0.0
+            ACTOR_LR
         });
     }
     c

@@ -412,7 +412,7 @@ pub fn pretrain(
     for s in l.slots_mut() {
         s.target = s.p.clone();
     }
-    let (alr, clr) = (t.actor_lr, t.critic_lr);
+    let (alr, clr) = (t.actor_lr(), t.critic_lr);
     l.actor.adam = Adam::new(
         AdamConfig {
             lr: alr,
