@@ -516,24 +516,36 @@ fn an_anchored_td3_run_logs_the_anchor_loss_has_distinct_twin_critics_and_resume
     }
 }
 
+/// A 4-iteration `train` on the FAST sizes with `sets` and `extra` arguments: the `[train]`
+/// table of its OUT/config.toml, its stderr and OUT (the caller removes it).
+fn four_iterations(
+    name: &str,
+    algo: &str,
+    sets: &[&str],
+    extra: &[&str],
+) -> (toml::Table, String, std::path::PathBuf) {
+    let out = tmp(name);
+    let mut a = train_args(algo, "4", sets, &out, false);
+    a.extend(extra.iter().map(|s| s.to_string()));
+    let o = bin().args(&a).output().unwrap();
+    ok(&o);
+    let text = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    let mut cfg: toml::Table = toml::from_str(&text).unwrap();
+    let train = cfg.remove("train").unwrap().as_table().unwrap().clone();
+    (train, String::from_utf8_lossy(&o.stderr).to_string(), out)
+}
+
 #[test]
 fn sac_anchors_to_its_start_by_default_and_the_key_overrides_it() {
     // `train.anchor_weight` unset: 4 for SAC with a start to anchor to, 0 otherwise; the weight
     // used is written to OUT/config.toml (what a resume is checked against).
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
-        let out = tmp(name);
-        let mut a = train_args(algo, "4", sets, &out, false);
-        a.extend(extra.iter().map(|s| s.to_string()));
-        let o = bin().args(&a).output().unwrap();
-        ok(&o);
-        let text = std::fs::read_to_string(out.join("config.toml")).unwrap();
-        let cfg: toml::Table = toml::from_str(&text).unwrap();
-        let w = cfg["train"]["anchor_weight"].as_float().unwrap();
+        let (train, stderr, out) = four_iterations(name, algo, sets, extra);
+        let w = train["anchor_weight"].as_float().unwrap();
         let anchor = log_lines(&out)
             .iter()
             .filter_map(|l| l["losses/anchor"].as_f64())
             .fold(0.0, f64::max);
-        let stderr = String::from_utf8_lossy(&o.stderr).to_string();
         let _ = std::fs::remove_dir_all(&out);
         (w, anchor, stderr)
     };
@@ -559,13 +571,8 @@ fn ddpg_and_td3_fine_tune_at_the_lower_actor_rate_by_default_and_the_key_overrid
     // the rate used is written to OUT/config.toml, and the actor trains at it: the default run
     // is the run that sets the resolved rate, and another rate moves the actor elsewhere.
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
-        let out = tmp(name);
-        let mut a = train_args(algo, "4", sets, &out, false);
-        a.extend(extra.iter().map(|s| s.to_string()));
-        ok(&bin().args(&a).output().unwrap());
-        let text = std::fs::read_to_string(out.join("config.toml")).unwrap();
-        let cfg: toml::Table = toml::from_str(&text).unwrap();
-        let lr = cfg["train"]["actor_lr"].as_float().unwrap();
+        let (train, _, out) = four_iterations(name, algo, sets, extra);
+        let lr = train["actor_lr"].as_float().unwrap();
         let path = out.join("checkpoints/iter-000004.safetensors");
         let (tensors, _) = acp_gpu::nn::checkpoint::read_tensors(&path).unwrap();
         let mut actor: Vec<_> = tensors
