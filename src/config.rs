@@ -193,8 +193,8 @@ pub struct TrainConfig {
     pub tau: f32,
     /// Adam learning rate of the actor in the RL phase of DDPG, TD3 and SAC (PPO's is
     /// `ppo_lr`; TRPO's actor takes trust-region steps). Table I says 0.01 (unspecified optimiser). Unset: the algorithm's
-    /// default (`train::resolve_defaults`), [`FINE_TUNE_ACTOR_LR`] for DDPG and TD3 with a start
-    /// to fine-tune (pre-training or `--init`), [`ACTOR_LR`] otherwise; read it through
+    /// default (`train::resolve_defaults`), [`FINE_TUNE_ACTOR_LR`] for TD3 with a start to
+    /// fine-tune (pre-training or `--init`), [`ACTOR_LR`] otherwise; read it through
     /// [`TrainConfig::actor_lr`]. Unset, it is left out of the written config (TOML and JSON).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub actor_lr: Option<f64>,
@@ -360,13 +360,14 @@ impl TrainConfig {
     }
 }
 
-/// `train.actor_lr` when the key is unset, for every algorithm but DDPG and TD3 fine-tuning.
+/// `train.actor_lr` when the key is unset, for every algorithm but TD3 fine-tuning.
 pub const ACTOR_LR: f64 = 1e-4;
 
-/// `train.actor_lr` of `--algo ddpg` and `--algo td3` with a start (pre-training or `--init`)
-/// when the key is unset: at 1e-4 their RL phase lowered the evaluation return below the
-/// start's on seed 0 of the paper's scenario; at 3e-5 the best RL evaluation is above the start
-/// in return and in ACS x fairness in most seeds (docs/RESULTS.md, "Fine-tuning rate").
+/// `train.actor_lr` of `--algo td3` with a start (pre-training or `--init`) when the key is
+/// unset: on the paper's scenario, 5 seeds x 128 iterations, TD3's best RL evaluation is above
+/// its start in return and in ACS x fairness in 5 of 5 seeds at 3e-5 and in 4 of 5 at 1e-4.
+/// DDPG keeps 1e-4: at 3e-5 it was 4 of 5 in return as at 1e-4, with fewer final actors above
+/// the start (docs/RESULTS.md, "The actor's fine-tuning rate").
 pub const FINE_TUNE_ACTOR_LR: f64 = 3e-5;
 
 /// `train.anchor_weight` of `--algo sac` when the key is unset: SAC's own loss collapses from

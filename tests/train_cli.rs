@@ -566,8 +566,8 @@ fn sac_anchors_to_its_start_by_default_and_the_key_overrides_it() {
 }
 
 #[test]
-fn ddpg_and_td3_fine_tune_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() {
-    // `train.actor_lr` unset: 3e-5 for DDPG and TD3 with a start to fine-tune, 1e-4 otherwise;
+fn td3_fine_tunes_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() {
+    // `train.actor_lr` unset: 3e-5 for TD3 with a start to fine-tune, 1e-4 otherwise;
     // the rate used is written to OUT/config.toml, and the actor trains at it: the default run
     // is the run that sets the resolved rate, and another rate moves the actor elsewhere.
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
@@ -586,30 +586,20 @@ fn ddpg_and_td3_fine_tune_at_the_lower_actor_rate_by_default_and_the_key_overrid
     };
     let fine = acp_gpu::config::FINE_TUNE_ACTOR_LR;
     let plain = acp_gpu::config::ACTOR_LR;
-    for algo in ["ddpg", "td3"] {
-        let (lr, default) = run(&format!("{algo}-alr-default"), algo, &[], &[]);
-        assert_eq!(lr, fine, "{algo}");
-        let set = format!("train.actor_lr={fine:e}");
-        let (lr, same) = run(&format!("{algo}-alr-set"), algo, &[&set], &[]);
-        assert_eq!(lr, fine);
-        assert!(
-            default == same,
-            "{algo}: the default is not the run at {fine:e}"
-        );
-        let set = format!("train.actor_lr={plain:e}");
-        let (lr, other) = run(&format!("{algo}-alr-plain"), algo, &[&set], &[]);
-        assert_eq!(lr, plain);
-        assert!(default != other, "{algo}: the actor's rate changes nothing");
-        // From scratch there is nothing to fine-tune: the plain rate.
-        let (lr, _) = run(
-            &format!("{algo}-alr-nopre"),
-            algo,
-            &[],
-            &["--pretrain", "off"],
-        );
-        assert_eq!(lr, plain, "{algo} --pretrain off");
-    }
-    for algo in ["sac", "trpo", "ppo"] {
+    let (lr, default) = run("td3-alr-default", "td3", &[], &[]);
+    assert_eq!(lr, fine);
+    let set = format!("train.actor_lr={fine:e}");
+    let (lr, same) = run("td3-alr-set", "td3", &[&set], &[]);
+    assert_eq!(lr, fine);
+    assert!(default == same, "the default is not the run at {fine:e}");
+    let set = format!("train.actor_lr={plain:e}");
+    let (lr, other) = run("td3-alr-plain", "td3", &[&set], &[]);
+    assert_eq!(lr, plain);
+    assert!(default != other, "the actor's rate changes nothing");
+    // From scratch there is nothing to fine-tune: the plain rate.
+    let (lr, _) = run("td3-alr-nopre", "td3", &[], &["--pretrain", "off"]);
+    assert_eq!(lr, plain, "--pretrain off");
+    for algo in ["ddpg", "sac", "trpo", "ppo"] {
         let (lr, _) = run(&format!("{algo}-alr-default"), algo, &[], &[]);
         assert_eq!(lr, plain, "{algo}");
     }

@@ -155,7 +155,7 @@ pub fn learner_config(cfg: &Config, algo: Algo) -> Config {
 /// `cfg` with the keys whose default depends on the algorithm filled in, when unset:
 /// `train.anchor_weight` is [`crate::config::SAC_ANCHOR_WEIGHT`] for SAC with a start to anchor
 /// to (pre-training or `--init`) and 0 otherwise; `train.actor_lr` is
-/// [`crate::config::FINE_TUNE_ACTOR_LR`] for DDPG and TD3 with a start to fine-tune and
+/// [`crate::config::FINE_TUNE_ACTOR_LR`] for TD3 with a start to fine-tune and
 /// [`crate::config::ACTOR_LR`] otherwise. `train` runs on the result, so OUT/config.toml and
 /// the checkpoints' config hash hold the values used.
 pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
@@ -167,7 +167,7 @@ pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
         t.anchor_weight = Some(if sac { SAC_ANCHOR_WEIGHT } else { 0.0 });
     }
     if t.actor_lr.is_none() {
-        let fine_tune = matches!(algo, Algo::Ddpg | Algo::Td3) && started;
+        let fine_tune = algo == Algo::Td3 && started;
         t.actor_lr = Some(if fine_tune {
             FINE_TUNE_ACTOR_LR
         } else {
