@@ -93,13 +93,7 @@ fn check_tensors(
                     &s0.target[r.clone()],
                 ),
             ] {
-                // Relative to the update's own size: the largest change of the tensor on the
-                // CPU (at least 1e-6, tensors the update leaves alone).
-                let step = a
-                    .iter()
-                    .zip(z)
-                    .map(|(x, y)| (x - y).abs())
-                    .fold(1e-6, f32::max);
+                let step = step_of(a, z);
                 let d = max_dev(a, b, step);
                 if d > worst.0 {
                     worst = (d, format!("{which}{}", e.name));
@@ -113,6 +107,15 @@ fn check_tensors(
         }
     }
     worst
+}
+
+/// What a deviation is relative to: the update's own size, the largest change of the tensor
+/// from `z` to `a` on the CPU (at least 1e-6, tensors the update leaves alone).
+fn step_of(a: &[f32], z: &[f32]) -> f32 {
+    a.iter()
+        .zip(z)
+        .map(|(x, y)| (x - y).abs())
+        .fold(1e-6, f32::max)
 }
 
 /// Largest `|a - b| / scale` over a tensor pair, less one ULP of the value (`eps |v|`): a soft
@@ -196,6 +199,25 @@ fn check_losses(
             b.1
         );
     }
+}
+
+/// The actor's largest deviation of `gpu` from `cpu` (both updated from `l0`) relative to each
+/// tensor's step on the CPU, as [`check_tensors`] measures it, and its tensor.
+fn actor_worst(cpu: &Learner, gpu: &Learner, l0: &Learner) -> (f32, String) {
+    let mut worst = (0f32, String::new());
+    for e in &cpu.actor.net.table.entries {
+        let r = e.range();
+        let (a, b, z) = (
+            &cpu.actor.p[r.clone()],
+            &gpu.actor.p[r.clone()],
+            &l0.actor.p[r],
+        );
+        let d = max_dev(a, b, step_of(a, z));
+        if d > worst.0 {
+            worst = (d, e.name.to_string());
+        }
+    }
+    worst
 }
 
 /// The readbacks of `l`'s per-pass device path (every slot's `GpuPasses`).
@@ -769,15 +791,18 @@ fn obs_norm_passes_match_an_f64_reference() {
 }
 
 /// TRPO's grouped device passes (`gpu::nn_trpo`): the rollout's three passes in one readback,
-/// the surrogate gradient with the subsample's means in one, every line-search candidate in
-/// one and the whole value regression (Adam on the device) in one, so an update reads back
-/// 4 times plus the conjugate gradient's per-pass Fisher-vector products (4 per product:
-/// `trpo_cg_iters` + 1 products). Against the CPU: every tensor within the rule above, the
-/// logged losses within 1e-3 relative. Against the per-pass device update: the actor
-/// bit-identical (the same kernels on the same inputs, the line search's choice the same),
-/// the value function within the rule (its Adam on the device). With observation
-/// normalisation the value regression stays per-pass (Adam in the normalised parametrisation
-/// on the host); without the grouped state the whole update is per-pass (the count before).
+/// the surrogate gradient with the subsample's means in one, the whole conjugate gradient (its
+/// `trpo_cg_iters` Fisher-vector products and `F x`, `trpo_cg.wgsl`'s f32 loop) in one, every
+/// line-search candidate in one and the whole value regression (Adam on the device) in one:
+/// 5 readbacks an update (15 before the loop moved to the device, 4 + one per product).
+/// Against the CPU: every tensor within the rule above, the logged losses within 1e-3 relative
+/// (`charts/trpo_step` too: the line search accepts the CPU's candidate). Against the per-pass
+/// device update: within the rule (the loop's sums in f32 on the device, f64 on the host);
+/// with observation normalisation (an explicit fold, whose passes read `to_theta(p)`) the loop
+/// stays on the host with one readback per product, and the actor is bit-identical to the
+/// per-pass one (the same kernels on the same inputs); its value regression stays per-pass
+/// (Adam in the normalised parametrisation on the host); without the grouped state the whole
+/// update is per-pass (the count before).
 #[test]
 fn fused_trpo_update_matches_the_cpu_in_few_readbacks() {
     let Some(ctx) = common::gpu("fused_trpo_update_matches_the_cpu_in_few_readbacks") else {
@@ -811,6 +836,12 @@ fn fused_trpo_update_matches_the_cpu_in_few_readbacks() {
             per_pass_readbacks(&gpu),
         );
         println!("trpo {case}: worst {worst:?}; grouped {fused:?}, per-pass readbacks {passes}");
+        println!(
+            "trpo {case}: actor worst {:?}, losses cpu {:?} device {:?}",
+            actor_worst(&cpu, &gpu, &l0),
+            lc[0],
+            lg[0]
+        );
         // Fisher-vector products: one per CG iteration and `F x`; grouped, one readback each
         // (both KL gradients), pass by pass four (a forward and a backward at theta +- h v).
         let products = cfg.train.trpo_cg_iters as u64 + 1;
@@ -824,7 +855,7 @@ fn fused_trpo_update_matches_the_cpu_in_few_readbacks() {
             "the line search took no step: the case proves little"
         );
         match case {
-            "fused" => assert_eq!((fused.readbacks, passes), (4 + products, 0), "{case}"),
+            "fused" => assert_eq!((fused.readbacks, passes), (5, 0), "{case}"),
             "obs_norm" => assert_eq!((fused.readbacks, passes), (3 + products, 2 * vf), "{case}"),
             // 2 rollout values, 1 + 1 surrogate gradient, 1 subsample, the products, the line
             // search's theta and the candidates up to the accepted one, 2 per value step.
@@ -837,11 +868,16 @@ fn fused_trpo_update_matches_the_cpu_in_few_readbacks() {
         if case != "per-pass" {
             let mut per_pass = l0.clone();
             run(&mut per_pass, false);
-            assert!(
-                per_pass.actor.p == gpu.actor.p,
-                "{case}: the grouped actor differs from the per-pass one"
-            );
-            check_tensors("trpo grouped vs passes", &per_pass, &gpu, &l0, TOL);
+            // The device's conjugate gradient sums in f32 (the per-pass loop in f64 on the
+            // host): the same within the rule, not bit for bit.
+            if case == "obs_norm" {
+                assert!(
+                    per_pass.actor.p == gpu.actor.p,
+                    "{case}: the grouped actor differs from the per-pass one"
+                );
+            }
+            let w = check_tensors("trpo grouped vs passes", &per_pass, &gpu, &l0, TOL);
+            println!("trpo {case} vs per-pass: worst {w:?}");
         }
         // Determinism: bit-identical again.
         let mut again = l0.clone();

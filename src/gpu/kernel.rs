@@ -162,6 +162,11 @@ pub const UNIFORM_TWINS: &[(&str, Layout, usize)] = &[
         super::trpo_kl::KlParams::LAYOUT,
         std::mem::size_of::<super::trpo_kl::KlParams>(),
     ),
+    (
+        "CgParams",
+        super::trpo_cg::CgParams::LAYOUT,
+        std::mem::size_of::<super::trpo_cg::CgParams>(),
+    ),
 ];
 
 /// Checks the WGSL struct `name` of `module` against a Rust layout: the same fields in the same

@@ -28,6 +28,7 @@ pub mod poi_links;
 pub mod ppo_loss;
 pub mod random_actions;
 pub mod rollout_actions;
+pub mod trpo_cg;
 pub mod trpo_kl;
 pub mod uav_energy;
 
@@ -39,7 +40,7 @@ pub use kernel::{Access, Binding, Kernel, Shader};
 pub use nn_passes::GpuPasses;
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 14] {
+pub fn all_shaders() -> [&'static Shader<'static>; 15] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -55,6 +56,7 @@ pub fn all_shaders() -> [&'static Shader<'static>; 14] {
         &nn_adam::SHADER,
         &ppo_loss::SHADER,
         &trpo_kl::SHADER,
+        &trpo_cg::SHADER,
     ]
 }
 

@@ -36,6 +36,7 @@ use super::nn_loss::LossOp;
 use super::nn_net::GpuNet;
 use super::nn_passes::{add_transfers, max_chunk_envs};
 use super::nn_ppo::Rollout;
+use super::trpo_cg::{self as cg, CgOp, CgParams};
 use super::trpo_kl::KlGrad;
 use super::{GpuContext, GpuError};
 use crate::nn::{Adam, Net, ObsRef};
@@ -57,7 +58,17 @@ struct Sub {
     mu_pm: wgpu::Buffer,
     /// `kl_mu_grad` per trial point (each its own uniform), on `ga`'s output and `d_out`.
     kl: [KlGrad; 2],
+    /// The conjugate gradient's state ([`FusedTrpo::conjugate_gradient`]), built on first use.
+    cg: Option<Cg>,
     ready: bool,
+}
+
+/// `trpo_cg.wgsl`'s buffers and its four roles: the loop's product (`v` = the direction,
+/// gated by the active flag) at each trial point, then `F x`'s (`v` = x, ungated).
+struct Cg {
+    vecs: wgpu::Buffer,
+    sc: wgpu::Buffer,
+    roles: [[CgOp; 2]; 2],
 }
 
 /// One value-regression minibatch size.
@@ -201,6 +212,7 @@ impl FusedTrpo {
                 g_pm: storage(ctx, "trpo fvp kl gradients", bytes(2 * np)),
                 mu_pm: storage(ctx, "trpo fvp means", bytes(2 * od)),
                 kl,
+                cg: None,
                 ready: false,
                 ga,
             });
@@ -266,6 +278,130 @@ impl FusedTrpo {
         add_transfers(&mut t, before, s.ga.transfers);
         self.transfers += t;
         Ok(())
+    }
+
+    /// After [`FusedTrpo::surrogate`], on its subsample: `iters` iterations of the conjugate
+    /// gradient for `F x = g` from `x = 0` (`theta` the surrogate's parameters, `F v` the
+    /// central difference of the KL gradient at `theta +- h v`, `h = 1e-2 / |v|`, plus `damping
+    /// v`, the loop stopping where `r'r < 1e-12`), then `F x`: `x` into `x` and `x'Fx`
+    /// (at least 1e-12) returned. The whole loop is recorded unrolled in one submission
+    /// (`trpo_cg.wgsl` between the products' network passes), one readback.
+    pub fn conjugate_gradient(
+        &mut self,
+        actor: &Net,
+        (theta, g): (&[f32], &[f32]),
+        (iters, damping): (usize, f32),
+        x: &mut Vec<f32>,
+    ) -> Result<f32, GpuError> {
+        let ctx = self.ctx.clone();
+        let s = self.sub.as_mut().filter(|s| s.ready).ok_or_else(|| {
+            GpuError::Wgpu("fused TRPO: conjugate gradient before surrogate".into())
+        })?;
+        let np = actor.num_params();
+        let ls = actor.log_std_range().map(|r| r.start);
+        let (Some(ls), true) = (
+            ls,
+            theta.len() == np && g.len() == np && s.ga.net.num_params() == np,
+        ) else {
+            return Err(GpuError::Invalid {
+                what: "fused TRPO conjugate gradient".into(),
+                reason: format!("parameters or gradient without {np} values, or no log_std"),
+            });
+        };
+        if s.cg.is_none() {
+            let vecs = storage(&ctx, "trpo cg vectors", bytes(cg::SLOTS * np));
+            let sc = storage(&ctx, "trpo cg scalars", bytes(cg::SCALARS));
+            let bufs = (
+                &vecs,
+                &sc,
+                s.ga.out_buffer(),
+                &s.mu_old,
+                s.ga.d_out_buffer(),
+            );
+            let role = |v: usize, k: u32| {
+                let p = CgParams {
+                    n: np as u32,
+                    ls: ls as u32,
+                    agents: s.ga.b as u32,
+                    k,
+                    v: v as u32,
+                    gated: u32::from(v == cg::D),
+                    damping: 0.0,
+                    pad: 0,
+                };
+                CgOp::new(&ctx, p, bufs)
+            };
+            let roles = [
+                [role(cg::D, 0)?, role(cg::D, 1)?],
+                [role(cg::X, 0)?, role(cg::X, 1)?],
+            ];
+            s.cg = Some(Cg { vecs, sc, roles });
+        }
+        let Some(c) = s.cg.as_mut() else {
+            return Err(GpuError::Wgpu("fused TRPO cg state missing".into()));
+        };
+        let before = s.ga.transfers;
+        let mut t = Transfers::default();
+        upload(&ctx, &c.vecs, bytes(cg::X * np), &vec![0f32; np], &mut t);
+        upload(&ctx, &c.vecs, bytes(cg::R * np), g, &mut t);
+        upload(&ctx, &c.vecs, bytes(cg::D * np), g, &mut t);
+        upload(&ctx, &c.vecs, bytes(cg::THETA * np), theta, &mut t);
+        for r in c.roles.iter_mut().flatten() {
+            r.p.damping = damping;
+            r.write(&ctx, &mut t);
+        }
+        let c = &*c;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            c.roles[0][0].record(&ctx, &mut pass, "cg_init")?;
+        }
+        // One product `F v` into slot FV, `v` the role's vector.
+        let product = |enc: &mut wgpu::CommandEncoder, roles: &[CgOp; 2]| {
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                roles[0].record(&ctx, &mut pass, "cg_norm")?;
+                roles[0].record(&ctx, &mut pass, "cg_points")?;
+            }
+            for (k, role) in roles.iter().enumerate() {
+                s.ga.record_params_from_at(enc, &c.vecs, (cg::PTS + k) * np);
+                s.ga.record_forward(&ctx, enc)?;
+                {
+                    let mut pass = enc.begin_compute_pass(&Default::default());
+                    role.record(&ctx, &mut pass, "cg_kl_mu")?;
+                    role.record(&ctx, &mut pass, "cg_kl_ls")?;
+                }
+                s.ga.record_backward(&ctx, enc)?;
+                s.ga.record_grads_into_at(enc, &c.vecs, (cg::GRADS + k) * np);
+            }
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            roles[0].record(&ctx, &mut pass, "cg_fv")
+        };
+        for _ in 0..iters {
+            product(&mut enc, &c.roles[0])?;
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            for e in ["cg_alpha", "cg_step", "cg_beta", "cg_dir"] {
+                c.roles[0][0].record(&ctx, &mut pass, e)?;
+            }
+        }
+        product(&mut enc, &c.roles[1])?;
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            c.roles[1][0].record(&ctx, &mut pass, "cg_shs")?;
+        }
+        x.clear();
+        x.resize(np, 0.0);
+        let mut sc = vec![0f32; cg::SCALARS];
+        read_parts(
+            &ctx,
+            enc,
+            &mut [(&c.vecs, x), (&c.sc, &mut sc)],
+            &mut [],
+            &mut t,
+        )?;
+        add_transfers(&mut t, before, s.ga.transfers);
+        self.transfers += t;
+        Ok(sc[cg::SHS])
     }
 
     /// The means on the subsample `sobs` at each parameter vector of `cands` (`[C, P]`, the

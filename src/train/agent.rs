@@ -140,6 +140,12 @@ impl Slot {
         (self.pass_params(params), self.pass_obs(obs))
     }
 
+    /// Whether the passes read other parameters than the slot's (an explicit fold: they read
+    /// `to_theta(p)` and give `d/dtheta`).
+    pub fn folds_passes(&self) -> bool {
+        self.explicit().is_some()
+    }
+
     /// A gradient a pass gave (`d/dtheta` with an explicit fold) taken to the raw-input form
     /// `d/dp`, as [`Slot::backward_params`] does.
     pub fn pass_grads_to_params(&self, grads: &mut [f32]) {

@@ -316,29 +316,51 @@ pub fn update(
             .collect())
     };
     // ---- conjugate gradient: F x = g ----
-    let mut x = vec![0f32; g.len()];
-    let mut res = g.clone();
-    let mut dir = g.clone();
-    let mut rr = dot(&res, &res);
-    for _ in 0..t.trpo_cg_iters {
-        if rr < 1e-12 {
-            break;
+    // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
+    // converted on the host): the whole loop and `F x` in one submission and one readback,
+    // in f32 with fixed-order sums (`gpu::trpo_cg`); here in f64 dot products.
+    let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
+    let (x, shs) = match cg_dev {
+        Some(dv) => {
+            let mut x = Vec::new();
+            let shs = dv
+                .lock()
+                .conjugate_gradient(
+                    &l.actor.net,
+                    (&theta, &g),
+                    (t.trpo_cg_iters as usize, damping),
+                    &mut x,
+                )
+                .map_err(device_err)?;
+            (x, shs as f64)
         }
-        let fd = fvp(l, &dir)?;
-        let alpha = (rr / dot(&dir, &fd).max(1e-12)) as f32;
-        for i in 0..x.len() {
-            x[i] += alpha * dir[i];
-            res[i] -= alpha * fd[i];
+        None => {
+            let mut x = vec![0f32; g.len()];
+            let mut res = g.clone();
+            let mut dir = g.clone();
+            let mut rr = dot(&res, &res);
+            for _ in 0..t.trpo_cg_iters {
+                if rr < 1e-12 {
+                    break;
+                }
+                let fd = fvp(l, &dir)?;
+                let alpha = (rr / dot(&dir, &fd).max(1e-12)) as f32;
+                for i in 0..x.len() {
+                    x[i] += alpha * dir[i];
+                    res[i] -= alpha * fd[i];
+                }
+                let rr2 = dot(&res, &res);
+                let beta = (rr2 / rr) as f32;
+                for i in 0..dir.len() {
+                    dir[i] = res[i] + beta * dir[i];
+                }
+                rr = rr2;
+            }
+            let fx = fvp(l, &x)?;
+            let shs = dot(&x, &fx).max(1e-12);
+            (x, shs)
         }
-        let rr2 = dot(&res, &res);
-        let beta = (rr2 / rr) as f32;
-        for i in 0..dir.len() {
-            dir[i] = res[i] + beta * dir[i];
-        }
-        rr = rr2;
-    }
-    let fx = fvp(l, &x)?;
-    let shs = dot(&x, &fx).max(1e-12);
+    };
     let scale = (2.0 * t.trpo_max_kl / shs).sqrt() as f32;
     // ---- backtracking line search ----
     let cand_at = |j: i32| -> Vec<f32> {
