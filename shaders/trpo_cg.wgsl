@@ -3,14 +3,15 @@
 // submission, the Fisher-vector products' network passes between these kernels. CPU twins, same
 // names, same loop and summation order: src/train/trpo_cg.rs.
 //
-// `vecs` packs the loop's vectors, `[SLOTS, n]` (n = the actor's parameters): X the solution,
-// R the residual, D the direction, FV a product `F v`, THETA the parameters, PTS the two trial
-// points `theta +- h v`, GRADS their KL gradients. `sc` holds the scalars: rr = r'r, the
-// "active" flag (1 until `rr < 1e-12` stops the loop: the later iterations leave x, r and d
-// alone), h = 1e-2 / |v|, alpha, beta and shs = x'Fx. Everything is f32 (WGSL has no f64: the
-// CPU path sums its dot products in f64). Every sum is one workgroup's (64 threads, the size
-// every shader here uses): thread t adds the terms t, t + 64, ... in order, then a fixed tree
-// halves the 64 partial sums (no atomics), so the same inputs give the same bits.
+// `vecs` packs the loop's vectors, `[9 + cands, n]` (n = the actor's parameters): X the
+// solution, R the residual, D the direction, FV a product `F v`, THETA the parameters, PTS the
+// two trial points `theta +- h v`, GRADS their KL gradients, CANDS on the line search's
+// candidates. `sc` holds the scalars: rr = r'r, the "active" flag (1 until `rr < 1e-12` stops
+// the loop: the later iterations leave x, r and d alone), h = 1e-2 / |v|, alpha, beta,
+// shs = x'Fx and the step's scale. Everything is f32 (WGSL has no f64: the CPU path sums its
+// dot products in f64). Every sum is one workgroup's (64 threads, the size every shader here
+// uses): thread t adds the terms t, t + 64, ... in order, then a fixed tree halves the 64
+// partial sums (no atomics), so the same inputs give the same bits.
 //
 // cg_init:   rr = r'r, active = 1 (x = 0, r = d = g uploaded).
 // cg_norm:   active = 0 if (gated and rr < 1e-12); h = 1e-2 / max(|v|, 1e-12), v = slot P.v.
@@ -26,7 +27,9 @@
 // cg_step:   x += alpha d, r -= alpha fv (if active).
 // cg_beta:   beta = r'r / rr, rr = r'r (if active).
 // cg_dir:    d = r + beta d (if active).
-// cg_shs:    shs = max(x'fv, 1e-12), fv = F x.
+// cg_shs:    shs = max(x'fv, 1e-12), fv = F x; scale = sqrt(2 max_kl / shs), the step's size.
+// cg_cands:  the line search's candidates theta + scale 0.5^c x, c < P.cands, in the slots
+//            from CANDS on.
 
 struct CgParams {
     n: u32,
@@ -36,7 +39,11 @@ struct CgParams {
     v: u32,
     gated: u32,
     damping: f32,
-    pad: u32,
+    max_kl: f32,
+    cands: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> P: CgParams;
@@ -53,6 +60,7 @@ const FV: u32 = 3u;
 const THETA: u32 = 4u;
 const PTS: u32 = 5u;
 const GRADS: u32 = 7u;
+const CANDS: u32 = 9u;
 
 const RR: u32 = 0u;
 const ACTIVE: u32 = 1u;
@@ -60,6 +68,7 @@ const H: u32 = 2u;
 const ALPHA: u32 = 3u;
 const BETA: u32 = 4u;
 const SHS: u32 = 5u;
+const SCALE: u32 = 6u;
 
 const WG: u32 = 64u;
 const RW: u32 = 64u;
@@ -221,6 +230,24 @@ fn cg_dir(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 fn cg_shs(@builtin(local_invocation_index) t: u32) {
     let xfv = dot(t, X, FV);
     if (t == 0u) {
-        sc[SHS] = max(xfv, 1e-12);
+        let shs = max(xfv, 1e-12);
+        sc[SHS] = shs;
+        sc[SCALE] = sqrt(2.0 * P.max_kl / shs);
     }
+}
+
+@compute @workgroup_size(64)
+fn cg_cands(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let q = index(gid, nwg);
+    if (q >= P.n * P.cands) {
+        return;
+    }
+    let c = q / P.n;
+    let i = q % P.n;
+    // scale 0.5^c by halving: exact, as the host's `0.5f32.powi(c)`.
+    var f = sc[SCALE];
+    for (var j = 0u; j < c; j++) {
+        f = f * 0.5;
+    }
+    vecs[at(CANDS + c, i)] = vecs[at(THETA, i)] + f * vecs[at(X, i)];
 }

@@ -45,7 +45,8 @@ fn trpo_cg_kernels_match_their_cpu_twins() {
             let mut t = Transfers::default();
             // Log-stds in [-1, 0.5], the vectors in [-1, 1]; rr small enough that cg_norm
             // stops the loop where `on` is false.
-            let mut vecs = random(&mut rng, cg::SLOTS * n, -1.0, 1.0);
+            let cands = 3;
+            let mut vecs = random(&mut rng, (cg::SLOTS + cands) * n, -1.0, 1.0);
             let ls = rng.random_range(0..n - 1);
             for slot in [cg::THETA, cg::PTS, cg::PTS + 1] {
                 for j in 0..2 {
@@ -74,7 +75,11 @@ fn trpo_cg_kernels_match_their_cpu_twins() {
                 v: v as u32,
                 gated,
                 damping: 0.1,
-                pad: 0,
+                max_kl: 0.01,
+                cands: cands as u32,
+                pad0: 0,
+                pad1: 0,
+                pad2: 0,
             };
             let host = CgHost {
                 vecs,

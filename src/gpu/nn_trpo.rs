@@ -18,7 +18,15 @@
 //!   gradient and every step's predictions (the host sums the logged loss from them in the CPU
 //!   path's order). Pass by pass: two readbacks a step, Adam on the host.
 //!
-//! - [`FusedTrpo::kl_grads`]: the two KL gradients of one Fisher-vector product (at `theta +
+//! - [`FusedTrpo::conjugate_gradient`]: after [`FusedTrpo::surrogate`], the conjugate
+//!   gradient's whole loop (every Fisher-vector product, `alpha`, `beta`, the axpys, the
+//!   `r'r < 1e-12` stop as an "active" flag, `h = 1e-2 / |v|`, the KL's log-std part) and the
+//!   final `F x`, recorded unrolled in one submission, **one readback** of `x` and `x'Fx`
+//!   (pass by pass: four per product): `trpo_cg.wgsl` between the products' network passes,
+//!   in f32 with fixed-order sums where the CPU path's dot products are f64.
+//!
+//! - [`FusedTrpo::kl_grads`] (the fallback with an explicit observation fold, whose passes read
+//!   `to_theta(p)`): the two KL gradients of one Fisher-vector product (at `theta +
 //!   h v` and `theta - h v`) after [`FusedTrpo::surrogate`], one submission and one readback
 //!   (pass by pass: four, a forward and a backward at each point): both parameter vectors
 //!   uploaded into one buffer, then per point a copy into the layers, the forward, a copy of
@@ -26,8 +34,8 @@
 //!   [`FusedTrpo::surrogate`]), the backward and a copy of the gradient out. The host adds the
 //!   log-std part (from the means) and combines `(g+ - g-) / 2h + damping v` as the CPU does.
 //!
-//! The conjugate gradient's loop stays on the host. Every gradient is one kernel's fixed-order
-//! sum: the same inputs give bit-identical results.
+//! On that fallback the conjugate gradient's loop stays on the host. Every gradient and every
+//! sum is one kernel's fixed-order sum: the same inputs give bit-identical results.
 
 use super::buffers::{storage, upload, Transfers};
 use super::nn_adam::AdamGpu;
@@ -63,12 +71,43 @@ struct Sub {
     ready: bool,
 }
 
-/// `trpo_cg.wgsl`'s buffers and its four roles: the loop's product (`v` = the direction,
-/// gated by the active flag) at each trial point, then `F x`'s (`v` = x, ungated).
+/// `trpo_cg.wgsl`'s buffers (room for `cands` candidates) and its four roles: the loop's
+/// product (`v` = the direction, gated by the active flag) at each trial point, then `F x`'s
+/// (`v` = x, ungated; the step's scale and the candidates too).
 struct Cg {
     vecs: wgpu::Buffer,
     sc: wgpu::Buffer,
     roles: [[CgOp; 2]; 2],
+    cands: usize,
+}
+
+impl Sub {
+    /// Room for `n` candidates of `np` parameters and `od` means each.
+    fn ensure_cands(&mut self, ctx: &GpuContext, n: usize, (np, od): (usize, usize)) {
+        if self.cands < n {
+            self.flat = storage(ctx, "trpo candidates", bytes(n * np));
+            self.mus = storage(ctx, "trpo candidate means", bytes(n * od));
+            self.cands = n;
+        }
+    }
+}
+
+/// What [`FusedTrpo::conjugate_gradient`] runs: the loop's iterations, the damping, the KL
+/// bound of the step's scale and the number of line-search candidates.
+#[derive(Debug, Clone, Copy)]
+pub struct CgConfig {
+    pub iters: usize,
+    pub damping: f32,
+    pub max_kl: f32,
+    pub cands: usize,
+}
+
+/// What [`FusedTrpo::conjugate_gradient`] reads back besides `x`: `x'Fx` and the step's scale
+/// `sqrt(2 max_kl / x'Fx)` (f32, on the device).
+#[derive(Debug, Clone, Copy)]
+pub struct CgOut {
+    pub shs: f32,
+    pub scale: f32,
 }
 
 /// One value-regression minibatch size.
@@ -280,24 +319,27 @@ impl FusedTrpo {
         Ok(())
     }
 
-    /// After [`FusedTrpo::surrogate`], on its subsample: `iters` iterations of the conjugate
+    /// After [`FusedTrpo::surrogate`], on its subsample: `c.iters` iterations of the conjugate
     /// gradient for `F x = g` from `x = 0` (`theta` the surrogate's parameters, `F v` the
-    /// central difference of the KL gradient at `theta +- h v`, `h = 1e-2 / |v|`, plus `damping
-    /// v`, the loop stopping where `r'r < 1e-12`), then `F x`: `x` into `x` and `x'Fx`
-    /// (at least 1e-12) returned. The whole loop is recorded unrolled in one submission
-    /// (`trpo_cg.wgsl` between the products' network passes), one readback.
+    /// central difference of the KL gradient at `theta +- h v`, `h = 1e-2 / |v|`, plus
+    /// `c.damping v`, the loop stopping where `r'r < 1e-12`), then `F x`, `x'Fx` (at least
+    /// 1e-12), the step's scale `sqrt(2 max_kl / x'Fx)` and the means on the subsample at each
+    /// of the `c.cands` line-search candidates `theta + scale 0.5^j x` (into `mus`, `[B, 2]`
+    /// each). The whole loop is recorded unrolled in one submission (`trpo_cg.wgsl` between the
+    /// products' and the candidates' network passes), one readback (`x` into `x`).
     pub fn conjugate_gradient(
         &mut self,
         actor: &Net,
         (theta, g): (&[f32], &[f32]),
-        (iters, damping): (usize, f32),
+        c: CgConfig,
         x: &mut Vec<f32>,
-    ) -> Result<f32, GpuError> {
+        mus: &mut Vec<Vec<f32>>,
+    ) -> Result<CgOut, GpuError> {
         let ctx = self.ctx.clone();
         let s = self.sub.as_mut().filter(|s| s.ready).ok_or_else(|| {
             GpuError::Wgpu("fused TRPO: conjugate gradient before surrogate".into())
         })?;
-        let np = actor.num_params();
+        let (np, od) = (actor.num_params(), s.ga.b * actor.out_dim());
         let ls = actor.log_std_range().map(|r| r.start);
         let (Some(ls), true) = (
             ls,
@@ -308,8 +350,9 @@ impl FusedTrpo {
                 reason: format!("parameters or gradient without {np} values, or no log_std"),
             });
         };
-        if s.cg.is_none() {
-            let vecs = storage(&ctx, "trpo cg vectors", bytes(cg::SLOTS * np));
+        s.ensure_cands(&ctx, c.cands, (np, od));
+        if s.cg.as_ref().map(|g| g.cands) != Some(c.cands) {
+            let vecs = storage(&ctx, "trpo cg vectors", bytes((cg::SLOTS + c.cands) * np));
             let sc = storage(&ctx, "trpo cg scalars", bytes(cg::SCALARS));
             let bufs = (
                 &vecs,
@@ -327,7 +370,11 @@ impl FusedTrpo {
                     v: v as u32,
                     gated: u32::from(v == cg::D),
                     damping: 0.0,
-                    pad: 0,
+                    max_kl: 0.0,
+                    cands: c.cands as u32,
+                    pad0: 0,
+                    pad1: 0,
+                    pad2: 0,
                 };
                 CgOp::new(&ctx, p, bufs)
             };
@@ -335,26 +382,32 @@ impl FusedTrpo {
                 [role(cg::D, 0)?, role(cg::D, 1)?],
                 [role(cg::X, 0)?, role(cg::X, 1)?],
             ];
-            s.cg = Some(Cg { vecs, sc, roles });
+            s.cg = Some(Cg {
+                vecs,
+                sc,
+                roles,
+                cands: c.cands,
+            });
         }
-        let Some(c) = s.cg.as_mut() else {
+        let Some(st) = s.cg.as_mut() else {
             return Err(GpuError::Wgpu("fused TRPO cg state missing".into()));
         };
         let before = s.ga.transfers;
         let mut t = Transfers::default();
-        upload(&ctx, &c.vecs, bytes(cg::X * np), &vec![0f32; np], &mut t);
-        upload(&ctx, &c.vecs, bytes(cg::R * np), g, &mut t);
-        upload(&ctx, &c.vecs, bytes(cg::D * np), g, &mut t);
-        upload(&ctx, &c.vecs, bytes(cg::THETA * np), theta, &mut t);
-        for r in c.roles.iter_mut().flatten() {
-            r.p.damping = damping;
+        upload(&ctx, &st.vecs, bytes(cg::X * np), &vec![0f32; np], &mut t);
+        upload(&ctx, &st.vecs, bytes(cg::R * np), g, &mut t);
+        upload(&ctx, &st.vecs, bytes(cg::D * np), g, &mut t);
+        upload(&ctx, &st.vecs, bytes(cg::THETA * np), theta, &mut t);
+        for r in st.roles.iter_mut().flatten() {
+            r.p.damping = c.damping;
+            r.p.max_kl = c.max_kl;
             r.write(&ctx, &mut t);
         }
-        let c = &*c;
+        let st = &*st;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            c.roles[0][0].record(&ctx, &mut pass, "cg_init")?;
+            st.roles[0][0].record(&ctx, &mut pass, "cg_init")?;
         }
         // One product `F v` into slot FV, `v` the role's vector.
         let product = |enc: &mut wgpu::CommandEncoder, roles: &[CgOp; 2]| {
@@ -364,7 +417,7 @@ impl FusedTrpo {
                 roles[0].record(&ctx, &mut pass, "cg_points")?;
             }
             for (k, role) in roles.iter().enumerate() {
-                s.ga.record_params_from_at(enc, &c.vecs, (cg::PTS + k) * np);
+                s.ga.record_params_from_at(enc, &st.vecs, (cg::PTS + k) * np);
                 s.ga.record_forward(&ctx, enc)?;
                 {
                     let mut pass = enc.begin_compute_pass(&Default::default());
@@ -372,36 +425,48 @@ impl FusedTrpo {
                     role.record(&ctx, &mut pass, "cg_kl_ls")?;
                 }
                 s.ga.record_backward(&ctx, enc)?;
-                s.ga.record_grads_into_at(enc, &c.vecs, (cg::GRADS + k) * np);
+                s.ga.record_grads_into_at(enc, &st.vecs, (cg::GRADS + k) * np);
             }
             let mut pass = enc.begin_compute_pass(&Default::default());
             roles[0].record(&ctx, &mut pass, "cg_fv")
         };
-        for _ in 0..iters {
-            product(&mut enc, &c.roles[0])?;
+        for _ in 0..c.iters {
+            product(&mut enc, &st.roles[0])?;
             let mut pass = enc.begin_compute_pass(&Default::default());
             for e in ["cg_alpha", "cg_step", "cg_beta", "cg_dir"] {
-                c.roles[0][0].record(&ctx, &mut pass, e)?;
+                st.roles[0][0].record(&ctx, &mut pass, e)?;
             }
         }
-        product(&mut enc, &c.roles[1])?;
+        product(&mut enc, &st.roles[1])?;
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            c.roles[1][0].record(&ctx, &mut pass, "cg_shs")?;
+            st.roles[1][0].record(&ctx, &mut pass, "cg_shs")?;
+            if c.cands > 0 {
+                st.roles[1][0].record(&ctx, &mut pass, "cg_cands")?;
+            }
+        }
+        for k in 0..c.cands {
+            s.ga.record_params_from_at(&mut enc, &st.vecs, (cg::CANDS + k) * np);
+            s.ga.record_forward(&ctx, &mut enc)?;
+            enc.copy_buffer_to_buffer(s.ga.out_buffer(), 0, &s.mus, bytes(k * od), bytes(od));
         }
         x.clear();
         x.resize(np, 0.0);
         let mut sc = vec![0f32; cg::SCALARS];
-        read_parts(
-            &ctx,
-            enc,
-            &mut [(&c.vecs, x), (&c.sc, &mut sc)],
-            &mut [],
-            &mut t,
-        )?;
+        let mut all = vec![0f32; c.cands * od];
+        let mut parts = vec![(&st.vecs, x), (&st.sc, &mut sc)];
+        if c.cands > 0 {
+            parts.push((&s.mus, &mut all));
+        }
+        read_parts(&ctx, enc, &mut parts, &mut [], &mut t)?;
+        mus.clear();
+        mus.extend(all.chunks(od.max(1)).map(|m| m.to_vec()));
         add_transfers(&mut t, before, s.ga.transfers);
         self.transfers += t;
-        Ok(sc[cg::SHS])
+        Ok(CgOut {
+            shs: sc[cg::SHS],
+            scale: sc[cg::SCALE],
+        })
     }
 
     /// The means on the subsample `sobs` at each parameter vector of `cands` (`[C, P]`, the
@@ -426,11 +491,7 @@ impl FusedTrpo {
                 reason: format!("a candidate without {np} parameters"),
             });
         }
-        if s.cands < cands.len() {
-            s.flat = storage(&ctx, "trpo candidates", bytes(cands.len() * np));
-            s.mus = storage(&ctx, "trpo candidate means", bytes(cands.len() * od));
-            s.cands = cands.len();
-        }
+        s.ensure_cands(&ctx, cands.len(), (np, od));
         let before = s.ga.transfers;
         let mut t = Transfers::default();
         for (c, p) in cands.iter().enumerate() {

@@ -23,7 +23,8 @@ pub static SHADER: Shader = Shader {
 super::kernel::uniform_struct! {
     /// The uniform of `trpo_cg` (`struct CgParams` in the shader): `n` parameters, `log_std` at
     /// `ls`, `agents` in the subsample, trial point `k` (0: `+ h v`, 1: `- h v`), the product's
-    /// vector in slot `v`, `gated` 1 where the active flag gates (the loop) and 0 for `F x`.
+    /// vector in slot `v`, `gated` 1 where the active flag gates (the loop) and 0 for `F x`,
+    /// the KL bound `max_kl` and `cands` line-search candidates.
     pub struct CgParams {
         pub n: u32,
         pub ls: u32,
@@ -32,12 +33,16 @@ super::kernel::uniform_struct! {
         pub v: u32,
         pub gated: u32,
         pub damping: f32,
-        pub pad: u32,
+        pub max_kl: f32,
+        pub cands: u32,
+        pub pad0: u32,
+        pub pad1: u32,
+        pub pad2: u32,
     }
 }
 
-/// The slots of `vecs` (`[SLOTS, n]`): the solution first, so reading `n` values from offset 0
-/// reads it.
+/// The slots of `vecs` (`[SLOTS + cands, n]`): the solution first, so reading `n` values from
+/// offset 0 reads it.
 pub const X: usize = 0;
 pub const R: usize = 1;
 pub const D: usize = 2;
@@ -46,6 +51,8 @@ pub const THETA: usize = 4;
 /// The two trial points `theta + h v`, `theta - h v`, then their two KL gradients.
 pub const PTS: usize = 5;
 pub const GRADS: usize = 7;
+/// The line search's candidates, from this slot on.
+pub const CANDS: usize = 9;
 pub const SLOTS: usize = 9;
 
 /// The scalars of `sc`.
@@ -55,7 +62,8 @@ pub const H: usize = 2;
 pub const ALPHA: usize = 3;
 pub const BETA: usize = 4;
 pub const SHS: usize = 5;
-pub const SCALARS: usize = 6;
+pub const SCALE: usize = 6;
+pub const SCALARS: usize = 7;
 
 /// Threads of a reduction entry point: one workgroup (`RW` in the shader).
 pub const REDUCE_THREADS: usize = 64;
@@ -69,6 +77,8 @@ pub enum Threads {
     Params,
     /// One per agent.
     Agents,
+    /// One per parameter of every candidate.
+    Cands,
 }
 
 pub const ENTRIES: &[(&str, Threads)] = &[
@@ -83,10 +93,11 @@ pub const ENTRIES: &[(&str, Threads)] = &[
     ("cg_beta", Threads::Reduce),
     ("cg_dir", Threads::Params),
     ("cg_shs", Threads::Reduce),
+    ("cg_cands", Threads::Cands),
 ];
 
 /// The kernels bound to one role's uniform (`p`) and the buffers `(vecs, sc, mu, mu_old,
-/// dmu)`: `vecs` `[SLOTS, n]`, `sc` `[SCALARS]`, the actor's output means `[agents, 2]`, the
+/// dmu)`: `vecs` `[SLOTS + cands, n]`, `sc` `[SCALARS]`, the actor's output means `[agents, 2]`, the
 /// means at `theta` and the actor's output gradient. Each role has its own uniform (a queued
 /// uniform write takes effect for the whole next submission).
 pub struct CgOp {
@@ -109,7 +120,7 @@ impl CgOp {
         ),
     ) -> Result<Self, GpuError> {
         let (n, agents) = (p.n as usize, p.agents as usize);
-        let small = vecs.size() < (SLOTS * n * 4) as u64
+        let small = vecs.size() < ((SLOTS + p.cands as usize) * n * 4) as u64
             || sc.size() < (SCALARS * 4) as u64
             || [mu, mu_old, dmu]
                 .iter()
@@ -139,7 +150,7 @@ impl CgOp {
         let mut kernels = Vec::with_capacity(ENTRIES.len());
         for (e, _) in ENTRIES {
             let k = ctx.kernel(&SHADER, e)?;
-            k.grid(ctx, n.max(agents) as u64)?;
+            k.grid(ctx, (n * (p.cands as usize).max(1)).max(agents) as u64)?;
             kernels.push(k);
         }
         let bind = kernels[0].bind_group(ctx, &[&params, vecs, sc, mu, mu_old, dmu]);
@@ -173,6 +184,7 @@ impl CgOp {
             Threads::Reduce => REDUCE_THREADS,
             Threads::Params => self.p.n as usize,
             Threads::Agents => self.p.agents as usize,
+            Threads::Cands => (self.p.n * self.p.cands) as usize,
         };
         self.kernels[i].dispatch(ctx, pass, &self.bind, threads as u64)
     }

@@ -317,22 +317,25 @@ pub fn update(
     };
     // ---- conjugate gradient: F x = g ----
     // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
-    // converted on the host): the whole loop and `F x` in one submission and one readback,
-    // in f32 with fixed-order sums (`gpu::trpo_cg`); here in f64 dot products.
+    // converted on the host): the whole loop, `F x`, the step's scale and every line-search
+    // candidate's means in one submission and one readback, in f32 with fixed-order sums
+    // (`gpu::trpo_cg`); here in f64 dot products.
     let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
-    let (x, shs) = match cg_dev {
+    let mut dev_mus = Vec::new();
+    let (x, scale) = match cg_dev {
         Some(dv) => {
             let mut x = Vec::new();
-            let shs = dv
+            let c = crate::gpu::nn_trpo::CgConfig {
+                iters: t.trpo_cg_iters as usize,
+                damping,
+                max_kl: t.trpo_max_kl as f32,
+                cands: LINE_SEARCH_STEPS as usize,
+            };
+            let out = dv
                 .lock()
-                .conjugate_gradient(
-                    &l.actor.net,
-                    (&theta, &g),
-                    (t.trpo_cg_iters as usize, damping),
-                    &mut x,
-                )
+                .conjugate_gradient(&l.actor.net, (&theta, &g), c, &mut x, &mut dev_mus)
                 .map_err(device_err)?;
-            (x, shs as f64)
+            (x, out.scale)
         }
         None => {
             let mut x = vec![0f32; g.len()];
@@ -358,27 +361,28 @@ pub fn update(
             }
             let fx = fvp(l, &x)?;
             let shs = dot(&x, &fx).max(1e-12);
-            (x, shs)
+            (x, (2.0 * t.trpo_max_kl / shs).sqrt() as f32)
         }
     };
-    let scale = (2.0 * t.trpo_max_kl / shs).sqrt() as f32;
     // ---- backtracking line search ----
     let cand_at = |j: i32| -> Vec<f32> {
         let f = scale * 0.5f32.powi(j);
         theta.iter().zip(&x).map(|(&p, &d)| p + f * d).collect()
     };
     // On the device every candidate's means come back together (the host then tries them in
-    // order, as below); `theta`'s are the subsample's, already here.
-    let mut dev_mus = Vec::new();
+    // order, as below; with the loop on the device they came with `x`); `theta`'s are the
+    // subsample's, already here.
     let sur0 = match &dev {
         Some(dv) => {
-            let cands: Vec<Vec<f32>> = (0..LINE_SEARCH_STEPS)
-                .map(|j| l.actor.pass_params(&cand_at(j)).into_owned())
-                .collect();
-            let so = l.actor.pass_obs(&sobs);
-            dv.lock()
-                .candidates(&l.actor.net, &cands, (&*so).into(), &mut dev_mus)
-                .map_err(device_err)?;
+            if cg_dev.is_none() {
+                let cands: Vec<Vec<f32>> = (0..LINE_SEARCH_STEPS)
+                    .map(|j| l.actor.pass_params(&cand_at(j)).into_owned())
+                    .collect();
+                let so = l.actor.pass_obs(&sobs);
+                dv.lock()
+                    .candidates(&l.actor.net, &cands, (&*so).into(), &mut dev_mus)
+                    .map_err(device_err)?;
+            }
             kl_and_surrogate_of(&old_sub, &old_sub, &sact, &sadv).1
         }
         None => kl_and_surrogate(l, &sobs, &theta, &old_sub, &sact, &sadv)?.1,

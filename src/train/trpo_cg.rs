@@ -5,10 +5,11 @@
 //! `train::trpo::update`); `tests/trpo_cg_matches_cpu.rs` checks each kernel against its twin.
 
 use crate::gpu::trpo_cg::{
-    CgParams, ACTIVE, ALPHA, BETA, D, FV, GRADS, H, PTS, R, REDUCE_THREADS, RR, SHS, THETA, X,
+    CgParams, ACTIVE, ALPHA, BETA, CANDS, D, FV, GRADS, H, PTS, R, REDUCE_THREADS, RR, SCALE, SHS,
+    THETA, X,
 };
 
-/// The shader's buffers on the host: `vecs` `[SLOTS, n]`, `sc` `[SCALARS]`, the actor's output
+/// The shader's buffers on the host: `vecs` `[SLOTS + cands, n]`, `sc` `[SCALARS]`, the actor's output
 /// means `mu` and the means at `theta` `mu_old` (`[agents, 2]` each), the output gradient `dmu`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CgHost {
@@ -146,7 +147,21 @@ pub fn cg_dir(p: &CgParams, b: &mut CgHost) {
 }
 
 pub fn cg_shs(p: &CgParams, b: &mut CgHost) {
-    b.sc[SHS] = dot(p, b, X, FV).max(1e-12);
+    let shs = dot(p, b, X, FV).max(1e-12);
+    b.sc[SHS] = shs;
+    b.sc[SCALE] = (2.0 * p.max_kl / shs).sqrt();
+}
+
+pub fn cg_cands(p: &CgParams, b: &mut CgHost) {
+    let n = p.n as usize;
+    for q in 0..n * p.cands as usize {
+        let (c, i) = (q / n, q % n);
+        let mut f = b.sc[SCALE];
+        for _ in 0..c {
+            f *= 0.5;
+        }
+        b.vecs[at(p, CANDS + c, i)] = b.vecs[at(p, THETA, i)] + f * b.vecs[at(p, X, i)];
+    }
 }
 
 /// The twin of entry point `entry` (one of `gpu::trpo_cg::ENTRIES`).
@@ -163,6 +178,7 @@ pub fn run(entry: &str, p: &CgParams, b: &mut CgHost) -> Option<()> {
         "cg_beta" => cg_beta,
         "cg_dir" => cg_dir,
         "cg_shs" => cg_shs,
+        "cg_cands" => cg_cands,
         _ => return None,
     };
     f(p, b);
