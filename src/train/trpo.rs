@@ -316,47 +316,73 @@ pub fn update(
             .collect())
     };
     // ---- conjugate gradient: F x = g ----
-    let mut x = vec![0f32; g.len()];
-    let mut res = g.clone();
-    let mut dir = g.clone();
-    let mut rr = dot(&res, &res);
-    for _ in 0..t.trpo_cg_iters {
-        if rr < 1e-12 {
-            break;
+    // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
+    // converted on the host): the whole loop, `F x`, the step's scale and every line-search
+    // candidate's means in one submission and one readback, in f32 with fixed-order sums
+    // (`gpu::trpo_cg`); here in f64 dot products.
+    let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
+    let mut dev_mus = Vec::new();
+    let (x, scale) = match cg_dev {
+        Some(dv) => {
+            let mut x = Vec::new();
+            let c = crate::gpu::nn_trpo::CgConfig {
+                iters: t.trpo_cg_iters as usize,
+                damping,
+                max_kl: t.trpo_max_kl as f32,
+                cands: LINE_SEARCH_STEPS as usize,
+            };
+            let out = dv
+                .lock()
+                .conjugate_gradient(&l.actor.net, (&theta, &g), c, &mut x, &mut dev_mus)
+                .map_err(device_err)?;
+            (x, out.scale)
         }
-        let fd = fvp(l, &dir)?;
-        let alpha = (rr / dot(&dir, &fd).max(1e-12)) as f32;
-        for i in 0..x.len() {
-            x[i] += alpha * dir[i];
-            res[i] -= alpha * fd[i];
+        None => {
+            let mut x = vec![0f32; g.len()];
+            let mut res = g.clone();
+            let mut dir = g.clone();
+            let mut rr = dot(&res, &res);
+            for _ in 0..t.trpo_cg_iters {
+                if rr < 1e-12 {
+                    break;
+                }
+                let fd = fvp(l, &dir)?;
+                let alpha = (rr / dot(&dir, &fd).max(1e-12)) as f32;
+                for i in 0..x.len() {
+                    x[i] += alpha * dir[i];
+                    res[i] -= alpha * fd[i];
+                }
+                let rr2 = dot(&res, &res);
+                let beta = (rr2 / rr) as f32;
+                for i in 0..dir.len() {
+                    dir[i] = res[i] + beta * dir[i];
+                }
+                rr = rr2;
+            }
+            let fx = fvp(l, &x)?;
+            let shs = dot(&x, &fx).max(1e-12);
+            (x, (2.0 * t.trpo_max_kl / shs).sqrt() as f32)
         }
-        let rr2 = dot(&res, &res);
-        let beta = (rr2 / rr) as f32;
-        for i in 0..dir.len() {
-            dir[i] = res[i] + beta * dir[i];
-        }
-        rr = rr2;
-    }
-    let fx = fvp(l, &x)?;
-    let shs = dot(&x, &fx).max(1e-12);
-    let scale = (2.0 * t.trpo_max_kl / shs).sqrt() as f32;
+    };
     // ---- backtracking line search ----
     let cand_at = |j: i32| -> Vec<f32> {
         let f = scale * 0.5f32.powi(j);
         theta.iter().zip(&x).map(|(&p, &d)| p + f * d).collect()
     };
     // On the device every candidate's means come back together (the host then tries them in
-    // order, as below); `theta`'s are the subsample's, already here.
-    let mut dev_mus = Vec::new();
+    // order, as below; with the loop on the device they came with `x`); `theta`'s are the
+    // subsample's, already here.
     let sur0 = match &dev {
         Some(dv) => {
-            let cands: Vec<Vec<f32>> = (0..LINE_SEARCH_STEPS)
-                .map(|j| l.actor.pass_params(&cand_at(j)).into_owned())
-                .collect();
-            let so = l.actor.pass_obs(&sobs);
-            dv.lock()
-                .candidates(&l.actor.net, &cands, (&*so).into(), &mut dev_mus)
-                .map_err(device_err)?;
+            if cg_dev.is_none() {
+                let cands: Vec<Vec<f32>> = (0..LINE_SEARCH_STEPS)
+                    .map(|j| l.actor.pass_params(&cand_at(j)).into_owned())
+                    .collect();
+                let so = l.actor.pass_obs(&sobs);
+                dv.lock()
+                    .candidates(&l.actor.net, &cands, (&*so).into(), &mut dev_mus)
+                    .map_err(device_err)?;
+            }
             kl_and_surrogate_of(&old_sub, &old_sub, &sact, &sadv).1
         }
         None => kl_and_surrogate(l, &sobs, &theta, &old_sub, &sact, &sadv)?.1,
