@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::cli::{bin, log_lines, ok, run, without_time, FAST};
+use common::cli::{assert_user_error, bin, log_lines, ok, run, without_time, FAST};
 use std::path::{Path, PathBuf};
 
 fn tmp(name: &str) -> PathBuf {
@@ -603,6 +603,37 @@ fn td3_fine_tunes_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() 
         let (lr, _) = run(&format!("{algo}-alr-default"), algo, &[], &[]);
         assert_eq!(lr, plain, "{algo}");
     }
+}
+
+#[test]
+fn a_resume_with_other_arguments_names_what_differs_and_changes_nothing() {
+    // A run made at the actor rate 1e-4 (TD3's default before 3e-5), resumed without the
+    // `--set`: the error names the key with both values; another seed names `seed`.
+    let out = tmp("resume-names-key");
+    ok(&bin()
+        .args(train_args(
+            "td3",
+            "4",
+            &["train.actor_lr=1e-4"],
+            &out,
+            false,
+        ))
+        .output()
+        .unwrap());
+    let before = std::fs::read(out.join("checkpoints/iter-000004.safetensors")).unwrap();
+    let o = bin()
+        .args(train_args("td3", "8", &[], &out, true))
+        .output()
+        .unwrap();
+    assert_user_error(&o, "`train.actor_lr` (now 0.00003, the run's 0.0001)");
+    let mut a = train_args("td3", "8", &["train.actor_lr=1e-4"], &out, true);
+    a.extend(["--seed", "7"].map(String::from));
+    let o = bin().args(&a).output().unwrap();
+    assert_user_error(&o, "`seed` (now 7, the run's 0)");
+    let after = std::fs::read(out.join("checkpoints/iter-000004.safetensors")).unwrap();
+    assert!(before == after, "a refused resume changed the checkpoint");
+    assert!(!out.join("checkpoints/iter-000008.safetensors").exists());
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]

@@ -982,7 +982,13 @@ fn resume_run(
     let (tensors, meta) = nn::checkpoint::read_tensors(&path)?;
     let cm = CheckpointMeta::from_map(&path.display().to_string(), &meta)?;
     if cm.config_hash != hash {
-        return Err(rerr("the run's config (file, --set, --algo, --arch, --pretrain, --envs, --seed; --iterations may differ) differs from the checkpoint's; resume with the same arguments".into()));
+        let diffs = runstate::config_differences(&o.out, &run_config_text(o));
+        let at = if diffs.is_empty() {
+            String::new()
+        } else {
+            format!(" in {}", diffs.join(", "))
+        };
+        return Err(rerr(format!("the run's config (file, --set, --algo, --arch, --pretrain, --envs, --seed; --iterations may differ) differs from the checkpoint's{at}; resume with the same arguments (a default that changed since the run started: --set it to the run's value, as in its config.toml)")));
     }
     let tr_text = meta
         .get("trainer")

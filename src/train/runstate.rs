@@ -67,6 +67,67 @@ pub fn state_crc<'a>(
 /// carry), so a run stopped before its first checkpoint can be recognised on `--resume`.
 pub const CONFIG_HASH_LINE: &str = "# config_hash = ";
 
+/// Where a run's config text (`run_config_text`: a comment line of the run's own choices, then
+/// the resolved TOML) differs from OUT/config.toml's: up to three `key (now X, the run's Y)`
+/// items, the choices (`algo`, `envs`, `seed`, ...) and the TOML's `section.key`s alike;
+/// `iterations` is not compared (a resume may go further). Empty when the file cannot be read
+/// or nothing differs but what the hash covers and the text does not show.
+pub fn config_differences(out: &Path, now: &str) -> Vec<String> {
+    let Ok(old) = std::fs::read_to_string(out.join("config.toml")) else {
+        return Vec::new();
+    };
+    // `# algo = ppo, arch = transformer, ...` -> (key, value) pairs.
+    let choices = |text: &str| -> Vec<(String, String)> {
+        text.lines()
+            .find_map(|l| l.strip_prefix("# algo = ").map(|r| format!("algo = {r}")))
+            .map(|l| {
+                l.split(", ")
+                    .filter_map(|kv| kv.split_once(" = "))
+                    .filter(|(k, _)| *k != "iterations")
+                    .map(|(k, v)| (k.to_string(), v.to_string()))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let keys = |text: &str| -> Vec<(String, String)> {
+        let Ok(t) = text.parse::<toml::Table>() else {
+            return Vec::new();
+        };
+        let mut v = Vec::new();
+        for (sec, tab) in &t {
+            match tab.as_table() {
+                Some(tab) => v.extend(
+                    tab.iter()
+                        .map(|(k, x)| (format!("{sec}.{k}"), x.to_string())),
+                ),
+                None => v.push((sec.clone(), tab.to_string())),
+            }
+        }
+        v
+    };
+    let mut diffs = Vec::new();
+    for (a, b) in [(choices(now), choices(&old)), (keys(now), keys(&old))] {
+        let get = |set: &[(String, String)], k: &str| {
+            set.iter().find(|(x, _)| x == k).map(|(_, v)| v.clone())
+        };
+        let mut names: Vec<&String> = a.iter().chain(&b).map(|(k, _)| k).collect();
+        names.dedup();
+        let mut seen = std::collections::BTreeSet::new();
+        for k in names {
+            if !seen.insert(k.clone()) {
+                continue;
+            }
+            let (x, y) = (get(&a, k), get(&b, k));
+            if x != y {
+                let show = |v: Option<String>| v.unwrap_or_else(|| "unset".into());
+                diffs.push(format!("`{k}` (now {}, the run's {})", show(x), show(y)));
+            }
+        }
+    }
+    diffs.truncate(3);
+    diffs
+}
+
 /// Whether a run directory without a checkpoint was started by a run of these arguments
 /// (`hash`, recorded in OUT/config.toml), or stopped before even its config.toml: then it can
 /// start again. One whose config is another run's (or has no hash line) is refused.
