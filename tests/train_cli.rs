@@ -633,6 +633,16 @@ fn a_resume_with_other_arguments_names_what_differs_and_changes_nothing() {
     let after = std::fs::read(out.join("checkpoints/iter-000004.safetensors")).unwrap();
     assert!(before == after, "a refused resume changed the checkpoint");
     assert!(!out.join("checkpoints/iter-000008.safetensors").exists());
+    // A run stopped before its first checkpoint (none left) is refused the same way.
+    for f in std::fs::read_dir(out.join("checkpoints")).unwrap() {
+        std::fs::remove_file(f.unwrap().path()).unwrap();
+    }
+    let o = bin()
+        .args(train_args("td3", "8", &[], &out, true))
+        .output()
+        .unwrap();
+    assert_user_error(&o, "no checkpoint yet");
+    assert_user_error(&o, "`train.actor_lr` (now 0.00003, the run's 0.0001)");
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -404,7 +404,7 @@ fn setup(o: &TrainOptions) -> Result<(Run, Rollouts), TrainError> {
     let newest = newest_checkpoint(&ckpt_dir);
     // A run stopped before its first checkpoint holds nothing to continue: `--resume` starts it
     // again from the beginning (the same arguments, checked against its config.toml).
-    let resume = o.resume && (newest.is_some() || !started_here(&o.out, &hash)?);
+    let resume = o.resume && (newest.is_some() || !started_here(&o.out, &hash, &cfg_text)?);
     if !o.resume && (newest.is_some() || o.out.join("best.safetensors").exists()) {
         return Err(setup_err(format!(
             "`{}` already holds a training run; continue it with --resume {} or choose another --out",

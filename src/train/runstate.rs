@@ -130,8 +130,9 @@ pub fn config_differences(out: &Path, now: &str) -> Vec<String> {
 
 /// Whether a run directory without a checkpoint was started by a run of these arguments
 /// (`hash`, recorded in OUT/config.toml), or stopped before even its config.toml: then it can
-/// start again. One whose config is another run's (or has no hash line) is refused.
-pub fn started_here(out: &Path, hash: &str) -> Result<bool, TrainError> {
+/// start again. One whose config is another run's (or has no hash line) is refused, naming
+/// where it differs from `now` (this run's config text).
+pub fn started_here(out: &Path, hash: &str, now: &str) -> Result<bool, TrainError> {
     let Ok(text) = std::fs::read_to_string(out.join("config.toml")) else {
         return Ok(true);
     };
@@ -141,10 +142,18 @@ pub fn started_here(out: &Path, hash: &str) -> Result<bool, TrainError> {
         .map(str::trim);
     match recorded {
         Some(h) if h == hash => Ok(true),
-        Some(_) => Err(TrainError::Resume {
-            path: out.display().to_string(),
-            reason: "no checkpoint yet, and its config.toml is of other arguments; resume with the same arguments".into(),
-        }),
+        Some(_) => {
+            let diffs = config_differences(out, now);
+            let at = if diffs.is_empty() {
+                String::new()
+            } else {
+                format!(" (it differs in {})", diffs.join(", "))
+            };
+            Err(TrainError::Resume {
+                path: out.display().to_string(),
+                reason: format!("no checkpoint yet, and its config.toml is of other arguments{at}; resume with the same arguments"),
+            })
+        }
         None => Err(TrainError::Resume {
             path: out.display().to_string(),
             reason: "no checkpoint in checkpoints/".into(),
