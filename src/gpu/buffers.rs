@@ -37,6 +37,16 @@ pub fn storage(ctx: &GpuContext, label: &str, bytes: u64) -> wgpu::Buffer {
     })
 }
 
+/// A uniform buffer of `bytes` (written by [`upload`] or a queue write before its submission).
+pub fn uniform(ctx: &GpuContext, label: &str, bytes: u64) -> wgpu::Buffer {
+    ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes,
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    })
+}
+
 /// Writes `data` at byte `offset` of `buf` (queued; executes before the next submission).
 pub fn upload<T: bytemuck::Pod>(
     ctx: &GpuContext,

@@ -373,12 +373,8 @@ impl GpuEnv {
         let host = EnvBatch::new(cfg, envs);
         let params = GpuParams::new(&host, &d, debug_links, 0);
         let st = |label: &str, bytes: u64| buffers::storage(ctx, label, bytes);
-        let params_buf = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("params"),
-            size: std::mem::size_of::<GpuParams>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let params_buf =
+            super::buffers::uniform(ctx, "params", std::mem::size_of::<GpuParams>() as u64);
         let mut env = Self {
             ctx: ctx.clone(),
             dims: d,
@@ -1066,12 +1062,11 @@ impl GpuEnv {
                 t_env: u32::from(self.t_env),
                 pad1: 0,
             };
-            let uniform = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("obs tile"),
-                size: std::mem::size_of::<observe_env::ObsTile>() as u64,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
+            let uniform = super::buffers::uniform(
+                &self.ctx,
+                "obs tile",
+                std::mem::size_of::<observe_env::ObsTile>() as u64,
+            );
             // Written once at allocation; not a per-step transfer (the counters track those).
             self.ctx
                 .queue

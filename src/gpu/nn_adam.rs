@@ -102,12 +102,11 @@ impl AdamGpu {
             });
         }
         let bytes = (n * 4) as u64;
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("nn_adam params"),
-            size: std::mem::size_of::<AdamParams>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let params = super::buffers::uniform(
+            ctx,
+            "nn_adam params",
+            std::mem::size_of::<AdamParams>() as u64,
+        );
         let (g, p, m, v, norm) = (
             storage(ctx, "adam g", bytes),
             storage(ctx, "adam p", bytes),

@@ -59,12 +59,7 @@ impl AttentionGpu {
                 reason: format!("unsupported sizes {a:?}"),
             });
         }
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("nn_attention params"),
-            size: 48,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let params = super::buffers::uniform(ctx, "nn_attention params", 48);
         let mut t = Transfers::default();
         let scale = 1.0 / (a.dh as f32).sqrt();
         let p: [u32; 12] = [

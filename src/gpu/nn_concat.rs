@@ -29,12 +29,7 @@ pub struct Concat {
 
 impl Concat {
     pub fn new(ctx: &GpuContext, b: usize, d: usize, act_in: usize, t: &mut Transfers) -> Self {
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("nn_concat params"),
-            size: 16,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let params = super::buffers::uniform(ctx, "nn_concat params", 16);
         upload(
             ctx,
             &params,

@@ -61,12 +61,7 @@ impl LinearGpu {
             });
         }
         let f = 4u64;
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("nn_linear params"),
-            size: 16,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let params = super::buffers::uniform(ctx, "nn_linear params", 16);
         let mut t = Transfers::default();
         let p = [b as u32, inp as u32, out as u32, act as u32];
         upload(ctx, &params, 0, &p, &mut t);

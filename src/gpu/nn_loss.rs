@@ -97,12 +97,11 @@ impl LossOp {
                 ),
             });
         }
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("nn_loss params"),
-            size: std::mem::size_of::<LossParams>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let params = super::buffers::uniform(
+            ctx,
+            "nn_loss params",
+            std::mem::size_of::<LossParams>() as u64,
+        );
         upload(ctx, &params, 0, &[p], t);
         let dummy = storage(ctx, "nn_loss dummy", 4);
         let aux_dummy = storage(ctx, "nn_loss aux dummy", 4);

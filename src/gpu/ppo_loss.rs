@@ -118,12 +118,11 @@ impl PpoLoss {
                 reason: format!("{agents} agents, or a buffer too small for them"),
             });
         }
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("ppo_loss params"),
-            size: std::mem::size_of::<PpoParams>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let params = super::buffers::uniform(
+            ctx,
+            "ppo_loss params",
+            std::mem::size_of::<PpoParams>() as u64,
+        );
         let dummy = storage(ctx, "ppo_loss dummy", 4);
         let k_sur = ctx.kernel(&SHADER, "surrogate")?;
         let k_val = ctx.kernel(&SHADER, "value_grad")?;

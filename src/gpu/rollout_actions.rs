@@ -48,12 +48,7 @@ impl RolloutActions {
                 ),
             });
         }
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("rollout_actions params"),
-            size: 16,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let params = super::buffers::uniform(ctx, "rollout_actions params", 16);
         upload(ctx, &params, 0, &[count as u32, u32::from(clamp), 0, 0], t);
         let kernel = ctx.kernel(&SHADER, ENTRY)?;
         kernel.grid(ctx, count as u64)?;

@@ -141,12 +141,11 @@ impl CgOp {
                 ),
             });
         }
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("trpo_cg params"),
-            size: std::mem::size_of::<CgParams>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let params = super::buffers::uniform(
+            ctx,
+            "trpo_cg params",
+            std::mem::size_of::<CgParams>() as u64,
+        );
         let mut kernels = Vec::with_capacity(ENTRIES.len());
         for (e, _) in ENTRIES {
             let k = ctx.kernel(&SHADER, e)?;

@@ -53,12 +53,11 @@ impl KlGrad {
                 reason: format!("{agents} agents, or a buffer too small for them"),
             });
         }
-        let params = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("trpo_kl params"),
-            size: std::mem::size_of::<KlParams>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let params = super::buffers::uniform(
+            ctx,
+            "trpo_kl params",
+            std::mem::size_of::<KlParams>() as u64,
+        );
         let kernel = ctx.kernel(&SHADER, "kl_mu_grad")?;
         kernel.grid(ctx, agents as u64)?;
         let bind = kernel.bind_group(ctx, &[&params, mu, mu_old, d]);

@@ -110,11 +110,10 @@ pub fn config_differences(out: &Path, now: &str) -> Vec<String> {
         let get = |set: &[(String, String)], k: &str| {
             set.iter().find(|(x, _)| x == k).map(|(_, v)| v.clone())
         };
-        let mut names: Vec<&String> = a.iter().chain(&b).map(|(k, _)| k).collect();
-        names.dedup();
+        // Each key once, in the order it first appears (this run's keys, then the file's).
         let mut seen = std::collections::BTreeSet::new();
-        for k in names {
-            if !seen.insert(k.clone()) {
+        for k in a.iter().chain(&b).map(|(k, _)| k) {
+            if !seen.insert(k) {
                 continue;
             }
             let (x, y) = (get(&a, k), get(&b, k));
