@@ -26,7 +26,8 @@ struct AttnParams {
 
 @group(0) @binding(0) var<uniform> A: AttnParams;
 @group(0) @binding(1) var<storage, read> ent: array<f32>;
-@group(0) @binding(2) var<storage, read> mask: array<f32>;
+// Bit-packed `[B, ceil(n / 32)]`: bit j % 32 of word j / 32 is entity j (gpu::buffers::pack_mask).
+@group(0) @binding(2) var<storage, read> mask: array<u32>;
 @group(0) @binding(3) var<storage, read> q: array<f32>;
 @group(0) @binding(4) var<storage, read> wp: array<f32>;
 @group(0) @binding(5) var<storage, read> datt: array<f32>;
@@ -42,6 +43,12 @@ const MAX_DE: u32 = 5u;
 
 fn att_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * WG;
+}
+
+// Entity j of agent b is valid (its mask bit is set; the CPU's `mask > 0.5`).
+fn valid(b: u32, j: u32) -> bool {
+    let w = (A.n + 31u) / 32u;
+    return ((mask[b * w + j / 32u] >> (j % 32u)) & 1u) != 0u;
 }
 
 fn cache_stride() -> u32 {
@@ -78,7 +85,7 @@ fn attn_fwd(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
     let eb = ent_base(b);
     var seen = false;
     for (var j = 0u; j < n; j++) {
-        if (mask[b * n + j] > 0.5) {
+        if (valid(b, j)) {
             seen = true;
         }
     }
@@ -110,7 +117,7 @@ fn attn_fwd(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
         smax[h] = -3.0e38;
     }
     for (var j = 0u; j < n; j++) {
-        if (mask[b * n + j] > 0.5) {
+        if (valid(b, j)) {
             for (var h = 0u; h < A.heads; h++) {
                 var s = 0.0;
                 for (var f = 0u; f < de; f++) {
@@ -124,7 +131,7 @@ fn attn_fwd(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
     for (var h = 0u; h < A.heads; h++) {
         var sum = 0.0;
         for (var j = 0u; j < n; j++) {
-            if (mask[b * n + j] > 0.5) {
+            if (valid(b, j)) {
                 let w = exp(cache[c_al + h * n + j] - smax[h]);
                 cache[c_al + h * n + j] = w;
                 sum += w;
@@ -132,7 +139,7 @@ fn attn_fwd(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
         }
         let inv = 1.0 / sum;
         for (var j = 0u; j < n; j++) {
-            if (mask[b * n + j] > 0.5) {
+            if (valid(b, j)) {
                 let a = cache[c_al + h * n + j] * inv;
                 cache[c_al + h * n + j] = a;
                 for (var f = 0u; f < de; f++) {
@@ -210,7 +217,7 @@ fn attn_bwd_agent(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
             mu += deb[f] * cache[c0 + h * de + f];
         }
         for (var j = 0u; j < n; j++) {
-            if (mask[b * n + j] > 0.5) {
+            if (valid(b, j)) {
                 var g = 0.0;
                 for (var f = 0u; f < de; f++) {
                     g += deb[f] * ent[eb + j * de + f];

@@ -13,12 +13,12 @@
 @group(0) @binding(6) var<storage, read_write> self_feat: array<f32>;
 // [E*N, M, 5], M = max(N - 1, 1)
 @group(0) @binding(7) var<storage, read_write> nbr_feat: array<f32>;
-// [E*N, M]
-@group(0) @binding(8) var<storage, read_write> nbr_mask: array<f32>;
+// [E*N, ceil(M / 32)] bits, M = max(N - 1, 1)
+@group(0) @binding(8) var<storage, read_write> nbr_mask: array<u32>;
 // [E, K, 4]: one vec4 per PoI (one store instead of four)
 @group(0) @binding(9) var<storage, read_write> poi_feat: array<vec4<f32>>;
-// [E*N, K]
-@group(0) @binding(10) var<storage, read_write> poi_mask: array<f32>;
+// [E*N, ceil(K / 32)] bits
+@group(0) @binding(10) var<storage, read_write> poi_mask: array<u32>;
 // [E, N] (x, y) of the UAVs alive after the last slot, FAR otherwise (env_bindings.wgsl).
 @group(0) @binding(11) var<storage, read> uav_live: array<vec2<f32>>;
 
@@ -78,6 +78,8 @@ fn observe_uav(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     write_feat(g, tf, inv_l, idx * 5u, true);
     let alive_i = uav_f[uf(UF_ENERGY, g)] > 0.0;
     let pi = uav_live[g];
+    let words = (nb + 31u) / 32u;
+    var bits = 0u;
     for (var sl = 0u; sl < nb; sl++) {
         let j = select(sl + 1u, sl, sl < i);
         let o = (idx * nb + sl) * 5u;
@@ -85,40 +87,50 @@ fn observe_uav(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
             for (var q = 0u; q < 5u; q++) {
                 nbr_feat[o + q] = 0.0;
             }
-            nbr_mask[idx * nb + sl] = 0.0;
-            continue;
+        } else {
+            let u = e * n + j;
+            write_feat(u, tf, inv_l, o, false);
+            // j not alive: FAR, out of range.
+            let pj = uav_live[u];
+            let dx = pj.x - pi.x;
+            let dy = pj.y - pi.y;
+            if (alive_i && dx * dx + dy * dy <= P.r_comm2) {
+                bits |= 1u << (sl % 32u);
+            }
         }
-        let u = e * n + j;
-        write_feat(u, tf, inv_l, o, false);
-        // j not alive: FAR, out of range.
-        let pj = uav_live[u];
-        let dx = pj.x - pi.x;
-        let dy = pj.y - pi.y;
-        let ok = alive_i && dx * dx + dy * dy <= P.r_comm2;
-        nbr_mask[idx * nb + sl] = select(0.0, 1.0, ok);
+        if (sl % 32u == 31u || sl + 1u == nb) {
+            nbr_mask[idx * words + sl / 32u] = bits;
+            bits = 0u;
+        }
     }
 }
 
+// PoIs per `observe_poi` thread: one mask word.
+const OPT: u32 = 32u;
+
 @compute @workgroup_size(64)
 fn observe_poi(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    // One thread per PPT consecutive PoIs of an env of the tile. Indices of the outputs are
-    // tile-local, g = T.env0 * K + idx is global (state).
-    let chunks = (P.k + PPT - 1u) / PPT;
+    // One thread per word of OPT consecutive PoIs of an env of the tile. Indices of the outputs
+    // are tile-local, g = T.env0 * K + idx is global (state).
+    let words = (P.k + OPT - 1u) / OPT;
     let tid = linear_id(gid, nwg);
-    if (tid >= T.envs * chunks) {
+    if (tid >= T.envs * words) {
         return;
     }
-    let el = tid / chunks;
-    let k0 = (tid - el * chunks) * PPT;
+    let el = tid / words;
+    let w = tid - el * words;
+    let k0 = w * OPT;
     let t = slot_t(T.env0 + el);
     let inv_l = 1.0 / P.side;
     let inv_t = select(0.0, 1.0 / f32(t), t > 0u);
     let inv_n = 1.0 / f32(P.n);
     // Constant trip counts, no early exit (unrolled: qx, qy stay in registers).
-    var qx: array<f32, PPT>;
-    var qy: array<f32, PPT>;
-    for (var r = 0u; r < PPT; r++) {
+    var qx: array<f32, OPT>;
+    var qy: array<f32, OPT>;
+    for (var r = 0u; r < OPT; r++) {
         let kk = k0 + r;
+        qx[r] = 0.0;
+        qy[r] = 0.0;
         if (kk < P.k) {
             let idx = el * P.k + kk;
             let g = T.env0 * P.k + idx;
@@ -132,18 +144,17 @@ fn observe_poi(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
             );
         }
     }
-    // The PoI-mask columns of these PoIs: neighbouring threads write neighbouring words. A UAV
-    // not alive sits at FAR (out of range); each UAV is loaded once for the thread's PoIs.
+    // Each UAV's word of these PoIs' mask bits (none past K). A UAV not alive sits at FAR (out
+    // of range).
     for (var i = 0u; i < P.n; i++) {
         let q = uav_live[(T.env0 + el) * P.n + i];
-        let row = (el * P.n + i) * P.k;
-        for (var r = 0u; r < PPT; r++) {
-            let kk = k0 + r;
-            if (kk < P.k) {
-                let dx = qx[r] - q.x;
-                let dy = qy[r] - q.y;
-                poi_mask[row + kk] = select(0.0, 1.0, dx * dx + dy * dy <= P.r_comm2);
-            }
+        var bits = 0u;
+        for (var r = 0u; r < OPT; r++) {
+            let dx = qx[r] - q.x;
+            let dy = qy[r] - q.y;
+            let seen = k0 + r < P.k && dx * dx + dy * dy <= P.r_comm2;
+            bits |= select(0u, 1u << r, seen);
         }
+        poi_mask[(el * P.n + i) * words + w] = bits;
     }
 }

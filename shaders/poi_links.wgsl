@@ -41,37 +41,80 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     let qy = poi_f[pf(PF_Y, idx)];
     var lk: array<Link, MAXN>;
     var rx: array<f32, MAXN>;
+    var dh: array<f32, MAXN>;
     var inr: array<bool, MAXN>;
+    // rank[i]: UAV i is the rank[i]-th in range (in index order); m: how many are.
+    var rank: array<u32, MAXN>;
+    var m = 0u;
     for (var i = 0u; i < n; i++) {
         let q = pos[i];
         let dx = q.x - qx;
         let dy = q.y - qy;
-        let dh2 = dx * dx + dy * dy;
-        inr[i] = dh2 <= c.r_cov2;
-        if (inr[i]) {
-            lk[i] = link(dh2, c);
-            rx[i] = mean_rx_power(lk[i], c.p_t);
+        dh[i] = dx * dx + dy * dy;
+        inr[i] = dh[i] <= c.r_cov2;
+        rank[i] = m;
+        m += select(0u, 1u, inr[i]);
+    }
+    // The channel maths only for the m links in range: lavapipe runs both sides of a branch for
+    // every lane, but leaves a loop once no lane has iterations left, so a loop over the
+    // in-range links (the CPU twin's `alive && dh2 <= r_cov2` skip) does the maths max(m) times
+    // per lane group instead of N times. Each pass picks its link's dh2 and writes its results
+    // back with selects over constant indices, so every array stays in registers.
+    for (var s = 0u; s < m; s++) {
+        var d = 0.0;
+        for (var i = 0u; i < n; i++) {
+            d = select(d, dh[i], inr[i] && rank[i] == s);
+        }
+        let l = link(d, c);
+        let p = mean_rx_power(l, c.p_t);
+        for (var i = 0u; i < n; i++) {
+            let here = inr[i] && rank[i] == s;
+            lk[i] = Link(
+                select(lk[i].plos, l.plos, here),
+                select(lk[i].g_los, l.g_los, here),
+                select(lk[i].g_nlos, l.g_nlos, here),
+            );
+            rx[i] = select(rx[i], p, here);
         }
     }
-    // Every loop below runs i, j over 0..MAXN with a constant trip count and no early exit, so it
-    // unrolls and lk, rx, inr stay in registers (a loop the compiler cannot unroll indexes them
-    // dynamically, which puts them in per-lane scratch memory: 2x slower on lavapipe).
+    // Interference of each link in range: the others in range, summed in index order.
+    var interf: array<f32, MAXN>;
+    for (var i = 0u; i < n; i++) {
+        var sum = 0.0;
+        for (var j = 0u; j < n; j++) {
+            if (j != i && inr[j]) {
+                sum += rx[j];
+            }
+        }
+        interf[i] = sum;
+    }
+    // Rates and delays, again only for the links in range; -1 out of range.
+    var dl: array<f32, MAXN>;
+    for (var i = 0u; i < n; i++) {
+        dl[i] = -1.0;
+    }
+    for (var s = 0u; s < m; s++) {
+        var l = Link(0.0, 0.0, 0.0);
+        var it = 0.0;
+        for (var i = 0u; i < n; i++) {
+            let here = inr[i] && rank[i] == s;
+            l = Link(
+                select(l.plos, lk[i].plos, here),
+                select(l.g_los, lk[i].g_los, here),
+                select(l.g_nlos, lk[i].g_nlos, here),
+            );
+            it = select(it, interf[i], here);
+        }
+        let dv = delay(rate(l, it, c), c);
+        for (var i = 0u; i < n; i++) {
+            dl[i] = select(dl[i], dv, inr[i] && rank[i] == s);
+        }
+    }
     var count = 0u;
     var bits = 0u;
     for (var i = 0u; i < n; i++) {
-        var a = 0u;
-        var d = -1.0;
-        if (inr[i]) {
-            var interf = 0.0;
-            for (var j = 0u; j < n; j++) {
-                if (j != i && inr[j]) {
-                    interf += rx[j];
-                }
-            }
-            let r = rate(lk[i], interf, c);
-            d = delay(r, c);
-            a = select(0u, 1u, d < c.d0);
-        }
+        let d = dl[i];
+        let a = select(0u, 1u, inr[i] && d < c.d0);
         if (P.debug_links != 0u) {
             dbg[idx * n + i] = d;
         }

@@ -45,13 +45,18 @@ fn sixty_five_thousand_envs_step_like_the_cpu() {
     assert!(cov_c > 0);
     // Coverage counts are exact except at delay ties (none expected at this packet size).
     assert_eq!(cov_g, cov_c, "total coverage over 65 536 envs");
-    // Observations of 65 536 envs exceed lavapipe's 128 MiB binding limit (poi_mask alone is
-    // 157 MB): they are observed in tiles, each bound as a window that fits, and match the CPU.
+    // Observations of 65 536 envs: the largest array is poi_feat (105 MB; the masks are
+    // bit-packed, 6.3 MB for poi_mask, 157 MB when it was one f32 per PoI). An adapter whose
+    // binding limit is smaller observes in tiles, each bound as a window that fits
+    // (`observe_env_matches_cpu` forces tiles at a small limit); either way they match the CPU.
     g.observe().unwrap();
     let tiles = g.obs_tiles();
-    if ctx.limits.max_storage_buffer_binding_size < 65_536 * 6 * 100 * 4 {
-        assert!(tiles.len() > 1, "{tiles:?}");
-    }
+    let largest = 65_536 * 100 * 4 * 4;
+    assert_eq!(
+        tiles.len() > 1,
+        ctx.limits.max_storage_buffer_binding_size < largest,
+        "{tiles:?}"
+    );
     let mut go = acp_gpu::env::ObsBatch::new(envs, 6, 100);
     go.poi_mask.fill(7.0);
     go.nbr_mask.fill(7.0);

@@ -531,15 +531,17 @@ fn fused_updates_observe_the_sampled_slots_on_the_device() {
         }
         assert_eq!(on_dev, updates, "{case}: fell back to host observations");
         // The bytes, exactly: per update the host path uploads `s` and `s'` (`self_feat` twice,
-        // for W_q and W_s), the device path the compact states of 2 S envs (slot index; x, y,
-        // energy, chi; live positions; n_tk, cov_count) and the grid's PoI layout once.
+        // for W_q and W_s; the masks bit-packed, a u32 per 32 entities), the device path the
+        // compact states of 2 S envs (slot index; x, y, energy, chi; live positions; n_tk,
+        // cov_count) and the grid's PoI layout once.
         let (s, n, k) = (
             cfg.train.batch_slots as u64,
             cfg.env.num_uavs as u64,
             cfg.env.num_pois as u64,
         );
         let m = (n - 1).max(1);
-        let host_obs = 2 * s * 4 * (2 * 5 * n + 5 * n * m + n * m + 4 * k + n * k);
+        let (wm, wk) = (m.div_ceil(32), k.div_ceil(32));
+        let host_obs = 2 * s * 4 * (2 * 5 * n + 5 * n * m + n * wm + 4 * k + n * wk);
         let e = 2 * s;
         let states = 4 * e + 16 * e * n + 8 * e * n + 8 * e * k;
         assert_eq!(

@@ -1,7 +1,9 @@
 //! `shaders/observe_env.wgsl` against its CPU twin `env::observe_env` (via `EnvBatch::observe`)
 //! on seeded random states: features within 2.5 ULP (WGSL division), masks exactly; once with
 //! one tile per batch, once with the binding limit lowered so batches of more than 64 envs are
-//! observed in tiles of 64 (the path 65 536 envs take on lavapipe's 128 MiB).
+//! observed in tiles of 64 (the path a batch whose observations exceed the adapter's binding
+//! limit takes). The masks are bit-packed on the device: K = 257 and N = 34, 40 (33, 39
+//! neighbours) cross word boundaries.
 
 mod common;
 use acp_gpu::env::ObsBatch;
@@ -23,13 +25,16 @@ fn check(test: &str, tiled: bool) {
         return;
     };
     let (mut in_view, mut nbrs, mut tiles_seen) = (0usize, 0usize, 0usize);
-    for (case, &(envs, n, k)) in sizes().iter().enumerate() {
+    let mut cases = sizes();
+    cases.extend([(3, 40, 25), (64, 34, 33)]);
+    for (case, &(envs, n, k)) in cases.iter().enumerate() {
         let cpu = random_state(n, k, envs, 50 + case as u64);
         let mut g = GpuEnv::new(&ctx, &cpu.p.cfg, envs).unwrap();
         if tiled {
-            // The largest per-env array is poi_mask (N K f32) or nbr_feat (N (N-1) 5 f32): a
-            // limit of 64 envs' worth of it makes tiles of 64 envs.
-            let per_env = (n * k * 4)
+            // The largest per-env array is poi_feat (K 4 f32), nbr_feat (N (N-1) 5 f32) or
+            // poi_mask (N ceil(K / 32) u32 words): a limit of 64 envs' worth of it makes tiles
+            // of 64 envs.
+            let per_env = (n * k.div_ceil(32) * 4)
                 .max(n * n.saturating_sub(1).max(1) * 20)
                 .max(k * 16);
             g.set_obs_binding_limit(64 * per_env as u64 + 3).unwrap();

@@ -79,17 +79,25 @@ fn a_binding_mismatch_is_caught() {
     assert!(reflect(&short).is_err());
 }
 
-#[test]
-fn every_wgsl_file_is_part_of_a_shader() {
+/// Every `shaders/*.wgsl` file with its text.
+fn wgsl_files() -> Vec<(std::path::PathBuf, String)> {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/shaders");
-    let mut files = 0;
+    let mut v = Vec::new();
     for f in std::fs::read_dir(dir).unwrap() {
         let p = f.unwrap().path();
-        if p.extension().and_then(|e| e.to_str()) != Some("wgsl") {
-            continue;
+        if p.extension().and_then(|e| e.to_str()) == Some("wgsl") {
+            let text = std::fs::read_to_string(&p).unwrap();
+            v.push((p, text));
         }
+    }
+    v
+}
+
+#[test]
+fn every_wgsl_file_is_part_of_a_shader() {
+    let mut files = 0;
+    for (p, text) in wgsl_files() {
         files += 1;
-        let text = std::fs::read_to_string(&p).unwrap();
         let stem = p.file_stem().unwrap().to_str().unwrap();
         let used = all_shaders().iter().any(|s| s.source.contains(&text));
         assert!(used, "shaders/{stem}.wgsl is not embedded by any Shader");
@@ -208,4 +216,49 @@ fn specialised_poi_links_validate_for_every_supported_n() {
         reflect(&s).unwrap_or_else(|e| panic!("N = {n}: {e}"));
     }
     assert!(specialise(&poi_links::SHADER, &[("NOPE", 1)]).is_err());
+}
+
+/// Pipelines are built without naga's loop bounding (`gpu::kernel::runtime_checks`), which is
+/// sound only if no shader can loop forever. Every loop must be a `for` over a counter that
+/// counts up to a bound (`i++`, `i += STEP`, `i = i + STEP`, STEP a constant or a thread count,
+/// never 0) or halves down to 0; no `loop` or `while`.
+#[test]
+fn every_shader_loop_is_a_bounded_for_loop() {
+    let mut fors = 0;
+    for (p, text) in wgsl_files() {
+        for (no, line) in text.lines().enumerate() {
+            let code = line.split("//").next().unwrap();
+            let at = format!("{}:{}: {}", p.display(), no + 1, line.trim());
+            let words: Vec<&str> = code
+                .split(|c: char| !(c.is_alphanumeric() || c == '_'))
+                .collect();
+            assert!(
+                !words.iter().any(|w| *w == "loop" || *w == "while"),
+                "{at}: only bounded for loops are allowed"
+            );
+            let Some(i) = code.find("for (") else {
+                continue;
+            };
+            fors += 1;
+            let head = &code[i + 5..code.rfind(')').unwrap()];
+            let parts: Vec<&str> = head.split(';').map(str::trim).collect();
+            assert_eq!(parts.len(), 3, "{at}");
+            let var = parts[0]
+                .strip_prefix("var ")
+                .and_then(|s| s.split('=').next())
+                .map(str::trim)
+                .unwrap_or_else(|| panic!("{at}: the loop declares its counter"));
+            let up = parts[1].starts_with(&format!("{var} < "));
+            let step = parts[2]
+                .strip_prefix(&format!("{var} += "))
+                .or_else(|| parts[2].strip_prefix(&format!("{var} = {var} + ")));
+            let up_ok =
+                parts[2] == format!("{var}++") || step.is_some_and(|s| s != "0u" && s != "0");
+            let down = parts[1] == format!("{var} > 0u")
+                && (parts[2] == format!("{var} /= 2u")
+                    || parts[2] == format!("{var} = {var} / 2u"));
+            assert!((up && up_ok) || down, "{at}: not a counted loop");
+        }
+    }
+    assert!(fors > 50, "found only {fors} for loops");
 }

@@ -134,3 +134,67 @@ pub fn submit_and_read(
     staging.unmap();
     Ok(())
 }
+
+/// u32 words per row of a bit-packed mask of `n` entities: `ceil(n / 32)`.
+pub fn mask_words(n: usize) -> usize {
+    n.div_ceil(32)
+}
+
+/// Packs an f32 mask of rows of `n` entities (`[rows, n]`, valid where `> 0.5`, the test the
+/// networks apply) into the device layout `[rows, mask_words(n)]`: bit `j % 32` of word
+/// `j / 32` of a row is entity `j`. The shaders store and read masks this way (32x fewer
+/// stores than one f32 per entity, the cost that dominated `observe_env` on lavapipe).
+pub fn pack_mask(mask: &[f32], n: usize) -> Vec<u32> {
+    let w = mask_words(n);
+    let rows = mask.len().checked_div(n).unwrap_or(0);
+    let mut out = vec![0u32; rows * w];
+    for (row, bits) in mask
+        .chunks_exact(n.max(1))
+        .zip(out.chunks_exact_mut(w.max(1)))
+    {
+        for (j, &m) in row.iter().enumerate() {
+            if m > 0.5 {
+                bits[j / 32] |= 1 << (j % 32);
+            }
+        }
+    }
+    out
+}
+
+/// The inverse of [`pack_mask`]: `out` (`[rows, n]`) gets 1.0 where a bit is set, else 0.0.
+pub fn unpack_mask(bits: &[u32], n: usize, out: &mut [f32]) {
+    let w = mask_words(n).max(1);
+    for (row, b) in out.chunks_exact_mut(n.max(1)).zip(bits.chunks_exact(w)) {
+        for (j, m) in row.iter_mut().enumerate() {
+            *m = if b[j / 32] >> (j % 32) & 1 == 1 {
+                1.0
+            } else {
+                0.0
+            };
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_packed_mask_unpacks_to_the_same_mask_across_word_boundaries() {
+        for n in [1, 5, 31, 32, 33, 100] {
+            let rows = 3;
+            let mask: Vec<f32> = (0..rows * n)
+                .map(|i| if (i * 7 + i / 5) % 3 == 0 { 1.0 } else { 0.0 })
+                .collect();
+            let bits = pack_mask(&mask, n);
+            assert_eq!(bits.len(), rows * mask_words(n));
+            let mut back = vec![0.5; rows * n];
+            unpack_mask(&bits, n, &mut back);
+            assert_eq!(back, mask, "n = {n}");
+        }
+        // Entity 33 of a row of 40 is bit 1 of the row's second word.
+        let mut m = vec![0.0; 40];
+        m[33] = 1.0;
+        assert_eq!(pack_mask(&m, 40), vec![0, 2]);
+    }
+}

@@ -8,7 +8,7 @@
 //! uploaded; [`GpuEnv::download`] refreshes the parts the caller names, and the CPU code
 //! ([`EnvBatch::metrics`]) turns them into [`EpisodeMetrics`], so both backends report alike.
 
-use super::buffers::{self, Transfers};
+use super::buffers::{self, mask_words, Transfers};
 use super::{
     coverage_reward, move_uavs, observe_env, poi_links, random_actions, uav_energy, Binding,
     GpuContext, GpuError, Kernel,
@@ -952,15 +952,22 @@ impl GpuEnv {
                 reason: "call observe() first".into(),
             });
         };
+        // The masks are bit-packed on the device (the attention kernels' layout): read the
+        // words, then unpack them to the f32 layout of `ObsBatch`.
+        let nb = nbr_slots(d.n);
+        let mut nbr_bits = vec![0u32; d.envs * d.n * mask_words(nb)];
+        let mut poi_bits = vec![0u32; d.envs * d.n * mask_words(d.k)];
         let mut list: Vec<(&wgpu::Buffer, u64, &mut [u8])> = vec![
             (&o.bufs[0], 0, bytemuck::cast_slice_mut(&mut obs.self_feat)),
             (&o.bufs[1], 0, bytemuck::cast_slice_mut(&mut obs.nbr_feat)),
-            (&o.bufs[2], 0, bytemuck::cast_slice_mut(&mut obs.nbr_mask)),
+            (&o.bufs[2], 0, bytemuck::cast_slice_mut(&mut nbr_bits)),
             (&o.bufs[3], 0, bytemuck::cast_slice_mut(&mut obs.poi_feat)),
-            (&o.bufs[4], 0, bytemuck::cast_slice_mut(&mut obs.poi_mask)),
+            (&o.bufs[4], 0, bytemuck::cast_slice_mut(&mut poi_bits)),
         ];
         let bytes: u64 = list.iter().map(|p| p.2.len() as u64).sum();
         buffers::read_many(&self.ctx, &mut list)?;
+        buffers::unpack_mask(&nbr_bits, nb, &mut obs.nbr_mask);
+        buffers::unpack_mask(&poi_bits, d.k, &mut obs.poi_mask);
         self.transfers.readbacks += 1;
         self.transfers.readback_bytes += bytes;
         self.transfers.submissions += 1;
@@ -1003,9 +1010,15 @@ impl GpuEnv {
         let sizes = [
             ("obs self_feat [E*N, 5]", n64 * UAV_FEAT as u64 * 4),
             ("obs nbr_feat [E*N, M, 5]", n64 * nb * UAV_FEAT as u64 * 4),
-            ("obs nbr_mask [E*N, M]", n64 * nb * 4),
+            (
+                "obs nbr_mask [E*N, ceil(M/32)] bits",
+                n64 * mask_words(nb as usize) as u64 * 4,
+            ),
             ("obs poi_feat [E, K, 4]", k64 * POI_FEAT as u64 * 4),
-            ("obs poi_mask [E*N, K]", n64 * k64 * 4),
+            (
+                "obs poi_mask [E*N, ceil(K/32)] bits",
+                n64 * mask_words(d.k) as u64 * 4,
+            ),
         ];
         // Each array is one buffer (bounded by max_buffer_size), bound per tile as a window
         // (bounded by the binding limit).

@@ -369,6 +369,14 @@ pub(crate) struct KernelCache {
     layouts: Mutex<HashMap<&'static str, wgpu::BindGroupLayout>>,
 }
 
+/// The shader runtime checks every pipeline is built with: bounds and integer-division checks
+/// on, naga's loop bounding off (see the SAFETY note where modules are created).
+pub fn runtime_checks() -> wgpu::ShaderRuntimeChecks {
+    let mut c = wgpu::ShaderRuntimeChecks::checked();
+    c.force_loop_bounding = false;
+    c
+}
+
 fn layout_entries(shader: &Shader) -> Vec<wgpu::BindGroupLayoutEntry> {
     shader
         .bindings
@@ -448,12 +456,21 @@ impl GpuContext {
                     })
                     .clone()
             };
-            let module = self
-                .device
-                .create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(shader.stem),
-                    source: wgpu::ShaderSource::Wgsl(shader.source.into()),
-                });
+            let desc = wgpu::ShaderModuleDescriptor {
+                label: Some(shader.stem),
+                source: wgpu::ShaderSource::Wgsl(shader.source.into()),
+            };
+            // SAFETY: `runtime_checks` keeps every bounds and integer-division check and drops
+            // only the loop bounding that naga would add to each loop (a counter that stops an
+            // infinite loop: it kept `poi_links`' loops from unrolling, 11 ms of its 38 ms a
+            // slot at 4 096 envs on lavapipe, docs/PERF.md). That is sound when no shader can
+            // loop forever: ours have no `loop` or `while`, only `for` loops over a counter up
+            // to a bound below 2^31 (buffer indices), which `shaders_validate` checks in the
+            // sources.
+            let module = unsafe {
+                self.device
+                    .create_shader_module_trusted(desc, runtime_checks())
+            };
             let pl = self
                 .device
                 .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {

@@ -2,7 +2,7 @@
 //! a batch of agents, forward and backward on the device. CPU twins:
 //! `nn::attention::{attn_fwd, attn_bwd_agent, attn_bwd_weight}`.
 
-use super::buffers::{read_into, storage, upload, Transfers};
+use super::buffers::{mask_words, pack_mask, read_into, storage, upload, Transfers};
 use super::{Binding, GpuContext, GpuError, Shader};
 use crate::nn::attention::{AttnDims, MAX_HEADS};
 
@@ -83,7 +83,7 @@ impl AttentionGpu {
             dims: a,
             params,
             ent: storage(ctx, "attn ent", f(ents * a.n * a.de)),
-            mask: storage(ctx, "attn mask", f(a.b * a.n)),
+            mask: storage(ctx, "attn mask", f(a.b * mask_words(a.n))),
             q: storage(ctx, "attn q", f(a.b * a.d)),
             wp: storage(ctx, "attn wp", f(a.param_len())),
             datt: storage(ctx, "attn datt", f(a.b * a.d)),
@@ -108,7 +108,7 @@ impl AttentionGpu {
     ) {
         let t = &mut self.transfers;
         upload(ctx, &self.ent, 0, ent, t);
-        upload(ctx, &self.mask, 0, mask, t);
+        upload(ctx, &self.mask, 0, &pack_mask(mask, self.dims.n), t);
         upload(ctx, &self.q, 0, q, t);
         upload(ctx, &self.wp, 0, wp, t);
         upload(ctx, &self.datt, 0, datt, t);

@@ -3,7 +3,7 @@
 //! submission each, the same maths as [`crate::nn::Net`] (checked against it by
 //! `tests/nn_net_matches_cpu.rs`). Layer outputs are chained with buffer copies on the device.
 
-use super::buffers::{read_many, storage, upload, Transfers};
+use super::buffers::{pack_mask, read_many, storage, upload, Transfers};
 use super::nn_attention::AttentionGpu;
 use super::nn_concat::Concat;
 use super::nn_linear::LinearGpu;
@@ -258,9 +258,21 @@ impl GpuNet {
         upload(ctx, &self.lin_q.x, 0, obs.self_feat, t);
         upload(ctx, &self.lin_s.x, 0, obs.self_feat, t);
         upload(ctx, &self.att_u.ent, 0, obs.nbr_feat, t);
-        upload(ctx, &self.att_u.mask, 0, obs.nbr_mask, t);
+        upload(
+            ctx,
+            &self.att_u.mask,
+            0,
+            &pack_mask(obs.nbr_mask, self.att_u.dims.n),
+            t,
+        );
         upload(ctx, &self.att_p.ent, 0, obs.poi_feat, t);
-        upload(ctx, &self.att_p.mask, 0, obs.poi_mask, t);
+        upload(
+            ctx,
+            &self.att_p.mask,
+            0,
+            &pack_mask(obs.poi_mask, self.att_p.dims.n),
+            t,
+        );
         upload(ctx, &self.act, 0, a, t);
         Ok(())
     }

@@ -49,10 +49,10 @@ pub const ENTRY_POI: &str = "observe_poi";
 pub fn threads_uav(envs: usize, d: &Dims) -> u64 {
     envs as u64 * d.n as u64
 }
-/// Invocations of `observe_poi` for a tile of `envs` envs: one per
-/// [`super::poi_links::PPT`] consecutive PoIs of an env.
+/// Invocations of `observe_poi` for a tile of `envs` envs: one per word of 32 consecutive PoIs
+/// of an env (the shader's `OPT`: each thread stores one word of every UAV's bit-packed mask).
 pub fn threads_poi(envs: usize, d: &Dims) -> u64 {
-    envs as u64 * d.k.div_ceil(super::poi_links::PPT) as u64
+    envs as u64 * super::buffers::mask_words(d.k) as u64
 }
 
 /// Envs per tile: the most whose window of every observation array (`per_env` bytes each) fits
