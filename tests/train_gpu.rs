@@ -404,9 +404,10 @@ fn a_batch_over_the_device_limits_fails_before_anything_is_written() {
     else {
         return;
     };
-    // The paper config's largest observation buffer is poi_mask, [E*N, K] f32 = 2400 B per env.
+    // The paper config's largest observation buffer is poi_feat, [E, K, 4] f32 = 1600 B per env
+    // (the masks are bit-packed on the device).
     let (_, max) = ctx.binding_limit();
-    let envs = max / 2400 + 1;
+    let envs = max / 1600 + 1;
     if envs > 100_000 {
         eprintln!(
             "SKIPPED the limit check: this adapter binds {max} B, {envs} envs would be needed"
@@ -454,10 +455,10 @@ fn auto_uses_the_device_where_it_can_and_falls_back_to_the_cpu_otherwise() {
         .expect("--backend gpu refuses mlp")
         .to_string();
     assert!(e.contains("--backend cpu"), "{e}");
-    // A batch over the device's limits (paper config, poi_mask 2400 B per env).
+    // A batch over the device's limits (paper config, poi_feat 1600 B per env).
     let paper = Config::default();
     let (_, max) = ctx.binding_limit();
-    let envs = (max / 2400 + 1) as usize;
+    let envs = (max / 1600 + 1) as usize;
     if envs <= 100_000 {
         let l = learner(&paper, Arch::Transformer);
         let r = Rollouts::new(&auto, &paper, envs, &l).unwrap();
