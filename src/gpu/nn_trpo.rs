@@ -14,9 +14,12 @@
 //!   passes, as the CPU path does, so the choice is the same.
 //! - [`FusedTrpo::value_regression`]: every minibatch step of the value regression (forward,
 //!   `nn_loss.wgsl` `mse_grad`, backward, `nn_adam.wgsl`'s Adam step), one submission per step
-//!   and **one readback** for them all: the stepped parameters, moments, the last clipped
-//!   gradient and every step's predictions (the host sums the logged loss from them in the CPU
-//!   path's order). Pass by pass: two readbacks a step, Adam on the host.
+//!   and **no readback of its own**: it does not depend on the policy's step, so the host
+//!   submits it once the returns are known (after [`FusedTrpo::rollout`]) and
+//!   [`FusedTrpo::surrogate`]'s readback brings back the stepped parameters, moments, the last
+//!   clipped gradient and every step's predictions ([`FusedTrpo::value_out`]; the host sums the
+//!   logged loss from them in the CPU path's order). Pass by pass: two readbacks a step, Adam
+//!   on the host.
 //!
 //! - [`FusedTrpo::conjugate_gradient`]: after [`FusedTrpo::surrogate`], the conjugate
 //!   gradient's whole loop (every Fisher-vector product, `alpha`, `beta`, the axpys, the
@@ -127,6 +130,11 @@ pub struct FusedTrpo {
     adam: Option<AdamGpu>,
     /// Every value-regression step's predictions, `[steps, B]` (grown as needed).
     outs: Option<wgpu::Buffer>,
+    /// A value regression submitted by [`FusedTrpo::value_regression`], not yet read back:
+    /// each step's number of predictions. The next readback ([`FusedTrpo::surrogate`]'s)
+    /// brings its results with its own into `vf_out`.
+    vf_pending: Option<Vec<usize>>,
+    vf_out: Option<ValueOut>,
     /// Host <-> device traffic of the fused passes.
     pub transfers: Transfers,
 }
@@ -143,6 +151,43 @@ pub struct ValueOut {
     pub outs: Vec<Vec<f32>>,
 }
 
+impl ValueOut {
+    fn zeroed(np: usize) -> Self {
+        Self {
+            p: vec![0.0; np],
+            m: vec![0.0; np],
+            v: vec![0.0; np],
+            grads: vec![0.0; np],
+            outs: Vec::new(),
+        }
+    }
+
+    /// `flat`, every step's predictions in step order, cut into `outs` by `sizes`.
+    fn split_outs(&mut self, flat: &[f32], sizes: &[usize]) {
+        let mut from = 0;
+        for n in sizes {
+            self.outs.push(flat[from..from + n].to_vec());
+            from += n;
+        }
+    }
+}
+
+/// The buffers a value regression reads back into `out` (`flat`: every step's predictions).
+fn vf_parts<'a>(
+    a: &'a AdamGpu,
+    outs: &'a wgpu::Buffer,
+    out: &'a mut ValueOut,
+    flat: &'a mut Vec<f32>,
+) -> [(&'a wgpu::Buffer, &'a mut Vec<f32>); 5] {
+    [
+        (&a.p, &mut out.p),
+        (&a.m, &mut out.m),
+        (&a.v, &mut out.v),
+        (&a.g, &mut out.grads),
+        (outs, flat),
+    ]
+}
+
 fn bytes(n: usize) -> u64 {
     (n * 4) as u64
 }
@@ -156,6 +201,8 @@ impl FusedTrpo {
             vf: BTreeMap::new(),
             adam: None,
             outs: None,
+            vf_pending: None,
+            vf_out: None,
             transfers: Transfers::default(),
         }
     }
@@ -176,6 +223,8 @@ impl FusedTrpo {
         outs: (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
     ) -> Result<(), GpuError> {
         let ctx = self.ctx.clone();
+        // A new iteration: a value regression of an earlier one (not read back) is dropped.
+        (self.vf_pending, self.vf_out) = (None, None);
         let r = Rollout::ensure(&mut self.roll, &ctx, nets, (obs.envs, last.envs))?;
         let mut t = Transfers::default();
         r.run(&ctx, nets, params, (obs, None, last), outs, &mut t)?;
@@ -185,7 +234,9 @@ impl FusedTrpo {
 
     /// After [`FusedTrpo::rollout`]: the actor's parameter gradient from `d_mu = dL/dmu` over
     /// the rollout into `grads` (`log_std` 0), and the means at the same parameters `theta`
-    /// on the subsample `sobs` into `mu_sub`; one submission, one readback.
+    /// on the subsample `sobs` into `mu_sub`; one submission, one readback, which also brings
+    /// back a value regression submitted before it ([`FusedTrpo::value_regression`], its
+    /// results then in [`FusedTrpo::value_out`]).
     pub fn surrogate(
         &mut self,
         actor: &Net,
@@ -221,13 +272,25 @@ impl FusedTrpo {
         s.ready = true;
         mu_sub.clear();
         mu_sub.resize(s.ga.b * actor.out_dim(), 0.0);
-        super::nn_fused::read_nets_and(
-            &ctx,
-            enc,
-            &mut [(&r.ga, grads)],
-            &mut [(s.ga.out_buffer(), mu_sub)],
-            &mut t,
-        )?;
+        let sizes = self.vf_pending.take();
+        let mut vf = match (&sizes, &self.adam, &self.outs) {
+            (Some(sz), Some(a), Some(o)) => {
+                Some((ValueOut::zeroed(a.n), vec![0f32; sz.iter().sum()], a, o))
+            }
+            (None, ..) => None,
+            _ => return Err(GpuError::Wgpu("fused TRPO value state missing".into())),
+        };
+        {
+            let mut extra = vec![(s.ga.out_buffer(), mu_sub)];
+            if let Some((out, flat, a, o)) = vf.as_mut() {
+                extra.extend(vf_parts(a, o, out, flat));
+            }
+            super::nn_fused::read_nets_and(&ctx, enc, &mut [(&r.ga, grads)], &mut extra, &mut t)?;
+        }
+        if let (Some((mut out, flat, ..)), Some(sz)) = (vf, sizes) {
+            out.split_outs(&flat, &sz);
+            self.vf_out = Some(out);
+        }
         add_transfers(&mut t, before[0], r.ga.transfers);
         add_transfers(&mut t, before[1], s.ga.transfers);
         self.transfers += t;
@@ -517,7 +580,10 @@ impl FusedTrpo {
     /// `chunks` (observations, targets) each step trains on; the first step starts from `p`
     /// and `adam`'s state, each step is `mse_grad` on the predictions, the backward pass and
     /// one Adam step (`adam`'s configuration, step count `adam.t + 1 + step`). One
-    /// submission per step, one readback at the end.
+    /// submission per step and no readback of its own: the next one, [`FusedTrpo::surrogate`]'s,
+    /// brings back the stepped parameters, moments, the last clipped gradient and every step's
+    /// predictions ([`FusedTrpo::value_out`]). Nothing else of the iteration reads the buffers
+    /// it writes (its own networks and `nn_adam`'s state).
     pub fn value_regression(
         &mut self,
         critic: &Net,
@@ -525,7 +591,13 @@ impl FusedTrpo {
         adam: &Adam<f32>,
         chunks: &[(ObsRef<'_, f32>, &[f32])],
         order: &[usize],
-    ) -> Result<ValueOut, GpuError> {
+    ) -> Result<(), GpuError> {
+        if order.is_empty() {
+            return Err(GpuError::Invalid {
+                what: "fused TRPO value regression".into(),
+                reason: "no steps".into(),
+            });
+        }
         let ctx = self.ctx.clone();
         let np = critic.num_params();
         if self.adam.as_ref().map(|a| a.n) != Some(np) {
@@ -587,48 +659,44 @@ impl FusedTrpo {
             a.record(&ctx, &mut enc)?;
             enc.copy_buffer_to_buffer(s.gc.out_buffer(), 0, outs, bytes(at), bytes(sizes[step]));
             at += sizes[step];
-            if step + 1 < order.len() {
-                ctx.queue.submit([enc.finish()]);
-                t.submissions += 1;
-            } else {
-                let mut out = ValueOut {
-                    p: vec![0.0; np],
-                    m: vec![0.0; np],
-                    v: vec![0.0; np],
-                    grads: vec![0.0; np],
-                    outs: Vec::new(),
-                };
-                let mut flat = vec![0f32; total];
-                read_parts(
-                    &ctx,
-                    enc,
-                    &mut [
-                        (&a.p, &mut out.p),
-                        (&a.m, &mut out.m),
-                        (&a.v, &mut out.v),
-                        (&a.g, &mut out.grads),
-                        (outs, &mut flat),
-                    ],
-                    &mut [],
-                    &mut t,
-                )?;
-                let mut from = 0;
-                for n in &sizes {
-                    out.outs.push(flat[from..from + n].to_vec());
-                    from += n;
-                }
-                for (k, b) in before {
-                    if let Some(s) = self.vf.get(&k) {
-                        add_transfers(&mut t, b, s.gc.transfers);
-                    }
-                }
-                self.transfers += t;
-                return Ok(out);
+            ctx.queue.submit([enc.finish()]);
+            t.submissions += 1;
+        }
+        for (k, b) in before {
+            if let Some(s) = self.vf.get(&k) {
+                add_transfers(&mut t, b, s.gc.transfers);
             }
         }
-        Err(GpuError::Invalid {
-            what: "fused TRPO value regression".into(),
-            reason: "no steps".into(),
-        })
+        self.transfers += t;
+        self.vf_pending = Some(sizes);
+        Ok(())
+    }
+
+    /// The results of the value regression [`FusedTrpo::value_regression`] submitted this
+    /// iteration: brought back by [`FusedTrpo::surrogate`]'s readback, else (no surrogate
+    /// since) read back here, one readback.
+    pub fn value_out(&mut self) -> Result<ValueOut, GpuError> {
+        if let Some(out) = self.vf_out.take() {
+            return Ok(out);
+        }
+        let (Some(sizes), Some(a), Some(o)) = (self.vf_pending.take(), &self.adam, &self.outs)
+        else {
+            return Err(GpuError::Wgpu(
+                "fused TRPO: value results before value regression".into(),
+            ));
+        };
+        let (mut out, mut flat) = (ValueOut::zeroed(a.n), vec![0f32; sizes.iter().sum()]);
+        let enc = self.ctx.device.create_command_encoder(&Default::default());
+        let mut t = Transfers::default();
+        read_parts(
+            &self.ctx,
+            enc,
+            &mut vf_parts(a, o, &mut out, &mut flat),
+            &mut [],
+            &mut t,
+        )?;
+        self.transfers += t;
+        out.split_outs(&flat, &sizes);
+        Ok(out)
     }
 }

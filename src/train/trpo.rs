@@ -210,6 +210,39 @@ pub fn update(
     let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
     let adv_n = normalized(&adv);
 
+    // ---- value function regression, on the device ----
+    // It does not depend on the policy's step: on the device (not with observation
+    // normalisation, whose Adam steps on the host in the normalised parametrisation) every
+    // step is submitted now, Adam there, and comes back with the surrogate's readback; the
+    // host takes it after the line search, where the CPU path regresses.
+    let mb = (t.batch_slots as usize).max(1);
+    let target_of = |chunk: &[usize]| -> Vec<f32> {
+        chunk
+            .iter()
+            .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
+            .collect()
+    };
+    let vf_dev = dev.as_ref().filter(|_| l.critic.fold.is_none());
+    let order: Vec<usize> = (0..t.trpo_vf_epochs)
+        .flat_map(|_| 0..idx.len().div_ceil(mb))
+        .collect();
+    let mut vf_targets = Vec::new();
+    if let (Some(dv), false) = (vf_dev, order.is_empty()) {
+        let chunks: Vec<(ObsBatch, Vec<f32>)> = idx
+            .chunks(mb)
+            .map(|chunk| {
+                let mut o = ObsBatch::new(chunk.len(), n, k);
+                replay.build_obs(p, chunk, false, &mut o, &mut scratch);
+                (o, target_of(chunk))
+            })
+            .collect();
+        let refs: Vec<_> = chunks.iter().map(|(o, y)| (o.into(), &y[..])).collect();
+        dv.lock()
+            .value_regression(&l.critic.net, &l.critic.p, &l.critic.adam, &refs, &order)
+            .map_err(device_err)?;
+        vf_targets = chunks.into_iter().map(|(_, y)| y).collect();
+    }
+
     // ---- subsample for F v and the line search ----
     let sub_recs = (FVP_AGENTS / n).clamp(1, recs);
     let stride = recs / sub_recs;
@@ -411,16 +444,9 @@ pub fn update(
         }
     }
     // ---- value function regression ----
-    let mb = (t.batch_slots as usize).max(1);
     let mut vloss = 0f32;
     let mut nb = 0f32;
     let mut mobs = ObsBatch::default();
-    let target_of = |chunk: &[usize]| -> Vec<f32> {
-        chunk
-            .iter()
-            .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
-            .collect()
-    };
     // The logged loss, summed in step and agent order on both paths.
     let sq_err = |out: &[f32], target: &[f32], vloss: &mut f32| {
         let bn = out.len() as f32;
@@ -428,28 +454,10 @@ pub fn update(
             *vloss += (o - y) * (o - y) / bn;
         }
     };
-    // On the device (not with observation normalisation, whose Adam steps on the host in the
-    // normalised parametrisation): every step in one readback, Adam there.
-    let vf_dev = dev.as_ref().filter(|_| l.critic.fold.is_none());
-    let order: Vec<usize> = (0..t.trpo_vf_epochs)
-        .flat_map(|_| 0..idx.len().div_ceil(mb))
-        .collect();
     if let (Some(dv), false) = (vf_dev, order.is_empty()) {
-        let chunks: Vec<(ObsBatch, Vec<f32>)> = idx
-            .chunks(mb)
-            .map(|chunk| {
-                let mut o = ObsBatch::new(chunk.len(), n, k);
-                replay.build_obs(p, chunk, false, &mut o, &mut scratch);
-                (o, target_of(chunk))
-            })
-            .collect();
-        let refs: Vec<_> = chunks.iter().map(|(o, y)| (o.into(), &y[..])).collect();
-        let out = dv
-            .lock()
-            .value_regression(&l.critic.net, &l.critic.p, &l.critic.adam, &refs, &order)
-            .map_err(device_err)?;
+        let out = dv.lock().value_out().map_err(device_err)?;
         for (o, &c) in out.outs.iter().zip(&order) {
-            sq_err(o, &chunks[c].1, &mut vloss);
+            sq_err(o, &vf_targets[c], &mut vloss);
             nb += 1.0;
         }
         l.critic.grads = out.grads;
