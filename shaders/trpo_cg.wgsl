@@ -1,5 +1,5 @@
 // trpo_cg.wgsl — TRPO's conjugate gradient on the device (src/gpu/nn_trpo.rs
-// `FusedTrpo::conjugate_gradient`): the loop of `train::trpo::update` recorded unrolled in one
+// `FusedTrpo::surrogate_cg`): the loop of `train::trpo::update` recorded unrolled in one
 // submission, the Fisher-vector products' network passes between these kernels. CPU twins, same
 // names, same loop and summation order: src/train/trpo_cg.rs.
 //

@@ -790,12 +790,13 @@ fn obs_norm_passes_match_an_f64_reference() {
     }
 }
 
-/// TRPO's grouped device passes (`gpu::nn_trpo`): the rollout's three passes in one readback,
-/// the surrogate gradient with the subsample's means in one, the whole conjugate gradient (its
-/// `trpo_cg_iters` Fisher-vector products and `F x`, `trpo_cg.wgsl`'s f32 loop) with every
-/// line-search candidate's means in one, and the whole value regression (Adam on the device),
-/// submitted once the returns are known, with the surrogate's: 3 readbacks an update (4 with
-/// the value regression's own, 15 before the loop moved to the device, 4 + one per product).
+/// TRPO's grouped device passes (`gpu::nn_trpo`): the rollout's three passes in one readback;
+/// the surrogate gradient with the subsample's means, the whole conjugate gradient on that
+/// gradient kept on the device (its `trpo_cg_iters` Fisher-vector products and `F x`,
+/// `trpo_cg.wgsl`'s f32 loop), every line-search candidate's means and the whole value
+/// regression (Adam on the device, submitted once the returns are known) in one: 2 readbacks
+/// an update (3 with the surrogate's own, 4 with the value regression's too, 15 before the
+/// loop moved to the device, 4 + one per product).
 /// Against the CPU: every tensor within the rule above, the logged losses within 1e-3 relative
 /// (`charts/trpo_step` too: the line search accepts the CPU's candidate). Against the per-pass
 /// device update: within the rule (the loop's sums in f32 on the device, f64 on the host);
@@ -856,7 +857,7 @@ fn fused_trpo_update_matches_the_cpu_in_few_readbacks() {
             "the line search took no step: the case proves little"
         );
         match case {
-            "fused" => assert_eq!((fused.readbacks, passes), (3, 0), "{case}"),
+            "fused" => assert_eq!((fused.readbacks, passes), (2, 0), "{case}"),
             "obs_norm" => assert_eq!((fused.readbacks, passes), (3 + products, 2 * vf), "{case}"),
             // 2 rollout values, 1 + 1 surrogate gradient, 1 subsample, the products, the line
             // search's theta and the candidates up to the accepted one, 2 per value step.

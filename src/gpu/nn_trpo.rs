@@ -5,7 +5,8 @@
 //!   it and on the last observations, one submission and one readback (pass by pass: three).
 //! - [`FusedTrpo::surrogate`]: the surrogate gradient (the backward of the rollout's actor
 //!   forward, from the host's `dL/dmu`) and the policy's means on the Fisher-vector subsample
-//!   at the same parameters, one readback (pass by pass: two).
+//!   at the same parameters, one readback (pass by pass: two); the fallback of
+//!   [`FusedTrpo::surrogate_cg`], which records the same passes with the conjugate gradient.
 //! - [`FusedTrpo::candidates`]: the policy's means on the subsample at every line-search
 //!   candidate, `theta + f x` for the 10 step fractions, one submission and one readback (pass
 //!   by pass: one forward per candidate tried and one at `theta`, whose means are the
@@ -15,18 +16,22 @@
 //! - [`FusedTrpo::value_regression`]: every minibatch step of the value regression (forward,
 //!   `nn_loss.wgsl` `mse_grad`, backward, `nn_adam.wgsl`'s Adam step), one submission per step
 //!   and **no readback of its own**: it does not depend on the policy's step, so the host
-//!   submits it once the returns are known (after [`FusedTrpo::rollout`]) and
-//!   [`FusedTrpo::surrogate`]'s readback brings back the stepped parameters, moments, the last
+//!   submits it once the returns are known (after [`FusedTrpo::rollout`]) and the next
+//!   readback ([`FusedTrpo::surrogate_cg`]'s or [`FusedTrpo::surrogate`]'s) brings back the
+//!   stepped parameters, moments, the last
 //!   clipped gradient and every step's predictions ([`FusedTrpo::value_out`]; the host sums the
 //!   logged loss from them in the CPU path's order). Pass by pass: two readbacks a step, Adam
 //!   on the host.
 //!
-//! - [`FusedTrpo::conjugate_gradient`]: after [`FusedTrpo::surrogate`], the conjugate
-//!   gradient's whole loop (every Fisher-vector product, `alpha`, `beta`, the axpys, the
-//!   `r'r < 1e-12` stop as an "active" flag, `h = 1e-2 / |v|`, the KL's log-std part) and the
-//!   final `F x`, recorded unrolled in one submission, **one readback** of `x` and `x'Fx`
-//!   (pass by pass: four per product): `trpo_cg.wgsl` between the products' network passes,
-//!   in f32 with fixed-order sums where the CPU path's dot products are f64.
+//! - [`FusedTrpo::surrogate_cg`]: the surrogate's passes, then, the surrogate gradient kept on
+//!   the device, the conjugate gradient's whole loop (every Fisher-vector product, `alpha`,
+//!   `beta`, the axpys, the `r'r < 1e-12` stop as an "active" flag, `h = 1e-2 / |v|`, the KL's
+//!   log-std part), the final `F x`, the step's scale and the line-search candidates' means,
+//!   recorded unrolled in one submission, **one readback** of the surrogate's gradient and
+//!   means, `x`, `x'Fx`, the candidates' means and the value regression's results (pass by
+//!   pass: two for the surrogate, four per product): `trpo_cg.wgsl` between the products'
+//!   network passes, in f32 with fixed-order sums where the CPU path's dot products are f64.
+//!   With [`FusedTrpo::rollout`]'s, an iteration's **2 readbacks**.
 //!
 //! - [`FusedTrpo::kl_grads`] (the fallback with an explicit observation fold, whose passes read
 //!   `to_theta(p)`): the two KL gradients of one Fisher-vector product (at `theta +
@@ -69,7 +74,7 @@ struct Sub {
     mu_pm: wgpu::Buffer,
     /// `kl_mu_grad` per trial point (each its own uniform), on `ga`'s output and `d_out`.
     kl: [KlGrad; 2],
-    /// The conjugate gradient's state ([`FusedTrpo::conjugate_gradient`]), built on first use.
+    /// The conjugate gradient's state ([`FusedTrpo::surrogate_cg`]), built on first use.
     cg: Option<Cg>,
     ready: bool,
 }
@@ -95,7 +100,7 @@ impl Sub {
     }
 }
 
-/// What [`FusedTrpo::conjugate_gradient`] runs: the loop's iterations, the damping, the KL
+/// What [`FusedTrpo::surrogate_cg`] runs: the loop's iterations, the damping, the KL
 /// bound of the step's scale and the number of line-search candidates.
 #[derive(Debug, Clone, Copy)]
 pub struct CgConfig {
@@ -105,7 +110,7 @@ pub struct CgConfig {
     pub cands: usize,
 }
 
-/// What [`FusedTrpo::conjugate_gradient`] reads back besides `x`: `x'Fx` and the step's scale
+/// What [`FusedTrpo::surrogate_cg`] reads back besides `x`: `x'Fx` and the step's scale
 /// `sqrt(2 max_kl / x'Fx)` (f32, on the device).
 #[derive(Debug, Clone, Copy)]
 pub struct CgOut {
@@ -131,7 +136,8 @@ pub struct FusedTrpo {
     /// Every value-regression step's predictions, `[steps, B]` (grown as needed).
     outs: Option<wgpu::Buffer>,
     /// A value regression submitted by [`FusedTrpo::value_regression`], not yet read back:
-    /// each step's number of predictions. The next readback ([`FusedTrpo::surrogate`]'s)
+    /// each step's number of predictions. The next readback ([`FusedTrpo::surrogate_cg`]'s or
+    /// [`FusedTrpo::surrogate`]'s)
     /// brings its results with its own into `vf_out`.
     vf_pending: Option<Vec<usize>>,
     vf_out: Option<ValueOut>,
@@ -186,6 +192,39 @@ fn vf_parts<'a>(
         (&a.g, &mut out.grads),
         (outs, flat),
     ]
+}
+
+/// Submits `enc` with one readback of the rollout network's gradient (`log_std` 0), `extra`
+/// and, where one is pending (`vf`: its steps' sizes and buffers), a value regression's
+/// results, which it returns.
+fn read_with_value(
+    ctx: &GpuContext,
+    enc: wgpu::CommandEncoder,
+    (ga, grads): (&GpuNet, &mut [f32]),
+    mut extra: Vec<(&wgpu::Buffer, &mut Vec<f32>)>,
+    vf: (Option<Vec<usize>>, Option<&AdamGpu>, Option<&wgpu::Buffer>),
+    t: &mut Transfers,
+) -> Result<Option<ValueOut>, GpuError> {
+    let (sizes, mut vf) = match vf {
+        (Some(sz), Some(a), Some(o)) => {
+            let flat = vec![0f32; sz.iter().sum()];
+            (sz, Some((ValueOut::zeroed(a.n), flat, a, o)))
+        }
+        (None, ..) => (Vec::new(), None),
+        _ => return Err(GpuError::Wgpu("fused TRPO value state missing".into())),
+    };
+    {
+        let mut parts: Vec<(&wgpu::Buffer, &mut Vec<f32>)> =
+            extra.iter_mut().map(|(b, v)| (*b, &mut **v)).collect();
+        if let Some((out, flat, a, o)) = vf.as_mut() {
+            parts.extend(vf_parts(a, o, out, flat));
+        }
+        super::nn_fused::read_nets_and(ctx, enc, &mut [(ga, grads)], &mut parts, t)?;
+    }
+    Ok(vf.map(|(mut out, flat, ..)| {
+        out.split_outs(&flat, &sizes);
+        out
+    }))
 }
 
 fn bytes(n: usize) -> u64 {
@@ -247,6 +286,35 @@ impl FusedTrpo {
         mu_sub: &mut Vec<f32>,
     ) -> Result<(), GpuError> {
         let ctx = self.ctx.clone();
+        let mut t = Transfers::default();
+        let enc = self.record_surrogate(actor, (theta, d_mu), sobs, &mut t)?;
+        let (Some(r), Some(s)) = (self.roll.as_ref(), self.sub.as_ref()) else {
+            return Err(GpuError::Wgpu("fused TRPO surrogate state missing".into()));
+        };
+        mu_sub.clear();
+        mu_sub.resize(s.ga.b * actor.out_dim(), 0.0);
+        let vf = (
+            self.vf_pending.take(),
+            self.adam.as_ref(),
+            self.outs.as_ref(),
+        );
+        let extra = vec![(&s.mu_old, mu_sub)];
+        self.vf_out = read_with_value(&ctx, enc, (&r.ga, grads), extra, vf, &mut t)?;
+        self.transfers += t;
+        Ok(())
+    }
+
+    /// Uploads `d_mu`, `theta` and `sobs` and records, into a new encoder, the surrogate's
+    /// passes: the backward of the rollout's forward and the subsample's forward at `theta`,
+    /// its means copied into `mu_old` (for the Fisher-vector products).
+    fn record_surrogate(
+        &mut self,
+        actor: &Net,
+        (theta, d_mu): (&[f32], &[f32]),
+        sobs: ObsRef<'_, f32>,
+        t: &mut Transfers,
+    ) -> Result<wgpu::CommandEncoder, GpuError> {
+        let ctx = self.ctx.clone();
         self.ensure_sub(actor, sobs.envs)?;
         let (Some(r), Some(s)) = (self.roll.as_mut(), self.sub.as_mut()) else {
             return Err(GpuError::Wgpu(
@@ -260,8 +328,7 @@ impl FusedTrpo {
             });
         }
         let before = [r.ga.transfers, s.ga.transfers];
-        let mut t = Transfers::default();
-        upload(&ctx, r.ga.d_out_buffer(), 0, d_mu, &mut t);
+        upload(&ctx, r.ga.d_out_buffer(), 0, d_mu, t);
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         r.ga.record_backward(&ctx, &mut enc)?;
         s.ga.upload_params(&ctx, theta)?;
@@ -270,31 +337,9 @@ impl FusedTrpo {
         let od = s.ga.b * actor.out_dim();
         enc.copy_buffer_to_buffer(s.ga.out_buffer(), 0, &s.mu_old, 0, bytes(od));
         s.ready = true;
-        mu_sub.clear();
-        mu_sub.resize(s.ga.b * actor.out_dim(), 0.0);
-        let sizes = self.vf_pending.take();
-        let mut vf = match (&sizes, &self.adam, &self.outs) {
-            (Some(sz), Some(a), Some(o)) => {
-                Some((ValueOut::zeroed(a.n), vec![0f32; sz.iter().sum()], a, o))
-            }
-            (None, ..) => None,
-            _ => return Err(GpuError::Wgpu("fused TRPO value state missing".into())),
-        };
-        {
-            let mut extra = vec![(s.ga.out_buffer(), mu_sub)];
-            if let Some((out, flat, a, o)) = vf.as_mut() {
-                extra.extend(vf_parts(a, o, out, flat));
-            }
-            super::nn_fused::read_nets_and(&ctx, enc, &mut [(&r.ga, grads)], &mut extra, &mut t)?;
-        }
-        if let (Some((mut out, flat, ..)), Some(sz)) = (vf, sizes) {
-            out.split_outs(&flat, &sz);
-            self.vf_out = Some(out);
-        }
-        add_transfers(&mut t, before[0], r.ga.transfers);
-        add_transfers(&mut t, before[1], s.ga.transfers);
-        self.transfers += t;
-        Ok(())
+        add_transfers(t, before[0], r.ga.transfers);
+        add_transfers(t, before[1], s.ga.transfers);
+        Ok(enc)
     }
 
     fn ensure_sub(&mut self, actor: &Net, envs: usize) -> Result<(), GpuError> {
@@ -382,31 +427,40 @@ impl FusedTrpo {
         Ok(())
     }
 
-    /// After [`FusedTrpo::surrogate`], on its subsample: `c.iters` iterations of the conjugate
-    /// gradient for `F x = g` from `x = 0` (`theta` the surrogate's parameters, `F v` the
-    /// central difference of the KL gradient at `theta +- h v`, `h = 1e-2 / |v|`, plus
-    /// `c.damping v`, the loop stopping where `r'r < 1e-12`), then `F x`, `x'Fx` (at least
-    /// 1e-12), the step's scale `sqrt(2 max_kl / x'Fx)` and the means on the subsample at each
-    /// of the `c.cands` line-search candidates `theta + scale 0.5^j x` (into `mus`, `[B, 2]`
-    /// each). The whole loop is recorded unrolled in one submission (`trpo_cg.wgsl` between the
-    /// products' and the candidates' network passes), one readback (`x` into `x`).
-    pub fn conjugate_gradient(
+    /// [`FusedTrpo::surrogate`] (its inputs and outputs as there, `dls` the surrogate
+    /// gradient's log-std part, a host sum) and then, with the surrogate gradient `g` kept on
+    /// the device, on the subsample: `c.iters` iterations of the conjugate gradient for
+    /// `F x = g` from `x = 0` (`F v` the central difference of the KL gradient at
+    /// `theta +- h v`, `h = 1e-2 / |v|`, plus `c.damping v`, the loop stopping where
+    /// `r'r < 1e-12`), then `F x`, `x'Fx` (at least 1e-12), the step's scale
+    /// `sqrt(2 max_kl / x'Fx)` and the means on the subsample at each of the `c.cands`
+    /// line-search candidates `theta + scale 0.5^j x` (into `mus`, `[B, 2]` each). All
+    /// recorded unrolled in **one submission** (`trpo_cg.wgsl` between the products' and the
+    /// candidates' network passes) with **one readback** (the surrogate's gradient and means,
+    /// `x` into `x`, the scalars, the candidates' means and a pending value regression's
+    /// results). `g` on the device is the host's `g` bit for bit: the backward's gradient
+    /// copied into `r` and `d` over an upload of zeros with `dls` in the log-std entries (the
+    /// backward leaves them alone), as the host adds `dls` to the backward's 0 there.
+    pub fn surrogate_cg(
         &mut self,
         actor: &Net,
-        (theta, g): (&[f32], &[f32]),
+        (theta, d_mu, dls): (&[f32], &[f32], [f32; 2]),
+        sobs: ObsRef<'_, f32>,
         c: CgConfig,
-        x: &mut Vec<f32>,
-        mus: &mut Vec<Vec<f32>>,
+        (grads, mu_sub): (&mut [f32], &mut Vec<f32>),
+        (x, mus): (&mut Vec<f32>, &mut Vec<Vec<f32>>),
     ) -> Result<CgOut, GpuError> {
         let ctx = self.ctx.clone();
-        let s = self.sub.as_mut().filter(|s| s.ready).ok_or_else(|| {
-            GpuError::Wgpu("fused TRPO: conjugate gradient before surrogate".into())
-        })?;
+        let mut t = Transfers::default();
+        let mut enc = self.record_surrogate(actor, (theta, d_mu), sobs, &mut t)?;
+        let (Some(r), Some(s)) = (self.roll.as_ref(), self.sub.as_mut()) else {
+            return Err(GpuError::Wgpu("fused TRPO surrogate state missing".into()));
+        };
         let (np, od) = (actor.num_params(), s.ga.b * actor.out_dim());
         let ls = actor.log_std_range().map(|r| r.start);
         let (Some(ls), true) = (
             ls,
-            theta.len() == np && g.len() == np && s.ga.net.num_params() == np,
+            theta.len() == np && s.ga.net.num_params() == np && r.ga.net.num_params() == np,
         ) else {
             return Err(GpuError::Invalid {
                 what: "fused TRPO conjugate gradient".into(),
@@ -456,10 +510,12 @@ impl FusedTrpo {
             return Err(GpuError::Wgpu("fused TRPO cg state missing".into()));
         };
         let before = s.ga.transfers;
-        let mut t = Transfers::default();
+        let mut g0 = vec![0f32; np];
+        g0[ls] += dls[0];
+        g0[ls + 1] += dls[1];
         upload(&ctx, &st.vecs, bytes(cg::X * np), &vec![0f32; np], &mut t);
-        upload(&ctx, &st.vecs, bytes(cg::R * np), g, &mut t);
-        upload(&ctx, &st.vecs, bytes(cg::D * np), g, &mut t);
+        upload(&ctx, &st.vecs, bytes(cg::R * np), &g0, &mut t);
+        upload(&ctx, &st.vecs, bytes(cg::D * np), &g0, &mut t);
         upload(&ctx, &st.vecs, bytes(cg::THETA * np), theta, &mut t);
         for r in st.roles.iter_mut().flatten() {
             r.p.damping = c.damping;
@@ -467,7 +523,9 @@ impl FusedTrpo {
             r.write(&ctx, &mut t);
         }
         let st = &*st;
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        for slot in [cg::R, cg::D] {
+            r.ga.record_grads_into_at(&mut enc, &st.vecs, slot * np);
+        }
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
             st.roles[0][0].record(&ctx, &mut pass, "cg_init")?;
@@ -515,13 +573,20 @@ impl FusedTrpo {
         }
         x.clear();
         x.resize(np, 0.0);
+        mu_sub.clear();
+        mu_sub.resize(od, 0.0);
         let mut sc = vec![0f32; cg::SCALARS];
         let mut all = vec![0f32; c.cands * od];
-        let mut parts = vec![(&st.vecs, x), (&st.sc, &mut sc)];
+        let mut parts = vec![(&st.vecs, x), (&st.sc, &mut sc), (&s.mu_old, mu_sub)];
         if c.cands > 0 {
             parts.push((&s.mus, &mut all));
         }
-        read_parts(&ctx, enc, &mut parts, &mut [], &mut t)?;
+        let vf = (
+            self.vf_pending.take(),
+            self.adam.as_ref(),
+            self.outs.as_ref(),
+        );
+        self.vf_out = read_with_value(&ctx, enc, (&r.ga, grads), parts, vf, &mut t)?;
         mus.clear();
         mus.extend(all.chunks(od.max(1)).map(|m| m.to_vec()));
         add_transfers(&mut t, before, s.ga.transfers);
@@ -580,7 +645,8 @@ impl FusedTrpo {
     /// `chunks` (observations, targets) each step trains on; the first step starts from `p`
     /// and `adam`'s state, each step is `mse_grad` on the predictions, the backward pass and
     /// one Adam step (`adam`'s configuration, step count `adam.t + 1 + step`). One
-    /// submission per step and no readback of its own: the next one, [`FusedTrpo::surrogate`]'s,
+    /// submission per step and no readback of its own: the next one ([`FusedTrpo::surrogate_cg`]'s
+    /// or [`FusedTrpo::surrogate`]'s)
     /// brings back the stepped parameters, moments, the last clipped gradient and every step's
     /// predictions ([`FusedTrpo::value_out`]). Nothing else of the iteration reads the buffers
     /// it writes (its own networks and `nn_adam`'s state).
@@ -673,8 +739,8 @@ impl FusedTrpo {
     }
 
     /// The results of the value regression [`FusedTrpo::value_regression`] submitted this
-    /// iteration: brought back by [`FusedTrpo::surrogate`]'s readback, else (no surrogate
-    /// since) read back here, one readback.
+    /// iteration: brought back by [`FusedTrpo::surrogate_cg`]'s or [`FusedTrpo::surrogate`]'s
+    /// readback, else (neither since) read back here, one readback.
     pub fn value_out(&mut self) -> Result<ValueOut, GpuError> {
         if let Some(out) = self.vf_out.take() {
             return Ok(out);

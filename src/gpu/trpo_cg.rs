@@ -1,5 +1,5 @@
 //! Wrapper of `shaders/trpo_cg.wgsl`: the kernels of TRPO's conjugate gradient on the device
-//! ([`crate::gpu::nn_trpo::FusedTrpo::conjugate_gradient`] records the whole loop, with the
+//! ([`crate::gpu::nn_trpo::FusedTrpo::surrogate_cg`] records the whole loop, with the
 //! Fisher-vector products' network passes, in one submission). CPU twins, same names and
 //! layout: `train::trpo_cg`.
 

@@ -277,8 +277,38 @@ pub fn update(
         dls[j] += a * (z * z - 1.0) / b;
     }
     let mut g = vec![0f32; theta.len()];
-    let old_sub = match &dev {
-        Some(dv) => {
+    // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
+    // converted on the host) the conjugate gradient's whole loop, `F x`, the step's scale and
+    // every line-search candidate's means run in the surrogate's submission, `g` kept there,
+    // one readback for all (`gpu::nn_trpo`, `gpu::trpo_cg`: f32 with fixed-order sums); here
+    // in f64 dot products, below.
+    let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
+    let mut dev_mus = Vec::new();
+    let mut dev_cg = None;
+    let old_sub = match (&dev, cg_dev) {
+        (Some(_), Some(dv)) => {
+            let c = crate::gpu::nn_trpo::CgConfig {
+                iters: t.trpo_cg_iters as usize,
+                damping: t.trpo_damping as f32,
+                max_kl: t.trpo_max_kl as f32,
+                cands: LINE_SEARCH_STEPS as usize,
+            };
+            let (mut mu, mut x) = (Vec::new(), Vec::new());
+            let out = dv
+                .lock()
+                .surrogate_cg(
+                    &l.actor.net,
+                    (&theta, &d, dls),
+                    (&sobs).into(),
+                    c,
+                    (&mut g, &mut mu),
+                    (&mut x, &mut dev_mus),
+                )
+                .map_err(device_err)?;
+            dev_cg = Some((x, out.scale));
+            PolicyEval { mu, ls: ls_theta }
+        }
+        (Some(dv), None) => {
             // The backward of the rollout's forward and the subsample's means, one readback.
             let mut mu = Vec::new();
             let (tp, so) = (l.actor.pass_params(&theta), l.actor.pass_obs(&sobs));
@@ -288,7 +318,7 @@ pub fn update(
             l.actor.pass_grads_to_params(&mut g);
             PolicyEval { mu, ls: ls_theta }
         }
-        None => {
+        (None, _) => {
             l.actor.backward_params(&theta, &obs, &d, &mut g)?;
             policy_eval(l, &sobs, &theta)?
         }
@@ -349,27 +379,8 @@ pub fn update(
             .collect())
     };
     // ---- conjugate gradient: F x = g ----
-    // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
-    // converted on the host): the whole loop, `F x`, the step's scale and every line-search
-    // candidate's means in one submission and one readback, in f32 with fixed-order sums
-    // (`gpu::trpo_cg`); here in f64 dot products.
-    let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
-    let mut dev_mus = Vec::new();
-    let (x, scale) = match cg_dev {
-        Some(dv) => {
-            let mut x = Vec::new();
-            let c = crate::gpu::nn_trpo::CgConfig {
-                iters: t.trpo_cg_iters as usize,
-                damping,
-                max_kl: t.trpo_max_kl as f32,
-                cands: LINE_SEARCH_STEPS as usize,
-            };
-            let out = dv
-                .lock()
-                .conjugate_gradient(&l.actor.net, (&theta, &g), c, &mut x, &mut dev_mus)
-                .map_err(device_err)?;
-            (x, out.scale)
-        }
+    let (x, scale) = match dev_cg {
+        Some(xs) => xs,
         None => {
             let mut x = vec![0f32; g.len()];
             let mut res = g.clone();

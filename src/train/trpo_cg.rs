@@ -1,5 +1,5 @@
 //! CPU twins of `shaders/trpo_cg.wgsl` (TRPO's conjugate gradient on the device, recorded by
-//! `gpu::nn_trpo::FusedTrpo::conjugate_gradient`), same names, same buffer layout (the slots
+//! `gpu::nn_trpo::FusedTrpo::surrogate_cg`), same names, same buffer layout (the slots
 //! and scalars of `gpu::trpo_cg`), same loops and summation order, written to be read beside
 //! the shader. The CPU training path does not use them (it keeps its f64 loop in
 //! `train::trpo::update`); `tests/trpo_cg_matches_cpu.rs` checks each kernel against its twin.
