@@ -210,6 +210,39 @@ pub fn update(
     let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
     let adv_n = normalized(&adv);
 
+    // ---- value function regression, on the device ----
+    // It does not depend on the policy's step: on the device (not with observation
+    // normalisation, whose Adam steps on the host in the normalised parametrisation) every
+    // step is submitted now, Adam there, and comes back with the surrogate's readback; the
+    // host takes it after the line search, where the CPU path regresses.
+    let mb = (t.batch_slots as usize).max(1);
+    let target_of = |chunk: &[usize]| -> Vec<f32> {
+        chunk
+            .iter()
+            .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
+            .collect()
+    };
+    let vf_dev = dev.as_ref().filter(|_| l.critic.fold.is_none());
+    let order: Vec<usize> = (0..t.trpo_vf_epochs)
+        .flat_map(|_| 0..idx.len().div_ceil(mb))
+        .collect();
+    let mut vf_targets = Vec::new();
+    if let (Some(dv), false) = (vf_dev, order.is_empty()) {
+        let chunks: Vec<(ObsBatch, Vec<f32>)> = idx
+            .chunks(mb)
+            .map(|chunk| {
+                let mut o = ObsBatch::new(chunk.len(), n, k);
+                replay.build_obs(p, chunk, false, &mut o, &mut scratch);
+                (o, target_of(chunk))
+            })
+            .collect();
+        let refs: Vec<_> = chunks.iter().map(|(o, y)| (o.into(), &y[..])).collect();
+        dv.lock()
+            .value_regression(&l.critic.net, &l.critic.p, &l.critic.adam, &refs, &order)
+            .map_err(device_err)?;
+        vf_targets = chunks.into_iter().map(|(_, y)| y).collect();
+    }
+
     // ---- subsample for F v and the line search ----
     let sub_recs = (FVP_AGENTS / n).clamp(1, recs);
     let stride = recs / sub_recs;
@@ -244,8 +277,38 @@ pub fn update(
         dls[j] += a * (z * z - 1.0) / b;
     }
     let mut g = vec![0f32; theta.len()];
-    let old_sub = match &dev {
-        Some(dv) => {
+    // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
+    // converted on the host) the conjugate gradient's whole loop, `F x`, the step's scale and
+    // every line-search candidate's means run in the surrogate's submission, `g` kept there,
+    // one readback for all (`gpu::nn_trpo`, `gpu::trpo_cg`: f32 with fixed-order sums); here
+    // in f64 dot products, below.
+    let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
+    let mut dev_mus = Vec::new();
+    let mut dev_cg = None;
+    let old_sub = match (&dev, cg_dev) {
+        (Some(_), Some(dv)) => {
+            let c = crate::gpu::nn_trpo::CgConfig {
+                iters: t.trpo_cg_iters as usize,
+                damping: t.trpo_damping as f32,
+                max_kl: t.trpo_max_kl as f32,
+                cands: LINE_SEARCH_STEPS as usize,
+            };
+            let (mut mu, mut x) = (Vec::new(), Vec::new());
+            let out = dv
+                .lock()
+                .surrogate_cg(
+                    &l.actor.net,
+                    (&theta, &d, dls),
+                    (&sobs).into(),
+                    c,
+                    (&mut g, &mut mu),
+                    (&mut x, &mut dev_mus),
+                )
+                .map_err(device_err)?;
+            dev_cg = Some((x, out.scale));
+            PolicyEval { mu, ls: ls_theta }
+        }
+        (Some(dv), None) => {
             // The backward of the rollout's forward and the subsample's means, one readback.
             let mut mu = Vec::new();
             let (tp, so) = (l.actor.pass_params(&theta), l.actor.pass_obs(&sobs));
@@ -255,7 +318,7 @@ pub fn update(
             l.actor.pass_grads_to_params(&mut g);
             PolicyEval { mu, ls: ls_theta }
         }
-        None => {
+        (None, _) => {
             l.actor.backward_params(&theta, &obs, &d, &mut g)?;
             policy_eval(l, &sobs, &theta)?
         }
@@ -316,27 +379,8 @@ pub fn update(
             .collect())
     };
     // ---- conjugate gradient: F x = g ----
-    // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
-    // converted on the host): the whole loop, `F x`, the step's scale and every line-search
-    // candidate's means in one submission and one readback, in f32 with fixed-order sums
-    // (`gpu::trpo_cg`); here in f64 dot products.
-    let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
-    let mut dev_mus = Vec::new();
-    let (x, scale) = match cg_dev {
-        Some(dv) => {
-            let mut x = Vec::new();
-            let c = crate::gpu::nn_trpo::CgConfig {
-                iters: t.trpo_cg_iters as usize,
-                damping,
-                max_kl: t.trpo_max_kl as f32,
-                cands: LINE_SEARCH_STEPS as usize,
-            };
-            let out = dv
-                .lock()
-                .conjugate_gradient(&l.actor.net, (&theta, &g), c, &mut x, &mut dev_mus)
-                .map_err(device_err)?;
-            (x, out.scale)
-        }
+    let (x, scale) = match dev_cg {
+        Some(xs) => xs,
         None => {
             let mut x = vec![0f32; g.len()];
             let mut res = g.clone();
@@ -411,16 +455,9 @@ pub fn update(
         }
     }
     // ---- value function regression ----
-    let mb = (t.batch_slots as usize).max(1);
     let mut vloss = 0f32;
     let mut nb = 0f32;
     let mut mobs = ObsBatch::default();
-    let target_of = |chunk: &[usize]| -> Vec<f32> {
-        chunk
-            .iter()
-            .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
-            .collect()
-    };
     // The logged loss, summed in step and agent order on both paths.
     let sq_err = |out: &[f32], target: &[f32], vloss: &mut f32| {
         let bn = out.len() as f32;
@@ -428,28 +465,10 @@ pub fn update(
             *vloss += (o - y) * (o - y) / bn;
         }
     };
-    // On the device (not with observation normalisation, whose Adam steps on the host in the
-    // normalised parametrisation): every step in one readback, Adam there.
-    let vf_dev = dev.as_ref().filter(|_| l.critic.fold.is_none());
-    let order: Vec<usize> = (0..t.trpo_vf_epochs)
-        .flat_map(|_| 0..idx.len().div_ceil(mb))
-        .collect();
     if let (Some(dv), false) = (vf_dev, order.is_empty()) {
-        let chunks: Vec<(ObsBatch, Vec<f32>)> = idx
-            .chunks(mb)
-            .map(|chunk| {
-                let mut o = ObsBatch::new(chunk.len(), n, k);
-                replay.build_obs(p, chunk, false, &mut o, &mut scratch);
-                (o, target_of(chunk))
-            })
-            .collect();
-        let refs: Vec<_> = chunks.iter().map(|(o, y)| (o.into(), &y[..])).collect();
-        let out = dv
-            .lock()
-            .value_regression(&l.critic.net, &l.critic.p, &l.critic.adam, &refs, &order)
-            .map_err(device_err)?;
+        let out = dv.lock().value_out().map_err(device_err)?;
         for (o, &c) in out.outs.iter().zip(&order) {
-            sq_err(o, &chunks[c].1, &mut vloss);
+            sq_err(o, &vf_targets[c], &mut vloss);
             nb += 1.0;
         }
         l.critic.grads = out.grads;
