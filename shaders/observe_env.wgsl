@@ -1,10 +1,15 @@
 // observe_env.wgsl — observations of the current state (docs/MODEL.md layout). Twin:
-// env::observe_env, whose loop over UAVs is `observe_uav` (one thread per (e, i): self and
-// neighbour features) and whose loop over PoIs is `observe_poi` (one thread per (e, k): PoI
-// features and that PoI's mask column, so writes are coalesced). Prepended by env_common.wgsl.
+// env::observe_env, whose loop over UAVs is `observe_uav` (one thread per env: every UAV's self
+// and neighbour features and neighbour-mask bits) and whose loop over PoIs is `observe_poi` (one
+// thread per env and word of 32 PoIs: their features and, per UAV, their mask bits). The masks
+// are bit-packed as the attention kernels read them (gpu::buffers::pack_mask;
+// `GpuEnv::download_obs` unpacks them to the CPU's f32 layout): one store per 32 entities
+// instead of one per entity, the cost that dominated this kernel on lavapipe (docs/PERF.md).
+// Prepended by env_common.wgsl.
 
 @group(0) @binding(0) var<uniform> P: Params;
-@group(0) @binding(1) var<storage, read> ctrl: array<u32>;
+// read_write for the ERR_MAXN flag only.
+@group(0) @binding(1) var<storage, read_write> ctrl: array<u32>;
 @group(0) @binding(2) var<storage, read> uav_f: array<f32>;
 @group(0) @binding(3) var<storage, read> uav_u: array<u32>;
 @group(0) @binding(4) var<storage, read> poi_f: array<f32>;
@@ -41,66 +46,77 @@ fn slot_t(e: u32) -> u32 {
 fn uf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.n + i; }
 fn pf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.k + i; }
 
-fn write_feat(u: u32, tf: f32, inv_l: f32, o: u32, is_self: bool) {
-    let v0 = uav_f[uf(UF_ENERGY, u)] / P.e_max;
-    let v1 = uav_f[uf(UF_X, u)] * inv_l;
-    let v2 = uav_f[uf(UF_Y, u)] * inv_l;
-    let v3 = f32(uav_u[uf(UU_CHI, u)]);
-    if (is_self) {
-        self_feat[o] = v0;
-        self_feat[o + 1u] = v1;
-        self_feat[o + 2u] = v2;
-        self_feat[o + 3u] = v3;
-        self_feat[o + 4u] = tf;
-    } else {
-        nbr_feat[o] = v0;
-        nbr_feat[o + 1u] = v1;
-        nbr_feat[o + 2u] = v2;
-        nbr_feat[o + 3u] = v3;
-        nbr_feat[o + 4u] = tf;
-    }
-}
+// N of the batch (`gpu::poi_links::constants`): the per-env arrays of `observe_uav` have
+// constant size and its loops constant trip counts, so they unroll and stay in registers.
+const MAXN: u32 = 0u; // @specialise
 
 @compute @workgroup_size(64)
 fn observe_uav(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    // idx: tile-local (output windows); g = T.env0 * N + idx: global (state).
-    let idx = linear_id(gid, nwg);
-    if (idx >= T.envs * P.n) {
+    // One thread per env: each UAV's features are loaded once and written into its own row and
+    // into the other UAVs' neighbour rows (a thread per UAV loaded every neighbour again: N
+    // times the loads). el: tile-local env (output windows); e = T.env0 + el: global (state).
+    let el = linear_id(gid, nwg);
+    if (el >= T.envs) {
         return;
     }
-    let n = P.n;
-    let g = T.env0 * n + idx;
-    let e = g / n;
-    let i = g - e * n;
+    if (MAXN != P.n) {
+        ctrl[CTRL_ERROR] = ERR_MAXN;
+        return;
+    }
+    let n = MAXN;
+    let e = T.env0 + el;
     let nb = max(n, 2u) - 1u;
+    let words = (nb + 31u) / 32u;
     let inv_l = 1.0 / P.side;
     let tf = f32(slot_t(e)) / f32(P.slots);
-    write_feat(g, tf, inv_l, idx * 5u, true);
-    let alive_i = uav_f[uf(UF_ENERGY, g)] > 0.0;
-    let pi = uav_live[g];
-    let words = (nb + 31u) / 32u;
-    var bits = 0u;
-    for (var sl = 0u; sl < nb; sl++) {
-        let j = select(sl + 1u, sl, sl < i);
-        let o = (idx * nb + sl) * 5u;
-        if (j >= n) {
-            for (var q = 0u; q < 5u; q++) {
-                nbr_feat[o + q] = 0.0;
+    var f: array<vec4<f32>, MAXN>;
+    var live: array<vec2<f32>, MAXN>;
+    var alive: array<bool, MAXN>;
+    for (var j = 0u; j < n; j++) {
+        let u = e * n + j;
+        let en = uav_f[uf(UF_ENERGY, u)];
+        f[j] = vec4<f32>(
+            en / P.e_max,
+            uav_f[uf(UF_X, u)] * inv_l,
+            uav_f[uf(UF_Y, u)] * inv_l,
+            f32(uav_u[uf(UU_CHI, u)]),
+        );
+        alive[j] = en > 0.0;
+        // Not alive: FAR, out of range.
+        live[j] = uav_live[u];
+    }
+    for (var i = 0u; i < n; i++) {
+        let idx = el * n + i;
+        let o = idx * 5u;
+        self_feat[o] = f[i].x;
+        self_feat[o + 1u] = f[i].y;
+        self_feat[o + 2u] = f[i].z;
+        self_feat[o + 3u] = f[i].w;
+        self_feat[o + 4u] = tf;
+        var bits = 0u;
+        for (var sl = 0u; sl < nb; sl++) {
+            let j = select(sl + 1u, sl, sl < i);
+            let ob = (idx * nb + sl) * 5u;
+            if (j >= n) {
+                for (var q = 0u; q < 5u; q++) {
+                    nbr_feat[ob + q] = 0.0;
+                }
+            } else {
+                nbr_feat[ob] = f[j].x;
+                nbr_feat[ob + 1u] = f[j].y;
+                nbr_feat[ob + 2u] = f[j].z;
+                nbr_feat[ob + 3u] = f[j].w;
+                nbr_feat[ob + 4u] = tf;
+                let dx = live[j].x - live[i].x;
+                let dy = live[j].y - live[i].y;
+                if (alive[i] && dx * dx + dy * dy <= P.r_comm2) {
+                    bits |= 1u << (sl % 32u);
+                }
             }
-        } else {
-            let u = e * n + j;
-            write_feat(u, tf, inv_l, o, false);
-            // j not alive: FAR, out of range.
-            let pj = uav_live[u];
-            let dx = pj.x - pi.x;
-            let dy = pj.y - pi.y;
-            if (alive_i && dx * dx + dy * dy <= P.r_comm2) {
-                bits |= 1u << (sl % 32u);
+            if (sl % 32u == 31u || sl + 1u == nb) {
+                nbr_mask[idx * words + sl / 32u] = bits;
+                bits = 0u;
             }
-        }
-        if (sl % 32u == 31u || sl + 1u == nb) {
-            nbr_mask[idx * words + sl / 32u] = bits;
-            bits = 0u;
         }
     }
 }

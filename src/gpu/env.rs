@@ -1057,12 +1057,14 @@ impl GpuEnv {
             });
         };
         let bufs = sizes.map(|(what, per_env)| buffers::storage(&self.ctx, what, per_env * e64));
-        let k_uav = self
-            .ctx
-            .kernel(&observe_env::SHADER, observe_env::ENTRY_UAV)?;
-        let k_poi = self
-            .ctx
-            .kernel(&observe_env::SHADER, observe_env::ENTRY_POI)?;
+        // The module is specialised to N as a whole (`observe_uav`'s per-env arrays).
+        let consts = poi_links::constants(&d);
+        let k_uav =
+            self.ctx
+                .kernel_specialised(&observe_env::SHADER, observe_env::ENTRY_UAV, &consts)?;
+        let k_poi =
+            self.ctx
+                .kernel_specialised(&observe_env::SHADER, observe_env::ENTRY_POI, &consts)?;
         let mut tiles = Vec::new();
         let mut env0 = 0;
         while env0 < d.envs {

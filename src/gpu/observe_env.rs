@@ -15,7 +15,7 @@ pub static SHADER: Shader = Shader {
     ),
     bindings: &[
         Binding::uniform("P"),
-        Binding::read("ctrl"),
+        Binding::read_write("ctrl"),
         Binding::read("uav_f"),
         Binding::read("uav_u"),
         Binding::read("poi_f"),
@@ -45,9 +45,9 @@ super::kernel::uniform_struct! {
 pub const ENTRY_UAV: &str = "observe_uav";
 pub const ENTRY_POI: &str = "observe_poi";
 
-/// Invocations of `observe_uav` for a tile of `envs` envs.
-pub fn threads_uav(envs: usize, d: &Dims) -> u64 {
-    envs as u64 * d.n as u64
+/// Invocations of `observe_uav` for a tile of `envs` envs: one per env.
+pub fn threads_uav(envs: usize, _d: &Dims) -> u64 {
+    envs as u64
 }
 /// Invocations of `observe_poi` for a tile of `envs` envs: one per word of 32 consecutive PoIs
 /// of an env (the shader's `OPT`: each thread stores one word of every UAV's bit-packed mask).
