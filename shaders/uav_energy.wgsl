@@ -29,16 +29,20 @@ fn uav_energy(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
     }
     for (var k = 0u; k < P.k; k++) {
         let pk = e * P.k + k;
+        // n_tk is the number of active bits (poi_links counts the same bits): counted from the
+        // words loaded anyway instead of loading the n_tk plane too (one load per PoI less).
+        var w: array<u32, (MAXN + 31u) / 32u>;
+        var ntk = 0u;
+        for (var q = 0u; q < words; q++) {
+            w[q] = act_bits[pk * words + q];
+            ntk += countOneBits(w[q]);
+        }
         // Used only where a link is active, so n_tk >= 1 there (the max keeps 1/0 out).
-        let inv = 1.0 / f32(max(poi_u[pf(PU_NTK, pk)], 1u));
+        let inv = 1.0 / f32(max(ntk, 1u));
         // Constant trip count, no early exit: unrolled, so load and share stay in registers.
         // Adding +0.0 for an inactive link leaves the share bit for bit as the CPU's skip.
-        var bits = 0u;
         for (var i = 0u; i < n; i++) {
-            if (i % 32u == 0u) {
-                bits = act_bits[pk * words + i / 32u];
-            }
-            let a = (bits >> (i % 32u)) & 1u;
+            let a = (w[i / 32u] >> (i % 32u)) & 1u;
             load[i] += a;
             share[i] += select(0.0, inv, a != 0u);
         }
