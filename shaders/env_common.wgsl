@@ -54,7 +54,8 @@ const EU_LOST: u32 = 1u;
 const EU_DEPLETED: u32 = 2u;
 const EU_PLANES: u32 = 3u;
 // ctrl[CTRL_T] = slots played; ctrl[CTRL_ERROR] != 0: a kernel found itself misconfigured
-// (ERR_MAXN: poi_links specialised for another N); GpuEnv::download reports it as an error.
+// (ERR_MAXN: poi_links, uav_energy or observe_env specialised for another N);
+// GpuEnv::download reports it as an error.
 const CTRL_T: u32 = 0u;
 const CTRL_ERROR: u32 = 1u;
 // A replay batch (the learner's sampled slots, each at its own slot of its own episode) keeps

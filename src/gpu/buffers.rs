@@ -140,20 +140,16 @@ pub fn mask_words(n: usize) -> usize {
     n.div_ceil(32)
 }
 
-/// Packs an f32 mask of rows of `n` entities (`[rows, n]`, valid where `> 0.5`, the test the
-/// networks apply) into the device layout `[rows, mask_words(n)]`: bit `j % 32` of word
-/// `j / 32` of a row is entity `j`. The shaders store and read masks this way (32x fewer
-/// stores than one f32 per entity, the cost that dominated `observe_env` on lavapipe).
-pub fn pack_mask(mask: &[f32], n: usize) -> Vec<u32> {
-    let w = mask_words(n);
-    let rows = mask.len().checked_div(n).unwrap_or(0);
+/// Packs rows of `n` values (`[rows, n]`) into bits, `[rows, mask_words(n)]`: bit `j % 32` of
+/// word `j / 32` of a row is set where `set(value j)`. The layout of the device's bit planes:
+/// the observation masks ([`pack_mask`]) and the active links (`gpu::env::pack_active`).
+pub fn pack_rows<T>(vals: &[T], n: usize, set: impl Fn(&T) -> bool) -> Vec<u32> {
+    let w = mask_words(n).max(1);
+    let rows = vals.len().checked_div(n).unwrap_or(0);
     let mut out = vec![0u32; rows * w];
-    for (row, bits) in mask
-        .chunks_exact(n.max(1))
-        .zip(out.chunks_exact_mut(w.max(1)))
-    {
-        for (j, &m) in row.iter().enumerate() {
-            if m > 0.5 {
+    for (row, bits) in vals.chunks_exact(n.max(1)).zip(out.chunks_exact_mut(w)) {
+        for (j, v) in row.iter().enumerate() {
+            if set(v) {
                 bits[j / 32] |= 1 << (j % 32);
             }
         }
@@ -161,18 +157,30 @@ pub fn pack_mask(mask: &[f32], n: usize) -> Vec<u32> {
     out
 }
 
-/// The inverse of [`pack_mask`]: `out` (`[rows, n]`) gets 1.0 where a bit is set, else 0.0.
-pub fn unpack_mask(bits: &[u32], n: usize, out: &mut [f32]) {
+/// The inverse of [`pack_rows`]: `out` (`[rows, n]`) gets `one` where a bit is set, else `zero`.
+pub fn unpack_rows<T: Copy>(bits: &[u32], n: usize, out: &mut [T], one: T, zero: T) {
     let w = mask_words(n).max(1);
     for (row, b) in out.chunks_exact_mut(n.max(1)).zip(bits.chunks_exact(w)) {
-        for (j, m) in row.iter_mut().enumerate() {
-            *m = if b[j / 32] >> (j % 32) & 1 == 1 {
-                1.0
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = if b[j / 32] >> (j % 32) & 1 == 1 {
+                one
             } else {
-                0.0
+                zero
             };
         }
     }
+}
+
+/// Packs an f32 mask of rows of `n` entities (valid where `> 0.5`, the test the networks
+/// apply) with [`pack_rows`]. The shaders store and read masks this way (32x fewer stores than
+/// one f32 per entity, the cost that dominated `observe_env` on lavapipe).
+pub fn pack_mask(mask: &[f32], n: usize) -> Vec<u32> {
+    pack_rows(mask, n, |&m| m > 0.5)
+}
+
+/// The inverse of [`pack_mask`]: `out` (`[rows, n]`) gets 1.0 where a bit is set, else 0.0.
+pub fn unpack_mask(bits: &[u32], n: usize, out: &mut [f32]) {
+    unpack_rows(bits, n, out, 1.0, 0.0);
 }
 
 #[cfg(test)]

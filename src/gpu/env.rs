@@ -373,8 +373,7 @@ impl GpuEnv {
         let host = EnvBatch::new(cfg, envs);
         let params = GpuParams::new(&host, &d, debug_links, 0);
         let st = |label: &str, bytes: u64| buffers::storage(ctx, label, bytes);
-        let params_buf =
-            super::buffers::uniform(ctx, "params", std::mem::size_of::<GpuParams>() as u64);
+        let params_buf = buffers::uniform(ctx, "params", std::mem::size_of::<GpuParams>() as u64);
         let mut env = Self {
             ctx: ctx.clone(),
             dims: d,
@@ -660,7 +659,7 @@ impl GpuEnv {
                     };
                     let d = &self.dims;
                     for t in &o.tiles {
-                        let tu = observe_env::threads_uav(t.envs, d);
+                        let tu = observe_env::threads_uav(t.envs);
                         o.k_uav.dispatch(&self.ctx, &mut pass, &t.bind, tu)?;
                     }
                     for t in &o.tiles {
@@ -1069,7 +1068,7 @@ impl GpuEnv {
         let mut env0 = 0;
         while env0 < d.envs {
             let envs = te.min(d.envs - env0);
-            k_uav.grid(&self.ctx, observe_env::threads_uav(envs, &d))?;
+            k_uav.grid(&self.ctx, observe_env::threads_uav(envs))?;
             k_poi.grid(&self.ctx, observe_env::threads_poi(envs, &d))?;
             let tile = observe_env::ObsTile {
                 env0: env0 as u32,
@@ -1077,7 +1076,7 @@ impl GpuEnv {
                 t_env: u32::from(self.t_env),
                 pad1: 0,
             };
-            let uniform = super::buffers::uniform(
+            let uniform = buffers::uniform(
                 &self.ctx,
                 "obs tile",
                 std::mem::size_of::<observe_env::ObsTile>() as u64,
@@ -1136,22 +1135,11 @@ fn live_positions(x: &[f32], y: &[f32], energy: &[f32]) -> Vec<[f32; 2]> {
 
 /// `[E, K, N]` 0/1 to `[E, K, ceil(N/32)]` bit words.
 pub fn pack_active(active: &[u32], d: &Dims) -> Vec<u32> {
-    let mut out = vec![0u32; d.envs * d.k * d.words];
-    for (pk, row) in active.chunks(d.n).enumerate() {
-        for (i, &a) in row.iter().enumerate() {
-            if a != 0 {
-                out[pk * d.words + i / 32] |= 1 << (i % 32);
-            }
-        }
-    }
-    out
+    debug_assert_eq!(d.words, mask_words(d.n));
+    buffers::pack_rows(active, d.n, |&a| a != 0)
 }
 
 /// Inverse of [`pack_active`].
 pub fn unpack_active(bits: &[u32], d: &Dims, active: &mut [u32]) {
-    for (pk, row) in active.chunks_mut(d.n).enumerate() {
-        for (i, a) in row.iter_mut().enumerate() {
-            *a = (bits[pk * d.words + i / 32] >> (i % 32)) & 1;
-        }
-    }
+    buffers::unpack_rows(bits, d.n, active, 1, 0);
 }

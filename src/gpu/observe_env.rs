@@ -46,7 +46,7 @@ pub const ENTRY_UAV: &str = "observe_uav";
 pub const ENTRY_POI: &str = "observe_poi";
 
 /// Invocations of `observe_uav` for a tile of `envs` envs: one per env.
-pub fn threads_uav(envs: usize, _d: &Dims) -> u64 {
+pub fn threads_uav(envs: usize) -> u64 {
     envs as u64
 }
 /// Invocations of `observe_poi` for a tile of `envs` envs: one per word of 32 consecutive PoIs
