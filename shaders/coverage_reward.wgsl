@@ -16,8 +16,9 @@ fn coverage_reward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
     var sum_sq = 0u;
     for (var k = 0u; k < P.k; k++) {
         let pk = e * P.k + k;
-        let c = poi_u[pf(PU_COV, pk)] + select(0u, 1u, poi_u[pf(PU_NTK, pk)] > 0u);
-        poi_u[pf(PU_COV, pk)] = c;
+        let pu = poi_u[pk];
+        let c = pu[PU_COV] + select(0u, 1u, pu[PU_NTK] > 0u);
+        poi_u[pk][PU_COV] = c;
         sum += c;
         sum_sq += c * c;
     }

@@ -9,8 +9,9 @@
 @group(0) @binding(2) var<storage, read_write> actions: array<f32>;
 @group(0) @binding(3) var<storage, read_write> uav_f: array<f32>;
 @group(0) @binding(4) var<storage, read_write> uav_u: array<u32>;
-@group(0) @binding(5) var<storage, read> poi_f: array<f32>;
-@group(0) @binding(6) var<storage, read_write> poi_u: array<u32>;
+// [E, K] of vec2: (x, y) of each PoI, and (n_tk, coverage count): components PF_* and PU_*.
+@group(0) @binding(5) var<storage, read> poi_f: array<vec2<f32>>;
+@group(0) @binding(6) var<storage, read_write> poi_u: array<vec2<u32>>;
 // [E, K, words]: bit i of word i/32 = link (k, i) active in the last slot.
 @group(0) @binding(7) var<storage, read_write> act_bits: array<u32>;
 @group(0) @binding(8) var<storage, read_write> env_f: array<f32>;
@@ -24,5 +25,4 @@
 @group(0) @binding(11) var<storage, read_write> uav_live: array<vec2<f32>>;
 
 fn uf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.n + i; }
-fn pf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.k + i; }
 fn ef(plane: u32, e: u32) -> u32 { return plane * P.envs + e; }

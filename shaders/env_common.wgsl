@@ -12,7 +12,7 @@ const LOG2_10: f32 = 3.32192809488736234;
 
 struct Params {
     envs: u32, n: u32, k: u32, words: u32,
-    slots: u32, debug_links: u32, seed_lo: u32, seed_hi: u32,
+    slots: u32, pad1: u32, seed_lo: u32, seed_hi: u32,
     side: f32, dt_fly: f32, v_max: f32, r_comm2: f32,
     e_max: f32, penalty: f32, h2: f32, d1: f32,
     p1: f32, los_a: f32, los_b: f32, nlos_a: f32,
@@ -22,8 +22,10 @@ struct Params {
     p_hover: f32, p_c: f32, dt_tx: f32, pad0: f32,
 }
 
-// Planes of uav_f / uav_u ([plane][E*N]), poi_f / poi_u ([plane][E*K]), env_f / env_u ([plane][E]).
-// Each *_PLANES is the plane count of its buffer.
+// Planes of uav_f / uav_u ([plane][E*N]) and env_f / env_u ([plane][E]); each *_PLANES is the
+// plane count of its buffer. poi_f / poi_u are interleaved instead, [E*K] of vec2 (PF_* / PU_*
+// are the components, *_PLANES their count): a PoI's position, or its n_tk and coverage count,
+// is one load (every per-lane memory operation costs on lavapipe; docs/PERF.md).
 const UF_X: u32 = 0u;
 const UF_Y: u32 = 1u;
 const UF_ENERGY: u32 = 2u;
@@ -66,10 +68,6 @@ const ERR_MAXN: u32 = 1u;
 // Position in `uav_live` of a UAV that is not alive: every squared distance from it overflows to
 // +inf, so no range test (r_cov, r_comm: finite, config-checked) passes and no flag is needed.
 const FAR: f32 = 3.0e38;
-// PoIs per thread of poi_links and observe_poi (consecutive PoIs of one env): the env's UAV
-// positions are loaded once per thread, not once per PoI (memory operations are what costs on
-// lavapipe, one per lane each).
-const PPT: u32 = 4u;
 
 // Linear thread index of a dispatch folded into 2D (see gpu::kernel).
 fn linear_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {

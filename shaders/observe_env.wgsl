@@ -12,8 +12,9 @@
 @group(0) @binding(1) var<storage, read_write> ctrl: array<u32>;
 @group(0) @binding(2) var<storage, read> uav_f: array<f32>;
 @group(0) @binding(3) var<storage, read> uav_u: array<u32>;
-@group(0) @binding(4) var<storage, read> poi_f: array<f32>;
-@group(0) @binding(5) var<storage, read> poi_u: array<u32>;
+// [E, K] of vec2, interleaved (env_bindings.wgsl).
+@group(0) @binding(4) var<storage, read> poi_f: array<vec2<f32>>;
+@group(0) @binding(5) var<storage, read> poi_u: array<vec2<u32>>;
 // [E*N, 5]
 @group(0) @binding(6) var<storage, read_write> self_feat: array<f32>;
 // [E*N, M, 5], M = max(N - 1, 1)
@@ -44,7 +45,6 @@ fn slot_t(e: u32) -> u32 {
 }
 
 fn uf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.n + i; }
-fn pf(plane: u32, i: u32) -> u32 { return plane * P.envs * P.k + i; }
 
 // N of the batch (`gpu::poi_links::constants`): the per-env arrays of `observe_uav` have
 // constant size and its loops constant trip counts, so they unroll and stay in registers.
@@ -150,13 +150,15 @@ fn observe_poi(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
         if (kk < P.k) {
             let idx = el * P.k + kk;
             let g = T.env0 * P.k + idx;
-            qx[r] = poi_f[pf(PF_X, g)];
-            qy[r] = poi_f[pf(PF_Y, g)];
+            let q = poi_f[g];
+            let pu = poi_u[g];
+            qx[r] = q[PF_X];
+            qy[r] = q[PF_Y];
             poi_feat[idx] = vec4<f32>(
                 qx[r] * inv_l,
                 qy[r] * inv_l,
-                f32(poi_u[pf(PU_COV, g)]) * inv_t,
-                f32(poi_u[pf(PU_NTK, g)]) * inv_n,
+                f32(pu[PU_COV]) * inv_t,
+                f32(pu[PU_NTK]) * inv_n,
             );
         }
     }

@@ -6,6 +6,13 @@
 // N of the batch: size of the per-thread scratch arrays. 0 here, which no array accepts, and
 // gpu::kernel::specialise refuses to build a module that leaves it unset.
 const MAXN: u32 = 0u; // @specialise
+// 1: also write every link's delay into `dbg` (`GpuEnv::new_debug`, tests), 0: not. A constant,
+// so the other kernels do not even test it: lavapipe runs a store under a false uniform flag as a
+// per-lane loop of masked stores (N per PoI; 7 % of this kernel). 2, as unset, writes nothing.
+const DEBUG_LINKS: u32 = 2u; // @specialise
+// PoIs per thread (consecutive PoIs of one env): the env's UAV positions are loaded once per
+// thread, not once per PoI (every component a lane loads or stores costs on lavapipe).
+const PPT: u32 = 4u;
 
 @compute @workgroup_size(64)
 fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -37,8 +44,9 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
         continue;
     }
     let idx = e * P.k + kk;
-    let qx = poi_f[pf(PF_X, idx)];
-    let qy = poi_f[pf(PF_Y, idx)];
+    let qxy = poi_f[idx];
+    let qx = qxy[PF_X];
+    let qy = qxy[PF_Y];
     var lk: array<Link, MAXN>;
     var rx: array<f32, MAXN>;
     var dh: array<f32, MAXN>;
@@ -115,7 +123,7 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     for (var i = 0u; i < n; i++) {
         let d = dl[i];
         let a = select(0u, 1u, inr[i] && d < c.d0);
-        if (P.debug_links != 0u) {
+        if (DEBUG_LINKS == 1u) {
             dbg[idx * n + i] = d;
         }
         bits |= a << (i % 32u);
@@ -125,6 +133,6 @@ fn poi_links(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
             bits = 0u;
         }
     }
-    poi_u[pf(PU_NTK, idx)] = count;
+    poi_u[idx][PU_NTK] = count;
     }
 }

@@ -209,7 +209,7 @@ fn replay_slots_observed_on_the_device_match_the_host() {
             g.upload_slots(&states).unwrap();
             let up = g.transfers();
             // The PoI layouts go up when they change: round 1's are on the device already.
-            let want = if round == 1 { 8 } else { 10 };
+            let want = if round == 1 { 7 } else { 8 };
             assert_eq!(up.uploads - before.uploads, want, "{up:?}");
             g.observe().unwrap();
             let mut o = ObsBatch::new(2 * slots, n, k);

@@ -183,6 +183,27 @@ pub fn unpack_mask(bits: &[u32], n: usize, out: &mut [f32]) {
     unpack_rows(bits, n, out, 1.0, 0.0);
 }
 
+/// Interleaves two planes into pairs, `out[2 i + c] = planes[c][i]` (`c` = 0, 1): the layout of
+/// the device's `vec2` arrays (`poi_f`, `poi_u`), whose components are `planes`' order.
+pub fn interleave2<T: Copy>(planes: [&[T]; 2]) -> Vec<T> {
+    debug_assert_eq!(planes[0].len(), planes[1].len());
+    planes[0]
+        .iter()
+        .zip(planes[1])
+        .flat_map(|(&a, &b)| [a, b])
+        .collect()
+}
+
+/// The inverse of [`interleave2`]: `out[c][i] = pairs[2 i + c]`.
+pub fn deinterleave2<T: Copy>(pairs: &[T], out: [&mut [T]; 2]) {
+    let [a, b] = out;
+    debug_assert_eq!(pairs.len(), 2 * a.len());
+    for ((p, x), y) in pairs.chunks_exact(2).zip(a.iter_mut()).zip(b.iter_mut()) {
+        *x = p[0];
+        *y = p[1];
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -204,5 +225,15 @@ mod tests {
         let mut m = vec![0.0; 40];
         m[33] = 1.0;
         assert_eq!(pack_mask(&m, 40), vec![0, 2]);
+    }
+
+    #[test]
+    fn interleaved_pairs_deinterleave_to_the_same_planes() {
+        let (a, b) = ([1u32, 2, 3], [10u32, 20, 30]);
+        let pairs = interleave2([&a, &b]);
+        assert_eq!(pairs, vec![1, 10, 2, 20, 3, 30]);
+        let (mut x, mut y) = ([0u32; 3], [0u32; 3]);
+        deinterleave2(&pairs, [&mut x, &mut y]);
+        assert_eq!((x, y), (a, b));
     }
 }

@@ -98,7 +98,7 @@ super::kernel::uniform_struct! {
         pub k: u32,
         pub words: u32,
         pub slots: u32,
-        pub debug_links: u32,
+        pub pad1: u32,
         pub seed_lo: u32,
         pub seed_hi: u32,
         pub side: f32,
@@ -133,7 +133,7 @@ super::kernel::uniform_struct! {
 }
 
 impl GpuParams {
-    fn new(b: &EnvBatch, d: &Dims, debug_links: bool, seed: u64) -> Self {
+    fn new(b: &EnvBatch, d: &Dims, seed: u64) -> Self {
         let p = &b.p;
         let c = &p.chan;
         let e = &p.energy;
@@ -143,7 +143,7 @@ impl GpuParams {
             k: d.k as u32,
             words: d.words as u32,
             slots: p.slots,
-            debug_links: u32::from(debug_links),
+            pad1: 0,
             seed_lo: seed as u32,
             seed_hi: (seed >> 32) as u32,
             side: p.side,
@@ -268,6 +268,8 @@ pub struct GpuEnv {
     obs: Option<Obs>,
     /// A replay batch ([`GpuEnv::replay_batch`]): each env's slot index at
     /// `ctrl[CTRL_T_ENV + e]`, read by `observe_env`.
+    /// Built with `debug_links` (`poi_links` specialised to write every link's delay).
+    debug_links: bool,
     t_env: bool,
     /// The PoI layouts last uploaded by [`GpuEnv::upload_slots`] (`[E, K]` x, then y): a batch
     /// with the same (every batch of a grid layout) does not upload them again.
@@ -332,8 +334,8 @@ impl GpuEnv {
             ("uav u32 planes [6, E, N]", UU_PLANES as u64 * n64 * 4),
             ("actions [E, N, 2]", n64 * 8),
             ("live UAV positions [E, N, 2]", n64 * 8),
-            ("PoI positions [2, E, K]", PF_PLANES as u64 * k64 * 4),
-            ("PoI counters [2, E, K]", PU_PLANES as u64 * k64 * 4),
+            ("PoI positions [E, K, 2]", PF_PLANES as u64 * k64 * 4),
+            ("PoI counters [E, K, 2]", PU_PLANES as u64 * k64 * 4),
             ("active bits [E, K, ceil(N/32)]", k64 * w64 * 4),
             ("env accumulators [3, E]", 12),
             (
@@ -371,7 +373,7 @@ impl GpuEnv {
             });
         }
         let host = EnvBatch::new(cfg, envs);
-        let params = GpuParams::new(&host, &d, debug_links, 0);
+        let params = GpuParams::new(&host, &d, 0);
         let st = |label: &str, bytes: u64| buffers::storage(ctx, label, bytes);
         let params_buf = buffers::uniform(ctx, "params", std::mem::size_of::<GpuParams>() as u64);
         let mut env = Self {
@@ -397,6 +399,7 @@ impl GpuEnv {
             kernels: Vec::new(),
             obs: None,
             t_env,
+            debug_links,
             slot_layout: None,
             obs_binding_limit: None,
             transfers: Transfers::default(),
@@ -423,11 +426,14 @@ impl GpuEnv {
         ];
         for (shader, entry, threads) in shaders {
             // N-sized scratch arrays (see poi_links::constants).
-            let consts: &[(&str, u32)] = if entry == poi_links::ENTRY || entry == uav_energy::ENTRY
-            {
-                &poi_links::constants(&d)
-            } else {
-                &[]
+            let (links, maxn) = (
+                poi_links::link_constants(&d, debug_links),
+                poi_links::constants(&d),
+            );
+            let consts: &[(&str, u32)] = match entry {
+                poi_links::ENTRY => &links,
+                uav_energy::ENTRY => &maxn,
+                _ => &[],
             };
             let k = ctx.kernel_specialised(shader, entry, consts)?;
             k.grid(ctx, threads)?;
@@ -503,9 +509,8 @@ impl GpuEnv {
         // It overwrites the PoI positions.
         self.slot_layout = None;
         let h = &self.host;
-        let (en, ek, e) = (
+        let (en, e) = (
             (self.dims.envs * self.dims.n) as u64 * 4,
-            (self.dims.envs * self.dims.k) as u64 * 4,
             self.dims.envs as u64 * 4,
         );
         let alive: Vec<u32> = h.energy.iter().map(|&x| u32::from(x > 0.0)).collect();
@@ -535,10 +540,8 @@ impl GpuEnv {
             buffers::upload(c, &self.uav_u, pl as u64 * en, v, t);
         }
         buffers::upload(c, &self.uav_live, 0, &live, t);
-        buffers::upload(c, &self.poi_f, 0, &h.poi_x, t);
-        buffers::upload(c, &self.poi_f, ek, &h.poi_y, t);
-        buffers::upload(c, &self.poi_u, PU_NTK as u64 * ek, &h.n_tk, t);
-        buffers::upload(c, &self.poi_u, PU_COV as u64 * ek, &h.cov_count, t);
+        buffers::upload(c, &self.poi_f, 0, &poi_positions(&h.poi_x, &h.poi_y), t);
+        buffers::upload(c, &self.poi_u, 0, &poi_counters(&h.n_tk, &h.cov_count), t);
         let bits = pack_active(&h.active, &self.dims);
         buffers::upload(c, &self.act_bits, 0, &bits, t);
         buffers::upload(c, &self.env_f, 0, &h.fairness_t, t);
@@ -551,8 +554,8 @@ impl GpuEnv {
 
     /// Uploads the states of a batch of sampled slots into a [`GpuEnv::replay_batch`] (what
     /// `observe_env` reads: positions, energies, `chi`, the live positions derived from them as
-    /// `move_uavs` would, PoI layouts, counts and each env's slot index: 10 uploads,
-    /// `4 E (1 + 6 N + 4 K)` bytes, or 8 uploads and `8 E K` bytes less when the PoI
+    /// `move_uavs` would, PoI layouts, counts and each env's slot index: 8 uploads,
+    /// `4 E (1 + 6 N + 4 K)` bytes, or 7 uploads and `8 E K` bytes less when the PoI
     /// layouts are those already on the device, as they always are with a grid layout). The host
     /// mirror and [`GpuEnv::reset`]'s state are not touched.
     pub fn upload_slots(&mut self, s: &SlotBatch) -> Result<(), GpuError> {
@@ -577,7 +580,7 @@ impl GpuEnv {
             )));
         }
         let live = live_positions(&s.x, &s.y, &s.energy);
-        let (en, ek) = ((d.envs * d.n) as u64 * 4, (d.envs * d.k) as u64 * 4);
+        let en = (d.envs * d.n) as u64 * 4;
         let (c, t) = (&self.ctx, &mut self.transfers);
         for (pl, v) in [(UF_X, &s.x), (UF_Y, &s.y), (UF_ENERGY, &s.energy)] {
             buffers::upload(c, &self.uav_f, pl as u64 * en, v, t);
@@ -586,12 +589,10 @@ impl GpuEnv {
         buffers::upload(c, &self.uav_live, 0, &live, t);
         let same = |l: &(Vec<f32>, Vec<f32>)| l.0 == s.poi_x && l.1 == s.poi_y;
         if !self.slot_layout.as_ref().is_some_and(same) {
-            buffers::upload(c, &self.poi_f, PF_X as u64 * ek, &s.poi_x, t);
-            buffers::upload(c, &self.poi_f, PF_Y as u64 * ek, &s.poi_y, t);
+            buffers::upload(c, &self.poi_f, 0, &poi_positions(&s.poi_x, &s.poi_y), t);
             self.slot_layout = Some((s.poi_x.clone(), s.poi_y.clone()));
         }
-        buffers::upload(c, &self.poi_u, PU_NTK as u64 * ek, &s.n_tk, t);
-        buffers::upload(c, &self.poi_u, PU_COV as u64 * ek, &s.cov_count, t);
+        buffers::upload(c, &self.poi_u, 0, &poi_counters(&s.n_tk, &s.cov_count), t);
         buffers::upload(c, &self.ctrl, CTRL_T_ENV as u64 * 4, &s.t, t);
         Ok(())
     }
@@ -692,8 +693,9 @@ impl GpuEnv {
     }
 
     /// Records copies of the state a replay slot stores into `dst` at byte `offset`: f32
-    /// `x, y, energy` (`[E, N]` each), then u32 `chi` (`[E, N]`), `n_tk`, `cov_count`
-    /// (`[E, K]` each); [`GpuEnv::snapshot_bytes`] bytes in all.
+    /// `x, y, energy` (`[E, N]` each), then u32 `chi` (`[E, N]`), then the PoI counters as the
+    /// device keeps them, `[E, K, 2]` pairs (`PU_NTK`, `PU_COV`; [`poi_counters_into`] splits
+    /// them); [`GpuEnv::snapshot_bytes`] bytes in all.
     pub fn record_snapshot(&self, enc: &mut wgpu::CommandEncoder, dst: &wgpu::Buffer, offset: u64) {
         let d = &self.dims;
         let (en, ek) = ((d.envs * d.n) as u64 * 4, (d.envs * d.k) as u64 * 4);
@@ -703,8 +705,7 @@ impl GpuEnv {
             (&self.uav_f, UF_Y, en),
             (&self.uav_f, UF_ENERGY, en),
             (&self.uav_u, UU_CHI, en),
-            (&self.poi_u, PU_NTK, ek),
-            (&self.poi_u, PU_COV, ek),
+            (&self.poi_u, 0, PU_PLANES as u64 * ek),
         ] {
             enc.copy_buffer_to_buffer(buf, plane as u64 * len, dst, at, len);
             at += len;
@@ -852,9 +853,7 @@ impl GpuEnv {
             h.nbrs.copy_from_slice(q(UU_NBRS));
         }
         if !pu.is_empty() {
-            h.n_tk.copy_from_slice(&pu[PU_NTK * ek..(PU_NTK + 1) * ek]);
-            h.cov_count
-                .copy_from_slice(&pu[PU_COV * ek..(PU_COV + 1) * ek]);
+            poi_counters_into(&pu, &mut h.n_tk, &mut h.cov_count);
         }
         if !ab.is_empty() {
             unpack_active(&ab, &d, &mut h.active);
@@ -894,7 +893,7 @@ impl GpuEnv {
     /// The `[E, K, N]` link delays of the last `poi_links` (`-1` = not in range); needs
     /// `debug_links` at construction.
     pub fn download_link_delays(&mut self) -> Result<Vec<f32>, GpuError> {
-        if self.params.debug_links == 0 {
+        if !self.debug_links {
             return Err(GpuError::Invalid {
                 what: "download_link_delays".into(),
                 reason: "the env was built without debug_links".into(),
@@ -1125,6 +1124,33 @@ impl GpuEnv {
 
 /// The `uav_live` plane of UAVs at `x`, `y` with `energy`: the position of each alive one,
 /// `FAR` otherwise (what `move_uavs` and `uav_energy` write).
+/// `poi_f` as the device keeps it: `[E, K]` pairs, component `PF_X` the x coordinate and
+/// `PF_Y` the y coordinate.
+fn poi_positions(x: &[f32], y: &[f32]) -> Vec<f32> {
+    let mut planes: [&[f32]; 2] = [&[], &[]];
+    planes[PF_X] = x;
+    planes[PF_Y] = y;
+    buffers::interleave2(planes)
+}
+
+/// `poi_u` as the device keeps it: `[E, K]` pairs, component `PU_NTK` and `PU_COV`.
+fn poi_counters(n_tk: &[u32], cov_count: &[u32]) -> Vec<u32> {
+    let mut planes: [&[u32]; 2] = [&[], &[]];
+    planes[PU_NTK] = n_tk;
+    planes[PU_COV] = cov_count;
+    buffers::interleave2(planes)
+}
+
+/// Splits the device's `[E, K]` PoI counter pairs (`poi_u`, or the tail of a
+/// [`GpuEnv::record_snapshot`]) into `n_tk` and `cov_count`.
+pub fn poi_counters_into(pairs: &[u32], n_tk: &mut [u32], cov_count: &mut [u32]) {
+    let (mut a, mut b) = (&mut *n_tk, &mut *cov_count);
+    if PU_NTK != 0 {
+        std::mem::swap(&mut a, &mut b);
+    }
+    buffers::deinterleave2(pairs, [a, b]);
+}
+
 fn live_positions(x: &[f32], y: &[f32], energy: &[f32]) -> Vec<[f32; 2]> {
     x.iter()
         .zip(y)

@@ -9,6 +9,7 @@
 use crate::config::Config;
 use crate::env::slot_state::SlotState;
 use crate::gpu::buffers::{read_many, upload, Transfers};
+use crate::gpu::env::poi_counters_into;
 use crate::gpu::nn_net::GpuNet;
 use crate::gpu::rollout_actions::RolloutActions;
 use crate::gpu::{GpuContext, GpuEnv, GpuError, Stage};
@@ -29,7 +30,8 @@ pub struct GpuRollout {
 }
 
 /// What one rollout recorded, read back in one go: `slots + 1` state snapshots (before every
-/// slot and after the last; layout of [`GpuEnv::record_snapshot`]) and per slot the actions
+/// slot and after the last; layout of [`GpuEnv::record_snapshot`], its PoI counter pairs split
+/// into planes once read back) and per slot the actions
 /// and rewards.
 #[derive(Debug, Clone)]
 pub struct RolloutRecord {
@@ -46,6 +48,19 @@ pub struct RolloutRecord {
 impl RolloutRecord {
     fn snap_words(&self) -> usize {
         4 * self.envs * self.n + 2 * self.envs * self.k
+    }
+
+    /// Rewrites each snapshot's PoI counters from the device's `[E, K]` pairs into the planes
+    /// `n_tk`, `cov_count` that [`RolloutRecord::state`] hands out.
+    fn split_poi_counters(&mut self) {
+        let (en, ek, words) = (self.envs * self.n, self.envs * self.k, self.snap_words());
+        let mut pairs = vec![0u32; 2 * ek];
+        for w in self.snap.chunks_exact_mut(words) {
+            let tail = &mut w[4 * en..];
+            pairs.copy_from_slice(tail);
+            let (n_tk, cov) = tail.split_at_mut(ek);
+            poi_counters_into(&pairs, n_tk, cov);
+        }
     }
 
     /// The state before slot `s` (`s == slots`: after the last slot), as the replay takes it.
@@ -256,6 +271,7 @@ impl GpuRollout {
             self.transfers.readback_bytes += bytes;
             self.transfers.submissions += 1;
         }
+        rec.split_poi_counters();
         Ok(rec)
     }
 
