@@ -194,16 +194,6 @@ pub fn interleave2<T: Copy>(planes: [&[T]; 2]) -> Vec<T> {
         .collect()
 }
 
-/// The inverse of [`interleave2`]: `out[c][i] = pairs[2 i + c]`.
-pub fn deinterleave2<T: Copy>(pairs: &[T], out: [&mut [T]; 2]) {
-    let [a, b] = out;
-    debug_assert_eq!(pairs.len(), 2 * a.len());
-    for ((p, x), y) in pairs.chunks_exact(2).zip(a.iter_mut()).zip(b.iter_mut()) {
-        *x = p[0];
-        *y = p[1];
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -228,12 +218,8 @@ mod tests {
     }
 
     #[test]
-    fn interleaved_pairs_deinterleave_to_the_same_planes() {
+    fn two_planes_interleave_into_pairs() {
         let (a, b) = ([1u32, 2, 3], [10u32, 20, 30]);
-        let pairs = interleave2([&a, &b]);
-        assert_eq!(pairs, vec![1, 10, 2, 20, 3, 30]);
-        let (mut x, mut y) = ([0u32; 3], [0u32; 3]);
-        deinterleave2(&pairs, [&mut x, &mut y]);
-        assert_eq!((x, y), (a, b));
+        assert_eq!(interleave2([&a, &b]), vec![1, 10, 2, 20, 3, 30]);
     }
 }

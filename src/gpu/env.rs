@@ -1144,11 +1144,10 @@ fn poi_counters(n_tk: &[u32], cov_count: &[u32]) -> Vec<u32> {
 /// Splits the device's `[E, K]` PoI counter pairs (`poi_u`, or the tail of a
 /// [`GpuEnv::record_snapshot`]) into `n_tk` and `cov_count`.
 pub fn poi_counters_into(pairs: &[u32], n_tk: &mut [u32], cov_count: &mut [u32]) {
-    let (mut a, mut b) = (&mut *n_tk, &mut *cov_count);
-    if PU_NTK != 0 {
-        std::mem::swap(&mut a, &mut b);
+    for ((p, n), c) in pairs.chunks_exact(2).zip(n_tk).zip(cov_count) {
+        *n = p[PU_NTK];
+        *c = p[PU_COV];
     }
-    buffers::deinterleave2(pairs, [a, b]);
 }
 
 fn live_positions(x: &[f32], y: &[f32], energy: &[f32]) -> Vec<[f32; 2]> {
