@@ -49,7 +49,21 @@ fn an_unspecialised_shader_is_refused_with_the_constant_named() {
         // route can run it.
         let raw = reflect(s).expect_err("MAXN = 0 must not validate");
         assert!(!raw.to_string().is_empty());
-        assert!(specialise(s, &[("MAXN", 6)]).is_ok());
+        let rest: &[(&str, u32)] = if s.stem == "poi_links" {
+            &[("DEBUG_LINKS", 0)]
+        } else {
+            &[]
+        };
+        let all: Vec<(&str, u32)> = [("MAXN", 6)].iter().chain(rest).copied().collect();
+        assert!(specialise(s, &all).is_ok());
+        // Every placeholder must be set: MAXN alone leaves poi_links' DEBUG_LINKS unset.
+        if !rest.is_empty() {
+            let e = specialise(s, &[("MAXN", 6)]).expect_err("DEBUG_LINKS unset must fail");
+            assert!(
+                e.to_string().contains("`DEBUG_LINKS` must be specialised"),
+                "{e}"
+            );
+        }
     }
 }
 
@@ -206,8 +220,10 @@ fn specialised_poi_links_validate_for_every_supported_n() {
             bindings: uav_energy::SHADER.bindings,
         })
         .unwrap_or_else(|e| panic!("uav_energy N = {n}: {e}"));
-        let src = specialise(&poi_links::SHADER, &[("MAXN", n)]).unwrap();
+        let debug = u32::from(n % 2 == 1);
+        let src = specialise(&poi_links::SHADER, &[("MAXN", n), ("DEBUG_LINKS", debug)]).unwrap();
         assert!(src.contains(&format!("const MAXN: u32 = {n}u;")));
+        assert!(src.contains(&format!("const DEBUG_LINKS: u32 = {debug}u;")));
         let s = Shader {
             stem: "poi_links",
             source: &src,
