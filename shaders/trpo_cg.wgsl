@@ -1,7 +1,8 @@
 // trpo_cg.wgsl — TRPO's conjugate gradient on the device (src/gpu/nn_trpo.rs
 // `FusedTrpo::surrogate_cg`): the loop of `train::trpo::update` recorded unrolled in one
 // submission, the Fisher-vector products' network passes between these kernels. CPU twins, same
-// names, same loop and summation order: src/train/trpo_cg.rs.
+// names, same loop and summation order: src/train/trpo_cg.rs. reduce.wgsl (prepended) has
+// `tree`, `index` and the workgroup sizes.
 //
 // `vecs` packs the loop's vectors, `[9 + cands, n]` (n = the actor's parameters): X the
 // solution, R the residual, D the direction, FV a product `F v`, THETA the parameters, PTS the
@@ -70,29 +71,8 @@ const BETA: u32 = 4u;
 const SHS: u32 = 5u;
 const SCALE: u32 = 6u;
 
-const WG: u32 = 64u;
-const RW: u32 = 64u;
-
-var<workgroup> part: array<f32, 64>;
-
 fn at(slot: u32, i: u32) -> u32 {
     return slot * P.n + i;
-}
-
-// The workgroup's sum of every thread's `acc`: part[t] += part[t + s] for s = 32, 16, .., 1.
-fn tree(t: u32, acc: f32) -> f32 {
-    part[t] = acc;
-    workgroupBarrier();
-    for (var s = RW / 2u; s > 0u; s = s / 2u) {
-        if (t < s) {
-            part[t] = part[t] + part[t + s];
-        }
-        workgroupBarrier();
-    }
-    let total = part[0];
-    // A second sum in the same dispatch must not overwrite part[0] before every thread read it.
-    workgroupBarrier();
-    return total;
 }
 
 fn dot(t: u32, a: u32, b: u32) -> f32 {
@@ -105,10 +85,6 @@ fn dot(t: u32, a: u32, b: u32) -> f32 {
 
 fn running() -> bool {
     return P.gated == 0u || sc[ACTIVE] > 0.0;
-}
-
-fn index(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * WG;
 }
 
 @compute @workgroup_size(64)

@@ -859,7 +859,7 @@ fn fused_trpo_update_matches_the_cpu_in_few_readbacks() {
             "the line search took no step: the case proves little"
         );
         match case {
-            "fused" => assert_eq!((fused.readbacks, passes), (2, 0), "{case}"),
+            "fused" => assert_eq!((fused.readbacks, passes), (1, 0), "{case}"),
             "obs_norm" => assert_eq!((fused.readbacks, passes), (3 + products, 2 * vf), "{case}"),
             // 2 rollout values, 1 + 1 surrogate gradient, 1 subsample, the products, the line
             // search's theta and the candidates up to the accepted one, 2 per value step.

@@ -101,7 +101,7 @@ fn every_wgsl_file_is_part_of_a_shader() {
         let stem = p.file_stem().unwrap().to_str().unwrap();
         let used = all_shaders().iter().any(|s| s.source.contains(&text));
         assert!(used, "shaders/{stem}.wgsl is not embedded by any Shader");
-        if !matches!(stem, "env_common" | "env_bindings") {
+        if !matches!(stem, "env_common" | "env_bindings" | "reduce") {
             assert!(
                 all_shaders().iter().any(|s| s.stem == stem),
                 "shaders/{stem}.wgsl has no wrapper with the same stem"

@@ -27,8 +27,7 @@ fn trpo_cg_kernels_match_their_cpu_twins() {
         return;
     };
     let mut rng = rand::rngs::StdRng::seed_from_u64(12);
-    // Per entry point: (bit-identical entries, entries, worst relative deviation).
-    let mut stats = std::collections::BTreeMap::<&str, (usize, usize, f32)>::new();
+    let mut stats = common::TwinStats::new();
     for (n, agents) in [
         (2usize, 1usize),
         (63, 65),
@@ -120,33 +119,19 @@ fn trpo_cg_kernels_match_their_cpu_twins() {
                     ("sc", &got.sc, &want.sc),
                     ("dmu", &got.dmu, &want.dmu),
                 ] {
-                    for (i, (&g, &w)) in g.iter().zip(w).enumerate() {
-                        // The same expressions in the same order: elementwise within a few
-                        // ULP (WGSL's division 2.5 ULP, exp 3 ULP + 2 ULP of |x|), the sums
-                        // the same tree, but a driver may contract `a * b + c` into one
-                        // rounding: 1e-5 relative, 1e-6 absolute for sums that cancel. A
-                        // wrong slot, index or gate moves an O(1) value.
-                        assert!(
-                            common::close(g, w, 1e-5, 1e-6),
-                            "{what}: {name}[{i}] {g} vs {w}"
-                        );
-                        let st = stats.entry(entry).or_default();
-                        st.0 += usize::from(g.to_bits() == w.to_bits());
-                        st.1 += 1;
-                        st.2 = st.2.max((g - w).abs() / w.abs().max(1e-6));
-                    }
+                    // The same expressions in the same order: elementwise within a few ULP
+                    // (WGSL's division 2.5 ULP, exp 3 ULP + 2 ULP of |x|), the sums the same
+                    // tree, but a driver may contract `a * b + c` into one rounding: 1e-5
+                    // relative, 1e-6 absolute for sums that cancel. A wrong slot, index or
+                    // gate moves an O(1) value.
+                    let what = format!("{what}: {name}");
+                    common::check_twin(&mut stats, (*entry, &what), g, w, (1e-5, 1e-6));
                 }
             }
         }
     }
-    for (e, (exact, total, worst)) in stats {
-        println!("{e}: {exact} of {total} entries bit-identical, worst relative {worst:.2e}");
-        // lavapipe contracts no `a * b + c` and rounds its division correctly: only the
-        // kernels with an `exp` (WGSL's against Rust's) may differ from their twins there.
-        if ctx.info.name.contains("llvmpipe") && !e.starts_with("cg_kl") {
-            assert_eq!(exact, total, "{e}: bit-identical to its twin on lavapipe");
-        }
-    }
+    // Only the kernels with an `exp` (WGSL's against Rust's) may differ there.
+    common::report_twins(&ctx, &stats, |e| e.starts_with("cg_kl"));
 }
 
 /// `host` with the loop stopped (what a gated kernel must leave as it found it).

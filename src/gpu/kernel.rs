@@ -167,6 +167,11 @@ pub const UNIFORM_TWINS: &[(&str, Layout, usize)] = &[
         super::trpo_cg::CgParams::LAYOUT,
         std::mem::size_of::<super::trpo_cg::CgParams>(),
     ),
+    (
+        "AdvParams",
+        super::trpo_adv::AdvParams::LAYOUT,
+        std::mem::size_of::<super::trpo_adv::AdvParams>(),
+    ),
 ];
 
 /// Checks the WGSL struct `name` of `module` against a Rust layout: the same fields in the same
@@ -597,5 +602,85 @@ impl Kernel {
         pass.set_bind_group(0, bind_group, &[]);
         pass.dispatch_workgroups(x, y, 1);
         Ok(())
+    }
+}
+
+/// Entry points of one shader bound to one uniform buffer (written whole, queued before the
+/// next submission) and the same storage buffers, in one bind group: the wrappers of the
+/// TRPO shaders (`trpo_cg`, `trpo_adv`) each hold one per uniform they need.
+pub struct BoundEntries {
+    stem: &'static str,
+    names: Vec<&'static str>,
+    params: wgpu::Buffer,
+    kernels: Vec<Arc<Kernel>>,
+    bind: wgpu::BindGroup,
+}
+
+impl BoundEntries {
+    /// `names`' kernels of `shader` (each checked to fold `threads` invocations into its
+    /// grid), a uniform of `uniform_bytes` at binding 0 and `storage` from binding 1 on.
+    pub fn new(
+        ctx: &GpuContext,
+        shader: &'static Shader<'static>,
+        names: &[&'static str],
+        (uniform_bytes, storage): (u64, &[&wgpu::Buffer]),
+        threads: u64,
+    ) -> Result<Self, GpuError> {
+        let params = super::buffers::uniform(ctx, shader.stem, uniform_bytes);
+        let mut kernels = Vec::with_capacity(names.len());
+        for e in names {
+            let k = ctx.kernel(shader, e)?;
+            k.grid(ctx, threads)?;
+            kernels.push(k);
+        }
+        let Some(first) = kernels.first() else {
+            return Err(GpuError::Shader {
+                shader: shader.stem.to_string(),
+                reason: "no entry points".into(),
+            });
+        };
+        let mut all = vec![&params];
+        all.extend_from_slice(storage);
+        let bind = first.bind_group(ctx, &all);
+        Ok(Self {
+            stem: shader.stem,
+            names: names.to_vec(),
+            params,
+            kernels,
+            bind,
+        })
+    }
+
+    /// Writes the uniform `p` (queued before the next submission).
+    pub fn write<T: bytemuck::Pod>(&self, ctx: &GpuContext, p: &T, t: &mut super::Transfers) {
+        super::buffers::upload(ctx, &self.params, 0, std::slice::from_ref(p), t);
+    }
+
+    /// The position of `entry` among the names given to [`BoundEntries::new`].
+    pub fn position(&self, entry: &str) -> Result<usize, GpuError> {
+        self.names
+            .iter()
+            .position(|e| *e == entry)
+            .ok_or_else(|| GpuError::Shader {
+                shader: self.stem.to_string(),
+                reason: format!("no entry point `{entry}`"),
+            })
+    }
+
+    /// Records a dispatch of `threads` invocations of entry point number `i` into `pass`.
+    pub fn dispatch(
+        &self,
+        ctx: &GpuContext,
+        pass: &mut wgpu::ComputePass<'_>,
+        i: usize,
+        threads: u64,
+    ) -> Result<(), GpuError> {
+        let Some(k) = self.kernels.get(i) else {
+            return Err(GpuError::Shader {
+                shader: self.stem.to_string(),
+                reason: format!("no entry point number {i}"),
+            });
+        };
+        k.dispatch(ctx, pass, &self.bind, threads)
     }
 }

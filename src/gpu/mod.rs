@@ -28,6 +28,7 @@ pub mod poi_links;
 pub mod ppo_loss;
 pub mod random_actions;
 pub mod rollout_actions;
+pub mod trpo_adv;
 pub mod trpo_cg;
 pub mod trpo_kl;
 pub mod uav_energy;
@@ -40,7 +41,7 @@ pub use kernel::{Access, Binding, Kernel, Shader};
 pub use nn_passes::GpuPasses;
 
 /// Every shader of the crate (the naga test validates each one).
-pub fn all_shaders() -> [&'static Shader<'static>; 15] {
+pub fn all_shaders() -> [&'static Shader<'static>; 16] {
     [
         &move_uavs::SHADER,
         &poi_links::SHADER,
@@ -57,6 +58,7 @@ pub fn all_shaders() -> [&'static Shader<'static>; 15] {
         &ppo_loss::SHADER,
         &trpo_kl::SHADER,
         &trpo_cg::SHADER,
+        &trpo_adv::SHADER,
     ]
 }
 

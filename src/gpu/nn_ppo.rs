@@ -86,26 +86,13 @@ impl Rollout {
         &mut self,
         ctx: &GpuContext,
         nets: (&Net, &Net),
-        (actor, critic): (&[f32], &[f32]),
-        (obs, value_obs, last): RolloutObs<'_>,
+        params: (&[f32], &[f32]),
+        obs: RolloutObs<'_>,
         (mu, v, v_last): (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
         t: &mut Transfers,
     ) -> Result<(), GpuError> {
+        let enc = self.record(ctx, params, obs, t)?;
         let r = self;
-        let before = [r.ga.transfers, r.gc.transfers, r.gl.transfers];
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        r.ga.upload_params(ctx, actor)?;
-        r.ga.upload_obs(ctx, obs, None)?;
-        r.gc.upload_params(ctx, critic)?;
-        match value_obs {
-            Some(vo) => r.gc.upload_obs(ctx, vo, None)?,
-            None => r.gc.record_obs_from(&mut enc, &r.ga)?,
-        }
-        r.gl.upload_params(ctx, critic)?;
-        r.gl.upload_obs(ctx, last, None)?;
-        r.ga.record_forward(ctx, &mut enc)?;
-        r.gc.record_forward(ctx, &mut enc)?;
-        r.gl.record_forward(ctx, &mut enc)?;
         mu.clear();
         mu.resize(r.ga.b * nets.0.out_dim(), 0.0);
         v.clear();
@@ -122,14 +109,46 @@ impl Rollout {
             ],
             &mut [],
             t,
-        )?;
+        )
+    }
+
+    /// Uploads the parameters and observations and records the three forward passes of
+    /// [`Rollout::run`] into a new encoder (their uploads counted in `t`); the outputs are
+    /// then in the networks' output buffers (the value function's: [`Rollout::values`]).
+    pub(super) fn record(
+        &mut self,
+        ctx: &GpuContext,
+        (actor, critic): (&[f32], &[f32]),
+        (obs, value_obs, last): RolloutObs<'_>,
+        t: &mut Transfers,
+    ) -> Result<wgpu::CommandEncoder, GpuError> {
+        let r = self;
+        let before = [r.ga.transfers, r.gc.transfers, r.gl.transfers];
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        r.ga.upload_params(ctx, actor)?;
+        r.ga.upload_obs(ctx, obs, None)?;
+        r.gc.upload_params(ctx, critic)?;
+        match value_obs {
+            Some(vo) => r.gc.upload_obs(ctx, vo, None)?,
+            None => r.gc.record_obs_from(&mut enc, &r.ga)?,
+        }
+        r.gl.upload_params(ctx, critic)?;
+        r.gl.upload_obs(ctx, last, None)?;
+        r.ga.record_forward(ctx, &mut enc)?;
+        r.gc.record_forward(ctx, &mut enc)?;
+        r.gl.record_forward(ctx, &mut enc)?;
         for (b, a) in before
             .into_iter()
             .zip([r.ga.transfers, r.gc.transfers, r.gl.transfers])
         {
             add_transfers(t, b, a);
         }
-        Ok(())
+        Ok(enc)
+    }
+
+    /// The value function's outputs on the rollout and on the last observations.
+    pub(super) fn values(&self) -> (&wgpu::Buffer, &wgpu::Buffer) {
+        (self.gc.out_buffer(), self.gl.out_buffer())
     }
 }
 

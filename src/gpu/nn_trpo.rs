@@ -2,7 +2,14 @@
 //! with `--backend gpu`, where `train::trpo::fused_applies` allows), modelled on
 //! [`crate::gpu::nn_ppo::FusedPpo`]:
 //! - [`FusedTrpo::rollout`]: the policy's means over the whole rollout and the value function on
-//!   it and on the last observations, one submission and one readback (pass by pass: three).
+//!   it and on the last observations, one submission and one readback (pass by pass: three);
+//!   the fallback (observation normalisation) of:
+//! - [`FusedTrpo::rollout_adv`]: the same passes, then GAE(lambda), the returns, the
+//!   advantages' normalisation and the surrogate's `dL/dmu` and log-std sum on the device
+//!   (`trpo_adv.wgsl`, f32 fixed-order sums where the CPU path's normalisation sums in f64),
+//!   one submission and **no readback**: the value regression trains on the returns in place
+//!   and [`FusedTrpo::surrogate_cg`]'s readback brings back what the host still needs
+//!   ([`FusedTrpo::adv_out`]).
 //! - [`FusedTrpo::surrogate`]: the surrogate gradient (the backward of the rollout's actor
 //!   forward, from the host's `dL/dmu`) and the policy's means on the Fisher-vector subsample
 //!   at the same parameters, one readback (pass by pass: two); the fallback of
@@ -16,7 +23,8 @@
 //! - [`FusedTrpo::value_regression`]: every minibatch step of the value regression (forward,
 //!   `nn_loss.wgsl` `mse_grad`, backward, `nn_adam.wgsl`'s Adam step), one submission per step
 //!   and **no readback of its own**: it does not depend on the policy's step, so the host
-//!   submits it once the returns are known (after [`FusedTrpo::rollout`]) and the next
+//!   submits it once the returns are known (after [`FusedTrpo::rollout`], or on the device
+//!   after [`FusedTrpo::rollout_adv`]: [`Targets::Returns`]) and the next
 //!   readback ([`FusedTrpo::surrogate_cg`]'s or [`FusedTrpo::surrogate`]'s) brings back the
 //!   stepped parameters, moments, the last
 //!   clipped gradient and every step's predictions ([`FusedTrpo::value_out`]; the host sums the
@@ -31,7 +39,8 @@
 //!   means, `x`, `x'Fx`, the candidates' means and the value regression's results (pass by
 //!   pass: two for the surrogate, four per product): `trpo_cg.wgsl` between the products'
 //!   network passes, in f32 with fixed-order sums where the CPU path's dot products are f64.
-//!   With [`FusedTrpo::rollout`]'s, an iteration's **2 readbacks**.
+//!   After [`FusedTrpo::rollout_adv`], an iteration's **one readback** (after
+//!   [`FusedTrpo::rollout`]'s, two).
 //!
 //! - [`FusedTrpo::kl_grads`] (the fallback with an explicit observation fold, whose passes read
 //!   `to_theta(p)`): the two KL gradients of one Fisher-vector product (at `theta +
@@ -52,6 +61,7 @@ use super::nn_loss::LossOp;
 use super::nn_net::GpuNet;
 use super::nn_passes::{add_transfers, max_chunk_envs};
 use super::nn_ppo::Rollout;
+use super::trpo_adv::{self as adv, AdvOp, AdvParams};
 use super::trpo_cg::{self as cg, CgOp, CgParams};
 use super::trpo_kl::KlGrad;
 use super::{GpuContext, GpuError};
@@ -141,8 +151,57 @@ pub struct FusedTrpo {
     /// brings its results with its own into `vf_out`.
     vf_pending: Option<Vec<usize>>,
     vf_out: Option<ValueOut>,
+    /// The advantages' kernels ([`FusedTrpo::rollout_adv`]), rebuilt when the sizes change;
+    /// `adv_ready` once they ran this iteration; `adv_out` what the next readback brought.
+    adv: Option<AdvState>,
+    adv_ready: bool,
+    adv_out: Option<AdvOut>,
     /// Host <-> device traffic of the fused passes.
     pub transfers: Transfers,
+}
+
+/// `trpo_adv.wgsl`'s buffers: `inp` (rewards, done flags, actions) and `out` (normalised
+/// advantages, returns, scalars, raw advantages), laid out as [`AdvParams`] says.
+struct AdvState {
+    op: AdvOp,
+    inp: wgpu::Buffer,
+    out: wgpu::Buffer,
+}
+
+/// The rollout's inputs of [`FusedTrpo::rollout_adv`], record-major (agent `(s * envs + e) *
+/// n + i`): rewards `[A]`, done flags `[slots * envs]`, actions `[A, 2]`; GAE's constants and
+/// the policy's standard deviations `exp(log_std)` at `theta`.
+pub struct AdvInputs<'a> {
+    pub rew: &'a [f32],
+    pub done: &'a [f32],
+    pub act: &'a [f32],
+    pub envs: usize,
+    pub n: usize,
+    pub gamma: f32,
+    pub lambda: f32,
+    pub sig: [f32; 2],
+}
+
+/// What [`FusedTrpo::rollout_adv`]'s kernels computed, brought back by the next readback
+/// ([`FusedTrpo::surrogate_cg`]'s): the normalised advantages and the returns `[A]`, the
+/// surrogate gradient's log-std part.
+#[derive(Debug, Clone, Default)]
+pub struct AdvOut {
+    pub adv_n: Vec<f32>,
+    pub returns: Vec<f32>,
+    pub dls: [f32; 2],
+}
+
+/// The surrogate's `dL/dmu` `[A, 2]` and log-std part from the host, or `None`: on the device,
+/// from [`FusedTrpo::rollout_adv`].
+pub type HostSurrogate<'a> = Option<(&'a [f32], [f32; 2])>;
+
+/// Where a value-regression step's targets come from: the host, or the returns the device
+/// computed this iteration ([`FusedTrpo::rollout_adv`]) from agent `offset` on.
+#[derive(Debug, Clone, Copy)]
+pub enum Targets<'a> {
+    Host(&'a [f32]),
+    Returns(usize),
 }
 
 /// What [`FusedTrpo::value_regression`] reads back.
@@ -242,6 +301,9 @@ impl FusedTrpo {
             outs: None,
             vf_pending: None,
             vf_out: None,
+            adv: None,
+            adv_ready: false,
+            adv_out: None,
             transfers: Transfers::default(),
         }
     }
@@ -262,13 +324,111 @@ impl FusedTrpo {
         outs: (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
     ) -> Result<(), GpuError> {
         let ctx = self.ctx.clone();
-        // A new iteration: a value regression of an earlier one (not read back) is dropped.
-        (self.vf_pending, self.vf_out) = (None, None);
+        self.new_iteration();
         let r = Rollout::ensure(&mut self.roll, &ctx, nets, (obs.envs, last.envs))?;
         let mut t = Transfers::default();
         r.run(&ctx, nets, params, (obs, None, last), outs, &mut t)?;
         self.transfers += t;
         Ok(())
+    }
+
+    /// A new iteration: a value regression or advantages of an earlier one (not read back)
+    /// are dropped.
+    fn new_iteration(&mut self) {
+        (self.vf_pending, self.vf_out) = (None, None);
+        (self.adv_ready, self.adv_out) = (false, None);
+    }
+
+    /// [`FusedTrpo::rollout`]'s three forward passes and then, on the device, GAE(lambda),
+    /// the returns, the advantages' normalisation, the surrogate's `dL/dmu` (into the rollout
+    /// actor's output gradient, where [`FusedTrpo::surrogate_cg`]'s backward reads it) and its
+    /// log-std part (`trpo_adv.wgsl`), in one submission and **no readback**: the next one
+    /// ([`FusedTrpo::surrogate_cg`]'s, with `dls` `None`) brings back the normalised
+    /// advantages, the returns and the log-std part ([`FusedTrpo::adv_out`]), and the value
+    /// regression can train on the returns in place ([`Targets::Returns`]).
+    pub fn rollout_adv(
+        &mut self,
+        nets: (&Net, &Net),
+        params: (&[f32], &[f32]),
+        (obs, last): (ObsRef<'_, f32>, ObsRef<'_, f32>),
+        a: AdvInputs<'_>,
+    ) -> Result<(), GpuError> {
+        let ctx = self.ctx.clone();
+        self.new_iteration();
+        let r = Rollout::ensure(&mut self.roll, &ctx, nets, (obs.envs, last.envs))?;
+        let agents = r.ga.b;
+        let recs = a.done.len();
+        let slots = recs / a.envs.max(1);
+        let p = AdvParams {
+            envs: a.envs as u32,
+            n: a.n as u32,
+            slots: slots as u32,
+            agents: agents as u32,
+            gamma: a.gamma,
+            lambda: a.lambda,
+            sig0: a.sig[0],
+            sig1: a.sig[1],
+        };
+        let sizes_ok = slots * a.envs == recs
+            && recs * a.n == agents
+            && a.rew.len() == agents
+            && a.act.len() == 2 * agents
+            && last.envs * last.n == a.envs * a.n
+            && nets.0.out_dim() == 2;
+        if !sizes_ok {
+            return Err(GpuError::Invalid {
+                what: "fused TRPO advantages".into(),
+                reason: format!(
+                    "{} rewards, {recs} done flags, {} actions for {agents} agents of {} envs",
+                    a.rew.len(),
+                    a.act.len(),
+                    a.envs
+                ),
+            });
+        }
+        let key = |p: &AdvParams| (p.slots, p.envs, p.n);
+        if self.adv.as_ref().map(|s| key(&s.op.p)) != Some(key(&p)) {
+            let inp = storage(&ctx, "trpo advantages inputs", bytes(p.inp_len()));
+            let out = storage(&ctx, "trpo advantages", bytes(p.out_len()));
+            let (v, v_last) = r.values();
+            let bufs = [
+                v,
+                v_last,
+                r.ga.out_buffer(),
+                &inp,
+                &out,
+                r.ga.d_out_buffer(),
+            ];
+            let op = AdvOp::new(&ctx, p, bufs)?;
+            self.adv = Some(AdvState { op, inp, out });
+        }
+        let Some(st) = self.adv.as_mut() else {
+            return Err(GpuError::Wgpu("fused TRPO advantages state missing".into()));
+        };
+        let mut t = Transfers::default();
+        let mut enc = r.record(&ctx, params, (obs, None, last), &mut t)?;
+        st.op.p = p;
+        st.op.write(&ctx, &mut t);
+        upload(&ctx, &st.inp, 0, a.rew, &mut t);
+        upload(&ctx, &st.inp, bytes(agents), a.done, &mut t);
+        upload(&ctx, &st.inp, bytes(agents + recs), a.act, &mut t);
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            st.op.record_all(&ctx, &mut pass)?;
+        }
+        ctx.queue.submit([enc.finish()]);
+        t.submissions += 1;
+        self.adv_ready = true;
+        self.transfers += t;
+        Ok(())
+    }
+
+    /// What [`FusedTrpo::rollout_adv`] computed, brought back by [`FusedTrpo::surrogate_cg`]'s
+    /// readback.
+    pub fn adv_out(&mut self) -> Result<AdvOut, GpuError> {
+        self.adv_out
+            .take()
+            .ok_or_else(|| GpuError::Wgpu("fused TRPO: advantages not read back".into()))
     }
 
     /// After [`FusedTrpo::rollout`]: the actor's parameter gradient from `d_mu = dL/dmu` over
@@ -287,7 +447,7 @@ impl FusedTrpo {
     ) -> Result<(), GpuError> {
         let ctx = self.ctx.clone();
         let mut t = Transfers::default();
-        let enc = self.record_surrogate(actor, (theta, d_mu), sobs, &mut t)?;
+        let enc = self.record_surrogate(actor, (theta, Some(d_mu)), sobs, &mut t)?;
         let (Some(r), Some(s)) = (self.roll.as_ref(), self.sub.as_ref()) else {
             return Err(GpuError::Wgpu("fused TRPO surrogate state missing".into()));
         };
@@ -310,7 +470,7 @@ impl FusedTrpo {
     fn record_surrogate(
         &mut self,
         actor: &Net,
-        (theta, d_mu): (&[f32], &[f32]),
+        (theta, d_mu): (&[f32], Option<&[f32]>),
         sobs: ObsRef<'_, f32>,
         t: &mut Transfers,
     ) -> Result<wgpu::CommandEncoder, GpuError> {
@@ -321,14 +481,25 @@ impl FusedTrpo {
                 "fused TRPO: surrogate before rollout".into(),
             ));
         };
-        if d_mu.len() != r.ga.b * actor.out_dim() {
-            return Err(GpuError::Invalid {
-                what: "fused TRPO surrogate".into(),
-                reason: format!("{} values of dL/dmu for {} agents", d_mu.len(), r.ga.b),
-            });
-        }
         let before = [r.ga.transfers, s.ga.transfers];
-        upload(&ctx, r.ga.d_out_buffer(), 0, d_mu, t);
+        match d_mu {
+            Some(d) if d.len() == r.ga.b * actor.out_dim() => {
+                upload(&ctx, r.ga.d_out_buffer(), 0, d, t)
+            }
+            Some(d) => {
+                return Err(GpuError::Invalid {
+                    what: "fused TRPO surrogate".into(),
+                    reason: format!("{} values of dL/dmu for {} agents", d.len(), r.ga.b),
+                })
+            }
+            // `rollout_adv`'s `sur_mu` wrote it there.
+            None if self.adv_ready => {}
+            None => {
+                return Err(GpuError::Wgpu(
+                    "fused TRPO: device surrogate before its advantages".into(),
+                ))
+            }
+        }
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         r.ga.record_backward(&ctx, &mut enc)?;
         s.ga.upload_params(&ctx, theta)?;
@@ -444,7 +615,7 @@ impl FusedTrpo {
     pub fn surrogate_cg(
         &mut self,
         actor: &Net,
-        (theta, d_mu, dls): (&[f32], &[f32], [f32; 2]),
+        (theta, host): (&[f32], HostSurrogate<'_>),
         sobs: ObsRef<'_, f32>,
         c: CgConfig,
         (grads, mu_sub): (&mut [f32], &mut Vec<f32>),
@@ -452,7 +623,13 @@ impl FusedTrpo {
     ) -> Result<CgOut, GpuError> {
         let ctx = self.ctx.clone();
         let mut t = Transfers::default();
+        let d_mu = host.map(|h| h.0);
         let mut enc = self.record_surrogate(actor, (theta, d_mu), sobs, &mut t)?;
+        let dev_adv = match (host, &self.adv) {
+            (Some(_), _) => None,
+            (None, Some(a)) => Some(a),
+            (None, None) => return Err(GpuError::Wgpu("fused TRPO advantages missing".into())),
+        };
         let (Some(r), Some(s)) = (self.roll.as_ref(), self.sub.as_mut()) else {
             return Err(GpuError::Wgpu("fused TRPO surrogate state missing".into()));
         };
@@ -511,8 +688,10 @@ impl FusedTrpo {
         };
         let before = s.ga.transfers;
         let mut g0 = vec![0f32; np];
-        g0[ls] += dls[0];
-        g0[ls + 1] += dls[1];
+        if let Some((_, dls)) = host {
+            g0[ls] += dls[0];
+            g0[ls + 1] += dls[1];
+        }
         upload(&ctx, &st.vecs, bytes(cg::X * np), &vec![0f32; np], &mut t);
         upload(&ctx, &st.vecs, bytes(cg::R * np), &g0, &mut t);
         upload(&ctx, &st.vecs, bytes(cg::D * np), &g0, &mut t);
@@ -525,6 +704,11 @@ impl FusedTrpo {
         let st = &*st;
         for slot in [cg::R, cg::D] {
             r.ga.record_grads_into_at(&mut enc, &st.vecs, slot * np);
+            // The device's log-std part into the entries the backward's copy leaves alone.
+            if let Some(a) = dev_adv {
+                let from = bytes(2 * a.op.p.agents as usize + adv::DLS);
+                enc.copy_buffer_to_buffer(&a.out, from, &st.vecs, bytes(slot * np + ls), 8);
+            }
         }
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
@@ -581,6 +765,10 @@ impl FusedTrpo {
         if c.cands > 0 {
             parts.push((&s.mus, &mut all));
         }
+        let mut adv_flat = vec![0f32; dev_adv.map_or(0, |a| a.op.p.read_len())];
+        if let Some(a) = dev_adv {
+            parts.push((&a.out, &mut adv_flat));
+        }
         let vf = (
             self.vf_pending.take(),
             self.adam.as_ref(),
@@ -589,6 +777,15 @@ impl FusedTrpo {
         self.vf_out = read_with_value(&ctx, enc, (&r.ga, grads), parts, vf, &mut t)?;
         mus.clear();
         mus.extend(all.chunks(od.max(1)).map(|m| m.to_vec()));
+        if let Some(a) = dev_adv {
+            let na = a.op.p.agents as usize;
+            let dls = 2 * na + adv::DLS;
+            self.adv_out = Some(AdvOut {
+                adv_n: adv_flat[..na].to_vec(),
+                returns: adv_flat[na..2 * na].to_vec(),
+                dls: [adv_flat[dls], adv_flat[dls + 1]],
+            });
+        }
         add_transfers(&mut t, before, s.ga.transfers);
         self.transfers += t;
         Ok(CgOut {
@@ -655,7 +852,7 @@ impl FusedTrpo {
         critic: &Net,
         p: &[f32],
         adam: &Adam<f32>,
-        chunks: &[(ObsRef<'_, f32>, &[f32])],
+        chunks: &[(ObsRef<'_, f32>, Targets<'_>)],
         order: &[usize],
     ) -> Result<(), GpuError> {
         if order.is_empty() {
@@ -682,10 +879,21 @@ impl FusedTrpo {
                     mse,
                 });
             }
-            if target.len() != obs.envs * obs.n {
+            let m = obs.envs * obs.n;
+            let ok = match target {
+                Targets::Host(y) => y.len() == m,
+                Targets::Returns(at) => {
+                    self.adv_ready
+                        && self
+                            .adv
+                            .as_ref()
+                            .is_some_and(|a| at + m <= a.op.p.agents as usize)
+                }
+            };
+            if !ok {
                 return Err(GpuError::Invalid {
                     what: "fused TRPO value targets".into(),
-                    reason: format!("{} targets for {} agents", target.len(), obs.envs * obs.n),
+                    reason: format!("targets that do not cover {m} agents"),
                 });
             }
         }
@@ -712,8 +920,18 @@ impl FusedTrpo {
                 .ok_or_else(|| GpuError::Wgpu("fused TRPO value step missing".into()))?;
             a.upload_consts(&ctx, adam, step as u64, &mut t);
             s.gc.upload_obs(&ctx, obs, None)?;
-            upload(&ctx, &s.target, 0, target, &mut t);
             let mut enc = ctx.device.create_command_encoder(&Default::default());
+            match (target, self.adv.as_ref()) {
+                (Targets::Host(y), _) => upload(&ctx, &s.target, 0, y, &mut t),
+                // The returns are `out`'s second block.
+                (Targets::Returns(at), Some(a)) => {
+                    let from = bytes(a.op.p.agents as usize + at);
+                    enc.copy_buffer_to_buffer(&a.out, from, &s.target, 0, bytes(sizes[step]));
+                }
+                (Targets::Returns(_), None) => {
+                    return Err(GpuError::Wgpu("fused TRPO returns missing".into()))
+                }
+            }
             s.gc.record_params_from(&mut enc, &a.p);
             s.gc.record_forward(&ctx, &mut enc)?;
             {

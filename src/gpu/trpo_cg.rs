@@ -3,13 +3,16 @@
 //! Fisher-vector products' network passes, in one submission). CPU twins, same names and
 //! layout: `train::trpo_cg`.
 
-use super::buffers::{upload, Transfers};
-use super::{Binding, GpuContext, GpuError, Kernel, Shader};
-use std::sync::Arc;
+use super::buffers::Transfers;
+use super::kernel::BoundEntries;
+use super::{Binding, GpuContext, GpuError, Shader};
 
 pub static SHADER: Shader = Shader {
     stem: "trpo_cg",
-    source: include_str!("../../shaders/trpo_cg.wgsl"),
+    source: concat!(
+        include_str!("../../shaders/reduce.wgsl"),
+        include_str!("../../shaders/trpo_cg.wgsl")
+    ),
     bindings: &[
         Binding::uniform("P"),
         Binding::read_write("vecs"),
@@ -102,9 +105,7 @@ pub const ENTRIES: &[(&str, Threads)] = &[
 /// uniform write takes effect for the whole next submission).
 pub struct CgOp {
     pub p: CgParams,
-    params: wgpu::Buffer,
-    kernels: Vec<Arc<Kernel>>,
-    bind: wgpu::BindGroup,
+    ops: BoundEntries,
 }
 
 impl CgOp {
@@ -141,29 +142,17 @@ impl CgOp {
                 ),
             });
         }
-        let params = super::buffers::uniform(
-            ctx,
-            "trpo_cg params",
-            std::mem::size_of::<CgParams>() as u64,
-        );
-        let mut kernels = Vec::with_capacity(ENTRIES.len());
-        for (e, _) in ENTRIES {
-            let k = ctx.kernel(&SHADER, e)?;
-            k.grid(ctx, (n * (p.cands as usize).max(1)).max(agents) as u64)?;
-            kernels.push(k);
-        }
-        let bind = kernels[0].bind_group(ctx, &[&params, vecs, sc, mu, mu_old, dmu]);
-        Ok(Self {
-            p,
-            params,
-            kernels,
-            bind,
-        })
+        let names: Vec<&str> = ENTRIES.iter().map(|e| e.0).collect();
+        let bufs = [vecs, sc, mu, mu_old, dmu];
+        let size = std::mem::size_of::<CgParams>() as u64;
+        let threads = (n * (p.cands as usize).max(1)).max(agents) as u64;
+        let ops = BoundEntries::new(ctx, &SHADER, &names, (size, &bufs), threads)?;
+        Ok(Self { p, ops })
     }
 
     /// Writes the uniform (queued before the next submission).
     pub fn write(&self, ctx: &GpuContext, t: &mut Transfers) {
-        upload(ctx, &self.params, 0, &[self.p], t);
+        self.ops.write(ctx, &self.p, t);
     }
 
     /// Records the dispatch of entry point `entry` (one of [`ENTRIES`]) into `pass`.
@@ -173,18 +162,13 @@ impl CgOp {
         pass: &mut wgpu::ComputePass<'_>,
         entry: &str,
     ) -> Result<(), GpuError> {
-        let Some(i) = ENTRIES.iter().position(|(e, _)| *e == entry) else {
-            return Err(GpuError::Shader {
-                shader: SHADER.stem.to_string(),
-                reason: format!("no entry point `{entry}`"),
-            });
-        };
+        let i = self.ops.position(entry)?;
         let threads = match ENTRIES[i].1 {
             Threads::Reduce => REDUCE_THREADS,
             Threads::Params => self.p.n as usize,
             Threads::Agents => self.p.agents as usize,
             Threads::Cands => (self.p.n * self.p.cands) as usize,
         };
-        self.kernels[i].dispatch(ctx, pass, &self.bind, threads as u64)
+        self.ops.dispatch(ctx, pass, i, threads as u64)
     }
 }

@@ -25,6 +25,7 @@ pub mod runstate;
 pub mod sac;
 pub mod td3;
 pub mod trpo;
+pub mod trpo_adv;
 pub mod trpo_cg;
 
 use crate::config::Config;

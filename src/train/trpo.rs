@@ -15,6 +15,7 @@ use super::replay::Replay;
 use super::UpdateError;
 use crate::config::TrainConfig;
 use crate::env::{ObsBatch, Params};
+use crate::gpu::nn_trpo::Targets;
 
 /// Agents used for the Fisher-vector products and the line search.
 const FVP_AGENTS: usize = 4096;
@@ -178,12 +179,50 @@ pub fn update(
     let dev = fused_applies(l, recs.max(envs))
         .then(|| l.fused_trpo.clone())
         .flatten();
+    // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
+    // converted on the host) the conjugate gradient's whole loop, `F x`, the step's scale and
+    // every line-search candidate's means run in the surrogate's submission, `g` kept there,
+    // one readback for all (`gpu::nn_trpo`, `gpu::trpo_cg`: f32 with fixed-order sums); here
+    // in f64 dot products, below.
+    let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
+    // The value regression on the device (not with observation normalisation, whose Adam
+    // steps on the host in the normalised parametrisation).
+    let vf_dev = dev.as_ref().filter(|_| l.critic.fold.is_none());
+    // With both, GAE, the returns, the advantages' normalisation and the surrogate's dL/dmu
+    // run on the device too (`gpu::trpo_adv`, f32 fixed-order sums where the host's
+    // normalisation sums in f64): no readback of the rollout, one readback an iteration.
+    let adv_dev = cg_dev.filter(|_| vf_dev.is_some());
     // ---- advantages (GAE) ----
     let mut v = Vec::new();
     let mut v_last = Vec::new();
     let mut mu_all = None;
-    match &dev {
-        Some(d) => {
+    match (&dev, adv_dev) {
+        (Some(_), Some(dv)) => {
+            let (ap, cp) = (
+                l.actor.pass_params(&theta),
+                l.critic.pass_params(&l.critic.p),
+            );
+            let (o, ol) = (l.actor.pass_obs(&obs), l.critic.pass_obs(&obs_last));
+            let a = crate::gpu::nn_trpo::AdvInputs {
+                rew: &rew,
+                done: &done,
+                act: &act,
+                envs,
+                n,
+                gamma: t.gamma,
+                lambda: t.trpo_lambda,
+                sig: [theta[r.start].exp(), theta[r.start + 1].exp()],
+            };
+            dv.lock()
+                .rollout_adv(
+                    (&l.actor.net, &l.critic.net),
+                    (&ap, &cp),
+                    ((&*o).into(), (&*ol).into()),
+                    a,
+                )
+                .map_err(device_err)?;
+        }
+        (Some(d), None) => {
             // The rollout's three passes (the policy's means too) in one readback.
             let mut mu = Vec::new();
             let (ap, cp) = (
@@ -201,14 +240,18 @@ pub fn update(
                 .map_err(device_err)?;
             mu_all = Some(mu);
         }
-        None => {
+        (None, _) => {
             l.critic.forward(&obs, None, &mut v)?;
             l.critic.forward(&obs_last, None, &mut v_last)?;
         }
     }
-    let adv = gae(&v, &v_last, &rew, &done, envs, n, t.gamma, t.trpo_lambda);
-    let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
-    let adv_n = normalized(&adv);
+    // On the device these come with the surrogate's readback, below.
+    let (mut adv_n, mut returns) = (Vec::new(), Vec::new());
+    if adv_dev.is_none() {
+        let adv = gae(&v, &v_last, &rew, &done, envs, n, t.gamma, t.trpo_lambda);
+        returns = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
+        adv_n = normalized(&adv);
+    }
 
     // ---- value function regression, on the device ----
     // It does not depend on the policy's step: on the device (not with observation
@@ -216,31 +259,44 @@ pub fn update(
     // step is submitted now, Adam there, and comes back with the surrogate's readback; the
     // host takes it after the line search, where the CPU path regresses.
     let mb = (t.batch_slots as usize).max(1);
-    let target_of = |chunk: &[usize]| -> Vec<f32> {
+    let target_of = |returns: &[f32], chunk: &[usize]| -> Vec<f32> {
         chunk
             .iter()
             .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
             .collect()
     };
-    let vf_dev = dev.as_ref().filter(|_| l.critic.fold.is_none());
     let order: Vec<usize> = (0..t.trpo_vf_epochs)
         .flat_map(|_| 0..idx.len().div_ceil(mb))
         .collect();
     let mut vf_targets = Vec::new();
     if let (Some(dv), false) = (vf_dev, order.is_empty()) {
-        let chunks: Vec<(ObsBatch, Vec<f32>)> = idx
+        let chunks: Vec<(ObsBatch, Result<Vec<f32>, usize>)> = idx
             .chunks(mb)
             .map(|chunk| {
                 let mut o = ObsBatch::new(chunk.len(), n, k);
                 replay.build_obs(p, chunk, false, &mut o, &mut scratch);
-                (o, target_of(chunk))
+                // The returns on the device (agent `chunk[0] * n` on), else from here.
+                let y = match adv_dev {
+                    Some(_) => Err(chunk[0] * n),
+                    None => Ok(target_of(&returns, chunk)),
+                };
+                (o, y)
             })
             .collect();
-        let refs: Vec<_> = chunks.iter().map(|(o, y)| (o.into(), &y[..])).collect();
+        let refs: Vec<_> = chunks
+            .iter()
+            .map(|(o, y)| {
+                let y = match y {
+                    Ok(y) => Targets::Host(y),
+                    Err(at) => Targets::Returns(*at),
+                };
+                (o.into(), y)
+            })
+            .collect();
         dv.lock()
             .value_regression(&l.critic.net, &l.critic.p, &l.critic.adam, &refs, &order)
             .map_err(device_err)?;
-        vf_targets = chunks.into_iter().map(|(_, y)| y).collect();
+        vf_targets = chunks.into_iter().filter_map(|(_, y)| y.ok()).collect();
     }
 
     // ---- subsample for F v and the line search ----
@@ -253,36 +309,29 @@ pub fn update(
         .iter()
         .flat_map(|&rr| act[rr * n * 2..(rr + 1) * n * 2].iter().copied())
         .collect();
-    let sadv: Vec<f32> = sidx
-        .iter()
-        .flat_map(|&rr| adv_n[rr * n..(rr + 1) * n].iter().copied())
-        .collect();
 
     // ---- surrogate gradient on all agents ----
     let ls_theta = [theta[r.start], theta[r.start + 1]];
-    let old_all = match mu_all {
-        Some(mu) => PolicyEval { mu, ls: ls_theta },
-        None => policy_eval(l, &obs, &theta)?,
-    };
-    let b = adv_n.len() as f32;
-    let (s0, s1) = (old_all.ls[0].exp(), old_all.ls[1].exp());
-    let sig = [s0, s1];
-    let mut d = vec![0f32; old_all.mu.len()];
+    let mut d = Vec::new();
     let mut dls = [0f32; 2];
-    for (i, dm) in d.iter_mut().enumerate() {
-        let j = i % 2;
-        let z = (act[i] - old_all.mu[i]) / sig[j];
-        let a = adv_n[i / 2];
-        *dm = a * z / sig[j] / b;
-        dls[j] += a * (z * z - 1.0) / b;
+    if adv_dev.is_none() {
+        let old_all = match mu_all {
+            Some(mu) => PolicyEval { mu, ls: ls_theta },
+            None => policy_eval(l, &obs, &theta)?,
+        };
+        let b = adv_n.len() as f32;
+        let (s0, s1) = (old_all.ls[0].exp(), old_all.ls[1].exp());
+        let sig = [s0, s1];
+        d = vec![0f32; old_all.mu.len()];
+        for (i, dm) in d.iter_mut().enumerate() {
+            let j = i % 2;
+            let z = (act[i] - old_all.mu[i]) / sig[j];
+            let a = adv_n[i / 2];
+            *dm = a * z / sig[j] / b;
+            dls[j] += a * (z * z - 1.0) / b;
+        }
     }
     let mut g = vec![0f32; theta.len()];
-    // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
-    // converted on the host) the conjugate gradient's whole loop, `F x`, the step's scale and
-    // every line-search candidate's means run in the surrogate's submission, `g` kept there,
-    // one readback for all (`gpu::nn_trpo`, `gpu::trpo_cg`: f32 with fixed-order sums); here
-    // in f64 dot products, below.
-    let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
     let mut dev_mus = Vec::new();
     let mut dev_cg = None;
     let old_sub = match (&dev, cg_dev) {
@@ -298,7 +347,7 @@ pub fn update(
                 .lock()
                 .surrogate_cg(
                     &l.actor.net,
-                    (&theta, &d, dls),
+                    (&theta, adv_dev.is_none().then_some((&d[..], dls))),
                     (&sobs).into(),
                     c,
                     (&mut g, &mut mu),
@@ -306,6 +355,11 @@ pub fn update(
                 )
                 .map_err(device_err)?;
             dev_cg = Some((x, out.scale));
+            if adv_dev.is_some() {
+                let a = dv.lock().adv_out().map_err(device_err)?;
+                (adv_n, returns, dls) = (a.adv_n, a.returns, a.dls);
+                vf_targets = idx.chunks(mb).map(|c| target_of(&returns, c)).collect();
+            }
             PolicyEval { mu, ls: ls_theta }
         }
         (Some(dv), None) => {
@@ -325,6 +379,10 @@ pub fn update(
     };
     g[r.start] += dls[0];
     g[r.start + 1] += dls[1];
+    let sadv: Vec<f32> = sidx
+        .iter()
+        .flat_map(|&rr| adv_n[rr * n..(rr + 1) * n].iter().copied())
+        .collect();
     if g.iter().any(|x| !x.is_finite()) {
         return Err(UpdateError::NonFinite("grad.actor (surrogate)".into()));
     }
@@ -489,7 +547,7 @@ pub fn update(
                     mobs = ObsBatch::new(chunk.len(), n, k);
                 }
                 replay.build_obs(p, chunk, false, &mut mobs, &mut scratch);
-                let target = target_of(chunk);
+                let target = target_of(&returns, chunk);
                 let mut out = Vec::new();
                 l.critic.forward(&mobs, None, &mut out)?;
                 sq_err(&out, &target, &mut vloss);

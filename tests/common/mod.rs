@@ -40,6 +40,40 @@ pub fn close(a: f32, b: f32, rel: f32, abs: f32) -> bool {
     (a - b).abs() <= abs + rel * a.abs().max(b.abs())
 }
 
+/// A kernel-vs-twin test's tally per entry point: (bit-identical entries, entries, worst
+/// relative deviation).
+pub type TwinStats = std::collections::BTreeMap<&'static str, (usize, usize, f32)>;
+
+/// Asserts every entry of `got` within [`close`]`(.., rel, abs)` of its twin's `want` (`what`
+/// names the case in the message) and tallies them under `entry`.
+pub fn check_twin(
+    stats: &mut TwinStats,
+    (entry, what): (&'static str, &str),
+    got: &[f32],
+    want: &[f32],
+    (rel, abs): (f32, f32),
+) {
+    for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
+        assert!(close(g, w, rel, abs), "{what}[{i}] {g} vs {w}");
+        let st = stats.entry(entry).or_default();
+        st.0 += usize::from(g.to_bits() == w.to_bits());
+        st.1 += 1;
+        st.2 = st.2.max((g - w).abs() / w.abs().max(1e-6));
+    }
+}
+
+/// Prints the tally and, on lavapipe (which contracts no `a * b + c` and rounds its division
+/// and sqrt correctly), asserts every entry point bit-identical to its twin but those `exempt`
+/// names (WGSL's `exp` against Rust's).
+pub fn report_twins(ctx: &GpuContext, stats: &TwinStats, exempt: impl Fn(&str) -> bool) {
+    for (e, (exact, total, worst)) in stats {
+        println!("{e}: {exact} of {total} entries bit-identical, worst relative {worst:.2e}");
+        if ctx.info.name.contains("llvmpipe") && !exempt(e) {
+            assert_eq!(exact, total, "{e}: bit-identical to its twin on lavapipe");
+        }
+    }
+}
+
 use acp_gpu::config::{Config, Layout};
 use acp_gpu::env::{EnvBatch, EnvView, Params};
 use rand::{Rng, SeedableRng};
