@@ -16,7 +16,8 @@
 @group(0) @binding(7) var<storage, read_write> act_bits: array<u32>;
 @group(0) @binding(8) var<storage, read_write> env_f: array<f32>;
 @group(0) @binding(9) var<storage, read_write> env_u: array<u32>;
-// [E, K, N] link delays, written only when P.debug_links != 0 (tests); -1 = not in range.
+// [E, K, N] link delays, written only by a poi_links specialised with DEBUG_LINKS = 1 (tests);
+// -1 = not in range.
 @group(0) @binding(10) var<storage, read_write> dbg: array<f32>;
 // [E, N] (x, y) of each UAV that is alive, FAR otherwise: one load instead of three (x, y and a
 // liveness plane) in the per-PoI loops. move_uavs writes it with the slot's start-of-slot
