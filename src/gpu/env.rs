@@ -268,9 +268,9 @@ pub struct GpuEnv {
     obs: Option<Obs>,
     /// A replay batch ([`GpuEnv::replay_batch`]): each env's slot index at
     /// `ctrl[CTRL_T_ENV + e]`, read by `observe_env`.
+    t_env: bool,
     /// Built with `debug_links` (`poi_links` specialised to write every link's delay).
     debug_links: bool,
-    t_env: bool,
     /// The PoI layouts last uploaded by [`GpuEnv::upload_slots`] (`[E, K]` x, then y): a batch
     /// with the same (every batch of a grid layout) does not upload them again.
     slot_layout: Option<(Vec<f32>, Vec<f32>)>,
@@ -424,12 +424,12 @@ impl GpuEnv {
                 coverage_reward::threads(&d),
             ),
         ];
+        // N-sized scratch arrays (see poi_links::constants).
+        let (links, maxn) = (
+            poi_links::link_constants(&d, debug_links),
+            poi_links::constants(&d),
+        );
         for (shader, entry, threads) in shaders {
-            // N-sized scratch arrays (see poi_links::constants).
-            let (links, maxn) = (
-                poi_links::link_constants(&d, debug_links),
-                poi_links::constants(&d),
-            );
             let consts: &[(&str, u32)] = match entry {
                 poi_links::ENTRY => &links,
                 uav_energy::ENTRY => &maxn,

@@ -270,33 +270,28 @@ pub fn update(
         .collect();
     let mut vf_targets = Vec::new();
     if let (Some(dv), false) = (vf_dev, order.is_empty()) {
-        let chunks: Vec<(ObsBatch, Result<Vec<f32>, usize>)> = idx
+        // Each chunk's observations, its first agent and, when the returns are on the host,
+        // its targets (else the device reads the returns from agent `chunk[0] * n` on).
+        let chunks: Vec<(ObsBatch, usize, Option<Vec<f32>>)> = idx
             .chunks(mb)
             .map(|chunk| {
                 let mut o = ObsBatch::new(chunk.len(), n, k);
                 replay.build_obs(p, chunk, false, &mut o, &mut scratch);
-                // The returns on the device (agent `chunk[0] * n` on), else from here.
-                let y = match adv_dev {
-                    Some(_) => Err(chunk[0] * n),
-                    None => Ok(target_of(&returns, chunk)),
-                };
-                (o, y)
+                let y = adv_dev.is_none().then(|| target_of(&returns, chunk));
+                (o, chunk[0] * n, y)
             })
             .collect();
         let refs: Vec<_> = chunks
             .iter()
-            .map(|(o, y)| {
-                let y = match y {
-                    Ok(y) => Targets::Host(y),
-                    Err(at) => Targets::Returns(*at),
-                };
+            .map(|(o, at, y)| {
+                let y = y.as_deref().map_or(Targets::Returns(*at), Targets::Host);
                 (o.into(), y)
             })
             .collect();
         dv.lock()
             .value_regression(&l.critic.net, &l.critic.p, &l.critic.adam, &refs, &order)
             .map_err(device_err)?;
-        vf_targets = chunks.into_iter().filter_map(|(_, y)| y.ok()).collect();
+        vf_targets = chunks.into_iter().filter_map(|(_, _, y)| y).collect();
     }
 
     // ---- subsample for F v and the line search ----
