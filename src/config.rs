@@ -330,6 +330,11 @@ pub struct TrainConfig {
     /// DDPG / TD3: weight `beta` of a penalty `beta mean |u|^2` on the actor's pre-tanh output
     /// (against actions saturated at +-1, where the critic's gradient vanishes); 0 = none.
     pub pretanh_penalty: f32,
+    /// DDPG / TD3: CRR's actor objective (Wang et al. 2020, the binary filter) instead of `-Q`
+    /// and TD3+BC's: the actor regresses onto the replay's actions whose Q is above its own
+    /// action's, with no gradient through the critic (`train::ddpg::crr_grad`); the anchor and
+    /// the pre-tanh penalty still add. false = `td3bc_alpha` decides (docs/TRAINING.md).
+    pub crr: bool,
 }
 
 impl TrainConfig {
@@ -433,6 +438,7 @@ impl Default for TrainConfig {
             td3bc_alpha: 1.0,
             reward_scaling: false,
             pretanh_penalty: 0.0,
+            crr: false,
         }
     }
 }

@@ -339,6 +339,8 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.expert_astar_episodes",
         ),
         (vec!["--set", "train.obs_norm=1"], "train.obs_norm"),
+        (vec!["--set", "train.crr=1"], "train.crr"),
+        (vec!["--set", "train.crr=\"yes\""], "train.crr"),
         (vec!["--set", "train.n_step=0"], "train.n_step"),
         (vec!["--set", "train.n_step=65"], "train.n_step"),
         (
@@ -512,6 +514,37 @@ fn an_anchored_td3_run_logs_the_anchor_loss_has_distinct_twin_critics_and_resume
         .iter()
         .all(|l| l["losses/critic"].as_f64() != l["losses/critic2"].as_f64()));
     for d in [full, part] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn a_crr_ddpg_run_is_deterministic_logs_its_filter_and_resumes_exactly() {
+    let args = |out: &Path, iters: &str, resume: bool| {
+        train_args("ddpg", iters, &["train.crr=true"], out, resume)
+    };
+    let (full, again) = (tmp("crr-full"), tmp("crr-again"));
+    ok(&bin().args(args(&full, "6", false)).output().unwrap());
+    ok(&bin().args(args(&again, "6", false)).output().unwrap());
+    let part = tmp("crr-part");
+    ok(&bin().args(args(&part, "2", false)).output().unwrap());
+    ok(&bin().args(args(&part, "6", true)).output().unwrap());
+    let (a, b, c) = (log_lines(&full), log_lines(&again), log_lines(&part));
+    assert_eq!(without_time(&a), without_time(&b), "same seed, different log");
+    assert_eq!(without_time(&a), without_time(&c), "resumed log differs");
+    // The filter keeps a share of each batch strictly between none and all, and its regression
+    // loss is logged beside it.
+    let kept: Vec<f64> = a
+        .iter()
+        .filter_map(|l| l["losses/crr_kept"].as_f64())
+        .collect();
+    assert!(!kept.is_empty(), "no losses/crr_kept in the log");
+    assert!(kept.iter().all(|&k| k > 0.0 && k < 1.0), "{kept:?}");
+    assert!(a
+        .iter()
+        .filter(|l| l["losses/crr_kept"].is_number())
+        .all(|l| l["losses/anchor"].as_f64().is_some_and(|v| v.is_finite() && v >= 0.0)));
+    for d in [full, again, part] {
         let _ = std::fs::remove_dir_all(d);
     }
 }

@@ -163,8 +163,10 @@ fn every_algorithm_improves_on_a_weak_pretrained_start() {
         v.extend_from_slice(extra);
         v
     };
-    let (bc, sac) = (
+    let (bc, crr, sac) = (
         off(&["train.td3bc_alpha=2.5", "train.updates_per_iter=32"]),
+        // CRR's filtered regression (`train.crr`): 0.251 -> 0.868 (measured 2026-12-18).
+        off(&["train.crr=true", "train.updates_per_iter=32"]),
         // SAC's default anchor (weight 4) holds it near this weak start: 0.247 -> 0.279
         // (measured 2026-12-17); the test checks SAC's own loss learns.
         off(&["train.updates_per_iter=32", "train.anchor_weight=0"]),
@@ -173,10 +175,11 @@ fn every_algorithm_improves_on_a_weak_pretrained_start() {
         (Algo::Ppo, &[]),
         (Algo::Trpo, &[]),
         (Algo::Ddpg, &bc),
+        (Algo::Ddpg, &crr),
         (Algo::Td3, &bc),
         (Algo::Sac, &sac),
     ];
-    for (algo, sets) in recipe {
+    for (run, (algo, sets)) in recipe.iter().enumerate() {
         let mut all: Vec<String> = [
             "env.cells=4",
             "env.num_pois=4",
@@ -195,7 +198,7 @@ fn every_algorithm_improves_on_a_weak_pretrained_start() {
         all.extend(sets.iter().map(|s| s.to_string()));
         let cfg = Config::load(None, &all).unwrap();
         let out = std::env::temp_dir().join(format!(
-            "acp-improve-{}-{}",
+            "acp-improve-{}-{run}-{}",
             algo.name(),
             std::process::id()
         ));
@@ -216,10 +219,10 @@ fn every_algorithm_improves_on_a_weak_pretrained_start() {
         })
         .unwrap();
         let (start, best) = start_and_best(&out);
-        println!("{}: start {start:.3} best {best:.3}", algo.name());
+        println!("{} {sets:?}: start {start:.3} best {best:.3}", algo.name());
         assert!(
             best > start + 0.15,
-            "{}: the RL phase did not improve on its start ({start:.3} -> best {best:.3})",
+            "{} {sets:?}: the RL phase did not improve on its start ({start:.3} -> best {best:.3})",
             algo.name()
         );
         let _ = std::fs::remove_dir_all(&out);

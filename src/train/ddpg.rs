@@ -132,33 +132,54 @@ pub fn critic_step(
     Ok((loss / bn, mean_q))
 }
 
-/// Deterministic policy gradient through critic 0, plus the anchor term when
-/// `train.anchor_weight > 0` ([`Learner::anchor_grad`]): returns the actor loss `-mean Q` and the
-/// anchor loss.
+/// The actor's step, its losses pushed onto `out`: the deterministic policy gradient through
+/// critic 0 (`-mean Q`, or TD3+BC's objective when `train.td3bc_alpha > 0`), or CRR's filtered
+/// regression when `train.crr` ([`crr_grad`]); plus the anchor term when `train.anchor_weight >
+/// 0` ([`Learner::anchor_grad`]) and the pre-tanh penalty. `losses/actor` is `-mean Q(s,
+/// mu(s))` for every objective; `losses/anchor` sums the regularisers' losses (anchor, BC, CRR's
+/// regression, pre-tanh); CRR adds `losses/crr_kept`, the share of the batch it regresses onto.
 pub fn actor_step(
     l: &mut Learner,
     b: &Batch,
     t: &TrainConfig,
-) -> Result<(f32, Option<f32>), UpdateError> {
+    out: &mut Losses,
+) -> Result<(), UpdateError> {
+    // CRR needs the critic at the replay's actions; forwarded first, so the critic's workspace
+    // ends at `(s, mu(s))` as in the other objectives.
+    let mut q_data = Vec::new();
+    if t.crr {
+        l.critic.forward(&b.obs, Some(&b.act), &mut q_data)?;
+    }
     let mut a = Vec::new();
     l.actor.forward(&b.obs, None, &mut a)?;
     let mut q = Vec::new();
     l.critic.forward(&b.obs, Some(&a), &mut q)?;
     let bn = q.len() as f32;
-    // TD3+BC (Fujimoto & Gu 2021) when `train.td3bc_alpha > 0`: the Q term is scaled by
-    // `alpha / mean |Q|` (detached), so its pull no longer depends on the reward's scale, and a
-    // BC term `mean (mu(s) - a)^2` towards the replay's actions keeps the actor near the data.
-    // The twins of the fused update's kernels (`nn_loss.wgsl` `td3bc_scale`, `bc_grad`).
-    let mut d_q = vec![0f32; q.len()];
-    if t.td3bc_alpha > 0.0 {
-        td3bc_scale(&q, t.td3bc_alpha, &mut d_q);
-    } else {
-        fill(&mut d_q, -1.0 / bn);
-    }
     let mut d_a = vec![0f32; a.len()];
-    l.critic.backward(&b.obs, Some(&a), &d_q, Some(&mut d_a))?;
-    let mut anchor = l.anchor_grad(&b.obs, &a, t.anchor(), &mut d_a)?;
-    if t.td3bc_alpha > 0.0 {
+    let mut anchor = None;
+    if t.crr {
+        let mut sq = vec![0f32; q.len()];
+        let kept = crr_grad(&a, &b.act, (&q_data, &q), &mut d_a, &mut sq);
+        anchor = Some(bc_loss(&sq, q.len()));
+        out.push(("losses/crr_kept", kept));
+    } else {
+        // TD3+BC (Fujimoto & Gu 2021) when `train.td3bc_alpha > 0`: the Q term is scaled by
+        // `alpha / mean |Q|` (detached), so its pull no longer depends on the reward's scale,
+        // and a BC term `mean (mu(s) - a)^2` towards the replay's actions keeps the actor near
+        // the data. The twins of the fused update's kernels (`nn_loss.wgsl` `td3bc_scale`,
+        // `bc_grad`).
+        let mut d_q = vec![0f32; q.len()];
+        if t.td3bc_alpha > 0.0 {
+            td3bc_scale(&q, t.td3bc_alpha, &mut d_q);
+        } else {
+            fill(&mut d_q, -1.0 / bn);
+        }
+        l.critic.backward(&b.obs, Some(&a), &d_q, Some(&mut d_a))?;
+    }
+    if let Some(v) = l.anchor_grad(&b.obs, &a, t.anchor(), &mut d_a)? {
+        anchor = Some(anchor.unwrap_or(0.0) + v);
+    }
+    if t.td3bc_alpha > 0.0 && !t.crr {
         let mut sq = vec![0f32; a.len()];
         bc_grad(&a, &b.act, q.len(), &mut d_a, &mut sq);
         anchor = Some(anchor.unwrap_or(0.0) + bc_loss(&sq, q.len()));
@@ -172,7 +193,44 @@ pub fn actor_step(
         return Err(UpdateError::NonFinite(t));
     }
     l.actor.step();
-    Ok((-q.iter().sum::<f32>() / bn, anchor))
+    out.push(("losses/actor", -q.iter().sum::<f32>() / bn));
+    if let Some(v) = anchor {
+        out.push(("losses/anchor", v));
+    }
+    Ok(())
+}
+
+/// CRR's binary filter (Wang et al. 2020, "Critic Regularized Regression"; AWAC's advantage
+/// weighting, Nair et al. 2020, in its binary limit) for a deterministic actor of `B` agents:
+/// the loss `mean_b 1[Q(s_b, a_b) > Q(s_b, mu(s_b))] |mu(s_b) - a_b|^2`, `a` the replay's
+/// actions, `q = (Q(s, a), Q(s, mu(s)))`. No gradient flows through the critic: the actor moves
+/// only towards actions that were tried and that the critic ranks above its own, so it cannot
+/// climb the critic's errors off the data. Adds `2 w_b (mu_b - a_b) / B` to `g` (`[B, 2]`),
+/// writes each agent's weighted squared error into `sq` (`[B]`; the loss is [`bc_loss`] of it)
+/// and returns the share of agents kept.
+pub fn crr_grad(
+    mu: &[f32],
+    a: &[f32],
+    (q_data, q_pi): (&[f32], &[f32]),
+    g: &mut [f32],
+    sq: &mut [f32],
+) -> f32 {
+    let bn = q_pi.len() as f32;
+    let dim = mu.len() / q_pi.len().max(1);
+    let mut kept = 0usize;
+    for (i, s) in sq.iter_mut().enumerate() {
+        *s = 0.0;
+        if q_data[i] <= q_pi[i] {
+            continue;
+        }
+        kept += 1;
+        for j in i * dim..(i + 1) * dim {
+            let e = mu[j] - a[j];
+            *s += e * e;
+            g[j] += 2.0 * e / bn;
+        }
+    }
+    kept as f32 / bn.max(1.0)
 }
 
 /// Adds the gradient of `beta mean_b |u_b|^2` (`u = atanh(mu)`, the pre-tanh output, recovered
@@ -231,11 +289,7 @@ pub fn update(
     let (closs, mean_q) = critic_step(l, 0, b, &y)?;
     let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
     if train_actor {
-        let (aloss, anchor) = actor_step(l, b, t)?;
-        out.push(("losses/actor", aloss));
-        if let Some(v) = anchor {
-            out.push(("losses/anchor", v));
-        }
+        actor_step(l, b, t, &mut out)?;
         l.actor.soft_update(t.tau);
     }
     l.critic.soft_update(t.tau);
@@ -245,7 +299,7 @@ pub fn update(
 
 /// Whether [`update`] (and TD3's and SAC's) runs fused on the device: the device is attached
 /// (`Learner::use_device`), the actor loss is the plain `-mean Q` or TD3+BC's (`td3bc_alpha >
-/// 0`), with or without the pre-tanh penalty and the anchor term (the anchor with the critics'
+/// 0`; CRR's, `train.crr`, takes the per-pass path), with or without the pre-tanh penalty and the anchor term (the anchor with the critics'
 /// Adam on the device and without observation normalisation; else the per-pass path), the
 /// batch fits one
 /// storage binding per buffer (a larger one takes the per-pass path, which cuts it into
@@ -257,6 +311,10 @@ pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
 
 /// [`fused_applies`] for a batch of `slots` slots (decided before sampling it).
 pub fn fused_applies_to(l: &Learner, slots: usize, t: &TrainConfig) -> bool {
+    // CRR's objective (`train.crr`) has no fused kernels: the per-pass path.
+    if t.crr {
+        return false;
+    }
     let plain_actor = l.anchor.is_none() || t.anchor() <= 0.0;
     let anchor_ok = |device_adam: bool| {
         plain_actor || (device_adam && l.actor.fold.is_none() && l.critic.fold.is_none())
@@ -480,7 +538,57 @@ fn fused_update(
 
 #[cfg(test)]
 mod tests {
-    use super::pretanh_penalty;
+    use super::{bc_loss, crr_grad, pretanh_penalty};
+
+    #[test]
+    fn crr_regresses_only_onto_actions_the_critic_ranks_above_the_actors() {
+        // Three agents, 2-d actions. Agent 0's replay action is rated above the actor's (kept),
+        // agent 1's below (dropped), agent 2's equal (dropped: the filter is strict).
+        let mu = [0.1f32, -0.2, 0.5, 0.5, 0.0, 0.3];
+        let a = [0.4f32, -0.6, -1.0, 1.0, 0.9, -0.9];
+        let (q_data, q_pi) = ([2.0f32, 1.0, 3.0], [1.5f32, 1.2, 3.0]);
+        let mut g = vec![0.25f32; 6];
+        let mut sq = vec![9.0f32; 3];
+        let kept = crr_grad(&mu, &a, (&q_data, &q_pi), &mut g, &mut sq);
+        assert_eq!(kept, 1.0 / 3.0);
+        // By hand: g += 2 (mu - a) / 3 for agent 0 only, added to what was there.
+        let want_g = [
+            0.25 + 2.0 * (0.1 - 0.4) / 3.0,
+            0.25 + 2.0 * (-0.2 + 0.6) / 3.0,
+            0.25,
+            0.25,
+            0.25,
+            0.25,
+        ];
+        for (x, w) in g.iter().zip(want_g) {
+            assert!((x - w).abs() < 1e-6, "{g:?}");
+        }
+        assert_eq!(sq[1], 0.0);
+        assert_eq!(sq[2], 0.0);
+        let loss = bc_loss(&sq, 3);
+        let want = ((0.1f32 - 0.4).powi(2) + (-0.2f32 + 0.6).powi(2)) / 3.0;
+        assert!((loss - want).abs() < 1e-6, "{loss} vs {want}");
+        // The gradient is the loss's (central differences in f64, the filter held fixed).
+        let f = |m: &[f64]| ((m[0] - 0.4).powi(2) + (m[1] + 0.6).powi(2)) / 3.0;
+        for j in 0..2 {
+            let h = 1e-6;
+            let mut hi: Vec<f64> = mu.iter().map(|&v| v as f64).collect();
+            let mut lo = hi.clone();
+            hi[j] += h;
+            lo[j] -= h;
+            let fd = (f(&hi) - f(&lo)) / (2.0 * h);
+            assert!(
+                ((g[j] - 0.25) as f64 - fd).abs() < 1e-5,
+                "{j}: {} vs {fd}",
+                g[j]
+            );
+        }
+        // Nothing rated above the actor: no pull at all.
+        let below = q_pi.map(|q| q - 1.0);
+        let mut g0 = vec![0f32; 6];
+        assert_eq!(crr_grad(&mu, &a, (&below, &q_pi), &mut g0, &mut sq), 0.0);
+        assert!(g0.iter().chain(&sq).all(|&v| v == 0.0));
+    }
 
     #[test]
     fn pretanh_penalty_by_hand_and_against_central_differences() {

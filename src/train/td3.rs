@@ -55,11 +55,7 @@ pub fn update(
     ];
     if l.updates.is_multiple_of(t.td3_policy_delay as u64) {
         if train_actor {
-            let (aloss, anchor) = actor_step(l, b, t)?;
-            out.push(("losses/actor", aloss));
-            if let Some(v) = anchor {
-                out.push(("losses/anchor", v));
-            }
+            actor_step(l, b, t, &mut out)?;
             l.actor.soft_update(t.tau);
         }
         l.critic.soft_update(t.tau);
