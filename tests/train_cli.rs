@@ -530,7 +530,11 @@ fn a_crr_ddpg_run_is_deterministic_logs_its_filter_and_resumes_exactly() {
     ok(&bin().args(args(&part, "2", false)).output().unwrap());
     ok(&bin().args(args(&part, "6", true)).output().unwrap());
     let (a, b, c) = (log_lines(&full), log_lines(&again), log_lines(&part));
-    assert_eq!(without_time(&a), without_time(&b), "same seed, different log");
+    assert_eq!(
+        without_time(&a),
+        without_time(&b),
+        "same seed, different log"
+    );
     assert_eq!(without_time(&a), without_time(&c), "resumed log differs");
     // The filter keeps a share of each batch strictly between none and all, and its regression
     // loss is logged beside it.
@@ -543,7 +547,9 @@ fn a_crr_ddpg_run_is_deterministic_logs_its_filter_and_resumes_exactly() {
     assert!(a
         .iter()
         .filter(|l| l["losses/crr_kept"].is_number())
-        .all(|l| l["losses/anchor"].as_f64().is_some_and(|v| v.is_finite() && v >= 0.0)));
+        .all(|l| l["losses/anchor"]
+            .as_f64()
+            .is_some_and(|v| v.is_finite() && v >= 0.0)));
     for d in [full, again, part] {
         let _ = std::fs::remove_dir_all(d);
     }
