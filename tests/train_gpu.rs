@@ -564,3 +564,48 @@ fn td3_and_sac_train_on_gpu_rollouts() {
         let _ = std::fs::remove_dir_all(&out);
     }
 }
+
+#[test]
+fn crr_trains_on_the_device_through_the_per_pass_path_like_the_cpu() {
+    if common::gpu("crr_trains_on_the_device_through_the_per_pass_path_like_the_cpu").is_none() {
+        return;
+    }
+    // CRR (`train.crr`) has no fused kernels: `ddpg::fused_applies` sends it to the per-pass
+    // path. Two device runs agree exactly; against the CPU backend (float tolerances of the
+    // rollout and the passes) the filter keeps the same shares of each batch.
+    let crr = ["--set", "train.crr=true"];
+    let (a, b, c) = (tmp("crr-a"), tmp("crr-b"), tmp("crr-cpu"));
+    ok(&train("ddpg", "4", &a, &crr));
+    ok(&train("ddpg", "4", &b, &crr));
+    let (la, lb) = (rl_lines(&a), rl_lines(&b));
+    assert_eq!(la, lb, "two gpu CRR runs differ");
+    let o = bin()
+        .args([
+            "train",
+            "--backend",
+            "cpu",
+            "--algo",
+            "ddpg",
+            "--iterations",
+            "4",
+        ])
+        .args(fast())
+        .args(crr)
+        .args(["--out", c.to_str().unwrap()])
+        .output()
+        .unwrap();
+    ok(&o);
+    let kept = |l: &[serde_json::Value]| -> Vec<f64> {
+        l.iter()
+            .filter_map(|r| r["losses/crr_kept"].as_f64())
+            .collect()
+    };
+    let (kg, kc) = (kept(&la), kept(&rl_lines(&c)));
+    assert!(!kg.is_empty() && kg.len() == kc.len(), "{kg:?} vs {kc:?}");
+    for (g, c) in kg.iter().zip(&kc) {
+        assert!((g - c).abs() <= 0.02, "crr_kept gpu {g} vs cpu {c}");
+    }
+    for d in [a, b, c] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
