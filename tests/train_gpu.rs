@@ -605,6 +605,15 @@ fn crr_trains_on_the_device_through_the_per_pass_path_like_the_cpu() {
     for (g, c) in kg.iter().zip(&kc) {
         assert!((g - c).abs() <= 0.02, "crr_kept gpu {g} vs cpu {c}");
     }
+    // Only DDPG and TD3 read the key: with it SAC keeps its fused update (one readback; it was
+    // sent to the per-pass path, 11, before `fused_applies` asked the algorithm), DDPG does not.
+    let readbacks = |algo: &str| {
+        bench_train_gpu(&["--algo", algo, "--set", "train.crr=true"])["update_readbacks_per_update"]
+            .as_f64()
+            .unwrap()
+    };
+    assert_eq!(readbacks("sac"), 1.0);
+    assert!(readbacks("ddpg") > 1.0);
     for d in [a, b, c] {
         let _ = std::fs::remove_dir_all(d);
     }

@@ -16,7 +16,7 @@
 
 use super::agent::{bad_grad_tensor, Learner};
 use super::batch::Batch;
-use super::{Losses, UpdateError};
+use super::{Algo, Losses, UpdateError};
 use crate::config::TrainConfig;
 use crate::gpu::nn_fused::{
     ActorSquares, BatchObs, CriticState, FusedOut, SacInputs, TwinInputs, UpdateInputs,
@@ -311,8 +311,9 @@ pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
 
 /// [`fused_applies`] for a batch of `slots` slots (decided before sampling it).
 pub fn fused_applies_to(l: &Learner, slots: usize, t: &TrainConfig) -> bool {
-    // CRR's objective (`train.crr`) has no fused kernels: the per-pass path.
-    if t.crr {
+    // CRR's objective (`train.crr`, DDPG / TD3 only: SAC keeps its own loss) has no fused
+    // kernels: the per-pass path.
+    if t.crr && matches!(l.algo, Algo::Ddpg | Algo::Td3) {
         return false;
     }
     let plain_actor = l.anchor.is_none() || t.anchor() <= 0.0;
