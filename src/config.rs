@@ -335,6 +335,13 @@ pub struct TrainConfig {
     /// action's, with no gradient through the critic (`train::ddpg::crr_grad`); the anchor and
     /// the pre-tanh penalty still add. false = `td3bc_alpha` decides (docs/TRAINING.md).
     pub crr: bool,
+    /// DDPG / TD3 / SAC: each Q critic also reads its neighbours' actions (MADDPG's critic,
+    /// Lowe et al. 2017, within the observation): every neighbour token carries that UAV's
+    /// action, the replay's in the critic's regression, the target actor's in its target and
+    /// the current actor's in the actor's step; the actor's gradient flows through its own
+    /// action only. The critics' passes run on the CPU (docs/TRAINING.md). false = the paper's
+    /// critic `Q(o_i, a_i)`.
+    pub critic_nbr_actions: bool,
 }
 
 impl TrainConfig {
@@ -439,6 +446,7 @@ impl Default for TrainConfig {
             reward_scaling: false,
             pretanh_penalty: 0.0,
             crr: false,
+            critic_nbr_actions: false,
         }
     }
 }

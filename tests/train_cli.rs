@@ -341,6 +341,10 @@ fn bad_train_arguments_are_one_line_errors() {
         (vec!["--set", "train.obs_norm=1"], "train.obs_norm"),
         (vec!["--set", "train.crr=1"], "train.crr"),
         (vec!["--set", "train.crr=\"yes\""], "train.crr"),
+        (
+            vec!["--set", "train.critic_nbr_actions=1"],
+            "train.critic_nbr_actions",
+        ),
         (vec!["--set", "train.n_step=0"], "train.n_step"),
         (vec!["--set", "train.n_step=65"], "train.n_step"),
         (
@@ -518,24 +522,43 @@ fn an_anchored_td3_run_logs_the_anchor_loss_has_distinct_twin_critics_and_resume
     }
 }
 
-#[test]
-fn a_crr_ddpg_run_is_deterministic_logs_its_filter_and_resumes_exactly() {
-    let args = |out: &Path, iters: &str, resume: bool| {
-        train_args("ddpg", iters, &["train.crr=true"], out, resume)
-    };
-    let (full, again) = (tmp("crr-full"), tmp("crr-again"));
+/// Two 6-iteration runs of `algo` with `sets` and one resumed from 2 to 6 give the same log
+/// (apart from `time/*`): the first run's directory and log; the others are removed.
+fn deterministic_and_resumes_exactly(
+    name: &str,
+    algo: &str,
+    sets: &[&str],
+) -> (std::path::PathBuf, Vec<serde_json::Value>) {
+    let args = |out: &Path, iters: &str, resume: bool| train_args(algo, iters, sets, out, resume);
+    let (full, again, part) = (
+        tmp(&format!("{name}-full")),
+        tmp(&format!("{name}-again")),
+        tmp(&format!("{name}-part")),
+    );
     ok(&bin().args(args(&full, "6", false)).output().unwrap());
     ok(&bin().args(args(&again, "6", false)).output().unwrap());
-    let part = tmp("crr-part");
     ok(&bin().args(args(&part, "2", false)).output().unwrap());
     ok(&bin().args(args(&part, "6", true)).output().unwrap());
     let (a, b, c) = (log_lines(&full), log_lines(&again), log_lines(&part));
     assert_eq!(
         without_time(&a),
         without_time(&b),
-        "same seed, different log"
+        "{name}: same seed, different log"
     );
-    assert_eq!(without_time(&a), without_time(&c), "resumed log differs");
+    assert_eq!(
+        without_time(&a),
+        without_time(&c),
+        "{name}: resumed log differs"
+    );
+    for d in [again, part] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    (full, a)
+}
+
+#[test]
+fn a_crr_ddpg_run_is_deterministic_logs_its_filter_and_resumes_exactly() {
+    let (full, a) = deterministic_and_resumes_exactly("crr", "ddpg", &["train.crr=true"]);
     // The filter keeps a share of each batch strictly between none and all, and its regression
     // loss is logged beside it.
     let kept: Vec<f64> = a
@@ -550,7 +573,39 @@ fn a_crr_ddpg_run_is_deterministic_logs_its_filter_and_resumes_exactly() {
         .all(|l| l["losses/anchor"]
             .as_f64()
             .is_some_and(|v| v.is_finite() && v >= 0.0)));
-    for d in [full, again, part] {
+    let _ = std::fs::remove_dir_all(full);
+}
+
+#[test]
+fn a_td3_run_whose_critics_read_their_neighbours_actions_is_deterministic_and_resumes_exactly() {
+    // `train.critic_nbr_actions` (MADDPG's critic input): TD3 covers both critics.
+    let (full, a) =
+        deterministic_and_resumes_exactly("nbr", "td3", &["train.critic_nbr_actions=true"]);
+    let plain = tmp("nbr-plain");
+    ok(&bin()
+        .args(train_args("td3", "6", &[], &plain, false))
+        .output()
+        .unwrap());
+    assert_ne!(
+        without_time(&a),
+        without_time(&log_lines(&plain)),
+        "the key changed nothing"
+    );
+    // Both critics' (and their targets') neighbour tokens have 7 features, the actor's 5.
+    let (t, _) =
+        acp_gpu::nn::checkpoint::read_tensors(&full.join("checkpoints/iter-000006.safetensors"))
+            .unwrap();
+    for (name, cols) in [
+        ("critic.enc.uav.k.weight", 7),
+        ("critic2.enc.uav.v.weight", 7),
+        ("critic_target.enc.uav.k.weight", 7),
+        ("actor.enc.uav.k.weight", 5),
+    ] {
+        assert_eq!(t.get(name).map(|x| x.0[1]), Some(cols), "{name}");
+    }
+    let cfg = std::fs::read_to_string(full.join("config.toml")).unwrap();
+    assert!(cfg.contains("critic_nbr_actions = true"), "{cfg}");
+    for d in [full, plain] {
         let _ = std::fs::remove_dir_all(d);
     }
 }

@@ -618,3 +618,44 @@ fn crr_trains_on_the_device_through_the_per_pass_path_like_the_cpu() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn critics_reading_their_neighbours_actions_train_on_the_host_beside_the_device_actor() {
+    if common::gpu(
+        "critics_reading_their_neighbours_actions_train_on_the_host_beside_the_device_actor",
+    )
+    .is_none()
+    {
+        return;
+    }
+    // `train.critic_nbr_actions`: the device's attention reads at most 5 features per token,
+    // so `Learner::use_device` leaves the critics' passes on the host and the update takes the
+    // per-pass path; the run is still deterministic, and its critics learn (finite losses).
+    let set = ["--set", "train.critic_nbr_actions=true"];
+    for algo in ["ddpg", "sac"] {
+        let (a, b) = (tmp(&format!("nbr-{algo}-a")), tmp(&format!("nbr-{algo}-b")));
+        ok(&train(algo, "4", &a, &set));
+        ok(&train(algo, "4", &b, &set));
+        let (la, lb) = (rl_lines(&a), rl_lines(&b));
+        assert_eq!(la, lb, "two gpu {algo} runs differ");
+        let losses: Vec<f64> = la
+            .iter()
+            .filter_map(|r| r["losses/critic"].as_f64())
+            .collect();
+        assert!(
+            !losses.is_empty() && losses.iter().all(|v| v.is_finite()),
+            "{algo}: {losses:?}"
+        );
+        assert!(
+            bench_train_gpu(&["--algo", algo, "--set", "train.critic_nbr_actions=true"])
+                ["update_readbacks_per_update"]
+                .as_f64()
+                .unwrap()
+                > 1.0,
+            "{algo}: the fused update ran"
+        );
+        for d in [a, b] {
+            let _ = std::fs::remove_dir_all(d);
+        }
+    }
+}

@@ -83,6 +83,15 @@ impl GpuPasses {
                 reason: "only the transformer networks run on the device".into(),
             });
         }
+        if net.cfg.nbr_actions {
+            // `nn_attention.wgsl` reads tokens of at most 5 features (`MAX_DE`).
+            return Err(GpuError::Invalid {
+                what: "GpuPasses".into(),
+                reason:
+                    "a critic reading its neighbours' actions (7-feature tokens) runs on the CPU"
+                        .into(),
+            });
+        }
         Ok(Self {
             ctx: ctx.clone(),
             kind: net.kind,
@@ -125,7 +134,7 @@ fn obs_part<'a>(obs: &ObsRef<'a, f32>, first: usize, envs: usize) -> ObsRef<'a, 
     ObsRef {
         envs,
         self_feat: per(obs.self_feat, n * UAV_FEAT),
-        nbr_feat: per(obs.nbr_feat, n * m * UAV_FEAT),
+        nbr_feat: per(obs.nbr_feat, n * m * obs.nbr_dim),
         nbr_mask: per(obs.nbr_mask, n * m),
         poi_feat: per(obs.poi_feat, k * POI_FEAT),
         poi_mask: per(obs.poi_mask, n * k),

@@ -65,13 +65,15 @@ impl Attention {
         c: AttnCache<'_, T>,
         idx: &mut [u32],
     ) -> bool {
-        // Entity widths are the observation's (5 for UAVs, 4 for PoIs): fixed-size inner
-        // loops unroll completely.
-        if self.d_e == 4 {
-            self.forward_impl::<T, 4>(p, pt, q, ent, mask, att, c, idx)
-        } else {
-            debug_assert_eq!(self.d_e, 5);
-            self.forward_impl::<T, 5>(p, pt, q, ent, mask, att, c, idx)
+        // Entity widths are the observation's (5 for UAVs, 7 with their actions in a Q
+        // critic that reads them, 4 for PoIs): fixed-size inner loops unroll completely.
+        match self.d_e {
+            4 => self.forward_impl::<T, 4>(p, pt, q, ent, mask, att, c, idx),
+            7 => self.forward_impl::<T, 7>(p, pt, q, ent, mask, att, c, idx),
+            _ => {
+                debug_assert_eq!(self.d_e, 5);
+                self.forward_impl::<T, 5>(p, pt, q, ent, mask, att, c, idx)
+            }
         }
     }
 
@@ -93,10 +95,10 @@ impl Attention {
         scratch: &mut [T],
         idx: &mut [u32],
     ) {
-        if self.d_e == 4 {
-            self.backward_impl::<T, 4>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx)
-        } else {
-            self.backward_impl::<T, 5>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx)
+        match self.d_e {
+            4 => self.backward_impl::<T, 4>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx),
+            7 => self.backward_impl::<T, 7>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx),
+            _ => self.backward_impl::<T, 5>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx),
         }
     }
 

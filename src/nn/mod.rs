@@ -33,7 +33,7 @@ pub use backend::NetPasses;
 pub use checkpoint::{
     config_hash, load_checkpoint, save_checkpoint, CheckpointError, CheckpointMeta,
 };
-pub use model::{AttentionMap, Net, NetKind, Workspace};
+pub use model::{AttentionMap, Net, NetKind, Workspace, ACT_DIM};
 pub use params::{ParamEntry, ParamTable};
 
 use crate::env::{nbr_slots, ObsBatch, POI_FEAT, UAV_FEAT};
@@ -165,6 +165,11 @@ pub struct NetConfig {
     pub hidden: usize,
     /// Actor only: add a state-independent `actor.log_std` parameter vector (SAC, TRPO).
     pub log_std: bool,
+    /// Q critic only: each neighbour token carries that UAV's action after its 5 features
+    /// (`[M, 5 + 2]`, MADDPG's critic input, `train.critic_nbr_actions`); absent in older
+    /// checkpoints, read as false.
+    #[serde(default)]
+    pub nbr_actions: bool,
 }
 
 impl NetConfig {
@@ -178,7 +183,14 @@ impl NetConfig {
             heads: 2,
             hidden: 32,
             log_std: false,
+            nbr_actions: false,
         }
+    }
+
+    /// Features of one neighbour token: 5, plus the neighbour's action with
+    /// [`NetConfig::nbr_actions`].
+    pub fn nbr_dim(&self) -> usize {
+        nbr_dim(self.nbr_actions)
     }
 
     /// Neighbour slots M.
@@ -186,9 +198,10 @@ impl NetConfig {
         nbr_slots(self.n_uavs)
     }
 
-    /// Length of the flattened observation of the `mlp` encoder: `5 + 5M + 4K`.
+    /// Length of the flattened observation of the `mlp` encoder: `5 + 5M + 4K` (`5 + 7M + 4K`
+    /// with neighbour actions).
     pub fn flat_obs_len(&self) -> usize {
-        UAV_FEAT + UAV_FEAT * self.nbr_slots() + POI_FEAT * self.pois
+        UAV_FEAT + self.nbr_dim() * self.nbr_slots() + POI_FEAT * self.pois
     }
 
     fn validate(&self) -> Result<(), NnError> {
@@ -250,6 +263,15 @@ pub enum NnError {
     Device(String),
 }
 
+/// Features of one neighbour token: [`UAV_FEAT`], plus [`ACT_DIM`] with the neighbour's action.
+pub const fn nbr_dim(with_actions: bool) -> usize {
+    if with_actions {
+        UAV_FEAT + ACT_DIM
+    } else {
+        UAV_FEAT
+    }
+}
+
 /// A borrowed observation batch in the layout of `docs/MODEL.md` (agent `b = e * n + i`).
 #[derive(Debug, Clone, Copy)]
 pub struct ObsRef<'a, T> {
@@ -257,9 +279,12 @@ pub struct ObsRef<'a, T> {
     pub n: usize,
     pub m: usize,
     pub k: usize,
+    /// Features per neighbour token `D`: 5, or 7 with the neighbours' actions appended
+    /// ([`NetConfig::nbr_actions`]).
+    pub nbr_dim: usize,
     /// `[B, 5]`
     pub self_feat: &'a [T],
-    /// `[B, M, 5]`
+    /// `[B, M, D]`
     pub nbr_feat: &'a [T],
     /// `[B, M]`, 1 valid / 0 padding
     pub nbr_mask: &'a [T],
@@ -276,6 +301,7 @@ impl<'a> From<&'a ObsBatch> for ObsRef<'a, f32> {
             n: o.n,
             m: nbr_slots(o.n),
             k: o.k,
+            nbr_dim: UAV_FEAT,
             self_feat: &o.self_feat,
             nbr_feat: &o.nbr_feat,
             nbr_mask: &o.nbr_mask,
@@ -296,7 +322,7 @@ impl<T> ObsRef<'_, T> {
         let b = self.agents();
         let want = [
             ("self_feat", self.self_feat.len(), b * UAV_FEAT),
-            ("nbr_feat", self.nbr_feat.len(), b * self.m * UAV_FEAT),
+            ("nbr_feat", self.nbr_feat.len(), b * self.m * self.nbr_dim),
             ("nbr_mask", self.nbr_mask.len(), b * self.m),
             (
                 "poi_feat",
@@ -325,6 +351,8 @@ pub struct Obs<T> {
     pub n: usize,
     pub m: usize,
     pub k: usize,
+    /// Features per neighbour token (5; 7 for a critic with `nbr_actions`).
+    pub nbr_dim: usize,
     pub self_feat: Vec<T>,
     pub nbr_feat: Vec<T>,
     pub nbr_mask: Vec<T>,
@@ -342,6 +370,7 @@ impl<T: Real> Obs<T> {
             n,
             m,
             k,
+            nbr_dim: UAV_FEAT,
             self_feat: vec![T::ZERO; b * UAV_FEAT],
             nbr_feat: vec![T::ZERO; b * m * UAV_FEAT],
             nbr_mask: vec![T::ZERO; b * m],
@@ -356,6 +385,7 @@ impl<T: Real> Obs<T> {
             n: self.n,
             m: self.m,
             k: self.k,
+            nbr_dim: self.nbr_dim,
             self_feat: &self.self_feat,
             nbr_feat: &self.nbr_feat,
             nbr_mask: &self.nbr_mask,
@@ -399,6 +429,7 @@ impl<T: Real> Obs<T> {
             n: o.n,
             m: o.m,
             k: o.k,
+            nbr_dim: o.nbr_dim,
             self_feat: c(o.self_feat),
             nbr_feat: c(o.nbr_feat),
             nbr_mask: c(o.nbr_mask),

@@ -153,6 +153,11 @@ impl Net {
     /// A network of `kind` whose tensors are named `{prefix}.*` (e.g. `critic2` for TD3).
     pub fn new(cfg: &NetConfig, kind: NetKind, prefix: &str) -> Result<Self, NnError> {
         cfg.validate()?;
+        if cfg.nbr_actions && kind != NetKind::Critic {
+            return Err(NnError::Config(
+                "only a Q critic reads its neighbours' actions (nbr_actions)".into(),
+            ));
+        }
         if cfg.heads > MAX_HEADS {
             return Err(NnError::Config(format!("at most {MAX_HEADS} heads")));
         }
@@ -166,7 +171,7 @@ impl Net {
             Arch::Transformer => {
                 let q = bld.linear("enc.q", UAV_FEAT, d);
                 let s = bld.linear("enc.self", UAV_FEAT, d);
-                let uav = bld.attention("uav", UAV_FEAT, cfg);
+                let uav = bld.attention("uav", cfg.nbr_dim(), cfg);
                 let poi = bld.attention("poi", POI_FEAT, cfg);
                 (Encoder::Transformer { q, s, uav, poi }, 3 * d)
             }
@@ -201,7 +206,7 @@ impl Net {
         let t = |n: usize| if tr { n } else { 0 };
         cl.q = take(t(d));
         cl.zpre = take(z_dim);
-        cl.u_ebar = take(t(heads * UAV_FEAT));
+        cl.u_ebar = take(t(heads * cfg.nbr_dim()));
         cl.u_o = take(t(d));
         cl.u_alpha = take(t(heads * m));
         cl.p_ebar = take(t(heads * POI_FEAT));
@@ -210,7 +215,7 @@ impl Net {
         cl.h1pre = take(hid);
         cl.out = take(out_dim);
         cl.stride = take(0);
-        let attn_scratch = d + 2 * heads * UAV_FEAT.max(POI_FEAT);
+        let attn_scratch = d + 2 * heads * cfg.nbr_dim().max(POI_FEAT);
         let flat = if tr { 0 } else { cfg.flat_obs_len() };
         // x, dx (z + action), h1, dh1, dpre, dq, attention scratch, flat obs
         let scratch_len = 2 * (z_dim + act_in) + 3 * hid + out_dim + d + attn_scratch + flat;
@@ -331,6 +336,7 @@ impl Net {
         shape("obs.n_uavs", self.cfg.n_uavs, obs.n)?;
         shape("obs.pois", self.cfg.pois, obs.k)?;
         shape("obs.nbr_slots", self.cfg.nbr_slots(), obs.m)?;
+        shape("obs.nbr_dim", self.cfg.nbr_dim(), obs.nbr_dim)?;
         let b = obs.agents();
         match actions {
             Some(a) => shape("actions", b * self.act_in, a.len()),
@@ -344,13 +350,14 @@ impl Net {
         let (m, k) = (obs.m, obs.k);
         x[..UAV_FEAT].copy_from_slice(&obs.self_feat[b * UAV_FEAT..(b + 1) * UAV_FEAT]);
         let mut at = UAV_FEAT;
+        let nd = obs.nbr_dim;
         for j in 0..m {
             let mk = obs.nbr_mask[b * m + j];
-            let src = &obs.nbr_feat[(b * m + j) * UAV_FEAT..(b * m + j + 1) * UAV_FEAT];
-            for (d, &s) in x[at..at + UAV_FEAT].iter_mut().zip(src) {
+            let src = &obs.nbr_feat[(b * m + j) * nd..(b * m + j + 1) * nd];
+            for (d, &s) in x[at..at + nd].iter_mut().zip(src) {
                 *d = if mk > T::from_f64(0.5) { s } else { T::ZERO };
             }
-            at += UAV_FEAT;
+            at += nd;
         }
         let e = b / obs.n;
         for j in 0..k {
@@ -392,7 +399,7 @@ impl Net {
                     p,
                     pt,
                     c.q,
-                    &obs.nbr_feat[b * m * UAV_FEAT..(b + 1) * m * UAV_FEAT],
+                    &obs.nbr_feat[b * m * obs.nbr_dim..(b + 1) * m * obs.nbr_dim],
                     &obs.nbr_mask[b * m..(b + 1) * m],
                     zu,
                     AttnCache {
@@ -494,7 +501,7 @@ impl Net {
                     p,
                     pt,
                     c.q,
-                    &obs.nbr_feat[b * m * UAV_FEAT..(b + 1) * m * UAV_FEAT],
+                    &obs.nbr_feat[b * m * obs.nbr_dim..(b + 1) * m * obs.nbr_dim],
                     &obs.nbr_mask[b * m..(b + 1) * m],
                     &dz[d..2 * d],
                     (c.u_ebar, c.u_o, c.u_alpha),

@@ -17,7 +17,24 @@ fn small_cfg(arch: Arch) -> NetConfig {
         heads: 2,
         hidden: 6,
         log_std: true,
+        nbr_actions: false,
     }
+}
+
+/// `o` with each neighbour token widened to 7 features, random "actions" in [-1, 1) appended
+/// (a critic with `nbr_actions` reads them; padding slots too, so reading a masked one shows).
+fn with_nbr_actions(o: &Obs<f64>, rng: &mut StdRng) -> Obs<f64> {
+    let mut w = o.clone();
+    w.nbr_dim = UAV_FEAT + ACT_DIM;
+    w.nbr_feat = o
+        .nbr_feat
+        .chunks_exact(UAV_FEAT)
+        .flat_map(|t| {
+            let a = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+            t.iter().copied().chain(a).collect::<Vec<_>>()
+        })
+        .collect();
+    w
 }
 
 /// A batch of 2 envs x 3 UAVs with: agent 0 all masked, agent 1 exactly one valid entity of
@@ -66,7 +83,11 @@ fn rel_err(ana: &[f64], fd: &[f64]) -> f64 {
 }
 
 fn grad_check(arch: Arch, kind: NetKind) {
-    let cfg = small_cfg(arch);
+    grad_check_cfg(small_cfg(arch), kind);
+}
+
+fn grad_check_cfg(cfg: NetConfig, kind: NetKind) {
+    let arch = cfg.arch;
     let net = Net::new(&cfg, kind, "net").expect("net");
     let mut rng = StdRng::seed_from_u64(42);
     let mut p: Vec<f64> = net.init_params(&mut rng);
@@ -74,7 +95,10 @@ fn grad_check(arch: Arch, kind: NetKind) {
     for v in &mut p {
         *v *= 2.0;
     }
-    let obs = small_obs(&mut rng, cfg.n_uavs, cfg.pois);
+    let mut obs = small_obs(&mut rng, cfg.n_uavs, cfg.pois);
+    if cfg.nbr_actions {
+        obs = with_nbr_actions(&obs, &mut rng);
+    }
     let b = obs.envs * obs.n;
     let act: Vec<f64> = (0..b * net.act_in())
         .map(|_| rng.random_range(-1.0..1.0))
@@ -163,6 +187,67 @@ fn grad_actor_mlp() {
 #[test]
 fn grad_critic_mlp() {
     grad_check(Arch::Mlp, NetKind::Critic);
+}
+
+/// A Q critic reading its neighbours' actions (7-feature neighbour tokens): its parameter and
+/// own-action gradients against central differences, both encoders; its output moves with a
+/// valid neighbour's action and not with a masked one's; the other kinds refuse the option.
+#[test]
+fn a_critic_reading_its_neighbours_actions() {
+    for arch in [Arch::Transformer, Arch::Mlp] {
+        let cfg = NetConfig {
+            nbr_actions: true,
+            log_std: false,
+            ..small_cfg(arch)
+        };
+        grad_check_cfg(cfg.clone(), NetKind::Critic);
+        let net = Net::new(&cfg, NetKind::Critic, "critic").expect("net");
+        assert_eq!(
+            net.table
+                .get("critic.enc.uav.k.weight")
+                .map(|e| e.shape.clone()),
+            (arch == Arch::Transformer).then(|| vec![cfg.d_model, 7]),
+        );
+        let mut rng = StdRng::seed_from_u64(7);
+        let p: Vec<f64> = net.init_params(&mut rng);
+        let obs = with_nbr_actions(&small_obs(&mut rng, cfg.n_uavs, cfg.pois), &mut rng);
+        let b = obs.envs * obs.n;
+        let act: Vec<f64> = (0..2 * b).map(|i| (i as f64 * 0.37).sin()).collect();
+        let q = |o: &Obs<f64>| {
+            net.forward(&p, o.view(), Some(&act), &mut Workspace::new())
+                .expect("forward")
+                .to_vec()
+        };
+        let q0 = q(&obs);
+        let m = obs.m;
+        // Agent 1 has exactly one valid neighbour slot (1), agent 0 none (small_obs).
+        for (slot, valid) in [(m + 1, true), (m, false), (1, false)] {
+            let mut o = obs.clone();
+            o.nbr_feat[slot * 7 + 5] += 0.5;
+            let q1 = q(&o);
+            let agent = slot / m;
+            assert_eq!(
+                q1[agent] != q0[agent],
+                valid,
+                "{arch:?}: neighbour slot {slot} (valid {valid}) moved Q by {}",
+                q1[agent] - q0[agent]
+            );
+        }
+        // The 5-feature observation is refused by name.
+        let short = small_obs(&mut rng, cfg.n_uavs, cfg.pois);
+        let err = net
+            .forward(&p, short.view(), Some(&act), &mut Workspace::new())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("nbr_dim"), "{err}");
+    }
+    for kind in [NetKind::Actor, NetKind::Value] {
+        let cfg = NetConfig {
+            nbr_actions: true,
+            ..small_cfg(Arch::Transformer)
+        };
+        assert!(Net::new(&cfg, kind, "x").is_err(), "{kind:?}");
+    }
 }
 
 /// The transformer forward written naively from the standard formulas (per-entity keys and
@@ -797,6 +882,7 @@ fn dump_writes_consistent_files() {
         n: 6,
         m: 5,
         k: 100,
+        nbr_dim: UAV_FEAT,
         self_feat: batch["self_feat"].1.clone(),
         nbr_feat: batch["nbr_feat"].1.clone(),
         nbr_mask: batch["nbr_mask"].1.clone(),

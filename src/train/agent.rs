@@ -3,12 +3,14 @@
 //! workspaces of the passes. Algorithms (`ddpg.rs`, `td3.rs`, `sac.rs`, `trpo.rs`) are functions
 //! over this struct.
 
-use crate::env::ObsBatch;
+use crate::env::{ObsBatch, UAV_FEAT};
 use crate::gpu::nn_fused::FusedQ;
 use crate::gpu::nn_ppo::FusedPpo;
 use crate::gpu::nn_trpo::FusedTrpo;
 use crate::gpu::{GpuContext, GpuError, GpuPasses, Transfers};
-use crate::nn::{Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnError, Workspace};
+use crate::nn::{
+    Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnError, ObsRef, Workspace, ACT_DIM,
+};
 use crate::train::normalize::{ObsFold, ObsNorm};
 use crate::train::rng::SplitMix64;
 use crate::train::{Algo, UpdateError};
@@ -66,6 +68,59 @@ impl<T> FusedPasses<T> {
 impl<T> std::fmt::Debug for FusedPasses<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "FusedPasses")
+    }
+}
+
+/// The neighbour tokens of a Q critic that reads its neighbours' actions
+/// ([`NetConfig::nbr_actions`], `train.critic_nbr_actions`): `obs.nbr_feat` `[B, M, 5]` with
+/// each neighbour's action from `act` (`[B, 2]`, whole slots: agent `e N + j` is UAV `j` of env
+/// `e`) appended, `[B, M, 7]`. Neighbour slot `s` of UAV `i` is UAV `j = s` if `s < i`, else
+/// `s + 1` (docs/MODEL.md); N = 1's padding slot reads zeros. `None` for every other network.
+pub fn nbr_tokens(
+    net: &Net,
+    obs: &ObsBatch,
+    act: Option<&[f32]>,
+) -> Result<Option<Vec<f32>>, NnError> {
+    if !net.cfg.nbr_actions {
+        return Ok(None);
+    }
+    let (n, m) = (obs.n, crate::env::nbr_slots(obs.n));
+    let b = obs.envs * n;
+    let act = act.unwrap_or(&[]);
+    if act.len() != b * ACT_DIM || obs.nbr_feat.len() != b * m * UAV_FEAT {
+        return Err(NnError::Shape {
+            name: "actions (a critic reading its neighbours' actions)",
+            expected: b * ACT_DIM,
+            got: act.len(),
+        });
+    }
+    let d = UAV_FEAT + ACT_DIM;
+    let mut out = vec![0f32; b * m * d];
+    for (agent, tokens) in out.chunks_exact_mut(m * d).enumerate() {
+        let (e, i) = (agent / n, agent % n);
+        for (s, tok) in tokens.chunks_exact_mut(d).enumerate() {
+            let src = (agent * m + s) * UAV_FEAT;
+            tok[..UAV_FEAT].copy_from_slice(&obs.nbr_feat[src..src + UAV_FEAT]);
+            if n > 1 {
+                let j = if s < i { s } else { s + 1 };
+                let a = (e * n + j) * ACT_DIM;
+                tok[UAV_FEAT..].copy_from_slice(&act[a..a + ACT_DIM]);
+            }
+        }
+    }
+    Ok(Some(out))
+}
+
+/// `obs` as a pass reads it, with `nbr` ([`nbr_tokens`]) as its neighbour tokens when given.
+fn obs_ref<'a>(obs: &'a ObsBatch, nbr: Option<&'a [f32]>) -> ObsRef<'a, f32> {
+    let r: ObsRef<'a, f32> = obs.into();
+    match nbr {
+        Some(t) => ObsRef {
+            nbr_feat: t,
+            nbr_dim: UAV_FEAT + ACT_DIM,
+            ..r
+        },
+        None => r,
     }
 }
 
@@ -174,7 +229,8 @@ impl Slot {
         }
     }
 
-    /// Forward pass into an owned vector.
+    /// Forward pass into an owned vector. A Q critic with `nbr_actions` reads each neighbour's
+    /// action from `act` too ([`nbr_tokens`]).
     pub fn forward(
         &mut self,
         obs: &ObsBatch,
@@ -182,9 +238,10 @@ impl Slot {
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
         let (p, o) = self.pass_inputs(&self.p, obs);
+        let nbr = nbr_tokens(&self.net, &o, act)?;
         let net = &self.net;
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.forward(net, &p, (&*o).into(), act, out)
+            ps.forward(net, &p, obs_ref(&o, nbr.as_deref()), act, out)
         })
     }
 
@@ -211,14 +268,17 @@ impl Slot {
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
         let (p, o) = self.pass_inputs(&self.target, obs);
+        let nbr = nbr_tokens(&self.target_net, &o, act)?;
         let net = &self.target_net;
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.forward(net, &p, (&*o).into(), act, out)
+            ps.forward(net, &p, obs_ref(&o, nbr.as_deref()), act, out)
         })
     }
 
     /// Backward after `forward` on the same inputs: fills `self.grads` (with an explicit fold
-    /// `d/dtheta`, which [`Slot::step`] takes as it is), optionally `dL/da`.
+    /// `d/dtheta`, which [`Slot::step`] takes as it is), optionally `dL/da`. With
+    /// `nbr_actions`, `dL/da` is through each agent's own action input only: the neighbours'
+    /// actions are inputs of the critic, not differentiated (MADDPG's critic).
     pub fn backward(
         &mut self,
         obs: &ObsBatch,
@@ -227,9 +287,10 @@ impl Slot {
         d_act: Option<&mut [f32]>,
     ) -> Result<(), NnError> {
         let (p, o) = self.pass_inputs(&self.p, obs);
+        let nbr = nbr_tokens(&self.net, &o, act)?;
         let (net, g) = (&self.net, &mut self.grads);
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.backward(net, &p, (&*o).into(), act, d_out, g, d_act)
+            ps.backward(net, &p, obs_ref(&o, nbr.as_deref()), act, d_out, g, d_act)
         })
     }
 
@@ -337,7 +398,19 @@ impl Learner {
             log_std: false,
             ..cfg.clone()
         };
-        let mut critic = |kind, name| Slot::new(&ccfg, kind, name, t.critic_lr, t.grad_clip, rng);
+        // MADDPG's critic input (`train.critic_nbr_actions`): the Q critics only.
+        let qcfg = NetConfig {
+            nbr_actions: t.critic_nbr_actions,
+            ..ccfg.clone()
+        };
+        let mut critic = |kind, name| {
+            let c = if kind == NetKind::Critic {
+                &qcfg
+            } else {
+                &ccfg
+            };
+            Slot::new(c, kind, name, t.critic_lr, t.grad_clip, rng)
+        };
         let (critic, critic2) = match algo {
             Algo::Trpo => (critic(NetKind::Value, "value")?, None),
             Algo::Ppo => {
@@ -418,13 +491,22 @@ impl Learner {
     /// between passes, one readback per update), which their updates take where the options
     /// allow (`train::ddpg::fused_applies`); PPO gets [`FusedPpo`] (one readback per minibatch
     /// step, `train::ppo::fused_applies`).
+    /// A Q critic that reads its neighbours' actions (`train.critic_nbr_actions`) keeps the
+    /// CPU's passes (the device's attention reads tokens of at most 5 features) and the update
+    /// then takes the per-pass path: the actor's passes run on the device, the critics' on the
+    /// host.
     pub fn use_device(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
+        let mut host_critic = false;
         for s in self.slots_mut() {
+            if s.net.cfg.nbr_actions {
+                host_critic = true;
+                continue;
+            }
             s.dev = Some(DevPasses(Arc::new(Mutex::new(GpuPasses::new(
                 ctx, &s.net,
             )?))));
         }
-        if matches!(self.algo, Algo::Ddpg | Algo::Td3 | Algo::Sac) {
+        if matches!(self.algo, Algo::Ddpg | Algo::Td3 | Algo::Sac) && !host_critic {
             self.fused = Some(FusedPasses(Arc::new(Mutex::new(FusedQ::new(ctx)))));
         }
         if self.algo == Algo::Ppo {
@@ -603,6 +685,73 @@ pub(crate) mod tests {
         let mut obs = ObsBatch::new(4, 3, 25);
         env.observe(&mut obs);
         (cfg, obs)
+    }
+
+    /// `train.critic_nbr_actions`: the Q critics (not the actor, not a value function) read
+    /// 7-feature neighbour tokens whose last two entries are that neighbour's action from the
+    /// same slot; observation normalisation leaves those entries alone (the folded critic
+    /// computes what it computed before on raw observations).
+    #[test]
+    fn the_critic_reads_each_neighbours_action_from_its_slot() {
+        let (cfg, obs) = small();
+        let t = crate::config::TrainConfig {
+            critic_nbr_actions: true,
+            ..cfg.train.clone()
+        };
+        let mut rng = SplitMix64::new(5);
+        for algo in [Algo::Ddpg, Algo::Td3, Algo::Sac, Algo::Ppo] {
+            let l = Learner::new(algo, Arch::Transformer, 3, 25, &t, &mut rng).unwrap();
+            let q = algo != Algo::Ppo;
+            assert!(!l.actor.net.cfg.nbr_actions, "{algo:?}");
+            assert_eq!(l.critic.net.cfg.nbr_actions, q, "{algo:?}");
+            assert!(l.critic2.iter().all(|c| c.net.cfg.nbr_actions), "{algo:?}");
+        }
+        let mut l = Learner::new(Algo::Ddpg, Arch::Transformer, 3, 25, &t, &mut rng).unwrap();
+        let (n, m) = (3, 2);
+        let act: Vec<f32> = (0..4 * n * 2).map(|i| i as f32 / 100.0).collect();
+        let tok = nbr_tokens(&l.critic.net, &obs, Some(&act))
+            .unwrap()
+            .unwrap();
+        assert_eq!(tok.len(), 4 * n * m * 7);
+        for e in 0..4 {
+            for i in 0..n {
+                let agent = e * n + i;
+                let others: Vec<usize> = (0..n).filter(|&j| j != i).collect();
+                for (s, &j) in others.iter().enumerate() {
+                    let at = (agent * m + s) * 7;
+                    let src = (agent * m + s) * UAV_FEAT;
+                    assert_eq!(tok[at..at + 5], obs.nbr_feat[src..src + 5]);
+                    assert_eq!(
+                        tok[at + 5..at + 7],
+                        act[(e * n + j) * 2..(e * n + j) * 2 + 2]
+                    );
+                }
+            }
+        }
+        assert!(nbr_tokens(&l.critic.net, &obs, None).is_err());
+        assert!(nbr_tokens(&l.actor.net, &obs, None).unwrap().is_none());
+        // Observation normalisation keeps what the critic computes on raw observations.
+        let mut before = Vec::new();
+        l.critic.forward(&obs, Some(&act), &mut before).unwrap();
+        let mut norm = crate::train::normalize::ObsNorm::default();
+        norm.observe(&obs);
+        l.set_obs_norm(norm).unwrap();
+        let mut after = Vec::new();
+        l.critic.forward(&obs, Some(&act), &mut after).unwrap();
+        let err = before
+            .iter()
+            .zip(&after)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(err < 1e-4, "the fold moved the critic's output by {err}");
+        // And the critic's output does depend on a neighbour's action.
+        let mut moved = act.clone();
+        moved[2] += 0.5;
+        l.critic.forward(&obs, Some(&moved), &mut after).unwrap();
+        assert!(
+            (0..3).any(|i| i != 1 && after[i] != before[i]),
+            "UAV 1's action moved no neighbour's Q"
+        );
     }
 
     #[test]

@@ -314,12 +314,18 @@ impl ObsFold {
             ],
             Arch::Mlp => vec![("enc.fc", None)],
         };
-        // The feature input column `c` reads.
+        // The feature input column `c` reads; `None`: a neighbour's action (a Q critic with
+        // `nbr_actions`), already in [-1, 1] and left as it is.
+        let nd = net.cfg.nbr_dim();
         let feat = |group: Option<usize>, c: usize| match group {
-            Some(g) => g + c,
-            None if c < UAV_FEAT => c,
-            None if c < UAV_FEAT * (1 + m) => OBS_GROUPS[1] + (c - UAV_FEAT) % UAV_FEAT,
-            None => OBS_GROUPS[2] + (c - UAV_FEAT * (1 + m)) % POI_FEAT,
+            Some(g) if g == OBS_GROUPS[1] && c >= UAV_FEAT => None,
+            Some(g) => Some(g + c),
+            None if c < UAV_FEAT => Some(c),
+            None if c < UAV_FEAT + nd * m => {
+                let f = (c - UAV_FEAT) % nd;
+                (f < UAV_FEAT).then_some(OBS_GROUPS[1] + f)
+            }
+            None => Some(OBS_GROUPS[2] + (c - UAV_FEAT - nd * m) % POI_FEAT),
         };
         let mut layers = Vec::new();
         for (name, group) in names {
@@ -332,7 +338,9 @@ impl ObsFold {
             let (w, b) = (get("weight")?, get("bias")?);
             let out = b.len();
             let inp = w.len() / out.max(1);
-            let (mean, std) = (0..inp).map(|c| norm.mean_std(feat(group, c))).unzip();
+            let (mean, std) = (0..inp)
+                .map(|c| feat(group, c).map_or((0.0, 1.0), |f| norm.mean_std(f)))
+                .unzip();
             layers.push(FoldLayer {
                 w,
                 b,
