@@ -14,6 +14,7 @@ use crate::nn::{
 use crate::train::normalize::{ObsFold, ObsNorm};
 use crate::train::rng::SplitMix64;
 use crate::train::{Algo, UpdateError};
+use rand::RngCore;
 use std::borrow::Cow;
 use std::sync::{Arc, Mutex};
 
@@ -169,6 +170,68 @@ impl Slot {
             dev: None,
             fold: None,
         })
+    }
+
+    /// This (freshly initialised) slot's network built from `cfg` instead, which widens some
+    /// input linears (`nbr_actions`: the neighbour tokens' 5 -> 7 features, the mlp's flat
+    /// input alike): every kept weight is this slot's, rescaled from `U(+-1/sqrt(in))` to
+    /// `U(+-1/sqrt(in'))` with its layer's bias, and every new input column is drawn from
+    /// `rng` with the same bound. Target = parameters; fresh Adam state.
+    fn widened(&self, cfg: &NetConfig, rng: &mut SplitMix64) -> Result<Self, NnError> {
+        let (lr, clip) = (
+            self.adam.cfg.lr,
+            self.adam.cfg.clip_norm.unwrap_or(f64::INFINITY),
+        );
+        let mut w = Slot::new(cfg, self.net.kind, &self.net.prefix, lr, clip, rng)?;
+        w.adam = Adam::new(self.adam.cfg.clone(), w.p.len());
+        let (m, nd) = (cfg.nbr_slots(), cfg.nbr_dim());
+        // The old input column a new one reads (`None`: a neighbour's action, new).
+        let old_col = |inp_old: usize, c: usize| -> Option<usize> {
+            if inp_old == UAV_FEAT {
+                return (c < UAV_FEAT).then_some(c);
+            }
+            let nbr_end = UAV_FEAT + nd * m;
+            match c {
+                c if c < UAV_FEAT => Some(c),
+                c if c < nbr_end => {
+                    let (slot, f) = ((c - UAV_FEAT) / nd, (c - UAV_FEAT) % nd);
+                    (f < UAV_FEAT).then_some(UAV_FEAT + slot * UAV_FEAT + f)
+                }
+                c => Some(c - nbr_end + UAV_FEAT + UAV_FEAT * m),
+            }
+        };
+        for e in &w.net.table.entries {
+            let old = self
+                .net
+                .table
+                .get(&e.name)
+                .ok_or_else(|| NnError::Config(format!("no `{}` to widen", e.name)))?;
+            let (src, dst) = (old.range(), e.range());
+            if old.shape == e.shape {
+                // A bias whose weight was widened is rescaled with it.
+                let wname = e.name.strip_suffix(".bias").map(|n| format!("{n}.weight"));
+                let widened_w = wname.and_then(|n| {
+                    let (a, b) = (self.net.table.get(&n)?, w.net.table.get(&n)?);
+                    (a.shape != b.shape).then(|| (a.shape[1], b.shape[1]))
+                });
+                let k = widened_w.map_or(1.0, |(a, b)| (a as f32 / b as f32).sqrt());
+                for (d, &v) in w.p[dst].iter_mut().zip(&self.p[src]) {
+                    *d = v * k;
+                }
+                continue;
+            }
+            let (out, inp_old, inp_new) = (e.shape[0], old.shape[1], e.shape[1]);
+            let k = (inp_old as f32 / inp_new as f32).sqrt();
+            for r in 0..out {
+                for c in 0..inp_new {
+                    if let Some(o) = old_col(inp_old, c) {
+                        w.p[dst.start + r * inp_new + c] = self.p[src.start + r * inp_old + o] * k;
+                    }
+                }
+            }
+        }
+        w.target.clone_from(&w.p);
+        Ok(w)
     }
 
     /// `target <- tau p + (1 - tau) target`.
@@ -403,13 +466,17 @@ impl Learner {
             nbr_actions: t.critic_nbr_actions,
             ..ccfg.clone()
         };
+        // Its action columns are drawn from a stream of their own, and the rest is the plain
+        // critic's draw: the trainer's stream moves as without the option, so a run with it
+        // pre-trains the same clone from the same seed (a paired comparison, docs/RESULTS.md).
+        let mut extra = SplitMix64::new(rng.clone().next_u64() ^ 0x6E62_725F_6163_7473);
         let mut critic = |kind, name| {
-            let c = if kind == NetKind::Critic {
-                &qcfg
+            let plain = Slot::new(&ccfg, kind, name, t.critic_lr, t.grad_clip, rng)?;
+            if kind == NetKind::Critic && qcfg.nbr_actions {
+                plain.widened(&qcfg, &mut extra)
             } else {
-                &ccfg
-            };
-            Slot::new(c, kind, name, t.critic_lr, t.grad_clip, rng)
+                Ok(plain)
+            }
         };
         let (critic, critic2) = match algo {
             Algo::Trpo => (critic(NetKind::Value, "value")?, None),
@@ -729,6 +796,44 @@ pub(crate) mod tests {
             }
         }
         assert!(nbr_tokens(&l.critic.net, &obs, None).is_err());
+        // Paired with the plain critic: the same seed gives the same actor and leaves the
+        // trainer's stream where the plain learner leaves it; the critic's kept weights are the
+        // plain critic's, rescaled to the wider fan-in (`Slot::widened`).
+        for arch in [Arch::Transformer, Arch::Mlp] {
+            let (mut r1, mut r2) = (SplitMix64::new(9), SplitMix64::new(9));
+            let a = Learner::new(Algo::Td3, arch, 3, 25, &cfg.train, &mut r1).unwrap();
+            let b = Learner::new(Algo::Td3, arch, 3, 25, &t, &mut r2).unwrap();
+            assert_eq!(r1, r2, "{arch:?}: the trainer's stream moved differently");
+            assert_eq!(a.actor.p, b.actor.p);
+            let name = match arch {
+                Arch::Transformer => "critic2.enc.uav.v.weight",
+                Arch::Mlp => "critic2.enc.fc.weight",
+            };
+            let (ca, cb) = (a.critic2.as_ref().unwrap(), b.critic2.as_ref().unwrap());
+            let (ea, eb) = (
+                ca.net.table.get(name).unwrap(),
+                cb.net.table.get(name).unwrap(),
+            );
+            let (ia, ib) = (ea.shape[1], eb.shape[1]);
+            // Transformer: one token, 5 -> 7; mlp: M = 2 neighbour slots, 2 more each.
+            let tr = arch == Arch::Transformer;
+            assert_eq!(ib - ia, if tr { 2 } else { 4 });
+            let k = (ia as f32 / ib as f32).sqrt();
+            let (wa, wb) = (&ca.p[ea.range()], &cb.p[eb.range()]);
+            // The first feature and the last (the token's 5th; the mlp's last PoI feature)
+            // keep their weights.
+            let last = if tr { (4, 4) } else { (ia - 1, ib - 1) };
+            for (oa, ob) in [(0, 0), last] {
+                for r in 0..ea.shape[0] {
+                    assert_eq!(
+                        wb[r * ib + ob],
+                        wa[r * ia + oa] * k,
+                        "{arch:?} {name} row {r}"
+                    );
+                }
+            }
+            assert_eq!(cb.p, cb.target);
+        }
         assert!(nbr_tokens(&l.actor.net, &obs, None).unwrap().is_none());
         // Observation normalisation keeps what the critic computes on raw observations.
         let mut before = Vec::new();
