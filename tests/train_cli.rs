@@ -605,6 +605,26 @@ fn a_td3_run_whose_critics_read_their_neighbours_actions_is_deterministic_and_re
     }
     let cfg = std::fs::read_to_string(full.join("config.toml")).unwrap();
     assert!(cfg.contains("critic_nbr_actions = true"), "{cfg}");
+    // `--init` from it into plain critics: a one-line error naming the key, nothing written.
+    let init = tmp("nbr-init");
+    let mut a = train_args("td3", "2", &[], &init, false);
+    a.extend(
+        [
+            "--init",
+            full.join("checkpoints/iter-000006.safetensors")
+                .to_str()
+                .unwrap(),
+        ]
+        .map(String::from),
+    );
+    let o = bin().args(&a).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.trim().lines().count() == 1 && err.contains("train.critic_nbr_actions"),
+        "{err}"
+    );
+    assert!(!init.exists(), "--init's refusal wrote {}", init.display());
     for d in [full, plain] {
         let _ = std::fs::remove_dir_all(d);
     }

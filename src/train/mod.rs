@@ -632,8 +632,14 @@ fn init_from(l: &mut Learner, path: &Path, say: bool) -> Result<(), TrainError> 
                 }
                 Some((shape, _)) => {
                     return Err(ierr(format!(
-                        "`{}` has shape {shape:?}, this run needs {:?} (another --arch or network size)",
-                        e.name, e.shape
+                        "`{}` has shape {shape:?}, this run needs {:?} ({})",
+                        e.name,
+                        e.shape,
+                        if s.net.kind == nn::NetKind::Critic {
+                            "another --arch or network size, or train.critic_nbr_actions set otherwise"
+                        } else {
+                            "another --arch or network size"
+                        }
                     )))
                 }
                 None if log_std.as_ref() == Some(&e.range()) => {}
