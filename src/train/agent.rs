@@ -183,7 +183,7 @@ impl Slot {
             self.adam.cfg.clip_norm.unwrap_or(f64::INFINITY),
         );
         let mut w = Slot::new(cfg, self.net.kind, &self.net.prefix, lr, clip, rng)?;
-        w.adam = Adam::new(self.adam.cfg.clone(), w.p.len());
+        w.adam = Adam::new(self.adam.cfg, w.p.len());
         let (m, nd) = (cfg.nbr_slots(), cfg.nbr_dim());
         // The old input column a new one reads (`None`: a neighbour's action, new).
         let old_col = |inp_old: usize, c: usize| -> Option<usize> {
