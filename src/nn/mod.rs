@@ -190,7 +190,11 @@ impl NetConfig {
     /// Features of one neighbour token: 5, plus the neighbour's action with
     /// [`NetConfig::nbr_actions`].
     pub fn nbr_dim(&self) -> usize {
-        nbr_dim(self.nbr_actions)
+        if self.nbr_actions {
+            UAV_FEAT + ACT_DIM
+        } else {
+            UAV_FEAT
+        }
     }
 
     /// Neighbour slots M.
@@ -261,15 +265,6 @@ pub enum NnError {
     /// A network pass on the device failed (`--backend gpu`).
     #[error("device network: {0}")]
     Device(String),
-}
-
-/// Features of one neighbour token: [`UAV_FEAT`], plus [`ACT_DIM`] with the neighbour's action.
-pub const fn nbr_dim(with_actions: bool) -> usize {
-    if with_actions {
-        UAV_FEAT + ACT_DIM
-    } else {
-        UAV_FEAT
-    }
 }
 
 /// A borrowed observation batch in the layout of `docs/MODEL.md` (agent `b = e * n + i`).

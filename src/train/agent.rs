@@ -35,6 +35,8 @@ pub struct Slot {
     pub dev: Option<DevPasses>,
     /// The observation normalisation folded into `net`'s input linears (`train.obs_norm`).
     pub fold: Option<ObsFold>,
+    /// [`nbr_tokens`]' buffer, reused across passes (a critic with `nbr_actions`; else empty).
+    nbr_buf: Vec<f32>,
 }
 
 /// A slot's device passes, shared so that a clone of the learner (the NaN guard's last good
@@ -73,30 +75,41 @@ impl<T> std::fmt::Debug for FusedPasses<T> {
 }
 
 /// The neighbour tokens of a Q critic that reads its neighbours' actions
-/// ([`NetConfig::nbr_actions`], `train.critic_nbr_actions`): `obs.nbr_feat` `[B, M, 5]` with
-/// each neighbour's action from `act` (`[B, 2]`, whole slots: agent `e N + j` is UAV `j` of env
-/// `e`) appended, `[B, M, 7]`. Neighbour slot `s` of UAV `i` is UAV `j = s` if `s < i`, else
-/// `s + 1` (docs/MODEL.md); N = 1's padding slot reads zeros. `None` for every other network.
+/// ([`NetConfig::nbr_actions`], `train.critic_nbr_actions`), into `out`: `obs.nbr_feat`
+/// `[B, M, 5]` with each neighbour's action from `act` (`[B, 2]`, whole slots: agent `e N + j`
+/// is UAV `j` of env `e`) appended, `[B, M, 7]`. Neighbour slot `s` of UAV `i` is UAV `j = s`
+/// if `s < i`, else `s + 1` (docs/MODEL.md); N = 1's padding slot reads zeros. Returns false
+/// (and leaves `out` alone) for every other network.
 pub fn nbr_tokens(
     net: &Net,
     obs: &ObsBatch,
     act: Option<&[f32]>,
-) -> Result<Option<Vec<f32>>, NnError> {
+    out: &mut Vec<f32>,
+) -> Result<bool, NnError> {
     if !net.cfg.nbr_actions {
-        return Ok(None);
+        return Ok(false);
     }
     let (n, m) = (obs.n, crate::env::nbr_slots(obs.n));
     let b = obs.envs * n;
     let act = act.unwrap_or(&[]);
-    if act.len() != b * ACT_DIM || obs.nbr_feat.len() != b * m * UAV_FEAT {
-        return Err(NnError::Shape {
-            name: "actions (a critic reading its neighbours' actions)",
-            expected: b * ACT_DIM,
-            got: act.len(),
-        });
+    let shape = |name, expected, got| NnError::Shape {
+        name,
+        expected,
+        got,
+    };
+    if act.len() != b * ACT_DIM {
+        return Err(shape(
+            "actions (a critic reading its neighbours' actions)",
+            b * ACT_DIM,
+            act.len(),
+        ));
     }
-    let d = UAV_FEAT + ACT_DIM;
-    let mut out = vec![0f32; b * m * d];
+    if obs.nbr_feat.len() != b * m * UAV_FEAT {
+        return Err(shape("nbr_feat", b * m * UAV_FEAT, obs.nbr_feat.len()));
+    }
+    let d = net.cfg.nbr_dim();
+    out.clear();
+    out.resize(b * m * d, 0.0);
     for (agent, tokens) in out.chunks_exact_mut(m * d).enumerate() {
         let (e, i) = (agent / n, agent % n);
         for (s, tok) in tokens.chunks_exact_mut(d).enumerate() {
@@ -109,16 +122,17 @@ pub fn nbr_tokens(
             }
         }
     }
-    Ok(Some(out))
+    Ok(true)
 }
 
-/// `obs` as a pass reads it, with `nbr` ([`nbr_tokens`]) as its neighbour tokens when given.
-fn obs_ref<'a>(obs: &'a ObsBatch, nbr: Option<&'a [f32]>) -> ObsRef<'a, f32> {
+/// `obs` as `net`'s pass reads it, with `nbr` ([`nbr_tokens`]) as its neighbour tokens when
+/// given.
+fn obs_ref<'a>(net: &Net, obs: &'a ObsBatch, nbr: Option<&'a [f32]>) -> ObsRef<'a, f32> {
     let r: ObsRef<'a, f32> = obs.into();
     match nbr {
         Some(t) => ObsRef {
             nbr_feat: t,
-            nbr_dim: UAV_FEAT + ACT_DIM,
+            nbr_dim: net.cfg.nbr_dim(),
             ..r
         },
         None => r,
@@ -169,6 +183,7 @@ impl Slot {
             global_obs: false,
             dev: None,
             fold: None,
+            nbr_buf: Vec::new(),
         })
     }
 
@@ -176,14 +191,14 @@ impl Slot {
     /// input linears (`nbr_actions`: the neighbour tokens' 5 -> 7 features, the mlp's flat
     /// input alike): every kept weight is this slot's, rescaled from `U(+-1/sqrt(in))` to
     /// `U(+-1/sqrt(in'))` with its layer's bias, and every new input column is drawn from
-    /// `rng` with the same bound. Target = parameters; fresh Adam state.
-    fn widened(&self, cfg: &NetConfig, rng: &mut SplitMix64) -> Result<Self, NnError> {
-        let (lr, clip) = (
-            self.adam.cfg.lr,
-            self.adam.cfg.clip_norm.unwrap_or(f64::INFINITY),
-        );
+    /// `rng` with the same bound (Adam at `lr`, `clip` as [`Slot::new`]). Target = parameters.
+    fn widened(
+        &self,
+        cfg: &NetConfig,
+        (lr, clip): (f64, f64),
+        rng: &mut SplitMix64,
+    ) -> Result<Self, NnError> {
         let mut w = Slot::new(cfg, self.net.kind, &self.net.prefix, lr, clip, rng)?;
-        w.adam = Adam::new(self.adam.cfg, w.p.len());
         let (m, nd) = (cfg.nbr_slots(), cfg.nbr_dim());
         // The old input column a new one reads (`None`: a neighbour's action, new).
         let old_col = |inp_old: usize, c: usize| -> Option<usize> {
@@ -301,10 +316,10 @@ impl Slot {
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
         let (p, o) = self.pass_inputs(&self.p, obs);
-        let nbr = nbr_tokens(&self.net, &o, act)?;
+        let nbr = nbr_tokens(&self.net, &o, act, &mut self.nbr_buf)?.then_some(&self.nbr_buf[..]);
         let net = &self.net;
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.forward(net, &p, obs_ref(&o, nbr.as_deref()), act, out)
+            ps.forward(net, &p, obs_ref(net, &o, nbr), act, out)
         })
     }
 
@@ -331,10 +346,11 @@ impl Slot {
         out: &mut Vec<f32>,
     ) -> Result<(), NnError> {
         let (p, o) = self.pass_inputs(&self.target, obs);
-        let nbr = nbr_tokens(&self.target_net, &o, act)?;
+        let nbr =
+            nbr_tokens(&self.target_net, &o, act, &mut self.nbr_buf)?.then_some(&self.nbr_buf[..]);
         let net = &self.target_net;
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.forward(net, &p, obs_ref(&o, nbr.as_deref()), act, out)
+            ps.forward(net, &p, obs_ref(net, &o, nbr), act, out)
         })
     }
 
@@ -350,10 +366,10 @@ impl Slot {
         d_act: Option<&mut [f32]>,
     ) -> Result<(), NnError> {
         let (p, o) = self.pass_inputs(&self.p, obs);
-        let nbr = nbr_tokens(&self.net, &o, act)?;
+        let nbr = nbr_tokens(&self.net, &o, act, &mut self.nbr_buf)?.then_some(&self.nbr_buf[..]);
         let (net, g) = (&self.net, &mut self.grads);
         with_passes(&self.dev, &mut self.ws, |ps| {
-            ps.backward(net, &p, obs_ref(&o, nbr.as_deref()), act, d_out, g, d_act)
+            ps.backward(net, &p, obs_ref(net, &o, nbr), act, d_out, g, d_act)
         })
     }
 
@@ -473,7 +489,7 @@ impl Learner {
         let mut critic = |kind, name| {
             let plain = Slot::new(&ccfg, kind, name, t.critic_lr, t.grad_clip, rng)?;
             if kind == NetKind::Critic && qcfg.nbr_actions {
-                plain.widened(&qcfg, &mut extra)
+                plain.widened(&qcfg, (t.critic_lr, t.grad_clip), &mut extra)
             } else {
                 Ok(plain)
             }
@@ -558,6 +574,7 @@ impl Learner {
     /// between passes, one readback per update), which their updates take where the options
     /// allow (`train::ddpg::fused_applies`); PPO gets [`FusedPpo`] (one readback per minibatch
     /// step, `train::ppo::fused_applies`).
+    ///
     /// A Q critic that reads its neighbours' actions (`train.critic_nbr_actions`) keeps the
     /// CPU's passes (the device's attention reads tokens of at most 5 features) and the update
     /// then takes the per-pass path: the actor's passes run on the device, the critics' on the
@@ -776,9 +793,8 @@ pub(crate) mod tests {
         let mut l = Learner::new(Algo::Ddpg, Arch::Transformer, 3, 25, &t, &mut rng).unwrap();
         let (n, m) = (3, 2);
         let act: Vec<f32> = (0..4 * n * 2).map(|i| i as f32 / 100.0).collect();
-        let tok = nbr_tokens(&l.critic.net, &obs, Some(&act))
-            .unwrap()
-            .unwrap();
+        let mut tok = Vec::new();
+        assert!(nbr_tokens(&l.critic.net, &obs, Some(&act), &mut tok).unwrap());
         assert_eq!(tok.len(), 4 * n * m * 7);
         for e in 0..4 {
             for i in 0..n {
@@ -795,7 +811,8 @@ pub(crate) mod tests {
                 }
             }
         }
-        assert!(nbr_tokens(&l.critic.net, &obs, None).is_err());
+        let mut buf = Vec::new();
+        assert!(nbr_tokens(&l.critic.net, &obs, None, &mut buf).is_err());
         // Paired with the plain critic: the same seed gives the same actor and leaves the
         // trainer's stream where the plain learner leaves it; the critic's kept weights are the
         // plain critic's, rescaled to the wider fan-in (`Slot::widened`).
@@ -834,7 +851,7 @@ pub(crate) mod tests {
             }
             assert_eq!(cb.p, cb.target);
         }
-        assert!(nbr_tokens(&l.actor.net, &obs, None).unwrap().is_none());
+        assert!(!nbr_tokens(&l.actor.net, &obs, None, &mut buf).unwrap());
         // Observation normalisation keeps what the critic computes on raw observations.
         let mut before = Vec::new();
         l.critic.forward(&obs, Some(&act), &mut before).unwrap();
