@@ -312,6 +312,13 @@ pub struct TrainConfig {
     /// pre-training), as `ppo_penalty_scale` is PPO's; evaluations keep `env.penalty`. 1 = the
     /// paper's reward; the default 0.25 is the measured recipe (docs/RESULTS.md).
     pub offpolicy_penalty_scale: f32,
+    /// DDPG / TD3 / SAC: the penalty scale of the RL phase's rollouts and replay only, so the
+    /// learner can fine-tune on another reward than it pre-trained on (its expert episodes and
+    /// the critic's TD(1) pre-training keep `offpolicy_penalty_scale`, and so its start). Unset:
+    /// `offpolicy_penalty_scale` (read it through [`TrainConfig::offpolicy_rl_penalty`]); unset,
+    /// it is left out of the written config (TOML and JSON).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub offpolicy_rl_penalty_scale: Option<f32>,
     /// Every algorithm: running observation normalisation (per-feature mean / std of the
     /// observation, from the expert episodes, then every rollout), folded into the networks'
     /// input linears so saved actors read raw observations (docs/TRAINING.md).
@@ -363,6 +370,13 @@ impl TrainConfig {
     /// resolves it per algorithm).
     pub fn anchor(&self) -> f32 {
         self.anchor_weight.unwrap_or(0.0)
+    }
+
+    /// The RL phase's penalty scale of DDPG / TD3 / SAC (`train.offpolicy_rl_penalty_scale`;
+    /// unset: `offpolicy_penalty_scale`).
+    pub fn offpolicy_rl_penalty(&self) -> f32 {
+        self.offpolicy_rl_penalty_scale
+            .unwrap_or(self.offpolicy_penalty_scale)
     }
 
     /// The actor's learning rate (`train.actor_lr`; unset reads as [`ACTOR_LR`] here, `train`
@@ -440,6 +454,7 @@ impl Default for TrainConfig {
             ppo_value_warmup_iters: 0,
             ppo_penalty_scale: 0.25,
             offpolicy_penalty_scale: 0.25,
+            offpolicy_rl_penalty_scale: None,
             obs_norm: false,
             central_value: false,
             td3bc_alpha: 1.0,
@@ -696,6 +711,7 @@ impl Config {
             ("train.pretanh_penalty", t.pretanh_penalty),
             ("train.ppo_penalty_scale", t.ppo_penalty_scale),
             ("train.offpolicy_penalty_scale", t.offpolicy_penalty_scale),
+            ("train.offpolicy_rl_penalty_scale", t.offpolicy_rl_penalty()),
         ] {
             nonneg(k, v)?;
         }
@@ -909,6 +925,8 @@ fn defaults_tree() -> toml::Value {
     if let Some(t) = v.get_mut("train").and_then(toml::Value::as_table_mut) {
         t.entry("anchor_weight").or_insert(toml::Value::Float(0.0));
         t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));
+        t.entry("offpolicy_rl_penalty_scale")
+            .or_insert(toml::Value::Float(0.25));
     }
     v
 }

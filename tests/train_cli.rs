@@ -384,6 +384,18 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.offpolicy_penalty_scale",
         ),
         (
+            vec!["--set", "train.offpolicy_rl_penalty_scale=nan"],
+            "train.offpolicy_rl_penalty_scale",
+        ),
+        (
+            vec!["--set", "train.offpolicy_rl_penalty_scale=-0.5"],
+            "train.offpolicy_rl_penalty_scale",
+        ),
+        (
+            vec!["--set", "train.offpolicy_rl_penalty_scale=\"one\""],
+            "train.offpolicy_rl_penalty_scale",
+        ),
+        (
             vec!["--init", "/nonexistent/a.safetensors"],
             "/nonexistent/a.safetensors",
         ),
@@ -1085,6 +1097,53 @@ fn ppo_learns_on_the_scaled_penalty_and_evaluates_on_the_envs() {
 #[test]
 fn ddpg_learns_on_the_scaled_penalty_and_evaluates_on_the_envs() {
     learns_on_the_scaled_penalty("ddpg", "train.offpolicy_penalty_scale");
+}
+
+/// `train.offpolicy_rl_penalty_scale` changes the RL phase's reward and nothing before it: the
+/// same pre-training, clone and start, other rollout rewards; set to the pre-training's scale it
+/// is the default run (unset, the key is not written).
+#[test]
+fn the_rl_phase_penalty_scale_leaves_the_start_alone() {
+    let name = |s: &str| tmp(&format!("rlpen-{s}"));
+    let (dflt, same, paper) = (name("default"), name("same"), name("paper"));
+    let go = |sets: &[&str], out: &Path| {
+        ok(&bin()
+            .args(train_args("ddpg", "4", sets, out, false))
+            .output()
+            .unwrap())
+    };
+    go(&[], &dflt);
+    go(&["train.offpolicy_rl_penalty_scale=0.25"], &same);
+    go(&["train.offpolicy_rl_penalty_scale=1"], &paper);
+    let (a, b, c) = (
+        without_time(&log_lines(&dflt)),
+        without_time(&log_lines(&same)),
+        without_time(&log_lines(&paper)),
+    );
+    assert_eq!(a, b, "the explicit default changed the run");
+    let config = |d: &Path| std::fs::read_to_string(d.join("config.toml")).unwrap();
+    assert!(!config(&dflt).contains("offpolicy_rl_penalty_scale"));
+    assert!(config(&paper).contains("offpolicy_rl_penalty_scale = 1"));
+    // Pre-training (its losses, clone rounds and the start's evaluation) is the same run.
+    let before_rl = |l: &[serde_json::Value]| -> Vec<serde_json::Value> {
+        l.iter().filter(|v| v["phase"] != "rl").cloned().collect()
+    };
+    assert!(before_rl(&a).len() > 2, "{a:?}");
+    assert_eq!(before_rl(&a), before_rl(&c), "the start moved");
+    let rewards = |l: &[serde_json::Value]| -> Vec<f64> {
+        l.iter()
+            .filter_map(|v| v["charts/rollout_reward"].as_f64())
+            .collect()
+    };
+    assert_eq!(rewards(&a).len(), 4);
+    assert_ne!(
+        rewards(&a),
+        rewards(&c),
+        "the RL phase's reward did not change"
+    );
+    for d in [dflt, same, paper] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }
 
 /// The default (env.penalty 1, the algorithm's penalty scale 0.25) learns exactly what a run

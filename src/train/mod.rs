@@ -140,16 +140,28 @@ pub struct TrainSummary {
     pub env_steps: u64,
 }
 
+/// Which part of a run a learner's scenario is for ([`learner_config`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// Expert episodes and pre-training (DAgger rounds, the critic's TD(1) regression).
+    Pretrain,
+    /// The RL phase's rollouts and replay.
+    Rl,
+}
+
 /// The scenario as the learner sees it: `cfg` with the eq. 8 penalty scaled by
-/// `train.ppo_penalty_scale` (PPO) or `train.offpolicy_penalty_scale` (DDPG, TD3, SAC) in its
-/// rollouts, expert episodes and pre-training; TRPO learns on `cfg`'s. Evaluations, the
-/// `best.safetensors` pick and the closing table use `cfg` itself.
-pub fn learner_config(cfg: &Config, algo: Algo) -> Config {
+/// `train.ppo_penalty_scale` (PPO) or, for DDPG, TD3 and SAC, `train.offpolicy_penalty_scale` in
+/// pre-training and `train.offpolicy_rl_penalty_scale` (unset: the same) in the RL phase; TRPO
+/// learns on `cfg`'s. Evaluations, the `best.safetensors` pick and the closing table use `cfg`
+/// itself.
+pub fn learner_config(cfg: &Config, algo: Algo, stage: Stage) -> Config {
     let mut c = cfg.clone();
-    c.env.penalty *= match algo {
-        Algo::Ppo => cfg.train.ppo_penalty_scale,
-        Algo::Ddpg | Algo::Td3 | Algo::Sac => cfg.train.offpolicy_penalty_scale,
-        Algo::Trpo => 1.0,
+    let t = &cfg.train;
+    c.env.penalty *= match (algo, stage) {
+        (Algo::Ppo, _) => t.ppo_penalty_scale,
+        (Algo::Ddpg | Algo::Td3 | Algo::Sac, Stage::Pretrain) => t.offpolicy_penalty_scale,
+        (Algo::Ddpg | Algo::Td3 | Algo::Sac, Stage::Rl) => t.offpolicy_rl_penalty(),
+        (Algo::Trpo, _) => 1.0,
     };
     c
 }
@@ -204,7 +216,8 @@ fn setup_err(e: impl std::fmt::Display) -> TrainError {
 /// scenario, the run's config hash and paths, and the directory's lock (held until the run ends).
 struct Run {
     o: TrainOptions,
-    /// The scenario as the learner sees it ([`learner_config`]); evaluations use `o.cfg`.
+    /// The scenario the learner pre-trains on ([`learner_config`], [`Stage::Pretrain`]; the
+    /// rollouts hold the RL phase's); evaluations use `o.cfg`.
     learn: Config,
     p: Params,
     iters_per_ep: u32,
@@ -363,7 +376,7 @@ fn setup(o: &TrainOptions) -> Result<(Run, Rollouts), TrainError> {
             t.rollout_slots, cfg.env.slots
         )));
     }
-    let learn = learner_config(cfg, o.algo);
+    let learn = learner_config(cfg, o.algo, Stage::Pretrain);
     let p = Params::new(&learn);
     let (n, k) = (p.n, p.k);
     let iters_per_ep = cfg.env.slots / t.rollout_slots;
@@ -384,7 +397,12 @@ fn setup(o: &TrainOptions) -> Result<(Run, Rollouts), TrainError> {
         if let Some(path) = o.init.as_ref().filter(|_| !o.resume) {
             init_from(&mut probe, path, false)?;
         }
-        Rollouts::new(&o.backend, &learn, o.envs, &probe)?
+        Rollouts::new(
+            &o.backend,
+            &learner_config(cfg, o.algo, Stage::Rl),
+            o.envs,
+            &probe,
+        )?
     };
     // From here on the backend is the one that runs (`auto` resolved).
     let o = TrainOptions {
