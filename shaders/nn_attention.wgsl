@@ -39,7 +39,9 @@ struct AttnParams {
 
 const WG: u32 = 64u;
 const MAX_HEADS: u32 = 8u;
-const MAX_DE: u32 = 5u;
+// Token features: 4 (PoIs), 5 (neighbours), 7 (neighbours with their actions, a critic with
+// `train.critic_nbr_actions`).
+const MAX_DE: u32 = 7u;
 
 fn att_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * WG;
@@ -99,7 +101,7 @@ fn attn_fwd(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
         return;
     }
     cache[c0 + cs - 1u] = 1.0;
-    var qk: array<f32, 40>;
+    var qk: array<f32, 56>;
     for (var i = 0u; i < MAX_HEADS * MAX_DE; i++) {
         qk[i] = 0.0;
     }
@@ -200,8 +202,8 @@ fn attn_bwd_agent(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
         }
     }
     for (var h = 0u; h < A.heads; h++) {
-        var deb: array<f32, 5>;
-        var dqk: array<f32, 5>;
+        var deb: array<f32, 7>;
+        var dqk: array<f32, 7>;
         for (var f = 0u; f < MAX_DE; f++) {
             deb[f] = 0.0;
             dqk[f] = 0.0;

@@ -33,7 +33,11 @@ fn cfg(algo: Algo, central: bool) -> Config {
 
 /// A learner after one CPU rollout of `envs` envs, the replay it filled and the rng after it.
 fn setup(algo: Algo, central: bool, envs: usize) -> (Config, Learner, Replay, SplitMix64) {
-    let cfg = cfg(algo, central);
+    setup_cfg(algo, cfg(algo, central), envs)
+}
+
+/// [`setup`] on a given config.
+fn setup_cfg(algo: Algo, cfg: Config, envs: usize) -> (Config, Learner, Replay, SplitMix64) {
     let (n, k) = (cfg.env.num_uavs as usize, cfg.env.num_pois as usize);
     let mut rng = SplitMix64::new(11);
     let mut l = Learner::new(algo, Arch::Transformer, n, k, &cfg.train, &mut rng).unwrap();
@@ -166,6 +170,58 @@ fn one_update_of_every_algorithm_on_the_device_matches_the_cpu() {
         let (mut again, mut ra) = (l0.clone(), rng0);
         again.use_device(&ctx).unwrap();
         update(&cfg, &mut again, &replay, &mut ra, envs);
+        for (a, b) in again.slots().iter().zip(gpu.slots()) {
+            assert!(
+                a.p == b.p && a.target == b.target,
+                "{algo:?} not deterministic"
+            );
+        }
+    }
+}
+
+/// Critics that read their neighbours' actions (`train.critic_nbr_actions`, 7-feature neighbour
+/// tokens) run their passes on the device as well, through the per-pass path (no fused update):
+/// one update of DDPG, TD3 and SAC matches the CPU's within [`TOL`], every critic's passes
+/// read back from the device, and the device update is deterministic.
+#[test]
+fn critics_reading_their_neighbours_actions_update_on_the_device_as_on_the_cpu() {
+    let Some(ctx) =
+        common::gpu("critics_reading_their_neighbours_actions_update_on_the_device_as_on_the_cpu")
+    else {
+        return;
+    };
+    let envs = 6;
+    for algo in [Algo::Ddpg, Algo::Td3, Algo::Sac] {
+        let mut c = cfg(algo, false);
+        c.train.critic_nbr_actions = true;
+        c.train.td3bc_alpha = if algo == Algo::Sac { 0.0 } else { 1.0 };
+        let (cfg, l0, replay, rng0) = setup_cfg(algo, c, envs);
+        assert_eq!(l0.critic.net.cfg.nbr_dim(), 7);
+        let (mut cpu, mut rc) = (l0.clone(), rng0);
+        let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
+        let after = rc.below(1 << 40);
+        let run = || {
+            let (mut gpu, mut rg) = (l0.clone(), rng0);
+            gpu.use_device(&ctx).unwrap();
+            let lg = update(&cfg, &mut gpu, &replay, &mut rg, envs);
+            assert_eq!(after, rg.below(1 << 40), "{algo:?}");
+            (gpu, lg)
+        };
+        let (gpu, lg) = run();
+        assert!(gpu.fused.is_none(), "{algo:?}: a fused update was attached");
+        for s in gpu.slots() {
+            let t = s.transfers().expect("every slot's passes on the device");
+            if s.net.cfg.nbr_actions {
+                assert!(t.readbacks > 0, "{algo:?} {}: {t:?}", s.net.prefix);
+            }
+        }
+        let worst = check_tensors(&format!("{algo:?} nbr"), &cpu, &gpu, &l0, TOL);
+        check_losses(&format!("{algo:?} nbr"), &lc, &lg, None);
+        println!(
+            "{algo:?} with the neighbours' actions: worst tensor {} at {:.2e} of its step",
+            worst.1, worst.0
+        );
+        let (again, _) = run();
         for (a, b) in again.slots().iter().zip(gpu.slots()) {
             assert!(
                 a.p == b.p && a.target == b.target,

@@ -81,6 +81,9 @@ fn cases(rng: &mut StdRng) -> Vec<Case> {
         case(rng, 1, 1, 1, 5, false, 1.0),
         case(rng, 7, 1, 5, 5, false, 0.5),
         case(rng, 303, 1, 5, 5, false, 0.0),
+        // Neighbour tokens with the neighbours' actions (`train.critic_nbr_actions`).
+        case(rng, 1, 1, 1, 7, false, 1.0),
+        case(rng, 66, 1, 5, 7, false, 0.6),
         case(rng, 66, 6, 100, 4, true, 0.6),
         case(rng, 3072, 6, 100, 4, true, 0.7),
     ]

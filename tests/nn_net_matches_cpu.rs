@@ -26,11 +26,34 @@ fn nn_net_matches_cpu() {
     };
     let mut rng = StdRng::seed_from_u64(31);
     for &(envs, n, k) in &[(1usize, 1usize, 1usize), (7, 3, 25), (512, 6, 100)] {
-        for kind in [NetKind::Actor, NetKind::Critic] {
-            let cfg = NetConfig::paper(Arch::Transformer, n, k);
+        // The Q critic also with its neighbours' actions in the neighbour tokens
+        // (`train.critic_nbr_actions`: 7 features, the device's widest).
+        for (kind, nbr_actions) in [
+            (NetKind::Actor, false),
+            (NetKind::Critic, false),
+            (NetKind::Critic, true),
+        ] {
+            let cfg = NetConfig {
+                nbr_actions,
+                ..NetConfig::paper(Arch::Transformer, n, k)
+            };
+            // The 7-feature case draws from a stream of its own, so the other cases keep theirs.
+            let mut own = StdRng::seed_from_u64(37 + envs as u64);
+            let rng = if nbr_actions { &mut own } else { &mut rng };
             let net = Net::new(&cfg, kind, "net").expect("net");
-            let p: Vec<f32> = net.init_params(&mut rng);
-            let mut obs = Obs::<f32>::random(envs, n, k, 0.6, &mut rng);
+            let p: Vec<f32> = net.init_params(rng);
+            let mut obs = Obs::<f32>::random(envs, n, k, 0.6, rng);
+            if nbr_actions {
+                obs.nbr_dim = 7;
+                obs.nbr_feat = obs
+                    .nbr_feat
+                    .chunks_exact(5)
+                    .flat_map(|t| {
+                        let a = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+                        t.iter().copied().chain(a).collect::<Vec<f32>>()
+                    })
+                    .collect();
+            }
             let m = obs.m;
             obs.nbr_mask[..m].fill(0.0);
             obs.poi_mask[..k].fill(0.0);
@@ -66,7 +89,7 @@ fn nn_net_matches_cpu() {
             g.forward(&ctx).expect("gpu fwd");
             let mut got = vec![0.0; want.len()];
             g.read_out(&ctx, &mut got).expect("read");
-            let what = format!("E={envs} N={n} K={k} {kind:?}");
+            let what = format!("E={envs} N={n} K={k} {kind:?} nbr_actions={nbr_actions}");
             // f32 on both sides, different summation order and fused multiply-adds on the
             // device; a wrong index or mask is O(1).
             let e = rel(&got, &want);

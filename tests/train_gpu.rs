@@ -620,17 +620,18 @@ fn crr_trains_on_the_device_through_the_per_pass_path_like_the_cpu() {
 }
 
 #[test]
-fn critics_reading_their_neighbours_actions_train_on_the_host_beside_the_device_actor() {
+fn critics_reading_their_neighbours_actions_train_on_the_device_without_the_fused_update() {
     if common::gpu(
-        "critics_reading_their_neighbours_actions_train_on_the_host_beside_the_device_actor",
+        "critics_reading_their_neighbours_actions_train_on_the_device_without_the_fused_update",
     )
     .is_none()
     {
         return;
     }
-    // `train.critic_nbr_actions`: the device's attention reads at most 5 features per token,
-    // so `Learner::use_device` leaves the critics' passes on the host and the update takes the
-    // per-pass path; the run is still deterministic, and its critics learn (finite losses).
+    // `train.critic_nbr_actions`: the critics' passes run on the device with 7-feature
+    // neighbour tokens built on the host, and the update takes the per-pass path (the fused
+    // update does not build those tokens); the run is deterministic, and its critics learn
+    // (finite losses). One update against the CPU's: tests/learn_gpu_matches_cpu.rs.
     let set = ["--set", "train.critic_nbr_actions=true"];
     for algo in ["ddpg", "sac"] {
         let (a, b) = (tmp(&format!("nbr-{algo}-a")), tmp(&format!("nbr-{algo}-b")));

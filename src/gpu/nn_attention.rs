@@ -48,7 +48,7 @@ impl AttentionGpu {
     pub fn new(ctx: &GpuContext, a: AttnDims) -> Result<Self, GpuError> {
         let ok = a.b > 0
             && a.n > 0
-            && (a.de == 4 || a.de == 5)
+            && matches!(a.de, 4 | 5 | 7)
             && a.heads > 0
             && a.heads <= MAX_HEADS
             && a.d == a.heads * a.dh

@@ -88,7 +88,7 @@ impl GpuNet {
             layers,
             lin_q: LinearGpu::new(ctx, b, 5, d, Act::None)?,
             lin_s: LinearGpu::new(ctx, b, 5, d, Act::None)?,
-            att_u: AttentionGpu::new(ctx, dims(c.nbr_slots(), 5, false))?,
+            att_u: AttentionGpu::new(ctx, dims(c.nbr_slots(), c.nbr_dim(), false))?,
             att_p: AttentionGpu::new(ctx, dims(c.pois, 4, true))?,
             fc1: LinearGpu::new(ctx, b, net.z_dim() + ai, c.hidden, Act::Relu)?,
             fc2: LinearGpu::new(ctx, b, c.hidden, net.out_dim(), out_act)?,
@@ -243,6 +243,13 @@ impl GpuNet {
             return Err(bad(format!(
                 "batch {}x{} with {} PoIs, expected {}x{} with {}",
                 obs.envs, obs.n, obs.k, self.envs, c.n_uavs, c.pois
+            )));
+        }
+        if obs.nbr_dim != c.nbr_dim() {
+            return Err(bad(format!(
+                "neighbour tokens of {} features, the network reads {}",
+                obs.nbr_dim,
+                c.nbr_dim()
             )));
         }
         let ai = self.net.act_in();

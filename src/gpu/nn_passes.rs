@@ -54,7 +54,7 @@ pub fn max_chunk_envs(net: &Net, max_binding: u64) -> usize {
         shared,
     };
     let (u, p) = (
-        dims(c.nbr_slots(), UAV_FEAT, false),
+        dims(c.nbr_slots(), c.nbr_dim(), false),
         dims(c.pois, POI_FEAT, true),
     );
     let per_agent = [
@@ -62,7 +62,7 @@ pub fn max_chunk_envs(net: &Net, max_binding: u64) -> usize {
         u.tmp_stride(),
         p.cache_stride(),
         p.tmp_stride(),
-        c.nbr_slots() * UAV_FEAT,
+        c.nbr_slots() * c.nbr_dim(),
         net.z_dim() + net.act_in(),
         c.hidden,
         d,
@@ -81,15 +81,6 @@ impl GpuPasses {
             return Err(GpuError::Invalid {
                 what: "GpuPasses".into(),
                 reason: "only the transformer networks run on the device".into(),
-            });
-        }
-        if net.cfg.nbr_actions {
-            // `nn_attention.wgsl` reads tokens of at most 5 features (`MAX_DE`).
-            return Err(GpuError::Invalid {
-                what: "GpuPasses".into(),
-                reason:
-                    "a critic reading its neighbours' actions (7-feature tokens) runs on the CPU"
-                        .into(),
             });
         }
         Ok(Self {

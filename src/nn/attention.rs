@@ -291,6 +291,10 @@ fn compact<T: Real>(mask: &[T], idx: &mut [u32]) -> usize {
 /// Largest number of heads (fixed-size per-head arrays on the stack).
 pub const MAX_HEADS: usize = 8;
 
+/// Most features per entity token in the shader's twins (`MAX_DE` of `nn_attention.wgsl`): 4
+/// (PoIs), 5 (neighbours), 7 (neighbours with their actions, `NetConfig::nbr_actions`).
+pub const MAX_DE: usize = 7;
+
 // ------------------------------------------------------------------------------------------
 // CPU twins of `shaders/nn_attention.wgsl`: the whole batch for one entity type, the loops of
 // one shader thread per agent (or per parameter for `attn_bwd_weight`). The parameter block
@@ -382,7 +386,7 @@ pub fn attn_fwd(
             continue;
         }
         cache[c0 + cs - 1] = 1.0;
-        let mut qk = [0.0f32; MAX_HEADS * 5];
+        let mut qk = [0.0f32; MAX_HEADS * MAX_DE];
         for h in 0..a.heads {
             for r in 0..a.dh {
                 let row = h * a.dh + r;
@@ -477,8 +481,8 @@ pub fn attn_bwd_agent(
             }
         }
         for h in 0..a.heads {
-            let mut deb = [0.0f32; 5];
-            let mut dqk = [0.0f32; 5];
+            let mut deb = [0.0f32; MAX_DE];
+            let mut dqk = [0.0f32; MAX_DE];
             for r in 0..a.dh {
                 let row = h * a.dh + r;
                 for f in 0..de {

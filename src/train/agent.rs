@@ -575,22 +575,20 @@ impl Learner {
     /// allow (`train::ddpg::fused_applies`); PPO gets [`FusedPpo`] (one readback per minibatch
     /// step, `train::ppo::fused_applies`).
     ///
-    /// A Q critic that reads its neighbours' actions (`train.critic_nbr_actions`) keeps the
-    /// CPU's passes (the device's attention reads tokens of at most 5 features) and the update
-    /// then takes the per-pass path: the actor's passes run on the device, the critics' on the
-    /// host.
+    /// A Q critic that reads its neighbours' actions (`train.critic_nbr_actions`) has its
+    /// passes on the device too (7-feature neighbour tokens, built on the host by
+    /// [`nbr_tokens`]), but no fused update: [`FusedQ`] copies the actors' actions into the
+    /// critics' own action inputs on the device, not into the neighbour tokens, so the update
+    /// takes the per-pass path.
     pub fn use_device(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
-        let mut host_critic = false;
+        let mut nbr_critic = false;
         for s in self.slots_mut() {
-            if s.net.cfg.nbr_actions {
-                host_critic = true;
-                continue;
-            }
+            nbr_critic |= s.net.cfg.nbr_actions;
             s.dev = Some(DevPasses(Arc::new(Mutex::new(GpuPasses::new(
                 ctx, &s.net,
             )?))));
         }
-        if matches!(self.algo, Algo::Ddpg | Algo::Td3 | Algo::Sac) && !host_critic {
+        if matches!(self.algo, Algo::Ddpg | Algo::Td3 | Algo::Sac) && !nbr_critic {
             self.fused = Some(FusedPasses(Arc::new(Mutex::new(FusedQ::new(ctx)))));
         }
         if self.algo == Algo::Ppo {
