@@ -101,7 +101,7 @@ fn attn_fwd(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
         return;
     }
     cache[c0 + cs - 1u] = 1.0;
-    var qk: array<f32, 56>;
+    var qk: array<f32, MAX_HEADS * MAX_DE>;
     for (var i = 0u; i < MAX_HEADS * MAX_DE; i++) {
         qk[i] = 0.0;
     }
@@ -114,7 +114,7 @@ fn attn_fwd(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
             }
         }
     }
-    var smax: array<f32, 8>;
+    var smax: array<f32, MAX_HEADS>;
     for (var h = 0u; h < MAX_HEADS; h++) {
         smax[h] = -3.0e38;
     }
@@ -202,8 +202,8 @@ fn attn_bwd_agent(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
         }
     }
     for (var h = 0u; h < A.heads; h++) {
-        var deb: array<f32, 7>;
-        var dqk: array<f32, 7>;
+        var deb: array<f32, MAX_DE>;
+        var dqk: array<f32, MAX_DE>;
         for (var f = 0u; f < MAX_DE; f++) {
             deb[f] = 0.0;
             dqk[f] = 0.0;
