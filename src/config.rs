@@ -264,6 +264,13 @@ pub struct TrainConfig {
     /// cloning and after each DAgger round and keep the best one by ACS x fairness (the score
     /// `best.safetensors` keeps), instead of the last round's (default on, our recipe).
     pub bc_select_by_eval: bool,
+    /// With `bc_select_by_eval`: the first seed of the episodes the pick evaluates the clones
+    /// on (`eval_episodes` of them). Unset: `eval_seed`, so the start's logged evaluation is
+    /// the best of the candidates on the very episodes it is scored on, and every later
+    /// evaluation is compared with a maximum (docs/TRAINING.md). Set, the pick's episodes
+    /// must not overlap the evaluation's. Unset, it is left out of the written config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bc_select_seed: Option<u64>,
     /// DDPG / TD3 / SAC: n-step returns (1 = the paper's one-step target): the critic's target
     /// is `sum_{j<m} gamma^j r_j + gamma^m (1 - done) Q'(s_m, .)`, `m <= n_step` slots of the
     /// same env, cut at the episode's end and at the newest record.
@@ -349,6 +356,19 @@ pub struct TrainConfig {
     /// action only. The critics' passes run on the CPU (docs/TRAINING.md). false = the paper's
     /// critic `Q(o_i, a_i)`.
     pub critic_nbr_actions: bool,
+    /// DDPG / TD3 / SAC: weight `w` of a potential-based shaping of the RL phase's reward
+    /// against lost links (Ng et al. 1999): each UAV's potential is `-w min(1, max(0, d /
+    /// r_comm - link_margin))`, `d` its distance to the nearest other UAV alive, and the learner's
+    /// reward of a step is `r + gamma' Phi(s') - Phi(s)` (`gamma'` the target's bootstrap
+    /// discount, `Phi(s') = 0` at the episode's end), so the critic sees the approach to the
+    /// link boundary in the step's own reward. Pre-training, the logs and every evaluation keep
+    /// eq. 8. Unset (or 0): none, and the key is left out of the written config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub link_shaping: Option<f32>,
+    /// The fraction of `env.comm_range_m` at which `link_shaping`'s potential starts to fall
+    /// (in [0, 1]; unset: [`LINK_MARGIN`]). Unset, it is left out of the written config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub link_margin: Option<f32>,
 }
 
 impl TrainConfig {
@@ -379,6 +399,12 @@ impl TrainConfig {
             .unwrap_or(self.offpolicy_penalty_scale)
     }
 
+    /// `train.link_shaping`'s weight and margin, `None` when the shaping is off (unset or 0).
+    pub fn link_shaping(&self) -> Option<(f32, f32)> {
+        let w = self.link_shaping.unwrap_or(0.0);
+        (w > 0.0).then(|| (w, self.link_margin.unwrap_or(LINK_MARGIN)))
+    }
+
     /// The actor's learning rate (`train.actor_lr`; unset reads as [`ACTOR_LR`] here, `train`
     /// first resolves it per algorithm).
     pub fn actor_lr(&self) -> f64 {
@@ -400,6 +426,11 @@ pub const FINE_TUNE_ACTOR_LR: f64 = 3e-5;
 /// the pre-trained start on the paper's scenario (1 of 5 seeds above it) and anchored at 4 it
 /// improves in 5 of 5 (docs/RESULTS.md, "DDPG with TD3+BC").
 pub const SAC_ANCHOR_WEIGHT: f32 = 4.0;
+
+/// `train.link_margin` when the key is unset: `link_shaping`'s potential starts to fall at
+/// 0.8 `env.comm_range_m` (400 m of the paper's 500), about one slot of two UAVs flying apart
+/// at `v_max` (2 x 25 m/s x 5 s = 250 m) before the link is lost.
+pub const LINK_MARGIN: f32 = 0.8;
 
 impl Default for TrainConfig {
     fn default() -> Self {
@@ -439,6 +470,7 @@ impl Default for TrainConfig {
             bc_batch_slots: 16,
             bc_dagger_rounds: 10,
             bc_select_by_eval: true,
+            bc_select_seed: None,
             n_step: 1,
             anchor_weight: None,
             gae_lambda: 0.95,
@@ -462,6 +494,8 @@ impl Default for TrainConfig {
             pretanh_penalty: 0.0,
             crr: false,
             critic_nbr_actions: false,
+            link_shaping: None,
+            link_margin: None,
         }
     }
 }
@@ -712,8 +746,22 @@ impl Config {
             ("train.ppo_penalty_scale", t.ppo_penalty_scale),
             ("train.offpolicy_penalty_scale", t.offpolicy_penalty_scale),
             ("train.offpolicy_rl_penalty_scale", t.offpolicy_rl_penalty()),
+            ("train.link_shaping", t.link_shaping.unwrap_or(0.0)),
         ] {
             nonneg(k, v)?;
+        }
+        if let Some(sel) = t.bc_select_seed {
+            let ne = t.eval_episodes as u64;
+            if sel < t.eval_seed.saturating_add(ne) && t.eval_seed < sel.saturating_add(ne) {
+                return Err(key_err(
+                    "train.bc_select_seed",
+                    format!(
+                        "its {ne} episodes from {sel} overlap the evaluation's from \
+                         train.eval_seed = {}",
+                        t.eval_seed
+                    ),
+                ));
+            }
         }
         if t.bc_dagger_rounds > 32 {
             return Err(key_err("train.bc_dagger_rounds", "must be in 0..=32"));
@@ -721,6 +769,7 @@ impl Config {
         for (k, v) in [
             ("train.trpo_lambda", t.trpo_lambda),
             ("train.gae_lambda", t.gae_lambda),
+            ("train.link_margin", t.link_margin.unwrap_or(LINK_MARGIN)),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(key_err(k, format!("must be in [0, 1], got {v}")));
@@ -927,6 +976,11 @@ fn defaults_tree() -> toml::Value {
         t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));
         t.entry("offpolicy_rl_penalty_scale")
             .or_insert(toml::Value::Float(0.25));
+        t.entry("link_shaping").or_insert(toml::Value::Float(0.0));
+        t.entry("bc_select_seed")
+            .or_insert(toml::Value::Integer(3_000_000));
+        t.entry("link_margin")
+            .or_insert(toml::Value::Float(LINK_MARGIN as f64));
     }
     v
 }

@@ -396,6 +396,29 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.offpolicy_rl_penalty_scale",
         ),
         (
+            vec!["--set", "train.link_shaping=nan"],
+            "train.link_shaping",
+        ),
+        (vec!["--set", "train.link_shaping=-1"], "train.link_shaping"),
+        (
+            vec!["--set", "train.link_shaping=\"strong\""],
+            "train.link_shaping",
+        ),
+        (vec!["--set", "train.link_margin=1.5"], "train.link_margin"),
+        (vec!["--set", "train.link_margin=nan"], "train.link_margin"),
+        (
+            vec!["--set", "train.bc_select_seed=1000001"],
+            "train.bc_select_seed",
+        ),
+        (
+            vec!["--set", "train.bc_select_seed=-3"],
+            "train.bc_select_seed",
+        ),
+        (
+            vec!["--set", "train.bc_select_seed=2.5"],
+            "train.bc_select_seed",
+        ),
+        (
             vec!["--init", "/nonexistent/a.safetensors"],
             "/nonexistent/a.safetensors",
         ),
@@ -1222,4 +1245,123 @@ fn learns_on_the_scaled_penalty(algo: &str, key: &str) {
     for d in [dflt, env025, paper, ev] {
         let _ = std::fs::remove_dir_all(d);
     }
+}
+
+/// `train.link_shaping` reshapes the RL phase's update and nothing before it: the same
+/// pre-training, clone and start; 0 is the default run (unset, neither key is written).
+#[test]
+fn link_shaping_leaves_the_start_alone_and_changes_the_update() {
+    let name = |s: &str| tmp(&format!("linkshape-{s}"));
+    let (dflt, zero, on) = (name("default"), name("zero"), name("on"));
+    let go = |sets: &[&str], out: &Path| {
+        ok(&bin()
+            .args(train_args("ddpg", "4", sets, out, false))
+            .output()
+            .unwrap())
+    };
+    go(&[], &dflt);
+    go(&["train.link_shaping=0"], &zero);
+    // The small scenario's UAVs stay well within 500 m: the ramp starts at 25 m here.
+    go(&["train.link_shaping=1", "train.link_margin=0.05"], &on);
+    let (a, b, c) = (
+        without_time(&log_lines(&dflt)),
+        without_time(&log_lines(&zero)),
+        without_time(&log_lines(&on)),
+    );
+    assert_eq!(a, b, "link_shaping = 0 changed the run");
+    let config = |d: &Path| std::fs::read_to_string(d.join("config.toml")).unwrap();
+    assert!(!config(&dflt).contains("link_"));
+    assert!(config(&on).contains("link_shaping = 1"));
+    assert!(config(&on).contains("link_margin = 0.05"));
+    let before_rl = |l: &[serde_json::Value]| -> Vec<serde_json::Value> {
+        l.iter().filter(|v| v["phase"] != "rl").cloned().collect()
+    };
+    assert!(before_rl(&a).len() > 2, "{a:?}");
+    assert_eq!(before_rl(&a), before_rl(&c), "the start moved");
+    let critic = |l: &[serde_json::Value]| -> Vec<f64> {
+        l.iter()
+            .filter_map(|v| v["losses/critic"].as_f64())
+            .collect()
+    };
+    assert!(!critic(&a).is_empty(), "{a:?}");
+    assert_ne!(
+        critic(&a),
+        critic(&c),
+        "the shaping did not reach the update"
+    );
+}
+
+/// `train.bc_select_seed` moves the clone pick's evaluations to episodes of their own: the
+/// clones are the same (every loss line is the default's), each is judged on the episodes a run
+/// with `train.eval_seed` there judges it on, and the start's evaluation stays on the
+/// evaluation's episodes. Unset, the key is not written.
+#[test]
+fn the_clone_pick_can_judge_on_episodes_of_its_own() {
+    let name = |s: &str| tmp(&format!("bcsel-{s}"));
+    let (dflt, sel, moved) = (name("default"), name("sel"), name("moved"));
+    let go = |sets: &[&str], out: &Path| {
+        ok(&bin()
+            .args(train_args("ppo", "2", sets, out, false))
+            .output()
+            .unwrap())
+    };
+    go(&[], &dflt);
+    go(&["train.bc_select_seed=3000000"], &sel);
+    go(&["train.eval_seed=3000000"], &moved);
+    let (a, b, c) = (
+        without_time(&log_lines(&dflt)),
+        without_time(&log_lines(&sel)),
+        without_time(&log_lines(&moved)),
+    );
+    let config = |d: &Path| std::fs::read_to_string(d.join("config.toml")).unwrap();
+    assert!(!config(&dflt).contains("bc_select_seed"));
+    assert!(config(&sel).contains("bc_select_seed = 3000000"));
+    let part = |l: &[serde_json::Value], clone: bool| -> Vec<serde_json::Value> {
+        l.iter()
+            .filter(|v| v["phase"] == "pretrain" && v.get("charts/clone_round").is_some() == clone)
+            .cloned()
+            .collect()
+    };
+    // The same cloning and DAgger rounds (the rounds follow the latest clone, not the pick).
+    assert!(part(&a, false).len() > 4, "{a:?}");
+    assert_eq!(part(&a, false), part(&b, false));
+    // Five candidates (the clone and 4 rounds), judged where `eval_seed = 3000000` judges them.
+    assert_eq!(part(&b, true).len(), 5);
+    assert_eq!(part(&b, true), part(&c, true));
+    assert_ne!(
+        part(&a, true),
+        part(&b, true),
+        "the pick's episodes did not move"
+    );
+    // The start is evaluated on the evaluation's episodes: where the pick is the same clone,
+    // its line is the default's.
+    let start = |l: &[serde_json::Value]| -> serde_json::Value {
+        l.iter()
+            .find(|v| v["phase"] == "pretrain" && v.get("charts/eval_acs").is_some())
+            .cloned()
+            .unwrap()
+    };
+    let picked = |l: &[serde_json::Value]| -> u64 {
+        let clones = part(l, true);
+        let score = |v: &serde_json::Value| {
+            v["charts/clone_acs"].as_f64().unwrap() * v["charts/clone_fairness"].as_f64().unwrap()
+        };
+        let mut best = 0;
+        for (i, v) in clones.iter().enumerate() {
+            if score(v) > score(&clones[best]) {
+                best = i;
+            }
+        }
+        clones[best]["charts/clone_round"].as_u64().unwrap()
+    };
+    if picked(&a) == picked(&b) {
+        assert_eq!(start(&a), start(&b));
+    } else {
+        assert_ne!(start(&a), start(&b));
+    }
+    assert_ne!(
+        start(&b),
+        start(&c),
+        "the start was evaluated on the pick's episodes"
+    );
 }

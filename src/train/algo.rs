@@ -129,6 +129,9 @@ pub fn update(
             for _ in 0..t.updates_per_iter {
                 let n_step = (t.n_step as usize, c.envs, t.gamma);
                 batch.sample_n(replay, c.p, t.batch_slots as usize, n_step, rng);
+                if let Some(shaping) = t.link_shaping() {
+                    batch.shape_links(replay, c.p.r_comm2.sqrt(), shaping, t.gamma);
+                }
                 let f = l.reward_factor();
                 if f != 1.0 {
                     batch.rew.iter_mut().for_each(|r| *r *= f);

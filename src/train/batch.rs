@@ -120,6 +120,34 @@ impl Batch {
         self.last = last;
     }
 
+    /// Adds `train.link_shaping`'s potential-based term to the sampled rewards: per agent
+    /// `w (ramp(s) - gamma' (1 - done) ramp(s'))` ([`Replay::link_ramp`]; the potential is `-w
+    /// ramp`), `s` the sampled slot's state, `s'` the bootstrap state of its target and `gamma'`
+    /// its discount, so an m-step return gets the telescoped sum of its m one-step terms.
+    pub fn shape_links(
+        &mut self,
+        replay: &Replay,
+        r_comm: f32,
+        (w, margin): (f32, f32),
+        gamma: f32,
+    ) {
+        let n = self.n;
+        let (mut before, mut after) = (vec![0f32; n], vec![0f32; n]);
+        for (r, &s) in self.idx.iter().enumerate() {
+            let boot = if self.disc.is_empty() {
+                s
+            } else {
+                self.last[r]
+            };
+            let g = self.discount(r * n, gamma) * (1.0 - self.done[r]);
+            replay.link_ramp(s, false, r_comm, margin, &mut before);
+            replay.link_ramp(boot, true, r_comm, margin, &mut after);
+            for i in 0..n {
+                self.rew[r * n + i] += w * (before[i] - g * after[i]);
+            }
+        }
+    }
+
     /// The bootstrap discount of agent `b`'s target (`gamma` for one-step batches).
     #[inline]
     pub fn discount(&self, b: usize, gamma: f32) -> f32 {
@@ -166,6 +194,95 @@ impl Batch {
                  the update runs on the host"
                     .into(),
             )),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::env::EnvBatch;
+
+    /// The shaping of an m-step return is the discounted sum of its m one-step shapings (the
+    /// potentials telescope), and a target that ends the episode has no potential after it.
+    #[test]
+    fn link_shaping_telescopes_over_n_step_returns_and_stops_at_the_episode_end() {
+        let s: Vec<String> = ["env.num_uavs=3", "env.num_pois=25", "env.slots=8"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        // A small comm range, so the UAVs' random walk crosses the ramp.
+        let mut c = Config::load(None, &s).unwrap();
+        c.env.comm_range_m = 60.0;
+        let p = Params::new(&c);
+        let (envs, n) = (2, 3);
+        let mut env = EnvBatch::new(&c, envs);
+        env.reset(&[7, 8]);
+        let cap = envs * 8;
+        let mut r =
+            Replay::with_bytes(3, 25, (Replay::bytes_per_slot(3, 25) * cap) as u64, envs).unwrap();
+        let mut pol = crate::policy::baseline("random").unwrap();
+        pol.reset(&env);
+        let mut a = vec![0f32; envs * n * 2];
+        for _ in 0..8 {
+            pol.act(&env, &mut a);
+            let base = r.begin_slot(&env);
+            env.step(&a);
+            r.end_slot(&env, base, &a);
+        }
+        let (g, w, margin, rc) = (0.9f32, 1.5f32, 0.5f32, 60.0f32);
+        // One-step shaped rewards of every record (record of slot t, env e: t * envs + e).
+        let all: Vec<usize> = (0..cap).collect();
+        let mut one = Batch::default();
+        one.load(&r, &p, &all);
+        one.idx = all.clone();
+        let raw = one.rew.clone();
+        one.shape_links(&r, rc, (w, margin), g);
+        assert!(
+            one.rew.iter().zip(&raw).any(|(a, b)| (a - b).abs() > 1e-3),
+            "the walk never reached the ramp"
+        );
+        // Record by record against the potentials themselves.
+        let (mut b, mut f) = (vec![0f32; n], vec![0f32; n]);
+        for (rec, &done) in all.iter().zip(&one.done) {
+            r.link_ramp(*rec, false, rc, margin, &mut b);
+            r.link_ramp(*rec, true, rc, margin, &mut f);
+            for i in 0..n {
+                let want = raw[rec * n + i] + w * (b[i] - g * (1.0 - done) * f[i]);
+                assert!((one.rew[rec * n + i] - want).abs() < 1e-6);
+            }
+        }
+        // m-step returns from slot 3 (3 steps, not done) and slot 6 (the episode ends at 7).
+        for (slot, steps, want_m) in [(3usize, 3usize, 3usize), (6, 5, 2)] {
+            for e in 0..envs {
+                let idx = [slot * envs + e];
+                let mut nb = Batch::default();
+                nb.load(&r, &p, &idx);
+                nb.idx = idx.to_vec();
+                r.n_step(
+                    &idx,
+                    envs,
+                    steps,
+                    g,
+                    &mut nb.rew,
+                    &mut nb.done,
+                    &mut nb.disc,
+                    &mut nb.last,
+                );
+                nb.shape_links(&r, rc, (w, margin), g);
+                assert_eq!(nb.disc[0], g.powi(want_m as i32));
+                for i in 0..n {
+                    let want: f32 = (0..want_m)
+                        .map(|j| g.powi(j as i32) * one.rew[((slot + j) * envs + e) * n + i])
+                        .sum();
+                    let got = nb.rew[i];
+                    assert!(
+                        (got - want).abs() < 1e-5,
+                        "slot {slot} env {e} uav {i}: {got} vs {want}"
+                    );
+                }
+            }
         }
     }
 }

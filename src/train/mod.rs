@@ -535,8 +535,13 @@ fn start_actor(
         "init"
     } else if o.pretrain {
         let plog = std::cell::RefCell::new(Vec::new());
+        // The pick's episodes: `train.bc_select_seed`'s, else the evaluation's own.
+        let mut pick_cfg = cfg.clone();
+        if let Some(s) = cfg.train.bc_select_seed {
+            pick_cfg.train.eval_seed = s;
+        }
         let judge = |l: &Learner, round: u32| {
-            let ev = evaluate(l, cfg).map_err(|e| UpdateError::Other(e.to_string()))?;
+            let ev = evaluate(l, &pick_cfg).map_err(|e| UpdateError::Other(e.to_string()))?;
             let m = mean_metrics(&ev);
             let at = plog.borrow().len();
             plog.borrow_mut().push(line(&[

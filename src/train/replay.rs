@@ -409,6 +409,32 @@ impl Replay {
         }
     }
 
+    /// `train.link_shaping`'s ramp of slot `s`'s state before it (`next`: after it), per UAV
+    /// into `out` `[N]`: `min(1, max(0, d / r_comm - margin))`, `d` the distance to the nearest
+    /// other UAV alive (energy > 0, as the env counts neighbours), 0 for a UAV not alive or
+    /// alone in the scenario, 1 for one whose every other UAV is down (the env counts it lost).
+    pub fn link_ramp(&self, s: usize, next: bool, r_comm: f32, margin: f32, out: &mut [f32]) {
+        let n = self.n;
+        let uav = if next { &self.uav_next } else { &self.uav };
+        let u = &uav[s * n * UAV_F..(s + 1) * n * UAV_F];
+        let (x, y, e) = (
+            |i: usize| u[i * UAV_F],
+            |i: usize| u[i * UAV_F + 1],
+            |i: usize| u[i * UAV_F + 2],
+        );
+        for (i, o) in out.iter_mut().enumerate().take(n) {
+            *o = 0.0;
+            if n < 2 || e(i) <= 0.0 {
+                continue;
+            }
+            let d2 = (0..n)
+                .filter(|&j| j != i && e(j) > 0.0)
+                .map(|j| (x(j) - x(i)).powi(2) + (y(j) - y(i)).powi(2))
+                .fold(f32::INFINITY, f32::min);
+            *o = (d2.sqrt() / r_comm - margin).clamp(0.0, 1.0);
+        }
+    }
+
     /// Actions `[S, N, 2]`, rewards `[S, N]` and done flags `[S]` of the sampled slots.
     pub fn gather(
         &self,
@@ -726,6 +752,62 @@ mod tests {
             }
         }
         assert!(seen.iter().all(|&c| c > 0), "{seen:?}");
+    }
+
+    #[test]
+    fn the_link_ramp_by_hand() {
+        // 3 UAVs in slot 0 of a one-env ring; r_comm 500 m, margin 0.8 (the ramp starts at 400 m).
+        let c = cfg();
+        let mut env = EnvBatch::new(&c, 1);
+        env.reset(&[5]);
+        let mut r =
+            Replay::with_bytes(3, 25, (Replay::bytes_per_slot(3, 25) * 2) as u64, 1).unwrap();
+        let base = r.begin_slot(&env);
+        env.step(&[0.0; 6]);
+        r.end_slot(&env, base, &[0.0; 6]);
+        let mut out = [9f32; 3];
+        let put = |r: &mut Replay, xy: [(f32, f32); 3], e: [f32; 3]| {
+            for i in 0..3 {
+                r.uav[i * UAV_F..i * UAV_F + 3].copy_from_slice(&[xy[i].0, xy[i].1, e[i]]);
+            }
+        };
+        // 0 and 1 are 450 m apart, 2 is 1 000 m from 0 and sqrt(550^2 + 0) from 1.
+        put(&mut r, [(0.0, 0.0), (450.0, 0.0), (1000.0, 0.0)], [1.0; 3]);
+        r.link_ramp(0, false, 500.0, 0.8, &mut out);
+        let want = [
+            450.0 / 500.0 - 0.8,
+            450.0 / 500.0 - 0.8,
+            550.0 / 500.0 - 0.8,
+        ];
+        for i in 0..3 {
+            assert!((out[i] - want[i]).abs() < 1e-6, "{i}: {out:?} vs {want:?}");
+        }
+        // UAV 1 down: 0's nearest alive is 2 at 1 000 m (ramp capped at 1), 1 itself gets 0.
+        put(
+            &mut r,
+            [(0.0, 0.0), (450.0, 0.0), (1000.0, 0.0)],
+            [1.0, 0.0, 1.0],
+        );
+        r.link_ramp(0, false, 500.0, 0.8, &mut out);
+        assert_eq!(out, [1.0, 0.0, 1.0]);
+        // Only UAV 0 alive: lost in the env's count, so the ramp's top; close together: 0.
+        put(
+            &mut r,
+            [(0.0, 0.0), (10.0, 0.0), (20.0, 0.0)],
+            [1.0, 0.0, 0.0],
+        );
+        r.link_ramp(0, false, 500.0, 0.8, &mut out);
+        assert_eq!(out, [1.0, 0.0, 0.0]);
+        put(&mut r, [(0.0, 0.0), (10.0, 0.0), (20.0, 0.0)], [1.0; 3]);
+        r.link_ramp(0, false, 500.0, 0.8, &mut out);
+        assert_eq!(out, [0.0; 3]);
+        // The state after the slot is read from its own arrays (what the env left).
+        r.link_ramp(0, true, 500.0, 0.8, &mut out);
+        let (x, y) = (&env.x, &env.y);
+        let d01 = ((x[1] - x[0]).powi(2) + (y[1] - y[0]).powi(2)).sqrt();
+        let d02 = ((x[2] - x[0]).powi(2) + (y[2] - y[0]).powi(2)).sqrt();
+        let want0 = (d01.min(d02) / 500.0 - 0.8).clamp(0.0, 1.0);
+        assert!((out[0] - want0).abs() < 1e-6, "{} vs {want0}", out[0]);
     }
 
     #[test]
