@@ -29,6 +29,34 @@ fn train_args(algo: &str, iters: &str, sets: &[&str], out: &Path, resume: bool) 
     a
 }
 
+/// `train --algo ALGO --iterations ITERS` (FAST sizes) once per `--set` list, each into a fresh
+/// directory: each run's log lines without `time/*` and its written OUT/config.toml, in order.
+/// The directories are removed.
+fn runs_of(
+    algo: &str,
+    iters: &str,
+    tag: &str,
+    variants: &[&[&str]],
+) -> Vec<(Vec<serde_json::Value>, String)> {
+    let mut out = Vec::new();
+    for (i, sets) in variants.iter().enumerate() {
+        let d = tmp(&format!("{tag}-{i}"));
+        ok(&bin()
+            .args(train_args(algo, iters, sets, &d, false))
+            .output()
+            .unwrap());
+        let config = std::fs::read_to_string(d.join("config.toml")).unwrap();
+        out.push((without_time(&log_lines(&d)), config));
+        let _ = std::fs::remove_dir_all(&d);
+    }
+    out
+}
+
+/// A run's log lines before its RL phase: pre-training, the clone rounds, the start.
+fn before_rl(l: &[serde_json::Value]) -> Vec<serde_json::Value> {
+    l.iter().filter(|v| v["phase"] != "rl").cloned().collect()
+}
+
 /// `eval` of `policy` on the trainer's evaluation seeds (FAST: 2 episodes from 1 000 000) into
 /// `out`; its metrics.json.
 fn trainer_eval_seeds_metrics(policy: &Path, out: &Path) -> serde_json::Value {
@@ -1127,46 +1155,34 @@ fn ddpg_learns_on_the_scaled_penalty_and_evaluates_on_the_envs() {
 /// is the default run (unset, the key is not written).
 #[test]
 fn the_rl_phase_penalty_scale_leaves_the_start_alone() {
-    let name = |s: &str| tmp(&format!("rlpen-{s}"));
-    let (dflt, same, paper) = (name("default"), name("same"), name("paper"));
-    let go = |sets: &[&str], out: &Path| {
-        ok(&bin()
-            .args(train_args("ddpg", "4", sets, out, false))
-            .output()
-            .unwrap())
-    };
-    go(&[], &dflt);
-    go(&["train.offpolicy_rl_penalty_scale=0.25"], &same);
-    go(&["train.offpolicy_rl_penalty_scale=1"], &paper);
-    let (a, b, c) = (
-        without_time(&log_lines(&dflt)),
-        without_time(&log_lines(&same)),
-        without_time(&log_lines(&paper)),
+    let r = runs_of(
+        "ddpg",
+        "4",
+        "rlpen",
+        &[
+            &[],
+            &["train.offpolicy_rl_penalty_scale=0.25"],
+            &["train.offpolicy_rl_penalty_scale=1"],
+        ],
     );
+    let ((a, dflt), (b, _), (c, paper)) = (&r[0], &r[1], &r[2]);
     assert_eq!(a, b, "the explicit default changed the run");
-    let config = |d: &Path| std::fs::read_to_string(d.join("config.toml")).unwrap();
-    assert!(!config(&dflt).contains("offpolicy_rl_penalty_scale"));
-    assert!(config(&paper).contains("offpolicy_rl_penalty_scale = 1"));
+    assert!(!dflt.contains("offpolicy_rl_penalty_scale"));
+    assert!(paper.contains("offpolicy_rl_penalty_scale = 1"));
     // Pre-training (its losses, clone rounds and the start's evaluation) is the same run.
-    let before_rl = |l: &[serde_json::Value]| -> Vec<serde_json::Value> {
-        l.iter().filter(|v| v["phase"] != "rl").cloned().collect()
-    };
-    assert!(before_rl(&a).len() > 2, "{a:?}");
-    assert_eq!(before_rl(&a), before_rl(&c), "the start moved");
+    assert!(before_rl(a).len() > 2, "{a:?}");
+    assert_eq!(before_rl(a), before_rl(c), "the start moved");
     let rewards = |l: &[serde_json::Value]| -> Vec<f64> {
         l.iter()
             .filter_map(|v| v["charts/rollout_reward"].as_f64())
             .collect()
     };
-    assert_eq!(rewards(&a).len(), 4);
+    assert_eq!(rewards(a).len(), 4);
     assert_ne!(
-        rewards(&a),
-        rewards(&c),
+        rewards(a),
+        rewards(c),
         "the RL phase's reward did not change"
     );
-    for d in [dflt, same, paper] {
-        let _ = std::fs::remove_dir_all(d);
-    }
 }
 
 /// The default (env.penalty 1, the algorithm's penalty scale 0.25) learns exactly what a run
@@ -1251,44 +1267,31 @@ fn learns_on_the_scaled_penalty(algo: &str, key: &str) {
 /// pre-training, clone and start; 0 is the default run (unset, neither key is written).
 #[test]
 fn link_shaping_leaves_the_start_alone_and_changes_the_update() {
-    let name = |s: &str| tmp(&format!("linkshape-{s}"));
-    let (dflt, zero, on) = (name("default"), name("zero"), name("on"));
-    let go = |sets: &[&str], out: &Path| {
-        ok(&bin()
-            .args(train_args("ddpg", "4", sets, out, false))
-            .output()
-            .unwrap())
-    };
-    go(&[], &dflt);
-    go(&["train.link_shaping=0"], &zero);
-    // The small scenario's UAVs stay well within 500 m: the ramp starts at 25 m here.
-    go(&["train.link_shaping=1", "train.link_margin=0.05"], &on);
-    let (a, b, c) = (
-        without_time(&log_lines(&dflt)),
-        without_time(&log_lines(&zero)),
-        without_time(&log_lines(&on)),
+    // The small scenario's UAVs stay well within 500 m: the ramp starts at 25 m in the third.
+    let r = runs_of(
+        "ddpg",
+        "4",
+        "linkshape",
+        &[
+            &[],
+            &["train.link_shaping=0"],
+            &["train.link_shaping=1", "train.link_margin=0.05"],
+        ],
     );
+    let ((a, dflt), (b, _), (c, on)) = (&r[0], &r[1], &r[2]);
     assert_eq!(a, b, "link_shaping = 0 changed the run");
-    let config = |d: &Path| std::fs::read_to_string(d.join("config.toml")).unwrap();
-    assert!(!config(&dflt).contains("link_"));
-    assert!(config(&on).contains("link_shaping = 1"));
-    assert!(config(&on).contains("link_margin = 0.05"));
-    let before_rl = |l: &[serde_json::Value]| -> Vec<serde_json::Value> {
-        l.iter().filter(|v| v["phase"] != "rl").cloned().collect()
-    };
-    assert!(before_rl(&a).len() > 2, "{a:?}");
-    assert_eq!(before_rl(&a), before_rl(&c), "the start moved");
+    assert!(!dflt.contains("link_"));
+    assert!(on.contains("link_shaping = 1"));
+    assert!(on.contains("link_margin = 0.05"));
+    assert!(before_rl(a).len() > 2, "{a:?}");
+    assert_eq!(before_rl(a), before_rl(c), "the start moved");
     let critic = |l: &[serde_json::Value]| -> Vec<f64> {
         l.iter()
             .filter_map(|v| v["losses/critic"].as_f64())
             .collect()
     };
-    assert!(!critic(&a).is_empty(), "{a:?}");
-    assert_ne!(
-        critic(&a),
-        critic(&c),
-        "the shaping did not reach the update"
-    );
+    assert!(!critic(a).is_empty(), "{a:?}");
+    assert_ne!(critic(a), critic(c), "the shaping did not reach the update");
 }
 
 /// `train.bc_select_seed` moves the clone pick's evaluations to episodes of their own: the
@@ -1297,25 +1300,19 @@ fn link_shaping_leaves_the_start_alone_and_changes_the_update() {
 /// evaluation's episodes. Unset, the key is not written.
 #[test]
 fn the_clone_pick_can_judge_on_episodes_of_its_own() {
-    let name = |s: &str| tmp(&format!("bcsel-{s}"));
-    let (dflt, sel, moved) = (name("default"), name("sel"), name("moved"));
-    let go = |sets: &[&str], out: &Path| {
-        ok(&bin()
-            .args(train_args("ppo", "2", sets, out, false))
-            .output()
-            .unwrap())
-    };
-    go(&[], &dflt);
-    go(&["train.bc_select_seed=3000000"], &sel);
-    go(&["train.eval_seed=3000000"], &moved);
-    let (a, b, c) = (
-        without_time(&log_lines(&dflt)),
-        without_time(&log_lines(&sel)),
-        without_time(&log_lines(&moved)),
+    let r = runs_of(
+        "ppo",
+        "2",
+        "bcsel",
+        &[
+            &[],
+            &["train.bc_select_seed=3000000"],
+            &["train.eval_seed=3000000"],
+        ],
     );
-    let config = |d: &Path| std::fs::read_to_string(d.join("config.toml")).unwrap();
-    assert!(!config(&dflt).contains("bc_select_seed"));
-    assert!(config(&sel).contains("bc_select_seed = 3000000"));
+    let ((a, dflt), (b, sel), (c, _)) = (&r[0], &r[1], &r[2]);
+    assert!(!dflt.contains("bc_select_seed"));
+    assert!(sel.contains("bc_select_seed = 3000000"));
     let part = |l: &[serde_json::Value], clone: bool| -> Vec<serde_json::Value> {
         l.iter()
             .filter(|v| v["phase"] == "pretrain" && v.get("charts/clone_round").is_some() == clone)
@@ -1323,14 +1320,14 @@ fn the_clone_pick_can_judge_on_episodes_of_its_own() {
             .collect()
     };
     // The same cloning and DAgger rounds (the rounds follow the latest clone, not the pick).
-    assert!(part(&a, false).len() > 4, "{a:?}");
-    assert_eq!(part(&a, false), part(&b, false));
+    assert!(part(a, false).len() > 4, "{a:?}");
+    assert_eq!(part(a, false), part(b, false));
     // Five candidates (the clone and 4 rounds), judged where `eval_seed = 3000000` judges them.
-    assert_eq!(part(&b, true).len(), 5);
-    assert_eq!(part(&b, true), part(&c, true));
+    assert_eq!(part(b, true).len(), 5);
+    assert_eq!(part(b, true), part(c, true));
     assert_ne!(
-        part(&a, true),
-        part(&b, true),
+        part(a, true),
+        part(b, true),
         "the pick's episodes did not move"
     );
     // The start is evaluated on the evaluation's episodes: where the pick is the same clone,
@@ -1354,14 +1351,14 @@ fn the_clone_pick_can_judge_on_episodes_of_its_own() {
         }
         clones[best]["charts/clone_round"].as_u64().unwrap()
     };
-    if picked(&a) == picked(&b) {
-        assert_eq!(start(&a), start(&b));
+    if picked(a) == picked(b) {
+        assert_eq!(start(a), start(b));
     } else {
-        assert_ne!(start(&a), start(&b));
+        assert_ne!(start(a), start(b));
     }
     assert_ne!(
-        start(&b),
-        start(&c),
+        start(b),
+        start(c),
         "the start was evaluated on the pick's episodes"
     );
 }
