@@ -332,6 +332,9 @@ pub struct TrainConfig {
     pub obs_norm: bool,
     /// PPO: a centralised value function (centralised training, decentralised execution): it
     /// sees every UAV and every PoI (the global state), the actor only its own observation.
+    /// DDPG / TD3 / SAC: the same for the Q critics, `Q(s, a_i)` on the global state (with
+    /// `critic_nbr_actions` every other UAV's action as well: MADDPG's centralised critic);
+    /// their updates then run on the per-pass path. TRPO ignores it.
     pub central_value: bool,
     /// DDPG / TD3: TD3+BC's actor objective when > 0 (Fujimoto & Gu 2021: alpha 2.5):
     /// `-alpha Q / mean|Q| + mean (mu(s) - a)^2`, `a` the replay's action; 0 = the paper's `-Q`.

@@ -185,18 +185,45 @@ fn one_update_of_every_algorithm_on_the_device_matches_the_cpu() {
 /// read back from the device, and the device update is deterministic.
 #[test]
 fn critics_reading_their_neighbours_actions_update_on_the_device_as_on_the_cpu() {
-    let Some(ctx) =
-        common::gpu("critics_reading_their_neighbours_actions_update_on_the_device_as_on_the_cpu")
-    else {
+    per_pass_critics_update_as_on_the_cpu(
+        "critics_reading_their_neighbours_actions_update_on_the_device_as_on_the_cpu",
+        "nbr",
+        |c| c.train.critic_nbr_actions = true,
+        |l| l.critic.net.cfg.nbr_dim() == 7,
+    );
+}
+
+/// Centralised Q critics (`train.central_value` with DDPG / TD3 / SAC: every UAV and PoI
+/// unmasked) likewise: the per-pass path on the device, within [`TOL`] of the CPU's update,
+/// deterministic.
+#[test]
+fn central_q_critics_update_on_the_device_as_on_the_cpu() {
+    per_pass_critics_update_as_on_the_cpu(
+        "central_q_critics_update_on_the_device_as_on_the_cpu",
+        "central",
+        |c| c.train.central_value = true,
+        |l| l.critic.global_q() && l.critic2.iter().all(|c| c.global_q()),
+    );
+}
+
+/// One update of DDPG, TD3 and SAC with the critics `set` makes (which `holds` checks), on the
+/// device's per-pass path against the CPU's.
+fn per_pass_critics_update_as_on_the_cpu(
+    name: &str,
+    case: &str,
+    set: fn(&mut Config),
+    holds: fn(&Learner) -> bool,
+) {
+    let Some(ctx) = common::gpu(name) else {
         return;
     };
     let envs = 6;
     for algo in [Algo::Ddpg, Algo::Td3, Algo::Sac] {
         let mut c = cfg(algo, false);
-        c.train.critic_nbr_actions = true;
+        set(&mut c);
         c.train.td3bc_alpha = if algo == Algo::Sac { 0.0 } else { 1.0 };
         let (cfg, l0, replay, rng0) = setup_cfg(algo, c, envs);
-        assert_eq!(l0.critic.net.cfg.nbr_dim(), 7);
+        assert!(holds(&l0), "{algo:?} {case}");
         let (mut cpu, mut rc) = (l0.clone(), rng0);
         let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
         let after = rc.below(1 << 40);
@@ -211,14 +238,14 @@ fn critics_reading_their_neighbours_actions_update_on_the_device_as_on_the_cpu()
         assert!(gpu.fused.is_none(), "{algo:?}: a fused update was attached");
         for s in gpu.slots() {
             let t = s.transfers().expect("every slot's passes on the device");
-            if s.net.cfg.nbr_actions {
+            if s.net.kind == acp_gpu::nn::NetKind::Critic {
                 assert!(t.readbacks > 0, "{algo:?} {}: {t:?}", s.net.prefix);
             }
         }
-        let worst = check_tensors(&format!("{algo:?} nbr"), &cpu, &gpu, &l0, TOL);
-        check_losses(&format!("{algo:?} nbr"), &lc, &lg, None);
+        let worst = check_tensors(&format!("{algo:?} {case}"), &cpu, &gpu, &l0, TOL);
+        check_losses(&format!("{algo:?} {case}"), &lc, &lg, None);
         println!(
-            "{algo:?} with the neighbours' actions: worst tensor {} at {:.2e} of its step",
+            "{algo:?} {case}: worst tensor {} at {:.2e} of its step",
             worst.1, worst.0
         );
         let (again, _) = run();

@@ -301,10 +301,24 @@ impl Slot {
 
     /// `obs` as a pass reads them ([`Slot::pass_inputs`] without the parameters).
     pub fn pass_obs<'a>(&self, obs: &'a ObsBatch) -> Cow<'a, ObsBatch> {
-        match self.explicit() {
+        let o = match self.explicit() {
             Some(f) => Cow::Owned(f.normalize_obs(obs)),
             None => Cow::Borrowed(obs),
+        };
+        // A centralised Q critic (`train.central_value` with DDPG / TD3 / SAC) reads every UAV
+        // and every PoI: the same features with nothing masked. PPO's centralised value
+        // function is given globalised observations by its callers (its fused path too).
+        if self.global_q() {
+            Cow::Owned(o.globalized())
+        } else {
+            o
         }
+    }
+
+    /// Whether this slot is a Q critic that reads the global state (`train.central_value`
+    /// with DDPG / TD3 / SAC; [`Slot::pass_obs`] globalises its observations).
+    pub fn global_q(&self) -> bool {
+        self.global_obs && self.net.kind == NetKind::Critic
     }
 
     /// Forward pass into an owned vector. A Q critic with `nbr_actions` reads each neighbour's
@@ -507,6 +521,16 @@ impl Learner {
                 Some(critic(NetKind::Critic, "critic2")?),
             ),
         };
+        // `train.central_value` for the Q critics: Q(s, a_i) on the global state, with
+        // `critic_nbr_actions` every other UAV's action too (MADDPG's centralised critic). The
+        // draw is the local critic's: only the masks the passes read change.
+        let (mut critic, mut critic2) = (critic, critic2);
+        if matches!(algo, Algo::Ddpg | Algo::Td3 | Algo::Sac) {
+            critic.global_obs = t.central_value;
+            if let Some(c) = critic2.as_mut() {
+                c.global_obs = t.central_value;
+            }
+        }
         Ok(Self {
             algo,
             cfg,
@@ -579,11 +603,12 @@ impl Learner {
     /// passes on the device too (7-feature neighbour tokens, built on the host by
     /// [`nbr_tokens`]), but no fused update: [`FusedQ`] copies the actors' actions into the
     /// critics' own action inputs on the device, not into the neighbour tokens, so the update
-    /// takes the per-pass path.
+    /// takes the per-pass path. So does a centralised Q critic (`train.central_value`): the
+    /// fused update observes its batches on the device without globalising them.
     pub fn use_device(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
         let mut nbr_critic = false;
         for s in self.slots_mut() {
-            nbr_critic |= s.net.cfg.nbr_actions;
+            nbr_critic |= s.net.cfg.nbr_actions || s.global_q();
             s.dev = Some(DevPasses(Arc::new(Mutex::new(GpuPasses::new(
                 ctx, &s.net,
             )?))));
@@ -757,8 +782,14 @@ pub(crate) mod tests {
 
     /// A 3-UAV, 25-PoI config and the observations of 4 envs after reset (shared by unit tests).
     pub(crate) fn small() -> (Config, ObsBatch) {
-        let sets: Vec<String> = ["env.cells=5", "env.num_pois=25", "env.num_uavs=3"]
+        small_in(&["env.cells=5"])
+    }
+
+    /// [`small`] with `sets` in place of its 5 x 5 grid.
+    fn small_in(sets: &[&str]) -> (Config, ObsBatch) {
+        let sets: Vec<String> = ["env.num_pois=25", "env.num_uavs=3"]
             .iter()
+            .chain(sets)
             .map(|s| s.to_string())
             .collect();
         let cfg = Config::load(None, &sets).unwrap();
@@ -872,6 +903,60 @@ pub(crate) mod tests {
             (0..3).any(|i| i != 1 && after[i] != before[i]),
             "UAV 1's action moved no neighbour's Q"
         );
+    }
+
+    /// `train.central_value` with DDPG / TD3 / SAC: the Q critics (online and target) read the
+    /// global state, every UAV and PoI unmasked; the actor and the draw are the local
+    /// learner's, and PPO's value function keeps its own route (its callers globalise).
+    #[test]
+    fn a_central_q_critic_reads_the_global_state() {
+        // The paper's 10 x 10 grid: some PoIs are out of every UAV's range.
+        let (cfg, obs) = small_in(&[]);
+        let masked = |m: &[f32]| m.iter().filter(|&&v| v == 0.0).count();
+        assert!(
+            masked(&obs.poi_mask) > 0,
+            "no PoI out of range: the test could not fail"
+        );
+        let g = obs.globalized();
+        assert_eq!((masked(&g.poi_mask), masked(&g.nbr_mask)), (0, 0));
+        let t = crate::config::TrainConfig {
+            central_value: true,
+            ..cfg.train.clone()
+        };
+        let act: Vec<f32> = (0..4 * 3 * 2).map(|i| (i as f32 / 12.0) - 1.0).collect();
+        for algo in [Algo::Ddpg, Algo::Td3, Algo::Sac] {
+            let (mut r1, mut r2) = (SplitMix64::new(9), SplitMix64::new(9));
+            let mut a = Learner::new(algo, Arch::Transformer, 3, 25, &cfg.train, &mut r1).unwrap();
+            let mut b = Learner::new(algo, Arch::Transformer, 3, 25, &t, &mut r2).unwrap();
+            assert_eq!(r1, r2, "{algo:?}");
+            assert_eq!((&a.actor.p, &a.critic.p), (&b.actor.p, &b.critic.p));
+            assert!(!a.critic.global_q() && !b.actor.global_q(), "{algo:?}");
+            assert!(b.critic.global_q(), "{algo:?}");
+            assert!(b.critic2.iter().all(|c| c.global_q()), "{algo:?}");
+            let (mut local, mut central, mut on_global) = (Vec::new(), Vec::new(), Vec::new());
+            a.critic.forward(&obs, Some(&act), &mut local).unwrap();
+            b.critic.forward(&obs, Some(&act), &mut central).unwrap();
+            a.critic.forward(&g, Some(&act), &mut on_global).unwrap();
+            assert_eq!(central, on_global, "{algo:?}");
+            assert_ne!(central, local, "{algo:?}");
+            b.critic
+                .forward_target(&obs, Some(&act), &mut central)
+                .unwrap();
+            a.critic
+                .forward_target(&g, Some(&act), &mut on_global)
+                .unwrap();
+            assert_eq!(central, on_global, "{algo:?}: the target");
+        }
+        let l = Learner::new(
+            Algo::Ppo,
+            Arch::Transformer,
+            3,
+            25,
+            &t,
+            &mut SplitMix64::new(9),
+        );
+        let l = l.unwrap();
+        assert!(l.critic.global_obs && !l.critic.global_q());
     }
 
     #[test]

@@ -316,6 +316,11 @@ pub fn fused_applies_to(l: &Learner, slots: usize, t: &TrainConfig) -> bool {
     if t.crr && matches!(l.algo, Algo::Ddpg | Algo::Td3) {
         return false;
     }
+    // A centralised Q critic (`train.central_value`) reads globalised observations, which the
+    // fused update's device-built batches do not: the per-pass path.
+    if l.critic.global_q() {
+        return false;
+    }
     let plain_actor = l.anchor.is_none() || t.anchor() <= 0.0;
     let anchor_ok = |device_adam: bool| {
         plain_actor || (device_adam && l.actor.fold.is_none() && l.critic.fold.is_none())
