@@ -185,45 +185,18 @@ fn one_update_of_every_algorithm_on_the_device_matches_the_cpu() {
 /// read back from the device, and the device update is deterministic.
 #[test]
 fn critics_reading_their_neighbours_actions_update_on_the_device_as_on_the_cpu() {
-    per_pass_critics_update_as_on_the_cpu(
-        "critics_reading_their_neighbours_actions_update_on_the_device_as_on_the_cpu",
-        "nbr",
-        |c| c.train.critic_nbr_actions = true,
-        |l| l.critic.net.cfg.nbr_dim() == 7,
-    );
-}
-
-/// Centralised Q critics (`train.central_value` with DDPG / TD3 / SAC: every UAV and PoI
-/// unmasked) likewise: the per-pass path on the device, within [`TOL`] of the CPU's update,
-/// deterministic.
-#[test]
-fn central_q_critics_update_on_the_device_as_on_the_cpu() {
-    per_pass_critics_update_as_on_the_cpu(
-        "central_q_critics_update_on_the_device_as_on_the_cpu",
-        "central",
-        |c| c.train.central_value = true,
-        |l| l.critic.global_q() && l.critic2.iter().all(|c| c.global_q()),
-    );
-}
-
-/// One update of DDPG, TD3 and SAC with the critics `set` makes (which `holds` checks), on the
-/// device's per-pass path against the CPU's.
-fn per_pass_critics_update_as_on_the_cpu(
-    name: &str,
-    case: &str,
-    set: fn(&mut Config),
-    holds: fn(&Learner) -> bool,
-) {
-    let Some(ctx) = common::gpu(name) else {
+    let Some(ctx) =
+        common::gpu("critics_reading_their_neighbours_actions_update_on_the_device_as_on_the_cpu")
+    else {
         return;
     };
     let envs = 6;
     for algo in [Algo::Ddpg, Algo::Td3, Algo::Sac] {
         let mut c = cfg(algo, false);
-        set(&mut c);
+        c.train.critic_nbr_actions = true;
         c.train.td3bc_alpha = if algo == Algo::Sac { 0.0 } else { 1.0 };
         let (cfg, l0, replay, rng0) = setup_cfg(algo, c, envs);
-        assert!(holds(&l0), "{algo:?} {case}");
+        assert_eq!(l0.critic.net.cfg.nbr_dim(), 7);
         let (mut cpu, mut rc) = (l0.clone(), rng0);
         let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
         let after = rc.below(1 << 40);
@@ -238,14 +211,14 @@ fn per_pass_critics_update_as_on_the_cpu(
         assert!(gpu.fused.is_none(), "{algo:?}: a fused update was attached");
         for s in gpu.slots() {
             let t = s.transfers().expect("every slot's passes on the device");
-            if s.net.kind == acp_gpu::nn::NetKind::Critic {
+            if s.net.cfg.nbr_actions {
                 assert!(t.readbacks > 0, "{algo:?} {}: {t:?}", s.net.prefix);
             }
         }
-        let worst = check_tensors(&format!("{algo:?} {case}"), &cpu, &gpu, &l0, TOL);
-        check_losses(&format!("{algo:?} {case}"), &lc, &lg, None);
+        let worst = check_tensors(&format!("{algo:?} nbr"), &cpu, &gpu, &l0, TOL);
+        check_losses(&format!("{algo:?} nbr"), &lc, &lg, None);
         println!(
-            "{algo:?} {case}: worst tensor {} at {:.2e} of its step",
+            "{algo:?} with the neighbours' actions: worst tensor {} at {:.2e} of its step",
             worst.1, worst.0
         );
         let (again, _) = run();
@@ -301,6 +274,24 @@ fn actor_worst(cpu: &Learner, gpu: &Learner, l0: &Learner) -> (f32, String) {
         }
     }
     worst
+}
+
+/// Makes `l`'s Q critics centralised (`train.central_value`: `Slot::global_q`) and checks that
+/// the global view changes the CPU's update (ci-small hides some PoIs from each UAV), so a device
+/// update that ignored it would fail the comparison.
+fn centralise(cfg: &Config, l: &mut Learner, replay: &Replay, rng: SplitMix64, envs: usize) {
+    let (mut local, mut r) = (l.clone(), rng);
+    update(cfg, &mut local, replay, &mut r, envs);
+    l.critic.global_obs = true;
+    if let Some(c) = l.critic2.as_mut() {
+        c.global_obs = true;
+    }
+    let (mut central, mut r) = (l.clone(), rng);
+    update(cfg, &mut central, replay, &mut r, envs);
+    assert_ne!(
+        local.critic.p, central.critic.p,
+        "the global view changed nothing"
+    );
 }
 
 /// The readbacks of `l`'s per-pass device path (every slot's `GpuPasses`).
@@ -434,6 +425,11 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         ("ddpg anchor", Algo::Ddpg, 0, 0.0, false),
         ("td3 anchor", Algo::Td3, 0, 0.0, false),
         ("sac anchor", Algo::Sac, 0, 0.0, false),
+        // Centralised Q critics (`train.central_value`), fused: the critics' device networks
+        // read all-visible masks while the actor reads the batch's own.
+        ("central", Algo::Ddpg, 0, 1.0, false),
+        ("td3 central", Algo::Td3, 0, 1.0, false),
+        ("sac central", Algo::Sac, 0, 0.0, false),
     ];
     for (case, algo, delay, td3bc, obs_norm) in cases {
         let (mut cfg, mut l0, replay, rng0) = setup(algo, false, envs);
@@ -449,6 +445,9 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         cfg.train.td3bc_alpha = td3bc;
         if case == "pretanh" {
             cfg.train.pretanh_penalty = 0.1;
+        }
+        if case.ends_with("central") {
+            centralise(&cfg, &mut l0, &replay, rng0, envs);
         }
         let (mut cpu, mut rc) = (l0.clone(), rng0);
         let lc = update(&cfg, &mut cpu, &replay, &mut rc, envs);
@@ -486,14 +485,15 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         let keys: Vec<&str> = lg.iter().flatten().map(|k| k.0).collect();
         match case {
             // Two updates (the policy delay): the second one moves the actor and the targets.
-            "td3" | "td3 td3bc" | "td3 anchor" => {
+            "td3" | "td3 td3bc" | "td3 anchor" | "td3 central" => {
                 assert_eq!((fused.readbacks, passes), (2, 0), "{fused:?}");
                 // The actor's keys (and TD3+BC's or the anchor's loss) in the second update only.
                 let extra = if case == "td3" { 1 } else { 2 };
+                let extra = if case == "td3 central" { 2 } else { extra };
                 assert_eq!(lg[0].len() + extra, lg[1].len(), "{lg:?}");
                 assert!(keys.contains(&"losses/critic2"), "{keys:?}");
             }
-            "fused" | "critic only" | "td3bc" | "pretanh" | "ddpg anchor" => {
+            "fused" | "critic only" | "td3bc" | "pretanh" | "ddpg anchor" | "central" => {
                 assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
                 assert_eq!(
                     keys.contains(&"losses/actor"),
@@ -501,7 +501,7 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
                     "{keys:?}"
                 );
             }
-            "sac" | "sac critic only" | "sac anchor" => {
+            "sac" | "sac critic only" | "sac anchor" | "sac central" => {
                 assert_eq!((fused.readbacks, passes), (1, 0), "{fused:?}");
                 let actor = case != "sac critic only";
                 assert_eq!(keys.contains(&"losses/actor"), actor, "{keys:?}");
@@ -557,10 +557,15 @@ fn fused_updates_observe_the_sampled_slots_on_the_device() {
         ("sac", Algo::Sac, 1),
         ("ddpg 3-step", Algo::Ddpg, 3),
         ("ddpg obs_norm", Algo::Ddpg, 1),
+        ("ddpg central", Algo::Ddpg, 1),
+        ("td3 central", Algo::Td3, 1),
     ];
     for (case, algo, n_step) in cases {
         let (mut cfg, mut l0, replay, rng0) = setup(algo, false, envs);
         cfg.train.n_step = n_step;
+        if case.ends_with("central") {
+            centralise(&cfg, &mut l0, &replay, rng0, envs);
+        }
         let obs_norm = case.ends_with("obs_norm");
         if obs_norm {
             fold_replay_stats(&cfg, &mut l0, &replay);

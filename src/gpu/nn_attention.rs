@@ -33,6 +33,9 @@ pub struct AttentionGpu {
     params: wgpu::Buffer,
     pub ent: wgpu::Buffer,
     pub mask: wgpu::Buffer,
+    /// What the kernels read as the mask when not `mask` ([`AttentionGpu::see_all`]): a
+    /// constant mask, with `mask` still the target of uploads and copies.
+    fixed_mask: Option<wgpu::Buffer>,
     pub q: wgpu::Buffer,
     pub wp: wgpu::Buffer,
     pub datt: wgpu::Buffer,
@@ -84,6 +87,7 @@ impl AttentionGpu {
             params,
             ent: storage(ctx, "attn ent", f(ents * a.n * a.de)),
             mask: storage(ctx, "attn mask", f(a.b * mask_words(a.n))),
+            fixed_mask: None,
             q: storage(ctx, "attn q", f(a.b * a.d)),
             wp: storage(ctx, "attn wp", f(a.param_len())),
             datt: storage(ctx, "attn datt", f(a.b * a.d)),
@@ -114,6 +118,17 @@ impl AttentionGpu {
         upload(ctx, &self.datt, 0, datt, t);
     }
 
+    /// Makes the kernels read a constant mask instead of `mask`: every entity visible
+    /// (`visible`), or none (a centralised Q critic's view, `ObsBatch::globalized`: N = 1's
+    /// neighbour slot is padding, so none). Call before [`AttentionGpu::bind_group`].
+    pub fn see_all(&mut self, ctx: &GpuContext, visible: bool) {
+        let (b, n) = (self.dims.b, self.dims.n);
+        let words = pack_mask(&vec![if visible { 1.0 } else { 0.0 }; b * n], n);
+        let buf = storage(ctx, "attn fixed mask", (words.len() * 4) as u64);
+        upload(ctx, &buf, 0, &words, &mut self.transfers);
+        self.fixed_mask = Some(buf);
+    }
+
     /// The bind group of this call's buffers (create once, record many times).
     pub fn bind_group(&self, ctx: &GpuContext) -> Result<wgpu::BindGroup, GpuError> {
         let k = ctx.kernel(&SHADER, ENTRIES[0])?;
@@ -122,7 +137,7 @@ impl AttentionGpu {
             &[
                 &self.params,
                 &self.ent,
-                &self.mask,
+                self.fixed_mask.as_ref().unwrap_or(&self.mask),
                 &self.q,
                 &self.wp,
                 &self.datt,

@@ -48,6 +48,8 @@ use crate::nn::{Adam, Net, ObsRef};
 /// The buffers of one batch size.
 struct Batch {
     slots: usize,
+    /// The critics read the global state (`UpdateInputs::global_q`).
+    global: bool,
     /// Actor and target actor (the phases use it with different parameters, in different
     /// submissions).
     ga: GpuNet,
@@ -200,6 +202,9 @@ pub struct UpdateInputs<'a> {
     pub params: (&'a [f32], &'a [f32], &'a [f32]),
     /// The actor and critic networks (shapes; the targets have the same).
     pub nets: (&'a Net, &'a Net),
+    /// The critics read the global state (`train.central_value` with DDPG / TD3 / SAC:
+    /// `Slot::global_q`), the actor its local observation, from the same buffers.
+    pub global_q: bool,
     /// States `s` and next states `s'` of the batch's slots.
     pub obs: BatchObs<'a>,
     /// Replay actions and rewards per agent, bootstrap discounts and done flags per slot.
@@ -277,6 +282,7 @@ impl FusedQ {
     fn batch(
         &mut self,
         (actor, critic): (&Net, &Net),
+        global: bool,
         slots: usize,
         (twin, sac): (bool, bool),
         (td3bc, pretanh, anchor): (f32, f32, f32),
@@ -290,6 +296,7 @@ impl FusedQ {
             let bc = b.bc.as_ref().map(|c| c.alpha.to_bits());
             (
                 b.slots,
+                b.global,
                 w.is_some(),
                 sac,
                 bc,
@@ -297,7 +304,7 @@ impl FusedQ {
                 b.anchor.as_ref().map(|c| c.weight.to_bits()),
             )
         };
-        let want = (slots, twin, sac, on(td3bc), on(pretanh), on(anchor));
+        let want = (slots, global, twin, sac, on(td3bc), on(pretanh), on(anchor));
         if self.cur.as_ref().map(key) != Some(want) {
             if sac && (td3bc > 0.0 || pretanh > 0.0) {
                 return Err(GpuError::Invalid {
@@ -317,8 +324,8 @@ impl FusedQ {
             let t = &mut Transfers::default();
             let (ga, gct, gc) = (
                 GpuNet::new(ctx, actor, slots)?,
-                GpuNet::new(ctx, critic, slots)?,
-                GpuNet::new(ctx, critic, slots)?,
+                GpuNet::with_view(ctx, critic, slots, global)?,
+                GpuNet::with_view(ctx, critic, slots, global)?,
             );
             let bytes = |n: usize| (n * 4) as u64;
             let (r, disc, done, y) = (
@@ -334,8 +341,8 @@ impl FusedQ {
             let twin = match twin {
                 true => {
                     let (gct2, gc2) = (
-                        GpuNet::new(ctx, critic, slots)?,
-                        GpuNet::new(ctx, critic, slots)?,
+                        GpuNet::with_view(ctx, critic, slots, global)?,
+                        GpuNet::with_view(ctx, critic, slots, global)?,
                     );
                     let (o, d) = (gc2.out_buffer(), gc2.d_out_buffer());
                     let count = agents * actor.out_dim();
@@ -468,6 +475,7 @@ impl FusedQ {
                 false => None,
             };
             self.cur = Some(Batch {
+                global,
                 slots,
                 ga,
                 gct,
@@ -510,7 +518,13 @@ impl FusedQ {
                 reason: "twin critics step on the device only (FusedQ::update)".into(),
             });
         }
-        let b = self.batch(x.nets, x.obs.slots(), (false, false), x.objective())?;
+        let b = self.batch(
+            x.nets,
+            x.global_q,
+            x.obs.slots(),
+            (false, false),
+            x.objective(),
+        )?;
         let agents = b.ga.b;
         b.critic_done = false;
         b.ensure_obs_env(&ctx, x)?;
@@ -599,6 +613,7 @@ impl FusedQ {
         let sac = x.twin.as_ref().is_some_and(|w| w.sac.is_some());
         let b = self.batch(
             x.nets,
+            x.global_q,
             x.obs.slots(),
             (x.twin.is_some(), sac),
             x.objective(),

@@ -51,6 +51,18 @@ fn bytes(n: usize) -> u64 {
 impl GpuNet {
     /// Buffers for `envs` envs of `net` (transformer only).
     pub fn new(ctx: &GpuContext, net: &Net, envs: usize) -> Result<Self, GpuError> {
+        Self::with_view(ctx, net, envs, false)
+    }
+
+    /// [`GpuNet::new`], with `global` a centralised Q critic's view: its attention reads every
+    /// UAV and PoI whatever masks it is given or copied (`ObsBatch::globalized`'s masks, held
+    /// on the device), so the fused update can share observation buffers with the actor.
+    pub fn with_view(
+        ctx: &GpuContext,
+        net: &Net,
+        envs: usize,
+        global: bool,
+    ) -> Result<Self, GpuError> {
         let inv = |reason: String| GpuError::Invalid {
             what: "GpuNet".into(),
             reason,
@@ -104,6 +116,10 @@ impl GpuNet {
             transfers: t,
         };
         let mut s = s;
+        if global {
+            s.att_u.see_all(ctx, c.n_uavs > 1);
+            s.att_p.see_all(ctx, true);
+        }
         s.bg = vec![
             s.lin_q.bind_group(ctx)?,
             s.lin_s.bind_group(ctx)?,

@@ -301,10 +301,7 @@ impl Slot {
 
     /// `obs` as a pass reads them ([`Slot::pass_inputs`] without the parameters).
     pub fn pass_obs<'a>(&self, obs: &'a ObsBatch) -> Cow<'a, ObsBatch> {
-        let o = match self.explicit() {
-            Some(f) => Cow::Owned(f.normalize_obs(obs)),
-            None => Cow::Borrowed(obs),
-        };
+        let o = self.normalized_obs(obs);
         // A centralised Q critic (`train.central_value` with DDPG / TD3 / SAC) reads every UAV
         // and every PoI: the same features with nothing masked. PPO's centralised value
         // function is given globalised observations by its callers (its fused path too).
@@ -312,6 +309,15 @@ impl Slot {
             Cow::Owned(o.globalized())
         } else {
             o
+        }
+    }
+
+    /// `obs` normalised as this slot's passes read it (an explicit fold), the masks as given:
+    /// what a fused update shares between the actor and the critics (`train::ddpg::fused_step`).
+    pub fn normalized_obs<'a>(&self, obs: &'a ObsBatch) -> Cow<'a, ObsBatch> {
+        match self.explicit() {
+            Some(f) => Cow::Owned(f.normalize_obs(obs)),
+            None => Cow::Borrowed(obs),
         }
     }
 
@@ -603,12 +609,12 @@ impl Learner {
     /// passes on the device too (7-feature neighbour tokens, built on the host by
     /// [`nbr_tokens`]), but no fused update: [`FusedQ`] copies the actors' actions into the
     /// critics' own action inputs on the device, not into the neighbour tokens, so the update
-    /// takes the per-pass path. So does a centralised Q critic (`train.central_value`): the
-    /// fused update observes its batches on the device without globalising them.
+    /// takes the per-pass path. A centralised Q critic (`train.central_value`) keeps the fused
+    /// update: its device networks read constant all-visible masks (`GpuNet::with_view`).
     pub fn use_device(&mut self, ctx: &GpuContext) -> Result<(), GpuError> {
         let mut nbr_critic = false;
         for s in self.slots_mut() {
-            nbr_critic |= s.net.cfg.nbr_actions || s.global_q();
+            nbr_critic |= s.net.cfg.nbr_actions;
             s.dev = Some(DevPasses(Arc::new(Mutex::new(GpuPasses::new(
                 ctx, &s.net,
             )?))));

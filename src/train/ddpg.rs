@@ -316,11 +316,6 @@ pub fn fused_applies_to(l: &Learner, slots: usize, t: &TrainConfig) -> bool {
     if t.crr && matches!(l.algo, Algo::Ddpg | Algo::Td3) {
         return false;
     }
-    // A centralised Q critic (`train.central_value`) reads globalised observations, which the
-    // fused update's device-built batches do not: the per-pass path.
-    if l.critic.global_q() {
-        return false;
-    }
     let plain_actor = l.anchor.is_none() || t.anchor() <= 0.0;
     let anchor_ok = |device_adam: bool| {
         plain_actor || (device_adam && l.actor.fold.is_none() && l.critic.fold.is_none())
@@ -414,7 +409,12 @@ pub fn fused_passes(
         l.critic.pass_params(&l.critic.target),
         l.critic.pass_params(&l.critic.p),
     );
-    let (obs, next) = (l.critic.pass_obs(&b.obs), l.critic.pass_obs(&b.next));
+    // The local masks: a centralised critic's device networks read all-visible ones of their
+    // own (`GpuNet::with_view`), the actor these.
+    let (obs, next) = (
+        l.critic.normalized_obs(&b.obs),
+        l.critic.normalized_obs(&b.next),
+    );
     let obs = match (b.has_host_obs(), &b.params) {
         (true, _) => BatchObs::Host {
             obs: (&*obs).into(),
@@ -432,6 +432,7 @@ pub fn fused_passes(
     let x = UpdateInputs {
         params: (&actor_target, &critic_target, &critic_p),
         nets: (&l.actor.net, &l.critic.net),
+        global_q: l.critic.global_q(),
         obs,
         act: &b.act,
         rew: &b.rew,
