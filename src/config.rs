@@ -333,9 +333,12 @@ pub struct TrainConfig {
     /// PPO: a centralised value function (centralised training, decentralised execution): it
     /// sees every UAV and every PoI (the global state), the actor only its own observation.
     /// DDPG / TD3 / SAC: the same for the Q critics, `Q(s, a_i)` on the global state (with
-    /// `critic_nbr_actions` every other UAV's action as well: MADDPG's centralised critic);
-    /// their updates then run on the per-pass path. TRPO ignores it.
-    pub central_value: bool,
+    /// `critic_nbr_actions` every other UAV's action as well: MADDPG's centralised critic).
+    /// TRPO ignores it. Unset: the algorithm's default (`train::resolve_defaults`), on for
+    /// DDPG and TD3 with a start to fine-tune (pre-training or `--init`), off otherwise; read
+    /// it through [`TrainConfig::central`]. Unset, it is left out of the written config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub central_value: Option<bool>,
     /// DDPG / TD3: TD3+BC's actor objective when > 0 (Fujimoto & Gu 2021: alpha 2.5):
     /// `-alpha Q / mean|Q| + mean (mu(s) - a)^2`, `a` the replay's action; 0 = the paper's `-Q`.
     /// The default 1.0 is the measured recipe (docs/RESULTS.md); SAC keeps its own loss.
@@ -412,6 +415,12 @@ impl TrainConfig {
     /// first resolves it per algorithm).
     pub fn actor_lr(&self) -> f64 {
         self.actor_lr.unwrap_or(ACTOR_LR)
+    }
+
+    /// Whether the value function (PPO) or the Q critics (DDPG / TD3 / SAC) read the global
+    /// state (`train.central_value`; unset: off, before `train::resolve_defaults`).
+    pub fn central(&self) -> bool {
+        self.central_value.unwrap_or(false)
     }
 }
 
@@ -491,7 +500,7 @@ impl Default for TrainConfig {
             offpolicy_penalty_scale: 0.25,
             offpolicy_rl_penalty_scale: None,
             obs_norm: false,
-            central_value: false,
+            central_value: None,
             td3bc_alpha: 1.0,
             reward_scaling: false,
             pretanh_penalty: 0.0,
@@ -984,6 +993,8 @@ fn defaults_tree() -> toml::Value {
             .or_insert(toml::Value::Integer(3_000_000));
         t.entry("link_margin")
             .or_insert(toml::Value::Float(LINK_MARGIN as f64));
+        t.entry("central_value")
+            .or_insert(toml::Value::Boolean(false));
     }
     v
 }

@@ -25,7 +25,7 @@ fn cfg(algo: Algo, central: bool) -> Config {
     t.rollout_slots = 8;
     t.batch_slots = 16;
     t.updates_per_iter = if algo == Algo::Td3 { 2 } else { 1 };
-    t.central_value = central;
+    t.central_value = Some(central);
     t.warmup_slots = 0;
     t.actor_delay_iters = 0;
     c

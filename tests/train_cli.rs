@@ -434,6 +434,8 @@ fn bad_train_arguments_are_one_line_errors() {
         ),
         (vec!["--set", "train.link_margin=1.5"], "train.link_margin"),
         (vec!["--set", "train.link_margin=nan"], "train.link_margin"),
+        (vec!["--set", "train.central_value=2"], "train.central_value"),
+        (vec!["--set", "train.central_value=yes"], "train.central_value"),
         (
             vec!["--set", "train.bc_select_seed=1000001"],
             "train.bc_select_seed",
@@ -779,6 +781,45 @@ fn td3_fine_tunes_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() 
     for algo in ["ddpg", "sac", "trpo", "ppo"] {
         let (lr, _) = run(&format!("{algo}-alr-default"), algo, &[], &[]);
         assert_eq!(lr, plain, "{algo}");
+    }
+}
+
+#[test]
+fn ddpg_and_td3_fine_tune_with_central_critics_by_default_and_the_key_overrides_it() {
+    // `train.central_value` unset: on for DDPG and TD3 with a start to fine-tune, off otherwise;
+    // the value used is written to OUT/config.toml, and the critic learns with it: the default
+    // run is the run that sets it, and the local critic moves elsewhere.
+    let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
+        let (train, _, out) = four_iterations(name, algo, sets, extra);
+        let central = train["central_value"].as_bool().unwrap();
+        let path = out.join("checkpoints/iter-000004.safetensors");
+        let (tensors, _) = acp_gpu::nn::checkpoint::read_tensors(&path).unwrap();
+        let mut critic: Vec<_> = tensors
+            .into_iter()
+            .filter(|(name, _)| name.starts_with("critic.") || name.starts_with("value."))
+            .collect();
+        critic.sort_by(|a, b| a.0.cmp(&b.0));
+        assert!(!critic.is_empty());
+        let _ = std::fs::remove_dir_all(&out);
+        (central, critic)
+    };
+    let (central, default) = run("ddpg-cv-default", "ddpg", &[], &[]);
+    assert!(central);
+    let (central, same) = run("ddpg-cv-on", "ddpg", &["train.central_value=true"], &[]);
+    assert!(central);
+    assert!(default == same, "the default is not the central critic");
+    let (central, local) = run("ddpg-cv-off", "ddpg", &["train.central_value=false"], &[]);
+    assert!(!central);
+    assert!(default != local, "the critic's view changes nothing");
+    assert!(run("td3-cv-default", "td3", &[], &[]).0, "td3");
+    // From scratch there is nothing to fine-tune: the paper's local critic.
+    let (central, _) = run("ddpg-cv-nopre", "ddpg", &[], &["--pretrain", "off"]);
+    assert!(!central, "--pretrain off");
+    for algo in ["sac", "ppo"] {
+        assert!(
+            !run(&format!("{algo}-cv-default"), algo, &[], &[]).0,
+            "{algo}"
+        );
     }
 }
 

@@ -518,7 +518,7 @@ impl Learner {
             Algo::Trpo => (critic(NetKind::Value, "value")?, None),
             Algo::Ppo => {
                 let mut v = critic(NetKind::Value, "value")?;
-                v.global_obs = t.central_value;
+                v.global_obs = t.central();
                 (v, None)
             }
             Algo::Ddpg => (critic(NetKind::Critic, "critic")?, None),
@@ -532,9 +532,9 @@ impl Learner {
         // draw is the local critic's: only the masks the passes read change.
         let (mut critic, mut critic2) = (critic, critic2);
         if matches!(algo, Algo::Ddpg | Algo::Td3 | Algo::Sac) {
-            critic.global_obs = t.central_value;
+            critic.global_obs = t.central();
             if let Some(c) = critic2.as_mut() {
-                c.global_obs = t.central_value;
+                c.global_obs = t.central();
             }
         }
         Ok(Self {
@@ -926,7 +926,7 @@ pub(crate) mod tests {
         let g = obs.globalized();
         assert_eq!((masked(&g.poi_mask), masked(&g.nbr_mask)), (0, 0));
         let t = crate::config::TrainConfig {
-            central_value: true,
+            central_value: Some(true),
             ..cfg.train.clone()
         };
         let act: Vec<f32> = (0..4 * 3 * 2).map(|i| (i as f32 / 12.0) - 1.0).collect();

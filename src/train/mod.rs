@@ -180,6 +180,11 @@ pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
         let sac = algo == Algo::Sac && started;
         t.anchor_weight = Some(if sac { SAC_ANCHOR_WEIGHT } else { 0.0 });
     }
+    if t.central_value.is_none() {
+        // Measured on the paper's scenario (docs/RESULTS.md, "Centralised Q critics"): the
+        // fine-tuning's return rises over the clone in more seeds with the global view.
+        t.central_value = Some(matches!(algo, Algo::Ddpg | Algo::Td3) && started);
+    }
     if t.actor_lr.is_none() {
         let fine_tune = algo == Algo::Td3 && started;
         t.actor_lr = Some(if fine_tune {
