@@ -434,8 +434,14 @@ fn bad_train_arguments_are_one_line_errors() {
         ),
         (vec!["--set", "train.link_margin=1.5"], "train.link_margin"),
         (vec!["--set", "train.link_margin=nan"], "train.link_margin"),
-        (vec!["--set", "train.central_value=2"], "train.central_value"),
-        (vec!["--set", "train.central_value=yes"], "train.central_value"),
+        (
+            vec!["--set", "train.central_value=2"],
+            "train.central_value",
+        ),
+        (
+            vec!["--set", "train.central_value=yes"],
+            "train.central_value",
+        ),
         (
             vec!["--set", "train.bc_select_seed=1000001"],
             "train.bc_select_seed",
@@ -744,6 +750,20 @@ fn sac_anchors_to_its_start_by_default_and_the_key_overrides_it() {
     assert!(!stderr.contains("anchor"), "{stderr}");
 }
 
+/// The tensors of OUT's checkpoint at iteration 4 whose names start with one of `prefixes`
+/// (at least one), sorted by name; OUT is removed.
+fn tensors_at_4(out: &std::path::Path, prefixes: &[&str]) -> Vec<(String, (Vec<usize>, Vec<f32>))> {
+    let path = out.join("checkpoints/iter-000004.safetensors");
+    let (tensors, _) = acp_gpu::nn::checkpoint::read_tensors(&path).unwrap();
+    let picked: Vec<_> = tensors
+        .into_iter()
+        .filter(|(name, _)| prefixes.iter().any(|p| name.starts_with(p)))
+        .collect();
+    assert!(!picked.is_empty(), "no {prefixes:?} tensors");
+    let _ = std::fs::remove_dir_all(out);
+    picked
+}
+
 #[test]
 fn td3_fine_tunes_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() {
     // `train.actor_lr` unset: 3e-5 for TD3 with a start to fine-tune, 1e-4 otherwise;
@@ -752,16 +772,7 @@ fn td3_fine_tunes_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() 
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
         let (train, _, out) = four_iterations(name, algo, sets, extra);
         let lr = train["actor_lr"].as_float().unwrap();
-        let path = out.join("checkpoints/iter-000004.safetensors");
-        let (tensors, _) = acp_gpu::nn::checkpoint::read_tensors(&path).unwrap();
-        let mut actor: Vec<_> = tensors
-            .into_iter()
-            .filter(|(name, _)| name.starts_with("actor."))
-            .collect();
-        actor.sort_by(|a, b| a.0.cmp(&b.0));
-        assert!(!actor.is_empty());
-        let _ = std::fs::remove_dir_all(&out);
-        (lr, actor)
+        (lr, tensors_at_4(&out, &["actor."]))
     };
     let fine = acp_gpu::config::FINE_TUNE_ACTOR_LR;
     let plain = acp_gpu::config::ACTOR_LR;
@@ -792,16 +803,7 @@ fn ddpg_and_td3_fine_tune_with_central_critics_by_default_and_the_key_overrides_
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
         let (train, _, out) = four_iterations(name, algo, sets, extra);
         let central = train["central_value"].as_bool().unwrap();
-        let path = out.join("checkpoints/iter-000004.safetensors");
-        let (tensors, _) = acp_gpu::nn::checkpoint::read_tensors(&path).unwrap();
-        let mut critic: Vec<_> = tensors
-            .into_iter()
-            .filter(|(name, _)| name.starts_with("critic.") || name.starts_with("value."))
-            .collect();
-        critic.sort_by(|a, b| a.0.cmp(&b.0));
-        assert!(!critic.is_empty());
-        let _ = std::fs::remove_dir_all(&out);
-        (central, critic)
+        (central, tensors_at_4(&out, &["critic.", "value."]))
     };
     let (central, default) = run("ddpg-cv-default", "ddpg", &[], &[]);
     assert!(central);
