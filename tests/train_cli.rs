@@ -751,11 +751,11 @@ fn sac_anchors_to_its_start_by_default_and_the_key_overrides_it() {
 }
 
 /// The tensors of OUT's checkpoint at iteration 4 whose names start with one of `prefixes`
-/// (at least one), sorted by name; OUT is removed.
-fn tensors_at_4(out: &std::path::Path, prefixes: &[&str]) -> Vec<(String, (Vec<usize>, Vec<f32>))> {
+/// (at least one); OUT is removed.
+fn tensors_at_4(out: &std::path::Path, prefixes: &[&str]) -> acp_gpu::nn::checkpoint::TensorMap {
     let path = out.join("checkpoints/iter-000004.safetensors");
     let (tensors, _) = acp_gpu::nn::checkpoint::read_tensors(&path).unwrap();
-    let picked: Vec<_> = tensors
+    let picked: acp_gpu::nn::checkpoint::TensorMap = tensors
         .into_iter()
         .filter(|(name, _)| prefixes.iter().any(|p| name.starts_with(p)))
         .collect();
