@@ -335,8 +335,8 @@ pub struct TrainConfig {
     /// DDPG / TD3 / SAC: the same for the Q critics, `Q(s, a_i)` on the global state (with
     /// `critic_nbr_actions` every other UAV's action as well: MADDPG's centralised critic).
     /// TRPO ignores it. Unset: the algorithm's default (`train::resolve_defaults`), on for
-    /// DDPG and TD3 with a start to fine-tune (pre-training or `--init`), off otherwise; read
-    /// it through [`TrainConfig::central`]. Unset, it is left out of the written config.
+    /// DDPG with a start to fine-tune (pre-training or `--init`), off otherwise; read it
+    /// through [`TrainConfig::central`]. Unset, it is left out of the written config.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub central_value: Option<bool>,
     /// DDPG / TD3: TD3+BC's actor objective when > 0 (Fujimoto & Gu 2021: alpha 2.5):

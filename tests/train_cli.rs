@@ -796,8 +796,8 @@ fn td3_fine_tunes_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() 
 }
 
 #[test]
-fn ddpg_and_td3_fine_tune_with_central_critics_by_default_and_the_key_overrides_it() {
-    // `train.central_value` unset: on for DDPG and TD3 with a start to fine-tune, off otherwise;
+fn ddpg_fine_tunes_with_central_critics_by_default_and_the_key_overrides_it() {
+    // `train.central_value` unset: on for DDPG with a start to fine-tune, off otherwise;
     // the value used is written to OUT/config.toml, and the critic learns with it: the default
     // run is the run that sets it, and the local critic moves elsewhere.
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
@@ -813,11 +813,10 @@ fn ddpg_and_td3_fine_tune_with_central_critics_by_default_and_the_key_overrides_
     let (central, local) = run("ddpg-cv-off", "ddpg", &["train.central_value=false"], &[]);
     assert!(!central);
     assert!(default != local, "the critic's view changes nothing");
-    assert!(run("td3-cv-default", "td3", &[], &[]).0, "td3");
     // From scratch there is nothing to fine-tune: the paper's local critic.
     let (central, _) = run("ddpg-cv-nopre", "ddpg", &[], &["--pretrain", "off"]);
     assert!(!central, "--pretrain off");
-    for algo in ["sac", "ppo"] {
+    for algo in ["td3", "sac", "ppo"] {
         assert!(
             !run(&format!("{algo}-cv-default"), algo, &[], &[]).0,
             "{algo}"

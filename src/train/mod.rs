@@ -181,9 +181,10 @@ pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
         t.anchor_weight = Some(if sac { SAC_ANCHOR_WEIGHT } else { 0.0 });
     }
     if t.central_value.is_none() {
-        // Measured on the paper's scenario (docs/RESULTS.md, "Centralised Q critics"): the
-        // fine-tuning's return rises over the clone in more seeds with the global view.
-        t.central_value = Some(matches!(algo, Algo::Ddpg | Algo::Td3) && started);
+        // Measured on the paper's scenario (docs/RESULTS.md, "Centralised Q critics"): DDPG's
+        // fine-tuning beats its clone in every seed with the global view; TD3's and SAC's
+        // counts move within the noise, so they keep the paper's local critic.
+        t.central_value = Some(algo == Algo::Ddpg && started);
     }
     if t.actor_lr.is_none() {
         let fine_tune = algo == Algo::Td3 && started;
