@@ -489,7 +489,6 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
                 assert_eq!((fused.readbacks, passes), (2, 0), "{fused:?}");
                 // The actor's keys (and TD3+BC's or the anchor's loss) in the second update only.
                 let extra = if case == "td3" { 1 } else { 2 };
-                let extra = if case == "td3 central" { 2 } else { extra };
                 assert_eq!(lg[0].len() + extra, lg[1].len(), "{lg:?}");
                 assert!(keys.contains(&"losses/critic2"), "{keys:?}");
             }

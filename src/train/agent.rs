@@ -506,37 +506,29 @@ impl Learner {
         // critic's draw: the trainer's stream moves as without the option, so a run with it
         // pre-trains the same clone from the same seed (a paired comparison, docs/RESULTS.md).
         let mut extra = SplitMix64::new(rng.clone().next_u64() ^ 0x6E62_725F_6163_7473);
+        // `train.central_value`: PPO's value function and the Q critics read the global state
+        // (with `critic_nbr_actions` every other UAV's action too: MADDPG's centralised
+        // critic); TRPO's value never does. The draw is the local network's: only the masks
+        // the passes read change.
+        let central = t.central() && algo != Algo::Trpo;
         let mut critic = |kind, name| {
             let plain = Slot::new(&ccfg, kind, name, t.critic_lr, t.grad_clip, rng)?;
-            if kind == NetKind::Critic && qcfg.nbr_actions {
-                plain.widened(&qcfg, (t.critic_lr, t.grad_clip), &mut extra)
+            let mut s = if kind == NetKind::Critic && qcfg.nbr_actions {
+                plain.widened(&qcfg, (t.critic_lr, t.grad_clip), &mut extra)?
             } else {
-                Ok(plain)
-            }
+                plain
+            };
+            s.global_obs = central;
+            Ok::<_, NnError>(s)
         };
         let (critic, critic2) = match algo {
-            Algo::Trpo => (critic(NetKind::Value, "value")?, None),
-            Algo::Ppo => {
-                let mut v = critic(NetKind::Value, "value")?;
-                v.global_obs = t.central();
-                (v, None)
-            }
+            Algo::Trpo | Algo::Ppo => (critic(NetKind::Value, "value")?, None),
             Algo::Ddpg => (critic(NetKind::Critic, "critic")?, None),
             Algo::Td3 | Algo::Sac => (
                 critic(NetKind::Critic, "critic")?,
                 Some(critic(NetKind::Critic, "critic2")?),
             ),
         };
-        // `train.central_value` for the Q critics: Q(s, a_i) on the global state, with
-        // `critic_nbr_actions` every other UAV's action too (MADDPG's centralised critic). The
-        // draw is the local critic's: only the masks the passes read change.
-        let (mut critic, mut critic2) = (critic, critic2);
-        if matches!(algo, Algo::Ddpg | Algo::Td3 | Algo::Sac) {
-            critic.global_obs = t.central();
-            if let Some(c) = critic2.as_mut() {
-                c.global_obs = t.central();
-            }
-        }
         Ok(Self {
             algo,
             cfg,
