@@ -194,7 +194,8 @@ pub struct TrainConfig {
     /// Adam learning rate of the actor in the RL phase of DDPG, TD3 and SAC (PPO's is
     /// `ppo_lr`; TRPO's actor takes trust-region steps). Table I says 0.01 (unspecified optimiser). Unset: the algorithm's
     /// default (`train::resolve_defaults`), [`FINE_TUNE_ACTOR_LR`] for TD3 with a start to
-    /// fine-tune (pre-training or `--init`), [`ACTOR_LR`] otherwise; read it through
+    /// fine-tune (pre-training or `--init`) and a local critic (`central_value = false`),
+    /// [`ACTOR_LR`] otherwise; read it through
     /// [`TrainConfig::actor_lr`]. Unset, it is left out of the written config (TOML and JSON).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub actor_lr: Option<f64>,
@@ -335,7 +336,7 @@ pub struct TrainConfig {
     /// DDPG / TD3 / SAC: the same for the Q critics, `Q(s, a_i)` on the global state (with
     /// `critic_nbr_actions` every other UAV's action as well: MADDPG's centralised critic).
     /// TRPO ignores it. Unset: the algorithm's default (`train::resolve_defaults`), on for
-    /// DDPG with a start to fine-tune (pre-training or `--init`), off otherwise; read it
+    /// DDPG and TD3 with a start to fine-tune (pre-training or `--init`), off otherwise; read it
     /// through [`TrainConfig::central`]. Unset, it is left out of the written config.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub central_value: Option<bool>,
@@ -424,14 +425,17 @@ impl TrainConfig {
     }
 }
 
-/// `train.actor_lr` when the key is unset, for every algorithm but TD3 fine-tuning.
+/// `train.actor_lr` when the key is unset, for every algorithm but TD3 fine-tuning with a local
+/// critic.
 pub const ACTOR_LR: f64 = 1e-4;
 
-/// `train.actor_lr` of `--algo td3` with a start (pre-training or `--init`) when the key is
-/// unset: on the paper's scenario, 5 seeds x 128 iterations, TD3's best RL evaluation is above
-/// its start in return and in ACS x fairness in 5 of 5 seeds at 3e-5 and in 4 of 5 at 1e-4.
-/// DDPG keeps 1e-4: at 3e-5 it was 4 of 5 in return as at 1e-4, with fewer final actors above
-/// the start (docs/RESULTS.md, "The actor's fine-tuning rate").
+/// `train.actor_lr` of `--algo td3` with a start (pre-training or `--init`) and a local critic
+/// (`train.central_value = false`) when the key is unset: on the paper's scenario, 5 seeds x
+/// 128 iterations, the local critic's best RL evaluation is above its start in return and in
+/// ACS x fairness in 5 of 5 seeds at 3e-5 and in 4 of 5 at 1e-4. DDPG keeps 1e-4: at 3e-5 it
+/// was 4 of 5 in return as at 1e-4, with fewer final actors above the start (docs/RESULTS.md,
+/// "The actor's fine-tuning rate"); so does TD3's default, the centralised critic
+/// (docs/RESULTS.md, "The off-policy learners at the default budget").
 pub const FINE_TUNE_ACTOR_LR: f64 = 3e-5;
 
 /// `train.anchor_weight` of `--algo sac` when the key is unset: SAC's own loss collapses from

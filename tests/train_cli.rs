@@ -765,10 +765,12 @@ fn tensors_at_4(out: &std::path::Path, prefixes: &[&str]) -> acp_gpu::nn::checkp
 }
 
 #[test]
-fn td3_fine_tunes_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() {
-    // `train.actor_lr` unset: 3e-5 for TD3 with a start to fine-tune, 1e-4 otherwise;
-    // the rate used is written to OUT/config.toml, and the actor trains at it: the default run
-    // is the run that sets the resolved rate, and another rate moves the actor elsewhere.
+fn td3_fine_tunes_its_local_critic_at_the_lower_actor_rate_and_the_key_overrides_it() {
+    // `train.actor_lr` unset: 3e-5 for TD3 with a start to fine-tune and a local critic
+    // (`train.central_value=false`), 1e-4 otherwise (TD3's default, the centralised critic,
+    // included); the rate used is written to OUT/config.toml, and the actor trains at it: a
+    // run with the key unset is the run that sets the resolved rate, and another rate moves
+    // the actor elsewhere.
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
         let (train, _, out) = four_iterations(name, algo, sets, extra);
         let lr = train["actor_lr"].as_float().unwrap();
@@ -776,18 +778,24 @@ fn td3_fine_tunes_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() 
     };
     let fine = acp_gpu::config::FINE_TUNE_ACTOR_LR;
     let plain = acp_gpu::config::ACTOR_LR;
-    let (lr, default) = run("td3-alr-default", "td3", &[], &[]);
+    let local = "train.central_value=false";
+    let (lr, unset) = run("td3-alr-local", "td3", &[local], &[]);
     assert_eq!(lr, fine);
     let set = format!("train.actor_lr={fine:e}");
-    let (lr, same) = run("td3-alr-set", "td3", &[&set], &[]);
+    let (lr, same) = run("td3-alr-set", "td3", &[local, &set], &[]);
     assert_eq!(lr, fine);
-    assert!(default == same, "the default is not the run at {fine:e}");
+    assert!(
+        unset == same,
+        "the local critic's default is not the run at {fine:e}"
+    );
     let set = format!("train.actor_lr={plain:e}");
-    let (lr, other) = run("td3-alr-plain", "td3", &[&set], &[]);
+    let (lr, other) = run("td3-alr-plain", "td3", &[local, &set], &[]);
     assert_eq!(lr, plain);
-    assert!(default != other, "the actor's rate changes nothing");
-    // From scratch there is nothing to fine-tune: the plain rate.
-    let (lr, _) = run("td3-alr-nopre", "td3", &[], &["--pretrain", "off"]);
+    assert!(unset != other, "the actor's rate changes nothing");
+    // TD3's default (the centralised critic) and a start-less run: the plain rate.
+    let (lr, _) = run("td3-alr-default", "td3", &[], &[]);
+    assert_eq!(lr, plain, "td3's default");
+    let (lr, _) = run("td3-alr-nopre", "td3", &[local], &["--pretrain", "off"]);
     assert_eq!(lr, plain, "--pretrain off");
     for algo in ["ddpg", "sac", "trpo", "ppo"] {
         let (lr, _) = run(&format!("{algo}-alr-default"), algo, &[], &[]);
@@ -796,27 +804,46 @@ fn td3_fine_tunes_at_the_lower_actor_rate_by_default_and_the_key_overrides_it() 
 }
 
 #[test]
-fn ddpg_fine_tunes_with_central_critics_by_default_and_the_key_overrides_it() {
-    // `train.central_value` unset: on for DDPG with a start to fine-tune, off otherwise;
-    // the value used is written to OUT/config.toml, and the critic learns with it: the default
-    // run is the run that sets it, and the local critic moves elsewhere.
+fn ddpg_and_td3_fine_tune_with_central_critics_by_default_and_the_key_overrides_it() {
+    // `train.central_value` unset: on for DDPG and TD3 with a start to fine-tune, off
+    // otherwise; the value used is written to OUT/config.toml, and the critics learn with it:
+    // the default run is the run that sets it, and the local critic moves elsewhere.
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
         let (train, _, out) = four_iterations(name, algo, sets, extra);
         let central = train["central_value"].as_bool().unwrap();
-        (central, tensors_at_4(&out, &["critic.", "value."]))
+        (
+            central,
+            tensors_at_4(&out, &["critic.", "critic2.", "value."]),
+        )
     };
-    let (central, default) = run("ddpg-cv-default", "ddpg", &[], &[]);
-    assert!(central);
-    let (central, same) = run("ddpg-cv-on", "ddpg", &["train.central_value=true"], &[]);
-    assert!(central);
-    assert!(default == same, "the default is not the central critic");
-    let (central, local) = run("ddpg-cv-off", "ddpg", &["train.central_value=false"], &[]);
-    assert!(!central);
-    assert!(default != local, "the critic's view changes nothing");
-    // From scratch there is nothing to fine-tune: the paper's local critic.
-    let (central, _) = run("ddpg-cv-nopre", "ddpg", &[], &["--pretrain", "off"]);
-    assert!(!central, "--pretrain off");
-    for algo in ["td3", "sac", "ppo"] {
+    for algo in ["ddpg", "td3"] {
+        let (central, default) = run(&format!("{algo}-cv-default"), algo, &[], &[]);
+        assert!(central, "{algo}");
+        let on = ["train.central_value=true"];
+        let (central, same) = run(&format!("{algo}-cv-on"), algo, &on, &[]);
+        assert!(central, "{algo}");
+        assert!(
+            default == same,
+            "{algo}: the default is not the central critic"
+        );
+        // TD3's local critic also takes the lower rate: keep the rate to compare the critics.
+        let off = ["train.central_value=false", "train.actor_lr=1e-4"];
+        let (central, local) = run(&format!("{algo}-cv-off"), algo, &off, &[]);
+        assert!(!central, "{algo}");
+        assert!(
+            default != local,
+            "{algo}: the critic's view changes nothing"
+        );
+        // From scratch there is nothing to fine-tune: the paper's local critic.
+        let (central, _) = run(
+            &format!("{algo}-cv-nopre"),
+            algo,
+            &[],
+            &["--pretrain", "off"],
+        );
+        assert!(!central, "{algo} --pretrain off");
+    }
+    for algo in ["sac", "ppo"] {
         assert!(
             !run(&format!("{algo}-cv-default"), algo, &[], &[]).0,
             "{algo}"
@@ -826,14 +853,14 @@ fn ddpg_fine_tunes_with_central_critics_by_default_and_the_key_overrides_it() {
 
 #[test]
 fn a_resume_with_other_arguments_names_what_differs_and_changes_nothing() {
-    // A run made at the actor rate 1e-4 (TD3's default before 3e-5), resumed without the
-    // `--set`: the error names the key with both values; another seed names `seed`.
+    // A run made at the actor rate 3e-5 (TD3's default from 2026-12-17 to 2026-12-24), resumed
+    // without the `--set`: the error names the key with both values; another seed names `seed`.
     let out = tmp("resume-names-key");
     ok(&bin()
         .args(train_args(
             "td3",
             "4",
-            &["train.actor_lr=1e-4"],
+            &["train.actor_lr=3e-5"],
             &out,
             false,
         ))
@@ -844,8 +871,8 @@ fn a_resume_with_other_arguments_names_what_differs_and_changes_nothing() {
         .args(train_args("td3", "8", &[], &out, true))
         .output()
         .unwrap();
-    assert_user_error(&o, "`train.actor_lr` (now 0.00003, the run's 0.0001)");
-    let mut a = train_args("td3", "8", &["train.actor_lr=1e-4"], &out, true);
+    assert_user_error(&o, "`train.actor_lr` (now 0.0001, the run's 0.00003)");
+    let mut a = train_args("td3", "8", &["train.actor_lr=3e-5"], &out, true);
     a.extend(["--seed", "7"].map(String::from));
     let o = bin().args(&a).output().unwrap();
     assert_user_error(&o, "`seed` (now 7, the run's 0)");
@@ -861,7 +888,7 @@ fn a_resume_with_other_arguments_names_what_differs_and_changes_nothing() {
         .output()
         .unwrap();
     assert_user_error(&o, "no checkpoint yet");
-    assert_user_error(&o, "`train.actor_lr` (now 0.00003, the run's 0.0001)");
+    assert_user_error(&o, "`train.actor_lr` (now 0.0001, the run's 0.00003)");
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -152,8 +152,9 @@ fn start_and_best(out: &std::path::Path) -> (f64, f64) {
 #[test]
 fn every_algorithm_improves_on_a_weak_pretrained_start() {
     // Measured (seed 0, start 0.25): ppo 0.99, trpo 0.99, ddpg (TD3+BC, 32 updates per
-    // iteration) 0.96, td3 (the same) 0.69 (0.91 at the actor rate 1e-4 it had before the
-    // fine-tuning rate 3e-5 became its default), sac (32 updates) 0.46. On the paper's scenario the
+    // iteration) 0.96, td3 (the same; its default since 2026-12-24, centralised critics at the
+    // actor rate 1e-4) 0.91 (0.69 with the local critic at 3e-5, its default before), sac (32
+    // updates) 0.46. On the paper's scenario the
     // plain DDPG loss collapses from a good clone instead (docs/RESULTS.md). The off-policy
     // learners see the scenario's penalty here (`offpolicy_penalty_scale=1`): with the default
     // 0.25 this one-UAV scenario's border penalty pulls less and ddpg reached 0.53, td3 0.29 in

@@ -168,9 +168,10 @@ pub fn learner_config(cfg: &Config, algo: Algo, stage: Stage) -> Config {
 
 /// `cfg` with the keys whose default depends on the algorithm filled in, when unset:
 /// `train.anchor_weight` is [`crate::config::SAC_ANCHOR_WEIGHT`] for SAC with a start to anchor
-/// to (pre-training or `--init`) and 0 otherwise; `train.actor_lr` is
-/// [`crate::config::FINE_TUNE_ACTOR_LR`] for TD3 with a start to fine-tune and
-/// [`crate::config::ACTOR_LR`] otherwise. `train` runs on the result, so OUT/config.toml and
+/// to (pre-training or `--init`) and 0 otherwise; `train.central_value` is on for DDPG and
+/// TD3 with a start to fine-tune and off otherwise; `train.actor_lr` is
+/// [`crate::config::FINE_TUNE_ACTOR_LR`] for TD3 with a start to fine-tune and a local critic
+/// (`train.central_value=false`) and [`crate::config::ACTOR_LR`] otherwise. `train` runs on the result, so OUT/config.toml and
 /// the checkpoints' config hash hold the values used.
 pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
     use crate::config::{ACTOR_LR, FINE_TUNE_ACTOR_LR, SAC_ANCHOR_WEIGHT};
@@ -181,13 +182,16 @@ pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
         t.anchor_weight = Some(if sac { SAC_ANCHOR_WEIGHT } else { 0.0 });
     }
     if t.central_value.is_none() {
-        // Measured on the paper's scenario (docs/RESULTS.md, "Centralised Q critics"): DDPG's
-        // fine-tuning beats its clone in every seed with the global view; TD3's and SAC's
-        // counts move within the noise, so they keep the paper's local critic.
-        t.central_value = Some(algo == Algo::Ddpg && started);
+        // Measured on the paper's scenario (docs/RESULTS.md, "Centralised Q critics" and "The
+        // off-policy learners at the default budget"): DDPG's and TD3's fine-tunings beat their
+        // clones more reliably with the global view; SAC's counts move within the noise, so it
+        // keeps the paper's local critic.
+        t.central_value = Some(matches!(algo, Algo::Ddpg | Algo::Td3) && started);
     }
     if t.actor_lr.is_none() {
-        let fine_tune = algo == Algo::Td3 && started;
+        // The slower rate is the local TD3 critic's measured recipe; the centralised one
+        // carries DDPG's rate.
+        let fine_tune = algo == Algo::Td3 && started && !t.central();
         t.actor_lr = Some(if fine_tune {
             FINE_TUNE_ACTOR_LR
         } else {
