@@ -171,8 +171,9 @@ pub fn learner_config(cfg: &Config, algo: Algo, stage: Stage) -> Config {
 /// to (pre-training or `--init`) and 0 otherwise; `train.central_value` is on for DDPG and
 /// TD3 with a start to fine-tune and off otherwise; `train.actor_lr` is
 /// [`crate::config::FINE_TUNE_ACTOR_LR`] for TD3 with a start to fine-tune and a local critic
-/// (`train.central_value=false`) and [`crate::config::ACTOR_LR`] otherwise. `train` runs on the result, so OUT/config.toml and
-/// the checkpoints' config hash hold the values used.
+/// (`train.central_value=false`) and [`crate::config::ACTOR_LR`] otherwise (so `central_value`
+/// is resolved first). `train` runs on the result, so OUT/config.toml and the checkpoints'
+/// config hash hold the values used.
 pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
     use crate::config::{ACTOR_LR, FINE_TUNE_ACTOR_LR, SAC_ANCHOR_WEIGHT};
     let mut c = cfg.clone();
