@@ -220,7 +220,9 @@ pub struct TrainConfig {
     pub noise_std: f32,
     /// Iterations between evaluations (and `best.safetensors` updates).
     pub eval_every: u32,
-    /// Episodes per evaluation (fixed seeds `eval_seed + e`).
+    /// Episodes per evaluation (fixed seeds `eval_seed + e`). 64 since 2026-12-24 (4 before): a
+    /// 4-episode block's return has a std of about 9, which no RL gain here exceeds
+    /// (docs/RESULTS.md, "PPO's exploration std at the start").
     pub eval_episodes: u32,
     /// First evaluation seed (kept apart from training seeds).
     pub eval_seed: u64,
@@ -233,8 +235,12 @@ pub struct TrainConfig {
     pub td3_noise_clip: f32,
     /// SAC: entropy temperature alpha (fixed).
     pub sac_alpha: f32,
-    /// SAC / TRPO: initial log-std of the Gaussian policy.
-    pub init_log_std: f32,
+    /// SAC / TRPO / PPO: initial log-std of the Gaussian policy. Unset: [`FINE_TUNE_LOG_STD`]
+    /// for PPO with a start (pre-training or `--init`), [`INIT_LOG_STD`] otherwise
+    /// (`train::resolve_defaults`); read it through [`TrainConfig::init_log_std`]. Unset, it is
+    /// left out of the written config (TOML and JSON).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub init_log_std: Option<f32>,
     /// TRPO: KL bound of a step.
     pub trpo_max_kl: f64,
     /// TRPO: conjugate-gradient iterations and damping.
@@ -266,10 +272,12 @@ pub struct TrainConfig {
     /// `best.safetensors` keeps), instead of the last round's (default on, our recipe).
     pub bc_select_by_eval: bool,
     /// With `bc_select_by_eval`: the first seed of the episodes the pick evaluates the clones
-    /// on (`eval_episodes` of them). Unset: `eval_seed`, so the start's logged evaluation is
-    /// the best of the candidates on the very episodes it is scored on, and every later
-    /// evaluation is compared with a maximum (docs/TRAINING.md). Set, the pick's episodes
-    /// must not overlap the evaluation's. Unset, it is left out of the written config.
+    /// on (`eval_episodes` of them). Unset: `eval_seed + BC_SELECT_OFFSET` (3 000 000 by
+    /// default; `train::resolve_defaults`), episodes of its own, so the start's logged
+    /// evaluation is an unbiased one of the picked clone. `= eval_seed` judges on the
+    /// evaluation's own episodes (the default before 2026-12-24): the start's logged
+    /// evaluation is then the best of the candidates on the very episodes it is scored on
+    /// (docs/TRAINING.md). Any other value must not overlap the evaluation's episodes.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bc_select_seed: Option<u64>,
     /// DDPG / TD3 / SAC: n-step returns (1 = the paper's one-step target): the critic's target
@@ -310,6 +318,12 @@ pub struct TrainConfig {
     /// the pre-trained actor keeps its behaviour until the advantages come from a value function
     /// fitted to its own rollouts); 0 = off.
     pub ppo_value_warmup_iters: u32,
+    /// PPO: subtract each slot's mean advantage (over every env and agent of that slot) before
+    /// the batch normalisation. The envs play in lock-step, so a slot's records share the
+    /// episode's time; the slot's mean is a time-dependent baseline that takes the value
+    /// function's per-phase error (largest in the episode's last rollout) out of the policy
+    /// gradient. false = CleanRL's / MAPPO's batch normalisation alone.
+    pub ppo_slot_baseline: bool,
     /// PPO: the learner's eq. 8 penalty weight is `env.penalty x ppo_penalty_scale` (its
     /// rollouts, expert episodes and pre-training); every evaluation (the trainer's, its
     /// `best.safetensors` pick, its closing table, `eval`) keeps `env.penalty`. 1 = the paper's
@@ -418,12 +432,31 @@ impl TrainConfig {
         self.actor_lr.unwrap_or(ACTOR_LR)
     }
 
+    /// The Gaussian policy's initial log-std (`train.init_log_std`; unset reads as
+    /// [`INIT_LOG_STD`] here, `train` first resolves it per algorithm).
+    pub fn init_log_std(&self) -> f32 {
+        self.init_log_std.unwrap_or(INIT_LOG_STD)
+    }
+
     /// Whether the value function (PPO) or the Q critics (DDPG / TD3 / SAC) read the global
     /// state (`train.central_value`; unset: off, before `train::resolve_defaults`).
     pub fn central(&self) -> bool {
         self.central_value.unwrap_or(false)
     }
 }
+
+/// `train.bc_select_seed` is `train.eval_seed` plus this when unset: the clone pick's episodes
+/// are apart from the evaluation's (and from the training seeds, 10 000 000 on).
+pub const BC_SELECT_OFFSET: u64 = 2_000_000;
+
+/// `train.init_log_std` when the key is unset, for every algorithm but PPO with a start.
+pub const INIT_LOG_STD: f32 = -1.0;
+
+/// `train.init_log_std` of `--algo ppo` with a start (pre-training or `--init` of an actor
+/// without a log-std) when the key is unset: the clone's actions are played with the std
+/// `e^-2 = 0.14` rather than `e^-1 = 0.37` (docs/RESULTS.md, "PPO's exploration std at the
+/// start").
+pub const FINE_TUNE_LOG_STD: f32 = -2.0;
 
 /// `train.actor_lr` when the key is unset, for every algorithm but TD3 fine-tuning with a local
 /// critic.
@@ -464,14 +497,14 @@ impl Default for TrainConfig {
             actor_delay_iters: 32,
             noise_std: 0.2,
             eval_every: 16,
-            eval_episodes: 4,
+            eval_episodes: 64,
             eval_seed: 1_000_000,
             checkpoint_every: 64,
             td3_policy_delay: 2,
             td3_target_noise: 0.2,
             td3_noise_clip: 0.5,
             sac_alpha: 0.01,
-            init_log_std: -1.0,
+            init_log_std: None,
             trpo_max_kl: 0.01,
             trpo_cg_iters: 10,
             trpo_damping: 0.1,
@@ -500,6 +533,7 @@ impl Default for TrainConfig {
             ppo_target_kl: 0.0,
             ppo_value_norm: true,
             ppo_value_warmup_iters: 0,
+            ppo_slot_baseline: false,
             ppo_penalty_scale: 0.25,
             offpolicy_penalty_scale: 0.25,
             offpolicy_rl_penalty_scale: None,
@@ -768,7 +802,9 @@ impl Config {
         }
         if let Some(sel) = t.bc_select_seed {
             let ne = t.eval_episodes as u64;
-            if sel < t.eval_seed.saturating_add(ne) && t.eval_seed < sel.saturating_add(ne) {
+            let overlap =
+                sel < t.eval_seed.saturating_add(ne) && t.eval_seed < sel.saturating_add(ne);
+            if overlap && sel != t.eval_seed {
                 return Err(key_err(
                     "train.bc_select_seed",
                     format!(
@@ -821,10 +857,10 @@ impl Config {
                 ));
             }
         }
-        if !t.init_log_std.is_finite() {
+        if let Some(ls) = t.init_log_std.filter(|v| !v.is_finite()) {
             return Err(key_err(
                 "train.init_log_std",
-                format!("must be a finite number, got {}", t.init_log_std),
+                format!("must be a finite number, got {ls}"),
             ));
         }
         self.validate_sizes()?;
@@ -990,6 +1026,8 @@ fn defaults_tree() -> toml::Value {
     if let Some(t) = v.get_mut("train").and_then(toml::Value::as_table_mut) {
         t.entry("anchor_weight").or_insert(toml::Value::Float(0.0));
         t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));
+        t.entry("init_log_std")
+            .or_insert(toml::Value::Float(INIT_LOG_STD as f64));
         t.entry("offpolicy_rl_penalty_scale")
             .or_insert(toml::Value::Float(0.25));
         t.entry("link_shaping").or_insert(toml::Value::Float(0.0));

@@ -380,6 +380,14 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.bc_select_by_eval",
         ),
         (
+            vec!["--set", "train.ppo_slot_baseline=1"],
+            "train.ppo_slot_baseline",
+        ),
+        (
+            vec!["--set", "train.ppo_slot_baseline=\"on\""],
+            "train.ppo_slot_baseline",
+        ),
+        (
             vec!["--set", "train.ppo_value_warmup_iters=-1"],
             "train.ppo_value_warmup_iters",
         ),
@@ -804,6 +812,36 @@ fn td3_fine_tunes_its_local_critic_at_the_lower_actor_rate_and_the_key_overrides
 }
 
 #[test]
+fn ppo_fine_tunes_at_the_smaller_exploration_std_and_the_key_overrides_it() {
+    // `train.init_log_std` unset: -2 for PPO with a start to fine-tune, -1 otherwise; the value
+    // used is written to OUT/config.toml and is the actor's log-std when RL starts: the default
+    // run is the run that sets it, and another value moves the actor elsewhere.
+    let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
+        let (train, _, out) = four_iterations(name, algo, sets, extra);
+        let ls = train["init_log_std"].as_float().unwrap();
+        (ls, tensors_at_4(&out, &["actor."]))
+    };
+    let fine = acp_gpu::config::FINE_TUNE_LOG_STD as f64;
+    let plain = acp_gpu::config::INIT_LOG_STD as f64;
+    let (ls, unset) = run("ppo-ls-default", "ppo", &[], &[]);
+    assert_eq!(ls, fine);
+    let set = format!("train.init_log_std={fine:e}");
+    let (ls, same) = run("ppo-ls-set", "ppo", &[&set], &[]);
+    assert_eq!(ls, fine);
+    assert!(unset == same, "PPO's default is not the run at {fine}");
+    let set = format!("train.init_log_std={plain:e}");
+    let (ls, other) = run("ppo-ls-plain", "ppo", &[&set], &[]);
+    assert_eq!(ls, plain);
+    assert!(unset != other, "the initial log-std changes nothing");
+    let (ls, _) = run("ppo-ls-nopre", "ppo", &[], &["--pretrain", "off"]);
+    assert_eq!(ls, plain, "--pretrain off");
+    for algo in ["sac", "trpo", "ddpg", "td3"] {
+        let (ls, _) = run(&format!("{algo}-ls-default"), algo, &[], &[]);
+        assert_eq!(ls, plain, "{algo}");
+    }
+}
+
+#[test]
 fn ddpg_and_td3_fine_tune_with_central_critics_by_default_and_the_key_overrides_it() {
     // `train.central_value` unset: on for DDPG and TD3 with a start to fine-tune, off
     // otherwise; the value used is written to OUT/config.toml, and the critics learn with it:
@@ -1113,11 +1151,14 @@ fn a_ppo_run_is_deterministic_resumes_exactly_with_its_value_statistics_and_init
 
 #[test]
 fn the_best_dagger_round_is_kept_and_the_evaluated_start_is_the_first_best_actor() {
-    // Three DAgger rounds judged by the trainer's evaluation; no RL evaluation in 2 iterations.
+    // Three DAgger rounds judged on the trainer's evaluation episodes (`bc_select_seed =
+    // eval_seed`; the default judges on episodes of their own,
+    // `the_clone_pick_can_judge_on_episodes_of_its_own`); no RL evaluation in 2 iterations.
     let out = tmp("select-by-eval");
     let sets = [
         "train.bc_dagger_rounds=3",
         "train.bc_select_by_eval=true",
+        "train.bc_select_seed=1000000",
         "train.eval_every=16",
     ];
     ok(&bin()
@@ -1204,6 +1245,47 @@ fn ppo_takes_the_anchor_term_when_asked() {
         a[1]["losses/policy"], b[1]["losses/policy"],
         "the anchor changed nothing"
     );
+    for d in [on, off] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+/// `train.ppo_slot_baseline` changes the advantages the surrogate reads and nothing else: the
+/// first iteration's value loss (the same rollout, the same minibatch order) is the default
+/// run's to the digit, its policy loss is not.
+#[test]
+fn the_slot_baseline_changes_the_policy_step_alone() {
+    let (on, off) = (tmp("ppo-slot-on"), tmp("ppo-slot-off"));
+    ok(&bin()
+        .args(train_args(
+            "ppo",
+            "2",
+            &["train.ppo_slot_baseline=true"],
+            &on,
+            false,
+        ))
+        .output()
+        .unwrap());
+    ok(&bin()
+        .args(train_args("ppo", "2", &["train.ppo_slot_baseline=false"], &off, false))
+        .output()
+        .unwrap());
+    let rl = |d: &Path| -> Vec<serde_json::Value> {
+        log_lines(d)
+            .into_iter()
+            .filter(|l| l["phase"] == "rl")
+            .collect()
+    };
+    let (a, b) = (rl(&on), rl(&off));
+    assert_eq!((a.len(), b.len()), (2, 2));
+    assert_eq!(a[0]["losses/value"], b[0]["losses/value"]);
+    assert_eq!(a[0]["charts/rollout_reward"], b[0]["charts/rollout_reward"]);
+    assert_ne!(
+        a[0]["losses/policy"], b[0]["losses/policy"],
+        "the slot baseline changed nothing"
+    );
+    let cfg = std::fs::read_to_string(on.join("config.toml")).unwrap();
+    assert!(cfg.contains("ppo_slot_baseline = true"), "{cfg}");
     for d in [on, off] {
         let _ = std::fs::remove_dir_all(d);
     }
@@ -1363,10 +1445,12 @@ fn link_shaping_leaves_the_start_alone_and_changes_the_update() {
     assert_ne!(critic(a), critic(c), "the shaping did not reach the update");
 }
 
-/// `train.bc_select_seed` moves the clone pick's evaluations to episodes of their own: the
-/// clones are the same (every loss line is the default's), each is judged on the episodes a run
-/// with `train.eval_seed` there judges it on, and the start's evaluation stays on the
-/// evaluation's episodes. Unset, the key is not written.
+/// `train.bc_select_seed` puts the clone pick's evaluations on episodes of their own: unset it
+/// resolves to `eval_seed + 2 000 000` (written to OUT/config.toml), the clones are the same
+/// whichever episodes judge them (every loss line is the same), each is judged where a run with
+/// `train.eval_seed` there judges it, and the start's evaluation stays on the evaluation's
+/// episodes. `= eval_seed` is the pick on the evaluation's own episodes (the default before
+/// 2026-12-24): the start's line is then the picked candidate's.
 #[test]
 fn the_clone_pick_can_judge_on_episodes_of_its_own() {
     let r = runs_of(
@@ -1375,13 +1459,13 @@ fn the_clone_pick_can_judge_on_episodes_of_its_own() {
         "bcsel",
         &[
             &[],
-            &["train.bc_select_seed=3000000"],
-            &["train.eval_seed=3000000"],
+            &["train.bc_select_seed=1000000"],
+            &["train.eval_seed=3000000", "train.bc_select_seed=3000000"],
         ],
     );
-    let ((a, dflt), (b, sel), (c, _)) = (&r[0], &r[1], &r[2]);
-    assert!(!dflt.contains("bc_select_seed"));
-    assert!(sel.contains("bc_select_seed = 3000000"));
+    let ((a, dflt), (b, same), (c, _)) = (&r[0], &r[1], &r[2]);
+    assert!(dflt.contains("bc_select_seed = 3000000"), "{dflt}");
+    assert!(same.contains("bc_select_seed = 1000000"), "{same}");
     let part = |l: &[serde_json::Value], clone: bool| -> Vec<serde_json::Value> {
         l.iter()
             .filter(|v| v["phase"] == "pretrain" && v.get("charts/clone_round").is_some() == clone)
@@ -1392,41 +1476,46 @@ fn the_clone_pick_can_judge_on_episodes_of_its_own() {
     assert!(part(a, false).len() > 4, "{a:?}");
     assert_eq!(part(a, false), part(b, false));
     // Five candidates (the clone and 4 rounds), judged where `eval_seed = 3000000` judges them.
-    assert_eq!(part(b, true).len(), 5);
-    assert_eq!(part(b, true), part(c, true));
+    assert_eq!(part(a, true).len(), 5);
+    assert_eq!(part(a, true), part(c, true));
     assert_ne!(
         part(a, true),
         part(b, true),
         "the pick's episodes did not move"
     );
-    // The start is evaluated on the evaluation's episodes: where the pick is the same clone,
-    // its line is the default's.
     let start = |l: &[serde_json::Value]| -> serde_json::Value {
         l.iter()
             .find(|v| v["phase"] == "pretrain" && v.get("charts/eval_acs").is_some())
             .cloned()
             .unwrap()
     };
-    let picked = |l: &[serde_json::Value]| -> u64 {
+    let score = |v: &serde_json::Value| {
+        v["charts/clone_acs"].as_f64().unwrap() * v["charts/clone_fairness"].as_f64().unwrap()
+    };
+    let pick = |l: &[serde_json::Value]| -> serde_json::Value {
         let clones = part(l, true);
-        let score = |v: &serde_json::Value| {
-            v["charts/clone_acs"].as_f64().unwrap() * v["charts/clone_fairness"].as_f64().unwrap()
-        };
         let mut best = 0;
         for (i, v) in clones.iter().enumerate() {
             if score(v) > score(&clones[best]) {
                 best = i;
             }
         }
-        clones[best]["charts/clone_round"].as_u64().unwrap()
+        clones[best].clone()
     };
-    if picked(a) == picked(b) {
+    // The start is evaluated on the evaluation's episodes: where the pick is the same clone,
+    // its line is the default's; judged there too, it is the picked candidate's figures.
+    if pick(a)["charts/clone_round"] == pick(b)["charts/clone_round"] {
         assert_eq!(start(a), start(b));
     } else {
         assert_ne!(start(a), start(b));
     }
+    assert_eq!(start(b)["charts/eval_acs"], pick(b)["charts/clone_acs"]);
+    assert_eq!(
+        start(b)["charts/eval_fairness"],
+        pick(b)["charts/clone_fairness"]
+    );
     assert_ne!(
-        start(b),
+        start(a),
         start(c),
         "the start was evaluated on the pick's episodes"
     );

@@ -85,6 +85,20 @@ pub fn gae(
     adv
 }
 
+/// Subtracts from every advantage (`[slots * envs * n]`, slot-major) the mean of its slot over
+/// the `envs * n` records of that slot (in f64): the per-slot baseline of
+/// `train.ppo_slot_baseline`. The envs of a batch play in lock-step, so one slot's records share
+/// the episode's time, and the mean is a baseline of the time alone.
+pub fn center_per_slot(adv: &mut [f32], envs: usize, n: usize) {
+    let per = (envs * n).max(1);
+    for slot in adv.chunks_mut(per) {
+        let m = slot.iter().map(|&a| a as f64).sum::<f64>() / slot.len() as f64;
+        for a in slot {
+            *a = (*a as f64 - m) as f32;
+        }
+    }
+}
+
 /// Mean and (population) variance, in f64.
 pub fn mean_var(x: &[f32]) -> (f64, f64) {
     let n = x.len().max(1) as f64;
@@ -138,5 +152,34 @@ mod tests {
         for (a, w) in adv.iter().zip(want) {
             assert!((a - w).abs() < 1e-6, "{adv:?}");
         }
+    }
+
+    #[test]
+    fn the_slot_baseline_centres_each_slot_and_keeps_the_differences_within_it() {
+        // 2 slots x 2 envs x 3 agents, slot-major: slot 0 is offset by +10, slot 1 by -4.
+        let within = [0.5f32, -1.0, 2.0, 0.0, 1.5, -3.0];
+        let mut adv: Vec<f32> = within
+            .iter()
+            .map(|w| w + 10.0)
+            .chain(within.iter().map(|w| w * 2.0 - 4.0))
+            .collect();
+        let before = adv.clone();
+        center_per_slot(&mut adv, 2, 3);
+        let (m0, m1) = (
+            within.iter().sum::<f32>() / 6.0,
+            within.iter().map(|w| w * 2.0).sum::<f32>() / 6.0,
+        );
+        for (i, (&a, &b)) in adv.iter().zip(&before).enumerate() {
+            let (off, m) = if i < 6 { (10.0, m0) } else { (-4.0, m1) };
+            assert!((a - (b - off - m)).abs() < 1e-5, "{i}: {adv:?}");
+        }
+        for slot in adv.chunks(6) {
+            assert!(slot.iter().sum::<f32>().abs() < 1e-5, "{adv:?}");
+        }
+        // A batch whose advantages depend on the slot alone carries no signal once centred.
+        let mut flat = vec![3.0f32; 6];
+        flat.extend([-7.0f32; 6]);
+        center_per_slot(&mut flat, 2, 3);
+        assert!(flat.iter().all(|a| a.abs() < 1e-6), "{flat:?}");
     }
 }

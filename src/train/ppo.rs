@@ -12,7 +12,8 @@
 //!    With `train.central_value` the value function reads the global state
 //!    ([`ObsBatch::globalized`]: every UAV and PoI visible), the actor its local observation;
 //! 3. `ppo_epochs` epochs over `ppo_minibatches` shuffled minibatches: the clipped surrogate with
-//!    advantages normalised over the whole batch, an entropy bonus, the value loss (optionally
+//!    advantages normalised over the whole batch (with `ppo_slot_baseline` each slot's mean
+//!    taken out first, [`center_per_slot`]), an entropy bonus, the value loss (optionally
 //!    clipped around the rollout's prediction), each network one Adam step per minibatch with the
 //!    global-norm clip of `train.grad_clip`; the learning rates anneal linearly to 0 over the run
 //!    when `ppo_anneal_lr`; an epoch loop stops early once the approximate KL passes
@@ -25,7 +26,7 @@
 //! `ppo_loss.wgsl` kernels, and the CPU path below uses them too.
 
 use super::agent::{bad_grad_tensor, Learner};
-use super::onpolicy::{gae, mean_var, normalized, OnPolicyRollout};
+use super::onpolicy::{center_per_slot, gae, mean_var, normalized, OnPolicyRollout};
 use super::replay::Replay;
 use super::rng::SplitMix64;
 use super::UpdateError;
@@ -376,7 +377,13 @@ pub fn update(
     let target: Vec<f32> = returns.iter().map(|&r| norm(r)).collect();
     // The rollout's predictions in the new normalised space (the value clip's centre).
     let v_clip_centre: Vec<f32> = v.iter().map(|&x| norm(x)).collect();
-    let adv_n = normalized(&adv);
+    let adv_n = if t.ppo_slot_baseline {
+        let mut a = adv.clone();
+        center_per_slot(&mut a, envs, n);
+        normalized(&a)
+    } else {
+        normalized(&adv)
+    };
 
     // ---- learning-rate annealing ----
     let frac = if t.ppo_anneal_lr {
