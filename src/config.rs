@@ -222,7 +222,7 @@ pub struct TrainConfig {
     pub eval_every: u32,
     /// Episodes per evaluation (fixed seeds `eval_seed + e`). 64 since 2026-12-24 (4 before): a
     /// 4-episode block's return has a std of about 9, which no RL gain here exceeds
-    /// (docs/RESULTS.md, "PPO's exploration std at the start").
+    /// (docs/RESULTS.md, "64-episode evaluations by default").
     pub eval_episodes: u32,
     /// First evaluation seed (kept apart from training seeds).
     pub eval_seed: u64,
@@ -235,12 +235,9 @@ pub struct TrainConfig {
     pub td3_noise_clip: f32,
     /// SAC: entropy temperature alpha (fixed).
     pub sac_alpha: f32,
-    /// SAC / TRPO / PPO: initial log-std of the Gaussian policy. Unset: [`FINE_TUNE_LOG_STD`]
-    /// for PPO with a start (pre-training or `--init`), [`INIT_LOG_STD`] otherwise
-    /// (`train::resolve_defaults`); read it through [`TrainConfig::init_log_std`]. Unset, it is
-    /// left out of the written config (TOML and JSON).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub init_log_std: Option<f32>,
+    /// SAC / TRPO / PPO: initial log-std of the Gaussian policy (PPO at -2 from its clone was
+    /// measured and not adopted: docs/RESULTS.md, "64-episode evaluations by default").
+    pub init_log_std: f32,
     /// TRPO: KL bound of a step.
     pub trpo_max_kl: f64,
     /// TRPO: conjugate-gradient iterations and damping.
@@ -432,12 +429,6 @@ impl TrainConfig {
         self.actor_lr.unwrap_or(ACTOR_LR)
     }
 
-    /// The Gaussian policy's initial log-std (`train.init_log_std`; unset reads as
-    /// [`INIT_LOG_STD`] here, `train` first resolves it per algorithm).
-    pub fn init_log_std(&self) -> f32 {
-        self.init_log_std.unwrap_or(INIT_LOG_STD)
-    }
-
     /// Whether the value function (PPO) or the Q critics (DDPG / TD3 / SAC) read the global
     /// state (`train.central_value`; unset: off, before `train::resolve_defaults`).
     pub fn central(&self) -> bool {
@@ -448,15 +439,6 @@ impl TrainConfig {
 /// `train.bc_select_seed` is `train.eval_seed` plus this when unset: the clone pick's episodes
 /// are apart from the evaluation's (and from the training seeds, 10 000 000 on).
 pub const BC_SELECT_OFFSET: u64 = 2_000_000;
-
-/// `train.init_log_std` when the key is unset, for every algorithm but PPO with a start.
-pub const INIT_LOG_STD: f32 = -1.0;
-
-/// `train.init_log_std` of `--algo ppo` with a start (pre-training or `--init` of an actor
-/// without a log-std) when the key is unset: the clone's actions are played with the std
-/// `e^-2 = 0.14` rather than `e^-1 = 0.37` (docs/RESULTS.md, "PPO's exploration std at the
-/// start").
-pub const FINE_TUNE_LOG_STD: f32 = -2.0;
 
 /// `train.actor_lr` when the key is unset, for every algorithm but TD3 fine-tuning with a local
 /// critic.
@@ -504,7 +486,7 @@ impl Default for TrainConfig {
             td3_target_noise: 0.2,
             td3_noise_clip: 0.5,
             sac_alpha: 0.01,
-            init_log_std: None,
+            init_log_std: -1.0,
             trpo_max_kl: 0.01,
             trpo_cg_iters: 10,
             trpo_damping: 0.1,
@@ -857,10 +839,10 @@ impl Config {
                 ));
             }
         }
-        if let Some(ls) = t.init_log_std.filter(|v| !v.is_finite()) {
+        if !t.init_log_std.is_finite() {
             return Err(key_err(
                 "train.init_log_std",
-                format!("must be a finite number, got {ls}"),
+                format!("must be a finite number, got {}", t.init_log_std),
             ));
         }
         self.validate_sizes()?;
@@ -1026,8 +1008,6 @@ fn defaults_tree() -> toml::Value {
     if let Some(t) = v.get_mut("train").and_then(toml::Value::as_table_mut) {
         t.entry("anchor_weight").or_insert(toml::Value::Float(0.0));
         t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));
-        t.entry("init_log_std")
-            .or_insert(toml::Value::Float(INIT_LOG_STD as f64));
         t.entry("offpolicy_rl_penalty_scale")
             .or_insert(toml::Value::Float(0.25));
         t.entry("link_shaping").or_insert(toml::Value::Float(0.0));

@@ -812,36 +812,6 @@ fn td3_fine_tunes_its_local_critic_at_the_lower_actor_rate_and_the_key_overrides
 }
 
 #[test]
-fn ppo_fine_tunes_at_the_smaller_exploration_std_and_the_key_overrides_it() {
-    // `train.init_log_std` unset: -2 for PPO with a start to fine-tune, -1 otherwise; the value
-    // used is written to OUT/config.toml and is the actor's log-std when RL starts: the default
-    // run is the run that sets it, and another value moves the actor elsewhere.
-    let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
-        let (train, _, out) = four_iterations(name, algo, sets, extra);
-        let ls = train["init_log_std"].as_float().unwrap();
-        (ls, tensors_at_4(&out, &["actor."]))
-    };
-    let fine = acp_gpu::config::FINE_TUNE_LOG_STD as f64;
-    let plain = acp_gpu::config::INIT_LOG_STD as f64;
-    let (ls, unset) = run("ppo-ls-default", "ppo", &[], &[]);
-    assert_eq!(ls, fine);
-    let set = format!("train.init_log_std={fine:e}");
-    let (ls, same) = run("ppo-ls-set", "ppo", &[&set], &[]);
-    assert_eq!(ls, fine);
-    assert!(unset == same, "PPO's default is not the run at {fine}");
-    let set = format!("train.init_log_std={plain:e}");
-    let (ls, other) = run("ppo-ls-plain", "ppo", &[&set], &[]);
-    assert_eq!(ls, plain);
-    assert!(unset != other, "the initial log-std changes nothing");
-    let (ls, _) = run("ppo-ls-nopre", "ppo", &[], &["--pretrain", "off"]);
-    assert_eq!(ls, plain, "--pretrain off");
-    for algo in ["sac", "trpo", "ddpg", "td3"] {
-        let (ls, _) = run(&format!("{algo}-ls-default"), algo, &[], &[]);
-        assert_eq!(ls, plain, "{algo}");
-    }
-}
-
-#[test]
 fn ddpg_and_td3_fine_tune_with_central_critics_by_default_and_the_key_overrides_it() {
     // `train.central_value` unset: on for DDPG and TD3 with a start to fine-tune, off
     // otherwise; the value used is written to OUT/config.toml, and the critics learn with it:
@@ -1267,7 +1237,13 @@ fn the_slot_baseline_changes_the_policy_step_alone() {
         .output()
         .unwrap());
     ok(&bin()
-        .args(train_args("ppo", "2", &["train.ppo_slot_baseline=false"], &off, false))
+        .args(train_args(
+            "ppo",
+            "2",
+            &["train.ppo_slot_baseline=false"],
+            &off,
+            false,
+        ))
         .output()
         .unwrap());
     let rl = |d: &Path| -> Vec<serde_json::Value> {

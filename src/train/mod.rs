@@ -172,15 +172,11 @@ pub fn learner_config(cfg: &Config, algo: Algo, stage: Stage) -> Config {
 /// TD3 with a start to fine-tune and off otherwise; `train.actor_lr` is
 /// [`crate::config::FINE_TUNE_ACTOR_LR`] for TD3 with a start to fine-tune and a local critic
 /// (`train.central_value=false`) and [`crate::config::ACTOR_LR`] otherwise (so `central_value`
-/// is resolved first); `train.init_log_std` is [`crate::config::FINE_TUNE_LOG_STD`] for PPO
-/// with a start and [`crate::config::INIT_LOG_STD`] otherwise; `train.bc_select_seed` is
-/// `train.eval_seed + `[`crate::config::BC_SELECT_OFFSET`]. `train` runs on the result, so OUT/config.toml and the checkpoints'
-/// config hash hold the values used.
+/// is resolved first); `train.bc_select_seed` is `train.eval_seed +`
+/// [`crate::config::BC_SELECT_OFFSET`]. `train` runs on the result, so OUT/config.toml and
+/// the checkpoints' config hash hold the values used.
 pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
-    use crate::config::{
-        ACTOR_LR, BC_SELECT_OFFSET, FINE_TUNE_ACTOR_LR, FINE_TUNE_LOG_STD, INIT_LOG_STD,
-        SAC_ANCHOR_WEIGHT,
-    };
+    use crate::config::{ACTOR_LR, BC_SELECT_OFFSET, FINE_TUNE_ACTOR_LR, SAC_ANCHOR_WEIGHT};
     let mut c = cfg.clone();
     let t = &mut c.train;
     if t.anchor_weight.is_none() {
@@ -206,16 +202,6 @@ pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
     }
     if t.bc_select_seed.is_none() {
         t.bc_select_seed = Some(t.eval_seed.saturating_add(BC_SELECT_OFFSET));
-    }
-    if t.init_log_std.is_none() {
-        // PPO plays the clone's actions with a smaller std: at e^-1 its fine-tuning first
-        // unlearns the clone (docs/RESULTS.md, "PPO's exploration std at the start").
-        let fine_tune = algo == Algo::Ppo && started;
-        t.init_log_std = Some(if fine_tune {
-            FINE_TUNE_LOG_STD
-        } else {
-            INIT_LOG_STD
-        });
     }
     c
 }
