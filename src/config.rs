@@ -221,7 +221,7 @@ pub struct TrainConfig {
     /// Iterations between evaluations (and `best.safetensors` updates).
     pub eval_every: u32,
     /// Episodes per evaluation (fixed seeds `eval_seed + e`). 64 since 2026-12-24 (4 before): a
-    /// 4-episode block's return has a std of about 9, which no RL gain here exceeds
+    /// 4-episode block's return has a std of about 9, as large as most RL gains measured here
     /// (docs/RESULTS.md, "64-episode evaluations by default").
     pub eval_episodes: u32,
     /// First evaluation seed (kept apart from training seeds).

@@ -1179,30 +1179,37 @@ fn the_best_dagger_round_is_kept_and_the_evaluated_start_is_the_first_best_actor
     }
 }
 
-#[test]
-fn ppo_takes_the_anchor_term_when_asked() {
-    let (on, off) = (tmp("ppo-anchor-on"), tmp("ppo-anchor-off"));
-    ok(&bin()
-        .args(train_args(
-            "ppo",
-            "2",
-            &["train.anchor_weight=1"],
-            &on,
-            false,
-        ))
-        .output()
-        .unwrap());
-    ok(&bin()
-        .args(train_args("ppo", "2", &[], &off, false))
-        .output()
-        .unwrap());
+/// Two 2-iteration PPO runs on the FAST sizes into `TAG-on` (with `on`) and `TAG-off` (with
+/// `off`): their RL log lines and directories (the caller removes them).
+fn ppo_pair(
+    tag: &str,
+    on: &[&str],
+    off: &[&str],
+) -> (
+    Vec<serde_json::Value>,
+    Vec<serde_json::Value>,
+    PathBuf,
+    PathBuf,
+) {
+    let (d_on, d_off) = (tmp(&format!("{tag}-on")), tmp(&format!("{tag}-off")));
+    for (sets, d) in [(on, &d_on), (off, &d_off)] {
+        ok(&bin()
+            .args(train_args("ppo", "2", sets, d, false))
+            .output()
+            .unwrap());
+    }
     let rl = |d: &Path| -> Vec<serde_json::Value> {
         log_lines(d)
             .into_iter()
             .filter(|l| l["phase"] == "rl")
             .collect()
     };
-    let (a, b) = (rl(&on), rl(&off));
+    (rl(&d_on), rl(&d_off), d_on, d_off)
+}
+
+#[test]
+fn ppo_takes_the_anchor_term_when_asked() {
+    let (a, b, on, off) = ppo_pair("ppo-anchor", &["train.anchor_weight=1"], &[]);
     // The actor moves away from its pre-trained start: the anchor loss is positive.
     let anchor: Vec<f64> = a
         .iter()
@@ -1225,34 +1232,11 @@ fn ppo_takes_the_anchor_term_when_asked() {
 /// run's to the digit, its policy loss is not.
 #[test]
 fn the_slot_baseline_changes_the_policy_step_alone() {
-    let (on, off) = (tmp("ppo-slot-on"), tmp("ppo-slot-off"));
-    ok(&bin()
-        .args(train_args(
-            "ppo",
-            "2",
-            &["train.ppo_slot_baseline=true"],
-            &on,
-            false,
-        ))
-        .output()
-        .unwrap());
-    ok(&bin()
-        .args(train_args(
-            "ppo",
-            "2",
-            &["train.ppo_slot_baseline=false"],
-            &off,
-            false,
-        ))
-        .output()
-        .unwrap());
-    let rl = |d: &Path| -> Vec<serde_json::Value> {
-        log_lines(d)
-            .into_iter()
-            .filter(|l| l["phase"] == "rl")
-            .collect()
-    };
-    let (a, b) = (rl(&on), rl(&off));
+    let (a, b, on, off) = ppo_pair(
+        "ppo-slot",
+        &["train.ppo_slot_baseline=true"],
+        &["train.ppo_slot_baseline=false"],
+    );
     assert_eq!((a.len(), b.len()), (2, 2));
     assert_eq!(a[0]["losses/value"], b[0]["losses/value"]);
     assert_eq!(a[0]["charts/rollout_reward"], b[0]["charts/rollout_reward"]);

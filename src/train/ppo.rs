@@ -366,7 +366,7 @@ pub fn update(
     let v_last: Vec<f32> = vn_last.iter().map(|&x| denorm(x)).collect();
 
     // ---- advantages (GAE) and value targets ----
-    let adv = gae(&v, &v_last, &rew, &done, envs, n, t.gamma, t.gae_lambda);
+    let mut adv = gae(&v, &v_last, &rew, &done, envs, n, t.gamma, t.gae_lambda);
     let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
     if norm_on {
         l.value_norm.update(&returns);
@@ -377,13 +377,10 @@ pub fn update(
     let target: Vec<f32> = returns.iter().map(|&r| norm(r)).collect();
     // The rollout's predictions in the new normalised space (the value clip's centre).
     let v_clip_centre: Vec<f32> = v.iter().map(|&x| norm(x)).collect();
-    let adv_n = if t.ppo_slot_baseline {
-        let mut a = adv.clone();
-        center_per_slot(&mut a, envs, n);
-        normalized(&a)
-    } else {
-        normalized(&adv)
-    };
+    if t.ppo_slot_baseline {
+        center_per_slot(&mut adv, envs, n);
+    }
+    let adv_n = normalized(&adv);
 
     // ---- learning-rate annealing ----
     let frac = if t.ppo_anneal_lr {
