@@ -289,6 +289,13 @@ pub struct TrainConfig {
     /// [`TrainConfig::anchor`]. Unset, it is left out of the written config (TOML and JSON).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub anchor_weight: Option<f32>,
+    /// The anchor's weight decays linearly to 0 over this many RL iterations: at RL iteration
+    /// `i` it is `anchor_weight * max(0, 1 - i / anchor_decay_iters)` (the decaying
+    /// demonstration term of DAPG, Rajeswaran et al. 2018: hold the start while the critic
+    /// learns, then let RL move away from it). 0 = a constant weight. Left out of the written
+    /// config at 0, so runs made before the key resume.
+    #[serde(skip_serializing_if = "is_zero_u32")]
+    pub anchor_decay_iters: u32,
     /// GAE lambda of PPO (MAPPO and CleanRL: 0.95).
     pub gae_lambda: f32,
     /// PPO: Adam learning rate of the actor and of the value function (the MAPPO / CleanRL
@@ -410,6 +417,16 @@ impl TrainConfig {
         self.anchor_weight.unwrap_or(0.0)
     }
 
+    /// The anchor's weight at RL iteration `iter` (`anchor_decay_iters`' linear decay of
+    /// [`TrainConfig::anchor`]).
+    pub fn anchor_at(&self, iter: u32) -> f32 {
+        let w = self.anchor();
+        match self.anchor_decay_iters {
+            0 => w,
+            d => w * (1.0 - iter as f32 / d as f32).max(0.0),
+        }
+    }
+
     /// The RL phase's penalty scale of DDPG / TD3 / SAC (`train.offpolicy_rl_penalty_scale`;
     /// unset: `offpolicy_penalty_scale`).
     pub fn offpolicy_rl_penalty(&self) -> f32 {
@@ -504,6 +521,7 @@ impl Default for TrainConfig {
             bc_select_seed: None,
             n_step: 1,
             anchor_weight: None,
+            anchor_decay_iters: 0,
             gae_lambda: 0.95,
             ppo_lr: 1e-3,
             ppo_epochs: 4,
@@ -995,6 +1013,10 @@ pub fn memory_budget() -> u64 {
         .unwrap_or(1 << 40)
 }
 
+fn is_zero_u32(v: &u32) -> bool {
+    *v == 0
+}
+
 fn one_line(s: &str) -> String {
     s.split_whitespace().collect::<Vec<_>>().join(" ")
 }
@@ -1007,6 +1029,8 @@ fn defaults_tree() -> toml::Value {
         toml::Value::try_from(Config::default()).unwrap_or(toml::Value::Table(Default::default()));
     if let Some(t) = v.get_mut("train").and_then(toml::Value::as_table_mut) {
         t.entry("anchor_weight").or_insert(toml::Value::Float(0.0));
+        t.entry("anchor_decay_iters")
+            .or_insert(toml::Value::Integer(0));
         t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));
         t.entry("offpolicy_rl_penalty_scale")
             .or_insert(toml::Value::Float(0.25));
@@ -1136,6 +1160,20 @@ fn apply_set(tree: &mut toml::Value, arg: &str) -> Result<(), ConfigError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_anchor_weight_decays_linearly_to_zero() {
+        let mut t = TrainConfig {
+            anchor_weight: Some(2.0),
+            ..TrainConfig::default()
+        };
+        assert_eq!([t.anchor_at(0), t.anchor_at(1000)], [2.0, 2.0]);
+        t.anchor_decay_iters = 4;
+        let w: Vec<f32> = (0..6).map(|i| t.anchor_at(i)).collect();
+        assert_eq!(w, [2.0, 1.5, 1.0, 0.5, 0.0, 0.0]);
+        t.anchor_weight = None;
+        assert_eq!(t.anchor_at(0), 0.0);
+    }
 
     #[test]
     fn set_overrides_and_errors_name_the_key() {

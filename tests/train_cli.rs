@@ -388,6 +388,14 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.ppo_slot_baseline",
         ),
         (
+            vec!["--set", "train.anchor_decay_iters=-1"],
+            "train.anchor_decay_iters",
+        ),
+        (
+            vec!["--set", "train.anchor_decay_iters=0.5"],
+            "train.anchor_decay_iters",
+        ),
+        (
             vec!["--set", "train.ppo_value_warmup_iters=-1"],
             "train.ppo_value_warmup_iters",
         ),
@@ -1246,6 +1254,31 @@ fn the_slot_baseline_changes_the_policy_step_alone() {
     );
     let cfg = std::fs::read_to_string(on.join("config.toml")).unwrap();
     assert!(cfg.contains("ppo_slot_baseline = true"), "{cfg}");
+    for d in [on, off] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+/// `train.anchor_decay_iters` decays the anchor's weight: over 1 iteration, the first RL
+/// iteration is the constant anchor's to the digit and the second has no anchor term left; the
+/// key is written to the run's config (and left out at 0, so older runs resume).
+#[test]
+fn the_anchor_decays_to_nothing_over_its_iterations() {
+    let (a, b, on, off) = ppo_pair(
+        "ppo-anchor-decay",
+        &["train.anchor_weight=1", "train.anchor_decay_iters=1"],
+        &["train.anchor_weight=1"],
+    );
+    assert_eq!((a.len(), b.len()), (2, 2));
+    for k in ["losses/policy", "losses/anchor", "losses/value"] {
+        assert_eq!(a[0][k], b[0][k], "{k}");
+    }
+    assert!(a[1].get("losses/anchor").is_none(), "{}", a[1]);
+    assert!(b[1]["losses/anchor"].as_f64().unwrap() > 0.0);
+    assert_ne!(a[1]["losses/policy"], b[1]["losses/policy"]);
+    let cfg = |d: &Path| std::fs::read_to_string(d.join("config.toml")).unwrap();
+    assert!(cfg(&on).contains("anchor_decay_iters = 1"), "{}", cfg(&on));
+    assert!(!cfg(&off).contains("anchor_decay_iters"), "{}", cfg(&off));
     for d in [on, off] {
         let _ = std::fs::remove_dir_all(d);
     }

@@ -101,7 +101,18 @@ pub fn update(
     rng: &mut SplitMix64,
     c: &UpdateCtx,
 ) -> Result<Vec<Losses>, UpdateError> {
-    let t = c.t;
+    // A decaying anchor (`train.anchor_decay_iters`): this iteration's weight, as a constant.
+    let decayed;
+    let t = if c.t.anchor_decay_iters > 0 {
+        decayed = TrainConfig {
+            anchor_weight: Some(c.t.anchor_at(c.iter)),
+            anchor_decay_iters: 0,
+            ..c.t.clone()
+        };
+        &decayed
+    } else {
+        c.t
+    };
     match algo {
         Algo::Trpo => Ok(vec![trpo::update(l, replay, c.p, c.envs, t)?]),
         Algo::Ppo => {
