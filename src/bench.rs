@@ -119,7 +119,7 @@ fn agents_per_update(cfg: &Config, envs: usize, algo: crate::train::Algo) -> usi
     let (t, n) = (&cfg.train, cfg.env.num_uavs as usize);
     let rollout = envs * t.rollout_slots as usize;
     match algo {
-        crate::train::Algo::Ppo => rollout.div_ceil(t.ppo_minibatches as usize) * n,
+        crate::train::Algo::Ppo => rollout.div_ceil(t.minibatches() as usize) * n,
         crate::train::Algo::Trpo => rollout * n,
         _ => t.batch_slots as usize * n,
     }
@@ -134,11 +134,12 @@ pub fn bench_train(
     algo: crate::train::Algo,
     backend: &crate::train::TrainBackend,
 ) -> Result<TrainBench, crate::train::TrainError> {
-    let mut cfg = cfg.clone();
+    // The algorithm's defaults first, so the agents per update below are the run's.
+    let mut cfg = crate::train::resolve_defaults(cfg, algo, false);
     cfg.train.warmup_slots = 0;
     cfg.train.actor_delay_iters = 0;
-    cfg.train.eval_every = u32::MAX;
-    cfg.train.checkpoint_every = u32::MAX / 2;
+    cfg.train.eval_every = Some(u32::MAX);
+    cfg.train.checkpoint_every = Some(u32::MAX / 2);
     cfg.train.eval_episodes = 1;
     let dir = std::env::temp_dir().join(format!("acp-bench-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

@@ -203,7 +203,11 @@ pub struct TrainConfig {
     pub critic_lr: f64,
     /// Global gradient-norm clip of every update.
     pub grad_clip: f64,
-    /// Slots every env plays per iteration (must divide env.slots).
+    /// Slots every env plays per iteration (must divide env.slots). The envs play in
+    /// lock-step, so a rollout shorter than the episode holds one phase of it; PPO on whole
+    /// episodes (`= env.slots`, 256) learns without its early drop (docs/RESULTS.md, "PPO on
+    /// whole episodes"). `train.eval_every`, `train.checkpoint_every`, `train.ppo_minibatches`
+    /// and `--iterations`, unset, follow it.
     pub rollout_slots: u32,
     /// Gradient updates per iteration (off-policy algorithms).
     pub updates_per_iter: u32,
@@ -218,16 +222,23 @@ pub struct TrainConfig {
     pub actor_delay_iters: u32,
     /// Std of the Gaussian exploration noise in action space [-1, 1] (DDPG, TD3).
     pub noise_std: f32,
-    /// Iterations between evaluations (and `best.safetensors` updates).
-    pub eval_every: u32,
+    /// Iterations between evaluations (and `best.safetensors` updates). Unset: every
+    /// [`EVAL_EVERY_SLOTS`] slots of play (16 iterations of 16 slots, 1 of PPO's 256), resolved
+    /// by `train::resolve_defaults`; read it through [`TrainConfig::eval_interval`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_every: Option<u32>,
     /// Episodes per evaluation (fixed seeds `eval_seed + e`). 64 since 2026-12-24 (4 before): a
     /// 4-episode block's return has a std of about 9, as large as most RL gains measured here
     /// (docs/RESULTS.md, "64-episode evaluations by default").
     pub eval_episodes: u32,
     /// First evaluation seed (kept apart from training seeds).
     pub eval_seed: u64,
-    /// Iterations between checkpoints (rounded up to an episode boundary).
-    pub checkpoint_every: u32,
+    /// Iterations between checkpoints (rounded up to an episode boundary). Unset: every
+    /// [`CHECKPOINT_EVERY_SLOTS`] slots of play (64 iterations of 16 slots, 4 of PPO's 256),
+    /// resolved by `train::resolve_defaults`; read it through
+    /// [`TrainConfig::checkpoint_interval`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub checkpoint_every: Option<u32>,
     /// TD3: actor and target updates every this many critic updates.
     pub td3_policy_delay: u32,
     /// TD3: target policy smoothing noise std and clip.
@@ -304,7 +315,11 @@ pub struct TrainConfig {
     /// PPO: epochs over each rollout.
     pub ppo_epochs: u32,
     /// PPO: minibatches per epoch (each `rollout slots x envs / ppo_minibatches` env-slots).
-    pub ppo_minibatches: u32,
+    /// Unset: one per [`PPO_MINIBATCH_SLOTS`] slots of the rollout (4 of a 16-slot rollout, 64
+    /// of the 256-slot episode), so a minibatch is 4 slots of every env whatever the rollout;
+    /// read it through [`TrainConfig::minibatches`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ppo_minibatches: Option<u32>,
     /// PPO: clip range of the probability ratio.
     pub ppo_clip: f32,
     /// PPO: clip range of the value prediction around the rollout's (normalised units); 0 = off.
@@ -411,6 +426,27 @@ impl TrainConfig {
         self.experts().iter().map(|&(_, e)| e as u64).sum()
     }
 
+    /// PPO's minibatches per epoch (`train.ppo_minibatches`; unset: one per
+    /// [`PPO_MINIBATCH_SLOTS`] slots of `rollout_slots`, at least 1).
+    pub fn minibatches(&self) -> u32 {
+        self.ppo_minibatches
+            .unwrap_or((self.rollout_slots / PPO_MINIBATCH_SLOTS).max(1))
+    }
+
+    /// Iterations between evaluations (`train.eval_every`; unset: every [`EVAL_EVERY_SLOTS`]
+    /// slots of `rollout_slots`-slot iterations, at least 1).
+    pub fn eval_interval(&self) -> u32 {
+        self.eval_every
+            .unwrap_or((EVAL_EVERY_SLOTS / self.rollout_slots).max(1))
+    }
+
+    /// Iterations between checkpoints before the rounding to an episode boundary
+    /// (`train.checkpoint_every`; unset: every [`CHECKPOINT_EVERY_SLOTS`] slots, at least 1).
+    pub fn checkpoint_interval(&self) -> u32 {
+        self.checkpoint_every
+            .unwrap_or((CHECKPOINT_EVERY_SLOTS / self.rollout_slots).max(1))
+    }
+
     /// The anchor term's weight (`train.anchor_weight`; unset reads as 0 here, `train` first
     /// resolves it per algorithm).
     pub fn anchor(&self) -> f32 {
@@ -470,6 +506,16 @@ pub const ACTOR_LR: f64 = 1e-4;
 /// (docs/RESULTS.md, "The off-policy learners at the default budget").
 pub const FINE_TUNE_ACTOR_LR: f64 = 3e-5;
 
+/// `train.ppo_minibatches` when unset: one minibatch per this many slots of the rollout.
+pub const PPO_MINIBATCH_SLOTS: u32 = 4;
+/// `train.eval_every` when unset is this many slots of play, in iterations.
+pub const EVAL_EVERY_SLOTS: u32 = 256;
+/// `train.checkpoint_every` when unset is this many slots of play, in iterations.
+pub const CHECKPOINT_EVERY_SLOTS: u32 = 1024;
+/// `train --iterations` when not given is this many slots of play per env, in iterations: 384
+/// iterations of 16 slots, 24 of 256-slot episodes (3.1 M env-slots at 512 envs).
+pub const BUDGET_SLOTS: u32 = 6144;
+
 /// `train.anchor_weight` of `--algo sac` when the key is unset: SAC's own loss collapses from
 /// the pre-trained start on the paper's scenario (1 of 5 seeds above it) and anchored at 4 it
 /// improves in 5 of 5 (docs/RESULTS.md, "DDPG with TD3+BC").
@@ -495,10 +541,10 @@ impl Default for TrainConfig {
             warmup_slots: 4096,
             actor_delay_iters: 32,
             noise_std: 0.2,
-            eval_every: 16,
+            eval_every: None,
             eval_episodes: 64,
             eval_seed: 1_000_000,
-            checkpoint_every: 64,
+            checkpoint_every: None,
             td3_policy_delay: 2,
             td3_target_noise: 0.2,
             td3_noise_clip: 0.5,
@@ -525,7 +571,7 @@ impl Default for TrainConfig {
             gae_lambda: 0.95,
             ppo_lr: 1e-3,
             ppo_epochs: 4,
-            ppo_minibatches: 4,
+            ppo_minibatches: None,
             ppo_clip: 0.2,
             ppo_value_clip: 0.0,
             ppo_ent_coef: 0.0,
@@ -763,11 +809,17 @@ impl Config {
             return Err(key_err("train.rollout_slots", "must be >= 1"));
         }
         for (k, v) in [
+            ("train.eval_every", t.eval_every),
+            ("train.checkpoint_every", t.checkpoint_every),
+        ] {
+            if v == Some(0) {
+                return Err(key_err(k, "must be >= 1"));
+            }
+        }
+        for (k, v) in [
             ("train.updates_per_iter", t.updates_per_iter),
             ("train.batch_slots", t.batch_slots),
-            ("train.eval_every", t.eval_every),
             ("train.eval_episodes", t.eval_episodes),
-            ("train.checkpoint_every", t.checkpoint_every),
             ("train.td3_policy_delay", t.td3_policy_delay),
             ("train.trpo_cg_iters", t.trpo_cg_iters),
             ("train.bc_max_epochs", t.bc_max_epochs),
@@ -843,7 +895,7 @@ impl Config {
         for (k, v, max) in [
             ("train.n_step", t.n_step, 64),
             ("train.ppo_epochs", t.ppo_epochs, 100),
-            ("train.ppo_minibatches", t.ppo_minibatches, 1 << 16),
+            ("train.ppo_minibatches", t.minibatches(), 1 << 16),
         ] {
             if v == 0 || v > max {
                 return Err(key_err(k, format!("must be in 1..={max}, got {v}")));
@@ -1029,6 +1081,9 @@ fn defaults_tree() -> toml::Value {
         toml::Value::try_from(Config::default()).unwrap_or(toml::Value::Table(Default::default()));
     if let Some(t) = v.get_mut("train").and_then(toml::Value::as_table_mut) {
         t.entry("anchor_weight").or_insert(toml::Value::Float(0.0));
+        for k in ["eval_every", "checkpoint_every", "ppo_minibatches"] {
+            t.entry(k).or_insert(toml::Value::Integer(16));
+        }
         t.entry("anchor_decay_iters")
             .or_insert(toml::Value::Integer(0));
         t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));

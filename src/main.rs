@@ -200,11 +200,11 @@ struct TrainCmd {
     /// on | off: baseline-assisted pre-training (behaviour cloning + TD(1) critic).
     #[arg(long, default_value = "on")]
     pretrain: String,
-    /// RL iterations (each: every env plays train.rollout_slots slots, then updates). The
-    /// default, 384 = 24 episodes of 512 envs (3.1 M env-slots), is the measured recipe of
-    /// docs/RESULTS.md (about 15 min for PPO on 2 cores).
-    #[arg(long, default_value_t = 384)]
-    iterations: u32,
+    /// RL iterations (each: every env plays train.rollout_slots slots, then updates). Default:
+    /// 6144 slots per env, 24 episodes (3.1 M env-slots at 512 envs): 384 iterations of 16
+    /// slots, or 24 of PPO's whole-episode rollouts; the measured recipe of docs/RESULTS.md.
+    #[arg(long)]
+    iterations: Option<u32>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Run directory [default: runs/train].

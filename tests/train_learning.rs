@@ -83,7 +83,7 @@ fn dagger_rounds_fix_the_clone_where_plain_cloning_drifts() {
     // the expert never goes), two DAgger rounds 0.88 (the expert, acs-first: 0.91).
     let run = |rounds: u32| {
         let mut cfg = tiny();
-        cfg.train.eval_every = 1;
+        cfg.train.eval_every = Some(1);
         cfg.train.bc_dagger_rounds = rounds;
         let out = std::env::temp_dir().join(format!("acp-dagger-{}-{rounds}", std::process::id()));
         let _ = std::fs::remove_dir_all(&out);

@@ -19,7 +19,8 @@ pub struct TrainArgs {
     pub arch: String,
     /// `on | off`: baseline-assisted pre-training.
     pub pretrain: String,
-    pub iterations: u32,
+    /// RL iterations; `None`: the algorithm's default ([`crate::train::default_iterations`]).
+    pub iterations: Option<u32>,
     pub seed: u64,
     /// Run directory (default `runs/train`).
     pub out: Option<PathBuf>,
@@ -34,7 +35,7 @@ pub struct TrainArgs {
 /// What it did.
 pub struct TrainReport {
     pub summary: TrainSummary,
-    /// `--iterations` as asked.
+    /// `--iterations` as asked (or the algorithm's default).
     pub iterations: u32,
     /// Iterations run by this call (a resume runs only those after its checkpoint).
     pub iterations_done: u64,
@@ -74,7 +75,10 @@ pub fn train(a: TrainArgs) -> Result<TrainReport, ApiError> {
         "off" => false,
         other => return Err(ApiError::Pretrain(other.to_string())),
     };
-    if a.iterations == 0 {
+    let iterations = a
+        .iterations
+        .unwrap_or_else(|| crate::train::default_iterations(&a.cfg));
+    if iterations == 0 {
         return Err(ApiError::Iterations);
     }
     check_envs("--envs", a.envs)?;
@@ -91,7 +95,7 @@ pub fn train(a: TrainArgs) -> Result<TrainReport, ApiError> {
         algo,
         arch,
         pretrain,
-        iterations: a.iterations,
+        iterations,
         seed: a.seed,
         out: out.clone(),
         resume,
@@ -104,7 +108,7 @@ pub fn train(a: TrainArgs) -> Result<TrainReport, ApiError> {
     Ok(TrainReport {
         iterations_done: summary.loop_env_steps / per_iter,
         summary,
-        iterations: a.iterations,
+        iterations,
         best_path: out.join("best.safetensors"),
     })
 }

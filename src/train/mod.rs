@@ -173,7 +173,8 @@ pub fn learner_config(cfg: &Config, algo: Algo, stage: Stage) -> Config {
 /// [`crate::config::FINE_TUNE_ACTOR_LR`] for TD3 with a start to fine-tune and a local critic
 /// (`train.central_value=false`) and [`crate::config::ACTOR_LR`] otherwise (so `central_value`
 /// is resolved first); `train.bc_select_seed` is `train.eval_seed +`
-/// [`crate::config::BC_SELECT_OFFSET`]. `train` runs on the result, so OUT/config.toml and
+/// [`crate::config::BC_SELECT_OFFSET`]; `train.eval_every`, `train.checkpoint_every` and
+/// `train.ppo_minibatches` are their slot intervals in iterations of `train.rollout_slots`. `train` runs on the result, so OUT/config.toml and
 /// the checkpoints' config hash hold the values used.
 pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
     use crate::config::{ACTOR_LR, BC_SELECT_OFFSET, FINE_TUNE_ACTOR_LR, SAC_ANCHOR_WEIGHT};
@@ -203,7 +204,17 @@ pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
     if t.bc_select_seed.is_none() {
         t.bc_select_seed = Some(t.eval_seed.saturating_add(BC_SELECT_OFFSET));
     }
+    // The intervals, in iterations of the rollout.
+    t.eval_every = Some(t.eval_interval());
+    t.ppo_minibatches = Some(t.minibatches());
+    t.checkpoint_every = Some(t.checkpoint_interval());
     c
+}
+
+/// `train --iterations` when not given: [`crate::config::BUDGET_SLOTS`] slots of play per env
+/// in iterations of `train.rollout_slots` (384 of 16 slots, 24 of 256), at least 1.
+pub fn default_iterations(cfg: &Config) -> u32 {
+    (crate::config::BUDGET_SLOTS / cfg.train.rollout_slots.max(1)).max(1)
 }
 
 /// Seed of training episode `j` of env `e` (far from eval and expert seeds).
@@ -298,7 +309,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         update_step(&mut st, &mut batch, o, &run.p, &mut fields)?;
         update_seconds += t_up.elapsed().as_secs_f64();
         // ---- evaluation ----
-        if (it + 1) % t.eval_every == 0 {
+        if (it + 1) % t.eval_interval() == 0 {
             let m = evaluate_step(&mut st, o, &run.hash, &mut fields)?;
             last_eval = format!(
                 " | eval ACS {:.3} fairness {:.3} return {:.1}",
@@ -397,7 +408,7 @@ fn setup(o: &TrainOptions) -> Result<(Run, Rollouts), TrainError> {
     let iters_per_ep = cfg.env.slots / t.rollout_slots;
     // Saturated: `train.checkpoint_every` near u32::MAX overflowed to 0 (a division by zero).
     let ckpt_every = t
-        .checkpoint_every
+        .checkpoint_interval()
         .div_ceil(iters_per_ep)
         .checked_mul(iters_per_ep)
         .unwrap_or(u32::MAX / iters_per_ep * iters_per_ep);
@@ -1234,4 +1245,42 @@ fn resume_run(
         },
         lines,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The budget and the intervals follow `train.rollout_slots`: 384 iterations of 16 slots,
+    /// evaluated every 16, a checkpoint every 64, PPO's 4 minibatches, for every algorithm; of
+    /// the 256-slot episode, 24 iterations evaluated after each, a checkpoint every 4, 64
+    /// minibatches (the same slots of play and minibatch size). A set key is kept.
+    #[test]
+    fn the_budget_and_intervals_follow_the_rollout() {
+        let load = |sets: &[&str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            Config::load(Some(Path::new("configs/paper.toml")), &sets).unwrap()
+        };
+        let got = |c: &Config, a: Algo| {
+            let t = resolve_defaults(c, a, true).train;
+            (
+                t.rollout_slots,
+                t.eval_every,
+                t.checkpoint_every,
+                t.ppo_minibatches,
+                default_iterations(c),
+            )
+        };
+        let s = Some;
+        for a in [Algo::Ppo, Algo::Ddpg, Algo::Td3, Algo::Sac, Algo::Trpo] {
+            assert_eq!(got(&load(&[]), a), (16, s(16), s(64), s(4), 384), "{a:?}");
+        }
+        let whole = load(&["train.rollout_slots=256"]);
+        assert_eq!(got(&whole, Algo::Ppo), (256, s(1), s(4), s(64), 24));
+        let set = load(&["train.rollout_slots=256", "train.eval_every=3"]);
+        assert_eq!(got(&set, Algo::Ppo), (256, s(3), s(4), s(64), 24));
+        // Resolving twice changes nothing.
+        let once = resolve_defaults(&whole, Algo::Ppo, true);
+        assert_eq!(resolve_defaults(&once, Algo::Ppo, true), once);
+    }
 }

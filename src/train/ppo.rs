@@ -392,7 +392,7 @@ pub fn update(
     l.critic.adam.cfg.lr = t.ppo_lr * frac;
 
     // ---- epochs over minibatches ----
-    let mb = recs.div_ceil(t.ppo_minibatches as usize).max(1);
+    let mb = recs.div_ceil(t.minibatches() as usize).max(1);
     let mut order: Vec<usize> = (0..recs).collect();
     let (mut mobs, mut gobs) = (ObsBatch::default(), ObsBatch::default());
     let (mut mu, mut vout) = (Vec::new(), Vec::new());
