@@ -134,8 +134,7 @@ pub fn bench_train(
     algo: crate::train::Algo,
     backend: &crate::train::TrainBackend,
 ) -> Result<TrainBench, crate::train::TrainError> {
-    // The algorithm's defaults first, so the agents per update below are the run's.
-    let mut cfg = crate::train::resolve_defaults(cfg, algo, false);
+    let mut cfg = cfg.clone();
     cfg.train.warmup_slots = 0;
     cfg.train.actor_delay_iters = 0;
     cfg.train.eval_every = Some(u32::MAX);

@@ -223,7 +223,7 @@ pub struct TrainConfig {
     /// Std of the Gaussian exploration noise in action space [-1, 1] (DDPG, TD3).
     pub noise_std: f32,
     /// Iterations between evaluations (and `best.safetensors` updates). Unset: every
-    /// [`EVAL_EVERY_SLOTS`] slots of play (16 iterations of 16 slots, 1 of PPO's 256), resolved
+    /// [`EVAL_EVERY_SLOTS`] slots of play (16 iterations of 16 slots, 1 of 256), resolved
     /// by `train::resolve_defaults`; read it through [`TrainConfig::eval_interval`].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub eval_every: Option<u32>,
@@ -234,7 +234,7 @@ pub struct TrainConfig {
     /// First evaluation seed (kept apart from training seeds).
     pub eval_seed: u64,
     /// Iterations between checkpoints (rounded up to an episode boundary). Unset: every
-    /// [`CHECKPOINT_EVERY_SLOTS`] slots of play (64 iterations of 16 slots, 4 of PPO's 256),
+    /// [`CHECKPOINT_EVERY_SLOTS`] slots of play (64 iterations of 16 slots, 4 of 256),
     /// resolved by `train::resolve_defaults`; read it through
     /// [`TrainConfig::checkpoint_interval`].
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -426,25 +426,31 @@ impl TrainConfig {
         self.experts().iter().map(|&(_, e)| e as u64).sum()
     }
 
+    /// `slots` slots of play in `rollout_slots`-slot iterations, at least 1 (the unset
+    /// intervals below and `train`'s default budget).
+    pub fn rollouts_in(&self, slots: u32) -> u32 {
+        (slots / self.rollout_slots.max(1)).max(1)
+    }
+
     /// PPO's minibatches per epoch (`train.ppo_minibatches`; unset: one per
-    /// [`PPO_MINIBATCH_SLOTS`] slots of `rollout_slots`, at least 1).
+    /// [`PPO_MINIBATCH_SLOTS`] slots of the rollout).
     pub fn minibatches(&self) -> u32 {
         self.ppo_minibatches
             .unwrap_or((self.rollout_slots / PPO_MINIBATCH_SLOTS).max(1))
     }
 
     /// Iterations between evaluations (`train.eval_every`; unset: every [`EVAL_EVERY_SLOTS`]
-    /// slots of `rollout_slots`-slot iterations, at least 1).
+    /// slots of play).
     pub fn eval_interval(&self) -> u32 {
         self.eval_every
-            .unwrap_or((EVAL_EVERY_SLOTS / self.rollout_slots).max(1))
+            .unwrap_or_else(|| self.rollouts_in(EVAL_EVERY_SLOTS))
     }
 
     /// Iterations between checkpoints before the rounding to an episode boundary
-    /// (`train.checkpoint_every`; unset: every [`CHECKPOINT_EVERY_SLOTS`] slots, at least 1).
+    /// (`train.checkpoint_every`; unset: every [`CHECKPOINT_EVERY_SLOTS`] slots of play).
     pub fn checkpoint_interval(&self) -> u32 {
         self.checkpoint_every
-            .unwrap_or((CHECKPOINT_EVERY_SLOTS / self.rollout_slots).max(1))
+            .unwrap_or_else(|| self.rollouts_in(CHECKPOINT_EVERY_SLOTS))
     }
 
     /// The anchor term's weight (`train.anchor_weight`; unset reads as 0 here, `train` first
@@ -809,17 +815,11 @@ impl Config {
             return Err(key_err("train.rollout_slots", "must be >= 1"));
         }
         for (k, v) in [
-            ("train.eval_every", t.eval_every),
-            ("train.checkpoint_every", t.checkpoint_every),
-        ] {
-            if v == Some(0) {
-                return Err(key_err(k, "must be >= 1"));
-            }
-        }
-        for (k, v) in [
             ("train.updates_per_iter", t.updates_per_iter),
             ("train.batch_slots", t.batch_slots),
+            ("train.eval_every", t.eval_interval()),
             ("train.eval_episodes", t.eval_episodes),
+            ("train.checkpoint_every", t.checkpoint_interval()),
             ("train.td3_policy_delay", t.td3_policy_delay),
             ("train.trpo_cg_iters", t.trpo_cg_iters),
             ("train.bc_max_epochs", t.bc_max_epochs),

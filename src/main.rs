@@ -201,8 +201,9 @@ struct TrainCmd {
     #[arg(long, default_value = "on")]
     pretrain: String,
     /// RL iterations (each: every env plays train.rollout_slots slots, then updates). Default:
-    /// 6144 slots per env, 24 episodes (3.1 M env-slots at 512 envs): 384 iterations of 16
-    /// slots, or 24 of PPO's whole-episode rollouts; the measured recipe of docs/RESULTS.md.
+    /// 6144 slots per env, 24 episodes (3.1 M env-slots at 512 envs): 384 iterations of the
+    /// default 16-slot rollout, 24 of `train.rollout_slots=256`; the measured recipe of
+    /// docs/RESULTS.md.
     #[arg(long)]
     iterations: Option<u32>,
     #[arg(long, default_value_t = 0)]

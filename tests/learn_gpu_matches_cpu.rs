@@ -17,8 +17,9 @@ use acp_gpu::train::rng::SplitMix64;
 use acp_gpu::train::{Algo, Rollouts, TrainBackend};
 use std::path::Path;
 
-/// ci-small with a short rollout (8 slots in 4 PPO minibatches) and small batches. TD3 runs 2 minibatch updates (its policy
-/// delay: the second one updates the actor and the targets); `central` = PPO's centralised value.
+/// ci-small with a short rollout (8 slots in 4 PPO minibatches) and small batches. TD3 runs 2
+/// minibatch updates (its policy delay: the second one updates the actor and the targets);
+/// `central` = PPO's centralised value.
 fn cfg(algo: Algo, central: bool) -> Config {
     let mut c = Config::load(Some(Path::new("configs/ci-small.toml")), &[]).unwrap();
     let t = &mut c.train;

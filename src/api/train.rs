@@ -19,7 +19,8 @@ pub struct TrainArgs {
     pub arch: String,
     /// `on | off`: baseline-assisted pre-training.
     pub pretrain: String,
-    /// RL iterations; `None`: the algorithm's default ([`crate::train::default_iterations`]).
+    /// RL iterations; `None`: the budget's default in iterations of the config's rollout
+    /// ([`crate::train::default_iterations`]).
     pub iterations: Option<u32>,
     pub seed: u64,
     /// Run directory (default `runs/train`).
@@ -35,7 +36,7 @@ pub struct TrainArgs {
 /// What it did.
 pub struct TrainReport {
     pub summary: TrainSummary,
-    /// `--iterations` as asked (or the algorithm's default).
+    /// `--iterations` as asked (or its default).
     pub iterations: u32,
     /// Iterations run by this call (a resume runs only those after its checkpoint).
     pub iterations_done: u64,

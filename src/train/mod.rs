@@ -174,8 +174,9 @@ pub fn learner_config(cfg: &Config, algo: Algo, stage: Stage) -> Config {
 /// (`train.central_value=false`) and [`crate::config::ACTOR_LR`] otherwise (so `central_value`
 /// is resolved first); `train.bc_select_seed` is `train.eval_seed +`
 /// [`crate::config::BC_SELECT_OFFSET`]; `train.eval_every`, `train.checkpoint_every` and
-/// `train.ppo_minibatches` are their slot intervals in iterations of `train.rollout_slots`. `train` runs on the result, so OUT/config.toml and
-/// the checkpoints' config hash hold the values used.
+/// `train.ppo_minibatches` are their slot intervals in iterations of `train.rollout_slots`.
+/// `train` runs on the result, so OUT/config.toml and the checkpoints' config hash hold the
+/// values used.
 pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
     use crate::config::{ACTOR_LR, BC_SELECT_OFFSET, FINE_TUNE_ACTOR_LR, SAC_ANCHOR_WEIGHT};
     let mut c = cfg.clone();
@@ -214,7 +215,7 @@ pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
 /// `train --iterations` when not given: [`crate::config::BUDGET_SLOTS`] slots of play per env
 /// in iterations of `train.rollout_slots` (384 of 16 slots, 24 of 256), at least 1.
 pub fn default_iterations(cfg: &Config) -> u32 {
-    (crate::config::BUDGET_SLOTS / cfg.train.rollout_slots.max(1)).max(1)
+    cfg.train.rollouts_in(crate::config::BUDGET_SLOTS)
 }
 
 /// Seed of training episode `j` of env `e` (far from eval and expert seeds).
