@@ -196,6 +196,13 @@ impl Curves {
 fn tick(v: f64) -> String {
     let s = if v.abs() >= 100.0 {
         format!("{v:.0}")
+    } else if v.abs() < 0.01 && v.abs() > 1e-12 {
+        // Learning rates and the like (1e-3 steps): three decimals would print them as 0.
+        // (Below 1e-12 it is the rounding of a tick at 0.)
+        let e = format!("{v:.2e}");
+        let (m, x) = e.split_once('e').unwrap_or((&e, "0"));
+        let m = m.trim_end_matches('0').trim_end_matches('.');
+        format!("{m}e{x}")
     } else {
         let s = format!("{v:.3}");
         s.trim_end_matches('0').trim_end_matches('.').to_string()
@@ -731,4 +738,22 @@ pub fn plot_results(csv: &Path, out: &Path) -> Result<SweepFigure, PlotError> {
     let fig = read_results(csv)?;
     figure::save(&fig, out)?;
     Ok(fig)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tick;
+
+    #[test]
+    fn ticks_keep_small_values_readable() {
+        assert_eq!(tick(250.0), "250");
+        assert_eq!(tick(0.5), "0.5");
+        assert_eq!(tick(-0.0001), "-1e-4");
+        assert_eq!(tick(0.00025), "2.5e-4");
+        assert_eq!(tick(0.001), "1e-3");
+        assert_eq!(tick(0.02), "0.02");
+        assert_eq!(tick(0.0006000000001), "6e-4");
+        assert_eq!(tick(3e-20), "0");
+        assert_eq!(tick(-0.0), "0");
+    }
 }
