@@ -310,7 +310,8 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         update_step(&mut st, &mut batch, o, &run.p, &mut fields)?;
         update_seconds += t_up.elapsed().as_secs_f64();
         // ---- evaluation ----
-        if (it + 1) % t.eval_interval() == 0 {
+        let evaluated = (it + 1) % t.eval_interval() == 0;
+        if evaluated {
             let m = evaluate_step(&mut st, o, &run.hash, &mut fields)?;
             last_eval = format!(
                 " | eval ACS {:.3} fairness {:.3} return {:.1}",
@@ -333,11 +334,15 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             ));
         }
         // ---- checkpoint (episode boundaries only) ----
-        if st.iter % run.ckpt_every == 0 || st.iter == o.iterations {
+        // The log also goes out after each evaluation, so that long rollouts (whole episodes:
+        // a checkpoint every 4 iterations, minutes apart) show their curve as it comes; a resume
+        // drops the lines after its checkpoint.
+        let checkpoint = st.iter % run.ckpt_every == 0 || st.iter == o.iterations;
+        if checkpoint || evaluated {
             write_log(&run.log_path, &log_lines)?;
-            if st.iter % run.iters_per_ep == 0 {
-                save_checkpoint(&st, o, &run.ckpt_dir, &run.hash)?;
-            }
+        }
+        if checkpoint && st.iter % run.iters_per_ep == 0 {
+            save_checkpoint(&st, o, &run.ckpt_dir, &run.hash)?;
         }
     }
     if let Some(b) = bar {
