@@ -40,6 +40,32 @@ pub enum Layout {
     Clustered,
 }
 
+/// What picks `best.safetensors` among the trainer's evaluations (`train.best_by`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BestBy {
+    /// The mean ACS x fairness of the evaluation episodes (the paper's two measures).
+    #[default]
+    AcsFairness,
+    /// The mean evaluation return (eq. 8 with `env.penalty`: coverage, fairness and the lost
+    /// links' penalty together, the objective RL maximises).
+    Return,
+}
+
+impl BestBy {
+    /// The score of an evaluation's mean ACS, fairness and return under this pick.
+    pub fn score(self, acs: f32, fairness: f32, ret: f32) -> f32 {
+        match self {
+            BestBy::AcsFairness => acs * fairness,
+            BestBy::Return => ret,
+        }
+    }
+}
+
+fn is_default_best_by(b: &BestBy) -> bool {
+    *b == BestBy::AcsFairness
+}
+
 /// The environment: geometry, episode, channel, energy and reward (DESIGN.md section 1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -307,6 +333,12 @@ pub struct TrainConfig {
     /// config at 0, so runs made before the key resume.
     #[serde(skip_serializing_if = "is_zero_u32")]
     pub anchor_decay_iters: u32,
+    /// What picks `best.safetensors` (and the start RL must beat to replace it) among the
+    /// trainer's evaluations: `acs_fairness` (the mean ACS x fairness) or `return` (the mean
+    /// evaluation return, eq. 8 with `env.penalty`, which also counts the lost links). Left out
+    /// of the written config at `acs_fairness`, so runs made before the key resume.
+    #[serde(skip_serializing_if = "is_default_best_by")]
+    pub best_by: BestBy,
     /// GAE lambda of PPO (MAPPO and CleanRL: 0.95).
     pub gae_lambda: f32,
     /// PPO: Adam learning rate of the actor and of the value function (the MAPPO / CleanRL
@@ -574,6 +606,7 @@ impl Default for TrainConfig {
             n_step: 1,
             anchor_weight: None,
             anchor_decay_iters: 0,
+            best_by: BestBy::AcsFairness,
             gae_lambda: 0.95,
             ppo_lr: 1e-3,
             ppo_epochs: 4,
@@ -1086,6 +1119,8 @@ fn defaults_tree() -> toml::Value {
         }
         t.entry("anchor_decay_iters")
             .or_insert(toml::Value::Integer(0));
+        t.entry("best_by")
+            .or_insert(toml::Value::String("acs_fairness".into()));
         t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));
         t.entry("offpolicy_rl_penalty_scale")
             .or_insert(toml::Value::Float(0.25));

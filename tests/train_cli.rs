@@ -395,6 +395,9 @@ fn bad_train_arguments_are_one_line_errors() {
             vec!["--set", "train.anchor_decay_iters=0.5"],
             "train.anchor_decay_iters",
         ),
+        (vec!["--set", "train.best_by=score"], "train.best_by"),
+        (vec!["--set", "train.best_by=1"], "train.best_by"),
+        (vec!["--set", "train.best_by=nan"], "train.best_by"),
         (
             vec!["--set", "train.ppo_value_warmup_iters=-1"],
             "train.ppo_value_warmup_iters",
@@ -1183,6 +1186,68 @@ fn the_best_dagger_round_is_kept_and_the_evaluated_start_is_the_first_best_actor
     let m = trainer_eval_seeds_metrics(&out.join("best.safetensors"), &ev);
     assert_eq!(m["mean"]["acs"].as_f64().unwrap() as f32, best.1 as f32);
     for d in [out, ev] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn best_by_return_keeps_the_evaluation_with_the_best_return() {
+    // Seed 4, 8 PPO iterations on the FAST sizes: the best return (the evaluation after
+    // iteration 7) and the best ACS x fairness (after 5) are different evaluations, so the two
+    // picks must differ.
+    let (by_ret, by_score) = (tmp("best-by-return"), tmp("best-by-score"));
+    for (d, sets) in [(&by_ret, vec!["train.best_by=return"]), (&by_score, vec![])] {
+        let mut a = train_args("ppo", "8", &sets, d, false);
+        a.extend(["--seed".into(), "4".into()]);
+        ok(&bin().args(&a).output().unwrap());
+    }
+    // The pick does not change training: the same log lines.
+    let lines = log_lines(&by_ret);
+    assert_eq!(without_time(&lines), without_time(&log_lines(&by_score)));
+    // Candidates: the evaluated start, then every RL evaluation; a later one replaces the kept
+    // one only when strictly better.
+    let evals: Vec<(f32, f32)> = lines
+        .iter()
+        .filter_map(|l| {
+            let (a, f, r) = (
+                l["charts/eval_acs"].as_f64()? as f32,
+                l["charts/eval_fairness"].as_f64()? as f32,
+                l["charts/eval_return"].as_f64()? as f32,
+            );
+            Some((r, a * f))
+        })
+        .collect();
+    assert!(evals.len() >= 5, "{evals:?}");
+    let argmax = |key: fn(&(f32, f32)) -> f32| {
+        let mut best = 0;
+        for (i, e) in evals.iter().enumerate() {
+            if key(e) > key(&evals[best]) {
+                best = i;
+            }
+        }
+        best
+    };
+    let (i_ret, i_score) = (argmax(|e| e.0), argmax(|e| e.1));
+    assert_ne!(
+        i_ret, i_score,
+        "the scenario no longer tells the picks apart: {evals:?}"
+    );
+    for (d, i, tag) in [(&by_ret, i_ret, "ret"), (&by_score, i_score, "score")] {
+        let ev = tmp(&format!("best-by-{tag}-eval"));
+        let m = trainer_eval_seeds_metrics(&d.join("best.safetensors"), &ev);
+        let (r, a, f) = (
+            m["mean"]["return"].as_f64().unwrap() as f32,
+            m["mean"]["acs"].as_f64().unwrap() as f32,
+            m["mean"]["fairness"].as_f64().unwrap() as f32,
+        );
+        assert_eq!((r, a * f), evals[i], "{tag}: {evals:?}");
+        let _ = std::fs::remove_dir_all(ev);
+    }
+    // The key is written only when it is not the default.
+    let text = |d: &Path| std::fs::read_to_string(d.join("config.toml")).unwrap();
+    assert!(text(&by_ret).contains("best_by = \"return\""));
+    assert!(!text(&by_score).contains("best_by"));
+    for d in [by_ret, by_score] {
         let _ = std::fs::remove_dir_all(d);
     }
 }

@@ -5,9 +5,9 @@
 //! An iteration: every env plays `rollout_slots` slots with the exploring actor, the slots go to
 //! the replay buffer, then `updates_per_iter` gradient updates (TRPO: one trust-region step on
 //! the fresh rollout). Every `eval_every` iterations the deterministic actor is evaluated on
-//! fixed seeds, and `best.safetensors` keeps the best ACS x fairness. Checkpoints fall on
-//! episode boundaries, so a resumed run rebuilds the env batch from seeds alone and continues
-//! bit-identically (`tests/train_resume.rs`).
+//! fixed seeds, and `best.safetensors` keeps the best ACS x fairness (or the best return:
+//! `train.best_by`). Checkpoints fall on episode boundaries, so a resumed run rebuilds the env
+//! batch from seeds alone and continues bit-identically (`tests/train_resume.rs`).
 
 pub mod agent;
 pub mod algo;
@@ -123,6 +123,7 @@ pub struct TrainOptions {
 pub struct TrainSummary {
     pub trained: Vec<EpisodeMetrics>,
     pub baselines: Vec<(String, Vec<EpisodeMetrics>)>,
+    /// The best evaluation's score (`train.best_by`).
     pub best_score: f32,
     /// Wall time of the whole call (pre-training, loop, final comparison).
     pub seconds: f64,
@@ -551,8 +552,8 @@ fn fresh_start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
 }
 
 /// The fresh run's start: the actor (and critics) of `--init`, or baseline-assisted
-/// pre-training, or nothing (`--pretrain off`). Returns the start's evaluated ACS x fairness
-/// (the first candidate for `best.safetensors`, which RL must beat to replace; -inf without a
+/// pre-training, or nothing (`--pretrain off`). Returns the start's evaluated score
+/// (`train.best_by`: the first candidate for `best.safetensors`, which RL must beat to replace; -inf without a
 /// start) and its log lines; sets the anchor when `train.anchor_weight > 0`.
 fn start_actor(
     run: &Run,
@@ -622,7 +623,7 @@ fn start_actor(
     let mut f = vec![("iteration", json!(at)), ("phase", json!(phase))];
     f.extend(eval_fields(&m));
     log_lines.push(line(&f));
-    Ok((m.acs * m.fairness, log_lines))
+    Ok((cfg.train.best_by.score(m.acs, m.fairness, m.ret), log_lines))
 }
 
 /// Resets the env batch to iteration `it`'s training episode (seeded per env).
@@ -842,7 +843,7 @@ fn update_step(
 }
 
 /// Evaluates the deterministic actor, logs it, and keeps it as `best.safetensors` when its
-/// ACS x fairness is the best so far.
+/// score (`train.best_by`: ACS x fairness or the return) is the best so far.
 fn evaluate_step(
     st: &mut State,
     o: &TrainOptions,
@@ -851,7 +852,7 @@ fn evaluate_step(
 ) -> Result<report::MeanMetrics, TrainError> {
     let ev = evaluate(&st.l, &o.cfg)?;
     let m = mean_metrics(&ev);
-    let score = m.acs * m.fairness;
+    let score = o.cfg.train.best_by.score(m.acs, m.fairness, m.ret);
     fields.extend(eval_fields(&m));
     if score > st.best_score {
         st.best_score = score;
