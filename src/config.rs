@@ -63,7 +63,7 @@ impl BestBy {
 }
 
 fn is_default_best_by(b: &BestBy) -> bool {
-    *b == BestBy::AcsFairness
+    *b == BestBy::default()
 }
 
 /// The environment: geometry, episode, channel, energy and reward (DESIGN.md section 1).
@@ -606,7 +606,7 @@ impl Default for TrainConfig {
             n_step: 1,
             anchor_weight: None,
             anchor_decay_iters: 0,
-            best_by: BestBy::AcsFairness,
+            best_by: BestBy::default(),
             gae_lambda: 0.95,
             ppo_lr: 1e-3,
             ppo_epochs: 4,

@@ -553,8 +553,9 @@ fn fresh_start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
 
 /// The fresh run's start: the actor (and critics) of `--init`, or baseline-assisted
 /// pre-training, or nothing (`--pretrain off`). Returns the start's evaluated score
-/// (`train.best_by`: the first candidate for `best.safetensors`, which RL must beat to replace; -inf without a
-/// start) and its log lines; sets the anchor when `train.anchor_weight > 0`.
+/// (`train.best_by`: the first candidate for `best.safetensors`, which RL must beat to
+/// replace; -inf without a start) and its log lines; sets the anchor when
+/// `train.anchor_weight > 0`.
 fn start_actor(
     run: &Run,
     l: &mut Learner,
