@@ -385,6 +385,19 @@ pub struct TrainConfig {
     /// pre-training), as `ppo_penalty_scale` is PPO's; evaluations keep `env.penalty`. 1 = the
     /// paper's reward; the default 0.25 is the measured recipe (docs/RESULTS.md).
     pub offpolicy_penalty_scale: f32,
+    /// PPO: a Lagrangian penalty weight (constrained RL, Ray et al. 2019): after each of the
+    /// trainer's evaluations the learner's penalty scale `lambda` (starting at
+    /// `ppo_penalty_scale`) becomes `lambda x exp(ppo_lambda_lr x (failed - ppo_failed_target))`,
+    /// `failed` the evaluation's fraction of failed episodes, bounded to
+    /// [[`PPO_LAMBDA_MIN`], [`PPO_LAMBDA_MAX`]]; the next training episode plays with it. In
+    /// [0, 1]; unset: the scale stays `ppo_penalty_scale`, and the key is left out of the
+    /// written config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ppo_failed_target: Option<f32>,
+    /// PPO: the step of `ppo_failed_target`'s update of `log lambda` per unit of constraint
+    /// violation (> 0; unset: [`PPO_LAMBDA_LR`], and left out of the written config).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ppo_lambda_lr: Option<f32>,
     /// DDPG / TD3 / SAC: the penalty scale of the RL phase's rollouts and replay only, so the
     /// learner can fine-tune on another reward than it pre-trained on (its expert episodes and
     /// the critic's TD(1) pre-training keep `offpolicy_penalty_scale`, and so its start). Unset:
@@ -508,6 +521,13 @@ impl TrainConfig {
             .unwrap_or(self.offpolicy_penalty_scale)
     }
 
+    /// PPO's Lagrangian penalty update (`train.ppo_failed_target`): `Some((target, step))`, or
+    /// `None` when the penalty scale is fixed.
+    pub fn ppo_lagrangian(&self) -> Option<(f32, f32)> {
+        self.ppo_failed_target
+            .map(|target| (target, self.ppo_lambda_lr.unwrap_or(PPO_LAMBDA_LR)))
+    }
+
     /// `train.link_shaping`'s weight and margin, `None` when the shaping is off (unset or 0).
     pub fn link_shaping(&self) -> Option<(f32, f32)> {
         let w = self.link_shaping.unwrap_or(0.0);
@@ -526,6 +546,15 @@ impl TrainConfig {
         self.central_value.unwrap_or(false)
     }
 }
+
+/// `train.ppo_lambda_lr` when unset: with every evaluation failed and a target of 0.5, the
+/// penalty scale grows by e^0.125 (x 1.13) per evaluation, from 0.25 to 1 in 11 evaluations.
+pub const PPO_LAMBDA_LR: f32 = 0.25;
+
+/// The bounds of PPO's Lagrangian penalty scale (`train.ppo_failed_target`), as multiples of
+/// `env.penalty`.
+pub const PPO_LAMBDA_MIN: f32 = 1.0 / 64.0;
+pub const PPO_LAMBDA_MAX: f32 = 16.0;
 
 /// `train.bc_select_seed` is `train.eval_seed` plus this when unset: the clone pick's episodes
 /// are apart from the evaluation's (and from the training seeds, 10 000 000 on).
@@ -622,6 +651,8 @@ impl Default for TrainConfig {
             ppo_penalty_scale: 0.25,
             offpolicy_penalty_scale: 0.25,
             offpolicy_rl_penalty_scale: None,
+            ppo_failed_target: None,
+            ppo_lambda_lr: None,
             obs_norm: false,
             central_value: None,
             td3bc_alpha: 1.0,
@@ -838,6 +869,10 @@ impl Config {
             ("train.bc_lr", t.bc_lr),
             ("train.trpo_max_kl", t.trpo_max_kl),
             ("train.ppo_lr", t.ppo_lr),
+            (
+                "train.ppo_lambda_lr",
+                t.ppo_lambda_lr.unwrap_or(PPO_LAMBDA_LR) as f64,
+            ),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(key_err(k, format!("must be a finite number > 0, got {v}")));
@@ -907,6 +942,10 @@ impl Config {
             ("train.trpo_lambda", t.trpo_lambda),
             ("train.gae_lambda", t.gae_lambda),
             ("train.link_margin", t.link_margin.unwrap_or(LINK_MARGIN)),
+            (
+                "train.ppo_failed_target",
+                t.ppo_failed_target.unwrap_or(0.0),
+            ),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(key_err(k, format!("must be in [0, 1], got {v}")));
@@ -1125,6 +1164,10 @@ fn defaults_tree() -> toml::Value {
         t.entry("offpolicy_rl_penalty_scale")
             .or_insert(toml::Value::Float(0.25));
         t.entry("link_shaping").or_insert(toml::Value::Float(0.0));
+        t.entry("ppo_failed_target")
+            .or_insert(toml::Value::Float(0.5));
+        t.entry("ppo_lambda_lr")
+            .or_insert(toml::Value::Float(PPO_LAMBDA_LR as f64));
         t.entry("bc_select_seed")
             .or_insert(toml::Value::Integer(3_000_000));
         t.entry("link_margin")

@@ -395,6 +395,34 @@ fn bad_train_arguments_are_one_line_errors() {
             vec!["--set", "train.anchor_decay_iters=0.5"],
             "train.anchor_decay_iters",
         ),
+        (
+            vec!["--set", "train.ppo_failed_target=1.5"],
+            "train.ppo_failed_target",
+        ),
+        (
+            vec!["--set", "train.ppo_failed_target=-0.1"],
+            "train.ppo_failed_target",
+        ),
+        (
+            vec!["--set", "train.ppo_failed_target=nan"],
+            "train.ppo_failed_target",
+        ),
+        (
+            vec!["--set", "train.ppo_failed_target=\"half\""],
+            "train.ppo_failed_target",
+        ),
+        (
+            vec!["--set", "train.ppo_lambda_lr=0"],
+            "train.ppo_lambda_lr",
+        ),
+        (
+            vec!["--set", "train.ppo_lambda_lr=inf"],
+            "train.ppo_lambda_lr",
+        ),
+        (
+            vec!["--set", "train.ppo_lambda_lr=nan"],
+            "train.ppo_lambda_lr",
+        ),
         (vec!["--set", "train.best_by=score"], "train.best_by"),
         (vec!["--set", "train.best_by=1"], "train.best_by"),
         (vec!["--set", "train.best_by=nan"], "train.best_by"),
@@ -1577,4 +1605,80 @@ fn the_clone_pick_can_judge_on_episodes_of_its_own() {
         start(c),
         "the start was evaluated on the pick's episodes"
     );
+}
+
+/// PPO's Lagrangian penalty (`train.ppo_failed_target`): on ci-small with a 30 m link range
+/// every evaluation episode fails, so the scale rises after each evaluation by exactly
+/// `lagrangian_step`, the next episode's rollouts are paid at it (the run equals the
+/// fixed-scale run until the first change, and not after), the scale resumes from the
+/// checkpoint (a run resumed at iteration 2 logs the same lines), and the keys are written only
+/// when set.
+#[test]
+fn the_lagrangian_penalty_follows_the_failed_evaluations_and_resumes_exactly() {
+    use acp_gpu::train::ppo::lagrangian_step;
+    let (target, step) = (0.5f32, 2.0f32);
+    // Without annealing, so a run stopped at 2 of 6 iterations resumes to the same rates.
+    let sets = [
+        "env.comm_range_m=30",
+        "train.ppo_anneal_lr=false",
+        "train.ppo_failed_target=0.5",
+        "train.ppo_lambda_lr=2",
+    ];
+    let (full, a) = deterministic_and_resumes_exactly("lagrangian", "ppo", &sets);
+    let rl: Vec<&serde_json::Value> = a.iter().filter(|l| l["phase"] == "rl").collect();
+    assert_eq!(rl.len(), 6);
+    let scale = |l: &serde_json::Value| l["charts/penalty_scale"].as_f64().unwrap() as f32;
+    assert_eq!(scale(rl[0]), 0.25, "it starts at train.ppo_penalty_scale");
+    // ci-small: 2 iterations per episode, an evaluation after each episode.
+    let mut want = 0.25f32;
+    let mut rises = 0;
+    for (i, l) in rl.iter().enumerate() {
+        assert_eq!(scale(l), want, "iteration {i}: {rl:?}");
+        if let Some(failed) = l["charts/eval_failed"].as_f64() {
+            assert_eq!(failed, 1.0, "the 30 m scenario no longer fails: {l}");
+            let next = lagrangian_step(want, failed as f32, target, step);
+            rises += u32::from(next > want);
+            want = next;
+        }
+    }
+    assert_eq!(rises, 3, "{rl:?}");
+    let text = std::fs::read_to_string(full.join("config.toml")).unwrap();
+    assert!(text.contains("ppo_failed_target = 0.5") && text.contains("ppo_lambda_lr = 2"));
+    // The same run with the scale fixed: identical until the first changed scale is played
+    // (iteration 2), another reward after.
+    let fixed = tmp("lagrangian-fixed");
+    ok(&bin()
+        .args(train_args("ppo", "6", &sets[..2], &fixed, false))
+        .output()
+        .unwrap());
+    assert!(!std::fs::read_to_string(fixed.join("config.toml"))
+        .unwrap()
+        .contains("ppo_failed_target"));
+    let b = log_lines(&fixed);
+    let strip = |l: &[serde_json::Value]| -> Vec<serde_json::Value> {
+        without_time(l)
+            .into_iter()
+            .map(|mut v| {
+                v.as_object_mut().unwrap().remove("charts/penalty_scale");
+                v
+            })
+            .collect()
+    };
+    let (sa, sb) = (strip(&a), strip(&b));
+    let first_rl = sa.iter().position(|l| l["phase"] == "rl").unwrap();
+    assert_eq!(
+        sa[..first_rl + 2],
+        sb[..first_rl + 2],
+        "the start or episode 0 moved"
+    );
+    let reward = |l: &serde_json::Value| l["charts/rollout_reward"].as_f64().unwrap();
+    assert!(
+        reward(&sa[first_rl + 2]) < reward(&sb[first_rl + 2]),
+        "the raised penalty was not paid: {} vs {}",
+        sa[first_rl + 2],
+        sb[first_rl + 2]
+    );
+    for d in [full, fixed] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }

@@ -215,11 +215,16 @@ fn fast() -> Vec<&'static str> {
 }
 
 fn train(algo: &str, iters: &str, out: &Path, extra: &[&str]) -> Output {
+    train_on("gpu", algo, iters, out, extra)
+}
+
+/// [`train`] on `backend`.
+fn train_on(backend: &str, algo: &str, iters: &str, out: &Path, extra: &[&str]) -> Output {
     bin()
         .args([
             "train",
             "--backend",
-            "gpu",
+            backend,
             "--algo",
             algo,
             "--iterations",
@@ -579,22 +584,7 @@ fn crr_trains_on_the_device_through_the_per_pass_path_like_the_cpu() {
     ok(&train("ddpg", "4", &b, &crr));
     let (la, lb) = (rl_lines(&a), rl_lines(&b));
     assert_eq!(la, lb, "two gpu CRR runs differ");
-    let o = bin()
-        .args([
-            "train",
-            "--backend",
-            "cpu",
-            "--algo",
-            "ddpg",
-            "--iterations",
-            "4",
-        ])
-        .args(fast())
-        .args(crr)
-        .args(["--out", c.to_str().unwrap()])
-        .output()
-        .unwrap();
-    ok(&o);
+    ok(&train_on("cpu", "ddpg", "4", &c, &crr));
     let kept = |l: &[serde_json::Value]| -> Vec<f64> {
         l.iter()
             .filter_map(|r| r["losses/crr_kept"].as_f64())
@@ -658,5 +648,61 @@ fn critics_reading_their_neighbours_actions_train_on_the_device_without_the_fuse
         for d in [a, b] {
             let _ = std::fs::remove_dir_all(d);
         }
+    }
+}
+
+#[test]
+fn the_lagrangian_penalty_reaches_the_device_envs() {
+    if common::gpu("the_lagrangian_penalty_reaches_the_device_envs").is_none() {
+        return;
+    }
+    // ci-small with a 30 m link range fails every evaluation episode, so PPO's Lagrangian scale
+    // (`train.ppo_failed_target`) rises after iteration 1 and iteration 2's rollout is paid at
+    // it: on the device as on the CPU (the rollout rewards agree to float rounding), and not as
+    // the fixed-scale device run.
+    let base = [
+        "--set",
+        "env.comm_range_m=30",
+        "--set",
+        "train.ppo_anneal_lr=false",
+    ];
+    let lag = [
+        "--set",
+        "train.ppo_failed_target=0.5",
+        "--set",
+        "train.ppo_lambda_lr=2",
+    ];
+    let with_lag: Vec<&str> = base.iter().chain(&lag).copied().collect();
+    let (g, f, c) = (tmp("lag-gpu"), tmp("lag-gpu-fixed"), tmp("lag-cpu"));
+    ok(&train("ppo", "4", &g, &with_lag));
+    ok(&train("ppo", "4", &f, &base));
+    ok(&train_on("cpu", "ppo", "4", &c, &with_lag));
+    let rl = |d: &Path| -> Vec<serde_json::Value> {
+        rl_lines(d)
+            .into_iter()
+            .filter(|l| l["phase"] == "rl")
+            .collect()
+    };
+    let (lg, lf, lc) = (rl(&g), rl(&f), rl(&c));
+    let scales = |l: &[serde_json::Value]| -> Vec<f64> {
+        l.iter()
+            .map(|r| r["charts/penalty_scale"].as_f64().unwrap())
+            .collect()
+    };
+    assert_eq!(scales(&lg), scales(&lc), "the device run's scale differs");
+    assert!(scales(&lg)[2] > scales(&lg)[1], "{:?}", scales(&lg));
+    assert!(lf[2]["charts/penalty_scale"].is_null());
+    let reward = |l: &[serde_json::Value]| l[2]["charts/rollout_reward"].as_f64().unwrap();
+    let (rg, rf, rc) = (reward(&lg), reward(&lf), reward(&lc));
+    assert!(
+        (rg - rc).abs() <= 0.02 * rc.abs().max(0.1),
+        "gpu {rg} vs cpu {rc}"
+    );
+    assert!(
+        rg < rf - 0.05,
+        "the raised penalty was not paid on the device: {rg} vs {rf}"
+    );
+    for d in [g, f, c] {
+        let _ = std::fs::remove_dir_all(d);
     }
 }

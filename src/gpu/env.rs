@@ -483,6 +483,16 @@ impl GpuEnv {
         );
     }
 
+    /// The eq. 8 penalty weight of the slots played from now on (the host mirror's too); a
+    /// weight equal to the current one uploads nothing.
+    pub fn set_penalty(&mut self, penalty: f32) {
+        self.host.p.penalty = penalty;
+        if self.params.penalty.to_bits() != penalty.to_bits() {
+            self.params.penalty = penalty;
+            self.write_params();
+        }
+    }
+
     /// Seed of the on-device random policy (`Stage::RandomActions`).
     pub fn set_action_seed(&mut self, seed: u64) {
         self.params.seed_lo = seed as u32;

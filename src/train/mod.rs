@@ -234,6 +234,16 @@ struct State {
     iter: u32,
     best_score: f32,
     env_steps: u64,
+    /// PPO's Lagrangian penalty scale (`train.ppo_failed_target`) of the next training episode;
+    /// `None` when the learner's penalty is fixed.
+    penalty_scale: Option<f32>,
+}
+
+/// The Lagrangian penalty scale a run starts with: `train.ppo_penalty_scale` for PPO with
+/// `train.ppo_failed_target` set, else none.
+fn initial_penalty_scale(o: &TrainOptions) -> Option<f32> {
+    let t = &o.cfg.train;
+    (o.algo == Algo::Ppo && t.ppo_lagrangian().is_some()).then_some(t.ppo_penalty_scale)
 }
 
 fn setup_err(e: impl std::fmt::Display) -> TrainError {
@@ -297,7 +307,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
         let it = st.iter;
         if it % run.iters_per_ep == 0 {
-            start_episode(&run, it, &mut roll)?;
+            start_episode(&run, it, st.penalty_scale, &mut roll)?;
             ep_return = 0.0;
         }
         // ---- rollout ----
@@ -306,6 +316,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         rollout_seconds += t_roll.elapsed().as_secs_f64();
         ep_return += rsum;
         let mut fields = rollout_fields(&run, &st, rsum);
+        if let Some(scale) = st.penalty_scale {
+            fields.push(("charts/penalty_scale", json!(scale)));
+        }
         // ---- update ----
         let t_up = Instant::now();
         update_step(&mut st, &mut batch, o, &run.p, &mut fields)?;
@@ -314,6 +327,11 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let evaluated = (it + 1) % t.eval_interval() == 0;
         if evaluated {
             let m = evaluate_step(&mut st, o, &run.hash, &mut fields)?;
+            // PPO's Lagrangian: the next training episode's penalty follows this evaluation's
+            // failed episodes.
+            if let (Some(scale), Some((target, step))) = (st.penalty_scale, t.ppo_lagrangian()) {
+                st.penalty_scale = Some(ppo::lagrangian_step(scale, m.failed, target, step));
+            }
             last_eval = format!(
                 " | eval ACS {:.3} fairness {:.3} return {:.1}",
                 m.acs, m.fairness, m.ret
@@ -540,6 +558,7 @@ fn fresh_start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
         iter: 0,
         best_score: start_score,
         env_steps: 0,
+        penalty_scale: initial_penalty_scale(o),
     };
     // The log first: the checkpoint is the commit point, and the log is never behind it.
     write_log(&run.log_path, &log_lines)?;
@@ -627,9 +646,18 @@ fn start_actor(
     Ok((cfg.train.best_by.score(m.acs, m.fairness, m.ret), log_lines))
 }
 
-/// Resets the env batch to iteration `it`'s training episode (seeded per env).
-fn start_episode(run: &Run, it: u32, roll: &mut Rollouts) -> Result<(), TrainError> {
+/// Resets the env batch to iteration `it`'s training episode (seeded per env), played with the
+/// Lagrangian penalty scale when there is one.
+fn start_episode(
+    run: &Run,
+    it: u32,
+    penalty_scale: Option<f32>,
+    roll: &mut Rollouts,
+) -> Result<(), TrainError> {
     let o = &run.o;
+    if let Some(scale) = penalty_scale {
+        roll.set_penalty(o.cfg.env.penalty * scale);
+    }
     let ep = (it / run.iters_per_ep) as u64;
     let seeds: Vec<u64> = (0..o.envs)
         .map(|e| train_seed(o.seed, ep, o.envs, e))
@@ -999,6 +1027,7 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         value_norm: Some(st.l.value_norm.to_f64s()),
         reward_scale: st.l.reward_scale.as_ref().map(|r| r.stat.to_f64s()),
         obs_norm: st.l.obs_norm.as_ref().map(|n| n.to_f64s()),
+        penalty_scale: st.penalty_scale,
     };
     // Serialising plain fields cannot fail.
     let trainer = serde_json::to_string(&trainer).unwrap_or_default();
@@ -1226,6 +1255,21 @@ fn resume_run(
         let _ = std::fs::remove_file(o.out.join("best.safetensors"));
     }
     let env_steps = tr.env_steps;
+    let penalty_scale = match (initial_penalty_scale(o), tr.penalty_scale) {
+        (Some(_), Some(v)) if v.is_finite() && v > 0.0 => Some(v),
+        (None, None) => None,
+        (Some(_), _) => {
+            return Err(rerr(
+                "train.ppo_failed_target is set but the checkpoint has no valid penalty_scale"
+                    .into(),
+            ))
+        }
+        (None, Some(_)) => {
+            return Err(rerr(
+                "the checkpoint has a penalty_scale but train.ppo_failed_target is unset".into(),
+            ))
+        }
+    };
     // Log lines of the RL iterations after the checkpoint are dropped (they are replayed);
     // pre-training lines stay.
     let text = std::fs::read_to_string(log_path).unwrap_or_default();
@@ -1250,6 +1294,7 @@ fn resume_run(
             iter,
             best_score,
             env_steps,
+            penalty_scale,
         },
         lines,
     ))

@@ -30,7 +30,7 @@ use super::onpolicy::{center_per_slot, gae, mean_var, normalized, OnPolicyRollou
 use super::replay::Replay;
 use super::rng::SplitMix64;
 use super::UpdateError;
-use crate::config::TrainConfig;
+use crate::config::{TrainConfig, PPO_LAMBDA_MAX, PPO_LAMBDA_MIN};
 use crate::env::{ObsBatch, Params};
 use crate::gpu::nn_ppo::MinibatchInputs;
 use crate::gpu::ppo_loss::SURROGATE_STATS;
@@ -546,9 +546,43 @@ pub fn update(
     Ok(out)
 }
 
+/// One step of PPO's Lagrangian penalty scale (`train.ppo_failed_target`): gradient ascent on
+/// `log lambda` for the constraint "failed fraction <= target" (Ray et al. 2019's PPO-Lagrangian
+/// in log space, so the scale stays positive and moves by a factor, not an amount). Bounded to
+/// [[`PPO_LAMBDA_MIN`], [`PPO_LAMBDA_MAX`]]; a scale below the floor (0) starts from the floor.
+pub fn lagrangian_step(scale: f32, failed: f32, target: f32, step: f32) -> f32 {
+    let s = scale.clamp(PPO_LAMBDA_MIN, PPO_LAMBDA_MAX);
+    (s * (step * (failed - target)).exp()).clamp(PPO_LAMBDA_MIN, PPO_LAMBDA_MAX)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_lagrangian_scale_rises_above_its_target_falls_below_it_and_stays_bounded() {
+        // Every episode failed against a target of 0.5, step 0.5: x e^0.25 per evaluation.
+        let up = lagrangian_step(1.0, 1.0, 0.5, 0.5);
+        assert!((up - 0.25f32.exp()).abs() < 1e-6, "{up}");
+        let down = lagrangian_step(1.0, 0.25, 0.5, 0.5);
+        assert!((down - (-0.125f32).exp()).abs() < 1e-6, "{down}");
+        assert_eq!(
+            lagrangian_step(0.7, 0.5, 0.5, 0.5),
+            0.7,
+            "on target: unchanged"
+        );
+        let mut s = 0.25;
+        for _ in 0..100 {
+            s = lagrangian_step(s, 1.0, 0.0, 1.0);
+        }
+        assert_eq!(s, PPO_LAMBDA_MAX);
+        for _ in 0..1000 {
+            s = lagrangian_step(s, 0.0, 1.0, 1.0);
+        }
+        assert_eq!(s, PPO_LAMBDA_MIN);
+        // A scale of 0 cannot stay 0 under a multiplicative step.
+        assert!(lagrangian_step(0.0, 1.0, 0.5, 0.5) > PPO_LAMBDA_MIN);
+    }
 
     #[test]
     fn running_stat_merges_like_one_pass() {

@@ -168,6 +168,15 @@ impl Rollouts {
         Ok(())
     }
 
+    /// The eq. 8 penalty weight of the slots played from now on (PPO's Lagrangian scale,
+    /// `train.ppo_failed_target`, times `env.penalty`).
+    pub fn set_penalty(&mut self, penalty: f32) {
+        match &mut self.inner {
+            Inner::Cpu { env, .. } => env.p.penalty = penalty,
+            Inner::Gpu { r, .. } => r.env.set_penalty(penalty),
+        }
+    }
+
     /// The GPU rollout, if that is the backend (tests read its transfer counters).
     pub fn gpu(&self) -> Option<&GpuRollout> {
         match &self.inner {

@@ -43,6 +43,10 @@ pub struct TrainerState {
     /// count]` each; absent when it is off and in older checkpoints.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub obs_norm: Option<Vec<[f64; 3]>>,
+    /// PPO's Lagrangian penalty scale (`train.ppo_failed_target`) of the next training episode;
+    /// absent when the scale is fixed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub penalty_scale: Option<f32>,
 }
 
 /// The checkpoint metadata key of [`state_crc`].
