@@ -398,6 +398,14 @@ pub struct TrainConfig {
     /// violation (> 0; unset: [`PPO_LAMBDA_LR`], and left out of the written config).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ppo_lambda_lr: Option<f32>,
+    /// PPO: weight `w` of a cost on UAVs near the end of their links (a safety margin, not
+    /// potential-based: it moves the optimum): each UAV-slot of the learner's rollout pays `w
+    /// min(1, max(0, d / r_comm - link_margin))`, `d` the UAV's distance to the nearest other UAV
+    /// alive after the slot, so a policy that spreads its UAVs to the edge of `env.comm_range_m`
+    /// pays before it loses a link. The logs and every evaluation keep eq. 8. Unset (or 0):
+    /// none, and the key is left out of the written config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ppo_link_cost: Option<f32>,
     /// DDPG / TD3 / SAC: the penalty scale of the RL phase's rollouts and replay only, so the
     /// learner can fine-tune on another reward than it pre-trained on (its expert episodes and
     /// the critic's TD(1) pre-training keep `offpolicy_penalty_scale`, and so its start). Unset:
@@ -528,6 +536,13 @@ impl TrainConfig {
             .map(|target| (target, self.ppo_lambda_lr.unwrap_or(PPO_LAMBDA_LR)))
     }
 
+    /// `train.ppo_link_cost`'s weight and `train.link_margin`, `None` when the cost is off
+    /// (unset or 0).
+    pub fn ppo_link_cost(&self) -> Option<(f32, f32)> {
+        let w = self.ppo_link_cost.unwrap_or(0.0);
+        (w > 0.0).then(|| (w, self.link_margin.unwrap_or(LINK_MARGIN)))
+    }
+
     /// `train.link_shaping`'s weight and margin, `None` when the shaping is off (unset or 0).
     pub fn link_shaping(&self) -> Option<(f32, f32)> {
         let w = self.link_shaping.unwrap_or(0.0);
@@ -653,6 +668,7 @@ impl Default for TrainConfig {
             offpolicy_rl_penalty_scale: None,
             ppo_failed_target: None,
             ppo_lambda_lr: None,
+            ppo_link_cost: None,
             obs_norm: false,
             central_value: None,
             td3bc_alpha: 1.0,
@@ -917,6 +933,7 @@ impl Config {
             ("train.offpolicy_penalty_scale", t.offpolicy_penalty_scale),
             ("train.offpolicy_rl_penalty_scale", t.offpolicy_rl_penalty()),
             ("train.link_shaping", t.link_shaping.unwrap_or(0.0)),
+            ("train.ppo_link_cost", t.ppo_link_cost.unwrap_or(0.0)),
         ] {
             nonneg(k, v)?;
         }
@@ -1164,6 +1181,7 @@ fn defaults_tree() -> toml::Value {
         t.entry("offpolicy_rl_penalty_scale")
             .or_insert(toml::Value::Float(0.25));
         t.entry("link_shaping").or_insert(toml::Value::Float(0.0));
+        t.entry("ppo_link_cost").or_insert(toml::Value::Float(0.0));
         t.entry("ppo_failed_target")
             .or_insert(toml::Value::Float(0.5));
         t.entry("ppo_lambda_lr")

@@ -416,6 +416,14 @@ fn bad_train_arguments_are_one_line_errors() {
             "train.ppo_lambda_lr",
         ),
         (
+            vec!["--set", "train.ppo_link_cost=-1"],
+            "train.ppo_link_cost",
+        ),
+        (
+            vec!["--set", "train.ppo_link_cost=nan"],
+            "train.ppo_link_cost",
+        ),
+        (
             vec!["--set", "train.ppo_lambda_lr=inf"],
             "train.ppo_lambda_lr",
         ),
@@ -1680,5 +1688,48 @@ fn the_lagrangian_penalty_follows_the_failed_evaluations_and_resumes_exactly() {
     );
     for d in [full, fixed] {
         let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+/// `train.ppo_link_cost` charges PPO's learner for UAVs near the end of their links and changes
+/// nothing before the RL phase: the same pre-training, clone and start, the same first rollout
+/// (the logged reward is eq. 8's), another first update; 0 is the default run (unset, the key is
+/// not written).
+#[test]
+fn the_link_cost_reaches_the_ppo_update_and_leaves_the_start_alone() {
+    // The small scenario's UAVs stay well within 500 m: the ramp starts at 25 m in the third.
+    let r = runs_of(
+        "ppo",
+        "4",
+        "linkcost",
+        &[
+            &[],
+            &["train.ppo_link_cost=0"],
+            &["train.ppo_link_cost=1", "train.link_margin=0.05"],
+        ],
+    );
+    let ((a, dflt), (b, _), (c, on)) = (&r[0], &r[1], &r[2]);
+    assert_eq!(a, b, "ppo_link_cost = 0 changed the run");
+    assert!(!dflt.contains("link_"));
+    assert!(on.contains("ppo_link_cost = 1") && on.contains("link_margin = 0.05"));
+    assert!(before_rl(a).len() > 2, "{a:?}");
+    assert_eq!(before_rl(a), before_rl(c), "the start moved");
+    let rl = |l: &[serde_json::Value]| -> Vec<serde_json::Value> {
+        l.iter().filter(|v| v["phase"] == "rl").cloned().collect()
+    };
+    let (ra, rc) = (rl(a), rl(c));
+    assert_eq!(
+        ra[0]["charts/rollout_reward"],
+        rc[0]["charts/rollout_reward"]
+    );
+    assert_ne!(
+        ra[0]["losses/value"], rc[0]["losses/value"],
+        "the cost did not reach the update"
+    );
+    assert!(ra[0]["charts/link_cost"].is_null());
+    // Per agent-slot: positive, at most the weight (the ramp is at most 1).
+    for v in &rc {
+        let cost = v["charts/link_cost"].as_f64().unwrap();
+        assert!(cost > 0.0 && cost <= 1.0, "{v}");
     }
 }

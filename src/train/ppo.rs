@@ -309,11 +309,14 @@ pub fn update(
         mut obs,
         mut obs_last,
         act,
-        rew,
+        mut rew,
         done,
         mut scratch,
     } = OnPolicyRollout::load(replay, p, envs, l.reward_factor());
     let (n, k, recs) = (replay.n, replay.k, replay.len);
+    let link_cost = t
+        .ppo_link_cost()
+        .map(|wm| charge_link_cost(replay, p, wm, l.reward_factor(), &mut rew));
 
     // ---- the rollout policy and value ----
     let (ls_range, ls_old) = log_std_of(l)?;
@@ -543,7 +546,33 @@ pub fn update(
     if l.anchor.is_some() && t.anchor() > 0.0 {
         out.push(("losses/anchor", (s_anchor / nb) as f32));
     }
+    if let Some(c) = link_cost {
+        out.push(("charts/link_cost", c));
+    }
     Ok(out)
+}
+
+/// `train.ppo_link_cost`: subtracts `w ramp` ([`Replay::link_ramp`] of the state after each
+/// record's slot, margin `m`) from every agent's reward in `rew` (`[recs * n]`, already times
+/// `factor`, so the cost is too). Returns the mean cost per agent-slot, unscaled.
+fn charge_link_cost(
+    replay: &Replay,
+    p: &Params,
+    (w, m): (f32, f32),
+    factor: f32,
+    rew: &mut [f32],
+) -> f32 {
+    let (n, r_comm) = (replay.n, p.r_comm2.sqrt());
+    let mut ramp = vec![0f32; n];
+    let mut sum = 0f64;
+    for (rec, r) in rew.chunks_mut(n).enumerate() {
+        replay.link_ramp(rec, true, r_comm, m, &mut ramp);
+        for (ri, &c) in r.iter_mut().zip(&ramp) {
+            *ri -= factor * w * c;
+            sum += (w * c) as f64;
+        }
+    }
+    (sum / rew.len().max(1) as f64) as f32
 }
 
 /// One step of PPO's Lagrangian penalty scale (`train.ppo_failed_target`): gradient ascent on
