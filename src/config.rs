@@ -52,6 +52,41 @@ pub enum BestBy {
     Return,
 }
 
+/// A candidate for `best.safetensors`: its `train.best_by` score and whether its evaluation is
+/// within `train.best_max_failed` (always, without the key).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pick {
+    pub within: bool,
+    pub score: f32,
+}
+
+impl Pick {
+    /// No candidate yet (a run without a start, before its first evaluation).
+    pub const NONE: Pick = Pick {
+        within: false,
+        score: f32::NEG_INFINITY,
+    };
+
+    /// The candidate of an evaluation's mean ACS, fairness, return and failed fraction.
+    pub fn of(t: &TrainConfig, acs: f32, fairness: f32, ret: f32, failed: f32) -> Pick {
+        Pick {
+            within: t.best_max_failed.is_none_or(|lim| failed <= lim),
+            score: t.best_by.score(acs, fairness, ret),
+        }
+    }
+
+    /// Whether this candidate replaces `other`: within the limit beats outside it, then the
+    /// higher score.
+    pub fn beats(self, other: Pick) -> bool {
+        (self.within && !other.within) || (self.within == other.within && self.score > other.score)
+    }
+
+    /// Whether there is a candidate (a finite score).
+    pub fn is_some(self) -> bool {
+        self.score.is_finite()
+    }
+}
+
 impl BestBy {
     /// The score of an evaluation's mean ACS, fairness and return under this pick.
     pub fn score(self, acs: f32, fairness: f32, ret: f32) -> f32 {
@@ -339,6 +374,13 @@ pub struct TrainConfig {
     /// of the written config at `acs_fairness`, so runs made before the key resume.
     #[serde(skip_serializing_if = "is_default_best_by")]
     pub best_by: BestBy,
+    /// A constraint on the `best.safetensors` pick: an evaluation whose fraction of failed
+    /// episodes is at most this (in [0, 1]) beats every evaluation above it, whatever their
+    /// `best_by` scores; among evaluations on the same side of the limit the higher score wins
+    /// (so without one within it the pick is `best_by`'s). The pre-trained start is a candidate
+    /// like the others. Unset: no constraint, and the key is left out of the written config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub best_max_failed: Option<f32>,
     /// GAE lambda of PPO (MAPPO and CleanRL: 0.95).
     pub gae_lambda: f32,
     /// PPO: Adam learning rate of the actor and of the value function (the MAPPO / CleanRL
@@ -651,6 +693,7 @@ impl Default for TrainConfig {
             anchor_weight: None,
             anchor_decay_iters: 0,
             best_by: BestBy::default(),
+            best_max_failed: None,
             gae_lambda: 0.95,
             ppo_lr: 1e-3,
             ppo_epochs: 4,
@@ -963,6 +1006,7 @@ impl Config {
                 "train.ppo_failed_target",
                 t.ppo_failed_target.unwrap_or(0.0),
             ),
+            ("train.best_max_failed", t.best_max_failed.unwrap_or(0.0)),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(key_err(k, format!("must be in [0, 1], got {v}")));
@@ -1177,6 +1221,8 @@ fn defaults_tree() -> toml::Value {
             .or_insert(toml::Value::Integer(0));
         t.entry("best_by")
             .or_insert(toml::Value::String("acs_fairness".into()));
+        t.entry("best_max_failed")
+            .or_insert(toml::Value::Float(0.75));
         t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));
         t.entry("offpolicy_rl_penalty_scale")
             .or_insert(toml::Value::Float(0.25));

@@ -435,6 +435,22 @@ fn bad_train_arguments_are_one_line_errors() {
         (vec!["--set", "train.best_by=1"], "train.best_by"),
         (vec!["--set", "train.best_by=nan"], "train.best_by"),
         (
+            vec!["--set", "train.best_max_failed=1.5"],
+            "train.best_max_failed",
+        ),
+        (
+            vec!["--set", "train.best_max_failed=-0.1"],
+            "train.best_max_failed",
+        ),
+        (
+            vec!["--set", "train.best_max_failed=nan"],
+            "train.best_max_failed",
+        ),
+        (
+            vec!["--set", "train.best_max_failed=\"half\""],
+            "train.best_max_failed",
+        ),
+        (
             vec!["--set", "train.ppo_value_warmup_iters=-1"],
             "train.ppo_value_warmup_iters",
         ),
@@ -1284,6 +1300,100 @@ fn best_by_return_keeps_the_evaluation_with_the_best_return() {
     assert!(text(&by_ret).contains("best_by = \"return\""));
     assert!(!text(&by_score).contains("best_by"));
     for d in [by_ret, by_score] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+/// `train.best_max_failed`: an evaluation whose failed fraction is within the limit beats every
+/// one above it; on the same side the better score wins. The limit is taken from the free run's
+/// own evaluations (their lowest failed fraction), so the two picks must differ; the pick does
+/// not change training, and a run resumed halfway keeps the same `best.safetensors`.
+#[test]
+fn best_max_failed_keeps_the_best_evaluation_within_the_limit_and_resumes_exactly() {
+    let (free, lim, part) = (tmp("maxfail-free"), tmp("maxfail-lim"), tmp("maxfail-part"));
+    // At a 64 m link range some of 8 evaluation episodes fail and some do not. Without
+    // annealing, so a run stopped at 4 of 8 iterations resumes to the same rates.
+    const SCENE: [&str; 3] = [
+        "env.comm_range_m=64",
+        "train.eval_episodes=8",
+        "train.ppo_anneal_lr=false",
+    ];
+    let run = |d: &Path, iters: &str, extra: &[&str], resume: bool| {
+        let sets: Vec<&str> = SCENE.iter().chain(extra).copied().collect();
+        let mut a = train_args("ppo", iters, &sets, d, resume);
+        a.extend(["--seed".into(), "4".into()]);
+        ok(&bin().args(&a).output().unwrap());
+    };
+    run(&free, "8", &[], false);
+    // (return, ACS x fairness, failed) of the evaluated start and every RL evaluation.
+    let evals: Vec<(f32, f32, f32)> = log_lines(&free)
+        .iter()
+        .filter_map(|l| {
+            let g = |k: &str| l[k].as_f64().map(|v| v as f32);
+            Some((
+                g("charts/eval_return")?,
+                g("charts/eval_acs")? * g("charts/eval_fairness")?,
+                g("charts/eval_failed")?,
+            ))
+        })
+        .collect();
+    assert!(evals.len() >= 5, "{evals:?}");
+    let limit = evals.iter().map(|e| e.2).fold(f32::INFINITY, f32::min);
+    // The first strict maximum of the score among the candidates `ok` admits.
+    let argmax = |ok: &dyn Fn(&(f32, f32, f32)) -> bool| {
+        let mut best: Option<usize> = None;
+        for (i, e) in evals.iter().enumerate() {
+            if ok(e) && best.is_none_or(|b| e.1 > evals[b].1) {
+                best = Some(i);
+            }
+        }
+        best.unwrap()
+    };
+    let (i_free, i_lim) = (argmax(&|_| true), argmax(&|e| e.2 <= limit));
+    assert_ne!(
+        i_free, i_lim,
+        "the scenario no longer tells the picks apart: {evals:?}"
+    );
+    let key = format!("train.best_max_failed={limit}");
+    run(&lim, "8", &[&key], false);
+    run(&part, "4", &[&key], false);
+    run(&part, "8", &[&key], true);
+    assert_eq!(
+        without_time(&log_lines(&lim)),
+        without_time(&log_lines(&free))
+    );
+    assert_eq!(
+        without_time(&log_lines(&part)),
+        without_time(&log_lines(&free))
+    );
+    for (d, i, tag) in [(&free, i_free, "free"), (&lim, i_lim, "lim")] {
+        let ev = tmp(&format!("maxfail-{tag}-eval"));
+        let policy = d.join("best.safetensors");
+        let mut e: Vec<&str> = vec!["eval", "--config", "configs/ci-small.toml"];
+        e.extend(["--set", SCENE[0], "--policy", policy.to_str().unwrap()]);
+        e.extend(["--episodes", "8", "--seed", "1000000", "--no-trajectory"]);
+        e.extend(["--out", ev.to_str().unwrap()]);
+        ok(&bin().args(&e).output().unwrap());
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(ev.join("metrics.json")).unwrap())
+                .unwrap();
+        let g = |k: &str| m["mean"][k].as_f64().unwrap() as f32;
+        assert_eq!(
+            (g("return"), g("acs") * g("fairness"), g("failed")),
+            evals[i],
+            "{tag}: {evals:?}"
+        );
+        let _ = std::fs::remove_dir_all(ev);
+    }
+    let bytes = |d: &Path| std::fs::read(d.join("best.safetensors")).unwrap();
+    assert!(
+        bytes(&part) == bytes(&lim),
+        "the resumed run kept another actor"
+    );
+    let text = |d: &Path| std::fs::read_to_string(d.join("config.toml")).unwrap();
+    assert!(text(&lim).contains(&format!("best_max_failed = {limit}")));
+    assert!(!text(&free).contains("best_max_failed"));
+    for d in [free, lim, part] {
         let _ = std::fs::remove_dir_all(d);
     }
 }

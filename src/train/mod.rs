@@ -28,7 +28,7 @@ pub mod trpo;
 pub mod trpo_adv;
 pub mod trpo_cg;
 
-use crate::config::Config;
+use crate::config::{Config, Pick};
 use crate::env::{EpisodeMetrics, Params};
 use crate::eval::run_episodes;
 use crate::nn::{self, Arch, CheckpointMeta, NnError};
@@ -232,7 +232,8 @@ struct State {
     replay: Replay,
     /// Next iteration to run.
     iter: u32,
-    best_score: f32,
+    /// The best evaluation so far (`train.best_by`, `train.best_max_failed`).
+    best: Pick,
     env_steps: u64,
     /// PPO's Lagrangian penalty scale (`train.ppo_failed_target`) of the next training episode;
     /// `None` when the learner's penalty is fixed.
@@ -388,7 +389,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     Ok(TrainSummary {
         trained,
         baselines,
-        best_score: st.best_score,
+        best_score: st.best.score,
         seconds: t0.elapsed().as_secs_f64(),
         loop_seconds,
         loop_env_steps: st.env_steps - steps_at_start,
@@ -556,13 +557,13 @@ fn fresh_start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
         rng,
         replay,
         iter: 0,
-        best_score: start_score,
+        best: start_score,
         env_steps: 0,
         penalty_scale: initial_penalty_scale(o),
     };
     // The log first: the checkpoint is the commit point, and the log is never behind it.
     write_log(&run.log_path, &log_lines)?;
-    if st.best_score.is_finite() {
+    if st.best.is_some() {
         // Before the checkpoint that records its score.
         save_actor(&st.l, &o.out.join("best.safetensors"), &run.hash, 0)?;
     }
@@ -571,15 +572,15 @@ fn fresh_start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
 }
 
 /// The fresh run's start: the actor (and critics) of `--init`, or baseline-assisted
-/// pre-training, or nothing (`--pretrain off`). Returns the start's evaluated score
-/// (`train.best_by`: the first candidate for `best.safetensors`, which RL must beat to
-/// replace; -inf without a start) and its log lines; sets the anchor when
+/// pre-training, or nothing (`--pretrain off`). Returns the start's evaluation as the first
+/// candidate for `best.safetensors`, which RL must beat to replace ([`Pick::NONE`] without a
+/// start), and its log lines; sets the anchor when
 /// `train.anchor_weight > 0`.
 fn start_actor(
     run: &Run,
     l: &mut Learner,
     rng: &mut SplitMix64,
-) -> Result<(f32, Vec<String>), TrainError> {
+) -> Result<(Pick, Vec<String>), TrainError> {
     let o = &run.o;
     let cfg = &o.cfg;
     let mut log_lines = Vec::new();
@@ -632,7 +633,7 @@ fn start_actor(
         log_lines = plog.into_inner();
         "pretrain"
     } else {
-        return Ok((f32::NEG_INFINITY, log_lines));
+        return Ok((Pick::NONE, log_lines));
     };
     if cfg.train.anchor() > 0.0 {
         l.anchor = Some(l.actor.p.clone());
@@ -643,7 +644,7 @@ fn start_actor(
     let mut f = vec![("iteration", json!(at)), ("phase", json!(phase))];
     f.extend(eval_fields(&m));
     log_lines.push(line(&f));
-    Ok((cfg.train.best_by.score(m.acs, m.fairness, m.ret), log_lines))
+    Ok((pick_of(&cfg.train, &m), log_lines))
 }
 
 /// Resets the env batch to iteration `it`'s training episode (seeded per env), played with the
@@ -871,8 +872,8 @@ fn update_step(
     Ok(())
 }
 
-/// Evaluates the deterministic actor, logs it, and keeps it as `best.safetensors` when its
-/// score (`train.best_by`: ACS x fairness or the return) is the best so far.
+/// Evaluates the deterministic actor, logs it, and keeps it as `best.safetensors` when it
+/// beats the best so far (`train.best_by`'s score, `train.best_max_failed`'s limit first).
 fn evaluate_step(
     st: &mut State,
     o: &TrainOptions,
@@ -881,13 +882,18 @@ fn evaluate_step(
 ) -> Result<report::MeanMetrics, TrainError> {
     let ev = evaluate(&st.l, &o.cfg)?;
     let m = mean_metrics(&ev);
-    let score = o.cfg.train.best_by.score(m.acs, m.fairness, m.ret);
+    let pick = pick_of(&o.cfg.train, &m);
     fields.extend(eval_fields(&m));
-    if score > st.best_score {
-        st.best_score = score;
+    if pick.beats(st.best) {
+        st.best = pick;
         save_actor(&st.l, &o.out.join("best.safetensors"), hash, st.l.updates)?;
     }
     Ok(m)
+}
+
+/// An evaluation as a candidate for `best.safetensors`.
+fn pick_of(t: &crate::config::TrainConfig, m: &report::MeanMetrics) -> Pick {
+    Pick::of(t, m.acs, m.fairness, m.ret, m.failed)
 }
 
 /// The log fields of one evaluation: ACS, fairness and return (means over the episodes), the
@@ -1014,7 +1020,8 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
     let trainer = TrainerState {
         iteration: st.iter,
         rng: st.rng.state.to_string(),
-        best_score: Some(st.best_score).filter(|v| v.is_finite()),
+        best_score: Some(st.best.score).filter(|v| v.is_finite()),
+        best_within: o.cfg.train.best_max_failed.map(|_| st.best.within),
         env_steps: st.env_steps,
         updates: st.l.updates,
         adam_t: st.l.slots().iter().map(|s| s.adam.t).collect(),
@@ -1248,6 +1255,29 @@ fn resume_run(
     let (replay_envs, replay_bytes) = o.algo.replay_layout(o.envs, t, n, k);
     let replay = Replay::load(&dir.join(&tr.replay), n, k, replay_bytes, replay_envs)?;
     let best_score = tr.best_score.unwrap_or(f32::NEG_INFINITY);
+    let within = match (t.best_max_failed, tr.best_within) {
+        (Some(_), Some(w)) => w,
+        (None, None) => true,
+        (Some(_), None) => {
+            return Err(rerr(
+                "train.best_max_failed is set but the checkpoint has no best_within".into(),
+            ))
+        }
+        (None, Some(_)) => {
+            return Err(rerr(
+                "the checkpoint has a best_within but train.best_max_failed is unset".into(),
+            ))
+        }
+    };
+    // Without a score there is no candidate, within or not.
+    let best = if best_score.is_finite() {
+        Pick {
+            within,
+            score: best_score,
+        }
+    } else {
+        Pick::NONE
+    };
     if best_score == f32::NEG_INFINITY {
         // No evaluation before the checkpoint: a best.safetensors is a stand-in written at a
         // stop (the actor of that moment); the continued run writes the real one, as an
@@ -1292,7 +1322,7 @@ fn resume_run(
             rng,
             replay,
             iter,
-            best_score,
+            best,
             env_steps,
             penalty_scale,
         },

@@ -47,6 +47,10 @@ pub struct TrainerState {
     /// absent when the scale is fixed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub penalty_scale: Option<f32>,
+    /// Whether the best evaluation so far is within `train.best_max_failed`; absent when the key
+    /// is unset (every evaluation is within) and in older checkpoints.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best_within: Option<bool>,
 }
 
 /// The checkpoint metadata key of [`state_crc`].
