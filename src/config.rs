@@ -307,9 +307,12 @@ pub struct TrainConfig {
     pub td3_noise_clip: f32,
     /// SAC: entropy temperature alpha (fixed).
     pub sac_alpha: f32,
-    /// SAC / TRPO / PPO: initial log-std of the Gaussian policy (PPO at -2 from its clone was
-    /// measured and not adopted: docs/RESULTS.md, "64-episode evaluations by default").
-    pub init_log_std: f32,
+    /// SAC / TRPO / PPO: initial log-std of the Gaussian policy. Unset: the algorithm's default
+    /// (`train::resolve_defaults`): [`PPO_INIT_LOG_STD`] for PPO with a start (pre-training or
+    /// `--init`), [`INIT_LOG_STD`] otherwise; read it through [`TrainConfig::init_log_std`].
+    /// Unset, it is left out of the written config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub init_log_std: Option<f32>,
     /// TRPO: KL bound of a step.
     pub trpo_max_kl: f64,
     /// TRPO: conjugate-gradient iterations and damping.
@@ -444,8 +447,9 @@ pub struct TrainConfig {
     /// potential-based: it moves the optimum): each UAV-slot of the learner's rollout pays `w
     /// min(1, max(0, d / r_comm - link_margin))`, `d` the UAV's distance to the nearest other UAV
     /// alive after the slot, so a policy that spreads its UAVs to the edge of `env.comm_range_m`
-    /// pays before it loses a link. The logs and every evaluation keep eq. 8. Unset (or 0):
-    /// none, and the key is left out of the written config.
+    /// pays before it loses a link. The logs and every evaluation keep eq. 8. Unset:
+    /// [`PPO_LINK_COST`] for PPO (`train::resolve_defaults`), none for the other algorithms
+    /// (which do not read it); 0 = off.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ppo_link_cost: Option<f32>,
     /// DDPG / TD3 / SAC: the penalty scale of the RL phase's rollouts and replay only, so the
@@ -578,8 +582,14 @@ impl TrainConfig {
             .map(|target| (target, self.ppo_lambda_lr.unwrap_or(PPO_LAMBDA_LR)))
     }
 
+    /// The initial log-std of a Gaussian policy (`train.init_log_std`; unset reads as
+    /// [`INIT_LOG_STD`] here, `train` first resolves it per algorithm).
+    pub fn init_log_std(&self) -> f32 {
+        self.init_log_std.unwrap_or(INIT_LOG_STD)
+    }
+
     /// `train.ppo_link_cost`'s weight and `train.link_margin`, `None` when the cost is off
-    /// (unset or 0).
+    /// (unset, before `train::resolve_defaults`, or 0).
     pub fn ppo_link_cost(&self) -> Option<(f32, f32)> {
         let w = self.ppo_link_cost.unwrap_or(0.0);
         (w > 0.0).then(|| (w, self.link_margin.unwrap_or(LINK_MARGIN)))
@@ -607,6 +617,21 @@ impl TrainConfig {
 /// `train.ppo_lambda_lr` when unset: with every evaluation failed and a target of 0.5, the
 /// penalty scale grows by e^0.125 (x 1.13) per evaluation, from 0.25 to 1 in 11 evaluations.
 pub const PPO_LAMBDA_LR: f32 = 0.25;
+
+/// `train.init_log_std` when unset, for SAC, TRPO and PPO from scratch: the actions are played
+/// with std `e^-1 = 0.37` in `[-1, 1]`.
+pub const INIT_LOG_STD: f32 = -1.0;
+
+/// `train.init_log_std` of `--algo ppo` with a start (pre-training or `--init`) when unset:
+/// std `e^-2 = 0.14` around the clone. With [`PPO_LINK_COST`], 5 seeds on the paper's scenario:
+/// no early drop, RL above its start in return in 5 of 5 seeds, every held-out bar of issue 10
+/// met (docs/RESULTS.md, "PPO at log-std -2 with a link cost: the default since 2026-12-24").
+pub const PPO_INIT_LOG_STD: f32 = -2.0;
+
+/// `train.ppo_link_cost` of `--algo ppo` when unset: a UAV 500 m from its nearest neighbour
+/// (the paper's `r_comm`) pays 0.2 per slot at the default margin 0.8 (docs/RESULTS.md, "PPO
+/// at log-std -2 with a link cost").
+pub const PPO_LINK_COST: f32 = 1.0;
 
 /// The bounds of PPO's Lagrangian penalty scale (`train.ppo_failed_target`), as multiples of
 /// `env.penalty`.
@@ -673,7 +698,7 @@ impl Default for TrainConfig {
             td3_target_noise: 0.2,
             td3_noise_clip: 0.5,
             sac_alpha: 0.01,
-            init_log_std: -1.0,
+            init_log_std: None,
             trpo_max_kl: 0.01,
             trpo_cg_iters: 10,
             trpo_damping: 0.1,
@@ -1042,10 +1067,10 @@ impl Config {
                 ));
             }
         }
-        if !t.init_log_std.is_finite() {
+        if let Some(v) = t.init_log_std.filter(|v| !v.is_finite()) {
             return Err(key_err(
                 "train.init_log_std",
-                format!("must be a finite number, got {}", t.init_log_std),
+                format!("must be a finite number, got {v}"),
             ));
         }
         self.validate_sizes()?;
@@ -1228,6 +1253,8 @@ fn defaults_tree() -> toml::Value {
             .or_insert(toml::Value::Float(0.25));
         t.entry("link_shaping").or_insert(toml::Value::Float(0.0));
         t.entry("ppo_link_cost").or_insert(toml::Value::Float(0.0));
+        t.entry("init_log_std")
+            .or_insert(toml::Value::Float(INIT_LOG_STD as f64));
         t.entry("ppo_failed_target")
             .or_insert(toml::Value::Float(0.5));
         t.entry("ppo_lambda_lr")

@@ -1803,8 +1803,8 @@ fn the_lagrangian_penalty_follows_the_failed_evaluations_and_resumes_exactly() {
 
 /// `train.ppo_link_cost` charges PPO's learner for UAVs near the end of their links and changes
 /// nothing before the RL phase: the same pre-training, clone and start, the same first rollout
-/// (the logged reward is eq. 8's), another first update; 0 is the default run (unset, the key is
-/// not written).
+/// (the logged reward is eq. 8's), another first update; 0 turns it off, and unset it is PPO's
+/// default (`config::PPO_LINK_COST`, written to the config).
 #[test]
 fn the_link_cost_reaches_the_ppo_update_and_leaves_the_start_alone() {
     // The small scenario's UAVs stay well within 500 m: the ramp starts at 25 m in the third.
@@ -1813,21 +1813,27 @@ fn the_link_cost_reaches_the_ppo_update_and_leaves_the_start_alone() {
         "4",
         "linkcost",
         &[
-            &[],
             &["train.ppo_link_cost=0"],
+            &[],
             &["train.ppo_link_cost=1", "train.link_margin=0.05"],
         ],
     );
-    let ((a, dflt), (b, _), (c, on)) = (&r[0], &r[1], &r[2]);
-    assert_eq!(a, b, "ppo_link_cost = 0 changed the run");
-    assert!(!dflt.contains("link_"));
+    let ((a, off), (b, dflt), (c, on)) = (&r[0], &r[1], &r[2]);
+    assert!(off.contains("ppo_link_cost = 0"), "{off}");
+    assert!(
+        dflt.contains("ppo_link_cost = 1") && !dflt.contains("link_margin"),
+        "{dflt}"
+    );
+    // PPO's start is fine-tuned at log-std -2 (`config::PPO_INIT_LOG_STD`), the others at -1.
+    assert!(dflt.contains("init_log_std = -2") && off.contains("init_log_std = -2"));
     assert!(on.contains("ppo_link_cost = 1") && on.contains("link_margin = 0.05"));
     assert!(before_rl(a).len() > 2, "{a:?}");
     assert_eq!(before_rl(a), before_rl(c), "the start moved");
+    assert_eq!(before_rl(a), before_rl(b), "the default's start moved");
     let rl = |l: &[serde_json::Value]| -> Vec<serde_json::Value> {
         l.iter().filter(|v| v["phase"] == "rl").cloned().collect()
     };
-    let (ra, rc) = (rl(a), rl(c));
+    let (ra, rb, rc) = (rl(a), rl(b), rl(c));
     assert_eq!(
         ra[0]["charts/rollout_reward"],
         rc[0]["charts/rollout_reward"]
@@ -1837,6 +1843,7 @@ fn the_link_cost_reaches_the_ppo_update_and_leaves_the_start_alone() {
         "the cost did not reach the update"
     );
     assert!(ra[0]["charts/link_cost"].is_null());
+    assert!(rb[0]["charts/link_cost"].is_number(), "{}", rb[0]);
     // Per agent-slot: positive, at most the weight (the ramp is at most 1).
     for v in &rc {
         let cost = v["charts/link_cost"].as_f64().unwrap();

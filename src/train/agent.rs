@@ -490,8 +490,8 @@ impl Learner {
             rng,
         )?;
         if let Some(r) = actor.net.log_std_range() {
-            actor.p[r.clone()].fill(t.init_log_std);
-            actor.target[r].fill(t.init_log_std);
+            actor.p[r.clone()].fill(t.init_log_std());
+            actor.target[r].fill(t.init_log_std());
         }
         let ccfg = NetConfig {
             log_std: false,

@@ -179,7 +179,10 @@ pub fn learner_config(cfg: &Config, algo: Algo, stage: Stage) -> Config {
 /// `train` runs on the result, so OUT/config.toml and the checkpoints' config hash hold the
 /// values used.
 pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
-    use crate::config::{ACTOR_LR, BC_SELECT_OFFSET, FINE_TUNE_ACTOR_LR, SAC_ANCHOR_WEIGHT};
+    use crate::config::{
+        ACTOR_LR, BC_SELECT_OFFSET, FINE_TUNE_ACTOR_LR, INIT_LOG_STD, PPO_INIT_LOG_STD,
+        PPO_LINK_COST, SAC_ANCHOR_WEIGHT,
+    };
     let mut c = cfg.clone();
     let t = &mut c.train;
     if t.anchor_weight.is_none() {
@@ -205,6 +208,15 @@ pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
     }
     if t.bc_select_seed.is_none() {
         t.bc_select_seed = Some(t.eval_seed.saturating_add(BC_SELECT_OFFSET));
+    }
+    if t.init_log_std.is_none() {
+        // PPO fine-tunes its clone with a narrower std: no early drop with the link cost
+        // (docs/RESULTS.md, "PPO at log-std -2 with a link cost").
+        let ppo = algo == Algo::Ppo && started;
+        t.init_log_std = Some(if ppo { PPO_INIT_LOG_STD } else { INIT_LOG_STD });
+    }
+    if t.ppo_link_cost.is_none() && algo == Algo::Ppo {
+        t.ppo_link_cost = Some(PPO_LINK_COST);
     }
     // The intervals, in iterations of the rollout.
     t.eval_every = Some(t.eval_interval());
@@ -1365,5 +1377,35 @@ mod tests {
         // Resolving twice changes nothing.
         let once = resolve_defaults(&whole, Algo::Ppo, true);
         assert_eq!(resolve_defaults(&once, Algo::Ppo, true), once);
+    }
+
+    /// PPO fine-tunes its start at log-std -2 with the link cost; from scratch it keeps -1; the
+    /// other algorithms keep -1 and do not get the cost; a set key is kept.
+    #[test]
+    fn ppo_resolves_its_exploration_std_and_link_cost() {
+        use crate::config::{INIT_LOG_STD, PPO_INIT_LOG_STD, PPO_LINK_COST};
+        let load = |sets: &[&str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            Config::load(Some(Path::new("configs/paper.toml")), &sets).unwrap()
+        };
+        let got = |c: &Config, a: Algo, started: bool| {
+            let t = resolve_defaults(c, a, started).train;
+            (t.init_log_std, t.ppo_link_cost)
+        };
+        let c = load(&[]);
+        let s = Some;
+        assert_eq!(
+            got(&c, Algo::Ppo, true),
+            (s(PPO_INIT_LOG_STD), s(PPO_LINK_COST))
+        );
+        assert_eq!(
+            got(&c, Algo::Ppo, false),
+            (s(INIT_LOG_STD), s(PPO_LINK_COST))
+        );
+        for a in [Algo::Ddpg, Algo::Td3, Algo::Sac, Algo::Trpo] {
+            assert_eq!(got(&c, a, true), (s(INIT_LOG_STD), None), "{a:?}");
+        }
+        let set = load(&["train.init_log_std=-1.5", "train.ppo_link_cost=0"]);
+        assert_eq!(got(&set, Algo::Ppo, true), (s(-1.5), s(0.0)));
     }
 }
