@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The test command of README.md: installs what the suite needs on a fresh Debian machine (the Mesa
 # lavapipe Vulkan driver, so the shader tests run on a software GPU; strace, for the fault-injection
-# tests), then runs every test in release mode with ACP_REQUIRE_GPU=1 so no shader test can
-# silently skip (and the strace tests cannot either).
+# tests; chromium, for the viewer's browser test), then runs every test in release mode with
+# ACP_REQUIRE_GPU=1 and ACP_REQUIRE_BROWSER=1 so no shader or browser test can silently skip (and
+# the strace tests cannot either).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1; then
@@ -18,7 +19,16 @@ if ! command -v strace >/dev/null 2>&1; then
   apt-get update -qq
   apt-get install -y -qq strace >/dev/null
 fi
+# Debian's chromium: tests/view_browser.rs loads the `view` page in headless Chromium (no console
+# errors, what is drawn, frames per second; a screenshot under target/view-test/).
+if ! command -v chromium >/dev/null 2>&1; then
+  echo "installing chromium ..."
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq chromium >/dev/null
+fi
 export ACP_REQUIRE_GPU=1
+export ACP_REQUIRE_BROWSER=1
 cargo test --release --all-targets
 # The Python bindings (python/, docs/PYTHON.md): README's install command in a fresh virtual
 # environment, then pytest. The extension shares target/ (no second build of the crate's

@@ -10,6 +10,7 @@ pub mod plot;
 pub mod render;
 pub mod sweep;
 pub mod train;
+pub mod view;
 
 pub use bench::{bench, BenchOptions, BenchReport};
 pub use eval::{eval, EvalOptions, EvalReport};
@@ -19,6 +20,7 @@ pub use plot::{plot, PlotOptions, PlotReport};
 pub use render::{render, RenderOptions, RenderReport};
 pub use sweep::{sweep, SweepOptions, SweepReport};
 pub use train::{train, TrainArgs, TrainReport};
+pub use view::{view, ViewOptions, ViewReport};
 
 use crate::config::{Config, ConfigError, MAX_EPISODES};
 use crate::gpu::{AdapterPref, GpuContext, GpuError};
@@ -63,6 +65,8 @@ pub enum ApiError {
     Attention(#[from] crate::report::attention::AttentionError),
     #[error(transparent)]
     Plot(#[from] crate::report::plot::PlotError),
+    #[error(transparent)]
+    View(#[from] crate::view::ViewError),
     #[error("plot: give one sweep results.csv at a time")]
     PlotCsvCount,
     #[error("--algo `{0}`: expected ddpg, td3, sac, trpo or ppo")]

@@ -17,3 +17,4 @@ pub mod report;
 pub mod signal;
 pub mod sweep;
 pub mod train;
+pub mod view;

@@ -66,6 +66,10 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Play an episode in the browser: one self-contained HTML page (RUN/view.html) from an eval
+    /// run, or from a train run (its best.safetensors played on --seed); several runs side by
+    /// side, synchronised; --gif an animated GIF; --dashboard the learning curves of train runs.
+    View(ViewCmd),
     /// Run a grid of experiments (method x parameter x seed) from a sweep file, resumably.
     Sweep(SweepCmd),
     /// Throughput benchmarks (one JSON line per measurement with --json).
@@ -130,6 +134,39 @@ struct RenderCmd {
     /// With --attention: the UAV whose attention is drawn (1-based, as in the legends).
     #[arg(long, default_value_t = 1, requires = "attention")]
     uav: usize,
+}
+
+// The variant's doc comment is the subcommand's help.
+#[derive(clap::Args)]
+struct ViewCmd {
+    /// Eval run directories (metrics.json + trajectory.jsonl) or train run directories
+    /// (config.toml + best.safetensors); several are shown side by side (at most 4).
+    #[arg(required = true, num_args = 1..)]
+    runs: Vec<PathBuf>,
+    /// The page to write [default: RUN/view.html; RUN/compare.html for several runs, in the
+    /// first; RUN/dashboard.html with --dashboard].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Episode of an eval run (0-based).
+    #[arg(long, default_value_t = 0)]
+    episode: usize,
+    /// Seed a train run's policy is played on [default: the run's train.eval_seed].
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Learned actor whose attention is shown [default: the run's own policy when it is a
+    /// .safetensors file].
+    #[arg(long)]
+    policy: Option<PathBuf>,
+    /// Write the episode as an animated GIF here (instead of the page).
+    #[arg(long)]
+    gif: Option<PathBuf>,
+    /// With --gif: the most frames (every ceil(T / N)-th slot, plus the last).
+    #[arg(long, default_value_t = 100, requires = "gif")]
+    gif_frames: usize,
+    /// The learning curves of train runs (their log.jsonl; mean ± std bands for several) with
+    /// the baselines as lines.
+    #[arg(long, conflicts_with_all = ["gif", "episode", "seed", "policy"])]
+    dashboard: bool,
 }
 
 // The variant's doc comment is the subcommand's help.
@@ -453,6 +490,63 @@ fn render(r: RenderCmd) -> Result<()> {
     Ok(())
 }
 
+fn view(c: ViewCmd) -> Result<()> {
+    let o = api::ViewOptions {
+        runs: c.runs,
+        out: c.out,
+        episode: c.episode,
+        seed: c.seed,
+        policy: c.policy,
+        gif: c.gif,
+        gif_frames: c.gif_frames,
+        dashboard: c.dashboard,
+    };
+    match api::view(&o)? {
+        api::ViewReport::Page {
+            out,
+            bytes,
+            panels,
+            played,
+        } => {
+            for p in &played {
+                println!("played the best policy into {}", p.display());
+            }
+            for p in &panels {
+                let att = if p.attention.is_empty() {
+                    ""
+                } else {
+                    ", with attention"
+                };
+                println!(
+                    "{} seed {}: {} UAVs, {} PoIs, {} slots, ACS {:.4}, fairness {:.4}{att}",
+                    p.policy,
+                    p.seed,
+                    p.n,
+                    p.k,
+                    p.slots,
+                    p.acs[p.slots as usize],
+                    p.fairness[p.slots as usize]
+                );
+            }
+            println!("wrote {} ({:.1} KiB)", out.display(), bytes as f64 / 1024.0);
+        }
+        api::ViewReport::Gif { out, gif, panel } => println!(
+            "wrote {} ({} frames of {}x{} px, {:.1} KiB; {} seed {})",
+            out.display(),
+            gif.frames,
+            gif.width,
+            gif.height,
+            gif.bytes as f64 / 1024.0,
+            panel.policy,
+            panel.seed
+        ),
+        api::ViewReport::Dashboard { out, curves, runs } => {
+            println!("wrote {} ({curves} curves, {runs} runs)", out.display())
+        }
+    }
+    Ok(())
+}
+
 fn plot(o: api::PlotOptions) -> Result<()> {
     let out = o.out.display();
     match api::plot(&o)? {
@@ -571,6 +665,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Train(t) => train(t),
         Cmd::Render(r) => render(r),
         Cmd::Plot { log, out } => plot(api::PlotOptions { logs: log, out }),
+        Cmd::View(c) => view(c),
         Cmd::Sweep(c) => sweep(c),
         Cmd::Bench {
             what,

@@ -458,6 +458,62 @@ impl EnvBatch {
         }
     }
 
+    /// Stages 2-4 of one slot of env `e` whose move is already known: hover positions,
+    /// commanded speed and heading and border flags as `trajectory.jsonl` records them. The
+    /// links, losses, energy and rewards of a recorded episode then come from the very functions
+    /// that produced it (`acp-gpu view`), not from a second copy of the physics. Advances `t`,
+    /// which is shared by the batch: meant for a batch of one env.
+    pub fn replay_slot(
+        &mut self,
+        e: usize,
+        x: &[f32],
+        y: &[f32],
+        v: &[f32],
+        omega: &[f32],
+        chi: &[u32],
+    ) {
+        let (n, k) = (self.p.n, self.p.k);
+        let (r, rk, rkn) = (
+            e * n..(e + 1) * n,
+            e * k..(e + 1) * k,
+            e * k * n..(e + 1) * k * n,
+        );
+        self.x[r.clone()].copy_from_slice(x);
+        self.y[r.clone()].copy_from_slice(y);
+        self.v[r.clone()].copy_from_slice(v);
+        self.omega[r.clone()].copy_from_slice(omega);
+        self.chi[r.clone()].copy_from_slice(chi);
+        self.t += 1;
+        let mut s = EnvView {
+            poi_x: &self.poi_x[rk.clone()],
+            poi_y: &self.poi_y[rk.clone()],
+            n_tk: &mut self.n_tk[rk.clone()],
+            cov_count: &mut self.cov_count[rk],
+            active: &mut self.active[rkn],
+            x: &mut self.x[r.clone()],
+            y: &mut self.y[r.clone()],
+            energy: &mut self.energy[r.clone()],
+            v: &mut self.v[r.clone()],
+            omega: &mut self.omega[r.clone()],
+            chi: &mut self.chi[r.clone()],
+            lost: &mut self.lost[r.clone()],
+            depleted: &mut self.depleted[r.clone()],
+            load: &mut self.load[r.clone()],
+            nbrs: &mut self.nbrs[r.clone()],
+            share: &mut self.share[r.clone()],
+            reward: &mut self.reward[r.clone()],
+            energy_used: &mut self.energy_used[r],
+            fairness_t: &mut self.fairness_t[e],
+            ep_return: &mut self.ep_return[e],
+            ep_out_of_area: &mut self.ep_out_of_area[e],
+            ep_lost: &mut self.ep_lost[e],
+            ep_depleted: &mut self.ep_depleted[e],
+        };
+        poi_links(&self.p, &mut s);
+        uav_energy(&self.p, &mut s);
+        coverage_reward(&self.p, &mut s, self.t);
+    }
+
     /// Writes the observations of the current state (after `reset` or a `step`) into `obs`.
     pub fn observe(&self, obs: &mut ObsBatch) {
         let (n, k) = (self.p.n, self.p.k);

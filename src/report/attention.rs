@@ -102,14 +102,15 @@ fn head_mean(w: &[f32], heads: usize) -> Vec<f32> {
         .collect()
 }
 
-/// The actor, recording one agent's attention after the forward pass of the chosen slots.
+/// The actor, recording some agents' attention after the forward pass of the chosen slots.
 struct Recorder {
     inner: ActorPolicy,
-    agent: usize,
+    agents: Vec<usize>,
     n: usize,
     want: Vec<u32>,
     t: u32,
-    got: Vec<SlotAttention>,
+    /// `got[a]`: the slots of `agents[a]`.
+    got: Vec<Vec<SlotAttention>>,
 }
 
 impl Policy for Recorder {
@@ -128,29 +129,31 @@ impl Policy for Recorder {
         if !self.want.contains(&self.t) {
             return;
         }
-        let map = self
-            .inner
-            .net()
-            .and_then(|net| net.attention_map(self.inner.workspace(), self.agent));
-        // Checked before the re-play (`NoAttention`): a bound transformer actor always has one.
-        let Some(m) = map else { return };
-        let uav_m = head_mean(&m.uav, m.heads);
-        let uav_mean = (0..self.n)
-            .map(|j| match j.cmp(&self.agent) {
-                std::cmp::Ordering::Less => uav_m.get(j).copied(),
-                std::cmp::Ordering::Equal => None,
-                std::cmp::Ordering::Greater => uav_m.get(j - 1).copied(),
-            })
-            .collect();
-        self.got.push(SlotAttention {
-            t: self.t,
-            positions: (0..self.n).map(|i| [env.x[i], env.y[i]]).collect(),
-            heads: m.heads,
-            poi_mean: head_mean(&m.poi, m.heads),
-            uav_mean,
-            poi_heads: m.poi,
-            uav_heads: m.uav,
-        });
+        for (a, &agent) in self.agents.iter().enumerate() {
+            let map = self
+                .inner
+                .net()
+                .and_then(|net| net.attention_map(self.inner.workspace(), agent));
+            // Checked before the re-play (`NoAttention`): a bound transformer actor always has one.
+            let Some(m) = map else { return };
+            let uav_m = head_mean(&m.uav, m.heads);
+            let uav_mean = (0..self.n)
+                .map(|j| match j.cmp(&agent) {
+                    std::cmp::Ordering::Less => uav_m.get(j).copied(),
+                    std::cmp::Ordering::Equal => None,
+                    std::cmp::Ordering::Greater => uav_m.get(j - 1).copied(),
+                })
+                .collect();
+            self.got[a].push(SlotAttention {
+                t: self.t,
+                positions: (0..self.n).map(|i| [env.x[i], env.y[i]]).collect(),
+                heads: m.heads,
+                poi_mean: head_mean(&m.poi, m.heads),
+                uav_mean,
+                poi_heads: m.poi,
+                uav_heads: m.uav,
+            });
+        }
     }
 }
 
@@ -178,12 +181,49 @@ pub fn load_attention(
     let m: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
     let config: Config = serde_json::from_value(m["config"].clone())
         .map_err(|e| bad(format!("field `config`: {e}")))?;
-    let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
+    let n = config.env.num_uavs as usize;
     if opts.uav == 0 || opts.uav > n {
         return Err(AttentionError::Uav { uav: opts.uav, n });
     }
-    let pname = opts.policy.display().to_string();
-    let mut actor = ActorPolicy::load(&opts.policy)?;
+    let want = map.circle_slots.clone();
+    let mut got = replay(
+        &config,
+        map.seed,
+        &map.paths,
+        &opts.policy,
+        &[opts.uav - 1],
+        &want,
+    )?;
+    Ok(AttentionData {
+        map,
+        policy: opts.policy.display().to_string(),
+        uav: opts.uav - 1,
+        comm_range_m: config.env.comm_range_m,
+        slots: got.swap_remove(0),
+    })
+}
+
+/// Re-plays the episode of `seed` under `config` with the actor of `policy` and returns the
+/// attention of each UAV of `agents` (0-based) at the slots `want`: `[agent][slot]`. The re-play
+/// is checked slot by slot against `paths` (`paths[i][t]`, UAV i at the start and after slot
+/// t, as recorded by the run), which catches a policy that is not the run's.
+pub fn replay(
+    config: &Config,
+    seed: u64,
+    paths: &[Vec<[f32; 2]>],
+    policy: &Path,
+    agents: &[usize],
+    want: &[u32],
+) -> Result<Vec<Vec<SlotAttention>>, AttentionError> {
+    let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
+    let pname = policy.display().to_string();
+    let bad = |reason: String| {
+        AttentionError::Render(RenderError::Input {
+            path: pname.clone(),
+            reason,
+        })
+    };
+    let mut actor = ActorPolicy::load(policy)?;
     actor.bind(n, k)?;
     if actor
         .net()
@@ -193,26 +233,26 @@ pub fn load_attention(
     }
     let mut rec = Recorder {
         inner: actor,
-        agent: opts.uav - 1,
+        agents: agents.to_vec(),
         n,
-        want: map.circle_slots.clone(),
+        want: want.to_vec(),
         t: 0,
-        got: Vec::new(),
+        got: vec![Vec::new(); agents.len()],
     };
     let mut lines: Vec<u8> = Vec::new();
     let mut sink = |b: &[u8]| lines.extend_from_slice(b);
-    crate::eval::run_episodes(&config, &mut rec, 1, map.seed, Some(&mut sink));
+    crate::eval::run_episodes(config, &mut rec, 1, seed, Some(&mut sink));
 
-    // The re-played positions against the run's (`map.paths`, read from trajectory.jsonl). The
-    // CPU path re-plays bit for bit; the tolerance leaves room for a run evaluated on a GPU,
-    // whose f32 maths may differ in the last bits, while a different policy is off by metres.
+    // The re-played positions against the run's. The CPU path re-plays bit for bit; the
+    // tolerance leaves room for a run evaluated on a GPU, whose f32 maths may differ in the last
+    // bits, while a different policy is off by metres.
     const TOL_M: f32 = 0.5;
+    let slots = config.env.slots;
     let text = std::str::from_utf8(&lines).map_err(|e| bad(format!("re-play: {e}")))?;
     let rows = text.lines().count();
-    if rows != map.slots as usize {
+    if rows != slots as usize {
         return Err(bad(format!(
-            "re-play wrote {rows} slots, the config has {}",
-            map.slots
+            "re-play wrote {rows} slots, the config has {slots}"
         )));
     }
     for (row, line) in text.lines().enumerate() {
@@ -222,7 +262,7 @@ pub fn load_attention(
         for i in 0..n {
             let x = v["uavs"][i]["x"].as_f64().unwrap_or(f64::NAN) as f32;
             let y = v["uavs"][i]["y"].as_f64().unwrap_or(f64::NAN) as f32;
-            let [tx, ty] = map.paths[i][t as usize];
+            let [tx, ty] = paths[i][t as usize];
             if !((x - tx).abs() <= TOL_M && (y - ty).abs() <= TOL_M) {
                 return Err(AttentionError::Mismatch {
                     policy: pname,
@@ -236,13 +276,7 @@ pub fn load_attention(
             }
         }
     }
-    Ok(AttentionData {
-        map,
-        policy: pname,
-        uav: opts.uav - 1,
-        comm_range_m: config.env.comm_range_m,
-        slots: rec.got,
-    })
+    Ok(rec.got)
 }
 
 /// Renders the attention map of `run_dir` to `out` (.svg or .png). Returns the data drawn.

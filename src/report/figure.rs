@@ -49,7 +49,7 @@ impl Format {
 /// The font family every figure uses; registered once with the embedded DejaVu Sans.
 pub const FONT: &str = "sans-serif";
 
-fn ensure_font() {
+pub(crate) fn ensure_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // The embedded bytes are a valid TrueType font; a failure here would be a packaging bug,

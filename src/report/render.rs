@@ -64,18 +64,45 @@ pub struct MapData {
     pub slots: u32,
 }
 
-#[derive(Deserialize)]
-struct TrajUav {
-    x: f32,
-    y: f32,
+/// One UAV of a `trajectory.jsonl` row (state after the slot).
+#[derive(Debug, Clone, Deserialize)]
+pub struct TrajUav {
+    pub x: f32,
+    pub y: f32,
+    pub energy_j: f32,
+    pub v: f32,
+    pub omega: f32,
+    pub chi: u32,
 }
 
-#[derive(Deserialize)]
-struct TrajLine {
-    episode: usize,
-    t: u32,
-    uavs: Vec<TrajUav>,
-    n: Vec<u32>,
+/// One `trajectory.jsonl` row: the state after slot `t` of an episode.
+#[derive(Debug, Clone, Deserialize)]
+pub struct TrajRow {
+    pub episode: usize,
+    pub t: u32,
+    pub uavs: Vec<TrajUav>,
+    /// `n_tk` of the slot, per PoI.
+    pub n: Vec<u32>,
+    /// Eq. 8 reward of the slot, per UAV.
+    pub rewards: Vec<f32>,
+}
+
+/// One episode of an eval run, as read and checked from its files: what the Fig. 9 map and
+/// `acp-gpu view` draw from.
+#[derive(Debug, Clone)]
+pub struct RunEpisode {
+    pub config: Config,
+    pub policy: String,
+    pub episode: usize,
+    pub seed: u64,
+    /// The episode's entry of `metrics.json` (`acs`, `fairness`, `failed`, ...), as written.
+    pub metrics: serde_json::Value,
+    pub acs: f64,
+    pub fairness: f64,
+    /// One env reset as `eval` reset it for this seed: PoIs and start positions.
+    pub env: EnvBatch,
+    /// Slots 1..=T in order.
+    pub rows: Vec<TrajRow>,
 }
 
 fn input_err(path: &Path, reason: impl Into<String>) -> RenderError {
@@ -85,8 +112,8 @@ fn input_err(path: &Path, reason: impl Into<String>) -> RenderError {
     }
 }
 
-/// Reads the data of episode `opts.episode` of `run_dir`.
-pub fn load_map(run_dir: &Path, opts: &RenderOptions) -> Result<MapData, RenderError> {
+/// Reads and checks episode `episode` of the eval run `run_dir` (metrics.json, trajectory.jsonl).
+pub fn load_episode(run_dir: &Path, episode: usize) -> Result<RunEpisode, RenderError> {
     if !run_dir.is_dir() {
         return Err(RenderError::NoRunDir(run_dir.display().to_string()));
     }
@@ -102,8 +129,8 @@ pub fn load_map(run_dir: &Path, opts: &RenderOptions) -> Result<MapData, RenderE
     let eps = m["episodes"]
         .as_array()
         .ok_or_else(|| input_err(&mpath, "no `episodes` array"))?;
-    let ep = eps.get(opts.episode).ok_or(RenderError::Episode {
-        episode: opts.episode,
+    let ep = eps.get(episode).ok_or(RenderError::Episode {
+        episode,
         available: eps.len(),
     })?;
     let seed = ep["seed"]
@@ -116,59 +143,40 @@ pub fn load_map(run_dir: &Path, opts: &RenderOptions) -> Result<MapData, RenderE
     };
     let (acs, fairness) = (num("acs")?, num("fairness")?);
     let policy = m["policy"].as_str().unwrap_or("?").to_string();
-
     let (n, k, slots) = (
         config.env.num_uavs as usize,
         config.env.num_pois as usize,
         config.env.slots,
     );
-    let mut circle_slots = if opts.slots.is_empty() {
-        vec![slots]
-    } else {
-        opts.slots.clone()
-    };
-    for &s in &circle_slots {
-        if s == 0 || s > slots {
-            return Err(RenderError::Slot { slot: s, slots });
-        }
-    }
-    circle_slots.sort_unstable();
-    circle_slots.dedup();
 
     // The same reset as `eval` for this episode's seed: PoIs and start positions.
     let mut env = EnvBatch::new(&config, 1);
     env.reset(&[seed]);
-    let pois: Vec<[f32; 2]> = env
-        .poi_x
-        .iter()
-        .zip(&env.poi_y)
-        .map(|(&x, &y)| [x, y])
-        .collect();
-    let mut paths: Vec<Vec<[f32; 2]>> = (0..n).map(|i| vec![[env.x[i], env.y[i]]]).collect();
 
     let tpath = run_dir.join("trajectory.jsonl");
     let f = std::fs::File::open(&tpath).map_err(|e| {
         input_err(
             &tpath,
-            format!("{e} (render needs the trajectory; was eval run with --no-trajectory?)"),
+            format!("{e} (the run has no trajectory; was eval run with --no-trajectory?)"),
         )
     })?;
-    let mut covered = vec![0u32; k];
-    let mut next_t = 1u32;
+    let side = config.env.cells as f32 * config.env.cell_m;
+    let mut rows: Vec<TrajRow> = Vec::with_capacity(slots as usize);
     for (lineno, line) in std::io::BufReader::new(f).lines().enumerate() {
         let line = line.map_err(|e| input_err(&tpath, e.to_string()))?;
         if line.trim().is_empty() {
             continue;
         }
-        let row: TrajLine = serde_json::from_str(&line)
+        let row: TrajRow = serde_json::from_str(&line)
             .map_err(|e| input_err(&tpath, format!("line {}: {e}", lineno + 1)))?;
-        if row.episode < opts.episode {
+        if row.episode < episode {
             continue;
         }
-        if row.episode > opts.episode {
+        if row.episode > episode {
             break; // lines are grouped by episode
         }
-        if row.t != next_t || row.uavs.len() != n || row.n.len() != k {
+        let next_t = rows.len() as u32 + 1;
+        if row.t != next_t || row.uavs.len() != n || row.n.len() != k || row.rewards.len() != n {
             return Err(input_err(
                 &tpath,
                 format!(
@@ -182,7 +190,6 @@ pub fn load_map(run_dir: &Path, opts: &RenderOptions) -> Result<MapData, RenderE
         }
         // Positions stay within the area (the env clamps them at the border); anything else is
         // a damaged file, and non-finite or huge coordinates would stall the drawing.
-        let side = config.env.cells as f32 * config.env.cell_m;
         let inside = |v: f32| v.is_finite() && (-1.0..=side + 1.0).contains(&v);
         for (i, u) in row.uavs.iter().enumerate() {
             if !(inside(u.x) && inside(u.y)) {
@@ -197,30 +204,75 @@ pub fn load_map(run_dir: &Path, opts: &RenderOptions) -> Result<MapData, RenderE
                     ),
                 ));
             }
-            paths[i].push([u.x, u.y]);
+            if !(u.energy_j.is_finite() && u.v.is_finite() && u.omega.is_finite()) {
+                return Err(input_err(
+                    &tpath,
+                    format!("line {}: UAV {} has a non-finite value", lineno + 1, i + 1),
+                ));
+            }
+        }
+        rows.push(row);
+    }
+    if rows.len() != slots as usize {
+        return Err(input_err(
+            &tpath,
+            format!("episode {episode} has {} of {slots} slots", rows.len()),
+        ));
+    }
+    Ok(RunEpisode {
+        config,
+        policy,
+        episode,
+        seed,
+        metrics: ep.clone(),
+        acs,
+        fairness,
+        env,
+        rows,
+    })
+}
+
+/// Reads the data of episode `opts.episode` of `run_dir`.
+pub fn load_map(run_dir: &Path, opts: &RenderOptions) -> Result<MapData, RenderError> {
+    let run = load_episode(run_dir, opts.episode)?;
+    let slots = run.config.env.slots;
+    let mut circle_slots = if opts.slots.is_empty() {
+        vec![slots]
+    } else {
+        opts.slots.clone()
+    };
+    for &s in &circle_slots {
+        if s == 0 || s > slots {
+            return Err(RenderError::Slot { slot: s, slots });
+        }
+    }
+    circle_slots.sort_unstable();
+    circle_slots.dedup();
+    let (config, env) = (&run.config, &run.env);
+    let n = config.env.num_uavs as usize;
+    let pois: Vec<[f32; 2]> = env
+        .poi_x
+        .iter()
+        .zip(&env.poi_y)
+        .map(|(&x, &y)| [x, y])
+        .collect();
+    let mut paths: Vec<Vec<[f32; 2]>> = (0..n).map(|i| vec![[env.x[i], env.y[i]]]).collect();
+    let mut covered = vec![0u32; config.env.num_pois as usize];
+    for row in &run.rows {
+        for (p, u) in paths.iter_mut().zip(&row.uavs) {
+            p.push([u.x, u.y]);
         }
         for (c, &nk) in covered.iter_mut().zip(&row.n) {
             *c += (nk > 0) as u32;
         }
-        next_t += 1;
-    }
-    if next_t != slots + 1 {
-        return Err(input_err(
-            &tpath,
-            format!(
-                "episode {} has {} of {slots} slots",
-                opts.episode,
-                next_t - 1
-            ),
-        ));
     }
     let coverage = covered.iter().map(|&c| c as f32 / slots as f32).collect();
     Ok(MapData {
-        policy,
+        policy: run.policy,
         episode: opts.episode,
-        seed,
-        acs,
-        fairness,
+        seed: run.seed,
+        acs: run.acs,
+        fairness: run.fairness,
         side: config.env.cells as f32 * config.env.cell_m,
         coverage_range_m: config.env.coverage_range_m,
         pois,
@@ -241,7 +293,7 @@ pub fn render(run_dir: &Path, out: &Path, opts: &RenderOptions) -> Result<MapDat
 }
 
 /// Light to dark blue, as the paper's colour bar (uncovered PoIs light, always-covered dark).
-fn blues(c: f32) -> RGBColor {
+pub(crate) fn blues(c: f32) -> RGBColor {
     let lo = (222.0, 235.0, 247.0);
     let hi = (8.0, 48.0, 107.0);
     let c = c.clamp(0.0, 1.0);

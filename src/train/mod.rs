@@ -76,6 +76,9 @@ pub enum TrainError {
     Update(#[from] UpdateError),
     #[error(transparent)]
     Report(#[from] report::ReportError),
+    /// `OUT/dashboard.html`.
+    #[error(transparent)]
+    View(#[from] crate::view::ViewError),
     #[error(transparent)]
     Checkpoint(#[from] nn::CheckpointError),
     #[error(transparent)]
@@ -373,6 +376,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         if checkpoint || evaluated {
             write_log(&run.log_path, &log_lines)?;
         }
+        if evaluated {
+            crate::view::dashboard::write_run(&o.out, &[])?;
+        }
         if checkpoint && st.iter % run.iters_per_ep == 0 {
             save_checkpoint(&st, o, &run.ckpt_dir, &run.hash)?;
         }
@@ -398,6 +404,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         });
     }
     let (trained, baselines) = closing_table(&run)?;
+    crate::view::dashboard::write_run(&o.out, &baselines)?;
     Ok(TrainSummary {
         trained,
         baselines,

@@ -103,3 +103,28 @@ pub fn assert_user_error(o: &Output, needle: &str) {
     assert_eq!(lines.len(), 1, "one error line: {e}");
     assert!(lines[0].contains(needle), "`{needle}` not in: {e}");
 }
+
+/// `eval` of `policy` on ci-small on the CPU: `episodes` episodes from `seed` into `out`, with
+/// `extra` arguments; asserts success.
+pub fn eval_small(policy: &str, episodes: u32, seed: u64, out: &Path, extra: &[&str]) {
+    let (e, sd) = (episodes.to_string(), seed.to_string());
+    let mut a = vec![
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--policy",
+        policy,
+    ];
+    a.extend([
+        "--episodes",
+        &e,
+        "--seed",
+        &sd,
+        "--out",
+        s(out),
+        "--backend",
+        "cpu",
+    ]);
+    a.extend_from_slice(extra);
+    ok(&run(&a));
+}
