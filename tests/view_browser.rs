@@ -42,8 +42,13 @@ fn artefacts() -> PathBuf {
     d
 }
 
+/// One browser at a time: the tests of this file run on parallel threads, and a frame rate
+/// measured beside two other Chromiums would measure them.
+static BROWSER: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Runs headless Chromium on `url` with `args`, in a private profile; returns stdout.
 fn browse(bin: &Path, url: &str, args: &[&str]) -> String {
+    let _one = BROWSER.lock().unwrap_or_else(|e| e.into_inner());
     let profile = common::cli::tmp("view-chromium", &format!("{}", rand_suffix()));
     let o = Command::new("timeout")
         .arg("120")
@@ -103,11 +108,11 @@ fn selftest(dom: &str) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("self-test JSON: {e}: {text}"))
 }
 
-/// One acs-first episode (seed 5) on ci-small with the `--set`s.
-fn eval(dir: &Path, sets: &[&str]) {
+/// One episode of `policy` (seed 5) on ci-small with the `--set`s.
+fn eval(dir: &Path, policy: &str, sets: &[&str]) {
     let _ = std::fs::remove_dir_all(dir);
     let extra: Vec<&str> = sets.iter().flat_map(|x| ["--set", x]).collect();
-    common::cli::eval_small("acs-first", 1, 5, dir, &extra);
+    common::cli::eval_small(policy, 1, 5, dir, &extra);
 }
 
 /// Checks a self-test result against the run's metrics.json; returns it.
@@ -148,12 +153,13 @@ fn the_page_plays_in_chromium_without_errors() {
         return;
     };
     let dir = common::cli::tmp("view-browser", "small");
-    eval(&dir, &[]);
+    eval(&dir, "acs-first", &[]);
     ok(&run(&["view", s(&dir)]));
     let page = dir.join("view.html");
     let dom = browse(&bin, &file_url(&page, "selftest"), &["--dump-dom"]);
     let res = selftest(&dom);
     check(&res, &dir, 3, 25, 32);
+    assert_eq!(res["attention"], serde_json::json!([false]));
     // The screenshot artefact, at the last slot.
     let shot = artefacts().join("view-small.png");
     let _ = std::fs::remove_file(&shot);
@@ -216,10 +222,12 @@ fn a_large_episode_stays_smooth() {
     let Some(bin) = chromium("a_large_episode_stays_smooth") else {
         return;
     };
-    // N = 24, K = 400 (a 20 x 20 grid of 100 m cells), 200 slots.
+    // N = 24, K = 400 (a 20 x 20 grid of 100 m cells), 200 slots; f-first spreads the UAVs
+    // over the area (acs-first keeps them in the corner), so trails, circles and links fill it.
     let dir = common::cli::tmp("view-browser", "large");
     eval(
         &dir,
+        "f-first",
         &[
             "env.num_uavs=24",
             "env.cells=20",
@@ -250,8 +258,62 @@ fn a_large_episode_stays_smooth() {
             "--window-size=1280,900",
         ],
     );
-    // Smooth: a full redraw (map, trails of 24 UAVs, 400 PoIs, four charts) well within a
-    // frame budget of a 2-core CI machine (software rasterisation, --disable-gpu).
-    assert!(fps >= 20.0, "{fps:.1} frames/s");
+    // Smooth: full redraws (map, trails of 24 UAVs, 400 PoIs and their links, four charts) at
+    // an animation's rate on a 2-core CI machine (software rasterisation, --disable-gpu);
+    // docs/VIEWER.md has the measured numbers.
+    assert!(fps >= 15.0, "{fps:.1} frames/s");
     assert!(bytes < 2_000_000, "page of {bytes} bytes");
+}
+
+#[test]
+fn a_train_run_shows_attention_and_its_dashboard() {
+    let Some(bin) = chromium("a_train_run_shows_attention_and_its_dashboard") else {
+        return;
+    };
+    let t = common::cli::tmp("view-browser", "train");
+    let mut a = vec![
+        "train",
+        "--algo",
+        "ppo",
+        "--iterations",
+        "4",
+        "--out",
+        s(&t),
+    ];
+    a.extend_from_slice(common::cli::FAST);
+    ok(&run(&a));
+    ok(&run(&["view", s(&t)]));
+    let page = t.join("view.html");
+    let res = selftest(&browse(&bin, &file_url(&page, "selftest"), &["--dump-dom"]));
+    check(&res, &t.join("view-play"), 3, 25, 32);
+    assert_eq!(res["attention"], serde_json::json!([true]));
+    browse(
+        &bin,
+        &file_url(&page, "t=16"),
+        &[
+            &format!(
+                "--screenshot={}",
+                artefacts().join("view-attention.png").display()
+            ),
+            "--window-size=1280,900",
+        ],
+    );
+    // The dashboard `train` wrote: every curve drawn, the baselines known at the end.
+    let dash = t.join("dashboard.html");
+    let d = selftest(&browse(&bin, &file_url(&dash, "selftest"), &["--dump-dom"]));
+    assert_eq!(d["errors"], serde_json::json!([]), "{d}");
+    assert!(d["curves"].as_u64().unwrap() > 0);
+    assert_eq!(d["drawn"], d["curves"]);
+    assert_eq!(d["baselines"], 3);
+    browse(
+        &bin,
+        &file_url(&dash, ""),
+        &[
+            &format!(
+                "--screenshot={}",
+                artefacts().join("dashboard.png").display()
+            ),
+            "--window-size=1280,900",
+        ],
+    );
 }

@@ -68,18 +68,61 @@ pub fn write_gif(ep: &EpisodeView, out: &Path, max_frames: usize) -> Result<GifR
             *c = prev[j] + u32::from(!group.is_empty());
         }
     }
+    // One global palette, learnt (NeuQuant) from the last frame, which holds every trail and
+    // the most PoI shades; every frame is indexed into it. Flat map colours then stay flat
+    // across frames and compress to a fraction of per-frame palettes (and NeuQuant runs once).
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    let draw = |t: u32, rgb: &mut Vec<u8>| {
+        rgb.fill(255);
+        draw_frame(ep, &cov[t as usize], t, rgb, (w, h)).map_err(|e| gif_err(out, e))
+    };
+    draw(ep.slots, &mut rgb)?;
+    let rgba: Vec<u8> = rgb
+        .chunks(3)
+        .flat_map(|p| [p[0], p[1], p[2], 255])
+        .collect();
+    // 255 colours: index 255 is the transparent "as in the previous frame" of the frames after
+    // the first, so what did not change is one long run for LZW.
+    let nq = color_quant::NeuQuant::new(10, 255, &rgba);
+    let mut palette = nq.color_map_rgb();
+    palette.extend([255, 255, 255]);
+    const SAME: u8 = 255;
+    let mut prev: Vec<u8> = Vec::new();
+    let mut cache: std::collections::HashMap<[u8; 3], u8> = std::collections::HashMap::new();
     let mut bytes = Vec::new();
     {
-        let mut enc = ::gif::Encoder::new(&mut bytes, w as u16, h as u16, &[])
+        let mut enc = ::gif::Encoder::new(&mut bytes, w as u16, h as u16, &palette)
             .map_err(|e| gif_err(out, e))?;
         enc.set_repeat(::gif::Repeat::Infinite)
             .map_err(|e| gif_err(out, e))?;
-        let mut rgb = vec![0u8; (w * h * 3) as usize];
         for (f, &t) in slots.iter().enumerate() {
-            rgb.fill(255);
-            draw_frame(ep, &cov[t as usize], t, &mut rgb, (w, h)).map_err(|e| gif_err(out, e))?;
-            // Speed 10: NeuQuant's usual trade-off; flat map colours quantise well.
-            let mut frame = ::gif::Frame::from_rgb_speed(w as u16, h as u16, &rgb, 10);
+            draw(t, &mut rgb)?;
+            let idx: Vec<u8> = rgb
+                .chunks(3)
+                .map(|p| {
+                    let c = [p[0], p[1], p[2]];
+                    *cache
+                        .entry(c)
+                        .or_insert_with(|| nq.index_of(&[c[0], c[1], c[2], 255]) as u8)
+                })
+                .collect();
+            let delta: Vec<u8> = if prev.is_empty() {
+                idx.clone()
+            } else {
+                idx.iter()
+                    .zip(&prev)
+                    .map(|(&a, &b)| if a == b { SAME } else { a })
+                    .collect()
+            };
+            let first = prev.is_empty();
+            prev = idx;
+            let mut frame = ::gif::Frame::from_indexed_pixels(
+                w as u16,
+                h as u16,
+                delta,
+                (!first).then_some(SAME),
+            );
+            frame.dispose = ::gif::DisposalMethod::Keep;
             // 8 cs a frame (12.5 frames/s); the last frame holds 2 s before the loop restarts.
             frame.delay = if f + 1 == slots.len() { 200 } else { 8 };
             enc.write_frame(&frame).map_err(|e| gif_err(out, e))?;
@@ -105,12 +148,13 @@ fn draw_frame(
 ) -> Result<(), String> {
     let root = BitMapBackend::with_buffer(rgb, size).into_drawing_area();
     let de = |e: DrawingAreaErrorKind<_>| e.to_string();
-    let s = MAP_PX as f32 / ep.side.max(1.0);
+    // A margin of 10 px around the area, so UAVs on the border are drawn whole.
+    let s = (MAP_PX - 20) as f32 / ep.side.max(1.0);
     // Metres (0.1 m integers) to pixels, y up.
     let px = |x: i32, y: i32| -> (i32, i32) {
         (
-            (x as f32 * 0.1 * s).round() as i32,
-            TITLE_PX as i32 + MAP_PX as i32 - (y as f32 * 0.1 * s).round() as i32,
+            10 + (x as f32 * 0.1 * s).round() as i32,
+            TITLE_PX as i32 + MAP_PX as i32 - 10 - (y as f32 * 0.1 * s).round() as i32,
         )
     };
     let (acs, fair) = (ep.acs[t as usize], ep.fairness[t as usize]);
@@ -125,7 +169,10 @@ fn draw_frame(
     .map_err(de)?;
     let tf = t.max(1) as f32;
     for j in 0..ep.k {
+        // Eight shades: c_k(t) = covered / t changes a little at every slot for every PoI, and
+        // a frame that repaints all PoIs does not compress against the previous one.
         let c = if t == 0 { 0.0 } else { cov[j] as f32 / tf };
+        let c = (c * 7.0).round() / 7.0;
         let p = px(ep.pois[2 * j], ep.pois[2 * j + 1]);
         root.draw(&Circle::new(p, 4, blues(c).filled()))
             .map_err(de)?;

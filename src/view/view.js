@@ -228,6 +228,8 @@
     const X = (v) => 10 + v * 0.1 * s, Y = (v) => MAP - 10 - v * 0.1 * s;
     g.fillStyle = "#fff"; g.fillRect(0, 0, MAP, MAP);
     g.strokeStyle = "#bbb"; g.lineWidth = 1; g.strokeRect(10, 10, MAP - 20, MAP - 20);
+    // Circles of UAVs near the border stay inside the area's frame.
+    g.save(); g.beginPath(); g.rect(2, 2, MAP - 4, MAP - 4); g.clip();
     const pos = p.pos[t];
     const ux = (i) => X(pos[2 * i]), uy = (i) => Y(pos[2 * i + 1]);
     // PoIs, coloured by c_k(t) = covered slots / t.
@@ -327,6 +329,7 @@
       }
       uavs++;
     }
+    g.restore();
     g.textAlign = "start"; g.textBaseline = "alphabetic";
     g.fillStyle = "#333"; g.font = "12px sans-serif";
     g.fillText(`t = ${t}`, 16, 26);
@@ -410,7 +413,8 @@
   // panel, rasterised: a pixel read-back forces the canvas to draw) ----
   function selftest() {
     const read = (name, pi) => $(id(name, pi)).textContent;
-    const res = { slots: T, panels: panels.length, slot0: [], last: [] };
+    const res = { slots: T, panels: panels.length, slot0: [], last: [],
+      attention: panels.map((p) => p.att.length > 0) };
     setSlot(0);
     res.slot0 = panels.map((p, pi) => ({ slot: $("slot").textContent,
       uavs: Number(read("uav-count", pi)), pois: Number(read("poi-count", pi)) }));
