@@ -18,6 +18,8 @@ if ! command -v strace >/dev/null 2>&1; then
   apt-get update -qq
   apt-get install -y -qq strace >/dev/null
 fi
+# The tables of README.md and docs/RESULTS.md are generated from docs/results/*.csv: stale ones fail.
+python3 docs/tables.py --check
 export ACP_REQUIRE_GPU=1
 cargo test --release --all-targets
 # The Python bindings (python/, docs/PYTHON.md): README's install command in a fresh virtual

@@ -104,6 +104,9 @@ struct EvalCmd {
     /// Skip trajectory.jsonl (large for many episodes).
     #[arg(long)]
     no_trajectory: bool,
+    /// Also print one row per episode (they are always in metrics.json).
+    #[arg(long, short)]
+    verbose: bool,
 }
 
 // The variant's doc comment is the subcommand's help.
@@ -218,6 +221,9 @@ struct TrainCmd {
     /// file has one) instead of pre-training, e.g. to fine-tune on another layout.
     #[arg(long)]
     init: Option<PathBuf>,
+    /// Also print the closing table per episode (each policy on the trainer's evaluation episodes).
+    #[arg(long, short)]
+    verbose: bool,
 }
 
 #[derive(Subcommand)]
@@ -352,7 +358,13 @@ fn eval(e: EvalCmd) -> Result<()> {
     };
     let (backend, ctx) = resolve_backend(e.cfg.backend)?;
     let r = api::eval(&opts, ctx.as_ref(), backend)?;
-    print!("{}", report::table(&opts.policy, &r.episodes));
+    if e.verbose {
+        print!("{}", report::table(&opts.policy, &r.episodes));
+    }
+    print!(
+        "{}",
+        report::summary_table(&[(opts.policy.as_str(), &r.episodes)])
+    );
     println!("wrote {}", r.metrics_path.display());
     Ok(())
 }
@@ -375,6 +387,7 @@ fn nn_dump(d: DumpCmd) -> Result<()> {
 }
 
 fn train(t: TrainCmd) -> Result<()> {
+    let verbose = t.verbose;
     let args = api::TrainArgs {
         cfg: load(&t.cfg)?,
         backend: t.cfg.backend,
@@ -413,10 +426,14 @@ fn train(t: TrainCmd) -> Result<()> {
             s.loop_env_steps as f64 / s.loop_seconds.max(1e-9)
         ),
     }
-    print!("{}", report::table("trained", &s.trained));
-    for (name, eps) in &s.baselines {
-        print!("{}", report::table(name, eps));
+    let mut rows = vec![("trained", s.trained.as_slice())];
+    rows.extend(s.baselines.iter().map(|(n, e)| (n.as_str(), e.as_slice())));
+    if verbose {
+        for (name, eps) in &rows {
+            print!("{}", report::table(name, eps));
+        }
     }
+    print!("{}", report::summary_table(&rows));
     println!("wrote {}", r.best_path.display());
     Ok(())
 }

@@ -66,7 +66,17 @@ fn eval_every_baseline_writes_the_documented_files() {
         ]);
         assert!(o.status.success(), "{pol}: {}", stderr(&o));
         let table = String::from_utf8_lossy(&o.stdout);
-        assert!(table.contains("mean") && table.contains("ACS"), "{table}");
+        // One line per policy: the header and the policy's mean ± std row.
+        assert!(table.contains("ACS") && table.contains(" ± "), "{table}");
+        assert_eq!(
+            table.lines().filter(|l| l.starts_with(pol)).count(),
+            1,
+            "{table}"
+        );
+        assert!(
+            !table.contains("ep 0"),
+            "per-episode rows only with --verbose: {table}"
+        );
         let m: serde_json::Value =
             serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
         assert_eq!(m["config"]["env"]["num_uavs"], 3);
@@ -407,4 +417,34 @@ fn metrics_json_records_each_episodes_pois_when_the_layout_draws_them() {
         }
         let _ = std::fs::remove_dir_all(&out);
     }
+}
+
+#[test]
+fn eval_verbose_adds_one_row_per_episode() {
+    let out = tmp("eval-verbose");
+    let o = run(&[
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--policy",
+        "f-first",
+        "--episodes",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "--verbose",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = String::from_utf8_lossy(&o.stdout);
+    for e in 0..3 {
+        assert!(s.contains(&format!("ep {e} ")), "{s}");
+    }
+    assert!(!s.contains("ep 3 "), "{s}");
+    assert!(
+        s.lines()
+            .any(|l| l.starts_with("f-first") && l.contains(" ± ")),
+        "{s}"
+    );
 }

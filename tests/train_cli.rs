@@ -98,7 +98,11 @@ fn every_algorithm_architecture_and_pretraining_runs() {
                 a.extend_from_slice(FAST);
                 a.extend_from_slice(&["--out", out.to_str().unwrap()]);
                 let s = ok(&run(&a));
-                assert!(s.contains("acs-first") && s.contains("trained"), "{s}");
+                // The closing table: one line per policy.
+                for p in ["trained", "acs-first", "f-first", "random"] {
+                    let rows = s.lines().filter(|l| l.split_whitespace().next() == Some(p));
+                    assert_eq!(rows.count(), 1, "{p}: {s}");
+                }
                 for f in ["config.toml", "log.jsonl", "best.safetensors"] {
                     assert!(out.join(f).exists(), "{algo} {arch} {pre}: {f}");
                 }
@@ -281,7 +285,7 @@ fn a_trained_checkpoint_is_evaluated_like_a_baseline_at_any_n() {
             "--out",
             e.to_str().unwrap(),
         ]));
-        assert!(s.contains("mean"));
+        assert!(s.contains("fairness") && s.contains(" ± "), "{s}");
         let m: serde_json::Value =
             serde_json::from_slice(&std::fs::read(e.join("metrics.json")).unwrap()).unwrap();
         assert_eq!(

@@ -215,7 +215,56 @@ pub fn episode_pois(cfg: &Config, seeds: &[u64]) -> Vec<Vec<[f32; 2]>> {
     out
 }
 
-/// The summary table printed by `eval`.
+/// Mean and sample standard deviation (0 for fewer than two values) of `v`, in f64 so the
+/// spread of a long evaluation does not lose digits.
+fn mean_std(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
+    let n = v.clone().count();
+    if n == 0 {
+        return (0.0, 0.0);
+    }
+    let m = v.clone().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (m, 0.0);
+    }
+    let var = v.map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1) as f64;
+    (m, var.sqrt())
+}
+
+/// The closing table of `eval` and `train`: one line per policy with the mean ± standard
+/// deviation over its episodes of ACS, fairness, lost links and return, and the share of
+/// failed episodes. The per-episode rows are [`table`] (`--verbose`) and `metrics.json`.
+pub fn summary_table(rows: &[(&str, &[EpisodeMetrics])]) -> String {
+    use std::fmt::Write as _;
+    let width = rows.iter().map(|(p, _)| p.len()).max().unwrap_or(6).max(6);
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<width$} {:>8} {:>15} {:>15} {:>7} {:>13} {:>17}",
+        "policy", "episodes", "ACS", "fairness", "failed", "lost links", "return"
+    );
+    for (policy, eps) in rows {
+        let ms = |g: fn(&EpisodeMetrics) -> f64| mean_std(eps.iter().map(g));
+        let (acs, acs_sd) = ms(|e| e.acs as f64);
+        let (fair, fair_sd) = ms(|e| e.fairness as f64);
+        let (lost, lost_sd) = ms(|e| e.lost as f64);
+        let (ret, ret_sd) = ms(|e| e.ret as f64);
+        let failed = eps.iter().filter(|e| e.failed).count() as f64 / eps.len().max(1) as f64;
+        let _ = writeln!(
+            s,
+            "{:<width$} {:>8} {:>15} {:>15} {:>6.0}% {:>13} {:>17}",
+            policy,
+            eps.len(),
+            format!("{acs:.3} ± {acs_sd:.3}"),
+            format!("{fair:.3} ± {fair_sd:.3}"),
+            failed * 100.0,
+            format!("{lost:.1} ± {lost_sd:.1}"),
+            format!("{ret:+.1} ± {ret_sd:.1}"),
+        );
+    }
+    s
+}
+
+/// The per-episode table printed by `eval --verbose` and `train --verbose`.
 pub fn table(policy: &str, eps: &[EpisodeMetrics]) -> String {
     use std::fmt::Write as _;
     let mut s = String::new();
@@ -255,4 +304,46 @@ pub fn table(policy: &str, eps: &[EpisodeMetrics]) -> String {
         m.ret
     );
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ep(acs: f32, failed: bool, lost: u32, ret: f32) -> EpisodeMetrics {
+        EpisodeMetrics {
+            seed: 0,
+            acs,
+            fairness: 0.5,
+            energy_used_j: vec![1.0],
+            failed,
+            out_of_area: 0,
+            lost,
+            depleted: 0,
+            ret,
+        }
+    }
+
+    #[test]
+    fn the_summary_is_one_line_per_policy_with_sample_spreads() {
+        // ACS 0.2 and 0.4: mean 0.3, sample std sqrt(0.02) = 0.141; lost 1 and 3: 2.0 ± 1.4;
+        // return -1 and 3: +1.0 ± 2.8; one of two episodes failed: 50 %.
+        let a = [ep(0.2, true, 1, -1.0), ep(0.4, false, 3, 3.0)];
+        let b = [ep(0.6, false, 0, 2.0)];
+        let s = summary_table(&[("trained", &a), ("acs-first", &b)]);
+        let lines: Vec<&str> = s.lines().collect();
+        assert_eq!(lines.len(), 3, "{s}");
+        let cells: Vec<&str> = lines[1].split_whitespace().collect();
+        assert_eq!(
+            cells,
+            [
+                "trained", "2", "0.300", "±", "0.141", "0.500", "±", "0.000", "50%", "2.0", "±",
+                "1.4", "+1.0", "±", "2.8"
+            ],
+            "{s}"
+        );
+        // A single episode has no spread, not a NaN.
+        assert!(lines[2].starts_with("acs-first") && lines[2].contains("0.600 ± 0.000"));
+        assert!(lines[2].contains("  0%"), "{s}");
+    }
 }
