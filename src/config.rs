@@ -508,6 +508,15 @@ pub struct TrainConfig {
     /// (in [0, 1]; unset: [`LINK_MARGIN`]). Unset, it is left out of the written config.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub link_margin: Option<f32>,
+    /// The connectivity safety layer in the loop (`policy::safety`, DESIGN.md section 4): its
+    /// margin below `r_comm` in slots' longest moves (`v_max * dt_fly`; 1 = the margin that
+    /// keeps every link a UAV holds at the start of a slot). The rollouts play the corrected
+    /// actions (the learner keeps the ones it sampled: the layer is part of what its actions
+    /// do), every evaluation and the closing table apply it, and `best.safetensors` records it
+    /// in its metadata, so `eval` applies it too. CPU rollouts only. Unset: off, and the key is
+    /// left out of the written config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub safety_layer: Option<f32>,
 }
 
 impl TrainConfig {
@@ -746,6 +755,7 @@ impl Default for TrainConfig {
             critic_nbr_actions: false,
             link_shaping: None,
             link_margin: None,
+            safety_layer: None,
         }
     }
 }
@@ -1020,6 +1030,15 @@ impl Config {
                 ));
             }
         }
+        if let Some(m) = t.safety_layer {
+            // Beyond 4 slots the bound `r_comm - margin` is below 0 on the paper's scenario.
+            if !(0.0..=4.0).contains(&m) {
+                return Err(key_err(
+                    "train.safety_layer",
+                    format!("the margin in slots' moves must be in [0, 4], got {m}"),
+                ));
+            }
+        }
         if t.bc_dagger_rounds > 32 {
             return Err(key_err("train.bc_dagger_rounds", "must be in 0..=32"));
         }
@@ -1265,6 +1284,7 @@ fn defaults_tree() -> toml::Value {
             .or_insert(toml::Value::Float(LINK_MARGIN as f64));
         t.entry("central_value")
             .or_insert(toml::Value::Boolean(false));
+        t.entry("safety_layer").or_insert(toml::Value::Float(1.0));
     }
     v
 }

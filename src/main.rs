@@ -107,6 +107,10 @@ struct EvalCmd {
     /// Also print one row per episode (they are always in metrics.json).
     #[arg(long, short)]
     verbose: bool,
+    /// The connectivity safety layer (docs/MODEL.md): on | off [default: what the policy
+    /// carries: a trained actor's checkpoint metadata; baselines off].
+    #[arg(long, value_parser = ["on", "off"])]
+    safety: Option<String>,
 }
 
 // The variant's doc comment is the subcommand's help.
@@ -355,16 +359,24 @@ fn eval(e: EvalCmd) -> Result<()> {
         seed: e.seed,
         out: e.out,
         trajectory: !e.no_trajectory,
+        safety: e.safety.as_deref().map(|s| s == "on"),
     };
     let (backend, ctx) = resolve_backend(e.cfg.backend)?;
     let r = api::eval(&opts, ctx.as_ref(), backend)?;
     if e.verbose {
         print!("{}", report::table(&opts.policy, &r.episodes));
     }
-    print!(
-        "{}",
-        report::summary_table(&[(opts.policy.as_str(), &r.episodes)])
-    );
+    let name = match &r.safety {
+        Some(_) => format!("{}+safety", opts.policy),
+        None => opts.policy.clone(),
+    };
+    print!("{}", report::summary_table(&[(name.as_str(), &r.episodes)]));
+    if let Some(s) = &r.safety {
+        println!(
+            "safety layer (margin {} slot moves): {:.1} UAV actions corrected per episode",
+            s.margin_slots, s.interventions_per_episode
+        );
+    }
     println!("wrote {}", r.metrics_path.display());
     Ok(())
 }

@@ -18,12 +18,17 @@ pub struct EvalOptions {
     pub seed: u64,
     pub out: PathBuf,
     pub trajectory: bool,
+    /// The connectivity safety layer: `Some(true)` on, `Some(false)` off, `None` what the
+    /// policy carries (a trained actor's checkpoint metadata; baselines: off).
+    pub safety: Option<bool>,
 }
 
 /// What it did.
 pub struct EvalReport {
     pub episodes: Vec<EpisodeMetrics>,
     pub metrics_path: PathBuf,
+    /// The safety layer's margin and interventions per episode, when it was on.
+    pub safety: Option<report::SafetyReport>,
 }
 
 /// Runs the episodes (on `ctx`'s device when given, else the CPU; `backend` is the name recorded
@@ -39,7 +44,8 @@ pub fn eval(
         return Err(ApiError::Episodes(o.episodes));
     }
     let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
-    let mut pol = policy::by_name(&o.policy, n, k).map_err(|e| ApiError::Policy(e.to_string()))?;
+    let (mut pol, margin) = policy::by_name_safe(&o.policy, n, k, o.safety)
+        .map_err(|e| ApiError::Policy(e.to_string()))?;
     let _lock = report::rundir::lock(out)?;
     report::rundir::remove_temporaries(out);
     let stage = report::rundir::Staged::begin(out, &["trajectory.jsonl", "metrics.json"])?;
@@ -84,6 +90,10 @@ pub fn eval(
         episode_pois: (!shared).then(|| std::mem::take(&mut all)),
         episodes: &eps,
         mean: report::mean_metrics(&eps),
+        safety: margin.map(|m| report::SafetyReport {
+            margin_slots: m,
+            interventions_per_episode: pol.interventions().unwrap_or(0) as f64 / eps.len() as f64,
+        }),
     };
     let json = serde_json::to_vec_pretty(&doc)?;
     if let Some(t) = traj {
@@ -91,8 +101,10 @@ pub fn eval(
     }
     stage.write("metrics.json", &json)?;
     stage.commit()?;
+    let safety = doc.safety.clone();
     Ok(EvalReport {
         episodes: eps,
         metrics_path: out.join("metrics.json"),
+        safety,
     })
 }

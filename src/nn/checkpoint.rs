@@ -63,6 +63,9 @@ pub struct CheckpointMeta {
     pub config_hash: String,
     /// Training step (gradient updates) at save time.
     pub step: u64,
+    /// The connectivity safety layer the actor was trained with (`policy::safety`): its margin
+    /// in slots' moves, metadata key `safety_margin_slots`; absent = none (every older file).
+    pub safety_margin_slots: Option<f32>,
 }
 
 impl CheckpointMeta {
@@ -73,7 +76,7 @@ impl CheckpointMeta {
             "self_feat[5]=(e/E_max,x/L,y/L,chi,t/T); nbr_feat[{m},5]+nbr_mask[{m}]; \
              poi_feat[{k},4]=(x/L,y/L,c_k,n_k/N)+poi_mask[{k}]; see docs/MODEL.md"
         );
-        HashMap::from([
+        let mut map = HashMap::from([
             ("format".to_string(), FORMAT.to_string()),
             ("arch".to_string(), self.net.arch.name().to_string()),
             ("obs_layout".to_string(), layout),
@@ -83,7 +86,11 @@ impl CheckpointMeta {
             ),
             ("config_hash".to_string(), self.config_hash.clone()),
             ("step".to_string(), self.step.to_string()),
-        ])
+        ]);
+        if let Some(m) = self.safety_margin_slots {
+            map.insert(SAFETY_KEY.to_string(), m.to_string());
+        }
+        map
     }
 
     pub fn from_map(path: &str, m: &HashMap<String, String>) -> Result<Self, CheckpointError> {
@@ -101,13 +108,28 @@ impl CheckpointMeta {
         let step = get("step")?
             .parse()
             .map_err(|e| meta(format!("step: {e}")))?;
+        let safety_margin_slots = match m.get(SAFETY_KEY) {
+            None => None,
+            Some(v) => match v.parse::<f32>() {
+                Ok(x) if (0.0..=4.0).contains(&x) => Some(x),
+                _ => {
+                    return Err(meta(format!(
+                        "{SAFETY_KEY}: `{v}` is not a margin in [0, 4]"
+                    )))
+                }
+            },
+        };
         Ok(Self {
             net,
             config_hash: get("config_hash")?.clone(),
             step,
+            safety_margin_slots,
         })
     }
 }
+
+/// Metadata key of [`CheckpointMeta::safety_margin_slots`].
+pub const SAFETY_KEY: &str = "safety_margin_slots";
 
 /// FNV-1a 64-bit hash of a resolved config text, as 16 hex digits.
 pub fn config_hash(text: &str) -> String {

@@ -72,6 +72,7 @@ pub fn dump(
         net: cfg.clone(),
         config_hash: "nn-dump".into(),
         step: 0,
+        safety_margin_slots: None,
     };
     save_checkpoint(
         &stage.path(FILES[0]),

@@ -724,6 +724,7 @@ fn saved(dir: &std::path::Path) -> (Net, Net, Vec<f32>, Vec<f32>, PathBuf, Check
         net: cfg,
         config_hash: config_hash("x = 1"),
         step: 77,
+        safety_margin_slots: None,
     };
     let path = dir.join("ck.safetensors");
     save_checkpoint(&path, &[(&a, &pa), (&c, &pc)], &meta).expect("save");

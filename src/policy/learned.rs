@@ -26,12 +26,16 @@ pub struct ActorPolicy {
     params: Vec<f32>,
     ws: Workspace<f32>,
     obs: ObsBatch,
+    /// The safety layer the checkpoint records (`safety_margin_slots`), if any.
+    safety_margin_slots: Option<f32>,
 }
 
 impl ActorPolicy {
     pub fn load(path: &Path) -> Result<Self, LearnedError> {
-        let (net, params, _meta) = nn::checkpoint::load_actor(path)?;
-        Ok(Self::from_params(path.display().to_string(), net, params))
+        let (net, params, meta) = nn::checkpoint::load_actor(path)?;
+        let mut p = Self::from_params(path.display().to_string(), net, params);
+        p.safety_margin_slots = meta.safety_margin_slots;
+        Ok(p)
     }
 
     pub fn from_params(name: String, net: Net, params: Vec<f32>) -> Self {
@@ -42,7 +46,13 @@ impl ActorPolicy {
             params,
             ws: Workspace::new(),
             obs: ObsBatch::default(),
+            safety_margin_slots: None,
         }
+    }
+
+    /// The safety layer's margin the checkpoint was trained with (its metadata), if any.
+    pub fn safety_margin_slots(&self) -> Option<f32> {
+        self.safety_margin_slots
     }
 
     /// Checks that the actor can drive envs with `n` UAVs and `k` PoIs, and builds its net.

@@ -9,6 +9,7 @@ pub mod astar;
 pub mod f_first;
 pub mod learned;
 pub mod random;
+pub mod safety;
 
 use crate::env::EnvBatch;
 
@@ -29,6 +30,10 @@ pub trait Policy: Send {
     fn reset(&mut self, env: &EnvBatch);
     /// Writes the actions of the current slot for every env and UAV into `actions` (`[E, N, 2]`).
     fn act(&mut self, env: &EnvBatch, actions: &mut [f32]);
+    /// UAV actions a safety layer changed so far ([`safety::Shielded`]); `None` without one.
+    fn interventions(&self) -> Option<u64> {
+        None
+    }
 }
 
 /// The baseline of that name.
@@ -43,18 +48,45 @@ pub fn baseline(name: &str) -> Result<Box<dyn Policy>, PolicyError> {
 }
 
 /// A baseline by name, or a trained actor from a `.safetensors` checkpoint, bound to the
-/// scenario's N and K.
+/// scenario's N and K, behind the safety layer its checkpoint records (if any).
 pub fn by_name(
     name: &str,
     n: usize,
     k: usize,
 ) -> Result<Box<dyn Policy>, Box<dyn std::error::Error + Send + Sync>> {
-    if name.ends_with(".safetensors") {
+    Ok(by_name_safe(name, n, k, None)?.0)
+}
+
+/// As [`by_name`], behind the connectivity safety layer when `safety` asks for it: `Some(true)`
+/// on (at the checkpoint's margin, else one slot's move), `Some(false)` off, `None` what the
+/// policy carries (a trained actor's checkpoint metadata; a baseline has none). Returns the
+/// policy and the margin applied, in slots' moves.
+pub fn by_name_safe(
+    name: &str,
+    n: usize,
+    k: usize,
+    safety: Option<bool>,
+) -> Result<(Box<dyn Policy>, Option<f32>), Box<dyn std::error::Error + Send + Sync>> {
+    let (pol, carried): (Box<dyn Policy>, Option<f32>) = if name.ends_with(".safetensors") {
         let mut p = learned::ActorPolicy::load(std::path::Path::new(name))?;
         p.bind(n, k)?;
-        return Ok(Box::new(p));
-    }
-    Ok(baseline(name)?)
+        let m = p.safety_margin_slots();
+        (Box::new(p), m)
+    } else {
+        (baseline(name)?, None)
+    };
+    let margin = match safety {
+        None => carried,
+        Some(false) => None,
+        Some(true) => Some(carried.unwrap_or(safety::SafetyLayer::default().margin_slots)),
+    };
+    Ok(match margin {
+        Some(m) => {
+            let layer = safety::SafetyLayer { margin_slots: m };
+            (Box::new(safety::Shielded::new(pol, layer)), Some(m))
+        }
+        None => (pol, None),
+    })
 }
 
 /// Names of the baselines, in the paper's order.

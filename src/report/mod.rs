@@ -191,6 +191,18 @@ pub struct MetricsFile<'a> {
     pub episode_pois: Option<Vec<Vec<[f32; 2]>>>,
     pub episodes: &'a [EpisodeMetrics],
     pub mean: MeanMetrics,
+    /// The connectivity safety layer the policy flew behind; absent without one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub safety: Option<SafetyReport>,
+}
+
+/// What `metrics.json` says of a safety layer (`policy::safety`).
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
+pub struct SafetyReport {
+    /// Its margin below `r_comm`, in slots' longest moves.
+    pub margin_slots: f32,
+    /// UAV actions it changed, per episode (of `N x slots` per episode).
+    pub interventions_per_episode: f64,
 }
 
 /// The PoI positions of the episodes of `seeds` (drawn from the seed for the random layouts),

@@ -32,6 +32,7 @@ use crate::config::{Config, Pick};
 use crate::env::{EpisodeMetrics, Params};
 use crate::eval::run_episodes;
 use crate::nn::{self, Arch, CheckpointMeta, NnError};
+use crate::policy::safety::{SafetyLayer, Shielded};
 use crate::policy::{self, learned::ActorPolicy};
 use crate::report::{self, mean_metrics};
 use agent::Learner;
@@ -389,6 +390,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             &o.out.join("best.safetensors"),
             &run.hash,
             st.l.updates,
+            o.cfg.train.safety_layer,
         )?;
     }
     if interrupted {
@@ -577,7 +579,8 @@ fn fresh_start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
     write_log(&run.log_path, &log_lines)?;
     if st.best.is_some() {
         // Before the checkpoint that records its score.
-        save_actor(&st.l, &o.out.join("best.safetensors"), &run.hash, 0)?;
+        let safety = o.cfg.train.safety_layer;
+        save_actor(&st.l, &o.out.join("best.safetensors"), &run.hash, 0, safety)?;
     }
     save_checkpoint(&st, o, &run.ckpt_dir, &run.hash)?;
     Ok((st, log_lines))
@@ -696,16 +699,36 @@ type ClosingTable = (Vec<EpisodeMetrics>, Vec<(String, Vec<EpisodeMetrics>)>);
 /// The closing comparison on the evaluation seeds: `best.safetensors` and the baselines.
 fn closing_table(run: &Run) -> Result<ClosingTable, TrainError> {
     let (o, cfg) = (&run.o, &run.o.cfg);
-    let mut best = ActorPolicy::load(&o.out.join("best.safetensors")).map_err(setup_err)?;
-    best.bind(run.p.n, run.p.k).map_err(setup_err)?;
-    let ne = cfg.train.eval_episodes as usize;
-    let trained = run_episodes(cfg, &mut best, ne, cfg.train.eval_seed, None);
+    let load = || -> Result<Box<dyn policy::Policy>, TrainError> {
+        let mut best = ActorPolicy::load(&o.out.join("best.safetensors")).map_err(setup_err)?;
+        best.bind(run.p.n, run.p.k).map_err(setup_err)?;
+        Ok(Box::new(best))
+    };
+    let (ne, seed, safety) = (
+        cfg.train.eval_episodes as usize,
+        cfg.train.eval_seed,
+        cfg.train.safety_layer,
+    );
+    let trained = run_episodes(cfg, shielded(load()?, safety).as_mut(), ne, seed, None);
     let mut baselines = Vec::new();
+    // With the safety layer, every policy is shown with and without it (the trained one first).
+    if safety.is_some() {
+        baselines.push((
+            "trained-no-safety".to_string(),
+            run_episodes(cfg, load()?.as_mut(), ne, seed, None),
+        ));
+    }
     for name in ["acs-first", "f-first", "random"] {
-        let mut b = policy::baseline(name).map_err(setup_err)?;
+        let b = policy::baseline(name).map_err(setup_err)?;
+        if safety.is_some() {
+            let mut sb = shielded(policy::baseline(name).map_err(setup_err)?, safety);
+            let eps = run_episodes(cfg, sb.as_mut(), ne, seed, None);
+            baselines.push((format!("{name}+safety"), eps));
+        }
+        let mut b = b;
         baselines.push((
             name.to_string(),
-            run_episodes(cfg, b.as_mut(), ne, cfg.train.eval_seed, None),
+            run_episodes(cfg, b.as_mut(), ne, seed, None),
         ));
     }
     Ok((trained, baselines))
@@ -898,7 +921,8 @@ fn evaluate_step(
     fields.extend(eval_fields(&m));
     if pick.beats(st.best) {
         st.best = pick;
-        save_actor(&st.l, &o.out.join("best.safetensors"), hash, st.l.updates)?;
+        let (path, safety) = (o.out.join("best.safetensors"), o.cfg.train.safety_layer);
+        save_actor(&st.l, &path, hash, st.l.updates, safety)?;
     }
     Ok(m)
 }
@@ -920,18 +944,28 @@ fn eval_fields(m: &report::MeanMetrics) -> [(&'static str, Value); 5] {
     ]
 }
 
-/// The deterministic actor on the fixed evaluation seeds.
+/// The deterministic actor on the fixed evaluation seeds (behind the safety layer when
+/// `train.safety_layer` is set).
 fn evaluate(l: &Learner, cfg: &Config) -> Result<Vec<EpisodeMetrics>, TrainError> {
     let mut pol = ActorPolicy::from_params("actor".into(), l.actor.net.clone(), l.actor.p.clone());
     pol.bind(cfg.env.num_uavs as usize, cfg.env.num_pois as usize)
         .map_err(setup_err)?;
+    let mut pol = shielded(Box::new(pol), cfg.train.safety_layer);
     Ok(run_episodes(
         cfg,
-        &mut pol,
+        pol.as_mut(),
         cfg.train.eval_episodes as usize,
         cfg.train.eval_seed,
         None,
     ))
+}
+
+/// `pol` behind the safety layer of margin `margin_slots`, or as it is without one.
+fn shielded(pol: Box<dyn policy::Policy>, margin_slots: Option<f32>) -> Box<dyn policy::Policy> {
+    match margin_slots {
+        Some(m) => Box::new(Shielded::new(pol, SafetyLayer { margin_slots: m })),
+        None => pol,
+    }
 }
 
 fn line(fields: &[(&str, Value)]) -> String {
@@ -982,11 +1016,20 @@ fn run_config_text(o: &TrainOptions) -> String {
     )
 }
 
-fn save_actor(l: &Learner, path: &Path, hash: &str, step: u64) -> Result<(), TrainError> {
+/// The actor as a policy file; `safety` is `train.safety_layer` (recorded in the metadata, so
+/// `eval` flies the actor with the layer it was trained with).
+fn save_actor(
+    l: &Learner,
+    path: &Path,
+    hash: &str,
+    step: u64,
+    safety: Option<f32>,
+) -> Result<(), TrainError> {
     let meta = CheckpointMeta {
         net: l.actor.net.cfg.clone(),
         config_hash: hash.to_string(),
         step,
+        safety_margin_slots: safety,
     };
     Ok(nn::save_checkpoint(
         path,
@@ -1027,6 +1070,7 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         net: st.l.actor.net.cfg.clone(),
         config_hash: hash.to_string(),
         step: st.l.updates,
+        safety_margin_slots: o.cfg.train.safety_layer,
     };
     let mut m = meta.to_map();
     let trainer = TrainerState {

@@ -20,6 +20,7 @@ use super::TrainError;
 use crate::config::Config;
 use crate::env::{EnvBatch, ObsBatch};
 use crate::gpu::{GpuContext, GpuError};
+use crate::policy::safety::SafetyLayer;
 
 /// Where rollouts run.
 #[derive(Clone, Default)]
@@ -70,6 +71,8 @@ enum Inner {
         obs: Box<ObsBatch>,
         actions: Vec<f32>,
         mean: Vec<f32>,
+        /// The actions the env plays: `actions` after the safety layer (`train.safety_layer`).
+        played: Vec<f32>,
     },
     Gpu {
         r: Box<GpuRollout>,
@@ -85,6 +88,9 @@ pub struct Rollouts {
     n: usize,
     slots: usize,
     episode_slots: u32,
+    safety: Option<SafetyLayer>,
+    /// UAV actions the safety layer changed so far.
+    pub interventions: u64,
 }
 
 /// Uniform warm-up actions in [-1, 1] from `rng` (both backends draw them in the same order).
@@ -111,8 +117,15 @@ impl Rollouts {
             obs: Box::new(ObsBatch::new(envs, n, k)),
             actions: vec![0f32; envs * n * 2],
             mean: Vec::new(),
+            played: vec![0f32; envs * n * 2],
         };
-        let refused = device_refuses(l.cfg.arch);
+        let safety = cfg
+            .train
+            .safety_layer
+            .map(|m| SafetyLayer { margin_slots: m });
+        let refused = device_refuses(l.cfg.arch)
+            .or(safety
+                .map(|_| "`train.safety_layer` corrects actions on the host (cpu rollouts only)"));
         let on_gpu = |ctx: &GpuContext| -> Result<(Inner, TrainBackend), GpuError> {
             let r = GpuRollout::new(ctx, cfg, envs, &l.actor.net, slots, l.clamps_actions())?;
             let inner = Inner::Gpu {
@@ -151,6 +164,8 @@ impl Rollouts {
             n,
             slots,
             episode_slots: cfg.env.slots,
+            safety,
+            interventions: 0,
         })
     }
 
@@ -202,6 +217,7 @@ impl Rollouts {
                 obs,
                 actions,
                 mean,
+                played,
             } => {
                 for _ in 0..self.slots {
                     if warm {
@@ -211,7 +227,16 @@ impl Rollouts {
                         l.explore(obs, noise_std, rng, mean, actions)?;
                     }
                     let base = replay.begin_slot(env);
-                    env.step(actions);
+                    // The learner keeps the actions it sampled; the env plays them corrected.
+                    let step_with = match &self.safety {
+                        Some(layer) => {
+                            played.copy_from_slice(actions);
+                            self.interventions += layer.apply(env, played);
+                            &*played
+                        }
+                        None => &*actions,
+                    };
+                    env.step(step_with);
                     replay.end_slot(env, base, actions);
                     sums.push(env.reward.iter().map(|&r| r as f64).sum());
                 }
