@@ -3,8 +3,9 @@
 - ``VecEnv(config=None, num_envs=512, backend="cpu", overrides=None, autoreset=True)``: E envs in
   lock-step; ``reset(seed) -> obs``, ``step(actions) -> (obs, rewards, dones, infos)``; obs is a
   dict of NumPy arrays in the layout of docs/MODEL.md.
-- ``Baseline(name, env)``: ``random``, ``acs-first``, ``f-first``, ``astar`` or a trained
-  ``PATH.safetensors`` actor; ``Baseline(...)()`` returns the actions of the env's current state.
+- ``Baseline(name, env, safety=None)``: ``random``, ``acs-first``, ``f-first``, ``astar`` or a trained
+  ``PATH.safetensors`` actor (behind the safety layer its checkpoint records, or as ``safety``
+  says); ``Baseline(...)()`` returns the actions of the env's current state.
 - ``parallel_env(...)``: a PettingZoo ``ParallelEnv`` (one env, one agent per UAV).
 - ``GymEnv(...)`` / ``GymVectorEnv(...)``: Gymnasium adapters (one env / E envs, each env's
   action ``[N, 2]``, reward = the team's sum).

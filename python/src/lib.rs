@@ -479,13 +479,16 @@ struct Baseline {
 
 #[pymethods]
 impl Baseline {
+    /// `safety`: the connectivity safety layer (docs/MODEL.md); `None` = what the policy
+    /// carries (a trained actor's checkpoint metadata; baselines none), as `eval` does.
     #[new]
-    fn new(name: &str, env: Py<VecEnv>, py: Python<'_>) -> PyResult<Self> {
+    #[pyo3(signature = (name, env, safety=None))]
+    fn new(name: &str, env: Py<VecEnv>, safety: Option<bool>, py: Python<'_>) -> PyResult<Self> {
         let (n, k) = {
             let e = env.borrow(py);
             (e.n, e.k)
         };
-        let policy = policy::by_name(name, n, k).map_err(value_err)?;
+        let (policy, _) = policy::by_name_safe(name, n, k, safety).map_err(value_err)?;
         Ok(Self {
             policy: std::sync::Mutex::new(policy),
             env,

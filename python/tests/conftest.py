@@ -39,10 +39,11 @@ def cli():
 def eval_metrics(cli, tmp_path):
     """`acp-gpu eval` on the CPU backend; returns its metrics.json."""
 
-    def run(policy, episodes, seed, sets=()):
-        out = tmp_path / f"eval-{policy}-{seed}"
+    def run(policy, episodes, seed, sets=(), extra=()):
+        out = tmp_path / f"eval-{policy}-{seed}-{len(extra)}"
         args = ["eval", "--config", PAPER, "--policy", policy, "--episodes", str(episodes)]
         args += ["--seed", str(seed), "--out", str(out), "--no-trajectory", "--backend", "cpu"]
+        args += list(extra)
         for s in sets:
             args += ["--set", s]
         cli(*args)

@@ -7,9 +7,9 @@ import acp_gpu
 from conftest import PAPER, require_gpu_or_skip
 
 
-def play(env, policy, seed):
+def play(env, policy, seed, safety=None):
     env.reset(seed)
-    pol = acp_gpu.Baseline(policy, env)
+    pol = acp_gpu.Baseline(policy, env, safety=safety)
     for _ in range(env.slots):
         _, _, dones, infos = env.step(pol())
     assert dones.all()
@@ -40,6 +40,22 @@ def test_python_episode_equals_cli_eval(eval_metrics, policy, sets):
         assert np.float32(ep["return"]) == infos["return"][e]
         assert ep["failed"] == bool(infos["failed"][e])
         assert np.array_equal(np.float32(ep["energy_used_j"]), infos["energy_used_j"][e])
+
+
+@pytest.mark.parametrize("policy", ["acs-first", "f-first"])
+def test_the_safety_layer_from_python_equals_cli_eval(eval_metrics, policy):
+    episodes, seed = 3, 40
+    m = eval_metrics(policy, episodes, seed, extra=("--safety", "on"))
+    assert m["safety"]["margin_slots"] == 1.0
+    env = acp_gpu.VecEnv(PAPER, num_envs=episodes)
+    infos = play(env, policy, seed, safety=True)
+    bare = play(acp_gpu.VecEnv(PAPER, num_envs=episodes), policy, seed)
+    for e, ep in enumerate(m["episodes"]):
+        assert np.float32(ep["acs"]) == infos["acs"][e]
+        assert np.float32(ep["return"]) == infos["return"][e]
+        assert not ep["failed"] and not infos["failed"][e]
+    # Without it the heuristics lose links on the paper's scenario (the layer did something).
+    assert bare["failed"].any()
 
 
 def test_baseline_resets_with_the_env_and_rejects_bad_names():
