@@ -259,8 +259,16 @@ mod tests {
                 super::super::baseline(name).unwrap(),
                 SafetyLayer::default(),
             );
-            let eps = crate::eval::run_episodes(&cfg, &mut pol, 4, 7, None);
-            let lost: u32 = eps.iter().map(|e| e.lost).sum();
+            // The episode loop of `eval`, written out (policy sits below eval).
+            let mut env = EnvBatch::new(&cfg, 4);
+            env.reset(&[7, 8, 9, 10]);
+            pol.reset(&env);
+            let mut actions = vec![0f32; 4 * env.n() * 2];
+            for _ in 0..cfg.env.slots {
+                pol.act(&env, &mut actions);
+                env.step(&actions);
+            }
+            let lost: u32 = (0..4).map(|e| env.metrics(e).lost).sum();
             assert_eq!(lost, 0, "{name}: {lost} lost UAV-slots");
             assert!(
                 pol.interventions().unwrap() > 0,
