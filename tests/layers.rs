@@ -74,7 +74,11 @@ fn modules_name_only_the_layers_below_them() {
     let mut found = BTreeSet::new();
     let mut bad = Vec::new();
     for f in &files {
-        let rel = f.strip_prefix(&src).unwrap().to_string_lossy().replace('\\', "/");
+        let rel = f
+            .strip_prefix(&src)
+            .unwrap()
+            .to_string_lossy()
+            .replace('\\', "/");
         let top = rel.split('/').next().unwrap().trim_end_matches(".rs");
         if top == "lib" || top == "main" {
             continue;
@@ -88,7 +92,9 @@ fn modules_name_only_the_layers_below_them() {
             if KNOWN.contains(&(rel.as_str(), n.as_str())) {
                 found.insert((rel.clone(), n));
             } else {
-                bad.push(format!("{rel} (layer {me}) names crate::{n} (layer {them})"));
+                bad.push(format!(
+                    "{rel} (layer {me}) names crate::{n} (layer {them})"
+                ));
             }
         }
     }
@@ -103,6 +109,7 @@ fn modules_name_only_the_layers_below_them() {
 
 #[test]
 fn the_name_scan_skips_comments() {
-    let n = names("use crate::env::X; // crate::train\n/// [`crate::gpu`]\nlet a = crate::nn::f();");
+    let n =
+        names("use crate::env::X; // crate::train\n/// [`crate::gpu`]\nlet a = crate::nn::f();");
     assert_eq!(n, BTreeSet::from(["env".to_string(), "nn".to_string()]));
 }

@@ -719,13 +719,12 @@ fn closing_table(run: &Run) -> Result<ClosingTable, TrainError> {
         ));
     }
     for name in ["acs-first", "f-first", "random"] {
-        let b = policy::baseline(name).map_err(setup_err)?;
         if safety.is_some() {
             let mut sb = shielded(policy::baseline(name).map_err(setup_err)?, safety);
             let eps = run_episodes(cfg, sb.as_mut(), ne, seed, None);
             baselines.push((format!("{name}+safety"), eps));
         }
-        let mut b = b;
+        let mut b = policy::baseline(name).map_err(setup_err)?;
         baselines.push((
             name.to_string(),
             run_episodes(cfg, b.as_mut(), ne, seed, None),
