@@ -16,6 +16,7 @@ const LAYERS: &[(&str, u32)] = &[
     ("policy", 4),
     ("report", 5),
     ("eval", 6),
+    ("view", 6),
     ("train", 7),
     ("sweep", 7),
     ("bench", 8),
