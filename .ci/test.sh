@@ -27,6 +27,8 @@ if ! command -v chromium >/dev/null 2>&1; then
   apt-get update -qq
   apt-get install -y -qq chromium >/dev/null
 fi
+# The tables of README.md and docs/RESULTS.md are generated from docs/results/*.csv: stale ones fail.
+python3 docs/tables.py --check
 export ACP_REQUIRE_GPU=1
 export ACP_REQUIRE_BROWSER=1
 cargo test --release --all-targets

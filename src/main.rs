@@ -108,6 +108,13 @@ struct EvalCmd {
     /// Skip trajectory.jsonl (large for many episodes).
     #[arg(long)]
     no_trajectory: bool,
+    /// Also print one row per episode (they are always in metrics.json).
+    #[arg(long, short)]
+    verbose: bool,
+    /// The connectivity safety layer (docs/MODEL.md): on | off [default: what the policy
+    /// carries: a trained actor's checkpoint metadata; baselines off].
+    #[arg(long, value_parser = ["on", "off"])]
+    safety: Option<String>,
 }
 
 // The variant's doc comment is the subcommand's help.
@@ -255,6 +262,9 @@ struct TrainCmd {
     /// file has one) instead of pre-training, e.g. to fine-tune on another layout.
     #[arg(long)]
     init: Option<PathBuf>,
+    /// Also print the closing table per episode (each policy on the trainer's evaluation episodes).
+    #[arg(long, short)]
+    verbose: bool,
 }
 
 #[derive(Subcommand)]
@@ -386,10 +396,24 @@ fn eval(e: EvalCmd) -> Result<()> {
         seed: e.seed,
         out: e.out,
         trajectory: !e.no_trajectory,
+        safety: e.safety.as_deref().map(|s| s == "on"),
     };
     let (backend, ctx) = resolve_backend(e.cfg.backend)?;
     let r = api::eval(&opts, ctx.as_ref(), backend)?;
-    print!("{}", report::table(&opts.policy, &r.episodes));
+    if e.verbose {
+        print!("{}", report::table(&opts.policy, &r.episodes));
+    }
+    let name = match &r.safety {
+        Some(_) => format!("{}+safety", opts.policy),
+        None => opts.policy.clone(),
+    };
+    print!("{}", report::summary_table(&[(name.as_str(), &r.episodes)]));
+    if let Some(s) = &r.safety {
+        println!(
+            "safety layer (margin {} slot moves): {:.1} UAV actions corrected per episode",
+            s.margin_slots, s.interventions_per_episode
+        );
+    }
     println!("wrote {}", r.metrics_path.display());
     Ok(())
 }
@@ -412,6 +436,7 @@ fn nn_dump(d: DumpCmd) -> Result<()> {
 }
 
 fn train(t: TrainCmd) -> Result<()> {
+    let verbose = t.verbose;
     let args = api::TrainArgs {
         cfg: load(&t.cfg)?,
         backend: t.cfg.backend,
@@ -450,10 +475,14 @@ fn train(t: TrainCmd) -> Result<()> {
             s.loop_env_steps as f64 / s.loop_seconds.max(1e-9)
         ),
     }
-    print!("{}", report::table("trained", &s.trained));
-    for (name, eps) in &s.baselines {
-        print!("{}", report::table(name, eps));
+    let mut rows = vec![("trained", s.trained.as_slice())];
+    rows.extend(s.baselines.iter().map(|(n, e)| (n.as_str(), e.as_slice())));
+    if verbose {
+        for (name, eps) in &rows {
+            print!("{}", report::table(name, eps));
+        }
     }
+    print!("{}", report::summary_table(&rows));
     println!("wrote {}", r.best_path.display());
     Ok(())
 }
