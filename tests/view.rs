@@ -255,6 +255,15 @@ fn a_train_run_plays_its_best_policy_with_attention_and_keeps_a_dashboard() {
             assert!(sum == 0 || (960..=1040).contains(&sum), "sum {sum}");
         }
     }
+    // An eval run of the trained actor behind the safety layer: the attention re-play flies
+    // behind it too (else it would not re-play the run and say so).
+    let best = t.join("best.safetensors");
+    let sd = tmp("safety");
+    common::cli::eval_small(s(&best), 1, 9, &sd, &["--safety", "on"]);
+    assert!(json(&sd.join("metrics.json"))["safety"].is_object());
+    let o = ok(&run(&["view", s(&sd)]));
+    assert!(o.contains("with attention"), "{o}");
+
     // --seed picks another episode.
     ok(&run(&[
         "view",

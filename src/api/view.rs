@@ -97,6 +97,8 @@ fn play(run: &Path, seed: Option<u64>) -> Result<PathBuf, ApiError> {
         seed,
         out: out.clone(),
         trajectory: true,
+        // As the checkpoint says, as `eval` does by default.
+        safety: None,
     };
     super::eval(&o, None, "cpu")?;
     Ok(out)

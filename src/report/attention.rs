@@ -105,6 +105,8 @@ fn head_mean(w: &[f32], heads: usize) -> Vec<f32> {
 /// The actor, recording some agents' attention after the forward pass of the chosen slots.
 struct Recorder {
     inner: ActorPolicy,
+    /// The safety layer the run flew behind (metrics.json `safety`), applied after the actor.
+    safety: Option<crate::policy::safety::SafetyLayer>,
     agents: Vec<usize>,
     n: usize,
     want: Vec<u32>,
@@ -126,6 +128,9 @@ impl Policy for Recorder {
     fn act(&mut self, env: &EnvBatch, actions: &mut [f32]) {
         self.t += 1;
         self.inner.act(env, actions);
+        if let Some(layer) = &self.safety {
+            layer.apply(env, actions);
+        }
         if !self.want.contains(&self.t) {
             return;
         }
@@ -190,7 +195,7 @@ pub fn load_attention(
         &config,
         map.seed,
         &map.paths,
-        &opts.policy,
+        (&opts.policy, safety_margin(&m)),
         &[opts.uav - 1],
         &want,
     )?;
@@ -203,15 +208,21 @@ pub fn load_attention(
     })
 }
 
-/// Re-plays the episode of `seed` under `config` with the actor of `policy` and returns the
-/// attention of each UAV of `agents` (0-based) at the slots `want`: `[agent][slot]`. The re-play
-/// is checked slot by slot against `paths` (`paths[i][t]`, UAV i at the start and after slot
-/// t, as recorded by the run), which catches a policy that is not the run's.
+/// The safety layer's margin a run's `metrics.json` records (absent: none was applied).
+pub fn safety_margin(metrics: &serde_json::Value) -> Option<f32> {
+    metrics["safety"]["margin_slots"].as_f64().map(|m| m as f32)
+}
+
+/// Re-plays the episode of `seed` under `config` with the actor of `policy` (behind the safety
+/// layer of the given margin, as the run flew) and returns the attention of each UAV of
+/// `agents` (0-based) at the slots `want`: `[agent][slot]`. The re-play is checked slot by slot
+/// against `paths` (`paths[i][t]`, UAV i at the start and after slot t, as recorded by the
+/// run), which catches a policy that is not the run's.
 pub fn replay(
     config: &Config,
     seed: u64,
     paths: &[Vec<[f32; 2]>],
-    policy: &Path,
+    (policy, safety): (&Path, Option<f32>),
     agents: &[usize],
     want: &[u32],
 ) -> Result<Vec<Vec<SlotAttention>>, AttentionError> {
@@ -233,6 +244,7 @@ pub fn replay(
     }
     let mut rec = Recorder {
         inner: actor,
+        safety: safety.map(|margin_slots| crate::policy::safety::SafetyLayer { margin_slots }),
         agents: agents.to_vec(),
         n,
         want: want.to_vec(),

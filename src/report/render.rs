@@ -99,6 +99,8 @@ pub struct RunEpisode {
     pub metrics: serde_json::Value,
     pub acs: f64,
     pub fairness: f64,
+    /// The safety layer's margin the run flew behind (`metrics.json` `safety`), if any.
+    pub safety_margin: Option<f32>,
     /// One env reset as `eval` reset it for this seed: PoIs and start positions.
     pub env: EnvBatch,
     /// Slots 1..=T in order.
@@ -227,6 +229,7 @@ pub fn load_episode(run_dir: &Path, episode: usize) -> Result<RunEpisode, Render
         metrics: ep.clone(),
         acs,
         fairness,
+        safety_margin: super::attention::safety_margin(&m),
         env,
         rows,
     })

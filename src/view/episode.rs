@@ -109,7 +109,14 @@ fn attention_tracks(
         .collect();
     let agents: Vec<usize> = (0..n).collect();
     let want: Vec<u32> = (1..=run.config.env.slots).collect();
-    let got = replay(&run.config, run.seed, &paths, policy, &agents, &want)?;
+    let got = replay(
+        &run.config,
+        run.seed,
+        &paths,
+        (policy, run.safety_margin),
+        &agents,
+        &want,
+    )?;
     let milli = |w: f32| (w * 1000.0).round() as u32;
     Ok(got
         .into_iter()
