@@ -355,10 +355,11 @@ fn train_failed_or_killed_at_any_rename_resumes_to_the_uninterrupted_result() {
     let want = without_time(&log_lines(&full));
     let mut failed = 0;
     for fault in ["error=EIO", "signal=SIGKILL"] {
-        // An 8-iteration run renames 18 times: config, log, best (the pre-trained actor),
-        // replay, checkpoint, best, log (the evaluation at 2), best, then log, replay,
-        // checkpoint, best, log (6), best, log, replay, checkpoint, the final log.
-        for when in 1..=18 {
+        // An 8-iteration run renames 23 times: config, log, best (the pre-trained actor),
+        // replay, checkpoint, best, log, dashboard (the evaluation at 2), best, log, dashboard
+        // (4), replay, checkpoint, best, log, dashboard (6), best, log, dashboard (8), replay,
+        // checkpoint, the final log, the dashboard with the closing table's baselines.
+        for when in 1..=23 {
             let d = tmp("train-fault");
             let o = injected(&train_args(&d, ITERS, false), "rename", fault, when);
             let case = format!("{fault} when={when}: {}", out_text(&o));

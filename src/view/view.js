@@ -409,16 +409,18 @@
   };
   window.acpView = view;
 
-  // ---- #selftest: slot 0, the last slot, then 120 frames timed (each a full redraw of every
-  // panel, rasterised: a pixel read-back forces the canvas to draw) ----
+  // ---- #selftest: slot 0, the last slot (dragging the scrubber), then 120 frames timed (each
+  // a full redraw of every panel, rasterised: a pixel read-back forces the canvas to draw) ----
   function selftest() {
     const read = (name, pi) => $(id(name, pi)).textContent;
     const res = { slots: T, panels: panels.length, slot0: [], last: [],
       attention: panels.map((p) => p.att.length > 0) };
-    setSlot(0);
+    // Through the scrubber, as a user drags it.
+    const drag = (t) => { scrub.value = String(t); scrub.dispatchEvent(new Event("input")); };
+    drag(0);
     res.slot0 = panels.map((p, pi) => ({ slot: $("slot").textContent,
       uavs: Number(read("uav-count", pi)), pois: Number(read("poi-count", pi)) }));
-    setSlot(T);
+    drag(T);
     res.last = panels.map((p, pi) => {
       // The mean of the PoIs' c_k(T) as drawn, against the ACS the Rust side computed.
       let s = 0;
