@@ -99,6 +99,36 @@ pub enum ApiError {
     BenchWhat(String),
 }
 
+impl ApiError {
+    /// Stopped by SIGINT / SIGTERM (exit 130).
+    pub fn is_interrupted(&self) -> bool {
+        matches!(
+            self,
+            ApiError::Train(crate::train::TrainError::Interrupted { .. })
+        )
+    }
+
+    /// A valid command that could not finish (exit 1): the machine failed it (a full disk or an
+    /// I/O error on its results, a lost device), training could not learn, or a sweep run
+    /// failed. Everything else is bad input (exit 2): the user can fix it by what they typed.
+    pub fn is_failure(&self) -> bool {
+        use crate::train::TrainError as T;
+        match self {
+            ApiError::Device(_) => true,
+            ApiError::Report(r) | ApiError::Sweep(crate::sweep::SweepError::Write(r)) => {
+                r.is_failure()
+            }
+            ApiError::Sweep(crate::sweep::SweepError::Failed { .. }) => true,
+            ApiError::Train(t) => match t {
+                T::Report(r) => r.is_failure(),
+                T::CannotLearn { .. } => true,
+                _ => false,
+            },
+            _ => false,
+        }
+    }
+}
+
 /// Where environments run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Backend {

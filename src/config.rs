@@ -264,6 +264,12 @@ pub struct TrainConfig {
     pub critic_lr: f64,
     /// Global gradient-norm clip of every update.
     pub grad_clip: f64,
+    /// Consecutive updates rolled back as non-finite after which training stops (exit 1; the
+    /// checkpoints already written, all of good parameters, stay): a run that cannot learn
+    /// ends instead of running on unchanged. Unset: [`MAX_NAN_ROLLBACKS`]; read it through
+    /// [`TrainConfig::max_nan_rollbacks`]. Unset, it is left out of the written config.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_nan_rollbacks: Option<u32>,
     /// Slots every env plays per iteration (must divide env.slots). The envs play in
     /// lock-step, so a rollout shorter than the episode holds one phase of it; PPO on whole
     /// episodes (`= env.slots`, 256) learns without its early drop (docs/RESULTS.md, "PPO on
@@ -582,6 +588,11 @@ impl TrainConfig {
             .map(|target| (target, self.ppo_lambda_lr.unwrap_or(PPO_LAMBDA_LR)))
     }
 
+    /// Consecutive non-finite updates that stop training (`train.max_nan_rollbacks`).
+    pub fn max_nan_rollbacks(&self) -> u32 {
+        self.max_nan_rollbacks.unwrap_or(MAX_NAN_ROLLBACKS)
+    }
+
     /// The initial log-std of a Gaussian policy (`train.init_log_std`; unset reads as
     /// [`INIT_LOG_STD`] here, `train` first resolves it per algorithm).
     pub fn init_log_std(&self) -> f32 {
@@ -683,6 +694,7 @@ impl Default for TrainConfig {
             actor_lr: None,
             critic_lr: 1e-3,
             grad_clip: 1.0,
+            max_nan_rollbacks: None,
             rollout_slots: 16,
             updates_per_iter: 8,
             batch_slots: 128,
@@ -764,10 +776,11 @@ impl Config {
     pub fn load(path: Option<&Path>, sets: &[String]) -> Result<Self, ConfigError> {
         let mut tree = match path {
             Some(p) => {
-                let text = std::fs::read_to_string(p).map_err(|e| ConfigError::File {
-                    path: p.display().to_string(),
-                    reason: e.to_string(),
-                })?;
+                let text = crate::bounded::read_to_string(p, crate::bounded::CONFIG_BYTES)
+                    .map_err(|e| ConfigError::File {
+                        path: p.display().to_string(),
+                        reason: e.to_string(),
+                    })?;
                 let v: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::File {
                     path: p.display().to_string(),
                     reason: one_line(&e.to_string()),
@@ -946,21 +959,26 @@ impl Config {
         if !(t.tau > 0.0 && t.tau <= 1.0) {
             return Err(key_err("train.tau", "must be in (0, 1]"));
         }
-        for (k, v) in [
-            ("train.actor_lr", t.actor_lr()),
-            ("train.critic_lr", t.critic_lr),
-            ("train.grad_clip", t.grad_clip),
-            ("train.bc_lr", t.bc_lr),
-            ("train.trpo_max_kl", t.trpo_max_kl),
-            ("train.ppo_lr", t.ppo_lr),
+        // Each with its numerical range: past the maximum every update overflows.
+        for (k, v, max) in [
+            ("train.actor_lr", t.actor_lr(), MAX_LR),
+            ("train.critic_lr", t.critic_lr, MAX_LR),
+            ("train.grad_clip", t.grad_clip, MAX_COEF as f64),
+            ("train.bc_lr", t.bc_lr, MAX_LR),
+            ("train.trpo_max_kl", t.trpo_max_kl, 10.0),
+            ("train.ppo_lr", t.ppo_lr, MAX_LR),
             (
                 "train.ppo_lambda_lr",
                 t.ppo_lambda_lr.unwrap_or(PPO_LAMBDA_LR) as f64,
+                MAX_COEF as f64,
             ),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(key_err(k, format!("must be a finite number > 0, got {v}")));
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return Err(key_err(k, format!("must be in (0, {max}], got {v}")));
             }
+        }
+        if t.max_nan_rollbacks() == 0 {
+            return Err(key_err("train.max_nan_rollbacks", "must be >= 1"));
         }
         // Divisibility by env.slots is checked by `train` (eval does not care).
         if t.rollout_slots == 0 {
@@ -1004,6 +1022,9 @@ impl Config {
             ("train.ppo_link_cost", t.ppo_link_cost.unwrap_or(0.0)),
         ] {
             nonneg(k, v)?;
+            if v > MAX_COEF {
+                return Err(key_err(k, format!("must be at most {MAX_COEF}, got {v}")));
+            }
         }
         if let Some(sel) = t.bc_select_seed {
             let ne = t.eval_episodes as u64;
@@ -1067,10 +1088,14 @@ impl Config {
                 ));
             }
         }
-        if let Some(v) = t.init_log_std.filter(|v| !v.is_finite()) {
+        if let Some(v) = t.init_log_std.filter(|v| !INIT_LOG_STD_RANGE.contains(v)) {
             return Err(key_err(
                 "train.init_log_std",
-                format!("must be a finite number, got {v}"),
+                format!(
+                    "must be in [{}, {}] (a std of 4.5e-5 to 7.4), got {v}",
+                    INIT_LOG_STD_RANGE.start(),
+                    INIT_LOG_STD_RANGE.end()
+                ),
             ));
         }
         self.validate_sizes()?;
@@ -1203,6 +1228,21 @@ const ENERGY_KEYS: [(&str, ResetKey); 13] = env_resets!(
     dt_tx_s
 );
 
+/// `train.max_nan_rollbacks` when unset: eight updates in a row rolled back means the run has
+/// stopped learning (a single one, from a rare batch, is recovered from by the rollback).
+pub const MAX_NAN_ROLLBACKS: u32 = 8;
+
+/// The largest Adam learning rate taken: a step of more than the parameters' own scale.
+pub const MAX_LR: f64 = 1.0;
+
+/// The largest value taken for a non-negative coefficient (noise stds, penalty and loss
+/// weights): past it every loss it scales overflows f32 within a few updates.
+pub const MAX_COEF: f32 = 1.0e6;
+
+/// The range of `train.init_log_std`: a std from 4.5e-5 (a deterministic policy) to 7.4 (seven
+/// times the action range [-1, 1]); outside it every update is non-finite or learns nothing.
+pub const INIT_LOG_STD_RANGE: std::ops::RangeInclusive<f32> = -10.0..=2.0;
+
 /// The most episodes one evaluation or expert set may have.
 pub const MAX_EPISODES: usize = 1_000_000;
 
@@ -1249,6 +1289,8 @@ fn defaults_tree() -> toml::Value {
         t.entry("best_max_failed")
             .or_insert(toml::Value::Float(0.75));
         t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));
+        t.entry("max_nan_rollbacks")
+            .or_insert(toml::Value::Integer(MAX_NAN_ROLLBACKS as i64));
         t.entry("offpolicy_rl_penalty_scale")
             .or_insert(toml::Value::Float(0.25));
         t.entry("link_shaping").or_insert(toml::Value::Float(0.0));

@@ -7,7 +7,9 @@
 
 pub mod api;
 pub mod bench;
+pub mod bounded;
 pub mod config;
+pub mod console;
 pub mod env;
 pub mod eval;
 pub mod gpu;

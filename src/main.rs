@@ -1,13 +1,48 @@
 //! The `acp-gpu` command line. CLI only: parsing, dispatch and printing; the work lives in the
-//! library. Every error is one line on stderr and exit code 2.
+//! library. Every error is one line on stderr, and the exit code is one table for every command
+//! (docs/RELIABILITY.md): 0 done, 2 bad input, 130 interrupted (SIGINT or SIGTERM), 1 a failure
+//! of a valid command (a full disk, a failing stdout, a lost device, training that cannot learn,
+//! a sweep run that failed). A closed stdout (`| head`) ends the command quietly with 1.
 
 use acp_gpu::api::{self, Backend};
 use acp_gpu::config::Config;
 use acp_gpu::gpu::GpuContext;
 use acp_gpu::{report, sweep};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand, ValueEnum};
+use std::io::Write;
 use std::path::PathBuf;
+
+/// Exit codes: the one table of docs/RELIABILITY.md.
+const EXIT_FAILURE: i32 = 1;
+const EXIT_BAD_INPUT: i32 = 2;
+
+/// A result line on stdout could not be written: the command did its work, but its output was
+/// lost (`> /dev/full`: ENOSPC; `| head`: EPIPE). Exit 1; quietly when the pipe was closed.
+#[derive(Debug, thiserror::Error)]
+#[error("writing to stdout: {0}")]
+struct StdoutError(std::io::Error);
+
+/// Writes to stdout, an error becoming [`StdoutError`] (`print!` would panic instead).
+fn write_stdout(args: std::fmt::Arguments) -> Result<()> {
+    std::io::stdout()
+        .lock()
+        .write_fmt(args)
+        .map_err(|e| StdoutError(e).into())
+}
+
+/// `print!` that returns the write error from the enclosing function.
+macro_rules! out {
+    ($($t:tt)*) => { write_stdout(format_args!($($t)*))? };
+}
+
+/// `println!` that returns the write error from the enclosing function.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        write_stdout(format_args!($($t)*))?;
+        write_stdout(format_args!("\n"))?
+    }};
+}
 
 #[derive(Parser)]
 #[command(
@@ -267,9 +302,40 @@ fn main() {
             std::process::exit(code);
         }
     };
-    if let Err(e) = run(cli) {
-        eprintln!("error: {}", format!("{e:#}").replace('\n', " "));
-        std::process::exit(2);
+    // Every command ends with 130 on SIGINT / SIGTERM: `train` at its next episode boundary
+    // (with a checkpoint), the others at once (their results are committed atomically, so a
+    // stopped command leaves the previous result).
+    let graceful = matches!(cli.cmd, Cmd::Train(_));
+    if let Err(e) = acp_gpu::signal::install(graceful) {
+        acp_gpu::note!("error: installing the SIGINT/SIGTERM handlers: {e}");
+        std::process::exit(EXIT_FAILURE);
+    }
+    let r = run(cli).and_then(|()| std::io::stdout().flush().map_err(|e| StdoutError(e).into()));
+    if let Err(e) = r {
+        let code = exit_code(&e);
+        if !is_closed_pipe(&e) {
+            // Never `eprintln!`: with stderr closed or full it would panic.
+            acp_gpu::note!("error: {}", format!("{e:#}").replace('\n', " "));
+        }
+        std::process::exit(code);
+    }
+}
+
+/// Whether `e` is stdout's reader having gone away (`| head`): Unix tools end quietly then.
+fn is_closed_pipe(e: &anyhow::Error) -> bool {
+    e.downcast_ref::<StdoutError>()
+        .is_some_and(|s| s.0.kind() == std::io::ErrorKind::BrokenPipe)
+}
+
+/// The exit code of an error: 130 interrupted, 1 a failure of a valid command, else 2.
+fn exit_code(e: &anyhow::Error) -> i32 {
+    if e.downcast_ref::<StdoutError>().is_some() {
+        return EXIT_FAILURE;
+    }
+    match e.downcast_ref::<api::ApiError>() {
+        Some(a) if a.is_interrupted() => acp_gpu::signal::EXIT_INTERRUPTED,
+        Some(a) if a.is_failure() => EXIT_FAILURE,
+        _ => EXIT_BAD_INPUT,
     }
 }
 
@@ -284,13 +350,16 @@ fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
 
 /// One `bench nn` measurement: the JSON line with `--json`, else a sentence (it used to be
 /// JSON either way).
-fn print_nn_line(line: &str, json: bool) {
+fn print_nn_line(line: &str, json: bool) -> Result<()> {
     let v: serde_json::Value = match serde_json::from_str(line) {
         Ok(v) if !json => v,
-        _ => return println!("{line}"),
+        _ => {
+            outln!("{line}");
+            return Ok(());
+        }
     };
     let s = |k: &str| v[k].as_str().unwrap_or("?").to_string();
-    println!(
+    outln!(
         "nn {} {} {}: {} agents: {:.0} agents/s, {:.3} GFLOP/s",
         s("backend"),
         s("arch"),
@@ -299,21 +368,24 @@ fn print_nn_line(line: &str, json: bool) {
         v["agents_per_s"].as_f64().unwrap_or(f64::NAN),
         v["gflops"].as_f64().unwrap_or(f64::NAN)
     );
+    Ok(())
 }
 
 fn info() -> Result<()> {
     let r = api::info();
-    println!("acp-gpu {}", r.version);
-    println!(
+    outln!("acp-gpu {}", r.version);
+    outln!(
         "platform: {} {} ({} CPU threads for rayon)",
-        r.os, r.arch, r.threads
+        r.os,
+        r.arch,
+        r.threads
     );
-    println!("backends: cpu (exact reference path), gpu (wgpu)");
+    outln!("backends: cpu (exact reference path), gpu (wgpu)");
     if r.adapters.is_empty() {
-        println!("adapters: none found by wgpu");
+        outln!("adapters: none found by wgpu");
     }
     for a in &r.adapters {
-        println!(
+        outln!(
             "adapter: {} | {} | {} | {}{} | max_storage_buffer_binding_size {} | \
              max_buffer_size {} | max_storage_buffers_per_shader_stage {} | \
              max_compute_workgroups_per_dimension {} | \
@@ -335,8 +407,8 @@ fn info() -> Result<()> {
         );
     }
     match r.auto {
-        Ok(label) => println!("auto would choose: gpu on {label}"),
-        Err(e) => println!("auto would choose: cpu ({e})"),
+        Ok(label) => outln!("auto would choose: gpu on {label}"),
+        Err(e) => outln!("auto would choose: cpu ({e})"),
     }
     Ok(())
 }
@@ -352,8 +424,8 @@ fn eval(e: EvalCmd) -> Result<()> {
     };
     let (backend, ctx) = resolve_backend(e.cfg.backend)?;
     let r = api::eval(&opts, ctx.as_ref(), backend)?;
-    print!("{}", report::table(&opts.policy, &r.episodes));
-    println!("wrote {}", r.metrics_path.display());
+    out!("{}", report::table(&opts.policy, &r.episodes));
+    outln!("wrote {}", r.metrics_path.display());
     Ok(())
 }
 
@@ -367,7 +439,7 @@ fn nn_dump(d: DumpCmd) -> Result<()> {
         batch: d.batch,
         seed: d.seed,
     })?;
-    println!(
+    outln!(
         "wrote {}/{{model,batch,outputs}}.safetensors",
         r.dir.display()
     );
@@ -389,35 +461,29 @@ fn train(t: TrainCmd) -> Result<()> {
         init: t.init,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
     };
-    // Ctrl-C / SIGTERM: stop at the next episode boundary with a checkpoint (exit 130); a second
-    // one exits at once (acp_gpu::signal).
-    acp_gpu::signal::install().context("installing the SIGINT/SIGTERM handlers")?;
-    let r = match api::train(args) {
-        Err(e @ api::ApiError::Train(acp_gpu::train::TrainError::Interrupted { .. })) => {
-            eprintln!("{e}");
-            std::process::exit(acp_gpu::signal::EXIT_INTERRUPTED);
-        }
-        r => r?,
-    };
+    // Ctrl-C / SIGTERM: stop at the next episode boundary with a checkpoint (exit 130, see
+    // `exit_code`); a second one exits at once (acp_gpu::signal).
+    let r = api::train(args)?;
     let s = &r.summary;
     // What this call did: a resume runs only the iterations after its checkpoint (none when it
     // is already at --iterations).
     match r.iterations_done {
-        0 => println!(
+        0 => outln!(
             "nothing to train: the run already holds {} or more iterations ({:.1} s)",
-            r.iterations, s.seconds
+            r.iterations,
+            s.seconds
         ),
-        done => println!(
+        done => outln!(
             "trained {done} iterations in {:.1} s ({:.0} env-steps/s in the RL loop)",
             s.seconds,
             s.loop_env_steps as f64 / s.loop_seconds.max(1e-9)
         ),
     }
-    print!("{}", report::table("trained", &s.trained));
+    out!("{}", report::table("trained", &s.trained));
     for (name, eps) in &s.baselines {
-        print!("{}", report::table(name, eps));
+        out!("{}", report::table(name, eps));
     }
-    println!("wrote {}", r.best_path.display());
+    outln!("wrote {}", r.best_path.display());
     Ok(())
 }
 
@@ -433,14 +499,14 @@ fn render(r: RenderCmd) -> Result<()> {
     match api::render(&o)? {
         api::RenderReport::Attention(d) => {
             let ts: Vec<String> = d.slots.iter().map(|s| s.t.to_string()).collect();
-            println!(
+            outln!(
                 "wrote {out} (attention of UAV {} at t = {}, episode {}, re-played and checked against the run)",
                 d.uav + 1,
                 ts.join(", "),
                 d.map.episode
             );
         }
-        api::RenderReport::Map(d) => println!(
+        api::RenderReport::Map(d) => outln!(
             "wrote {out} ({}, episode {}, {} UAVs, {} PoIs, ACS {:.3}, fairness {:.3})",
             d.policy,
             d.episode,
@@ -456,7 +522,7 @@ fn render(r: RenderCmd) -> Result<()> {
 fn plot(o: api::PlotOptions) -> Result<()> {
     let out = o.out.display();
     match api::plot(&o)? {
-        api::PlotReport::Results(fig) => println!(
+        api::PlotReport::Results(fig) => outln!(
             "wrote {out} ({} lines over {} = {})",
             fig.lines.len(),
             fig.x_key,
@@ -464,7 +530,7 @@ fn plot(o: api::PlotOptions) -> Result<()> {
         ),
         api::PlotReport::Curves(groups) => {
             let keys: usize = groups.iter().map(|g| g.series.len()).sum();
-            println!("wrote {out} ({keys} curves in {} groups)", groups.len());
+            outln!("wrote {out} ({keys} curves in {} groups)", groups.len());
         }
     }
     Ok(())
@@ -488,11 +554,11 @@ fn sweep(c: SweepCmd) -> Result<()> {
         api::SweepReport::List(runs) => {
             for (index, name, complete) in &runs {
                 let state = if *complete { "complete" } else { "" };
-                println!("{index:>4} {name} {state}");
+                outln!("{index:>4} {name} {state}");
             }
-            println!("{} runs", runs.len());
+            outln!("{} runs", runs.len());
         }
-        api::SweepReport::Slurm { path, tasks } => println!(
+        api::SweepReport::Slurm { path, tasks } => outln!(
             "wrote {} ({tasks} array tasks); submit with: sbatch {}",
             path.display(),
             path.display()
@@ -502,7 +568,7 @@ fn sweep(c: SweepCmd) -> Result<()> {
             total,
             csv,
             md,
-        } => println!(
+        } => outln!(
             "collected {done} of {total} runs; wrote {} and {}",
             csv.display(),
             md.display()
@@ -513,15 +579,15 @@ fn sweep(c: SweepCmd) -> Result<()> {
             outcome,
         } => match outcome {
             sweep::Outcome::Done { wall_s } => {
-                println!("run {index} ({name}) done in {wall_s:.2} s")
+                outln!("run {index} ({name}) done in {wall_s:.2} s")
             }
-            sweep::Outcome::Skipped => println!("run {index} ({name}) already complete"),
+            sweep::Outcome::Skipped => outln!("run {index} ({name}) already complete"),
         },
         api::SweepReport::All {
             report,
             seconds,
             md,
-        } => println!(
+        } => outln!(
             "{} runs done, {} already complete; {seconds:.1} s; wrote {}",
             report.done,
             report.skipped,
@@ -535,7 +601,9 @@ fn bench(o: api::BenchOptions, json: bool) -> Result<()> {
     use api::BenchReport as B;
     let line = match &api::bench(&o)? {
         B::Nn(lines) => {
-            lines.iter().for_each(|l| print_nn_line(l, json));
+            for l in lines {
+                print_nn_line(l, json)?;
+            }
             return Ok(());
         }
         B::EnvGpu(r) if json => serde_json::to_string(r)?,
@@ -557,7 +625,7 @@ fn bench(o: api::BenchOptions, json: bool) -> Result<()> {
             r.update_device, r.learner_updates_per_s, r.learner_agents_per_s
         ),
     };
-    println!("{line}");
+    outln!("{line}");
     Ok(())
 }
 

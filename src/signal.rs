@@ -1,6 +1,8 @@
-//! SIGINT / SIGTERM for long commands (`train`): the first signal asks the command to stop at
-//! its next safe point (the trainer: the next episode boundary, where it writes a checkpoint and
-//! exits 130); a second one exits at once with 130. SIGHUP only asks to stop, however often it
+//! SIGINT / SIGTERM end every command with 130 (the one exit-code table, docs/RELIABILITY.md).
+//! For a command that stops gracefully (`train`) the first signal asks it to stop at its next
+//! safe point (the trainer: the next episode boundary, where it writes a checkpoint and exits
+//! 130); a second one exits at once with 130. The other commands exit at the first signal: their
+//! results are committed atomically, so what a stopped one leaves is the previous result. SIGHUP only asks to stop, however often it
 //! comes: it is what a sweep's children get when the sweep dies (`PR_SET_PDEATHSIG`), and the
 //! kernel sends it again as each of the dying sweep's threads exits. The run directories' commit protocol
 //! (`report::rundir`, the trainer's checkpoint order) leaves a resumable run either way.
@@ -17,21 +19,30 @@ pub const EXIT_INTERRUPTED: i32 = 130;
 static STOP: OnceLock<Arc<AtomicBool>> = OnceLock::new();
 
 /// Installs the handlers for SIGINT, SIGTERM and SIGHUP (once; later calls do nothing).
-pub fn install() -> std::io::Result<()> {
+/// `graceful`: the first SIGINT / SIGTERM only sets [`requested`]; else it exits with 130.
+pub fn install(graceful: bool) -> std::io::Result<()> {
     if STOP.get().is_some() {
         return Ok(());
     }
     let flag = Arc::new(AtomicBool::new(false));
+    // The shutdown handler exits when its condition is set as the signal arrives: the stop flag
+    // (so the second signal exits), or, for the other commands, a condition set from the start.
+    let exit_now = if graceful {
+        flag.clone()
+    } else {
+        Arc::new(AtomicBool::new(true))
+    };
     #[cfg(unix)]
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         // Registered first, so it sees the flag as it was before this signal: the second
         // signal exits, the first only sets the flag.
-        signal_hook::flag::register_conditional_shutdown(sig, EXIT_INTERRUPTED, flag.clone())?;
+        signal_hook::flag::register_conditional_shutdown(sig, EXIT_INTERRUPTED, exit_now.clone())?;
         signal_hook::flag::register(sig, flag.clone())?;
     }
     // Not where SIGHUP is ignored (`nohup acp-gpu train &`): that run must outlive its terminal.
+    // A command that does not stop gracefully keeps SIGHUP's default (it ends the command).
     #[cfg(unix)]
-    if !ignored(signal_hook::consts::SIGHUP) {
+    if graceful && !ignored(signal_hook::consts::SIGHUP) {
         signal_hook::flag::register(signal_hook::consts::SIGHUP, flag.clone())?;
     }
     let _ = STOP.set(flag);

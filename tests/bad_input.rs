@@ -36,23 +36,7 @@ fn run_bounded<A: AsRef<std::ffi::OsStr> + std::fmt::Debug>(args: &[A], limit: D
 
 const LIMIT: Duration = Duration::from_secs(30);
 
-/// `eval` of `policy` on ci-small for `episodes` episodes into `out`.
-fn eval(policy: &str, episodes: &str, out: &Path) -> Vec<String> {
-    let a = [
-        "eval",
-        "--config",
-        "configs/ci-small.toml",
-        "--backend",
-        "cpu",
-        "--policy",
-        policy,
-        "--episodes",
-        episodes,
-        "--out",
-        s(out),
-    ];
-    a.iter().map(|s| s.to_string()).collect()
-}
+use common::cli::ci_eval as eval;
 
 #[test]
 fn huge_counts_sizes_and_derived_values_are_refused_naming_the_key() {
@@ -77,6 +61,14 @@ fn huge_counts_sizes_and_derived_values_are_refused_naming_the_key() {
         ("train.init_log_std=nan", "train.init_log_std"),
         ("train.init_log_std=inf", "train.init_log_std"),
         ("train.init_log_std=-inf", "train.init_log_std"),
+        // Issue 39, family 7: these ran "successfully", every update rolled back.
+        ("train.ppo_lr=1e30", "train.ppo_lr"),
+        ("train.init_log_std=1e30", "train.init_log_std"),
+        ("train.init_log_std=-1e30", "train.init_log_std"),
+        ("train.critic_lr=1e38", "train.critic_lr"),
+        ("train.grad_clip=1e38", "train.grad_clip"),
+        ("train.noise_std=1e30", "train.noise_std"),
+        ("train.max_nan_rollbacks=0", "train.max_nan_rollbacks"),
     ] {
         let mut a = vec!["train", "--iterations", "2", "--backend", "cpu"];
         a.extend_from_slice(FAST);
@@ -353,4 +345,53 @@ proptest! {
         }
         let _ = std::fs::remove_dir_all(&d);
     }
+}
+
+/// Issue 39, family 2: an endless input (`/dev/zero`) as a config, a sweep file, a log, a
+/// results table, an eval's metrics or trajectory, or an actor is an error past the bound of
+/// its kind, in bounded time, not a hang or an aborted allocation.
+#[cfg(target_os = "linux")]
+#[test]
+fn endless_input_files_are_refused_past_their_bound() {
+    let z = "/dev/zero";
+    let d = tmp("zero");
+    std::fs::create_dir_all(&d).unwrap();
+    let svg = d.join("f.svg");
+    let out = d.join("out");
+    let mut e = eval("random", "1", &out);
+    e[2] = z.into();
+    assert_user_error(&run_bounded(&e, LIMIT), "larger than");
+    assert_user_error(
+        &run_bounded(&["sweep", z, "--out", s(&out), "--list"], LIMIT),
+        "larger than",
+    );
+    assert_user_error(
+        &run_bounded(&["plot", z, "--out", s(&svg)], LIMIT),
+        "longer than",
+    );
+    let actor = d.join("zero.safetensors");
+    std::os::unix::fs::symlink(z, &actor).unwrap();
+    assert_user_error(
+        &run_bounded(&eval(s(&actor), "1", &out), LIMIT),
+        "larger than",
+    );
+    // An eval directory whose files are endless.
+    let run = d.join("run");
+    let o = run_bounded(&eval("random", "1", &run), LIMIT);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let traj = run.join("trajectory.jsonl");
+    std::fs::remove_file(&traj).unwrap();
+    std::os::unix::fs::symlink(z, &traj).unwrap();
+    assert_user_error(
+        &run_bounded(&["render", s(&run), "--out", s(&svg)], LIMIT),
+        "longer than",
+    );
+    let metrics = run.join("metrics.json");
+    std::fs::remove_file(&metrics).unwrap();
+    std::os::unix::fs::symlink(z, &metrics).unwrap();
+    assert_user_error(
+        &run_bounded(&["render", s(&run), "--out", s(&svg)], LIMIT),
+        "larger than",
+    );
+    let _ = std::fs::remove_dir_all(&d);
 }

@@ -219,16 +219,14 @@ fn the_nan_guard_rolls_back_instead_of_writing_a_broken_checkpoint() {
         "4",
     ];
     a.extend_from_slice(FAST);
-    // An absurd learning rate drives the parameters to infinity on the first updates.
-    a.extend_from_slice(&[
-        "--set",
-        "train.critic_lr=1e38",
-        "--set",
-        "train.grad_clip=1e38",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    let o = run(&a);
+    a.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    // The updates of iterations 1 and 2 are made non-finite (a config in range cannot be relied
+    // on to diverge in four iterations; an absurd one is refused at validation).
+    let o = bin()
+        .args(&a)
+        .env("ACP_FAULT_NONFINITE", "1-2")
+        .output()
+        .unwrap();
     ok(&o);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("rolled back"), "{err}");
@@ -254,6 +252,56 @@ fn the_nan_guard_rolls_back_instead_of_writing_a_broken_checkpoint() {
     ]));
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&e);
+}
+
+#[test]
+fn training_that_cannot_learn_stops_with_exit_1_and_keeps_its_last_good_checkpoint() {
+    let out = tmp("nan-stop");
+    let mut a = vec!["train", "--algo", "ddpg", "--iterations", "40"];
+    a.extend_from_slice(FAST);
+    a.extend_from_slice(&[
+        "--set",
+        "train.max_nan_rollbacks=3",
+        "--set",
+        "train.checkpoint_every=2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    // Every update from iteration 4 on is non-finite: the third in a row (iteration 6) stops.
+    let o = bin()
+        .args(&a)
+        .env("ACP_FAULT_NONFINITE", "4-")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let last: Vec<&str> = err.lines().filter(|l| l.starts_with("error")).collect();
+    assert_eq!(last.len(), 1, "{err}");
+    assert!(
+        last[0].contains("iteration 6: 3 updates in a row were non-finite")
+            && last[0].contains("train.max_nan_rollbacks"),
+        "{err}"
+    );
+    // The last checkpoint stays, loadable (finite: of the rolled-back, good parameters); none
+    // after the stop. (The checkpoint after 6 iterations follows iteration 5's rollback.)
+    let ck = |i: u32| out.join(format!("checkpoints/iter-{i:06}.safetensors"));
+    assert!(ck(6).exists(), "{err}");
+    assert!(!ck(8).exists());
+    acp_gpu::nn::checkpoint::read_tensors(&ck(6)).unwrap();
+    acp_gpu::nn::checkpoint::read_tensors(&out.join("best.safetensors")).unwrap();
+    // Without the fault, the run resumes from its last checkpoint.
+    let mut r = vec!["train", "--algo", "ddpg", "--iterations", "8"];
+    r.extend_from_slice(FAST);
+    r.extend_from_slice(&[
+        "--set",
+        "train.max_nan_rollbacks=3",
+        "--set",
+        "train.checkpoint_every=2",
+        "--resume",
+        out.to_str().unwrap(),
+    ]);
+    ok(&run(&r));
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]

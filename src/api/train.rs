@@ -55,7 +55,7 @@ pub fn train_backend(b: Backend, arch: Arch) -> Result<TrainBackend, ApiError> {
         (_, Some(c)) if b == Backend::Auto => TrainBackend::Auto(Box::new(c)),
         (_, Some(c)) => {
             if c.is_software() {
-                eprintln!(
+                crate::note!(
                     "note: training on the software adapter {} (slower than --backend cpu here)",
                     c.info.name
                 );

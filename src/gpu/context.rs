@@ -184,10 +184,11 @@ impl GpuContext {
                 AdapterPref::HardwareOnly => {
                     return Err(GpuError::NoHardwareAdapter { reason: describe() })
                 }
-                AdapterPref::AllowSoftware => eprintln!(
+                AdapterPref::AllowSoftware => crate::note!(
                     "notice: no hardware GPU adapter; using the software adapter `{}` ({:?}), \
                      which is slow (fine for tests)",
-                    info.name, info.backend
+                    info.name,
+                    info.backend
                 ),
             }
         }

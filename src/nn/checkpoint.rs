@@ -199,9 +199,11 @@ pub type TensorMap = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 /// Reads every tensor of a safetensors file (f32 only, finite values only).
 pub fn read_tensors(path: &Path) -> Result<(TensorMap, HashMap<String, String>), CheckpointError> {
     let ps = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|e| CheckpointError::Read {
-        path: ps.clone(),
-        reason: e.to_string(),
+    let bytes = crate::bounded::read(path, crate::bounded::TENSOR_FILE_BYTES).map_err(|e| {
+        CheckpointError::Read {
+            path: ps.clone(),
+            reason: e.to_string(),
+        }
     })?;
     let format = |e: safetensors::SafeTensorError| CheckpointError::Format {
         path: ps.clone(),

@@ -174,7 +174,8 @@ pub fn load_attention(
             reason,
         })
     };
-    let text = std::fs::read_to_string(&mpath).map_err(|e| bad(e.to_string()))?;
+    let text = crate::bounded::read_to_string(&mpath, crate::bounded::RESULT_BYTES)
+        .map_err(|e| bad(e.to_string()))?;
     let m: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
     let config: Config = serde_json::from_value(m["config"].clone())
         .map_err(|e| bad(format!("field `config`: {e}")))?;

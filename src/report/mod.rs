@@ -28,6 +28,24 @@ pub enum ReportError {
     Locked { dir: String },
 }
 
+impl ReportError {
+    /// The machine failed the write (a full disk or quota, an I/O error), not the user's
+    /// choice of path: exit 1 rather than 2.
+    pub fn is_failure(&self) -> bool {
+        match self {
+            ReportError::Io { reason, .. } => io_is_failure(reason),
+            ReportError::Locked { .. } => false,
+        }
+    }
+}
+
+/// Whether an I/O error is the machine's (ENOSPC, EDQUOT, EIO), not a path the user chose.
+pub fn io_is_failure(e: &std::io::Error) -> bool {
+    use std::io::ErrorKind as K;
+    matches!(e.kind(), K::StorageFull | K::QuotaExceeded | K::WriteZero)
+        || e.raw_os_error() == Some(libc::EIO)
+}
+
 fn io_err(path: &Path, reason: std::io::Error) -> ReportError {
     ReportError::Io {
         path: path.display().to_string(),

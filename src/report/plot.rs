@@ -14,7 +14,6 @@ use super::figure::{self, de, series_color, Figure, FigureError, FONT};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
-use std::io::BufRead;
 use std::path::Path;
 
 /// Errors of `plot`; each names the file (and line) at fault.
@@ -82,11 +81,12 @@ pub fn read_log(log: &Path) -> Result<Vec<Group>, PlotError> {
         path: log.display().to_string(),
         reason,
     };
-    let f = std::fs::File::open(log).map_err(|e| err(e.to_string()))?;
+    let lines =
+        crate::bounded::lines(log, crate::bounded::LINES_BYTES).map_err(|e| err(e.to_string()))?;
     type Key = ((u8, String), (u8, String), String, String);
     // (phase rank, prefix rank, phase, prefix) -> key -> points; BTreeMaps keep a stable order.
     let mut groups: BTreeMap<Key, BTreeMap<String, Vec<(f64, f64)>>> = BTreeMap::new();
-    for (i, line) in std::io::BufReader::new(f).lines().enumerate() {
+    for (i, line) in lines.enumerate() {
         let line = line.map_err(|e| err(e.to_string()))?;
         if line.trim().is_empty() {
             continue;
@@ -475,7 +475,8 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
         path: csv.display().to_string(),
         reason,
     };
-    let text = std::fs::read_to_string(csv).map_err(|e| err(e.to_string()))?;
+    let text = crate::bounded::read_to_string(csv, crate::bounded::RESULT_BYTES)
+        .map_err(|e| err(e.to_string()))?;
     // The `csv` crate, as the sweep writes it: quoted fields (a method or axis value with a
     // comma) read back whole; a row of another width is an error naming its line.
     let mut rd = csv::ReaderBuilder::new()

@@ -17,7 +17,6 @@ use crate::env::EnvBatch;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::Deserialize;
-use std::io::BufRead;
 use std::path::Path;
 
 /// Errors of `render`; each names the file or option at fault.
@@ -91,7 +90,8 @@ pub fn load_map(run_dir: &Path, opts: &RenderOptions) -> Result<MapData, RenderE
         return Err(RenderError::NoRunDir(run_dir.display().to_string()));
     }
     let mpath = run_dir.join("metrics.json");
-    let text = std::fs::read_to_string(&mpath).map_err(|e| input_err(&mpath, e.to_string()))?;
+    let text = crate::bounded::read_to_string(&mpath, crate::bounded::RESULT_BYTES)
+        .map_err(|e| input_err(&mpath, e.to_string()))?;
     let m: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| input_err(&mpath, e.to_string()))?;
     let config: Config = serde_json::from_value(m["config"].clone())
@@ -147,7 +147,7 @@ pub fn load_map(run_dir: &Path, opts: &RenderOptions) -> Result<MapData, RenderE
     let mut paths: Vec<Vec<[f32; 2]>> = (0..n).map(|i| vec![[env.x[i], env.y[i]]]).collect();
 
     let tpath = run_dir.join("trajectory.jsonl");
-    let f = std::fs::File::open(&tpath).map_err(|e| {
+    let lines = crate::bounded::lines(&tpath, crate::bounded::LINES_BYTES).map_err(|e| {
         input_err(
             &tpath,
             format!("{e} (render needs the trajectory; was eval run with --no-trajectory?)"),
@@ -155,7 +155,7 @@ pub fn load_map(run_dir: &Path, opts: &RenderOptions) -> Result<MapData, RenderE
     })?;
     let mut covered = vec![0u32; k];
     let mut next_t = 1u32;
-    for (lineno, line) in std::io::BufReader::new(f).lines().enumerate() {
+    for (lineno, line) in lines.enumerate() {
         let line = line.map_err(|e| input_err(&tpath, e.to_string()))?;
         if line.trim().is_empty() {
             continue;

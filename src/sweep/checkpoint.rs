@@ -30,7 +30,7 @@ pub(super) fn read_checkpoint(
             "checkpoint `{label}` = `{spec}`: a trained actor is a `.safetensors` file"
         ));
     }
-    let bytes = std::fs::read(&path).map_err(|e| {
+    let bytes = crate::bounded::read(&path, crate::bounded::TENSOR_FILE_BYTES).map_err(|e| {
         format!(
             "checkpoint `{label}`: cannot read `{}`: {e}",
             path.display()

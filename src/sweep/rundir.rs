@@ -35,14 +35,17 @@ pub(super) fn check_same_sweep(sweep: &Sweep, out: &Path) -> Result<(), SweepErr
                 run.name
             ),
         };
-        if let Ok(text) = std::fs::read_to_string(dir.join("config.toml")) {
+        if let Ok(text) =
+            crate::bounded::read_to_string(&dir.join("config.toml"), crate::bounded::RESULT_BYTES)
+        {
             if text != run.config.to_toml() {
                 return Err(other("config"));
             }
         }
-        let recorded: Option<RunRecord> = std::fs::read(dir.join("run.json"))
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok());
+        let recorded: Option<RunRecord> =
+            crate::bounded::read(&dir.join("run.json"), crate::bounded::RESULT_BYTES)
+                .ok()
+                .and_then(|b| serde_json::from_slice(&b).ok());
         if let Some(j) = recorded {
             if (j.eval_seed, j.episodes) != (run.eval_seed, run.episodes) {
                 return Err(other("evaluation seeds or episode count"));
@@ -166,7 +169,8 @@ pub struct RunMetrics {
 /// Reads `DIR/metrics.json` (written by `eval`).
 pub fn read_metrics(dir: &Path) -> Result<RunMetrics, String> {
     let path = dir.join("metrics.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = crate::bounded::read_to_string(&path, crate::bounded::RESULT_BYTES)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
     let v: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     let mean = &v["mean"];

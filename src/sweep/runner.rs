@@ -71,7 +71,8 @@ fn step(
     if status.success() {
         return Ok(());
     }
-    let text = std::fs::read_to_string(&log_path).unwrap_or_default();
+    let text =
+        crate::bounded::read_to_string(&log_path, crate::bounded::RESULT_BYTES).unwrap_or_default();
     let last = text
         .lines()
         .rev()
@@ -117,7 +118,7 @@ pub fn execute(
         MethodKind::Checkpoint(c) => {
             // The file must still be the one the sweep checked (a long sweep, or a Slurm task
             // started later, could otherwise evaluate a replaced checkpoint under the old label).
-            let now = std::fs::read(&c.path)
+            let now = crate::bounded::read(&c.path, crate::bounded::TENSOR_FILE_BYTES)
                 .map_err(|e| run_err(run, format!("checkpoint `{}`: {e}", c.path.display())))?;
             if report::sha256::sha256_hex(&now) != c.sha256 {
                 return Err(run_err(
@@ -260,7 +261,7 @@ pub fn run_all(sweep: &Sweep, exec: &Exec) -> Result<RunReport, SweepError> {
     report::rundir::remove_temporaries(&exec.out);
     check_same_sweep(sweep, &exec.out)?;
     // A copy of the sweep file makes the sweep directory self-describing as well.
-    if let Ok(text) = std::fs::read(&sweep.path) {
+    if let Ok(text) = crate::bounded::read(&sweep.path, crate::bounded::CONFIG_BYTES) {
         report::write_atomic(&exec.out.join("sweep.toml"), &text)?;
     }
     let commit = git_commit(sweep.path.parent().unwrap_or_else(|| Path::new(".")));
@@ -273,7 +274,7 @@ pub fn run_all(sweep: &Sweep, exec: &Exec) -> Result<RunReport, SweepError> {
             todo.push(r);
         }
     }
-    println!(
+    crate::progress!(
         "sweep {}: {} runs, {} already complete, {} to run with {} job(s)",
         sweep.path.display(),
         sweep.runs.len(),
@@ -293,12 +294,12 @@ pub fn run_all(sweep: &Sweep, exec: &Exec) -> Result<RunReport, SweepError> {
                 let k = finished.fetch_add(1, Ordering::Relaxed) + 1;
                 match &r {
                     Ok(Outcome::Done { wall_s }) => {
-                        println!("[{k}/{}] {} done in {wall_s:.2} s", todo.len(), run.name)
+                        crate::progress!("[{k}/{}] {} done in {wall_s:.2} s", todo.len(), run.name)
                     }
                     Ok(Outcome::Skipped) => {
-                        println!("[{k}/{}] {} already complete", todo.len(), run.name)
+                        crate::progress!("[{k}/{}] {} already complete", todo.len(), run.name)
                     }
-                    Err(e) => println!("[{k}/{}] {} FAILED: {e}", todo.len(), run.name),
+                    Err(e) => crate::progress!("[{k}/{}] {} FAILED: {e}", todo.len(), run.name),
                 }
                 if let Ok(mut v) = results.lock() {
                     v.push((run.index, r));

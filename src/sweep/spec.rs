@@ -213,7 +213,8 @@ impl Sweep {
             path: path.display().to_string(),
             reason,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| ferr(e.to_string()))?;
+        let text = crate::bounded::read_to_string(path, crate::bounded::CONFIG_BYTES)
+            .map_err(|e| ferr(e.to_string()))?;
         let file: SweepFile = toml::from_str(&text).map_err(|e| {
             ferr(
                 e.to_string()

@@ -86,6 +86,14 @@ pub enum TrainError {
     /// twice as its source.
     #[error("--backend gpu: {0}")]
     Gpu(crate::gpu::GpuError),
+    /// `train.max_nan_rollbacks` updates in a row were non-finite and rolled back: the run
+    /// cannot learn with these values (exit 1). Its checkpoints, all of good parameters, stay.
+    #[error("iteration {iteration}: {updates} updates in a row were non-finite (last in `{what}`) and rolled back (train.max_nan_rollbacks): training cannot learn with this config; the run keeps its last checkpoint (lower a learning rate or train.init_log_std)")]
+    CannotLearn {
+        iteration: u32,
+        updates: u32,
+        what: String,
+    },
     /// Stopped by SIGINT / SIGTERM at an episode boundary, after writing its checkpoint.
     #[error("interrupted: `{out}` holds a checkpoint at iteration {iteration}; continue with --resume {out}")]
     Interrupted { out: String, iteration: u32 },
@@ -250,6 +258,9 @@ struct State {
     /// PPO's Lagrangian penalty scale (`train.ppo_failed_target`) of the next training episode;
     /// `None` when the learner's penalty is fixed.
     penalty_scale: Option<f32>,
+    /// Updates rolled back as non-finite in a row (`train.max_nan_rollbacks`); a resume starts
+    /// counting again.
+    nan_streak: u32,
 }
 
 /// The Lagrangian penalty scale a run starts with: `train.ppo_penalty_scale` for PPO with
@@ -496,7 +507,7 @@ fn setup(o: &TrainOptions) -> Result<(Run, Rollouts), TrainError> {
         )));
     }
     if o.resume && !resume {
-        eprintln!(
+        crate::note!(
             "note: {} was stopped before its first checkpoint: starting it from the beginning",
             o.out.display()
         );
@@ -531,10 +542,10 @@ fn start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
         fresh_start(run)?
     };
     if !o.pretrain && o.init.is_none() && o.cfg.train.anchor() > 0.0 && st.iter == 0 {
-        eprintln!("note: train.anchor_weight needs a pre-trained actor to anchor to; with --pretrain off it is not used");
+        crate::note!("note: train.anchor_weight needs a pre-trained actor to anchor to; with --pretrain off it is not used");
     }
     if st.replay.len == 0 && !o.algo.on_policy() {
-        eprintln!(
+        crate::note!(
             "replay buffer: {} slots, {:.1} MiB ({} B per slot of {} UAVs x {} PoIs)",
             st.replay.cap,
             st.replay.bytes() as f64 / (1 << 20) as f64,
@@ -572,6 +583,7 @@ fn fresh_start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
         best: start_score,
         env_steps: 0,
         penalty_scale: initial_penalty_scale(o),
+        nan_streak: 0,
     };
     // The log first: the checkpoint is the commit point, and the log is never behind it.
     write_log(&run.log_path, &log_lines)?;
@@ -763,7 +775,7 @@ fn init_from(l: &mut Learner, path: &Path, say: bool) -> Result<(), TrainError> 
         }
     }
     if say {
-        eprintln!(
+        crate::note!(
             "--init: loaded {} from {}",
             loaded.join(", "),
             path.display()
@@ -857,14 +869,34 @@ fn update_step(
         Err(UpdateError::NonFinite(name)) => Some(name),
         Err(e) => return Err(e.into()),
     };
+    let bad = match bad {
+        None if fault_nonfinite(it) => {
+            // The injected fault goes through the real check: a NaN in the updated actor.
+            if let Some(x) = st.l.actor.p.first_mut() {
+                *x = f32::NAN;
+            }
+            st.l.first_non_finite()
+        }
+        b => b,
+    };
     let mut rollbacks = 0u32;
     if bad.is_some() || acc.values().any(|(v, _)| !v.is_finite()) {
         let what = bad.unwrap_or_else(|| "a loss".to_string());
-        eprintln!("iteration {it}: non-finite value in `{what}`: update rolled back to the last good parameters");
+        crate::note!("iteration {it}: non-finite value in `{what}`: update rolled back to the last good parameters");
         st.l = good;
         acc.clear();
         rollbacks += 1;
+        st.nan_streak += 1;
+        if st.nan_streak >= o.cfg.train.max_nan_rollbacks() {
+            return Err(TrainError::CannotLearn {
+                iteration: it,
+                updates: st.nan_streak,
+                what,
+            });
+        }
         fields.push(("charts/nan_tensor", json!(what)));
+    } else {
+        st.nan_streak = 0;
     }
     let mut keys: Vec<_> = acc.into_iter().collect();
     keys.sort_by_key(|(k, _)| *k);
@@ -882,6 +914,25 @@ fn update_step(
         fields.push(("charts/log_std", json!(0.5 * (ls[0] + ls[1]))));
     }
     Ok(())
+}
+
+/// Fault injection for the tests of the NaN guard and `train.max_nan_rollbacks`
+/// (docs/RELIABILITY.md): `ACP_FAULT_NONFINITE=A-B` makes the updates of iterations `A..=B`
+/// non-finite (a NaN written into the updated actor); `A-` means from `A` on. A config in range
+/// cannot reliably diverge in a test's few iterations, and the guard must still be exercised.
+fn fault_nonfinite(it: u32) -> bool {
+    static RANGE: std::sync::OnceLock<Option<(u32, u32)>> = std::sync::OnceLock::new();
+    let r = RANGE.get_or_init(|| {
+        let v = std::env::var("ACP_FAULT_NONFINITE").ok()?;
+        let (a, b) = v.split_once('-')?;
+        let a = a.trim().parse().ok()?;
+        let b = match b.trim() {
+            "" => u32::MAX,
+            b => b.parse().ok()?,
+        };
+        Some((a, b))
+    });
+    r.is_some_and(|(a, b)| (a..=b).contains(&it))
 }
 
 /// Evaluates the deterministic actor, logs it, and keeps it as `best.safetensors` when it
@@ -1327,7 +1378,7 @@ fn resume_run(
         .map(|s| s.to_string())
         .collect();
     check_log(&lines, iter, o.pretrain).map_err(rerr)?;
-    eprintln!("resuming {} at iteration {iter}", o.out.display());
+    crate::note!("resuming {} at iteration {iter}", o.out.display());
     Ok((
         State {
             l,
@@ -1337,6 +1388,7 @@ fn resume_run(
             best,
             env_steps,
             penalty_scale,
+            nan_streak: 0,
         },
         lines,
     ))

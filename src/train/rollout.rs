@@ -130,13 +130,13 @@ impl Rollouts {
             }
             (TrainBackend::Gpu(ctx), None) => on_gpu(ctx)?,
             (TrainBackend::Auto(ctx), Some(why)) => {
-                eprintln!("note: found {}, but {why}", ctx.info.name);
+                crate::note!("note: found {}, but {why}", ctx.info.name);
                 (cpu(), TrainBackend::Cpu)
             }
             (TrainBackend::Auto(ctx), None) => match on_gpu(ctx) {
                 Ok(g) => g,
                 Err(e) => {
-                    eprintln!(
+                    crate::note!(
                         "note: found {}, but training on the cpu backend: {e}",
                         ctx.info.name
                     );

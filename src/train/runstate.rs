@@ -81,7 +81,9 @@ pub const CONFIG_HASH_LINE: &str = "# config_hash = ";
 /// `iterations` is not compared (a resume may go further). Empty when the file cannot be read
 /// or nothing differs but what the hash covers and the text does not show.
 pub fn config_differences(out: &Path, now: &str) -> Vec<String> {
-    let Ok(old) = std::fs::read_to_string(out.join("config.toml")) else {
+    let Ok(old) =
+        crate::bounded::read_to_string(&out.join("config.toml"), crate::bounded::RESULT_BYTES)
+    else {
         return Vec::new();
     };
     // `# algo = ppo, arch = transformer, ...` -> (key, value) pairs.
@@ -140,7 +142,9 @@ pub fn config_differences(out: &Path, now: &str) -> Vec<String> {
 /// start again. One whose config is another run's (or has no hash line) is refused, naming
 /// where it differs from `now` (this run's config text).
 pub fn started_here(out: &Path, hash: &str, now: &str) -> Result<bool, TrainError> {
-    let Ok(text) = std::fs::read_to_string(out.join("config.toml")) else {
+    let Ok(text) =
+        crate::bounded::read_to_string(&out.join("config.toml"), crate::bounded::RESULT_BYTES)
+    else {
         return Ok(true);
     };
     let recorded = text

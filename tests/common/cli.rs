@@ -46,6 +46,24 @@ pub fn ok(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).to_string()
 }
 
+/// `eval` of `policy` on ci-small (cpu backend) for `episodes` episodes into `out`.
+pub fn ci_eval(policy: &str, episodes: &str, out: &Path) -> Vec<String> {
+    let a = [
+        "eval",
+        "--config",
+        "configs/ci-small.toml",
+        "--backend",
+        "cpu",
+        "--policy",
+        policy,
+        "--episodes",
+        episodes,
+        "--out",
+        s(out),
+    ];
+    a.iter().map(|s| s.to_string()).collect()
+}
+
 /// Small and fast: ci-small (3 UAVs, 25 PoIs, 32 slots), 4 envs, few pre-training epochs, updates
 /// from the first iteration.
 pub const FAST: &[&str] = &[
