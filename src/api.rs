@@ -183,6 +183,11 @@ pub fn check_envs(flag: &'static str, envs: usize) -> Result<(), ApiError> {
     Ok(())
 }
 
+/// Checks the memory budget of a command ([`crate::budget`]) before it allocates anything.
+pub fn check_budget(cfg: &Config, job: crate::budget::Job) -> Result<(), ApiError> {
+    crate::budget::check(cfg, job).map_err(|e| ApiError::Config(e.into()))
+}
+
 /// The config of `path` (the defaults when `None`) with `key=value` overrides, validated.
 pub fn load_config(path: Option<&Path>, sets: &[String]) -> Result<Config, ApiError> {
     Ok(Config::load(path, sets)?)

@@ -19,6 +19,8 @@ pub enum ConfigError {
     SetSyntax { arg: String },
     #[error("--set `{args}`: {reason}")]
     Set { args: String, reason: String },
+    #[error(transparent)]
+    Budget(#[from] Box<crate::budget::BudgetError>),
 }
 
 fn key_err(key: &str, reason: impl Into<String>) -> ConfigError {
@@ -949,8 +951,16 @@ impl Config {
         if b.astar_depth == 0 || b.astar_depth > 4 {
             return Err(key_err("baseline.astar_depth", "must be in 1..=4"));
         }
-        if b.astar_budget == 0 {
-            return Err(key_err("baseline.astar_budget", "must be >= 1"));
+        // A search expands at most this many nodes a UAV a slot, each stepping one env per
+        // action: past these bounds one slot of A* takes hours.
+        if b.astar_budget == 0 || b.astar_budget > MAX_ASTAR_BUDGET {
+            return Err(key_err(
+                "baseline.astar_budget",
+                format!("must be in 1..={MAX_ASTAR_BUDGET}"),
+            ));
+        }
+        if b.astar_speeds.len() > 64 {
+            return Err(key_err("baseline.astar_speeds", "at most 64 speeds"));
         }
         let t = &self.train;
         if !(t.gamma > 0.0 && t.gamma <= 1.0) {
@@ -1099,7 +1109,17 @@ impl Config {
             ));
         }
         self.validate_sizes()?;
-        self.validate_derived()
+        self.validate_derived()?;
+        // What every command makes from the config alone (f-first's paths, A*'s search, one
+        // env); each command checks its own parts too (`crate::budget::Job`).
+        crate::budget::check(
+            self,
+            crate::budget::Job::Eval {
+                episodes: 1,
+                trajectory: false,
+            },
+        )?;
+        Ok(())
     }
 
     /// Counts and sizes against [`MAX_EPISODES`] and the machine's memory
@@ -1243,6 +1263,9 @@ pub const MAX_COEF: f32 = 1.0e6;
 /// times the action range [-1, 1]); outside it every update is non-finite or learns nothing.
 pub const INIT_LOG_STD_RANGE: std::ops::RangeInclusive<f32> = -10.0..=2.0;
 
+/// The most node expansions of A* a UAV and slot (`baseline.astar_budget`).
+pub const MAX_ASTAR_BUDGET: u32 = 1 << 16;
+
 /// The most episodes one evaluation or expert set may have.
 pub const MAX_EPISODES: usize = 1_000_000;
 
@@ -1250,9 +1273,10 @@ pub const MAX_EPISODES: usize = 1_000_000;
 pub const MAX_SIDE_M: f32 = 1.0e7;
 
 /// Bytes of memory a single buffer may take: the machine's total memory (Linux
-/// `/proc/meminfo`), else 1 TiB.
+/// `/proc/meminfo`), else 1 TiB. What a command allocates in all is checked against the smaller
+/// limit of [`crate::budget`] (`--max-memory`).
 pub fn memory_budget() -> u64 {
-    std::fs::read_to_string("/proc/meminfo")
+    crate::bounded::read_to_string(std::path::Path::new("/proc/meminfo"), 1 << 20)
         .ok()
         .and_then(|m| {
             m.lines()

@@ -8,6 +8,7 @@
 pub mod api;
 pub mod bench;
 pub mod bounded;
+pub mod budget;
 pub mod config;
 pub mod console;
 pub mod env;

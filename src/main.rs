@@ -71,6 +71,10 @@ struct ConfigArgs {
     /// cpu | gpu | auto (env ACP_BACKEND; auto = a hardware GPU if present, else cpu).
     #[arg(long, value_enum, env = "ACP_BACKEND", default_value = "auto")]
     backend: Backend,
+    /// Memory the command may take, e.g. 8G (default: 3/4 of the available memory); a config
+    /// whose estimate is larger is refused before anything is allocated.
+    #[arg(long, value_name = "BYTES", value_parser = acp_gpu::budget::parse_size)]
+    max_memory: Option<u64>,
 }
 
 #[derive(Subcommand)]
@@ -340,6 +344,9 @@ fn exit_code(e: &anyhow::Error) -> i32 {
 }
 
 fn load(c: &ConfigArgs) -> Result<Config> {
+    if let Some(m) = c.max_memory {
+        acp_gpu::budget::set_limit(m);
+    }
     Ok(acp_gpu::api::load_config(c.config.as_deref(), &c.sets)?)
 }
 

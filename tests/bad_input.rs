@@ -1,6 +1,7 @@
-//! Inputs that used to hang, panic, abort or write garbage (issue 11, cases 6, 9-11): each is
-//! now one error line and exit 2, in bounded time. Ends with a property test over config
-//! values: whatever a `--set` says, `eval` and `train` exit 0 or 2, never panic or hang.
+//! Inputs that used to hang, panic, abort or write garbage (issue 11, cases 6, 9-11; issue 39,
+//! families 1, 2 and 7): each is now one error line and exit 2, in bounded time. Ends with a
+//! property test over config values: whatever a `--set` says, `eval` (of any baseline) and
+//! `train` exit 0 or 2 under `--max-memory`, never panic, hang or take more memory than it.
 
 mod common;
 
@@ -224,7 +225,32 @@ fn key() -> impl Strategy<Value = &'static str> {
         "train.init_log_std",
         "train.batch_slots",
         "train.gamma",
+        // Issue 39: baseline discretisations and search budgets, learning rates, the stop.
+        "baseline.sweep_arc_step_m",
+        "baseline.astar_budget",
+        "baseline.astar_depth",
+        "baseline.astar_headings",
+        "baseline.cruise_speed",
+        "train.ppo_lr",
+        "train.critic_lr",
+        "train.noise_std",
+        "train.max_nan_rollbacks",
+        "train.replay_bytes",
+        "train.rollout_slots",
     ])
+}
+
+/// The memory limit the property tests run under, and what a process may take beyond it (the
+/// program itself: code, networks, the allocator's slack; not in the estimate).
+const MAX_MEMORY: u64 = 256 << 20;
+const OVERHEAD: u64 = 256 << 20;
+
+/// The largest peak resident set of any child of this test process so far (Linux: KiB).
+fn children_max_rss() -> u64 {
+    // SAFETY: getrusage fills the struct it is given.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    assert_eq!(unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) }, 0);
+    u.ru_maxrss as u64 * 1024
 }
 
 fn value() -> impl Strategy<Value = String> {
@@ -235,6 +261,7 @@ fn value() -> impl Strategy<Value = String> {
             "1",
             "2",
             "1e-40",
+            "1e-6",
             "3e38",
             "1e300",
             "nan",
@@ -256,7 +283,12 @@ proptest! {
     /// Any `--set KEY=VALUE` gives exit 0 or a one-line exit 2: never a panic, an abort or a
     /// hang, and never a NaN in the metrics written.
     #[test]
-    fn any_config_value_exits_0_or_2_without_panic(k in key(), v in value(), train in any::<bool>()) {
+    fn any_config_value_exits_0_or_2_without_panic(
+        k in key(),
+        v in value(),
+        train in any::<bool>(),
+        policy in prop::sample::select(vec!["acs-first", "f-first", "astar", "random"]),
+    ) {
         let out = tmp("prop");
         let set = format!("{k}={v}");
         let mut a: Vec<&str> = if train {
@@ -265,9 +297,10 @@ proptest! {
                  "--set", "train.expert_acs_episodes=1", "--set", "train.expert_ff_episodes=0"]
         } else {
             vec!["eval", "--backend", "cpu", "--config", "configs/ci-small.toml", "--policy",
-                 "acs-first", "--episodes", "1", "--no-trajectory"]
+                 policy, "--episodes", "1", "--no-trajectory"]
         };
-        a.extend_from_slice(&["--set", &set, "--out", s(&out)]);
+        let mm = MAX_MEMORY.to_string();
+        a.extend_from_slice(&["--max-memory", &mm, "--set", &set, "--out", s(&out)]);
         let o = run_bounded(&a, Duration::from_secs(120));
         let e = String::from_utf8_lossy(&o.stderr).to_string();
         prop_assert!(!e.contains("panicked"), "{set}: {e}");
@@ -278,6 +311,9 @@ proptest! {
             let m = std::fs::read_to_string(out.join("metrics.json")).unwrap();
             prop_assert!(!m.contains("null") && !m.contains("NaN"), "{set}: {m}");
         }
+        // Within the budget: the largest child so far (every child must stay under it).
+        let rss = children_max_rss();
+        prop_assert!(rss <= MAX_MEMORY + OVERHEAD, "{set}: a child peaked at {rss} B");
         let _ = std::fs::remove_dir_all(&out);
     }
 }
@@ -394,4 +430,61 @@ fn endless_input_files_are_refused_past_their_bound() {
         "larger than",
     );
     let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Issue 39, family 1: sizes that follow from the config or the command line are estimated
+/// and checked against `--max-memory` before anything is allocated; the error names the key.
+/// (A tiny f-first arc step used to allocate until the OOM killer came; the largest `--envs`
+/// validation took aborted; a huge step spun.)
+#[test]
+fn the_memory_budget_refuses_what_would_not_fit_naming_the_key() {
+    let out = tmp("budget");
+    let mut a = eval("f-first", "1", &out);
+    a.extend(["--set".into(), "baseline.sweep_arc_step_m=1e-6".into()]);
+    assert_user_error(
+        &run_bounded(&a, LIMIT),
+        "`baseline.sweep_arc_step_m` (f-first's sweep paths)",
+    );
+    let mut a = eval("acs-first", "64", &out);
+    a.extend(["--max-memory".into(), "64K".into()]);
+    assert_user_error(
+        &run_bounded(&a, LIMIT),
+        "the memory limit of 65536 B (--max-memory)",
+    );
+    assert!(!out.exists(), "a refused eval created its directory");
+    let mut t = vec![
+        "train",
+        "--iterations",
+        "1",
+        "--backend",
+        "cpu",
+        "--envs",
+        "16777216",
+    ];
+    t.extend_from_slice(&["--out", s(&out)]);
+    assert_user_error(
+        &run_bounded(&t, LIMIT),
+        "memory: the command needs an estimated",
+    );
+    assert_user_error(
+        &run_bounded(
+            &[
+                "eval",
+                "--policy",
+                "random",
+                "--max-memory",
+                "lots",
+                "--out",
+                s(&out),
+            ],
+            LIMIT,
+        ),
+        "--max-memory",
+    );
+    // A huge step is one arc: f-first runs, in bounded time.
+    let mut a = eval("f-first", "1", &out);
+    a.extend(["--set".into(), "baseline.sweep_arc_step_m=3e38".into()]);
+    let o = run_bounded(&a, LIMIT);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let _ = std::fs::remove_dir_all(&out);
 }

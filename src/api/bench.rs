@@ -37,6 +37,15 @@ pub fn bench(o: &BenchOptions) -> Result<BenchReport, ApiError> {
         return Err(ApiError::BenchSizes);
     }
     check_envs("--envs", envs)?;
+    let job = match o.what.as_str() {
+        "train" => crate::budget::Job::Train {
+            envs,
+            on_policy: algo.on_policy(),
+            pretrain: false,
+        },
+        _ => crate::budget::Job::Envs { envs },
+    };
+    super::check_budget(config, job)?;
     let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
     Ok(match (o.what.as_str(), ctx) {
         ("env", Some(c)) => BenchReport::EnvGpu(

@@ -38,6 +38,13 @@ pub fn eval(
     if o.episodes == 0 || o.episodes > MAX_EPISODES {
         return Err(ApiError::Episodes(o.episodes));
     }
+    super::check_budget(
+        config,
+        crate::budget::Job::Eval {
+            episodes: o.episodes,
+            trajectory: o.trajectory,
+        },
+    )?;
     let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
     let mut pol = policy::by_name(&o.policy, n, k).map_err(|e| ApiError::Policy(e.to_string()))?;
     let _lock = report::rundir::lock(out)?;

@@ -83,6 +83,14 @@ pub fn train(a: TrainArgs) -> Result<TrainReport, ApiError> {
         return Err(ApiError::Iterations);
     }
     check_envs("--envs", a.envs)?;
+    super::check_budget(
+        &a.cfg,
+        crate::budget::Job::Train {
+            envs: a.envs,
+            on_policy: algo.on_policy(),
+            pretrain: pretrain && a.init.is_none(),
+        },
+    )?;
     let backend = train_backend(a.backend, arch)?;
     let (out, resume) = match (a.resume, a.out) {
         // `--out` used to be ignored silently next to `--resume`.

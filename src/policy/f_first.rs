@@ -22,6 +22,29 @@ pub struct FFirst {
     cursor: Vec<(usize, i32)>,
 }
 
+/// The arcs of a sweep: radii `(a + 0.5) arc_step` for `a` in `0..arcs`, out to one half-step
+/// past the area's far corner. Counted in integers, so the loop ends whatever the step (an `r +=
+/// arc_step` in f32 stops growing once the step is below half an ulp of `r`, and spun).
+pub fn arcs(side: f32, arc_step: f32) -> u64 {
+    let r_max = side as f64 * std::f64::consts::SQRT_2;
+    // (a + 0.5) step <= r_max + 0.5 step  <=>  a <= r_max / step.
+    (r_max / arc_step as f64).floor().min(u64::MAX as f64 / 2.0) as u64 + 1
+}
+
+/// An upper bound on the waypoints of sector `i` of `n` ([`sector_path`]), computed without
+/// building them: the memory budget checks it before the paths are made.
+pub fn waypoints_bound(n: usize, side: f32, arc_step: f32) -> u64 {
+    let arcs = arcs(side, arc_step);
+    let r_max = side as f64 * std::f64::consts::SQRT_2;
+    // Each arc has at most ceil(r (pi / 2) / n / spacing) + 1 points, r at most r_max.
+    let per_arc =
+        (r_max * std::f64::consts::FRAC_PI_2 / n.max(1) as f64 / WAYPOINT_SPACING_M as f64)
+            .ceil()
+            .min(u64::MAX as f64 / 4.0) as u64
+            + 2;
+    arcs.saturating_mul(per_arc)
+}
+
 /// The sweep path of sector `i` of `n` over an area of side `side`.
 pub fn sector_path(i: usize, n: usize, side: f32, arc_step: f32) -> Vec<(f32, f32)> {
     let quarter = std::f32::consts::FRAC_PI_2;
@@ -29,10 +52,14 @@ pub fn sector_path(i: usize, n: usize, side: f32, arc_step: f32) -> Vec<(f32, f3
     let hi = quarter * (i + 1) as f32 / n as f32;
     let r_max = side * std::f32::consts::SQRT_2;
     let mut path = Vec::new();
-    let mut r = 0.5 * arc_step;
     let mut outward = true;
-    while r <= r_max + 0.5 * arc_step {
-        let steps = ((r * (hi - lo)) / WAYPOINT_SPACING_M).ceil().max(1.0) as usize;
+    for a in 0..arcs(side, arc_step) {
+        let r = (a as f32 + 0.5) * arc_step;
+        // Past the far corner no point of an arc lies in the area: its subdivision is bounded
+        // by the corner's (a huge step would otherwise ask for ~r / spacing points).
+        let steps = ((r.min(r_max) * (hi - lo)) / WAYPOINT_SPACING_M)
+            .ceil()
+            .max(1.0) as usize;
         for s in 0..=steps {
             let f = s as f32 / steps as f32;
             let th = if outward {
@@ -52,7 +79,6 @@ pub fn sector_path(i: usize, n: usize, side: f32, arc_step: f32) -> Vec<(f32, f3
             }
         }
         outward = !outward;
-        r += arc_step;
     }
     if path.is_empty() {
         path.push((0.0, 0.0));
