@@ -488,3 +488,56 @@ fn the_memory_budget_refuses_what_would_not_fit_naming_the_key() {
     assert!(o.status.success(), "{}", out_text(&o));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// Issue 39, family 4: a flipped bit anywhere in an actor's tensor data (an actor file used to
+/// be evaluated silently; only training checkpoints had a checksum), in the checksum itself, or
+/// a file without one, is refused by `eval` in one line; the shipped actors carry theirs.
+#[test]
+fn a_flipped_bit_in_an_actor_or_a_missing_checksum_is_refused() {
+    let d = tmp("flip");
+    std::fs::create_dir_all(&d).unwrap();
+    let good = std::fs::read("docs/checkpoints/trpo-trans-s0.safetensors").unwrap();
+    let n = u64::from_le_bytes(good[..8].try_into().unwrap()) as usize;
+    let data = 8 + n;
+    let bad = d.join("bad.safetensors");
+    let out = d.join("out");
+    for k in 0..12 {
+        let mut b = good.clone();
+        let at = data + (good.len() - data - 1) * k / 11;
+        b[at] ^= 1 << (k % 8);
+        std::fs::write(&bad, &b).unwrap();
+        assert_user_error(&run_bounded(&eval(s(&bad), "1", &out), LIMIT), "checksum");
+    }
+    // The digest itself changed (the header still valid JSON).
+    let header = std::str::from_utf8(&good[8..data]).unwrap();
+    let at = header.find("\"data_sha256\":\"").unwrap() + 15;
+    let mut b = good.clone();
+    b[8 + at] = if b[8 + at] == b'0' { b'1' } else { b'0' };
+    std::fs::write(&bad, &b).unwrap();
+    assert_user_error(&run_bounded(&eval(s(&bad), "1", &out), LIMIT), "checksum");
+    // No digest at all: as an older acp-gpu wrote it.
+    let mut v: serde_json::Value = serde_json::from_str(header).unwrap();
+    v["__metadata__"]
+        .as_object_mut()
+        .unwrap()
+        .remove("data_sha256");
+    let mut h = serde_json::to_vec(&v).unwrap();
+    while h.len() % 8 != 0 {
+        h.push(b' ');
+    }
+    let mut b = (h.len() as u64).to_le_bytes().to_vec();
+    b.extend_from_slice(&h);
+    b.extend_from_slice(&good[data..]);
+    std::fs::write(&bad, &b).unwrap();
+    assert_user_error(
+        &run_bounded(&eval(s(&bad), "1", &out), LIMIT),
+        "no `data_sha256` in its metadata",
+    );
+    assert!(!out.exists(), "a refused eval created its directory");
+    let o = run_bounded(
+        &eval("docs/checkpoints/trpo-trans-s0.safetensors", "1", &out),
+        LIMIT,
+    );
+    assert!(o.status.success(), "{}", out_text(&o));
+    let _ = std::fs::remove_dir_all(&d);
+}

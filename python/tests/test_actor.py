@@ -2,6 +2,8 @@
 padded slots hold random values and whose agent 0 has every entity masked)."""
 
 import importlib.util
+import json
+import struct
 
 import numpy as np
 import pytest
@@ -45,6 +47,37 @@ def test_bad_checkpoint(tmp_path):
     p.write_bytes(b"\x01")
     with pytest.raises(ValueError, match="not a safetensors file"):
         acp_gpu.NumpyActor(p)
+
+
+def test_a_flipped_byte_is_refused_and_add_checksum_vouches_for_an_old_file(cli, tmp_path):
+    # Issue 39: every reader checks the `data_sha256` of the tensors' data (docs/RELIABILITY.md).
+    out = tmp_path / "d"
+    cli("nn", "dump", "--out", str(out), "--backend", "cpu")
+    model = out / "model.safetensors"
+    good = model.read_bytes()
+    bad = tmp_path / "bad.safetensors"
+    raw = bytearray(good)
+    raw[-5] ^= 1
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="checksum"):
+        acp_gpu.read_safetensors(bad)
+    # A file without the key (as an older acp-gpu wrote it) is refused until one vouches for it.
+    (n,) = struct.unpack("<Q", good[:8])
+    header = json.loads(good[8 : 8 + n])
+    del header["__metadata__"]["data_sha256"]
+    text = json.dumps(header).encode()
+    text += b" " * (-len(text) % 8)
+    old = tmp_path / "old.safetensors"
+    old.write_bytes(struct.pack("<Q", len(text)) + text + good[8 + n :])
+    with pytest.raises(ValueError, match="no `data_sha256`"):
+        acp_gpu.read_safetensors(old)
+    assert cli("eval", "--backend", "cpu", "--policy", str(old), "--out", str(tmp_path / "e"), check=False).returncode == 2
+    acp_gpu.safetensors.add_checksum(old)
+    t_old, _ = acp_gpu.read_safetensors(old)
+    t, _ = acp_gpu.read_safetensors(model)
+    assert t_old.keys() == t.keys() and all(np.array_equal(t_old[k], t[k]) for k in t)
+    # The Rust reader takes the vouched-for file too.
+    cli("eval", "--backend", "cpu", "--policy", str(old), "--episodes", "1", "--out", str(tmp_path / "e"))
 
 
 @pytest.mark.skipif(importlib.util.find_spec("torch") is None, reason="torch is not installed (optional extra)")

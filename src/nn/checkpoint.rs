@@ -4,15 +4,22 @@
 //! config hash and step.
 //!
 //! Writes are atomic (temporary file in the same directory, fsync, rename), so a crash never
-//! leaves a half-written checkpoint under the final name. Loading checks names, shapes, dtypes
-//! and finiteness and reports the first problem as a [`CheckpointError`]; it never panics on a
-//! bad file.
+//! leaves a half-written checkpoint under the final name. Every file carries the SHA-256 of its
+//! data section (every tensor's bytes, as stored after the header) in the metadata key
+//! [`DATA_SHA256_KEY`] (a string, as the format requires: PyTorch and the `safetensors` package
+//! load the file as before). Loading checks it first, then names, shapes, dtypes and finiteness,
+//! and reports the first problem as a [`CheckpointError`]; it never panics on a bad file. A
+//! file without the key (written before acp-gpu 0.1's issue 39, or with its header damaged) is
+//! refused: docs/RELIABILITY.md says how to add it to a file one trusts.
 
 use super::{Net, NetConfig};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::Path;
+
+/// The metadata key holding the SHA-256 (64 lowercase hex digits) of the data section.
+pub const DATA_SHA256_KEY: &str = "data_sha256";
 
 /// Value of the `format` metadata key.
 pub const FORMAT: &str = "acp-gpu/nn/1";
@@ -45,6 +52,8 @@ pub enum CheckpointError {
         name: String,
         got: String,
     },
+    #[error("{path}: {reason}")]
+    Checksum { path: String, reason: String },
     #[error("{path}: tensor `{name}` holds a non-finite value at index {index}")]
     NonFinite {
         path: String,
@@ -141,7 +150,19 @@ pub fn write_tensors(
             .map_err(|e| werr(format!("tensor `{name}`: {e}")))?;
         views.push((name.clone(), view));
     }
-    let data = safetensors::serialize(views, metadata).map_err(|e| werr(e.to_string()))?;
+    // The data section does not depend on the metadata: serialise, digest it, then serialise
+    // again with the digest in the metadata.
+    let mut metadata = metadata.unwrap_or_default();
+    metadata.remove(DATA_SHA256_KEY);
+    let first = safetensors::serialize(views.clone(), Some(metadata.clone()))
+        .map_err(|e| werr(e.to_string()))?;
+    let (_, section) =
+        split_data(&first).ok_or_else(|| werr("serialised header is malformed".into()))?;
+    metadata.insert(
+        DATA_SHA256_KEY.into(),
+        crate::report::sha256::sha256_hex(section),
+    );
+    let data = safetensors::serialize(views, Some(metadata)).map_err(|e| werr(e.to_string()))?;
     let data = canonical_header(data).map_err(werr)?;
     let file_name = path
         .file_name()
@@ -159,6 +180,14 @@ pub fn write_tensors(
         let _ = std::fs::remove_file(&tmp);
         werr(e.to_string())
     })
+}
+
+/// The header length and the data section of a serialised safetensors file, or `None` when its
+/// header length runs past its end.
+fn split_data(file: &[u8]) -> Option<(u64, &[u8])> {
+    let n = u64::from_le_bytes(file.get(..8)?.try_into().ok()?);
+    let start = usize::try_from(n).ok()?.checked_add(8)?;
+    Some((n, file.get(start..)?))
 }
 
 /// `data` (a serialised safetensors file) with its JSON header's keys in sorted order, so the
@@ -210,7 +239,23 @@ pub fn read_tensors(path: &Path) -> Result<(TensorMap, HashMap<String, String>),
         reason: e.to_string(),
     };
     let (_, header) = SafeTensors::read_metadata(&bytes).map_err(format)?;
+    // The layout first (a truncated file is a format error), then the checksum of the data.
     let st = SafeTensors::deserialize(&bytes).map_err(format)?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    let sum = |reason: String| CheckpointError::Checksum {
+        path: ps.clone(),
+        reason,
+    };
+    let want = meta.get(DATA_SHA256_KEY).ok_or_else(|| {
+        sum(format!("no `{DATA_SHA256_KEY}` in its metadata: written by an older acp-gpu, or its header is damaged; docs/RELIABILITY.md says how to add it to a file you trust"))
+    })?;
+    let (_, section) =
+        split_data(&bytes).ok_or_else(|| sum("header length past the end".into()))?;
+    if crate::report::sha256::sha256_hex(section) != *want {
+        return Err(sum(format!(
+            "the tensor data do not match their checksum (`{DATA_SHA256_KEY}`): the file is corrupt or was edited"
+        )));
+    }
     let mut out = TensorMap::new();
     for (name, view) in st.tensors() {
         if view.dtype() != Dtype::F32 {
@@ -234,7 +279,7 @@ pub fn read_tensors(path: &Path) -> Result<(TensorMap, HashMap<String, String>),
         }
         out.insert(name, (view.shape().to_vec(), vals));
     }
-    Ok((out, header.metadata().clone().unwrap_or_default()))
+    Ok((out, meta))
 }
 
 /// Saves the parameters of one or more networks (distinct prefixes) with `meta`.
