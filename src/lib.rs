@@ -7,7 +7,10 @@
 
 pub mod api;
 pub mod bench;
+pub mod bounded;
+pub mod budget;
 pub mod config;
+pub mod console;
 pub mod env;
 pub mod eval;
 pub mod gpu;

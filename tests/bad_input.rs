@@ -1,6 +1,7 @@
-//! Inputs that used to hang, panic, abort or write garbage (issue 11, cases 6, 9-11): each is
-//! now one error line and exit 2, in bounded time. Ends with a property test over config
-//! values: whatever a `--set` says, `eval` and `train` exit 0 or 2, never panic or hang.
+//! Inputs that used to hang, panic, abort or write garbage (issue 11, cases 6, 9-11; issue 39,
+//! families 1, 2 and 7): each is now one error line and exit 2, in bounded time. Ends with a
+//! property test over config values: whatever a `--set` says, `eval` (of any baseline) and
+//! `train` exit 0 or 2 under `--max-memory`, never panic, hang or take more memory than it.
 
 mod common;
 
@@ -36,23 +37,7 @@ fn run_bounded<A: AsRef<std::ffi::OsStr> + std::fmt::Debug>(args: &[A], limit: D
 
 const LIMIT: Duration = Duration::from_secs(30);
 
-/// `eval` of `policy` on ci-small for `episodes` episodes into `out`.
-fn eval(policy: &str, episodes: &str, out: &Path) -> Vec<String> {
-    let a = [
-        "eval",
-        "--config",
-        "configs/ci-small.toml",
-        "--backend",
-        "cpu",
-        "--policy",
-        policy,
-        "--episodes",
-        episodes,
-        "--out",
-        s(out),
-    ];
-    a.iter().map(|s| s.to_string()).collect()
-}
+use common::cli::ci_eval as eval;
 
 #[test]
 fn huge_counts_sizes_and_derived_values_are_refused_naming_the_key() {
@@ -77,6 +62,14 @@ fn huge_counts_sizes_and_derived_values_are_refused_naming_the_key() {
         ("train.init_log_std=nan", "train.init_log_std"),
         ("train.init_log_std=inf", "train.init_log_std"),
         ("train.init_log_std=-inf", "train.init_log_std"),
+        // Issue 39, family 7: these ran "successfully", every update rolled back.
+        ("train.ppo_lr=1e30", "train.ppo_lr"),
+        ("train.init_log_std=1e30", "train.init_log_std"),
+        ("train.init_log_std=-1e30", "train.init_log_std"),
+        ("train.critic_lr=1e38", "train.critic_lr"),
+        ("train.grad_clip=1e38", "train.grad_clip"),
+        ("train.noise_std=1e30", "train.noise_std"),
+        ("train.max_nan_rollbacks=0", "train.max_nan_rollbacks"),
     ] {
         let mut a = vec!["train", "--iterations", "2", "--backend", "cpu"];
         a.extend_from_slice(FAST);
@@ -232,7 +225,32 @@ fn key() -> impl Strategy<Value = &'static str> {
         "train.init_log_std",
         "train.batch_slots",
         "train.gamma",
+        // Issue 39: baseline discretisations and search budgets, learning rates, the stop.
+        "baseline.sweep_arc_step_m",
+        "baseline.astar_budget",
+        "baseline.astar_depth",
+        "baseline.astar_headings",
+        "baseline.cruise_speed",
+        "train.ppo_lr",
+        "train.critic_lr",
+        "train.noise_std",
+        "train.max_nan_rollbacks",
+        "train.replay_bytes",
+        "train.rollout_slots",
     ])
+}
+
+/// The memory limit the property tests run under, and what a process may take beyond it (the
+/// program itself: code, networks, the allocator's slack; not in the estimate).
+const MAX_MEMORY: u64 = 256 << 20;
+const OVERHEAD: u64 = 256 << 20;
+
+/// The largest peak resident set of any child of this test process so far (Linux: KiB).
+fn children_max_rss() -> u64 {
+    // SAFETY: getrusage fills the struct it is given.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    assert_eq!(unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) }, 0);
+    u.ru_maxrss as u64 * 1024
 }
 
 fn value() -> impl Strategy<Value = String> {
@@ -243,6 +261,7 @@ fn value() -> impl Strategy<Value = String> {
             "1",
             "2",
             "1e-40",
+            "1e-6",
             "3e38",
             "1e300",
             "nan",
@@ -264,7 +283,12 @@ proptest! {
     /// Any `--set KEY=VALUE` gives exit 0 or a one-line exit 2: never a panic, an abort or a
     /// hang, and never a NaN in the metrics written.
     #[test]
-    fn any_config_value_exits_0_or_2_without_panic(k in key(), v in value(), train in any::<bool>()) {
+    fn any_config_value_exits_0_or_2_without_panic(
+        k in key(),
+        v in value(),
+        train in any::<bool>(),
+        policy in prop::sample::select(vec!["acs-first", "f-first", "astar", "random"]),
+    ) {
         let out = tmp("prop");
         let set = format!("{k}={v}");
         let mut a: Vec<&str> = if train {
@@ -273,9 +297,10 @@ proptest! {
                  "--set", "train.expert_acs_episodes=1", "--set", "train.expert_ff_episodes=0"]
         } else {
             vec!["eval", "--backend", "cpu", "--config", "configs/ci-small.toml", "--policy",
-                 "acs-first", "--episodes", "1", "--no-trajectory"]
+                 policy, "--episodes", "1", "--no-trajectory"]
         };
-        a.extend_from_slice(&["--set", &set, "--out", s(&out)]);
+        let mm = MAX_MEMORY.to_string();
+        a.extend_from_slice(&["--max-memory", &mm, "--set", &set, "--out", s(&out)]);
         let o = run_bounded(&a, Duration::from_secs(120));
         let e = String::from_utf8_lossy(&o.stderr).to_string();
         prop_assert!(!e.contains("panicked"), "{set}: {e}");
@@ -286,6 +311,9 @@ proptest! {
             let m = std::fs::read_to_string(out.join("metrics.json")).unwrap();
             prop_assert!(!m.contains("null") && !m.contains("NaN"), "{set}: {m}");
         }
+        // Within the budget: the largest child so far (every child must stay under it).
+        let rss = children_max_rss();
+        prop_assert!(rss <= MAX_MEMORY + OVERHEAD, "{set}: a child peaked at {rss} B");
         let _ = std::fs::remove_dir_all(&out);
     }
 }
@@ -353,4 +381,163 @@ proptest! {
         }
         let _ = std::fs::remove_dir_all(&d);
     }
+}
+
+/// Issue 39, family 2: an endless input (`/dev/zero`) as a config, a sweep file, a log, a
+/// results table, an eval's metrics or trajectory, or an actor is an error past the bound of
+/// its kind, in bounded time, not a hang or an aborted allocation.
+#[cfg(target_os = "linux")]
+#[test]
+fn endless_input_files_are_refused_past_their_bound() {
+    let z = "/dev/zero";
+    let d = tmp("zero");
+    std::fs::create_dir_all(&d).unwrap();
+    let svg = d.join("f.svg");
+    let out = d.join("out");
+    let mut e = eval("random", "1", &out);
+    e[2] = z.into();
+    assert_user_error(&run_bounded(&e, LIMIT), "larger than");
+    assert_user_error(
+        &run_bounded(&["sweep", z, "--out", s(&out), "--list"], LIMIT),
+        "larger than",
+    );
+    assert_user_error(
+        &run_bounded(&["plot", z, "--out", s(&svg)], LIMIT),
+        "longer than",
+    );
+    let actor = d.join("zero.safetensors");
+    std::os::unix::fs::symlink(z, &actor).unwrap();
+    assert_user_error(
+        &run_bounded(&eval(s(&actor), "1", &out), LIMIT),
+        "larger than",
+    );
+    // An eval directory whose files are endless.
+    let run = d.join("run");
+    let o = run_bounded(&eval("random", "1", &run), LIMIT);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let traj = run.join("trajectory.jsonl");
+    std::fs::remove_file(&traj).unwrap();
+    std::os::unix::fs::symlink(z, &traj).unwrap();
+    assert_user_error(
+        &run_bounded(&["render", s(&run), "--out", s(&svg)], LIMIT),
+        "longer than",
+    );
+    let metrics = run.join("metrics.json");
+    std::fs::remove_file(&metrics).unwrap();
+    std::os::unix::fs::symlink(z, &metrics).unwrap();
+    assert_user_error(
+        &run_bounded(&["render", s(&run), "--out", s(&svg)], LIMIT),
+        "larger than",
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Issue 39, family 1: sizes that follow from the config or the command line are estimated
+/// and checked against `--max-memory` before anything is allocated; the error names the key.
+/// (A tiny f-first arc step used to allocate until the OOM killer came; the largest `--envs`
+/// validation took aborted; a huge step spun.)
+#[test]
+fn the_memory_budget_refuses_what_would_not_fit_naming_the_key() {
+    let out = tmp("budget");
+    let mut a = eval("f-first", "1", &out);
+    a.extend(["--set".into(), "baseline.sweep_arc_step_m=1e-6".into()]);
+    assert_user_error(
+        &run_bounded(&a, LIMIT),
+        "`baseline.sweep_arc_step_m` (f-first's sweep paths)",
+    );
+    let mut a = eval("acs-first", "64", &out);
+    a.extend(["--max-memory".into(), "64K".into()]);
+    assert_user_error(
+        &run_bounded(&a, LIMIT),
+        "the memory limit of 65536 B (--max-memory)",
+    );
+    assert!(!out.exists(), "a refused eval created its directory");
+    let mut t = vec![
+        "train",
+        "--iterations",
+        "1",
+        "--backend",
+        "cpu",
+        "--envs",
+        "16777216",
+    ];
+    t.extend_from_slice(&["--out", s(&out)]);
+    assert_user_error(
+        &run_bounded(&t, LIMIT),
+        "memory: the command needs an estimated",
+    );
+    assert_user_error(
+        &run_bounded(
+            &[
+                "eval",
+                "--policy",
+                "random",
+                "--max-memory",
+                "lots",
+                "--out",
+                s(&out),
+            ],
+            LIMIT,
+        ),
+        "--max-memory",
+    );
+    // A huge step is one arc: f-first runs, in bounded time.
+    let mut a = eval("f-first", "1", &out);
+    a.extend(["--set".into(), "baseline.sweep_arc_step_m=3e38".into()]);
+    let o = run_bounded(&a, LIMIT);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Issue 39, family 4: a flipped bit anywhere in an actor's tensor data (an actor file used to
+/// be evaluated silently; only training checkpoints had a checksum), in the checksum itself, or
+/// a file without one, is refused by `eval` in one line; the shipped actors carry theirs.
+#[test]
+fn a_flipped_bit_in_an_actor_or_a_missing_checksum_is_refused() {
+    let d = tmp("flip");
+    std::fs::create_dir_all(&d).unwrap();
+    let good = std::fs::read("docs/checkpoints/trpo-trans-s0.safetensors").unwrap();
+    let n = u64::from_le_bytes(good[..8].try_into().unwrap()) as usize;
+    let data = 8 + n;
+    let bad = d.join("bad.safetensors");
+    let out = d.join("out");
+    for k in 0..12 {
+        let mut b = good.clone();
+        let at = data + (good.len() - data - 1) * k / 11;
+        b[at] ^= 1 << (k % 8);
+        std::fs::write(&bad, &b).unwrap();
+        assert_user_error(&run_bounded(&eval(s(&bad), "1", &out), LIMIT), "checksum");
+    }
+    // The digest itself changed (the header still valid JSON).
+    let header = std::str::from_utf8(&good[8..data]).unwrap();
+    let at = header.find("\"data_sha256\":\"").unwrap() + 15;
+    let mut b = good.clone();
+    b[8 + at] = if b[8 + at] == b'0' { b'1' } else { b'0' };
+    std::fs::write(&bad, &b).unwrap();
+    assert_user_error(&run_bounded(&eval(s(&bad), "1", &out), LIMIT), "checksum");
+    // No digest at all: as an older acp-gpu wrote it.
+    let mut v: serde_json::Value = serde_json::from_str(header).unwrap();
+    v["__metadata__"]
+        .as_object_mut()
+        .unwrap()
+        .remove("data_sha256");
+    let mut h = serde_json::to_vec(&v).unwrap();
+    while h.len() % 8 != 0 {
+        h.push(b' ');
+    }
+    let mut b = (h.len() as u64).to_le_bytes().to_vec();
+    b.extend_from_slice(&h);
+    b.extend_from_slice(&good[data..]);
+    std::fs::write(&bad, &b).unwrap();
+    assert_user_error(
+        &run_bounded(&eval(s(&bad), "1", &out), LIMIT),
+        "no `data_sha256` in its metadata",
+    );
+    assert!(!out.exists(), "a refused eval created its directory");
+    let o = run_bounded(
+        &eval("docs/checkpoints/trpo-trans-s0.safetensors", "1", &out),
+        LIMIT,
+    );
+    assert!(o.status.success(), "{}", out_text(&o));
+    let _ = std::fs::remove_dir_all(&d);
 }

@@ -43,6 +43,13 @@ pub fn eval(
     if o.episodes == 0 || o.episodes > MAX_EPISODES {
         return Err(ApiError::Episodes(o.episodes));
     }
+    super::check_budget(
+        config,
+        crate::budget::Job::Eval {
+            episodes: o.episodes,
+            trajectory: o.trajectory,
+        },
+    )?;
     let (n, k) = (config.env.num_uavs as usize, config.env.num_pois as usize);
     let (mut pol, margin) = policy::by_name_safe(&o.policy, n, k, o.safety)
         .map_err(|e| ApiError::Policy(e.to_string()))?;
