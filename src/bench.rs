@@ -111,6 +111,57 @@ pub struct TrainBench {
     pub update_readbacks_per_update: Option<f64>,
     pub update_uploads_per_update: Option<f64>,
     pub update_upload_bytes_per_update: Option<f64>,
+    /// Where the loop's wall time went ([`crate::train::profile`]), in report order, then
+    /// `other` (the loop's time outside every phase).
+    pub phases: Vec<PhaseTime>,
+}
+
+/// One phase of `bench train`'s breakdown.
+#[derive(Debug, Clone, Serialize)]
+pub struct PhaseTime {
+    pub phase: &'static str,
+    pub seconds: f64,
+    /// Milliseconds per iteration.
+    pub ms_per_iteration: f64,
+    /// Share of the loop's wall time.
+    pub share: f64,
+}
+
+impl TrainBench {
+    /// The summary line and the phase breakdown as a table, for a terminal.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "train {} ({}, {}): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents \
+             ({} iterations in {:.2} s); learner on {}: {:.2} updates/s, {:.0} agents/s\n",
+            self.backend,
+            self.adapter,
+            self.algo,
+            self.envs,
+            self.env_steps_per_s,
+            self.updates_per_s,
+            self.agents_per_update,
+            self.iterations,
+            self.seconds,
+            self.update_device,
+            self.learner_updates_per_s,
+            self.learner_agents_per_s
+        );
+        s.push_str(&format!(
+            "{:<18} {:>10} {:>12} {:>7}\n",
+            "phase", "seconds", "ms / iter", "share"
+        ));
+        for p in &self.phases {
+            s.push_str(&format!(
+                "{:<18} {:>10.3} {:>12.1} {:>6.1}%\n",
+                p.phase,
+                p.seconds,
+                p.ms_per_iteration,
+                100.0 * p.share
+            ));
+        }
+        s.pop();
+        s
+    }
 }
 
 /// Agents in one gradient update: a replay batch (`batch_slots * N`) off-policy, a PPO minibatch
@@ -156,12 +207,27 @@ pub fn bench_train(
         backend: backend.clone(),
         init: None,
     };
+    crate::train::profile::reset();
     let r = crate::train::train(&opts);
+    let spent = crate::train::profile::snapshot();
     let _ = std::fs::remove_dir_all(&dir);
     let s = r?;
     let secs = s.loop_seconds.max(1e-9);
     let ups = s.loop_updates.max(1) as f64;
     let lups = s.loop_updates as f64 / s.update_seconds.max(1e-9);
+    let it = f64::from(iterations.max(1));
+    let phase = |name, seconds: f64| PhaseTime {
+        phase: name,
+        seconds,
+        ms_per_iteration: 1e3 * seconds / it,
+        share: seconds / secs,
+    };
+    let mut phases: Vec<PhaseTime> = crate::train::profile::Phase::ALL
+        .iter()
+        .zip(spent)
+        .map(|(p, t)| phase(p.name(), t))
+        .collect();
+    phases.push(phase("other", (secs - spent.iter().sum::<f64>()).max(0.0)));
     let adapter = match backend {
         crate::train::TrainBackend::Cpu => {
             format!("{} CPU threads (rayon)", rayon::current_num_threads())
@@ -197,5 +263,6 @@ pub fn bench_train(
         update_readbacks_per_update: s.update_transfers.map(|t| t.readbacks as f64 / ups),
         update_uploads_per_update: s.update_transfers.map(|t| t.uploads as f64 / ups),
         update_upload_bytes_per_update: s.update_transfers.map(|t| t.upload_bytes as f64 / ups),
+        phases,
     })
 }

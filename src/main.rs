@@ -70,7 +70,7 @@ enum Cmd {
     Sweep(SweepCmd),
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
-        /// env | nn | train (train: --steps / train.rollout_slots iterations of --algo (default ddpg); with --backend gpu the rollouts run on the device)
+        /// env | nn | train (train: --steps / train.rollout_slots iterations of --algo (default ppo, as `train`), a table of where the time goes; with --backend gpu the rollouts run on the device)
         what: String,
         #[command(flatten)]
         cfg: ConfigArgs,
@@ -80,7 +80,7 @@ enum Cmd {
         #[arg(long, default_value_t = 256)]
         steps: usize,
         /// `bench train`: the algorithm (ddpg | td3 | sac | trpo | ppo).
-        #[arg(long, default_value = "ddpg")]
+        #[arg(long, default_value = "ppo")]
         algo: String,
         #[arg(long)]
         json: bool,
@@ -568,11 +568,7 @@ fn bench(o: api::BenchOptions, json: bool) -> Result<()> {
             "env cpu: {} envs x {} UAVs x {} PoIs: {:.0} env-steps/s, {:.3e} links/s ({} steps in {:.3} s)",
             r.envs, r.uavs, r.pois, r.env_steps_per_s, r.links_per_s, r.steps, r.seconds
         ),
-        B::Train(r) => format!(
-            "train {} ({}, {}): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s; rollouts {:.1}% of the time); learner on {}: {:.2} updates/s, {:.0} agents/s",
-            r.backend, r.adapter, r.algo, r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds, 100.0 * r.rollout_share,
-            r.update_device, r.learner_updates_per_s, r.learner_agents_per_s
-        ),
+        B::Train(r) => r.table(),
     };
     println!("{line}");
     Ok(())

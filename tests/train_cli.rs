@@ -632,7 +632,60 @@ fn bench_train_prints_json() {
             v["learner_updates_per_s"].as_f64().unwrap() >= v["updates_per_s"].as_f64().unwrap()
         );
         assert!(v["update_readbacks_per_update"].is_null(), "{v}");
+        // The breakdown: every phase, then `other`, within the loop's wall time; the learner's
+        // passes and the rollout's env step took time.
+        let phases = v["phases"].as_array().unwrap();
+        let names: Vec<&str> = phases
+            .iter()
+            .map(|p| p["phase"].as_str().unwrap())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "rollout_env",
+                "rollout_actor",
+                "learner_forward",
+                "learner_backward",
+                "optimiser",
+                "advantage",
+                "minibatch",
+                "evaluation",
+                "io",
+                "other"
+            ]
+        );
+        let secs = |name: &str| {
+            phases[names.iter().position(|n| *n == name).unwrap()]["seconds"]
+                .as_f64()
+                .unwrap()
+        };
+        for name in [
+            "rollout_env",
+            "learner_forward",
+            "learner_backward",
+            "optimiser",
+        ] {
+            assert!(secs(name) > 0.0, "{name}: {v}");
+        }
+        let total: f64 = phases.iter().map(|p| p["share"].as_f64().unwrap()).sum();
+        assert!(total <= 1.0 + 1e-9, "shares sum to {total}: {v}");
     }
+    // `bench train` runs `train`'s default algorithm, PPO, and prints the table without --json.
+    let o = run(&[
+        "bench",
+        "train",
+        "--backend",
+        "cpu",
+        "--config",
+        "configs/ci-small.toml",
+        "--envs",
+        "4",
+        "--steps",
+        "16",
+    ]);
+    let text = ok(&o);
+    assert!(text.contains(", ppo)"), "{text}");
+    assert!(text.contains("learner_backward"), "{text}");
     let o = run(&["bench", "train", "--algo", "a2c", "--envs", "4"]);
     assert_eq!(o.status.code(), Some(2));
 }

@@ -329,14 +329,14 @@ fn bench_train_backend_gpu_reports_env_steps() {
     if common::gpu("bench_train_backend_gpu_reports_env_steps").is_none() {
         return;
     }
-    let v = bench_train_gpu(&[]);
+    let v = bench_train_gpu(&["--algo", "ddpg"]);
     assert_eq!(v["bench"], "train");
     assert_eq!(v["backend"], "gpu");
     assert_eq!(v["iterations"], 2);
     assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert!(v["rollout_share"].as_f64().unwrap() > 0.0, "{v}");
-    // The learner on the device, reported apart from the rollouts (DDPG, the bench's default
-    // algorithm: the fused update, exactly one readback per update).
+    // The learner on the device, reported apart from the rollouts (DDPG: the fused update,
+    // exactly one readback per update).
     assert_eq!(v["algo"], "ddpg", "{v}");
     assert_eq!(v["update_device"], "gpu", "{v}");
     assert!(v["learner_updates_per_s"].as_f64().unwrap() > 0.0, "{v}");

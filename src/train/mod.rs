@@ -18,6 +18,7 @@ pub mod normalize;
 pub mod onpolicy;
 pub mod ppo;
 pub mod pretrain;
+pub mod profile;
 pub mod replay;
 pub mod rng;
 pub mod rollout;
@@ -892,6 +893,7 @@ fn evaluate_step(
     hash: &str,
     fields: &mut Vec<(&str, Value)>,
 ) -> Result<report::MeanMetrics, TrainError> {
+    let _p = profile::span(profile::Phase::Evaluation);
     let ev = evaluate(&st.l, &o.cfg)?;
     let m = mean_metrics(&ev);
     let pick = pick_of(&o.cfg.train, &m);
@@ -943,6 +945,7 @@ fn line(fields: &[(&str, Value)]) -> String {
 }
 
 fn write_log(path: &Path, lines: &[String]) -> Result<(), TrainError> {
+    let _p = profile::span(profile::Phase::Io);
     let mut s = lines.join("\n");
     if !s.is_empty() {
         s.push('\n');
@@ -998,6 +1001,7 @@ fn save_actor(l: &Learner, path: &Path, hash: &str, step: u64) -> Result<(), Tra
 /// Writes `checkpoints/iter-NNNNNN.safetensors` (every network, target and Adam moment, plus the
 /// trainer state in the header) and `checkpoints/replay-NNNNNN.bin`; older ones are removed.
 fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Result<(), TrainError> {
+    let _p = profile::span(profile::Phase::Io);
     let name = format!("iter-{:06}", st.iter);
     st.replay
         .save(&dir.join(format!("replay-{:06}.bin", st.iter)))?;

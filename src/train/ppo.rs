@@ -27,6 +27,7 @@
 
 use super::agent::{bad_grad_tensor, Learner};
 use super::onpolicy::{center_per_slot, gae, mean_var, normalized, OnPolicyRollout};
+use super::profile::{span, Phase};
 use super::replay::Replay;
 use super::rng::SplitMix64;
 use super::UpdateError;
@@ -305,6 +306,7 @@ pub fn update(
     progress: f64,
     train_actor: bool,
 ) -> Result<super::Losses, UpdateError> {
+    let adv_span = span(Phase::Advantage);
     let OnPolicyRollout {
         mut obs,
         mut obs_last,
@@ -326,6 +328,8 @@ pub fn update(
     if central {
         obs_last = obs_last.globalized();
     }
+    drop(adv_span);
+    let fwd_span = span(Phase::LearnerForward);
     if fused_fits(l, recs) {
         // One submission and one readback for the three passes (`FusedPpo::rollout_values`).
         let gobs = central.then(|| obs.globalized());
@@ -358,6 +362,8 @@ pub fn update(
         l.critic.forward(&obs, None, &mut vn_old)?;
         l.critic.forward(&obs_last, None, &mut vn_last)?;
     }
+    drop(fwd_span);
+    let adv_span = span(Phase::Advantage);
     let logp_old: Vec<f32> = (0..recs * n)
         .map(|a| log_prob(&act[2 * a..2 * a + 2], &mu_old[2 * a..2 * a + 2], ls_old))
         .collect();
@@ -384,6 +390,7 @@ pub fn update(
         center_per_slot(&mut adv, envs, n);
     }
     let adv_n = normalized(&adv);
+    drop(adv_span);
 
     // ---- learning-rate annealing ----
     let frac = if t.ppo_anneal_lr {
@@ -414,6 +421,7 @@ pub fn update(
         }
         let (mut ep_kl, mut ep_nb) = (0f64, 0f64);
         for chunk in order.chunks(mb) {
+            let mb_span = span(Phase::Minibatch);
             if mobs.envs != chunk.len() {
                 mobs = ObsBatch::new(chunk.len(), n, k);
             }
@@ -435,7 +443,11 @@ pub fn update(
             };
             let (mut pg, mut kl, mut cf) = (0f64, 0f64, 0f64);
             let mut vsq = vec![0f32; chunk.len() * n];
+            drop(mb_span);
             if fused {
+                // The device's forward and backward passes in one submission: counted as
+                // backward.
+                let bwd_span = span(Phase::LearnerBackward);
                 // -- both networks' passes in one submission and one readback --
                 let dev = l
                     .fused_ppo
@@ -464,19 +476,24 @@ pub fn update(
                     .lock()
                     .minibatch(&x, &mut l.actor.grads, &mut l.critic.grads)
                     .map_err(device_err)?;
+                drop(bwd_span);
                 if train_actor {
                     let (spg, skl, scf, mut dls) = surrogate_sums(&o.surrogate);
                     (pg, kl, cf) = (spg, skl, scf);
                     for v in &mut dls {
                         *v -= t.ppo_ent_coef;
                     }
+                    let _p = span(Phase::Optimiser);
                     actor_step(l, &ls_range, dls)?;
                 }
                 vsq = o.value_sq;
             } else {
                 // -- policy: clipped surrogate + entropy bonus (after the value warm-up) --
                 if train_actor {
+                    let fwd_span = span(Phase::LearnerForward);
                     l.actor.forward(&mobs, None, &mut mu)?;
+                    drop(fwd_span);
+                    let bwd_span = span(Phase::LearnerBackward);
                     let mut d = vec![0f32; mu.len()];
                     let mut stats = vec![0f32; SURROGATE_STATS * chunk.len() * n];
                     surrogate_grads(
@@ -494,10 +511,15 @@ pub fn update(
                         *v -= t.ppo_ent_coef;
                     }
                     l.actor.backward(&mobs, None, &d, None)?;
+                    drop(bwd_span);
+                    let _p = span(Phase::Optimiser);
                     actor_step(l, &ls_range, dls)?;
                 }
                 // -- value: (clipped) squared error on normalised returns --
+                let fwd_span = span(Phase::LearnerForward);
                 l.critic.forward(vobs, None, &mut vout)?;
+                drop(fwd_span);
+                let _p = span(Phase::LearnerBackward);
                 let mut dv = vec![0f32; vout.len()];
                 value_grads(
                     &vout,
@@ -509,7 +531,9 @@ pub fn update(
                 );
                 l.critic.backward(vobs, None, &dv, None)?;
             }
+            let opt_span = span(Phase::Optimiser);
             critic_step(l)?;
+            drop(opt_span);
             let vl: f64 = vsq.iter().fold(0f64, |acc, &e| acc + 0.5 * e as f64);
             l.updates += 1;
             let bf = b as f64;

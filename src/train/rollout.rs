@@ -14,6 +14,7 @@
 
 use super::agent::Learner;
 use super::gpu_rollout::GpuRollout;
+use super::profile::{span, Phase};
 use super::replay::Replay;
 use super::rng::SplitMix64;
 use super::TrainError;
@@ -207,9 +208,14 @@ impl Rollouts {
                     if warm {
                         warmup_actions(rng, actions);
                     } else {
-                        env.observe(obs);
+                        {
+                            let _p = span(Phase::RolloutEnv);
+                            env.observe(obs);
+                        }
+                        let _p = span(Phase::RolloutActor);
                         l.explore(obs, noise_std, rng, mean, actions)?;
                     }
+                    let _p = span(Phase::RolloutEnv);
                     let base = replay.begin_slot(env);
                     env.step(actions);
                     replay.end_slot(env, base, actions);
@@ -217,6 +223,8 @@ impl Rollouts {
                 }
             }
             Inner::Gpu { r, noise } => {
+                // The device plays env and actor together: all of it counts as the env's.
+                let _p = span(Phase::RolloutEnv);
                 let a = self.envs * self.n * 2;
                 if warm {
                     warmup_actions(rng, noise);
