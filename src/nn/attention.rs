@@ -48,10 +48,87 @@ fn valid<T: Real>(m: T) -> bool {
     m > T::from_f64(0.5)
 }
 
+/// Whether any slot of `mask` is valid (the attention has an output).
+#[inline(always)]
+pub fn any_valid<T: Real>(mask: &[T]) -> bool {
+    mask.iter().any(|&m| valid(m))
+}
+
+/// Lanes of the reductions over entity slots: sums and maxima are kept in `LANES` partial
+/// results (slot `j` in lane `j % LANES`) and folded in lane order at the end, so that the loops
+/// vectorise and the result does not depend on anything but the data.
+const LANES: usize = 8;
+
+#[inline(always)]
+fn fold_sum<T: Real>(l: &[T; LANES]) -> T {
+    let mut s = T::ZERO;
+    for &v in l {
+        s += v;
+    }
+    s
+}
+
+/// `max_j x_j` in lanes.
+#[inline(always)]
+fn lane_max<T: Real>(x: &[T], init: T) -> T {
+    let mut m = [init; LANES];
+    let mut it = x.chunks_exact(LANES);
+    for c in &mut it {
+        for (ml, &v) in m.iter_mut().zip(c) {
+            *ml = if v > *ml { v } else { *ml };
+        }
+    }
+    for (ml, &v) in m.iter_mut().zip(it.remainder()) {
+        *ml = if v > *ml { v } else { *ml };
+    }
+    m.iter().fold(init, |acc, &v| if v > acc { v } else { acc })
+}
+
+/// `sum_j x_j` in lanes.
+#[inline(always)]
+fn lane_sum<T: Real>(x: &[T]) -> T {
+    let mut s = [T::ZERO; LANES];
+    let mut it = x.chunks_exact(LANES);
+    for c in &mut it {
+        for (sl, &v) in s.iter_mut().zip(c) {
+            *sl += v;
+        }
+    }
+    for (sl, &v) in s.iter_mut().zip(it.remainder()) {
+        *sl += v;
+    }
+    fold_sum(&s)
+}
+
+/// `sum_j x_j y_j` in lanes.
+#[inline(always)]
+fn lane_dot<T: Real>(x: &[T], y: &[T]) -> T {
+    let mut s = [T::ZERO; LANES];
+    let (mut ix, mut iy) = (x.chunks_exact(LANES), y.chunks_exact(LANES));
+    for (cx, cy) in (&mut ix).zip(&mut iy) {
+        for ((sl, &a), &b) in s.iter_mut().zip(cx).zip(cy) {
+            *sl += a * b;
+        }
+    }
+    for ((sl, &a), &b) in s.iter_mut().zip(ix.remainder()).zip(iy.remainder()) {
+        *sl += a * b;
+    }
+    fold_sum(&s)
+}
+
+/// The entity slots of one agent, transposed (`[d_e, n]`: feature `f` of slot `j` at
+/// `f * n + j`), so that the loops over slots read contiguous memory.
+#[inline(always)]
+fn feature_rows<T, const DE: usize>(ent_t: &[T], n: usize) -> [&[T]; DE] {
+    std::array::from_fn(|f| &ent_t[f * n..(f + 1) * n])
+}
+
 impl Attention {
-    /// Forward of one agent: `att = W_o concat_h(o_h) + b_o`, or 0 with no valid entity.
-    /// `ent` is `[n, d_e]`, `mask` `[n]`, `idx` scratch of at least `n`. Returns whether any
-    /// entity was valid.
+    /// Forward of one agent up to the concatenated head outputs `o = concat_h(o_h)` (in the
+    /// cache; the caller applies `W_o` to a batch of them, [`super::gemm::linear_rows`]; with no
+    /// valid entity everything is 0 and the caller's output must be 0 too). `ent_t` is the
+    /// agent's entities transposed, `[d_e, n]` ([`transpose_entities`]), `mask` `[n]`. Returns
+    /// whether any entity was valid.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     pub fn forward<T: Real>(
@@ -59,26 +136,25 @@ impl Attention {
         p: &[T],
         pt: &[T],
         q: &[T],
-        ent: &[T],
+        ent_t: &[T],
         mask: &[T],
-        att: &mut [T],
         c: AttnCache<'_, T>,
-        idx: &mut [u32],
     ) -> bool {
         // Entity widths are the observation's (5 for UAVs, 7 with their actions in a Q
         // critic that reads them, 4 for PoIs): fixed-size inner loops unroll completely.
         match self.d_e {
-            4 => self.forward_impl::<T, 4>(p, pt, q, ent, mask, att, c, idx),
-            7 => self.forward_impl::<T, 7>(p, pt, q, ent, mask, att, c, idx),
+            4 => self.forward_impl::<T, 4>(p, pt, q, ent_t, mask, c),
+            7 => self.forward_impl::<T, 7>(p, pt, q, ent_t, mask, c),
             _ => {
                 debug_assert_eq!(self.d_e, 5);
-                self.forward_impl::<T, 5>(p, pt, q, ent, mask, att, c, idx)
+                self.forward_impl::<T, 5>(p, pt, q, ent_t, mask, c)
             }
         }
     }
 
-    /// Backward of one agent: from `datt` (gradient of the attention output) accumulates the
-    /// parameter gradients into the transposed gradient vector `gt` and `dq += d att / d q`.
+    /// Backward of one agent from `dout`, the gradient of the head outputs `o` (the caller
+    /// back-propagates `W_o` for the batch): accumulates the gradients of `W_k`, `W_v`, `b_v` into
+    /// the transposed gradient vector `gt` and `dq += d att / d q`. Nothing with no valid entity.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     pub fn backward<T: Real>(
@@ -86,19 +162,18 @@ impl Attention {
         p: &[T],
         pt: &[T],
         q: &[T],
-        ent: &[T],
+        ent_t: &[T],
         mask: &[T],
-        datt: &[T],
-        cache: (&[T], &[T], &[T]),
+        dout: &[T],
+        cache: (&[T], &[T]),
         gt: &mut [T],
         dq: &mut [T],
         scratch: &mut [T],
-        idx: &mut [u32],
     ) {
         match self.d_e {
-            4 => self.backward_impl::<T, 4>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx),
-            7 => self.backward_impl::<T, 7>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx),
-            _ => self.backward_impl::<T, 5>(p, pt, q, ent, mask, datt, cache, gt, dq, scratch, idx),
+            4 => self.backward_impl::<T, 4>(p, pt, q, ent_t, mask, dout, cache, gt, dq, scratch),
+            7 => self.backward_impl::<T, 7>(p, pt, q, ent_t, mask, dout, cache, gt, dq, scratch),
+            _ => self.backward_impl::<T, 5>(p, pt, q, ent_t, mask, dout, cache, gt, dq, scratch),
         }
     }
 
@@ -109,24 +184,20 @@ impl Attention {
         p: &[T],
         pt: &[T],
         q: &[T],
-        ent: &[T],
+        ent_t: &[T],
         mask: &[T],
-        att: &mut [T],
         c: AttnCache<'_, T>,
-        idx: &mut [u32],
     ) -> bool {
         let (heads, dh) = (self.heads, self.dh);
         let d = heads * dh;
         let n = mask.len();
-        let nv = compact(mask, idx);
-        c.alpha.fill(T::ZERO);
-        if nv == 0 {
-            att[..d].fill(T::ZERO);
+        if !any_valid(mask) {
+            c.alpha.fill(T::ZERO);
             c.ebar.fill(T::ZERO);
             c.o.fill(T::ZERO);
             return false;
         }
-        let idx = &idx[..nv];
+        let e = feature_rows::<T, DE>(ent_t, n);
         let scale = T::ONE / T::from_f64(dh as f64).sqrt();
         // qk[h] = W_kh^T q_h / sqrt(dh): the query pulled back into entity-feature space.
         let mut qk = [[T::ZERO; DE]; MAX_HEADS];
@@ -140,42 +211,36 @@ impl Attention {
                 }
             }
         }
-        // Scores (kept in alpha), then a max-shifted softmax over the valid entities only.
-        let mut smax = [T::from_f64(f64::NEG_INFINITY); MAX_HEADS];
-        for &j in idx {
-            let j = j as usize;
-            let e = &ent[j * DE..j * DE + DE];
-            for h in 0..heads {
-                let mut s = T::ZERO;
-                for f in 0..DE {
-                    s += qk[h][f] * e[f];
-                }
-                c.alpha[h * n + j] = s;
-                if s > smax[h] {
-                    smax[h] = s;
-                }
-            }
-        }
+        // Every slot is computed and the masked ones are blended out (score -inf before the
+        // max, weight exactly 0 after the exponential): no branches, so the loops vectorise.
+        let neg = T::from_f64(f64::NEG_INFINITY);
+        let mut eb = [[T::ZERO; DE]; MAX_HEADS];
         for h in 0..heads {
             let al = &mut c.alpha[h * n..(h + 1) * n];
-            let mut sum = T::ZERO;
-            for &j in idx {
-                let w = (al[j as usize] - smax[h]).exp();
-                al[j as usize] = w;
-                sum += w;
-            }
-            let inv = T::ONE / sum;
-            let mut eb = [T::ZERO; DE];
-            for &j in idx {
-                let j = j as usize;
-                let a = al[j] * inv;
-                al[j] = a;
-                let e = &ent[j * DE..j * DE + DE];
-                for f in 0..DE {
-                    eb[f] += a * e[f];
+            // Scores, feature by feature (the loops over slots are contiguous `axpy`s).
+            al.fill(T::ZERO);
+            for f in 0..DE {
+                let q = qk[h][f];
+                for (a, &x) in al.iter_mut().zip(e[f]) {
+                    *a += q * x;
                 }
             }
-            c.ebar[h * DE..(h + 1) * DE].copy_from_slice(&eb);
+            for (a, &m) in al.iter_mut().zip(mask) {
+                *a = if valid(m) { *a } else { neg };
+            }
+            let smax = lane_max(al, neg);
+            for (a, &m) in al.iter_mut().zip(mask) {
+                let w = (*a - smax).exp_fast();
+                *a = if valid(m) { w } else { T::ZERO };
+            }
+            let inv = T::ONE / lane_sum(al);
+            for a in al.iter_mut() {
+                *a *= inv;
+            }
+            for f in 0..DE {
+                eb[h][f] = lane_dot(al, e[f]);
+            }
+            c.ebar[h * DE..(h + 1) * DE].copy_from_slice(&eb[h]);
         }
         // o_h = W_vh ebar_h + b_vh, from the transposed W_v (`[d_e, D]`).
         c.o[..d].copy_from_slice(&pt[self.v.b..self.v.b + d]);
@@ -190,7 +255,6 @@ impl Attention {
                 );
             }
         }
-        self.o.forward(pt, c.o, att);
         true
     }
 
@@ -201,27 +265,23 @@ impl Attention {
         p: &[T],
         pt: &[T],
         q: &[T],
-        ent: &[T],
+        ent_t: &[T],
         mask: &[T],
-        datt: &[T],
-        (ebar, o, alpha): (&[T], &[T], &[T]),
+        dout: &[T],
+        (ebar, alpha): (&[T], &[T]),
         gt: &mut [T],
         dq: &mut [T],
         scratch: &mut [T],
-        idx: &mut [u32],
     ) {
         let (heads, dh) = (self.heads, self.dh);
-        let d = heads * dh;
         let n = mask.len();
-        let nv = compact(mask, idx);
-        if nv == 0 {
+        if !any_valid(mask) {
             return;
         }
-        let idx = &idx[..nv];
+        let d = heads * dh;
+        let e = feature_rows::<T, DE>(ent_t, n);
         let scale = T::ONE / T::from_f64(dh as f64).sqrt();
-        let dout = &mut scratch[..d];
-        self.o.acc_grad(gt, o, datt);
-        self.o.input_grad(p, datt, dout);
+        let ds = &mut scratch[..n];
         let wv = &p[self.v.w..self.v.w + d * DE];
         for h in 0..heads {
             let doh = &dout[h * dh..(h + 1) * dh];
@@ -244,30 +304,30 @@ impl Attention {
                 }
             }
             // Softmax backward folded into one pass: with g_j = debar . e_j,
-            // ds_j = a_j (g_j - sum_k a_k g_k) and sum_k a_k g_k = debar . ebar.
+            // ds_j = a_j (g_j - sum_k a_k g_k) and sum_k a_k g_k = debar . ebar. Masked slots
+            // have a_j = 0 exactly and add nothing.
             let mut mu = T::ZERO;
             for f in 0..DE {
                 mu += debh[f] * ebh[f];
             }
-            let mut dqkh = [T::ZERO; DE];
             let al = &alpha[h * n..(h + 1) * n];
-            for &j in idx {
-                let j = j as usize;
-                let e = &ent[j * DE..j * DE + DE];
-                let mut g = T::ZERO;
-                for f in 0..DE {
-                    g += debh[f] * e[f];
-                }
-                let t = al[j] * (g - mu);
-                for f in 0..DE {
-                    dqkh[f] += t * e[f];
+            // ds_j, feature by feature into `ds` as the scores were, then weighted by a_j.
+            ds.fill(T::ZERO);
+            for f in 0..DE {
+                let g = debh[f];
+                for (t, &x) in ds.iter_mut().zip(e[f]) {
+                    *t += g * x;
                 }
             }
+            for (t, &a) in ds.iter_mut().zip(al) {
+                *t = a * (*t - mu);
+            }
+            let acc: [T; DE] = std::array::from_fn(|f| lane_dot(ds, e[f]));
             // qk_h = scale W_kh^T q_h.
             let qh = &q[h * dh..(h + 1) * dh];
-            for f in 0..DE {
+            for (f, &accf) in acc.iter().enumerate() {
                 let at = self.k.w + f * d + h * dh;
-                let g = scale * dqkh[f];
+                let g = scale * accf;
                 axpy(&mut gt[at..at + dh], g, qh);
                 axpy(&mut dq[h * dh..(h + 1) * dh], g, &pt[at..at + dh]);
             }
@@ -275,17 +335,16 @@ impl Attention {
     }
 }
 
-/// Writes the indices of the valid entities into `idx`, returns how many.
-#[inline(always)]
-fn compact<T: Real>(mask: &[T], idx: &mut [u32]) -> usize {
-    let mut nv = 0;
-    for (j, &m) in mask.iter().enumerate() {
-        if valid(m) {
-            idx[nv] = j as u32;
-            nv += 1;
+/// `[rows, n, de]` entity tokens to `[rows, de, n]` (feature-major per row), the layout
+/// [`Attention::forward`] reads.
+pub fn transpose_entities<T: Real>(ent: &[T], n: usize, de: usize, out: &mut [T]) {
+    for (src, dst) in ent.chunks_exact(n * de).zip(out.chunks_exact_mut(n * de)) {
+        for j in 0..n {
+            for f in 0..de {
+                dst[f * n + j] = src[j * de + f];
+            }
         }
     }
-    nv
 }
 
 /// Largest number of heads (fixed-size per-head arrays on the stack).

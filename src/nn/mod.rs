@@ -18,6 +18,7 @@ pub mod backend;
 pub mod bench;
 pub mod checkpoint;
 pub mod dump;
+pub mod gemm;
 pub mod linear;
 pub mod model;
 pub mod params;
@@ -61,8 +62,50 @@ pub trait Real:
     fn from_f64(x: f64) -> Self;
     fn to_f64(self) -> f64;
     fn exp(self) -> Self;
+    /// `exp` without branches or calls, so that a loop of it vectorises (the attention's
+    /// softmax over every entity slot). f32: Cody-Waite reduction and the degree-6 Cephes
+    /// polynomial, within 2 ulp of `exp` on `[-87, 88]` (inputs are clamped to it: below, the
+    /// result is ~1e-38, which the caller masks to 0); f64 (the tests' precision): `exp` itself.
+    fn exp_fast(self) -> Self;
     fn tanh(self) -> Self;
     fn sqrt(self) -> Self;
+    /// `C = beta C + A B` through `matrixmultiply` (`[m, k, n]`, strides `[row, col]` of A and
+    /// B, C's row stride with unit column stride). Use [`gemm::gemm`], which checks the views.
+    ///
+    /// # Safety
+    /// Every element of the three strided views must lie inside its allocation, and C's must
+    /// not alias each other or A's and B's.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn gemm_raw(
+        mkn: [usize; 3],
+        a: *const Self,
+        sa: [isize; 2],
+        b: *const Self,
+        sb: [isize; 2],
+        beta: Self,
+        c: *mut Self,
+        rsc: isize,
+    );
+}
+
+/// [`Real::exp_fast`] of f32: `exp(x) = 2^k exp(r)`, `k = round(x / ln 2)`, `r = x - k ln 2`
+/// (ln 2 split in two for an exact product), `exp(r)` by Cephes' `expf` polynomial.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    let k = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let r = x - k * 0.693_359_4 - k * -2.121_944_4e-4;
+    let mut p = 1.987_569_1e-4f32;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    p = p * r + 5.000_000_1e-1;
+    let e = p * r * r + r + 1.0;
+    // 2^k from the bits: `k + 127` (an integer in [2, 254]) lands in the low mantissa bits of
+    // `2^23 + k + 127`, with no float-to-int conversion (Rust's is saturating, and branches).
+    let biased = (k + (127.0 + 8_388_608.0)).to_bits() - 0x4b00_0000;
+    e * f32::from_bits(biased << 23)
 }
 
 impl Real for f32 {
@@ -81,12 +124,33 @@ impl Real for f32 {
         f32::exp(self)
     }
     #[inline(always)]
+    fn exp_fast(self) -> Self {
+        exp_f32(self)
+    }
+    #[inline(always)]
     fn tanh(self) -> Self {
         f32::tanh(self)
     }
     #[inline(always)]
     fn sqrt(self) -> Self {
         f32::sqrt(self)
+    }
+    unsafe fn gemm_raw(
+        [m, k, n]: [usize; 3],
+        a: *const Self,
+        sa: [isize; 2],
+        b: *const Self,
+        sb: [isize; 2],
+        beta: Self,
+        c: *mut Self,
+        rsc: isize,
+    ) {
+        // SAFETY: forwarded from the caller's contract.
+        unsafe {
+            matrixmultiply::sgemm(
+                m, k, n, 1.0, a, sa[0], sa[1], b, sb[0], sb[1], beta, c, rsc, 1,
+            )
+        }
     }
 }
 
@@ -106,12 +170,33 @@ impl Real for f64 {
         f64::exp(self)
     }
     #[inline(always)]
+    fn exp_fast(self) -> Self {
+        f64::exp(self)
+    }
+    #[inline(always)]
     fn tanh(self) -> Self {
         f64::tanh(self)
     }
     #[inline(always)]
     fn sqrt(self) -> Self {
         f64::sqrt(self)
+    }
+    unsafe fn gemm_raw(
+        [m, k, n]: [usize; 3],
+        a: *const Self,
+        sa: [isize; 2],
+        b: *const Self,
+        sb: [isize; 2],
+        beta: Self,
+        c: *mut Self,
+        rsc: isize,
+    ) {
+        // SAFETY: forwarded from the caller's contract.
+        unsafe {
+            matrixmultiply::dgemm(
+                m, k, n, 1.0, a, sa[0], sa[1], b, sb[0], sb[1], beta, c, rsc, 1,
+            )
+        }
     }
 }
 

@@ -5,7 +5,9 @@
 //! chunk accumulates its own parameter gradient, and chunks are summed in chunk order. So the
 //! same inputs give bit-identical gradients on 1 or 64 threads.
 
-use super::attention::{Attention, AttnCache, MAX_HEADS};
+use super::attention::any_valid;
+use super::attention::{transpose_entities, Attention, AttnCache, MAX_HEADS};
+use super::gemm::{linear_grad_rows, linear_input_grad_rows, linear_rows, Mat, MatMut};
 use super::linear::{relu, relu_backward, Linear};
 use super::params::{init_params, Init, ParamTable};
 use super::{Arch, NetConfig, NnError, ObsRef, Real};
@@ -14,7 +16,7 @@ use rayon::prelude::*;
 
 /// Agents per work unit (and per gradient accumulator). Fixed, so results do not depend on the
 /// number of threads.
-pub const CHUNK: usize = 48;
+pub const CHUNK: usize = 128;
 
 /// Action dimension (`a in [-1, 1]^2`, DESIGN.md section 1).
 pub const ACT_DIM: usize = 2;
@@ -73,7 +75,9 @@ struct CacheLayout {
     stride: usize,
 }
 
-/// One agent's cached activations, split into named slices.
+/// One agent's cached activations, split into named slices (the batched layers address the
+/// rest, `zpre`, `h1pre`, `out`, as strided rows of the chunk).
+#[allow(dead_code)]
 struct AgentCache<'a, T> {
     q: &'a mut [T],
     zpre: &'a mut [T],
@@ -215,10 +219,11 @@ impl Net {
         cl.h1pre = take(hid);
         cl.out = take(out_dim);
         cl.stride = take(0);
-        let attn_scratch = d + 2 * heads * cfg.nbr_dim().max(POI_FEAT);
         let flat = if tr { 0 } else { cfg.flat_obs_len() };
-        // x, dx (z + action), h1, dh1, dpre, dq, attention scratch, flat obs
-        let scratch_len = 2 * (z_dim + act_in) + 3 * hid + out_dim + d + attn_scratch + flat;
+        // Per chunk: the batch matrices of [`ChunkScratch`] (CHUNK rows each), then one score
+        // per entity slot (the softmax backward's ds) and the flat observation of one agent.
+        let rows = 2 * (z_dim + act_in) + 2 * hid + out_dim + 4 * d;
+        let scratch_len = CHUNK * rows + m.max(k) + flat;
         Ok(Self {
             cfg: cfg.clone(),
             kind,
@@ -235,11 +240,6 @@ impl Net {
             cl,
             scratch_len,
         })
-    }
-
-    /// Index scratch per chunk (valid-entity lists).
-    fn idx_len(&self) -> usize {
-        self.cfg.nbr_slots().max(self.cfg.pois)
     }
 
     /// The layers of a transformer network (`None` for `mlp`), for the GPU path.
@@ -370,166 +370,269 @@ impl Net {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// Forward pass of one chunk of `nb` agents from `first`: the per-agent attention, every
+    /// linear layer as a product over the chunk's rows ([`gemm`]).
     #[inline(always)]
-    fn agent_forward<T: Real>(
-        &self,
-        p: &[T],
-        pt: &[T],
-        obs: &ObsRef<'_, T>,
-        b: usize,
-        action: &[T],
-        cache: &mut [T],
-        scratch: &mut [T],
-        idx: &mut [u32],
-    ) {
-        let c = self.split_cache(cache);
-        let s = &obs.self_feat[b * UAV_FEAT..(b + 1) * UAV_FEAT];
-        let (x, rest) = scratch.split_at_mut(self.z_dim + self.act_in);
-        let (h1, rest) = rest.split_at_mut(self.cfg.hidden);
+    fn chunk_forward<T: Real>(&self, j: &FwdChunk<'_, '_, T>, cache: &mut [T], scratch: &mut [T]) {
+        let (stride, cl) = (self.cl.stride, self.cl);
+        let nb = cache.len() / stride;
+        let (first, pt, obs) = (j.first, j.pt, j.obs);
+        let (zd, ai, hid, od) = (self.z_dim, self.act_in, self.cfg.hidden, self.out_dim);
+        let zx = zd + ai;
+        let sc = ChunkScratch::split(self, scratch);
+        let w = |l: &Linear| &j.p[l.w..l.w + l.inp * l.out];
+        let b = |l: &Linear| &j.p[l.b..l.b + l.out];
         match &self.enc {
             Encoder::Transformer { q, s: sl, uav, poi } => {
                 let d = self.cfg.d_model;
-                let (m, k) = (obs.m, obs.k);
-                q.forward(pt, s, c.q);
-                let (zs, za) = c.zpre.split_at_mut(d);
-                let (zu, zp) = za.split_at_mut(d);
-                sl.forward(pt, s, zs);
-                uav.forward(
-                    p,
-                    pt,
-                    c.q,
-                    &obs.nbr_feat[b * m * obs.nbr_dim..(b + 1) * m * obs.nbr_dim],
-                    &obs.nbr_mask[b * m..(b + 1) * m],
-                    zu,
-                    AttnCache {
-                        ebar: c.u_ebar,
-                        o: c.u_o,
-                        alpha: c.u_alpha,
-                    },
-                    idx,
+                let (m, k, nd) = (obs.m, obs.k, obs.nbr_dim);
+                let s = Mat::rows(&obs.self_feat[first * UAV_FEAT..], nb, UAV_FEAT, UAV_FEAT);
+                linear_rows(
+                    s,
+                    w(q),
+                    b(q),
+                    MatMut::rows(&mut cache[cl.q..], nb, d, stride),
                 );
-                let e = b / obs.n;
-                poi.forward(
-                    p,
-                    pt,
-                    c.q,
-                    &obs.poi_feat[e * k * POI_FEAT..(e + 1) * k * POI_FEAT],
-                    &obs.poi_mask[b * k..(b + 1) * k],
-                    zp,
-                    AttnCache {
-                        ebar: c.p_ebar,
-                        o: c.p_o,
-                        alpha: c.p_alpha,
-                    },
-                    idx,
+                linear_rows(
+                    s,
+                    w(sl),
+                    b(sl),
+                    MatMut::rows(&mut cache[cl.zpre..], nb, d, stride),
                 );
+                let (nbr_t, poi_t) = j.ent;
+                for (att, at, o_cache) in [(uav, d, cl.u_o), (poi, 2 * d, cl.p_o)] {
+                    for (r, ac) in cache.chunks_mut(stride).enumerate() {
+                        let bi = first + r;
+                        let c = self.split_cache(ac);
+                        let (ent, mask, cache) = if at == d {
+                            (
+                                &nbr_t[bi * m * nd..(bi + 1) * m * nd],
+                                &obs.nbr_mask[bi * m..(bi + 1) * m],
+                                AttnCache {
+                                    ebar: c.u_ebar,
+                                    o: c.u_o,
+                                    alpha: c.u_alpha,
+                                },
+                            )
+                        } else {
+                            let e = bi / obs.n;
+                            (
+                                &poi_t[e * k * POI_FEAT..(e + 1) * k * POI_FEAT],
+                                &obs.poi_mask[bi * k..(bi + 1) * k],
+                                AttnCache {
+                                    ebar: c.p_ebar,
+                                    o: c.p_o,
+                                    alpha: c.p_alpha,
+                                },
+                            )
+                        };
+                        let seen = att.forward(j.p, pt, c.q, ent, mask, cache);
+                        sc.valid[r] = if seen { T::ONE } else { T::ZERO };
+                        sc.o[r * d..(r + 1) * d].copy_from_slice(&ac[o_cache..o_cache + d]);
+                    }
+                    // att = W_o o + b_o, and 0 for an agent that sees no entity of the type.
+                    linear_rows(
+                        Mat::rows(sc.o, nb, d, d),
+                        w(&att.o),
+                        b(&att.o),
+                        MatMut::rows(&mut cache[cl.zpre + at..], nb, d, stride),
+                    );
+                    for r in 0..nb {
+                        if sc.valid[r] == T::ZERO {
+                            let z = r * stride + cl.zpre + at;
+                            cache[z..z + d].fill(T::ZERO);
+                        }
+                    }
+                }
             }
             Encoder::Mlp { fc } => {
-                let flat = &mut rest[..fc.inp];
-                self.flat_obs(obs, b, flat);
-                fc.forward_sparse(pt, flat, c.zpre);
+                for (r, ac) in cache.chunks_mut(stride).enumerate() {
+                    let flat = &mut sc.flat[..fc.inp];
+                    self.flat_obs(obs, first + r, flat);
+                    fc.forward_sparse(pt, flat, &mut ac[cl.zpre..cl.zpre + zd]);
+                }
             }
         }
-        x[..self.z_dim].copy_from_slice(c.zpre);
-        relu(&mut x[..self.z_dim]);
-        x[self.z_dim..].copy_from_slice(action);
-        self.fc1.forward(pt, x, c.h1pre);
-        h1.copy_from_slice(c.h1pre);
-        relu(h1);
-        self.fc2.forward(pt, h1, c.out);
+        // Head: out = [tanh] fc2(relu(fc1([relu(z), a]))).
+        self.head_input(j.actions, first, cache, sc.x);
+        linear_rows(
+            Mat::rows(sc.x, nb, zx, zx),
+            w(&self.fc1),
+            b(&self.fc1),
+            MatMut::rows(&mut cache[cl.h1pre..], nb, hid, stride),
+        );
+        for (r, h) in sc.h1.chunks_mut(hid).take(nb).enumerate() {
+            h.copy_from_slice(&cache[r * stride + cl.h1pre..r * stride + cl.h1pre + hid]);
+            relu(h);
+        }
+        linear_rows(
+            Mat::rows(sc.h1, nb, hid, hid),
+            w(&self.fc2),
+            b(&self.fc2),
+            MatMut::rows(&mut cache[cl.out..], nb, od, stride),
+        );
         if self.kind == NetKind::Actor {
-            for v in c.out.iter_mut() {
-                *v = v.tanh();
+            for ac in cache.chunks_mut(stride) {
+                for v in &mut ac[cl.out..cl.out + od] {
+                    *v = v.tanh();
+                }
             }
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// `x = [relu(z), a]` of the chunk's agents, rows of `z_dim + act_in`.
     #[inline(always)]
-    fn agent_backward<T: Real>(
+    fn head_input<T: Real>(&self, actions: &[T], first: usize, cache: &[T], x: &mut [T]) {
+        let (stride, zd, ai) = (self.cl.stride, self.z_dim, self.act_in);
+        let zx = zd + ai;
+        for (r, ac) in cache.chunks(stride).enumerate() {
+            let xr = &mut x[r * zx..(r + 1) * zx];
+            xr[..zd].copy_from_slice(&ac[self.cl.zpre..self.cl.zpre + zd]);
+            relu(&mut xr[..zd]);
+            let bi = first + r;
+            xr[zd..].copy_from_slice(&actions[bi * ai..(bi + 1) * ai]);
+        }
+    }
+
+    /// Backward pass of one chunk: the chunk's parameter gradient into `gt` (transposed
+    /// layout, overwritten), `dL/d actions` into `dact`.
+    #[inline(always)]
+    fn chunk_backward<T: Real>(
         &self,
-        p: &[T],
-        pt: &[T],
-        obs: &ObsRef<'_, T>,
-        b: usize,
-        action: &[T],
-        d_out: &[T],
+        j: &BwdChunk<'_, '_, T>,
         cache: &mut [T],
-        gt: &mut [T],
-        d_act: &mut [T],
         scratch: &mut [T],
-        idx: &mut [u32],
+        gt: &mut [T],
+        dact: &mut [T],
     ) {
-        let c = self.split_cache(cache);
-        let hid = self.cfg.hidden;
-        let zx = self.z_dim + self.act_in;
-        let (x, rest) = scratch.split_at_mut(zx);
-        let (dx, rest) = rest.split_at_mut(zx);
-        let (h1, rest) = rest.split_at_mut(hid);
-        let (dh1, rest) = rest.split_at_mut(hid);
-        let (dpre, rest) = rest.split_at_mut(self.out_dim);
-        // Head: out = [tanh] fc2(relu(fc1(x))).
-        dpre.copy_from_slice(d_out);
-        if self.kind == NetKind::Actor {
-            for (d, &y) in dpre.iter_mut().zip(c.out.iter()) {
-                *d *= T::ONE - y * y;
+        let (stride, cl) = (self.cl.stride, self.cl);
+        let nb = cache.len() / stride;
+        let (first, pt, obs) = (j.first, j.pt, j.obs);
+        let (zd, ai, hid, od) = (self.z_dim, self.act_in, self.cfg.hidden, self.out_dim);
+        let zx = zd + ai;
+        let sc = ChunkScratch::split(self, scratch);
+        let w = |l: &Linear| &j.p[l.w..l.w + l.inp * l.out];
+        gt.fill(T::ZERO);
+        // Linear `l`'s transposed weight gradient and its bias gradient, apart.
+        fn grads<'g, T>(gt: &'g mut [T], l: &Linear) -> (&'g mut [T], &'g mut [T]) {
+            // Every table puts a layer's bias right after its weight.
+            debug_assert_eq!(l.b, l.w + l.inp * l.out);
+            let (wg, bg) = gt[l.w..l.b + l.out].split_at_mut(l.inp * l.out);
+            (wg, bg)
+        }
+        // Head.
+        let dpre = &mut sc.dpre[..nb * od];
+        dpre.copy_from_slice(&j.d_out[first * od..(first + nb) * od]);
+        for (r, dp) in dpre.chunks_mut(od).enumerate() {
+            if self.kind == NetKind::Actor {
+                let out = &cache[r * stride + cl.out..r * stride + cl.out + od];
+                for (d, &y) in dp.iter_mut().zip(out) {
+                    *d *= T::ONE - y * y;
+                }
             }
         }
-        h1.copy_from_slice(c.h1pre);
-        relu(h1);
-        self.fc2.acc_grad(gt, h1, dpre);
-        self.fc2.input_grad(p, dpre, dh1);
-        relu_backward(c.h1pre, dh1);
-        x[..self.z_dim].copy_from_slice(c.zpre);
-        relu(&mut x[..self.z_dim]);
-        x[self.z_dim..].copy_from_slice(action);
-        self.fc1.acc_grad(gt, x, dh1);
-        self.fc1.input_grad(p, dh1, dx);
-        d_act.copy_from_slice(&dx[self.z_dim..]);
-        let dz = &mut dx[..self.z_dim];
-        relu_backward(c.zpre, dz);
-        let s = &obs.self_feat[b * UAV_FEAT..(b + 1) * UAV_FEAT];
+        for (r, h) in sc.h1.chunks_mut(hid).take(nb).enumerate() {
+            h.copy_from_slice(&cache[r * stride + cl.h1pre..r * stride + cl.h1pre + hid]);
+            relu(h);
+        }
+        let dpre_m = Mat::rows(&sc.dpre[..nb * od], nb, od, od);
+        let (gw, gb) = grads(gt, &self.fc2);
+        linear_grad_rows(Mat::rows(sc.h1, nb, hid, hid), dpre_m, gw, gb);
+        linear_input_grad_rows(dpre_m, w(&self.fc2), MatMut::rows(sc.dh1, nb, hid, hid));
+        for (r, dh) in sc.dh1.chunks_mut(hid).take(nb).enumerate() {
+            relu_backward(
+                &cache[r * stride + cl.h1pre..r * stride + cl.h1pre + hid],
+                dh,
+            );
+        }
+        self.head_input(j.actions, first, cache, sc.x);
+        let dh1_m = Mat::rows(&sc.dh1[..nb * hid], nb, hid, hid);
+        let (gw, gb) = grads(gt, &self.fc1);
+        linear_grad_rows(Mat::rows(sc.x, nb, zx, zx), dh1_m, gw, gb);
+        linear_input_grad_rows(dh1_m, w(&self.fc1), MatMut::rows(sc.dx, nb, zx, zx));
+        for (r, dxr) in sc.dx.chunks_mut(zx).take(nb).enumerate() {
+            dact[r * ai..(r + 1) * ai].copy_from_slice(&dxr[zd..]);
+            relu_backward(
+                &cache[r * stride + cl.zpre..r * stride + cl.zpre + zd],
+                &mut dxr[..zd],
+            );
+        }
         match &self.enc {
             Encoder::Transformer { q, s: sl, uav, poi } => {
                 let d = self.cfg.d_model;
-                let (m, k) = (obs.m, obs.k);
-                let (dq, rest) = rest.split_at_mut(d);
-                dq.fill(T::ZERO);
-                sl.acc_grad(gt, s, &dz[..d]);
-                uav.backward(
-                    p,
-                    pt,
-                    c.q,
-                    &obs.nbr_feat[b * m * obs.nbr_dim..(b + 1) * m * obs.nbr_dim],
-                    &obs.nbr_mask[b * m..(b + 1) * m],
-                    &dz[d..2 * d],
-                    (c.u_ebar, c.u_o, c.u_alpha),
-                    gt,
-                    dq,
-                    rest,
-                    idx,
-                );
-                let e = b / obs.n;
-                poi.backward(
-                    p,
-                    pt,
-                    c.q,
-                    &obs.poi_feat[e * k * POI_FEAT..(e + 1) * k * POI_FEAT],
-                    &obs.poi_mask[b * k..(b + 1) * k],
-                    &dz[2 * d..3 * d],
-                    (c.p_ebar, c.p_o, c.p_alpha),
-                    gt,
-                    dq,
-                    rest,
-                    idx,
-                );
-                q.acc_grad(gt, s, dq);
+                let (m, k, nd) = (obs.m, obs.k, obs.nbr_dim);
+                let s = Mat::rows(&obs.self_feat[first * UAV_FEAT..], nb, UAV_FEAT, UAV_FEAT);
+                let (gw, gb) = grads(gt, sl);
+                linear_grad_rows(s, Mat::rows(&sc.dx[..], nb, d, zx), gw, gb);
+                sc.dq[..nb * d].fill(T::ZERO);
+                let (nbr_t, poi_t) = j.ent;
+                for (att, at) in [(uav, d), (poi, 2 * d)] {
+                    // d att, 0 for an agent that sees no entity of the type (its output is a
+                    // constant 0: no gradient to W_o, b_o or anything before).
+                    for r in 0..nb {
+                        let bi = first + r;
+                        let valid = if at == d {
+                            any_valid(&obs.nbr_mask[bi * m..(bi + 1) * m])
+                        } else {
+                            any_valid(&obs.poi_mask[bi * k..(bi + 1) * k])
+                        };
+                        let src = &sc.dx[r * zx + at..r * zx + at + d];
+                        let dst = &mut sc.datt[r * d..(r + 1) * d];
+                        if valid {
+                            dst.copy_from_slice(src);
+                        } else {
+                            dst.fill(T::ZERO);
+                        }
+                    }
+                    let o_at = if at == d { cl.u_o } else { cl.p_o };
+                    let datt = Mat::rows(&sc.datt[..nb * d], nb, d, d);
+                    let (gw, gb) = grads(gt, &att.o);
+                    linear_grad_rows(Mat::rows(&cache[o_at..], nb, d, stride), datt, gw, gb);
+                    linear_input_grad_rows(datt, w(&att.o), MatMut::rows(sc.o, nb, d, d));
+                    for (r, ac) in cache.chunks_mut(stride).enumerate() {
+                        let bi = first + r;
+                        let c = self.split_cache(ac);
+                        let dq = &mut sc.dq[r * d..(r + 1) * d];
+                        let dout = &sc.o[r * d..(r + 1) * d];
+                        if at == d {
+                            uav.backward(
+                                j.p,
+                                pt,
+                                c.q,
+                                &nbr_t[bi * m * nd..(bi + 1) * m * nd],
+                                &obs.nbr_mask[bi * m..(bi + 1) * m],
+                                dout,
+                                (c.u_ebar, c.u_alpha),
+                                gt,
+                                dq,
+                                sc.ds,
+                            );
+                        } else {
+                            let e = bi / obs.n;
+                            poi.backward(
+                                j.p,
+                                pt,
+                                c.q,
+                                &poi_t[e * k * POI_FEAT..(e + 1) * k * POI_FEAT],
+                                &obs.poi_mask[bi * k..(bi + 1) * k],
+                                dout,
+                                (c.p_ebar, c.p_alpha),
+                                gt,
+                                dq,
+                                sc.ds,
+                            );
+                        }
+                    }
+                }
+                let (gw, gb) = grads(gt, q);
+                linear_grad_rows(s, Mat::rows(&sc.dq[..nb * d], nb, d, d), gw, gb);
             }
             Encoder::Mlp { fc } => {
-                let flat = &mut rest[..fc.inp];
-                self.flat_obs(obs, b, flat);
-                fc.acc_grad(gt, flat, dz);
+                for r in 0..nb {
+                    let flat = &mut sc.flat[..fc.inp];
+                    self.flat_obs(obs, first + r, flat);
+                    fc.acc_grad(gt, flat, &sc.dx[r * zx..r * zx + zd]);
+                }
             }
         }
     }
@@ -553,27 +656,42 @@ impl Net {
             });
         }
         let b = obs.agents();
-        ws.ensure(self, b);
+        ws.ensure(self, b, &obs);
         self.table.transpose_into(params, &mut ws.pt);
+        if self.cfg.arch == Arch::Transformer {
+            // The entities feature-major, the layout the attention's loops over slots read; the
+            // backward pass reuses them.
+            let (m, k, nd) = (obs.m, obs.k, obs.nbr_dim);
+            let per = CHUNK * m * nd;
+            ws.nbr_t
+                .par_chunks_mut(per)
+                .zip(obs.nbr_feat.par_chunks(per))
+                .for_each(|(t, f)| transpose_entities(f, m, nd, t));
+            let per = 16 * k * POI_FEAT;
+            ws.poi_t
+                .par_chunks_mut(per)
+                .zip(obs.poi_feat.par_chunks(per))
+                .for_each(|(t, f)| transpose_entities(f, k, POI_FEAT, t));
+        }
         let (stride, od) = (self.cl.stride, self.out_dim);
         let pt = &ws.pt;
+        let ent = (&ws.nbr_t[..], &ws.poi_t[..]);
         let actions = actions.unwrap_or(&[]);
-        let il = self.idx_len();
         ws.cache
             .par_chunks_mut(CHUNK * stride)
             .zip(ws.scratch.par_chunks_mut(self.scratch_len))
-            .zip(ws.idx.par_chunks_mut(il))
             .enumerate()
-            .for_each(|(ci, ((cache, scratch), idx))| {
+            .for_each(|(ci, (cache, scratch))| {
                 let job = FwdChunk {
                     net: self,
                     p: params,
                     pt,
                     obs: &obs,
                     actions,
+                    ent,
                     first: ci * CHUNK,
                 };
-                dispatch_fwd(&job, cache, scratch, idx);
+                dispatch_fwd(&job, cache, scratch);
             });
         for (bi, o) in ws.out.chunks_mut(od).enumerate() {
             let at = bi * stride + self.cl.out;
@@ -621,8 +739,8 @@ impl Net {
         let (stride, ai) = (self.cl.stride, self.act_in);
         let plen = self.table.len;
         let pt = &ws.pt;
+        let ent = (&ws.nbr_t[..], &ws.poi_t[..]);
         let actions = actions.unwrap_or(&[]);
-        let il = self.idx_len();
         ws.cache
             .par_chunks_mut(CHUNK * stride)
             .zip(ws.scratch.par_chunks_mut(self.scratch_len))
@@ -631,19 +749,19 @@ impl Net {
                 ws.d_act
                     .par_chunks_mut(if ai == 0 { 1 } else { CHUNK * ai }),
             )
-            .zip(ws.idx.par_chunks_mut(il))
             .enumerate()
-            .for_each(|(ci, ((((cache, scratch), gt), dact), idx))| {
+            .for_each(|(ci, (((cache, scratch), gt), dact))| {
                 let job = BwdChunk {
                     net: self,
                     p: params,
                     pt,
                     obs: &obs,
                     actions,
+                    ent,
                     d_out,
                     first: ci * CHUNK,
                 };
-                dispatch_bwd(&job, cache, scratch, gt, dact, idx);
+                dispatch_bwd(&job, cache, scratch, gt, dact);
             });
         // Fixed-order reduction over chunks (parallel over parameters only).
         let nchunks = b.div_ceil(CHUNK);
@@ -714,7 +832,9 @@ pub struct Workspace<T> {
     chunk_grads: Vec<T>,
     gt: Vec<T>,
     d_act: Vec<T>,
-    idx: Vec<u32>,
+    /// Neighbour tokens `[B, D, M]` and PoIs `[E, 4, K]` of the last forward pass, feature-major.
+    nbr_t: Vec<T>,
+    poi_t: Vec<T>,
 }
 
 impl<T: Real> Workspace<T> {
@@ -730,7 +850,8 @@ impl<T: Real> Workspace<T> {
             chunk_grads: Vec::new(),
             gt: Vec::new(),
             d_act: Vec::new(),
-            idx: Vec::new(),
+            nbr_t: Vec::new(),
+            poi_t: Vec::new(),
         }
     }
 
@@ -739,7 +860,7 @@ impl<T: Real> Workspace<T> {
         &self.out
     }
 
-    fn ensure(&mut self, net: &Net, agents: usize) {
+    fn ensure(&mut self, net: &Net, agents: usize, obs: &ObsRef<'_, T>) {
         let plen = net.table.len;
         let nchunks = agents.div_ceil(CHUNK);
         let want = [
@@ -758,17 +879,14 @@ impl<T: Real> Workspace<T> {
                     agents * net.act_in
                 },
             ),
+            (&mut self.nbr_t, obs.nbr_feat.len()),
+            (&mut self.poi_t, obs.poi_feat.len()),
         ];
         for (v, n) in want {
             if v.len() != n {
                 v.clear();
                 v.resize(n, T::ZERO);
             }
-        }
-        let il = nchunks * net.idx_len();
-        if self.idx.len() != il {
-            self.idx.clear();
-            self.idx.resize(il, 0);
         }
         self.agents = agents;
         self.plen = plen;
@@ -783,6 +901,7 @@ struct FwdChunk<'a, 'o, T> {
     pt: &'a [T],
     obs: &'a ObsRef<'o, T>,
     actions: &'a [T],
+    ent: (&'a [T], &'a [T]),
     first: usize,
 }
 
@@ -792,24 +911,14 @@ struct BwdChunk<'a, 'o, T> {
     pt: &'a [T],
     obs: &'a ObsRef<'o, T>,
     actions: &'a [T],
+    ent: (&'a [T], &'a [T]),
     d_out: &'a [T],
     first: usize,
 }
 
 #[inline(always)]
-fn fwd_chunk<T: Real>(
-    j: &FwdChunk<'_, '_, T>,
-    cache: &mut [T],
-    scratch: &mut [T],
-    idx: &mut [u32],
-) {
-    let (stride, ai) = (j.net.cl.stride, j.net.act_in);
-    for (r, ac) in cache.chunks_mut(stride).enumerate() {
-        let bi = j.first + r;
-        let a = &j.actions[bi * ai..(bi + 1) * ai];
-        j.net
-            .agent_forward(j.p, j.pt, j.obs, bi, a, ac, scratch, idx);
-    }
+fn fwd_chunk<T: Real>(j: &FwdChunk<'_, '_, T>, cache: &mut [T], scratch: &mut [T]) {
+    j.net.chunk_forward(j, cache, scratch)
 }
 
 #[inline(always)]
@@ -819,17 +928,62 @@ fn bwd_chunk<T: Real>(
     scratch: &mut [T],
     gt: &mut [T],
     dact: &mut [T],
-    idx: &mut [u32],
 ) {
-    let (stride, ai, od) = (j.net.cl.stride, j.net.act_in, j.net.out_dim);
-    gt.fill(T::ZERO);
-    for (r, ac) in cache.chunks_mut(stride).enumerate() {
-        let bi = j.first + r;
-        let a = &j.actions[bi * ai..(bi + 1) * ai];
-        let da = &mut dact[r * ai..(r + 1) * ai];
-        let dy = &j.d_out[bi * od..(bi + 1) * od];
-        j.net
-            .agent_backward(j.p, j.pt, j.obs, bi, a, dy, ac, gt, da, scratch, idx);
+    j.net.chunk_backward(j, cache, scratch, gt, dact)
+}
+
+/// A chunk's scratch, split into its batch matrices (`CHUNK` rows each).
+struct ChunkScratch<'s, T> {
+    /// Head input `[relu(z), a]` and its gradient, `z_dim + act_in` a row.
+    x: &'s mut [T],
+    dx: &'s mut [T],
+    /// `relu(h1)` and its gradient.
+    h1: &'s mut [T],
+    dh1: &'s mut [T],
+    /// Gradient of the head's pre-activation output.
+    dpre: &'s mut [T],
+    /// Attention head outputs `o` (forward), their gradient (backward); `d att`; `d q`.
+    o: &'s mut [T],
+    datt: &'s mut [T],
+    dq: &'s mut [T],
+    /// 1 / 0: the agent saw an entity of the type (forward).
+    valid: &'s mut [T],
+    /// One agent's softmax-backward scores and flat observation.
+    ds: &'s mut [T],
+    flat: &'s mut [T],
+}
+
+impl<'s, T> ChunkScratch<'s, T> {
+    fn split(net: &Net, s: &'s mut [T]) -> Self {
+        let (zx, hid, od, d) = (
+            net.z_dim + net.act_in,
+            net.cfg.hidden,
+            net.out_dim,
+            net.cfg.d_model,
+        );
+        let (x, s) = s.split_at_mut(CHUNK * zx);
+        let (dx, s) = s.split_at_mut(CHUNK * zx);
+        let (h1, s) = s.split_at_mut(CHUNK * hid);
+        let (dh1, s) = s.split_at_mut(CHUNK * hid);
+        let (dpre, s) = s.split_at_mut(CHUNK * od);
+        let (o, s) = s.split_at_mut(CHUNK * d);
+        let (datt, s) = s.split_at_mut(CHUNK * d);
+        let (dq, s) = s.split_at_mut(CHUNK * d);
+        let (valid, s) = s.split_at_mut(CHUNK * d);
+        let (ds, flat) = s.split_at_mut(net.cfg.nbr_slots().max(net.cfg.pois));
+        ChunkScratch {
+            x,
+            dx,
+            h1,
+            dh1,
+            dpre,
+            o,
+            datt,
+            dq,
+            valid,
+            ds,
+            flat,
+        }
     }
 }
 
@@ -837,8 +991,8 @@ fn bwd_chunk<T: Real>(
 // contracts `a * b + c`, so both versions round identically: results do not depend on the CPU.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn fwd_chunk_avx2<T: Real>(j: &FwdChunk<'_, '_, T>, c: &mut [T], s: &mut [T], i: &mut [u32]) {
-    fwd_chunk(j, c, s, i)
+fn fwd_chunk_avx2<T: Real>(j: &FwdChunk<'_, '_, T>, c: &mut [T], s: &mut [T]) {
+    fwd_chunk(j, c, s)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -849,18 +1003,17 @@ fn bwd_chunk_avx2<T: Real>(
     s: &mut [T],
     g: &mut [T],
     d: &mut [T],
-    i: &mut [u32],
 ) {
-    bwd_chunk(j, c, s, g, d, i)
+    bwd_chunk(j, c, s, g, d)
 }
 
-fn dispatch_fwd<T: Real>(j: &FwdChunk<'_, '_, T>, c: &mut [T], s: &mut [T], i: &mut [u32]) {
+fn dispatch_fwd<T: Real>(j: &FwdChunk<'_, '_, T>, c: &mut [T], s: &mut [T]) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2 (checked just above).
-        return unsafe { fwd_chunk_avx2(j, c, s, i) };
+        return unsafe { fwd_chunk_avx2(j, c, s) };
     }
-    fwd_chunk(j, c, s, i)
+    fwd_chunk(j, c, s)
 }
 
 fn dispatch_bwd<T: Real>(
@@ -869,12 +1022,11 @@ fn dispatch_bwd<T: Real>(
     s: &mut [T],
     g: &mut [T],
     d: &mut [T],
-    i: &mut [u32],
 ) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2 (checked just above).
-        return unsafe { bwd_chunk_avx2(j, c, s, g, d, i) };
+        return unsafe { bwd_chunk_avx2(j, c, s, g, d) };
     }
-    bwd_chunk(j, c, s, g, d, i)
+    bwd_chunk(j, c, s, g, d)
 }
