@@ -64,8 +64,10 @@ pub trait Real:
     fn exp(self) -> Self;
     /// `exp` without branches or calls, so that a loop of it vectorises (the attention's
     /// softmax over every entity slot). f32: Cody-Waite reduction and the degree-6 Cephes
-    /// polynomial, within 2 ulp of `exp` on `[-87, 88]` (inputs are clamped to it: below, the
-    /// result is ~1e-38, which the caller masks to 0); f64 (the tests' precision): `exp` itself.
+    /// polynomial, within 2 ulp of `exp` on `[-80, 88]`; inputs are clamped to it, so that the
+    /// result is never subnormal (`exp(-80)` ~ 1.8e-35: arithmetic on subnormals is many times
+    /// slower, and masked slots, which the caller zeroes after, all land there). f64 (the
+    /// tests' precision): `exp` itself.
     fn exp_fast(self) -> Self;
     fn tanh(self) -> Self;
     fn sqrt(self) -> Self;
@@ -92,7 +94,7 @@ pub trait Real:
 /// (ln 2 split in two for an exact product), `exp(r)` by Cephes' `expf` polynomial.
 #[inline(always)]
 pub fn exp_f32(x: f32) -> f32 {
-    let x = x.clamp(-87.0, 88.0);
+    let x = x.clamp(-80.0, 88.0);
     let k = (x * std::f32::consts::LOG2_E + 0.5).floor();
     let r = x - k * 0.693_359_4 - k * -2.121_944_4e-4;
     let mut p = 1.987_569_1e-4f32;

@@ -220,12 +220,52 @@ fn surrogate_sums(stats: &[f32]) -> (f64, f64, f64, [f32; 2]) {
     (pg, kl, cf, dls)
 }
 
-/// `v[rr * per + ..]` of every record `rr` of `chunk`, `per` values a record, in chunk order.
-fn gather(v: &[f32], chunk: &[usize], per: usize) -> Vec<f32> {
-    chunk
-        .iter()
-        .flat_map(|&rr| v[rr * per..(rr + 1) * per].iter().copied())
-        .collect()
+/// `v[rr * per + ..]` of every record `rr` of `chunk`, `per` values a record, in chunk order,
+/// into `out` (reused: no allocation once it has grown to a minibatch).
+fn gather_into(v: &[f32], chunk: &[usize], per: usize, out: &mut Vec<f32>) {
+    out.clear();
+    for &rr in chunk {
+        out.extend_from_slice(&v[rr * per..(rr + 1) * per]);
+    }
+}
+
+/// The records `idx` of `src` (one record = one env-slot: `n` agents and the env's PoIs) into
+/// `out`, which has `idx.len()` records; `Replay::build_obs` of the same records, by copy.
+fn gather_obs(src: &ObsBatch, idx: &[usize], out: &mut ObsBatch) {
+    let (n, k) = (src.n, src.k);
+    let nb = crate::env::nbr_slots(n);
+    let copy = |from: &[f32], to: &mut [f32], per: usize| {
+        for (r, &s) in idx.iter().enumerate() {
+            to[r * per..(r + 1) * per].copy_from_slice(&from[s * per..(s + 1) * per]);
+        }
+    };
+    copy(&src.self_feat, &mut out.self_feat, n * 5);
+    copy(&src.nbr_feat, &mut out.nbr_feat, n * nb * 5);
+    copy(&src.nbr_mask, &mut out.nbr_mask, n * nb);
+    copy(&src.poi_feat, &mut out.poi_feat, k * 4);
+    copy(&src.poi_mask, &mut out.poi_mask, n * k);
+}
+
+/// `out` as `len` zeros, reusing its allocation.
+fn zeroed(out: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    out.clear();
+    out.resize(len, 0.0);
+    out
+}
+
+/// The per-agent inputs and gradients of one minibatch, kept across minibatches so that the
+/// minibatch loop allocates nothing after its first step.
+#[derive(Default)]
+struct MinibatchBufs {
+    act: Vec<f32>,
+    logp: Vec<f32>,
+    adv: Vec<f32>,
+    target: Vec<f32>,
+    centre: Vec<f32>,
+    d_mu: Vec<f32>,
+    stats: Vec<f32>,
+    d_v: Vec<f32>,
+    v_sq: Vec<f32>,
 }
 
 /// Whether [`update`]'s minibatch steps run fused on the device (`gpu::nn_ppo`, one submission
@@ -308,12 +348,12 @@ pub fn update(
 ) -> Result<super::Losses, UpdateError> {
     let adv_span = span(Phase::Advantage);
     let OnPolicyRollout {
-        mut obs,
+        obs,
         mut obs_last,
         act,
         mut rew,
         done,
-        mut scratch,
+        scratch: _,
     } = OnPolicyRollout::load(replay, p, envs, l.reward_factor());
     let (n, k, recs) = (replay.n, replay.k, replay.len);
     let link_cost = t
@@ -356,10 +396,9 @@ pub fn update(
             .map_err(device_err)?;
     } else {
         l.actor.forward(&obs, None, &mut mu_old)?;
-        if central {
-            obs = obs.globalized();
-        }
-        l.critic.forward(&obs, None, &mut vn_old)?;
+        let gobs = central.then(|| obs.globalized());
+        l.critic
+            .forward(gobs.as_ref().unwrap_or(&obs), None, &mut vn_old)?;
         l.critic.forward(&obs_last, None, &mut vn_last)?;
     }
     drop(fwd_span);
@@ -367,7 +406,6 @@ pub fn update(
     let logp_old: Vec<f32> = (0..recs * n)
         .map(|a| log_prob(&act[2 * a..2 * a + 2], &mu_old[2 * a..2 * a + 2], ls_old))
         .collect();
-    drop(obs);
     let norm_on = t.ppo_value_norm;
     let stat0 = l.value_norm;
     let denorm = |x: f32| if norm_on { stat0.denormalize(x) } else { x };
@@ -406,6 +444,7 @@ pub fn update(
     let mut order: Vec<usize> = (0..recs).collect();
     let (mut mobs, mut gobs) = (ObsBatch::default(), ObsBatch::default());
     let (mut mu, mut vout) = (Vec::new(), Vec::new());
+    let mut bufs = MinibatchBufs::default();
     let clip = t.ppo_clip;
     // The minibatch steps on the device in one readback each where they can; the fallbacks
     // (the anchor term, a minibatch over one storage binding) take the per-pass path.
@@ -425,16 +464,18 @@ pub fn update(
             if mobs.envs != chunk.len() {
                 mobs = ObsBatch::new(chunk.len(), n, k);
             }
-            replay.build_obs(p, chunk, false, &mut mobs, &mut scratch);
+            // The rollout's observations were built once ([`OnPolicyRollout::load`]): a
+            // minibatch copies its records' rows instead of observing the replay again.
+            gather_obs(&obs, chunk, &mut mobs);
             let b = (chunk.len() * n) as f32;
             let ls = [l.actor.p[ls_range.start], l.actor.p[ls_range.start + 1]];
-            let (act_mb, logp_mb, adv_mb) = (
-                gather(&act, chunk, 2 * n),
-                gather(&logp_old, chunk, n),
-                gather(&adv_n, chunk, n),
-            );
-            let (target_mb, centre_mb) =
-                (gather(&target, chunk, n), gather(&v_clip_centre, chunk, n));
+            gather_into(&act, chunk, 2 * n, &mut bufs.act);
+            gather_into(&logp_old, chunk, n, &mut bufs.logp);
+            gather_into(&adv_n, chunk, n, &mut bufs.adv);
+            gather_into(&target, chunk, n, &mut bufs.target);
+            gather_into(&v_clip_centre, chunk, n, &mut bufs.centre);
+            let (act_mb, logp_mb, adv_mb) = (&bufs.act, &bufs.logp, &bufs.adv);
+            let (target_mb, centre_mb) = (&bufs.target, &bufs.centre);
             let vobs = if central {
                 gobs.globalize_from(&mobs);
                 &gobs
@@ -442,7 +483,7 @@ pub fn update(
                 &mobs
             };
             let (mut pg, mut kl, mut cf) = (0f64, 0f64, 0f64);
-            let mut vsq = vec![0f32; chunk.len() * n];
+            zeroed(&mut bufs.v_sq, chunk.len() * n);
             drop(mb_span);
             if fused {
                 // The device's forward and backward passes in one submission: counted as
@@ -464,11 +505,11 @@ pub fn update(
                     critic: &cp,
                     obs: (&*o).into(),
                     value_obs: central.then(|| (&*vo).into()),
-                    act: &act_mb,
-                    logp_old: &logp_mb,
-                    adv: &adv_mb,
-                    target: &target_mb,
-                    centre: &centre_mb,
+                    act: act_mb,
+                    logp_old: logp_mb,
+                    adv: adv_mb,
+                    target: target_mb,
+                    centre: centre_mb,
                     clip,
                     value_clip: t.ppo_value_clip,
                 };
@@ -486,7 +527,7 @@ pub fn update(
                     let _p = span(Phase::Optimiser);
                     actor_step(l, &ls_range, dls)?;
                 }
-                vsq = o.value_sq;
+                bufs.v_sq = o.value_sq;
             } else {
                 // -- policy: clipped surrogate + entropy bonus (after the value warm-up) --
                 if train_actor {
@@ -494,23 +535,21 @@ pub fn update(
                     l.actor.forward(&mobs, None, &mut mu)?;
                     drop(fwd_span);
                     let bwd_span = span(Phase::LearnerBackward);
-                    let mut d = vec![0f32; mu.len()];
-                    let mut stats = vec![0f32; SURROGATE_STATS * chunk.len() * n];
-                    surrogate_grads(
-                        &act_mb, &mu, ls, &logp_mb, &adv_mb, clip, &mut d, &mut stats,
-                    );
-                    let (spg, skl, scf, mut dls) = surrogate_sums(&stats);
+                    let d = zeroed(&mut bufs.d_mu, mu.len());
+                    let stats = zeroed(&mut bufs.stats, SURROGATE_STATS * chunk.len() * n);
+                    surrogate_grads(act_mb, &mu, ls, logp_mb, adv_mb, clip, d, stats);
+                    let (spg, skl, scf, mut dls) = surrogate_sums(stats);
                     (pg, kl, cf) = (spg, skl, scf);
                     // The anchor to the pre-trained actor's means (`train.anchor_weight`; 0 =
                     // off).
-                    if let Some(al) = l.anchor_grad(&mobs, &mu, t.anchor(), &mut d)? {
+                    if let Some(al) = l.anchor_grad(&mobs, &mu, t.anchor(), &mut bufs.d_mu)? {
                         s_anchor += al as f64;
                     }
                     // Entropy of the diagonal Gaussian: sum_j log_std_j + const per agent.
                     for v in &mut dls {
                         *v -= t.ppo_ent_coef;
                     }
-                    l.actor.backward(&mobs, None, &d, None)?;
+                    l.actor.backward(&mobs, None, &bufs.d_mu, None)?;
                     drop(bwd_span);
                     let _p = span(Phase::Optimiser);
                     actor_step(l, &ls_range, dls)?;
@@ -520,21 +559,21 @@ pub fn update(
                 l.critic.forward(vobs, None, &mut vout)?;
                 drop(fwd_span);
                 let _p = span(Phase::LearnerBackward);
-                let mut dv = vec![0f32; vout.len()];
+                let dv = zeroed(&mut bufs.d_v, vout.len());
                 value_grads(
                     &vout,
-                    &target_mb,
-                    &centre_mb,
+                    target_mb,
+                    centre_mb,
                     t.ppo_value_clip,
-                    &mut dv,
-                    &mut vsq,
+                    dv,
+                    &mut bufs.v_sq,
                 );
-                l.critic.backward(vobs, None, &dv, None)?;
+                l.critic.backward(vobs, None, &bufs.d_v, None)?;
             }
             let opt_span = span(Phase::Optimiser);
             critic_step(l)?;
             drop(opt_span);
-            let vl: f64 = vsq.iter().fold(0f64, |acc, &e| acc + 0.5 * e as f64);
+            let vl: f64 = bufs.v_sq.iter().fold(0f64, |acc, &e| acc + 0.5 * e as f64);
             l.updates += 1;
             let bf = b as f64;
             s_pg += pg / bf;
