@@ -95,7 +95,7 @@ pub enum ApiError {
     Sweep(#[from] crate::sweep::SweepError),
     #[error("--envs and --steps must be >= 1")]
     BenchSizes,
-    #[error("unknown benchmark `{0}` (expected env, nn or train)")]
+    #[error("unknown benchmark `{0}` (expected env, nn, train or gemm)")]
     BenchWhat(String),
 }
 

@@ -70,7 +70,7 @@ enum Cmd {
     Sweep(SweepCmd),
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
-        /// env | nn | train (train: --steps / train.rollout_slots iterations of --algo (default ppo, as `train`), a table of where the time goes; with --backend gpu the rollouts run on the device)
+        /// env | nn | train | gemm (gemm: the FMA peak and the model's matrix products; train: --steps / train.rollout_slots iterations of --algo (default ppo, as `train`), a table of where the time goes; with --backend gpu the rollouts run on the device)
         what: String,
         #[command(flatten)]
         cfg: ConfigArgs,
@@ -296,6 +296,18 @@ fn print_nn_line(line: &str, json: bool) {
         _ => return println!("{line}"),
     };
     let s = |k: &str| v[k].as_str().unwrap_or("?").to_string();
+    if v["bench"] == "roofline" {
+        return println!(
+            "gemm {} ({} threads, {} x {} x {}): {:.1} GFLOP/s, {:.0}% of the FMA peak",
+            s("kernel"),
+            v["threads"],
+            v["m"],
+            v["k"],
+            v["n"],
+            v["gflops"].as_f64().unwrap_or(f64::NAN),
+            100.0 * v["of_peak"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
     println!(
         "nn {} {} {}: {} agents: {:.0} agents/s, {:.3} GFLOP/s",
         s("backend"),

@@ -11,7 +11,7 @@ use crate::train::{Algo, TrainBackend};
 pub struct BenchOptions {
     pub cfg: Config,
     pub backend: Backend,
-    /// `env | nn | train`.
+    /// `env | nn | train | gemm`.
     pub what: String,
     pub envs: usize,
     /// Slots to time (`train`: `steps / train.rollout_slots` iterations).
@@ -20,7 +20,7 @@ pub struct BenchOptions {
     pub algo: String,
 }
 
-/// One measurement (`Nn`: one JSON line per pass).
+/// One measurement (`Nn`: one JSON line per pass, or per product of `gemm`).
 pub enum BenchReport {
     EnvGpu(GpuEnvBench),
     EnvCpu(EnvBench),
@@ -53,6 +53,7 @@ pub fn bench(o: &BenchOptions) -> Result<BenchReport, ApiError> {
             k,
             1.0,
         )?),
+        ("gemm", _) => BenchReport::Nn(crate::nn::roofline::bench_roofline(1.0)),
         ("train", ctx) => {
             let backend = match ctx {
                 Some(c) => TrainBackend::Gpu(Box::new(c)),

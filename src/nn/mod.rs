@@ -22,6 +22,7 @@ pub mod gemm;
 pub mod linear;
 pub mod model;
 pub mod params;
+pub mod roofline;
 
 #[cfg(test)]
 mod tests;
