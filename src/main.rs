@@ -113,7 +113,7 @@ enum Cmd {
     Sweep(SweepCmd),
     /// Throughput benchmarks (one JSON line per measurement with --json).
     Bench {
-        /// env | nn | train (train: --steps / train.rollout_slots iterations of --algo (default ddpg); with --backend gpu the rollouts run on the device)
+        /// env | nn | train | gemm (gemm: the FMA peak and the model's matrix products; train: --steps / train.rollout_slots iterations of --algo (default ppo, as `train`), a table of where the time goes; with --backend gpu the rollouts run on the device)
         what: String,
         #[command(flatten)]
         cfg: ConfigArgs,
@@ -123,7 +123,7 @@ enum Cmd {
         #[arg(long, default_value_t = 256)]
         steps: usize,
         /// `bench train`: the algorithm (ddpg | td3 | sac | trpo | ppo).
-        #[arg(long, default_value = "ddpg")]
+        #[arg(long, default_value = "ppo")]
         algo: String,
         #[arg(long)]
         json: bool,
@@ -413,6 +413,19 @@ fn print_nn_line(line: &str, json: bool) -> Result<()> {
         }
     };
     let s = |k: &str| v[k].as_str().unwrap_or("?").to_string();
+    if v["bench"] == "roofline" {
+        outln!(
+            "gemm {} ({} threads, {} x {} x {}): {:.1} GFLOP/s, {:.0}% of the FMA peak",
+            s("kernel"),
+            v["threads"],
+            v["m"],
+            v["k"],
+            v["n"],
+            v["gflops"].as_f64().unwrap_or(f64::NAN),
+            100.0 * v["of_peak"].as_f64().unwrap_or(f64::NAN)
+        );
+        return Ok(());
+    }
     outln!(
         "nn {} {} {}: {} agents: {:.0} agents/s, {:.3} GFLOP/s",
         s("backend"),
@@ -749,11 +762,7 @@ fn bench(o: api::BenchOptions, json: bool) -> Result<()> {
             "env cpu: {} envs x {} UAVs x {} PoIs: {:.0} env-steps/s, {:.3e} links/s ({} steps in {:.3} s)",
             r.envs, r.uavs, r.pois, r.env_steps_per_s, r.links_per_s, r.steps, r.seconds
         ),
-        B::Train(r) => format!(
-            "train {} ({}, {}): {} envs: {:.0} env-steps/s, {:.1} updates/s of {} agents ({} iterations in {:.2} s; rollouts {:.1}% of the time); learner on {}: {:.2} updates/s, {:.0} agents/s",
-            r.backend, r.adapter, r.algo, r.envs, r.env_steps_per_s, r.updates_per_s, r.agents_per_update, r.iterations, r.seconds, 100.0 * r.rollout_share,
-            r.update_device, r.learner_updates_per_s, r.learner_agents_per_s
-        ),
+        B::Train(r) => r.table(),
     };
     outln!("{line}");
     Ok(())

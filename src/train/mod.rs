@@ -18,6 +18,7 @@ pub mod normalize;
 pub mod onpolicy;
 pub mod ppo;
 pub mod pretrain;
+pub mod profile;
 pub mod replay;
 pub mod rng;
 pub mod rollout;
@@ -972,6 +973,7 @@ fn evaluate_step(
     hash: &str,
     fields: &mut Vec<(&str, Value)>,
 ) -> Result<report::MeanMetrics, TrainError> {
+    let _p = profile::span(profile::Phase::Evaluation);
     let ev = evaluate(&st.l, &o.cfg)?;
     let m = mean_metrics(&ev);
     let pick = pick_of(&o.cfg.train, &m);
@@ -1034,6 +1036,7 @@ fn line(fields: &[(&str, Value)]) -> String {
 }
 
 fn write_log(path: &Path, lines: &[String]) -> Result<(), TrainError> {
+    let _p = profile::span(profile::Phase::Io);
     let mut s = lines.join("\n");
     if !s.is_empty() {
         s.push('\n');
@@ -1098,6 +1101,7 @@ fn save_actor(
 /// Writes `checkpoints/iter-NNNNNN.safetensors` (every network, target and Adam moment, plus the
 /// trainer state in the header) and `checkpoints/replay-NNNNNN.bin`; older ones are removed.
 fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Result<(), TrainError> {
+    let _p = profile::span(profile::Phase::Io);
     let name = format!("iter-{:06}", st.iter);
     st.replay
         .save(&dir.join(format!("replay-{:06}.bin", st.iter)))?;
