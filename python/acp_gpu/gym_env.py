@@ -7,12 +7,17 @@
 - ``GymVectorEnv``: E envs, a ``gymnasium.vector.VectorEnv`` with same-step autoreset: the
   observation returned with the last slot is the next episode's first, the terminal one is in
   ``infos["final_obs"]`` (all envs end together, lock-step).
+
+Actions of the wrong shape, a non-numeric dtype or with a NaN/infinity raise ``ValueError`` in
+``VecEnv.step``'s words before anything is stepped (any integer or float dtype is converted to
+float32).
 """
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector.utils import batch_space
 
+from ._actions import check_actions
 from ._native import VecEnv
 from .spaces import box, env_obs_space
 
@@ -46,8 +51,9 @@ class GymEnv(gym.Env):
         return self._one(self.env.reset(seed)), {}
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float32).reshape(1, self.env.num_uavs, 2)
-        obs, rewards, dones, infos = self.env.step(a)
+        n = self.env.num_uavs
+        a = check_actions(action, (n, 2), "action", "[num_uavs, 2]")
+        obs, rewards, dones, infos = self.env.step(a[None])
         info = {k: v[0] for k, v in infos.items()}
         info["agent_rewards"] = rewards[0]
         return self._one(obs), float(rewards[0].sum()), False, bool(dones[0]), info
@@ -78,7 +84,8 @@ class GymVectorEnv(gym.vector.VectorEnv):
         return self.env.reset(seed), {}
 
     def step(self, actions):
-        obs, rewards, dones, infos = self.env.step(np.asarray(actions, dtype=np.float32))
+        shape = (self.num_envs, self.env.num_uavs, 2)
+        obs, rewards, dones, infos = self.env.step(check_actions(actions, shape))
         infos = dict(infos)
         infos["agent_rewards"] = rewards
         if dones.any():

@@ -1,13 +1,19 @@
 """A PettingZoo ``ParallelEnv`` over one ``VecEnv`` environment: agents ``uav_0 .. uav_{N-1}``,
 each observing its rows of the batched layout (views, no copy) and acting in ``Box(-1, 1, (2,))``.
 The episode has a fixed length T: every agent is truncated at once after slot T (the task
-ends; a grounded UAV stays an agent with an all-masked observation and a reward of 0)."""
+ends; a grounded UAV stays an agent with an all-masked observation and a reward of 0).
+
+``step`` is as strict as PettingZoo's own parallel envs: it takes one action per live agent and
+raises ``ValueError`` naming the agent for a missing or unknown one, and for an action of the
+wrong shape, a non-numeric dtype or a NaN/infinity (``VecEnv.step``'s words, before anything is
+stepped)."""
 
 import functools
 
 import numpy as np
 from pettingzoo import ParallelEnv as _ParallelEnv
 
+from ._actions import check_actions
 from ._native import VecEnv
 from .spaces import agent_obs_space, box
 
@@ -59,11 +65,19 @@ class ParallelEnv(_ParallelEnv):
     def step(self, actions):
         if not self.agents:
             raise ValueError("step after the episode ended: call reset()")
-        self._actions.fill(0.0)
-        for a, act in actions.items():
-            if a not in self._index:
-                raise ValueError(f"unknown agent `{a}` (expected one of {self.possible_agents})")
-            self._actions[0, self._index[a]] = np.asarray(act, dtype=np.float32).reshape(2)
+        for a in actions:
+            if a not in self.agents:
+                raise ValueError(f"unknown agent `{a}` (the live agents are {self.agents})")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(
+                f"no action for agent{'s' if len(missing) > 1 else ''} "
+                f"{', '.join(f'`{a}`' for a in missing)}: step takes one action per live agent"
+            )
+        # Every action checked before any is written, so a refused step changes nothing.
+        checked = [check_actions(act, (2,), f"actions[{a!r}]", "(speed, heading)") for a, act in actions.items()]
+        for a, act in zip(actions, checked):
+            self._actions[0, self._index[a]] = act
         obs, rewards, dones, infos = self.env.step(self._actions)
         done = bool(dones[0])
         agents = self.agents
