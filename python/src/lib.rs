@@ -17,7 +17,7 @@ use numpy::{
 };
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString};
+use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PyList, PyString};
 use std::path::PathBuf;
 
 fn value_err(e: impl std::fmt::Display) -> PyErr {
@@ -106,7 +106,18 @@ struct VecEnv {
     /// Counts every reset (manual or automatic), so a policy knows when to reset itself.
     episode: u64,
     needs_reset: bool,
+    /// The resolved config, pickled as its TOML text.
+    cfg: Config,
+    /// Whether a reset has happened (else there is nothing to replay).
+    started: bool,
+    /// The actions of every slot since the last reset (manual or automatic), `[slots, E, N, 2]`
+    /// flattened: replayed after a reset with the same seeds, they rebuild the state exactly
+    /// (the env is deterministic), which is how a `VecEnv` pickles (docs/PYTHON.md).
+    replay: Vec<f32>,
 }
+
+/// The version of the pickled state ([`VecEnv::__reduce__`]).
+const PICKLE_VERSION: u32 = 1;
 
 /// A Python override value as the right-hand side of `--set key=value` (TOML syntax).
 fn toml_value(v: &Bound<'_, PyAny>) -> PyResult<String> {
@@ -225,6 +236,46 @@ impl VecEnv {
         Ok(())
     }
 
+    /// The env of a validated config on backend `b`, before its first reset.
+    fn build(
+        py: Python<'_>,
+        cfg: Config,
+        num_envs: usize,
+        b: Backend,
+        autoreset: bool,
+    ) -> PyResult<Self> {
+        let (name, ctx) = py
+            .detach(|| api::resolve_backend(b))
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let sim = match ctx {
+            None => Sim::Cpu(Box::new(EnvBatch::new(&cfg, num_envs))),
+            Some(c) => Sim::Gpu(Box::new(
+                py.detach(|| GpuEnv::new(&c, &cfg, num_envs))
+                    .map_err(|e| PyRuntimeError::new_err(e.to_string()))?,
+            )),
+        };
+        let (n, k) = (cfg.env.num_uavs as usize, cfg.env.num_pois as usize);
+        let slots = cfg.env.slots;
+        Ok(Self {
+            cfg,
+            started: false,
+            replay: Vec::new(),
+            sim,
+            obs: ObsBatch::new(num_envs, n, k),
+            actions: vec![0.0; num_envs * n * 2],
+            backend: name,
+            envs: num_envs,
+            n,
+            k,
+            slots,
+            autoreset,
+            seed: 0,
+            round: 0,
+            episode: 0,
+            needs_reset: true,
+        })
+    }
+
     fn seeds_of_round(&self) -> Vec<u64> {
         let base = self
             .seed
@@ -238,6 +289,7 @@ impl VecEnv {
     /// with autoreset, the next episode's first observation.
     fn step_inner(&mut self) -> Result<StepOut, String> {
         self.sim.step(&self.actions)?;
+        self.replay.extend_from_slice(&self.actions);
         let rewards = self.sim.host().reward.clone();
         let done = self.sim.host().t >= self.slots;
         let fresh = || ObsBatch::new(self.envs, self.n, self.k);
@@ -251,6 +303,7 @@ impl VecEnv {
                 self.episode += 1;
                 let seeds = self.seeds_of_round();
                 self.sim.reset(&seeds)?;
+                self.replay.clear();
                 end = Some((metrics, Some(last)));
             } else {
                 self.needs_reset = true;
@@ -322,32 +375,100 @@ impl VecEnv {
         })?;
         api::check_envs("num_envs", num_envs).map_err(value_err)?;
         let b: Backend = backend.parse().map_err(value_err)?;
-        let (name, ctx) = py
-            .detach(|| api::resolve_backend(b))
-            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
-        let sim = match ctx {
-            None => Sim::Cpu(Box::new(EnvBatch::new(&cfg, num_envs))),
-            Some(c) => Sim::Gpu(Box::new(
-                py.detach(|| GpuEnv::new(&c, &cfg, num_envs))
-                    .map_err(|e| PyRuntimeError::new_err(e.to_string()))?,
-            )),
-        };
-        let (n, k) = (cfg.env.num_uavs as usize, cfg.env.num_pois as usize);
-        Ok(Self {
-            sim,
-            obs: ObsBatch::new(num_envs, n, k),
-            actions: vec![0.0; num_envs * n * 2],
-            backend: name,
-            envs: num_envs,
-            n,
-            k,
-            slots: cfg.env.slots,
-            autoreset,
-            seed: 0,
-            round: 0,
-            episode: 0,
-            needs_reset: true,
-        })
+        Self::build(py, cfg, num_envs, b, autoreset)
+    }
+
+    /// Re-creates a pickled env: the config from its TOML text, then a reset with the recorded
+    /// seeds and the recorded actions replayed (docs/PYTHON.md, "Pickling").
+    #[staticmethod]
+    #[allow(clippy::too_many_arguments)]
+    fn _from_state(
+        py: Python<'_>,
+        version: u32,
+        config_toml: &str,
+        num_envs: usize,
+        backend: &str,
+        autoreset: bool,
+        seed: u64,
+        round: u64,
+        episode: u64,
+        needs_reset: bool,
+        started: bool,
+        actions: &[u8],
+    ) -> PyResult<Self> {
+        if version != PICKLE_VERSION {
+            return Err(value_err(format!(
+                "pickled VecEnv of version {version}: this acp_gpu reads version {PICKLE_VERSION}"
+            )));
+        }
+        let cfg: Config = toml::from_str(config_toml)
+            .map_err(|e| value_err(format!("pickled VecEnv config: {e}")))?;
+        cfg.validate().map_err(value_err)?;
+        api::check_envs("num_envs", num_envs).map_err(value_err)?;
+        let b: Backend = backend.parse().map_err(value_err)?;
+        let mut env = Self::build(py, cfg, num_envs, b, autoreset)?;
+        let per_slot = num_envs * env.n * 2;
+        let whole = actions.len() % (4 * per_slot) == 0;
+        if !whole || actions.len() / (4 * per_slot) > env.slots as usize {
+            return Err(value_err(format!(
+                "pickled VecEnv: {} bytes of actions, not at most {} slots of {per_slot} float32",
+                actions.len(),
+                env.slots
+            )));
+        }
+        env.seed = seed;
+        env.round = round;
+        env.episode = episode;
+        if started {
+            env.replay = actions
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            let seeds = env.seeds_of_round();
+            // What `reset` and every `step` since did, in order (observations included, as the
+            // GPU backend computes them on the device).
+            py.detach(|| -> Result<(), String> {
+                env.sim.reset(&seeds)?;
+                env.sim.observe(&mut env.obs)?;
+                for a in env.replay.chunks_exact(per_slot) {
+                    env.sim.step(a)?;
+                    env.sim.observe(&mut env.obs)?;
+                }
+                Ok(())
+            })
+            .map_err(PyRuntimeError::new_err)?;
+        }
+        env.started = started;
+        env.needs_reset = needs_reset;
+        Ok(env)
+    }
+
+    /// Pickling (and `copy.deepcopy`): the config's TOML text, the seeds and the actions since
+    /// the last reset, replayed by `_from_state` on unpickling.
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let text = self.cfg.to_toml();
+        // A config that does not come back the same would rebuild another env: refuse instead.
+        if toml::from_str::<Config>(&text).ok().as_ref() != Some(&self.cfg) {
+            return Err(PyRuntimeError::new_err(
+                "VecEnv: the config does not round-trip through TOML, so it cannot be pickled",
+            ));
+        }
+        let bytes: Vec<u8> = self.replay.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let rebuild = py.import("acp_gpu._pickle")?.getattr("rebuild_vecenv")?;
+        let args = (
+            PICKLE_VERSION,
+            text,
+            self.envs,
+            self.backend,
+            self.autoreset,
+            self.seed,
+            self.round,
+            self.episode,
+            self.needs_reset,
+            self.started,
+            PyBytes::new(py, &bytes),
+        );
+        Ok((rebuild, args).into_pyobject(py)?.into_any())
     }
 
     /// Starts an episode in every env, env `e` from episode seed `seed + e`; returns the
@@ -358,6 +479,8 @@ impl VecEnv {
         self.round = 0;
         self.episode += 1;
         self.needs_reset = false;
+        self.started = true;
+        self.replay.clear();
         let seeds = self.seeds_of_round();
         let obs = py
             .detach(|| -> Result<ObsBatch, String> {
