@@ -12,6 +12,10 @@
 - ``load_actor(path)``: the trained actor as a PyTorch ``nn.Module``; ``NumpyActor`` is the same
   forward in NumPy (no torch needed).
 
+Every env and adapter pickles (rebuilt from its config, seeds and the actions since its last
+reset); the adapters take ``flat_obs=True`` for a ``Box`` observation, and refuse bad actions (a
+missing or unknown agent, a wrong shape, NaN) with ``ValueError``.
+
 docs/PYTHON.md has the details and a two-minute example.
 """
 

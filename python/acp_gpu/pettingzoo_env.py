@@ -6,7 +6,9 @@ ends; a grounded UAV stays an agent with an all-masked observation and a reward 
 ``step`` is as strict as PettingZoo's own parallel envs: it takes one action per live agent and
 raises ``ValueError`` naming the agent for a missing or unknown one, and for an action of the
 wrong shape, a non-numeric dtype or a NaN/infinity (``VecEnv.step``'s words, before anything is
-stepped)."""
+stepped). ``flat_obs=True`` gives each agent a float32 ``Box`` vector instead of the dict: its
+arrays concatenated in the order of ``spaces.FLAT_KEYS`` (what ``gymnasium.spaces.flatten`` of the
+dict gives)."""
 
 import functools
 
@@ -15,20 +17,22 @@ from pettingzoo import ParallelEnv as _ParallelEnv
 
 from ._actions import check_actions
 from ._native import VecEnv
-from .spaces import agent_obs_space, box
+from .spaces import FLAT_KEYS, agent_obs_space, box, flat_box
 
 
 class ParallelEnv(_ParallelEnv):
     metadata = {"name": "acp_gpu_v0", "render_modes": [], "is_parallelizable": True}
 
-    def __init__(self, config=None, backend="cpu", overrides=None):
+    def __init__(self, config=None, backend="cpu", overrides=None, flat_obs=False):
         self.env = VecEnv(config=config, num_envs=1, backend=backend, overrides=overrides, autoreset=False)
         n = self.env.num_uavs
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self.agents = []
         self.render_mode = None
+        self.flat_obs = flat_obs
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
-        self._obs_space = agent_obs_space(n, self.env.num_nbr_slots, self.env.num_pois)
+        self.dict_observation_space = agent_obs_space(n, self.env.num_nbr_slots, self.env.num_pois)
+        self._obs_space = flat_box(self.dict_observation_space) if flat_obs else self.dict_observation_space
         self._act_space = box((2,), -1.0, 1.0)
         self._actions = np.zeros((1, n, 2), dtype=np.float32)
         self._next_seed = 0
@@ -42,6 +46,12 @@ class ParallelEnv(_ParallelEnv):
         return self._act_space
 
     def _split(self, obs):
+        if self.flat_obs:
+            n = self.env.num_uavs
+            rows = {k: obs[k][0] for k in FLAT_KEYS}
+            rows["poi_feat"] = np.broadcast_to(rows["poi_feat"], (n, *rows["poi_feat"].shape))
+            flat = np.concatenate([rows[k].reshape(n, -1) for k in FLAT_KEYS], axis=1)
+            return {a: flat[i] for i, a in enumerate(self.possible_agents)}
         return {
             a: {
                 "self_feat": obs["self_feat"][0, i],

@@ -34,3 +34,15 @@ def env_obs_space(n, m, k):
             "poi_mask": box((n, k)),
         }
     )
+
+
+# The order in which ``flat_obs=True`` concatenates the arrays (each flattened C-order): the
+# ``Dict`` spaces' own key order, so the vector is ``gymnasium.spaces.flatten(dict_space, obs)``.
+FLAT_KEYS = ("nbr_feat", "nbr_mask", "poi_feat", "poi_mask", "self_feat")
+
+
+def flat_box(dict_space):
+    """The ``Box`` of ``dict_space``'s arrays concatenated in ``FLAT_KEYS`` order."""
+    assert tuple(dict_space.keys()) == FLAT_KEYS, tuple(dict_space.keys())
+    size = sum(int(np.prod(dict_space[k].shape)) for k in FLAT_KEYS)
+    return box((size,))

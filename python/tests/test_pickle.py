@@ -109,7 +109,7 @@ def test_pettingzoo_and_gym_adapters():
     want = pz.reset()[0]
     assert all(same(c.reset()[0], want) for c in copies)
 
-    g = acp_gpu.GymEnv(config=PAPER, overrides=SMALL)
+    g = acp_gpu.GymEnv(config=PAPER, overrides=SMALL, flat_obs=True)
     g.reset(seed=9)
     acts = rng.uniform(-1, 1, (10, 3, 2)).astype(np.float32)
     for a in acts[:7]:
