@@ -208,8 +208,12 @@ pub fn bench_train(
         init: None,
     };
     crate::train::profile::reset();
+    let t0 = std::time::Instant::now();
     let r = crate::train::train(&opts);
     let spent = crate::train::profile::snapshot();
+    // The phases are shares of the whole call (the final checkpoint and log writes are after
+    // the loop's clock stops).
+    let wall = t0.elapsed().as_secs_f64().max(1e-9);
     let _ = std::fs::remove_dir_all(&dir);
     let s = r?;
     let secs = s.loop_seconds.max(1e-9);
@@ -220,14 +224,14 @@ pub fn bench_train(
         phase: name,
         seconds,
         ms_per_iteration: 1e3 * seconds / it,
-        share: seconds / secs,
+        share: seconds / wall,
     };
     let mut phases: Vec<PhaseTime> = crate::train::profile::Phase::ALL
         .iter()
         .zip(spent)
         .map(|(p, t)| phase(p.name(), t))
         .collect();
-    phases.push(phase("other", (secs - spent.iter().sum::<f64>()).max(0.0)));
+    phases.push(phase("other", (wall - spent.iter().sum::<f64>()).max(0.0)));
     let adapter = match backend {
         crate::train::TrainBackend::Cpu => {
             format!("{} CPU threads (rayon)", rayon::current_num_threads())

@@ -18,6 +18,7 @@ pub mod nn;
 pub mod policy;
 pub mod report;
 pub mod signal;
+pub mod sha256;
 pub mod sweep;
 pub mod train;
 pub mod view;

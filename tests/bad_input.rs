@@ -522,7 +522,7 @@ fn a_flipped_bit_in_an_actor_or_a_missing_checksum_is_refused() {
         .unwrap()
         .remove("data_sha256");
     let mut h = serde_json::to_vec(&v).unwrap();
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     let mut b = (h.len() as u64).to_le_bytes().to_vec();
@@ -540,4 +540,96 @@ fn a_flipped_bit_in_an_actor_or_a_missing_checksum_is_refused() {
     );
     assert!(o.status.success(), "{}", out_text(&o));
     let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A copy of the finished tiny run of [`base_run`] in a fresh directory.
+fn copy_base_run(name: &str) -> PathBuf {
+    let base = base_run();
+    let d = tmp(name);
+    std::fs::create_dir_all(d.join("checkpoints")).unwrap();
+    for f in [
+        "config.toml",
+        "log.jsonl",
+        "best.safetensors",
+        "checkpoints/iter-000004.safetensors",
+        "checkpoints/replay-000004.bin",
+    ] {
+        std::fs::copy(base.join(f), d.join(f)).unwrap();
+    }
+    d
+}
+
+/// Issue 39, family 4: `--resume` verifies log.jsonl (it used to carry a corrupted line into
+/// the final log, which `plot` then refused): a damaged tail after the checkpoint is cut with
+/// a warning; damage before it, or RL iterations out of sequence, refuse the resume.
+#[test]
+fn resume_cuts_a_damaged_log_tail_and_refuses_damage_before_the_checkpoint() {
+    let d = copy_base_run("log-tail");
+    let log = d.join("log.jsonl");
+    let text = std::fs::read_to_string(&log).unwrap();
+    let n = text.lines().count();
+    std::fs::write(
+        &log,
+        format!("{text}{{\"iteration\":4,\"phase\":\"rl\",\"cha\n\0\0garbage\n"),
+    )
+    .unwrap();
+    let o = run_bounded(&train(&d, "6", true), LIMIT);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains(&format!(
+            "warning: log.jsonl: line {} after the checkpoint's iteration 4 is damaged",
+            n + 1
+        )),
+        "{e}"
+    );
+    let lines = common::cli::log_lines(&d);
+    let rl: Vec<u64> = lines
+        .iter()
+        .filter(|l| l["phase"] == "rl")
+        .map(|l| l["iteration"].as_u64().unwrap())
+        .collect();
+    assert_eq!(rl, (0..6).collect::<Vec<u64>>());
+    let svg = d.join("f.svg");
+    let o = run_bounded(&["plot", s(&log), "--out", s(&svg)], LIMIT);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let _ = std::fs::remove_dir_all(&d);
+
+    // Before the checkpoint: a damaged line, a line of another iteration. Nothing changes.
+    let rl_line = |t: &str, i: u32| {
+        t.lines()
+            .find(|l| l.contains("\"phase\":\"rl\"") && l.contains(&format!("\"iteration\":{i},")))
+            .unwrap()
+            .to_string()
+    };
+    for (case, needle) in [
+        (
+            "junk",
+            "(before the checkpoint's iteration 4) is damaged: not a JSON object",
+        ),
+        (
+            "order",
+            "RL line of iteration 7 where the checkpoint at iteration 4 expects iteration 2",
+        ),
+        ("cut", "log.jsonl holds 3 RL lines, not iterations 0..4"),
+    ] {
+        let d = copy_base_run("log-bad");
+        let log = d.join("log.jsonl");
+        let text = std::fs::read_to_string(&log).unwrap();
+        let l2 = rl_line(&text, 2);
+        let t = match case {
+            "junk" => text.replace(&l2, &l2[..l2.len() / 2]),
+            "order" => text.replace(&l2, &l2.replace("\"iteration\":2,", "\"iteration\":7,")),
+            _ => text.replace(&format!("{}\n", rl_line(&text, 3)), ""),
+        };
+        assert_ne!(t, text);
+        std::fs::write(&log, &t).unwrap();
+        assert_user_error(&run_bounded(&train(&d, "6", true), LIMIT), needle);
+        assert_eq!(
+            std::fs::read_to_string(&log).unwrap(),
+            t,
+            "{case}: the log changed"
+        );
+        let _ = std::fs::remove_dir_all(&d);
+    }
 }

@@ -8,19 +8,23 @@ use std::path::Path;
 
 /// Each top-level module of `src/` and its layer (0 = the bottom).
 const LAYERS: &[(&str, u32)] = &[
-    ("config", 0),
+    ("bounded", 0),
+    ("console", 0),
+    ("sha256", 0),
     ("signal", 0),
-    ("env", 1),
-    ("nn", 2),
-    ("gpu", 3),
-    ("policy", 4),
-    ("report", 5),
-    ("eval", 6),
-    ("view", 6),
-    ("train", 7),
-    ("sweep", 7),
-    ("bench", 8),
-    ("api", 9),
+    ("config", 1),
+    ("env", 2),
+    ("nn", 3),
+    ("gpu", 4),
+    ("policy", 5),
+    ("report", 6),
+    ("eval", 7),
+    ("view", 7),
+    ("train", 8),
+    ("sweep", 8),
+    ("budget", 9),
+    ("bench", 9),
+    ("api", 10),
 ];
 
 /// Upward references of today: (file, the module it names). Each is a cycle to break.
@@ -28,6 +32,8 @@ const KNOWN: &[(&str, &str)] = &[
     // config <-> env / train: derived-size checks that belong beside what they check.
     ("config.rs", "env"),
     ("config.rs", "train"),
+    // config -> budget: validation checks an evaluation's memory estimate.
+    ("config.rs", "budget"),
     // report <-> eval: the attention figure runs an episode.
     ("report/attention.rs", "eval"),
     // nn <-> report: `nn dump` writes a run directory.

@@ -7,7 +7,7 @@
 mod common;
 use acp_gpu::gpu::nn_attention::AttentionGpu;
 use acp_gpu::nn::attention::{
-    attn_bwd_agent, attn_bwd_weight, attn_fwd, Attention, AttnCache, AttnDims,
+    attn_bwd_agent, attn_bwd_weight, attn_fwd, transpose_entities, Attention, AttnCache, AttnDims,
 };
 use acp_gpu::nn::linear::Linear;
 use common::gpu;
@@ -189,8 +189,10 @@ fn attention_twins_match_the_training_path() {
         attn_bwd_weight(&a, &c.q, &c.datt, &cache, &tmp, &mut cdw);
 
         let mut gt = vec![0.0f32; a.param_len()];
-        let mut idx = vec![0u32; a.n];
-        let mut scratch = vec![0.0f32; d + 2 * a.heads * de];
+        let mut scratch = vec![0.0f32; a.n];
+        let mut ent_t = vec![0.0f32; a.n * de];
+        // W_o is applied by the caller for a batch of agents (here one at a time, by hand).
+        let wo = |r: usize, cc: usize| p[att_l.o.w + r * d + cc];
         for b in 0..a.b {
             let eb = if a.shared {
                 (b / a.n_uav) * a.n * de
@@ -198,6 +200,7 @@ fn attention_twins_match_the_training_path() {
                 b * a.n * de
             };
             let ent = &c.ent[eb..eb + a.n * de];
+            transpose_entities(ent, a.n, de, &mut ent_t);
             let mask = &c.mask[b * a.n..(b + 1) * a.n];
             let q = &c.q[b * d..(b + 1) * d];
             let (mut ebar, mut o, mut alpha) = (
@@ -205,29 +208,47 @@ fn attention_twins_match_the_training_path() {
                 vec![0.0; d],
                 vec![0.0; a.heads * a.n],
             );
-            let mut att = vec![0.0; d];
             let cache_l = AttnCache {
                 ebar: &mut ebar,
                 o: &mut o,
                 alpha: &mut alpha,
             };
-            att_l.forward(p, &pt, q, ent, mask, &mut att, cache_l, &mut idx);
+            let valid = att_l.forward(p, &pt, q, &ent_t, mask, cache_l);
+            let att: Vec<f32> = (0..d)
+                .map(|r| {
+                    if valid {
+                        p[att_l.o.b + r] + (0..d).map(|cc| wo(r, cc) * o[cc]).sum::<f32>()
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
             let e = rel(&att, &catt[b * d..(b + 1) * d]);
             assert!(e < 1e-5, "att agent {b}: {e}");
             let mut dq = vec![0.0; d];
             let datt = &c.datt[b * d..(b + 1) * d];
+            let mut dout = vec![0.0f32; d];
+            if valid {
+                for r in 0..d {
+                    gt[att_l.o.b + r] += datt[r];
+                    for cc in 0..d {
+                        // Transposed layout: W_o's (r, cc) at cc * rows + r.
+                        gt[att_l.o.w + cc * d + r] += datt[r] * o[cc];
+                        dout[cc] += wo(r, cc) * datt[r];
+                    }
+                }
+            }
             att_l.backward(
                 p,
                 &pt,
                 q,
-                ent,
+                &ent_t,
                 mask,
-                datt,
-                (&ebar, &o, &alpha),
+                &dout,
+                (&ebar, &alpha),
                 &mut gt,
                 &mut dq,
                 &mut scratch,
-                &mut idx,
             );
             let e = rel(&dq, &cdq[b * d..(b + 1) * d]);
             assert!(e < 1e-5, "dq agent {b}: {e}");

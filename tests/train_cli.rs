@@ -100,7 +100,10 @@ fn every_algorithm_architecture_and_pretraining_runs() {
                 let s = ok(&run(&a));
                 // The closing table: one line per policy.
                 for p in ["trained", "acs-first", "f-first", "random"] {
-                    let rows = s.lines().filter(|l| l.split_whitespace().next() == Some(p));
+                    let rows = s.lines().filter(|l| {
+                        let mut w = l.split_whitespace();
+                        w.next() == Some(p) && l.contains('±')
+                    });
                     assert_eq!(rows.count(), 1, "{p}: {s}");
                 }
                 for f in ["config.toml", "log.jsonl", "best.safetensors"] {
@@ -707,12 +710,14 @@ fn bench_train_prints_json() {
                 .as_f64()
                 .unwrap()
         };
-        for name in [
-            "rollout_env",
-            "learner_forward",
-            "learner_backward",
-            "optimiser",
-        ] {
+        // The rollout is broken down for every algorithm, the update for PPO (the default);
+        // the other algorithms' updates count as `other`.
+        let timed: &[&str] = if algo == "ppo" {
+            &["rollout_env", "learner_forward", "learner_backward", "optimiser"]
+        } else {
+            &["rollout_env", "rollout_actor"]
+        };
+        for name in timed {
             assert!(secs(name) > 0.0, "{name}: {v}");
         }
         let total: f64 = phases.iter().map(|p| p["share"].as_f64().unwrap()).sum();
@@ -1349,13 +1354,13 @@ fn the_best_dagger_round_is_kept_and_the_evaluated_start_is_the_first_best_actor
 
 #[test]
 fn best_by_return_keeps_the_evaluation_with_the_best_return() {
-    // Seed 4, 8 PPO iterations on the FAST sizes: the best return (the evaluation after
-    // iteration 7) and the best ACS x fairness (after 5) are different evaluations, so the two
+    // Seed 2, 8 PPO iterations on the FAST sizes: the best return (the evaluation after
+    // iteration 3) and the best ACS x fairness (after 1) are different evaluations, so the two
     // picks must differ.
     let (by_ret, by_score) = (tmp("best-by-return"), tmp("best-by-score"));
     for (d, sets) in [(&by_ret, vec!["train.best_by=return"]), (&by_score, vec![])] {
         let mut a = train_args("ppo", "8", &sets, d, false);
-        a.extend(["--seed".into(), "4".into()]);
+        a.extend(["--seed".into(), "2".into()]);
         ok(&bin().args(&a).output().unwrap());
     }
     // The pick does not change training: the same log lines.
@@ -1426,7 +1431,7 @@ fn best_max_failed_keeps_the_best_evaluation_within_the_limit_and_resumes_exactl
     let run = |d: &Path, iters: &str, extra: &[&str], resume: bool| {
         let sets: Vec<&str> = SCENE.iter().chain(extra).copied().collect();
         let mut a = train_args("ppo", iters, &sets, d, resume);
-        a.extend(["--seed".into(), "4".into()]);
+        a.extend(["--seed".into(), "1".into()]);
         ok(&bin().args(&a).output().unwrap());
     };
     run(&free, "8", &[], false);

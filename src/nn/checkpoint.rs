@@ -182,7 +182,7 @@ pub fn write_tensors(
         split_data(&first).ok_or_else(|| werr("serialised header is malformed".into()))?;
     metadata.insert(
         DATA_SHA256_KEY.into(),
-        crate::report::sha256::sha256_hex(section),
+        crate::sha256::sha256_hex(section),
     );
     let data = safetensors::serialize(views, Some(metadata)).map_err(|e| werr(e.to_string()))?;
     let data = canonical_header(data).map_err(werr)?;
@@ -273,7 +273,7 @@ pub fn read_tensors(path: &Path) -> Result<(TensorMap, HashMap<String, String>),
     })?;
     let (_, section) =
         split_data(&bytes).ok_or_else(|| sum("header length past the end".into()))?;
-    if crate::report::sha256::sha256_hex(section) != *want {
+    if crate::sha256::sha256_hex(section) != *want {
         return Err(sum(format!(
             "the tensor data do not match their checksum (`{DATA_SHA256_KEY}`): the file is corrupt or was edited"
         )));

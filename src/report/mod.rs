@@ -6,7 +6,7 @@ pub mod figure;
 pub mod plot;
 pub mod render;
 pub mod rundir;
-pub mod sha256;
+pub use crate::sha256;
 
 use crate::config::Config;
 use crate::env::{EnvBatch, EpisodeMetrics};

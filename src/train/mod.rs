@@ -43,8 +43,7 @@ use replay::Replay;
 use rng::SplitMix64;
 pub use rollout::{Rollouts, TrainBackend};
 use runstate::{
-    check_log, newest_checkpoint, started_here, state_crc, TrainerState, CONFIG_HASH_LINE,
-    STATE_CRC_KEY,
+    newest_checkpoint, started_here, state_crc, TrainerState, CONFIG_HASH_LINE, STATE_CRC_KEY,
 };
 use serde_json::{json, Map, Value};
 use std::collections::HashMap;
@@ -1418,20 +1417,18 @@ fn resume_run(
         }
     };
     // Log lines of the RL iterations after the checkpoint are dropped (they are replayed);
-    // pre-training lines stay.
-    let text = std::fs::read_to_string(log_path).unwrap_or_default();
-    let lines: Vec<String> = text
-        .lines()
-        .filter(|ln| {
-            let v: Value = serde_json::from_str(ln).unwrap_or(Value::Null);
-            v.get("phase").and_then(|p| p.as_str()) != Some("rl")
-                || v.get("iteration")
-                    .and_then(|i| i.as_u64())
-                    .is_some_and(|i| i < iter as u64)
-        })
-        .map(|s| s.to_string())
-        .collect();
-    check_log(&lines, iter, o.pretrain).map_err(rerr)?;
+    // pre-training lines stay. Every line kept is verified; a damaged tail is cut.
+    let text = match crate::bounded::read_to_string(log_path, crate::bounded::RESULT_BYTES) {
+        Ok(t) => t,
+        Err(crate::bounded::ReadError::Io(e)) if e.kind() == std::io::ErrorKind::NotFound => {
+            String::new()
+        }
+        Err(e) => return Err(rerr(format!("log.jsonl: {e}"))),
+    };
+    let (lines, warning) = runstate::resume_log(&text, iter, o.pretrain).map_err(rerr)?;
+    if let Some(w) = warning {
+        crate::note!("warning: {w}");
+    }
     crate::note!("resuming {} at iteration {iter}", o.out.display());
     Ok((
         State {

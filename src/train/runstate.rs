@@ -172,29 +172,102 @@ pub fn started_here(out: &Path, hash: &str, now: &str) -> Result<bool, TrainErro
     }
 }
 
-/// The log a resume continues must hold every line before the checkpoint: the pre-training
-/// lines (with pre-training) and RL iterations `0..iter`, in order.
-pub fn check_log(lines: &[String], iter: u32, pretrain: bool) -> Result<(), String> {
-    let parsed: Vec<Value> = lines
-        .iter()
-        .map(|l| serde_json::from_str(l).unwrap_or(Value::Null))
-        .collect();
-    let phase = |v: &Value, p: &str| v.get("phase").and_then(|x| x.as_str()) == Some(p);
-    if pretrain && !parsed.iter().any(|v| phase(v, "pretrain")) {
+/// The lines of `log.jsonl` (`text`) a resume at checkpoint iteration `iter` keeps, verified
+/// (issue 39): every line up to the checkpoint's last iteration parses as a JSON object with a
+/// `phase`, the pre-training lines come first (and exist with `pretrain`), and the RL lines are
+/// iterations `0..iter` in order. What follows (the iterations after the checkpoint, which the
+/// resume replays) is dropped; where that tail is damaged (a line that does not parse, out of
+/// order) the second value is a warning saying where it was cut. Damage before the checkpoint's
+/// last line is an error: those lines cannot be replayed.
+pub fn resume_log(
+    text: &str,
+    iter: u32,
+    pretrain: bool,
+) -> Result<(Vec<String>, Option<String>), String> {
+    let mut kept = Vec::new();
+    let mut rl = 0u32;
+    let mut seen_pretrain = false;
+    for (i, line) in text.lines().enumerate() {
+        let no = i + 1;
+        let v: Option<Value> = serde_json::from_str::<Value>(line)
+            .ok()
+            .filter(Value::is_object);
+        let phase = v
+            .as_ref()
+            .and_then(|v| v.get("phase"))
+            .and_then(Value::as_str);
+        let it = v
+            .as_ref()
+            .and_then(|v| v.get("iteration"))
+            .and_then(Value::as_u64);
+        let ok_rl = phase == Some("rl") && it == Some(rl as u64);
+        // Past the checkpoint's lines (and into the RL phase): the replayed tail.
+        // (At iteration 0 the tail starts with the first RL line: a damaged line before it
+        // could be a pre-training line, and is refused.)
+        if rl == iter && (iter > 0 || phase == Some("rl")) {
+            let damaged = text.lines().skip(i).enumerate().find(|(j, l)| {
+                let v: Option<Value> = serde_json::from_str::<Value>(l)
+                    .ok()
+                    .filter(Value::is_object);
+                let p = v
+                    .as_ref()
+                    .and_then(|v| v.get("phase"))
+                    .and_then(Value::as_str);
+                let t = v
+                    .as_ref()
+                    .and_then(|v| v.get("iteration"))
+                    .and_then(Value::as_u64);
+                !(p == Some("rl") && t == Some(iter as u64 + *j as u64))
+            });
+            let warn = damaged.map(|(j, _)| {
+                format!(
+                    "log.jsonl: line {} after the checkpoint's iteration {iter} is damaged; the log is cut at the checkpoint",
+                    no + j
+                )
+            });
+            return finish(kept, rl, iter, pretrain, seen_pretrain).map(|k| (k, warn));
+        }
+        match phase {
+            Some("rl") if ok_rl => rl += 1,
+            Some("rl") => {
+                return Err(format!(
+                    "log.jsonl line {no}: RL line of iteration {} where the checkpoint at iteration {iter} expects iteration {rl}",
+                    it.map_or("?".into(), |t| t.to_string())
+                ))
+            }
+            Some(_) if rl == 0 => seen_pretrain = true,
+            _ => {
+                return Err(format!(
+                    "log.jsonl line {no} (before the checkpoint's iteration {iter}) is damaged: {}",
+                    if v.is_none() {
+                        "not a JSON object"
+                    } else {
+                        "no phase, or a pre-training line among the RL lines"
+                    }
+                ))
+            }
+        }
+        kept.push(line.to_string());
+    }
+    finish(kept, rl, iter, pretrain, seen_pretrain).map(|k| (k, None))
+}
+
+fn finish(
+    kept: Vec<String>,
+    rl: u32,
+    iter: u32,
+    pretrain: bool,
+    seen_pretrain: bool,
+) -> Result<Vec<String>, String> {
+    if pretrain && !seen_pretrain {
         return Err("log.jsonl lacks the pre-training lines".into());
     }
-    let rl: Vec<Option<u64>> = parsed
-        .iter()
-        .filter(|v| phase(v, "rl"))
-        .map(|v| v.get("iteration").and_then(|i| i.as_u64()))
-        .collect();
-    if rl.len() != iter as usize || rl.iter().enumerate().any(|(i, &j)| j != Some(i as u64)) {
+    if rl != iter {
         return Err(format!(
-            "log.jsonl holds {} RL lines, not iterations 0..{iter} of the checkpoint",
-            rl.len()
+            "log.jsonl holds {rl} RL lines, not iterations 0..{iter} of the checkpoint"
         ));
     }
-    Ok(())
+    Ok(kept)
 }
 
 /// The newest `iter-NNNNNN.safetensors` of `dir` (temporaries never count).
