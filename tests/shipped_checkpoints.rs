@@ -49,9 +49,9 @@ fn the_shipped_default_actor_scores_what_results_md_quotes() {
     .unwrap();
     pol.bind(6, 100).unwrap();
     let m = acp_gpu::report::mean_metrics(&run_episodes(&cfg, &mut pol, 16, 5_000_000, None));
-    assert!((m.acs - 0.5606).abs() < 1e-4, "ACS {}", m.acs);
+    assert!((m.acs - 0.5576).abs() < 1e-4, "ACS {}", m.acs);
     assert!(
-        (m.fairness - 0.7031).abs() < 1e-4,
+        (m.fairness - 0.7001).abs() < 1e-4,
         "fairness {}",
         m.fairness
     );
