@@ -33,7 +33,8 @@ for E in 512 4096; do
   run bench nn --backend cpu --config configs/paper.toml --envs "$E"
 done
 for algo in ppo ddpg; do
-  run bench train --backend gpu --config configs/paper.toml --envs 512 --steps 64 --algo "$algo"
-  run bench train --backend cpu --config configs/paper.toml --envs 512 --steps 64 --algo "$algo"
+  # (the safety layer corrects actions on the host: off on both sides, so they compare)
+  run bench train --backend gpu --config configs/paper.toml --envs 512 --steps 64 --algo "$algo" --set train.safety=false
+  run bench train --backend cpu --config configs/paper.toml --envs 512 --steps 64 --algo "$algo" --set train.safety=false
 done
 echo "benches/gpu.sh: $(($(date +%s) - start)) s of measurements" >&2

@@ -17,9 +17,14 @@ import csv, json, os, statistics as st, sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CSV = os.path.join(ROOT, 'docs', 'results', 'default-heldout.csv')
 FIELDS = ['policy', 'training_seed', 'episodes', 'acs', 'fairness', 'failed', 'lost', 'return', 'source']
-ORDER = ['trained', 'astar', 'f-first', 'acs-first', 'random']
-NAMES = {'trained': 'the default `train` (PPO-Trans)', 'astar': 'A-Star (centralised planner)',
-         'f-first': 'F-First', 'acs-first': 'ACS-First', 'random': 'random actions'}
+ORDER = ['trained', 'trained-no-safety', 'astar', 'astar+safety', 'f-first', 'f-first+safety',
+         'acs-first', 'acs-first+safety', 'random', 'random+safety']
+NAMES = {'trained': 'the default `train` (PPO-Trans, behind its safety layer)',
+         'trained-no-safety': 'the same actors without the layer (`eval --safety off`)',
+         'astar': 'A-Star (centralised planner)', 'f-first': 'F-First', 'acs-first': 'ACS-First',
+         'random': 'random actions'}
+NAMES.update({p + '+safety': NAMES[p] + ' + safety layer'
+              for p in ['astar', 'f-first', 'acs-first', 'random']})
 
 
 def rows():

@@ -516,18 +516,23 @@ pub struct TrainConfig {
     /// (in [0, 1]; unset: [`LINK_MARGIN`]). Unset, it is left out of the written config.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub link_margin: Option<f32>,
-    /// The connectivity safety layer in the loop (`policy::safety`, DESIGN.md section 4): its
-    /// margin below `r_comm` in slots' longest moves (`v_max * dt_fly`; 1 = the margin that
-    /// keeps every link a UAV holds at the start of a slot). The rollouts play the corrected
-    /// actions (the learner keeps the ones it sampled: the layer is part of what its actions
-    /// do), every evaluation and the closing table apply it, and `best.safetensors` records it
-    /// in its metadata, so `eval` applies it too. CPU rollouts only. Unset: off, and the key is
-    /// left out of the written config.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub safety_layer: Option<f32>,
+    /// The connectivity safety layer in the loop (`policy::safety`, DESIGN.md section 4), on by
+    /// default. The rollouts play the corrected actions (the learner keeps the ones it sampled:
+    /// the layer is part of what its actions do), every evaluation and the closing table apply
+    /// it, and `best.safetensors` records it in its metadata, so `eval` applies it too. CPU
+    /// rollouts only: `--backend gpu` needs `train.safety = false`.
+    pub safety: bool,
+    /// The layer's margin below `r_comm` in slots' longest moves (`v_max * dt_fly`; 1 = the
+    /// margin that keeps every link a UAV holds at the start of a slot), in [0, 4].
+    pub safety_margin_slots: f32,
 }
 
 impl TrainConfig {
+    /// The safety layer's margin when the layer is on (`train.safety`), else `None`.
+    pub fn safety_margin(&self) -> Option<f32> {
+        self.safety.then_some(self.safety_margin_slots)
+    }
+
     /// The pre-training experts and their episode counts, in recording order.
     pub fn experts(&self) -> [(&'static str, u32); 3] {
         [
@@ -697,6 +702,9 @@ pub const SAC_ANCHOR_WEIGHT: f32 = 4.0;
 /// at `v_max` (2 x 25 m/s x 5 s = 250 m) before the link is lost.
 pub const LINK_MARGIN: f32 = 0.8;
 
+/// `train.safety_margin_slots`'s default: one slot's longest move.
+pub const SAFETY_MARGIN_SLOTS: f32 = 1.0;
+
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
@@ -769,7 +777,8 @@ impl Default for TrainConfig {
             critic_nbr_actions: false,
             link_shaping: None,
             link_margin: None,
-            safety_layer: None,
+            safety: true,
+            safety_margin_slots: SAFETY_MARGIN_SLOTS,
         }
     }
 }
@@ -1061,14 +1070,13 @@ impl Config {
                 ));
             }
         }
-        if let Some(m) = t.safety_layer {
-            // Beyond 4 slots the bound `r_comm - margin` is below 0 on the paper's scenario.
-            if !(0.0..=4.0).contains(&m) {
-                return Err(key_err(
-                    "train.safety_layer",
-                    format!("the margin in slots' moves must be in [0, 4], got {m}"),
-                ));
-            }
+        // Beyond 4 slots the bound `r_comm - margin` is below 0 on the paper's scenario.
+        let m = t.safety_margin_slots;
+        if !(0.0..=4.0).contains(&m) {
+            return Err(key_err(
+                "train.safety_margin_slots",
+                format!("the margin in slots' moves must be in [0, 4], got {m}"),
+            ));
         }
         if t.bc_dagger_rounds > 32 {
             return Err(key_err("train.bc_dagger_rounds", "must be in 0..=32"));
@@ -1350,9 +1358,22 @@ fn defaults_tree() -> toml::Value {
             .or_insert(toml::Value::Float(LINK_MARGIN as f64));
         t.entry("central_value")
             .or_insert(toml::Value::Boolean(false));
-        t.entry("safety_layer").or_insert(toml::Value::Float(1.0));
     }
     v
+}
+
+/// Keys that were renamed, and what replaced them (a config that uses the old name is told so).
+const RENAMED: &[(&str, &str)] = &[(
+    "train.safety_layer",
+    "train.safety (on by default) and train.safety_margin_slots (the margin, default 1)",
+)];
+
+/// Why `key` is not a key: renamed (naming its successor), or unknown.
+fn unknown_key(key: &str) -> String {
+    RENAMED.iter().find(|(old, _)| *old == key).map_or(
+        "unknown key (see configs/paper.toml for the keys)".to_string(),
+        |(_, new)| format!("renamed: use {new}"),
+    )
 }
 
 /// Checks a loaded file's keys and value types against the defaults, so the error names the key.
@@ -1365,7 +1386,7 @@ fn check_tree(v: &toml::Value, def: &toml::Value, prefix: &str) -> Result<(), Co
                 format!("{prefix}.{k}")
             };
             match d.get(k) {
-                None => return Err(key_err(&key, "unknown key")),
+                None => return Err(key_err(&key, unknown_key(&key))),
                 Some(dv) => {
                     if !same_type(val, dv) {
                         return Err(key_err(
@@ -1420,7 +1441,7 @@ fn apply_set(tree: &mut toml::Value, arg: &str) -> Result<(), ConfigError> {
     for part in key.split('.') {
         def = def
             .get(part)
-            .ok_or_else(|| key_err(key, "unknown key (see configs/paper.toml for the keys)"))?;
+            .ok_or_else(|| key_err(key, unknown_key(key)))?;
     }
     if def.is_table() {
         return Err(key_err(key, "is a section, not a value"));

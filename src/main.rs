@@ -503,7 +503,8 @@ fn eval(e: EvalCmd) -> Result<()> {
     if let Some(s) = &r.safety {
         outln!(
             "safety layer (margin {} slot moves): {:.1} UAV actions corrected per episode",
-            s.margin_slots, s.interventions_per_episode
+            s.margin_slots,
+            s.interventions_per_episode
         );
     }
     outln!("wrote {}", r.metrics_path.display());

@@ -1,5 +1,5 @@
 //! The connectivity safety layer end to end: `eval --safety on|off` for the baselines, a PPO run
-//! with `train.safety_layer` (the layer in its rollouts, evaluations and closing table, recorded
+//! with `train.safety` (on by default: the layer in its rollouts, evaluations and closing table, recorded
 //! in `best.safetensors`' metadata and applied by `eval` from there), determinism, bad values.
 //! On ci-small at a 200 m link range, where the heuristics lose links without the layer.
 
@@ -84,9 +84,11 @@ fn train_safe(out: &Path, sets: &[&str]) -> String {
 #[test]
 fn a_run_with_the_layer_records_it_and_eval_applies_it_from_the_checkpoint() {
     let (a, b, plain) = (tmp("train-a"), tmp("train-b"), tmp("train-plain"));
-    let printed = train_safe(&a, &["train.safety_layer=1"]);
+    // The default: the layer on, at a margin of one slot's move.
+    let printed = train_safe(&a, &[]);
     let config = std::fs::read_to_string(a.join("config.toml")).unwrap();
-    assert!(config.contains("safety_layer = 1.0"), "{config}");
+    assert!(config.contains("safety = true"), "{config}");
+    assert!(config.contains("safety_margin_slots = 1.0"), "{config}");
     // The closing table shows every policy with and without the layer.
     for row in [
         "trained ",
@@ -111,7 +113,7 @@ fn a_run_with_the_layer_records_it_and_eval_applies_it_from_the_checkpoint() {
     let bare = eval(best.to_str().unwrap(), Some("off"), &tmp("best-off"));
     assert!(bare.get("safety").is_none());
     // Same seed, same backend: the same run.
-    train_safe(&b, &["train.safety_layer=1"]);
+    train_safe(&b, &["train.safety=true", "train.safety_margin_slots=1"]);
     let (la, lb) = (without_time(&log_lines(&a)), without_time(&log_lines(&b)));
     assert_eq!(la, lb);
     assert_eq!(
@@ -119,7 +121,7 @@ fn a_run_with_the_layer_records_it_and_eval_applies_it_from_the_checkpoint() {
         std::fs::read(b.join("best.safetensors")).unwrap()
     );
     // The layer is in the loop: without it the same seed trains otherwise.
-    train_safe(&plain, &[]);
+    train_safe(&plain, &["train.safety=false"]);
     let lp = without_time(&log_lines(&plain));
     assert_ne!(la, lp, "the layer changed nothing in training");
     let meta = acp_gpu::nn::checkpoint::read_meta(&plain.join("best.safetensors")).unwrap();
@@ -129,23 +131,21 @@ fn a_run_with_the_layer_records_it_and_eval_applies_it_from_the_checkpoint() {
     }
 }
 
+/// `train --config configs/ci-small.toml --set SET --out OUT` (refused before anything runs).
+fn train_with(set: &str, out: &Path) -> std::process::Output {
+    bin()
+        .args(["train", "--config", "configs/ci-small.toml", "--set", set])
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn bad_safety_values_are_one_line_errors() {
     for v in ["-1", "4.5", "nan", "\"on\""] {
         let out = tmp("bad");
-        let o = bin()
-            .args([
-                "train",
-                "--config",
-                "configs/ci-small.toml",
-                "--set",
-                &format!("train.safety_layer={v}"),
-                "--out",
-                out.to_str().unwrap(),
-            ])
-            .output()
-            .unwrap();
-        assert_user_error(&o, "train.safety_layer");
+        let o = train_with(&format!("train.safety_margin_slots={v}"), &out);
+        assert_user_error(&o, "train.safety_margin_slots");
         assert!(!out.join("config.toml").exists(), "{v}: wrote a run");
     }
     let o = bin()
@@ -163,4 +163,9 @@ fn bad_safety_values_are_one_line_errors() {
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
+    // The key of the first release of the layer names its successors.
+    let out = tmp("renamed");
+    let o = train_with("train.safety_layer=1", &out);
+    assert_user_error(&o, "`train.safety_layer`: renamed: use train.safety");
+    assert!(!out.join("config.toml").exists());
 }

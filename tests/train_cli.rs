@@ -713,7 +713,12 @@ fn bench_train_prints_json() {
         // The rollout is broken down for every algorithm, the update for PPO (the default);
         // the other algorithms' updates count as `other`.
         let timed: &[&str] = if algo == "ppo" {
-            &["rollout_env", "learner_forward", "learner_backward", "optimiser"]
+            &[
+                "rollout_env",
+                "learner_forward",
+                "learner_backward",
+                "optimiser",
+            ]
         } else {
             &["rollout_env", "rollout_actor"]
         };
@@ -1421,9 +1426,11 @@ fn best_by_return_keeps_the_evaluation_with_the_best_return() {
 #[test]
 fn best_max_failed_keeps_the_best_evaluation_within_the_limit_and_resumes_exactly() {
     let (free, lim, part) = (tmp("maxfail-free"), tmp("maxfail-lim"), tmp("maxfail-part"));
-    // At a 64 m link range some of 8 evaluation episodes fail and some do not. Without
-    // annealing, so a run stopped at 4 of 8 iterations resumes to the same rates.
-    const SCENE: [&str; 3] = [
+    // At a 64 m link range some of 8 evaluation episodes fail and some do not (without the
+    // safety layer, which keeps them all). Without annealing, so a run stopped at 4 of 8
+    // iterations resumes to the same rates.
+    const SCENE: [&str; 4] = [
+        "train.safety=false",
         "env.comm_range_m=64",
         "train.eval_episodes=8",
         "train.ppo_anneal_lr=false",
@@ -1480,7 +1487,7 @@ fn best_max_failed_keeps_the_best_evaluation_within_the_limit_and_resumes_exactl
         let ev = tmp(&format!("maxfail-{tag}-eval"));
         let policy = d.join("best.safetensors");
         let mut e: Vec<&str> = vec!["eval", "--config", "configs/ci-small.toml"];
-        e.extend(["--set", SCENE[0], "--policy", policy.to_str().unwrap()]);
+        e.extend(["--set", SCENE[1], "--policy", policy.to_str().unwrap()]);
         e.extend(["--episodes", "8", "--seed", "1000000", "--no-trajectory"]);
         e.extend(["--out", ev.to_str().unwrap()]);
         ok(&bin().args(&e).output().unwrap());

@@ -19,8 +19,12 @@ use common::cli::{bin, ok, FAST};
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
+/// ci-small without the safety layer (on by default; it corrects actions on the host, so the
+/// device rollouts refuse it).
 fn small() -> Config {
-    Config::load(Some(Path::new("configs/ci-small.toml")), &[]).unwrap()
+    let mut c = Config::load(Some(Path::new("configs/ci-small.toml")), &[]).unwrap();
+    c.train.safety = false;
+    c
 }
 
 /// One rollout of `envs` envs from fresh seeds on `backend`; the replay and the rng after it.
@@ -207,10 +211,16 @@ fn tmp(name: &str) -> PathBuf {
     common::cli::tmp("train-gpu", name)
 }
 
-/// ci-small, 4 envs, updates from the first iteration, a checkpoint every 2 iterations.
+/// ci-small, 4 envs, updates from the first iteration, a checkpoint every 2 iterations, no
+/// safety layer (see [`small`]).
 fn fast() -> Vec<&'static str> {
     let mut v = FAST.to_vec();
-    v.extend(["--set", "train.checkpoint_every=2"]);
+    v.extend([
+        "--set",
+        "train.checkpoint_every=2",
+        "--set",
+        "train.safety=false",
+    ]);
     v
 }
 
@@ -312,6 +322,8 @@ fn bench_train_gpu(extra: &[&str]) -> serde_json::Value {
         .args(["bench", "train", "--backend", "gpu", "--config"])
         .args([
             "configs/ci-small.toml",
+            "--set",
+            "train.safety=false",
             "--envs",
             "4",
             "--steps",
@@ -387,6 +399,17 @@ fn what_the_gpu_trainer_refuses_is_a_clear_error() {
         "{e}"
     );
     assert!(!e.contains("panicked"), "{e}");
+    // The default safety layer runs on the host: refused with the key that turns it off.
+    let o = bin()
+        .args(["train", "--backend", "gpu", "--iterations", "2"])
+        .args(FAST)
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("train.safety=false"), "{e}");
+    assert!(!out.join("log.jsonl").exists(), "nothing written");
     // No adapter matches: an error naming the backend, exit code 2, no panic.
     let o = bin()
         .env("WGPU_ADAPTER_NAME", "no-such-adapter-7f3a")
@@ -421,7 +444,8 @@ fn a_batch_over_the_device_limits_fails_before_anything_is_written() {
     }
     let out = tmp("too-big");
     let o = bin()
-        .args(["train", "--backend", "gpu", "--iterations", "1", "--envs"])
+        .args(["train", "--backend", "gpu", "--set", "train.safety=false"])
+        .args(["--iterations", "1", "--envs"])
         .arg(envs.to_string())
         .args(["--out", out.to_str().unwrap()])
         .output()
@@ -461,7 +485,8 @@ fn auto_uses_the_device_where_it_can_and_falls_back_to_the_cpu_otherwise() {
         .to_string();
     assert!(e.contains("--backend cpu"), "{e}");
     // A batch over the device's limits (paper config, poi_feat 1600 B per env).
-    let paper = Config::default();
+    let mut paper = Config::default();
+    paper.train.safety = false;
     let (_, max) = ctx.binding_limit();
     let envs = (max / 1600 + 1) as usize;
     if envs <= 100_000 {
@@ -486,6 +511,7 @@ fn trpo_learns_the_trivial_scenario_with_gpu_rollouts() {
         return;
     };
     let sets: Vec<String> = [
+        "train.safety=false",
         "env.cells=4",
         "env.num_pois=4",
         "env.num_uavs=1",

@@ -196,7 +196,20 @@ fn a_train_run_plays_its_best_policy_with_attention_and_keeps_a_dashboard() {
         .iter()
         .map(|b| b["name"].as_str().unwrap())
         .collect();
-    assert_eq!(names, ["acs-first", "f-first", "random"]);
+    // The default run trains behind the safety layer: the bare actor and every heuristic with
+    // and without the layer.
+    assert_eq!(
+        names,
+        [
+            "trained-no-safety",
+            "acs-first+safety",
+            "acs-first",
+            "f-first+safety",
+            "f-first",
+            "random+safety",
+            "random"
+        ]
+    );
     // Each phase's evaluation curve is the log's.
     let log = common::cli::log_lines(t);
     let mut points = 0;

@@ -304,7 +304,9 @@ fn a_train_run_shows_attention_and_its_dashboard() {
     assert_eq!(d["errors"], serde_json::json!([]), "{d}");
     assert!(d["curves"].as_u64().unwrap() > 0);
     assert_eq!(d["drawn"], d["curves"]);
-    assert_eq!(d["baselines"], 3);
+    // The closing table's other rows (the default run trains behind the safety layer: the
+    // bare actor, each heuristic with and without the layer).
+    assert_eq!(d["baselines"], 7);
     browse(
         &bin,
         &file_url(&dash, ""),

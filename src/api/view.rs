@@ -126,16 +126,10 @@ fn panel(run: &Path, episode: usize, policy: Option<&Path>) -> Result<EpisodeVie
 /// The baselines of the closing table, on the first run's evaluation seeds.
 fn closing_baselines(run: &Path) -> Result<Vec<(String, Vec<EpisodeMetrics>)>, ApiError> {
     let cfg = train_config(run)?;
-    let ne = cfg.train.eval_episodes as usize;
-    ["acs-first", "f-first", "random"]
-        .into_iter()
-        .map(|name| {
-            let mut b =
-                crate::policy::baseline(name).map_err(|e| ApiError::Policy(e.to_string()))?;
-            let eps = crate::eval::run_episodes(&cfg, b.as_mut(), ne, cfg.train.eval_seed, None);
-            Ok((name.to_string(), eps))
-        })
-        .collect()
+    Ok(crate::train::closing_baselines(
+        &cfg,
+        &run.join("best.safetensors"),
+    )?)
 }
 
 /// Writes the page, GIF or dashboard.

@@ -180,10 +180,7 @@ pub fn write_tensors(
         .map_err(|e| werr(e.to_string()))?;
     let (_, section) =
         split_data(&first).ok_or_else(|| werr("serialised header is malformed".into()))?;
-    metadata.insert(
-        DATA_SHA256_KEY.into(),
-        crate::sha256::sha256_hex(section),
-    );
+    metadata.insert(DATA_SHA256_KEY.into(), crate::sha256::sha256_hex(section));
     let data = safetensors::serialize(views, Some(metadata)).map_err(|e| werr(e.to_string()))?;
     let data = canonical_header(data).map_err(werr)?;
     let file_name = path

@@ -103,7 +103,7 @@ pub fn exp_f32(x: f32) -> f32 {
     p = p * r + 8.333_452e-3;
     p = p * r + 4.166_579_6e-2;
     p = p * r + 1.666_666_5e-1;
-    p = p * r + 5.000_000_1e-1;
+    p = p * r + 5.0e-1;
     let e = p * r * r + r + 1.0;
     // 2^k from the bits: `k + 127` (an integer in [2, 254]) lands in the low mantissa bits of
     // `2^23 + k + 127`, with no float-to-int conversion (Rust's is saturating, and branches).

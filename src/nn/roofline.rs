@@ -73,10 +73,9 @@ fn fma_peak(threads: usize, min_secs: f64) -> Option<f64> {
     #[cfg(target_arch = "x86_64")]
     {
         let wide = std::arch::is_x86_feature_detected!("avx512f");
-        if !wide
-            && !(std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma"))
-        {
+        let fma = std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma");
+        if !(wide || fma) {
             return None;
         }
         let lanes = if wide { 16 } else { 8 };

@@ -57,6 +57,9 @@ pub fn by_name(
     Ok(by_name_safe(name, n, k, None)?.0)
 }
 
+/// An error of any policy source (a baseline's name, a checkpoint file).
+pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
+
 /// As [`by_name`], behind the connectivity safety layer when `safety` asks for it: `Some(true)`
 /// on (at the checkpoint's margin, else one slot's move), `Some(false)` off, `None` what the
 /// policy carries (a trained actor's checkpoint metadata; a baseline has none). Returns the
@@ -66,7 +69,7 @@ pub fn by_name_safe(
     n: usize,
     k: usize,
     safety: Option<bool>,
-) -> Result<(Box<dyn Policy>, Option<f32>), Box<dyn std::error::Error + Send + Sync>> {
+) -> Result<(Box<dyn Policy>, Option<f32>), BoxError> {
     let (pol, carried): (Box<dyn Policy>, Option<f32>) = if name.ends_with(".safetensors") {
         let mut p = learned::ActorPolicy::load(std::path::Path::new(name))?;
         p.bind(n, k)?;

@@ -14,7 +14,7 @@
 //! kept after it. A UAV that sees no neighbour has nobody to steer back to and is left alone.
 //!
 //! It is a switch of the policy, not of the environment: `eval --safety on`, recorded in a
-//! trained actor's checkpoint metadata (`safety_margin_slots`) when `train.safety_layer` is on,
+//! trained actor's checkpoint metadata (`safety_margin_slots`) when `train.safety` is on,
 //! and applied by `eval`, `sweep` and the trainer's own evaluations from there.
 
 use super::Policy;

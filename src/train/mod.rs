@@ -407,7 +407,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             &o.out.join("best.safetensors"),
             &run.hash,
             st.l.updates,
-            o.cfg.train.safety_layer,
+            o.cfg.train.safety_margin(),
         )?;
     }
     if interrupted {
@@ -598,7 +598,7 @@ fn fresh_start(run: &Run) -> Result<(State, Vec<String>), TrainError> {
     write_log(&run.log_path, &log_lines)?;
     if st.best.is_some() {
         // Before the checkpoint that records its score.
-        let safety = o.cfg.train.safety_layer;
+        let safety = o.cfg.train.safety_margin();
         save_actor(&st.l, &o.out.join("best.safetensors"), &run.hash, 0, safety)?;
     }
     save_checkpoint(&st, o, &run.ckpt_dir, &run.hash)?;
@@ -718,23 +718,43 @@ type ClosingTable = (Vec<EpisodeMetrics>, Vec<(String, Vec<EpisodeMetrics>)>);
 /// The closing comparison on the evaluation seeds: `best.safetensors` and the baselines.
 fn closing_table(run: &Run) -> Result<ClosingTable, TrainError> {
     let (o, cfg) = (&run.o, &run.o.cfg);
-    let load = || -> Result<Box<dyn policy::Policy>, TrainError> {
-        let mut best = ActorPolicy::load(&o.out.join("best.safetensors")).map_err(setup_err)?;
-        best.bind(run.p.n, run.p.k).map_err(setup_err)?;
-        Ok(Box::new(best))
+    let best = o.out.join("best.safetensors");
+    let trained = {
+        let (ne, seed) = (cfg.train.eval_episodes as usize, cfg.train.eval_seed);
+        let mut pol = shielded(
+            load_best(&best, run.p.n, run.p.k)?,
+            cfg.train.safety_margin(),
+        );
+        run_episodes(cfg, pol.as_mut(), ne, seed, None)
     };
+    Ok((trained, closing_baselines(cfg, &best)?))
+}
+
+fn load_best(path: &Path, n: usize, k: usize) -> Result<Box<dyn policy::Policy>, TrainError> {
+    let mut best = ActorPolicy::load(path).map_err(setup_err)?;
+    best.bind(n, k).map_err(setup_err)?;
+    Ok(Box::new(best))
+}
+
+/// The rows of the closing table after the trained actor, on `cfg`'s evaluation episodes: the
+/// heuristics, and with the safety layer (`train.safety`) the actor at `best` without it and
+/// each heuristic with and without it. `view --dashboard` draws the same rows.
+pub fn closing_baselines(
+    cfg: &Config,
+    best: &Path,
+) -> Result<Vec<(String, Vec<EpisodeMetrics>)>, TrainError> {
     let (ne, seed, safety) = (
         cfg.train.eval_episodes as usize,
         cfg.train.eval_seed,
-        cfg.train.safety_layer,
+        cfg.train.safety_margin(),
     );
-    let trained = run_episodes(cfg, shielded(load()?, safety).as_mut(), ne, seed, None);
+    let (n, k) = (cfg.env.num_uavs as usize, cfg.env.num_pois as usize);
     let mut baselines = Vec::new();
     // With the safety layer, every policy is shown with and without it (the trained one first).
     if safety.is_some() {
         baselines.push((
             "trained-no-safety".to_string(),
-            run_episodes(cfg, load()?.as_mut(), ne, seed, None),
+            run_episodes(cfg, load_best(best, n, k)?.as_mut(), ne, seed, None),
         ));
     }
     for name in ["acs-first", "f-first", "random"] {
@@ -749,7 +769,7 @@ fn closing_table(run: &Run) -> Result<ClosingTable, TrainError> {
             run_episodes(cfg, b.as_mut(), ne, seed, None),
         ));
     }
-    Ok((trained, baselines))
+    Ok(baselines)
 }
 
 /// `--init`: the actor's tensors (required) and those of the critics / value function the file
@@ -979,7 +999,7 @@ fn evaluate_step(
     fields.extend(eval_fields(&m));
     if pick.beats(st.best) {
         st.best = pick;
-        let (path, safety) = (o.out.join("best.safetensors"), o.cfg.train.safety_layer);
+        let (path, safety) = (o.out.join("best.safetensors"), o.cfg.train.safety_margin());
         save_actor(&st.l, &path, hash, st.l.updates, safety)?;
     }
     Ok(m)
@@ -1003,12 +1023,12 @@ fn eval_fields(m: &report::MeanMetrics) -> [(&'static str, Value); 5] {
 }
 
 /// The deterministic actor on the fixed evaluation seeds (behind the safety layer when
-/// `train.safety_layer` is set).
+/// `train.safety` is on).
 fn evaluate(l: &Learner, cfg: &Config) -> Result<Vec<EpisodeMetrics>, TrainError> {
     let mut pol = ActorPolicy::from_params("actor".into(), l.actor.net.clone(), l.actor.p.clone());
     pol.bind(cfg.env.num_uavs as usize, cfg.env.num_pois as usize)
         .map_err(setup_err)?;
-    let mut pol = shielded(Box::new(pol), cfg.train.safety_layer);
+    let mut pol = shielded(Box::new(pol), cfg.train.safety_margin());
     Ok(run_episodes(
         cfg,
         pol.as_mut(),
@@ -1075,7 +1095,7 @@ fn run_config_text(o: &TrainOptions) -> String {
     )
 }
 
-/// The actor as a policy file; `safety` is `train.safety_layer` (recorded in the metadata, so
+/// The actor as a policy file; `safety` is `train.safety`'s margin (recorded in the metadata, so
 /// `eval` flies the actor with the layer it was trained with).
 fn save_actor(
     l: &Learner,
@@ -1130,7 +1150,7 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
         net: st.l.actor.net.cfg.clone(),
         config_hash: hash.to_string(),
         step: st.l.updates,
-        safety_margin_slots: o.cfg.train.safety_layer,
+        safety_margin_slots: o.cfg.train.safety_margin(),
     };
     let mut m = meta.to_map();
     let trainer = TrainerState {

@@ -72,7 +72,7 @@ enum Inner {
         obs: Box<ObsBatch>,
         actions: Vec<f32>,
         mean: Vec<f32>,
-        /// The actions the env plays: `actions` after the safety layer (`train.safety_layer`).
+        /// The actions the env plays: `actions` after the safety layer (`train.safety`).
         played: Vec<f32>,
     },
     Gpu {
@@ -122,11 +122,11 @@ impl Rollouts {
         };
         let safety = cfg
             .train
-            .safety_layer
+            .safety_margin()
             .map(|m| SafetyLayer { margin_slots: m });
         let refused = device_refuses(l.cfg.arch)
             .or(safety
-                .map(|_| "`train.safety_layer` corrects actions on the host (cpu rollouts only)"));
+                .map(|_| "the safety layer (`train.safety`, on by default) corrects actions on the host (cpu rollouts only; `--set train.safety=false` turns it off)"));
         let on_gpu = |ctx: &GpuContext| -> Result<(Inner, TrainBackend), GpuError> {
             let r = GpuRollout::new(ctx, cfg, envs, &l.actor.net, slots, l.clamps_actions())?;
             let inner = Inner::Gpu {
