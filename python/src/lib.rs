@@ -661,10 +661,103 @@ impl Baseline {
     }
 }
 
+/// The per-episode metrics of one row of the closing table, as lists by key.
+fn episodes_dict<'py>(py: Python<'py>, eps: &[EpisodeMetrics]) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("acs", eps.iter().map(|e| e.acs).collect::<Vec<_>>())?;
+    d.set_item(
+        "fairness",
+        eps.iter().map(|e| e.fairness).collect::<Vec<_>>(),
+    )?;
+    d.set_item("failed", eps.iter().map(|e| e.failed).collect::<Vec<_>>())?;
+    d.set_item("lost", eps.iter().map(|e| e.lost).collect::<Vec<_>>())?;
+    d.set_item("return", eps.iter().map(|e| e.ret).collect::<Vec<_>>())?;
+    d.set_item("seed", eps.iter().map(|e| e.seed).collect::<Vec<_>>())?;
+    Ok(d)
+}
+
+/// `acp-gpu train` (`acp_gpu::api::train`) with the GIL released; `acp_gpu.train` wraps it
+/// (progress callback, result object). Returns a dict of what the run did: `run_dir`,
+/// `best_path`, `iterations`, `iterations_done`, `seconds`, `best_score`, `table` (the closing
+/// table as the CLI prints it) and `rows` (`[(policy, {key: per-episode list})]`, `trained`
+/// first, then the baselines).
+#[pyfunction]
+#[pyo3(signature = (config=None, overrides=None, out=None, algo="ppo", envs=512, iterations=None, seed=0, pretrain=true, backend="cpu", arch="transformer", init=None))]
+#[allow(clippy::too_many_arguments)]
+fn train<'py>(
+    py: Python<'py>,
+    config: Option<PathBuf>,
+    overrides: Option<&Bound<'py, PyDict>>,
+    out: Option<PathBuf>,
+    algo: &str,
+    envs: i64,
+    iterations: Option<i64>,
+    seed: u64,
+    pretrain: bool,
+    backend: &str,
+    arch: &str,
+    init: Option<PathBuf>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let sets = sets_from(overrides)?;
+    let cfg: Config = api::load_config(config.as_deref(), &sets).map_err(value_err)?;
+    let envs = usize::try_from(envs)
+        .map_err(|_| value_err(format!("envs {envs}: must be in 1..={}", api::MAX_ENVS)))?;
+    let iterations = iterations
+        .map(|i| {
+            u32::try_from(i)
+                .map_err(|_| value_err(format!("iterations {i}: must be in 1..={}", u32::MAX)))
+        })
+        .transpose()?;
+    let backend: Backend = backend.parse().map_err(value_err)?;
+    let args = api::TrainArgs {
+        cfg,
+        backend,
+        envs,
+        algo: algo.to_string(),
+        arch: arch.to_string(),
+        pretrain: if pretrain { "on" } else { "off" }.to_string(),
+        iterations,
+        seed,
+        out,
+        resume: None,
+        init,
+        progress: false,
+    };
+    let r = py.detach(|| api::train(args)).map_err(|e| match e {
+        // Device failures as `VecEnv` raises them; every other error is a bad argument or run
+        // directory, with the message the CLI prints.
+        api::ApiError::Gpu(_)
+        | api::ApiError::Device(_)
+        | api::ApiError::Train(acp_gpu::train::TrainError::Gpu(_)) => {
+            PyRuntimeError::new_err(e.to_string())
+        }
+        e => value_err(e),
+    })?;
+    let s = &r.summary;
+    let d = PyDict::new(py);
+    let run_dir = r.best_path.parent().map(PathBuf::from).unwrap_or_default();
+    d.set_item("run_dir", run_dir)?;
+    d.set_item("best_path", &r.best_path)?;
+    d.set_item("iterations", r.iterations)?;
+    d.set_item("iterations_done", r.iterations_done)?;
+    d.set_item("seconds", s.seconds)?;
+    d.set_item("best_score", s.best_score)?;
+    let mut rows = vec![("trained", s.trained.as_slice())];
+    rows.extend(s.baselines.iter().map(|(n, e)| (n.as_str(), e.as_slice())));
+    d.set_item("table", acp_gpu::report::summary_table(&rows))?;
+    let list = PyList::empty(py);
+    for (name, eps) in &rows {
+        list.append((*name, episodes_dict(py, eps)?))?;
+    }
+    d.set_item("rows", list)?;
+    Ok(d)
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<VecEnv>()?;
     m.add_class::<Baseline>()?;
+    m.add_function(wrap_pyfunction!(train, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("MAX_ENVS", api::MAX_ENVS)?;
     Ok(())
