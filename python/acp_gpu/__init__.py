@@ -9,6 +9,10 @@
 - ``parallel_env(...)``: a PettingZoo ``ParallelEnv`` (one env, one agent per UAV).
 - ``GymEnv(...)`` / ``GymVectorEnv(...)``: Gymnasium adapters (one env / E envs, each env's
   action ``[N, 2]``, reward = the team's sum).
+- ``train(config=None, overrides=None, out="runs/train", algo="ppo", envs=512, iterations=None,
+  ...)``: the Rust trainer (the run ``acp-gpu train`` makes), with a ``progress`` callback per
+  log line; returns a ``TrainResult`` (run directory, ``best.safetensors``, the closing table,
+  ``.policy(env)``).
 - ``load_actor(path)``: the trained actor as a PyTorch ``nn.Module``; ``NumpyActor`` is the same
   forward in NumPy (no torch needed).
 
@@ -20,6 +24,7 @@ docs/PYTHON.md has the details and a two-minute example.
 """
 
 from ._native import MAX_ENVS, Baseline, VecEnv, __version__
+from ._train import TrainResult, TrainRow, train
 from .actor import NumpyActor, load_actor
 from .safetensors import read_safetensors
 
@@ -49,9 +54,12 @@ __all__ = [
     "GymEnv",
     "GymVectorEnv",
     "NumpyActor",
+    "TrainResult",
+    "TrainRow",
     "VecEnv",
     "__version__",
     "load_actor",
     "parallel_env",
     "read_safetensors",
+    "train",
 ]
