@@ -7,6 +7,8 @@ import json
 import os
 import pathlib
 import subprocess
+import threading
+import time
 
 import pytest
 
@@ -62,3 +64,25 @@ def require_gpu_or_skip():
         if os.environ.get("ACP_REQUIRE_GPU") == "1":
             pytest.fail(f"ACP_REQUIRE_GPU=1 but no GPU adapter: {e}")
         pytest.skip(f"no GPU adapter: {e}")
+
+
+def ticks_during(call, period=0.0005):
+    """Runs ``call()`` while a Python thread ticks every ``period`` s; returns (ticks during the
+    call, its seconds). A native call holding the GIL leaves the ticker no slot."""
+    ticks, stop = [], threading.Event()
+
+    def ticker():
+        while not stop.is_set():
+            ticks.append(time.perf_counter())
+            time.sleep(period)
+
+    th = threading.Thread(target=ticker)
+    th.start()
+    try:
+        t0 = time.perf_counter()
+        call()
+        t1 = time.perf_counter()
+    finally:
+        stop.set()
+        th.join()
+    return sum(t0 < t < t1 for t in ticks), t1 - t0

@@ -3,14 +3,12 @@ log.jsonl, byte-identical best.safetensors), the progress callback sees every lo
 arguments raise ValueError, and the result's policy flies a VecEnv."""
 
 import json
-import threading
-import time
 
 import numpy as np
 import pytest
 
 import acp_gpu
-from conftest import ROOT
+from conftest import ROOT, ticks_during
 
 SMALL = str(ROOT / "configs" / "ci-small.toml")
 # The fast settings of the Rust tests (tests/common/cli.rs, FAST), 4 envs, 4 iterations.
@@ -128,25 +126,9 @@ def test_progress_error_is_raised_after_the_run(tmp_path):
 
 
 def test_training_releases_the_gil(tmp_path):
-    ticks, stop = [], threading.Event()
-
-    def tick():
-        while not stop.is_set():
-            ticks.append(time.perf_counter())
-            time.sleep(0.001)
-
-    ticker = threading.Thread(target=tick)
-    ticker.start()
-    try:
-        t0 = time.perf_counter()
-        fast_train(tmp_path / "run", iterations=2)
-        t1 = time.perf_counter()
-    finally:
-        stop.set()
-        ticker.join()
-    during = [t for t in ticks if t0 < t < t1]
+    inside, seconds = ticks_during(lambda: fast_train(tmp_path / "run", iterations=2), 0.001)
     # Holding the GIL, the native call would leave the ticker no slot at all.
-    assert len(during) >= 10, f"{len(during)} ticks in {t1 - t0:.2f} s of training"
+    assert inside >= 10, f"{inside} ticks in {seconds:.2f} s of training"
 
 
 def test_policy_flies_a_vecenv_episode(run):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import acp_gpu
-from conftest import PAPER
+from conftest import PAPER, ticks_during
 
 SMALL = {"env.slots": 8}
 
@@ -164,29 +164,15 @@ def test_overrides_types_and_layout():
 
 
 def test_step_releases_the_gil():
-    import threading
-    import time
-
     env = acp_gpu.VecEnv(num_envs=256, overrides=SMALL)
     env.reset(0)
     a = np.zeros((256, 6, 2), np.float32)
-    ticks = []
-    stop = threading.Event()
 
-    def ticker():
-        while not stop.is_set():
-            ticks.append(time.perf_counter())
-            time.sleep(0.0005)
+    def steps():
+        for _ in range(8):
+            env.step(a)
 
-    th = threading.Thread(target=ticker)
-    th.start()
-    t0 = time.perf_counter()
-    for _ in range(8):
-        env.step(a)
-    t1 = time.perf_counter()
-    stop.set()
-    th.join()
-    inside = [t for t in ticks if t0 < t < t1]
+    inside, seconds = ticks_during(steps)
     # With the GIL held through each step the ticker could only run between steps (at most ~8
     # ticks); released, it ticks throughout.
-    assert len(inside) > 8 + 4, (len(inside), t1 - t0)
+    assert inside > 8 + 4, (inside, seconds)
