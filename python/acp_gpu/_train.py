@@ -117,7 +117,7 @@ class _LogTail:
     def _read(self):
         try:
             return self.path.read_text()
-        except (FileNotFoundError, UnicodeDecodeError):
+        except (OSError, UnicodeDecodeError):  # not written yet
             return None
 
     def new_lines(self):
