@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import acp_gpu
-from conftest import ROOT, ticks_during
+from conftest import ROOT, require_gpu_or_skip, ticks_during
 
 SMALL = str(ROOT / "configs" / "ci-small.toml")
 # The fast settings of the Rust tests (tests/common/cli.rs, FAST), 4 envs, 4 iterations.
@@ -53,18 +53,34 @@ def run(tmp_path_factory):
     return result, seen
 
 
+def cli_train(cli, out, backend="cpu", overrides=FAST):
+    args = ["train", "--config", SMALL, "--envs", str(ENVS), "--iterations", str(ITERS)]
+    args += ["--seed", "0", "--out", str(out), "--backend", backend, "--algo", "ppo"]
+    for k, v in overrides.items():
+        args += ["--set", f"{k}={str(v).lower() if isinstance(v, bool) else v}"]
+    cli(*args)
+
+
+def assert_same_run(py_dir, cli_dir):
+    py_log = log_lines(py_dir / "log.jsonl")
+    assert py_log, "the Python run wrote no log lines"
+    assert untimed(py_log) == untimed(log_lines(cli_dir / "log.jsonl"))
+    assert (py_dir / "best.safetensors").read_bytes() == (cli_dir / "best.safetensors").read_bytes()
+
+
 def test_same_run_as_the_cli(run, cli, tmp_path):
     result, _ = run
-    out = tmp_path / "cli"
-    args = ["train", "--config", SMALL, "--envs", str(ENVS), "--iterations", str(ITERS)]
-    args += ["--seed", "0", "--out", str(out), "--backend", "cpu", "--algo", "ppo"]
-    for k, v in FAST.items():
-        args += ["--set", f"{k}={v}"]
-    cli(*args)
-    py_log = log_lines(result.run_dir / "log.jsonl")
-    assert py_log, "the Python run wrote no log lines"
-    assert untimed(py_log) == untimed(log_lines(out / "log.jsonl"))
-    assert result.best_path.read_bytes() == (out / "best.safetensors").read_bytes()
+    cli_train(cli, tmp_path / "cli")
+    assert_same_run(result.run_dir, tmp_path / "cli")
+
+
+def test_same_run_as_the_cli_on_the_gpu(cli, tmp_path):
+    require_gpu_or_skip()
+    # The safety layer runs on the host, so device rollouts train without it.
+    overrides = {**FAST, "train.safety": False}
+    result = fast_train(tmp_path / "py", backend="gpu", overrides=overrides)
+    cli_train(cli, tmp_path / "cli", backend="gpu", overrides=overrides)
+    assert_same_run(result.run_dir, tmp_path / "cli")
 
 
 def test_result(run):
