@@ -594,34 +594,22 @@ impl Net {
                         let c = self.split_cache(ac);
                         let dq = &mut sc.dq[r * d..(r + 1) * d];
                         let dout = &sc.o[r * d..(r + 1) * d];
-                        if at == d {
-                            uav.backward(
-                                j.p,
-                                pt,
-                                c.q,
+                        // Neighbours are per agent, PoIs per env.
+                        let (ent, mask, cached) = if at == d {
+                            (
                                 &nbr_t[bi * m * nd..(bi + 1) * m * nd],
                                 &obs.nbr_mask[bi * m..(bi + 1) * m],
-                                dout,
-                                (c.u_ebar, c.u_alpha),
-                                gt,
-                                dq,
-                                sc.ds,
-                            );
+                                (&*c.u_ebar, &*c.u_alpha),
+                            )
                         } else {
                             let e = bi / obs.n;
-                            poi.backward(
-                                j.p,
-                                pt,
-                                c.q,
+                            (
                                 &poi_t[e * k * POI_FEAT..(e + 1) * k * POI_FEAT],
                                 &obs.poi_mask[bi * k..(bi + 1) * k],
-                                dout,
-                                (c.p_ebar, c.p_alpha),
-                                gt,
-                                dq,
-                                sc.ds,
-                            );
-                        }
+                                (&*c.p_ebar, &*c.p_alpha),
+                            )
+                        };
+                        att.backward(j.p, pt, c.q, ent, mask, dout, cached, gt, dq, sc.ds);
                     }
                 }
                 let (gw, gb) = grads(gt, q);

@@ -189,35 +189,16 @@ pub fn resume_log(
     let mut seen_pretrain = false;
     for (i, line) in text.lines().enumerate() {
         let no = i + 1;
-        let v: Option<Value> = serde_json::from_str::<Value>(line)
-            .ok()
-            .filter(Value::is_object);
-        let phase = v
-            .as_ref()
-            .and_then(|v| v.get("phase"))
-            .and_then(Value::as_str);
-        let it = v
-            .as_ref()
-            .and_then(|v| v.get("iteration"))
-            .and_then(Value::as_u64);
+        let (object, phase, it) = line_keys(line);
+        let phase = phase.as_deref();
         let ok_rl = phase == Some("rl") && it == Some(rl as u64);
         // Past the checkpoint's lines (and into the RL phase): the replayed tail.
         // (At iteration 0 the tail starts with the first RL line: a damaged line before it
         // could be a pre-training line, and is refused.)
         if rl == iter && (iter > 0 || phase == Some("rl")) {
             let damaged = text.lines().skip(i).enumerate().find(|(j, l)| {
-                let v: Option<Value> = serde_json::from_str::<Value>(l)
-                    .ok()
-                    .filter(Value::is_object);
-                let p = v
-                    .as_ref()
-                    .and_then(|v| v.get("phase"))
-                    .and_then(Value::as_str);
-                let t = v
-                    .as_ref()
-                    .and_then(|v| v.get("iteration"))
-                    .and_then(Value::as_u64);
-                !(p == Some("rl") && t == Some(iter as u64 + *j as u64))
+                let (_, p, t) = line_keys(l);
+                !(p.as_deref() == Some("rl") && t == Some(iter as u64 + *j as u64))
             });
             let warn = damaged.map(|(j, _)| {
                 format!(
@@ -239,7 +220,7 @@ pub fn resume_log(
             _ => {
                 return Err(format!(
                     "log.jsonl line {no} (before the checkpoint's iteration {iter}) is damaged: {}",
-                    if v.is_none() {
+                    if !object {
                         "not a JSON object"
                     } else {
                         "no phase, or a pre-training line among the RL lines"
@@ -250,6 +231,18 @@ pub fn resume_log(
         kept.push(line.to_string());
     }
     finish(kept, rl, iter, pretrain, seen_pretrain).map(|k| (k, None))
+}
+
+/// A log line's `phase` and `iteration`, and whether it is a JSON object at all.
+fn line_keys(line: &str) -> (bool, Option<String>, Option<u64>) {
+    match serde_json::from_str::<Value>(line) {
+        Ok(v) if v.is_object() => (
+            true,
+            v.get("phase").and_then(Value::as_str).map(String::from),
+            v.get("iteration").and_then(Value::as_u64),
+        ),
+        _ => (false, None, None),
+    }
 }
 
 fn finish(
