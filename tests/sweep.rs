@@ -780,3 +780,52 @@ fn results_csv_fields_with_commas_are_quoted_and_read_back_whole() {
     assert_eq!(fig.x_values, ["[10.0, 25.0]", "[5.0, 25.0]"]);
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn a_safety_suffix_flies_a_method_behind_the_layer() {
+    let d = tmp("safety");
+    // The paper's scenario (short episodes), where random actions lose links and the layer acts.
+    let cfg = std::fs::canonicalize("configs/paper.toml").unwrap();
+    let p = d.join("s.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "config = {:?}\nmethods = [\"random\", \"random+safety\", \"random-no-safety\"]\nseeds = [3]\nepisodes = 2\nset = [\"env.slots=48\"]\n",
+            cfg.display().to_string()
+        ),
+    )
+    .unwrap();
+    let out = d.join("out");
+    let o = run(&["sweep", s(&p), "--backend", "cpu", "--out", s(&out)]);
+    assert!(o.status.success(), "{}", out_text(&o));
+    let sw = Sweep::load(&p, &[]).unwrap();
+    let metrics = |i: usize| -> serde_json::Value {
+        let dir = sweep::run_dir(&out, &sw.runs[i]);
+        serde_json::from_slice(&std::fs::read(dir.join("metrics.json")).unwrap()).unwrap()
+    };
+    assert_eq!(sw.runs[1].kind, MethodKind::Baseline);
+    let (bare, safe, off) = (metrics(0), metrics(1), metrics(2));
+    // The layer is recorded only where the suffix asked for it, and it changed the flight.
+    assert!(bare["safety"].is_null(), "{bare}");
+    assert!(off["safety"].is_null(), "{off}");
+    assert_eq!(safe["safety"]["margin_slots"].as_f64(), Some(1.0), "{safe}");
+    assert!(bare["mean"]["lost"].as_f64().unwrap() > 0.0, "{bare}");
+    assert_eq!(safe["mean"]["lost"].as_f64(), Some(0.0), "{safe}");
+    assert_ne!(bare["episodes"], safe["episodes"]);
+    assert_eq!(bare["episodes"], off["episodes"]);
+    // An unknown base stays unknown with a suffix.
+    let bad = d.join("bad.toml");
+    std::fs::write(
+        &bad,
+        format!(
+            "config = {:?}\nmethods = [\"nope+safety\"]\nseeds = [3]\nepisodes = 2\n",
+            cfg.display().to_string()
+        ),
+    )
+    .unwrap();
+    assert_user_error(
+        &run(&["sweep", s(&bad), "--list", "--out", s(&d.join("o2"))]),
+        "unknown method",
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}

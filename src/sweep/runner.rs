@@ -114,7 +114,7 @@ pub fn execute(
     let mut commands: Vec<Vec<String>> = Vec::new();
     let mut resumed = false;
     let policy = match &run.kind {
-        MethodKind::Baseline => run.method.clone(),
+        MethodKind::Baseline => super::spec::split_safety(&run.method).0.to_string(),
         MethodKind::Checkpoint(c) => {
             // The file must still be the one the sweep checked (a long sweep, or a Slurm task
             // started later, could otherwise evaluate a replaced checkpoint under the old label).
@@ -188,6 +188,9 @@ pub fn execute(
     if !sweep.file.trajectory {
         a.push("--no-trajectory".into());
     }
+    if let Some(on) = super::spec::split_safety(&run.method).1 {
+        a.extend(["--safety".into(), if on { "on" } else { "off" }.into()]);
+    }
     step(exec, run, &dir, "eval", &a)?;
     commands.push(a);
     let wall_s = started.elapsed().as_secs_f64();
@@ -199,7 +202,7 @@ pub fn execute(
         method: run.method.clone(),
         kind: match &run.kind {
             MethodKind::Baseline => RunKind::Baseline {
-                baseline: run.method.clone(),
+                baseline: super::spec::split_safety(&run.method).0.to_string(),
             },
             MethodKind::Checkpoint(c) => RunKind::Checkpoint {
                 checkpoint: CheckpointRecord {

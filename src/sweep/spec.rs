@@ -118,8 +118,29 @@ pub enum MethodKind {
     },
 }
 
-/// The kind of method `name`, or `None` when it is unknown.
+/// The safety-layer suffixes of a method label: `X+safety` flies X behind the connectivity
+/// safety layer (`eval --safety on`), `X-no-safety` without it (`eval --safety off`); any other
+/// label flies as its policy says (baselines without the layer, a trained actor as its
+/// checkpoint's metadata says).
+pub const SAFETY_SUFFIXES: [(&str, bool); 2] = [("+safety", true), ("-no-safety", false)];
+
+/// A label without its safety suffix, and the suffix's `--safety` choice.
+pub fn split_safety(label: &str) -> (&str, Option<bool>) {
+    for (suffix, on) in SAFETY_SUFFIXES {
+        if let Some(base) = label.strip_suffix(suffix) {
+            if !base.is_empty() {
+                return (base, Some(on));
+            }
+        }
+    }
+    (label, None)
+}
+
+/// The kind of method `name`, or `None` when it is unknown. A safety suffix
+/// ([`SAFETY_SUFFIXES`]) on a built-in method names the same method behind (or without) the
+/// layer.
 pub fn method_kind(name: &str) -> Option<MethodKind> {
+    let name = split_safety(name).0;
     if crate::policy::BASELINES.contains(&name) {
         return Some(MethodKind::Baseline);
     }
@@ -260,7 +281,7 @@ impl Sweep {
                     .chain(LEARNED.iter().map(|l| l.0))
                     .collect();
                 return Err(ferr(format!(
-                    "unknown method `{m}` (known: {}, or a label of the [checkpoint] table)",
+                    "unknown method `{m}` (known: {}, or a label of the [checkpoint] table; each may end in `+safety` or `-no-safety`)",
                     known.join(", ")
                 )));
             }
