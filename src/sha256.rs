@@ -3,13 +3,34 @@
 //! digest comes from the `sha2` crate; the tests keep the standard's examples.
 
 use sha2::{Digest, Sha256};
+use std::io::Read;
+use std::path::Path;
 
 /// The SHA-256 digest of `data` as 64 lowercase hex digits.
 pub fn sha256_hex(data: &[u8]) -> String {
-    Sha256::digest(data)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    hex(&Sha256::digest(data))
+}
+
+/// The length and SHA-256 (hex) of the first `limit` bytes of the file at `path`, read in
+/// pieces (a result file can be larger than the memory).
+pub fn file_sha256_hex(path: &Path, limit: u64) -> std::io::Result<(u64, String)> {
+    let mut f = std::fs::File::open(path)?.take(limit);
+    let (mut h, mut buf, mut n) = (Sha256::new(), vec![0u8; 1 << 20], 0u64);
+    loop {
+        match f.read(&mut buf) {
+            Ok(0) => return Ok((n, hex(&h.finalize()))),
+            Ok(k) => {
+                h.update(&buf[..k]);
+                n += k as u64;
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+fn hex(digest: &[u8]) -> String {
+    digest.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 #[cfg(test)]
@@ -37,6 +58,23 @@ mod tests {
             sha256_hex(&vec![b'a'; 1_000_000]),
             "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0"
         );
+    }
+
+    #[test]
+    fn a_file_read_in_pieces_has_the_digest_of_its_bytes() {
+        let p = std::env::temp_dir().join(format!("acp-sha256-{}", std::process::id()));
+        // More than one 1 MiB piece.
+        std::fs::write(&p, vec![b'a'; 1_000_000 + (1 << 20)]).unwrap();
+        let (n, d) = super::file_sha256_hex(&p, u64::MAX).unwrap();
+        assert_eq!(
+            (n, d),
+            (1_000_000 + (1 << 20), sha256_hex(&vec![b'a'; n as usize]))
+        );
+        assert_eq!(
+            super::file_sha256_hex(&p, 1_000_000).unwrap().1,
+            "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0"
+        );
+        let _ = std::fs::remove_file(&p);
     }
 
     #[test]

@@ -1,6 +1,7 @@
-//! Run directories under concurrency, signals and injected faults (issue 11): one writer per
-//! directory (`OUT/.lock`), Ctrl-C that leaves a resumable run, and `eval` / `train` killed or
-//! failed at each rename leaving the old result or the new one, never a mix.
+//! Run directories under concurrency, signals and injected faults: one writer per directory
+//! (`OUT/.lock`), Ctrl-C that leaves a resumable run, and `eval` / `train` killed or failed at
+//! each rename leaving the old result or the new one, never a mix (without the exchange: a
+//! result its readers refuse until the command is run again).
 
 mod common;
 
@@ -254,8 +255,20 @@ fn strace(test: &str) -> Option<()> {
 /// Runs acp-gpu `args` under strace, failing (EIO) or SIGKILLing the `when`-th call of
 /// `syscall`.
 fn injected(args: &[String], syscall: &str, fault: &str, when: u32) -> Output {
+    injected_env(args, syscall, fault, when, &[])
+}
+
+/// [`injected`] with the environment variables `env` set.
+fn injected_env(
+    args: &[String],
+    syscall: &str,
+    fault: &str,
+    when: u32,
+    env: &[(&str, &str)],
+) -> Output {
     let spec = format!("inject={syscall}:{fault}:when={when}");
     Command::new("strace")
+        .envs(env.iter().copied())
         .args([
             "-f",
             "-qq",
@@ -291,23 +304,42 @@ fn assert_no_leftovers(dir: &Path) {
     }
 }
 
+/// The files of an eval result, as on disk: `metrics.json`, `trajectory.jsonl`.
+type Pair = (Option<Vec<u8>>, Option<Vec<u8>>);
+
+fn eval_pair(d: &Path) -> Pair {
+    (
+        read(&d.join("metrics.json")),
+        read(&d.join("trajectory.jsonl")),
+    )
+}
+
+/// `eval` of `policy` into `out` with the environment variables `env` set.
+fn eval_env(env: &[(&str, &str)], policy: &str, out: &Path) -> Output {
+    bin()
+        .envs(env.iter().copied())
+        .args(eval_args(policy, out))
+        .output()
+        .expect("run acp-gpu")
+}
+
+/// Two eval results made cleanly into `PREFIX-old` (acs-first) and `PREFIX-new` (random).
+fn old_and_new(prefix: &str) -> (PathBuf, PathBuf) {
+    let (old, new) = (tmp(&format!("{prefix}-old")), tmp(&format!("{prefix}-new")));
+    for (p, d) in [("acs-first", &old), ("random", &new)] {
+        let o = output(&eval_args(p, d));
+        assert!(o.status.success(), "{}", out_text(&o));
+    }
+    (old, new)
+}
+
 #[test]
 fn eval_failed_or_killed_at_any_rename_leaves_the_old_result_or_the_new_one() {
     let Some(()) = strace("eval_failed_or_killed_at_any_rename") else {
         return;
     };
-    // The two results, made cleanly.
-    let (old, new) = (tmp("eval-old"), tmp("eval-new"));
-    for (p, d) in [("acs-first", &old), ("random", &new)] {
-        let o = output(&eval_args(p, d));
-        assert!(o.status.success(), "{}", out_text(&o));
-    }
-    let pair = |d: &Path| {
-        (
-            read(&d.join("metrics.json")),
-            read(&d.join("trajectory.jsonl")),
-        )
-    };
+    let (old, new) = old_and_new("eval");
+    let pair = eval_pair;
     let (want_old, want_new) = (pair(&old), pair(&new));
     let mut saw_old = 0;
     for syscall in ["renameat2", "rename"] {
@@ -340,6 +372,204 @@ fn eval_failed_or_killed_at_any_rename_leaves_the_old_result_or_the_new_one() {
     );
     for d in [old, new] {
         let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+/// What the readers of an eval result made of a directory.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Seen {
+    /// Every reader read the old result, whole (as they read the clean old run).
+    Old,
+    New,
+    /// Every reader refused, in one line with exit 2.
+    Refused,
+}
+
+/// What each reader of an eval result gives: `render`'s figure, a sweep's table numbers
+/// (`sweep::read_metrics`) and `view`'s page, or the refusal (checked: exit 2, one line).
+fn readings(d: &Path) -> Vec<Result<Vec<u8>, String>> {
+    let dir = tmp("readers");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut got = Vec::new();
+    for (cmd, file) in [("render", "map.svg"), ("view", "page.html")] {
+        let out = dir.join(file);
+        let o = output(&[cmd.into(), s(d).into(), "--out".into(), s(&out).into()]);
+        got.push(if o.status.success() {
+            // The page names its run directory.
+            let text = String::from_utf8(std::fs::read(&out).unwrap()).unwrap();
+            Ok(text.replace(s(d), "RUN").into_bytes())
+        } else {
+            let err = String::from_utf8_lossy(&o.stderr).to_string();
+            assert_eq!(o.status.code(), Some(2), "{cmd}: {}", out_text(&o));
+            assert_eq!(err.lines().count(), 1, "{cmd}: {}", out_text(&o));
+            assert!(!out.exists(), "{cmd} wrote {} and failed", out.display());
+            Err(err)
+        });
+    }
+    got.push(match acp_gpu::sweep::read_metrics(d) {
+        Ok(m) => Ok(format!("{m:?}").into_bytes()),
+        Err(e) => {
+            assert_eq!(e.lines().count(), 1, "read_metrics: {e}");
+            Err(e)
+        }
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+    got
+}
+
+/// The clean old and new results and what their readers gave.
+struct Reference {
+    old: (Pair, Vec<Result<Vec<u8>, String>>),
+    new: (Pair, Vec<Result<Vec<u8>, String>>),
+}
+
+/// Classifies what the readers of `d` made of it; an error where one of them trusted a file
+/// of a result that is not on disk whole (a mix), or gave neither result's reading.
+fn seen(d: &Path, r: &Reference) -> Result<Seen, String> {
+    let (pair, got) = (eval_pair(d), readings(d));
+    let mut sides = Vec::new();
+    for (i, g) in got.iter().enumerate() {
+        let side = if g.is_err() {
+            Seen::Refused
+        } else if *g == r.old.1[i] && pair == r.old.0 {
+            Seen::Old
+        } else if *g == r.new.1[i] && pair == r.new.0 {
+            Seen::New
+        } else {
+            let which = ["render", "view", "read_metrics"][i];
+            let what = match (pair == r.old.0, pair == r.new.0) {
+                (false, false) => "a mix of the old and new files",
+                _ => "one result's files",
+            };
+            return Err(format!("{which} read {what} as a result of its own"));
+        };
+        sides.push(side);
+    }
+    if sides.iter().any(|s| *s != sides[0]) {
+        return Err(format!("the readers disagree: {sides:?}"));
+    }
+    Ok(sides[0])
+}
+
+#[test]
+fn eval_without_the_exchange_killed_or_failed_at_any_rename_is_read_old_or_new_or_refused() {
+    let Some(()) = strace("eval_without_the_exchange") else {
+        return;
+    };
+    let (old, new) = old_and_new("nx");
+    let r = Reference {
+        old: (eval_pair(&old), readings(&old)),
+        new: (eval_pair(&new), readings(&new)),
+    };
+    assert!(r.old.1.iter().chain(&r.new.1).all(|g| g.is_ok()));
+    assert!(r.old.1.iter().zip(&r.new.1).all(|(a, b)| a != b));
+    // The check catches a mix: the old metrics beside the new trajectory, no manifest (as an
+    // older acp-gpu's per-file commit left it).
+    let mix = tmp("nx-mix");
+    std::fs::create_dir_all(&mix).unwrap();
+    std::fs::copy(old.join("metrics.json"), mix.join("metrics.json")).unwrap();
+    std::fs::copy(new.join("trajectory.jsonl"), mix.join("trajectory.jsonl")).unwrap();
+    let e = seen(&mix, &r).expect_err("a mix read as a result");
+    assert!(e.contains("a mix"), "{e}");
+    let _ = std::fs::remove_dir_all(&mix);
+
+    let mut count = std::collections::BTreeMap::new();
+    let mut mixed_on_disk = 0;
+    for mode in ["1", "einval"] {
+        let env = [("ACP_FORCE_NO_EXCHANGE", mode)];
+        // The old result committed by the exchange (no manifest) or through the manifest.
+        for old_by_manifest in [false, true] {
+            for fault in ["error=EIO", "signal=SIGKILL"] {
+                // Four renames: the pending manifest, trajectory.jsonl, metrics.json, the
+                // manifest of the new result; a fifth is never reached.
+                for when in 1..=5 {
+                    let d = tmp("nx-fault");
+                    let first_env: &[_] = if old_by_manifest { &env } else { &[] };
+                    let o = eval_env(first_env, "acs-first", &d);
+                    assert!(o.status.success(), "{}", out_text(&o));
+                    assert_eq!(d.join("MANIFEST.json").exists(), old_by_manifest);
+                    let o = injected_env(&eval_args("random", &d), "rename", fault, when, &env);
+                    let case = format!(
+                        "ACP_FORCE_NO_EXCHANGE={mode} old by manifest {old_by_manifest} \
+                         {fault} when={when}: {}",
+                        out_text(&o)
+                    );
+                    let pair = eval_pair(&d);
+                    if pair != r.old.0 && pair != r.new.0 {
+                        mixed_on_disk += 1;
+                    }
+                    let v = seen(&d, &r).unwrap_or_else(|e| panic!("{e}: {case}"));
+                    *count.entry(format!("{v:?}")).or_insert(0) += 1;
+                    if o.status.success() {
+                        assert_eq!(v, Seen::New, "{case}");
+                    } else {
+                        assert_ne!(v, Seen::New, "new result after a failure: {case}");
+                    }
+                    if when == 1 {
+                        assert_eq!(v, Seen::Old, "the first rename is the manifest's: {case}");
+                    }
+                    // A rerun commits, and every reader reads the new result.
+                    let o = eval_env(&env, "random", &d);
+                    assert!(o.status.success(), "rerun after {case}\n{}", out_text(&o));
+                    assert_eq!(seen(&d, &r), Ok(Seen::New), "rerun after {case}");
+                    assert_no_leftovers(&d);
+                    let _ = std::fs::remove_dir_all(&d);
+                }
+            }
+        }
+    }
+    // 40 cases: the first rename leaves the old result, the next three a refusal (a mix on disk
+    // after the second, the new files under a pending manifest after the third), the fifth is
+    // never reached.
+    let want: std::collections::BTreeMap<String, i32> =
+        [("New".into(), 8), ("Old".into(), 8), ("Refused".into(), 24)].into();
+    assert_eq!(count, want);
+    assert_eq!(mixed_on_disk, 8, "the faults did not split the commit");
+    for d in [old, new] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn a_result_file_or_manifest_that_is_a_directory_is_refused_before_the_old_result_is_touched() {
+    /// Every path under `d` with its bytes (`None`: a directory).
+    fn snapshot(d: &Path) -> Vec<(PathBuf, Option<Vec<u8>>)> {
+        let mut v = Vec::new();
+        for e in std::fs::read_dir(d).unwrap().flatten() {
+            if e.file_type().unwrap().is_dir() {
+                v.push((e.path(), None));
+                v.extend(snapshot(&e.path()));
+            } else {
+                v.push((e.path(), read(&e.path())));
+            }
+        }
+        v.sort();
+        v
+    }
+    for mode in ["0", "1", "einval"] {
+        let env = [("ACP_FORCE_NO_EXCHANGE", mode)];
+        for name in ["trajectory.jsonl", "metrics.json", "MANIFEST.json"] {
+            let d = tmp("isdir");
+            let o = output(&eval_args("acs-first", &d));
+            assert!(o.status.success(), "{}", out_text(&o));
+            let _ = std::fs::remove_file(d.join(name));
+            std::fs::create_dir_all(d.join(name).join("inside")).unwrap();
+            std::fs::write(d.join(name).join("inside/f"), b"mine").unwrap();
+            let before = snapshot(&d);
+            let o = eval_env(&env, "random", &d);
+            let case = format!("ACP_FORCE_NO_EXCHANGE={mode} {name}: {}", out_text(&o));
+            assert_eq!(snapshot(&d), before, "{case}");
+            assert_no_leftovers(&d);
+            assert_exit(&o, 2, "it is a directory");
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(err.lines().count(), 1, "{case}");
+            assert!(err.contains(&format!("{}`", s(&d.join(name)))), "{case}");
+            // Once it is out of the way, the command runs.
+            std::fs::remove_dir_all(d.join(name)).unwrap();
+            let o = eval_env(&env, "random", &d);
+            assert!(o.status.success(), "{case}\n{}", out_text(&o));
+            let _ = std::fs::remove_dir_all(&d);
+        }
     }
 }
 

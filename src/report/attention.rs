@@ -184,6 +184,10 @@ pub fn load_attention(
     };
     let text = crate::bounded::read_to_string(&mpath, crate::bounded::RESULT_BYTES)
         .map_err(|e| bad(e.to_string()))?;
+    // The same file `load_map` checked, unless it was replaced since.
+    super::rundir::vouched(run_dir)
+        .and_then(|v| v.check_bytes("metrics.json", text.as_bytes()))
+        .map_err(bad)?;
     let m: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
     let config: Config = serde_json::from_value(m["config"].clone())
         .map_err(|e| bad(format!("field `config`: {e}")))?;

@@ -118,9 +118,14 @@ pub fn load_episode(run_dir: &Path, episode: usize) -> Result<RunEpisode, Render
     if !run_dir.is_dir() {
         return Err(RenderError::NoRunDir(run_dir.display().to_string()));
     }
+    let vouched = super::rundir::vouched(run_dir)
+        .map_err(|r| input_err(&run_dir.join(super::rundir::MANIFEST), r))?;
     let mpath = run_dir.join("metrics.json");
     let text = crate::bounded::read_to_string(&mpath, crate::bounded::RESULT_BYTES)
         .map_err(|e| input_err(&mpath, e.to_string()))?;
+    vouched
+        .check_bytes("metrics.json", text.as_bytes())
+        .map_err(|r| input_err(&mpath, r))?;
     let m: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| input_err(&mpath, e.to_string()))?;
     let config: Config = serde_json::from_value(m["config"].clone())
@@ -156,6 +161,9 @@ pub fn load_episode(run_dir: &Path, episode: usize) -> Result<RunEpisode, Render
     env.reset(&[seed]);
 
     let tpath = run_dir.join("trajectory.jsonl");
+    vouched
+        .check_file("trajectory.jsonl")
+        .map_err(|r| input_err(&tpath, r))?;
     let lines = crate::bounded::lines(&tpath, crate::bounded::LINES_BYTES).map_err(|e| {
         input_err(
             &tpath,

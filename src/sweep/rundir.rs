@@ -169,8 +169,17 @@ pub struct RunMetrics {
 /// Reads `DIR/metrics.json` (written by `eval`).
 pub fn read_metrics(dir: &Path) -> Result<RunMetrics, String> {
     let path = dir.join("metrics.json");
+    let vouched = crate::report::rundir::vouched(dir).map_err(|r| {
+        format!(
+            "{}: {r}",
+            dir.join(crate::report::rundir::MANIFEST).display()
+        )
+    })?;
     let text = crate::bounded::read_to_string(&path, crate::bounded::RESULT_BYTES)
         .map_err(|e| format!("{}: {e}", path.display()))?;
+    vouched
+        .check_bytes("metrics.json", text.as_bytes())
+        .map_err(|r| format!("{}: {r}", path.display()))?;
     let v: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     let mean = &v["mean"];
