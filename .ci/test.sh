@@ -29,6 +29,11 @@ if ! command -v chromium >/dev/null 2>&1; then
 fi
 # The tables of README.md and docs/RESULTS.md are generated from docs/results/*.csv: stale ones fail.
 python3 docs/tables.py --check
+# The default's Figs. 11-12 tables (docs/results/*-default.md) are generated from the sweeps' CSVs.
+for grid in uavs coverage; do
+  python3 docs/results/default-grid.py "docs/results/$grid-default.csv" | diff -q - "docs/results/$grid-default.md" >/dev/null ||
+    { echo "stale docs/results/$grid-default.md: rerun docs/results/default-grid.py"; exit 1; }
+done
 export ACP_REQUIRE_GPU=1
 export ACP_REQUIRE_BROWSER=1
 cargo test --release --all-targets
