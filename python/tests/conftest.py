@@ -86,3 +86,16 @@ def ticks_during(call, period=0.0005):
         stop.set()
         th.join()
     return sum(t0 < t < t1 for t in ticks), t1 - t0
+
+
+def require_module(name):
+    """An optional package (torch, torchrl, benchmarl) for the tests that need it: imported, or
+    the test skips with the reason; with ACP_REQUIRE_TORCH=1 (.ci/test-torch.sh) it fails."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ImportError as e:
+        if os.environ.get("ACP_REQUIRE_TORCH") == "1":
+            pytest.fail(f"ACP_REQUIRE_TORCH=1 but {name} does not import: {e}")
+        pytest.skip(f"{name} is not installed (optional; .ci/test-torch.sh installs it and runs this test)")

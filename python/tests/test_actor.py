@@ -1,7 +1,6 @@
 """load_actor / NumpyActor against `acp-gpu nn dump` (the Rust forward's outputs on a batch whose
 padded slots hold random values and whose agent 0 has every entity masked)."""
 
-import importlib.util
 import json
 import struct
 
@@ -9,6 +8,7 @@ import numpy as np
 import pytest
 
 import acp_gpu
+from conftest import require_module
 
 
 @pytest.fixture(params=["transformer", "mlp"])
@@ -80,9 +80,8 @@ def test_a_flipped_byte_is_refused_and_add_checksum_vouches_for_an_old_file(cli,
     cli("eval", "--backend", "cpu", "--policy", str(old), "--episodes", "1", "--out", str(tmp_path / "e"))
 
 
-@pytest.mark.skipif(importlib.util.find_spec("torch") is None, reason="torch is not installed (optional extra)")
 def test_torch_load_actor_matches_nn_dump(dump):
-    import torch
+    torch = require_module("torch")
 
     model, batch, want = dump
     m = acp_gpu.load_actor(model)

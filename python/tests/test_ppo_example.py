@@ -1,16 +1,15 @@
 """examples/ppo.py runs end to end on a tiny config (CleanRL's habit: every script in CI with
 tiny sizes). Needs torch, an optional extra: skipped, with the reason, where it is absent."""
 
-import importlib.util
 import pathlib
 import runpy
 import sys
 
-import pytest
+from conftest import require_module
 
 
-@pytest.mark.skipif(importlib.util.find_spec("torch") is None, reason="torch is not installed (optional extra)")
 def test_ppo_tiny(capsys, monkeypatch):
+    require_module("torch")
     script = pathlib.Path(__file__).resolve().parents[1] / "examples" / "ppo.py"
     monkeypatch.setattr(sys, "argv", [str(script), "--num-envs", "4", "--num-steps", "8", "--iterations", "2", "--set", "env.slots=16"])
     runpy.run_path(str(script), run_name="__main__")
