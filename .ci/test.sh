@@ -31,6 +31,8 @@ fi
 python3 docs/tables.py --check
 export ACP_REQUIRE_GPU=1
 export ACP_REQUIRE_BROWSER=1
+# tests/golden.rs fails instead of passing unchecked on a CPU feature set without pinned digests.
+export ACP_REQUIRE_GOLDEN=1
 cargo test --release --all-targets
 # The Python bindings (python/, docs/PYTHON.md): README's install command in a fresh virtual
 # environment, then pytest. The extension shares target/ (no second build of the crate's
