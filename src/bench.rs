@@ -168,12 +168,7 @@ impl TrainBench {
 /// (`envs * rollout_slots / ppo_minibatches * N`), TRPO's whole rollout.
 fn agents_per_update(cfg: &Config, envs: usize, algo: crate::train::Algo) -> usize {
     let (t, n) = (&cfg.train, cfg.env.num_uavs as usize);
-    let rollout = envs * t.rollout_slots as usize;
-    match algo {
-        crate::train::Algo::Ppo => rollout.div_ceil(t.minibatches() as usize) * n,
-        crate::train::Algo::Trpo => rollout * n,
-        _ => t.batch_slots as usize * n,
-    }
+    algo.imp().agents_per_update(t, envs, n)
 }
 
 /// Times `iterations` trainer iterations (no pre-training, updates from the first iteration) in a

@@ -493,7 +493,7 @@ pub struct TrainConfig {
     pub pretanh_penalty: f32,
     /// DDPG / TD3: CRR's actor objective (Wang et al. 2020, the binary filter) instead of `-Q`
     /// and TD3+BC's: the actor regresses onto the replay's actions whose Q is above its own
-    /// action's, with no gradient through the critic (`train::ddpg::crr_grad`); the anchor and
+    /// action's, with no gradient through the critic (`train::algo::common::offpolicy::crr_grad`); the anchor and
     /// the pre-tanh penalty still add. false = `td3bc_alpha` decides (docs/TRAINING.md).
     pub crr: bool,
     /// DDPG / TD3 / SAC: each Q critic also reads its neighbours' actions (MADDPG's critic,

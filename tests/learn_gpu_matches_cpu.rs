@@ -2,8 +2,8 @@
 //! `--backend gpu`) against the same update on the CPU: same learner, same replay, same random
 //! stream, so the only difference is the float rounding of the passes. Every tensor of every
 //! network (parameters and targets) is compared after the update, and the device traffic per
-//! update is checked. DDPG, TD3 and SAC take their fused device update (`gpu::nn_fused`) where it
-//! applies, PPO its fused minibatch step (`gpu::nn_ppo`).
+//! update is checked. DDPG, TD3 and SAC take their fused device update (`train::algo::common::fused_q`) where it
+//! applies, PPO its fused minibatch step (`train::algo::ppo::device`).
 
 mod common;
 use acp_gpu::config::Config;
@@ -389,7 +389,7 @@ fn chunked_device_passes_match_the_cpu() {
     }
 }
 
-/// DDPG's, TD3's and SAC's fused device update (`gpu::nn_fused`: the tensors stay on the device
+/// DDPG's, TD3's and SAC's fused device update (`train::algo::common::fused_q`: the tensors stay on the device
 /// between the passes, the TD target and the MSE gradient are kernels, the critics step by Adam
 /// on the device) against the CPU update: every tensor after the step as above, the logged
 /// losses, and its traffic: exactly one readback per update, with or without the actor (TD3:
@@ -538,7 +538,7 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
 
 /// The fused updates with their minibatch observations built on the device (`Batch::device_obs`:
 /// the sampled slots' compact states uploaded, `observe_env` on a `GpuEnv::replay_batch`, the
-/// observations copied into the networks' inputs; `ddpg::device_obs_applies`) against the CPU
+/// observations copied into the networks' inputs; `offpolicy::device_obs_applies`) against the CPU
 /// update (every tensor, the TOL rule) and against the same fused update from host-built
 /// observations (`FusedQ::device_obs = false`: within 1e-3 of the step, bit-identical where the
 /// device's observations are, as on lavapipe), DDPG, TD3 (two updates), SAC and DDPG with 3-step
@@ -660,7 +660,7 @@ fn fused_updates_observe_the_sampled_slots_on_the_device() {
     }
 }
 
-/// PPO's fused minibatch step (`gpu::nn_ppo`: both networks' passes, the clipped surrogate's
+/// PPO's fused minibatch step (`train::algo::ppo::device`: both networks' passes, the clipped surrogate's
 /// and the value loss's gradients as `ppo_loss.wgsl` kernels, one submission and one readback a
 /// step; the rollout's three passes in one more) against the CPU update: every tensor as above,
 /// the logged losses, and its traffic: exactly one readback per minibatch step plus one for the
@@ -881,7 +881,7 @@ fn obs_norm_passes_match_an_f64_reference() {
     }
 }
 
-/// TRPO's grouped device passes (`gpu::nn_trpo`): the rollout's three passes in one readback;
+/// TRPO's grouped device passes (`train::algo::trpo::device`): the rollout's three passes in one readback;
 /// the surrogate gradient with the subsample's means, the whole conjugate gradient on that
 /// gradient kept on the device (its `trpo_cg_iters` Fisher-vector products and `F x`,
 /// `trpo_cg.wgsl`'s f32 loop), every line-search candidate's means and the whole value

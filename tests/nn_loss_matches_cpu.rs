@@ -1,16 +1,16 @@
-//! `shaders/nn_loss.wgsl` against its CPU twins `train::ddpg::{td_target, mse_grad, fill,
+//! `shaders/nn_loss.wgsl` against its CPU twins `train::algo::common::offpolicy::{td_target, mse_grad, fill,
 //! td3bc_scale, bc_grad}`, at agent counts that are not multiples of the workgroup and several
 //! agents per slot, with done flags of both values and one and two target critics, TD3+BC's
 //! scale at its `1e-6` floor and on inputs where another summation order gives another result,
 //! the pre-tanh penalty's gradient (`pretanh_grad`) at and beyond saturation, the anchor term's
 //! (`anchor_grad`) against `train::pretrain::bc_loss_grad`;
-//! `shaders/ppo_loss.wgsl` against `train::ppo::{surrogate_grads, value_grads}`.
+//! `shaders/ppo_loss.wgsl` against `train::algo::ppo::{surrogate_grads, value_grads}`.
 
 mod common;
 use acp_gpu::gpu::buffers::{read_into, storage, upload, Transfers};
 use acp_gpu::gpu::nn_loss::LossOp;
 use acp_gpu::gpu::GpuContext;
-use acp_gpu::train::ddpg::{
+use acp_gpu::train::algo::common::offpolicy::{
     bc_grad, bc_loss, fill, mse_grad, pretanh_grad, pretanh_loss, td3bc_scale, td_target,
 };
 use acp_gpu::train::pretrain::bc_loss_grad;
@@ -72,7 +72,7 @@ fn loss_kernels_match_their_cpu_twins() {
         );
         let y_buf = storage(&ctx, "y", (agents * 4) as u64);
         // DDPG, TD3, SAC (the twins' minimum less the entropy term; the CPU's expression in
-        // `train::sac::update`, written out).
+        // `train::algo::sac::update`, written out).
         for (twin, sac) in [(false, false), (true, true), (true, false)] {
             let q3b = twin.then_some(&bq3);
             let op = LossOp::td_target(
@@ -417,7 +417,7 @@ fn close_all(got: &[f32], want: &[f32], abs: f32, what: &str) {
 #[test]
 fn ppo_loss_kernels_match_their_cpu_twins() {
     use acp_gpu::gpu::ppo_loss::{PpoLoss, PpoParams, SurrogateBufs, ValueBufs, SURROGATE_STATS};
-    use acp_gpu::train::ppo::{surrogate_grads, value_grads};
+    use acp_gpu::train::algo::ppo::{surrogate_grads, value_grads};
     let Some(ctx) = common::gpu("ppo_loss_kernels_match_their_cpu_twins") else {
         return;
     };

@@ -1850,7 +1850,7 @@ fn the_clone_pick_can_judge_on_episodes_of_its_own() {
 /// when set.
 #[test]
 fn the_lagrangian_penalty_follows_the_failed_evaluations_and_resumes_exactly() {
-    use acp_gpu::train::ppo::lagrangian_step;
+    use acp_gpu::train::algo::ppo::lagrangian_step;
     let (target, step) = (0.5f32, 2.0f32);
     // Without annealing, so a run stopped at 2 of 6 iterations resumes to the same rates.
     let sets = [

@@ -377,7 +377,7 @@ fn bench_train_ppo_on_the_device_reads_back_once_per_minibatch_step() {
         "{v}"
     );
     assert_eq!(v["update_device"], "gpu", "{v}");
-    // The fused minibatch step (`gpu::nn_ppo`): one readback per step (an update is one
+    // The fused minibatch step (`train::algo::ppo::device`): one readback per step (an update is one
     // minibatch step, 4 epochs x 4 minibatches an iteration) and one per iteration for the
     // rollout's values: 17 / 16 (pass by pass it was 67 / 16).
     assert_eq!(
@@ -601,7 +601,7 @@ fn crr_trains_on_the_device_through_the_per_pass_path_like_the_cpu() {
     if common::gpu("crr_trains_on_the_device_through_the_per_pass_path_like_the_cpu").is_none() {
         return;
     }
-    // CRR (`train.crr`) has no fused kernels: `ddpg::fused_applies` sends it to the per-pass
+    // CRR (`train.crr`) has no fused kernels: `offpolicy::fused_applies` sends it to the per-pass
     // path. Two device runs agree exactly; against the CPU backend (float tolerances of the
     // rollout and the passes) the filter keeps the same shares of each batch.
     let crr = ["--set", "train.crr=true"];

@@ -1,5 +1,5 @@
 //! `shaders/trpo_adv.wgsl` (TRPO's GAE, returns, advantage normalisation and surrogate
-//! gradient w.r.t. the means, on the device) against its CPU twins `train::trpo_adv`: every
+//! gradient w.r.t. the means, on the device) against its CPU twins `train::algo::trpo::adv_host`: every
 //! entry point on the state its predecessors leave (the twins run in order from random
 //! rollouts), at agent counts across the workgroup's 64 (1, 63, 64, 65, 4 097, 6 144) and
 //! several slot counts (1 to 17), done flags set, the two action dimensions' standard
@@ -10,8 +10,8 @@ mod common;
 use acp_gpu::gpu::buffers::{read_into, storage, upload, Transfers};
 use acp_gpu::gpu::trpo_adv::{AdvOp, AdvParams, DLS, ENTRIES};
 use acp_gpu::gpu::GpuContext;
-use acp_gpu::train::onpolicy::normalized;
-use acp_gpu::train::trpo_adv::{run, AdvHost};
+use acp_gpu::train::algo::common::onpolicy::normalized;
+use acp_gpu::train::algo::trpo::adv_host::{run, AdvHost};
 use rand::{Rng, SeedableRng};
 
 fn buf(ctx: &GpuContext, v: &[f32], t: &mut Transfers) -> wgpu::Buffer {

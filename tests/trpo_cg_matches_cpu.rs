@@ -1,5 +1,5 @@
 //! `shaders/trpo_cg.wgsl` (TRPO's conjugate gradient on the device) against its CPU twins
-//! `train::trpo_cg`: every entry point on random buffers in the shader's layout, at parameter
+//! `train::algo::trpo::cg_host`: every entry point on random buffers in the shader's layout, at parameter
 //! and agent counts that are not multiples of the workgroup (64 threads; a sum is one workgroup of 64), with
 //! the loop active and stopped (the gated kernels must leave x, r and d alone), both trial
 //! points and both product vectors (an index or slot error moves an O(1) value).
@@ -8,7 +8,7 @@ mod common;
 use acp_gpu::gpu::buffers::{read_into, storage, upload, Transfers};
 use acp_gpu::gpu::trpo_cg::{self as cg, CgOp, CgParams, ENTRIES};
 use acp_gpu::gpu::GpuContext;
-use acp_gpu::train::trpo_cg::{run, CgHost};
+use acp_gpu::train::algo::trpo::cg_host::{run, CgHost};
 use rand::{Rng, SeedableRng};
 
 fn buf(ctx: &GpuContext, v: &[f32], t: &mut Transfers) -> wgpu::Buffer {

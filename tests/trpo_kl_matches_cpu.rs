@@ -1,5 +1,5 @@
 //! `shaders/trpo_kl.wgsl` `kl_mu_grad` (TRPO's KL gradient w.r.t. the new means, on the device
-//! in a fused Fisher-vector product) against its CPU twin `train::trpo::kl_mu_grad`, at agent
+//! in a fused Fisher-vector product) against its CPU twin `train::algo::trpo::kl_mu_grad`, at agent
 //! counts that are not multiples of the workgroup, variances far from 1, equal means (a zero
 //! difference) and the two action dimensions' variances apart (an indexing error swaps them).
 
@@ -7,7 +7,7 @@ mod common;
 use acp_gpu::gpu::buffers::{read_into, storage, upload, Transfers};
 use acp_gpu::gpu::trpo_kl::KlGrad;
 use acp_gpu::gpu::GpuContext;
-use acp_gpu::train::trpo::kl_mu_grad;
+use acp_gpu::train::algo::trpo::kl_mu_grad;
 use rand::{Rng, SeedableRng};
 
 fn buf(ctx: &GpuContext, v: &[f32], t: &mut Transfers) -> wgpu::Buffer {

@@ -301,7 +301,7 @@ impl GpuEnv {
     /// A batch of `envs` sampled replay slots of `cfg`'s scenario, to be observed, not stepped:
     /// [`GpuEnv::upload_slots`] writes their states (each env at its own slot index and PoI
     /// layout) and [`GpuEnv::observe`] / `Stage::Observe` observes them with the env's own
-    /// `observe_env` (the learner's minibatch observations on the device, `gpu::nn_fused`).
+    /// `observe_env` (the learner's minibatch observations on the device, `train::algo::common::fused_q`).
     pub fn replay_batch(ctx: &GpuContext, cfg: &Config, envs: usize) -> Result<Self, GpuError> {
         Self::build(ctx, cfg, envs, false, true)
     }

@@ -1,6 +1,6 @@
 //! Wrapper of `shaders/nn_adam.wgsl`: Adam with global-norm clipping over one flat parameter
 //! vector on the device (parameters, gradient and moments in device buffers), the optimiser of
-//! the fused updates ([`crate::gpu::nn_fused`]). CPU twin: [`crate::nn::Adam::step`] (with
+//! the fused updates ([`crate::train::algo::common::fused_q`]). CPU twin: [`crate::nn::Adam::step`] (with
 //! [`crate::nn::adam::clip_grad_norm`]); the host keeps the authoritative state, so the state is
 //! uploaded before a step and read back after it.
 

@@ -1,7 +1,7 @@
 //! Wrapper of `shaders/nn_loss.wgsl`: the elementwise glue between the networks of a Q-learning
-//! update kept on the device ([`crate::gpu::nn_fused`]): the TD target, the MSE gradient, a
+//! update kept on the device ([`crate::train::algo::common::fused_q`]): the TD target, the MSE gradient, a
 //! constant output gradient, TD3+BC's scaled `dL/dQ` and BC term and the pre-tanh penalty's
-//! gradient. CPU twins: `train::ddpg::{td_target, mse_grad, fill, td3bc_scale, bc_grad,
+//! gradient. CPU twins: `train::algo::common::offpolicy::{td_target, mse_grad, fill, td3bc_scale, bc_grad,
 //! pretanh_grad}`.
 
 use super::buffers::{storage, upload, Transfers};

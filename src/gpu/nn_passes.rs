@@ -259,7 +259,7 @@ impl NetPasses for GpuPasses {
 
 /// Adds the uploads and submissions counted in a [`GpuNet`]'s `transfers` between `before` and
 /// `after` to `acc` (the readbacks are counted by the caller, which does them).
-pub(super) fn add_transfers(acc: &mut Transfers, before: Transfers, after: Transfers) {
+pub(crate) fn add_transfers(acc: &mut Transfers, before: Transfers, after: Transfers) {
     acc.uploads += after.uploads - before.uploads;
     acc.upload_bytes += after.upload_bytes - before.upload_bytes;
     acc.submissions += after.submissions - before.submissions;

@@ -1,7 +1,7 @@
 //! Wrapper of `shaders/ppo_loss.wgsl`: the per-agent glue of a fused PPO minibatch step
-//! ([`crate::gpu::nn_ppo`]): the clipped surrogate's gradient w.r.t. the actor's mean and its
+//! ([`crate::train::algo::ppo::device`]): the clipped surrogate's gradient w.r.t. the actor's mean and its
 //! stats, and the (clipped) value loss's gradient. CPU twins:
-//! `train::ppo::{surrogate_grads, value_grads}`, which the CPU path uses too.
+//! `train::algo::ppo::{surrogate_grads, value_grads}`, which the CPU path uses too.
 
 use super::buffers::{storage, upload, Transfers};
 use super::{Binding, GpuContext, GpuError, Kernel, Shader};

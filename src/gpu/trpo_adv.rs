@@ -1,8 +1,8 @@
 //! Wrapper of `shaders/trpo_adv.wgsl`: TRPO's GAE(lambda), value targets, advantage
 //! normalisation and the surrogate's gradient w.r.t. the means (and its log-std part) on the
-//! device, recorded by [`crate::gpu::nn_trpo::FusedTrpo::rollout_adv`] after the rollout's
+//! device, recorded by [`crate::train::algo::trpo::device::FusedTrpo::rollout_adv`] after the rollout's
 //! forward passes so that the iteration needs no readback of the rollout. CPU twins, same
-//! names and layout: `train::trpo_adv`.
+//! names and layout: `train::algo::trpo::adv_host`.
 
 use super::buffers::Transfers;
 use super::kernel::BoundEntries;

@@ -1,7 +1,7 @@
 //! Wrapper of `shaders/trpo_cg.wgsl`: the kernels of TRPO's conjugate gradient on the device
-//! ([`crate::gpu::nn_trpo::FusedTrpo::surrogate_cg`] records the whole loop, with the
+//! ([`crate::train::algo::trpo::device::FusedTrpo::surrogate_cg`] records the whole loop, with the
 //! Fisher-vector products' network passes, in one submission). CPU twins, same names and
-//! layout: `train::trpo_cg`.
+//! layout: `train::algo::trpo::cg_host`.
 
 use super::buffers::Transfers;
 use super::kernel::BoundEntries;

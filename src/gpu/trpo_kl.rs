@@ -1,6 +1,6 @@
 //! Wrapper of `shaders/trpo_kl.wgsl`: the KL term's gradient w.r.t. the actor's mean, the glue
 //! between the forward and backward passes of a fused TRPO Fisher-vector product
-//! ([`crate::gpu::nn_trpo`]). CPU twin: `train::trpo::kl_mu_grad`, which the CPU path uses too.
+//! ([`crate::train::algo::trpo::device`]). CPU twin: `train::algo::trpo::kl_mu_grad`, which the CPU path uses too.
 
 use super::buffers::{upload, Transfers};
 use super::{Binding, GpuContext, GpuError, Kernel, Shader};

@@ -1,16 +1,17 @@
 //! The learner's networks and optimiser state, shared by every algorithm: one actor (shared by all
 //! UAVs), one or two Q critics or a value function, their target copies, Adam moments, and the
-//! workspaces of the passes. Algorithms (`ddpg.rs`, `td3.rs`, `sac.rs`, `trpo.rs`) are functions
+//! workspaces of the passes. The algorithms (`algo/ddpg/`, `td3/`, `sac/`, `trpo/`, `ppo/`) are functions
 //! over this struct.
 
 use crate::env::{ObsBatch, UAV_FEAT};
-use crate::gpu::nn_fused::FusedQ;
-use crate::gpu::nn_ppo::FusedPpo;
-use crate::gpu::nn_trpo::FusedTrpo;
 use crate::gpu::{GpuContext, GpuError, GpuPasses, Transfers};
 use crate::nn::{
     Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnError, ObsRef, Workspace, ACT_DIM,
 };
+use crate::train::algo::common::fused_q::FusedQ;
+use crate::train::algo::ppo::device::FusedPpo;
+use crate::train::algo::trpo::device::FusedTrpo;
+use crate::train::algo::Critics;
 use crate::train::normalize::{ObsFold, ObsNorm};
 use crate::train::rng::SplitMix64;
 use crate::train::{Algo, UpdateError};
@@ -51,7 +52,7 @@ impl std::fmt::Debug for DevPasses {
 }
 
 /// A fused device update, shared like [`DevPasses`]: DDPG's, TD3's and SAC's
-/// (`gpu::nn_fused`), or PPO's (`gpu::nn_ppo`).
+/// (`train::algo::common::fused_q`), or PPO's (`train::algo::ppo::device`).
 pub struct FusedPasses<T = FusedQ>(pub Arc<Mutex<T>>);
 
 impl<T> Clone for FusedPasses<T> {
@@ -313,7 +314,7 @@ impl Slot {
     }
 
     /// `obs` normalised as this slot's passes read it (an explicit fold), the masks as given:
-    /// what a fused update shares between the actor and the critics (`train::ddpg::fused_step`).
+    /// what a fused update shares between the actor and the critics (`train::algo::common::offpolicy::fused_step`).
     pub fn normalized_obs<'a>(&self, obs: &'a ObsBatch) -> Cow<'a, ObsBatch> {
         match self.explicit() {
             Some(f) => Cow::Owned(f.normalize_obs(obs)),
@@ -455,17 +456,17 @@ pub struct Learner {
     pub anchor: Option<Vec<f32>>,
     anchor_ws: Workspace<f32>,
     /// PPO's value normalisation: running statistics of the returns (saved in checkpoints).
-    pub value_norm: crate::train::ppo::RunningStat,
+    pub value_norm: crate::train::normalize::RunningStat,
     /// Reward scaling (`train.reward_scaling`; saved in checkpoints), else `None`.
     pub reward_scale: Option<crate::train::normalize::RewardScale>,
     /// Running observation normalisation (`train.obs_norm`; saved in checkpoints), else `None`.
     pub obs_norm: Option<ObsNorm>,
-    /// DDPG's and TD3's fused device update (`--backend gpu`; `train::ddpg::fused_step`), else
+    /// DDPG's and TD3's fused device update (`--backend gpu`; `train::algo::common::offpolicy::fused_step`), else
     /// `None`.
     pub fused: Option<FusedPasses>,
-    /// PPO's fused device update (`--backend gpu`; `train::ppo::fused_applies`), else `None`.
+    /// PPO's fused device update (`--backend gpu`; `train::algo::ppo::fused_applies`), else `None`.
     pub fused_ppo: Option<FusedPasses<FusedPpo>>,
-    /// TRPO's grouped device passes (`--backend gpu`; `train::trpo::fused_applies`), else
+    /// TRPO's grouped device passes (`--backend gpu`; `train::algo::trpo::fused_applies`), else
     /// `None`.
     pub fused_trpo: Option<FusedPasses<FusedTrpo>>,
 }
@@ -510,7 +511,7 @@ impl Learner {
         // (with `critic_nbr_actions` every other UAV's action too: MADDPG's centralised
         // critic); TRPO's value never does. The draw is the local network's: only the masks
         // the passes read change.
-        let central = t.central() && algo != Algo::Trpo;
+        let central = t.central() && algo.imp().central_critic();
         let mut critic = |kind, name| {
             let plain = Slot::new(&ccfg, kind, name, t.critic_lr, t.grad_clip, rng)?;
             let mut s = if kind == NetKind::Critic && qcfg.nbr_actions {
@@ -521,10 +522,10 @@ impl Learner {
             s.global_obs = central;
             Ok::<_, NnError>(s)
         };
-        let (critic, critic2) = match algo {
-            Algo::Trpo | Algo::Ppo => (critic(NetKind::Value, "value")?, None),
-            Algo::Ddpg => (critic(NetKind::Critic, "critic")?, None),
-            Algo::Td3 | Algo::Sac => (
+        let (critic, critic2) = match algo.imp().critics() {
+            Critics::Value => (critic(NetKind::Value, "value")?, None),
+            Critics::OneQ => (critic(NetKind::Critic, "critic")?, None),
+            Critics::TwinQ => (
                 critic(NetKind::Critic, "critic")?,
                 Some(critic(NetKind::Critic, "critic2")?),
             ),
@@ -594,8 +595,8 @@ impl Learner {
     /// update code, with [`GpuPasses`] instead of the CPU workspaces. Adam stays on the host.
     /// DDPG, TD3 and SAC also get the fused update ([`FusedQ`]: the tensors stay on the device
     /// between passes, one readback per update), which their updates take where the options
-    /// allow (`train::ddpg::fused_applies`); PPO gets [`FusedPpo`] (one readback per minibatch
-    /// step, `train::ppo::fused_applies`).
+    /// allow (`train::algo::common::offpolicy::fused_applies`); PPO gets [`FusedPpo`] (one readback per minibatch
+    /// step, `train::algo::ppo::fused_applies`).
     ///
     /// A Q critic that reads its neighbours' actions (`train.critic_nbr_actions`) has its
     /// passes on the device too (7-feature neighbour tokens, built on the host by
@@ -611,15 +612,7 @@ impl Learner {
                 ctx, &s.net,
             )?))));
         }
-        if matches!(self.algo, Algo::Ddpg | Algo::Td3 | Algo::Sac) && !nbr_critic {
-            self.fused = Some(FusedPasses(Arc::new(Mutex::new(FusedQ::new(ctx)))));
-        }
-        if self.algo == Algo::Ppo {
-            self.fused_ppo = Some(FusedPasses(Arc::new(Mutex::new(FusedPpo::new(ctx)))));
-        }
-        if self.algo == Algo::Trpo {
-            self.fused_trpo = Some(FusedPasses(Arc::new(Mutex::new(FusedTrpo::new(ctx)))));
-        }
+        self.algo.imp().use_device(self, ctx, nbr_critic);
         Ok(())
     }
 

@@ -25,7 +25,7 @@ pub struct Batch {
     pub disc: Vec<f32>,
     /// Set by the caller before sampling: leave `obs` and `next` empty and gather the compact
     /// states of `s` and `s'` into `states` instead, for the device to observe
-    /// (`train::ddpg::device_obs_applies`).
+    /// (`train::algo::common::offpolicy::device_obs_applies`).
     pub device_obs: bool,
     /// With `device_obs`: the states of `s` (envs `0..S`) and `s'` (`S..2S`),
     /// `Replay::slot_batch`; else empty.

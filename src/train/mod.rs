@@ -12,22 +12,14 @@
 pub mod agent;
 pub mod algo;
 pub mod batch;
-pub mod ddpg;
 pub mod gpu_rollout;
 pub mod normalize;
-pub mod onpolicy;
-pub mod ppo;
 pub mod pretrain;
 pub mod profile;
 pub mod replay;
 pub mod rng;
 pub mod rollout;
 pub mod runstate;
-pub mod sac;
-pub mod td3;
-pub mod trpo;
-pub mod trpo_adv;
-pub mod trpo_cg;
 
 use crate::config::{Config, Pick};
 use crate::env::{EpisodeMetrics, Params};
@@ -169,13 +161,7 @@ pub enum Stage {
 /// itself.
 pub fn learner_config(cfg: &Config, algo: Algo, stage: Stage) -> Config {
     let mut c = cfg.clone();
-    let t = &cfg.train;
-    c.env.penalty *= match (algo, stage) {
-        (Algo::Ppo, _) => t.ppo_penalty_scale,
-        (Algo::Ddpg | Algo::Td3 | Algo::Sac, Stage::Pretrain) => t.offpolicy_penalty_scale,
-        (Algo::Ddpg | Algo::Td3 | Algo::Sac, Stage::Rl) => t.offpolicy_rl_penalty(),
-        (Algo::Trpo, _) => 1.0,
-    };
+    c.env.penalty *= algo.imp().penalty_scale(&cfg.train, stage);
     c
 }
 
@@ -191,32 +177,24 @@ pub fn learner_config(cfg: &Config, algo: Algo, stage: Stage) -> Config {
 /// `train` runs on the result, so OUT/config.toml and the checkpoints' config hash hold the
 /// values used.
 pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
-    use crate::config::{
-        ACTOR_LR, BC_SELECT_OFFSET, FINE_TUNE_ACTOR_LR, INIT_LOG_STD, PPO_INIT_LOG_STD,
-        PPO_LINK_COST, SAC_ANCHOR_WEIGHT,
-    };
+    use crate::config::BC_SELECT_OFFSET;
+    let a = algo.imp();
     let mut c = cfg.clone();
     let t = &mut c.train;
     if t.anchor_weight.is_none() {
-        let sac = algo == Algo::Sac && started;
-        t.anchor_weight = Some(if sac { SAC_ANCHOR_WEIGHT } else { 0.0 });
+        t.anchor_weight = Some(a.default_anchor_weight(started));
     }
     if t.central_value.is_none() {
         // Measured on the paper's scenario (docs/RESULTS.md, "Centralised Q critics" and "The
         // off-policy learners at the default budget"): DDPG's and TD3's fine-tunings beat their
         // clones more reliably with the global view; SAC's counts move within the noise, so it
         // keeps the paper's local critic.
-        t.central_value = Some(matches!(algo, Algo::Ddpg | Algo::Td3) && started);
+        t.central_value = Some(a.default_central_value(started));
     }
     if t.actor_lr.is_none() {
         // The slower rate is the local TD3 critic's measured recipe; the centralised one
         // carries DDPG's rate.
-        let fine_tune = algo == Algo::Td3 && started && !t.central();
-        t.actor_lr = Some(if fine_tune {
-            FINE_TUNE_ACTOR_LR
-        } else {
-            ACTOR_LR
-        });
+        t.actor_lr = Some(a.default_actor_lr(started, t.central()));
     }
     if t.bc_select_seed.is_none() {
         t.bc_select_seed = Some(t.eval_seed.saturating_add(BC_SELECT_OFFSET));
@@ -224,11 +202,10 @@ pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
     if t.init_log_std.is_none() {
         // PPO fine-tunes its clone with a narrower std: no early drop with the link cost
         // (docs/RESULTS.md, "PPO at log-std -2 with a link cost").
-        let ppo = algo == Algo::Ppo && started;
-        t.init_log_std = Some(if ppo { PPO_INIT_LOG_STD } else { INIT_LOG_STD });
+        t.init_log_std = Some(a.default_init_log_std(started));
     }
-    if t.ppo_link_cost.is_none() && algo == Algo::Ppo {
-        t.ppo_link_cost = Some(PPO_LINK_COST);
+    if t.ppo_link_cost.is_none() {
+        t.ppo_link_cost = a.default_link_cost();
     }
     // The intervals, in iterations of the rollout.
     t.eval_every = Some(t.eval_interval());
@@ -271,7 +248,10 @@ struct State {
 /// `train.ppo_failed_target` set, else none.
 fn initial_penalty_scale(o: &TrainOptions) -> Option<f32> {
     let t = &o.cfg.train;
-    (o.algo == Algo::Ppo && t.ppo_lagrangian().is_some()).then_some(t.ppo_penalty_scale)
+    o.algo
+        .imp()
+        .adapts_penalty(t)
+        .then_some(t.ppo_penalty_scale)
 }
 
 fn setup_err(e: impl std::fmt::Display) -> TrainError {
@@ -358,7 +338,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             // PPO's Lagrangian: the next training episode's penalty follows this evaluation's
             // failed episodes.
             if let (Some(scale), Some((target, step))) = (st.penalty_scale, t.ppo_lagrangian()) {
-                st.penalty_scale = Some(ppo::lagrangian_step(scale, m.failed, target, step));
+                st.penalty_scale = Some(algo::ppo::lagrangian_step(scale, m.failed, target, step));
             }
             last_eval = format!(
                 " | eval ACS {:.3} fairness {:.3} return {:.1}",
@@ -1341,14 +1321,14 @@ fn resume_run(
     // `value_norm` (PPO's return statistics, exact f64): checkpoints older than it load with
     // the identity normalisation.
     if let Some(v) = tr.value_norm {
-        l.value_norm = ppo::RunningStat::from_f64s(&v).ok_or_else(|| {
+        l.value_norm = normalize::RunningStat::from_f64s(&v).ok_or_else(|| {
             rerr("trainer state `value_norm` is not [mean, var >= 0, count >= 0]".into())
         })?;
     }
     // Reward scaling resumes at an episode boundary, where every running return is 0.
     match (l.reward_scale.as_mut(), tr.reward_scale) {
         (Some(rs), Some(v)) => {
-            rs.stat = ppo::RunningStat::from_f64s(&v).ok_or_else(|| {
+            rs.stat = normalize::RunningStat::from_f64s(&v).ok_or_else(|| {
                 rerr("trainer state `reward_scale` is not [mean, var >= 0, count >= 0]".into())
             })?;
             rs.reset_returns();

@@ -1,18 +1,40 @@
 //! TD3 (Fujimoto et al. 2018): DDPG with twin critics (the smaller target Q), target policy
 //! smoothing (clipped Gaussian noise on the target action) and delayed actor/target updates.
 //! With `--backend gpu` the update runs fused on the device where DDPG's does
-//! (`ddpg::fused_applies`): one readback per update, the noise drawn on the host from the same
+//! (`offpolicy::fused_applies`): one readback per update, the noise drawn on the host from the same
 //! stream and uploaded.
 
-use super::agent::{rollout_actions, Learner};
-use super::batch::Batch;
-use super::ddpg::{
-    actor_step, critic_step, fused_anchor, fused_applies, fused_step, slot_discounts, sq_err_sum,
-    td_target,
-};
-use super::rng::SplitMix64;
-use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
+use crate::train::agent::{rollout_actions, Learner};
+use crate::train::algo::common::offpolicy::{
+    actor_step, critic_step, fused_anchor, fused_applies, fused_step, slot_discounts, sq_err_sum,
+    td_target, OffPolicy, StepFn,
+};
+use crate::train::batch::Batch;
+use crate::train::rng::SplitMix64;
+use crate::train::{Losses, UpdateError};
+
+/// TD3 in the registry ([`crate::train::algo::Algo::imp`]).
+pub struct Td3;
+
+impl OffPolicy for Td3 {
+    const NAME: &'static str = "td3";
+    const TWIN: bool = true;
+    const STOCHASTIC: bool = false;
+    fn default_central_value(&self, started: bool) -> bool {
+        started
+    }
+    // The slower rate is the local TD3 critic's measured recipe; the centralised one carries
+    // DDPG's rate.
+    fn default_actor_lr(&self, started: bool, central: bool) -> f64 {
+        if started && !central {
+            crate::config::FINE_TUNE_ACTOR_LR
+        } else {
+            crate::config::ACTOR_LR
+        }
+    }
+    const STEP: StepFn = update;
+}
 
 // ---- ALGO LOGIC ----
 
@@ -74,7 +96,7 @@ fn smoothing_noise(agents: usize, t: &TrainConfig, rng: &mut SplitMix64) -> Vec<
         .collect()
 }
 
-/// [`update`] fused on the device (`ddpg::fused_step`, one readback) from the smoothing
+/// [`update`] fused on the device (`offpolicy::fused_step`, one readback) from the smoothing
 /// `noise` (drawn from the same stream as the CPU path's): the smoothed target actions, both
 /// critics and the delayed actor on the device; losses and soft targets on the host as above.
 fn fused_update(

@@ -3,25 +3,25 @@
 //! parameter (`actor.log_std`). Actions are the reparameterised sample `a = mu + sigma * eps`,
 //! unsquashed (the environment clamps to [-1, 1]), so `log pi` is the exact Gaussian density.
 //! With `--backend gpu` the update runs fused on the device where DDPG's and TD3's do
-//! (`ddpg::fused_applies`; the anchor term included; observation normalisation and batches
+//! (`offpolicy::fused_applies`; the anchor term included; observation normalisation and batches
 //! over one storage binding take the per-pass path): the noise `sigma eps` of both samples is drawn here
 //! from the same stream as the CPU path, uploaded and added to the actor's mean on the device,
 //! `alpha log pi` (a function of the noise alone) is computed here and subtracted in the TD
 //! target kernel, the critics step by Adam on the device, and the update reads back once (the
 //! critics' state, the actor gradient, `Q1(s, a)` and `dL/da` for the log-std gradient below).
 
-use super::agent::{bad_grad_tensor, Learner};
-use super::batch::Batch;
-use super::ddpg::{critic_step, fused_anchor, fused_applies, fused_passes, sq_err_sum};
-use super::rng::SplitMix64;
-use super::{Losses, UpdateError};
 use crate::config::TrainConfig;
-use crate::gpu::nn_fused::SacInputs;
+use crate::train::agent::{bad_grad_tensor, Learner};
+use crate::train::algo::common::fused_q::SacInputs;
+use crate::train::algo::common::offpolicy::{
+    critic_step, fused_anchor, fused_applies, fused_passes, sq_err_sum, OffPolicy, StepFn,
+};
+use crate::train::algo::common::{LOG_STD_MAX, LOG_STD_MIN};
+use crate::train::batch::Batch;
+use crate::train::rng::SplitMix64;
+use crate::train::{Losses, UpdateError};
 
 const HALF_LN_2PI: f32 = 0.918_938_5;
-/// Bounds of the log-std after each step (keeps exp() and the density finite).
-pub const LOG_STD_MIN: f32 = -5.0;
-pub const LOG_STD_MAX: f32 = 1.0;
 
 /// `a = mu + sigma eps` for every agent; returns `log pi(a)` per agent and fills `eps`.
 fn sample(
@@ -95,7 +95,7 @@ fn actor_finish(
     Ok((0..q.len()).map(|i| alpha * logp[i] - q[i]).sum::<f32>() / bn)
 }
 
-/// [`update`] fused on the device (see the module doc; `ddpg::fused_passes`, one readback):
+/// [`update`] fused on the device (see the module doc; `offpolicy::fused_passes`, one readback):
 /// the same random draws in the same order, the losses and soft targets on the host.
 fn fused_update(
     l: &mut Learner,
@@ -143,6 +143,23 @@ fn fused_update(
     }
     l.updates += 1;
     Ok(out)
+}
+
+/// SAC in the registry ([`crate::train::algo::Algo::imp`]).
+pub struct Sac;
+
+impl OffPolicy for Sac {
+    const NAME: &'static str = "sac";
+    const TWIN: bool = true;
+    const STOCHASTIC: bool = true;
+    fn default_anchor_weight(&self, started: bool) -> f32 {
+        if started {
+            crate::config::SAC_ANCHOR_WEIGHT
+        } else {
+            0.0
+        }
+    }
+    const STEP: StepFn = update;
 }
 
 // ---- ALGO LOGIC ----

@@ -1,6 +1,6 @@
-//! TRPO's update with its passes grouped into few submissions and readbacks (`train::trpo::update`
-//! with `--backend gpu`, where `train::trpo::fused_applies` allows), modelled on
-//! [`crate::gpu::nn_ppo::FusedPpo`]:
+//! TRPO's update with its passes grouped into few submissions and readbacks (`train::algo::trpo::update`
+//! with `--backend gpu`, where `train::algo::trpo::fused_applies` allows), modelled on
+//! [`crate::train::algo::ppo::device::FusedPpo`]:
 //! - [`FusedTrpo::rollout`]: the policy's means over the whole rollout and the value function on
 //!   it and on the last observations, one submission and one readback (pass by pass: three);
 //!   the fallback (observation normalisation) of:
@@ -54,18 +54,18 @@
 //! On that fallback the conjugate gradient's loop stays on the host. Every gradient and every
 //! sum is one kernel's fixed-order sum: the same inputs give bit-identical results.
 
-use super::buffers::{storage, upload, Transfers};
-use super::nn_adam::AdamGpu;
-use super::nn_fused::read_parts;
-use super::nn_loss::LossOp;
-use super::nn_net::GpuNet;
-use super::nn_passes::{add_transfers, max_chunk_envs};
-use super::nn_ppo::Rollout;
-use super::trpo_adv::{self as adv, AdvOp, AdvParams};
-use super::trpo_cg::{self as cg, CgOp, CgParams};
-use super::trpo_kl::KlGrad;
-use super::{GpuContext, GpuError};
+use crate::gpu::buffers::{storage, upload, Transfers};
+use crate::gpu::nn_adam::AdamGpu;
+use crate::gpu::nn_loss::LossOp;
+use crate::gpu::nn_net::GpuNet;
+use crate::gpu::nn_passes::{add_transfers, max_chunk_envs};
+use crate::gpu::trpo_adv::{self as adv, AdvOp, AdvParams};
+use crate::gpu::trpo_cg::{self as cg, CgOp, CgParams};
+use crate::gpu::trpo_kl::KlGrad;
+use crate::gpu::{GpuContext, GpuError};
 use crate::nn::{Adam, Net, ObsRef};
+use crate::train::algo::common::fused_q::read_parts;
+use crate::train::algo::ppo::device::Rollout;
 use std::collections::BTreeMap;
 
 /// The actor on the Fisher-vector subsample, with room for the line-search candidates and a
@@ -278,7 +278,13 @@ fn read_with_value(
         if let Some((out, flat, a, o)) = vf.as_mut() {
             parts.extend(vf_parts(a, o, out, flat));
         }
-        super::nn_fused::read_nets_and(ctx, enc, &mut [(ga, grads)], &mut parts, t)?;
+        crate::train::algo::common::fused_q::read_nets_and(
+            ctx,
+            enc,
+            &mut [(ga, grads)],
+            &mut parts,
+            t,
+        )?;
     }
     Ok(vf.map(|(mut out, flat, ..)| {
         out.split_outs(&flat, &sizes);

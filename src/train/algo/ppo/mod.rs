@@ -21,23 +21,35 @@
 //!
 //! With `--backend gpu` each minibatch step runs fused on the device where it can
 //! ([`fused_applies`]): both networks' passes and the losses' gradients in one submission and
-//! one readback (`gpu::nn_ppo`; pass by pass it is four), the rollout's three passes of step 1
+//! one readback (`train::algo::ppo::device`; pass by pass it is four), the rollout's three passes of step 1
 //! in one more; [`surrogate_grads`] and [`value_grads`] are the CPU twins of its
 //! `ppo_loss.wgsl` kernels, and the CPU path below uses them too.
 
-use super::agent::{bad_grad_tensor, Learner};
-use super::onpolicy::{center_per_slot, gae, mean_var, normalized, OnPolicyRollout};
-use super::profile::{span, Phase};
-use super::replay::Replay;
-use super::rng::SplitMix64;
-use super::UpdateError;
+pub mod device;
+
 use crate::config::{TrainConfig, PPO_LAMBDA_MAX, PPO_LAMBDA_MIN};
 use crate::env::{ObsBatch, Params};
-use crate::gpu::nn_ppo::MinibatchInputs;
 use crate::gpu::ppo_loss::SURROGATE_STATS;
+use crate::gpu::GpuContext;
 use crate::nn::NnError;
+use crate::train::agent::FusedPasses;
+use crate::train::agent::{bad_grad_tensor, Learner};
+use crate::train::algo::common::onpolicy::{
+    center_per_slot, gae, mean_var, normalized, OnPolicyRollout,
+};
+use crate::train::algo::common::{LOG_STD_MAX, LOG_STD_MIN};
+use crate::train::algo::ppo::device::MinibatchInputs;
+use crate::train::algo::{Algorithm, Critics, UpdateCtx};
+use crate::train::batch::Batch;
+use crate::train::profile::{span, Phase};
+use crate::train::replay::Replay;
+use crate::train::rng::SplitMix64;
+use crate::train::Losses;
+use crate::train::Stage;
+use crate::train::UpdateError;
+use std::sync::{Arc, Mutex};
 
-pub use super::normalize::RunningStat;
+pub use crate::train::normalize::RunningStat;
 
 const LN_2PI: f32 = 1.837_877_1;
 
@@ -268,7 +280,7 @@ struct MinibatchBufs {
     v_sq: Vec<f32>,
 }
 
-/// Whether [`update`]'s minibatch steps run fused on the device (`gpu::nn_ppo`, one submission
+/// Whether [`update`]'s minibatch steps run fused on the device (`train::algo::ppo::device`, one submission
 /// and one readback a step): the device is attached (`Learner::use_device`), the actor's loss
 /// is the plain surrogate and entropy bonus (the anchor term, `train.anchor_weight > 0` with a
 /// pre-trained anchor, needs the means on the host before the backward: per-pass path), and a
@@ -302,7 +314,7 @@ fn actor_step(
     }
     l.actor.step();
     for v in &mut l.actor.p[ls_range.clone()] {
-        *v = v.clamp(super::sac::LOG_STD_MIN, super::sac::LOG_STD_MAX);
+        *v = v.clamp(LOG_STD_MIN, LOG_STD_MAX);
     }
     Ok(())
 }
@@ -330,6 +342,69 @@ fn device_err(e: crate::gpu::GpuError) -> UpdateError {
     UpdateError::Nn(NnError::Device(e.to_string()))
 }
 
+/// PPO in the registry ([`super::Algo::imp`]).
+pub struct Ppo;
+
+impl Algorithm for Ppo {
+    fn name(&self) -> &'static str {
+        "ppo"
+    }
+    fn critics(&self) -> Critics {
+        Critics::Value
+    }
+    fn stochastic(&self) -> bool {
+        true
+    }
+    fn penalty_scale(&self, t: &TrainConfig, _stage: Stage) -> f32 {
+        t.ppo_penalty_scale
+    }
+    fn adapts_penalty(&self, t: &TrainConfig) -> bool {
+        t.ppo_lagrangian().is_some()
+    }
+    // PPO fine-tunes its clone with a narrower std: no early drop with the link cost
+    // (docs/RESULTS.md, "PPO at log-std -2 with a link cost").
+    fn default_init_log_std(&self, started: bool) -> f32 {
+        if started {
+            crate::config::PPO_INIT_LOG_STD
+        } else {
+            crate::config::INIT_LOG_STD
+        }
+    }
+    fn default_link_cost(&self) -> Option<f32> {
+        Some(crate::config::PPO_LINK_COST)
+    }
+    fn agents_per_update(&self, t: &TrainConfig, envs: usize, n: usize) -> usize {
+        (envs * t.rollout_slots as usize).div_ceil(t.minibatches() as usize) * n
+    }
+    fn use_device(&self, l: &mut Learner, ctx: &GpuContext, _nbr_critic: bool) {
+        l.fused_ppo = Some(FusedPasses(Arc::new(Mutex::new(device::FusedPpo::new(
+            ctx,
+        )))));
+    }
+    fn update(
+        &self,
+        l: &mut Learner,
+        replay: &Replay,
+        _batch: &mut Batch,
+        rng: &mut SplitMix64,
+        c: &UpdateCtx,
+        t: &TrainConfig,
+    ) -> Result<Vec<Losses>, UpdateError> {
+        let progress = c.iter as f64 / c.iterations.max(1) as f64;
+        let train_actor = c.iter >= t.ppo_value_warmup_iters;
+        Ok(vec![update(
+            l,
+            replay,
+            c.p,
+            c.envs,
+            t,
+            rng,
+            progress,
+            train_actor,
+        )?])
+    }
+}
+
 // ---- ALGO LOGIC ----
 
 /// One PPO iteration on the rollout in `replay`. `progress` in [0, 1) is the share of the run
@@ -345,7 +420,7 @@ pub fn update(
     rng: &mut SplitMix64,
     progress: f64,
     train_actor: bool,
-) -> Result<super::Losses, UpdateError> {
+) -> Result<crate::train::Losses, UpdateError> {
     let adv_span = span(Phase::Advantage);
     let OnPolicyRollout {
         obs,

@@ -33,16 +33,16 @@
 //! through the per-pass path (`GpuPasses`, which cuts it into chunks). Every gradient is one
 //! kernel's fixed-order sum over the batch: the same inputs give bit-identical results.
 
-use super::buffers::{storage, submit_and_read, upload, Transfers};
-use super::env::{GpuEnv, Stage};
-use super::nn_adam::AdamGpu;
-use super::nn_loss::LossOp;
-use super::nn_net::GpuNet;
-use super::nn_passes::{add_transfers, max_chunk_envs};
-use super::rollout_actions::RolloutActions;
-use super::{GpuContext, GpuError};
 use crate::env::slot_state::SlotBatch;
 use crate::env::Params;
+use crate::gpu::buffers::{storage, submit_and_read, upload, Transfers};
+use crate::gpu::env::{GpuEnv, Stage};
+use crate::gpu::nn_adam::AdamGpu;
+use crate::gpu::nn_loss::LossOp;
+use crate::gpu::nn_net::GpuNet;
+use crate::gpu::nn_passes::{add_transfers, max_chunk_envs};
+use crate::gpu::rollout_actions::RolloutActions;
+use crate::gpu::{GpuContext, GpuError};
 use crate::nn::{Adam, Net, ObsRef};
 
 /// The buffers of one batch size.
@@ -159,7 +159,7 @@ pub struct FusedQ {
     /// runs pass by pass), for measuring the one against the other (`benches/gpu_update.rs`).
     pub device_adam: bool,
     /// Build the minibatch observations on the device from the sampled slots' compact states
-    /// where the update allows it (the default; `train::ddpg::device_obs_applies`). `false`:
+    /// where the update allows it (the default; `train::algo::common::offpolicy::device_obs_applies`). `false`:
     /// always from the host's observations (for measuring the one against the other).
     pub device_obs: bool,
     /// Updates whose observations were built on the device ([`BatchObs::Slots`]).
@@ -776,7 +776,7 @@ pub struct FusedOut {
 }
 
 /// The per-entry squares (loss terms) of the actor's extra terms `[B, 2]`, read back with the
-/// actor gradient (the host sums them for `losses/anchor`: `train::ddpg::fused_anchor`).
+/// actor gradient (the host sums them for `losses/anchor`: `train::algo::common::offpolicy::fused_anchor`).
 #[derive(Debug, Default)]
 pub struct ActorSquares {
     /// TD3+BC's `(mu(s) - a)^2`.
@@ -1049,7 +1049,7 @@ impl Batch {
         let db = self.ga.d_out_buffer().size();
         enc.copy_buffer_to_buffer(self.gc.d_act_buffer(), 0, self.ga.d_out_buffer(), 0, db);
         // `mu(s)` is still the actor's output: the critic's backward does not touch it. The
-        // terms in the CPU path's order (`ddpg::actor_step`), a pass each.
+        // terms in the CPU path's order (`offpolicy::actor_step`), a pass each.
         let terms = [
             self.anchor.as_ref().map(|c| &c.op),
             self.bc.as_ref().map(|c| &c.grad),
@@ -1097,7 +1097,7 @@ fn read_grads_and(
 
 /// [`read_grads_and`] for several networks: each `(net, grads)` pair's parameter gradient, then
 /// `extra`, in one staging buffer, one map, one readback in `t`.
-pub(super) fn read_nets_and(
+pub(crate) fn read_nets_and(
     ctx: &GpuContext,
     enc: wgpu::CommandEncoder,
     nets: &mut [(&GpuNet, &mut [f32])],
@@ -1136,7 +1136,7 @@ pub(super) fn read_nets_and(
 
 /// Submits `enc` with the readback of every `(buffer, destination)` of `a` then `b`: one
 /// staging buffer, one map, one readback in `t`.
-pub(super) fn read_parts(
+pub(crate) fn read_parts(
     ctx: &GpuContext,
     enc: wgpu::CommandEncoder,
     a: &mut [(&wgpu::Buffer, &mut Vec<f32>)],

@@ -1,6 +1,6 @@
-//! PPO's update with its intermediate tensors kept on the device (`train::ppo::update` with
-//! `--backend gpu`, where `train::ppo::fused_applies` allows), modelled on
-//! [`crate::gpu::nn_fused::FusedQ`]:
+//! PPO's update with its intermediate tensors kept on the device (`train::algo::ppo::update` with
+//! `--backend gpu`, where `train::algo::ppo::fused_applies` allows), modelled on
+//! [`crate::train::algo::common::fused_q::FusedQ`]:
 //! - [`FusedPpo::minibatch`], one minibatch step in **one submission and one readback**: the
 //!   minibatch's observations (and the value function's global-state observations with
 //!   `train.central_value`; else the actor's copied on the device), actions, `logp_old`,
@@ -21,13 +21,13 @@
 //! kernel's fixed-order sum over the batch and the host's sums run in index order: the same
 //! inputs give bit-identical results.
 
-use super::buffers::{storage, upload, Transfers};
-use super::nn_fused::{read_nets_and, read_parts};
-use super::nn_net::GpuNet;
-use super::nn_passes::{add_transfers, max_chunk_envs};
-use super::ppo_loss::{PpoLoss, PpoParams, SurrogateBufs, ValueBufs, SURROGATE_STATS};
-use super::{GpuContext, GpuError};
+use crate::gpu::buffers::{storage, upload, Transfers};
+use crate::gpu::nn_net::GpuNet;
+use crate::gpu::nn_passes::{add_transfers, max_chunk_envs};
+use crate::gpu::ppo_loss::{PpoLoss, PpoParams, SurrogateBufs, ValueBufs, SURROGATE_STATS};
+use crate::gpu::{GpuContext, GpuError};
 use crate::nn::{Net, ObsRef};
+use crate::train::algo::common::fused_q::{read_nets_and, read_parts};
 use std::collections::BTreeMap;
 
 /// The buffers of one minibatch size.
@@ -45,24 +45,24 @@ struct Step {
     loss: PpoLoss,
 }
 
-/// The networks of [`FusedPpo::rollout_values`] (and TRPO's, `gpu::nn_trpo`): the actor and
+/// The networks of [`FusedPpo::rollout_values`] (and TRPO's, `train::algo::trpo::device`): the actor and
 /// the value function on the whole rollout, the value function on the last observations.
-pub(super) struct Rollout {
+pub(crate) struct Rollout {
     key: (usize, usize),
     /// The actor over the rollout (TRPO differentiates its forward pass afterwards).
-    pub(super) ga: GpuNet,
+    pub(crate) ga: GpuNet,
     gc: GpuNet,
     gl: GpuNet,
 }
 
 /// A rollout's observations, the value function's where they differ (the global state), the
 /// last observations.
-pub(super) type RolloutObs<'a> = (ObsRef<'a, f32>, Option<ObsRef<'a, f32>>, ObsRef<'a, f32>);
+pub(crate) type RolloutObs<'a> = (ObsRef<'a, f32>, Option<ObsRef<'a, f32>>, ObsRef<'a, f32>);
 
 impl Rollout {
     /// `slot`'s networks, built again when the rollout's or the last observations' envs
     /// changed.
-    pub(super) fn ensure<'a>(
+    pub(crate) fn ensure<'a>(
         slot: &'a mut Option<Rollout>,
         ctx: &GpuContext,
         nets: (&Net, &Net),
@@ -82,7 +82,7 @@ impl Rollout {
 
     /// The three passes of [`FusedPpo::rollout_values`] in one submission and one readback,
     /// counted in `t`: `(obs, value_obs, last)` as that function takes them.
-    pub(super) fn run(
+    pub(crate) fn run(
         &mut self,
         ctx: &GpuContext,
         nets: (&Net, &Net),
@@ -115,7 +115,7 @@ impl Rollout {
     /// Uploads the parameters and observations and records the three forward passes of
     /// [`Rollout::run`] into a new encoder (their uploads counted in `t`); the outputs are
     /// then in the networks' output buffers (the value function's: [`Rollout::values`]).
-    pub(super) fn record(
+    pub(crate) fn record(
         &mut self,
         ctx: &GpuContext,
         (actor, critic): (&[f32], &[f32]),
@@ -147,7 +147,7 @@ impl Rollout {
     }
 
     /// The value function's outputs on the rollout and on the last observations.
-    pub(super) fn values(&self) -> (&wgpu::Buffer, &wgpu::Buffer) {
+    pub(crate) fn values(&self) -> (&wgpu::Buffer, &wgpu::Buffer) {
         (self.gc.out_buffer(), self.gl.out_buffer())
     }
 }

@@ -9,13 +9,26 @@
 //! until the KL bound holds and the surrogate improves; then `trpo_vf_epochs` epochs of Adam on
 //! the value regression.
 
-use super::agent::{bad_grad_tensor, Learner};
-use super::onpolicy::{gae, normalized, OnPolicyRollout};
-use super::replay::Replay;
-use super::UpdateError;
+pub mod adv_host;
+pub mod cg_host;
+pub mod device;
+
 use crate::config::TrainConfig;
 use crate::env::{ObsBatch, Params};
-use crate::gpu::nn_trpo::Targets;
+use crate::gpu::GpuContext;
+use crate::train::agent::FusedPasses;
+use crate::train::agent::{bad_grad_tensor, Learner};
+use crate::train::algo::common::onpolicy::{gae, normalized, OnPolicyRollout};
+use crate::train::algo::common::{LOG_STD_MAX, LOG_STD_MIN};
+use crate::train::algo::trpo::device::Targets;
+use crate::train::algo::{Algorithm, Critics, UpdateCtx};
+use crate::train::batch::Batch;
+use crate::train::replay::Replay;
+use crate::train::rng::SplitMix64;
+use crate::train::Losses;
+use crate::train::Stage;
+use crate::train::UpdateError;
+use std::sync::{Arc, Mutex};
 
 /// Agents used for the Fisher-vector products and the line search.
 const FVP_AGENTS: usize = 4096;
@@ -131,7 +144,7 @@ fn kl_and_surrogate_of(new: &PolicyEval, old: &PolicyEval, act: &[f32], adv: &[f
 /// Step fractions the backtracking line search tries: `scale 0.5^j`, `j < 10`.
 const LINE_SEARCH_STEPS: i32 = 10;
 
-/// Whether [`update`] groups its passes on the device (`gpu::nn_trpo`): the device is attached
+/// Whether [`update`] groups its passes on the device (`train::algo::trpo::device`): the device is attached
 /// (`Learner::use_device`) and batches of `slots` envs (the rollout, the last observations,
 /// the subsample, the value minibatches) fit one storage binding per buffer (a larger one
 /// takes the per-pass path, which cuts it into chunks).
@@ -149,6 +162,46 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(&x, &y)| x as f64 * y as f64).sum()
 }
 
+/// TRPO in the registry ([`super::Algo::imp`]).
+pub struct Trpo;
+
+impl Algorithm for Trpo {
+    fn name(&self) -> &'static str {
+        "trpo"
+    }
+    fn critics(&self) -> Critics {
+        Critics::Value
+    }
+    fn stochastic(&self) -> bool {
+        true
+    }
+    fn central_critic(&self) -> bool {
+        false
+    }
+    fn penalty_scale(&self, _t: &TrainConfig, _stage: Stage) -> f32 {
+        1.0
+    }
+    fn agents_per_update(&self, t: &TrainConfig, envs: usize, n: usize) -> usize {
+        envs * t.rollout_slots as usize * n
+    }
+    fn use_device(&self, l: &mut Learner, ctx: &GpuContext, _nbr_critic: bool) {
+        l.fused_trpo = Some(FusedPasses(Arc::new(Mutex::new(device::FusedTrpo::new(
+            ctx,
+        )))));
+    }
+    fn update(
+        &self,
+        l: &mut Learner,
+        replay: &Replay,
+        _batch: &mut Batch,
+        _rng: &mut SplitMix64,
+        c: &UpdateCtx,
+        t: &TrainConfig,
+    ) -> Result<Vec<Losses>, UpdateError> {
+        Ok(vec![update(l, replay, c.p, c.envs, t)?])
+    }
+}
+
 // ---- ALGO LOGIC ----
 
 /// One TRPO iteration on the rollout in `replay` (slot-major: record `r * envs + e`).
@@ -158,7 +211,7 @@ pub fn update(
     p: &Params,
     envs: usize,
     t: &TrainConfig,
-) -> Result<super::Losses, UpdateError> {
+) -> Result<crate::train::Losses, UpdateError> {
     let OnPolicyRollout {
         obs,
         obs_last,
@@ -175,14 +228,14 @@ pub fn update(
         .log_std_range()
         .ok_or(UpdateError::Missing("actor.log_std"))?;
     let theta = l.actor.p.clone();
-    // The device groups the passes where it can (`gpu::nn_trpo`; same maths, fewer readbacks).
+    // The device groups the passes where it can (`train::algo::trpo::device`; same maths, fewer readbacks).
     let dev = fused_applies(l, recs.max(envs))
         .then(|| l.fused_trpo.clone())
         .flatten();
     // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
     // converted on the host) the conjugate gradient's whole loop, `F x`, the step's scale and
     // every line-search candidate's means run in the surrogate's submission, `g` kept there,
-    // one readback for all (`gpu::nn_trpo`, `gpu::trpo_cg`: f32 with fixed-order sums); here
+    // one readback for all (`train::algo::trpo::device`, `gpu::trpo_cg`: f32 with fixed-order sums); here
     // in f64 dot products, below.
     let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
     // The value regression on the device (not with observation normalisation, whose Adam
@@ -203,7 +256,7 @@ pub fn update(
                 l.critic.pass_params(&l.critic.p),
             );
             let (o, ol) = (l.actor.pass_obs(&obs), l.critic.pass_obs(&obs_last));
-            let a = crate::gpu::nn_trpo::AdvInputs {
+            let a = crate::train::algo::trpo::device::AdvInputs {
                 rew: &rew,
                 done: &done,
                 act: &act,
@@ -331,7 +384,7 @@ pub fn update(
     let mut dev_cg = None;
     let old_sub = match (&dev, cg_dev) {
         (Some(_), Some(dv)) => {
-            let c = crate::gpu::nn_trpo::CgConfig {
+            let c = crate::train::algo::trpo::device::CgConfig {
                 iters: t.trpo_cg_iters as usize,
                 damping: t.trpo_damping as f32,
                 max_kl: t.trpo_max_kl as f32,
@@ -501,7 +554,7 @@ pub fn update(
         if kl.is_finite() && sur.is_finite() && kl <= 1.5 * t.trpo_max_kl as f32 && sur > sur0 {
             l.actor.p = cand;
             for v in &mut l.actor.p[r.clone()] {
-                *v = v.clamp(super::sac::LOG_STD_MIN, super::sac::LOG_STD_MAX);
+                *v = v.clamp(LOG_STD_MIN, LOG_STD_MAX);
             }
             accepted = f;
             break;
@@ -547,7 +600,7 @@ pub fn update(
                 l.critic.forward(&mobs, None, &mut out)?;
                 sq_err(&out, &target, &mut vloss);
                 let mut dv = Vec::new();
-                super::ddpg::mse_grad(&out, &target, &mut dv);
+                crate::train::algo::common::offpolicy::mse_grad(&out, &target, &mut dv);
                 l.critic.backward(&mobs, None, &dv, None)?;
                 if let Some(tn) = bad_grad_tensor(&l.critic) {
                     return Err(UpdateError::NonFinite(tn));

@@ -1,27 +1,29 @@
-//! DDPG (Lillicrap et al. 2016) with parameter sharing: one actor and one Q critic for all UAVs,
-//! each agent's own eq. 8 reward, targets updated softly.
+//! The off-policy core DDPG, TD3 and SAC share: the Q critic's step ([`critic_step`]), the
+//! deterministic actor's ([`actor_step`]: `-mean Q`, TD3+BC's objective, CRR's filtered
+//! regression, the pre-tanh penalty, the anchor), their CPU twins of `nn_loss.wgsl`, the fused
+//! device update's entry points ([`fused_applies`], [`fused_step`], [`fused_passes`]), and the
+//! minibatch loop of an iteration ([`minibatch_updates`]).
 //!
-//! Per update, over the B agents of a sampled batch:
-//! `y = r + gamma (1 - done) Q'(s', mu'(s'))`, critic loss `mean (Q(s, a) - y)^2`,
-//! actor loss `-mean Q(s, mu(s))` (gradient `dQ/da` through the critic into the actor); with
-//! `train.td3bc_alpha > 0` the TD3+BC objective `-alpha Q / mean|Q| + (mu(s) - a)^2` instead;
-//! `train.pretanh_penalty = beta > 0` adds `beta mean |u|^2`, `u = atanh(mu(s))` the actor's
-//! pre-tanh output, against saturated actions.
-//!
-//! With `--backend gpu` the update runs fused on the device where it can ([`fused_applies`]):
+//! With `--backend gpu` an update runs fused on the device where it can ([`fused_applies`]):
 //! the same maths with the intermediate tensors kept there and the critic's Adam step too
-//! (`gpu::nn_fused`), one readback per update instead of eight, TD3+BC's objective included;
+//! ([`super::fused_q`]), one readback per update instead of eight, TD3+BC's objective included;
 //! `td_target`, `mse_grad`, `fill`, `td3bc_scale` and `bc_grad` are the CPU twins of its
-//! `nn_loss.wgsl` kernels, and the CPU path below uses them too.
+//! `nn_loss.wgsl` kernels, and the CPU path uses them too.
 
-use super::agent::{bad_grad_tensor, Learner};
-use super::batch::Batch;
-use super::{Algo, Losses, UpdateError};
 use crate::config::TrainConfig;
-use crate::gpu::nn_fused::{
-    ActorSquares, BatchObs, CriticState, FusedOut, SacInputs, TwinInputs, UpdateInputs,
-};
+use crate::config::ACTOR_LR;
+use crate::gpu::GpuContext;
 use crate::nn::NnError;
+use crate::train::agent::{bad_grad_tensor, FusedPasses, Learner};
+use crate::train::algo::common::fused_q::{
+    ActorSquares, BatchObs, CriticState, FusedOut, FusedQ, SacInputs, TwinInputs, UpdateInputs,
+};
+use crate::train::algo::{Algorithm, Critics, UpdateCtx};
+use crate::train::batch::Batch;
+use crate::train::replay::Replay;
+use crate::train::rng::SplitMix64;
+use crate::train::{Losses, Stage, UpdateError};
+use std::sync::{Arc, Mutex};
 
 // ---- ALGO LOGIC ----
 
@@ -266,38 +268,7 @@ pub fn pretanh_loss(sq: &[f32], beta: f32, agents: usize) -> f32 {
     beta * s / agents as f32
 }
 
-/// One DDPG update.
-/// `train_actor = false` updates only the critic (the actor-delay phase after pre-training).
-pub fn update(
-    l: &mut Learner,
-    b: &Batch,
-    t: &TrainConfig,
-    train_actor: bool,
-) -> Result<Losses, UpdateError> {
-    if fused_applies(l, b, t) {
-        return fused_update(l, b, t, train_actor);
-    }
-    b.require_host_obs()?;
-    // Targets from the target actor and critic.
-    let mut a2 = Vec::new();
-    l.actor.forward_target(&b.next, None, &mut a2)?;
-    let mut q2 = Vec::new();
-    l.critic.forward_target(&b.next, Some(&a2), &mut q2)?;
-    let mut y = Vec::new();
-    let disc = slot_discounts(b, t.gamma);
-    td_target(&q2, None, (&b.rew, &disc, &b.done), b.uavs(), &mut y);
-    let (closs, mean_q) = critic_step(l, 0, b, &y)?;
-    let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
-    if train_actor {
-        actor_step(l, b, t, &mut out)?;
-        l.actor.soft_update(t.tau);
-    }
-    l.critic.soft_update(t.tau);
-    l.updates += 1;
-    Ok(out)
-}
-
-/// Whether [`update`] (and TD3's and SAC's) runs fused on the device: the device is attached
+/// Whether DDPG's update (and TD3's and SAC's) runs fused on the device: the device is attached
 /// (`Learner::use_device`), the actor loss is the plain `-mean Q` or TD3+BC's (`td3bc_alpha >
 /// 0`; CRR's, `train.crr`, takes the per-pass path), with or without the pre-tanh penalty and the anchor term (the anchor with the critics'
 /// Adam on the device and without observation normalisation; else the per-pass path), the
@@ -313,7 +284,7 @@ pub fn fused_applies(l: &Learner, b: &Batch, t: &TrainConfig) -> bool {
 pub fn fused_applies_to(l: &Learner, slots: usize, t: &TrainConfig) -> bool {
     // CRR's objective (`train.crr`, DDPG / TD3 only: SAC keeps its own loss) has no fused
     // kernels: the per-pass path.
-    if t.crr && matches!(l.algo, Algo::Ddpg | Algo::Td3) {
+    if t.crr && !l.algo.stochastic() {
         return false;
     }
     let plain_actor = l.anchor.is_none() || t.anchor() <= 0.0;
@@ -333,9 +304,9 @@ pub fn fused_applies_to(l: &Learner, slots: usize, t: &TrainConfig) -> bool {
     })
 }
 
-/// Whether a batch of `slots` slots for [`update`] (and TD3's and SAC's) should be sampled
+/// Whether a batch of `slots` slots for DDPG's update (and TD3's and SAC's) should be sampled
 /// without host observations, its `s` and `s'` observed on the device from the slots' compact
-/// states (`Batch::device_obs`, `gpu::nn_fused::BatchObs::Slots`): the update runs fused
+/// states (`Batch::device_obs`, `train::algo::common::fused_q::BatchObs::Slots`): the update runs fused
 /// ([`fused_applies_to`]), the fused state allows it (`FusedQ::device_obs`, the default) and the
 /// networks read the raw observations (no observation normalisation: with `train.obs_norm`
 /// the passes read observations normalised on the host, `Slot::pass_obs`, so those stay host-built
@@ -347,7 +318,7 @@ pub fn device_obs_applies(l: &Learner, slots: usize, t: &TrainConfig) -> bool {
         && l.fused.as_ref().is_some_and(|f| f.lock().device_obs)
 }
 
-/// The device half of a fused DDPG / TD3 update (`gpu::nn_fused`; SAC's: [`fused_passes`]),
+/// The device half of a fused DDPG / TD3 update (`train::algo::common::fused_q`; SAC's: [`fused_passes`]),
 /// the critics and the actor (`actor_now`) stepped, their targets not: `noise` = TD3's target
 /// smoothing noise (twin critics), drawn by the caller. With the critics' plain Adam step the
 /// critics step on the device and the whole update is one submission and one readback (their
@@ -518,29 +489,132 @@ pub fn fused_anchor(sq: &ActorSquares, agents: usize, t: &TrainConfig) -> Option
     anchor
 }
 
-/// [`update`] fused on the device ([`fused_step`]); the losses summed on the host in the CPU
-/// path's order, the soft targets on the host.
-fn fused_update(
-    l: &mut Learner,
-    b: &Batch,
-    t: &TrainConfig,
-    train_actor: bool,
-) -> Result<Losses, UpdateError> {
-    let f = fused_step(l, b, t, None, train_actor)?;
-    let bn = f.q.len() as f32;
-    let closs = sq_err_sum(&f.q, &f.y) / bn;
-    let mean_q = f.q.iter().sum::<f32>() / bn;
-    let mut out = vec![("losses/critic", closs), ("losses/q_mean", mean_q)];
-    if let Some(q) = f.q_actor {
-        out.push(("losses/actor", -q.iter().sum::<f32>() / bn));
-        if let Some(v) = fused_anchor(&f.squares, q.len(), t) {
-            out.push(("losses/anchor", v));
-        }
-        l.actor.soft_update(t.tau);
+/// An off-policy minibatch update: `(learner, batch, config, rng, train_actor)`.
+pub type StepFn =
+    fn(&mut Learner, &Batch, &TrainConfig, &mut SplitMix64, bool) -> Result<Losses, UpdateError>;
+
+/// What tells DDPG, TD3 and SAC apart; the rest of their [`Algorithm`] is the one below (the
+/// penalty scales of [`penalty_scale`], the fused device update, [`minibatch_updates`]).
+pub trait OffPolicy: Sync {
+    const NAME: &'static str;
+    /// Twin Q critics (TD3, SAC), else one (DDPG).
+    const TWIN: bool;
+    /// A Gaussian policy (SAC), else a deterministic actor.
+    const STOCHASTIC: bool;
+    /// [`Algorithm::default_anchor_weight`].
+    fn default_anchor_weight(&self, _started: bool) -> f32 {
+        0.0
     }
-    l.critic.soft_update(t.tau);
-    l.updates += 1;
-    Ok(out)
+    /// [`Algorithm::default_central_value`].
+    fn default_central_value(&self, _started: bool) -> bool {
+        false
+    }
+    /// [`Algorithm::default_actor_lr`].
+    fn default_actor_lr(&self, _started: bool, _central: bool) -> f64 {
+        ACTOR_LR
+    }
+    /// One minibatch update of the sampled batch (its last argument `train_actor = false`: the
+    /// critics only).
+    const STEP: StepFn;
+}
+
+impl<T: OffPolicy> Algorithm for T {
+    fn name(&self) -> &'static str {
+        T::NAME
+    }
+    fn critics(&self) -> Critics {
+        if T::TWIN {
+            Critics::TwinQ
+        } else {
+            Critics::OneQ
+        }
+    }
+    fn stochastic(&self) -> bool {
+        T::STOCHASTIC
+    }
+    fn penalty_scale(&self, t: &TrainConfig, stage: Stage) -> f32 {
+        penalty_scale(t, stage)
+    }
+    fn default_anchor_weight(&self, started: bool) -> f32 {
+        OffPolicy::default_anchor_weight(self, started)
+    }
+    fn default_central_value(&self, started: bool) -> bool {
+        OffPolicy::default_central_value(self, started)
+    }
+    fn default_actor_lr(&self, started: bool, central: bool) -> f64 {
+        OffPolicy::default_actor_lr(self, started, central)
+    }
+    fn use_device(&self, l: &mut Learner, ctx: &GpuContext, nbr_critic: bool) {
+        use_device(l, ctx, nbr_critic)
+    }
+    fn update(
+        &self,
+        l: &mut Learner,
+        replay: &Replay,
+        batch: &mut Batch,
+        rng: &mut SplitMix64,
+        c: &UpdateCtx,
+        t: &TrainConfig,
+    ) -> Result<Vec<Losses>, UpdateError> {
+        minibatch_updates(l, replay, batch, rng, c, t, T::STEP)
+    }
+}
+
+/// The eq. 8 penalty factor of DDPG's, TD3's and SAC's learner: `train.offpolicy_penalty_scale`
+/// in pre-training, `train.offpolicy_rl_penalty_scale` (unset: the same) in the RL phase.
+pub fn penalty_scale(t: &TrainConfig, stage: Stage) -> f32 {
+    match stage {
+        Stage::Pretrain => t.offpolicy_penalty_scale,
+        Stage::Rl => t.offpolicy_rl_penalty(),
+    }
+}
+
+/// Attaches the fused update ([`FusedQ`]) unless a critic reads its neighbours' actions
+/// (`Learner::use_device`).
+pub fn use_device(l: &mut Learner, ctx: &GpuContext, nbr_critic: bool) {
+    if !nbr_critic {
+        l.fused = Some(FusedPasses(Arc::new(Mutex::new(FusedQ::new(ctx)))));
+    }
+}
+
+/// An off-policy iteration: `updates_per_iter` minibatch updates (`step`: DDPG's, TD3's or
+/// SAC's, given the batch, `rng` and whether the actor trains) from the ring once
+/// `warmup_slots` env-slots are in it (the actor only after `actor_delay_iters`).
+pub fn minibatch_updates(
+    l: &mut Learner,
+    replay: &Replay,
+    batch: &mut Batch,
+    rng: &mut SplitMix64,
+    c: &UpdateCtx,
+    t: &TrainConfig,
+    mut step: impl FnMut(
+        &mut Learner,
+        &Batch,
+        &TrainConfig,
+        &mut SplitMix64,
+        bool,
+    ) -> Result<Losses, UpdateError>,
+) -> Result<Vec<Losses>, UpdateError> {
+    if c.env_steps < t.warmup_slots as u64 {
+        return Ok(Vec::new());
+    }
+    let train_actor = c.iter >= t.actor_delay_iters;
+    let mut all = Vec::with_capacity(t.updates_per_iter as usize);
+    // The fused device update observes the sampled slots itself where it can.
+    batch.device_obs = device_obs_applies(l, t.batch_slots as usize, t);
+    for _ in 0..t.updates_per_iter {
+        let n_step = (t.n_step as usize, c.envs, t.gamma);
+        batch.sample_n(replay, c.p, t.batch_slots as usize, n_step, rng);
+        if let Some(shaping) = t.link_shaping() {
+            batch.shape_links(replay, c.p.r_comm2.sqrt(), shaping, t.gamma);
+        }
+        let f = l.reward_factor();
+        if f != 1.0 {
+            batch.rew.iter_mut().for_each(|r| *r *= f);
+        }
+        all.push(step(l, batch, t, rng, train_actor)?);
+    }
+    Ok(all)
 }
 
 #[cfg(test)]

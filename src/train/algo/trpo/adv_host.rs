@@ -1,13 +1,13 @@
 //! CPU twins of `shaders/trpo_adv.wgsl` (TRPO's advantages and surrogate gradient w.r.t. the
-//! means on the device, recorded by `gpu::nn_trpo::FusedTrpo::rollout_adv`), same names, same
+//! means on the device, recorded by `train::algo::trpo::device::FusedTrpo::rollout_adv`), same names, same
 //! buffer layout (`gpu::trpo_adv::AdvParams`), same loops and summation order, written to be
 //! read beside the shader. The CPU training path does not use them (it keeps
-//! `onpolicy::normalized`'s f64 sums and its sequential log-std sum in `train::trpo::update`);
+//! `onpolicy::normalized`'s f64 sums and its sequential log-std sum in `train::algo::trpo::update`);
 //! `tests/trpo_adv_matches_cpu.rs` checks each kernel against its twin.
 
-use super::onpolicy::gae;
-use super::trpo_cg::fixed_order_sum;
 use crate::gpu::trpo_adv::{AdvParams, DLS, MEAN, SCALARS, SD};
+use crate::train::algo::common::onpolicy::gae;
+use crate::train::algo::trpo::cg_host::fixed_order_sum;
 
 /// The shader's buffers on the host: the value function on the rollout `v` `[A]` and on the
 /// last observations `v_last` `[envs * n]`, the means `mu` `[A, 2]`, `inp` and `out` as

@@ -1,9 +1,9 @@
-//! What the on-policy algorithms (`trpo.rs`, `ppo.rs`) share: the fresh rollout rebuilt from
+//! What the on-policy algorithms (`trpo/`, `ppo/`) share: the fresh rollout rebuilt from
 //! the replay (slot-major records `r * envs + e`), GAE(lambda) advantages and their
 //! normalisation.
 
-use super::replay::{ObsScratch, Replay};
 use crate::env::{ObsBatch, Params};
+use crate::train::replay::{ObsScratch, Replay};
 
 /// One rollout of every env, as the update reads it.
 pub struct OnPolicyRollout {
@@ -20,7 +20,7 @@ pub struct OnPolicyRollout {
 
 impl OnPolicyRollout {
     /// The rollout in `replay`, its rewards multiplied by `reward_factor` (the learner's
-    /// [`super::normalize::RewardScale`], 1 without it).
+    /// [`crate::train::normalize::RewardScale`], 1 without it).
     pub fn load(replay: &Replay, p: &Params, envs: usize, reward_factor: f32) -> Self {
         let (n, k) = (replay.n, replay.k);
         let recs = replay.len;

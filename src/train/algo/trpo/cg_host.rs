@@ -1,8 +1,8 @@
 //! CPU twins of `shaders/trpo_cg.wgsl` (TRPO's conjugate gradient on the device, recorded by
-//! `gpu::nn_trpo::FusedTrpo::surrogate_cg`), same names, same buffer layout (the slots
+//! `train::algo::trpo::device::FusedTrpo::surrogate_cg`), same names, same buffer layout (the slots
 //! and scalars of `gpu::trpo_cg`), same loops and summation order, written to be read beside
 //! the shader. The CPU training path does not use them (it keeps its f64 loop in
-//! `train::trpo::update`); `tests/trpo_cg_matches_cpu.rs` checks each kernel against its twin.
+//! `train::algo::trpo::update`); `tests/trpo_cg_matches_cpu.rs` checks each kernel against its twin.
 
 use crate::gpu::trpo_cg::{
     CgParams, ACTIVE, ALPHA, BETA, CANDS, D, FV, GRADS, H, PTS, R, REDUCE_THREADS, RR, SCALE, SHS,
