@@ -23,7 +23,7 @@ use crate::train::algo::common::{LOG_STD_MAX, LOG_STD_MIN};
 use crate::train::algo::trpo::device::Targets;
 use crate::train::algo::{Algorithm, Critics, UpdateCtx};
 use crate::train::batch::Batch;
-use crate::train::replay::Replay;
+use crate::train::replay::{ObsScratch, Replay};
 use crate::train::rng::SplitMix64;
 use crate::train::Losses;
 use crate::train::Stage;
@@ -312,12 +312,6 @@ pub fn update(
     // step is submitted now, Adam there, and comes back with the surrogate's readback; the
     // host takes it after the line search, where the CPU path regresses.
     let mb = (t.batch_slots as usize).max(1);
-    let target_of = |returns: &[f32], chunk: &[usize]| -> Vec<f32> {
-        chunk
-            .iter()
-            .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
-            .collect()
-    };
     let order: Vec<usize> = (0..t.trpo_vf_epochs)
         .flat_map(|_| 0..idx.len().div_ceil(mb))
         .collect();
@@ -330,7 +324,7 @@ pub fn update(
             .map(|chunk| {
                 let mut o = ObsBatch::new(chunk.len(), n, k);
                 replay.build_obs(p, chunk, false, &mut o, &mut scratch);
-                let y = adv_dev.is_none().then(|| target_of(&returns, chunk));
+                let y = adv_dev.is_none().then(|| target_of(&returns, chunk, n));
                 (o, chunk[0] * n, y)
             })
             .collect();
@@ -367,17 +361,7 @@ pub fn update(
             Some(mu) => PolicyEval { mu, ls: ls_theta },
             None => policy_eval(l, &obs, &theta)?,
         };
-        let b = adv_n.len() as f32;
-        let (s0, s1) = (old_all.ls[0].exp(), old_all.ls[1].exp());
-        let sig = [s0, s1];
-        d = vec![0f32; old_all.mu.len()];
-        for (i, dm) in d.iter_mut().enumerate() {
-            let j = i % 2;
-            let z = (act[i] - old_all.mu[i]) / sig[j];
-            let a = adv_n[i / 2];
-            *dm = a * z / sig[j] / b;
-            dls[j] += a * (z * z - 1.0) / b;
-        }
+        (d, dls) = surrogate_mu_grads(&old_all, &act, &adv_n);
     }
     let mut g = vec![0f32; theta.len()];
     let mut dev_mus = Vec::new();
@@ -406,7 +390,7 @@ pub fn update(
             if adv_dev.is_some() {
                 let a = dv.lock().adv_out().map_err(device_err)?;
                 (adv_n, returns, dls) = (a.adv_n, a.returns, a.dls);
-                vf_targets = idx.chunks(mb).map(|c| target_of(&returns, c)).collect();
+                vf_targets = idx.chunks(mb).map(|c| target_of(&returns, c, n)).collect();
             }
             PolicyEval { mu, ls: ls_theta }
         }
@@ -487,32 +471,7 @@ pub fn update(
     // ---- conjugate gradient: F x = g ----
     let (x, scale) = match dev_cg {
         Some(xs) => xs,
-        None => {
-            let mut x = vec![0f32; g.len()];
-            let mut res = g.clone();
-            let mut dir = g.clone();
-            let mut rr = dot(&res, &res);
-            for _ in 0..t.trpo_cg_iters {
-                if rr < 1e-12 {
-                    break;
-                }
-                let fd = fvp(l, &dir)?;
-                let alpha = (rr / dot(&dir, &fd).max(1e-12)) as f32;
-                for i in 0..x.len() {
-                    x[i] += alpha * dir[i];
-                    res[i] -= alpha * fd[i];
-                }
-                let rr2 = dot(&res, &res);
-                let beta = (rr2 / rr) as f32;
-                for i in 0..dir.len() {
-                    dir[i] = res[i] + beta * dir[i];
-                }
-                rr = rr2;
-            }
-            let fx = fvp(l, &x)?;
-            let shs = dot(&x, &fx).max(1e-12);
-            (x, (2.0 * t.trpo_max_kl / shs).sqrt() as f32)
-        }
+        None => host_cg(&g, t, |v| fvp(l, v))?,
     };
     // ---- backtracking line search ----
     let cand_at = |j: i32| -> Vec<f32> {
@@ -561,6 +520,95 @@ pub fn update(
         }
     }
     // ---- value function regression ----
+    let vr = ValueRegression {
+        order: &order,
+        targets: &vf_targets,
+        returns: &returns,
+        chunks: idx.chunks(mb),
+    };
+    let vloss = regress_value(l, vf_dev, vr, (replay, p), t, &mut scratch)?;
+    l.updates += 1;
+    Ok(vec![
+        ("losses/value", vloss),
+        ("charts/trpo_step", accepted),
+        ("charts/trpo_surrogate", sur0),
+    ])
+}
+
+/// The conjugate gradient on the host: `x` with `F x = g` after at most `trpo_cg_iters`
+/// iterations (f64 dot products), and the step's scale `sqrt(2 max_kl / x' F x)`; `fvp`:
+/// `v -> F v` (damped).
+fn host_cg(
+    g: &[f32],
+    t: &TrainConfig,
+    mut fvp: impl FnMut(&[f32]) -> Result<Vec<f32>, UpdateError>,
+) -> Result<(Vec<f32>, f32), UpdateError> {
+    let mut x = vec![0f32; g.len()];
+    let mut res = g.to_vec();
+    let mut dir = g.to_vec();
+    let mut rr = dot(&res, &res);
+    for _ in 0..t.trpo_cg_iters {
+        if rr < 1e-12 {
+            break;
+        }
+        let fd = fvp(&dir)?;
+        let alpha = (rr / dot(&dir, &fd).max(1e-12)) as f32;
+        for i in 0..x.len() {
+            x[i] += alpha * dir[i];
+            res[i] -= alpha * fd[i];
+        }
+        let rr2 = dot(&res, &res);
+        let beta = (rr2 / rr) as f32;
+        for i in 0..dir.len() {
+            dir[i] = res[i] + beta * dir[i];
+        }
+        rr = rr2;
+    }
+    let fx = fvp(&x)?;
+    let shs = dot(&x, &fx).max(1e-12);
+    Ok((x, (2.0 * t.trpo_max_kl / shs).sqrt() as f32))
+}
+
+/// The surrogate's gradient on all agents w.r.t. the policy's means (`d`, divided by the agent
+/// count) and its two log-stds (`dls`), at the rollout policy `old_all` with the normalised
+/// advantages `adv_n`.
+fn surrogate_mu_grads(old_all: &PolicyEval, act: &[f32], adv_n: &[f32]) -> (Vec<f32>, [f32; 2]) {
+    let b = adv_n.len() as f32;
+    let (s0, s1) = (old_all.ls[0].exp(), old_all.ls[1].exp());
+    let sig = [s0, s1];
+    let mut d = vec![0f32; old_all.mu.len()];
+    let mut dls = [0f32; 2];
+    for (i, dm) in d.iter_mut().enumerate() {
+        let j = i % 2;
+        let z = (act[i] - old_all.mu[i]) / sig[j];
+        let a = adv_n[i / 2];
+        *dm = a * z / sig[j] / b;
+        dls[j] += a * (z * z - 1.0) / b;
+    }
+    (d, dls)
+}
+
+/// The value regression's inputs: the step order over the chunks (each a minibatch of rollout
+/// records; `trpo_vf_epochs` passes), the device path's targets per chunk, the returns.
+struct ValueRegression<'a> {
+    order: &'a [usize],
+    targets: &'a [Vec<f32>],
+    returns: &'a [f32],
+    chunks: std::slice::Chunks<'a, usize>,
+}
+
+/// `trpo_vf_epochs` epochs of value regression onto the returns: taken from the device when
+/// `vf_dev` ran it there (submitted before the line search), else stepped here. Returns the mean
+/// loss of its steps, summed in step and agent order on both paths.
+fn regress_value(
+    l: &mut Learner,
+    vf_dev: Option<&FusedPasses<device::FusedTrpo>>,
+    v: ValueRegression,
+    (replay, p): (&Replay, &Params),
+    t: &TrainConfig,
+    scratch: &mut ObsScratch,
+) -> Result<f32, UpdateError> {
+    let n = replay.n;
     let mut vloss = 0f32;
     let mut nb = 0f32;
     let mut mobs = ObsBatch::default();
@@ -571,10 +619,10 @@ pub fn update(
             *vloss += (o - y) * (o - y) / bn;
         }
     };
-    if let (Some(dv), false) = (vf_dev, order.is_empty()) {
+    if let (Some(dv), false) = (vf_dev, v.order.is_empty()) {
         let out = dv.lock().value_out().map_err(device_err)?;
-        for (o, &c) in out.outs.iter().zip(&order) {
-            sq_err(o, &vf_targets[c], &mut vloss);
+        for (o, &c) in out.outs.iter().zip(v.order) {
+            sq_err(o, &v.targets[c], &mut vloss);
             nb += 1.0;
         }
         l.critic.grads = out.grads;
@@ -587,15 +635,15 @@ pub fn update(
         l.critic.p = out.p;
         l.critic.adam.m = out.m;
         l.critic.adam.v = out.v;
-        l.critic.adam.t += order.len() as u64;
+        l.critic.adam.t += v.order.len() as u64;
     } else {
         for _ in 0..t.trpo_vf_epochs {
-            for chunk in idx.chunks(mb) {
+            for chunk in v.chunks.clone() {
                 if mobs.envs != chunk.len() {
-                    mobs = ObsBatch::new(chunk.len(), n, k);
+                    mobs = ObsBatch::new(chunk.len(), n, replay.k);
                 }
-                replay.build_obs(p, chunk, false, &mut mobs, &mut scratch);
-                let target = target_of(&returns, chunk);
+                replay.build_obs(p, chunk, false, &mut mobs, scratch);
+                let target = target_of(v.returns, chunk, n);
                 let mut out = Vec::new();
                 l.critic.forward(&mobs, None, &mut out)?;
                 sq_err(&out, &target, &mut vloss);
@@ -610,10 +658,13 @@ pub fn update(
             }
         }
     }
-    l.updates += 1;
-    Ok(vec![
-        ("losses/value", vloss / nb.max(1.0)),
-        ("charts/trpo_step", accepted),
-        ("charts/trpo_surrogate", sur0),
-    ])
+    Ok(vloss / nb.max(1.0))
+}
+
+/// The returns of `chunk`'s records, agent by agent: a value regression's targets.
+fn target_of(returns: &[f32], chunk: &[usize], n: usize) -> Vec<f32> {
+    chunk
+        .iter()
+        .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
+        .collect()
 }
