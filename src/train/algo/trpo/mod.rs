@@ -9,13 +9,26 @@
 //! until the KL bound holds and the surrogate improves; then `trpo_vf_epochs` epochs of Adam on
 //! the value regression.
 
-use super::agent::{bad_grad_tensor, Learner};
-use super::onpolicy::{gae, normalized, OnPolicyRollout};
-use super::replay::Replay;
-use super::UpdateError;
+pub mod adv_host;
+pub mod cg_host;
+pub mod device;
+
 use crate::config::TrainConfig;
 use crate::env::{ObsBatch, Params};
-use crate::gpu::nn_trpo::Targets;
+use crate::gpu::GpuContext;
+use crate::train::agent::FusedPasses;
+use crate::train::agent::{bad_grad_tensor, Learner};
+use crate::train::algo::common::onpolicy::{gae, normalized, OnPolicyRollout};
+use crate::train::algo::common::{LOG_STD_MAX, LOG_STD_MIN};
+use crate::train::algo::trpo::device::Targets;
+use crate::train::algo::{Algorithm, Critics, UpdateCtx};
+use crate::train::batch::Batch;
+use crate::train::replay::{ObsScratch, Replay};
+use crate::train::rng::SplitMix64;
+use crate::train::Losses;
+use crate::train::Stage;
+use crate::train::UpdateError;
+use std::sync::{Arc, Mutex};
 
 /// Agents used for the Fisher-vector products and the line search.
 const FVP_AGENTS: usize = 4096;
@@ -131,7 +144,7 @@ fn kl_and_surrogate_of(new: &PolicyEval, old: &PolicyEval, act: &[f32], adv: &[f
 /// Step fractions the backtracking line search tries: `scale 0.5^j`, `j < 10`.
 const LINE_SEARCH_STEPS: i32 = 10;
 
-/// Whether [`update`] groups its passes on the device (`gpu::nn_trpo`): the device is attached
+/// Whether [`update`] groups its passes on the device (`train::algo::trpo::device`): the device is attached
 /// (`Learner::use_device`) and batches of `slots` envs (the rollout, the last observations,
 /// the subsample, the value minibatches) fit one storage binding per buffer (a larger one
 /// takes the per-pass path, which cuts it into chunks).
@@ -149,6 +162,46 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(&x, &y)| x as f64 * y as f64).sum()
 }
 
+/// TRPO in the registry ([`super::Algo::imp`]).
+pub struct Trpo;
+
+impl Algorithm for Trpo {
+    fn name(&self) -> &'static str {
+        "trpo"
+    }
+    fn critics(&self) -> Critics {
+        Critics::Value
+    }
+    fn stochastic(&self) -> bool {
+        true
+    }
+    fn central_critic(&self) -> bool {
+        false
+    }
+    fn penalty_scale(&self, _t: &TrainConfig, _stage: Stage) -> f32 {
+        1.0
+    }
+    fn agents_per_update(&self, t: &TrainConfig, envs: usize, n: usize) -> usize {
+        envs * t.rollout_slots as usize * n
+    }
+    fn use_device(&self, l: &mut Learner, ctx: &GpuContext, _nbr_critic: bool) {
+        l.fused_trpo = Some(FusedPasses(Arc::new(Mutex::new(device::FusedTrpo::new(
+            ctx,
+        )))));
+    }
+    fn update(
+        &self,
+        l: &mut Learner,
+        replay: &Replay,
+        _batch: &mut Batch,
+        _rng: &mut SplitMix64,
+        c: &UpdateCtx,
+        t: &TrainConfig,
+    ) -> Result<Vec<Losses>, UpdateError> {
+        Ok(vec![update(l, replay, c.p, c.envs, t)?])
+    }
+}
+
 // ---- ALGO LOGIC ----
 
 /// One TRPO iteration on the rollout in `replay` (slot-major: record `r * envs + e`).
@@ -158,7 +211,7 @@ pub fn update(
     p: &Params,
     envs: usize,
     t: &TrainConfig,
-) -> Result<super::Losses, UpdateError> {
+) -> Result<crate::train::Losses, UpdateError> {
     let OnPolicyRollout {
         obs,
         obs_last,
@@ -175,14 +228,14 @@ pub fn update(
         .log_std_range()
         .ok_or(UpdateError::Missing("actor.log_std"))?;
     let theta = l.actor.p.clone();
-    // The device groups the passes where it can (`gpu::nn_trpo`; same maths, fewer readbacks).
+    // The device groups the passes where it can (`train::algo::trpo::device`; same maths, fewer readbacks).
     let dev = fused_applies(l, recs.max(envs))
         .then(|| l.fused_trpo.clone())
         .flatten();
     // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
     // converted on the host) the conjugate gradient's whole loop, `F x`, the step's scale and
     // every line-search candidate's means run in the surrogate's submission, `g` kept there,
-    // one readback for all (`gpu::nn_trpo`, `gpu::trpo_cg`: f32 with fixed-order sums); here
+    // one readback for all (`train::algo::trpo::device`, `gpu::trpo_cg`: f32 with fixed-order sums); here
     // in f64 dot products, below.
     let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
     // The value regression on the device (not with observation normalisation, whose Adam
@@ -203,7 +256,7 @@ pub fn update(
                 l.critic.pass_params(&l.critic.p),
             );
             let (o, ol) = (l.actor.pass_obs(&obs), l.critic.pass_obs(&obs_last));
-            let a = crate::gpu::nn_trpo::AdvInputs {
+            let a = crate::train::algo::trpo::device::AdvInputs {
                 rew: &rew,
                 done: &done,
                 act: &act,
@@ -259,12 +312,6 @@ pub fn update(
     // step is submitted now, Adam there, and comes back with the surrogate's readback; the
     // host takes it after the line search, where the CPU path regresses.
     let mb = (t.batch_slots as usize).max(1);
-    let target_of = |returns: &[f32], chunk: &[usize]| -> Vec<f32> {
-        chunk
-            .iter()
-            .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
-            .collect()
-    };
     let order: Vec<usize> = (0..t.trpo_vf_epochs)
         .flat_map(|_| 0..idx.len().div_ceil(mb))
         .collect();
@@ -277,7 +324,7 @@ pub fn update(
             .map(|chunk| {
                 let mut o = ObsBatch::new(chunk.len(), n, k);
                 replay.build_obs(p, chunk, false, &mut o, &mut scratch);
-                let y = adv_dev.is_none().then(|| target_of(&returns, chunk));
+                let y = adv_dev.is_none().then(|| target_of(&returns, chunk, n));
                 (o, chunk[0] * n, y)
             })
             .collect();
@@ -314,24 +361,14 @@ pub fn update(
             Some(mu) => PolicyEval { mu, ls: ls_theta },
             None => policy_eval(l, &obs, &theta)?,
         };
-        let b = adv_n.len() as f32;
-        let (s0, s1) = (old_all.ls[0].exp(), old_all.ls[1].exp());
-        let sig = [s0, s1];
-        d = vec![0f32; old_all.mu.len()];
-        for (i, dm) in d.iter_mut().enumerate() {
-            let j = i % 2;
-            let z = (act[i] - old_all.mu[i]) / sig[j];
-            let a = adv_n[i / 2];
-            *dm = a * z / sig[j] / b;
-            dls[j] += a * (z * z - 1.0) / b;
-        }
+        (d, dls) = surrogate_mu_grads(&old_all, &act, &adv_n);
     }
     let mut g = vec![0f32; theta.len()];
     let mut dev_mus = Vec::new();
     let mut dev_cg = None;
     let old_sub = match (&dev, cg_dev) {
         (Some(_), Some(dv)) => {
-            let c = crate::gpu::nn_trpo::CgConfig {
+            let c = crate::train::algo::trpo::device::CgConfig {
                 iters: t.trpo_cg_iters as usize,
                 damping: t.trpo_damping as f32,
                 max_kl: t.trpo_max_kl as f32,
@@ -353,7 +390,7 @@ pub fn update(
             if adv_dev.is_some() {
                 let a = dv.lock().adv_out().map_err(device_err)?;
                 (adv_n, returns, dls) = (a.adv_n, a.returns, a.dls);
-                vf_targets = idx.chunks(mb).map(|c| target_of(&returns, c)).collect();
+                vf_targets = idx.chunks(mb).map(|c| target_of(&returns, c, n)).collect();
             }
             PolicyEval { mu, ls: ls_theta }
         }
@@ -434,32 +471,7 @@ pub fn update(
     // ---- conjugate gradient: F x = g ----
     let (x, scale) = match dev_cg {
         Some(xs) => xs,
-        None => {
-            let mut x = vec![0f32; g.len()];
-            let mut res = g.clone();
-            let mut dir = g.clone();
-            let mut rr = dot(&res, &res);
-            for _ in 0..t.trpo_cg_iters {
-                if rr < 1e-12 {
-                    break;
-                }
-                let fd = fvp(l, &dir)?;
-                let alpha = (rr / dot(&dir, &fd).max(1e-12)) as f32;
-                for i in 0..x.len() {
-                    x[i] += alpha * dir[i];
-                    res[i] -= alpha * fd[i];
-                }
-                let rr2 = dot(&res, &res);
-                let beta = (rr2 / rr) as f32;
-                for i in 0..dir.len() {
-                    dir[i] = res[i] + beta * dir[i];
-                }
-                rr = rr2;
-            }
-            let fx = fvp(l, &x)?;
-            let shs = dot(&x, &fx).max(1e-12);
-            (x, (2.0 * t.trpo_max_kl / shs).sqrt() as f32)
-        }
+        None => host_cg(&g, t, |v| fvp(l, v))?,
     };
     // ---- backtracking line search ----
     let cand_at = |j: i32| -> Vec<f32> {
@@ -501,13 +513,102 @@ pub fn update(
         if kl.is_finite() && sur.is_finite() && kl <= 1.5 * t.trpo_max_kl as f32 && sur > sur0 {
             l.actor.p = cand;
             for v in &mut l.actor.p[r.clone()] {
-                *v = v.clamp(super::sac::LOG_STD_MIN, super::sac::LOG_STD_MAX);
+                *v = v.clamp(LOG_STD_MIN, LOG_STD_MAX);
             }
             accepted = f;
             break;
         }
     }
     // ---- value function regression ----
+    let vr = ValueRegression {
+        order: &order,
+        targets: &vf_targets,
+        returns: &returns,
+        chunks: idx.chunks(mb),
+    };
+    let vloss = regress_value(l, vf_dev, vr, (replay, p), t, &mut scratch)?;
+    l.updates += 1;
+    Ok(vec![
+        ("losses/value", vloss),
+        ("charts/trpo_step", accepted),
+        ("charts/trpo_surrogate", sur0),
+    ])
+}
+
+/// The conjugate gradient on the host: `x` with `F x = g` after at most `trpo_cg_iters`
+/// iterations (f64 dot products), and the step's scale `sqrt(2 max_kl / x' F x)`; `fvp`:
+/// `v -> F v` (damped).
+fn host_cg(
+    g: &[f32],
+    t: &TrainConfig,
+    mut fvp: impl FnMut(&[f32]) -> Result<Vec<f32>, UpdateError>,
+) -> Result<(Vec<f32>, f32), UpdateError> {
+    let mut x = vec![0f32; g.len()];
+    let mut res = g.to_vec();
+    let mut dir = g.to_vec();
+    let mut rr = dot(&res, &res);
+    for _ in 0..t.trpo_cg_iters {
+        if rr < 1e-12 {
+            break;
+        }
+        let fd = fvp(&dir)?;
+        let alpha = (rr / dot(&dir, &fd).max(1e-12)) as f32;
+        for i in 0..x.len() {
+            x[i] += alpha * dir[i];
+            res[i] -= alpha * fd[i];
+        }
+        let rr2 = dot(&res, &res);
+        let beta = (rr2 / rr) as f32;
+        for i in 0..dir.len() {
+            dir[i] = res[i] + beta * dir[i];
+        }
+        rr = rr2;
+    }
+    let fx = fvp(&x)?;
+    let shs = dot(&x, &fx).max(1e-12);
+    Ok((x, (2.0 * t.trpo_max_kl / shs).sqrt() as f32))
+}
+
+/// The surrogate's gradient on all agents w.r.t. the policy's means (`d`, divided by the agent
+/// count) and its two log-stds (`dls`), at the rollout policy `old_all` with the normalised
+/// advantages `adv_n`.
+fn surrogate_mu_grads(old_all: &PolicyEval, act: &[f32], adv_n: &[f32]) -> (Vec<f32>, [f32; 2]) {
+    let b = adv_n.len() as f32;
+    let (s0, s1) = (old_all.ls[0].exp(), old_all.ls[1].exp());
+    let sig = [s0, s1];
+    let mut d = vec![0f32; old_all.mu.len()];
+    let mut dls = [0f32; 2];
+    for (i, dm) in d.iter_mut().enumerate() {
+        let j = i % 2;
+        let z = (act[i] - old_all.mu[i]) / sig[j];
+        let a = adv_n[i / 2];
+        *dm = a * z / sig[j] / b;
+        dls[j] += a * (z * z - 1.0) / b;
+    }
+    (d, dls)
+}
+
+/// The value regression's inputs: the step order over the chunks (each a minibatch of rollout
+/// records; `trpo_vf_epochs` passes), the device path's targets per chunk, the returns.
+struct ValueRegression<'a> {
+    order: &'a [usize],
+    targets: &'a [Vec<f32>],
+    returns: &'a [f32],
+    chunks: std::slice::Chunks<'a, usize>,
+}
+
+/// `trpo_vf_epochs` epochs of value regression onto the returns: taken from the device when
+/// `vf_dev` ran it there (submitted before the line search), else stepped here. Returns the mean
+/// loss of its steps, summed in step and agent order on both paths.
+fn regress_value(
+    l: &mut Learner,
+    vf_dev: Option<&FusedPasses<device::FusedTrpo>>,
+    v: ValueRegression,
+    (replay, p): (&Replay, &Params),
+    t: &TrainConfig,
+    scratch: &mut ObsScratch,
+) -> Result<f32, UpdateError> {
+    let n = replay.n;
     let mut vloss = 0f32;
     let mut nb = 0f32;
     let mut mobs = ObsBatch::default();
@@ -518,10 +619,10 @@ pub fn update(
             *vloss += (o - y) * (o - y) / bn;
         }
     };
-    if let (Some(dv), false) = (vf_dev, order.is_empty()) {
+    if let (Some(dv), false) = (vf_dev, v.order.is_empty()) {
         let out = dv.lock().value_out().map_err(device_err)?;
-        for (o, &c) in out.outs.iter().zip(&order) {
-            sq_err(o, &vf_targets[c], &mut vloss);
+        for (o, &c) in out.outs.iter().zip(v.order) {
+            sq_err(o, &v.targets[c], &mut vloss);
             nb += 1.0;
         }
         l.critic.grads = out.grads;
@@ -534,20 +635,20 @@ pub fn update(
         l.critic.p = out.p;
         l.critic.adam.m = out.m;
         l.critic.adam.v = out.v;
-        l.critic.adam.t += order.len() as u64;
+        l.critic.adam.t += v.order.len() as u64;
     } else {
         for _ in 0..t.trpo_vf_epochs {
-            for chunk in idx.chunks(mb) {
+            for chunk in v.chunks.clone() {
                 if mobs.envs != chunk.len() {
-                    mobs = ObsBatch::new(chunk.len(), n, k);
+                    mobs = ObsBatch::new(chunk.len(), n, replay.k);
                 }
-                replay.build_obs(p, chunk, false, &mut mobs, &mut scratch);
-                let target = target_of(&returns, chunk);
+                replay.build_obs(p, chunk, false, &mut mobs, scratch);
+                let target = target_of(v.returns, chunk, n);
                 let mut out = Vec::new();
                 l.critic.forward(&mobs, None, &mut out)?;
                 sq_err(&out, &target, &mut vloss);
                 let mut dv = Vec::new();
-                super::ddpg::mse_grad(&out, &target, &mut dv);
+                crate::train::algo::common::offpolicy::mse_grad(&out, &target, &mut dv);
                 l.critic.backward(&mobs, None, &dv, None)?;
                 if let Some(tn) = bad_grad_tensor(&l.critic) {
                     return Err(UpdateError::NonFinite(tn));
@@ -557,10 +658,13 @@ pub fn update(
             }
         }
     }
-    l.updates += 1;
-    Ok(vec![
-        ("losses/value", vloss / nb.max(1.0)),
-        ("charts/trpo_step", accepted),
-        ("charts/trpo_surrogate", sur0),
-    ])
+    Ok(vloss / nb.max(1.0))
+}
+
+/// The returns of `chunk`'s records, agent by agent: a value regression's targets.
+fn target_of(returns: &[f32], chunk: &[usize], n: usize) -> Vec<f32> {
+    chunk
+        .iter()
+        .flat_map(|&rr| returns[rr * n..(rr + 1) * n].iter().copied())
+        .collect()
 }
