@@ -79,7 +79,9 @@ fn nn_dump_writes_three_files() {
         e.contains("model.safetensors") && !e.contains("panicked"),
         "{e}"
     );
-    assert_eq!(e.matches("os error").count(), 1, "{e}");
+    // Refused before anything is written (report::rundir), the reason said once.
+    assert_eq!(e.matches("is a directory").count(), 1, "{e}");
+    assert_eq!(e.trim_end().lines().count(), 1, "{e}");
     let _ = std::fs::remove_dir_all(&blocked);
 }
 
