@@ -179,7 +179,10 @@ fn tiny_training_runs_are_bit_identical_to_the_pinned_ones() {
         );
         // What can still be checked without pins: the same runs again give the same bytes.
         let again = run_cases();
-        assert_eq!(got, again, "the same tiny runs gave different digests on `{key}`");
+        assert_eq!(
+            got, again,
+            "the same tiny runs gave different digests on `{key}`"
+        );
         eprintln!("{why} The cases ran twice with identical digests.");
         return;
     };

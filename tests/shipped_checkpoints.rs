@@ -4,9 +4,9 @@
 mod common;
 
 use acp_gpu::config::Config;
-use common::cli::{ok, run, s, tmp};
 use acp_gpu::eval::run_episodes;
 use acp_gpu::policy::learned::ActorPolicy;
+use common::cli::{ok, run, s, tmp};
 
 #[test]
 fn shipped_checkpoints_load_and_drive_the_paper_scenario() {
@@ -78,16 +78,40 @@ fn the_default_actors_score_the_held_out_rows_readme_shows() {
         let out = d.join(format!("s{seed}"));
         let policy = format!("docs/checkpoints/ppo-trans-safety-s{seed}.safetensors");
         ok(&run(&[
-            "eval", "--config", "configs/paper.toml", "--policy", &policy, "--episodes", row[2],
-            "--seed", "5000000", "--no-trajectory", "--backend", "cpu", "--out", s(&out),
+            "eval",
+            "--config",
+            "configs/paper.toml",
+            "--policy",
+            &policy,
+            "--episodes",
+            row[2],
+            "--seed",
+            "5000000",
+            "--no-trajectory",
+            "--backend",
+            "cpu",
+            "--out",
+            s(&out),
         ]));
         let m: serde_json::Value =
             serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
-        assert!(m["safety"].is_object(), "seed {seed}: flown without its layer: {m}");
+        assert!(
+            m["safety"].is_object(),
+            "seed {seed}: flown without its layer: {m}"
+        );
         // The CSV keeps 3 decimals (2 for the failed share, 1 for lost links).
-        for (i, key, digits) in [(3, "acs", 3), (4, "fairness", 3), (5, "failed", 2), (6, "lost", 1)] {
+        for (i, key, digits) in [
+            (3, "acs", 3),
+            (4, "fairness", 3),
+            (5, "failed", 2),
+            (6, "lost", 1),
+        ] {
             let got = format!("{:.*}", digits, m["mean"][key].as_f64().unwrap());
-            assert_eq!(got, row[i], "seed {seed} {key}: eval gives {got}, the CSV says {}", row[i]);
+            assert_eq!(
+                got, row[i],
+                "seed {seed} {key}: eval gives {got}, the CSV says {}",
+                row[i]
+            );
         }
     }
     let _ = std::fs::remove_dir_all(&d);

@@ -593,7 +593,10 @@ mod tests {
         assert_eq!(v.check_bytes("a", b"one"), Ok(()));
         assert_eq!(v.check_file("b"), Ok(()));
         // A file that is not the one listed, and a file no manifest commit wrote.
-        assert!(v.check_bytes("a", b"One").unwrap_err().contains("not the file"));
+        assert!(v
+            .check_bytes("a", b"One")
+            .unwrap_err()
+            .contains("not the file"));
         std::fs::write(d.join("b"), b"twO").unwrap();
         assert!(v.check_file("b").unwrap_err().contains("not the file"));
         std::fs::write(d.join("b"), b"two!").unwrap();
@@ -605,7 +608,10 @@ mod tests {
         m.files.retain(|f| f.name != "a");
         write_manifest(&d, &m);
         let v = vouched(&d).unwrap();
-        assert!(v.check_bytes("a", b"one").unwrap_err().contains("did not finish"));
+        assert!(v
+            .check_bytes("a", b"one")
+            .unwrap_err()
+            .contains("did not finish"));
         assert!(v.check_file("a").unwrap_err().contains("did not finish"));
         assert!(v.check_file("b").unwrap_err().contains("not the file"));
         // A later commit of the pending files finishes it; the other entries are kept.
@@ -627,7 +633,9 @@ mod tests {
         for text in ["{", "{\"format\":\"other\",\"files\":[],\"pending\":[]}"] {
             std::fs::write(d.join(MANIFEST), text).unwrap();
             assert!(vouched(&d).is_err(), "{text}");
-            let e = commit_by_manifest(&d, &[("a", b"x")]).unwrap_err().to_string();
+            let e = commit_by_manifest(&d, &[("a", b"x")])
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(MANIFEST) && e.contains("remove it"), "{e}");
             assert!(!d.join("a").exists());
         }
