@@ -522,7 +522,7 @@ impl Net {
         }
         // Head.
         let dpre = &mut sc.dpre[..nb * od];
-        dpre.copy_from_slice(&j.d_out[first * od..(first + nb) * od]);
+        dpre.copy_from_slice(&j.d_out[..nb * od]);
         for (r, dp) in dpre.chunks_mut(od).enumerate() {
             if self.kind == NetKind::Actor {
                 let out = &cache[r * stride + cl.out..r * stride + cl.out + od];
@@ -635,32 +635,8 @@ impl Net {
         actions: Option<&[T]>,
         ws: &'w mut Workspace<T>,
     ) -> Result<&'w [T], NnError> {
-        self.check_inputs(&obs, actions)?;
-        if params.len() != self.table.len {
-            return Err(NnError::Shape {
-                name: "params",
-                expected: self.table.len,
-                got: params.len(),
-            });
-        }
+        self.prepare(params, &obs, actions, ws)?;
         let b = obs.agents();
-        ws.ensure(self, b, &obs);
-        self.table.transpose_into(params, &mut ws.pt);
-        if self.cfg.arch == Arch::Transformer {
-            // The entities feature-major, the layout the attention's loops over slots read; the
-            // backward pass reuses them.
-            let (m, k, nd) = (obs.m, obs.k, obs.nbr_dim);
-            let per = CHUNK * m * nd;
-            ws.nbr_t
-                .par_chunks_mut(per)
-                .zip(obs.nbr_feat.par_chunks(per))
-                .for_each(|(t, f)| transpose_entities(f, m, nd, t));
-            let per = 16 * k * POI_FEAT;
-            ws.poi_t
-                .par_chunks_mut(per)
-                .zip(obs.poi_feat.par_chunks(per))
-                .for_each(|(t, f)| transpose_entities(f, k, POI_FEAT, t));
-        }
         let (stride, od) = (self.cl.stride, self.out_dim);
         let pt = &ws.pt;
         let ent = (&ws.nbr_t[..], &ws.poi_t[..]);
@@ -689,6 +665,43 @@ impl Net {
         Ok(&ws.out)
     }
 
+    /// What a forward pass needs before its chunks: the inputs checked, `ws` sized, the
+    /// parameters transposed and (Transformer) the entities feature-major.
+    fn prepare<T: Real>(
+        &self,
+        params: &[T],
+        obs: &ObsRef<'_, T>,
+        actions: Option<&[T]>,
+        ws: &mut Workspace<T>,
+    ) -> Result<(), NnError> {
+        self.check_inputs(obs, actions)?;
+        if params.len() != self.table.len {
+            return Err(NnError::Shape {
+                name: "params",
+                expected: self.table.len,
+                got: params.len(),
+            });
+        }
+        ws.ensure(self, obs.agents(), obs);
+        self.table.transpose_into(params, &mut ws.pt);
+        if self.cfg.arch == Arch::Transformer {
+            // The entities feature-major, the layout the attention's loops over slots read; the
+            // backward pass reuses them.
+            let (m, k, nd) = (obs.m, obs.k, obs.nbr_dim);
+            let per = CHUNK * m * nd;
+            ws.nbr_t
+                .par_chunks_mut(per)
+                .zip(obs.nbr_feat.par_chunks(per))
+                .for_each(|(t, f)| transpose_entities(f, m, nd, t));
+            let per = 16 * k * POI_FEAT;
+            ws.poi_t
+                .par_chunks_mut(per)
+                .zip(obs.poi_feat.par_chunks(per))
+                .for_each(|(t, f)| transpose_entities(f, k, POI_FEAT, t));
+        }
+        Ok(())
+    }
+
     /// Backward pass after [`Net::forward`] on the same `params`, `obs` and `actions`: from
     /// `d_out = dL/d out` (`[B, out_dim]`) writes (overwrites) `grads = dL/d params`, summed over
     /// the batch, and, when asked, `d_actions = dL/d actions` (`[B, 2]`, Q critics: DDPG's
@@ -711,20 +724,8 @@ impl Net {
                 "backward needs a forward pass of this net on the same batch first".into(),
             ));
         }
-        for (name, expected, got) in [
-            ("params", self.table.len, params.len()),
-            ("grads", self.table.len, grads.len()),
-            ("d_out", b * self.out_dim, d_out.len()),
-        ] {
-            if expected != got {
-                return Err(NnError::Shape {
-                    name,
-                    expected,
-                    got,
-                });
-            }
-        }
-        let (stride, ai) = (self.cl.stride, self.act_in);
+        self.check_grads(params, b, d_out.len(), grads)?;
+        let (stride, ai, od) = (self.cl.stride, self.act_in, self.out_dim);
         let plen = self.table.len;
         let pt = &ws.pt;
         let ent = (&ws.nbr_t[..], &ws.poi_t[..]);
@@ -737,8 +738,9 @@ impl Net {
                 ws.d_act
                     .par_chunks_mut(if ai == 0 { 1 } else { CHUNK * ai }),
             )
+            .zip(d_out.par_chunks(CHUNK * od))
             .enumerate()
-            .for_each(|(ci, (((cache, scratch), gt), dact))| {
+            .for_each(|(ci, ((((cache, scratch), gt), dact), d_out))| {
                 let job = BwdChunk {
                     net: self,
                     p: params,
@@ -751,7 +753,42 @@ impl Net {
                 };
                 dispatch_bwd(&job, cache, scratch, gt, dact);
             });
-        // Fixed-order reduction over chunks (parallel over parameters only).
+        self.reduce_grads(ws, b, grads, d_actions)
+    }
+
+    fn check_grads<T>(
+        &self,
+        params: &[T],
+        b: usize,
+        d_out: usize,
+        grads: &[T],
+    ) -> Result<(), NnError> {
+        for (name, expected, got) in [
+            ("params", self.table.len, params.len()),
+            ("grads", self.table.len, grads.len()),
+            ("d_out", b * self.out_dim, d_out),
+        ] {
+            if expected != got {
+                return Err(NnError::Shape {
+                    name,
+                    expected,
+                    got,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The chunks' parameter gradients summed in chunk order (parallel over parameters only)
+    /// into `grads`, and `d_actions` copied out.
+    fn reduce_grads<T: Real>(
+        &self,
+        ws: &mut Workspace<T>,
+        b: usize,
+        grads: &mut [T],
+        d_actions: Option<&mut [T]>,
+    ) -> Result<(), NnError> {
+        let (plen, ai) = (self.table.len, self.act_in);
         let nchunks = b.div_ceil(CHUNK);
         let cg = &ws.chunk_grads;
         ws.gt
@@ -779,6 +816,95 @@ impl Net {
             da.copy_from_slice(&ws.d_act[..b * ai]);
         }
         Ok(())
+    }
+
+    /// Forward, loss gradient and backward in one sweep over the chunks of agents: each chunk's
+    /// activations are still in the core's cache when its backward pass reads them. `loss(first,
+    /// out, d_out, side)` is called once per chunk with the chunk's outputs `[nb, out_dim]` (agents
+    /// `first..first + nb`) and must write `d_out = dL/d out` of those agents and their `side`
+    /// values (`side_per` a agent: per-agent statistics such as a loss term). The result equals
+    /// [`Net::forward`], the same `loss` over the whole batch, then [`Net::backward`], bit for bit:
+    /// the chunks, their passes and the reduction order are the same. Writes `grads` (overwritten)
+    /// and returns the outputs `[B, out_dim]`; no action input (a Q critic's `dQ/da` needs
+    /// [`Net::backward`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_backward<'w, T: Real, L>(
+        &self,
+        params: &[T],
+        obs: ObsRef<'_, T>,
+        ws: &'w mut Workspace<T>,
+        side: (&mut [T], usize),
+        loss: L,
+        grads: &mut [T],
+    ) -> Result<&'w [T], NnError>
+    where
+        L: Fn(usize, &[T], &mut [T], &mut [T]) + Sync,
+    {
+        self.prepare(params, &obs, None, ws)?;
+        let b = obs.agents();
+        let (stride, ai, od) = (self.cl.stride, self.act_in, self.out_dim);
+        self.check_grads(params, b, b * od, grads)?;
+        let (side, per) = side;
+        if per == 0 || side.len() != b * per {
+            return Err(NnError::Shape {
+                name: "side",
+                expected: b * per.max(1),
+                got: side.len(),
+            });
+        }
+        if ws.d_out.len() != b * od {
+            ws.d_out.clear();
+            ws.d_out.resize(b * od, T::ZERO);
+        }
+        let plen = self.table.len;
+        let (pt, cl) = (&ws.pt, self.cl);
+        let ent = (&ws.nbr_t[..], &ws.poi_t[..]);
+        ws.cache
+            .par_chunks_mut(CHUNK * stride)
+            .zip(ws.scratch.par_chunks_mut(self.scratch_len))
+            .zip(ws.chunk_grads.par_chunks_mut(plen))
+            .zip(
+                ws.d_act
+                    .par_chunks_mut(if ai == 0 { 1 } else { CHUNK * ai }),
+            )
+            .zip(ws.out.par_chunks_mut(CHUNK * od))
+            .zip(ws.d_out.par_chunks_mut(CHUNK * od))
+            .zip(side.par_chunks_mut(CHUNK * per))
+            .enumerate()
+            .for_each(
+                |(ci, ((((((cache, scratch), gt), dact), out), d_out), side))| {
+                    let first = ci * CHUNK;
+                    let fwd = FwdChunk {
+                        net: self,
+                        p: params,
+                        pt,
+                        obs: &obs,
+                        actions: &[],
+                        ent,
+                        first,
+                    };
+                    dispatch_fwd(&fwd, cache, scratch);
+                    for (r, o) in out.chunks_mut(od).enumerate() {
+                        let at = r * stride + cl.out;
+                        o.copy_from_slice(&cache[at..at + od]);
+                    }
+                    loss(first, out, d_out, side);
+                    let bwd = BwdChunk {
+                        net: self,
+                        p: params,
+                        pt,
+                        obs: &obs,
+                        actions: &[],
+                        ent,
+                        d_out,
+                        first,
+                    };
+                    dispatch_bwd(&bwd, cache, scratch, gt, dact);
+                },
+            );
+        ws.forward_agents = Some(b);
+        self.reduce_grads(ws, b, grads, None)?;
+        Ok(&ws.out)
     }
 
     /// The attention weights of agent `b` from the last forward pass (Fig. 10 attention map);
@@ -820,6 +946,8 @@ pub struct Workspace<T> {
     chunk_grads: Vec<T>,
     gt: Vec<T>,
     d_act: Vec<T>,
+    /// `dL/d out` of [`Net::forward_backward`]'s chunks.
+    d_out: Vec<T>,
     /// Neighbour tokens `[B, D, M]` and PoIs `[E, 4, K]` of the last forward pass, feature-major.
     nbr_t: Vec<T>,
     poi_t: Vec<T>,
@@ -838,6 +966,7 @@ impl<T: Real> Workspace<T> {
             chunk_grads: Vec::new(),
             gt: Vec::new(),
             d_act: Vec::new(),
+            d_out: Vec::new(),
             nbr_t: Vec::new(),
             poi_t: Vec::new(),
         }
@@ -900,6 +1029,7 @@ struct BwdChunk<'a, 'o, T> {
     obs: &'a ObsRef<'o, T>,
     actions: &'a [T],
     ent: (&'a [T], &'a [T]),
+    /// `dL/d out` of this chunk's agents (`[nb, out_dim]`).
     d_out: &'a [T],
     first: usize,
 }

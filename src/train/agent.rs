@@ -5,6 +5,7 @@
 
 use crate::env::{ObsBatch, UAV_FEAT};
 use crate::gpu::{GpuContext, GpuError, GpuPasses, Transfers};
+use crate::nn::backend::ChunkLoss;
 use crate::nn::{
     Adam, AdamConfig, Arch, Net, NetConfig, NetKind, NetPasses, NnError, ObsRef, Workspace, ACT_DIM,
 };
@@ -391,6 +392,30 @@ impl Slot {
         let (net, g) = (&self.net, &mut self.grads);
         with_passes(&self.dev, &mut self.ws, |ps| {
             ps.backward(net, &p, obs_ref(net, &o, nbr), act, d_out, g, d_act)
+        })
+    }
+
+    /// [`Slot::forward`], a per-chunk `loss` and [`Slot::backward`] in one sweep (no action
+    /// input): the outputs into `out`, `self.grads` as `backward` fills them, `side` as `loss`
+    /// wrote it ([`crate::nn::backend::NetPasses::forward_backward`]; the same values as the
+    /// three calls apart).
+    pub fn forward_backward(
+        &mut self,
+        obs: &ObsBatch,
+        side: (&mut [f32], usize),
+        loss: ChunkLoss<'_>,
+        out: &mut Vec<f32>,
+    ) -> Result<(), NnError> {
+        if self.net.cfg.nbr_actions {
+            return Err(NnError::Config(
+                "a critic that reads its neighbours' actions takes forward and backward apart"
+                    .into(),
+            ));
+        }
+        let (p, o) = self.pass_inputs(&self.p, obs);
+        let (net, g) = (&self.net, &mut self.grads);
+        with_passes(&self.dev, &mut self.ws, |ps| {
+            ps.forward_backward(net, &p, (&*o).into(), side, loss, out, g)
         })
     }
 

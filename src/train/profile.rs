@@ -22,6 +22,9 @@ pub enum Phase {
     LearnerForward,
     /// The learner's backward passes.
     LearnerBackward,
+    /// Forward, loss gradient and backward fused chunk by chunk (PPO's minibatches on the CPU
+    /// and its device minibatch submission).
+    LearnerFused,
     /// Gradient checks, clipping and Adam steps.
     Optimiser,
     /// Loading the rollout, rewards, GAE, value and advantage normalisation, log-probabilities.
@@ -36,11 +39,12 @@ pub enum Phase {
 
 impl Phase {
     /// Every phase, in report order.
-    pub const ALL: [Phase; 9] = [
+    pub const ALL: [Phase; 10] = [
         Phase::RolloutEnv,
         Phase::RolloutActor,
         Phase::LearnerForward,
         Phase::LearnerBackward,
+        Phase::LearnerFused,
         Phase::Optimiser,
         Phase::Advantage,
         Phase::Minibatch,
@@ -55,6 +59,7 @@ impl Phase {
             Phase::RolloutActor => "rollout_actor",
             Phase::LearnerForward => "learner_forward",
             Phase::LearnerBackward => "learner_backward",
+            Phase::LearnerFused => "learner_fused",
             Phase::Optimiser => "optimiser",
             Phase::Advantage => "advantage",
             Phase::Minibatch => "minibatch",
@@ -64,7 +69,7 @@ impl Phase {
     }
 }
 
-static NANOS: [AtomicU64; 9] = [const { AtomicU64::new(0) }; 9];
+static NANOS: [AtomicU64; Phase::ALL.len()] = [const { AtomicU64::new(0) }; Phase::ALL.len()];
 
 /// Adds the time until it is dropped to its phase.
 #[must_use = "a span measures until it is dropped"]
@@ -89,8 +94,8 @@ pub fn span(phase: Phase) -> Span {
 }
 
 /// Seconds spent in each phase since the last [`reset`], in [`Phase::ALL`] order.
-pub fn snapshot() -> [f64; 9] {
-    let mut s = [0f64; 9];
+pub fn snapshot() -> [f64; Phase::ALL.len()] {
+    let mut s = [0f64; Phase::ALL.len()];
     for (o, n) in s.iter_mut().zip(&NANOS) {
         *o = n.load(Ordering::Relaxed) as f64 * 1e-9;
     }

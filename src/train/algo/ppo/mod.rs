@@ -164,6 +164,22 @@ pub fn surrogate_grads(
     stats: &mut [f32],
 ) {
     let b = logp_old.len() as f32;
+    surrogate_grads_of(b, act, mu, ls, logp_old, adv, clip, d_mu, stats)
+}
+
+/// [`surrogate_grads`] of a part of a minibatch of `b` agents (the slices are the part's).
+#[allow(clippy::too_many_arguments)]
+fn surrogate_grads_of(
+    b: f32,
+    act: &[f32],
+    mu: &[f32],
+    ls: [f32; 2],
+    logp_old: &[f32],
+    adv: &[f32],
+    clip: f32,
+    d_mu: &mut [f32],
+    stats: &mut [f32],
+) {
     for i in 0..logp_old.len() {
         let s = clipped_surrogate(
             &act[2 * i..2 * i + 2],
@@ -198,7 +214,19 @@ pub fn value_grads(
     d_v: &mut [f32],
     sq: &mut [f32],
 ) {
-    let b = v.len() as f32;
+    value_grads_of(v.len() as f32, v, target, centre, value_clip, d_v, sq)
+}
+
+/// [`value_grads`] of a part of a minibatch of `b` agents (the slices are the part's).
+fn value_grads_of(
+    b: f32,
+    v: &[f32],
+    target: &[f32],
+    centre: &[f32],
+    value_clip: f32,
+    d_v: &mut [f32],
+    sq: &mut [f32],
+) {
     for i in 0..v.len() {
         let (o, y) = (v[i], target[i]);
         let e1 = o - y;
@@ -276,7 +304,6 @@ struct MinibatchBufs {
     centre: Vec<f32>,
     d_mu: Vec<f32>,
     stats: Vec<f32>,
-    d_v: Vec<f32>,
     v_sq: Vec<f32>,
 }
 
@@ -524,6 +551,9 @@ pub fn update(
     // The minibatch steps on the device in one readback each where they can; the fallbacks
     // (the anchor term, a minibatch over one storage binding) take the per-pass path.
     let fused = fused_applies(l, t, mb);
+    // The anchor to the pre-trained actor needs the whole minibatch's means before the actor's
+    // backward pass: the passes apart.
+    let anchored = l.anchor.is_some() && t.anchor() > 0.0;
     let (mut s_pg, mut s_v, mut s_kl, mut s_cf, mut s_ent, mut nb) =
         (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
     let mut epochs_run = 0u32;
@@ -561,9 +591,8 @@ pub fn update(
             zeroed(&mut bufs.v_sq, chunk.len() * n);
             drop(mb_span);
             if fused {
-                // The device's forward and backward passes in one submission: counted as
-                // backward.
-                let bwd_span = span(Phase::LearnerBackward);
+                // The device's forward and backward passes in one submission.
+                let bwd_span = span(Phase::LearnerFused);
                 // -- both networks' passes in one submission and one readback --
                 let dev = l
                     .fused_ppo
@@ -605,7 +634,36 @@ pub fn update(
                 bufs.v_sq = o.value_sq;
             } else {
                 // -- policy: clipped surrogate + entropy bonus (after the value warm-up) --
-                if train_actor {
+                if train_actor && !anchored {
+                    // Forward, surrogate gradient and backward chunk by chunk (the same values
+                    // as the three passes apart, below).
+                    let pass_span = span(Phase::LearnerFused);
+                    let stats = zeroed(&mut bufs.stats, SURROGATE_STATS * chunk.len() * n);
+                    let loss = |first: usize, mu: &[f32], d: &mut [f32], st: &mut [f32]| {
+                        let a = mu.len() / 2;
+                        surrogate_grads_of(
+                            b,
+                            &act_mb[2 * first..2 * (first + a)],
+                            mu,
+                            ls,
+                            &logp_mb[first..first + a],
+                            &adv_mb[first..first + a],
+                            clip,
+                            d,
+                            st,
+                        )
+                    };
+                    l.actor
+                        .forward_backward(&mobs, (stats, SURROGATE_STATS), &loss, &mut mu)?;
+                    drop(pass_span);
+                    let (spg, skl, scf, mut dls) = surrogate_sums(stats);
+                    (pg, kl, cf) = (spg, skl, scf);
+                    for v in &mut dls {
+                        *v -= t.ppo_ent_coef;
+                    }
+                    let _p = span(Phase::Optimiser);
+                    actor_step(l, &ls_range, dls)?;
+                } else if train_actor {
                     let fwd_span = span(Phase::LearnerForward);
                     l.actor.forward(&mobs, None, &mut mu)?;
                     drop(fwd_span);
@@ -629,21 +687,23 @@ pub fn update(
                     let _p = span(Phase::Optimiser);
                     actor_step(l, &ls_range, dls)?;
                 }
-                // -- value: (clipped) squared error on normalised returns --
-                let fwd_span = span(Phase::LearnerForward);
-                l.critic.forward(vobs, None, &mut vout)?;
-                drop(fwd_span);
-                let _p = span(Phase::LearnerBackward);
-                let dv = zeroed(&mut bufs.d_v, vout.len());
-                value_grads(
-                    &vout,
-                    target_mb,
-                    centre_mb,
-                    t.ppo_value_clip,
-                    dv,
-                    &mut bufs.v_sq,
-                );
-                l.critic.backward(vobs, None, &bufs.d_v, None)?;
+                // -- value: (clipped) squared error on normalised returns, chunk by chunk --
+                let _p = span(Phase::LearnerFused);
+                let value_clip = t.ppo_value_clip;
+                let loss = |first: usize, v: &[f32], d: &mut [f32], sq: &mut [f32]| {
+                    let a = v.len();
+                    value_grads_of(
+                        b,
+                        v,
+                        &target_mb[first..first + a],
+                        &centre_mb[first..first + a],
+                        value_clip,
+                        d,
+                        sq,
+                    )
+                };
+                l.critic
+                    .forward_backward(vobs, (&mut bufs.v_sq, 1), &loss, &mut vout)?;
             }
             let opt_span = span(Phase::Optimiser);
             critic_step(l)?;
