@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# benches/env_ratio.sh — issue 12's env-shader measure: the GPU path's env step against the CPU
+# benches/env_ratio.sh — the env shaders' measure: the GPU path's env step against the CPU
 # path's in the same run, as docs/PERF.md quotes it. Alternates `bench env --backend cpu` and
 # `--backend gpu` (paper config) ROUNDS times, prints each round's ratio and the medians, so a
 # drift in the machine's speed between rounds moves both sides of a pair alike. On a machine

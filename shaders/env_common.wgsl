@@ -25,7 +25,8 @@ struct Params {
 // Planes of uav_f / uav_u ([plane][E*N]) and env_f / env_u ([plane][E]); each *_PLANES is the
 // plane count of its buffer. poi_f / poi_u are interleaved instead, [E*K] of vec2 (PF_* / PU_*
 // are the components, *_PLANES their count): a PoI's position, or its n_tk and coverage count,
-// is one load (every per-lane memory operation costs on lavapipe; docs/PERF.md).
+// is one load (every per-lane memory operation costs on lavapipe; docs/GPU.md, "What costs on
+// lavapipe").
 const UF_X: u32 = 0u;
 const UF_Y: u32 = 1u;
 const UF_ENERGY: u32 = 2u;

@@ -4,7 +4,8 @@
 // thread per env and word of 32 PoIs: their features and, per UAV, their mask bits). The masks
 // are bit-packed as the attention kernels read them (gpu::buffers::pack_mask;
 // `GpuEnv::download_obs` unpacks them to the CPU's f32 layout): one store per 32 entities
-// instead of one per entity, the cost that dominated this kernel on lavapipe (docs/PERF.md).
+// instead of one per entity, the cost that dominated this kernel on lavapipe
+// (docs/lab/2026-12-17-bit-packed-masks-in-range-link-maths.md).
 // Prepended by env_common.wgsl.
 
 @group(0) @binding(0) var<uniform> P: Params;

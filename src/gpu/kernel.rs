@@ -468,10 +468,11 @@ impl GpuContext {
             // SAFETY: `runtime_checks` keeps every bounds and integer-division check and drops
             // only the loop bounding that naga would add to each loop (a counter that stops an
             // infinite loop: it kept `poi_links`' loops from unrolling, 11 ms of its 38 ms a
-            // slot at 4 096 envs on lavapipe, docs/PERF.md). That is sound when no shader can
-            // loop forever: ours have no `loop` or `while`, only `for` loops over a counter up
-            // to a bound below 2^31 (buffer indices), which `shaders_validate` checks in the
-            // sources.
+            // slot at 4 096 envs on lavapipe,
+            // docs/lab/2026-12-17-bit-packed-masks-in-range-link-maths.md). That is sound when
+            // no shader can loop forever: ours have no `loop` or `while`, only `for` loops over
+            // a counter up to a bound below 2^31 (buffer indices), which `shaders_validate`
+            // checks in the sources.
             let module = unsafe {
                 self.device
                     .create_shader_module_trusted(desc, runtime_checks())

@@ -283,8 +283,7 @@ struct FoldLayer {
 /// key), whose rounding `1 / std` then magnifies: measured against an f64 reference, the
 /// raw-input route's `d/dtheta` of `enc.uav.k.weight` was 1.1e-5 (actor) / 5.9e-5 (critic) of
 /// its largest entry off, the explicit one 3.7e-7 / 6.9e-7 (`tests/learn_gpu_matches_cpu.rs`,
-/// `obs_norm_passes_match_an_f64_reference`; docs/TRAINING.md, "Running observation
-/// normalisation").
+/// `obs_norm_passes_match_an_f64_reference`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObsFold {
     layers: Vec<FoldLayer>,
