@@ -19,7 +19,7 @@ pub use nn::{nn_dump, NnDumpOptions, NnDumpReport};
 pub use plot::{plot, PlotOptions, PlotReport};
 pub use render::{render, RenderOptions, RenderReport};
 pub use sweep::{sweep, SweepOptions, SweepReport};
-pub use train::{train, TrainArgs, TrainReport};
+pub use train::{parse_pretrain, train, TrainArgs, TrainReport};
 pub use view::{view, ViewOptions, ViewReport};
 
 use crate::config::{Config, ConfigError, MAX_EPISODES};
@@ -195,4 +195,21 @@ pub fn check_budget(cfg: &Config, job: crate::budget::Job) -> Result<(), ApiErro
 /// The config of `path` (the defaults when `None`) with `key=value` overrides, validated.
 pub fn load_config(path: Option<&Path>, sets: &[String]) -> Result<Config, ApiError> {
     Ok(Config::load(path, sets)?)
+}
+
+/// The config of a `train` (or `bench train`) of `algo`: [`load_config`] with the algorithm's
+/// preset (`configs/algo/<algo>.toml`) under `path`; `started`: the run has a start to
+/// fine-tune (pre-training or `--init`), else the preset's `[from_scratch]` values apply.
+pub fn load_train_config(
+    path: Option<&Path>,
+    sets: &[String],
+    algo: &str,
+    started: bool,
+) -> Result<Config, ApiError> {
+    let algo = crate::train::Algo::parse(algo).ok_or_else(|| ApiError::Algo(algo.to_string()))?;
+    let preset = crate::config::Preset {
+        algo: algo.name(),
+        started,
+    };
+    Ok(Config::load_preset(path, Some(preset), sets)?)
 }

@@ -1,5 +1,6 @@
-//! Typed configuration: defaults (the paper's Table I / Sec. V-A, or DESIGN.md), TOML loading,
-//! dotted `--set key=value` overrides and validation. Every number of the environment is a key.
+//! Typed configuration: defaults (the paper's Table I / Sec. V-A, or DESIGN.md), the
+//! algorithms' presets ([`PRESETS`]), TOML loading, dotted `--set key=value` overrides and
+//! validation. Every number of the environment is a key.
 //!
 //! Overrides are applied on the TOML value tree *before* deserialising, and checked against the
 //! tree of the defaults, so an unknown key or a value of the wrong type is reported with the key's
@@ -255,13 +256,10 @@ pub struct TrainConfig {
     /// Soft target update rate (DESIGN 4: soft target update).
     pub tau: f32,
     /// Adam learning rate of the actor in the RL phase of DDPG, TD3 and SAC (PPO's is
-    /// `ppo_lr`; TRPO's actor takes trust-region steps). Table I says 0.01 (unspecified optimiser). Unset: the algorithm's
-    /// default (`train::resolve_defaults`), [`FINE_TUNE_ACTOR_LR`] for TD3 with a start to
-    /// fine-tune (pre-training or `--init`) and a local critic (`central_value = false`),
-    /// [`ACTOR_LR`] otherwise; read it through
-    /// [`TrainConfig::actor_lr`]. Unset, it is left out of the written config (TOML and JSON).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub actor_lr: Option<f64>,
+    /// `ppo_lr`; TRPO's actor takes trust-region steps). Table I says 0.01 (unspecified optimiser).
+    /// [`ACTOR_LR`] here; the algorithm's preset (`configs/algo/<name>.toml`, [`PRESETS`]) holds
+    /// its own value.
+    pub actor_lr: f64,
     /// Adam learning rate of the critic(s) / value function.
     pub critic_lr: f64,
     /// Global gradient-norm clip of every update.
@@ -315,12 +313,10 @@ pub struct TrainConfig {
     pub td3_noise_clip: f32,
     /// SAC: entropy temperature alpha (fixed).
     pub sac_alpha: f32,
-    /// SAC / TRPO / PPO: initial log-std of the Gaussian policy. Unset: the algorithm's default
-    /// (`train::resolve_defaults`): [`PPO_INIT_LOG_STD`] for PPO with a start (pre-training or
-    /// `--init`), [`INIT_LOG_STD`] otherwise; read it through [`TrainConfig::init_log_std`].
-    /// Unset, it is left out of the written config.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub init_log_std: Option<f32>,
+    /// SAC / TRPO / PPO: initial log-std of the Gaussian policy. [`INIT_LOG_STD`] here; the
+    /// algorithm's preset (`configs/algo/<name>.toml`, [`PRESETS`]) holds its own value (PPO's
+    /// with a start is -2).
+    pub init_log_std: f32,
     /// TRPO: KL bound of a step.
     pub trpo_max_kl: f64,
     /// TRPO: conjugate-gradient iterations and damping.
@@ -367,11 +363,9 @@ pub struct TrainConfig {
     /// Weight of the anchor term in the DDPG / TD3 / SAC / PPO actor loss (not in the paper; 0 =
     /// the paper's plain `-Q`, PPO's plain surrogate): `anchor_weight * mean l(mu(s), mu_0(s))`,
     /// `mu_0` the actor as it left pre-training and `l` the BC loss (squared speed error +
-    /// circular heading error). Unset: the algorithm's default, [`SAC_ANCHOR_WEIGHT`] for SAC
-    /// and 0 for the others (`train::resolve_defaults`); read it through
-    /// [`TrainConfig::anchor`]. Unset, it is left out of the written config (TOML and JSON).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub anchor_weight: Option<f32>,
+    /// circular heading error). 0 here; the algorithm's preset (`configs/algo/<name>.toml`,
+    /// [`PRESETS`]) holds its own value (SAC's with a start is 4).
+    pub anchor_weight: f32,
     /// The anchor's weight decays linearly to 0 over this many RL iterations: at RL iteration
     /// `i` it is `anchor_weight * max(0, 1 - i / anchor_decay_iters)` (the decaying
     /// demonstration term of DAPG, Rajeswaran et al. 2018: hold the start while the critic
@@ -455,9 +449,8 @@ pub struct TrainConfig {
     /// potential-based: it moves the optimum): each UAV-slot of the learner's rollout pays `w
     /// min(1, max(0, d / r_comm - link_margin))`, `d` the UAV's distance to the nearest other UAV
     /// alive after the slot, so a policy that spreads its UAVs to the edge of `env.comm_range_m`
-    /// pays before it loses a link. The logs and every evaluation keep eq. 8. Unset:
-    /// [`PPO_LINK_COST`] for PPO (`train::resolve_defaults`), none for the other algorithms
-    /// (which do not read it); 0 = off.
+    /// pays before it loses a link. The logs and every evaluation keep eq. 8. Unset or 0: off
+    /// (the other algorithms do not read it); PPO's preset (`configs/algo/ppo.toml`) sets it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ppo_link_cost: Option<f32>,
     /// DDPG / TD3 / SAC: the penalty scale of the RL phase's rollouts and replay only, so the
@@ -475,11 +468,9 @@ pub struct TrainConfig {
     /// sees every UAV and every PoI (the global state), the actor only its own observation.
     /// DDPG / TD3 / SAC: the same for the Q critics, `Q(s, a_i)` on the global state (with
     /// `critic_nbr_actions` every other UAV's action as well: MADDPG's centralised critic).
-    /// TRPO ignores it. Unset: the algorithm's default (`train::resolve_defaults`), on for
-    /// DDPG and TD3 with a start to fine-tune (pre-training or `--init`), off otherwise; read it
-    /// through [`TrainConfig::central`]. Unset, it is left out of the written config.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub central_value: Option<bool>,
+    /// TRPO ignores it. Off here; the algorithm's preset (`configs/algo/<name>.toml`,
+    /// [`PRESETS`]) holds its own value (DDPG's and TD3's with a start are on).
+    pub central_value: bool,
     /// DDPG / TD3: TD3+BC's actor objective when > 0 (Fujimoto & Gu 2021: alpha 2.5):
     /// `-alpha Q / mean|Q| + mean (mu(s) - a)^2`, `a` the replay's action; 0 = the paper's `-Q`.
     /// The default 1.0 is the measured recipe (docs/RESULTS.md); SAC keeps its own loss.
@@ -574,10 +565,9 @@ impl TrainConfig {
             .unwrap_or_else(|| self.rollouts_in(CHECKPOINT_EVERY_SLOTS))
     }
 
-    /// The anchor term's weight (`train.anchor_weight`; unset reads as 0 here, `train` first
-    /// resolves it per algorithm).
+    /// The anchor term's weight (`train.anchor_weight`).
     pub fn anchor(&self) -> f32 {
-        self.anchor_weight.unwrap_or(0.0)
+        self.anchor_weight
     }
 
     /// The anchor's weight at RL iteration `iter` (`anchor_decay_iters`' linear decay of
@@ -609,14 +599,13 @@ impl TrainConfig {
         self.max_nan_rollbacks.unwrap_or(MAX_NAN_ROLLBACKS)
     }
 
-    /// The initial log-std of a Gaussian policy (`train.init_log_std`; unset reads as
-    /// [`INIT_LOG_STD`] here, `train` first resolves it per algorithm).
+    /// The initial log-std of a Gaussian policy (`train.init_log_std`).
     pub fn init_log_std(&self) -> f32 {
-        self.init_log_std.unwrap_or(INIT_LOG_STD)
+        self.init_log_std
     }
 
     /// `train.ppo_link_cost`'s weight and `train.link_margin`, `None` when the cost is off
-    /// (unset, before `train::resolve_defaults`, or 0).
+    /// (unset or 0).
     pub fn ppo_link_cost(&self) -> Option<(f32, f32)> {
         let w = self.ppo_link_cost.unwrap_or(0.0);
         (w > 0.0).then(|| (w, self.link_margin.unwrap_or(LINK_MARGIN)))
@@ -628,16 +617,15 @@ impl TrainConfig {
         (w > 0.0).then(|| (w, self.link_margin.unwrap_or(LINK_MARGIN)))
     }
 
-    /// The actor's learning rate (`train.actor_lr`; unset reads as [`ACTOR_LR`] here, `train`
-    /// first resolves it per algorithm).
+    /// The actor's learning rate (`train.actor_lr`).
     pub fn actor_lr(&self) -> f64 {
-        self.actor_lr.unwrap_or(ACTOR_LR)
+        self.actor_lr
     }
 
     /// Whether the value function (PPO) or the Q critics (DDPG / TD3 / SAC) read the global
-    /// state (`train.central_value`; unset: off, before `train::resolve_defaults`).
+    /// state (`train.central_value`).
     pub fn central(&self) -> bool {
-        self.central_value.unwrap_or(false)
+        self.central_value
     }
 }
 
@@ -645,20 +633,9 @@ impl TrainConfig {
 /// penalty scale grows by e^0.125 (x 1.13) per evaluation, from 0.25 to 1 in 11 evaluations.
 pub const PPO_LAMBDA_LR: f32 = 0.25;
 
-/// `train.init_log_std` when unset, for SAC, TRPO and PPO from scratch: the actions are played
-/// with std `e^-1 = 0.37` in `[-1, 1]`.
+/// `train.init_log_std` without a preset: the actions are played with std `e^-1 = 0.37` in
+/// `[-1, 1]`.
 pub const INIT_LOG_STD: f32 = -1.0;
-
-/// `train.init_log_std` of `--algo ppo` with a start (pre-training or `--init`) when unset:
-/// std `e^-2 = 0.14` around the clone. With [`PPO_LINK_COST`], 5 seeds on the paper's scenario:
-/// no early drop, RL above its start in return in 5 of 5 seeds, every held-out bar of issue 10
-/// met (docs/RESULTS.md, "PPO at log-std -2 with a link cost: the default since 2026-12-24").
-pub const PPO_INIT_LOG_STD: f32 = -2.0;
-
-/// `train.ppo_link_cost` of `--algo ppo` when unset: a UAV 500 m from its nearest neighbour
-/// (the paper's `r_comm`) pays 0.2 per slot at the default margin 0.8 (docs/RESULTS.md, "PPO
-/// at log-std -2 with a link cost").
-pub const PPO_LINK_COST: f32 = 1.0;
 
 /// The bounds of PPO's Lagrangian penalty scale (`train.ppo_failed_target`), as multiples of
 /// `env.penalty`.
@@ -669,18 +646,8 @@ pub const PPO_LAMBDA_MAX: f32 = 16.0;
 /// are apart from the evaluation's (and from the training seeds, 10 000 000 on).
 pub const BC_SELECT_OFFSET: u64 = 2_000_000;
 
-/// `train.actor_lr` when the key is unset, for every algorithm but TD3 fine-tuning with a local
-/// critic.
+/// `train.actor_lr` without a preset.
 pub const ACTOR_LR: f64 = 1e-4;
-
-/// `train.actor_lr` of `--algo td3` with a start (pre-training or `--init`) and a local critic
-/// (`train.central_value = false`) when the key is unset: on the paper's scenario, 5 seeds x
-/// 128 iterations, the local critic's best RL evaluation is above its start in return and in
-/// ACS x fairness in 5 of 5 seeds at 3e-5 and in 4 of 5 at 1e-4. DDPG keeps 1e-4: at 3e-5 it
-/// was 4 of 5 in return as at 1e-4, with fewer final actors above the start (docs/RESULTS.md,
-/// "The actor's fine-tuning rate"); so does TD3's default, the centralised critic
-/// (docs/RESULTS.md, "The off-policy learners at the default budget").
-pub const FINE_TUNE_ACTOR_LR: f64 = 3e-5;
 
 /// `train.ppo_minibatches` when unset: one minibatch per this many slots of the rollout.
 pub const PPO_MINIBATCH_SLOTS: u32 = 4;
@@ -691,11 +658,6 @@ pub const CHECKPOINT_EVERY_SLOTS: u32 = 1024;
 /// `train --iterations` when not given is this many slots of play per env, in iterations: 384
 /// iterations of 16 slots, 24 of 256-slot episodes (3.1 M env-slots at 512 envs).
 pub const BUDGET_SLOTS: u32 = 6144;
-
-/// `train.anchor_weight` of `--algo sac` when the key is unset: SAC's own loss collapses from
-/// the pre-trained start on the paper's scenario (1 of 5 seeds above it) and anchored at 4 it
-/// improves in 5 of 5 (docs/RESULTS.md, "DDPG with TD3+BC").
-pub const SAC_ANCHOR_WEIGHT: f32 = 4.0;
 
 /// `train.link_margin` when the key is unset: `link_shaping`'s potential starts to fall at
 /// 0.8 `env.comm_range_m` (400 m of the paper's 500), about one slot of two UAVs flying apart
@@ -710,7 +672,7 @@ impl Default for TrainConfig {
         Self {
             gamma: 0.99,
             tau: 0.005,
-            actor_lr: None,
+            actor_lr: ACTOR_LR,
             critic_lr: 1e-3,
             grad_clip: 1.0,
             max_nan_rollbacks: None,
@@ -729,7 +691,7 @@ impl Default for TrainConfig {
             td3_target_noise: 0.2,
             td3_noise_clip: 0.5,
             sac_alpha: 0.01,
-            init_log_std: None,
+            init_log_std: INIT_LOG_STD,
             trpo_max_kl: 0.01,
             trpo_cg_iters: 10,
             trpo_damping: 0.1,
@@ -746,7 +708,7 @@ impl Default for TrainConfig {
             bc_select_by_eval: true,
             bc_select_seed: None,
             n_step: 1,
-            anchor_weight: None,
+            anchor_weight: 0.0,
             anchor_decay_iters: 0,
             best_by: BestBy::default(),
             best_max_failed: None,
@@ -769,7 +731,7 @@ impl Default for TrainConfig {
             ppo_lambda_lr: None,
             ppo_link_cost: None,
             obs_norm: false,
-            central_value: None,
+            central_value: false,
             td3bc_alpha: 1.0,
             reward_scaling: false,
             pretanh_penalty: 0.0,
@@ -795,7 +757,21 @@ pub struct Config {
 impl Config {
     /// Loads `path` (or the defaults when `None`), applies `--set` overrides, validates.
     pub fn load(path: Option<&Path>, sets: &[String]) -> Result<Self, ConfigError> {
-        let mut tree = match path {
+        Self::load_preset(path, None, sets)
+    }
+
+    /// [`Config::load`] with an algorithm's preset ([`PRESETS`]) between the built-in defaults
+    /// and `path`: the defaults, then the preset's values, then the file's, then `--set`'s.
+    pub fn load_preset(
+        path: Option<&Path>,
+        preset: Option<Preset>,
+        sets: &[String],
+    ) -> Result<Self, ConfigError> {
+        let mut tree = match preset {
+            Some(p) => p.tree()?,
+            None => toml::Table::new(),
+        };
+        let file = match path {
             Some(p) => {
                 let text = crate::bounded::read_to_string(p, crate::bounded::CONFIG_BYTES)
                     .map_err(|e| ConfigError::File {
@@ -807,10 +783,12 @@ impl Config {
                     reason: one_line(&e.to_string()),
                 })?;
                 check_tree(&toml::Value::Table(v.clone()), &defaults_tree(), "")?;
-                toml::Value::Table(v)
+                v
             }
-            None => toml::Value::Table(toml::Table::new()),
+            None => toml::Table::new(),
         };
+        merge(&mut tree, file);
+        let mut tree = toml::Value::Table(tree);
         for s in sets {
             apply_set(&mut tree, s)?;
         }
@@ -1125,7 +1103,7 @@ impl Config {
                 ));
             }
         }
-        if let Some(v) = t.init_log_std.filter(|v| !INIT_LOG_STD_RANGE.contains(v)) {
+        if let Some(v) = Some(t.init_log_std).filter(|v| !INIT_LOG_STD_RANGE.contains(v)) {
             return Err(key_err(
                 "train.init_log_std",
                 format!(
@@ -1329,7 +1307,6 @@ fn defaults_tree() -> toml::Value {
     let mut v =
         toml::Value::try_from(Config::default()).unwrap_or(toml::Value::Table(Default::default()));
     if let Some(t) = v.get_mut("train").and_then(toml::Value::as_table_mut) {
-        t.entry("anchor_weight").or_insert(toml::Value::Float(0.0));
         for k in ["eval_every", "checkpoint_every", "ppo_minibatches"] {
             t.entry(k).or_insert(toml::Value::Integer(16));
         }
@@ -1339,15 +1316,12 @@ fn defaults_tree() -> toml::Value {
             .or_insert(toml::Value::String("acs_fairness".into()));
         t.entry("best_max_failed")
             .or_insert(toml::Value::Float(0.75));
-        t.entry("actor_lr").or_insert(toml::Value::Float(ACTOR_LR));
         t.entry("max_nan_rollbacks")
             .or_insert(toml::Value::Integer(MAX_NAN_ROLLBACKS as i64));
         t.entry("offpolicy_rl_penalty_scale")
             .or_insert(toml::Value::Float(0.25));
         t.entry("link_shaping").or_insert(toml::Value::Float(0.0));
         t.entry("ppo_link_cost").or_insert(toml::Value::Float(0.0));
-        t.entry("init_log_std")
-            .or_insert(toml::Value::Float(INIT_LOG_STD as f64));
         t.entry("ppo_failed_target")
             .or_insert(toml::Value::Float(0.5));
         t.entry("ppo_lambda_lr")
@@ -1356,10 +1330,66 @@ fn defaults_tree() -> toml::Value {
             .or_insert(toml::Value::Integer(3_000_000));
         t.entry("link_margin")
             .or_insert(toml::Value::Float(LINK_MARGIN as f64));
-        t.entry("central_value")
-            .or_insert(toml::Value::Boolean(false));
     }
     v
+}
+
+/// The algorithms' presets (`configs/algo/<name>.toml`), embedded so an installed binary has
+/// them: each holds the values of the keys whose default is the algorithm's, `[train]` for a
+/// run with a start to fine-tune (pre-training or `--init`) and `[from_scratch.train]` the
+/// values a run without one takes instead (docs/TRAINING.md, "Presets").
+pub const PRESETS: [(&str, &str); 5] = [
+    ("ddpg", include_str!("../configs/algo/ddpg.toml")),
+    ("td3", include_str!("../configs/algo/td3.toml")),
+    ("sac", include_str!("../configs/algo/sac.toml")),
+    ("trpo", include_str!("../configs/algo/trpo.toml")),
+    ("ppo", include_str!("../configs/algo/ppo.toml")),
+];
+
+/// Which preset a config loads ([`Config::load_preset`]): the algorithm (`--algo`) and whether
+/// the run has a start (pre-training or `--init`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Preset<'a> {
+    pub algo: &'a str,
+    pub started: bool,
+}
+
+impl Preset<'_> {
+    /// The preset's values as a config tree: its `[train]`, with `[from_scratch.train]` over it
+    /// for a run without a start.
+    pub fn tree(self) -> Result<toml::Table, ConfigError> {
+        let path = format!("configs/algo/{}.toml", self.algo);
+        let err = |reason: String| ConfigError::File {
+            path: path.clone(),
+            reason,
+        };
+        let text = PRESETS
+            .iter()
+            .find(|(name, _)| *name == self.algo)
+            .map(|&(_, text)| text)
+            .ok_or_else(|| err("no such preset (ddpg, td3, sac, trpo, ppo)".into()))?;
+        let mut v: toml::Table =
+            toml::from_str(text).map_err(|e| err(one_line(&e.to_string())))?;
+        match v.remove("from_scratch") {
+            Some(toml::Value::Table(scratch)) if !self.started => merge(&mut v, scratch),
+            Some(toml::Value::Table(_)) | None => {}
+            Some(_) => return Err(err("`from_scratch` must be a table".into())),
+        }
+        check_tree(&toml::Value::Table(v.clone()), &defaults_tree(), "")?;
+        Ok(v)
+    }
+}
+
+/// Writes `from`'s values over `into`'s, table by table.
+fn merge(into: &mut toml::Table, from: toml::Table) {
+    for (k, v) in from {
+        match (into.get_mut(&k), v) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            (_, v) => {
+                into.insert(k, v);
+            }
+        }
+    }
 }
 
 /// Keys that were renamed, and what replaced them (a config that uses the old name is told so).
@@ -1495,14 +1525,14 @@ mod tests {
     #[test]
     fn the_anchor_weight_decays_linearly_to_zero() {
         let mut t = TrainConfig {
-            anchor_weight: Some(2.0),
+            anchor_weight: 2.0,
             ..TrainConfig::default()
         };
         assert_eq!([t.anchor_at(0), t.anchor_at(1000)], [2.0, 2.0]);
         t.anchor_decay_iters = 4;
         let w: Vec<f32> = (0..6).map(|i| t.anchor_at(i)).collect();
         assert_eq!(w, [2.0, 1.5, 1.0, 0.5, 0.0, 0.0]);
-        t.anchor_weight = None;
+        t.anchor_weight = 0.0;
         assert_eq!(t.anchor_at(0), 0.0);
     }
 

@@ -397,6 +397,19 @@ fn load(c: &ConfigArgs) -> Result<Config> {
     Ok(acp_gpu::api::load_config(c.config.as_deref(), &c.sets)?)
 }
 
+/// [`load`] with `algo`'s preset under the config file (`started`: pre-training or `--init`).
+fn load_train(c: &ConfigArgs, algo: &str, started: bool) -> Result<Config> {
+    if let Some(m) = c.max_memory {
+        acp_gpu::budget::set_limit(m);
+    }
+    Ok(acp_gpu::api::load_train_config(
+        c.config.as_deref(),
+        &c.sets,
+        algo,
+        started,
+    )?)
+}
+
 /// [`acp_gpu::api::resolve_backend`] (shared with the Python bindings).
 fn resolve_backend(b: Backend) -> Result<(&'static str, Option<GpuContext>)> {
     Ok(acp_gpu::api::resolve_backend(b)?)
@@ -530,8 +543,9 @@ fn nn_dump(d: DumpCmd) -> Result<()> {
 
 fn train(t: TrainCmd) -> Result<()> {
     let verbose = t.verbose;
+    let started = api::parse_pretrain(&t.pretrain)? || t.init.is_some();
     let args = api::TrainArgs {
-        cfg: load(&t.cfg)?,
+        cfg: load_train(&t.cfg, &t.algo, started)?,
         backend: t.cfg.backend,
         envs: t.envs,
         algo: t.algo,
@@ -790,7 +804,8 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => bench(
             api::BenchOptions {
-                cfg: load(&cfg)?,
+                // `bench train` runs without pre-training.
+                cfg: load_train(&cfg, &algo, false)?,
                 backend: cfg.backend,
                 what,
                 envs,

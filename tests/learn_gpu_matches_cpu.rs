@@ -27,7 +27,7 @@ fn cfg(algo: Algo, central: bool) -> Config {
     t.ppo_minibatches = Some(4);
     t.batch_slots = 16;
     t.updates_per_iter = if algo == Algo::Td3 { 2 } else { 1 };
-    t.central_value = Some(central);
+    t.central_value = central;
     t.warmup_slots = 0;
     t.actor_delay_iters = 0;
     c
@@ -440,7 +440,7 @@ fn fused_ddpg_td3_and_sac_updates_match_the_cpu_in_one_readback() {
         }
         let anchored = case.ends_with("anchor");
         if anchored {
-            cfg.train.anchor_weight = Some(4.0);
+            cfg.train.anchor_weight = 4.0;
             l0.anchor = Some(l0.actor.p.iter().map(|v| 0.9 * v).collect());
         }
         cfg.train.actor_delay_iters = delay;
@@ -696,7 +696,7 @@ fn fused_ppo_update_matches_the_cpu_in_one_readback_per_minibatch_step() {
             cfg.train.ppo_value_warmup_iters = 1;
         }
         if case == "anchor" {
-            cfg.train.anchor_weight = Some(0.5);
+            cfg.train.anchor_weight = 0.5;
             l0.anchor = Some(l0.actor.p.iter().map(|v| 0.9 * v).collect());
         }
         if case == "obs_norm" {

@@ -908,8 +908,9 @@ fn four_iterations(
 
 #[test]
 fn sac_anchors_to_its_start_by_default_and_the_key_overrides_it() {
-    // `train.anchor_weight` unset: 4 for SAC with a start to anchor to, 0 otherwise; the weight
-    // used is written to OUT/config.toml (what a resume is checked against).
+    // `train.anchor_weight`: 4 for SAC with a start to anchor to, 0 otherwise (the preset,
+    // configs/algo/sac.toml); the weight used is written to OUT/config.toml (what a resume is
+    // checked against).
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
         let (train, stderr, out) = four_iterations(name, algo, sets, extra);
         let w = train["anchor_weight"].as_float().unwrap();
@@ -921,7 +922,7 @@ fn sac_anchors_to_its_start_by_default_and_the_key_overrides_it() {
         (w, anchor, stderr)
     };
     let (w, anchor, _) = run("sac-anchor-default", "sac", &[], &[]);
-    assert_eq!(w, acp_gpu::config::SAC_ANCHOR_WEIGHT as f64);
+    assert_eq!(w, 4.0);
     assert!(anchor > 0.0, "SAC's default logs no anchor loss");
     let (w, anchor, _) = run("sac-anchor-off", "sac", &["train.anchor_weight=0"], &[]);
     assert_eq!((w, anchor), (0.0, 0.0));
@@ -951,33 +952,37 @@ fn tensors_at_4(out: &std::path::Path, prefixes: &[&str]) -> acp_gpu::nn::checkp
 }
 
 #[test]
-fn td3_fine_tunes_its_local_critic_at_the_lower_actor_rate_and_the_key_overrides_it() {
-    // `train.actor_lr` unset: 3e-5 for TD3 with a start to fine-tune and a local critic
-    // (`train.central_value=false`), 1e-4 otherwise (TD3's default, the centralised critic,
-    // included); the rate used is written to OUT/config.toml, and the actor trains at it: a
-    // run with the key unset is the run that sets the resolved rate, and another rate moves
-    // the actor elsewhere.
+fn td3_fine_tunes_its_local_critic_at_the_recipes_actor_rate_and_the_key_overrides_it() {
+    // `train.actor_lr`: 1e-4 for every algorithm's preset (TD3's with its centralised critic
+    // included); TD3's local critic fine-tunes at 3e-5 with the recipe
+    // configs/recipes/td3-local-critic.toml (here as --set, the FAST runs' --config is
+    // ci-small's). The rate used is written to OUT/config.toml, and the actor trains at it:
+    // another rate moves the actor elsewhere.
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
         let (train, _, out) = four_iterations(name, algo, sets, extra);
         let lr = train["actor_lr"].as_float().unwrap();
         (lr, tensors_at_4(&out, &["actor."]))
     };
-    let fine = acp_gpu::config::FINE_TUNE_ACTOR_LR;
-    let plain = acp_gpu::config::ACTOR_LR;
+    let text = std::fs::read_to_string("configs/recipes/td3-local-critic.toml").unwrap();
+    let recipe: toml::Table = toml::from_str(&text).unwrap();
+    let recipe: Vec<String> = recipe["train"]
+        .as_table()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| format!("train.{k}={v}"))
+        .collect();
+    let recipe: Vec<&str> = recipe.iter().map(String::as_str).collect();
+    let (fine, plain) = (3e-5, 1e-4);
+    let (lr, local_fine) = run("td3-alr-recipe", "td3", &recipe, &[]);
+    assert_eq!(lr, fine);
     let local = "train.central_value=false";
-    let (lr, unset) = run("td3-alr-local", "td3", &[local], &[]);
-    assert_eq!(lr, fine);
-    let set = format!("train.actor_lr={fine:e}");
-    let (lr, same) = run("td3-alr-set", "td3", &[local, &set], &[]);
-    assert_eq!(lr, fine);
-    assert!(
-        unset == same,
-        "the local critic's default is not the run at {fine:e}"
-    );
+    let (lr, local_plain) = run("td3-alr-local", "td3", &[local], &[]);
+    assert_eq!(lr, plain, "the local critic alone keeps the preset's rate");
+    assert!(local_fine != local_plain, "the actor's rate changes nothing");
     let set = format!("train.actor_lr={plain:e}");
-    let (lr, other) = run("td3-alr-plain", "td3", &[local, &set], &[]);
+    let (lr, same) = run("td3-alr-set", "td3", &[local, &set], &[]);
     assert_eq!(lr, plain);
-    assert!(unset != other, "the actor's rate changes nothing");
+    assert!(local_plain == same, "the preset's rate is not the run at {plain:e}");
     // TD3's default (the centralised critic) and a start-less run: the plain rate.
     let (lr, _) = run("td3-alr-default", "td3", &[], &[]);
     assert_eq!(lr, plain, "td3's default");
@@ -991,8 +996,8 @@ fn td3_fine_tunes_its_local_critic_at_the_lower_actor_rate_and_the_key_overrides
 
 #[test]
 fn ddpg_and_td3_fine_tune_with_central_critics_by_default_and_the_key_overrides_it() {
-    // `train.central_value` unset: on for DDPG and TD3 with a start to fine-tune, off
-    // otherwise; the value used is written to OUT/config.toml, and the critics learn with it:
+    // `train.central_value`: on for DDPG and TD3 with a start to fine-tune, off otherwise (their
+    // presets, configs/algo/); the value used is written to OUT/config.toml, and the critics learn with it:
     // the default run is the run that sets it, and the local critic moves elsewhere.
     let run = |name: &str, algo: &str, sets: &[&str], extra: &[&str]| {
         let (train, _, out) = four_iterations(name, algo, sets, extra);
@@ -1012,8 +1017,7 @@ fn ddpg_and_td3_fine_tune_with_central_critics_by_default_and_the_key_overrides_
             default == same,
             "{algo}: the default is not the central critic"
         );
-        // TD3's local critic also takes the lower rate: keep the rate to compare the critics.
-        let off = ["train.central_value=false", "train.actor_lr=1e-4"];
+        let off = ["train.central_value=false"];
         let (central, local) = run(&format!("{algo}-cv-off"), algo, &off, &[]);
         assert!(!central, "{algo}");
         assert!(
@@ -1920,8 +1924,8 @@ fn the_lagrangian_penalty_follows_the_failed_evaluations_and_resumes_exactly() {
 
 /// `train.ppo_link_cost` charges PPO's learner for UAVs near the end of their links and changes
 /// nothing before the RL phase: the same pre-training, clone and start, the same first rollout
-/// (the logged reward is eq. 8's), another first update; 0 turns it off, and unset it is PPO's
-/// default (`config::PPO_LINK_COST`, written to the config).
+/// (the logged reward is eq. 8's), another first update; 0 turns it off, and PPO's preset
+/// (configs/algo/ppo.toml) sets 1, written to the config.
 #[test]
 fn the_link_cost_reaches_the_ppo_update_and_leaves_the_start_alone() {
     // The small scenario's UAVs stay well within 500 m: the ramp starts at 25 m in the third.
@@ -1941,7 +1945,7 @@ fn the_link_cost_reaches_the_ppo_update_and_leaves_the_start_alone() {
         dflt.contains("ppo_link_cost = 1") && !dflt.contains("link_margin"),
         "{dflt}"
     );
-    // PPO's start is fine-tuned at log-std -2 (`config::PPO_INIT_LOG_STD`), the others at -1.
+    // PPO's start is fine-tuned at log-std -2 (configs/algo/ppo.toml), the others at -1.
     assert!(dflt.contains("init_log_std = -2") && off.contains("init_log_std = -2"));
     assert!(on.contains("ppo_link_cost = 1") && on.contains("link_margin = 0.05"));
     assert!(before_rl(a).len() > 2, "{a:?}");

@@ -4,12 +4,13 @@
 //! random actions waste slots at the border.) And every algorithm's RL phase improves on a weak
 //! pre-trained start there (a clone stopped after two epochs).
 
-use acp_gpu::config::Config;
+use acp_gpu::config::{Config, Preset};
 use acp_gpu::nn::Arch;
 use acp_gpu::report::mean_metrics;
 use acp_gpu::train::{train, Algo, TrainBackend, TrainOptions};
 
-fn tiny() -> Config {
+/// The trivial scenario with `algo`'s preset (`started`: a run with pre-training).
+fn tiny(algo: Algo, started: bool) -> Config {
     let sets: Vec<String> = [
         "env.cells=4",
         "env.num_pois=4",
@@ -21,7 +22,11 @@ fn tiny() -> Config {
     .iter()
     .map(|s| s.to_string())
     .collect();
-    Config::load(None, &sets).unwrap()
+    let preset = Preset {
+        algo: algo.name(),
+        started,
+    };
+    Config::load_preset(None, Some(preset), &sets).unwrap()
 }
 
 /// Trains `algo` from scratch on the trivial scenario and checks it clearly beats random actions.
@@ -30,7 +35,7 @@ fn learns_the_trivial_scenario_from_scratch(algo: Algo) {
         std::env::temp_dir().join(format!("acp-learn-{}-{}", algo.name(), std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let s = train(&TrainOptions {
-        cfg: tiny(),
+        cfg: tiny(algo, false),
         envs: 32,
         algo,
         arch: Arch::Transformer,
@@ -82,7 +87,7 @@ fn dagger_rounds_fix_the_clone_where_plain_cloning_drifts() {
     // is the pre-trained clone. Measured: plain cloning ACS 0.50 (it drifts to the border, where
     // the expert never goes), two DAgger rounds 0.88 (the expert, acs-first: 0.91).
     let run = |rounds: u32| {
-        let mut cfg = tiny();
+        let mut cfg = tiny(Algo::Ddpg, true);
         cfg.train.eval_every = Some(1);
         cfg.train.bc_dagger_rounds = rounds;
         let out = std::env::temp_dir().join(format!("acp-dagger-{}-{rounds}", std::process::id()));
@@ -197,7 +202,11 @@ fn every_algorithm_improves_on_a_weak_pretrained_start() {
         .map(|s| s.to_string())
         .collect();
         all.extend(sets.iter().map(|s| s.to_string()));
-        let cfg = Config::load(None, &all).unwrap();
+        let preset = Preset {
+            algo: algo.name(),
+            started: true,
+        };
+        let cfg = Config::load_preset(None, Some(preset), &all).unwrap();
         let out = std::env::temp_dir().join(format!(
             "acp-improve-{}-{run}-{}",
             algo.name(),

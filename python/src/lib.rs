@@ -699,7 +699,9 @@ fn train<'py>(
     init: Option<PathBuf>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let sets = sets_from(overrides)?;
-    let cfg: Config = api::load_config(config.as_deref(), &sets).map_err(value_err)?;
+    let started = pretrain || init.is_some();
+    let cfg: Config = api::load_train_config(config.as_deref(), &sets, algo, started)
+        .map_err(value_err)?;
     let envs = usize::try_from(envs)
         .map_err(|_| value_err(format!("envs {envs}: must be in 1..={}", api::MAX_ENVS)))?;
     let iterations = iterations

@@ -66,16 +66,21 @@ pub fn train_backend(b: Backend, arch: Arch) -> Result<TrainBackend, ApiError> {
     })
 }
 
+/// `--pretrain on | off`.
+pub fn parse_pretrain(s: &str) -> Result<bool, ApiError> {
+    match s {
+        "on" => Ok(true),
+        "off" => Ok(false),
+        other => Err(ApiError::Pretrain(other.to_string())),
+    }
+}
+
 /// Checks the arguments, then trains. An interrupted run (Ctrl-C, SIGTERM with the handlers of
 /// [`crate::signal`] installed) is `ApiError::Train(TrainError::Interrupted)`.
 pub fn train(a: TrainArgs) -> Result<TrainReport, ApiError> {
     let algo = Algo::parse(&a.algo).ok_or_else(|| ApiError::Algo(a.algo.clone()))?;
     let arch: Arch = a.arch.parse().map_err(|e| ApiError::Arch(format!("{e}")))?;
-    let pretrain = match a.pretrain.as_str() {
-        "on" => true,
-        "off" => false,
-        other => return Err(ApiError::Pretrain(other.to_string())),
-    };
+    let pretrain = parse_pretrain(&a.pretrain)?;
     let iterations = a
         .iterations
         .unwrap_or_else(|| crate::train::default_iterations(&a.cfg));

@@ -386,12 +386,22 @@ impl Sweep {
                     name.push_str("__");
                     name.push_str(&sanitize(&format!("{k}={v}")));
                 }
-                let config =
-                    Config::load(base.as_deref(), &sets).map_err(|err| SweepError::Config {
+                // A learned method's config holds its algorithm's preset (the run's
+                // config.toml that `train --config` reads then carries the preset's values).
+                let preset = match kind {
+                    MethodKind::Learned { algo, pretrain, .. } => Some(crate::config::Preset {
+                        algo,
+                        started: pretrain == "on",
+                    }),
+                    _ => None,
+                };
+                let config = Config::load_preset(base.as_deref(), preset, &sets).map_err(|err| {
+                    SweepError::Config {
                         path: path.display().to_string(),
                         run: name.clone(),
                         err,
-                    })?;
+                    }
+                })?;
                 if let Some(a) = actor.as_mut() {
                     a.bind(config.env.num_uavs as usize, config.env.num_pois as usize)
                         .map_err(|e| ferr(format!("checkpoint `{m}` cannot run `{name}`: {e}")))?;

@@ -911,7 +911,7 @@ pub(crate) mod tests {
         let g = obs.globalized();
         assert_eq!((masked(&g.poi_mask), masked(&g.nbr_mask)), (0, 0));
         let t = crate::config::TrainConfig {
-            central_value: Some(true),
+            central_value: true,
             ..cfg.train.clone()
         };
         let act: Vec<f32> = (0..4 * 3 * 2).map(|i| (i as f32 / 12.0) - 1.0).collect();
@@ -979,7 +979,7 @@ pub(crate) mod tests {
     fn anchor_term_is_zero_at_the_anchor_and_pulls_the_actor_back() {
         let (cfg, obs) = small();
         let t = &crate::config::TrainConfig {
-            actor_lr: Some(1e-3),
+            actor_lr: 1e-3,
             ..cfg.train.clone()
         };
         let mut rng = SplitMix64::new(7);

@@ -165,47 +165,19 @@ pub fn learner_config(cfg: &Config, algo: Algo, stage: Stage) -> Config {
     c
 }
 
-/// `cfg` with the keys whose default depends on the algorithm filled in, when unset:
-/// `train.anchor_weight` is [`crate::config::SAC_ANCHOR_WEIGHT`] for SAC with a start to anchor
-/// to (pre-training or `--init`) and 0 otherwise; `train.central_value` is on for DDPG and
-/// TD3 with a start to fine-tune and off otherwise; `train.actor_lr` is
-/// [`crate::config::FINE_TUNE_ACTOR_LR`] for TD3 with a start to fine-tune and a local critic
-/// (`train.central_value=false`) and [`crate::config::ACTOR_LR`] otherwise (so `central_value`
-/// is resolved first); `train.bc_select_seed` is `train.eval_seed +`
-/// [`crate::config::BC_SELECT_OFFSET`]; `train.eval_every`, `train.checkpoint_every` and
-/// `train.ppo_minibatches` are their slot intervals in iterations of `train.rollout_slots`.
-/// `train` runs on the result, so OUT/config.toml and the checkpoints' config hash hold the
-/// values used.
-pub fn resolve_defaults(cfg: &Config, algo: Algo, started: bool) -> Config {
+/// `cfg` with the keys whose default follows other keys filled in, when unset:
+/// `train.bc_select_seed` is `train.eval_seed +` [`crate::config::BC_SELECT_OFFSET`];
+/// `train.eval_every`, `train.checkpoint_every` and `train.ppo_minibatches` are their slot
+/// intervals in iterations of `train.rollout_slots`. `train` runs on the result, so
+/// OUT/config.toml and the checkpoints' config hash hold the values used. (The keys whose
+/// default is the algorithm's come from its preset, `config::PRESETS`, when the config is
+/// loaded.)
+pub fn resolve_defaults(cfg: &Config) -> Config {
     use crate::config::BC_SELECT_OFFSET;
-    let a = algo.imp();
     let mut c = cfg.clone();
     let t = &mut c.train;
-    if t.anchor_weight.is_none() {
-        t.anchor_weight = Some(a.default_anchor_weight(started));
-    }
-    if t.central_value.is_none() {
-        // Measured on the paper's scenario (docs/RESULTS.md, "Centralised Q critics" and "The
-        // off-policy learners at the default budget"): DDPG's and TD3's fine-tunings beat their
-        // clones more reliably with the global view; SAC's counts move within the noise, so it
-        // keeps the paper's local critic.
-        t.central_value = Some(a.default_central_value(started));
-    }
-    if t.actor_lr.is_none() {
-        // The slower rate is the local TD3 critic's measured recipe; the centralised one
-        // carries DDPG's rate.
-        t.actor_lr = Some(a.default_actor_lr(started, t.central()));
-    }
     if t.bc_select_seed.is_none() {
         t.bc_select_seed = Some(t.eval_seed.saturating_add(BC_SELECT_OFFSET));
-    }
-    if t.init_log_std.is_none() {
-        // PPO fine-tunes its clone with a narrower std: no early drop with the link cost
-        // (docs/RESULTS.md, "PPO at log-std -2 with a link cost").
-        t.init_log_std = Some(a.default_init_log_std(started));
-    }
-    if t.ppo_link_cost.is_none() {
-        t.ppo_link_cost = a.default_link_cost();
     }
     // The intervals, in iterations of the rollout.
     t.eval_every = Some(t.eval_interval());
@@ -419,7 +391,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
 /// can fail comes before OUT is created or changed.
 fn setup(o: &TrainOptions) -> Result<(Run, Rollouts), TrainError> {
     let o = TrainOptions {
-        cfg: resolve_defaults(&o.cfg, o.algo, o.pretrain || o.init.is_some()),
+        cfg: resolve_defaults(&o.cfg),
         ..o.clone()
     };
     let cfg = &o.cfg;
@@ -1450,17 +1422,17 @@ mod tests {
     use super::*;
 
     /// The budget and the intervals follow `train.rollout_slots`: 384 iterations of 16 slots,
-    /// evaluated every 16, a checkpoint every 64, PPO's 4 minibatches, for every algorithm; of
-    /// the 256-slot episode, 24 iterations evaluated after each, a checkpoint every 4, 64
-    /// minibatches (the same slots of play and minibatch size). A set key is kept.
+    /// evaluated every 16, a checkpoint every 64, PPO's 4 minibatches; of the 256-slot episode,
+    /// 24 iterations evaluated after each, a checkpoint every 4, 64 minibatches (the same slots
+    /// of play and minibatch size). A set key is kept.
     #[test]
     fn the_budget_and_intervals_follow_the_rollout() {
         let load = |sets: &[&str]| {
             let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
             Config::load(Some(Path::new("configs/paper.toml")), &sets).unwrap()
         };
-        let got = |c: &Config, a: Algo| {
-            let t = resolve_defaults(c, a, true).train;
+        let got = |c: &Config| {
+            let t = resolve_defaults(c).train;
             (
                 t.rollout_slots,
                 t.eval_every,
@@ -1470,45 +1442,131 @@ mod tests {
             )
         };
         let s = Some;
-        for a in [Algo::Ppo, Algo::Ddpg, Algo::Td3, Algo::Sac, Algo::Trpo] {
-            assert_eq!(got(&load(&[]), a), (16, s(16), s(64), s(4), 384), "{a:?}");
-        }
+        assert_eq!(got(&load(&[])), (16, s(16), s(64), s(4), 384));
         let whole = load(&["train.rollout_slots=256"]);
-        assert_eq!(got(&whole, Algo::Ppo), (256, s(1), s(4), s(64), 24));
+        assert_eq!(got(&whole), (256, s(1), s(4), s(64), 24));
         let set = load(&["train.rollout_slots=256", "train.eval_every=3"]);
-        assert_eq!(got(&set, Algo::Ppo), (256, s(3), s(4), s(64), 24));
+        assert_eq!(got(&set), (256, s(3), s(4), s(64), 24));
         // Resolving twice changes nothing.
-        let once = resolve_defaults(&whole, Algo::Ppo, true);
-        assert_eq!(resolve_defaults(&once, Algo::Ppo, true), once);
+        let once = resolve_defaults(&whole);
+        assert_eq!(resolve_defaults(&once), once);
     }
 
-    /// PPO fine-tunes its start at log-std -2 with the link cost; from scratch it keeps -1; the
-    /// other algorithms keep -1 and do not get the cost; a set key is kept.
+    /// The five keys whose default was the algorithm's, as the resolution rules that the
+    /// presets replaced gave them (`train.actor_lr`, `central_value`, `anchor_weight`,
+    /// `init_log_std`, `ppo_link_cost`), for a run with a start or without and a
+    /// `train.central_value` set or not: the reference the presets are checked against.
+    fn replaced_rules(
+        a: Algo,
+        started: bool,
+        central_set: Option<bool>,
+    ) -> (f64, bool, f32, f32, Option<f32>) {
+        let central = central_set.unwrap_or(matches!(a, Algo::Ddpg | Algo::Td3) && started);
+        (
+            if a == Algo::Td3 && started && !central {
+                3e-5
+            } else {
+                1e-4
+            },
+            central,
+            if a == Algo::Sac && started { 4.0 } else { 0.0 },
+            if a == Algo::Ppo && started { -2.0 } else { -1.0 },
+            (a == Algo::Ppo).then_some(1.0),
+        )
+    }
+
+    fn preset_keys(t: &crate::config::TrainConfig) -> (f64, bool, f32, f32, Option<f32>) {
+        (
+            t.actor_lr,
+            t.central_value,
+            t.anchor_weight,
+            t.init_log_std,
+            t.ppo_link_cost,
+        )
+    }
+
+    /// Every algorithm's preset (with a start and without) gives the values the resolution
+    /// rules gave and changes no other key; a `--config` file and `--set` override it; TD3's
+    /// local critic at its slower rate is the recipe configs/recipes/td3-local-critic.toml.
     #[test]
-    fn ppo_resolves_its_exploration_std_and_link_cost() {
-        use crate::config::{INIT_LOG_STD, PPO_INIT_LOG_STD, PPO_LINK_COST};
-        let load = |sets: &[&str]| {
+    fn the_presets_give_what_the_resolution_rules_gave() {
+        use crate::config::{Preset, TrainConfig};
+        let load = |algo: Algo, started: bool, path: Option<&str>, sets: &[&str]| {
             let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-            Config::load(Some(Path::new("configs/paper.toml")), &sets).unwrap()
+            let preset = Preset {
+                algo: algo.name(),
+                started,
+            };
+            Config::load_preset(path.map(Path::new), Some(preset), &sets)
+                .unwrap()
+                .train
         };
-        let got = |c: &Config, a: Algo, started: bool| {
-            let t = resolve_defaults(c, a, started).train;
-            (t.init_log_std, t.ppo_link_cost)
-        };
-        let c = load(&[]);
-        let s = Some;
-        assert_eq!(
-            got(&c, Algo::Ppo, true),
-            (s(PPO_INIT_LOG_STD), s(PPO_LINK_COST))
-        );
-        assert_eq!(
-            got(&c, Algo::Ppo, false),
-            (s(INIT_LOG_STD), s(PPO_LINK_COST))
-        );
-        for a in [Algo::Ddpg, Algo::Td3, Algo::Sac, Algo::Trpo] {
-            assert_eq!(got(&c, a, true), (s(INIT_LOG_STD), None), "{a:?}");
+        let d = TrainConfig::default();
+        for a in Algo::ALL {
+            for started in [true, false] {
+                let t = load(a, started, None, &[]);
+                let want = replaced_rules(a, started, None);
+                assert_eq!(preset_keys(&t), want, "{a:?} started {started}");
+                let rest = TrainConfig {
+                    actor_lr: d.actor_lr,
+                    central_value: d.central_value,
+                    anchor_weight: d.anchor_weight,
+                    init_log_std: d.init_log_std,
+                    ppo_link_cost: d.ppo_link_cost,
+                    ..t
+                };
+                assert_eq!(rest, d, "{a:?} started {started}: a key outside the five");
+                let paper = load(a, started, Some("configs/paper.toml"), &[]);
+                assert_eq!(preset_keys(&paper), want, "{a:?} over configs/paper.toml");
+            }
         }
-        let set = load(&["train.init_log_std=-1.5", "train.ppo_link_cost=0"]);
-        assert_eq!(got(&set, Algo::Ppo, true), (s(-1.5), s(0.0)));
+        let local = Some("configs/recipes/td3-local-critic.toml");
+        assert_eq!(
+            preset_keys(&load(Algo::Td3, true, local, &[])),
+            replaced_rules(Algo::Td3, true, Some(false))
+        );
+        // The paper's DDPG recipe is the paper's config with the README's four `--set`s.
+        let paper_sets = [
+            "train.bc_dagger_rounds=0",
+            "train.td3bc_alpha=0",
+            "train.offpolicy_penalty_scale=1",
+            "train.central_value=false",
+        ];
+        assert_eq!(
+            load(Algo::Ddpg, true, Some("configs/recipes/paper-ddpg.toml"), &[]),
+            load(Algo::Ddpg, true, Some("configs/paper.toml"), &paper_sets)
+        );
+        let t = load(Algo::Td3, true, local, &["train.actor_lr=2e-4"]);
+        assert_eq!((t.actor_lr, t.central_value), (2e-4, false));
+        let t = load(
+            Algo::Ppo,
+            true,
+            None,
+            &["train.init_log_std=-1.5", "train.ppo_link_cost=0"],
+        );
+        assert_eq!((t.init_log_std, t.ppo_link_cost), (-1.5, Some(0.0)));
+    }
+
+    /// Each algorithm has a preset, each file of configs/algo/ is one, and the binary embeds
+    /// each as the file is.
+    #[test]
+    fn the_embedded_presets_are_the_files() {
+        use crate::config::PRESETS;
+        let mut names: Vec<&str> = PRESETS.iter().map(|p| p.0).collect();
+        names.sort();
+        let mut algos: Vec<&str> = Algo::ALL.iter().map(|a| a.name()).collect();
+        algos.sort();
+        assert_eq!(names, algos);
+        let mut files = Vec::new();
+        for e in std::fs::read_dir("configs/algo").unwrap() {
+            let p = e.unwrap().path();
+            let name = p.file_stem().unwrap().to_str().unwrap().to_string();
+            let text = std::fs::read_to_string(&p).unwrap();
+            let embedded = PRESETS.iter().find(|x| x.0 == name);
+            assert_eq!(embedded.map(|x| x.1), Some(text.as_str()), "{}", p.display());
+            files.push(name);
+        }
+        files.sort();
+        assert_eq!(files, algos);
     }
 }

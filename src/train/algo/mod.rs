@@ -15,7 +15,7 @@ use super::batch::Batch;
 use super::replay::Replay;
 use super::rng::SplitMix64;
 use super::{Losses, Stage, UpdateError};
-use crate::config::{TrainConfig, ACTOR_LR, INIT_LOG_STD};
+use crate::config::TrainConfig;
 use crate::env::Params;
 use crate::gpu::GpuContext;
 
@@ -87,8 +87,8 @@ pub enum Critics {
     TwinQ,
 }
 
-/// One algorithm as the trainer sees it: what its learner holds, the defaults and the penalty
-/// scale it learns with, its device passes and its update of one iteration.
+/// One algorithm as the trainer sees it: what its learner holds, the penalty scale it learns
+/// with (its defaults are its preset, `configs/algo/<name>.toml`), its device passes and its update of one iteration.
 pub trait Algorithm: Sync {
     /// Its name (`--algo`, checkpoints, logs).
     fn name(&self) -> &'static str;
@@ -107,27 +107,6 @@ pub trait Algorithm: Sync {
     /// Its learner's penalty scale adapts (PPO's Lagrangian, `train.ppo_failed_target`).
     fn adapts_penalty(&self, _t: &TrainConfig) -> bool {
         false
-    }
-    /// `train.anchor_weight` when unset; `started`: a start to anchor to (pre-training or
-    /// `--init`).
-    fn default_anchor_weight(&self, _started: bool) -> f32 {
-        0.0
-    }
-    /// `train.central_value` when unset.
-    fn default_central_value(&self, _started: bool) -> bool {
-        false
-    }
-    /// `train.actor_lr` when unset (`central`: the resolved `train.central_value`).
-    fn default_actor_lr(&self, _started: bool, _central: bool) -> f64 {
-        ACTOR_LR
-    }
-    /// `train.init_log_std` when unset.
-    fn default_init_log_std(&self, _started: bool) -> f32 {
-        INIT_LOG_STD
-    }
-    /// `train.ppo_link_cost` when unset (`None`: stays unset).
-    fn default_link_cost(&self) -> Option<f32> {
-        None
     }
     /// Agents in one gradient update of `envs` envs of `n` UAVs.
     fn agents_per_update(&self, t: &TrainConfig, envs: usize, n: usize) -> usize {
@@ -191,7 +170,7 @@ pub fn update(
     let decayed;
     let t = if c.t.anchor_decay_iters > 0 {
         decayed = TrainConfig {
-            anchor_weight: Some(c.t.anchor_at(c.iter)),
+            anchor_weight: c.t.anchor_at(c.iter),
             anchor_decay_iters: 0,
             ..c.t.clone()
         };

@@ -11,7 +11,6 @@
 //! `nn_loss.wgsl` kernels, and the CPU path uses them too.
 
 use crate::config::TrainConfig;
-use crate::config::ACTOR_LR;
 use crate::gpu::GpuContext;
 use crate::nn::NnError;
 use crate::train::agent::{bad_grad_tensor, FusedPasses, Learner};
@@ -501,18 +500,6 @@ pub trait OffPolicy: Sync {
     const TWIN: bool;
     /// A Gaussian policy (SAC), else a deterministic actor.
     const STOCHASTIC: bool;
-    /// [`Algorithm::default_anchor_weight`].
-    fn default_anchor_weight(&self, _started: bool) -> f32 {
-        0.0
-    }
-    /// [`Algorithm::default_central_value`].
-    fn default_central_value(&self, _started: bool) -> bool {
-        false
-    }
-    /// [`Algorithm::default_actor_lr`].
-    fn default_actor_lr(&self, _started: bool, _central: bool) -> f64 {
-        ACTOR_LR
-    }
     /// One minibatch update of the sampled batch (its last argument `train_actor = false`: the
     /// critics only).
     const STEP: StepFn;
@@ -534,15 +521,6 @@ impl<T: OffPolicy> Algorithm for T {
     }
     fn penalty_scale(&self, t: &TrainConfig, stage: Stage) -> f32 {
         penalty_scale(t, stage)
-    }
-    fn default_anchor_weight(&self, started: bool) -> f32 {
-        OffPolicy::default_anchor_weight(self, started)
-    }
-    fn default_central_value(&self, started: bool) -> bool {
-        OffPolicy::default_central_value(self, started)
-    }
-    fn default_actor_lr(&self, started: bool, central: bool) -> f64 {
-        OffPolicy::default_actor_lr(self, started, central)
     }
     fn use_device(&self, l: &mut Learner, ctx: &GpuContext, nbr_critic: bool) {
         use_device(l, ctx, nbr_critic)

@@ -27,12 +27,6 @@ impl OffPolicy for Ddpg {
     const NAME: &'static str = "ddpg";
     const TWIN: bool = false;
     const STOCHASTIC: bool = false;
-    // Measured on the paper's scenario (docs/RESULTS.md, "Centralised Q critics" and "The
-    // off-policy learners at the default budget"): DDPG's and TD3's fine-tunings beat their
-    // clones more reliably with the global view.
-    fn default_central_value(&self, started: bool) -> bool {
-        started
-    }
     const STEP: StepFn = |l, b, t, _, train_actor| update(l, b, t, train_actor);
 }
 

@@ -361,18 +361,6 @@ impl Algorithm for Ppo {
     fn adapts_penalty(&self, t: &TrainConfig) -> bool {
         t.ppo_lagrangian().is_some()
     }
-    // PPO fine-tunes its clone with a narrower std: no early drop with the link cost
-    // (docs/RESULTS.md, "PPO at log-std -2 with a link cost").
-    fn default_init_log_std(&self, started: bool) -> f32 {
-        if started {
-            crate::config::PPO_INIT_LOG_STD
-        } else {
-            crate::config::INIT_LOG_STD
-        }
-    }
-    fn default_link_cost(&self) -> Option<f32> {
-        Some(crate::config::PPO_LINK_COST)
-    }
     fn agents_per_update(&self, t: &TrainConfig, envs: usize, n: usize) -> usize {
         (envs * t.rollout_slots as usize).div_ceil(t.minibatches() as usize) * n
     }

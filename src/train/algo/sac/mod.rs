@@ -152,13 +152,6 @@ impl OffPolicy for Sac {
     const NAME: &'static str = "sac";
     const TWIN: bool = true;
     const STOCHASTIC: bool = true;
-    fn default_anchor_weight(&self, started: bool) -> f32 {
-        if started {
-            crate::config::SAC_ANCHOR_WEIGHT
-        } else {
-            0.0
-        }
-    }
     const STEP: StepFn = update;
 }
 

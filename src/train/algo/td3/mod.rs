@@ -21,18 +21,6 @@ impl OffPolicy for Td3 {
     const NAME: &'static str = "td3";
     const TWIN: bool = true;
     const STOCHASTIC: bool = false;
-    fn default_central_value(&self, started: bool) -> bool {
-        started
-    }
-    // The slower rate is the local TD3 critic's measured recipe; the centralised one carries
-    // DDPG's rate.
-    fn default_actor_lr(&self, started: bool, central: bool) -> f64 {
-        if started && !central {
-            crate::config::FINE_TUNE_ACTOR_LR
-        } else {
-            crate::config::ACTOR_LR
-        }
-    }
     const STEP: StepFn = update;
 }
 
