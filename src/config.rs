@@ -1103,7 +1103,8 @@ impl Config {
                 ));
             }
         }
-        if let Some(v) = Some(t.init_log_std).filter(|v| !INIT_LOG_STD_RANGE.contains(v)) {
+        if !INIT_LOG_STD_RANGE.contains(&t.init_log_std) {
+            let v = t.init_log_std;
             return Err(key_err(
                 "train.init_log_std",
                 format!(
