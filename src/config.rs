@@ -1369,8 +1369,7 @@ impl Preset<'_> {
             .find(|(name, _)| *name == self.algo)
             .map(|&(_, text)| text)
             .ok_or_else(|| err("no such preset (ddpg, td3, sac, trpo, ppo)".into()))?;
-        let mut v: toml::Table =
-            toml::from_str(text).map_err(|e| err(one_line(&e.to_string())))?;
+        let mut v: toml::Table = toml::from_str(text).map_err(|e| err(one_line(&e.to_string())))?;
         match v.remove("from_scratch") {
             Some(toml::Value::Table(scratch)) if !self.started => merge(&mut v, scratch),
             Some(toml::Value::Table(_)) | None => {}

@@ -978,11 +978,17 @@ fn td3_fine_tunes_its_local_critic_at_the_recipes_actor_rate_and_the_key_overrid
     let local = "train.central_value=false";
     let (lr, local_plain) = run("td3-alr-local", "td3", &[local], &[]);
     assert_eq!(lr, plain, "the local critic alone keeps the preset's rate");
-    assert!(local_fine != local_plain, "the actor's rate changes nothing");
+    assert!(
+        local_fine != local_plain,
+        "the actor's rate changes nothing"
+    );
     let set = format!("train.actor_lr={plain:e}");
     let (lr, same) = run("td3-alr-set", "td3", &[local, &set], &[]);
     assert_eq!(lr, plain);
-    assert!(local_plain == same, "the preset's rate is not the run at {plain:e}");
+    assert!(
+        local_plain == same,
+        "the preset's rate is not the run at {plain:e}"
+    );
     // TD3's default (the centralised critic) and a start-less run: the plain rate.
     let (lr, _) = run("td3-alr-default", "td3", &[], &[]);
     assert_eq!(lr, plain, "td3's default");

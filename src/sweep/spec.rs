@@ -395,13 +395,14 @@ impl Sweep {
                     }),
                     _ => None,
                 };
-                let config = Config::load_preset(base.as_deref(), preset, &sets).map_err(|err| {
-                    SweepError::Config {
-                        path: path.display().to_string(),
-                        run: name.clone(),
-                        err,
-                    }
-                })?;
+                let config =
+                    Config::load_preset(base.as_deref(), preset, &sets).map_err(|err| {
+                        SweepError::Config {
+                            path: path.display().to_string(),
+                            run: name.clone(),
+                            err,
+                        }
+                    })?;
                 if let Some(a) = actor.as_mut() {
                     a.bind(config.env.num_uavs as usize, config.env.num_pois as usize)
                         .map_err(|e| ferr(format!("checkpoint `{m}` cannot run `{name}`: {e}")))?;

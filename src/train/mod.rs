@@ -1470,7 +1470,11 @@ mod tests {
             },
             central,
             if a == Algo::Sac && started { 4.0 } else { 0.0 },
-            if a == Algo::Ppo && started { -2.0 } else { -1.0 },
+            if a == Algo::Ppo && started {
+                -2.0
+            } else {
+                -1.0
+            },
             (a == Algo::Ppo).then_some(1.0),
         )
     }
@@ -1533,7 +1537,12 @@ mod tests {
             "train.central_value=false",
         ];
         assert_eq!(
-            load(Algo::Ddpg, true, Some("configs/recipes/paper-ddpg.toml"), &[]),
+            load(
+                Algo::Ddpg,
+                true,
+                Some("configs/recipes/paper-ddpg.toml"),
+                &[]
+            ),
             load(Algo::Ddpg, true, Some("configs/paper.toml"), &paper_sets)
         );
         let t = load(Algo::Td3, true, local, &["train.actor_lr=2e-4"]);
@@ -1563,7 +1572,12 @@ mod tests {
             let name = p.file_stem().unwrap().to_str().unwrap().to_string();
             let text = std::fs::read_to_string(&p).unwrap();
             let embedded = PRESETS.iter().find(|x| x.0 == name);
-            assert_eq!(embedded.map(|x| x.1), Some(text.as_str()), "{}", p.display());
+            assert_eq!(
+                embedded.map(|x| x.1),
+                Some(text.as_str()),
+                "{}",
+                p.display()
+            );
             files.push(name);
         }
         files.sort();
