@@ -700,8 +700,8 @@ fn train<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let sets = sets_from(overrides)?;
     let started = pretrain || init.is_some();
-    let cfg: Config = api::load_train_config(config.as_deref(), &sets, algo, started)
-        .map_err(value_err)?;
+    let cfg: Config =
+        api::load_train_config(config.as_deref(), &sets, algo, started).map_err(value_err)?;
     let envs = usize::try_from(envs)
         .map_err(|_| value_err(format!("envs {envs}: must be in 1..={}", api::MAX_ENVS)))?;
     let iterations = iterations
