@@ -714,7 +714,12 @@ fn bench_train_prints_json() {
         // The rollout is broken down for every algorithm, the update for PPO (the default);
         // the other algorithms' updates count as `other`.
         let timed: &[&str] = if algo == "ppo" {
-            &["rollout_env", "learner_forward", "learner_fused", "optimiser"]
+            &[
+                "rollout_env",
+                "learner_forward",
+                "learner_fused",
+                "optimiser",
+            ]
         } else {
             &["rollout_env", "rollout_actor"]
         };

@@ -445,79 +445,23 @@ pub fn update(
         done,
         scratch: _,
     } = OnPolicyRollout::load(replay, p, envs, l.reward_factor());
-    let (n, k, recs) = (replay.n, replay.k, replay.len);
+    let (n, recs) = (replay.n, replay.len);
     let link_cost = t
         .ppo_link_cost()
         .map(|wm| charge_link_cost(replay, p, wm, l.reward_factor(), &mut rew));
-
-    // ---- the rollout policy and value ----
     let (ls_range, ls_old) = log_std_of(l)?;
-    let mut mu_old = Vec::new();
     let central = l.critic.global_obs;
-    let (mut vn_old, mut vn_last) = (Vec::new(), Vec::new());
     if central {
         obs_last = obs_last.globalized();
     }
     drop(adv_span);
-    let fwd_span = span(Phase::LearnerForward);
-    if fused_fits(l, recs) {
-        // One submission and one readback for the three passes (`FusedPpo::rollout_values`).
-        let gobs = central.then(|| obs.globalized());
-        let dev = l
-            .fused_ppo
-            .clone()
-            .ok_or(UpdateError::Missing("fused PPO"))?;
-        // The passes' inputs ([`Slot::pass_inputs`]; the folds share their statistics).
-        let (ap, cp) = (
-            l.actor.pass_params(&l.actor.p),
-            l.critic.pass_params(&l.critic.p),
-        );
-        let (o, o_last) = (l.actor.pass_obs(&obs), l.critic.pass_obs(&obs_last));
-        let go = gobs.as_ref().map(|g| l.critic.pass_obs(g));
-        dev.lock()
-            .rollout_values(
-                (&l.actor.net, &l.critic.net),
-                (&ap, &cp),
-                (&*o).into(),
-                go.as_ref().map(|g| (&**g).into()),
-                (&*o_last).into(),
-                (&mut mu_old, &mut vn_old, &mut vn_last),
-            )
-            .map_err(device_err)?;
-    } else {
-        l.actor.forward(&obs, None, &mut mu_old)?;
-        let gobs = central.then(|| obs.globalized());
-        l.critic
-            .forward(gobs.as_ref().unwrap_or(&obs), None, &mut vn_old)?;
-        l.critic.forward(&obs_last, None, &mut vn_last)?;
-    }
-    drop(fwd_span);
+    let (mu_old, vn_old, vn_last) = rollout_passes(l, &obs, &obs_last, recs)?;
+
     let adv_span = span(Phase::Advantage);
     let logp_old: Vec<f32> = (0..recs * n)
         .map(|a| log_prob(&act[2 * a..2 * a + 2], &mu_old[2 * a..2 * a + 2], ls_old))
         .collect();
-    let norm_on = t.ppo_value_norm;
-    let stat0 = l.value_norm;
-    let denorm = |x: f32| if norm_on { stat0.denormalize(x) } else { x };
-    let v: Vec<f32> = vn_old.iter().map(|&x| denorm(x)).collect();
-    let v_last: Vec<f32> = vn_last.iter().map(|&x| denorm(x)).collect();
-
-    // ---- advantages (GAE) and value targets ----
-    let mut adv = gae(&v, &v_last, &rew, &done, envs, n, t.gamma, t.gae_lambda);
-    let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
-    if norm_on {
-        l.value_norm.update(&returns);
-        preserve_outputs(l, stat0, l.value_norm)?;
-    }
-    let stat = l.value_norm;
-    let norm = |x: f32| if norm_on { stat.normalize(x) } else { x };
-    let target: Vec<f32> = returns.iter().map(|&r| norm(r)).collect();
-    // The rollout's predictions in the new normalised space (the value clip's centre).
-    let v_clip_centre: Vec<f32> = v.iter().map(|&x| norm(x)).collect();
-    if t.ppo_slot_baseline {
-        center_per_slot(&mut adv, envs, n);
-    }
-    let adv_n = normalized(&adv);
+    let tg = Targets::new(l, t, (&vn_old, &vn_last), (&rew, &done), envs, n)?;
     drop(adv_span);
 
     // ---- learning-rate annealing ----
@@ -532,16 +476,29 @@ pub fn update(
     // ---- epochs over minibatches ----
     let mb = recs.div_ceil(t.minibatches() as usize).max(1);
     let mut order: Vec<usize> = (0..recs).collect();
-    let (mut mobs, mut gobs) = (ObsBatch::default(), ObsBatch::default());
-    let (mut mu, mut vout) = (Vec::new(), Vec::new());
-    let mut bufs = MinibatchBufs::default();
-    let clip = t.ppo_clip;
-    // The minibatch steps on the device in one readback each where they can; the fallbacks
-    // (the anchor term, a minibatch over one storage binding) take the per-pass path.
-    let fused = fused_applies(l, t, mb);
-    // The anchor to the pre-trained actor needs the whole minibatch's means before the actor's
-    // backward pass: the passes apart.
-    let anchored = l.anchor.is_some() && t.anchor() > 0.0;
+    let ro = RolloutArrays {
+        obs: &obs,
+        act: &act,
+        logp_old: &logp_old,
+        adv_n: &tg.adv_n,
+        target: &tg.target,
+        centre: &tg.v_clip_centre,
+    };
+    let mut mbs = Minibatch {
+        // The minibatch steps on the device in one readback each where they can; the fallbacks
+        // (the anchor term, a minibatch over one storage binding) take the per-pass path.
+        fused: fused_applies(l, t, mb),
+        // The anchor to the pre-trained actor needs the whole minibatch's means before the
+        // actor's backward pass: the passes apart.
+        anchored: l.anchor.is_some() && t.anchor() > 0.0,
+        train_actor,
+        ls_range,
+        mobs: ObsBatch::default(),
+        gobs: ObsBatch::default(),
+        mu: Vec::new(),
+        vout: Vec::new(),
+        bufs: MinibatchBufs::default(),
+    };
     let (mut s_pg, mut s_v, mut s_kl, mut s_cf, mut s_ent, mut nb) =
         (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
     let mut epochs_run = 0u32;
@@ -553,159 +510,17 @@ pub fn update(
         }
         let (mut ep_kl, mut ep_nb) = (0f64, 0f64);
         for chunk in order.chunks(mb) {
-            let mb_span = span(Phase::Minibatch);
-            if mobs.envs != chunk.len() {
-                mobs = ObsBatch::new(chunk.len(), n, k);
-            }
-            // The rollout's observations were built once ([`OnPolicyRollout::load`]): a
-            // minibatch copies its records' rows instead of observing the replay again.
-            gather_obs(&obs, chunk, &mut mobs);
-            let b = (chunk.len() * n) as f32;
-            let ls = [l.actor.p[ls_range.start], l.actor.p[ls_range.start + 1]];
-            gather_into(&act, chunk, 2 * n, &mut bufs.act);
-            gather_into(&logp_old, chunk, n, &mut bufs.logp);
-            gather_into(&adv_n, chunk, n, &mut bufs.adv);
-            gather_into(&target, chunk, n, &mut bufs.target);
-            gather_into(&v_clip_centre, chunk, n, &mut bufs.centre);
-            let (act_mb, logp_mb, adv_mb) = (&bufs.act, &bufs.logp, &bufs.adv);
-            let (target_mb, centre_mb) = (&bufs.target, &bufs.centre);
-            let vobs = if central {
-                gobs.globalize_from(&mobs);
-                &gobs
-            } else {
-                &mobs
-            };
-            let (mut pg, mut kl, mut cf) = (0f64, 0f64, 0f64);
-            zeroed(&mut bufs.v_sq, chunk.len() * n);
-            drop(mb_span);
-            if fused {
-                // The device's forward and backward passes in one submission.
-                let bwd_span = span(Phase::LearnerFused);
-                // -- both networks' passes in one submission and one readback --
-                let dev = l
-                    .fused_ppo
-                    .clone()
-                    .ok_or(UpdateError::Missing("fused PPO"))?;
-                let (ap, cp) = (
-                    l.actor.pass_params(&l.actor.p),
-                    l.critic.pass_params(&l.critic.p),
-                );
-                let (o, vo) = (l.actor.pass_obs(&mobs), l.critic.pass_obs(vobs));
-                let x = MinibatchInputs {
-                    nets: (&l.actor.net, &l.critic.net),
-                    actor: train_actor.then_some((&ap[..], ls)),
-                    critic: &cp,
-                    obs: (&*o).into(),
-                    value_obs: central.then(|| (&*vo).into()),
-                    act: act_mb,
-                    logp_old: logp_mb,
-                    adv: adv_mb,
-                    target: target_mb,
-                    centre: centre_mb,
-                    clip,
-                    value_clip: t.ppo_value_clip,
-                };
-                let o = dev
-                    .lock()
-                    .minibatch(&x, &mut l.actor.grads, &mut l.critic.grads)
-                    .map_err(device_err)?;
-                drop(bwd_span);
-                if train_actor {
-                    let (spg, skl, scf, mut dls) = surrogate_sums(&o.surrogate);
-                    (pg, kl, cf) = (spg, skl, scf);
-                    for v in &mut dls {
-                        *v -= t.ppo_ent_coef;
-                    }
-                    let _p = span(Phase::Optimiser);
-                    actor_step(l, &ls_range, dls)?;
-                }
-                bufs.v_sq = o.value_sq;
-            } else {
-                // -- policy: clipped surrogate + entropy bonus (after the value warm-up) --
-                if train_actor && !anchored {
-                    // Forward, surrogate gradient and backward chunk by chunk (the same values
-                    // as the three passes apart, below).
-                    let pass_span = span(Phase::LearnerFused);
-                    let stats = zeroed(&mut bufs.stats, SURROGATE_STATS * chunk.len() * n);
-                    let loss = |first: usize, mu: &[f32], d: &mut [f32], st: &mut [f32]| {
-                        let a = mu.len() / 2;
-                        surrogate_grads_of(
-                            b,
-                            &act_mb[2 * first..2 * (first + a)],
-                            mu,
-                            ls,
-                            &logp_mb[first..first + a],
-                            &adv_mb[first..first + a],
-                            clip,
-                            d,
-                            st,
-                        )
-                    };
-                    l.actor
-                        .forward_backward(&mobs, (stats, SURROGATE_STATS), &loss, &mut mu)?;
-                    drop(pass_span);
-                    let (spg, skl, scf, mut dls) = surrogate_sums(stats);
-                    (pg, kl, cf) = (spg, skl, scf);
-                    for v in &mut dls {
-                        *v -= t.ppo_ent_coef;
-                    }
-                    let _p = span(Phase::Optimiser);
-                    actor_step(l, &ls_range, dls)?;
-                } else if train_actor {
-                    let fwd_span = span(Phase::LearnerForward);
-                    l.actor.forward(&mobs, None, &mut mu)?;
-                    drop(fwd_span);
-                    let bwd_span = span(Phase::LearnerBackward);
-                    let d = zeroed(&mut bufs.d_mu, mu.len());
-                    let stats = zeroed(&mut bufs.stats, SURROGATE_STATS * chunk.len() * n);
-                    surrogate_grads(act_mb, &mu, ls, logp_mb, adv_mb, clip, d, stats);
-                    let (spg, skl, scf, mut dls) = surrogate_sums(stats);
-                    (pg, kl, cf) = (spg, skl, scf);
-                    // The anchor to the pre-trained actor's means (`train.anchor_weight`; 0 =
-                    // off).
-                    if let Some(al) = l.anchor_grad(&mobs, &mu, t.anchor(), &mut bufs.d_mu)? {
-                        s_anchor += al as f64;
-                    }
-                    // Entropy of the diagonal Gaussian: sum_j log_std_j + const per agent.
-                    for v in &mut dls {
-                        *v -= t.ppo_ent_coef;
-                    }
-                    l.actor.backward(&mobs, None, &bufs.d_mu, None)?;
-                    drop(bwd_span);
-                    let _p = span(Phase::Optimiser);
-                    actor_step(l, &ls_range, dls)?;
-                }
-                // -- value: (clipped) squared error on normalised returns, chunk by chunk --
-                let _p = span(Phase::LearnerFused);
-                let value_clip = t.ppo_value_clip;
-                let loss = |first: usize, v: &[f32], d: &mut [f32], sq: &mut [f32]| {
-                    let a = v.len();
-                    value_grads_of(
-                        b,
-                        v,
-                        &target_mb[first..first + a],
-                        &centre_mb[first..first + a],
-                        value_clip,
-                        d,
-                        sq,
-                    )
-                };
-                l.critic
-                    .forward_backward(vobs, (&mut bufs.v_sq, 1), &loss, &mut vout)?;
-            }
-            let opt_span = span(Phase::Optimiser);
-            critic_step(l)?;
-            drop(opt_span);
-            let vl: f64 = bufs.v_sq.iter().fold(0f64, |acc, &e| acc + 0.5 * e as f64);
+            let m = mbs.step(l, t, &ro, chunk)?;
+            s_anchor += m.anchor;
             l.updates += 1;
-            let bf = b as f64;
-            s_pg += pg / bf;
-            s_v += vl / bf;
-            s_kl += kl / bf;
-            s_cf += cf / bf;
-            s_ent += (ls[0] + ls[1]) as f64 + LN_2PI as f64 + 1.0;
+            let bf = (chunk.len() * n) as f64;
+            s_pg += m.pg / bf;
+            s_v += m.vl / bf;
+            s_kl += m.kl / bf;
+            s_cf += m.cf / bf;
+            s_ent += (m.ls[0] + m.ls[1]) as f64 + LN_2PI as f64 + 1.0;
             nb += 1.0;
-            ep_kl += kl / bf;
+            ep_kl += m.kl / bf;
             ep_nb += 1.0;
         }
         if t.ppo_target_kl > 0.0 && ep_kl / ep_nb.max(1.0) > t.ppo_target_kl as f64 {
@@ -714,8 +529,8 @@ pub fn update(
     }
     let nb = nb.max(1.0);
     // Explained variance of the rollout's value predictions (CleanRL's diagnostic).
-    let (_, yv) = mean_var(&returns);
-    let resid: Vec<f32> = returns.iter().zip(&v).map(|(r, v)| r - v).collect();
+    let (_, yv) = mean_var(&tg.returns);
+    let resid: Vec<f32> = tg.returns.iter().zip(&tg.v).map(|(r, v)| r - v).collect();
     let (_, rv) = mean_var(&resid);
     let ev = if yv > 0.0 { 1.0 - rv / yv } else { 0.0 };
     let mut out = vec![
@@ -727,7 +542,7 @@ pub fn update(
         ("losses/explained_variance", ev as f32),
         ("charts/ppo_epochs", epochs_run as f32),
         ("charts/learning_rate", l.actor.adam.cfg.lr as f32),
-        ("charts/value_norm_std", stat.std() as f32),
+        ("charts/value_norm_std", tg.stat.std() as f32),
     ];
     if l.anchor.is_some() && t.anchor() > 0.0 {
         out.push(("losses/anchor", (s_anchor / nb) as f32));
@@ -736,6 +551,367 @@ pub fn update(
         out.push(("charts/link_cost", c));
     }
     Ok(out)
+}
+
+/// The rollout policy's means and the value function's normalised predictions of the rollout's
+/// states and of the states after it (`obs_last`, already globalised for a central critic):
+/// `(mu_old, vn_old, vn_last)`.
+fn rollout_passes(
+    l: &mut Learner,
+    obs: &ObsBatch,
+    obs_last: &ObsBatch,
+    recs: usize,
+) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>), UpdateError> {
+    let _fwd = span(Phase::LearnerForward);
+    let central = l.critic.global_obs;
+    let (mut mu_old, mut vn_old, mut vn_last) = (Vec::new(), Vec::new(), Vec::new());
+    if fused_fits(l, recs) {
+        // One submission and one readback for the three passes (`FusedPpo::rollout_values`).
+        let gobs = central.then(|| obs.globalized());
+        let dev = l
+            .fused_ppo
+            .clone()
+            .ok_or(UpdateError::Missing("fused PPO"))?;
+        // The passes' inputs ([`Slot::pass_inputs`]; the folds share their statistics).
+        let (ap, cp) = (
+            l.actor.pass_params(&l.actor.p),
+            l.critic.pass_params(&l.critic.p),
+        );
+        let (o, o_last) = (l.actor.pass_obs(obs), l.critic.pass_obs(obs_last));
+        let go = gobs.as_ref().map(|g| l.critic.pass_obs(g));
+        dev.lock()
+            .rollout_values(
+                (&l.actor.net, &l.critic.net),
+                (&ap, &cp),
+                (&*o).into(),
+                go.as_ref().map(|g| (&**g).into()),
+                (&*o_last).into(),
+                (&mut mu_old, &mut vn_old, &mut vn_last),
+            )
+            .map_err(device_err)?;
+    } else {
+        l.actor.forward(obs, None, &mut mu_old)?;
+        let gobs = central.then(|| obs.globalized());
+        l.critic
+            .forward(gobs.as_ref().unwrap_or(obs), None, &mut vn_old)?;
+        l.critic.forward(obs_last, None, &mut vn_last)?;
+    }
+    Ok((mu_old, vn_old, vn_last))
+}
+
+/// The rollout's values, returns, normalised advantages and value targets.
+struct Targets {
+    /// Denormalised value predictions of the rollout's states.
+    v: Vec<f32>,
+    returns: Vec<f32>,
+    /// Value targets and the value clip's centre (the rollout's predictions), in the updated
+    /// normalised space.
+    target: Vec<f32>,
+    v_clip_centre: Vec<f32>,
+    adv_n: Vec<f32>,
+    /// The value normalisation after this rollout's update.
+    stat: RunningStat,
+}
+
+impl Targets {
+    /// GAE from the normalised predictions `(vn_old, vn_last)` and the rollout's rewards and
+    /// dones; updates the value normalisation (`train.ppo_value_norm`) and keeps the critic's
+    /// outputs ([`preserve_outputs`]).
+    fn new(
+        l: &mut Learner,
+        t: &TrainConfig,
+        (vn_old, vn_last): (&[f32], &[f32]),
+        (rew, done): (&[f32], &[f32]),
+        envs: usize,
+        n: usize,
+    ) -> Result<Self, UpdateError> {
+        let norm_on = t.ppo_value_norm;
+        let stat0 = l.value_norm;
+        let denorm = |x: f32| if norm_on { stat0.denormalize(x) } else { x };
+        let v: Vec<f32> = vn_old.iter().map(|&x| denorm(x)).collect();
+        let v_last: Vec<f32> = vn_last.iter().map(|&x| denorm(x)).collect();
+        let mut adv = gae(&v, &v_last, rew, done, envs, n, t.gamma, t.gae_lambda);
+        let returns: Vec<f32> = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
+        if norm_on {
+            l.value_norm.update(&returns);
+            preserve_outputs(l, stat0, l.value_norm)?;
+        }
+        let stat = l.value_norm;
+        let norm = |x: f32| if norm_on { stat.normalize(x) } else { x };
+        let target: Vec<f32> = returns.iter().map(|&r| norm(r)).collect();
+        let v_clip_centre: Vec<f32> = v.iter().map(|&x| norm(x)).collect();
+        if t.ppo_slot_baseline {
+            center_per_slot(&mut adv, envs, n);
+        }
+        let adv_n = normalized(&adv);
+        Ok(Self {
+            v,
+            returns,
+            target,
+            v_clip_centre,
+            adv_n,
+            stat,
+        })
+    }
+}
+
+/// The rollout's per-record arrays a minibatch gathers from.
+struct RolloutArrays<'a> {
+    obs: &'a ObsBatch,
+    act: &'a [f32],
+    logp_old: &'a [f32],
+    adv_n: &'a [f32],
+    target: &'a [f32],
+    centre: &'a [f32],
+}
+
+/// What one minibatch step gives the update's sums: the surrogate's loss, approx-KL and clipped
+/// count and the value loss (sums over the minibatch's agents), the anchor term, the log-std
+/// the step started from.
+struct StepSums {
+    pg: f64,
+    kl: f64,
+    cf: f64,
+    vl: f64,
+    anchor: f64,
+    ls: [f32; 2],
+}
+
+/// The minibatch loop's choices and reused buffers.
+struct Minibatch {
+    fused: bool,
+    anchored: bool,
+    train_actor: bool,
+    ls_range: std::ops::Range<usize>,
+    mobs: ObsBatch,
+    gobs: ObsBatch,
+    mu: Vec<f32>,
+    vout: Vec<f32>,
+    bufs: MinibatchBufs,
+}
+
+impl Minibatch {
+    /// One minibatch (the records `chunk`): gather its inputs, the actor's clipped surrogate
+    /// with the entropy bonus (after the value warm-up) and the value function's (clipped)
+    /// squared error, their gradients, and both Adam steps.
+    fn step(
+        &mut self,
+        l: &mut Learner,
+        t: &TrainConfig,
+        ro: &RolloutArrays<'_>,
+        chunk: &[usize],
+    ) -> Result<StepSums, UpdateError> {
+        let (n, k) = (ro.obs.n, ro.obs.k);
+        let central = l.critic.global_obs;
+        let mb_span = span(Phase::Minibatch);
+        if self.mobs.envs != chunk.len() {
+            self.mobs = ObsBatch::new(chunk.len(), n, k);
+        }
+        // The rollout's observations were built once ([`OnPolicyRollout::load`]): a
+        // minibatch copies its records' rows instead of observing the replay again.
+        gather_obs(ro.obs, chunk, &mut self.mobs);
+        let b = (chunk.len() * n) as f32;
+        let ls_range = self.ls_range.clone();
+        let ls = [l.actor.p[ls_range.start], l.actor.p[ls_range.start + 1]];
+        let bufs = &mut self.bufs;
+        gather_into(ro.act, chunk, 2 * n, &mut bufs.act);
+        gather_into(ro.logp_old, chunk, n, &mut bufs.logp);
+        gather_into(ro.adv_n, chunk, n, &mut bufs.adv);
+        gather_into(ro.target, chunk, n, &mut bufs.target);
+        gather_into(ro.centre, chunk, n, &mut bufs.centre);
+        let mobs = &self.mobs;
+        let vobs = if central {
+            self.gobs.globalize_from(mobs);
+            &self.gobs
+        } else {
+            mobs
+        };
+        zeroed(&mut bufs.v_sq, chunk.len() * n);
+        drop(mb_span);
+        let mb = MbView {
+            obs: mobs,
+            value_obs: central.then_some(vobs),
+            b,
+            ls,
+            ls_range: &ls_range,
+        };
+        let (pg, kl, cf, s_anchor) = if self.fused {
+            device_minibatch(l, t, &mb, bufs, self.train_actor)?
+        } else {
+            let sums = if self.train_actor {
+                cpu_actor(l, t, &mb, bufs, &mut self.mu, self.anchored)?
+            } else {
+                (0.0, 0.0, 0.0, 0.0)
+            };
+            cpu_value(l, t, &mb, bufs, &mut self.vout)?;
+            sums
+        };
+        let opt_span = span(Phase::Optimiser);
+        critic_step(l)?;
+        drop(opt_span);
+        let vl: f64 = bufs.v_sq.iter().fold(0f64, |acc, &e| acc + 0.5 * e as f64);
+        Ok(StepSums {
+            pg,
+            kl,
+            cf,
+            vl,
+            anchor: s_anchor,
+            ls,
+        })
+    }
+}
+
+/// One minibatch's inputs as its passes read them.
+struct MbView<'a> {
+    obs: &'a ObsBatch,
+    /// The value function's observations when they differ (a central critic's global state).
+    value_obs: Option<&'a ObsBatch>,
+    /// Agents in the minibatch.
+    b: f32,
+    ls: [f32; 2],
+    ls_range: &'a std::ops::Range<usize>,
+}
+
+/// Both networks' passes on the device in one submission and one readback, then the actor's
+/// Adam step (after the value warm-up); the value function's squared errors into `bufs.v_sq`.
+/// Returns the surrogate's sums `(loss, approx KL, clipped, anchor = 0)`.
+fn device_minibatch(
+    l: &mut Learner,
+    t: &TrainConfig,
+    mb: &MbView<'_>,
+    bufs: &mut MinibatchBufs,
+    train_actor: bool,
+) -> Result<(f64, f64, f64, f64), UpdateError> {
+    let bwd_span = span(Phase::LearnerFused);
+    let dev = l
+        .fused_ppo
+        .clone()
+        .ok_or(UpdateError::Missing("fused PPO"))?;
+    let (ap, cp) = (
+        l.actor.pass_params(&l.actor.p),
+        l.critic.pass_params(&l.critic.p),
+    );
+    let vobs = mb.value_obs.unwrap_or(mb.obs);
+    let (o, vo) = (l.actor.pass_obs(mb.obs), l.critic.pass_obs(vobs));
+    let x = MinibatchInputs {
+        nets: (&l.actor.net, &l.critic.net),
+        actor: train_actor.then_some((&ap[..], mb.ls)),
+        critic: &cp,
+        obs: (&*o).into(),
+        value_obs: mb.value_obs.is_some().then(|| (&*vo).into()),
+        act: &bufs.act,
+        logp_old: &bufs.logp,
+        adv: &bufs.adv,
+        target: &bufs.target,
+        centre: &bufs.centre,
+        clip: t.ppo_clip,
+        value_clip: t.ppo_value_clip,
+    };
+    let o = dev
+        .lock()
+        .minibatch(&x, &mut l.actor.grads, &mut l.critic.grads)
+        .map_err(device_err)?;
+    drop(bwd_span);
+    let mut sums = (0.0, 0.0, 0.0, 0.0);
+    if train_actor {
+        let (spg, skl, scf, mut dls) = surrogate_sums(&o.surrogate);
+        sums = (spg, skl, scf, 0.0);
+        for v in &mut dls {
+            *v -= t.ppo_ent_coef;
+        }
+        let _p = span(Phase::Optimiser);
+        actor_step(l, mb.ls_range, dls)?;
+    }
+    bufs.v_sq = o.value_sq;
+    Ok(sums)
+}
+
+/// The actor's clipped surrogate with the entropy bonus on the CPU, its gradient and Adam step:
+/// forward, surrogate gradient and backward chunk by chunk, or (with the anchor to the
+/// pre-trained actor, which needs the whole minibatch's means first) the passes apart; both
+/// give the same values. Returns `(loss, approx KL, clipped, anchor)` sums.
+fn cpu_actor(
+    l: &mut Learner,
+    t: &TrainConfig,
+    mb: &MbView<'_>,
+    bufs: &mut MinibatchBufs,
+    mu: &mut Vec<f32>,
+    anchored: bool,
+) -> Result<(f64, f64, f64, f64), UpdateError> {
+    let (b, ls, clip) = (mb.b, mb.ls, t.ppo_clip);
+    let agents = bufs.logp.len();
+    let mut s_anchor = 0f64;
+    let stats = zeroed(&mut bufs.stats, SURROGATE_STATS * agents);
+    let (act_mb, logp_mb, adv_mb) = (&bufs.act, &bufs.logp, &bufs.adv);
+    if !anchored {
+        let _pass = span(Phase::LearnerFused);
+        let loss = |first: usize, mu: &[f32], d: &mut [f32], st: &mut [f32]| {
+            let a = mu.len() / 2;
+            surrogate_grads_of(
+                b,
+                &act_mb[2 * first..2 * (first + a)],
+                mu,
+                ls,
+                &logp_mb[first..first + a],
+                &adv_mb[first..first + a],
+                clip,
+                d,
+                st,
+            )
+        };
+        l.actor
+            .forward_backward(mb.obs, (stats, SURROGATE_STATS), &loss, mu)?;
+    } else {
+        let fwd_span = span(Phase::LearnerForward);
+        l.actor.forward(mb.obs, None, mu)?;
+        drop(fwd_span);
+        let _bwd = span(Phase::LearnerBackward);
+        let d = zeroed(&mut bufs.d_mu, mu.len());
+        surrogate_grads(act_mb, mu, ls, logp_mb, adv_mb, clip, d, stats);
+        // The anchor to the pre-trained actor's means (`train.anchor_weight`; 0 = off).
+        if let Some(al) = l.anchor_grad(mb.obs, mu, t.anchor(), &mut bufs.d_mu)? {
+            s_anchor += al as f64;
+        }
+        l.actor.backward(mb.obs, None, &bufs.d_mu, None)?;
+    }
+    let (spg, skl, scf, mut dls) = surrogate_sums(&bufs.stats);
+    // Entropy of the diagonal Gaussian: sum_j log_std_j + const per agent.
+    for v in &mut dls {
+        *v -= t.ppo_ent_coef;
+    }
+    let _p = span(Phase::Optimiser);
+    actor_step(l, mb.ls_range, dls)?;
+    Ok((spg, skl, scf, s_anchor))
+}
+
+/// The value function's (clipped) squared error on normalised returns on the CPU, forward,
+/// loss gradient and backward chunk by chunk; the squared errors into `bufs.v_sq`.
+fn cpu_value(
+    l: &mut Learner,
+    t: &TrainConfig,
+    mb: &MbView<'_>,
+    bufs: &mut MinibatchBufs,
+    vout: &mut Vec<f32>,
+) -> Result<(), UpdateError> {
+    let _p = span(Phase::LearnerFused);
+    let (b, value_clip) = (mb.b, t.ppo_value_clip);
+    let (target_mb, centre_mb) = (&bufs.target, &bufs.centre);
+    let loss = |first: usize, v: &[f32], d: &mut [f32], sq: &mut [f32]| {
+        let a = v.len();
+        value_grads_of(
+            b,
+            v,
+            &target_mb[first..first + a],
+            &centre_mb[first..first + a],
+            value_clip,
+            d,
+            sq,
+        )
+    };
+    let vobs = mb.value_obs.unwrap_or(mb.obs);
+    l.critic
+        .forward_backward(vobs, (&mut bufs.v_sq, 1), &loss, vout)?;
+    Ok(())
 }
 
 /// `train.ppo_link_cost`: subtracts `w ramp` ([`Replay::link_ramp`] of the state after each
