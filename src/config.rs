@@ -31,6 +31,30 @@ fn key_err(key: &str, reason: impl Into<String>) -> ConfigError {
     }
 }
 
+/// `key`'s value `v` must be finite and > 0.
+fn pos(key: &str, v: f32) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(key_err(
+            key,
+            format!("must be a finite number > 0, got {v}"),
+        ))
+    }
+}
+
+/// `key`'s value `v` must be finite and >= 0.
+fn nonneg(key: &str, v: f32) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(key_err(
+            key,
+            format!("must be a finite number >= 0, got {v}"),
+        ))
+    }
+}
+
 /// PoI placement.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -814,29 +838,45 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Range checks; derived sizes are computed in [`crate::env::Params`].
+    /// Range checks; derived sizes are computed in [`crate::env::Params`]. The checks run in a
+    /// fixed order (each helper in turn), so the first error for any input is always the same.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.validate_env()?;
+        self.validate_baseline()?;
+        self.validate_train_counts()?;
+        self.validate_train_weights()?;
+        self.validate_train_fractions()?;
+        self.validate_astar_speeds()?;
+        let t = &self.train;
+        if !INIT_LOG_STD_RANGE.contains(&t.init_log_std) {
+            let v = t.init_log_std;
+            return Err(key_err(
+                "train.init_log_std",
+                format!(
+                    "must be in [{}, {}] (a std of 4.5e-5 to 7.4), got {v}",
+                    INIT_LOG_STD_RANGE.start(),
+                    INIT_LOG_STD_RANGE.end()
+                ),
+            ));
+        }
+        self.validate_sizes()?;
+        self.validate_derived()?;
+        // What every command makes from the config alone (f-first's paths, A*'s search, one
+        // env); each command checks its own parts too (`crate::budget::Job`).
+        crate::budget::check(
+            self,
+            crate::budget::Job::Eval {
+                episodes: 1,
+                trajectory: false,
+            },
+        )?;
+        Ok(())
+    }
+
+    /// `[env]`: sizes, what the layout needs, the u32 fairness sums, the physical constants and
+    /// the channel model's height range.
+    fn validate_env(&self) -> Result<(), ConfigError> {
         let e = &self.env;
-        let pos = |key: &str, v: f32| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(key_err(
-                    key,
-                    format!("must be a finite number > 0, got {v}"),
-                ))
-            }
-        };
-        let nonneg = |key: &str, v: f32| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err(key_err(
-                    key,
-                    format!("must be a finite number >= 0, got {v}"),
-                ))
-            }
-        };
         if e.cells == 0 {
             return Err(key_err("env.cells", "must be >= 1"));
         }
@@ -933,7 +973,13 @@ impl Config {
                 ),
             ));
         }
-        let b = &self.baseline;
+        Ok(())
+    }
+
+    /// `[baseline]`: the cruise speed against `env.v_max` and the A* search's bounds (its speeds
+    /// are checked after `[train]`, in [`Config::validate_astar_speeds`]).
+    fn validate_baseline(&self) -> Result<(), ConfigError> {
+        let (e, b) = (&self.env, &self.baseline);
         pos("baseline.cruise_speed", b.cruise_speed)?;
         pos("baseline.sweep_arc_step_m", b.sweep_arc_step_m)?;
         if b.cruise_speed > e.v_max {
@@ -959,6 +1005,11 @@ impl Config {
         if b.astar_speeds.len() > 64 {
             return Err(key_err("baseline.astar_speeds", "at most 64 speeds"));
         }
+        Ok(())
+    }
+
+    /// `[train]`'s discounts, learning rates, rollback bound and the counts that must be >= 1.
+    fn validate_train_counts(&self) -> Result<(), ConfigError> {
         let t = &self.train;
         if !(t.gamma > 0.0 && t.gamma <= 1.0) {
             return Err(key_err("train.gamma", "must be in (0, 1]"));
@@ -1013,6 +1064,13 @@ impl Config {
                 "pre-training needs at least one expert episode",
             ));
         }
+        Ok(())
+    }
+
+    /// `[train]`'s loss weights and noise scales (>= 0, at most [`MAX_COEF`]), the BC selection
+    /// seed against the evaluation's, the safety margin and the DAgger rounds.
+    fn validate_train_weights(&self) -> Result<(), ConfigError> {
+        let t = &self.train;
         for (k, v) in [
             ("train.noise_std", t.noise_std),
             ("train.sac_alpha", t.sac_alpha),
@@ -1059,6 +1117,13 @@ impl Config {
         if t.bc_dagger_rounds > 32 {
             return Err(key_err("train.bc_dagger_rounds", "must be in 0..=32"));
         }
+        Ok(())
+    }
+
+    /// `[train]`'s fractions in [0, 1], PPO's clip and coefficients, and the bounded counts
+    /// (`n_step`, PPO's epochs and minibatches).
+    fn validate_train_fractions(&self) -> Result<(), ConfigError> {
+        let t = &self.train;
         for (k, v) in [
             ("train.trpo_lambda", t.trpo_lambda),
             ("train.gae_lambda", t.gae_lambda),
@@ -1095,6 +1160,12 @@ impl Config {
                 return Err(key_err(k, format!("must be in 1..={max}, got {v}")));
             }
         }
+        Ok(())
+    }
+
+    /// `baseline.astar_speeds`: each in (0, env.v_max].
+    fn validate_astar_speeds(&self) -> Result<(), ConfigError> {
+        let (e, b) = (&self.env, &self.baseline);
         for &s in &b.astar_speeds {
             if !(s.is_finite() && s > 0.0 && s <= e.v_max) {
                 return Err(key_err(
@@ -1103,28 +1174,6 @@ impl Config {
                 ));
             }
         }
-        if !INIT_LOG_STD_RANGE.contains(&t.init_log_std) {
-            let v = t.init_log_std;
-            return Err(key_err(
-                "train.init_log_std",
-                format!(
-                    "must be in [{}, {}] (a std of 4.5e-5 to 7.4), got {v}",
-                    INIT_LOG_STD_RANGE.start(),
-                    INIT_LOG_STD_RANGE.end()
-                ),
-            ));
-        }
-        self.validate_sizes()?;
-        self.validate_derived()?;
-        // What every command makes from the config alone (f-first's paths, A*'s search, one
-        // env); each command checks its own parts too (`crate::budget::Job`).
-        crate::budget::check(
-            self,
-            crate::budget::Job::Eval {
-                episodes: 1,
-                trajectory: false,
-            },
-        )?;
         Ok(())
     }
 
