@@ -1152,6 +1152,14 @@ fn save_checkpoint(st: &State, o: &TrainOptions, dir: &Path, hash: &str) -> Resu
 /// The checkpoint tensor holding [`Learner::anchor`] (the flat pre-trained actor parameters).
 const ANCHOR_TENSOR: &str = "anchor.actor";
 
+/// A [`TrainError::Resume`] about the run directory `o.out`.
+fn resume_err(o: &TrainOptions, reason: String) -> TrainError {
+    TrainError::Resume {
+        path: o.out.display().to_string(),
+        reason,
+    }
+}
+
 /// Loads the newest checkpoint of `o.out` and the log lines before its iteration.
 fn resume_run(
     o: &TrainOptions,
@@ -1161,12 +1169,49 @@ fn resume_run(
     n: usize,
     k: usize,
 ) -> Result<(State, Vec<String>), TrainError> {
-    let rerr = |reason: String| TrainError::Resume {
-        path: o.out.display().to_string(),
-        reason,
-    };
+    let rerr = |reason: String| resume_err(o, reason);
     let dir = o.out.join("checkpoints");
     let dir = dir.as_path();
+    let (tensors, tr) = read_resume_checkpoint(o, newest, hash)?;
+    let iter = tr.iteration;
+    let t = &o.cfg.train;
+    let mut rng = SplitMix64::new(0);
+    rng.state = tr
+        .rng
+        .parse()
+        .map_err(|_| rerr("trainer state: bad rng state".into()))?;
+    let l = resume_learner(o, &tr, &tensors, n, k)?;
+    let (replay_envs, replay_bytes) = o.algo.replay_layout(o.envs, t, n, k);
+    let replay = Replay::load(&dir.join(&tr.replay), n, k, replay_bytes, replay_envs)?;
+    let best = resume_best(o, &tr)?;
+    let env_steps = tr.env_steps;
+    let penalty_scale = resume_penalty_scale(o, &tr)?;
+    let lines = resume_log_lines(o, log_path, iter)?;
+    crate::note!("resuming {} at iteration {iter}", o.out.display());
+    Ok((
+        State {
+            l,
+            rng,
+            replay,
+            iter,
+            best,
+            env_steps,
+            penalty_scale,
+            nan_streak: 0,
+        },
+        lines,
+    ))
+}
+
+/// Reads the newest checkpoint's tensors and trainer state, and checks that they belong to this
+/// run: the config hash, the state checksum, the trainer fields against `o`, an episode boundary
+/// and the file name.
+fn read_resume_checkpoint(
+    o: &TrainOptions,
+    newest: Option<(u32, PathBuf)>,
+    hash: &str,
+) -> Result<(nn::checkpoint::TensorMap, TrainerState), TrainError> {
+    let rerr = |reason: String| resume_err(o, reason);
     let (_, path) = newest.ok_or_else(|| rerr("no checkpoint in checkpoints/".into()))?;
     let (tensors, meta) = nn::checkpoint::read_tensors(&path)?;
     let cm = CheckpointMeta::from_map(&path.display().to_string(), &meta)?;
@@ -1225,15 +1270,50 @@ fn resume_run(
             path.display()
         )));
     }
-    let mut rng = SplitMix64::new(0);
-    rng.state = tr
-        .rng
-        .parse()
-        .map_err(|_| rerr("trainer state: bad rng state".into()))?;
+    Ok((tensors, tr))
+}
+
+/// A fresh learner given the checkpoint's update count, networks, Adam moments, anchor and
+/// normalisation statistics.
+fn resume_learner(
+    o: &TrainOptions,
+    tr: &TrainerState,
+    tensors: &nn::checkpoint::TensorMap,
+    n: usize,
+    k: usize,
+) -> Result<Learner, TrainError> {
+    let rerr = |reason: String| resume_err(o, reason);
+    let t = &o.cfg.train;
     let mut dummy = SplitMix64::new(0);
     let mut l = Learner::new(o.algo, o.arch, n, k, t, &mut dummy)?;
     l.updates = tr.updates;
-    let adam_t = &tr.adam_t;
+    resume_slots(o, &mut l, tensors, &tr.adam_t)?;
+    if (o.pretrain || o.init.is_some()) && t.anchor() > 0.0 {
+        let (_, vals) = tensors
+            .get(ANCHOR_TENSOR)
+            .ok_or_else(|| rerr(format!("checkpoint lacks `{ANCHOR_TENSOR}`")))?;
+        if vals.len() != l.actor.p.len() {
+            return Err(rerr(format!(
+                "`{ANCHOR_TENSOR}` has {} values, expected {}",
+                vals.len(),
+                l.actor.p.len()
+            )));
+        }
+        l.anchor = Some(vals.clone());
+    }
+    resume_norms(o, &mut l, tr)?;
+    Ok(l)
+}
+
+/// Copies every learner slot's parameters, target, Adam moments and step count from the
+/// checkpoint, checking names and shapes.
+fn resume_slots(
+    o: &TrainOptions,
+    l: &mut Learner,
+    tensors: &nn::checkpoint::TensorMap,
+    adam_t: &[u64],
+) -> Result<(), TrainError> {
+    let rerr = |reason: String| resume_err(o, reason);
     if adam_t.len() != l.slots().len() {
         return Err(rerr(format!(
             "trainer state: {} Adam step counts for {} networks",
@@ -1277,19 +1357,13 @@ fn resume_run(
             .get(si)
             .ok_or_else(|| rerr("trainer state lacks adam_t".into()))?;
     }
-    if (o.pretrain || o.init.is_some()) && t.anchor() > 0.0 {
-        let (_, vals) = tensors
-            .get(ANCHOR_TENSOR)
-            .ok_or_else(|| rerr(format!("checkpoint lacks `{ANCHOR_TENSOR}`")))?;
-        if vals.len() != l.actor.p.len() {
-            return Err(rerr(format!(
-                "`{ANCHOR_TENSOR}` has {} values, expected {}",
-                vals.len(),
-                l.actor.p.len()
-            )));
-        }
-        l.anchor = Some(vals.clone());
-    }
+    Ok(())
+}
+
+/// Restores the value normalisation, reward scaling and observation statistics, each checked
+/// against whether this run's config turns it on.
+fn resume_norms(o: &TrainOptions, l: &mut Learner, tr: &TrainerState) -> Result<(), TrainError> {
+    let rerr = |reason: String| resume_err(o, reason);
     // `value_norm` (PPO's return statistics, exact f64): checkpoints older than it load with
     // the identity normalisation.
     if let Some(v) = tr.value_norm {
@@ -1340,8 +1414,14 @@ fn resume_run(
             ))
         }
     }
-    let (replay_envs, replay_bytes) = o.algo.replay_layout(o.envs, t, n, k);
-    let replay = Replay::load(&dir.join(&tr.replay), n, k, replay_bytes, replay_envs)?;
+    Ok(())
+}
+
+/// The best pick so far from the trainer state. Before any evaluation it removes a stand-in
+/// `best.safetensors` (the continued run writes the real one).
+fn resume_best(o: &TrainOptions, tr: &TrainerState) -> Result<Pick, TrainError> {
+    let rerr = |reason: String| resume_err(o, reason);
+    let t = &o.cfg.train;
     let best_score = tr.best_score.unwrap_or(f32::NEG_INFINITY);
     let within = match (t.best_max_failed, tr.best_within) {
         (Some(_), Some(w)) => w,
@@ -1372,7 +1452,12 @@ fn resume_run(
         // uninterrupted run would.
         let _ = std::fs::remove_file(o.out.join("best.safetensors"));
     }
-    let env_steps = tr.env_steps;
+    Ok(best)
+}
+
+/// The penalty scale of `train.ppo_failed_target` from the trainer state.
+fn resume_penalty_scale(o: &TrainOptions, tr: &TrainerState) -> Result<Option<f32>, TrainError> {
+    let rerr = |reason: String| resume_err(o, reason);
     let penalty_scale = match (initial_penalty_scale(o), tr.penalty_scale) {
         (Some(_), Some(v)) if v.is_finite() && v > 0.0 => Some(v),
         (None, None) => None,
@@ -1388,6 +1473,17 @@ fn resume_run(
             ))
         }
     };
+    Ok(penalty_scale)
+}
+
+/// The lines of `log_path` kept on resuming at `iter` (a warning is noted when a damaged tail
+/// is cut).
+fn resume_log_lines(
+    o: &TrainOptions,
+    log_path: &Path,
+    iter: u32,
+) -> Result<Vec<String>, TrainError> {
+    let rerr = |reason: String| resume_err(o, reason);
     // Log lines of the RL iterations after the checkpoint are dropped (they are replayed);
     // pre-training lines stay. Every line kept is verified; a damaged tail is cut.
     let text = match crate::bounded::read_to_string(log_path, crate::bounded::RESULT_BYTES) {
@@ -1401,20 +1497,7 @@ fn resume_run(
     if let Some(w) = warning {
         crate::note!("warning: {w}");
     }
-    crate::note!("resuming {} at iteration {iter}", o.out.display());
-    Ok((
-        State {
-            l,
-            rng,
-            replay,
-            iter,
-            best,
-            env_steps,
-            penalty_scale,
-            nan_streak: 0,
-        },
-        lines,
-    ))
+    Ok(lines)
 }
 
 #[cfg(test)]
