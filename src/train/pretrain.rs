@@ -10,7 +10,7 @@ use super::batch::Batch;
 use super::replay::Replay;
 use super::rng::SplitMix64;
 use super::UpdateError;
-use crate::config::Config;
+use crate::config::{Config, TrainConfig};
 use crate::env::{EnvBatch, Params};
 use crate::nn::{Adam, AdamConfig};
 use crate::policy::{self, Policy};
@@ -209,9 +209,74 @@ pub fn pretrain(
 ) -> Result<(), UpdateError> {
     let t = &cfg.train;
     let p = Params::new(cfg);
-    let n = p.n;
     let runs = t.experts();
-    let mut train = record(cfg, &runs, EXPERT_SEED, None)?;
+    let (train, held) = record_experts(l, cfg, &p, &runs)?;
+    let uses_action = !l.algo.on_policy();
+    let bs = t.bc_batch_slots as usize;
+    for s in [Some(&mut l.actor), Some(&mut l.critic), l.critic2.as_mut()]
+        .into_iter()
+        .flatten()
+    {
+        s.adam = Adam::new(
+            AdamConfig {
+                lr: t.bc_lr,
+                clip_norm: Some(t.grad_clip),
+                ..AdamConfig::default()
+            },
+            s.p.len(),
+        );
+    }
+    let mut fit = Fit {
+        t,
+        p: &p,
+        n: p.n,
+        uses_action,
+        bs,
+        train: &train,
+        held: &held,
+        held_idx: (0..held.replay.len).collect(),
+        batch: Batch::default(),
+    };
+    let best = fit.clone_experts(l, rng, &mut log)?;
+    // ---- optional DAgger rounds (not in the paper; `train.bc_dagger_rounds`, default 0) ----
+    // Plain cloning only sees the experts' states; a clone that drifts (e.g. to the border, where
+    // the experts never go) has no data there. Each round plays the clone on the expert
+    // scenarios, labels every visited state with the expert's action, and clones again on all
+    // data (actor only; the critic keeps its TD(1) fit to the experts' returns).
+    let mut extra: Vec<ExpertData> = Vec::new();
+    let mut pick = if t.bc_select_by_eval {
+        Some((judge(l, 0)?, l.actor.p.clone()))
+    } else {
+        None
+    };
+    for round in 0..t.bc_dagger_rounds {
+        extra.push(record(cfg, &runs, EXPERT_SEED, Some(l))?);
+        fit.dagger_round(l, &extra, round, best[1], rng, &mut log)?;
+        if let Some((best, p)) = pick.as_mut() {
+            let score = judge(l, round + 1)?;
+            if score > *best {
+                (*best, *p) = (score, l.actor.p.clone());
+            }
+        }
+    }
+    // Further rounds are driven by the latest clone; RL starts from the best one.
+    if let Some((_, p)) = pick {
+        l.actor.p = p;
+    }
+    start_rl(l, t);
+    Ok(())
+}
+
+/// Records the expert episodes and the held-out one, and starts reward scaling (the returns are
+/// rescaled in place) and observation normalisation from them.
+fn record_experts(
+    l: &mut Learner,
+    cfg: &Config,
+    p: &Params,
+    runs: &[(&str, u32)],
+) -> Result<(ExpertData, ExpertData), UpdateError> {
+    let n = p.n;
+    let mut train = record(cfg, runs, EXPERT_SEED, None)?;
     // Early stopping watches one held-out episode of the main expert (the one with most episodes).
     let main = runs
         .iter()
@@ -235,125 +300,159 @@ pub fn pretrain(
         let mut scratch = Default::default();
         train
             .replay
-            .build_obs(&p, &idx, false, &mut obs, &mut scratch);
+            .build_obs(p, &idx, false, &mut obs, &mut scratch);
         let mut norm = super::normalize::ObsNorm::default();
         norm.observe(&obs);
         l.init_obs_norm(norm)?;
     }
-    let uses_action = !l.algo.on_policy();
-    let bs = t.bc_batch_slots as usize;
-    for s in [Some(&mut l.actor), Some(&mut l.critic), l.critic2.as_mut()]
-        .into_iter()
-        .flatten()
-    {
-        s.adam = Adam::new(
-            AdamConfig {
-                lr: t.bc_lr,
-                clip_norm: Some(t.grad_clip),
-                ..AdamConfig::default()
-            },
-            s.p.len(),
-        );
-    }
-    let mut order: Vec<usize> = (0..train.replay.len).collect();
-    let held_idx: Vec<usize> = (0..held.replay.len).collect();
-    let mut batch = Batch::default();
-    // Networks: 0 actor (BC), 1 critic (TD(1)), 2 the second critic of TD3 / SAC (TD(1) from its
-    // own initialisation, so that the twin critics differ: a copy of critic 1 would stay equal to
-    // it through RL, identical targets and batches, and min(Q1, Q2) would be Q1).
-    let twin = l.critic2.is_some();
-    let mut best = [f32::INFINITY; 3];
-    let mut best_p = [
-        l.actor.p.clone(),
-        l.critic.p.clone(),
-        l.critic2.as_ref().map(|c| c.p.clone()).unwrap_or_default(),
-    ];
-    let mut stale = [0, 0, if twin { 0 } else { t.bc_patience }];
-    for epoch in 0..t.bc_max_epochs {
-        // Fisher-Yates with the trainer's stream.
-        for i in (1..order.len()).rev() {
-            order.swap(i, rng.below(i as u64 + 1) as usize);
+    Ok((train, held))
+}
+
+/// What the cloning epochs share: the scenario, the batch size, the expert data and the
+/// held-out episode, and one batch buffer.
+struct Fit<'a> {
+    t: &'a TrainConfig,
+    p: &'a Params,
+    n: usize,
+    uses_action: bool,
+    bs: usize,
+    train: &'a ExpertData,
+    held: &'a ExpertData,
+    held_idx: Vec<usize>,
+    batch: Batch,
+}
+
+impl Fit<'_> {
+    /// Behaviour-clones the actor and fits the critics by TD(1) on the experts, each network
+    /// early-stopped on the held-out loss, and leaves each at its best parameters. Returns the
+    /// best held-out losses (actor, critic, second critic).
+    fn clone_experts(
+        &mut self,
+        l: &mut Learner,
+        rng: &mut SplitMix64,
+        log: &mut impl FnMut(&EpochLog),
+    ) -> Result<[f32; 3], UpdateError> {
+        let t = self.t;
+        let mut order: Vec<usize> = (0..self.train.replay.len).collect();
+        // Networks: 0 actor (BC), 1 critic (TD(1)), 2 the second critic of TD3 / SAC (TD(1) from
+        // its own initialisation, so that the twin critics differ: a copy of critic 1 would stay
+        // equal to it through RL, identical targets and batches, and min(Q1, Q2) would be Q1).
+        let twin = l.critic2.is_some();
+        let mut best = [f32::INFINITY; 3];
+        let mut best_p = [
+            l.actor.p.clone(),
+            l.critic.p.clone(),
+            l.critic2.as_ref().map(|c| c.p.clone()).unwrap_or_default(),
+        ];
+        let mut stale = [0, 0, if twin { 0 } else { t.bc_patience }];
+        for epoch in 0..t.bc_max_epochs {
+            // Fisher-Yates with the trainer's stream.
+            for i in (1..order.len()).rev() {
+                order.swap(i, rng.below(i as u64 + 1) as usize);
+            }
+            let active = stale.map(|s| s < t.bc_patience);
+            let (bc, td1, nb) = self.train_epoch(l, &order, active)?;
+            let val = self.held_losses(l, active)?;
+            for j in 0..3 {
+                if stale[j] >= t.bc_patience {
+                    continue;
+                }
+                if val[j] < best[j] {
+                    best[j] = val[j];
+                    best_p[j] = match j {
+                        0 => l.actor.p.clone(),
+                        1 => l.critic.p.clone(),
+                        _ => l.critic2.as_ref().map(|c| c.p.clone()).unwrap_or_default(),
+                    };
+                    stale[j] = 0;
+                } else {
+                    stale[j] += 1;
+                }
+            }
+            log(&EpochLog {
+                epoch,
+                bc: active[0].then_some(bc / nb),
+                bc_val: val[0],
+                td1: active[1].then_some(td1 / nb),
+                td1_val: val[1],
+            });
+            if stale.iter().all(|&s| s >= t.bc_patience) {
+                break;
+            }
         }
-        let active = stale.map(|s| s < t.bc_patience);
+        let [ba, bc, bc2] = best_p;
+        l.actor.p = ba;
+        l.critic.p = bc;
+        if let Some(c2) = l.critic2.as_mut() {
+            c2.p = bc2;
+        }
+        Ok(best)
+    }
+
+    /// One training epoch over the expert slots in `order` for the `active` networks: the summed
+    /// BC and TD(1) losses and the number of batches.
+    fn train_epoch(
+        &mut self,
+        l: &mut Learner,
+        order: &[usize],
+        active: [bool; 3],
+    ) -> Result<(f32, f32, f32), UpdateError> {
+        let (p, n, uses_action) = (self.p, self.n, self.uses_action);
         let (mut bc, mut td1, mut nb) = (0f32, 0f32, 0f32);
-        for chunk in order.chunks(bs) {
-            batch.load(&train.replay, &p, chunk);
-            let g = returns_of(&train, chunk, n);
+        for chunk in order.chunks(self.bs) {
+            self.batch.load(&self.train.replay, p, chunk);
+            let g = returns_of(self.train, chunk, n);
             if active[0] {
-                bc += bc_td1_pass(&mut l.actor, false, uses_action, &batch, &g, true)?;
+                bc += bc_td1_pass(&mut l.actor, false, uses_action, &self.batch, &g, true)?;
             }
             if active[1] {
-                td1 += bc_td1_pass(&mut l.critic, true, uses_action, &batch, &g, true)?;
+                td1 += bc_td1_pass(&mut l.critic, true, uses_action, &self.batch, &g, true)?;
             }
             if let Some(c2) = l.critic2.as_mut().filter(|_| active[2]) {
-                bc_td1_pass(c2, true, uses_action, &batch, &g, true)?;
+                bc_td1_pass(c2, true, uses_action, &self.batch, &g, true)?;
             }
             nb += 1.0;
         }
+        Ok((bc, td1, nb))
+    }
+
+    /// The mean held-out losses (actor BC, critic TD(1), second critic TD(1) while `active[2]`).
+    fn held_losses(&mut self, l: &mut Learner, active: [bool; 3]) -> Result<[f32; 3], UpdateError> {
+        let (p, n, uses_action) = (self.p, self.n, self.uses_action);
         let (mut bv, mut tv, mut tv2, mut nv) = (0f32, 0f32, 0f32, 0f32);
-        for chunk in held_idx.chunks(bs) {
-            batch.load(&held.replay, &p, chunk);
-            let g = returns_of(&held, chunk, n);
-            bv += bc_td1_pass(&mut l.actor, false, uses_action, &batch, &g, false)?;
-            tv += bc_td1_pass(&mut l.critic, true, uses_action, &batch, &g, false)?;
+        for chunk in self.held_idx.chunks(self.bs) {
+            self.batch.load(&self.held.replay, p, chunk);
+            let g = returns_of(self.held, chunk, n);
+            bv += bc_td1_pass(&mut l.actor, false, uses_action, &self.batch, &g, false)?;
+            tv += bc_td1_pass(&mut l.critic, true, uses_action, &self.batch, &g, false)?;
             if let Some(c2) = l.critic2.as_mut().filter(|_| active[2]) {
-                tv2 += bc_td1_pass(c2, true, uses_action, &batch, &g, false)?;
+                tv2 += bc_td1_pass(c2, true, uses_action, &self.batch, &g, false)?;
             }
             nv += 1.0;
         }
-        let val = [bv / nv, tv / nv, tv2 / nv];
-        for j in 0..3 {
-            if stale[j] >= t.bc_patience {
-                continue;
-            }
-            if val[j] < best[j] {
-                best[j] = val[j];
-                best_p[j] = match j {
-                    0 => l.actor.p.clone(),
-                    1 => l.critic.p.clone(),
-                    _ => l.critic2.as_ref().map(|c| c.p.clone()).unwrap_or_default(),
-                };
-                stale[j] = 0;
-            } else {
-                stale[j] += 1;
-            }
-        }
-        log(&EpochLog {
-            epoch,
-            bc: active[0].then_some(bc / nb),
-            bc_val: val[0],
-            td1: active[1].then_some(td1 / nb),
-            td1_val: val[1],
-        });
-        if stale.iter().all(|&s| s >= t.bc_patience) {
-            break;
-        }
+        Ok([bv / nv, tv / nv, tv2 / nv])
     }
-    let [ba, bc, bc2] = best_p;
-    l.actor.p = ba;
-    l.critic.p = bc;
-    if let Some(c2) = l.critic2.as_mut() {
-        c2.p = bc2;
-    }
-    // ---- optional DAgger rounds (not in the paper; `train.bc_dagger_rounds`, default 0) ----
-    // Plain cloning only sees the experts' states; a clone that drifts (e.g. to the border, where
-    // the experts never go) has no data there. Each round plays the clone on the expert
-    // scenarios, labels every visited state with the expert's action, and clones again on all
-    // data (actor only; the critic keeps its TD(1) fit to the experts' returns).
-    let mut extra: Vec<ExpertData> = Vec::new();
-    let mut pick = if t.bc_select_by_eval {
-        Some((judge(l, 0)?, l.actor.p.clone()))
-    } else {
-        None
-    };
-    for round in 0..t.bc_dagger_rounds {
-        extra.push(record(cfg, &runs, EXPERT_SEED, Some(l))?);
+
+    /// One DAgger round's cloning: the actor is cloned on the experts' and the `extra` labelled
+    /// data, early-stopped on the held-out loss, and left at its best parameters. `td1_val` is
+    /// the critic's held-out loss the log lines repeat.
+    fn dagger_round(
+        &mut self,
+        l: &mut Learner,
+        extra: &[ExpertData],
+        round: u32,
+        td1_val: f32,
+        rng: &mut SplitMix64,
+        log: &mut impl FnMut(&EpochLog),
+    ) -> Result<(), UpdateError> {
+        let (t, p, bs, uses_action) = (self.t, self.p, self.bs, self.uses_action);
+        let train = self.train;
         let mut best_v = f32::INFINITY;
         let mut best_a = l.actor.p.clone();
         let mut stale = 0;
         for epoch in 0..t.bc_max_epochs {
             let mut chunks: Vec<(usize, Vec<usize>)> = Vec::new();
-            for (di, d) in std::iter::once(&train).chain(extra.iter()).enumerate() {
+            for (di, d) in std::iter::once(train).chain(extra.iter()).enumerate() {
                 let mut o: Vec<usize> = (0..d.replay.len).collect();
                 for i in (1..o.len()).rev() {
                     o.swap(i, rng.below(i as u64 + 1) as usize);
@@ -365,15 +464,15 @@ pub fn pretrain(
             }
             let (mut bc, mut nb) = (0f32, 0f32);
             for (di, c) in &chunks {
-                let d = if *di == 0 { &train } else { &extra[di - 1] };
-                batch.load(&d.replay, &p, c);
-                bc += bc_td1_pass(&mut l.actor, false, uses_action, &batch, &[], true)?;
+                let d = if *di == 0 { train } else { &extra[di - 1] };
+                self.batch.load(&d.replay, p, c);
+                bc += bc_td1_pass(&mut l.actor, false, uses_action, &self.batch, &[], true)?;
                 nb += 1.0;
             }
             let (mut bv, mut nv) = (0f32, 0f32);
-            for c in held_idx.chunks(bs) {
-                batch.load(&held.replay, &p, c);
-                bv += bc_td1_pass(&mut l.actor, false, uses_action, &batch, &[], false)?;
+            for c in self.held_idx.chunks(bs) {
+                self.batch.load(&self.held.replay, p, c);
+                bv += bc_td1_pass(&mut l.actor, false, uses_action, &self.batch, &[], false)?;
                 nv += 1.0;
             }
             let v = bv / nv;
@@ -382,7 +481,7 @@ pub fn pretrain(
                 bc: Some(bc / nb),
                 bc_val: v,
                 td1: None,
-                td1_val: best[1],
+                td1_val,
             });
             if v < best_v {
                 best_v = v;
@@ -396,19 +495,13 @@ pub fn pretrain(
             }
         }
         l.actor.p = best_a;
-        if let Some((best, p)) = pick.as_mut() {
-            let score = judge(l, round + 1)?;
-            if score > *best {
-                (*best, *p) = (score, l.actor.p.clone());
-            }
-        }
+        Ok(())
     }
-    // Further rounds are driven by the latest clone; RL starts from the best one.
-    if let Some((_, p)) = pick {
-        l.actor.p = p;
-    }
-    // Every target starts at its net; RL gets fresh Adam moments (the pre-training moments
-    // belong to other losses).
+}
+
+/// Readies `l` for RL: every target starts at its net, and every network gets fresh Adam
+/// moments at RL's learning rates (the pre-training moments belong to other losses).
+fn start_rl(l: &mut Learner, t: &TrainConfig) {
     for s in l.slots_mut() {
         s.target = s.p.clone();
     }
@@ -434,5 +527,4 @@ pub fn pretrain(
             s.p.len(),
         );
     }
-    Ok(())
 }
