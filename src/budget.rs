@@ -114,12 +114,28 @@ pub fn parse_size(s: &str) -> Result<u64, String> {
 /// Bytes of one env of the CPU batch (`EnvBatch`: PoI, link and UAV arrays of 4-byte values)
 /// and of its observations (self, neighbour, PoI features and masks).
 pub fn env_bytes(n: u64, k: u64) -> u64 {
-    use crate::env::{POI_FEAT, UAV_FEAT};
     let state = 4 * (4 * k + k * n + 13 * n + 5) + 8;
+    state.saturating_add(4 * env_obs_floats(n, k))
+}
+
+/// Floats of one env's observations (`ObsBatch`: self, neighbour, PoI features and masks).
+fn env_obs_floats(n: u64, k: u64) -> u64 {
+    use crate::env::{POI_FEAT, UAV_FEAT};
     let nb = crate::env::nbr_slots(n as usize) as u64;
-    let obs_floats =
-        n * UAV_FEAT as u64 + n * nb * (UAV_FEAT as u64 + 1) + k * POI_FEAT as u64 + n * k;
-    state.saturating_add(4 * obs_floats)
+    n * UAV_FEAT as u64 + n * nb * (UAV_FEAT as u64 + 1) + k * POI_FEAT as u64 + n * k
+}
+
+/// Floats a network pass keeps per agent on the CPU (`nn::Workspace`): the activation cache
+/// (query, encoder output, both attentions' means, outputs and weights, head), the chunk's
+/// batch matrices, and its share of the chunk's parameter gradient. At the networks' widths of
+/// DESIGN.md (attention 32 wide in 2 heads, heads 32 wide; `NetConfig::new`), rounded up.
+fn pass_floats_per_agent(n: u64, k: u64) -> u64 {
+    let (d, heads, hid) = (32u64, 2u64, 32u64);
+    let m = crate::env::nbr_slots(n as usize) as u64;
+    let cache = 6 * d + heads * (m + k + 7 + 4) + hid + 2;
+    let chunk_rows = 2 * (3 * d + 2) + 2 * hid + 2 + 4 * d;
+    // ~12k parameters an actor or critic, one copy per chunk of 128 agents.
+    cache + chunk_rows + 128
 }
 
 /// Floats of one agent's observation, as the update batch holds it.
@@ -191,12 +207,26 @@ pub fn estimate(cfg: &Config, job: Job) -> Vec<Part> {
         } => {
             let slot = crate::train::replay::Replay::bytes_per_slot(n as usize, k as usize) as u64;
             if on_policy {
+                let recs = (envs as u64).saturating_mul(t.rollout_slots as u64);
                 part(
                     "train.rollout_slots",
                     "the rollout",
-                    (envs as u64)
-                        .saturating_mul(t.rollout_slots as u64)
-                        .saturating_mul(slot),
+                    recs.saturating_mul(slot),
+                );
+                // The update observes the whole rollout once (a copy for the central value
+                // function's global state, and the networks' feature-major copies of the
+                // entities, about one more), and the rollout's policy and value passes keep
+                // every agent's activations. Measured against this estimate (benches/scale.sh's
+                // points, `/usr/bin/time -v`): 512 envs at N = 6, K = 100 peak 0.52 GB
+                // (estimate 0.53 GB), at N = 24, K = 400 3.43 GB (4.4 GB).
+                let copies = 2 + u64::from(t.central_value);
+                let per_rec = (4 * copies)
+                    .saturating_mul(env_obs_floats(n, k))
+                    .saturating_add(8 * n * pass_floats_per_agent(n, k));
+                part(
+                    "train.rollout_slots",
+                    "the update's rollout observations and activations",
+                    recs.saturating_mul(per_rec),
                 );
             } else {
                 part("train.replay_bytes", "the replay buffer", t.replay_bytes);

@@ -466,6 +466,27 @@ fn the_memory_budget_refuses_what_would_not_fit_naming_the_key() {
         &run_bounded(&t, LIMIT),
         "memory: the command needs an estimated",
     );
+    // PPO's update observes the whole rollout and keeps every agent's activations: 4 096 envs
+    // of 24 UAVs and 400 PoIs need ~31 GB there (the OOM killer ended such a `bench train` on a
+    // 24 GB machine before the update was counted).
+    let b = [
+        "bench",
+        "train",
+        "--backend",
+        "cpu",
+        "--envs",
+        "4096",
+        "--set",
+        "env.num_uavs=24",
+        "--set",
+        "env.num_pois=400",
+        "--max-memory",
+        "24G",
+    ];
+    assert_user_error(
+        &run_bounded(&b, LIMIT),
+        "`train.rollout_slots` (the update's rollout observations and activations)",
+    );
     assert_user_error(
         &run_bounded(
             &[
