@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# benches/scale.sh — scale in cost (docs/PERF.md, "Scale"): one PPO iteration of the default
+# benches/scale.sh — scale in cost (docs/PERF.md, "Scale in cost"): one PPO iteration of the default
 # recipe (`bench train`, 16 rollout slots, then the update) on the CPU path for each of
 # envs in {512, 4096} x N = num_uavs in {6, 12, 24} x K = num_pois in {100, 400}, grid layout.
 # One JSON line per point on stdout (bench train's own, plus "wall_s" of the whole command); a

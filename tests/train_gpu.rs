@@ -447,6 +447,9 @@ fn a_batch_over_the_device_limits_fails_before_anything_is_written() {
         .args(["train", "--backend", "gpu", "--set", "train.safety=false"])
         .args(["--iterations", "1", "--envs"])
         .arg(envs.to_string())
+        // So many envs are also over the host's memory budget (the update's whole rollout):
+        // a limit above it lets the device's own check speak.
+        .args(["--max-memory", "1T"])
         .args(["--out", out.to_str().unwrap()])
         .output()
         .unwrap();

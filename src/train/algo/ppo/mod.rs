@@ -553,6 +553,9 @@ pub fn update(
     Ok(out)
 }
 
+/// `(mu_old, vn_old, vn_last)` of [`rollout_passes`].
+type RolloutPasses = (Vec<f32>, Vec<f32>, Vec<f32>);
+
 /// The rollout policy's means and the value function's normalised predictions of the rollout's
 /// states and of the states after it (`obs_last`, already globalised for a central critic):
 /// `(mu_old, vn_old, vn_last)`.
@@ -561,7 +564,7 @@ fn rollout_passes(
     obs: &ObsBatch,
     obs_last: &ObsBatch,
     recs: usize,
-) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>), UpdateError> {
+) -> Result<RolloutPasses, UpdateError> {
     let _fwd = span(Phase::LearnerForward);
     let central = l.critic.global_obs;
     let (mut mu_old, mut vn_old, mut vn_last) = (Vec::new(), Vec::new(), Vec::new());
