@@ -128,7 +128,7 @@ fn env_obs_floats(n: u64, k: u64) -> u64 {
 /// Floats a network pass keeps per agent on the CPU (`nn::Workspace`): the activation cache
 /// (query, encoder output, both attentions' means, outputs and weights, head), the chunk's
 /// batch matrices, and its share of the chunk's parameter gradient. At the networks' widths of
-/// DESIGN.md (attention 32 wide in 2 heads, heads 32 wide; `NetConfig::new`), rounded up.
+/// DESIGN.md (attention 32 wide in 2 heads, heads 32 wide; `NetConfig::paper`), rounded up.
 fn pass_floats_per_agent(n: u64, k: u64) -> u64 {
     let (d, heads, hid) = (32u64, 2u64, 32u64);
     let m = crate::env::nbr_slots(n as usize) as u64;

@@ -17,8 +17,8 @@ pub enum Phase {
     RolloutEnv,
     /// The exploring actor's forward pass and its noise.
     RolloutActor,
-    /// The learner's forward passes (PPO: the rollout's log-probabilities and values, then each
-    /// minibatch's actor and value passes).
+    /// The learner's forward passes apart from their backward passes (PPO: the rollout's
+    /// log-probabilities and values; the actor's minibatch passes with the anchor term).
     LearnerForward,
     /// The learner's backward passes.
     LearnerBackward,
