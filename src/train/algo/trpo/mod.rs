@@ -204,7 +204,9 @@ impl Algorithm for Trpo {
 
 // ---- ALGO LOGIC ----
 
-/// One TRPO iteration on the rollout in `replay` (slot-major: record `r * envs + e`).
+/// One TRPO iteration on the rollout in `replay` (slot-major: record `r * envs + e`): the
+/// advantages, the value regression's submission (device), the surrogate's gradient, the
+/// natural direction by conjugate gradient, the line search, and the value regression.
 pub fn update(
     l: &mut Learner,
     replay: &Replay,
@@ -212,15 +214,8 @@ pub fn update(
     envs: usize,
     t: &TrainConfig,
 ) -> Result<crate::train::Losses, UpdateError> {
-    let OnPolicyRollout {
-        obs,
-        obs_last,
-        act,
-        rew,
-        done,
-        mut scratch,
-    } = OnPolicyRollout::load(replay, p, envs, l.reward_factor());
-    let (n, k, recs) = (replay.n, replay.k, replay.len);
+    let mut ro = OnPolicyRollout::load(replay, p, envs, l.reward_factor());
+    let (n, recs) = (replay.n, replay.len);
     let idx: Vec<usize> = (0..recs).collect();
     let r = l
         .actor
@@ -228,38 +223,157 @@ pub fn update(
         .log_std_range()
         .ok_or(UpdateError::Missing("actor.log_std"))?;
     let theta = l.actor.p.clone();
-    // The device groups the passes where it can (`train::algo::trpo::device`; same maths, fewer readbacks).
-    let dev = fused_applies(l, recs.max(envs))
-        .then(|| l.fused_trpo.clone())
-        .flatten();
-    // On the device (not with an explicit observation fold, whose passes read `to_theta(p)`,
-    // converted on the host) the conjugate gradient's whole loop, `F x`, the step's scale and
-    // every line-search candidate's means run in the surrogate's submission, `g` kept there,
-    // one readback for all (`train::algo::trpo::device`, `gpu::trpo_cg`: f32 with fixed-order sums); here
-    // in f64 dot products, below.
-    let cg_dev = dev.as_ref().filter(|_| !l.actor.folds_passes());
-    // The value regression on the device (not with observation normalisation, whose Adam
-    // steps on the host in the normalised parametrisation).
-    let vf_dev = dev.as_ref().filter(|_| l.critic.fold.is_none());
-    // With both, GAE, the returns, the advantages' normalisation and the surrogate's dL/dmu
-    // run on the device too (`gpu::trpo_adv`, f32 fixed-order sums where the host's
-    // normalisation sums in f64): no readback of the rollout, one readback an iteration.
-    let adv_dev = cg_dev.filter(|_| vf_dev.is_some());
-    // ---- advantages (GAE) ----
-    let mut v = Vec::new();
-    let mut v_last = Vec::new();
+    let routes = Routes::of(l, recs, envs);
+    let mut adv = advantages(l, &routes, &ro, &theta, r.clone(), envs, t)?;
+
+    // ---- value function regression, on the device ----
+    // It does not depend on the policy's step: on the device (not with observation
+    // normalisation, whose Adam steps on the host in the normalised parametrisation) every
+    // step is submitted now, Adam there, and comes back with the surrogate's readback; the
+    // host takes it after the line search, where the CPU path regresses.
+    let mb = (t.batch_slots as usize).max(1);
+    let order: Vec<usize> = (0..t.trpo_vf_epochs)
+        .flat_map(|_| 0..idx.len().div_ceil(mb))
+        .collect();
+    let mut vf_targets = match &routes.vf {
+        Some(dv) if !order.is_empty() => {
+            let vr = ValueRegression {
+                order: &order,
+                targets: &[],
+                returns: &adv.returns,
+                chunks: idx.chunks(mb),
+            };
+            submit_value_regression(
+                l,
+                dv,
+                routes.adv.is_none(),
+                vr,
+                (replay, p),
+                &mut ro.scratch,
+            )?
+        }
+        _ => Vec::new(),
+    };
+
+    let sub = Subsample::new(replay, p, &ro.act, &mut ro.scratch);
+    let mut sur = surrogate_gradient(l, &routes, &ro, &theta, r.clone(), &mut adv, &sub, t)?;
+    if routes.adv.is_some() {
+        vf_targets = idx
+            .chunks(mb)
+            .map(|c| target_of(&adv.returns, c, n))
+            .collect();
+    }
+    let sadv: Vec<f32> = sub
+        .idx
+        .iter()
+        .flat_map(|&rr| adv.adv_n[rr * n..(rr + 1) * n].iter().copied())
+        .collect();
+
+    // ---- conjugate gradient: F x = g ----
+    let (x, scale) = match sur.cg.take() {
+        Some(xs) => xs,
+        None => {
+            let fisher = Fisher {
+                dev: routes.dev.as_ref(),
+                theta: &theta,
+                sobs: &sub.obs,
+                old: &sur.old,
+                r: r.clone(),
+                damping: t.trpo_damping as f32,
+            };
+            host_cg(&sur.g, t, |v| fisher.fvp(l, v))?
+        }
+    };
+    let step = Step {
+        theta: &theta,
+        x: &x,
+        scale,
+        r: r.clone(),
+    };
+    let (accepted, sur0) = step.line_search(l, &routes, &sub, &sadv, &mut sur, t)?;
+
+    // ---- value function regression ----
+    let vr = ValueRegression {
+        order: &order,
+        targets: &vf_targets,
+        returns: &adv.returns,
+        chunks: idx.chunks(mb),
+    };
+    let vloss = regress_value(l, routes.vf.as_ref(), vr, (replay, p), t, &mut ro.scratch)?;
+    l.updates += 1;
+    Ok(vec![
+        ("losses/value", vloss),
+        ("charts/trpo_step", accepted),
+        ("charts/trpo_surrogate", sur0),
+    ])
+}
+
+type Dev = FusedPasses<device::FusedTrpo>;
+
+/// Where the parts of one update run. The device groups the passes where it can
+/// (`train::algo::trpo::device`; same maths, fewer readbacks).
+struct Routes {
+    /// The device's passes, when they fit.
+    dev: Option<Dev>,
+    /// The conjugate gradient's whole loop on the device (not with an explicit observation
+    /// fold, whose passes read `to_theta(p)`, converted on the host): `F x`, the step's scale
+    /// and every line-search candidate's means run in the surrogate's submission, `g` kept
+    /// there, one readback for all (`gpu::trpo_cg`: f32 with fixed-order sums); else on the
+    /// host in f64 dot products ([`host_cg`]).
+    cg: Option<Dev>,
+    /// The value regression on the device (not with observation normalisation, whose Adam
+    /// steps on the host in the normalised parametrisation).
+    vf: Option<Dev>,
+    /// With both, GAE, the returns, the advantages' normalisation and the surrogate's dL/dmu
+    /// run on the device too (`gpu::trpo_adv`, f32 fixed-order sums where the host's
+    /// normalisation sums in f64): no readback of the rollout, one readback an iteration.
+    adv: Option<Dev>,
+}
+
+impl Routes {
+    fn of(l: &Learner, recs: usize, envs: usize) -> Self {
+        let dev = fused_applies(l, recs.max(envs))
+            .then(|| l.fused_trpo.clone())
+            .flatten();
+        let cg = dev.clone().filter(|_| !l.actor.folds_passes());
+        let vf = dev.clone().filter(|_| l.critic.fold.is_none());
+        let adv = cg.clone().filter(|_| vf.is_some());
+        Self { dev, cg, vf, adv }
+    }
+}
+
+/// The rollout's normalised advantages and returns (empty while they are on the device, until
+/// the surrogate's readback) and, from the device's grouped rollout passes, the policy's means.
+struct Advantages {
+    adv_n: Vec<f32>,
+    returns: Vec<f32>,
+    mu_all: Option<Vec<f32>>,
+}
+
+/// The values of the rollout and of its bootstrap, and GAE(lambda) from them.
+fn advantages(
+    l: &mut Learner,
+    routes: &Routes,
+    ro: &OnPolicyRollout,
+    theta: &[f32],
+    r: std::ops::Range<usize>,
+    envs: usize,
+    t: &TrainConfig,
+) -> Result<Advantages, UpdateError> {
+    let n = ro.obs.n;
+    let (mut v, mut v_last) = (Vec::new(), Vec::new());
     let mut mu_all = None;
-    match (&dev, adv_dev) {
+    match (&routes.dev, &routes.adv) {
         (Some(_), Some(dv)) => {
             let (ap, cp) = (
-                l.actor.pass_params(&theta),
+                l.actor.pass_params(theta),
                 l.critic.pass_params(&l.critic.p),
             );
-            let (o, ol) = (l.actor.pass_obs(&obs), l.critic.pass_obs(&obs_last));
+            let (o, ol) = (l.actor.pass_obs(&ro.obs), l.critic.pass_obs(&ro.obs_last));
             let a = crate::train::algo::trpo::device::AdvInputs {
-                rew: &rew,
-                done: &done,
-                act: &act,
+                rew: &ro.rew,
+                done: &ro.done,
+                act: &ro.act,
                 envs,
                 n,
                 gamma: t.gamma,
@@ -274,15 +388,21 @@ pub fn update(
                     a,
                 )
                 .map_err(device_err)?;
+            // On the device these come with the surrogate's readback.
+            return Ok(Advantages {
+                adv_n: Vec::new(),
+                returns: Vec::new(),
+                mu_all,
+            });
         }
         (Some(d), None) => {
             // The rollout's three passes (the policy's means too) in one readback.
             let mut mu = Vec::new();
             let (ap, cp) = (
-                l.actor.pass_params(&theta),
+                l.actor.pass_params(theta),
                 l.critic.pass_params(&l.critic.p),
             );
-            let (o, ol) = (l.actor.pass_obs(&obs), l.critic.pass_obs(&obs_last));
+            let (o, ol) = (l.actor.pass_obs(&ro.obs), l.critic.pass_obs(&ro.obs_last));
             d.lock()
                 .rollout(
                     (&l.actor.net, &l.critic.net),
@@ -294,79 +414,118 @@ pub fn update(
             mu_all = Some(mu);
         }
         (None, _) => {
-            l.critic.forward(&obs, None, &mut v)?;
-            l.critic.forward(&obs_last, None, &mut v_last)?;
+            l.critic.forward(&ro.obs, None, &mut v)?;
+            l.critic.forward(&ro.obs_last, None, &mut v_last)?;
         }
     }
-    // On the device these come with the surrogate's readback, below.
-    let (mut adv_n, mut returns) = (Vec::new(), Vec::new());
-    if adv_dev.is_none() {
-        let adv = gae(&v, &v_last, &rew, &done, envs, n, t.gamma, t.trpo_lambda);
-        returns = adv.iter().zip(&v).map(|(a, v)| a + v).collect();
-        adv_n = normalized(&adv);
-    }
+    let adv = gae(
+        &v,
+        &v_last,
+        &ro.rew,
+        &ro.done,
+        envs,
+        n,
+        t.gamma,
+        t.trpo_lambda,
+    );
+    Ok(Advantages {
+        returns: adv.iter().zip(&v).map(|(a, v)| a + v).collect(),
+        adv_n: normalized(&adv),
+        mu_all,
+    })
+}
 
-    // ---- value function regression, on the device ----
-    // It does not depend on the policy's step: on the device (not with observation
-    // normalisation, whose Adam steps on the host in the normalised parametrisation) every
-    // step is submitted now, Adam there, and comes back with the surrogate's readback; the
-    // host takes it after the line search, where the CPU path regresses.
-    let mb = (t.batch_slots as usize).max(1);
-    let order: Vec<usize> = (0..t.trpo_vf_epochs)
-        .flat_map(|_| 0..idx.len().div_ceil(mb))
+/// Submits every step of the value regression to the device, Adam there (it comes back with
+/// the surrogate's readback). Returns each chunk's targets when they are on the host (`host`),
+/// else nothing: the device reads the returns from agent `chunk[0] * n` on.
+fn submit_value_regression(
+    l: &mut Learner,
+    dv: &Dev,
+    host: bool,
+    vr: ValueRegression<'_>,
+    (replay, p): (&Replay, &Params),
+    scratch: &mut ObsScratch,
+) -> Result<Vec<Vec<f32>>, UpdateError> {
+    let (n, k) = (replay.n, replay.k);
+    let chunks: Vec<(ObsBatch, usize, Option<Vec<f32>>)> = vr
+        .chunks
+        .map(|chunk| {
+            let mut o = ObsBatch::new(chunk.len(), n, k);
+            replay.build_obs(p, chunk, false, &mut o, scratch);
+            let y = host.then(|| target_of(vr.returns, chunk, n));
+            (o, chunk[0] * n, y)
+        })
         .collect();
-    let mut vf_targets = Vec::new();
-    if let (Some(dv), false) = (vf_dev, order.is_empty()) {
-        // Each chunk's observations, its first agent and, when the returns are on the host,
-        // its targets (else the device reads the returns from agent `chunk[0] * n` on).
-        let chunks: Vec<(ObsBatch, usize, Option<Vec<f32>>)> = idx
-            .chunks(mb)
-            .map(|chunk| {
-                let mut o = ObsBatch::new(chunk.len(), n, k);
-                replay.build_obs(p, chunk, false, &mut o, &mut scratch);
-                let y = adv_dev.is_none().then(|| target_of(&returns, chunk, n));
-                (o, chunk[0] * n, y)
-            })
-            .collect();
-        let refs: Vec<_> = chunks
-            .iter()
-            .map(|(o, at, y)| {
-                let y = y.as_deref().map_or(Targets::Returns(*at), Targets::Host);
-                (o.into(), y)
-            })
-            .collect();
-        dv.lock()
-            .value_regression(&l.critic.net, &l.critic.p, &l.critic.adam, &refs, &order)
-            .map_err(device_err)?;
-        vf_targets = chunks.into_iter().filter_map(|(_, _, y)| y).collect();
-    }
-
-    // ---- subsample for F v and the line search ----
-    let sub_recs = (FVP_AGENTS / n).clamp(1, recs);
-    let stride = recs / sub_recs;
-    let sidx: Vec<usize> = (0..sub_recs).map(|i| i * stride).collect();
-    let mut sobs = ObsBatch::new(sub_recs, n, k);
-    replay.build_obs(p, &sidx, false, &mut sobs, &mut scratch);
-    let sact: Vec<f32> = sidx
+    let refs: Vec<_> = chunks
         .iter()
-        .flat_map(|&rr| act[rr * n * 2..(rr + 1) * n * 2].iter().copied())
+        .map(|(o, at, y)| {
+            let y = y.as_deref().map_or(Targets::Returns(*at), Targets::Host);
+            (o.into(), y)
+        })
         .collect();
+    dv.lock()
+        .value_regression(&l.critic.net, &l.critic.p, &l.critic.adam, &refs, vr.order)
+        .map_err(device_err)?;
+    Ok(chunks.into_iter().filter_map(|(_, _, y)| y).collect())
+}
 
-    // ---- surrogate gradient on all agents ----
+/// The evenly strided subsample of records for `F v` and the line search.
+struct Subsample {
+    idx: Vec<usize>,
+    obs: ObsBatch,
+    act: Vec<f32>,
+}
+
+impl Subsample {
+    fn new(replay: &Replay, p: &Params, act: &[f32], scratch: &mut ObsScratch) -> Self {
+        let (n, k, recs) = (replay.n, replay.k, replay.len);
+        let sub_recs = (FVP_AGENTS / n).clamp(1, recs);
+        let stride = recs / sub_recs;
+        let idx: Vec<usize> = (0..sub_recs).map(|i| i * stride).collect();
+        let mut obs = ObsBatch::new(sub_recs, n, k);
+        replay.build_obs(p, &idx, false, &mut obs, scratch);
+        let act = idx
+            .iter()
+            .flat_map(|&rr| act[rr * n * 2..(rr + 1) * n * 2].iter().copied())
+            .collect();
+        Self { idx, obs, act }
+    }
+}
+
+/// The surrogate's gradient `g` on all agents, the old policy on the subsample and, with the
+/// device's conjugate gradient, its `(x, scale)` and the line-search candidates' means.
+struct Surrogate {
+    g: Vec<f32>,
+    old: PolicyEval,
+    cg: Option<(Vec<f32>, f32)>,
+    mus: Vec<Vec<f32>>,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn surrogate_gradient(
+    l: &mut Learner,
+    routes: &Routes,
+    ro: &OnPolicyRollout,
+    theta: &[f32],
+    r: std::ops::Range<usize>,
+    adv: &mut Advantages,
+    sub: &Subsample,
+    t: &TrainConfig,
+) -> Result<Surrogate, UpdateError> {
     let ls_theta = [theta[r.start], theta[r.start + 1]];
     let mut d = Vec::new();
     let mut dls = [0f32; 2];
-    if adv_dev.is_none() {
-        let old_all = match mu_all {
+    if routes.adv.is_none() {
+        let old_all = match adv.mu_all.take() {
             Some(mu) => PolicyEval { mu, ls: ls_theta },
-            None => policy_eval(l, &obs, &theta)?,
+            None => policy_eval(l, &ro.obs, theta)?,
         };
-        (d, dls) = surrogate_mu_grads(&old_all, &act, &adv_n);
+        (d, dls) = surrogate_mu_grads(&old_all, &ro.act, &adv.adv_n);
     }
     let mut g = vec![0f32; theta.len()];
-    let mut dev_mus = Vec::new();
-    let mut dev_cg = None;
-    let old_sub = match (&dev, cg_dev) {
+    let mut mus = Vec::new();
+    let mut cg = None;
+    let old = match (&routes.dev, &routes.cg) {
         (Some(_), Some(dv)) => {
             let c = crate::train::algo::trpo::device::CgConfig {
                 iters: t.trpo_cg_iters as usize,
@@ -379,25 +538,24 @@ pub fn update(
                 .lock()
                 .surrogate_cg(
                     &l.actor.net,
-                    (&theta, adv_dev.is_none().then_some((&d[..], dls))),
-                    (&sobs).into(),
+                    (theta, routes.adv.is_none().then_some((&d[..], dls))),
+                    (&sub.obs).into(),
                     c,
                     (&mut g, &mut mu),
-                    (&mut x, &mut dev_mus),
+                    (&mut x, &mut mus),
                 )
                 .map_err(device_err)?;
-            dev_cg = Some((x, out.scale));
-            if adv_dev.is_some() {
+            cg = Some((x, out.scale));
+            if routes.adv.is_some() {
                 let a = dv.lock().adv_out().map_err(device_err)?;
-                (adv_n, returns, dls) = (a.adv_n, a.returns, a.dls);
-                vf_targets = idx.chunks(mb).map(|c| target_of(&returns, c, n)).collect();
+                (adv.adv_n, adv.returns, dls) = (a.adv_n, a.returns, a.dls);
             }
             PolicyEval { mu, ls: ls_theta }
         }
         (Some(dv), None) => {
             // The backward of the rollout's forward and the subsample's means, one readback.
             let mut mu = Vec::new();
-            let (tp, so) = (l.actor.pass_params(&theta), l.actor.pass_obs(&sobs));
+            let (tp, so) = (l.actor.pass_params(theta), l.actor.pass_obs(&sub.obs));
             dv.lock()
                 .surrogate(&l.actor.net, &tp, &d, (&*so).into(), &mut g, &mut mu)
                 .map_err(device_err)?;
@@ -405,134 +563,164 @@ pub fn update(
             PolicyEval { mu, ls: ls_theta }
         }
         (None, _) => {
-            l.actor.backward_params(&theta, &obs, &d, &mut g)?;
-            policy_eval(l, &sobs, &theta)?
+            l.actor.backward_params(theta, &ro.obs, &d, &mut g)?;
+            policy_eval(l, &sub.obs, theta)?
         }
     };
     g[r.start] += dls[0];
     g[r.start + 1] += dls[1];
-    let sadv: Vec<f32> = sidx
-        .iter()
-        .flat_map(|&rr| adv_n[rr * n..(rr + 1) * n].iter().copied())
-        .collect();
     if g.iter().any(|x| !x.is_finite()) {
         return Err(UpdateError::NonFinite("grad.actor (surrogate)".into()));
     }
-    let damping = t.trpo_damping as f32;
-    let ls_of = |p: &[f32]| [p[r.start], p[r.start + 1]];
-    // Both KL gradients of a product: on the device one submission and one readback (the
-    // log-std part added here from the means it reads back), else two forwards and backwards.
-    let kl_pair = |l: &mut Learner,
-                   (plus, minus): (&[f32], &[f32]),
-                   gp: &mut Vec<f32>,
-                   gm: &mut Vec<f32>|
-     -> Result<(), UpdateError> {
-        match &dev {
+    Ok(Surrogate { g, old, cg, mus })
+}
+
+/// Fisher-vector products on the subsample, as central finite differences of the KL gradient.
+struct Fisher<'a> {
+    dev: Option<&'a Dev>,
+    theta: &'a [f32],
+    sobs: &'a ObsBatch,
+    old: &'a PolicyEval,
+    r: std::ops::Range<usize>,
+    damping: f32,
+}
+
+impl Fisher<'_> {
+    fn ls_of(&self, p: &[f32]) -> [f32; 2] {
+        [p[self.r.start], p[self.r.start + 1]]
+    }
+
+    /// Both KL gradients of a product: on the device one submission and one readback (the
+    /// log-std part added here from the means it reads back), else two forwards and backwards.
+    fn kl_pair(
+        &self,
+        l: &mut Learner,
+        (plus, minus): (&[f32], &[f32]),
+        gp: &mut Vec<f32>,
+        gm: &mut Vec<f32>,
+    ) -> Result<(), UpdateError> {
+        match self.dev {
             Some(dv) => {
                 let (pp, pn) = (l.actor.pass_params(plus), l.actor.pass_params(minus));
                 let (mut mp, mut mn) = (Vec::new(), Vec::new());
-                let v2 = [variances(ls_of(plus)), variances(ls_of(minus))];
+                let v2 = [variances(self.ls_of(plus)), variances(self.ls_of(minus))];
                 dv.lock()
                     .kl_grads(&l.actor.net, [&pp, &pn], v2, [gp, gm], [&mut mp, &mut mn])
                     .map_err(device_err)?;
                 for (g, (mu, at)) in [(gp, (mp, plus)), (gm, (mn, minus))] {
                     l.actor.pass_grads_to_params(g);
-                    let (dls, _) = kl_ls_grad(&PolicyEval { mu, ls: ls_of(at) }, &old_sub);
-                    g[r.start] += dls[0];
-                    g[r.start + 1] += dls[1];
+                    let new = PolicyEval {
+                        mu,
+                        ls: self.ls_of(at),
+                    };
+                    let (dls, _) = kl_ls_grad(&new, self.old);
+                    g[self.r.start] += dls[0];
+                    g[self.r.start + 1] += dls[1];
                 }
             }
             None => {
-                kl_grad(l, &sobs, plus, &old_sub, gp)?;
-                kl_grad(l, &sobs, minus, &old_sub, gm)?;
+                kl_grad(l, self.sobs, plus, self.old, gp)?;
+                kl_grad(l, self.sobs, minus, self.old, gm)?;
             }
         }
         Ok(())
-    };
-    let fvp = |l: &mut Learner, vv: &[f32]| -> Result<Vec<f32>, UpdateError> {
+    }
+
+    /// `F v`, damped.
+    fn fvp(&self, l: &mut Learner, vv: &[f32]) -> Result<Vec<f32>, UpdateError> {
         let vn = dot(vv, vv).sqrt().max(1e-12) as f32;
         let h = 1e-2 / vn;
-        let mut plus = theta.clone();
-        let mut minus = theta.clone();
+        let mut plus = self.theta.to_vec();
+        let mut minus = self.theta.to_vec();
         for ((pp, mm), &x) in plus.iter_mut().zip(minus.iter_mut()).zip(vv) {
             *pp += h * x;
             *mm -= h * x;
         }
-        let mut gp = vec![0f32; theta.len()];
-        let mut gm = vec![0f32; theta.len()];
-        kl_pair(l, (&plus, &minus), &mut gp, &mut gm)?;
+        let mut gp = vec![0f32; self.theta.len()];
+        let mut gm = vec![0f32; self.theta.len()];
+        self.kl_pair(l, (&plus, &minus), &mut gp, &mut gm)?;
         Ok(gp
             .iter()
             .zip(&gm)
             .zip(vv)
-            .map(|((a, b), &x)| (a - b) / (2.0 * h) + damping * x)
+            .map(|((a, b), &x)| (a - b) / (2.0 * h) + self.damping * x)
             .collect())
-    };
-    // ---- conjugate gradient: F x = g ----
-    let (x, scale) = match dev_cg {
-        Some(xs) => xs,
-        None => host_cg(&g, t, |v| fvp(l, v))?,
-    };
-    // ---- backtracking line search ----
-    let cand_at = |j: i32| -> Vec<f32> {
-        let f = scale * 0.5f32.powi(j);
-        theta.iter().zip(&x).map(|(&p, &d)| p + f * d).collect()
-    };
-    // On the device every candidate's means come back together (the host then tries them in
-    // order, as below; with the loop on the device they came with `x`); `theta`'s are the
-    // subsample's, already here.
-    let sur0 = match &dev {
-        Some(dv) => {
-            if cg_dev.is_none() {
-                let cands: Vec<Vec<f32>> = (0..LINE_SEARCH_STEPS)
-                    .map(|j| l.actor.pass_params(&cand_at(j)).into_owned())
-                    .collect();
-                let so = l.actor.pass_obs(&sobs);
-                dv.lock()
-                    .candidates(&l.actor.net, &cands, (&*so).into(), &mut dev_mus)
-                    .map_err(device_err)?;
-            }
-            kl_and_surrogate_of(&old_sub, &old_sub, &sact, &sadv).1
-        }
-        None => kl_and_surrogate(l, &sobs, &theta, &old_sub, &sact, &sadv)?.1,
-    };
-    let mut accepted = 0f32;
-    for j in 0..LINE_SEARCH_STEPS {
-        let f = scale * 0.5f32.powi(j);
-        let cand = cand_at(j);
-        let (kl, sur) = match dev_mus.get_mut(j as usize) {
-            Some(mu) => {
-                let new = PolicyEval {
-                    mu: std::mem::take(mu),
-                    ls: [cand[r.start], cand[r.start + 1]],
-                };
-                kl_and_surrogate_of(&new, &old_sub, &sact, &sadv)
-            }
-            None => kl_and_surrogate(l, &sobs, &cand, &old_sub, &sact, &sadv)?,
-        };
-        if kl.is_finite() && sur.is_finite() && kl <= 1.5 * t.trpo_max_kl as f32 && sur > sur0 {
-            l.actor.p = cand;
-            for v in &mut l.actor.p[r.clone()] {
-                *v = v.clamp(LOG_STD_MIN, LOG_STD_MAX);
-            }
-            accepted = f;
-            break;
-        }
     }
-    // ---- value function regression ----
-    let vr = ValueRegression {
-        order: &order,
-        targets: &vf_targets,
-        returns: &returns,
-        chunks: idx.chunks(mb),
-    };
-    let vloss = regress_value(l, vf_dev, vr, (replay, p), t, &mut scratch)?;
-    l.updates += 1;
-    Ok(vec![
-        ("losses/value", vloss),
-        ("charts/trpo_step", accepted),
-        ("charts/trpo_surrogate", sur0),
-    ])
+}
+
+/// The natural step `scale x` from `theta`, halved until it is accepted.
+struct Step<'a> {
+    theta: &'a [f32],
+    x: &'a [f32],
+    scale: f32,
+    r: std::ops::Range<usize>,
+}
+
+impl Step<'_> {
+    fn candidate(&self, j: i32) -> Vec<f32> {
+        let f = self.scale * 0.5f32.powi(j);
+        self.theta
+            .iter()
+            .zip(self.x)
+            .map(|(&p, &d)| p + f * d)
+            .collect()
+    }
+
+    /// The backtracking line search: the first candidate within 1.5 `max_kl` whose surrogate
+    /// improves becomes the actor. Returns the accepted step's factor (0 if none) and the
+    /// surrogate at `theta`.
+    fn line_search(
+        &self,
+        l: &mut Learner,
+        routes: &Routes,
+        sub: &Subsample,
+        sadv: &[f32],
+        sur: &mut Surrogate,
+        t: &TrainConfig,
+    ) -> Result<(f32, f32), UpdateError> {
+        let r = &self.r;
+        // On the device every candidate's means come back together (the host then tries them
+        // in order, as below; with the loop on the device they came with `x`); `theta`'s are
+        // the subsample's, already here.
+        let old = &sur.old;
+        let sur0 = match &routes.dev {
+            Some(dv) => {
+                if routes.cg.is_none() {
+                    let cands: Vec<Vec<f32>> = (0..LINE_SEARCH_STEPS)
+                        .map(|j| l.actor.pass_params(&self.candidate(j)).into_owned())
+                        .collect();
+                    let so = l.actor.pass_obs(&sub.obs);
+                    dv.lock()
+                        .candidates(&l.actor.net, &cands, (&*so).into(), &mut sur.mus)
+                        .map_err(device_err)?;
+                }
+                kl_and_surrogate_of(old, old, &sub.act, sadv).1
+            }
+            None => kl_and_surrogate(l, &sub.obs, self.theta, old, &sub.act, sadv)?.1,
+        };
+        for j in 0..LINE_SEARCH_STEPS {
+            let f = self.scale * 0.5f32.powi(j);
+            let cand = self.candidate(j);
+            let (kl, s) = match sur.mus.get_mut(j as usize) {
+                Some(mu) => {
+                    let new = PolicyEval {
+                        mu: std::mem::take(mu),
+                        ls: [cand[r.start], cand[r.start + 1]],
+                    };
+                    kl_and_surrogate_of(&new, old, &sub.act, sadv)
+                }
+                None => kl_and_surrogate(l, &sub.obs, &cand, old, &sub.act, sadv)?,
+            };
+            if kl.is_finite() && s.is_finite() && kl <= 1.5 * t.trpo_max_kl as f32 && s > sur0 {
+                l.actor.p = cand;
+                for v in &mut l.actor.p[r.clone()] {
+                    *v = v.clamp(LOG_STD_MIN, LOG_STD_MAX);
+                }
+                return Ok((f, sur0));
+            }
+        }
+        Ok((0.0, sur0))
+    }
 }
 
 /// The conjugate gradient on the host: `x` with `F x = g` after at most `trpo_cg_iters`
