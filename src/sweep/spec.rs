@@ -230,10 +230,7 @@ impl Sweep {
     /// Loads `path` and expands the grid, method-major, then axis points, then seeds.
     /// `only` restricts the methods (empty = all of the file's).
     pub fn load(path: &Path, only: &[String]) -> Result<Self, SweepError> {
-        let ferr = |reason: String| SweepError::File {
-            path: path.display().to_string(),
-            reason,
-        };
+        let ferr = file_err(path);
         let text = crate::bounded::read_to_string(path, crate::bounded::CONFIG_BYTES)
             .map_err(|e| ferr(e.to_string()))?;
         let file: SweepFile = toml::from_str(&text).map_err(|e| {
@@ -244,183 +241,12 @@ impl Sweep {
                     .join(" "),
             )
         })?;
-        if file.methods.is_empty() {
-            return Err(ferr("`methods` is empty".into()));
-        }
-        if file.seeds.is_empty() {
-            return Err(ferr("`seeds` is empty".into()));
-        }
-        if file.episodes == 0 || file.episodes as u64 > file.seed_stride {
-            return Err(ferr(format!(
-                "`episodes` must be in 1..=seed_stride ({}), got {}",
-                file.seed_stride, file.episodes
-            )));
-        }
-        for label in file.checkpoint.keys() {
-            if method_kind(label).is_some() {
-                return Err(ferr(format!(
-                    "[checkpoint] `{label}` is the name of a built-in method; give the checkpoint its own label (e.g. `{label}@paper-default`)"
-                )));
-            }
-            if label.is_empty() || sanitize(label) != *label {
-                return Err(ferr(format!(
-                    "[checkpoint] label `{label}`: use letters, digits and `._=-+@` only (it names run directories)"
-                )));
-            }
-            if !file.methods.contains(label) {
-                return Err(ferr(format!(
-                    "[checkpoint] `{label}` is not listed in `methods`"
-                )));
-            }
-        }
-        for m in file.methods.iter().chain(file.method.keys()) {
-            if method_kind(m).is_none() && !file.checkpoint.contains_key(m) {
-                let known: Vec<&str> = crate::policy::BASELINES
-                    .iter()
-                    .copied()
-                    .chain(LEARNED.iter().map(|l| l.0))
-                    .collect();
-                return Err(ferr(format!(
-                    "unknown method `{m}` (known: {}, or a label of the [checkpoint] table; each may end in `+safety` or `-no-safety`)",
-                    known.join(", ")
-                )));
-            }
-        }
-        for o in file.method.values() {
-            if o.episodes == Some(0) || o.seeds.as_ref().is_some_and(|s| s.is_empty()) {
-                return Err(ferr(
-                    "a [method.*] override has no seeds or 0 episodes".into(),
-                ));
-            }
-        }
-        for (key, v) in [
-            ("envs", file.train.envs),
-            ("iterations", file.train.iterations),
-        ] {
-            if v == Some(0) {
-                return Err(ferr(format!("[train] {key} must be >= 1")));
-            }
-        }
-        for kv in &file.train.set {
-            if !kv.starts_with("train.") {
-                return Err(ferr(format!(
-                    "[train] set: `{kv}`: only `train.*` keys belong here (put scenario keys in the top-level `set`)"
-                )));
-            }
-        }
-        for m in only {
-            if !file.methods.contains(m) {
-                return Err(ferr(format!(
-                    "--methods: `{m}` is not among the file's methods ({})",
-                    file.methods.join(", ")
-                )));
-            }
-        }
-        let mut seen = std::collections::HashSet::new();
-        for a in &file.axis {
-            if a.values.is_empty() {
-                return Err(ferr(format!("axis `{}` has no values", a.key)));
-            }
-            if !seen.insert(a.key.clone()) {
-                return Err(ferr(format!("axis `{}` appears twice", a.key)));
-            }
-        }
-        let dir = path.parent().unwrap_or_else(|| Path::new("."));
-        let base = file.config.as_ref().map(|c| dir.join(c));
-
-        // Cartesian product of the axes, first axis slowest.
-        let mut points: Vec<Vec<(String, String)>> = vec![Vec::new()];
-        for a in &file.axis {
-            let mut next = Vec::new();
-            for p in &points {
-                for v in &a.values {
-                    let t = value_text(v).map_err(|r| ferr(format!("axis `{}`: {r}", a.key)))?;
-                    let mut q = p.clone();
-                    q.push((a.key.clone(), t));
-                    next.push(q);
-                }
-            }
-            points = next;
-        }
-
+        file.check(only).map_err(&ferr)?;
+        let points = file.points().map_err(&ferr)?;
         let mut runs = Vec::new();
         for m in &file.methods {
-            if !only.is_empty() && !only.contains(m) {
-                continue;
-            }
-            // A checkpoint is read, hashed and loaded once here, and bound to every grid point's
-            // N and K below, so a missing file or an MLP actor at another N or K fails before
-            // any run starts.
-            let (kind, mut actor) = match file.checkpoint.get(m) {
-                Some(spec) => {
-                    let (c, a) = read_checkpoint(m, spec, dir).map_err(ferr)?;
-                    (MethodKind::Checkpoint(c), Some(a))
-                }
-                None => (
-                    method_kind(m).ok_or_else(|| ferr(format!("unknown method `{m}`")))?,
-                    None,
-                ),
-            };
-            let ov = file.method.get(m).cloned().unwrap_or_default();
-            let seeds = ov.seeds.clone().unwrap_or_else(|| file.seeds.clone());
-            let episodes = ov.episodes.unwrap_or(file.episodes);
-            // Seeds x seed_stride used to saturate, so two seeds evaluated the same episodes.
-            let eval_seed = |seed: u64| {
-                seed.checked_mul(file.seed_stride)
-                    .filter(|s| s.checked_add(episodes as u64).is_some())
-                    .ok_or_else(|| {
-                        ferr(format!(
-                            "seed {seed} x seed_stride {} overflows the episode seeds (u64)",
-                            file.seed_stride
-                        ))
-                    })
-            };
-            for p in &points {
-                let mut sets = file.set.clone();
-                if matches!(kind, MethodKind::Learned { .. }) {
-                    sets.extend(file.train.set.iter().cloned());
-                }
-                sets.extend(p.iter().map(|(k, v)| format!("{k}={v}")));
-                let mut name = sanitize(m);
-                for (k, v) in p {
-                    name.push_str("__");
-                    name.push_str(&sanitize(&format!("{k}={v}")));
-                }
-                // A learned method's config holds its algorithm's preset (the run's
-                // config.toml that `train --config` reads then carries the preset's values).
-                let preset = match kind {
-                    MethodKind::Learned { algo, pretrain, .. } => Some(crate::config::Preset {
-                        algo,
-                        started: pretrain == "on",
-                    }),
-                    _ => None,
-                };
-                let config =
-                    Config::load_preset(base.as_deref(), preset, &sets).map_err(|err| {
-                        SweepError::Config {
-                            path: path.display().to_string(),
-                            run: name.clone(),
-                            err,
-                        }
-                    })?;
-                if let Some(a) = actor.as_mut() {
-                    a.bind(config.env.num_uavs as usize, config.env.num_pois as usize)
-                        .map_err(|e| ferr(format!("checkpoint `{m}` cannot run `{name}`: {e}")))?;
-                }
-                for &seed in &seeds {
-                    runs.push(Run {
-                        index: runs.len(),
-                        name: format!("{name}__seed{seed}"),
-                        method: m.clone(),
-                        kind: kind.clone(),
-                        point: p.clone(),
-                        seed,
-                        eval_seed: eval_seed(seed)?,
-                        episodes,
-                        sets: sets.clone(),
-                        config: config.clone(),
-                    });
-                }
+            if only.is_empty() || only.contains(m) {
+                file.expand(path, m, &points, &mut runs)?;
             }
         }
         let mut names = std::collections::HashSet::new();
@@ -437,5 +263,208 @@ impl Sweep {
             file,
             runs,
         })
+    }
+}
+
+/// The error of sweep file `path` for `reason`.
+fn file_err(path: &Path) -> impl Fn(String) -> SweepError + '_ {
+    move |reason| SweepError::File {
+        path: path.display().to_string(),
+        reason,
+    }
+}
+
+impl SweepFile {
+    /// Everything that can be checked before a config is built: the first failing check's
+    /// reason.
+    fn check(&self, only: &[String]) -> Result<(), String> {
+        if self.methods.is_empty() {
+            return Err("`methods` is empty".into());
+        }
+        if self.seeds.is_empty() {
+            return Err("`seeds` is empty".into());
+        }
+        if self.episodes == 0 || self.episodes as u64 > self.seed_stride {
+            return Err(format!(
+                "`episodes` must be in 1..=seed_stride ({}), got {}",
+                self.seed_stride, self.episodes
+            ));
+        }
+        self.check_methods()?;
+        for (key, v) in [
+            ("envs", self.train.envs),
+            ("iterations", self.train.iterations),
+        ] {
+            if v == Some(0) {
+                return Err(format!("[train] {key} must be >= 1"));
+            }
+        }
+        for kv in &self.train.set {
+            if !kv.starts_with("train.") {
+                return Err(format!(
+                    "[train] set: `{kv}`: only `train.*` keys belong here (put scenario keys in the top-level `set`)"
+                ));
+            }
+        }
+        for m in only {
+            if !self.methods.contains(m) {
+                return Err(format!(
+                    "--methods: `{m}` is not among the file's methods ({})",
+                    self.methods.join(", ")
+                ));
+            }
+        }
+        let mut seen = std::collections::HashSet::new();
+        for a in &self.axis {
+            if a.values.is_empty() {
+                return Err(format!("axis `{}` has no values", a.key));
+            }
+            if !seen.insert(a.key.clone()) {
+                return Err(format!("axis `{}` appears twice", a.key));
+            }
+        }
+        Ok(())
+    }
+
+    /// The `[checkpoint]` labels, the method names and the `[method.*]` overrides.
+    fn check_methods(&self) -> Result<(), String> {
+        for label in self.checkpoint.keys() {
+            if method_kind(label).is_some() {
+                return Err(format!(
+                    "[checkpoint] `{label}` is the name of a built-in method; give the checkpoint its own label (e.g. `{label}@paper-default`)"
+                ));
+            }
+            if label.is_empty() || sanitize(label) != *label {
+                return Err(format!(
+                    "[checkpoint] label `{label}`: use letters, digits and `._=-+@` only (it names run directories)"
+                ));
+            }
+            if !self.methods.contains(label) {
+                return Err(format!("[checkpoint] `{label}` is not listed in `methods`"));
+            }
+        }
+        for m in self.methods.iter().chain(self.method.keys()) {
+            if method_kind(m).is_none() && !self.checkpoint.contains_key(m) {
+                let known: Vec<&str> = crate::policy::BASELINES
+                    .iter()
+                    .copied()
+                    .chain(LEARNED.iter().map(|l| l.0))
+                    .collect();
+                return Err(format!(
+                    "unknown method `{m}` (known: {}, or a label of the [checkpoint] table; each may end in `+safety` or `-no-safety`)",
+                    known.join(", ")
+                ));
+            }
+        }
+        for o in self.method.values() {
+            if o.episodes == Some(0) || o.seeds.as_ref().is_some_and(|s| s.is_empty()) {
+                return Err("a [method.*] override has no seeds or 0 episodes".into());
+            }
+        }
+        Ok(())
+    }
+
+    /// The cartesian product of the axes, first axis slowest: each point's `(key, value)`s.
+    fn points(&self) -> Result<Vec<Vec<(String, String)>>, String> {
+        let mut points: Vec<Vec<(String, String)>> = vec![Vec::new()];
+        for a in &self.axis {
+            let mut next = Vec::new();
+            for p in &points {
+                for v in &a.values {
+                    let t = value_text(v).map_err(|r| format!("axis `{}`: {r}", a.key))?;
+                    let mut q = p.clone();
+                    q.push((a.key.clone(), t));
+                    next.push(q);
+                }
+            }
+            points = next;
+        }
+        Ok(points)
+    }
+
+    /// Appends method `m`'s runs at every point and seed to `runs`. A checkpoint is read,
+    /// hashed and loaded once here, and bound to every grid point's N and K, so a missing file
+    /// or an MLP actor at another N or K fails before any run starts.
+    fn expand(
+        &self,
+        path: &Path,
+        m: &str,
+        points: &[Vec<(String, String)>],
+        runs: &mut Vec<Run>,
+    ) -> Result<(), SweepError> {
+        let ferr = file_err(path);
+        let dir = path.parent().unwrap_or_else(|| Path::new("."));
+        let base = self.config.as_ref().map(|c| dir.join(c));
+        let (kind, mut actor) = match self.checkpoint.get(m) {
+            Some(spec) => {
+                let (c, a) = read_checkpoint(m, spec, dir).map_err(&ferr)?;
+                (MethodKind::Checkpoint(c), Some(a))
+            }
+            None => (
+                method_kind(m).ok_or_else(|| ferr(format!("unknown method `{m}`")))?,
+                None,
+            ),
+        };
+        let ov = self.method.get(m).cloned().unwrap_or_default();
+        let seeds = ov.seeds.clone().unwrap_or_else(|| self.seeds.clone());
+        let episodes = ov.episodes.unwrap_or(self.episodes);
+        // Seeds x seed_stride used to saturate, so two seeds evaluated the same episodes.
+        let eval_seed = |seed: u64| {
+            seed.checked_mul(self.seed_stride)
+                .filter(|s| s.checked_add(episodes as u64).is_some())
+                .ok_or_else(|| {
+                    ferr(format!(
+                        "seed {seed} x seed_stride {} overflows the episode seeds (u64)",
+                        self.seed_stride
+                    ))
+                })
+        };
+        // A learned method's config holds its algorithm's preset (the run's config.toml that
+        // `train --config` reads then carries the preset's values).
+        let preset = match kind {
+            MethodKind::Learned { algo, pretrain, .. } => Some(crate::config::Preset {
+                algo,
+                started: pretrain == "on",
+            }),
+            _ => None,
+        };
+        for p in points {
+            let mut sets = self.set.clone();
+            if matches!(kind, MethodKind::Learned { .. }) {
+                sets.extend(self.train.set.iter().cloned());
+            }
+            sets.extend(p.iter().map(|(k, v)| format!("{k}={v}")));
+            let mut name = sanitize(m);
+            for (k, v) in p {
+                name.push_str("__");
+                name.push_str(&sanitize(&format!("{k}={v}")));
+            }
+            let config = Config::load_preset(base.as_deref(), preset, &sets).map_err(|err| {
+                SweepError::Config {
+                    path: path.display().to_string(),
+                    run: name.clone(),
+                    err,
+                }
+            })?;
+            if let Some(a) = actor.as_mut() {
+                a.bind(config.env.num_uavs as usize, config.env.num_pois as usize)
+                    .map_err(|e| ferr(format!("checkpoint `{m}` cannot run `{name}`: {e}")))?;
+            }
+            for &seed in &seeds {
+                runs.push(Run {
+                    index: runs.len(),
+                    name: format!("{name}__seed{seed}"),
+                    method: m.to_string(),
+                    kind: kind.clone(),
+                    point: p.clone(),
+                    seed,
+                    eval_seed: eval_seed(seed)?,
+                    episodes,
+                    sets: sets.clone(),
+                    config: config.clone(),
+                });
+            }
+        }
+        Ok(())
     }
 }
