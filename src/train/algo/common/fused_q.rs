@@ -147,6 +147,249 @@ struct SacBufs {
     add: RolloutActions,
 }
 
+/// What a [`Batch`]'s buffers are sized for.
+struct Shape<'a> {
+    actor: &'a Net,
+    critic: &'a Net,
+    global: bool,
+    slots: usize,
+}
+
+impl Shape<'_> {
+    fn agents(&self) -> usize {
+        self.slots * self.actor.cfg.n_uavs
+    }
+    /// Floats of one action column block, `[agents, out_dim]`.
+    fn actions(&self) -> usize {
+        self.agents() * self.actor.out_dim()
+    }
+}
+
+fn bytes(n: usize) -> u64 {
+    (n * 4) as u64
+}
+
+impl Batch {
+    /// Every buffer and kernel of one batch shape: the networks, the targets' and losses'
+    /// buffers, and the optional twin (TD3, SAC), TD3+BC, pre-tanh and anchor parts.
+    fn new(
+        ctx: &GpuContext,
+        s: &Shape<'_>,
+        (twin, sac): (bool, bool),
+        (td3bc, pretanh, anchor): (f32, f32, f32),
+    ) -> Result<Self, GpuError> {
+        let (actor, critic, global, slots) = (s.actor, s.critic, s.global, s.slots);
+        let agents = s.agents();
+        // Set-up traffic is not the updates' (as `GpuPasses` counts it).
+        let t = &mut Transfers::default();
+        let (ga, gct, gc) = (
+            GpuNet::new(ctx, actor, slots)?,
+            GpuNet::with_view(ctx, critic, slots, global)?,
+            GpuNet::with_view(ctx, critic, slots, global)?,
+        );
+        let (r, disc, done, y) = (
+            storage(ctx, "ddpg rewards", bytes(agents)),
+            storage(ctx, "ddpg discounts", bytes(slots)),
+            storage(ctx, "ddpg done", bytes(slots)),
+            storage(ctx, "ddpg targets", bytes(agents)),
+        );
+        let q_saved = storage(ctx, "ddpg q", bytes(agents));
+        let actor_flat = storage(ctx, "ddpg actor params", bytes(actor.num_params()));
+        let adam = AdamGpu::new(ctx, critic.num_params())?;
+        let n = actor.cfg.n_uavs;
+        let twin = match twin {
+            true => Some(Twin::new(ctx, s, (&ga, &gct, &gc), &y, sac, t)?),
+            false => None,
+        };
+        let td = LossOp::td_target(
+            ctx,
+            gct.out_buffer(),
+            twin.as_ref().map(|w| w.gct2.out_buffer()),
+            &r,
+            &disc,
+            &done,
+            (
+                &y,
+                twin.as_ref().and_then(|w| w.sac.as_ref()).map(|s| &s.ent),
+            ),
+            (agents, n),
+            t,
+        )?;
+        let mse = LossOp::mse_grad(ctx, gc.out_buffer(), &y, gc.d_out_buffer(), agents, t)?;
+        let fill = LossOp::fill(ctx, gc.d_out_buffer(), agents, -1.0 / agents as f32, t)?;
+        let bc = match td3bc > 0.0 {
+            true => Some(Bc::new(ctx, s, (&ga, &gc), td3bc, t)?),
+            false => None,
+        };
+        let pretanh = match pretanh > 0.0 {
+            true => Some(Pretanh::new(ctx, s, &ga, pretanh, t)?),
+            false => None,
+        };
+        let anchor = match anchor > 0.0 {
+            true => Some(Anchor::new(ctx, s, &ga, anchor, t)?),
+            false => None,
+        };
+        Ok(Batch {
+            global,
+            slots,
+            ga,
+            gct,
+            gc,
+            r,
+            disc,
+            done,
+            y,
+            q_saved,
+            actor_flat,
+            adam,
+            td,
+            mse,
+            fill,
+            twin,
+            bc,
+            pretanh,
+            anchor,
+            critic_done: false,
+            obs_env: None,
+            from_slots: false,
+        })
+    }
+}
+
+impl Twin {
+    /// The second critic and its target (TD3, SAC), its loss and Adam, the target policy's
+    /// smoothing (TD3) and, for SAC, the policy's noise and entropy buffers.
+    fn new(
+        ctx: &GpuContext,
+        s: &Shape<'_>,
+        (ga, gct, gc): (&GpuNet, &GpuNet, &GpuNet),
+        y: &wgpu::Buffer,
+        sac: bool,
+        t: &mut Transfers,
+    ) -> Result<Self, GpuError> {
+        let (critic, slots, global) = (s.critic, s.slots, s.global);
+        let agents = s.agents();
+        let (gct2, gc2) = (
+            GpuNet::with_view(ctx, critic, slots, global)?,
+            GpuNet::with_view(ctx, critic, slots, global)?,
+        );
+        let (o, d) = (gc2.out_buffer(), gc2.d_out_buffer());
+        let count = s.actions();
+        let sac = match sac {
+            true => {
+                let noise = storage(ctx, "sac policy noise", bytes(count));
+                Some(SacBufs {
+                    ent: storage(ctx, "sac entropy", bytes(agents)),
+                    add: RolloutActions::new(
+                        ctx,
+                        ga.out_buffer(),
+                        gc.act_buffer(),
+                        count,
+                        false,
+                        t,
+                    )?,
+                    noise,
+                })
+            }
+            false => None,
+        };
+        Ok(Twin {
+            mse2: LossOp::mse_grad(ctx, o, y, d, agents, t)?,
+            adam2: AdamGpu::new(ctx, critic.num_params())?,
+            q2_saved: storage(ctx, "td3 q2", bytes(agents)),
+            smooth: RolloutActions::new(
+                ctx,
+                ga.out_buffer(),
+                gct.act_buffer(),
+                count,
+                sac.is_none(),
+                t,
+            )?,
+            sac,
+            gct2,
+            gc2,
+        })
+    }
+}
+
+impl Bc {
+    /// TD3+BC's scale of the critic's gradient and its behaviour-cloning gradient, at `alpha`.
+    fn new(
+        ctx: &GpuContext,
+        s: &Shape<'_>,
+        (ga, gc): (&GpuNet, &GpuNet),
+        alpha: f32,
+        t: &mut Transfers,
+    ) -> Result<Self, GpuError> {
+        let (agents, width) = (s.agents(), s.actor.out_dim());
+        let act_saved = storage(ctx, "td3bc actions", gc.act_buffer().size());
+        let sq = storage(ctx, "td3bc squared errors", bytes(agents * width));
+        Ok(Bc {
+            alpha,
+            scale: LossOp::td3bc_scale(ctx, gc.out_buffer(), gc.d_out_buffer(), agents, alpha, t)?,
+            grad: LossOp::bc_grad(
+                ctx,
+                ga.out_buffer(),
+                &act_saved,
+                ga.d_out_buffer(),
+                &sq,
+                (agents, width),
+                t,
+            )?,
+            act_saved,
+            sq,
+        })
+    }
+}
+
+impl Pretanh {
+    /// The pre-tanh penalty's gradient at weight `beta`.
+    fn new(
+        ctx: &GpuContext,
+        s: &Shape<'_>,
+        ga: &GpuNet,
+        beta: f32,
+        t: &mut Transfers,
+    ) -> Result<Self, GpuError> {
+        let (agents, width) = (s.agents(), s.actor.out_dim());
+        let sq = storage(ctx, "pre-tanh squares", bytes(agents * width));
+        let g = ga.d_out_buffer();
+        let op = LossOp::pretanh_grad(ctx, ga.out_buffer(), (g, &sq), (agents, width), beta, t)?;
+        Ok(Pretanh { beta, sq, op })
+    }
+}
+
+impl Anchor {
+    /// The anchor term's gradient (the fine-tuning actor's pull to its start) at `weight`.
+    fn new(
+        ctx: &GpuContext,
+        s: &Shape<'_>,
+        ga: &GpuNet,
+        weight: f32,
+        t: &mut Transfers,
+    ) -> Result<Self, GpuError> {
+        let (agents, width) = (s.agents(), s.actor.out_dim());
+        let mu0 = storage(ctx, "anchor means", bytes(agents * width));
+        let sq = storage(ctx, "anchor loss terms", bytes(agents * width));
+        let op = LossOp::anchor_grad(
+            ctx,
+            (ga.out_buffer(), &mu0),
+            (ga.d_out_buffer(), &sq),
+            (agents, width),
+            weight,
+            t,
+        )?;
+        Ok(Anchor {
+            weight,
+            flat: storage(ctx, "anchor params", bytes(s.actor.num_params())),
+            uploaded: Vec::new(),
+            mu0,
+            sq,
+            op,
+        })
+    }
+}
+
 /// The device state of fused DDPG / TD3 updates, built at the first batch (and again if its size
 /// changes); counts its traffic as `GpuPasses` does.
 pub struct FusedQ {
@@ -318,186 +561,18 @@ impl FusedQ {
                     reason: format!("a batch of {slots} slots exceeds one storage binding"),
                 });
             }
-            let ctx = &self.ctx;
-            let agents = slots * actor.cfg.n_uavs;
-            // Set-up traffic is not the updates' (as `GpuPasses` counts it).
-            let t = &mut Transfers::default();
-            let (ga, gct, gc) = (
-                GpuNet::new(ctx, actor, slots)?,
-                GpuNet::with_view(ctx, critic, slots, global)?,
-                GpuNet::with_view(ctx, critic, slots, global)?,
-            );
-            let bytes = |n: usize| (n * 4) as u64;
-            let (r, disc, done, y) = (
-                storage(ctx, "ddpg rewards", bytes(agents)),
-                storage(ctx, "ddpg discounts", bytes(slots)),
-                storage(ctx, "ddpg done", bytes(slots)),
-                storage(ctx, "ddpg targets", bytes(agents)),
-            );
-            let q_saved = storage(ctx, "ddpg q", bytes(agents));
-            let actor_flat = storage(ctx, "ddpg actor params", bytes(actor.num_params()));
-            let adam = AdamGpu::new(ctx, critic.num_params())?;
-            let n = actor.cfg.n_uavs;
-            let twin = match twin {
-                true => {
-                    let (gct2, gc2) = (
-                        GpuNet::with_view(ctx, critic, slots, global)?,
-                        GpuNet::with_view(ctx, critic, slots, global)?,
-                    );
-                    let (o, d) = (gc2.out_buffer(), gc2.d_out_buffer());
-                    let count = agents * actor.out_dim();
-                    let sac = match sac {
-                        true => {
-                            let noise = storage(ctx, "sac policy noise", bytes(count));
-                            Some(SacBufs {
-                                ent: storage(ctx, "sac entropy", bytes(agents)),
-                                add: RolloutActions::new(
-                                    ctx,
-                                    ga.out_buffer(),
-                                    gc.act_buffer(),
-                                    count,
-                                    false,
-                                    t,
-                                )?,
-                                noise,
-                            })
-                        }
-                        false => None,
-                    };
-                    Some(Twin {
-                        mse2: LossOp::mse_grad(ctx, o, &y, d, agents, t)?,
-                        adam2: AdamGpu::new(ctx, critic.num_params())?,
-                        q2_saved: storage(ctx, "td3 q2", bytes(agents)),
-                        smooth: RolloutActions::new(
-                            ctx,
-                            ga.out_buffer(),
-                            gct.act_buffer(),
-                            count,
-                            sac.is_none(),
-                            t,
-                        )?,
-                        sac,
-                        gct2,
-                        gc2,
-                    })
-                }
-                false => None,
-            };
-            let td = LossOp::td_target(
-                ctx,
-                gct.out_buffer(),
-                twin.as_ref().map(|w| w.gct2.out_buffer()),
-                &r,
-                &disc,
-                &done,
-                (
-                    &y,
-                    twin.as_ref().and_then(|w| w.sac.as_ref()).map(|s| &s.ent),
-                ),
-                (agents, n),
-                t,
-            )?;
-            let mse = LossOp::mse_grad(ctx, gc.out_buffer(), &y, gc.d_out_buffer(), agents, t)?;
-            let fill = LossOp::fill(ctx, gc.d_out_buffer(), agents, -1.0 / agents as f32, t)?;
-            let bc = match td3bc > 0.0 {
-                true => {
-                    let act_saved = storage(ctx, "td3bc actions", gc.act_buffer().size());
-                    let width = actor.out_dim();
-                    let sq = storage(ctx, "td3bc squared errors", bytes(agents * width));
-                    Some(Bc {
-                        alpha: td3bc,
-                        scale: LossOp::td3bc_scale(
-                            ctx,
-                            gc.out_buffer(),
-                            gc.d_out_buffer(),
-                            agents,
-                            td3bc,
-                            t,
-                        )?,
-                        grad: LossOp::bc_grad(
-                            ctx,
-                            ga.out_buffer(),
-                            &act_saved,
-                            ga.d_out_buffer(),
-                            &sq,
-                            (agents, width),
-                            t,
-                        )?,
-                        act_saved,
-                        sq,
-                    })
-                }
-                false => None,
-            };
-            let pretanh = match pretanh > 0.0 {
-                true => {
-                    let width = actor.out_dim();
-                    let sq = storage(ctx, "pre-tanh squares", bytes(agents * width));
-                    let g = ga.d_out_buffer();
-                    let op = LossOp::pretanh_grad(
-                        ctx,
-                        ga.out_buffer(),
-                        (g, &sq),
-                        (agents, width),
-                        pretanh,
-                        t,
-                    )?;
-                    Some(Pretanh {
-                        beta: pretanh,
-                        sq,
-                        op,
-                    })
-                }
-                false => None,
-            };
-            let anchor = match anchor > 0.0 {
-                true => {
-                    let width = actor.out_dim();
-                    let mu0 = storage(ctx, "anchor means", bytes(agents * width));
-                    let sq = storage(ctx, "anchor loss terms", bytes(agents * width));
-                    let op = LossOp::anchor_grad(
-                        ctx,
-                        (ga.out_buffer(), &mu0),
-                        (ga.d_out_buffer(), &sq),
-                        (agents, width),
-                        anchor,
-                        t,
-                    )?;
-                    Some(Anchor {
-                        weight: anchor,
-                        flat: storage(ctx, "anchor params", bytes(actor.num_params())),
-                        uploaded: Vec::new(),
-                        mu0,
-                        sq,
-                        op,
-                    })
-                }
-                false => None,
-            };
-            self.cur = Some(Batch {
+            let shape = Shape {
+                actor,
+                critic,
                 global,
                 slots,
-                ga,
-                gct,
-                gc,
-                r,
-                disc,
-                done,
-                y,
-                q_saved,
-                actor_flat,
-                adam,
-                td,
-                mse,
-                fill,
-                twin,
-                bc,
-                pretanh,
-                anchor,
-                critic_done: false,
-                obs_env: None,
-                from_slots: false,
-            });
+            };
+            self.cur = Some(Batch::new(
+                &self.ctx,
+                &shape,
+                (twin, sac),
+                (td3bc, pretanh, anchor),
+            )?);
         }
         self.cur
             .as_mut()
