@@ -345,7 +345,6 @@ impl Figure for AttentionData {
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
-        let side = self.map.side;
         // The policy's file and its directory: the whole path rarely fits a one-panel title.
         let p = Path::new(&self.policy);
         let short = match (p.parent().and_then(|d| d.file_name()), p.file_name()) {
@@ -365,6 +364,22 @@ impl Figure for AttentionData {
         let cols = self.legend_columns() as i32;
         let rows = 4i32.div_euclid(cols) + (4 % cols != 0) as i32;
         let (maps, strip) = root.split_vertically(h.saturating_sub((12 + 24 * rows) as u32));
+        self.draw_legend(&strip)?;
+        let panels = maps.split_evenly((1, self.slots.len().max(1)));
+        for (panel, s) in panels.iter().zip(&self.slots) {
+            self.draw_panel(panel, s)?;
+        }
+        Ok(())
+    }
+}
+
+impl AttentionData {
+    /// The legend strip under the panels: the four marks and what they mean.
+    fn draw_legend<DB: DrawingBackend>(
+        &self,
+        strip: &DrawingArea<DB, Shift>,
+    ) -> Result<(), String> {
+        let cols = self.legend_columns() as i32;
         let col = series_color(self.uav);
         let grey = BLACK.mix(0.35);
         let entries: [(&DrawMark, String); 4] = [
@@ -418,112 +433,118 @@ impl Figure for AttentionData {
                 .draw(&Text::new(label.clone(), (x + 16, y - 7), (FONT, 14)))
                 .map_err(de)?;
         }
-        let panels = maps.split_evenly((1, self.slots.len().max(1)));
-        for (panel, s) in panels.iter().zip(&self.slots) {
-            // Colour and size span the weights in view, smallest (light, small) to largest (dark,
-            // large): an attention map is read for where the weight concentrates, and near-uniform
-            // weights (as of a barely trained actor) would otherwise all look the same.
-            let live = || s.poi_mean.iter().copied().filter(|&w| w > 0.0);
-            let vmax = live().fold(0f32, f32::max);
-            let vmin = live().fold(vmax, f32::min);
-            let caption = if vmax > 0.0 {
-                format!("t = {} · PoI weights {vmin:.3} .. {vmax:.3}", s.t)
-            } else {
-                format!("t = {} · no PoI in view", s.t)
-            };
-            let pad = side * 0.03;
-            let mut chart = ChartBuilder::on(panel)
-                .caption(caption, (FONT, 16))
-                .margin(10)
-                .x_label_area_size(36)
-                .y_label_area_size(50)
-                .build_cartesian_2d(-pad..side + pad, -pad..side + pad)
-                .map_err(de)?;
+        Ok(())
+    }
+
+    /// One slot's panel: the map, the UAV's ranges, the PoIs by weight and the other UAVs.
+    fn draw_panel<DB: DrawingBackend>(
+        &self,
+        panel: &DrawingArea<DB, Shift>,
+        s: &SlotAttention,
+    ) -> Result<(), String> {
+        let side = self.map.side;
+        let col = series_color(self.uav);
+        // Colour and size span the weights in view, smallest (light, small) to largest (dark,
+        // large): an attention map is read for where the weight concentrates, and near-uniform
+        // weights (as of a barely trained actor) would otherwise all look the same.
+        let live = || s.poi_mean.iter().copied().filter(|&w| w > 0.0);
+        let vmax = live().fold(0f32, f32::max);
+        let vmin = live().fold(vmax, f32::min);
+        let caption = if vmax > 0.0 {
+            format!("t = {} · PoI weights {vmin:.3} .. {vmax:.3}", s.t)
+        } else {
+            format!("t = {} · no PoI in view", s.t)
+        };
+        let pad = side * 0.03;
+        let mut chart = ChartBuilder::on(panel)
+            .caption(caption, (FONT, 16))
+            .margin(10)
+            .x_label_area_size(36)
+            .y_label_area_size(50)
+            .build_cartesian_2d(-pad..side + pad, -pad..side + pad)
+            .map_err(de)?;
+        chart
+            .configure_mesh()
+            .x_desc("x (m)")
+            .y_desc("y (m)")
+            .label_style((FONT, 12))
+            .light_line_style(TRANSPARENT)
+            .bold_line_style(RGBColor(236, 236, 236))
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .y_label_formatter(&|v| format!("{v:.0}"))
+            .draw()
+            .map_err(de)?;
+        let me = s.positions[self.uav];
+        for seg in render::circle_segments(me[0], me[1], self.comm_range_m, side) {
             chart
-                .configure_mesh()
-                .x_desc("x (m)")
-                .y_desc("y (m)")
-                .label_style((FONT, 12))
-                .light_line_style(TRANSPARENT)
-                .bold_line_style(RGBColor(236, 236, 236))
-                .x_label_formatter(&|v| format!("{v:.0}"))
-                .y_label_formatter(&|v| format!("{v:.0}"))
-                .draw()
-                .map_err(de)?;
-            let me = s.positions[self.uav];
-            for seg in render::circle_segments(me[0], me[1], self.comm_range_m, side) {
-                chart
-                    .draw_series(LineSeries::new(seg, BLACK.mix(0.35).stroke_width(1)))
-                    .map_err(de)?;
-            }
-            for seg in render::circle_segments(me[0], me[1], self.map.coverage_range_m, side) {
-                chart
-                    .draw_series(LineSeries::new(seg, col.stroke_width(2)))
-                    .map_err(de)?;
-            }
-            // Masked PoIs (weight exactly 0: outside r_comm) as small hollow marks; the others
-            // coloured and sized by their weight relative to the panel's largest.
-            let rel = |w: f32| {
-                if vmax > vmin {
-                    (w - vmin) / (vmax - vmin)
-                } else {
-                    1.0
-                }
-            };
-            chart
-                .draw_series(
-                    self.map
-                        .pois
-                        .iter()
-                        .zip(&s.poi_mean)
-                        .filter(|(_, w)| **w == 0.0)
-                        .map(|(p, _)| {
-                            Circle::new((p[0], p[1]), 3, BLACK.mix(0.35).stroke_width(1))
-                        }),
-                )
-                .map_err(de)?;
-            chart
-                .draw_series(
-                    self.map
-                        .pois
-                        .iter()
-                        .zip(&s.poi_mean)
-                        .filter(|(_, w)| **w > 0.0)
-                        .map(|(p, &w)| {
-                            let r = 3.0 + 9.0 * rel(w);
-                            Circle::new((p[0], p[1]), r.round() as i32, heat(rel(w)).filled())
-                        }),
-                )
-                .map_err(de)?;
-            for (j, (p, w)) in s.positions.iter().zip(&s.uav_mean).enumerate() {
-                let Some(w) = w else { continue };
-                let c = series_color(j);
-                chart
-                    .draw_series([
-                        TriangleMarker::new((p[0], p[1]), 8, BLACK.filled()),
-                        TriangleMarker::new((p[0], p[1]), 6, c.filled()),
-                    ])
-                    .map_err(de)?;
-                let label = if *w > 0.0 {
-                    format!("UAV {} · {:.2}", j + 1, w)
-                } else {
-                    format!("UAV {} · 0 (out of range)", j + 1)
-                };
-                chart
-                    .draw_series(std::iter::once(Text::new(
-                        label,
-                        (p[0] + side * 0.015, p[1] + side * 0.015),
-                        (FONT, 12),
-                    )))
-                    .map_err(de)?;
-            }
-            chart
-                .draw_series([
-                    Circle::new((me[0], me[1]), 8, BLACK.filled()),
-                    Circle::new((me[0], me[1]), 6, col.filled()),
-                ])
+                .draw_series(LineSeries::new(seg, BLACK.mix(0.35).stroke_width(1)))
                 .map_err(de)?;
         }
+        for seg in render::circle_segments(me[0], me[1], self.map.coverage_range_m, side) {
+            chart
+                .draw_series(LineSeries::new(seg, col.stroke_width(2)))
+                .map_err(de)?;
+        }
+        // Masked PoIs (weight exactly 0: outside r_comm) as small hollow marks; the others
+        // coloured and sized by their weight relative to the panel's largest.
+        let rel = |w: f32| {
+            if vmax > vmin {
+                (w - vmin) / (vmax - vmin)
+            } else {
+                1.0
+            }
+        };
+        chart
+            .draw_series(
+                self.map
+                    .pois
+                    .iter()
+                    .zip(&s.poi_mean)
+                    .filter(|(_, w)| **w == 0.0)
+                    .map(|(p, _)| Circle::new((p[0], p[1]), 3, BLACK.mix(0.35).stroke_width(1))),
+            )
+            .map_err(de)?;
+        chart
+            .draw_series(
+                self.map
+                    .pois
+                    .iter()
+                    .zip(&s.poi_mean)
+                    .filter(|(_, w)| **w > 0.0)
+                    .map(|(p, &w)| {
+                        let r = 3.0 + 9.0 * rel(w);
+                        Circle::new((p[0], p[1]), r.round() as i32, heat(rel(w)).filled())
+                    }),
+            )
+            .map_err(de)?;
+        for (j, (p, w)) in s.positions.iter().zip(&s.uav_mean).enumerate() {
+            let Some(w) = w else { continue };
+            let c = series_color(j);
+            chart
+                .draw_series([
+                    TriangleMarker::new((p[0], p[1]), 8, BLACK.filled()),
+                    TriangleMarker::new((p[0], p[1]), 6, c.filled()),
+                ])
+                .map_err(de)?;
+            let label = if *w > 0.0 {
+                format!("UAV {} · {:.2}", j + 1, w)
+            } else {
+                format!("UAV {} · 0 (out of range)", j + 1)
+            };
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    label,
+                    (p[0] + side * 0.015, p[1] + side * 0.015),
+                    (FONT, 12),
+                )))
+                .map_err(de)?;
+        }
+        chart
+            .draw_series([
+                Circle::new((me[0], me[1]), 8, BLACK.filled()),
+                Circle::new((me[0], me[1]), 6, col.filled()),
+            ])
+            .map_err(de)?;
         Ok(())
     }
 }
