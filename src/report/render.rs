@@ -164,71 +164,8 @@ pub fn load_episode(run_dir: &Path, episode: usize) -> Result<RunEpisode, Render
     vouched
         .check_file("trajectory.jsonl")
         .map_err(|r| input_err(&tpath, r))?;
-    let lines = crate::bounded::lines(&tpath, crate::bounded::LINES_BYTES).map_err(|e| {
-        input_err(
-            &tpath,
-            format!("{e} (the run has no trajectory; was eval run with --no-trajectory?)"),
-        )
-    })?;
     let side = config.env.cells as f32 * config.env.cell_m;
-    let mut rows: Vec<TrajRow> = Vec::with_capacity(slots as usize);
-    for (lineno, line) in lines.enumerate() {
-        let line = line.map_err(|e| input_err(&tpath, e.to_string()))?;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let row: TrajRow = serde_json::from_str(&line)
-            .map_err(|e| input_err(&tpath, format!("line {}: {e}", lineno + 1)))?;
-        if row.episode < episode {
-            continue;
-        }
-        if row.episode > episode {
-            break; // lines are grouped by episode
-        }
-        let next_t = rows.len() as u32 + 1;
-        if row.t != next_t || row.uavs.len() != n || row.n.len() != k || row.rewards.len() != n {
-            return Err(input_err(
-                &tpath,
-                format!(
-                    "line {}: expected slot {next_t} with {n} UAVs and {k} PoIs, got slot {} with {} and {}",
-                    lineno + 1,
-                    row.t,
-                    row.uavs.len(),
-                    row.n.len()
-                ),
-            ));
-        }
-        // Positions stay within the area (the env clamps them at the border); anything else is
-        // a damaged file, and non-finite or huge coordinates would stall the drawing.
-        let inside = |v: f32| v.is_finite() && (-1.0..=side + 1.0).contains(&v);
-        for (i, u) in row.uavs.iter().enumerate() {
-            if !(inside(u.x) && inside(u.y)) {
-                return Err(input_err(
-                    &tpath,
-                    format!(
-                        "line {}: UAV {} at ({}, {}) is outside the {side} m area",
-                        lineno + 1,
-                        i + 1,
-                        u.x,
-                        u.y
-                    ),
-                ));
-            }
-            if !(u.energy_j.is_finite() && u.v.is_finite() && u.omega.is_finite()) {
-                return Err(input_err(
-                    &tpath,
-                    format!("line {}: UAV {} has a non-finite value", lineno + 1, i + 1),
-                ));
-            }
-        }
-        rows.push(row);
-    }
-    if rows.len() != slots as usize {
-        return Err(input_err(
-            &tpath,
-            format!("episode {episode} has {} of {slots} slots", rows.len()),
-        ));
-    }
+    let rows = read_rows(&tpath, episode, (n, k, slots), side)?;
     Ok(RunEpisode {
         config,
         policy,
@@ -241,6 +178,77 @@ pub fn load_episode(run_dir: &Path, episode: usize) -> Result<RunEpisode, Render
         env,
         rows,
     })
+}
+
+/// The rows of episode `episode` of trajectory file `tpath`, checked: slots 1..=`slots` in
+/// order, each with `n` UAVs and `k` PoIs, within the `side` m area.
+fn read_rows(
+    tpath: &Path,
+    episode: usize,
+    (n, k, slots): (usize, usize, u32),
+    side: f32,
+) -> Result<Vec<TrajRow>, RenderError> {
+    let lines = crate::bounded::lines(tpath, crate::bounded::LINES_BYTES).map_err(|e| {
+        input_err(
+            tpath,
+            format!("{e} (the run has no trajectory; was eval run with --no-trajectory?)"),
+        )
+    })?;
+    let mut rows: Vec<TrajRow> = Vec::with_capacity(slots as usize);
+    for (lineno, line) in lines.enumerate() {
+        let line = line.map_err(|e| input_err(tpath, e.to_string()))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let row: TrajRow = serde_json::from_str(&line)
+            .map_err(|e| input_err(tpath, format!("line {}: {e}", lineno + 1)))?;
+        if row.episode < episode {
+            continue;
+        }
+        if row.episode > episode {
+            break; // lines are grouped by episode
+        }
+        check_row(&row, rows.len() as u32 + 1, (n, k), side)
+            .map_err(|r| input_err(tpath, format!("line {}: {r}", lineno + 1)))?;
+        rows.push(row);
+    }
+    if rows.len() != slots as usize {
+        return Err(input_err(
+            tpath,
+            format!("episode {episode} has {} of {slots} slots", rows.len()),
+        ));
+    }
+    Ok(rows)
+}
+
+/// One trajectory row against slot `next_t`: its sizes, and positions and values that a
+/// damaged file would break. The reason, without the line number.
+fn check_row(row: &TrajRow, next_t: u32, (n, k): (usize, usize), side: f32) -> Result<(), String> {
+    if row.t != next_t || row.uavs.len() != n || row.n.len() != k || row.rewards.len() != n {
+        return Err(format!(
+            "expected slot {next_t} with {n} UAVs and {k} PoIs, got slot {} with {} and {}",
+            row.t,
+            row.uavs.len(),
+            row.n.len()
+        ));
+    }
+    // Positions stay within the area (the env clamps them at the border); anything else is a
+    // damaged file, and non-finite or huge coordinates would stall the drawing.
+    let inside = |v: f32| v.is_finite() && (-1.0..=side + 1.0).contains(&v);
+    for (i, u) in row.uavs.iter().enumerate() {
+        if !(inside(u.x) && inside(u.y)) {
+            return Err(format!(
+                "UAV {} at ({}, {}) is outside the {side} m area",
+                i + 1,
+                u.x,
+                u.y
+            ));
+        }
+        if !(u.energy_j.is_finite() && u.v.is_finite() && u.omega.is_finite()) {
+            return Err(format!("UAV {} has a non-finite value", i + 1));
+        }
+    }
+    Ok(())
 }
 
 /// Reads the data of episode `opts.episode` of `run_dir`.
@@ -338,12 +346,24 @@ impl Figure for MapData {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
         let (map_area, bar_area) = root.split_horizontally(840);
+        self.draw_map(&map_area)?;
+        draw_colour_bar(&bar_area)
+    }
+}
+
+impl MapData {
+    /// The map: PoIs by coverage, each UAV's path, its coverage circles at the chosen slots,
+    /// start and end marks, and the legend.
+    fn draw_map<DB: DrawingBackend>(
+        &self,
+        map_area: &DrawingArea<DB, Shift>,
+    ) -> Result<(), String> {
         let side = self.side;
         let title = format!(
             "{} · episode {} (seed {}) · ACS {:.3} · fairness {:.3}",
             self.policy, self.episode, self.seed, self.acs, self.fairness
         );
-        let mut chart = ChartBuilder::on(&map_area)
+        let mut chart = ChartBuilder::on(map_area)
             .caption(title, (FONT, 22))
             .margin(12)
             .x_label_area_size(42)
@@ -458,31 +478,34 @@ impl Figure for MapData {
             .label_font((FONT, 14))
             .draw()
             .map_err(de)?;
-
-        // Colour bar: normalised coverage time.
-        let mut bar = ChartBuilder::on(&bar_area)
-            .margin_top(60)
-            .margin_bottom(54)
-            .margin_right(8)
-            .y_label_area_size(44)
-            .caption("coverage", (FONT, 15))
-            .build_cartesian_2d(0f32..1f32, 0f32..1f32)
-            .map_err(de)?;
-        bar.configure_mesh()
-            .disable_x_mesh()
-            .disable_y_mesh()
-            .disable_x_axis()
-            .y_labels(6)
-            .y_label_formatter(&|v| format!("{v:.1}"))
-            .label_style((FONT, 13))
-            .draw()
-            .map_err(de)?;
-        const STEPS: usize = 64;
-        bar.draw_series((0..STEPS).map(|s| {
-            let (a, b) = (s as f32 / STEPS as f32, (s + 1) as f32 / STEPS as f32);
-            Rectangle::new([(0.0, a), (1.0, b)], blues((a + b) / 2.0).filled())
-        }))
-        .map_err(de)?;
         Ok(())
     }
+}
+
+/// The colour bar of normalised coverage time.
+fn draw_colour_bar<DB: DrawingBackend>(bar_area: &DrawingArea<DB, Shift>) -> Result<(), String> {
+    let mut bar = ChartBuilder::on(bar_area)
+        .margin_top(60)
+        .margin_bottom(54)
+        .margin_right(8)
+        .y_label_area_size(44)
+        .caption("coverage", (FONT, 15))
+        .build_cartesian_2d(0f32..1f32, 0f32..1f32)
+        .map_err(de)?;
+    bar.configure_mesh()
+        .disable_x_mesh()
+        .disable_y_mesh()
+        .disable_x_axis()
+        .y_labels(6)
+        .y_label_formatter(&|v| format!("{v:.1}"))
+        .label_style((FONT, 13))
+        .draw()
+        .map_err(de)?;
+    const STEPS: usize = 64;
+    bar.draw_series((0..STEPS).map(|s| {
+        let (a, b) = (s as f32 / STEPS as f32, (s + 1) as f32 / STEPS as f32);
+        Rectangle::new([(0.0, a), (1.0, b)], blues((a + b) / 2.0).filled())
+    }))
+    .map_err(de)?;
+    Ok(())
 }
