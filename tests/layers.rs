@@ -120,3 +120,147 @@ fn the_name_scan_skips_comments() {
         names("use crate::env::X; // crate::train\n/// [`crate::gpu`]\nlet a = crate::nn::f();");
     assert_eq!(n, BTreeSet::from(["env".to_string(), "nn".to_string()]));
 }
+
+/// The longest a function of `src/` may be (lines from `fn` to its closing brace), the house
+/// rule of docs/ARCHITECTURE.md.
+const MAX_FN_LINES: usize = 120;
+
+/// Functions longer than [`MAX_FN_LINES`] today: (file, function). Each is to be split; a new
+/// one fails, and so does an entry that is no longer too long, so the list can only shrink.
+const KNOWN_LONG: &[(&str, &str)] = &[
+    ("train/algo/trpo/device.rs", "surrogate_cg"),
+    ("sweep/runner.rs", "execute"),
+    ("gpu/env.rs", "build"),
+    ("train/algo/common/fused_q.rs", "update"),
+    ("report/plot.rs", "read_results"),
+    ("train/mod.rs", "train"),
+    ("train/algo/common/offpolicy.rs", "fused_passes"),
+    ("budget.rs", "estimate"),
+    ("nn/model.rs", "chunk_backward"),
+    ("train/algo/ppo/mod.rs", "update"),
+    ("report/render.rs", "draw_map"),
+];
+
+/// Each function of a source text: (name, lines from its `fn` line to its closing brace).
+/// Braces are counted outside comments, and outside string and char literals on one line
+/// (a literal spanning lines holds balanced format braces).
+fn functions(src: &str) -> Vec<(String, usize)> {
+    let lines: Vec<&str> = src.lines().collect();
+    let code: Vec<String> = lines.iter().map(|l| code_of(l)).collect();
+    let mut out = Vec::new();
+    for (i, l) in code.iter().enumerate() {
+        let Some(name) = fn_name(l) else { continue };
+        let (mut depth, mut started) = (0i64, false);
+        for (j, c) in code.iter().enumerate().skip(i) {
+            if !started && j > i && c.trim_end().ends_with(';') && !c.contains('{') {
+                break; // a declaration without a body (a trait's)
+            }
+            for ch in c.chars() {
+                match ch {
+                    '{' => (depth, started) = (depth + 1, true),
+                    '}' => depth -= 1,
+                    _ => {}
+                }
+            }
+            if started && depth == 0 {
+                out.push((name.clone(), j - i + 1));
+                break;
+            }
+            if !started && c.trim_end().ends_with(';') {
+                break;
+            }
+        }
+    }
+    out
+}
+
+/// The name of the function a line declares, if it does.
+fn fn_name(line: &str) -> Option<String> {
+    let mut words = line.split_whitespace().peekable();
+    while let Some(w) = words.next() {
+        match w {
+            "pub" | "const" | "async" | "unsafe" | "extern" | "default" => continue,
+            w if w.starts_with("pub(") => continue,
+            "fn" => {
+                let n = words.next()?;
+                let end = n
+                    .find(|c: char| !(c.is_alphanumeric() || c == '_'))
+                    .unwrap_or(n.len());
+                return (end > 0).then(|| n[..end].to_string());
+            }
+            _ => return None,
+        }
+    }
+    None
+}
+
+/// A line without its `//` comment and with its string and brace char literals emptied.
+fn code_of(line: &str) -> String {
+    let line = line.replace("'{'", "' '").replace("'}'", "' '");
+    let (mut out, mut in_str, mut esc) = (String::new(), false, false);
+    let mut chars = line.chars().peekable();
+    while let Some(c) = chars.next() {
+        if in_str {
+            match (esc, c) {
+                (true, _) => esc = false,
+                (false, '\\') => esc = true,
+                (false, '"') => {
+                    in_str = false;
+                    out.push('"');
+                }
+                _ => {}
+            }
+            continue;
+        }
+        match c {
+            '"' => {
+                in_str = true;
+                out.push('"');
+            }
+            '/' if chars.peek() == Some(&'/') => break,
+            _ => out.push(c),
+        }
+    }
+    out
+}
+
+#[test]
+fn no_function_is_longer_than_the_house_rule_but_the_known_ones() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&root, &mut files);
+    let (mut bad, mut found) = (Vec::new(), BTreeSet::new());
+    for f in &files {
+        let rel = f
+            .strip_prefix(&root)
+            .unwrap()
+            .to_string_lossy()
+            .replace('\\', "/");
+        for (name, len) in functions(&std::fs::read_to_string(f).unwrap()) {
+            if len <= MAX_FN_LINES {
+                continue;
+            }
+            if KNOWN_LONG.contains(&(rel.as_str(), name.as_str())) {
+                found.insert((rel.clone(), name));
+            } else {
+                bad.push(format!("{rel}: fn {name} has {len} lines (at most {MAX_FN_LINES})"));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "functions too long:\n{}", bad.join("\n"));
+    for (f, n) in KNOWN_LONG {
+        assert!(
+            found.contains(&(f.to_string(), n.to_string())),
+            "{f}: fn {n} is no longer over {MAX_FN_LINES} lines: remove it from KNOWN_LONG"
+        );
+    }
+}
+
+#[test]
+fn the_function_scan_counts_bodies_not_strings_or_declarations() {
+    let src = "fn a() {\n    let s = \"}\";\n    // }\n    let c = '{';\n}\ntrait T {\n    fn b(&self);\n}\npub(crate) fn c<T>(x: T)\nwhere\n    T: Copy,\n{\n    x;\n}\n";
+    assert_eq!(
+        functions(src),
+        vec![("a".to_string(), 5), ("c".to_string(), 6)]
+    );
+}
