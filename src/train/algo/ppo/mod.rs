@@ -499,27 +499,18 @@ pub fn update(
         vout: Vec::new(),
         bufs: MinibatchBufs::default(),
     };
-    let (mut s_pg, mut s_v, mut s_kl, mut s_cf, mut s_ent, mut nb) =
-        (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
-    let mut epochs_run = 0u32;
-    let mut s_anchor = 0f64;
+    let mut sums = UpdateSums::default();
     for _ in 0..t.ppo_epochs {
-        epochs_run += 1;
+        sums.epochs += 1;
         for i in (1..order.len()).rev() {
             order.swap(i, rng.below(i as u64 + 1) as usize);
         }
         let (mut ep_kl, mut ep_nb) = (0f64, 0f64);
         for chunk in order.chunks(mb) {
             let m = mbs.step(l, t, &ro, chunk)?;
-            s_anchor += m.anchor;
             l.updates += 1;
             let bf = (chunk.len() * n) as f64;
-            s_pg += m.pg / bf;
-            s_v += m.vl / bf;
-            s_kl += m.kl / bf;
-            s_cf += m.cf / bf;
-            s_ent += (m.ls[0] + m.ls[1]) as f64 + LN_2PI as f64 + 1.0;
-            nb += 1.0;
+            sums.add(&m, bf);
             ep_kl += m.kl / bf;
             ep_nb += 1.0;
         }
@@ -527,30 +518,62 @@ pub fn update(
             break;
         }
     }
-    let nb = nb.max(1.0);
-    // Explained variance of the rollout's value predictions (CleanRL's diagnostic).
-    let (_, yv) = mean_var(&tg.returns);
-    let resid: Vec<f32> = tg.returns.iter().zip(&tg.v).map(|(r, v)| r - v).collect();
-    let (_, rv) = mean_var(&resid);
-    let ev = if yv > 0.0 { 1.0 - rv / yv } else { 0.0 };
-    let mut out = vec![
-        ("losses/policy", (s_pg / nb) as f32),
-        ("losses/value", (s_v / nb) as f32),
-        ("losses/approx_kl", (s_kl / nb) as f32),
-        ("losses/clipfrac", (s_cf / nb) as f32),
-        ("losses/entropy", (s_ent / nb) as f32),
-        ("losses/explained_variance", ev as f32),
-        ("charts/ppo_epochs", epochs_run as f32),
-        ("charts/learning_rate", l.actor.adam.cfg.lr as f32),
-        ("charts/value_norm_std", tg.stat.std() as f32),
-    ];
+    let mut out = sums.losses(l, &tg);
     if l.anchor.is_some() && t.anchor() > 0.0 {
-        out.push(("losses/anchor", (s_anchor / nb) as f32));
+        out.push(("losses/anchor", (sums.anchor / sums.nb.max(1.0)) as f32));
     }
     if let Some(c) = link_cost {
         out.push(("charts/link_cost", c));
     }
     Ok(out)
+}
+
+/// The minibatch steps' losses summed over one update (each per agent), for its log line.
+#[derive(Default)]
+struct UpdateSums {
+    pg: f64,
+    v: f64,
+    kl: f64,
+    cf: f64,
+    ent: f64,
+    anchor: f64,
+    /// Minibatch steps.
+    nb: f64,
+    epochs: u32,
+}
+
+impl UpdateSums {
+    /// Adds one step of `agents` agents.
+    fn add(&mut self, m: &StepSums, agents: f64) {
+        self.anchor += m.anchor;
+        self.pg += m.pg / agents;
+        self.v += m.vl / agents;
+        self.kl += m.kl / agents;
+        self.cf += m.cf / agents;
+        self.ent += (m.ls[0] + m.ls[1]) as f64 + LN_2PI as f64 + 1.0;
+        self.nb += 1.0;
+    }
+
+    /// The means over the steps, the explained variance of the rollout's value predictions
+    /// (CleanRL's diagnostic) and the update's charts.
+    fn losses(&self, l: &Learner, tg: &Targets) -> crate::train::Losses {
+        let nb = self.nb.max(1.0);
+        let (_, yv) = mean_var(&tg.returns);
+        let resid: Vec<f32> = tg.returns.iter().zip(&tg.v).map(|(r, v)| r - v).collect();
+        let (_, rv) = mean_var(&resid);
+        let ev = if yv > 0.0 { 1.0 - rv / yv } else { 0.0 };
+        vec![
+            ("losses/policy", (self.pg / nb) as f32),
+            ("losses/value", (self.v / nb) as f32),
+            ("losses/approx_kl", (self.kl / nb) as f32),
+            ("losses/clipfrac", (self.cf / nb) as f32),
+            ("losses/entropy", (self.ent / nb) as f32),
+            ("losses/explained_variance", ev as f32),
+            ("charts/ppo_epochs", self.epochs as f32),
+            ("charts/learning_rate", l.actor.adam.cfg.lr as f32),
+            ("charts/value_norm_std", tg.stat.std() as f32),
+        ]
+    }
 }
 
 /// `(mu_old, vn_old, vn_last)` of [`rollout_passes`].
