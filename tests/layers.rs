@@ -137,8 +137,6 @@ const KNOWN_LONG: &[(&str, &str)] = &[
     ("train/algo/common/offpolicy.rs", "fused_passes"),
     ("budget.rs", "estimate"),
     ("nn/model.rs", "chunk_backward"),
-    ("train/algo/ppo/mod.rs", "update"),
-    ("report/render.rs", "draw_map"),
 ];
 
 /// Each function of a source text: (name, lines from its `fn` line to its closing brace).
@@ -243,7 +241,9 @@ fn no_function_is_longer_than_the_house_rule_but_the_known_ones() {
             if KNOWN_LONG.contains(&(rel.as_str(), name.as_str())) {
                 found.insert((rel.clone(), name));
             } else {
-                bad.push(format!("{rel}: fn {name} has {len} lines (at most {MAX_FN_LINES})"));
+                bad.push(format!(
+                    "{rel}: fn {name} has {len} lines (at most {MAX_FN_LINES})"
+                ));
             }
         }
     }

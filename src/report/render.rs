@@ -14,6 +14,7 @@
 use super::figure::{self, de, series_color, Figure, FigureError, FONT};
 use crate::config::Config;
 use crate::env::EnvBatch;
+use plotters::coord::types::RangedCoordf32;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::Deserialize;
@@ -449,7 +450,15 @@ impl MapData {
                 ])
                 .map_err(de)?;
         }
-        // Legend entries for the marks (empty series: a label without data).
+        self.draw_legend(&mut chart)
+    }
+
+    /// The legend: one entry per UAV (its path's series), then the marks' entries (empty
+    /// series: a label without data).
+    fn draw_legend<'a, DB: DrawingBackend + 'a>(
+        &self,
+        chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf32, RangedCoordf32>>,
+    ) -> Result<(), String> {
         chart
             .draw_series(std::iter::empty::<Circle<(f32, f32), i32>>())
             .map_err(de)?
