@@ -133,7 +133,6 @@ const KNOWN_LONG: &[(&str, &str)] = &[
     ("gpu/env.rs", "build"),
     ("train/algo/common/fused_q.rs", "update"),
     ("report/plot.rs", "read_results"),
-    ("train/mod.rs", "train"),
     ("train/algo/common/offpolicy.rs", "fused_passes"),
     ("budget.rs", "estimate"),
     ("nn/model.rs", "chunk_backward"),

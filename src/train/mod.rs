@@ -350,9 +350,34 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    let loop_seconds = run_start.elapsed().as_secs_f64();
-    let loop_updates = st.l.updates - updates_at_start;
+    let clock = Clock {
+        t0,
+        loop_seconds: run_start.elapsed().as_secs_f64(),
+        steps_at_start,
+        updates_at_start,
+        rollout_seconds,
+        update_seconds,
+    };
     write_log(&run.log_path, &log_lines)?;
+    finish(&run, &st, &clock, interrupted)
+}
+
+/// The wall clocks and counters of the loop, for the summary.
+struct Clock {
+    t0: Instant,
+    /// The loop's wall time.
+    loop_seconds: f64,
+    steps_at_start: u64,
+    updates_at_start: u64,
+    rollout_seconds: f64,
+    update_seconds: f64,
+}
+
+/// After the loop: the log, `best.safetensors` if no evaluation wrote one, then (unless
+/// interrupted) the closing table and the summary.
+fn finish(run: &Run, st: &State, c: &Clock, interrupted: bool) -> Result<TrainSummary, TrainError> {
+    let o = &run.o;
+    let loop_updates = st.l.updates - c.updates_at_start;
     if !o.out.join("best.safetensors").exists() {
         save_actor(
             &st.l,
@@ -368,18 +393,18 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             iteration: st.iter,
         });
     }
-    let (trained, baselines) = closing_table(&run)?;
+    let (trained, baselines) = closing_table(run)?;
     crate::view::dashboard::write_run(&o.out, &baselines)?;
     Ok(TrainSummary {
         trained,
         baselines,
         best_score: st.best.score,
-        seconds: t0.elapsed().as_secs_f64(),
-        loop_seconds,
-        loop_env_steps: st.env_steps - steps_at_start,
+        seconds: c.t0.elapsed().as_secs_f64(),
+        loop_seconds: c.loop_seconds,
+        loop_env_steps: st.env_steps - c.steps_at_start,
         loop_updates,
-        rollout_seconds,
-        update_seconds,
+        rollout_seconds: c.rollout_seconds,
+        update_seconds: c.update_seconds,
         update_device: st.l.update_device(),
         update_transfers: st.l.transfers(),
         env_steps: st.env_steps,
