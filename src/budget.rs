@@ -146,7 +146,7 @@ fn obs_floats(n: u64, k: u64) -> u64 {
 
 /// The parts of `job` under `cfg`, largest first.
 pub fn estimate(cfg: &Config, job: Job) -> Vec<Part> {
-    let (e, b, t) = (&cfg.env, &cfg.baseline, &cfg.train);
+    let (e, b) = (&cfg.env, &cfg.baseline);
     let (n, k) = (e.num_uavs as u64, e.num_pois as u64);
     let mut parts = Vec::new();
     let mut part = |key, what, bytes| parts.push(Part { key, what, bytes });
@@ -204,74 +204,84 @@ pub fn estimate(cfg: &Config, job: Job) -> Vec<Part> {
             envs,
             on_policy,
             pretrain,
-        } => {
-            let slot = crate::train::replay::Replay::bytes_per_slot(n as usize, k as usize) as u64;
-            if on_policy {
-                let recs = (envs as u64).saturating_mul(t.rollout_slots as u64);
-                part(
-                    "train.rollout_slots",
-                    "the rollout",
-                    recs.saturating_mul(slot),
-                );
-                // The update observes the whole rollout once (a copy for the central value
-                // function's global state, and the networks' feature-major copies of the
-                // entities, about one more), and the rollout's policy and value passes keep
-                // every agent's activations. Measured against this estimate (benches/scale.sh's
-                // points, `/usr/bin/time -v`): 512 envs at N = 6, K = 100 peak 0.52 GB
-                // (estimate 0.53 GB), at N = 24, K = 400 3.43 GB (4.4 GB).
-                let copies = 2 + u64::from(t.central_value);
-                let per_rec = (4 * copies)
-                    .saturating_mul(env_obs_floats(n, k))
-                    .saturating_add(8 * n * pass_floats_per_agent(n, k));
-                part(
-                    "train.rollout_slots",
-                    "the update's rollout observations and activations",
-                    recs.saturating_mul(per_rec),
-                );
-            } else {
-                part("train.replay_bytes", "the replay buffer", t.replay_bytes);
-            }
-            if pretrain {
-                part(
-                    "train.expert_acs_episodes",
-                    "the expert demonstrations",
-                    t.expert_episodes()
-                        .saturating_mul(e.slots as u64)
-                        .saturating_mul(slot),
-                );
-            }
-            // The update batch: observations of its agents, with their gradients (x 2).
-            let agents = if on_policy {
-                (envs as u64)
-                    .saturating_mul(t.rollout_slots as u64)
-                    .saturating_mul(n)
-                    / t.minibatches().max(1) as u64
-            } else {
-                (t.batch_slots as u64).saturating_mul(n)
-            };
-            let key = if on_policy {
-                "train.ppo_minibatches"
-            } else {
-                "train.batch_slots"
-            };
-            part(
-                key,
-                "the update batch",
-                agents.saturating_mul(8 * obs_floats(n, k)),
-            );
-            // The evaluations run EVAL_BATCH episodes at a time: as eval's batch.
-            part(
-                "train.eval_episodes",
-                "the evaluation batch",
-                (t.eval_episodes as u64)
-                    .min(crate::eval::EVAL_BATCH as u64)
-                    .saturating_mul(env_bytes(n, k)),
-            );
-        }
+        } => train_parts(cfg, envs as u64, (on_policy, pretrain), &mut part),
         Job::Envs { .. } => {}
     }
     parts.sort_by_key(|p| std::cmp::Reverse(p.bytes));
     parts
+}
+
+/// The parts of `train` with `envs` envs: the rollout or the replay, the expert demonstrations,
+/// the update batch and the evaluation batch.
+fn train_parts(
+    cfg: &Config,
+    envs: u64,
+    (on_policy, pretrain): (bool, bool),
+    part: &mut impl FnMut(&'static str, &'static str, u64),
+) {
+    let (e, t) = (&cfg.env, &cfg.train);
+    let (n, k) = (e.num_uavs as u64, e.num_pois as u64);
+    let slot = crate::train::replay::Replay::bytes_per_slot(n as usize, k as usize) as u64;
+    if on_policy {
+        let recs = envs.saturating_mul(t.rollout_slots as u64);
+        part(
+            "train.rollout_slots",
+            "the rollout",
+            recs.saturating_mul(slot),
+        );
+        // The update observes the whole rollout once (a copy for the central value
+        // function's global state, and the networks' feature-major copies of the
+        // entities, about one more), and the rollout's policy and value passes keep
+        // every agent's activations. Measured against this estimate (benches/scale.sh's
+        // points, `/usr/bin/time -v`): 512 envs at N = 6, K = 100 peak 0.52 GB
+        // (estimate 0.53 GB), at N = 24, K = 400 3.43 GB (4.4 GB).
+        let copies = 2 + u64::from(t.central_value);
+        let per_rec = (4 * copies)
+            .saturating_mul(env_obs_floats(n, k))
+            .saturating_add(8 * n * pass_floats_per_agent(n, k));
+        part(
+            "train.rollout_slots",
+            "the update's rollout observations and activations",
+            recs.saturating_mul(per_rec),
+        );
+    } else {
+        part("train.replay_bytes", "the replay buffer", t.replay_bytes);
+    }
+    if pretrain {
+        part(
+            "train.expert_acs_episodes",
+            "the expert demonstrations",
+            t.expert_episodes()
+                .saturating_mul(e.slots as u64)
+                .saturating_mul(slot),
+        );
+    }
+    // The update batch: observations of its agents, with their gradients (x 2).
+    let agents = if on_policy {
+        envs.saturating_mul(t.rollout_slots as u64)
+            .saturating_mul(n)
+            / t.minibatches().max(1) as u64
+    } else {
+        (t.batch_slots as u64).saturating_mul(n)
+    };
+    let key = if on_policy {
+        "train.ppo_minibatches"
+    } else {
+        "train.batch_slots"
+    };
+    part(
+        key,
+        "the update batch",
+        agents.saturating_mul(8 * obs_floats(n, k)),
+    );
+    // The evaluations run EVAL_BATCH episodes at a time: as eval's batch.
+    part(
+        "train.eval_episodes",
+        "the evaluation batch",
+        (t.eval_episodes as u64)
+            .min(crate::eval::EVAL_BATCH as u64)
+            .saturating_mul(env_bytes(n, k)),
+    );
 }
 
 /// Checks `job` under `cfg` against [`limit`]: the error names the largest part (boxed: it

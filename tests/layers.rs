@@ -134,7 +134,6 @@ const KNOWN_LONG: &[(&str, &str)] = &[
     ("train/algo/common/fused_q.rs", "update"),
     ("report/plot.rs", "read_results"),
     ("train/algo/common/offpolicy.rs", "fused_passes"),
-    ("budget.rs", "estimate"),
     ("nn/model.rs", "chunk_backward"),
 ];
 
