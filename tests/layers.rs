@@ -129,11 +129,9 @@ const MAX_FN_LINES: usize = 120;
 /// one fails, and so does an entry that is no longer too long, so the list can only shrink.
 const KNOWN_LONG: &[(&str, &str)] = &[
     ("train/algo/trpo/device.rs", "surrogate_cg"),
-    ("sweep/runner.rs", "execute"),
     ("gpu/env.rs", "build"),
     ("train/algo/common/fused_q.rs", "update"),
     ("report/plot.rs", "read_results"),
-    ("train/algo/common/offpolicy.rs", "fused_passes"),
     ("nn/model.rs", "chunk_backward"),
 ];
 

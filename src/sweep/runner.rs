@@ -90,6 +90,49 @@ fn step(
     ))
 }
 
+/// A checkpoint method's file, still the one the sweep checked (a long sweep, or a Slurm task
+/// started later, could otherwise evaluate a replaced checkpoint under the old label).
+fn checked_checkpoint(run: &Run, c: &super::CheckpointRef) -> Result<String, SweepError> {
+    let now = crate::bounded::read(&c.path, crate::bounded::TENSOR_FILE_BYTES)
+        .map_err(|e| run_err(run, format!("checkpoint `{}`: {e}", c.path.display())))?;
+    if report::sha256::sha256_hex(&now) != c.sha256 {
+        return Err(run_err(
+            run,
+            format!(
+                "checkpoint `{}` changed after the sweep file was loaded",
+                c.path.display()
+            ),
+        ));
+    }
+    Ok(c.path.display().to_string())
+}
+
+/// What `run.json` records of the run's method.
+fn run_kind(run: &Run) -> RunKind {
+    match &run.kind {
+        MethodKind::Baseline => RunKind::Baseline {
+            baseline: super::spec::split_safety(&run.method).0.to_string(),
+        },
+        MethodKind::Checkpoint(c) => RunKind::Checkpoint {
+            checkpoint: CheckpointRecord {
+                spec: c.spec.clone(),
+                path: c.path.display().to_string(),
+                sha256: c.sha256.clone(),
+                bytes: c.bytes,
+            },
+        },
+        MethodKind::Learned {
+            algo,
+            arch,
+            pretrain,
+        } => RunKind::Learned {
+            algo: algo.to_string(),
+            arch: arch.to_string(),
+            pretrain: pretrain.to_string(),
+        },
+    }
+}
+
 /// Runs `run` unless it is complete. A learned run killed during training continues from its
 /// last checkpoint (`train --resume`), one killed before its first checkpoint starts over.
 pub fn execute(
@@ -115,22 +158,7 @@ pub fn execute(
     let mut resumed = false;
     let policy = match &run.kind {
         MethodKind::Baseline => super::spec::split_safety(&run.method).0.to_string(),
-        MethodKind::Checkpoint(c) => {
-            // The file must still be the one the sweep checked (a long sweep, or a Slurm task
-            // started later, could otherwise evaluate a replaced checkpoint under the old label).
-            let now = crate::bounded::read(&c.path, crate::bounded::TENSOR_FILE_BYTES)
-                .map_err(|e| run_err(run, format!("checkpoint `{}`: {e}", c.path.display())))?;
-            if report::sha256::sha256_hex(&now) != c.sha256 {
-                return Err(run_err(
-                    run,
-                    format!(
-                        "checkpoint `{}` changed after the sweep file was loaded",
-                        c.path.display()
-                    ),
-                ));
-            }
-            p(&c.path)
-        }
+        MethodKind::Checkpoint(c) => checked_checkpoint(run, c)?,
         MethodKind::Learned {
             algo,
             arch,
@@ -200,28 +228,7 @@ pub fn execute(
         name: run.name.clone(),
         index: run.index,
         method: run.method.clone(),
-        kind: match &run.kind {
-            MethodKind::Baseline => RunKind::Baseline {
-                baseline: super::spec::split_safety(&run.method).0.to_string(),
-            },
-            MethodKind::Checkpoint(c) => RunKind::Checkpoint {
-                checkpoint: CheckpointRecord {
-                    spec: c.spec.clone(),
-                    path: p(&c.path),
-                    sha256: c.sha256.clone(),
-                    bytes: c.bytes,
-                },
-            },
-            MethodKind::Learned {
-                algo,
-                arch,
-                pretrain,
-            } => RunKind::Learned {
-                algo: algo.to_string(),
-                arch: arch.to_string(),
-                pretrain: pretrain.to_string(),
-            },
-        },
+        kind: run_kind(run),
         point: run.point.iter().cloned().collect(),
         sets: run.sets.clone(),
         seed: run.seed,

@@ -425,17 +425,7 @@ pub fn fused_passes(
         let o = dev
             .update(&x, &l.critic.adam, actor, &mut c, twin_state)
             .map_err(device)?;
-        let twin = l.critic2.as_mut().map(|s| (s, c2));
-        for (s, c) in [(&mut l.critic, c)].into_iter().chain(twin) {
-            s.grads = c.grads;
-            if let Some(t) = bad_grad_tensor(s) {
-                return Err(UpdateError::NonFinite(t));
-            }
-            s.p = c.p;
-            s.adam.m = c.m;
-            s.adam.v = c.v;
-            s.adam.t += 1;
-        }
+        store_device_critics(l, c, c2)?;
         o
     } else {
         if sac {
@@ -471,6 +461,27 @@ pub fn fused_passes(
         }
     };
     Ok(out)
+}
+
+/// The critics' gradients, parameters and Adam moments after their Adam step on the device
+/// (the second critic's too, with two), each gradient checked.
+fn store_device_critics(
+    l: &mut Learner,
+    c: CriticState,
+    c2: CriticState,
+) -> Result<(), UpdateError> {
+    let twin = l.critic2.as_mut().map(|s| (s, c2));
+    for (s, c) in [(&mut l.critic, c)].into_iter().chain(twin) {
+        s.grads = c.grads;
+        if let Some(t) = bad_grad_tensor(s) {
+            return Err(UpdateError::NonFinite(t));
+        }
+        s.p = c.p;
+        s.adam.m = c.m;
+        s.adam.v = c.v;
+        s.adam.t += 1;
+    }
+    Ok(())
 }
 
 /// `losses/anchor` of a fused update from the read-back squares of `agents` agents: the anchor
