@@ -131,7 +131,6 @@ const KNOWN_LONG: &[(&str, &str)] = &[
     ("train/algo/trpo/device.rs", "surrogate_cg"),
     ("gpu/env.rs", "build"),
     ("train/algo/common/fused_q.rs", "update"),
-    ("report/plot.rs", "read_results"),
     ("nn/model.rs", "chunk_backward"),
 ];
 

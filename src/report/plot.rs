@@ -469,6 +469,34 @@ pub struct SweepFigure {
     pub lines: Vec<SweepLine>,
 }
 
+/// The mean and standard deviation of the metric in columns `c`, `c + 1` of row `f`: `None`
+/// for empty cells (no complete run), an error for anything else than plottable numbers.
+fn cell(f: &[&str], header: &[&str], c: usize) -> Result<Option<(f64, f64)>, String> {
+    if f[c].is_empty() && f[c + 1].is_empty() {
+        return Ok(None);
+    }
+    let (Ok(m), Ok(s)) = (f[c].parse::<f64>(), f[c + 1].parse::<f64>()) else {
+        // Anything else than a number or an empty cell used to be skipped silently.
+        return Err(format!(
+            "`{}` / `{}` under {} / {} is not a number",
+            f[c],
+            f[c + 1],
+            header[c],
+            header[c + 1]
+        ));
+    };
+    if !(plottable(m) && plottable(s)) {
+        return Err(format!(
+            "`{}` / `{}` under {} / {} is not a finite number with |v| <= {MAX_ABS:e}",
+            f[c],
+            f[c + 1],
+            header[c],
+            header[c + 1]
+        ));
+    }
+    Ok(Some((m, s)))
+}
+
 /// Reads a `results.csv` written by `acp-gpu sweep`.
 pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
     let err = |reason: String| PlotError::Input {
@@ -566,31 +594,11 @@ pub fn read_results(csv: &Path) -> Result<SweepFigure, PlotError> {
             }
         };
         for (p, (c, _)) in metric_cols.iter().enumerate() {
-            if f[*c].is_empty() && f[c + 1].is_empty() {
-                continue; // no complete run in this cell
+            if let Some((m, sd)) =
+                cell(&f, &header, *c).map_err(|r| err(format!("line {}: {r}", n + 2)))?
+            {
+                out[li].points[p].push((xi, m, sd));
             }
-            let (Ok(m), Ok(s)) = (f[*c].parse::<f64>(), f[c + 1].parse::<f64>()) else {
-                // Anything else than a number or an empty cell used to be skipped silently.
-                return Err(err(format!(
-                    "line {}: `{}` / `{}` under {} / {} is not a number",
-                    n + 2,
-                    f[*c],
-                    f[c + 1],
-                    header[*c],
-                    header[c + 1]
-                )));
-            };
-            if !(plottable(m) && plottable(s)) {
-                return Err(err(format!(
-                    "line {}: `{}` / `{}` under {} / {} is not a finite number with |v| <= {MAX_ABS:e}",
-                    n + 2,
-                    f[*c],
-                    f[c + 1],
-                    header[*c],
-                    header[c + 1]
-                )));
-            }
-            out[li].points[p].push((xi, m, s));
         }
     }
     out.retain(|l| l.points.iter().any(|p| !p.is_empty()));
