@@ -127,15 +127,17 @@ fn env_obs_floats(n: u64, k: u64) -> u64 {
 
 /// Floats a network pass keeps per agent on the CPU (`nn::Workspace`): the activation cache
 /// (query, encoder output, both attentions' means, outputs and weights, head), the chunk's
-/// batch matrices, and its share of the chunk's parameter gradient. At the networks' widths of
-/// DESIGN.md (attention 32 wide in 2 heads, heads 32 wide; `NetConfig::paper`), rounded up.
-fn pass_floats_per_agent(n: u64, k: u64) -> u64 {
-    let (d, heads, hid) = (32u64, 2u64, 32u64);
+/// batch matrices, and its share of the chunk's parameter gradient. At the networks' `width`
+/// (`train.net_width`: the attention that wide in 2 heads, the heads that wide; DESIGN.md's
+/// 32 unset, `NetConfig::paper`), rounded up.
+fn pass_floats_per_agent(n: u64, k: u64, width: u64) -> u64 {
+    let (d, heads, hid) = (width, 2u64, width);
     let m = crate::env::nbr_slots(n as usize) as u64;
     let cache = 6 * d + heads * (m + k + 7 + 4) + hid + 2;
     let chunk_rows = 2 * (3 * d + 2) + 2 * hid + 2 + 4 * d;
-    // ~12k parameters an actor or critic, one copy per chunk of 128 agents.
-    cache + chunk_rows + 128
+    // ~12k parameters an actor or critic at width 32 (about 4x at twice the width), one copy
+    // per chunk of 128 agents.
+    cache + chunk_rows + 128 * (width / 32).max(1).pow(2)
 }
 
 /// Floats of one agent's observation, as the update batch holds it.
@@ -238,7 +240,7 @@ fn train_parts(
         let copies = 2 + u64::from(t.central_value);
         let per_rec = (4 * copies)
             .saturating_mul(env_obs_floats(n, k))
-            .saturating_add(8 * n * pass_floats_per_agent(n, k));
+            .saturating_add(8 * n * pass_floats_per_agent(n, k, t.width() as u64));
         part(
             "train.rollout_slots",
             "the update's rollout observations and activations",

@@ -410,6 +410,12 @@ pub struct TrainConfig {
     /// like the others. Unset: no constraint, and the key is left out of the written config.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub best_max_failed: Option<f32>,
+    /// The width of every network (the attention's `d_model`, in 2 heads, and the heads'
+    /// hidden width): a capacity lever, ours. Unset: DESIGN.md's 32, the paper's, which the
+    /// reproduction tables use. Left out of the written config when unset, so runs made before
+    /// the key resume.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub net_width: Option<u32>,
     /// GAE lambda of PPO (MAPPO and CleanRL: 0.95).
     pub gae_lambda: f32,
     /// PPO: Adam learning rate of the actor and of the value function (the MAPPO / CleanRL
@@ -546,6 +552,11 @@ impl TrainConfig {
     /// The safety layer's margin when the layer is on (`train.safety`), else `None`.
     pub fn safety_margin(&self) -> Option<f32> {
         self.safety.then_some(self.safety_margin_slots)
+    }
+
+    /// The networks' width ([`TrainConfig::net_width`], else [`NET_WIDTH`]).
+    pub fn width(&self) -> usize {
+        self.net_width.unwrap_or(NET_WIDTH) as usize
     }
 
     /// The pre-training experts and their episode counts, in recording order.
@@ -736,6 +747,7 @@ impl Default for TrainConfig {
             anchor_decay_iters: 0,
             best_by: BestBy::default(),
             best_max_failed: None,
+            net_width: None,
             gae_lambda: 0.95,
             ppo_lr: 1e-3,
             ppo_epochs: 4,
@@ -1117,6 +1129,16 @@ impl Config {
         if t.bc_dagger_rounds > 32 {
             return Err(key_err("train.bc_dagger_rounds", "must be in 0..=32"));
         }
+        if let Some(w) = t.net_width {
+            if !(8..=MAX_NET_WIDTH).contains(&w) || w % 2 != 0 {
+                return Err(key_err(
+                    "train.net_width",
+                    format!(
+                        "must be an even width in 8..={MAX_NET_WIDTH} (2 attention heads), got {w}"
+                    ),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -1303,6 +1325,11 @@ const ENERGY_KEYS: [(&str, ResetKey); 13] = env_resets!(
     dt_tx_s
 );
 
+/// `train.net_width` when unset: DESIGN.md's (the paper's) 32.
+pub const NET_WIDTH: u32 = 32;
+/// The widest `train.net_width` taken.
+pub const MAX_NET_WIDTH: u32 = 256;
+
 /// `train.max_nan_rollbacks` when unset: eight updates in a row rolled back means the run has
 /// stopped learning (a single one, from a rare batch, is recovered from by the rollback).
 pub const MAX_NAN_ROLLBACKS: u32 = 8;
@@ -1366,6 +1393,8 @@ fn defaults_tree() -> toml::Value {
             .or_insert(toml::Value::String("acs_fairness".into()));
         t.entry("best_max_failed")
             .or_insert(toml::Value::Float(0.75));
+        t.entry("net_width")
+            .or_insert(toml::Value::Integer(NET_WIDTH as i64));
         t.entry("max_nan_rollbacks")
             .or_insert(toml::Value::Integer(MAX_NAN_ROLLBACKS as i64));
         t.entry("offpolicy_rl_penalty_scale")

@@ -1978,3 +1978,57 @@ fn the_link_cost_reaches_the_ppo_update_and_leaves_the_start_alone() {
         assert!(cost > 0.0 && cost <= 1.0, "{v}");
     }
 }
+
+/// `train.net_width`: a wider network trains, is written with its width (a larger file), and
+/// `eval` flies it; unset, the config leaves the key out (the paper's 32); a width the
+/// attention's 2 heads cannot split is a one-line error.
+#[test]
+fn a_wider_network_trains_and_is_evaluated() {
+    let sizes: Vec<u64> = ["32", "48"]
+        .iter()
+        .map(|w| {
+            let out = tmp(&format!("width-{w}"));
+            let mut a = vec!["train", "--iterations", "2"];
+            a.extend_from_slice(FAST);
+            let set = format!("train.net_width={w}");
+            if *w != "32" {
+                a.extend_from_slice(&["--set", &set]);
+            }
+            a.extend_from_slice(&["--out", out.to_str().unwrap()]);
+            ok(&run(&a));
+            let cfg = std::fs::read_to_string(out.join("config.toml")).unwrap();
+            assert_eq!(cfg.contains("net_width"), *w != "32", "{cfg}");
+            let best = out.join("best.safetensors");
+            let e = tmp(&format!("width-{w}-eval"));
+            let s = ok(&run(&[
+                "eval",
+                "--config",
+                "configs/ci-small.toml",
+                "--policy",
+                best.to_str().unwrap(),
+                "--episodes",
+                "1",
+                "--no-trajectory",
+                "--out",
+                e.to_str().unwrap(),
+            ]));
+            assert!(s.contains("fairness"), "{s}");
+            std::fs::metadata(&best).unwrap().len()
+        })
+        .collect();
+    assert!(
+        sizes[1] > 2 * sizes[0],
+        "a 48-wide actor should hold over twice the 32-wide one's weights: {sizes:?}"
+    );
+    let mut a = vec!["train", "--iterations", "2"];
+    a.extend_from_slice(FAST);
+    let out = tmp("width-odd");
+    a.extend_from_slice(&[
+        "--set",
+        "train.net_width=33",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_user_error(&run(&a), "train.net_width");
+    assert!(!out.exists(), "a refused run wrote {}", out.display());
+}

@@ -506,6 +506,7 @@ impl Learner {
         rng: &mut SplitMix64,
     ) -> Result<Self, NnError> {
         let mut cfg = NetConfig::paper(arch, n, k);
+        (cfg.d_model, cfg.hidden) = (t.width(), t.width());
         cfg.log_std = algo.stochastic();
         let mut actor = Slot::new(
             &cfg,
