@@ -2000,19 +2000,8 @@ fn a_wider_network_trains_and_is_evaluated() {
             assert_eq!(cfg.contains("net_width"), *w != "32", "{cfg}");
             let best = out.join("best.safetensors");
             let e = tmp(&format!("width-{w}-eval"));
-            let s = ok(&run(&[
-                "eval",
-                "--config",
-                "configs/ci-small.toml",
-                "--policy",
-                best.to_str().unwrap(),
-                "--episodes",
-                "1",
-                "--no-trajectory",
-                "--out",
-                e.to_str().unwrap(),
-            ]));
-            assert!(s.contains("fairness"), "{s}");
+            common::cli::eval_small(best.to_str().unwrap(), 1, 0, &e, &["--no-trajectory"]);
+            assert!(e.join("metrics.json").exists());
             std::fs::metadata(&best).unwrap().len()
         })
         .collect();
