@@ -54,12 +54,27 @@ rm -rf "$PYVENV"
 python3 -m venv "$PYVENV"
 CARGO_TARGET_DIR="$PWD/target" "$PYVENV/bin/pip" install -q "./python[test]"
 ACP_GPU_BIN="$PWD/target/release/acp-gpu" ACP_REQUIRE_CLI=1 "$PYVENV/bin/python" -m pytest -q -rs python/tests
-# The wheel (docs/PYTHON.md, "Wheels"): `maturin build --release` of the abi3 wheel (sharing
-# target/, so only the extension links again), installed with pip into a fresh virtual
-# environment whose PATH has no Rust toolchain, then one step of a VecEnv from it.
-"$PYVENV/bin/pip" install -q "maturin>=1.5,<2"
+# The wheel (docs/PYTHON.md, "Wheels"): `maturin build --release` of the abi3 wheel for
+# manylinux_2_28 (glibc >= 2.28: RHEL 8, Debian 10, Ubuntu 18.10 and later), linked by zig
+# against glibc 2.28's symbols (its own target directory under target/, so the extension's
+# dependencies compile once more), checked for that tag and glibc's newest symbol version,
+# installed with pip into a fresh virtual environment whose PATH has no Rust toolchain, then
+# one step of a VecEnv from it.
+"$PYVENV/bin/pip" install -q "maturin==1.16.0" "ziglang==0.17.1"
 rm -rf target/wheels
-CARGO_TARGET_DIR="$PWD/target" "$PYVENV/bin/maturin" build --release -m python/Cargo.toml --out target/wheels
+wheel_start=$(date +%s)
+PATH="$PYVENV/bin:$PATH" CARGO_TARGET_DIR="$PWD/target" "$PYVENV/bin/maturin" build --release \
+  --zig --compatibility manylinux_2_28 -m python/Cargo.toml --out target/wheels
+echo "wheel built in $(( $(date +%s) - wheel_start )) s"
+"$PYVENV/bin/python" - <<'PY'
+import glob, re, zipfile
+(whl,) = glob.glob("target/wheels/acp_gpu-*.whl")
+assert whl.endswith("-cp38-abi3-manylinux_2_28_x86_64.whl"), whl
+so = zipfile.ZipFile(whl).read("acp_gpu/_native.abi3.so")
+versions = {tuple(map(int, v.split(b"."))) for v in re.findall(rb"GLIBC_([0-9]+\.[0-9]+)", so)}
+assert max(versions) <= (2, 28), f"{whl} needs glibc {max(versions)}"
+print("wheel tag and glibc symbols:", whl, "newest GLIBC_%d.%d" % max(versions))
+PY
 WHEELVENV="$PWD/target/py-venv-wheel"
 rm -rf "$WHEELVENV"
 python3 -m venv "$WHEELVENV"
