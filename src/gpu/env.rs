@@ -280,6 +280,57 @@ pub struct GpuEnv {
     transfers: Transfers,
 }
 
+/// Whether a batch of `d` fits the device: every buffer within one storage binding (the error
+/// names the largest batch that fits) and every plane index within u32.
+fn check_fits(ctx: &GpuContext, d: &Dims, debug_links: bool) -> Result<(), GpuError> {
+    let (e64, n64, k64) = (d.envs as u64, d.n as u64, d.k as u64);
+    let w64 = d.words as u64;
+    let checks: [(&str, u64); 9] = [
+        ("uav f32 planes [8, E, N]", UF_PLANES as u64 * n64 * 4),
+        ("uav u32 planes [6, E, N]", UU_PLANES as u64 * n64 * 4),
+        ("actions [E, N, 2]", n64 * 8),
+        ("live UAV positions [E, N, 2]", n64 * 8),
+        ("PoI positions [E, K, 2]", PF_PLANES as u64 * k64 * 4),
+        ("PoI counters [E, K, 2]", PU_PLANES as u64 * k64 * 4),
+        ("active bits [E, K, ceil(N/32)]", k64 * w64 * 4),
+        ("env accumulators [3, E]", 12),
+        (
+            "link-delay debug buffer [E, K, N]",
+            if debug_links { k64 * n64 * 4 } else { 0 },
+        ),
+    ];
+    // The largest batch every buffer allows, so the error names one number that works.
+    let (limit, max) = ctx.binding_limit();
+    let fits = checks
+        .iter()
+        .filter(|c| c.1 > 0)
+        .map(|c| max / c.1)
+        .min()
+        .unwrap_or(u64::MAX);
+    if let Some((what, per_env)) = checks.iter().find(|c| c.1 * e64 > max) {
+        return Err(GpuError::Limit {
+            what: format!("{what} ({} bytes for {} envs)", per_env * e64, d.envs),
+            limit,
+            max,
+            fits: format!("at most {fits} envs fit with N = {}, K = {}", d.n, d.k),
+        });
+    }
+    // Shader indices are u32: the largest plane index must fit.
+    let largest = (UF_PLANES as u64 * n64).max(PU_PLANES as u64 * k64) * e64;
+    if largest >= u32::MAX as u64 {
+        return Err(GpuError::Limit {
+            what: format!("{largest} state elements"),
+            limit: "u32 shader indices",
+            max: u32::MAX as u64,
+            fits: format!(
+                "at most {} envs",
+                u32::MAX as u64 / (UF_PLANES as u64 * n64).max(PU_PLANES as u64 * k64)
+            ),
+        });
+    }
+    Ok(())
+}
+
 impl GpuEnv {
     /// `envs` environments of `cfg` on `ctx`. Checks every buffer and dispatch against the
     /// device limits first and names the limit and the largest batch that fits.
@@ -327,51 +378,9 @@ impl GpuEnv {
             k,
             words: n.div_ceil(32),
         };
+        check_fits(ctx, &d, debug_links)?;
         let (e64, n64, k64) = (envs as u64, n as u64, k as u64);
         let w64 = d.words as u64;
-        let checks: [(&str, u64); 9] = [
-            ("uav f32 planes [8, E, N]", UF_PLANES as u64 * n64 * 4),
-            ("uav u32 planes [6, E, N]", UU_PLANES as u64 * n64 * 4),
-            ("actions [E, N, 2]", n64 * 8),
-            ("live UAV positions [E, N, 2]", n64 * 8),
-            ("PoI positions [E, K, 2]", PF_PLANES as u64 * k64 * 4),
-            ("PoI counters [E, K, 2]", PU_PLANES as u64 * k64 * 4),
-            ("active bits [E, K, ceil(N/32)]", k64 * w64 * 4),
-            ("env accumulators [3, E]", 12),
-            (
-                "link-delay debug buffer [E, K, N]",
-                if debug_links { k64 * n64 * 4 } else { 0 },
-            ),
-        ];
-        // The largest batch every buffer allows, so the error names one number that works.
-        let (limit, max) = ctx.binding_limit();
-        let fits = checks
-            .iter()
-            .filter(|c| c.1 > 0)
-            .map(|c| max / c.1)
-            .min()
-            .unwrap_or(u64::MAX);
-        if let Some((what, per_env)) = checks.iter().find(|c| c.1 * e64 > max) {
-            return Err(GpuError::Limit {
-                what: format!("{what} ({} bytes for {envs} envs)", per_env * e64),
-                limit,
-                max,
-                fits: format!("at most {fits} envs fit with N = {n}, K = {k}"),
-            });
-        }
-        // Shader indices are u32: the largest plane index must fit.
-        let largest = (UF_PLANES as u64 * n64).max(PU_PLANES as u64 * k64) * e64;
-        if largest >= u32::MAX as u64 {
-            return Err(GpuError::Limit {
-                what: format!("{largest} state elements"),
-                limit: "u32 shader indices",
-                max: u32::MAX as u64,
-                fits: format!(
-                    "at most {} envs",
-                    u32::MAX as u64 / (UF_PLANES as u64 * n64).max(PU_PLANES as u64 * k64)
-                ),
-            });
-        }
         let host = EnvBatch::new(cfg, envs);
         let params = GpuParams::new(&host, &d, 0);
         let st = |label: &str, bytes: u64| buffers::storage(ctx, label, bytes);
@@ -405,29 +414,41 @@ impl GpuEnv {
             transfers: Transfers::default(),
         };
         env.write_params();
+        env.kernels = env.step_kernels(debug_links)?;
+        Ok(env)
+    }
+
+    /// The step's kernels (random actions, moves, links, energy, coverage and reward), each
+    /// specialised, checked against the device's grid limits and bound to the env's buffers.
+    fn step_kernels(
+        &self,
+        debug_links: bool,
+    ) -> Result<Vec<(Arc<Kernel>, wgpu::BindGroup)>, GpuError> {
+        let (ctx, d) = (&self.ctx, &self.dims);
+        let mut kernels = Vec::new();
         let shaders = [
             (
                 &random_actions::SHADER,
                 random_actions::ENTRY,
-                random_actions::threads(&d),
+                random_actions::threads(d),
             ),
-            (&move_uavs::SHADER, move_uavs::ENTRY, move_uavs::threads(&d)),
-            (&poi_links::SHADER, poi_links::ENTRY, poi_links::threads(&d)),
+            (&move_uavs::SHADER, move_uavs::ENTRY, move_uavs::threads(d)),
+            (&poi_links::SHADER, poi_links::ENTRY, poi_links::threads(d)),
             (
                 &uav_energy::SHADER,
                 uav_energy::ENTRY,
-                uav_energy::threads(&d),
+                uav_energy::threads(d),
             ),
             (
                 &coverage_reward::SHADER,
                 coverage_reward::ENTRY,
-                coverage_reward::threads(&d),
+                coverage_reward::threads(d),
             ),
         ];
         // N-sized scratch arrays (see poi_links::constants).
         let (links, maxn) = (
-            poi_links::link_constants(&d, debug_links),
-            poi_links::constants(&d),
+            poi_links::link_constants(d, debug_links),
+            poi_links::constants(d),
         );
         for (shader, entry, threads) in shaders {
             let consts: &[(&str, u32)] = match entry {
@@ -440,23 +461,23 @@ impl GpuEnv {
             let bind = k.bind_group(
                 ctx,
                 &[
-                    &env.params_buf,
-                    &env.ctrl,
-                    &env.actions,
-                    &env.uav_f,
-                    &env.uav_u,
-                    &env.poi_f,
-                    &env.poi_u,
-                    &env.act_bits,
-                    &env.env_f,
-                    &env.env_u,
-                    &env.dbg,
-                    &env.uav_live,
+                    &self.params_buf,
+                    &self.ctrl,
+                    &self.actions,
+                    &self.uav_f,
+                    &self.uav_u,
+                    &self.poi_f,
+                    &self.poi_u,
+                    &self.act_bits,
+                    &self.env_f,
+                    &self.env_u,
+                    &self.dbg,
+                    &self.uav_live,
                 ],
             );
-            env.kernels.push((k, bind));
+            kernels.push((k, bind));
         }
-        Ok(env)
+        Ok(kernels)
     }
 
     pub fn context(&self) -> &GpuContext {
