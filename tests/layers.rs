@@ -129,7 +129,6 @@ const MAX_FN_LINES: usize = 120;
 /// one fails, and so does an entry that is no longer too long, so the list can only shrink.
 const KNOWN_LONG: &[(&str, &str)] = &[
     ("train/algo/trpo/device.rs", "surrogate_cg"),
-    ("train/algo/common/fused_q.rs", "update"),
     ("nn/model.rs", "chunk_backward"),
 ];
 

@@ -169,9 +169,55 @@ fn bytes(n: usize) -> u64 {
     (n * 4) as u64
 }
 
+/// Phase 2's uploads: the actor's parameters `p` (unless SAC's phase-1 actor already holds
+/// them), the anchor's parameters when they changed, SAC's policy noise (checked against the
+/// batch's action count).
+fn upload_phase2(
+    ctx: &GpuContext,
+    x: &UpdateInputs<'_>,
+    p: &[f32],
+    (actor_flat, anchor, sac): (&wgpu::Buffer, Option<&mut Anchor>, Option<&SacBufs>),
+    t: &mut Transfers,
+) -> Result<(), GpuError> {
+    // SAC's phase-1 actor is the current one: its parameters are in `ga` already (and in
+    // `actor_flat` too with the anchor, whose forward runs in `ga` first).
+    let same_actor = x.twin.as_ref().is_some_and(|w| w.sac.is_some());
+    if !same_actor || anchor.is_some() {
+        upload(ctx, actor_flat, 0, p, t);
+    }
+    if let Some(a) = anchor {
+        let Some((p0, _)) = x.anchor else {
+            return Err(GpuError::Invalid {
+                what: "fused update".into(),
+                reason: "the anchor's parameters are missing".into(),
+            });
+        };
+        if a.uploaded.as_slice() != p0 {
+            upload(ctx, &a.flat, 0, p0, t);
+            a.uploaded = p0.to_vec();
+        }
+    }
+    let sac_noise = x.twin.as_ref().and_then(|w| w.sac.as_ref());
+    if let (Some(s), Some(xs)) = (sac, sac_noise) {
+        if xs.actor_noise.len() != s.add.count {
+            return Err(GpuError::Invalid {
+                what: "fused SAC batch".into(),
+                reason: format!(
+                    "{} policy noise values for {} actions",
+                    xs.actor_noise.len(),
+                    s.add.count
+                ),
+            });
+        }
+        upload(ctx, &s.noise, 0, xs.actor_noise, t);
+    }
+    Ok(())
+}
+
 impl Batch {
     /// Every buffer and kernel of one batch shape: the networks, the targets' and losses'
     /// buffers, and the optional twin (TD3, SAC), TD3+BC, pre-tanh and anchor parts.
+
     fn new(
         ctx: &GpuContext,
         s: &Shape<'_>,
@@ -723,10 +769,7 @@ impl FusedQ {
                 enc.copy_buffer_to_buffer(w.gc2.out_buffer(), 0, &w.q2_saved, 0, qb);
                 w.gc2.record_grads_into(&mut enc, &w.adam2.g);
                 w.adam2.record(&ctx, &mut enc)?;
-                let nc = w.adam2.n;
-                for v in [&mut c2.p, &mut c2.m, &mut c2.v, &mut c2.grads] {
-                    v.resize(nc, 0.0);
-                }
+                c2.resize(w.adam2.n);
                 twin_parts.push((&w.q2_saved, &mut q2));
                 twin_parts.push((&w.adam2.p, &mut c2.p));
                 twin_parts.push((&w.adam2.m, &mut c2.m));
@@ -742,15 +785,7 @@ impl FusedQ {
                 })
             }
         }
-        let nc = b.adam.n;
-        for v in [
-            &mut critic_out.p,
-            &mut critic_out.m,
-            &mut critic_out.v,
-            &mut critic_out.grads,
-        ] {
-            v.resize(nc, 0.0);
-        }
+        critic_out.resize(b.adam.n);
         let mut extra: Vec<(&wgpu::Buffer, &mut Vec<f32>)> = vec![
             (&b.q_saved, &mut out.q),
             (&b.y, &mut out.y),
@@ -766,38 +801,11 @@ impl FusedQ {
         let mut squares = b.squares();
         match actor {
             Some((p, grads)) => {
-                // SAC's phase-1 actor is the current one: its parameters are in `ga` already
-                // (and in `actor_flat` too with the anchor, whose forward runs in `ga` first).
+                let sac_bufs = b.twin.as_ref().and_then(|w| w.sac.as_ref());
+                let bufs = (&b.actor_flat, b.anchor.as_mut(), sac_bufs);
+                upload_phase2(&ctx, x, p, bufs, &mut t)?;
+                // SAC's phase-1 actor is the current one: its parameters are in `ga` already.
                 let same_actor = sac;
-                if !same_actor || b.anchor.is_some() {
-                    upload(&ctx, &b.actor_flat, 0, p, &mut t);
-                }
-                if let Some(a) = b.anchor.as_mut() {
-                    let Some((p0, _)) = x.anchor else {
-                        return Err(GpuError::Invalid {
-                            what: "fused update".into(),
-                            reason: "the anchor's parameters are missing".into(),
-                        });
-                    };
-                    if a.uploaded.as_slice() != p0 {
-                        upload(&ctx, &a.flat, 0, p0, &mut t);
-                        a.uploaded = p0.to_vec();
-                    }
-                }
-                let sac_noise = x.twin.as_ref().and_then(|w| w.sac.as_ref());
-                if let (Some(s), Some(xs)) = (b.sac(), sac_noise) {
-                    if xs.actor_noise.len() != s.add.count {
-                        return Err(GpuError::Invalid {
-                            what: "fused SAC batch".into(),
-                            reason: format!(
-                                "{} policy noise values for {} actions",
-                                xs.actor_noise.len(),
-                                s.add.count
-                            ),
-                        });
-                    }
-                    upload(&ctx, &s.noise, 0, xs.actor_noise, &mut t);
-                }
                 if !same_actor {
                     b.ga.record_params_from(&mut enc, &b.actor_flat);
                 }
@@ -870,6 +878,15 @@ pub struct CriticState {
     pub m: Vec<f32>,
     pub v: Vec<f32>,
     pub grads: Vec<f32>,
+}
+
+impl CriticState {
+    /// Every vector at `n` entries, for a readback of a critic of `n` parameters.
+    fn resize(&mut self, n: usize) {
+        for v in [&mut self.p, &mut self.m, &mut self.v, &mut self.grads] {
+            v.resize(n, 0.0);
+        }
+    }
 }
 
 impl Batch {
