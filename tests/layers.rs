@@ -128,7 +128,8 @@ const MAX_FN_LINES: usize = 120;
 /// Functions longer than [`MAX_FN_LINES`] today: (file, function). Each is to be split; a new
 /// one fails, and so does an entry that is no longer too long, so the list can only shrink.
 const KNOWN_LONG: &[(&str, &str)] = &[
-    ("train/algo/trpo/device.rs", "surrogate_cg"),
+    // The CPU backward of one chunk, `#[inline(always)]` in the learner's hottest loop: split
+    // only with a paired benchmark (docs/PERF.md) beside the golden test.
     ("nn/model.rs", "chunk_backward"),
 ];
 

@@ -99,6 +99,113 @@ struct Cg {
     cands: usize,
 }
 
+/// Records one product `F v` into slot `FV` of `vecs` (`np` parameters a slot), `v` the roles'
+/// vector: the points `theta +- h v`, at each the subsample's forward, the KL's `dL/dmu` and
+/// log-std part, the backward and its gradient into `GRADS + k`, then the central difference.
+fn record_product(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    ga: &GpuNet,
+    (vecs, np): (&wgpu::Buffer, usize),
+    roles: &[CgOp; 2],
+) -> Result<(), GpuError> {
+    {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        roles[0].record(ctx, &mut pass, "cg_norm")?;
+        roles[0].record(ctx, &mut pass, "cg_points")?;
+    }
+    for (k, role) in roles.iter().enumerate() {
+        ga.record_params_from_at(enc, vecs, (cg::PTS + k) * np);
+        ga.record_forward(ctx, enc)?;
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            role.record(ctx, &mut pass, "cg_kl_mu")?;
+            role.record(ctx, &mut pass, "cg_kl_ls")?;
+        }
+        ga.record_backward(ctx, enc)?;
+        ga.record_grads_into_at(enc, vecs, (cg::GRADS + k) * np);
+    }
+    let mut pass = enc.begin_compute_pass(&Default::default());
+    roles[0].record(ctx, &mut pass, "cg_fv")
+}
+
+impl Cg {
+    /// The conjugate gradient's vectors (its slots and `cands` candidates of `np` parameters),
+    /// its scalars, and its kernels in both roles (the loop's direction `D`, then `x` for
+    /// `F x`), over the subsample's network `s.ga` with the log-std at `ls`.
+    fn new(
+        ctx: &GpuContext,
+        s: &Sub,
+        (np, ls): (usize, usize),
+        cands: usize,
+    ) -> Result<Self, GpuError> {
+        let vecs = storage(ctx, "trpo cg vectors", bytes((cg::SLOTS + cands) * np));
+        let sc = storage(ctx, "trpo cg scalars", bytes(cg::SCALARS));
+        let bufs = (
+            &vecs,
+            &sc,
+            s.ga.out_buffer(),
+            &s.mu_old,
+            s.ga.d_out_buffer(),
+        );
+        let role = |v: usize, k: u32| {
+            let p = CgParams {
+                n: np as u32,
+                ls: ls as u32,
+                agents: s.ga.b as u32,
+                k,
+                v: v as u32,
+                gated: u32::from(v == cg::D),
+                damping: 0.0,
+                max_kl: 0.0,
+                cands: cands as u32,
+                pad0: 0,
+                pad1: 0,
+                pad2: 0,
+            };
+            CgOp::new(ctx, p, bufs)
+        };
+        let roles = [
+            [role(cg::D, 0)?, role(cg::D, 1)?],
+            [role(cg::X, 0)?, role(cg::X, 1)?],
+        ];
+        Ok(Cg {
+            vecs,
+            sc,
+            roles,
+            cands,
+        })
+    }
+
+    /// The loop's start: `x = 0`; `r` and `d` hold `g`'s log-std part (`dls`, when the
+    /// advantages are the host's; the backward's gradient is copied over the rest); `theta`;
+    /// and the roles' damping and KL bound.
+    fn start(
+        &mut self,
+        ctx: &GpuContext,
+        theta: &[f32],
+        dls: Option<[f32; 2]>,
+        (np, ls): (usize, usize),
+        c: &CgConfig,
+        t: &mut Transfers,
+    ) {
+        let mut g0 = vec![0f32; np];
+        if let Some(dls) = dls {
+            g0[ls] += dls[0];
+            g0[ls + 1] += dls[1];
+        }
+        upload(ctx, &self.vecs, bytes(cg::X * np), &vec![0f32; np], t);
+        upload(ctx, &self.vecs, bytes(cg::R * np), &g0, t);
+        upload(ctx, &self.vecs, bytes(cg::D * np), &g0, t);
+        upload(ctx, &self.vecs, bytes(cg::THETA * np), theta, t);
+        for r in self.roles.iter_mut().flatten() {
+            r.p.damping = c.damping;
+            r.p.max_kl = c.max_kl;
+            r.write(ctx, t);
+        }
+    }
+}
+
 impl Sub {
     /// Room for `n` candidates of `np` parameters and `od` means each.
     fn ensure_cands(&mut self, ctx: &GpuContext, n: usize, (np, od): (usize, usize)) {
@@ -652,61 +759,13 @@ impl FusedTrpo {
         };
         s.ensure_cands(&ctx, c.cands, (np, od));
         if s.cg.as_ref().map(|g| g.cands) != Some(c.cands) {
-            let vecs = storage(&ctx, "trpo cg vectors", bytes((cg::SLOTS + c.cands) * np));
-            let sc = storage(&ctx, "trpo cg scalars", bytes(cg::SCALARS));
-            let bufs = (
-                &vecs,
-                &sc,
-                s.ga.out_buffer(),
-                &s.mu_old,
-                s.ga.d_out_buffer(),
-            );
-            let role = |v: usize, k: u32| {
-                let p = CgParams {
-                    n: np as u32,
-                    ls: ls as u32,
-                    agents: s.ga.b as u32,
-                    k,
-                    v: v as u32,
-                    gated: u32::from(v == cg::D),
-                    damping: 0.0,
-                    max_kl: 0.0,
-                    cands: c.cands as u32,
-                    pad0: 0,
-                    pad1: 0,
-                    pad2: 0,
-                };
-                CgOp::new(&ctx, p, bufs)
-            };
-            let roles = [
-                [role(cg::D, 0)?, role(cg::D, 1)?],
-                [role(cg::X, 0)?, role(cg::X, 1)?],
-            ];
-            s.cg = Some(Cg {
-                vecs,
-                sc,
-                roles,
-                cands: c.cands,
-            });
+            s.cg = Some(Cg::new(&ctx, s, (np, ls), c.cands)?);
         }
         let Some(st) = s.cg.as_mut() else {
             return Err(GpuError::Wgpu("fused TRPO cg state missing".into()));
         };
         let before = s.ga.transfers;
-        let mut g0 = vec![0f32; np];
-        if let Some((_, dls)) = host {
-            g0[ls] += dls[0];
-            g0[ls + 1] += dls[1];
-        }
-        upload(&ctx, &st.vecs, bytes(cg::X * np), &vec![0f32; np], &mut t);
-        upload(&ctx, &st.vecs, bytes(cg::R * np), &g0, &mut t);
-        upload(&ctx, &st.vecs, bytes(cg::D * np), &g0, &mut t);
-        upload(&ctx, &st.vecs, bytes(cg::THETA * np), theta, &mut t);
-        for r in st.roles.iter_mut().flatten() {
-            r.p.damping = c.damping;
-            r.p.max_kl = c.max_kl;
-            r.write(&ctx, &mut t);
-        }
+        st.start(&ctx, theta, host.map(|h| h.1), (np, ls), &c, &mut t);
         let st = &*st;
         for slot in [cg::R, cg::D] {
             r.ga.record_grads_into_at(&mut enc, &st.vecs, slot * np);
@@ -720,26 +779,8 @@ impl FusedTrpo {
             let mut pass = enc.begin_compute_pass(&Default::default());
             st.roles[0][0].record(&ctx, &mut pass, "cg_init")?;
         }
-        // One product `F v` into slot FV, `v` the role's vector.
         let product = |enc: &mut wgpu::CommandEncoder, roles: &[CgOp; 2]| {
-            {
-                let mut pass = enc.begin_compute_pass(&Default::default());
-                roles[0].record(&ctx, &mut pass, "cg_norm")?;
-                roles[0].record(&ctx, &mut pass, "cg_points")?;
-            }
-            for (k, role) in roles.iter().enumerate() {
-                s.ga.record_params_from_at(enc, &st.vecs, (cg::PTS + k) * np);
-                s.ga.record_forward(&ctx, enc)?;
-                {
-                    let mut pass = enc.begin_compute_pass(&Default::default());
-                    role.record(&ctx, &mut pass, "cg_kl_mu")?;
-                    role.record(&ctx, &mut pass, "cg_kl_ls")?;
-                }
-                s.ga.record_backward(&ctx, enc)?;
-                s.ga.record_grads_into_at(enc, &st.vecs, (cg::GRADS + k) * np);
-            }
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            roles[0].record(&ctx, &mut pass, "cg_fv")
+            record_product(&ctx, enc, &s.ga, (&st.vecs, np), roles)
         };
         for _ in 0..c.iters {
             product(&mut enc, &st.roles[0])?;
