@@ -217,7 +217,6 @@ fn upload_phase2(
 impl Batch {
     /// Every buffer and kernel of one batch shape: the networks, the targets' and losses'
     /// buffers, and the optional twin (TD3, SAC), TD3+BC, pre-tanh and anchor parts.
-
     fn new(
         ctx: &GpuContext,
         s: &Shape<'_>,
