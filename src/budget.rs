@@ -135,9 +135,9 @@ fn pass_floats_per_agent(n: u64, k: u64, width: u64) -> u64 {
     let m = crate::env::nbr_slots(n as usize) as u64;
     let cache = 6 * d + heads * (m + k + 7 + 4) + hid + 2;
     let chunk_rows = 2 * (3 * d + 2) + 2 * hid + 2 + 4 * d;
-    // ~12k parameters an actor or critic at width 32 (about 4x at twice the width), one copy
-    // per chunk of 128 agents.
-    cache + chunk_rows + 128 * (width / 32).max(1).pow(2)
+    // ~12k parameters an actor or critic at width 32, growing with its square, one copy per
+    // chunk of 128 agents.
+    cache + chunk_rows + (128 * width * width).div_ceil(32 * 32)
 }
 
 /// Floats of one agent's observation, as the update batch holds it.

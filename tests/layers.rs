@@ -55,6 +55,20 @@ fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
     }
 }
 
+/// Every Rust file of `src/`: its path relative to `src/` (with `/`) and its text.
+fn src_files() -> Vec<(String, String)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&root, &mut files);
+    files
+        .iter()
+        .map(|f| {
+            let rel = f.strip_prefix(&root).unwrap().to_string_lossy();
+            (rel.replace('\\', "/"), std::fs::read_to_string(f).unwrap())
+        })
+        .collect()
+}
+
 /// The `crate::x` names of a source text outside comments.
 fn names(src: &str) -> BTreeSet<String> {
     let mut out = BTreeSet::new();
@@ -75,23 +89,15 @@ fn names(src: &str) -> BTreeSet<String> {
 
 #[test]
 fn modules_name_only_the_layers_below_them() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let mut files = Vec::new();
-    rust_files(&src, &mut files);
     let mut found = BTreeSet::new();
     let mut bad = Vec::new();
-    for f in &files {
-        let rel = f
-            .strip_prefix(&src)
-            .unwrap()
-            .to_string_lossy()
-            .replace('\\', "/");
+    for (rel, text) in src_files() {
         let top = rel.split('/').next().unwrap().trim_end_matches(".rs");
         if top == "lib" || top == "main" {
             continue;
         }
         let me = layer(top).unwrap_or_else(|| panic!("{rel}: module `{top}` has no layer"));
-        for n in names(&std::fs::read_to_string(f).unwrap()) {
+        for n in names(&text) {
             let Some(them) = layer(&n) else { continue };
             if n == top || them < me {
                 continue;
@@ -218,17 +224,9 @@ fn code_of(line: &str) -> String {
 
 #[test]
 fn no_function_is_longer_than_the_house_rule_but_the_known_ones() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let mut files = Vec::new();
-    rust_files(&root, &mut files);
     let (mut bad, mut found) = (Vec::new(), BTreeSet::new());
-    for f in &files {
-        let rel = f
-            .strip_prefix(&root)
-            .unwrap()
-            .to_string_lossy()
-            .replace('\\', "/");
-        for (name, len) in functions(&std::fs::read_to_string(f).unwrap()) {
+    for (rel, text) in src_files() {
+        for (name, len) in functions(&text) {
             if len <= MAX_FN_LINES {
                 continue;
             }
